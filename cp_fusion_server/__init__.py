@@ -1,0 +1,1 @@
+"""cp_fusion_server package."""
