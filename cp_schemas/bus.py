@@ -1,0 +1,338 @@
+"""The typed bus: the one place that opens Zenoh sessions and moves models over them.
+
+Design rules this module enforces for every process:
+
+* Zenoh runs subscriber callbacks on its own threads. Our callbacks only copy the
+  payload and the receive time into a bounded queue; decoding, validation and all real
+  work happen in the consumer's thread when it calls ``Inbox.get``. A full queue drops the
+  sample and counts it (``Inbox.overflow``) rather than stalling Zenoh.
+* Every message carries its own generation stamp (Zenoh timestamps are optional), and
+  receivers stamp arrival with ``time.time_ns()`` so age = recv - generation is measurable
+  on hosts whose clocks are synchronised (one host: always).
+* Presence is Zenoh liveliness: each process declares ``cp/<s>/alive/<role>/<id>``. The
+  link lease is lowered (default 1 s) so a killed or cut-off process is noticed in about a
+  second instead of Zenoh's default 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import json5
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field
+
+from . import codec, keys, models
+
+Mode = Literal["peer", "client", "router"]
+
+
+class BusConfig(BaseModel):
+    """How a process joins the bus. Same for every entry point."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Mode = "peer"
+    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=list)
+    config_file: Path | None = Field(None, description="Zenoh JSON5 config; flags override it")
+    lease_ms: int = Field(1000, ge=100, le=60000, description="link lease: how fast a dead peer is noticed")
+    multicast: bool | None = Field(
+        None, description="multicast scouting; default: on only when no endpoint is given"
+    )
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
+    """The common Zenoh flags, identical in every cp-* command."""
+    g = parser.add_argument_group("bus (Zenoh)")
+    g.add_argument("--mode", choices=["peer", "client", "router"], default=default_mode,
+                   help=f"Zenoh session mode (default: {default_mode})")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--config", "-c", type=Path, default=None, metavar="FILE",
+                   help="Zenoh JSON5 configuration file (flags above override it)")
+    g.add_argument("--lease-ms", type=int, default=1000,
+                   help="link lease in ms: a dead peer is noticed after about this long (default 1000)")
+    g.add_argument("--no-multicast", dest="multicast", action="store_const", const=False, default=None,
+                   help="disable multicast scouting (it is on only when no endpoint is given)")
+
+
+def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
+    return BusConfig(mode=args.mode, connect=args.connect, listen=args.listen,
+                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast)
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """Build a zenoh.Config: the JSON5 file first, then our flags on top."""
+    if cfg.config_file is not None:
+        path = Path(cfg.config_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"Zenoh config file not found: {path}")
+        json5.loads(path.read_text())  # fail early with a clear JSON5 error
+        zc = zenoh.Config.from_file(str(path))
+    else:
+        zc = zenoh.Config()
+    zc.insert_json5("mode", json.dumps(cfg.mode))
+    if cfg.connect:
+        zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    if cfg.listen:
+        zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    multicast = cfg.multicast
+    if multicast is None:
+        multicast = not (cfg.connect or cfg.listen) and cfg.config_file is None
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    zc.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    # Keep retrying a router that is down or restarting instead of giving up.
+    zc.insert_json5("connect/timeout_ms", "-1" if cfg.mode == "client" else "0")
+    zc.insert_json5("connect/exit_on_failure", "false")
+    zc.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000,
+                                                   "period_increase_factor": 2}))
+    return zc
+
+
+@dataclass(slots=True)
+class Received:
+    """One sample handed from Zenoh's thread to ours, decoded on our side."""
+
+    key: str
+    payload: bytes
+    recv_ns: int
+    msg: models.Strict | None = None
+    rejected: codec.Rejected | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.payload)
+
+    @property
+    def ok(self) -> bool:
+        return self.msg is not None
+
+
+class Inbox:
+    """A bounded queue fed by a Zenoh subscriber callback; decoding happens in ``get``."""
+
+    def __init__(self, maxsize: int = 10000, decode: bool = True) -> None:
+        self._q: queue.Queue[tuple[str, bytes, int]] = queue.Queue(maxsize=maxsize)
+        self._decode = decode
+        self.overflow = 0
+        self.received = 0
+        self.rejects = codec.RejectCounter()
+        self._sub: zenoh.Subscriber | None = None
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        # Runs on a Zenoh thread: copy and enqueue, nothing else.
+        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.overflow += 1
+
+    def get(self, timeout: float | None = None) -> Received | None:
+        """Next sample (decoded unless ``decode=False``); None on timeout."""
+        try:
+            key, payload, recv_ns = self._q.get(timeout=timeout) if timeout != 0 else self._q.get_nowait()
+        except queue.Empty:
+            return None
+        self.received += 1
+        r = Received(key, payload, recv_ns)
+        if self._decode:
+            try:
+                r.msg = codec.decode_for_key(key, payload)
+            except codec.Rejected as rej:
+                r.rejected = rej
+                self.rejects.add(rej, key)
+        return r
+
+    def drain(self, max_items: int = 100000) -> list[Received]:
+        out = []
+        for _ in range(max_items):
+            r = self.get(timeout=0)
+            if r is None:
+                break
+            out.append(r)
+        return out
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+    def close(self) -> None:
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except zenoh.ZError:
+                pass
+            self._sub = None
+
+
+@dataclass(frozen=True, slots=True)
+class PresenceEvent:
+    key: str
+    role: str
+    ident: str
+    alive: bool
+    t_ns: int
+
+
+class PresenceWatch:
+    """Joins and leaves of processes, from liveliness tokens (with history: tokens that
+    were already alive when we started are reported as joins first)."""
+
+    def __init__(self) -> None:
+        self._q: queue.Queue[PresenceEvent] = queue.Queue()
+        self.alive: dict[str, PresenceEvent] = {}
+        self._lock = threading.Lock()
+        self._sub: zenoh.Subscriber | None = None
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            p = keys.parse(key)
+            role, ident = p.role or "", p.ident or ""
+        except keys.KeyError_:
+            role, ident = "", key
+        ev = PresenceEvent(key, role, ident, sample.kind == zenoh.SampleKind.PUT, time.time_ns())
+        with self._lock:
+            if ev.alive:
+                self.alive[key] = ev
+            else:
+                self.alive.pop(key, None)
+        self._q.put(ev)
+
+    def get(self, timeout: float | None = None) -> PresenceEvent | None:
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def alive_idents(self, role: str | None = None) -> set[str]:
+        with self._lock:
+            return {e.ident for e in self.alive.values() if role is None or e.role == role}
+
+    def close(self) -> None:
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except zenoh.ZError:
+                pass
+            self._sub = None
+
+
+class Bus:
+    """A Zenoh session speaking our models. Use as a context manager."""
+
+    def __init__(self, cfg: BusConfig | None = None) -> None:
+        self.cfg = cfg or BusConfig()
+        self.session = zenoh.open(zenoh_config(self.cfg))
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._closeables: list[object] = []
+        self._lock = threading.Lock()
+
+    # -- publishing ----------------------------------------------------------------
+    def publisher(self, key: str, *, large: bool = False) -> zenoh.Publisher:
+        """A declared publisher for ``key``. ``large`` messages (grids) use congestion
+        control Block so they are not silently dropped under load; small ones are
+        express (no batching delay) and drop rather than stall a real-time sender."""
+        k = (key, large)
+        with self._lock:
+            pub = self._publishers.get(k)
+            if pub is None:
+                if large:
+                    pub = self.session.declare_publisher(
+                        key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+                else:
+                    pub = self.session.declare_publisher(
+                        key, encoding=zenoh.Encoding.APPLICATION_JSON, express=True,
+                        congestion_control=zenoh.CongestionControl.DROP)
+                self._publishers[k] = pub
+            return pub
+
+    def publish(self, key: str, msg: models.Strict | bytes, *, large: bool | None = None) -> int:
+        """Encode (if a model) and put. Returns the payload size in bytes."""
+        payload = msg if isinstance(msg, (bytes, bytearray)) else codec.encode(msg)
+        if large is None:
+            large = len(payload) > 64 * 1024
+        self.publisher(key, large=large).put(bytes(payload))
+        return len(payload)
+
+    # -- subscribing ---------------------------------------------------------------
+    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+        inbox = Inbox(maxsize=maxsize, decode=decode)
+        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
+        self._closeables.append(inbox)
+        return inbox
+
+    # -- presence ------------------------------------------------------------------
+    def declare_alive(self, scenario: str, role: str, ident: object) -> zenoh.LivelinessToken:
+        token = self.session.liveliness().declare_token(keys.alive(scenario, role, ident))
+        self._closeables.append(token)
+        return token
+
+    def watch_alive(self, scenario: str, role: str = "*") -> PresenceWatch:
+        watch = PresenceWatch()
+        watch._sub = self.session.liveliness().declare_subscriber(
+            keys.alive_all(scenario, role), watch._callback, history=True)
+        self._closeables.append(watch)
+        return watch
+
+    # -- lifecycle -----------------------------------------------------------------
+    def close(self) -> None:
+        for c in reversed(self._closeables):
+            try:
+                if isinstance(c, (Inbox, PresenceWatch)):
+                    c.close()
+                else:
+                    c.undeclare()  # type: ignore[attr-defined]
+            except Exception:  # noqa: BLE001 - closing must not raise on a dying session
+                pass
+        self._closeables.clear()
+        for pub in self._publishers.values():
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._publishers.clear()
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass
+class RateMeter:
+    """Messages per second over a sliding window (for listeners and progress lines)."""
+
+    window_s: float = 5.0
+    stamps: list[float] = field(default_factory=list)
+
+    def tick(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        self.stamps.append(now)
+        cut = now - self.window_s
+        i = 0
+        while i < len(self.stamps) and self.stamps[i] < cut:
+            i += 1
+        del self.stamps[:i]
+
+    def rate(self, now: float | None = None) -> float:
+        now = time.monotonic() if now is None else now
+        recent = [s for s in self.stamps if s >= now - self.window_s]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)

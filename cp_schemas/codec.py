@@ -1,0 +1,133 @@
+"""The codec: the one place where wire bytes become models and back.
+
+JSON (UTF-8) on the wire: readable in logs, the encoding Foxglove reads from MCAP, and
+fast enough (pydantic-core parses and validates in one pass in Rust). Every failure is
+turned into a ``Rejected`` with a short machine-countable ``reason`` and the ``field``
+it concerns, so receivers can count and report bad input without crashing.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import TypeVar
+
+from pydantic import ValidationError
+
+from . import keys, models
+
+M = TypeVar("M", bound=models.Strict)
+
+MAX_PAYLOAD_BYTES = {
+    models.CPM: 256 * 1024,
+    models.AgentView: 256 * 1024,
+    models.Clock: 4 * 1024,
+}
+DEFAULT_MAX_PAYLOAD = 64 * 1024 * 1024
+"""Grids and ground truth may be large; everything else is bounded well below."""
+
+
+class Rejected(Exception):
+    """A payload that is not a valid message. ``reason`` is a short stable label."""
+
+    def __init__(self, reason: str, field: str = "", detail: str = "") -> None:
+        self.reason = reason
+        self.field = field
+        self.detail = detail
+        where = f" at {field}" if field else ""
+        super().__init__(f"{reason}{where}: {detail}" if detail else f"{reason}{where}")
+
+    @property
+    def label(self) -> str:
+        """Counter label: reason plus field, e.g. ``out_of_range:objects.3.x``."""
+        return f"{self.reason}:{self.field}" if self.field else self.reason
+
+
+def encode(msg: models.Strict) -> bytes:
+    return msg.model_dump_json().encode()
+
+
+_ERROR_REASON = {
+    "finite_number": "not_finite",
+    "greater_than_equal": "out_of_range",
+    "less_than_equal": "out_of_range",
+    "greater_than": "out_of_range",
+    "less_than": "out_of_range",
+    "too_long": "too_long",
+    "too_short": "too_short",
+    "extra_forbidden": "unknown_field",
+    "missing": "missing_field",
+    "json_invalid": "malformed_json",
+    "model_type": "wrong_type",
+    "dict_type": "wrong_type",
+    "list_type": "wrong_type",
+    "int_type": "wrong_type",
+    "float_type": "wrong_type",
+    "string_type": "wrong_type",
+    "int_parsing": "wrong_type",
+    "float_parsing": "wrong_type",
+    "enum": "bad_enum",
+    "literal_error": "bad_enum",
+}
+
+
+def _from_validation_error(err: ValidationError) -> Rejected:
+    first = err.errors(include_url=False)[0]
+    loc = ".".join(str(p) for p in first.get("loc", ()))
+    typ = first.get("type", "invalid")
+    msg = first.get("msg", "")
+    if "protocol version" in msg:
+        reason = "wrong_version"
+    elif typ == "json_invalid":
+        reason = "truncated_json" if "EOF" in msg else "malformed_json"
+    else:
+        reason = _ERROR_REASON.get(typ, "invalid")
+    return Rejected(reason, loc, msg[:200])
+
+
+def decode(model: type[M], payload: bytes | bytearray | memoryview) -> M:
+    """Validate ``payload`` as ``model``; raise ``Rejected`` on anything wrong."""
+    limit = MAX_PAYLOAD_BYTES.get(model, DEFAULT_MAX_PAYLOAD)
+    if len(payload) > limit:
+        raise Rejected("too_large", "", f"{len(payload)} bytes > {limit}")
+    if len(payload) == 0:
+        raise Rejected("empty", "")
+    try:
+        return model.model_validate_json(bytes(payload))
+    except ValidationError as err:
+        raise _from_validation_error(err) from None
+    except (ValueError, UnicodeDecodeError, RecursionError) as err:
+        raise Rejected("malformed_json", "", str(err)[:200]) from None
+
+
+def decode_for_key(key: str, payload: bytes | bytearray | memoryview) -> models.Strict:
+    try:
+        model = keys.model_for_key(key)
+    except keys.KeyError_ as err:
+        raise Rejected("unknown_key", "", str(err)) from None
+    return decode(model, payload)
+
+
+@dataclass
+class RejectCounter:
+    """Thread-safe counts of rejected messages by reason label, plus the last few."""
+
+    def __post_init__(self) -> None:
+        self._lock = threading.Lock()
+        self.by_reason: Counter[str] = Counter()
+        self.last: list[str] = []
+
+    def add(self, rej: Rejected, key: str = "") -> None:
+        with self._lock:
+            self.by_reason[rej.label] += 1
+            self.last.append(f"{key}: {rej}")
+            del self.last[:-20]
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_reason.values())
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.by_reason)

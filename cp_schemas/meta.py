@@ -1,0 +1,28 @@
+"""Uniform access to who sent a message, when it was generated and its sequence number."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from . import models
+
+
+@dataclass(frozen=True, slots=True)
+class Meta:
+    sender: str
+    seq: int | None
+    generation_ns: int
+
+
+def meta_of(msg: models.Strict) -> Meta:
+    """Sender, sequence number and generation stamp of any wire model."""
+    if isinstance(msg, models.CPM):
+        h = msg.header
+        return Meta(str(h.station_id), h.seq, h.generation_time_ns)
+    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.ReliabilityReport)):
+        return Meta(f"fusion:{msg.header.region}", msg.header.seq, msg.header.generation_time_ns)
+    if isinstance(msg, models.AgentView):
+        return Meta(f"sim->{msg.station_id}", None, msg.time_ns)
+    if isinstance(msg, (models.GroundTruth, models.Clock)):
+        return Meta("sim", msg.step, msg.time_ns)
+    raise TypeError(f"not a wire model: {type(msg).__name__}")

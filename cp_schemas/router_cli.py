@@ -1,0 +1,45 @@
+"""cp-router: a Zenoh router (eclipse-zenoh in router mode) for a cp-hybrid run."""
+
+from __future__ import annotations
+
+import time
+
+from . import cli
+from .bus import Bus, bus_config_from_args
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.parser("cp-router", "Run a Zenoh router that agents, simulator, fusion and recorder "
+                   "connect to. Without --listen it listens on tcp/0.0.0.0:7447.", bus_mode="router")
+    p.add_argument("--status-every", type=float, default=10.0, help="seconds between status lines (0: never)")
+    args = p.parse_args(argv)
+    log = cli.setup_logging(args.log_level, "cp-router")
+    if args.mode != "router":
+        cli.fail(log, "cp-router only runs in --mode router")
+    if not args.listen and args.config is None:
+        args.listen = ["tcp/0.0.0.0:7447"]
+    stop = cli.stop_event()
+    try:
+        bus = Bus(bus_config_from_args(args))
+    except Exception as err:  # noqa: BLE001 - report why the router could not start
+        cli.fail(log, f"could not start router on {args.listen}: {err}", 1)
+    with bus:
+        watch = bus.watch_alive(args.scenario)
+        bus.declare_alive(args.scenario, "router", str(bus.session.zid())[:16])
+        log.info("router %s listening on %s (scenario %s)", bus.session.zid(), args.listen, args.scenario)
+        last = time.monotonic()
+        while not stop.is_set():
+            ev = watch.get(timeout=0.5)
+            if ev is not None:
+                log.info("%s %s/%s", "join" if ev.alive else "gone", ev.role, ev.ident)
+            if args.status_every and time.monotonic() - last >= args.status_every:
+                last = time.monotonic()
+                info = bus.session.info
+                log.info("status: %d routers, %d peers, %d live processes",
+                         len(list(info.routers_zid())), len(list(info.peers_zid())), len(watch.alive))
+    log.info("router stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
