@@ -1,0 +1,295 @@
+"""Reading logs: tolerant streaming, ``info`` statistics and ``recover`` (salvage).
+
+Everything here streams the file record by record (``mcap.stream_reader.StreamReader``),
+so it works on finished files and on files a crashed recorder left behind (no summary,
+last chunk cut off): reading stops at the first truncated or corrupt record and reports
+where.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from . import registry
+
+
+@dataclass
+class LogMessage:
+    topic: str
+    channel: Channel
+    schema: Schema | None
+    message: Message
+
+    @property
+    def kind(self) -> str:
+        k = self.channel.metadata.get("cp.kind")
+        if k:
+            return k
+        if self.topic == registry.REJECTED_TOPIC:
+            return registry.KIND_REJECTED
+        return registry.KIND_VISUAL if self.topic.startswith(registry.VIZ_PREFIX) else registry.KIND_RAW
+
+
+@dataclass
+class StreamResult:
+    """How a stream read ended: ``complete`` when the footer was reached."""
+
+    complete: bool = False
+    error: str = ""
+    good_bytes: int = 0
+    file_bytes: int = 0
+
+
+def iter_records(path: str | os.PathLike, result: StreamResult | None = None) -> Iterator[object]:
+    """Every record in file order (chunks opened); stops quietly at a bad/truncated record
+    and fills ``result``."""
+    result = result if result is not None else StreamResult()
+    result.file_bytes = os.path.getsize(path)
+    with open(path, "rb") as f:
+        reader = StreamReader(f, record_size_limit=1 << 30)
+        it = reader.records
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                result.complete = True
+                result.good_bytes = result.file_bytes
+                return
+            except Exception as err:  # EndOfFile, bad chunk, bad magic, decompression error...
+                result.error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+                return
+            result.good_bytes = reader._stream.count
+            if isinstance(rec, Footer):
+                result.complete = True
+            yield rec
+
+
+def iter_messages(path: str | os.PathLike, result: StreamResult | None = None) -> Iterator[LogMessage]:
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for rec in iter_records(path, result):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                continue
+            yield LogMessage(ch.topic, ch, schemas.get(ch.schema_id), rec)
+
+
+# --- info ------------------------------------------------------------------------------
+
+
+@dataclass
+class ChannelInfo:
+    topic: str
+    kind: str
+    schema: str
+    count: int = 0
+    bytes: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+
+    @property
+    def rate_hz(self) -> float:
+        span = (self.last_ns - self.first_ns) / 1e9
+        return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
+
+
+@dataclass
+class LogInfo:
+    path: str
+    channels: dict[str, ChannelInfo] = field(default_factory=dict)
+    start_ns: int = 0
+    end_ns: int = 0
+    messages: int = 0
+    rejected_by_reason: Counter = field(default_factory=Counter)
+    rejected_examples: list[str] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    stream: StreamResult = field(default_factory=StreamResult)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9 if self.messages else 0.0
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by_reason.values())
+
+    def to_dict(self) -> dict:
+        return {
+            "path": self.path,
+            "complete": self.stream.complete,
+            "error": self.stream.error,
+            "messages": self.messages,
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "duration_s": self.duration_s,
+            "rejected": self.rejected,
+            "rejected_by_reason": dict(self.rejected_by_reason),
+            "channels": [
+                {**vars(c), "rate_hz": c.rate_hz} for c in sorted(self.channels.values(), key=lambda c: (c.kind, c.topic))
+            ],
+            "metadata": self.metadata,
+        }
+
+
+def info(path: str | os.PathLike) -> LogInfo:
+    out = LogInfo(str(path))
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    per_id: dict[int, ChannelInfo] = {}
+    for rec in iter_records(path, out.stream):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            out.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Message):
+            ci = per_id.get(rec.channel_id)
+            if ci is None:
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                sch = schemas.get(ch.schema_id)
+                lm = LogMessage(ch.topic, ch, sch, rec)
+                ci = out.channels.setdefault(ch.topic, ChannelInfo(ch.topic, lm.kind, sch.name if sch else ""))
+                ci.first_ns = rec.log_time
+                per_id[rec.channel_id] = ci
+            ci.count += 1
+            ci.bytes += len(rec.data)
+            ci.first_ns = min(ci.first_ns, rec.log_time)
+            ci.last_ns = max(ci.last_ns, rec.log_time)
+            if out.messages == 0:
+                out.start_ns = out.end_ns = rec.log_time
+            out.start_ns = min(out.start_ns, rec.log_time)
+            out.end_ns = max(out.end_ns, rec.log_time)
+            out.messages += 1
+            if ci.kind == registry.KIND_REJECTED:
+                try:
+                    r = json.loads(rec.data)
+                    label = f"{r.get('reason')}:{r['field']}" if r.get("field") else str(r.get("reason"))
+                    out.rejected_by_reason[label] += 1
+                    if len(out.rejected_examples) < 5:
+                        out.rejected_examples.append(f"{r.get('key')}: {label} {r.get('detail', '')[:80]}")
+                except (ValueError, KeyError, TypeError):
+                    out.rejected_by_reason["unreadable_rejection_record"] += 1
+    return out
+
+
+def format_info(li: LogInfo) -> str:
+    def t(ns: int) -> str:
+        return f"{ns / 1e9:.3f}"
+
+    lines = [
+        f"file:      {li.path}",
+        f"state:     {'complete' if li.stream.complete else 'INCOMPLETE (' + (li.stream.error or 'no footer') + '; try cp-record --recover)'}",
+        f"messages:  {li.messages}",
+        f"time span: {t(li.start_ns)} .. {t(li.end_ns)} s  ({li.duration_s:.3f} s)",
+        f"rejected:  {li.rejected}" + (f"  {dict(li.rejected_by_reason)}" if li.rejected else ""),
+    ]
+    for ex in li.rejected_examples:
+        lines.append(f"           e.g. {ex}")
+    lines.append("channels:")
+    w = max([len(c.topic) for c in li.channels.values()] + [5])
+    lines.append(f"  {'topic':<{w}}  {'kind':<8} {'schema':<28} {'count':>8} {'rate Hz':>9} {'bytes':>12}")
+    for c in sorted(li.channels.values(), key=lambda c: (c.kind != registry.KIND_RAW, c.kind, c.topic)):
+        lines.append(f"  {c.topic:<{w}}  {c.kind:<8} {c.schema:<28} {c.count:>8} {c.rate_hz:>9.2f} {c.bytes:>12}")
+    return "\n".join(lines)
+
+
+# --- recover ---------------------------------------------------------------------------
+
+
+@dataclass
+class RecoverReport:
+    src: str
+    dst: str
+    messages: int = 0
+    channels: int = 0
+    schemas: int = 0
+    metadata: int = 0
+    attachments: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+    good_bytes: int = 0
+    file_bytes: int = 0
+    complete: bool = False
+    error: str = ""
+
+    @property
+    def lost_bytes(self) -> int:
+        return max(0, self.file_bytes - self.good_bytes)
+
+    def summary(self) -> str:
+        pct = 100.0 * self.lost_bytes / self.file_bytes if self.file_bytes else 0.0
+        span = (self.last_ns - self.first_ns) / 1e9 if self.messages else 0.0
+        state = "source was complete" if self.complete else f"source cut at byte {self.good_bytes}: {self.error or 'no footer'}"
+        return (
+            f"salvaged {self.messages} messages on {self.channels} channels ({span:.3f} s of log) "
+            f"into {self.dst}; lost {self.lost_bytes} of {self.file_bytes} bytes ({pct:.2f}%) "
+            f"at the end; {state}"
+        )
+
+
+def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoverReport:
+    """Stream-read ``src`` until its end or its first bad record and rewrite everything read
+    (schemas, channels, messages, metadata, attachments) into a complete, indexed ``dst``."""
+    if Path(src).resolve() == Path(dst).resolve():
+        raise ValueError("recover: output must differ from input")
+    rep = RecoverReport(str(src), str(dst))
+    res = StreamResult()
+    schema_map: dict[int, int] = {}
+    chan_map: dict[int, int] = {}
+    pending_channels: dict[int, Channel] = {}
+    with open(dst, "wb") as f:
+        w = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        w.start("", "cp-hybrid cp-record --recover")
+        for rec in iter_records(src, res):
+            if isinstance(rec, Schema):
+                if rec.id not in schema_map:
+                    schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                    rep.schemas += 1
+            elif isinstance(rec, Channel):
+                if rec.id not in chan_map and rec.id not in pending_channels:
+                    pending_channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                cid = chan_map.get(rec.channel_id)
+                if cid is None:
+                    ch = pending_channels.pop(rec.channel_id, None)
+                    if ch is None:
+                        continue
+                    cid = w.register_channel(ch.topic, ch.message_encoding, schema_map.get(ch.schema_id, 0), ch.metadata)
+                    chan_map[rec.channel_id] = cid
+                    rep.channels += 1
+                w.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                if rep.messages == 0:
+                    rep.first_ns = rep.last_ns = rec.log_time
+                rep.first_ns = min(rep.first_ns, rec.log_time)
+                rep.last_ns = max(rep.last_ns, rec.log_time)
+                rep.messages += 1
+            elif isinstance(rec, Metadata):
+                w.add_metadata(rec.name, dict(rec.metadata))
+                rep.metadata += 1
+            elif isinstance(rec, Attachment):
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                rep.attachments += 1
+        w.add_metadata(
+            "cp_hybrid.recovered",
+            {"source": str(src), "good_bytes": str(res.good_bytes), "file_bytes": str(res.file_bytes), "error": res.error},
+        )
+        w.finish()
+    rep.good_bytes, rep.file_bytes, rep.complete, rep.error = res.good_bytes, res.file_bytes, res.complete, res.error
+    return rep

@@ -1,0 +1,115 @@
+"""Schema registry: which MCAP schema and channel each key and message type gets.
+
+- Raw channels: one per bus key, topic = the key, message encoding ``json``, the payload
+  exactly as received. Their schema is the JSON Schema generated from the pydantic model
+  (``Model.model_json_schema()``), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
+  one schema per message type, shared by all keys of that type.
+- Visual channels: Foxglove well-known types (``foxglove.Grid``, ``foxglove.SceneUpdate``,
+  ``foxglove.FrameTransform``) with the vendored schemas, topics under ``viz/``.
+- The rejected channel ``cp/_rejected``: messages that failed decoding, with the reason.
+
+Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay and
+``cp-log`` which channel is which; raw channels also carry ``cp.model``.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from cp_schemas import keys, models
+
+from . import foxglove
+
+SCHEMA_ENCODING = "jsonschema"
+MESSAGE_ENCODING = "json"
+SCHEMA_PREFIX = "cp_schemas."
+
+KIND_RAW = "raw"
+KIND_VISUAL = "visual"
+KIND_REJECTED = "rejected"
+
+REJECTED_TOPIC = "cp/_rejected"
+VIZ_PREFIX = "viz/"
+
+
+class RejectedMessage(BaseModel):
+    """A bus message that failed to decode, kept in the log for post-mortem."""
+
+    key: str = Field(description="the key it arrived on")
+    reason: str = Field(description="codec rejection reason, e.g. malformed_json")
+    field: str = ""
+    detail: str = ""
+    receive_time_ns: int = Field(ge=0)
+    payload_size: int = Field(ge=0)
+    payload_b64: str = Field(description="the payload (maybe truncated), base64")
+    truncated: bool = False
+
+
+MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE_MODELS}
+
+
+@lru_cache(maxsize=None)
+def model_schema_bytes(model: type[BaseModel]) -> bytes:
+    return json.dumps(model.model_json_schema(), separators=(",", ":"), sort_keys=True).encode()
+
+
+def schema_name(model: type[BaseModel]) -> str:
+    if model is RejectedMessage:
+        return "cp_hybrid.RejectedMessage"
+    return SCHEMA_PREFIX + model.__name__
+
+
+def model_for_schema_name(name: str) -> type[BaseModel] | None:
+    if name.startswith(SCHEMA_PREFIX):
+        return MODELS_BY_NAME.get(name[len(SCHEMA_PREFIX) :])
+    return None
+
+
+def model_for_key(key: str) -> type[BaseModel] | None:
+    try:
+        return keys.model_for_key(key)
+    except keys.KeyError_:
+        return None
+
+
+def stamp_ns(msg: Any) -> int:
+    """A message's generation stamp (ns) -- the MCAP ``publish_time``."""
+    header = getattr(msg, "header", None)
+    if header is not None and hasattr(header, "generation_time_ns"):
+        return int(header.generation_time_ns)
+    t = getattr(msg, "time_ns", None)
+    return int(t) if t is not None else 0
+
+
+def viz_topics(key: str) -> dict[str, str]:
+    """Visual topics derived from a raw key (``cp/<s>/grid/<r>`` -> ``viz/<s>/grid/<r>``)."""
+    p = keys.parse(key)
+    base = f"{VIZ_PREFIX}{p.scenario}"
+    if p.kind in ("grid", "uncertainty"):
+        return {"grid": f"{base}/{p.kind}/{p.ident}"}
+    if p.kind == "cpm":
+        return {"scene": f"{base}/agents", "tf": f"{base}/tf"}
+    if p.kind == "truth":
+        return {"scene": f"{base}/truth"}
+    return {}
+
+
+def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
+    """[(topic, foxglove schema name, json dict)] to write beside the raw message."""
+    out: list[tuple[str, str, dict]] = []
+    try:
+        topics = viz_topics(key)
+    except keys.KeyError_:
+        return out
+    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap)):
+        out.append((topics["grid"], foxglove.GRID, foxglove.grid_to_foxglove(msg)))
+    elif isinstance(msg, models.CPM):
+        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.cpm_to_scene_update(msg)))
+        out.append((topics["tf"], foxglove.FRAME_TRANSFORM, foxglove.cpm_frame_transform(msg)))
+    elif isinstance(msg, models.GroundTruth):
+        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.truth_to_scene_update(msg)))
+    return out
