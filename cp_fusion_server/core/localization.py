@@ -1,0 +1,296 @@
+"""Step 1: one particle filter per agent, on the paper's kinematic model (§III-B step 1).
+
+State per particle: (x, y, θ) of the vehicle's reference point (centre of the axis) in the map
+frame. Motion model (paper): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
+θ̇ = (v / l) tanφ, with φ the steering angle and l the wheelbase. (The paper prints
+``− … cosθ`` in ẏ; the lateral velocity of a point half a wheelbase ahead of the rear axle is
++(v tanφ / 2) along the left normal (−sinθ, cosθ), so the sign here is +.)
+
+The agents report speed and yaw rate, not φ: tanφ = l·ω / v, clipped to the steering limit.
+The clip is also the v ≈ 0 guard: a car cannot turn on the spot, so with v → 0 the effective
+yaw rate v·tanφ / l → 0 and no division by zero happens. Integration over dt uses the midpoint
+heading (exact for straight motion; second order in ω·dt otherwise).
+
+Additive Gaussian process noise (scaled by √dt) keeps the particle cloud from degenerating;
+the measurement is the agent's self-reported x, y, θ with Gaussian noise (angle difference
+wrapped). Only the agent's own reports enter, as in the paper.
+
+Everything is vectorised over particles *and* over the agents updated in one call: the bank
+keeps all particles in one ``(capacity, N, 3)`` pool. Systematic resampling is vectorised with
+one ``np.searchsorted`` over row-offset cumulative sums whose last value is forced to 1, which
+is both faster than filterpy's Python loop and cannot index past the end.
+
+Timing rules per agent: the first message (or the first after a gap longer than ``max_gap_s``,
+or after the filter has lost track of the reports) re-initialises the particles around the
+measurement; dt < 0 (out of order) is ignored and the estimate returned unchanged; dt == 0
+(duplicate stamp) re-weights without predicting.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PFParams", "PoseEstimate", "ParticleFilterBank", "systematic_resample_rows", "wrap_angle"]
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angle(s) wrapped to [-π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling of every row of ``weights`` (K, N) at once.
+
+    Returns indices (K, N) into each row. Row k's cumulative sum is shifted by k so that a single
+    searchsorted serves all rows; its last value is forced to exactly k+1, so the search can never
+    run past the end even when rounding leaves the sum just below 1.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    k, n = w.shape
+    cum = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
+    cum[:, -1] = 1.0
+    offs = np.arange(k, dtype=np.float64)[:, None]
+    positions = (rng.random((k, 1)) + np.arange(n)[None, :]) / n
+    flat = np.searchsorted((cum + offs).ravel(), (positions + offs).ravel(), side="right")
+    idx = flat.reshape(k, n) - (np.arange(k) * n)[:, None]
+    return np.clip(idx, 0, n - 1)
+
+
+@dataclass(frozen=True)
+class PFParams:
+    """Particle filter parameters (shared by all agents)."""
+
+    n_particles: int = 256
+    wheelbase: float = 2.7  # l, metres
+    max_steer: float = math.radians(40.0)  # steering limit for tanφ
+    proc_std_xy: float = 0.3  # m per √s, additive process noise
+    proc_std_yaw: float = 0.05  # rad per √s
+    max_gap_s: float = 2.0  # a longer silence re-initialises the agent
+    lost_sigma: float = 8.0  # re-init when the report is this many σ from every particle
+    min_std_xy: float = 0.02  # floor on the measurement σ (avoids a zero-width likelihood)
+    min_std_yaw: float = 0.002
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """Filter output for one agent: weighted mean pose and 3×3 covariance (x, y, θ)."""
+
+    x: float
+    y: float
+    yaw: float
+    cov: np.ndarray
+    reinitialised: bool = False
+    ignored: bool = False
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.yaw])
+
+    @property
+    def pos_sigma(self) -> float:
+        """√(largest eigenvalue) of the position covariance: the 1σ semi-major axis, metres."""
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.cov[:2, :2]).max(), 0.0)))
+
+
+class ParticleFilterBank:
+    """All agents' particle filters, in one pool so updates vectorise over agents."""
+
+    def __init__(self, params: PFParams | None = None, rng: np.random.Generator | int | None = 0) -> None:
+        self.params = params or PFParams()
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        n = self.params.n_particles
+        self._cap = 8
+        self._particles = np.zeros((self._cap, n, 3))
+        self._logw = np.zeros((self._cap, n))
+        self._slot: dict[int, int] = {}
+        self._free: list[int] = list(range(self._cap))
+        self._t_ns: dict[int, int] = {}
+        self.stats = {"reinit": 0, "ignored_out_of_order": 0, "updates": 0}
+
+    # -- bookkeeping -------------------------------------------------------------------------
+    def __contains__(self, agent_id: int) -> bool:
+        return agent_id in self._slot
+
+    @property
+    def agents(self) -> list[int]:
+        return list(self._slot)
+
+    def forget(self, agent_id: int) -> None:
+        """Drop an agent (it left); its slot is reused."""
+        slot = self._slot.pop(agent_id, None)
+        if slot is not None:
+            self._free.append(slot)
+            self._t_ns.pop(agent_id, None)
+
+    def particles(self, agent_id: int) -> np.ndarray:
+        """Copy of the agent's particles (N, 3)."""
+        return self._particles[self._slot[agent_id]].copy()
+
+    def _slot_for(self, agent_id: int) -> int:
+        if agent_id in self._slot:
+            return self._slot[agent_id]
+        if not self._free:
+            old = self._cap
+            self._cap *= 2
+            n = self.params.n_particles
+            self._particles = np.concatenate([self._particles, np.zeros((old, n, 3))])
+            self._logw = np.concatenate([self._logw, np.zeros((old, n))])
+            self._free.extend(range(old, self._cap))
+        slot = self._free.pop(0)
+        self._slot[agent_id] = slot
+        return slot
+
+    # -- update --------------------------------------------------------------------------------
+    def update(
+        self,
+        agent_id: int,
+        t_ns: int,
+        x: float,
+        y: float,
+        yaw: float,
+        speed: float,
+        yaw_rate: float,
+        meas_std: tuple[float, float] | float,
+    ) -> PoseEstimate:
+        """Feed one self-report; ``meas_std`` = (σ_xy m, σ_yaw rad) or a single σ_xy."""
+        if np.isscalar(meas_std):
+            std_xy, std_yaw = float(meas_std), 0.05
+        else:
+            std_xy, std_yaw = float(meas_std[0]), float(meas_std[1])
+        return self.update_many(
+            [agent_id], [t_ns], np.array([[x, y, yaw]]), [speed], [yaw_rate], [std_xy], [std_yaw]
+        )[0]
+
+    def update_many(
+        self,
+        agent_ids: list[int],
+        t_ns: list[int],
+        meas: np.ndarray,
+        speed: list[float] | np.ndarray,
+        yaw_rate: list[float] | np.ndarray,
+        std_xy: list[float] | np.ndarray,
+        std_yaw: list[float] | np.ndarray,
+    ) -> list[PoseEstimate]:
+        """Update several agents at once (one vectorised predict / weight / resample)."""
+        p = self.params
+        k = len(agent_ids)
+        if k == 0:
+            return []
+        if len(set(agent_ids)) != k:
+            raise ValueError("agent ids must be unique within one update_many call")
+        meas = np.asarray(meas, dtype=np.float64).reshape(k, 3)
+        speed = np.asarray(speed, dtype=np.float64)
+        yaw_rate = np.asarray(yaw_rate, dtype=np.float64)
+        sxy = np.maximum(np.asarray(std_xy, dtype=np.float64), p.min_std_xy)
+        syaw = np.maximum(np.asarray(std_yaw, dtype=np.float64), p.min_std_yaw)
+        slots = np.array([self._slot_for(a) for a in agent_ids])
+        dt = np.zeros(k)
+        init = np.zeros(k, dtype=bool)
+        ignore = np.zeros(k, dtype=bool)
+        for i, a in enumerate(agent_ids):
+            prev = self._t_ns.get(a)
+            if prev is None:
+                init[i] = True
+            else:
+                dt[i] = (int(t_ns[i]) - prev) * 1e-9
+                if dt[i] < 0:
+                    ignore[i] = True
+                elif dt[i] > p.max_gap_s:
+                    init[i] = True
+        n = p.n_particles
+        parts = self._particles[slots]  # (k, N, 3) copy
+        logw = self._logw[slots]
+        # predict (agents with dt > 0)
+        move = (~init) & (~ignore) & (dt > 0)
+        if move.any():
+            self._predict(parts, logw, move, dt, speed, yaw_rate)
+        # lost track: report far from every particle -> re-init
+        d = parts - meas[:, None, :]
+        d[:, :, 2] = wrap_angle(d[:, :, 2])
+        z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+        lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
+        init |= lost
+        if init.any():
+            ii = np.flatnonzero(init)
+            noise = self.rng.standard_normal((len(ii), n, 3))
+            noise[:, :, :2] *= sxy[ii, None, None]
+            noise[:, :, 2] *= syaw[ii, None]
+            parts[ii] = meas[ii, None, :] + noise
+            parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
+            logw[ii] = -math.log(n)
+            d = parts - meas[:, None, :]
+            d[:, :, 2] = wrap_angle(d[:, :, 2])
+            z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+        # weight (all but ignored)
+        upd = ~ignore
+        logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
+        logw -= logw.max(axis=1, keepdims=True)
+        w = np.exp(logw)
+        w /= w.sum(axis=1, keepdims=True)
+        # resample where N_eff < N/2
+        neff = 1.0 / np.sum(w**2, axis=1)
+        rs = upd & (neff < n / 2)
+        if rs.any():
+            ri = np.flatnonzero(rs)
+            idx = systematic_resample_rows(w[ri], self.rng)
+            parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
+            w[ri] = 1.0 / n
+        # estimate
+        mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
+        mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
+        dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
+        cov = np.einsum("kn,kni,knj->kij", w, dev, dev)
+        # write back
+        self._particles[slots] = parts
+        self._logw[slots] = np.log(np.maximum(w, 1e-300))
+        out = []
+        for i, a in enumerate(agent_ids):
+            if not ignore[i]:
+                self._t_ns[a] = int(t_ns[i])
+            out.append(
+                PoseEstimate(
+                    float(mean_xy[i, 0]),
+                    float(mean_xy[i, 1]),
+                    float(mean_yaw[i]),
+                    cov[i],
+                    reinitialised=bool(init[i]),
+                    ignored=bool(ignore[i]),
+                )
+            )
+        self.stats["reinit"] += int(init.sum())
+        self.stats["ignored_out_of_order"] += int(ignore.sum())
+        self.stats["updates"] += int(upd.sum())
+        return out
+
+    def _predict(
+        self,
+        parts: np.ndarray,
+        logw: np.ndarray,
+        move: np.ndarray,
+        dt: np.ndarray,
+        speed: np.ndarray,
+        yaw_rate: np.ndarray,
+    ) -> None:
+        """Kinematic prediction (in place) of the rows in ``move``."""
+        p = self.params
+        mi = np.flatnonzero(move)
+        v = speed[mi]
+        w = yaw_rate[mi]
+        tmax = math.tan(p.max_steer)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tan_phi = np.where(np.abs(v) > 1e-3, np.clip(p.wheelbase * w / v, -tmax, tmax), 0.0)
+        omega = v * tan_phi / p.wheelbase  # effective yaw rate (= ω unless steering-limited)
+        lat = v * tan_phi / 2.0  # lateral speed of the reference point
+        h = dt[mi]
+        th = parts[mi, :, 2]
+        thm = th + 0.5 * (omega * h)[:, None]
+        c, s = np.cos(thm), np.sin(thm)
+        n = p.n_particles
+        noise = self.rng.standard_normal((len(mi), n, 3))
+        sq = np.sqrt(h)[:, None]
+        parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
+        parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq
+        parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None] + noise[:, :, 2] * p.proc_std_yaw * sq)
