@@ -84,6 +84,7 @@ class LogWriter:
         self.visuals = visuals
         self.fsync = fsync
         self.metadata = dict(metadata or {})
+        self.end_metadata: dict[str, str] = {}
         self.stats = WriterStats()
         self._index = 0
         self._file = None
@@ -138,6 +139,7 @@ class LogWriter:
             "rejected": str(self.stats.rejected),
             "rejected_by_reason": json.dumps(dict(self.stats.rejected_by_reason), sort_keys=True),
             "finished_utc_ns": str(time.time_ns()),
+            **self.end_metadata,
         }
         self._io("write", self._writer.add_metadata, "cp_hybrid.recording.end", summary)
         self._io("finish", self._writer.finish)

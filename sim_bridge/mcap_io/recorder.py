@@ -1,0 +1,86 @@
+"""Bus -> MCAP: subscribe (through ``cp_schemas.bus``) and write every sample.
+
+The Zenoh callback only enqueues (key, payload, receive time); this loop, on the
+caller's thread, decodes and writes, and flushes the file at least every
+``flush_interval_s`` even when the bus is idle.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+from cp_schemas.bus import Bus
+
+from .writer import LogWriter, RecordingError
+
+log = logging.getLogger("cp-record")
+
+
+@dataclass
+class RecordResult:
+    received: int = 0
+    overflow: int = 0
+    elapsed_s: float = 0.0
+
+
+def record_loop(
+    bus: Bus,
+    writer: LogWriter,
+    keyexprs: list[str],
+    *,
+    stop: threading.Event,
+    duration_s: float = 0.0,
+    status_every_s: float = 10.0,
+    queue_size: int = 200_000,
+    on_ready=None,
+) -> RecordResult:
+    """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError."""
+    inboxes = [bus.subscribe(k, maxsize=queue_size, decode=False) for k in keyexprs]
+    res = RecordResult()
+    t0 = time.monotonic()
+    last_status = t0
+    if on_ready:
+        on_ready()
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration_s and now - t0 >= duration_s:
+                break
+            got = 0
+            for inbox in inboxes:
+                # Block briefly on the first inbox only when nothing else is pending.
+                r = inbox.get(timeout=0.05 if (got == 0 and len(inboxes) == 1) else 0)
+                while r is not None:
+                    writer.record(r.key, r.payload, r.recv_ns)
+                    got += 1
+                    res.received += 1
+                    if got >= 5000:
+                        break
+                    r = inbox.get(timeout=0)
+            if got == 0 and len(inboxes) > 1:
+                time.sleep(0.01)
+            writer.tick()
+            if status_every_s and now - last_status >= status_every_s:
+                last_status = now
+                ov = sum(i.overflow for i in inboxes)
+                log.info(
+                    "recorded %d messages (%d rejected, %d dropped by full queue) into %s",
+                    writer.stats.raw + writer.stats.rejected, writer.stats.rejected, ov, writer.current_path,
+                )
+        # Drain what already arrived before closing.
+        for inbox in inboxes:
+            for r in inbox.drain():
+                writer.record(r.key, r.payload, r.recv_ns)
+                res.received += 1
+    finally:
+        res.overflow = sum(i.overflow for i in inboxes)
+        res.elapsed_s = time.monotonic() - t0
+        for inbox in inboxes:
+            inbox.close()
+    return res
+
+
+__all__ = ["record_loop", "RecordResult", "RecordingError"]

@@ -1,0 +1,175 @@
+"""MCAP -> bus: publish a log's raw channels with their original keys and timing.
+
+Timing: message i is due at ``start + (log_time_i - log_time_0) / speed`` on
+``time.monotonic()`` -- absolute deadlines, so per-message jitter never accumulates into
+drift. We sleep to within 1 ms of the deadline and spin the rest. Lateness
+(actual - deadline) is measured for every message and reported (p50/p99/max).
+
+Only raw channels (``cp.kind = raw``) are published; the visual ``viz/`` channels and
+``cp/_rejected`` never are. Each payload is validated with the contract's codec before it
+is sent; a malformed one is skipped with a warning and the replay goes on. Payloads are
+published byte for byte as recorded.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+import zenoh
+
+from cp_schemas import codec
+
+from . import reader, registry
+
+log = logging.getLogger("cp-replay")
+
+
+@dataclass
+class ReplayItem:
+    key: str
+    payload: bytes
+    log_time: int
+    publish_time: int
+    model: type | None
+
+
+@dataclass
+class ReplayStats:
+    published: int = 0
+    skipped_malformed: int = 0
+    filtered: int = 0
+    loops: int = 0
+    lateness_ns: list[int] = field(default_factory=list)
+    wall_s: float = 0.0
+    log_span_s: float = 0.0
+    truncated: str = ""
+
+    def lateness_ms(self) -> dict[str, float]:
+        if not self.lateness_ns:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
+        a = np.asarray(self.lateness_ns, dtype=np.float64) / 1e6
+        return {
+            "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()),
+            "mean": float(a.mean()),
+        }
+
+
+def _matches(patterns: list[zenoh.KeyExpr], key: str, cache: dict[str, bool]) -> bool:
+    hit = cache.get(key)
+    if hit is None:
+        try:
+            ke = zenoh.KeyExpr(key)
+            hit = any(p.intersects(ke) for p in patterns)
+        except zenoh.ZError:
+            hit = False
+        cache[key] = hit
+    return hit
+
+
+def iter_replay_items(
+    path: str,
+    *,
+    keys: list[str] | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    stats: ReplayStats | None = None,
+) -> Iterator[ReplayItem]:
+    """Raw messages of a log in file order, filtered by key expressions and by time
+    (seconds from the log's first message)."""
+    stats = stats if stats is not None else ReplayStats()
+    patterns = [zenoh.KeyExpr(k) for k in (keys or ["**"])]
+    cache: dict[str, bool] = {}
+    t_first: int | None = None
+    res = reader.StreamResult()
+    for lm in reader.iter_messages(path, res):
+        m = lm.message
+        if t_first is None:
+            t_first = m.log_time
+        if lm.kind != registry.KIND_RAW:
+            continue
+        rel = (m.log_time - t_first) / 1e9
+        if (start_s is not None and rel < start_s) or (end_s is not None and rel > end_s):
+            stats.filtered += 1
+            continue
+        if not _matches(patterns, lm.topic, cache):
+            stats.filtered += 1
+            continue
+        model = registry.model_for_schema_name(lm.schema.name) if lm.schema else None
+        if model is None:
+            model = registry.model_for_key(lm.topic)
+        yield ReplayItem(lm.topic, bytes(m.data), m.log_time, m.publish_time, model)
+    if not res.complete and res.error:
+        stats.truncated = res.error
+        log.warning("log %s ends early (%s): replayed what was readable", path, res.error)
+
+
+def replay(
+    path: str,
+    publish: Callable[[str, bytes], object],
+    *,
+    speed: float = 1.0,
+    as_fast_as_possible: bool = False,
+    loop: bool = False,
+    loops: int = 1,
+    keys: list[str] | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    validate: bool = True,
+    stop: threading.Event | None = None,
+    keep_lateness: bool = True,
+) -> ReplayStats:
+    """Publish the log through ``publish(key, payload)``; returns timing statistics."""
+    if speed <= 0:
+        raise ValueError("speed must be > 0")
+    stop = stop or threading.Event()
+    stats = ReplayStats()
+    t_wall0 = time.monotonic()
+    n_loop = 0
+    while not stop.is_set() and (loop or n_loop < loops):
+        n_loop += 1
+        base_log: int | None = None
+        base_mono = time.monotonic()
+        last_log = 0
+        for item in iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats):
+            if stop.is_set():
+                break
+            if validate and item.model is not None:
+                try:
+                    codec.decode(item.model, item.payload)
+                except codec.Rejected as rej:
+                    stats.skipped_malformed += 1
+                    log.warning("skipping malformed message on %s (log_time %d): %s", item.key, item.log_time, rej)
+                    continue
+            if base_log is None:
+                base_log = item.log_time
+                base_mono = time.monotonic()
+            last_log = max(last_log, item.log_time)
+            if not as_fast_as_possible:
+                deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
+                remaining = deadline - time.monotonic()
+                if remaining > 0.002:
+                    if stop.wait(remaining - 0.001):
+                        break
+                while time.monotonic() < deadline:
+                    pass
+                late = time.monotonic() - deadline
+                publish(item.key, item.payload)
+                if keep_lateness:
+                    stats.lateness_ns.append(int(late * 1e9))
+            else:
+                publish(item.key, item.payload)
+            stats.published += 1
+        if base_log is not None:
+            stats.log_span_s = (last_log - base_log) / 1e9
+        stats.loops = n_loop
+        if base_log is None:
+            break  # nothing to replay: do not spin on --loop
+    stats.wall_s = time.monotonic() - t_wall0
+    return stats

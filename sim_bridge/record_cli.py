@@ -1,0 +1,95 @@
+"""cp-record: record the bus into MCAP (raw + Foxglove channels), or salvage a damaged log.
+
+    cp-record --out run.mcap [--keys 'cp/**'] [--rotate-mb N | --rotate-s N] [--duration S]
+    cp-record --recover damaged.mcap -o fixed.mcap
+"""
+
+from __future__ import annotations
+
+import sys
+
+from cp_schemas import cli
+from cp_schemas.bus import Bus, bus_config_from_args
+
+from sim_bridge.mcap_io import reader
+from sim_bridge.mcap_io.recorder import record_loop
+from sim_bridge.mcap_io.writer import LogWriter, RecordingError
+
+EXIT_IO = 3
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.parser(
+        "cp-record",
+        "Record every message on the bus into MCAP: one raw channel per key (JSON, schema from "
+        "the pydantic model) plus foxglove.Grid / SceneUpdate / FrameTransform channels, so the "
+        "log opens in Foxglove or Lichtblick. With --recover, salvage a damaged log instead.",
+        scenario=False,
+    )
+    p.add_argument("--out", "-o", help="output MCAP file (with rotation: NAME_0000.mcap, NAME_0001.mcap, ...)")
+    p.add_argument("--keys", action="append", default=None, metavar="KEYEXPR",
+                   help="key expression to record (repeatable; default cp/**)")
+    rot = p.add_mutually_exclusive_group()
+    rot.add_argument("--rotate-mb", type=float, default=None, help="start a new file after N MB")
+    rot.add_argument("--rotate-s", type=float, default=None, help="start a new file after N seconds")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C/SIGTERM)")
+    p.add_argument("--flush-s", type=float, default=0.25,
+                   help="close the open chunk and flush at least this often: the most a SIGKILL loses")
+    p.add_argument("--chunk-kb", type=int, default=256, help="MCAP chunk size in KiB")
+    p.add_argument("--fsync", action="store_true", help="also fsync at every flush (survives power loss)")
+    p.add_argument("--no-visuals", action="store_true", help="raw channels only (no foxglove.* channels)")
+    p.add_argument("--status-every", type=float, default=10.0, help="seconds between progress lines (0: never)")
+    p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
+    args = p.parse_args(argv)
+    log = cli.setup_logging(args.log_level, "cp-record")
+
+    if args.recover:
+        if not args.out:
+            cli.fail(log, "--recover needs -o/--out FIXED.mcap")
+        try:
+            rep = reader.recover(args.recover, args.out)
+        except (OSError, ValueError) as err:
+            cli.fail(log, f"recover failed: {err}", EXIT_IO)
+        print(rep.summary(), flush=True)
+        return 0 if rep.messages or rep.complete else 1
+
+    if not args.out:
+        cli.fail(log, "--out FILE.mcap is required")
+    keyexprs = args.keys or ["cp/**"]
+    stop = cli.stop_event()
+    try:
+        writer = LogWriter(
+            args.out,
+            rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
+            rotate_s=args.rotate_s,
+            chunk_size=args.chunk_kb * 1024,
+            flush_interval_s=args.flush_s,
+            visuals=not args.no_visuals,
+            fsync=args.fsync,
+            metadata={"tool": "cp-record", "keys": ",".join(keyexprs), "argv": " ".join(sys.argv[1:])[:1000]},
+        )
+    except RecordingError as err:
+        cli.fail(log, f"cannot record: {err}", EXIT_IO)
+    code = 0
+    try:
+        with Bus(bus_config_from_args(args)) as bus:
+            res = record_loop(
+                bus, writer, keyexprs, stop=stop, duration_s=args.duration, status_every_s=args.status_every,
+                on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
+            )
+        writer.end_metadata["dropped_queue_full"] = str(res.overflow)
+        writer.close()
+    except RecordingError as err:
+        writer.abort()
+        log.error("recording stopped: %s", err)
+        log.error("data written before the error is in %s (salvage with cp-record --recover)",
+                  ", ".join(writer.stats.files))
+        return EXIT_IO
+    s = writer.stats
+    log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped: queue full) in %.1f s into %s",
+             s.raw, s.visual, s.rejected, res.overflow, res.elapsed_s, ", ".join(s.files))
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
