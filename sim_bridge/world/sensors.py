@@ -1,0 +1,296 @@
+"""Virtual sensors: what one connected vehicle perceives, from arrays only (no SUMO here).
+
+Per agent and step:
+
+1. Candidates: every other vehicle whose footprint may reach into the sensor range.
+2. Sample points per candidate: its centre and four corners. A point is *seen* when it is in
+   range, inside the FoV sector, and the straight segment sensor -> point crosses no
+   occluder edge: static polygons (buildings, the island) and the footprints of the other
+   vehicles (not the target's own outline, not the ego's). One (rays x edges) array test.
+3. A candidate is detectable when at least ``min_visible_fraction`` of its sample points are
+   seen; it is then detected with probability ``p_detect``.
+4. The measurement: the true state, placed with the agent's own localization error (an
+   agent measures relative to itself and reports in the map frame through its own
+   believed pose), plus Gaussian noise on position, velocity and yaw.
+5. False positives: Poisson(``fp_rate``) per step, uniform over the FoV sector.
+6. The ego report: true centre pose + N(0, loc_std) + bias; yaw and speed noise.
+
+Every agent has its own ``np.random.Generator`` seeded from (seed, station_id), so adding or
+removing an agent does not change the draws of another.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .conversions import wrap_angle
+from .geometry import boxes_edges, footprint_corners, polygon_edges, segments_blocked
+from .state import FP_ID_BASE, FP_ID_SPAN
+
+__all__ = ["SensorConfig", "Occluders", "AgentObservation", "VirtualSensor",
+           "visible_fraction", "OBJECT_COLUMNS", "EGO_COLUMNS"]
+
+OBJECT_COLUMNS = ("x", "y", "vx", "vy", "yaw", "length", "width", "existence_conf")
+EGO_COLUMNS = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "length", "width", "pos_std")
+MAX_OBJECTS = 255  # ETSI perceived-object container limit
+
+
+class SensorConfig(BaseModel):
+    """One agent's virtual sensor and self-localization model."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    fov_deg: float = Field(360.0, gt=0.0, le=360.0, description="sensor opening angle")
+    range_m: float = Field(50.0, gt=0.0, le=1000.0)
+    mount_x: float = Field(0.0, description="sensor position, vehicle frame, forward of centre (m)")
+    mount_y: float = Field(0.0, description="sensor position, vehicle frame, left of centre (m)")
+    mount_yaw: float = Field(0.0, description="sensor boresight relative to the heading (rad)")
+    p_detect: float = Field(0.95, ge=0.0, le=1.0, description="detection probability when visible")
+    min_visible_fraction: float = Field(0.4, ge=0.0, le=1.0,
+                                        description="share of sample points (centre+corners) that must be seen")
+    vehicle_occlusion: bool = True
+    static_occlusion: bool = True
+    pos_std: float = Field(0.2, ge=0.0, description="object position noise sigma (m)")
+    vel_std: float = Field(0.3, ge=0.0, description="object velocity noise sigma (m/s)")
+    yaw_std: float = Field(0.05, ge=0.0, description="object yaw noise sigma (rad)")
+    size_std: float = Field(0.0, ge=0.0, description="object length/width noise sigma (m)")
+    fp_rate: float = Field(0.0, ge=0.0, description="mean false positives per step (Poisson)")
+    fp_conf: tuple[float, float] = (0.3, 0.7)
+    loc_std: float = Field(0.0, ge=0.0, description="ego position noise sigma (m): paper 0, 0.5, 1, 1.5, 2")
+    loc_bias_x: float = 0.0
+    loc_bias_y: float = 0.0
+    loc_yaw_std: float = Field(0.0, ge=0.0, description="ego yaw noise sigma (rad)")
+    speed_std: float = Field(0.0, ge=0.0, description="ego velocity noise sigma (m/s)")
+    objects_follow_ego_error: bool = Field(
+        True, description="place objects through the agent's believed (noisy) pose")
+
+
+class Occluders:
+    """Static occluder polygons plus their edges as one (E, 4) array."""
+
+    def __init__(self, polygons=(), ids=None) -> None:
+        self.polygons = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polygons]
+        self.ids = list(ids) if ids is not None else [f"occluder_{i}" for i in range(len(self.polygons))]
+        self.edges = polygon_edges(self.polygons)
+
+    def __len__(self) -> int:
+        return len(self.polygons)
+
+    def edges_near(self, x: float, y: float, r: float) -> np.ndarray:
+        """Edges whose distance to (x, y) is at most r."""
+        e = self.edges
+        if len(e) == 0:
+            return e
+        p0, d = e[:, :2], e[:, 2:] - e[:, :2]
+        q = np.array([x, y]) - p0
+        dd = np.einsum("ij,ij->i", d, d)
+        t = np.clip(np.einsum("ij,ij->i", q, d) / np.maximum(dd, 1e-12), 0.0, 1.0)
+        closest = p0 + t[:, None] * d
+        dist2 = np.sum((closest - np.array([x, y])) ** 2, axis=1)
+        return e[dist2 <= r * r]
+
+
+def _sample_points(v: np.ndarray) -> np.ndarray:
+    """(k, 5, 2): centre + 4 corners of each vehicle in the table v."""
+    corners = footprint_corners(v["x"], v["y"], v["yaw"], v["length"], v["width"])
+    centre = np.stack([v["x"], v["y"]], axis=-1)[:, None, :]
+    return np.concatenate([centre, corners], axis=1)
+
+
+def visible_fraction(sensor_xy, heading: float, fov_deg: float, range_m: float,
+                     targets: np.ndarray, occluding: np.ndarray, static_edges: np.ndarray,
+                     target_rows_in_occluding: np.ndarray | None = None) -> np.ndarray:
+    """Share of each target's sample points (centre + corners) seen from the sensor.
+
+    targets / occluding: vehicle tables (structured arrays). ``target_rows_in_occluding[i]``
+    is the row of target i in ``occluding`` (its own outline is not tested), -1 if absent.
+    """
+    k = len(targets)
+    if k == 0:
+        return np.zeros(0)
+    sx, sy = float(sensor_xy[0]), float(sensor_xy[1])
+    pts = _sample_points(targets)                               # (k, 5, 2)
+    rel = pts - np.array([sx, sy])
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    ok = dist <= range_m
+    if fov_deg < 360.0:
+        bearing = np.arctan2(rel[..., 1], rel[..., 0])
+        ok &= np.abs(wrap_angle(bearing - heading)) <= np.radians(fov_deg) / 2.0
+    flat = pts.reshape(-1, 2)
+    owner_ray = np.repeat(np.arange(k), pts.shape[1])           # (M,)
+    veh_edges = np.zeros((0, 4))
+    owner_edge = np.zeros(0, dtype=np.int64)
+    if len(occluding):
+        corners = footprint_corners(occluding["x"], occluding["y"], occluding["yaw"],
+                                    occluding["length"], occluding["width"])
+        veh_edges = boxes_edges(corners).reshape(-1, 4)
+        owner_edge = np.repeat(np.arange(len(occluding)), 4)
+    edges = np.concatenate([static_edges.reshape(-1, 4), veh_edges], axis=0)
+    ignore = None
+    if len(veh_edges) and target_rows_in_occluding is not None:
+        own = np.asarray(target_rows_in_occluding)[owner_ray]   # (M,)
+        ign_v = own[:, None] == owner_edge[None, :]             # (M, Ev)
+        ignore = np.concatenate([np.zeros((len(flat), len(static_edges)), dtype=bool), ign_v], axis=1)
+    cand = ok.reshape(-1)
+    blocked = np.zeros(len(flat), dtype=bool)
+    if cand.any() and len(edges):
+        idx = np.flatnonzero(cand)
+        blocked[idx] = segments_blocked((sx, sy), flat[idx], edges,
+                                        None if ignore is None else ignore[idx])
+    seen = cand & ~blocked
+    return seen.reshape(k, -1).mean(axis=1)
+
+
+@dataclass
+class AgentObservation:
+    """One agent's view of one step (arrays; the wire model is built from this)."""
+
+    station_id: int
+    vehicle_id: str
+    time_ns: int
+    ego: np.ndarray                 # (9,) EGO_COLUMNS (reported, i.e. noisy)
+    ego_std: dict                   # x_std, y_std, yaw_std, speed_std
+    sensor: SensorConfig
+    objects: np.ndarray             # (n, 8) OBJECT_COLUMNS
+    object_ids: np.ndarray          # (n,) int64
+    truth_ids: list = field(default_factory=list)   # SUMO id per object, '' for false positives
+    visible: np.ndarray = field(default_factory=lambda: np.zeros(0))  # visible fraction per object
+    ego_true: np.ndarray = field(default_factory=lambda: np.zeros(9))
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.objects)
+
+    @property
+    def n_false_positives(self) -> int:
+        return int(sum(1 for t in self.truth_ids if t == ""))
+
+
+class VirtualSensor:
+    """The virtual sensor + localization model of one connected vehicle."""
+
+    def __init__(self, station_id: int, config: SensorConfig | None = None, seed: int = 0) -> None:
+        self.station_id = int(station_id)
+        self.config = config or SensorConfig()
+        self.rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, self.station_id])
+        self._fp_counter = 0
+
+    # ------------------------------------------------------------------------------
+    def sensor_pose(self, ego_row) -> tuple[float, float, float]:
+        c = self.config
+        yaw = float(ego_row["yaw"])
+        sx = float(ego_row["x"]) + c.mount_x * np.cos(yaw) - c.mount_y * np.sin(yaw)
+        sy = float(ego_row["y"]) + c.mount_x * np.sin(yaw) + c.mount_y * np.cos(yaw)
+        return sx, sy, float(wrap_angle(yaw + c.mount_yaw))
+
+    def observe(self, vehicles: np.ndarray, ego_index: int, occluders: Occluders | None,
+                time_ns: int = 0) -> AgentObservation:
+        """Observe the world table ``vehicles`` from row ``ego_index``."""
+        c = self.config
+        rng = self.rng
+        ego = vehicles[ego_index]
+        sx, sy, heading = self.sensor_pose(ego)
+
+        # -- candidates: others whose footprint can reach into range --------------------
+        half_diag = 0.5 * np.hypot(vehicles["length"], vehicles["width"])
+        d = np.hypot(vehicles["x"] - sx, vehicles["y"] - sy)
+        near = d <= c.range_m + half_diag
+        near[ego_index] = False
+        cand_idx = np.flatnonzero(near)
+        targets = vehicles[cand_idx]
+        if c.vehicle_occlusion:
+            occ_idx = cand_idx                           # others near enough to matter
+            rows = np.arange(len(cand_idx))
+        else:
+            occ_idx = np.zeros(0, dtype=np.int64)
+            rows = None
+        static = (occluders.edges_near(sx, sy, c.range_m) if (occluders is not None and c.static_occlusion)
+                  else np.zeros((0, 4)))
+        frac = visible_fraction((sx, sy), heading, c.fov_deg, c.range_m, targets, vehicles[occ_idx],
+                                static, rows)
+        u = rng.random(len(cand_idx))
+        det = (frac >= max(c.min_visible_fraction, 1e-9)) & (u < c.p_detect)
+        det_idx = cand_idx[det]
+        tv = vehicles[det_idx]
+        n = len(det_idx)
+
+        # -- ego report (localization noise + bias) ---------------------------------------
+        ex_true, ey_true, eyaw_true = float(ego["x"]), float(ego["y"]), float(ego["yaw"])
+        nz = rng.standard_normal(5)
+        ex = ex_true + c.loc_std * nz[0] + c.loc_bias_x
+        ey = ey_true + c.loc_std * nz[1] + c.loc_bias_y
+        dyaw = c.loc_yaw_std * nz[2]
+        eyaw = float(wrap_angle(eyaw_true + dyaw))
+        evx = float(ego["vx"]) + c.speed_std * nz[3]
+        evy = float(ego["vy"]) + c.speed_std * nz[4]
+        ego_rep = np.array([ex, ey, eyaw, evx, evy, float(ego["yaw_rate"]), float(ego["length"]),
+                            float(ego["width"]), c.loc_std], dtype=float)
+        ego_true = np.array([ex_true, ey_true, eyaw_true, float(ego["vx"]), float(ego["vy"]),
+                             float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), 0.0])
+
+        # -- true positives -----------------------------------------------------------------
+        px, py = tv["x"].astype(float), tv["y"].astype(float)
+        vx, vy = tv["vx"].astype(float), tv["vy"].astype(float)
+        oyaw = tv["yaw"].astype(float)
+        if c.objects_follow_ego_error:
+            cs, sn = np.cos(dyaw), np.sin(dyaw)
+            rx, ry = px - ex_true, py - ey_true
+            px, py = ex + cs * rx - sn * ry, ey + sn * rx + cs * ry
+            vx, vy = cs * vx - sn * vy, sn * vx + cs * vy
+            oyaw = oyaw + dyaw
+        noise = rng.standard_normal((n, 7))
+        objs = np.empty((n, 8))
+        objs[:, 0] = px + c.pos_std * noise[:, 0]
+        objs[:, 1] = py + c.pos_std * noise[:, 1]
+        objs[:, 2] = vx + c.vel_std * noise[:, 2]
+        objs[:, 3] = vy + c.vel_std * noise[:, 3]
+        objs[:, 4] = wrap_angle(oyaw + c.yaw_std * noise[:, 4])
+        objs[:, 5] = np.maximum(tv["length"] + c.size_std * noise[:, 5], 0.1)
+        objs[:, 6] = np.maximum(tv["width"] + c.size_std * noise[:, 6], 0.1)
+        vis = frac[det]
+        objs[:, 7] = np.clip(0.6 + 0.4 * vis, 0.0, 1.0)
+        ids = tv["uid"].astype(np.int64)
+        truth_ids = [str(s) for s in tv["id"]]
+
+        # -- false positives ----------------------------------------------------------------
+        nfp = int(rng.poisson(c.fp_rate)) if c.fp_rate > 0 else 0
+        if nfp:
+            r = c.range_m * np.sqrt(rng.random(nfp))
+            b = heading + (rng.random(nfp) - 0.5) * np.radians(c.fov_deg)
+            fp = np.empty((nfp, 8))
+            fp[:, 0] = sx + r * np.cos(b)
+            fp[:, 1] = sy + r * np.sin(b)
+            fp[:, 2:4] = rng.normal(0.0, 1.0, (nfp, 2))
+            fp[:, 4] = rng.uniform(-np.pi, np.pi, nfp)
+            fp[:, 5] = 4.5
+            fp[:, 6] = 1.8
+            fp[:, 7] = rng.uniform(c.fp_conf[0], c.fp_conf[1], nfp)
+            fp_ids = FP_ID_BASE + (self._fp_counter + np.arange(nfp)) % FP_ID_SPAN
+            self._fp_counter += nfp
+            objs = np.concatenate([objs, fp], axis=0)
+            ids = np.concatenate([ids, fp_ids.astype(np.int64)])
+            truth_ids += [""] * nfp
+            vis = np.concatenate([vis, np.zeros(nfp)])
+
+        if len(objs) > MAX_OBJECTS:  # keep the nearest
+            keep = np.argsort(np.hypot(objs[:, 0] - ex, objs[:, 1] - ey), kind="stable")[:MAX_OBJECTS]
+            keep.sort()
+            objs, ids, vis = objs[keep], ids[keep], vis[keep]
+            truth_ids = [truth_ids[i] for i in keep]
+
+        return AgentObservation(
+            station_id=self.station_id,
+            vehicle_id=str(ego["id"]),
+            time_ns=int(time_ns),
+            ego=ego_rep,
+            ego_std={"x_std": c.loc_std, "y_std": c.loc_std, "yaw_std": c.loc_yaw_std,
+                     "speed_std": c.speed_std},
+            sensor=c,
+            objects=objs,
+            object_ids=ids,
+            truth_ids=truth_ids,
+            visible=vis,
+            ego_true=ego_true,
+        )

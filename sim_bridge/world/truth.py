@@ -1,0 +1,52 @@
+"""Ground truth: the rasterized occupancy grid of all vehicle footprints.
+
+GridSpec comes from the fusion core (cp_fusion_server/core/grid.py), the one definition of
+the grid layout: array ``[row, col]``, row 0 at origin_y growing +y, cell (r, c) centre at
+(origin_x + (c + .5) res, origin_y + (r + .5) res).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from cp_fusion_server.core.grid import GridSpec
+
+from .geometry import footprint_corners
+
+__all__ = ["GridSpec", "truth_grid", "occluder_grid", "roundabout_grid_spec"]
+
+_SHIFT = 8  # fixed-point bits for sub-cell precision in cv2.fillPoly
+
+
+def _to_pixels(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
+    # pixel (col, row) integer coordinates sit at cell centres
+    col = (pts[..., 0] - spec.origin_x) / spec.resolution - 0.5
+    row = (pts[..., 1] - spec.origin_y) / spec.resolution - 0.5
+    return np.round(np.stack([col, row], axis=-1) * (1 << _SHIFT)).astype(np.int32)
+
+
+def truth_grid(vehicles: np.ndarray, spec: GridSpec, margin: float = 0.0) -> np.ndarray:
+    """uint8 grid (height, width): 1 where a cell centre lies in some vehicle footprint."""
+    grid = np.zeros(spec.shape, dtype=np.uint8)
+    if len(vehicles) == 0:
+        return grid
+    corners = footprint_corners(vehicles["x"], vehicles["y"], vehicles["yaw"],
+                                vehicles["length"] + 2 * margin, vehicles["width"] + 2 * margin)
+    polys = list(_to_pixels(spec, corners))
+    cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return grid
+
+
+def occluder_grid(polygons, spec: GridSpec) -> np.ndarray:
+    """uint8 grid: 1 inside the static occluder polygons (buildings are not 'occupied' by
+    vehicles; evaluators usually mask them out)."""
+    grid = np.zeros(spec.shape, dtype=np.uint8)
+    polys = [_to_pixels(spec, np.asarray(p, dtype=float)) for p in polygons if len(p) >= 3]
+    if polys:
+        cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return grid
+
+
+def roundabout_grid_spec(resolution: float = 0.5, half_extent: float = 100.0) -> GridSpec:
+    """The default evaluation grid for the shipped roundabout: a square centred on the ring."""
+    return GridSpec.from_region(-half_extent, -half_extent, half_extent, half_extent, resolution)
