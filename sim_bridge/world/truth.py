@@ -9,11 +9,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from cp_fusion_server.core.boxes import rasterize_boxes
 from cp_fusion_server.core.grid import GridSpec
 
-from .geometry import footprint_corners
-
-__all__ = ["GridSpec", "truth_grid", "occluder_grid", "roundabout_grid_spec"]
+__all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "occluder_grid", "roundabout_grid_spec"]
 
 _SHIFT = 8  # fixed-point bits for sub-cell precision in cv2.fillPoly
 
@@ -25,15 +24,22 @@ def _to_pixels(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
     return np.round(np.stack([col, row], axis=-1) * (1 << _SHIFT)).astype(np.int32)
 
 
+def vehicle_boxes(vehicles: np.ndarray) -> np.ndarray:
+    """(n, 5) boxes [x, y, yaw, length, width] of a vehicle table (the fusion core's layout)."""
+    return np.stack([vehicles["x"], vehicles["y"], vehicles["yaw"], vehicles["length"],
+                     vehicles["width"]], axis=-1).astype(float).reshape(-1, 5)
+
+
 def truth_grid(vehicles: np.ndarray, spec: GridSpec, margin: float = 0.0) -> np.ndarray:
-    """uint8 grid (height, width): 1 where a cell centre lies in some vehicle footprint."""
+    """uint8 grid (height, width): 1 where a cell centre lies in some vehicle footprint.
+
+    Uses the fusion core's box rasterizer (``cp_fusion_server.core.boxes``) so ground truth,
+    evaluation and the fused grid share one cell rule; cv2.fillPoly would also mark cells
+    whose centre is just outside an edge (about 40 % more cells for a car at 0.5 m)."""
     grid = np.zeros(spec.shape, dtype=np.uint8)
     if len(vehicles) == 0:
         return grid
-    corners = footprint_corners(vehicles["x"], vehicles["y"], vehicles["yaw"],
-                                vehicles["length"] + 2 * margin, vehicles["width"] + 2 * margin)
-    polys = list(_to_pixels(spec, corners))
-    cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    grid[rasterize_boxes(spec, vehicle_boxes(vehicles), margin)] = 1
     return grid
 
 
