@@ -1,0 +1,223 @@
+"""cp-sim: run SUMO (libsumo, in this process) and publish ground truth, the clock and one
+virtual view per connected vehicle on the Zenoh bus.
+
+    cp-sim --scenario roundabout --duration 60                      # lock-step, as fast as possible
+    cp-sim --scenario roundabout --pace realtime --rt-factor 2      # twice real time
+    cp-sim --sumocfg other/x.sumocfg --scenario x --connected count:6 --seed 3
+    cp-sim --loc-noise 1.0 --station-loc-noise 3=2.0 --fov 120 --range 60
+
+Keys (cp_schemas.keys): cp/<s>/clock (every step), cp/<s>/truth (every --truth-every steps),
+cp/<s>/view/<station_id> (every --view-every steps). Progress goes to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from cp_schemas import keys
+from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
+
+from .world import wire
+from .world.sensors import SensorConfig, VirtualSensor
+from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
+
+log = logging.getLogger("cp-sim")
+
+
+def _kv_float(s: str) -> tuple[int, float]:
+    k, _, v = s.partition("=")
+    if not k.isdigit() or not v:
+        raise argparse.ArgumentTypeError(f"expected STATION=VALUE, got {s!r}")
+    return int(k), float(v)
+
+
+def add_sensor_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("virtual sensors (all connected vehicles)")
+    g.add_argument("--sensor-config", type=Path, default=None, metavar="JSON",
+                   help="SensorConfig as JSON (flags below override its fields)")
+    g.add_argument("--fov", type=float, default=None, help="FoV angle in degrees (default 360)")
+    g.add_argument("--range", dest="range_m", type=float, default=None, help="sensor range m (default 50)")
+    g.add_argument("--mount-x", type=float, default=None)
+    g.add_argument("--mount-yaw", type=float, default=None, help="sensor boresight vs heading, rad")
+    g.add_argument("--p-detect", type=float, default=None, help="detection probability (default 0.95)")
+    g.add_argument("--min-visible", type=float, default=None,
+                   help="share of centre+corners that must be seen (default 0.4)")
+    g.add_argument("--pos-noise", type=float, default=None, help="object position sigma m (default 0.2)")
+    g.add_argument("--vel-noise", type=float, default=None, help="object velocity sigma m/s (default 0.3)")
+    g.add_argument("--yaw-noise", type=float, default=None, help="object yaw sigma rad (default 0.05)")
+    g.add_argument("--fp-rate", type=float, default=None, help="false positives per view (Poisson mean)")
+    g.add_argument("--loc-noise", type=float, default=None, metavar="SIGMA",
+                   help="ego localization sigma m (paper: 0, 0.5, 1, 1.5, 2)")
+    g.add_argument("--loc-bias", type=str, default=None, metavar="BX,BY", help="ego position bias m")
+    g.add_argument("--loc-yaw-noise", type=float, default=None, help="ego yaw sigma rad")
+    g.add_argument("--station-loc-noise", type=_kv_float, action="append", default=[], metavar="N=SIGMA",
+                   help="per-station localization sigma (repeatable)")
+    g.add_argument("--no-vehicle-occlusion", action="store_true")
+    g.add_argument("--no-static-occlusion", action="store_true")
+
+
+def sensor_config_from_args(args: argparse.Namespace) -> SensorConfig:
+    base = {}
+    if args.sensor_config is not None:
+        base = json.loads(Path(args.sensor_config).read_text())
+    m = {"fov": "fov_deg", "range_m": "range_m", "mount_x": "mount_x", "mount_yaw": "mount_yaw",
+         "p_detect": "p_detect", "min_visible": "min_visible_fraction", "pos_noise": "pos_std",
+         "vel_noise": "vel_std", "yaw_noise": "yaw_std", "fp_rate": "fp_rate", "loc_noise": "loc_std",
+         "loc_yaw_noise": "loc_yaw_std"}
+    for a, f in m.items():
+        v = getattr(args, a)
+        if v is not None:
+            base[f] = v
+    if args.loc_bias:
+        bx, by = (float(x) for x in args.loc_bias.split(","))
+        base["loc_bias_x"], base["loc_bias_y"] = bx, by
+    if args.no_vehicle_occlusion:
+        base["vehicle_occlusion"] = False
+    if args.no_static_occlusion:
+        base["static_occlusion"] = False
+    return SensorConfig(**base)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cp-sim", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="roundabout",
+                   help="key space name; also the shipped scenario unless --sumocfg is given")
+    p.add_argument("--sumocfg", type=Path, default=None, help="any SUMO config to run instead")
+    p.add_argument("--connected", default="type:connected",
+                   help="ids:a,b | type:NAME | count:N | none (default type:connected)")
+    p.add_argument("--seed", type=int, default=42)
+    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds (0: until SUMO ends)")
+    p.add_argument("--step-length", type=float, default=0.1)
+    p.add_argument("--pace", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rt-factor", type=float, default=1.0, help="realtime: simulated s per wall s")
+    p.add_argument("--step-delay-ms", type=float, default=0.0,
+                   help="lockstep: pause after each step so slower consumers keep up")
+    p.add_argument("--view-every", type=int, default=1, help="publish views every N steps")
+    p.add_argument("--truth-every", type=int, default=1, help="publish ground truth every N steps")
+    p.add_argument("--wait-agents", type=int, default=0,
+                   help="before stepping, wait until this many cp-agent processes are alive")
+    p.add_argument("--wait-timeout", type=float, default=30.0)
+    p.add_argument("--occluder-types", default=None,
+                   help="comma list of SUMO polygon types that block sight (default: all polygons)")
+    p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
+    p.add_argument("--quiet", action="store_true")
+    add_sensor_arguments(p)
+    add_bus_arguments(p)
+    return p
+
+
+class _Stop:
+    def __init__(self) -> None:
+        self.flag = False
+
+    def __call__(self, *_: object) -> None:
+        self.flag = True
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg_path = args.sumocfg if args.sumocfg is not None else scenario_sumocfg(args.scenario)
+    sensor_cfg = sensor_config_from_args(args)
+    per_station = dict(args.station_loc_noise)
+    occl_types = tuple(args.occluder_types.split(",")) if args.occluder_types else None
+    parse_connected(args.connected)  # fail early on a bad spec
+    stop = _Stop()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+    with Bus(bus_config_from_args(args)) as bus:
+        bus.declare_alive(args.scenario, "sim", "0")
+        if args.wait_agents > 0:
+            watch = bus.watch_alive(args.scenario, role="agent")
+            deadline = time.monotonic() + args.wait_timeout
+            while len(watch.alive_idents("agent")) < args.wait_agents and time.monotonic() < deadline:
+                if stop.flag:
+                    return 130
+                watch.get(timeout=0.2)
+            log.info("agents alive: %s", sorted(watch.alive_idents("agent")))
+
+        world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
+                          step_length=args.step_length, occluder_types=occl_types)
+        occluders = wire.occluder_models(world.occluders)
+        sensors: dict[int, VirtualSensor] = {}
+        k_clock, k_truth = keys.clock(args.scenario), keys.truth(args.scenario)
+        n_steps = int(round(args.duration / args.step_length)) if args.duration > 0 else None
+        log.info("%s: %d occluders, connected=%s, seed=%d, pace=%s%s, %s steps",
+                 cfg_path, len(world.occluders), args.connected, args.seed, args.pace,
+                 f" x{args.rt_factor:g}" if args.pace == "realtime" else "",
+                 n_steps if n_steps is not None else "until end")
+        t0 = time.monotonic()
+        last_progress = t0
+        sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
+        max_lag = 0.0
+        step_dt = args.step_length / max(args.rt_factor, 1e-9)
+        try:
+            while not stop.flag:
+                if n_steps is not None and world.step_count >= n_steps:
+                    break
+                if n_steps is None and world.step_count > 0 and world.min_expected() == 0:
+                    break
+                if args.pace == "realtime":
+                    deadline = t0 + (world.step_count + 1) * step_dt
+                    now = time.monotonic()
+                    if deadline > now:
+                        time.sleep(deadline - now)
+                    else:
+                        max_lag = max(max_lag, now - deadline)
+                v = world.step()
+                t_ns, step = world.time_ns, world.step_count
+                sent["bytes"] += bus.publish(k_clock, wire.clock(t_ns, step, args.step_length, args.pace,
+                                                                 args.rt_factor))
+                sent["clock"] += 1
+                if step % max(args.truth_every, 1) == 0:
+                    sent["bytes"] += bus.publish(k_truth, wire.ground_truth(v, t_ns, step, occluders))
+                    sent["truth"] += 1
+                if step % max(args.view_every, 1) == 0:
+                    for i in world.connected_indices():
+                        sid = int(v["station_id"][i])
+                        s = sensors.get(sid)
+                        if s is None:
+                            c = sensor_cfg
+                            if sid in per_station:
+                                c = c.model_copy(update={"loc_std": per_station[sid]})
+                            s = sensors[sid] = VirtualSensor(sid, c, seed=args.seed)
+                            log.info("t=%.1fs station %d = vehicle %s joined", world.time_s, sid, v["id"][i])
+                        obs = s.observe(v, int(i), world.occluders, t_ns)
+                        sent["bytes"] += bus.publish(keys.view(args.scenario, sid), wire.agent_view(obs))
+                        sent["views"] += 1
+                if args.pace == "lockstep" and args.step_delay_ms > 0:
+                    time.sleep(args.step_delay_ms / 1000.0)
+                now = time.monotonic()
+                if not args.quiet and now - last_progress >= args.progress_every:
+                    last_progress = now
+                    log.info("t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
+                             world.time_s, step, len(v), int(v["connected"].sum()),
+                             step / max(now - t0, 1e-9), sent["views"], sent["bytes"] / 1e6, max_lag)
+        finally:
+            wall = time.monotonic() - t0
+            log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
+                     "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
+                     world.step_count, world.time_s, wall, world.step_count / max(wall, 1e-9),
+                     sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, max_lag)
+            world.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s cp-sim %(message)s", datefmt="%H:%M:%S")
+    try:
+        return run(args)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"cp-sim: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

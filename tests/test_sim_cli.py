@@ -1,0 +1,63 @@
+"""cp-sim end to end on a real Zenoh router: clock, ground truth and six views on the bus."""
+import time
+
+import pytest
+
+from cp_schemas import keys, models
+
+from conftest import console
+
+
+def collect(inbox, until_s, stop=None):
+    out = []
+    deadline = time.monotonic() + until_s
+    while time.monotonic() < deadline:
+        r = inbox.get(timeout=0.1)
+        if r is not None:
+            out.append(r)
+        elif stop is not None and stop():
+            break
+    return out
+
+
+def test_cp_sim_publishes_truth_clock_views(procs, router, bus):
+    views = bus.subscribe(keys.all_of("simtest", "view"))
+    truth = bus.subscribe(keys.truth("simtest"))
+    clock = bus.subscribe(keys.clock("simtest"))
+    time.sleep(0.3)
+    p = procs.start(console("cp-sim"), "--scenario", "simtest", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
+                    "--mode", "client", "--connect", router, "--duration", "12", "--loc-noise", "1.0",
+                    "--step-delay-ms", "1", "--progress-every", "1", name="sim")
+    got = collect(views, 40, stop=lambda: p.poll() is not None)
+    assert p.wait(timeout=30) == 0, procs.output(p)
+    got_t = truth.drain()
+    got_c = clock.drain()
+    assert all(r.ok for r in got), [r.rejected for r in got if not r.ok][:3]
+    stations = {r.msg.station_id for r in got}
+    assert stations == {1, 2, 3, 4, 5, 6}
+    assert {keys.parse(r.key).station_id for r in got} == stations
+    v = [r.msg for r in got if r.msg.station_id == 1]
+    assert all(isinstance(x, models.AgentView) for x in v)
+    assert v[-1].ego.x_std == 1.0 and v[-1].sensors[0].fov_deg == 360.0
+    assert sum(len(x.objects) for x in v) > 0
+    assert len(got_t) > 50 and all(r.ok for r in got_t)
+    gt = got_t[-1].msg
+    assert len(gt.occluders) == 5 and sum(x.connected for x in gt.vehicles) == 6
+    steps = [r.msg.step for r in got_c]
+    assert steps == sorted(steps) and steps[-1] == 120
+    assert "done: 120 steps" in procs.output(p)
+
+
+def test_cp_sim_realtime_pacing(procs, router, bus):
+    clock = bus.subscribe(keys.clock("rt"))
+    time.sleep(0.3)
+    p = procs.start(console("cp-sim"), "--scenario", "rt", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
+                    "--mode", "client", "--connect", router, "--duration", "6", "--pace", "realtime",
+                    "--rt-factor", "4", "--view-every", "5", name="simrt")
+    assert p.wait(timeout=30) == 0, procs.output(p)
+    msgs = [r.msg for r in clock.drain()]
+    assert len(msgs) >= 55
+    span_wall = (msgs[-1].wall_time_ns - msgs[0].wall_time_ns) / 1e9
+    span_sim = (msgs[-1].time_ns - msgs[0].time_ns) / 1e9
+    assert span_wall == pytest.approx(span_sim / 4.0, abs=0.25)
+    assert msgs[-1].pace == "realtime" and msgs[-1].rt_factor == 4.0
