@@ -239,21 +239,20 @@ class Bus:
 
     # -- publishing ----------------------------------------------------------------
     def publisher(self, key: str, *, large: bool = False) -> zenoh.Publisher:
-        """A declared publisher for ``key``. ``large`` messages (grids) use congestion
-        control Block so they are not silently dropped under load; small ones are
-        express (no batching delay) and drop rather than stall a real-time sender."""
+        """A declared publisher for ``key``.
+
+        Congestion control is Block for every message: Zenoh's Drop gives up after about
+        1 ms of a full queue, which on a loaded host silently loses CPMs and grids (seen in
+        our tests). Loss is modelled explicitly by the agent's link model instead. Small
+        messages are express (sent at once, no batching delay); large ones (grids) batch.
+        """
         k = (key, large)
         with self._lock:
             pub = self._publishers.get(k)
             if pub is None:
-                if large:
-                    pub = self.session.declare_publisher(
-                        key, encoding=zenoh.Encoding.APPLICATION_JSON,
-                        congestion_control=zenoh.CongestionControl.BLOCK)
-                else:
-                    pub = self.session.declare_publisher(
-                        key, encoding=zenoh.Encoding.APPLICATION_JSON, express=True,
-                        congestion_control=zenoh.CongestionControl.DROP)
+                pub = self.session.declare_publisher(
+                    key, encoding=zenoh.Encoding.APPLICATION_JSON, express=not large,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
                 self._publishers[k] = pub
             return pub
 

@@ -1,0 +1,112 @@
+"""cp-agent: one connected agent (virtual or real) publishing its CPMs on the bus.
+
+One process per agent. The view source is pluggable (``--source sim``, ``--source
+replay-file TRACE``, ``--source real ...``); rate, delay, jitter and loss are applied
+here, identically for every source.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from cp_schemas import cli, keys, models
+from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.codec import encode
+
+from . import sources
+from .generation import EtsiInclusion, cpm_from_view
+from .link import LinkConfig, LinkShaper
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.parser("cp-agent", "Publish one agent's Collective Perception Messages on the bus, "
+                   "with configurable rate, delay (+ jitter) and loss.")
+    p.add_argument("--station-id", type=int, required=True, help="ETSI station id of this agent")
+    p.add_argument("--station-type", type=int, default=int(models.StationType.PASSENGER_CAR),
+                   help="ETSI station type (5 = passenger car)")
+    p.add_argument("--source", nargs="+", required=True, metavar=("NAME", "ARG"),
+                   help=f"where views come from: {', '.join(sources.REGISTRY)}; e.g. "
+                        "'--source replay-file trace.ndjson' or '--source sim'")
+    p.add_argument("--rate-hz", type=float, default=10.0, help="CPM generation rate (ETSI: at most 10 Hz)")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="added one-way delay, mean")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="added delay, standard deviation")
+    p.add_argument("--loss", type=float, default=0.0, help="probability that a CPM is dropped (0..1)")
+    p.add_argument("--seed", type=int, default=None, help="seed for loss/jitter draws (default: station id)")
+    p.add_argument("--etsi-rules", action="store_true",
+                   help="include objects by ETSI rules (new, moved >4 m, speed >0.5 m/s, heading >4 deg, 1 s)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
+    sources.add_all_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = cli.setup_logging(args.log_level, f"cp-agent[{args.station_id}]")
+    try:
+        link_cfg = LinkConfig(rate_hz=args.rate_hz, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
+                              loss=args.loss, seed=args.station_id if args.seed is None else args.seed)
+    except ValueError as err:
+        cli.fail(log, f"invalid link settings: {err}")
+    if not 0 <= args.station_id < 2**32:
+        cli.fail(log, "--station-id must be in 0 .. 2^32-1")
+    source_cls = sources.load(args.source[0])
+    source = source_cls(args.source[1:], args)
+    stop = cli.stop_event()
+    key = keys.cpm(args.scenario, args.station_id)
+    period_ns = int(1e9 / link_cfg.rate_hz)
+    inclusion = EtsiInclusion() if args.etsi_rules else None
+    with Bus(bus_config_from_args(args)) as bus:
+        publisher = bus.publisher(key)
+        link = LinkShaper(link_cfg, publisher.put)
+        bus.declare_alive(args.scenario, "agent", args.station_id)
+        source.start(sources.SourceContext(bus, args.scenario, args.station_id, stop, log))
+        log.info("publishing on %s from source %s: %.1f Hz, delay %.0f±%.0f ms, loss %.3f",
+                 key, source.name, link_cfg.rate_hz, link_cfg.delay_ms, link_cfg.jitter_ms, link_cfg.loss)
+        seq = 0
+        next_gen_ns: int | None = None
+        t_start = last_status = time.monotonic()
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                if args.duration and now - t_start >= args.duration:
+                    break
+                if now - last_status >= args.status_every:
+                    last_status = now
+                    s = link.stats
+                    log.info("generated=%d sent=%d dropped=%d in_flight=%d | %s",
+                             s.submitted, s.sent, s.dropped, link.pending(), source.status())
+                if source.finished:
+                    log.info("source finished")
+                    break
+                view = source.next_view(timeout=0.1)
+                if view is None:
+                    continue
+                # Rate gate on the source's clock, with 1 ms tolerance for step rounding.
+                if next_gen_ns is not None and view.time_ns < next_gen_ns - 1_000_000:
+                    continue
+                next_gen_ns = (view.time_ns if next_gen_ns is None or view.time_ns - next_gen_ns > period_ns
+                               else next_gen_ns) + period_ns
+                objs = inclusion.select(view.time_ns, view.objects) if inclusion else None
+                with_sensors = inclusion.sensors_due(view.time_ns) if inclusion else True
+                try:
+                    cpm = cpm_from_view(view, seq=seq % 2**32, generation_time_ns=view.time_ns,
+                                        station_type=models.StationType(args.station_type),
+                                        objects=objs, include_sensors=with_sensors)
+                except ValueError as err:
+                    log.warning("view not publishable, skipped: %s", err)
+                    continue
+                seq += 1
+                link.submit(encode(cpm))
+        finally:
+            link.close(flush=True)
+            source.close()
+            s = link.stats
+            log.info("stopped: generated=%d sent=%d dropped=%d send_errors=%d",
+                     s.submitted, s.sent, s.dropped, s.send_errors)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

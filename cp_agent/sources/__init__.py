@@ -1,0 +1,79 @@
+"""Pluggable view sources for cp-agent.
+
+A source yields ``AgentView``s (the agent's ego state, sensors and perceived objects at
+one instant). cp-agent turns them into CPMs with its own rate, delay, jitter and loss, so
+a simulated vehicle, a replayed trace and a real vehicle all go through the same sender.
+
+To add a source: write a class with the ``Source`` interface and add one line to
+``REGISTRY`` (name -> "module:Class"). ``cp-agent --source NAME [ARGS...]`` then works,
+and the class's ``add_arguments`` contributes its own flags to ``cp-agent --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Protocol
+
+from cp_schemas import models
+from cp_schemas.bus import Bus
+
+REGISTRY: dict[str, str] = {
+    "replay-file": "cp_agent.sources.replay_file:ReplayFileSource",
+    "sim": "cp_agent.sources.sim:SimSource",
+    "real": "cp_agent.sources.real:RealSource",
+}
+
+
+@dataclass
+class SourceContext:
+    bus: Bus
+    scenario: str
+    station_id: int
+    stop: threading.Event
+    log: logging.Logger
+
+
+class Source(Protocol):
+    """What cp-agent needs from a source."""
+
+    name: str
+
+    def start(self, ctx: SourceContext) -> None:
+        """Begin producing views (open files, subscribe, bind sockets)."""
+
+    def next_view(self, timeout: float) -> models.AgentView | None:
+        """The newest view not yet returned, waiting up to ``timeout`` s; None if none."""
+
+    @property
+    def finished(self) -> bool:
+        """True when the source has no more views (end of a file); live sources: False."""
+
+    def status(self) -> str:
+        """One short line for the periodic status log."""
+
+    def close(self) -> None: ...
+
+
+def load(name: str) -> type:
+    if name not in REGISTRY:
+        raise SystemExit(f"cp-agent: unknown source {name!r}; choose one of: {', '.join(sorted(REGISTRY))}")
+    mod, cls = REGISTRY[name].split(":")
+    try:
+        return getattr(importlib.import_module(mod), cls)
+    except ModuleNotFoundError as err:
+        raise SystemExit(f"cp-agent: source {name!r} is not available in this build ({err})") from None
+
+
+def add_all_arguments(parser: argparse.ArgumentParser) -> None:
+    for name in REGISTRY:
+        try:
+            cls = load(name)
+        except SystemExit:
+            continue
+        adder = getattr(cls, "add_arguments", None)
+        if adder is not None:
+            adder(parser.add_argument_group(f"--source {name}"))

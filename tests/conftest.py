@@ -1,0 +1,98 @@
+"""Shared fixtures: real Zenoh routers on loopback, real processes, free ports."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def console(name: str) -> str:
+    """Path of one of our console scripts in the test's virtualenv."""
+    path = BIN / name
+    if not path.exists():
+        raise FileNotFoundError(f"{path} missing: run ./cp-hybrid setup")
+    return str(path)
+
+
+def wait_port(port: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout} s")
+
+
+class Procs:
+    """Processes started by a test; all are killed at teardown."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *cmd: str, name: str = "proc", env: dict | None = None) -> subprocess.Popen:
+        log = open(self.tmp / f"{name}-{len(self.procs)}.log", "w+b")
+        e = dict(os.environ, PYTHONUNBUFFERED="1")
+        if env:
+            e.update(env)
+        p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=e, cwd=ROOT)
+        p.log_path = Path(log.name)  # type: ignore[attr-defined]
+        self.procs.append(p)
+        return p
+
+    @staticmethod
+    def output(p: subprocess.Popen) -> str:
+        return Path(p.log_path).read_text(errors="replace")  # type: ignore[attr-defined]
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def procs(tmp_path: Path):
+    ps = Procs(tmp_path)
+    yield ps
+    ps.stop_all()
+
+
+@pytest.fixture
+def router(procs: Procs) -> str:
+    """A real cp-router on a free loopback port; yields its endpoint."""
+    port = free_port()
+    procs.start(console("cp-router"), "--listen", f"tcp/127.0.0.1:{port}", name="router")
+    wait_port(port)
+    return f"tcp/127.0.0.1:{port}"
+
+
+@pytest.fixture
+def bus(router: str):
+    """A client Bus in the test process, connected to the router."""
+    from cp_schemas.bus import Bus, BusConfig
+
+    b = Bus(BusConfig(mode="client", connect=[router]))
+    yield b
+    b.close()
