@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds to wait after joining the bus before the first message (discovery)")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to keep the session open after the last message (delivery)")
+    p.add_argument("--drop-when-congested", action="store_true",
+                   help="publish small messages express with congestion control Drop, like live senders "
+                        "(default: Block, so the replay delivers every message)")
     p.add_argument("--no-validate", action="store_true", help="do not validate payloads before sending")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-replay")
@@ -47,10 +50,15 @@ def main(argv: list[str] | None = None) -> int:
         bus.declare_alive(args.scenario, "replay", str(bus.session.zid())[:16])
         if stop.wait(args.startup_delay):
             return 0
+        if args.drop_when_congested:
+            publish = bus.publish
+        else:
+            def publish(key: str, payload: bytes) -> None:
+                bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
         log.info("replaying %s (speed %s)", args.log, "max" if args.as_fast_as_possible else args.speed)
         stats = replay(
             args.log,
-            bus.publish,
+            publish,
             speed=args.speed,
             as_fast_as_possible=args.as_fast_as_possible,
             loop=args.loop,

@@ -59,7 +59,7 @@ def test_record_replay_record_is_identical(router: str, pub: Bus, tmp_path: Path
     rec = start_recorder(router, first)
     sent = traffic()
     for key, msg in sent:
-        pub.publish(key, msg)
+        pub.publish(key, msg, large=True)
         time.sleep(0.01)
     time.sleep(0.5)
     assert rec.stop() == 0, rec.stderr
@@ -96,11 +96,12 @@ def test_sigkill_then_recover_loses_at_most_last_second(router: str, pub: Bus, t
     seq = 0
     t0 = time.time_ns()
     while time.monotonic() < t_end:
-        pub.publish(keys.cpm(SC, 5), synth.cpm(5, seq, t0 + seq * 10_000_000, n_objects=20))
+        # Block (not drop) under congestion: this test is about the recorder, not transport loss.
+        pub.publish(keys.cpm(SC, 5), synth.cpm(5, seq, t0 + seq * 10_000_000, n_objects=20), large=True)
         sent_at.append((seq, time.monotonic()))
         seq += 1
         if seq % 50 == 0:
-            pub.publish(keys.grid(SC), synth.fused_grid(seq, t0 + seq, size=100))
+            pub.publish(keys.grid(SC), synth.fused_grid(seq, t0 + seq, size=100), large=True)
         time.sleep(0.01)
     rec.p.send_signal(signal.SIGKILL)
     t_kill = time.monotonic()

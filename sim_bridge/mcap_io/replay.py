@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -110,6 +111,22 @@ def iter_replay_items(
         log.warning("log %s ends early (%s): replayed what was readable", path, res.error)
 
 
+READ_AHEAD = 5000
+SLACK_S = 0.003
+
+
+def _valid_items(items: Iterator[ReplayItem], validate: bool, stats: ReplayStats) -> Iterator[ReplayItem]:
+    for item in items:
+        if validate and item.model is not None:
+            try:
+                codec.decode(item.model, item.payload)
+            except codec.Rejected as rej:
+                stats.skipped_malformed += 1
+                log.warning("skipping malformed message on %s (log_time %d): %s", item.key, item.log_time, rej)
+                continue
+        yield item
+
+
 def replay(
     path: str,
     publish: Callable[[str, bytes], object],
@@ -134,42 +151,63 @@ def replay(
     n_loop = 0
     while not stop.is_set() and (loop or n_loop < loops):
         n_loop += 1
-        base_log: int | None = None
-        base_mono = time.monotonic()
-        last_log = 0
-        for item in iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats):
-            if stop.is_set():
+        it = _valid_items(iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats),
+                          validate, stats)
+        if as_fast_as_possible:
+            first = last = None
+            for item in it:
+                if stop.is_set():
+                    break
+                publish(item.key, item.payload)
+                stats.published += 1
+                first = item.log_time if first is None else first
+                last = item.log_time
+            stats.loops = n_loop
+            if first is None:
                 break
-            if validate and item.model is not None:
+            stats.log_span_s = (last - first) / 1e9
+            continue
+        # Paced: read ahead into a buffer, but only in the slack before the next deadline,
+        # so reading, decompressing and validating never make a message late.
+        buf: deque[ReplayItem] = deque()
+        exhausted = False
+        base_log: int | None = None
+        base_mono = 0.0
+        last_log = 0
+        while not stop.is_set():
+            if not buf:
+                if exhausted:
+                    break
                 try:
-                    codec.decode(item.model, item.payload)
-                except codec.Rejected as rej:
-                    stats.skipped_malformed += 1
-                    log.warning("skipping malformed message on %s (log_time %d): %s", item.key, item.log_time, rej)
-                    continue
+                    buf.append(next(it))
+                except StopIteration:
+                    exhausted = True
+                continue
+            item = buf[0]
             if base_log is None:
                 base_log = item.log_time
                 base_mono = time.monotonic()
-            last_log = max(last_log, item.log_time)
-            if not as_fast_as_possible:
-                deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
-                remaining = deadline - time.monotonic()
-                if remaining > 0.002:
-                    if stop.wait(remaining - 0.001):
-                        break
-                while time.monotonic() < deadline:
-                    pass
-                late = time.monotonic() - deadline
-                publish(item.key, item.payload)
-                if keep_lateness:
-                    stats.lateness_ns.append(int(late * 1e9))
-            else:
-                publish(item.key, item.payload)
+            deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
+            while not exhausted and len(buf) < READ_AHEAD and deadline - time.monotonic() > SLACK_S:
+                try:
+                    buf.append(next(it))
+                except StopIteration:
+                    exhausted = True
+            remaining = deadline - time.monotonic()
+            if remaining > 0.002 and stop.wait(remaining - 0.001):
+                break
+            while time.monotonic() < deadline:
+                pass
+            late = time.monotonic() - deadline
+            publish(item.key, item.payload)
+            buf.popleft()
+            if keep_lateness:
+                stats.lateness_ns.append(int(late * 1e9))
             stats.published += 1
-        if base_log is not None:
-            stats.log_span_s = (last_log - base_log) / 1e9
+            last_log = max(last_log, item.log_time)
         stats.loops = n_loop
         if base_log is None:
             break  # nothing to replay: do not spin on --loop
+        stats.log_span_s = (last_log - base_log) / 1e9
     stats.wall_s = time.monotonic() - t_wall0
     return stats

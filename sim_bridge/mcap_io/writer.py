@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pydantic_core
 from mcap.writer import CompressionType, Writer
 
 from cp_schemas import codec
@@ -199,7 +200,7 @@ class LogWriter:
         cid = self._channel_id(
             topic, schema_name, lambda: foxglove.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
         )
-        self._add(cid, log_time_ns, json.dumps(obj, separators=(",", ":")).encode(), publish_time_ns)
+        self._add(cid, log_time_ns, pydantic_core.to_json(obj), publish_time_ns)  # ~5x faster than json.dumps
         self.stats.visual += 1
 
     def write_rejected(self, key: str, payload: bytes, rejection: codec.Rejected, log_time_ns: int) -> None:
