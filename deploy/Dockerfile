@@ -76,7 +76,11 @@ RUN set -eu; \
     rm -rf /tmp/project-wheel /tmp/src; \
     mkdir -p /data; \
     python -c "import cp_schemas, cp_agent, cp_fusion_server, sim_bridge"
-WORKDIR /data
+# Scenario files (SUMO network, routes, buildings) are not Python package data: ship them beside
+# the venv; relative paths such as scenarios/roundabout resolve from the working directory.
+COPY scenarios /opt/cp-hybrid/scenarios
+ENV CP_SCENARIOS_DIR=/opt/cp-hybrid/scenarios
+WORKDIR /opt/cp-hybrid
 VOLUME ["/data"]
 EXPOSE 7447
 CMD ["cp-router", "--listen", "tcp/0.0.0.0:7447"]
