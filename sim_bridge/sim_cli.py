@@ -23,7 +23,7 @@ from cp_schemas import keys
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 
 from .world import wire
-from .world.sensors import SensorConfig, VirtualSensor
+from .world.sensors import SensorConfig, SensorScene, VirtualSensor
 from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
 
 log = logging.getLogger("cp-sim")
@@ -178,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
                     sent["bytes"] += bus.publish(k_truth, wire.ground_truth(v, t_ns, step, occluders))
                     sent["truth"] += 1
                 if step % max(args.view_every, 1) == 0:
+                    scene = SensorScene(v)
                     for i in world.connected_indices():
                         sid = int(v["station_id"][i])
                         s = sensors.get(sid)
@@ -187,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
                                 c = c.model_copy(update={"loc_std": per_station[sid]})
                             s = sensors[sid] = VirtualSensor(sid, c, seed=args.seed)
                             log.info("t=%.1fs station %d = vehicle %s joined", world.time_s, sid, v["id"][i])
-                        obs = s.observe(v, int(i), world.occluders, t_ns)
+                        obs = s.observe(scene, int(i), world.occluders, t_ns)
                         sent["bytes"] += bus.publish(keys.view(args.scenario, sid), wire.agent_view(obs))
                         sent["views"] += 1
                 if args.pace == "lockstep" and args.step_delay_ms > 0:

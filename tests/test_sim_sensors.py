@@ -160,3 +160,22 @@ def test_truth_grid_rasterizes_footprints():
     assert np.array_equal(truth_grid(v, spec).astype(bool), rasterize_boxes(spec, np.array([[0.0, 0.0, math.pi / 2, 4.0, 2.0]])))
     og = occluder_grid([BUILDING - 12.0], spec)  # x -2..8, y -17..-7: rows 0..5 of this grid
     assert og[spec.world_to_cell(3.0, -8.0)] == 1 and og[spec.world_to_cell(-5.0, -8.0)] == 0
+
+
+def test_scene_kernel_matches_reference_kernel():
+    """The per-step SensorScene path used by observe() equals the plain visible_fraction."""
+    from sim_bridge.world.sensors import SensorScene, _visible_in_scene
+    rng = np.random.default_rng(2)
+    n = 40
+    v = make_vehicles([dict(id=f"v{i}", x=x, y=y, yaw=a) for i, (x, y, a) in
+                       enumerate(zip(rng.uniform(-40, 40, n), rng.uniform(-40, 40, n), rng.uniform(-3, 3, n)))])
+    occ = Occluders([BUILDING, BUILDING * 0.5 - 20.0])
+    scene = SensorScene(v)
+    for ego in range(5):
+        others = np.array([i for i in range(n) if i != ego])
+        for fov in (360.0, 120.0):
+            ref = visible_fraction((v["x"][ego], v["y"][ego]), v["yaw"][ego], fov, 30.0, v[others], v[others],
+                                   occ.edges, np.arange(len(others)))
+            fast = _visible_in_scene(scene, v["x"][ego], v["y"][ego], v["yaw"][ego], fov, 30.0, others, others,
+                                     occ.edges)
+            assert np.allclose(ref, fast)

@@ -29,7 +29,7 @@ from .conversions import wrap_angle
 from .geometry import boxes_edges, footprint_corners, polygon_edges, segments_blocked
 from .state import FP_ID_BASE, FP_ID_SPAN
 
-__all__ = ["SensorConfig", "Occluders", "AgentObservation", "VirtualSensor",
+__all__ = ["SensorConfig", "Occluders", "SensorScene", "AgentObservation", "VirtualSensor",
            "visible_fraction", "OBJECT_COLUMNS", "EGO_COLUMNS"]
 
 OBJECT_COLUMNS = ("x", "y", "vx", "vy", "yaw", "length", "width", "existence_conf")
@@ -143,6 +143,66 @@ def visible_fraction(sensor_xy, heading: float, fov_deg: float, range_m: float,
     return seen.reshape(k, -1).mean(axis=1)
 
 
+class SensorScene:
+    """Per-step geometry shared by all agents: built once per step from the vehicle table,
+    so each agent only indexes into it (corners, outlines, sample points)."""
+
+    def __init__(self, vehicles: np.ndarray) -> None:
+        self.vehicles = vehicles
+        self.x = np.ascontiguousarray(vehicles["x"], dtype=float)
+        self.y = np.ascontiguousarray(vehicles["y"], dtype=float)
+        self.yaw = np.ascontiguousarray(vehicles["yaw"], dtype=float)
+        self.length = np.ascontiguousarray(vehicles["length"], dtype=float)
+        self.width = np.ascontiguousarray(vehicles["width"], dtype=float)
+        self.vx = np.ascontiguousarray(vehicles["vx"], dtype=float)
+        self.vy = np.ascontiguousarray(vehicles["vy"], dtype=float)
+        self.uid = np.ascontiguousarray(vehicles["uid"], dtype=np.int64)
+        self.half_diag = 0.5 * np.hypot(self.length, self.width)
+        corners = footprint_corners(self.x, self.y, self.yaw, self.length, self.width)  # (n, 4, 2)
+        self.points = np.concatenate([np.stack([self.x, self.y], axis=-1)[:, None, :], corners], axis=1)
+        self.edges = boxes_edges(corners)                                                  # (n, 4, 4)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def _visible_in_scene(scene: SensorScene, sx: float, sy: float, heading: float, fov_deg: float,
+                      range_m: float, cand: np.ndarray, occ: np.ndarray, static_edges: np.ndarray) -> np.ndarray:
+    """visible_fraction on a SensorScene: targets ``cand`` (rows), occluding vehicles ``occ``."""
+    k = len(cand)
+    if k == 0:
+        return np.zeros(0)
+    pts = scene.points[cand]                                     # (k, 5, 2)
+    rel = pts - np.array([sx, sy])
+    ok = np.einsum("kpi,kpi->kp", rel, rel) <= range_m * range_m
+    if fov_deg < 360.0:
+        bearing = np.arctan2(rel[..., 1], rel[..., 0])
+        ok &= np.abs(wrap_angle(bearing - heading)) <= np.radians(fov_deg) / 2.0
+    P = pts.shape[1]
+    flat = pts.reshape(-1, 2)
+    veh_edges = scene.edges[occ].reshape(-1, 4)
+    edges = np.concatenate([static_edges, veh_edges], axis=0) if len(static_edges) else veh_edges
+    cflat = ok.reshape(-1)
+    if not cflat.any() or len(edges) == 0:
+        return ok.mean(axis=1)
+    idx = np.flatnonzero(cflat)
+    ignore = None
+    if len(veh_edges):
+        # the target's own outline is not an occluder: rows of cand inside occ
+        pos = np.searchsorted(occ, cand)
+        pos_c = np.minimum(pos, len(occ) - 1)
+        own = np.where(occ[pos_c] == cand, pos_c, -1)           # (k,)
+        own_ray = np.repeat(own, P)[idx]                         # (M,)
+        owner_edge = np.repeat(np.arange(len(occ)), 4)
+        ign_v = own_ray[:, None] == owner_edge[None, :]
+        ignore = np.zeros((len(idx), len(edges)), dtype=bool)
+        ignore[:, len(edges) - len(veh_edges):] = ign_v
+    blocked = segments_blocked((sx, sy), flat[idx], edges, ignore)
+    seen = cflat.copy()
+    seen[idx] = ~blocked
+    return seen.reshape(k, P).mean(axis=1)
+
+
 @dataclass
 class AgentObservation:
     """One agent's view of one step (arrays; the wire model is built from this)."""
@@ -185,31 +245,28 @@ class VirtualSensor:
         sy = float(ego_row["y"]) + c.mount_x * np.sin(yaw) + c.mount_y * np.cos(yaw)
         return sx, sy, float(wrap_angle(yaw + c.mount_yaw))
 
-    def observe(self, vehicles: np.ndarray, ego_index: int, occluders: Occluders | None,
+    def observe(self, vehicles, ego_index: int, occluders: Occluders | None,
                 time_ns: int = 0) -> AgentObservation:
-        """Observe the world table ``vehicles`` from row ``ego_index``."""
+        """Observe the world from row ``ego_index``. ``vehicles`` is the vehicle table or a
+        ``SensorScene`` built from it (build one per step when many agents observe)."""
+        scene = vehicles if isinstance(vehicles, SensorScene) else SensorScene(vehicles)
+        vehicles = scene.vehicles
         c = self.config
         rng = self.rng
         ego = vehicles[ego_index]
         sx, sy, heading = self.sensor_pose(ego)
 
         # -- candidates: others whose footprint can reach into range --------------------
-        half_diag = 0.5 * np.hypot(vehicles["length"], vehicles["width"])
-        d = np.hypot(vehicles["x"] - sx, vehicles["y"] - sy)
-        near = d <= c.range_m + half_diag
+        d2 = (scene.x - sx) ** 2 + (scene.y - sy) ** 2
+        reach = c.range_m + scene.half_diag
+        near = d2 <= reach * reach
         near[ego_index] = False
         cand_idx = np.flatnonzero(near)
-        targets = vehicles[cand_idx]
-        if c.vehicle_occlusion:
-            occ_idx = cand_idx                           # others near enough to matter
-            rows = np.arange(len(cand_idx))
-        else:
-            occ_idx = np.zeros(0, dtype=np.int64)
-            rows = None
-        static = (occluders.edges_near(sx, sy, c.range_m) if (occluders is not None and c.static_occlusion)
-                  else np.zeros((0, 4)))
-        frac = visible_fraction((sx, sy), heading, c.fov_deg, c.range_m, targets, vehicles[occ_idx],
-                                static, rows)
+        occ_idx = cand_idx if c.vehicle_occlusion else np.zeros(0, dtype=np.int64)
+        static = np.zeros((0, 4))
+        if occluders is not None and c.static_occlusion:
+            static = occluders.edges if len(occluders.edges) <= 256 else occluders.edges_near(sx, sy, c.range_m)
+        frac = _visible_in_scene(scene, sx, sy, heading, c.fov_deg, c.range_m, cand_idx, occ_idx, static)
         u = rng.random(len(cand_idx))
         det = (frac >= max(c.min_visible_fraction, 1e-9)) & (u < c.p_detect)
         det_idx = cand_idx[det]
@@ -231,9 +288,9 @@ class VirtualSensor:
                              float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), 0.0])
 
         # -- true positives -----------------------------------------------------------------
-        px, py = tv["x"].astype(float), tv["y"].astype(float)
-        vx, vy = tv["vx"].astype(float), tv["vy"].astype(float)
-        oyaw = tv["yaw"].astype(float)
+        px, py = scene.x[det_idx], scene.y[det_idx]
+        vx, vy = scene.vx[det_idx], scene.vy[det_idx]
+        oyaw = scene.yaw[det_idx]
         if c.objects_follow_ego_error:
             cs, sn = np.cos(dyaw), np.sin(dyaw)
             rx, ry = px - ex_true, py - ey_true
@@ -247,11 +304,11 @@ class VirtualSensor:
         objs[:, 2] = vx + c.vel_std * noise[:, 2]
         objs[:, 3] = vy + c.vel_std * noise[:, 3]
         objs[:, 4] = wrap_angle(oyaw + c.yaw_std * noise[:, 4])
-        objs[:, 5] = np.maximum(tv["length"] + c.size_std * noise[:, 5], 0.1)
-        objs[:, 6] = np.maximum(tv["width"] + c.size_std * noise[:, 6], 0.1)
+        objs[:, 5] = np.maximum(scene.length[det_idx] + c.size_std * noise[:, 5], 0.1)
+        objs[:, 6] = np.maximum(scene.width[det_idx] + c.size_std * noise[:, 6], 0.1)
         vis = frac[det]
         objs[:, 7] = np.clip(0.6 + 0.4 * vis, 0.0, 1.0)
-        ids = tv["uid"].astype(np.int64)
+        ids = scene.uid[det_idx]
         truth_ids = [str(s) for s in tv["id"]]
 
         # -- false positives ----------------------------------------------------------------

@@ -251,7 +251,7 @@ class SumoWorld:
         return self._station[vid]
 
     def insert_vehicle(self, vid: str, route_edges, vtype: str | None = None, connected: bool = True,
-                       depart: str = "now", repeat: int = 0) -> None:
+                       depart: str = "now", repeat: int = 0, depart_pos: str = "base") -> None:
         """Insert an extra vehicle on a route given as edge ids (benchmarks, scripted runs)."""
         v, r = self.traci.vehicle, self.traci.route
         rid = f"cp_route_{vid}"
@@ -259,7 +259,7 @@ class SumoWorld:
         r.add(rid, edges)
         types = self.traci.vehicletype.getIDList()
         t = vtype if vtype is not None else ("connected" if "connected" in types else "DEFAULT_VEHTYPE")
-        v.add(vid, rid, typeID=t, depart=depart, departLane="best", departSpeed="max")
+        v.add(vid, rid, typeID=t, depart=depart, departLane="best", departSpeed="max", departPos=depart_pos)
         if connected:
             self.add_connected(vid)
 
