@@ -61,3 +61,30 @@ def test_cp_sim_realtime_pacing(procs, router, bus):
     span_sim = (msgs[-1].time_ns - msgs[0].time_ns) / 1e9
     assert span_wall == pytest.approx(span_sim / 4.0, abs=0.25)
     assert msgs[-1].pace == "realtime" and msgs[-1].rt_factor == 4.0
+
+
+def test_cp_sim_any_sumocfg_with_count(procs, router, bus, tmp_path):
+    """--sumocfg with a scenario of our own (no polygons), connected vehicles by count."""
+    import subprocess
+
+    import sumolib
+    (tmp_path / "a.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="400" y="0"/></nodes>')
+    (tmp_path / "a.edg.xml").write_text('<edges><edge id="e" from="a" to="b" numLanes="2" speed="14"/></edges>')
+    subprocess.run([sumolib.checkBinary("netconvert"), "-n", "a.nod.xml", "-e", "a.edg.xml", "-o", "a.net.xml",
+                    "--no-warnings", "true"], check=True, capture_output=True, cwd=tmp_path)
+    (tmp_path / "a.rou.xml").write_text(
+        '<routes><flow id="f" from="e" to="e" begin="0" end="100" period="1" departLane="free"/></routes>')
+    (tmp_path / "a.sumocfg").write_text(
+        '<configuration><input><net-file value="a.net.xml"/><route-files value="a.rou.xml"/></input></configuration>')
+    views = bus.subscribe(keys.all_of("custom", "view"))
+    truth = bus.subscribe(keys.truth("custom"))
+    time.sleep(0.3)
+    p = procs.start(console("cp-sim"), "--scenario", "custom", "--sumocfg", str(tmp_path / "a.sumocfg"),
+                    "--connected", "count:3", "--seed", "2", "--mode", "client", "--connect", router,
+                    "--duration", "15", "--step-delay-ms", "1", name="simc")
+    assert p.wait(timeout=30) == 0, procs.output(p)
+    time.sleep(0.3)
+    got = [r.msg for r in views.drain()]
+    assert {m.station_id for m in got} == {1, 2, 3}
+    gt = [r.msg for r in truth.drain()][-1]
+    assert gt.occluders == [] and sum(v.connected for v in gt.vehicles) == 3

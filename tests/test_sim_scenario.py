@@ -115,3 +115,31 @@ def test_connected_selection_by_ids_and_count():
     assert f1[-1]["connected"].sum() <= 3
     with pytest.raises(ValueError):
         parse_connected("some:thing")
+
+
+def test_some_vehicle_hidden_from_one_agent_is_seen_by_another(roundabout):
+    """The scenario produces the case the CP demo relies on: within A's range, hidden from A
+    (by a building, the island or a vehicle), reported by B."""
+    cases = 0
+    for v, obs in roundabout["obs"]:
+        pos = {str(r["id"]): (r["x"], r["y"]) for r in v}
+        seen = {sid: set(o.truth_ids) - {""} for sid, o in obs.items()}
+        for a, oa in obs.items():
+            ax, ay = oa.ego_true[:2]
+            for vid, (x, y) in pos.items():
+                if vid == oa.vehicle_id or vid in seen[a] or np.hypot(x - ax, y - ay) > 40:
+                    continue
+                if any(vid in seen[b] for b in obs if b != a):
+                    cases += 1
+    assert cases > 20
+
+
+def test_truth_message_roundtrip(roundabout):
+    from sim_bridge.world import wire
+    from sim_bridge.world.truth import vehicles_from_truth
+    v = roundabout["frames"][-1]
+    msg = wire.ground_truth(v, 60_000_000_000, 600, wire.occluder_models(roundabout["occluders"]))
+    back = vehicles_from_truth(msg)
+    spec = roundabout_grid_spec(0.5)
+    assert np.array_equal(truth_grid(back, spec), truth_grid(v, spec))
+    assert len(msg.occluders) == 5 and all(len(o.points) >= 5 for o in msg.occluders)

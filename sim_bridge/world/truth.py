@@ -12,7 +12,7 @@ import numpy as np
 from cp_fusion_server.core.boxes import rasterize_boxes
 from cp_fusion_server.core.grid import GridSpec
 
-__all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "occluder_grid", "roundabout_grid_spec"]
+__all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
 
 _SHIFT = 8  # fixed-point bits for sub-cell precision in cv2.fillPoly
 
@@ -56,3 +56,15 @@ def occluder_grid(polygons, spec: GridSpec) -> np.ndarray:
 def roundabout_grid_spec(resolution: float = 0.5, half_extent: float = 100.0) -> GridSpec:
     """The default evaluation grid for the shipped roundabout: a square centred on the ring."""
     return GridSpec.from_region(-half_extent, -half_extent, half_extent, half_extent, resolution)
+
+
+def vehicles_from_truth(gt) -> np.ndarray:
+    """A ``cp_schemas.models.GroundTruth`` message back to the vehicle table (for evaluators:
+    ``truth_grid(vehicles_from_truth(msg), spec)`` is the ground-truth occupancy grid)."""
+    from .state import make_vehicles
+
+    return make_vehicles([
+        dict(id=v.vehicle_id, station_id=v.station_id or 0, x=v.x, y=v.y, yaw=v.yaw, vx=v.vx, vy=v.vy,
+             length=v.length, width=v.width, connected=v.connected, external=v.real)
+        for v in gt.vehicles
+    ])
