@@ -1,0 +1,45 @@
+"""Pure-numpy fusion core (paper §III): arrays in, arrays out, no I/O, deterministic under a seed.
+
+Import the public API from here: ``from cp_fusion_server.core import FusionCore, FusionConfig``.
+"""
+
+from .bayes import SensorModel, count_labels, fuse_logodds, logodds_to_prob, prob_to_logodds
+from .boxes import box_cells, box_corners, rasterize_boxes
+from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView, Sensor, compute_view
+from .grid import GridSpec
+from .localization import ParticleFilterBank, PFParams, PoseEstimate, systematic_resample_rows
+from .pipeline import OBJECT_COLUMNS, AgentInput, FusionConfig, FusionCore, FusionOutput
+from .reliability import ReliabilityReport, assess, uncertain_mask
+from .tracking import Tracker, velocity_cells
+
+__all__ = [
+    "GridSpec",
+    "SensorModel",
+    "count_labels",
+    "fuse_logodds",
+    "logodds_to_prob",
+    "prob_to_logodds",
+    "box_cells",
+    "box_corners",
+    "rasterize_boxes",
+    "INVISIBLE",
+    "VISIBLE_FREE",
+    "VISIBLE_OCCUPIED",
+    "AgentView",
+    "Sensor",
+    "compute_view",
+    "ParticleFilterBank",
+    "PFParams",
+    "PoseEstimate",
+    "systematic_resample_rows",
+    "OBJECT_COLUMNS",
+    "AgentInput",
+    "FusionConfig",
+    "FusionCore",
+    "FusionOutput",
+    "ReliabilityReport",
+    "assess",
+    "uncertain_mask",
+    "Tracker",
+    "velocity_cells",
+]

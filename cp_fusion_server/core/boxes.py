@@ -29,6 +29,62 @@ def box_corners(boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
     return np.stack([x, y], axis=2)
 
 
+def box_spans(
+    spec: GridSpec, boxes: np.ndarray, margin: float = 0.0, clip: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Row spans of each box: ``(box_index, row, col_first, col_last)`` (inclusive, non-empty).
+
+    For a row of cell centres at height y, |u| <= hl and |v| <= hw are two linear interval
+    constraints on x; their intersection is the span. Vectorised over (box, row) pairs, so the
+    cost is the boxes' height in cells, not their area.
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    e = np.zeros(0, dtype=np.int64)
+    if len(b) == 0:
+        return e, e, e, e
+    res = spec.resolution
+    hl = b[:, 3] / 2 + margin + 1e-9
+    hw = b[:, 4] / 2 + margin + 1e-9
+    c, s = np.cos(b[:, 2]), np.sin(b[:, 2])
+    ext_y = np.abs(s) * hl + np.abs(c) * hw
+    r0 = np.ceil((b[:, 1] - ext_y - spec.origin_y) / res - 0.5).astype(np.int64)
+    r1 = np.floor((b[:, 1] + ext_y - spec.origin_y) / res - 0.5).astype(np.int64)
+    if clip:
+        r0 = np.maximum(r0, 0)
+        r1 = np.minimum(r1, spec.height - 1)
+    n_rows = np.maximum(r1 - r0 + 1, 0)
+    total = int(n_rows.sum())
+    if total == 0:
+        return e, e, e, e
+    idx = np.repeat(np.arange(len(b)), n_rows)
+    rows = np.arange(total) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows) + r0[idx]
+    dy = spec.origin_y + (rows + 0.5) * res - b[idx, 1]
+    ci, si, hli, hwi = c[idx], s[idx], hl[idx], hw[idx]
+    lo = np.full(total, -np.inf)
+    hi = np.full(total, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # |dx c + dy s| <= hl
+        nz = np.abs(ci) > 1e-12
+        a1 = (-hli - dy * si) / ci
+        a2 = (hli - dy * si) / ci
+        lo = np.where(nz, np.maximum(lo, np.minimum(a1, a2)), np.where(np.abs(dy * si) <= hli, lo, np.inf))
+        hi = np.where(nz, np.minimum(hi, np.maximum(a1, a2)), hi)
+        # |-dx s + dy c| <= hw
+        nz = np.abs(si) > 1e-12
+        b1 = (dy * ci - hwi) / si
+        b2 = (dy * ci + hwi) / si
+        lo = np.where(nz, np.maximum(lo, np.minimum(b1, b2)), np.where(np.abs(dy * ci) <= hwi, lo, np.inf))
+        hi = np.where(nz, np.minimum(hi, np.maximum(b1, b2)), hi)
+    x = b[idx, 0]
+    c_first = np.ceil((x + lo - spec.origin_x) / res - 0.5)
+    c_last = np.floor((x + hi - spec.origin_x) / res - 0.5)
+    if clip:
+        c_first = np.maximum(c_first, 0)
+        c_last = np.minimum(c_last, spec.width - 1)
+    ok = c_last >= c_first
+    return idx[ok], rows[ok], c_first[ok].astype(np.int64), c_last[ok].astype(np.int64)
+
+
 def box_cells(
     spec: GridSpec,
     boxes: np.ndarray,
@@ -40,43 +96,15 @@ def box_cells(
     A cell can appear several times if boxes overlap (once per box). With ``clip`` only cells
     on the grid are returned.
     """
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
-    empty = np.zeros(0, dtype=np.int64)
-    if len(b) == 0:
-        return empty, empty, empty
-    corners = box_corners(b, margin)
-    res = spec.resolution
-    # candidate cell range per box: the cells whose centres fall in the corner bounding box
-    c0 = np.ceil((corners[:, :, 0].min(axis=1) - spec.origin_x) / res - 0.5).astype(np.int64)
-    c1 = np.floor((corners[:, :, 0].max(axis=1) - spec.origin_x) / res - 0.5).astype(np.int64)
-    r0 = np.ceil((corners[:, :, 1].min(axis=1) - spec.origin_y) / res - 0.5).astype(np.int64)
-    r1 = np.floor((corners[:, :, 1].max(axis=1) - spec.origin_y) / res - 0.5).astype(np.int64)
-    if clip:
-        c0 = np.maximum(c0, 0)
-        r0 = np.maximum(r0, 0)
-        c1 = np.minimum(c1, spec.width - 1)
-        r1 = np.minimum(r1, spec.height - 1)
-    w = np.maximum(c1 - c0 + 1, 0)
-    h = np.maximum(r1 - r0 + 1, 0)
-    counts = w * h
-    total = int(counts.sum())
+    idx, rows, cf, cl = box_spans(spec, boxes, margin, clip)
+    n = cl - cf + 1
+    total = int(n.sum())
     if total == 0:
-        return empty, empty, empty
-    idx = np.repeat(np.arange(len(b)), counts)
-    starts = np.cumsum(counts) - counts
-    local = np.arange(total) - np.repeat(starts, counts)
-    wi = w[idx]
-    rows = r0[idx] + local // wi
-    cols = c0[idx] + local % wi
-    x, y = spec.cell_centre(rows, cols)
-    dx = x - b[idx, 0]
-    dy = y - b[idx, 1]
-    c, s = np.cos(b[idx, 2]), np.sin(b[idx, 2])
-    u = dx * c + dy * s
-    v = -dx * s + dy * c
-    eps = 1e-9
-    keep = (np.abs(u) <= b[idx, 3] / 2 + margin + eps) & (np.abs(v) <= b[idx, 4] / 2 + margin + eps)
-    return rows[keep], cols[keep], idx[keep]
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, e
+    starts = np.cumsum(n) - n
+    cols = np.arange(total) - np.repeat(starts - cf, n)
+    return np.repeat(rows, n), cols, np.repeat(idx, n)
 
 
 def rasterize_boxes(spec: GridSpec, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:

@@ -82,7 +82,7 @@ class AgentView:
     r0: int
     c0: int
     labels: np.ndarray  # (h, w) uint8 in {INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED}
-    occ_rows: np.ndarray  # global rows of the VISIBLE_OCCUPIED cells (unique)
+    occ_rows: np.ndarray  # global rows of the VISIBLE_OCCUPIED cells (may repeat)
     occ_cols: np.ndarray
     ego_rows: np.ndarray  # global cells of the agent's own footprint (on the grid)
     ego_cols: np.ndarray
@@ -231,6 +231,18 @@ def _static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
     return np.where(any_hit, first, np.inf)
 
 
+def _cells_two_margins(
+    spec: GridSpec, objects: np.ndarray, ego: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cells of the objects (dilated by ``margin``) and of the ego box (not dilated): the ego
+    index is ``len(objects)``."""
+    if margin == 0.0:
+        return box_cells(spec, np.concatenate([objects, ego]))
+    r, c, i = box_cells(spec, objects, margin)
+    er, ec, _ = box_cells(spec, ego)
+    return np.concatenate([r, er]), np.concatenate([c, ec]), np.concatenate([i, np.full(len(er), len(objects))])
+
+
 def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float]:
     x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -269,9 +281,13 @@ def compute_view(
         sr, sc = spec.world_to_cell(sx, sy)
         geo.append((sensor, sx, sy, syaw, radius, int(sr), int(sc)))
     if ego_size is not None:
-        e_rows, e_cols, _ = box_cells(spec, np.array([[pose[0], pose[1], pose[2], ego_size[0], ego_size[1]]]))
+        ego_box = np.array([[pose[0], pose[1], pose[2], ego_size[0], ego_size[1]]], dtype=np.float64)
+        a_rows, a_cols, a_idx = _cells_two_margins(spec, objects, ego_box, margin)
     else:
-        e_rows = e_cols = np.zeros(0, dtype=np.int64)
+        a_rows, a_cols, a_idx = box_cells(spec, objects, margin)
+    is_ego = a_idx == n_obj
+    e_rows, e_cols = a_rows[is_ego], a_cols[is_ego]
+    o_rows, o_cols, o_idx = a_rows[~is_ego], a_cols[~is_ego], a_idx[~is_ego]
     lo_r = [g[5] - g[4] for g in geo] + ([int(e_rows.min())] if len(e_rows) else [])
     hi_r = [g[5] + g[4] + 1 for g in geo] + ([int(e_rows.max()) + 1] if len(e_rows) else [])
     lo_c = [g[6] - g[4] for g in geo] + ([int(e_cols.min())] if len(e_cols) else [])
@@ -284,8 +300,6 @@ def compute_view(
     r1 = max(r1, r0)
     c1 = max(c1, c0)
     vis = np.zeros((r1 - r0, c1 - c0), dtype=bool)
-
-    o_rows, o_cols, o_idx = box_cells(spec, objects, margin)
     covered = np.zeros(len(o_rows), dtype=bool)
 
     for sensor, sx, sy, syaw, radius, sr, sc in geo:
@@ -323,15 +337,13 @@ def compute_view(
             lr, lc = lr[inwin], lc[inwin]
             covered[inwin] |= table.dist[lr, lc] <= cap[table.bin_index[lr, lc]]
 
-    labels = vis.view(np.uint8).copy()
-    occ_r = o_rows[covered]
-    occ_c = o_cols[covered]
-    occ_r = np.concatenate([occ_r, e_rows])
-    occ_c = np.concatenate([occ_c, e_cols])
+    labels = vis.view(np.uint8)
+    occ_r = np.concatenate([o_rows[covered], e_rows])
+    occ_c = np.concatenate([o_cols[covered], e_cols])
     h, w = labels.shape
     inw = (occ_r >= r0) & (occ_r < r0 + h) & (occ_c >= c0) & (occ_c < c0 + w)
-    labels[occ_r[inw] - r0, occ_c[inw] - c0] = VISIBLE_OCCUPIED
-    lin = np.unique((occ_r[inw] - r0) * w + (occ_c[inw] - c0))
+    occ_r, occ_c = occ_r[inw], occ_c[inw]
+    labels[occ_r - r0, occ_c - c0] = VISIBLE_OCCUPIED
     obj_cells = np.bincount(o_idx, minlength=n_obj).astype(np.int64)
     obj_cov = np.bincount(o_idx, weights=covered, minlength=n_obj).astype(np.int64)
     return AgentView(
@@ -339,8 +351,8 @@ def compute_view(
         r0=r0,
         c0=c0,
         labels=labels,
-        occ_rows=lin // max(w, 1) + r0,
-        occ_cols=lin % max(w, 1) + c0,
+        occ_rows=occ_r,
+        occ_cols=occ_c,
         ego_rows=e_rows,
         ego_cols=e_cols,
         obj_cells=obj_cells,

@@ -1,0 +1,261 @@
+"""``cp-bench``: benchmarks of cp-hybrid, one subcommand each.
+
+Add a subcommand by adding one entry to ``SUBCOMMANDS``: name -> ``Subcommand(help, configure,
+run)``; ``configure(parser)`` adds its arguments, ``run(args)`` returns the exit code.
+
+``cp-bench fusion [--quick]``: time per fusion step of the core, split by step (localize, fov,
+fuse, track, reliability), for agents × grid sizes at 0.2 m cells on one core, on synthetic
+scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors); then a
+straightforward reference (per-ray Bresenham in pure Python) on a small case and the speed-up.
+"""
+
+from __future__ import annotations
+
+import os
+
+# one core: must be set before numpy / OpenCV load their thread pools
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from typing import Callable  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cp_fusion_server.core import (  # noqa: E402
+    VISIBLE_FREE,
+    VISIBLE_OCCUPIED,
+    AgentInput,
+    FusionConfig,
+    FusionCore,
+    GridSpec,
+    Sensor,
+    compute_view,
+    rasterize_boxes,
+)
+
+STEPS = ("localize", "fov", "fuse", "track", "reliability")
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    help: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+# ---------------------------------------------------------------------------------------------
+# synthetic scenes
+# ---------------------------------------------------------------------------------------------
+def synthetic_scene(
+    spec: GridSpec,
+    n_agents: int,
+    n_objects: int = 30,
+    sensor_range: float = 50.0,
+    seed: int = 0,
+    t_ns: int = 0,
+    noise: float = 0.05,
+) -> list[AgentInput]:
+    """Agents spread over the area; each reports the world vehicles (other agents included)
+    within range, nearest first, at most ``n_objects``, with small position noise. The world
+    holds about ``n_objects`` vehicles per sensor disk (at least the agents themselves)."""
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = spec.extent
+    area = (xmax - xmin) * (ymax - ymin)
+    disk = min(math.pi * sensor_range**2, area)
+    n_world = max(n_agents + 1, int(math.ceil(n_objects * area / disk)) + 1)
+    xy = rng.uniform([xmin + 2, ymin + 2], [xmax - 2, ymax - 2], size=(n_world, 2))
+    yaw = rng.uniform(-math.pi, math.pi, n_world)
+    speed = rng.uniform(0, 12, n_world)
+    world = np.column_stack(
+        [xy, speed * np.cos(yaw), speed * np.sin(yaw), yaw, np.full(n_world, 4.5), np.full(n_world, 1.8), np.ones(n_world)]
+    )
+    agents = []
+    for k in range(n_agents):
+        d = np.hypot(world[:, 0] - world[k, 0], world[:, 1] - world[k, 1])
+        d[k] = np.inf
+        near = np.argsort(d)[:n_objects]
+        near = near[d[near] <= sensor_range]
+        obj = world[near].copy()
+        obj[:, :2] += rng.normal(0, noise, (len(obj), 2))
+        agents.append(
+            AgentInput(
+                station_id=k + 1,
+                t_ns=t_ns,
+                x=float(world[k, 0] + rng.normal(0, noise)),
+                y=float(world[k, 1] + rng.normal(0, noise)),
+                yaw=float(world[k, 4]),
+                vx=float(world[k, 2]),
+                vy=float(world[k, 3]),
+                yaw_rate=0.0,
+                pos_std=0.1,
+                yaw_std=0.01,
+                sensors=[(2 * math.pi, sensor_range, 0.0, 0.0, 0.0)],
+                objects=obj,
+            )
+        )
+    return agents
+
+
+def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
+    out = []
+    for a in agents:
+        o = a.objects.copy()
+        o[:, 0] += o[:, 2] * dt_s
+        o[:, 1] += o[:, 3] * dt_s
+        out.append(
+            AgentInput(
+                a.station_id, a.t_ns + int(dt_s * 1e9), a.x + a.vx * dt_s, a.y + a.vy * dt_s, a.yaw, a.vx, a.vy,
+                a.yaw_rate, a.pos_std, a.yaw_std, a.length, a.width, a.sensors, o,
+            )
+        )
+    return out
+
+
+def time_fusion(n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: str = "reset") -> dict[str, float]:
+    """Median seconds per step (per timing key) over ``steps`` steps after one warm-up step."""
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
+    core = FusionCore(FusionConfig(grid=spec, seed=seed, tracking_mode=mode))
+    agents = synthetic_scene(spec, n_agents, seed=seed)
+    samples: dict[str, list[float]] = {k: [] for k in STEPS + ("total",)}
+    t = 0
+    for i in range(steps + 1):
+        out = core.step(agents[0].t_ns if agents else t, agents)
+        if i:
+            for k in samples:
+                samples[k].append(out.timing[k])
+        agents = _advance(agents, 0.1)
+        t += 100_000_000
+    return {k: statistics.median(v) for k, v in samples.items()}
+
+
+# ---------------------------------------------------------------------------------------------
+# reference: per-ray Bresenham in pure Python
+# ---------------------------------------------------------------------------------------------
+def reference_fov(spec: GridSpec, x: float, y: float, sensor_range: float, boxes: np.ndarray) -> np.ndarray:
+    """Straightforward FoV: cast one ray per angle bin with Bresenham, cell by cell, in Python."""
+    occ = rasterize_boxes(spec, boxes)
+    out = np.zeros(spec.shape, dtype=np.uint8)
+    r0, c0 = (int(v) for v in spec.world_to_cell(x, y))
+    radius = int(math.ceil(sensor_range / spec.resolution))
+    n_rays = int(math.ceil(2 * math.pi * radius))
+    h, w = spec.shape
+    occl = occ.tolist()
+    lab = out.tolist()
+    for i in range(n_rays):
+        a = -math.pi + (i + 0.5) * 2 * math.pi / n_rays
+        r1 = r0 + int(round(radius * math.sin(a)))
+        c1 = c0 + int(round(radius * math.cos(a)))
+        dr, dc = abs(r1 - r0), abs(c1 - c0)
+        sr, sc = (1 if r1 > r0 else -1), (1 if c1 > c0 else -1)
+        err = dc - dr
+        r, c = r0, c0
+        while True:
+            if not (0 <= r < h and 0 <= c < w) or (r - r0) ** 2 + (c - c0) ** 2 > radius * radius:
+                break
+            if occl[r][c]:
+                lab[r][c] = VISIBLE_OCCUPIED
+                break
+            if lab[r][c] == 0:
+                lab[r][c] = VISIBLE_FREE
+            if r == r1 and c == c1:
+                break
+            e2 = 2 * err
+            if e2 > -dr:
+                err -= dr
+                c += sc
+            if e2 < dc:
+                err += dc
+                r += sr
+    return np.array(lab, dtype=np.uint8)
+
+
+def compare_reference(seed: int = 0) -> dict[str, float]:
+    """Time the reference and the core's FoV on one agent (250² grid, 30 objects, 50 m)."""
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
+    agent = synthetic_scene(spec, 1, seed=seed)[0]
+    boxes = agent.objects[:, [0, 1, 4, 5, 6]]
+    t0 = time.perf_counter()
+    ref = reference_fov(spec, agent.x, agent.y, 50.0, boxes)
+    t_ref = time.perf_counter() - t0
+    sensors = [Sensor(2 * math.pi, 50.0)]
+    pose = np.array([agent.x, agent.y, agent.yaw])
+    compute_view(spec, 1, pose, sensors, boxes)  # warm the polar table cache
+    reps = 20
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        view = compute_view(spec, 1, pose, sensors, boxes)
+    t_core = (time.perf_counter() - t0) / reps
+    lab = view.full_labels(spec)
+    # free space is comparable; the core also marks claimed (possibly hidden) footprints occupied
+    union = (ref == VISIBLE_FREE) | (lab == VISIBLE_FREE)
+    agree = float(np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(np.count_nonzero(union), 1))
+    return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "visible_agreement": agree}
+
+
+# ---------------------------------------------------------------------------------------------
+# subcommand: fusion
+# ---------------------------------------------------------------------------------------------
+def _configure_fusion(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="fewer steps, skip the 100-agent 1000² cell")
+    p.add_argument("--steps", type=int, default=None, help="timed steps per case (default 10, quick 3)")
+    p.add_argument("--agents", type=int, nargs="*", default=[1, 6, 25, 100])
+    p.add_argument("--grids", type=int, nargs="*", default=[250, 500, 1000])
+    p.add_argument("--mode", choices=["reset", "predict"], default="reset")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _run_fusion(args: argparse.Namespace) -> int:
+    cv2.setNumThreads(1)
+    steps = args.steps or (3 if args.quick else 10)
+    print(f"cp-bench fusion: 0.2 m cells, 50 m range, 30 objects/agent, 1 core, tracking={args.mode}, "
+          f"median of {steps} steps (ms)")
+    head = f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS) + f" {'total':>9}"
+    print(head)
+    print("-" * len(head))
+    results = {}
+    for n in args.grids:
+        for k in args.agents:
+            if args.quick and k >= 100 and n >= 1000:
+                continue
+            r = time_fusion(k, n, steps, args.seed, args.mode)
+            results[(k, n)] = r
+            print(f"{k:>6} {f'{n}x{n}':>9} " + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS) + f" {r['total'] * 1e3:>9.2f}",
+                  flush=True)
+    for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 100.0)):
+        if (k, n) in results:
+            ms = results[(k, n)]["total"] * 1e3
+            print(f"target {k} agents on {n}²: {ms:.2f} ms (<= {limit:.0f} ms) {'MET' if ms <= limit else 'MISSED'}")
+    ref = compare_reference(args.seed)
+    print(
+        f"reference (per-ray Bresenham, pure Python), 1 agent, 50 m, 30 objects: {ref['reference_s'] * 1e3:.1f} ms; "
+        f"core fov {ref['core_s'] * 1e3:.3f} ms; speed-up x{ref['speedup']:.0f}; "
+        f"free-space agreement (IoU) {ref['visible_agreement'] * 100:.1f} %"
+    )
+    return 0
+
+
+SUBCOMMANDS: dict[str, Subcommand] = {
+    "fusion": Subcommand("time the fusion core per step", _configure_fusion, _run_fusion),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cp-bench", description="cp-hybrid benchmarks")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, cmd in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=cmd.help)
+        cmd.configure(p)
+        p.set_defaults(_run=cmd.run)
+    args = parser.parse_args(argv)
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

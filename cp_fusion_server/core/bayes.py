@@ -1,0 +1,167 @@
+"""Step 3: Bayesian fusion of the agents' labels in log-odds (paper §III-B step 3).
+
+Each agent k has a forward sensor model: P(M=1|A=1) and P(M=1|A=0) (the other two are their
+complements). In log-odds the paper's recursion is a sum: for a cell labelled occupied by k the
+update is l_occ = log(P(M=1|A=1) / P(M=1|A=0)); labelled free, l_free = log(P(M=0|A=1) /
+P(M=0|A=0)); invisible, 0 (the paper's "equal probabilities"), so cells outside every FoV keep
+their prior *exactly*.
+
+Order invariance is made exact, not approximate: agents sharing a sensor model are reduced to
+integer counts of occupied / free labels per cell (integer sums do not depend on order), and the
+groups are summed in a fixed order (sorted by their log-odds pair). So any permutation of the
+agents gives a bit-identical grid. The counts are also what check 2.2 needs, so they are computed
+once and shared.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+from .grid import GridSpec
+
+__all__ = ["SensorModel", "LabelCounts", "count_labels", "fuse_logodds", "logodds_to_prob", "prob_to_logodds"]
+
+
+class SensorModel(BaseModel):
+    """Forward sensor model of one agent (or sensor type): the paper's four probabilities."""
+
+    model_config = ConfigDict(frozen=True)
+
+    p_m1_given_a1: float = Field(0.9, gt=0, lt=1, description="P(M=1|A=1), detection probability")
+    p_m1_given_a0: float = Field(0.1, gt=0, lt=1, description="P(M=1|A=0), false-alarm probability")
+
+    @model_validator(mode="after")
+    def _informative(self) -> "SensorModel":
+        if self.p_m1_given_a1 < self.p_m1_given_a0:
+            raise ValueError("P(M=1|A=1) must not be below P(M=1|A=0)")
+        return self
+
+    @property
+    def p_m0_given_a1(self) -> float:
+        return 1.0 - self.p_m1_given_a1
+
+    @property
+    def p_m0_given_a0(self) -> float:
+        return 1.0 - self.p_m1_given_a0
+
+    @property
+    def l_occ(self) -> float:
+        """Log-odds increment of a cell the agent labels occupied."""
+        return math.log(self.p_m1_given_a1 / self.p_m1_given_a0)
+
+    @property
+    def l_free(self) -> float:
+        """Log-odds increment (negative) of a cell the agent labels free."""
+        return math.log(self.p_m0_given_a1 / self.p_m0_given_a0)
+
+    def softened(self, w: float) -> "SensorModel":
+        """Model pulled toward 0.5 (no information) by trust ``w`` in [0, 1]: p' = 0.5 + w(p − 0.5)."""
+        w = min(max(float(w), 0.0), 1.0)
+        if w == 1.0:
+            return self
+        a1 = 0.5 + w * (self.p_m1_given_a1 - 0.5)
+        a0 = 0.5 + w * (self.p_m1_given_a0 - 0.5)
+        return SensorModel(p_m1_given_a1=a1, p_m1_given_a0=a0)
+
+
+@dataclass
+class LabelCounts:
+    """Per-cell numbers of agents labelling a cell occupied / free, over the window (r0, c0).."."""
+
+    r0: int
+    c0: int
+    n_occ: np.ndarray  # uint8 (uint16 for 256+ agents)
+    n_free: np.ndarray
+
+    @property
+    def window(self) -> tuple[slice, slice]:
+        h, w = self.n_occ.shape
+        return slice(self.r0, self.r0 + h), slice(self.c0, self.c0 + w)
+
+
+def _bbox(views: list[AgentView], spec: GridSpec) -> tuple[int, int, int, int]:
+    if not views:
+        return 0, 0, 0, 0
+    r0 = min(v.r0 for v in views)
+    c0 = min(v.c0 for v in views)
+    r1 = max(v.r0 + v.labels.shape[0] for v in views)
+    c1 = max(v.c0 + v.labels.shape[1] for v in views)
+    return r0, c0, r1, c1
+
+
+def count_labels(spec: GridSpec, views: list[AgentView], full: bool = False) -> LabelCounts:
+    """Occupied / free label counts over the views' union bounding box (or the full grid)."""
+    r0, c0, r1, c1 = (0, 0, spec.height, spec.width) if full else _bbox(views, spec)
+    # uint8 with OpenCV's saturating add is several times faster than numpy on uint16; exact
+    # as long as fewer than 256 agents can overlap, which len(views) < 256 guarantees
+    small = len(views) < 256
+    dtype = np.uint8 if small else np.uint16
+    n_occ = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
+    n_free = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
+    for v in views:
+        h, w = v.labels.shape
+        if h == 0 or w == 0:
+            continue
+        sl = (slice(v.r0 - r0, v.r0 - r0 + h), slice(v.c0 - c0, v.c0 - c0 + w))
+        is_free = (v.labels == VISIBLE_FREE).view(np.uint8)
+        is_occ = (v.labels == VISIBLE_OCCUPIED).view(np.uint8)
+        if small:
+            cv2.add(n_free[sl], is_free, dst=n_free[sl])
+            cv2.add(n_occ[sl], is_occ, dst=n_occ[sl])
+        else:
+            np.add(n_free[sl], is_free, out=n_free[sl], casting="unsafe")
+            np.add(n_occ[sl], is_occ, out=n_occ[sl], casting="unsafe")
+    return LabelCounts(r0, c0, n_occ, n_free)
+
+
+def fuse_logodds(
+    spec: GridSpec,
+    views: list[AgentView],
+    models: list[SensorModel],
+    prior_logodds: np.ndarray | None = None,
+    counts: LabelCounts | None = None,
+) -> np.ndarray:
+    """Posterior log-odds grid (float64, H×W) = prior + Σ_k l_k(label_k).
+
+    ``counts``, if given, must be the counts of exactly ``views``; it is reused when all agents
+    share one sensor model (the common case), saving a second pass.
+    """
+    lo = np.zeros(spec.shape, dtype=np.float64) if prior_logodds is None else np.array(prior_logodds, dtype=np.float64)
+    if len(views) != len(models):
+        raise ValueError("one sensor model per view")
+    groups: dict[tuple[float, float], list[AgentView]] = {}
+    for v, m in zip(views, models):
+        groups.setdefault((m.l_occ, m.l_free), []).append(v)
+    for key in sorted(groups):
+        l_occ, l_free = key
+        members = groups[key]
+        if counts is not None and len(groups) == 1:
+            c = counts
+        else:
+            c = count_labels(spec, members)
+        sl = c.window
+        if c.n_occ.size == 0:
+            continue
+        lo[sl] += l_occ * c.n_occ + l_free * c.n_free
+    return lo
+
+
+def logodds_to_prob(lo: np.ndarray) -> np.ndarray:
+    """Probability grid float32 from log-odds (computed in float32: the output precision)."""
+    lo32 = np.asarray(lo, dtype=np.float32)
+    out = np.exp(-lo32)
+    out += 1.0
+    np.reciprocal(out, out=out)
+    return out
+
+
+def prob_to_logodds(p: np.ndarray | float) -> np.ndarray:
+    """Log-odds of probability ``p``."""
+    p = np.asarray(p, dtype=np.float64)
+    return np.log(p / (1.0 - p))

@@ -1,0 +1,113 @@
+"""Step 4: tracking between fusion steps (paper §III-B step 4).
+
+``reset`` (the paper): every step starts from the prior 0.5 (log-odds 0).
+
+``predict`` (BOF-style, Coué et al. 2006, simplified): the previous posterior log-odds are moved
+along a per-cell velocity field taken from the perceived objects, then decayed toward log-odds 0
+(p = 0.5) by exp(−dt/τ); the result is the prior of the next fusion. The velocity field covers
+each object's current footprint *and* its footprint dt earlier, so that the backward warp
+(prior(x) = posterior_prev(x − v·dt), bilinear) both fills the new position and vacates the old
+one. Only those cells are warped (sparse gather), everything else just decays, so the cost is a
+copy of the grid plus the objects' area.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from .boxes import box_cells
+from .grid import GridSpec
+
+__all__ = ["Tracker", "velocity_cells"]
+
+TrackingMode = Literal["reset", "predict"]
+
+
+def velocity_cells(
+    spec: GridSpec, objects: np.ndarray, dt_s: float, margin: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cells with a velocity from objects ``(n, 8)`` [x, y, vx, vy, yaw, length, width, conf].
+
+    Returns ``(rows, cols, vx, vy)``; a cell touched by several objects gets their mean velocity.
+    """
+    o = np.asarray(objects, dtype=np.float64).reshape(-1, 8)
+    if len(o) == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0), np.zeros(0)
+    now = o[:, [0, 1, 4, 5, 6]]
+    past = now.copy()
+    past[:, 0] -= o[:, 2] * dt_s
+    past[:, 1] -= o[:, 3] * dt_s
+    r, c, i = box_cells(spec, np.concatenate([now, past]), margin)
+    i = i % len(o)
+    lin = r * spec.width + c
+    uniq, inv = np.unique(lin, return_inverse=True)
+    cnt = np.bincount(inv)
+    vx = np.bincount(inv, weights=o[i, 2]) / cnt
+    vy = np.bincount(inv, weights=o[i, 3]) / cnt
+    return uniq // spec.width, uniq % spec.width, vx, vy
+
+
+def _bilinear(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``grid`` at fractional (row, col); 0 outside the grid."""
+    h, w = grid.shape
+    r0 = np.floor(rows).astype(np.int64)
+    c0 = np.floor(cols).astype(np.int64)
+    fr = rows - r0
+    fc = cols - c0
+    out = np.zeros(len(rows))
+    for dr, dc, wt in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+        rr = r0 + dr
+        cc = c0 + dc
+        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        out[ok] += wt[ok] * grid[rr[ok], cc[ok]]
+    return out
+
+
+class Tracker:
+    """Holds the previous posterior and produces each step's prior log-odds."""
+
+    def __init__(self, spec: GridSpec, mode: TrackingMode = "reset", tau_s: float = 1.0) -> None:
+        if mode not in ("reset", "predict"):
+            raise ValueError(f"unknown tracking mode {mode!r}")
+        self.spec = spec
+        self.mode = mode
+        self.tau_s = tau_s
+        self._prev: np.ndarray | None = None
+        self._t_ns: int | None = None
+
+    def reset(self) -> None:
+        self._prev = None
+        self._t_ns = None
+
+    def dt_s(self, t_ns: int) -> float:
+        """Seconds since the last committed posterior (0 if none)."""
+        return 0.0 if self._t_ns is None else (t_ns - self._t_ns) * 1e-9
+
+    def prior(
+        self,
+        t_ns: int,
+        vel: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray | None:
+        """Prior log-odds at ``t_ns``; None means the uniform 0.5 prior (log-odds 0)."""
+        if self.mode == "reset" or self._prev is None:
+            return None
+        dt = self.dt_s(t_ns)
+        if dt <= 0:
+            return self._prev.copy()
+        prior = self._prev * math.exp(-dt / self.tau_s)
+        if vel is not None and len(vel[0]):
+            rows, cols, vx, vy = vel
+            res = self.spec.resolution
+            src = _bilinear(self._prev, rows - vy * dt / res, cols - vx * dt / res)
+            prior[rows, cols] = src * math.exp(-dt / self.tau_s)
+        return prior
+
+    def commit(self, t_ns: int, posterior_logodds: np.ndarray) -> None:
+        """Remember the posterior of the step at ``t_ns`` (only needed in predict mode)."""
+        if self.mode == "predict":
+            self._prev = posterior_logodds
+            self._t_ns = t_ns
