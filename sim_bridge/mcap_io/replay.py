@@ -14,9 +14,10 @@ published byte for byte as recorded.
 from __future__ import annotations
 
 import logging
+import queue
+import sys
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -112,7 +113,23 @@ def iter_replay_items(
 
 
 READ_AHEAD = 5000
-SLACK_S = 0.003
+_END = object()
+
+
+def _read_ahead(it: Iterator[ReplayItem], q: queue.Queue, stop: threading.Event) -> None:
+    try:
+        for item in it:
+            while not stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if stop.is_set():
+                return
+        q.put(_END)
+    except BaseException as err:  # noqa: BLE001 - hand it to the publishing thread
+        q.put(err)
 
 
 def _valid_items(items: Iterator[ReplayItem], validate: bool, stats: ReplayStats) -> Iterator[ReplayItem]:
@@ -167,44 +184,48 @@ def replay(
                 break
             stats.log_span_s = (last - first) / 1e9
             continue
-        # Paced: read ahead into a buffer, but only in the slack before the next deadline,
-        # so reading, decompressing and validating never make a message late.
-        buf: deque[ReplayItem] = deque()
-        exhausted = False
+        # Paced: a reader thread reads, decompresses and validates ahead into a bounded
+        # queue; this thread only waits for deadlines and publishes. A short GIL switch
+        # interval keeps the reader from delaying a due message by more than ~0.5 ms.
+        q: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+        reader_stop = threading.Event()
+        th = threading.Thread(target=_read_ahead, args=(it, q, reader_stop), daemon=True, name="replay-reader")
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(old_switch, 0.0005))
+        th.start()
         base_log: int | None = None
         base_mono = 0.0
         last_log = 0
-        while not stop.is_set():
-            if not buf:
-                if exhausted:
+        try:
+            while not stop.is_set():
+                item = q.get()
+                if item is _END:
                     break
+                if isinstance(item, BaseException):
+                    raise item
+                if base_log is None:
+                    base_log = item.log_time
+                    base_mono = time.monotonic()
+                deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
+                remaining = deadline - time.monotonic()
+                if remaining > 0.002 and stop.wait(remaining - 0.001):
+                    break
+                while time.monotonic() < deadline:
+                    pass
+                late = time.monotonic() - deadline
+                publish(item.key, item.payload)
+                if keep_lateness:
+                    stats.lateness_ns.append(int(late * 1e9))
+                stats.published += 1
+                last_log = max(last_log, item.log_time)
+        finally:
+            reader_stop.set()
+            while th.is_alive():
                 try:
-                    buf.append(next(it))
-                except StopIteration:
-                    exhausted = True
-                continue
-            item = buf[0]
-            if base_log is None:
-                base_log = item.log_time
-                base_mono = time.monotonic()
-            deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
-            while not exhausted and len(buf) < READ_AHEAD and deadline - time.monotonic() > SLACK_S:
-                try:
-                    buf.append(next(it))
-                except StopIteration:
-                    exhausted = True
-            remaining = deadline - time.monotonic()
-            if remaining > 0.002 and stop.wait(remaining - 0.001):
-                break
-            while time.monotonic() < deadline:
-                pass
-            late = time.monotonic() - deadline
-            publish(item.key, item.payload)
-            buf.popleft()
-            if keep_lateness:
-                stats.lateness_ns.append(int(late * 1e9))
-            stats.published += 1
-            last_log = max(last_log, item.log_time)
+                    q.get_nowait()
+                except queue.Empty:
+                    th.join(0.05)
+            sys.setswitchinterval(old_switch)
         stats.loops = n_loop
         if base_log is None:
             break  # nothing to replay: do not spin on --loop
