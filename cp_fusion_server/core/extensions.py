@@ -6,7 +6,8 @@
 * Trust weighting: an agent's sensor model is softened toward 0.5 by its reliability indicators,
   so an agent that contradicts itself or the others moves the grid less.
   w = w_loc · w_cons, with w_loc = min(1, threshold / σ_pos) and
-  w_cons = exp(−(outvoted + ½·tied + self-contradiction cells) / scale). One-vs-one ties cannot
+  w_cons = exp(−(outvoted + ½·tied + self-contradiction cells) / scale), scale in cells
+  (the pipeline derives it from an area, ``trust_scale_m2``, so it does not depend on the resolution). One-vs-one ties cannot
   say who is wrong, so they count half; being outvoted (more agents disagree than agree) counts
   fully.
 """

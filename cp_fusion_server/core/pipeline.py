@@ -52,7 +52,7 @@ class FusionConfig(BaseModel):
     cov_threshold: float = Field(0.5, gt=0, description="max 1σ position semi-axis (m) to be reliable")
     latency_compensation: bool = False
     trust_weighting: bool = False
-    trust_scale_cells: float = Field(50.0, gt=0)
+    trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m²) that divides trust by e")
     ego_footprint_occupied: bool = True
     objects_follow_pose_correction: bool = True
     min_existence_conf: float = Field(0.0, ge=0, le=1)
@@ -225,7 +225,7 @@ class FusionCore:
         models = [self.model_for(a.station_id) for a in agents]
         if cfg.trust_weighting:
             for j, r in enumerate(reports):
-                r.trust_weight = trust_weight(r, cfg.trust_scale_cells)
+                r.trust_weight = trust_weight(r, cfg.trust_scale_m2 / spec.resolution**2)
                 models[j] = models[j].softened(r.trust_weight)
         t4 = time.perf_counter()
         # 4a prior
