@@ -103,6 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-agents", type=int, default=0,
                    help="before stepping, wait until this many cp-agent processes are alive")
     p.add_argument("--wait-timeout", type=float, default=30.0)
+    p.add_argument("--sync-agents", action="store_true",
+                   help="lockstep barrier: after each view step, wait until every live cp-agent that got a "
+                        "view has published a CPM generated within --sync-period-ms of this step's time")
+    p.add_argument("--sync-period-ms", type=float, default=100.0,
+                   help="the agents' CPM period in simulated ms (default 100: 10 Hz)")
+    p.add_argument("--sync-timeout-ms", type=float, default=500.0,
+                   help="give up waiting for a silent agent after this long (wall ms)")
     p.add_argument("--occluder-types", default=None,
                    help="comma list of SUMO polygon types that block sight (default: all polygons)")
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
@@ -140,6 +147,13 @@ def run(args: argparse.Namespace) -> int:
                     return 130
                 watch.get(timeout=0.2)
             log.info("agents alive: %s", sorted(watch.alive_idents("agent")))
+
+        cpm_in = watch_all = None
+        if args.sync_agents:
+            cpm_in = bus.subscribe(keys.all_of(args.scenario, "cpm"), maxsize=100000)
+            watch_all = bus.watch_alive(args.scenario, role="agent")
+        latest_gen: dict[int, int] = {}
+        sync_waits = sync_timeouts = 0
 
         world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
                           step_length=args.step_length, occluder_types=occl_types)
@@ -191,6 +205,12 @@ def run(args: argparse.Namespace) -> int:
                         obs = s.observe(scene, int(i), world.occluders, t_ns)
                         sent["bytes"] += bus.publish(keys.view(args.scenario, sid), wire.agent_view(obs))
                         sent["views"] += 1
+                    if cpm_in is not None:
+                        published = {int(x) for x in v["station_id"][v["connected"]]}
+                        w, to = _sync(cpm_in, watch_all, published, latest_gen,
+                                      t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, stop)
+                        sync_waits += w
+                        sync_timeouts += to
                 if args.pace == "lockstep" and args.step_delay_ms > 0:
                     time.sleep(args.step_delay_ms / 1000.0)
                 now = time.monotonic()
@@ -205,8 +225,33 @@ def run(args: argparse.Namespace) -> int:
                      "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
                      world.step_count, world.time_s, wall, world.step_count / max(wall, 1e-9),
                      sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, max_lag)
+            if cpm_in is not None:
+                log.info("agent sync: %d waits, %d timeouts", sync_waits, sync_timeouts)
             world.close()
     return 0
+
+
+def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,
+          stop: "_Stop") -> tuple[int, int]:
+    """Wait until each live agent in ``published`` has a CPM generated at or after need_ns."""
+    alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
+    pending = {s for s in published & alive if latest.get(s, -1) < need_ns}
+    if not pending:
+        return 0, 0
+    deadline = time.monotonic() + timeout_s
+    while pending and not stop.flag:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return 1, 1
+        r = inbox.get(timeout=min(left, 0.05))
+        while r is not None:
+            if r.msg is not None:
+                sid = r.msg.header.station_id
+                latest[sid] = max(latest.get(sid, -1), r.msg.header.generation_time_ns)
+            r = inbox.get(timeout=0)
+        alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
+        pending = {s for s in pending & alive if latest.get(s, -1) < need_ns}
+    return 1, 0
 
 
 def main(argv: list[str] | None = None) -> int:

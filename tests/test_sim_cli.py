@@ -88,3 +88,22 @@ def test_cp_sim_any_sumocfg_with_count(procs, router, bus, tmp_path):
     assert {m.station_id for m in got} == {1, 2, 3}
     gt = [r.msg for r in truth.drain()][-1]
     assert gt.occluders == [] and sum(v.connected for v in gt.vehicles) == 3
+
+
+def test_cp_sim_lockstep_sync_agents_keep_up(procs, router, bus):
+    """--sync-agents: as fast as possible, yet every view step yields a CPM from each agent."""
+    cpms = bus.subscribe(keys.all_of("sync", "cpm"))
+    for sid in (1, 2):
+        procs.start(console("cp-agent"), "--scenario", "sync", "--mode", "client", "--connect", router,
+                    "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
+    time.sleep(0.3)
+    p = procs.start(console("cp-sim"), "--scenario", "sync", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
+                    "--mode", "client", "--connect", router,
+                    "--duration", "10", "--wait-agents", "2", "--sync-agents", name="simsync")
+    assert p.wait(timeout=60) == 0, procs.output(p)
+    time.sleep(0.5)
+    got = [r.msg for r in cpms.drain() if r.ok]
+    gen = {sid: sorted({m.header.generation_time_ns for m in got if m.header.station_id == sid}) for sid in (1, 2)}
+    assert len(gen[1]) == 100          # cv1 from t=0.1 s: one CPM per 0.1 s step
+    assert len(gen[2]) >= 85           # cv2 departs at 1 s
+    assert "0 timeouts" in procs.output(p)
