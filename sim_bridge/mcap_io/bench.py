@@ -117,8 +117,8 @@ def replay_list(traffic, publish) -> float:
     for key, payload, t_ns in traffic:
         deadline = base + (t_ns - base_log) / 1e9
         rem = deadline - time.monotonic()
-        if rem > 0.002:
-            time.sleep(rem - 0.001)
+        if rem > 0.0003:
+            time.sleep(rem - 0.0002)
         while time.monotonic() < deadline:
             pass
         late.append(time.monotonic() - deadline)

@@ -14,10 +14,12 @@ published byte for byte as recorded.
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
 import queue
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -113,6 +115,17 @@ def iter_replay_items(
 
 
 READ_AHEAD = 5000
+SPIN_S = 0.0002
+"""Sleep until this close to a deadline, then spin: Linux sleeps overshoot by ~60 us."""
+
+
+def _wait(stop: threading.Event, seconds: float) -> bool:
+    """Sleep ``seconds``; True if ``stop`` was set. Short waits use time.sleep (Event.wait
+    has coarser wake-ups); long ones wake on ``stop``."""
+    if seconds < 0.05:
+        time.sleep(seconds)
+        return stop.is_set()
+    return stop.wait(seconds)
 _END = object()
 
 
@@ -132,16 +145,118 @@ def _read_ahead(it: Iterator[ReplayItem], q: queue.Queue, stop: threading.Event)
         q.put(err)
 
 
-def _valid_items(items: Iterator[ReplayItem], validate: bool, stats: ReplayStats) -> Iterator[ReplayItem]:
+def _valid_items(items: Iterator[ReplayItem], validate: bool, stats: ReplayStats,
+                 warn: Callable[[str], None] | None = None) -> Iterator[ReplayItem]:
+    warn = warn or log.warning
     for item in items:
         if validate and item.model is not None:
             try:
                 codec.decode(item.model, item.payload)
             except codec.Rejected as rej:
                 stats.skipped_malformed += 1
-                log.warning("skipping malformed message on %s (log_time %d): %s", item.key, item.log_time, rej)
+                warn(f"skipping malformed message on {item.key} (log_time {item.log_time}): {rej}")
                 continue
         yield item
+
+
+def _reader_process(path, keys, start_s, end_s, validate, conn) -> None:
+    """Child process: read, decompress, filter and validate; send batches to the parent."""
+    stats = ReplayStats()
+    try:
+        batch: list[tuple] = []
+        size = 0
+        warn = lambda text: conn.send(("warn", text))  # noqa: E731
+        items = iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats)
+        for it in _valid_items(items, validate, stats, warn):
+            batch.append((it.key, it.payload, it.log_time, it.publish_time))
+            size += len(it.payload)
+            if len(batch) >= 32 or size >= 256 * 1024:
+                conn.send(("items", batch))
+                batch, size = [], 0
+        conn.send(("items", batch))
+        if stats.truncated:
+            warn(f"log {path} ends early ({stats.truncated}): replayed what was readable")
+        conn.send(("end", (stats.skipped_malformed, stats.filtered, stats.truncated)))
+    except (BrokenPipeError, EOFError):
+        pass
+    except BaseException as err:  # noqa: BLE001
+        try:
+            conn.send(("error", f"{type(err).__name__}: {err}"))
+        except OSError:
+            pass
+    finally:
+        conn.close()
+
+
+def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop, stats, keep_lateness):
+    """One paced pass. Reading runs in a child process (no GIL shared with the publishing
+    thread); this process only receives batches in the slack before each deadline."""
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_reader_process, args=(path, keys, start_s, end_s, validate, child),
+                       daemon=True, name="cp-replay-reader")
+    proc.start()
+    child.close()
+    buf: deque = deque()
+    ended = False
+    base_log: int | None = None
+    base_mono = 0.0
+    last_log = 0
+
+    def receive() -> None:
+        nonlocal ended
+        try:
+            kind, data = parent.recv()
+        except EOFError:
+            ended = True
+            if proc.exitcode not in (None, 0):
+                raise RuntimeError(f"replay reader died (exit {proc.exitcode})") from None
+            return
+        if kind == "items":
+            buf.extend(data)
+        elif kind == "warn":
+            log.warning("%s", data)
+        elif kind == "end":
+            stats.skipped_malformed += data[0]
+            stats.filtered += data[1]
+            stats.truncated = data[2]
+            ended = True
+        elif kind == "error":
+            raise RuntimeError(f"replay reader failed: {data}")
+
+    try:
+        while not stop.is_set():
+            if not buf:
+                if ended:
+                    break
+                receive()
+                continue
+            key, payload, log_time, _ = buf[0]
+            if base_log is None:
+                base_log = log_time
+                base_mono = time.monotonic()
+            deadline = base_mono + (log_time - base_log) / 1e9 / speed
+            while not ended and len(buf) < READ_AHEAD and deadline - time.monotonic() > 0.0008 and parent.poll(0):
+                receive()
+            remaining = deadline - time.monotonic()
+            if remaining > SPIN_S and _wait(stop, remaining - SPIN_S):
+                break
+            while time.monotonic() < deadline:
+                pass
+            late = time.monotonic() - deadline
+            publish(key, payload)
+            buf.popleft()
+            if keep_lateness:
+                stats.lateness_ns.append(int(late * 1e9))
+            stats.published += 1
+            last_log = max(last_log, log_time)
+    finally:
+        parent.close()
+        proc.join(2)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(2)
+    return base_log, last_log
 
 
 def replay(
@@ -158,6 +273,7 @@ def replay(
     validate: bool = True,
     stop: threading.Event | None = None,
     keep_lateness: bool = True,
+    reader: str = "process",
 ) -> ReplayStats:
     """Publish the log through ``publish(key, payload)``; returns timing statistics."""
     if speed <= 0:
@@ -184,6 +300,14 @@ def replay(
                 break
             stats.log_span_s = (last - first) / 1e9
             continue
+        if reader == "process":
+            base_log, last_log = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
+                                                     stats, keep_lateness)
+            stats.loops = n_loop
+            if base_log is None:
+                break
+            stats.log_span_s = (last_log - base_log) / 1e9
+            continue
         # Paced: a reader thread reads, decompresses and validates ahead into a bounded
         # queue; this thread only waits for deadlines and publishes. A short GIL switch
         # interval keeps the reader from delaying a due message by more than ~0.5 ms.
@@ -208,7 +332,7 @@ def replay(
                     base_mono = time.monotonic()
                 deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
                 remaining = deadline - time.monotonic()
-                if remaining > 0.002 and stop.wait(remaining - 0.001):
+                if remaining > SPIN_S and _wait(stop, remaining - SPIN_S):
                     break
                 while time.monotonic() < deadline:
                     pass
