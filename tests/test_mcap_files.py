@@ -225,3 +225,42 @@ def test_write_failure_mid_run_stops_with_error(tmp_path: Path) -> None:
     fixed = tmp_path / "fixed.mcap"
     rep = reader.recover(path, fixed)
     assert rep.messages > 0 and reader.info(fixed).stream.complete
+
+
+def _replay_log(tmp_path: Path) -> Path:
+    path = tmp_path / "r.mcap"
+    with LogWriter(path) as w:
+        for i in range(20):
+            t = T0 + i * 50_000_000  # 20 Hz, 1 s
+            w.record(keys.cpm("s", 1), codec.encode(synth.cpm(1, i, t, n_objects=2)), t)
+            w.record(keys.clock("s"), codec.encode(models.Clock(time_ns=t, wall_time_ns=t, step=i,
+                                                                step_length_s=0.05)), t + 1)
+    return path
+
+
+def test_replay_options(tmp_path: Path) -> None:
+    from sim_bridge.mcap_io.replay import replay
+
+    path = _replay_log(tmp_path)
+    got: list[tuple[str, float]] = []
+
+    def pub(k: str, p: bytes) -> None:
+        got.append((k, time.monotonic()))
+
+    st = replay(str(path), pub, speed=2.0)
+    assert st.published == 40 and [k for k, _ in got][:2] == [keys.cpm("s", 1), keys.clock("s")]
+    assert 0.4 < got[-1][1] - got[0][1] < 0.6  # 0.95 s of log at 2x
+    assert st.lateness_ms()["p50"] < 5.0
+    got.clear()
+    st = replay(str(path), pub, as_fast_as_possible=True, keys=["cp/s/clock"])
+    assert st.published == 20 and {k for k, _ in got} == {keys.clock("s")}
+    assert got[-1][1] - got[0][1] < 0.3
+    got.clear()
+    st = replay(str(path), pub, as_fast_as_possible=True, start_s=0.5, end_s=0.75)
+    assert st.published == 11  # cpm steps 10..15, clock 10..14 (stamped 1 ns later)
+    got.clear()
+    st = replay(str(path), pub, as_fast_as_possible=True, loops=3, keys=["cp/s/cpm/*"])
+    assert st.published == 60 and st.loops == 3
+    got.clear()
+    st = replay(str(path), pub, speed=4.0, reader="thread", keys=["cp/s/cpm/*"])
+    assert st.published == 20 and 0.15 < got[-1][1] - got[0][1] < 0.35
