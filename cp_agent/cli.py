@@ -10,13 +10,12 @@ from __future__ import annotations
 import argparse
 import time
 
-from cp_schemas import cli, keys, models
+from cp_schemas import cli, models
 from cp_schemas.bus import Bus, bus_config_from_args
-from cp_schemas.codec import encode
 
 from . import sources
-from .generation import EtsiInclusion, cpm_from_view
-from .link import LinkConfig, LinkShaper
+from .link import LinkConfig
+from .sender import CpmSender
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,18 +53,15 @@ def main(argv: list[str] | None = None) -> int:
     source_cls = sources.load(args.source[0])
     source = source_cls(args.source[1:], args)
     stop = cli.stop_event()
-    key = keys.cpm(args.scenario, args.station_id)
-    period_ns = int(1e9 / link_cfg.rate_hz)
-    inclusion = EtsiInclusion() if args.etsi_rules else None
     with Bus(bus_config_from_args(args)) as bus:
-        publisher = bus.publisher(key)
-        link = LinkShaper(link_cfg, publisher.put)
+        sender = CpmSender(bus, args.scenario, args.station_id, link_cfg,
+                           station_type=models.StationType(args.station_type), etsi_rules=args.etsi_rules,
+                           log=log)
+        link = sender.link
         bus.declare_alive(args.scenario, "agent", args.station_id)
         source.start(sources.SourceContext(bus, args.scenario, args.station_id, stop, log))
         log.info("publishing on %s from source %s: %.1f Hz, delay %.0f±%.0f ms, loss %.3f",
-                 key, source.name, link_cfg.rate_hz, link_cfg.delay_ms, link_cfg.jitter_ms, link_cfg.loss)
-        seq = 0
-        next_gen_ns: int | None = None
+                 sender.key, source.name, link_cfg.rate_hz, link_cfg.delay_ms, link_cfg.jitter_ms, link_cfg.loss)
         t_start = last_status = time.monotonic()
         try:
             while not stop.is_set():
@@ -83,24 +79,9 @@ def main(argv: list[str] | None = None) -> int:
                 view = source.next_view(timeout=0.1)
                 if view is None:
                     continue
-                # Rate gate on the source's clock, with 1 ms tolerance for step rounding.
-                if next_gen_ns is not None and view.time_ns < next_gen_ns - 1_000_000:
-                    continue
-                next_gen_ns = (view.time_ns if next_gen_ns is None or view.time_ns - next_gen_ns > period_ns
-                               else next_gen_ns) + period_ns
-                objs = inclusion.select(view.time_ns, view.objects) if inclusion else None
-                with_sensors = inclusion.sensors_due(view.time_ns) if inclusion else True
-                try:
-                    cpm = cpm_from_view(view, seq=seq % 2**32, generation_time_ns=view.time_ns,
-                                        station_type=models.StationType(args.station_type),
-                                        objects=objs, include_sensors=with_sensors)
-                except ValueError as err:
-                    log.warning("view not publishable, skipped: %s", err)
-                    continue
-                seq += 1
-                link.submit(encode(cpm))
+                sender.offer(view)
         finally:
-            link.close(flush=True)
+            sender.close(flush=True)
             source.close()
             s = link.stats
             log.info("stopped: generated=%d sent=%d dropped=%d send_errors=%d",
