@@ -1,0 +1,206 @@
+"""Input paths for a real vehicle: NDJSON on stdin, UDP datagrams, a TCP NDJSON stream, or
+CPMs put on the Zenoh bus by the vehicle's own stack. Each reader runs on its own thread and
+hands raw bytes to a handler; all checking happens in ``Intake``.
+
+    stdin          one record per line; end of input ends the agent
+    udp:PORT       one record per datagram (≤ 64 KiB), on --bind (default 127.0.0.1)
+    tcp:PORT       NDJSON stream, any number of clients one after another or at once
+    zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import sys
+import threading
+from collections.abc import Callable
+from typing import BinaryIO
+
+MAX_LINE = 256 * 1024
+
+Handler = Callable[[bytes, str, str], None]
+"""handler(payload, where, kind) with kind 'record' (NDJSON record) or 'cpm' (wire CPM)."""
+
+
+def real_key(scenario: str, station_id: int) -> str:
+    """Where a vehicle's own stack puts its CPMs for the adapter to check and forward."""
+    from cp_schemas import keys
+    keys._chunk(scenario, "scenario")
+    return f"{keys.ROOT}/{scenario}/real/{int(station_id)}"
+
+
+def parse_input(spec: str) -> tuple[str, int | None]:
+    s = str(spec).strip().lower()
+    if s in ("stdin", "-"):
+        return "stdin", None
+    if s == "zenoh":
+        return "zenoh", None
+    kind, _, port = s.partition(":")
+    if kind in ("udp", "tcp") and port.isdigit() and 0 <= int(port) < 65536:
+        return kind, int(port)
+    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh")
+
+
+class _Reader:
+    kind = ""
+
+    def __init__(self, handler: Handler, log: logging.Logger) -> None:
+        self.handler = handler
+        self.log = log
+        self.eof = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.describe = self.kind
+
+    def _spawn(self, fn, *a, name: str) -> None:
+        t = threading.Thread(target=fn, args=a, name=name, daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _lines(self, fh: BinaryIO, where: str) -> None:
+        """Read NDJSON lines from ``fh`` (bounded line length) into the handler."""
+        n = 0
+        skipping = False
+        while not self._stop.is_set():
+            try:
+                line = fh.readline(MAX_LINE + 1)
+            except (OSError, ValueError):
+                break
+            if not line:
+                break
+            if skipping:  # rest of an over-long line
+                skipping = not line.endswith(b"\n")
+                continue
+            n += 1
+            if len(line) > MAX_LINE and not line.endswith(b"\n"):
+                skipping = True
+                self.handler(b"", f"{where} line {n}", "too_long")
+                continue
+            if not line.strip():
+                continue
+            self.handler(line, f"{where} line {n}", "record")
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+class StdinReader(_Reader):
+    kind = "stdin"
+
+    def __init__(self, handler: Handler, log: logging.Logger, stream: BinaryIO | None = None) -> None:
+        super().__init__(handler, log)
+        self._stream = stream if stream is not None else sys.stdin.buffer
+
+    def start(self) -> None:
+        self._spawn(self._run, name="real-stdin")
+
+    def _run(self) -> None:
+        self._lines(self._stream, "stdin")
+        self.log.info("real input: end of stdin")
+        self.eof = True
+
+
+class UdpReader(_Reader):
+    kind = "udp"
+
+    def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int) -> None:
+        super().__init__(handler, log)
+        self.sock = socket.socket(socket.AF_INET6 if ":" in bind else socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((bind, port))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.describe = f"udp {bind}:{self.port}"
+
+    def start(self) -> None:
+        self._spawn(self._run, name="real-udp")
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            self.handler(data, f"udp from {peer[0]}:{peer[1]}", "record")
+
+    def close(self) -> None:
+        super().close()
+        self.sock.close()
+
+
+class TcpReader(_Reader):
+    kind = "tcp"
+
+    def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int) -> None:
+        super().__init__(handler, log)
+        self.sock = socket.socket(socket.AF_INET6 if ":" in bind else socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((bind, port))
+        self.sock.listen(8)
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.describe = f"tcp {bind}:{self.port}"
+
+    def start(self) -> None:
+        self._spawn(self._accept, name="real-tcp")
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, peer = self.sock.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            self.log.info("real input: tcp client %s:%d connected", peer[0], peer[1])
+            self._spawn(self._serve, conn, peer, name=f"real-tcp-{peer[1]}")
+
+    def _serve(self, conn: socket.socket, peer) -> None:
+        with conn:
+            conn.settimeout(None)
+            with conn.makefile("rb") as fh:
+                self._lines(fh, f"tcp {peer[0]}:{peer[1]}")
+        self.log.info("real input: tcp client %s:%d disconnected", peer[0], peer[1])
+
+    def close(self) -> None:
+        super().close()
+        self.sock.close()
+
+
+class ZenohReader(_Reader):
+    kind = "zenoh"
+
+    def __init__(self, handler: Handler, log: logging.Logger, bus, key: str) -> None:
+        super().__init__(handler, log)
+        self.key = key
+        self._inbox = bus.subscribe(key, maxsize=1000, decode=False)
+        self.describe = f"zenoh {key}"
+
+    def start(self) -> None:
+        self._spawn(self._run, name="real-zenoh")
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            r = self._inbox.get(timeout=0.2)
+            if r is not None:
+                self.handler(r.payload, f"zenoh {r.key}", "cpm")
+
+    def close(self) -> None:
+        super().close()
+        self._inbox.close()
+
+
+def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
+                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None):
+    kind, port = parse_input(spec)
+    if kind == "stdin":
+        return StdinReader(handler, log, stream)
+    if kind == "udp":
+        return UdpReader(handler, log, bind, port)
+    if kind == "tcp":
+        return TcpReader(handler, log, bind, port)
+    if bus is None:
+        raise ValueError("--input zenoh needs the bus")
+    return ZenohReader(handler, log, bus, real_key(scenario, station_id))

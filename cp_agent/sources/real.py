@@ -1,0 +1,98 @@
+"""A real vehicle as a cp-agent source: records from stdin, UDP, TCP or the Zenoh bus.
+
+    cp-agent --station-id 42 --source real --input udp:5600 --origin 48.137,11.575
+
+Every record passes the same checks (``cp_agent.real.intake``); good ones become views that
+cp-agent turns into CPMs with its usual rate, delay, jitter and loss. Views are kept in order
+(not latest-wins), so the CPMs are the same whichever path the records took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+
+from cp_schemas import models
+
+from ..real import settings as real_settings
+from ..real.inputs import make_reader, parse_input
+from ..real.intake import ClockWatch, Intake
+from . import SourceContext
+
+
+class RealSource:
+    name = "real"
+
+    add_arguments = staticmethod(real_settings.add_arguments)
+
+    def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
+        if source_args:
+            raise SystemExit("cp-agent: --source real takes no argument; choose the path with --input")
+        if not args.input:
+            raise SystemExit("cp-agent: --source real needs --input stdin | udp:PORT | tcp:PORT | zenoh")
+        try:
+            parse_input(args.input)
+        except ValueError as e:
+            raise SystemExit(f"cp-agent: {e}") from None
+        self.spec = args.input
+        self.bind = args.bind
+        self.settings = real_settings.from_args(args)
+        self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
+        self.overflow = 0
+        self._lock = threading.Lock()
+        self.reader = None
+
+    def start(self, ctx: SourceContext) -> None:
+        s = self.settings
+        self.intake = Intake(ctx.station_id, s.origin, ctx.log, gate=s.gate, sensors=s.sensors,
+                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms,
+                             clock=ClockWatch(ctx.bus, ctx.scenario))
+        try:
+            self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
+                                      scenario=ctx.scenario, station_id=ctx.station_id)
+        except OSError as e:
+            raise SystemExit(f"cp-agent: cannot open --input {self.spec} on {self.bind}: {e}") from None
+        self.reader.start()
+        ctx.log.info("real vehicle input: %s, origin %s", self.reader.describe,
+                     f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)")
+
+    def _handle(self, payload: bytes, where: str, kind: str) -> None:
+        with self._lock:  # one intake state (gate, stamp order) whatever thread the data came on
+            if kind == "too_long":
+                self.intake.touch()
+                self.intake.reject("too_long", "line longer than 256 KiB, skipped", where)
+                return
+            view = (self.intake.accept_cpm(payload, where) if kind == "cpm"
+                    else self.intake.accept(payload, where))
+        if view is None:
+            return
+        while True:
+            try:
+                self._q.put_nowait(view)
+                return
+            except queue.Full:
+                try:
+                    self._q.get_nowait()
+                    self.overflow += 1
+                except queue.Empty:
+                    pass
+
+    def next_view(self, timeout: float) -> models.AgentView | None:
+        self.intake.check_stall()
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.reader is not None and self.reader.eof and self._q.empty())
+
+    def status(self) -> str:
+        s = self.intake.status()
+        return s + (f" queue_overflow={self.overflow}" if self.overflow else "")
+
+    def close(self) -> None:
+        if self.reader is not None:
+            self.reader.close()
