@@ -3,7 +3,9 @@
     python -m sim_bridge.world.bench            # the table (about a minute)
     python -m sim_bridge.world.bench --quick    # fewer steps
 
-One core (thread pools pinned to 1). The shipped roundabout; beyond its six connected
+One core (thread pools pinned to 1; run it under ``taskset -c N`` to pin the process). Times
+are this process's CPU time (``time.process_time``, libsumo runs in-process), so other load on
+a shared machine does not inflate them. The shipped roundabout; beyond its six connected
 vehicles, extra connected vehicles are inserted on the same looping routes (rotated so they
 start all over the network) and the clock starts once all are driving. Three figures per
 size, each in steps per second of 0.1 s:
@@ -85,9 +87,9 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
             t_sumo = t_sens = t_wire = 0.0
             n_veh, n_obj, n_conn, n_bytes = [], [], [], 0
             for _ in range(steps):
-                a = time.perf_counter()
+                a = time.process_time()
                 v = w.step()
-                b = time.perf_counter()
+                b = time.process_time()
                 obs = []
                 scene = SensorScene(v)
                 for i in np.flatnonzero(v["connected"]):
@@ -96,11 +98,11 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
                     if s is None:
                         s = sensors[sid] = VirtualSensor(sid, sensor, seed=seed)
                     obs.append(s.observe(scene, int(i), w.occluders, w.time_ns))
-                c = time.perf_counter()
+                c = time.process_time()
                 n_bytes += len(codec.encode(wire.ground_truth(v, w.time_ns, w.step_count, occ_models)))
                 for o in obs:
                     n_bytes += len(codec.encode(wire.agent_view(o)))
-                d = time.perf_counter()
+                d = time.process_time()
                 t_sumo += b - a
                 t_sens += c - b
                 t_wire += d - c

@@ -45,13 +45,15 @@ def boxes_edges(corners: np.ndarray) -> np.ndarray:
     return np.concatenate([corners, nxt], axis=-1)
 
 
-def segments_blocked(origin: np.ndarray, targets: np.ndarray, edges: np.ndarray,
-                     ignore: np.ndarray | None = None, eps: float = 1e-6) -> np.ndarray:
+def segments_blocked(origin, targets: np.ndarray, edges: np.ndarray,
+                     ignore: np.ndarray | None = None, eps: float = 1e-6,
+                     ray_owner: np.ndarray | None = None, edge_owner: np.ndarray | None = None) -> np.ndarray:
     """For rays origin -> targets[m], is any edge crossed strictly between the two ends?
 
-    origin: (2,); targets: (M, 2); edges: (E, 4); ignore: optional (M, E) bool mask of
-    edges not to test for that ray (e.g. the target's own outline). Returns (M,) bool.
-    Whole-array: one (M, E) evaluation, no Python loop.
+    origin: (2,); targets: (M, 2); edges: (E, 4) [x0, y0, x1, y1]. Edges not to test for a
+    ray: ``ignore`` (M, E) bool, or owners: edge e is skipped for ray m when
+    ``edge_owner[e] == ray_owner[m]`` (e.g. the target's own outline). Returns (M,) bool.
+    Whole-array, division-free: one (M, E) evaluation, no Python loop.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     M, E = len(targets), len(edges)
@@ -60,15 +62,25 @@ def segments_blocked(origin: np.ndarray, targets: np.ndarray, edges: np.ndarray,
     ox, oy = float(origin[0]), float(origin[1])
     dx = (targets[:, 0] - ox)[:, None]            # (M, 1) ray direction
     dy = (targets[:, 1] - oy)[:, None]
-    ex = (edges[:, 2] - edges[:, 0])[None, :]     # (1, E) edge direction
-    ey = (edges[:, 3] - edges[:, 1])[None, :]
-    wx = (edges[:, 0] - ox)[None, :]              # (1, E) origin -> edge start
-    wy = (edges[:, 1] - oy)[None, :]
+    ex = edges[:, 2] - edges[:, 0]                # (E,) edge direction
+    ey = edges[:, 3] - edges[:, 1]
+    wx = edges[:, 0] - ox                         # (E,) origin -> edge start
+    wy = edges[:, 1] - oy
     den = dx * ey - dy * ex                       # (M, E)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (wx * ey - wy * ex) / den             # along the ray
-        u = (wx * dy - wy * dx) / den             # along the edge
-    hit = (np.abs(den) > 1e-12) & (t > eps) & (t < 1.0 - eps) & (u >= 0.0) & (u <= 1.0)
+    tn = wx * ey - wy * ex                        # (E,): t * den, independent of the ray
+    un = wx * dy - wy * dx                        # (M, E): u * den
+    # t = tn/den in (eps, 1-eps) and u = un/den in [0, 1], without dividing: scale by sign(den)
+    sg = np.sign(den)
+    ad = den * sg
+    tns = tn * sg
+    un *= sg
+    hit = (tns > eps * ad)
+    hit &= tns < (1.0 - eps) * ad
+    hit &= un >= 0.0
+    hit &= un <= ad
+    hit &= ad > 1e-12
     if ignore is not None:
         hit &= ~ignore
+    if ray_owner is not None and edge_owner is not None:
+        hit &= np.asarray(ray_owner)[:, None] != np.asarray(edge_owner)[None, :]
     return hit.any(axis=1)

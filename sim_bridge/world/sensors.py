@@ -73,7 +73,8 @@ class Occluders:
     def __init__(self, polygons=(), ids=None) -> None:
         self.polygons = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polygons]
         self.ids = list(ids) if ids is not None else [f"occluder_{i}" for i in range(len(self.polygons))]
-        self.edges = polygon_edges(self.polygons)
+        # edges of counter-clockwise outlines, so that back faces can be culled per sensor
+        self.edges = polygon_edges([p if _signed_area(p) >= 0 else p[::-1] for p in self.polygons])
 
     def __len__(self) -> int:
         return len(self.polygons)
@@ -90,6 +91,18 @@ class Occluders:
         closest = p0 + t[:, None] * d
         dist2 = np.sum((closest - np.array([x, y])) ** 2, axis=1)
         return e[dist2 <= r * r]
+
+
+def _signed_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _front_facing(edges: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Edges of CCW outlines whose outer side faces the sensor. A sight line that crosses a
+    closed outline enters through such an edge, so the others need no test (exact)."""
+    return ((edges[:, 2] - edges[:, 0]) * (sy - edges[:, 1])
+            - (edges[:, 3] - edges[:, 1]) * (sx - edges[:, 0])) < 0.0
 
 
 def _sample_points(v: np.ndarray) -> np.ndarray:
@@ -181,23 +194,25 @@ def _visible_in_scene(scene: SensorScene, sx: float, sy: float, heading: float, 
     P = pts.shape[1]
     flat = pts.reshape(-1, 2)
     veh_edges = scene.edges[occ].reshape(-1, 4)
+    owner_edge = np.repeat(np.arange(len(occ)), 4)
+    keep = _front_facing(veh_edges, sx, sy)
+    veh_edges, owner_edge = veh_edges[keep], owner_edge[keep]
+    if len(static_edges):
+        static_edges = static_edges[_front_facing(static_edges, sx, sy)]
     edges = np.concatenate([static_edges, veh_edges], axis=0) if len(static_edges) else veh_edges
     cflat = ok.reshape(-1)
     if not cflat.any() or len(edges) == 0:
         return ok.mean(axis=1)
     idx = np.flatnonzero(cflat)
-    ignore = None
+    ray_owner = edge_owner = None
     if len(veh_edges):
         # the target's own outline is not an occluder: rows of cand inside occ
         pos = np.searchsorted(occ, cand)
         pos_c = np.minimum(pos, len(occ) - 1)
-        own = np.where(occ[pos_c] == cand, pos_c, -1)           # (k,)
-        own_ray = np.repeat(own, P)[idx]                         # (M,)
-        owner_edge = np.repeat(np.arange(len(occ)), 4)
-        ign_v = own_ray[:, None] == owner_edge[None, :]
-        ignore = np.zeros((len(idx), len(edges)), dtype=bool)
-        ignore[:, len(edges) - len(veh_edges):] = ign_v
-    blocked = segments_blocked((sx, sy), flat[idx], edges, ignore)
+        own = np.where(occ[pos_c] == cand, pos_c, -2)           # (k,)
+        ray_owner = np.repeat(own, P)[idx]                       # (M,)
+        edge_owner = np.concatenate([np.full(len(edges) - len(veh_edges), -1), owner_edge])
+    blocked = segments_blocked((sx, sy), flat[idx], edges, ray_owner=ray_owner, edge_owner=edge_owner)
     seen = cflat.copy()
     seen[idx] = ~blocked
     return seen.reshape(k, P).mean(axis=1)
