@@ -39,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fsync", action="store_true", help="also fsync at every flush (survives power loss)")
     p.add_argument("--no-visuals", action="store_true", help="raw channels only (no foxglove.* channels)")
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between progress lines (0: never)")
+    p.add_argument("--foxglove-ws", metavar="[HOST:]PORT", default=None,
+                   help="also serve the visual channels live to the Foxglove app over WebSocket "
+                        "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765")
     p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-record")
@@ -71,6 +74,17 @@ def main(argv: list[str] | None = None) -> int:
     except RecordingError as err:
         cli.fail(log, f"cannot record: {err}", EXIT_IO)
     code = 0
+    live = None
+    if args.foxglove_ws:
+        from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
+
+        try:
+            host, port = parse_address(args.foxglove_ws)
+            live = LiveView(host, port)
+        except (LiveViewUnavailable, ValueError, RuntimeError, OSError) as err:
+            writer.abort()
+            cli.fail(log, f"cannot start the Foxglove live view: {err}")
+        writer.visual_sink = live.log
     try:
         with Bus(bus_config_from_args(args)) as bus:
             res = record_loop(
@@ -85,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
         log.error("data written before the error is in %s (salvage with cp-record --recover)",
                   ", ".join(writer.stats.files))
         return EXIT_IO
+    finally:
+        if live is not None:
+            live.close()
     s = writer.stats
     log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped: queue full) in %.1f s into %s",
              s.raw, s.visual, s.rejected, res.overflow, res.elapsed_s, ", ".join(s.files))

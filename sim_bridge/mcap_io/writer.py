@@ -86,6 +86,7 @@ class LogWriter:
         self.fsync = fsync
         self.metadata = dict(metadata or {})
         self.end_metadata: dict[str, str] = {}
+        self.visual_sink = None  # optional callable(topic, schema_name, data, log_time_ns), e.g. LiveView.log
         self.stats = WriterStats()
         self._index = 0
         self._file = None
@@ -200,8 +201,11 @@ class LogWriter:
         cid = self._channel_id(
             topic, schema_name, lambda: foxglove.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
         )
-        self._add(cid, log_time_ns, pydantic_core.to_json(obj), publish_time_ns)  # ~5x faster than json.dumps
+        data = pydantic_core.to_json(obj)  # ~5x faster than json.dumps
+        self._add(cid, log_time_ns, data, publish_time_ns)
         self.stats.visual += 1
+        if self.visual_sink is not None:
+            self.visual_sink(topic, schema_name, data, log_time_ns)
 
     def write_rejected(self, key: str, payload: bytes, rejection: codec.Rejected, log_time_ns: int) -> None:
         kept = bytes(payload[:MAX_REJECTED_PAYLOAD])
