@@ -1,0 +1,246 @@
+"""cp-eval: reproduce the paper's Table I (§IV) offline, on a SUMO scenario or a recorded log.
+
+    cp-eval --scenario roundabout                       # 6 egos x 3 configs x 5 noise = 90
+    cp-eval --quick --out /tmp/eval                      # CI: 3 configs, noise 0 and 2 m, 30 s
+    cp-eval --sumocfg my/x.sumocfg --aoi-radius 80       # any scenario
+    cp-eval --mcap run.mcap --scenario roundabout        # a recorded log (truth + CPMs)
+    cp-eval --study --out /tmp/study                     # + every extension vs the baseline
+
+Runs the live server's fusion core in-process (libsumo lock-step, no bus), so it takes no bus
+arguments. Writes OUT/results.json, OUT/table.md, PNG plots and one snapshot per configuration.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim_bridge.world.sensors import SensorConfig
+
+from .aoi import Region
+from .metrics import METRICS
+from .runner import CONFIGS, VARIANTS, EvalParams, build_world, run_evaluation
+
+# the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
+PAPER_TABLE = {
+    "ego": {"0": (0.236, 0.817, 0.939, 0.996, 0.989), "1": (0.236, 0.782, 0.814, 0.982, 0.986),
+            "2": (0.235, 0.723, 0.742, 0.980, 0.984)},
+    "cp3": {"0": (0.643, 0.917, 0.831, 0.988, 0.995), "1": (0.643, 0.859, 0.754, 0.983, 0.993),
+            "2": (0.642, 0.802, 0.678, 0.978, 0.988)},
+    "cp6": {"0": (0.856, 0.938, 0.875, 0.992, 0.996), "1": (0.856, 0.874, 0.785, 0.987, 0.993),
+            "2": (0.855, 0.808, 0.702, 0.981, 0.990)},
+}
+NAMES = {"ego": "Ego only (1)", "cp3": "CP (3 agents)", "cp6": "CP (6 agents)"}
+HEAD = {"fov": "FoV", "occ_recall": "Occ. Recall", "occ_precision": "Occ. Precision",
+        "unocc_recall": "Unocc. Recall", "unocc_precision": "Unocc. Precision"}
+
+# the shipped roundabout's evaluation setup (docs/evaluation.md explains each choice)
+ROUNDABOUT_REGION = Region(0.0, 0.0, 60.0)
+DEFAULT_RANGE_M = 30.0
+
+
+def _floats(s: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in s.split(",") if x.strip())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cp-eval", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--sumocfg", type=Path, default=None, help="any SUMO config (default: the --scenario's)")
+    src.add_argument("--mcap", type=Path, default=None, help="evaluate a recorded log (truth + CPMs)")
+    p.add_argument("--scenario", default="roundabout", help="shipped scenario (default roundabout)")
+    p.add_argument("--noise", type=_floats, default=(0.0, 0.5, 1.0, 1.5, 2.0), help="localization σ list, m")
+    p.add_argument("--configs", default="ego,cp3,cp6", help="subset of ego,cp3,cp6")
+    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
+    p.add_argument("--seed", type=int, default=42)
+    p.add_argument("--jobs", type=int, default=2, help="parallel fusion runs (processes)")
+    p.add_argument("--out", type=Path, default=Path("eval-out"))
+    p.add_argument("--quick", action="store_true", help="CI: noise 0 and 2 m, 30 s, all configurations")
+    p.add_argument("--extensions", default="", help=f"comma list of extra variants: {', '.join(v for v in VARIANTS if v != 'baseline')}")
+    p.add_argument("--study", action="store_true", help="all extensions (same as --extensions all)")
+    p.add_argument("--fusion-hz", type=float, default=5.0, help="fusion rate (SUMO steps at 10 Hz)")
+    p.add_argument("--warmup", type=float, default=5.0, help="seconds fused but not scored at the start")
+    p.add_argument("--resolution", type=float, default=0.5, help="grid cell size, m")
+    p.add_argument("--range", dest="range_m", type=float, default=None,
+                   help=f"sensor range m (default {DEFAULT_RANGE_M:g} for the roundabout, 50 otherwise)")
+    p.add_argument("--fov", type=float, default=360.0, help="sensor opening angle, degrees")
+    p.add_argument("--aoi-radius", type=float, default=None, help="region: disc radius m (roundabout: 60)")
+    p.add_argument("--aoi-centre", type=_floats, default=None, help="region centre X,Y (default: net centre)")
+    p.add_argument("--connected", default="type:connected", help="ids:a,b | type:NAME | count:N")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def format_table(table: dict, noises: list[str], title: str = "") -> str:
+    cols = [m for m in METRICS]
+    head1 = "| Configuration | " + " | ".join(f"{HEAD[m]} " + " / ".join(f"{n} m" for n in noises) for m in cols) + " |"
+    lines = [title, ""] if title else []
+    # one column per (metric, noise), grouped like Table I
+    h = "| Configuration | " + " | ".join(f"{HEAD[m]} {n} m" for m in cols for n in noises) + " |"
+    sep = "|---|" + "|".join("---:" for _ in cols for _ in noises) + "|"
+    lines += [h, sep]
+    for cfg in table:
+        row = [NAMES.get(cfg, cfg)] + [_f(table[cfg].get(n, {}).get(m)) for m in cols for n in noises]
+        lines.append("| " + " | ".join(row) + " |")
+    del head1
+    return "\n".join(lines) + "\n"
+
+
+def _f(x) -> str:
+    return "–" if x is None or not np.isfinite(x) else f"{x:.3f}"
+
+
+def comparison_table(table: dict) -> str:
+    """Ours beside the paper at 0 / 1 / 2 m (rows: configuration × source)."""
+    noises = [n for n in ("0", "1", "2") if all(n in table[c] for c in table)]
+    lines = ["| Configuration | source | " + " | ".join(f"{HEAD[m]} {n} m" for m in METRICS for n in noises) + " |",
+             "|---|---|" + "|".join("---:" for _ in METRICS for _ in noises) + "|"]
+    for cfg in table:
+        lines.append(f"| {NAMES.get(cfg, cfg)} | ours | " + " | ".join(_f(table[cfg][n][m]) for m in METRICS for n in noises) + " |")
+        if cfg in PAPER_TABLE:
+            lines.append(f"| | paper | " + " | ".join(f"{PAPER_TABLE[cfg][n][i]:.3f}" for i, _ in enumerate(METRICS) for n in noises) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def extension_table(res: dict, noise: str = "2") -> str:
+    """Every variant's six-agent (and ego) scores at one noise level, against the baseline."""
+    lines = [f"| variant (σ = {noise} m) | config | " + " | ".join(HEAD[m] for m in METRICS) + " |",
+             "|---|---|" + "|".join("---:" for _ in METRICS) + "|"]
+    for v, d in res["variants"].items():
+        for cfg in d["table"]:
+            cell = d["table"][cfg].get(noise)
+            if cell is None:
+                continue
+            lines.append(f"| {v} | {cfg} | " + " | ".join(_f(cell[m]) for m in METRICS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o))
+
+
+def _clean(o):
+    if isinstance(o, float):
+        return None if not math.isfinite(o) else o
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    t0 = time.monotonic()
+    configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
+    bad = [c for c in configs if c not in CONFIGS]
+    if bad:
+        print(f"cp-eval: unknown configuration(s) {bad}; use {','.join(CONFIGS)}", file=sys.stderr)
+        return 2
+    noises, duration = args.noise, args.duration
+    if args.quick:
+        noises, duration = (0.0, 2.0), min(duration, 30.0)
+    variants = ["baseline"]
+    ext = [e.strip() for e in args.extensions.split(",") if e.strip()]
+    if args.study or ext == ["all"]:
+        ext = [v for v in VARIANTS if v != "baseline"]
+    for e in ext:
+        if e not in VARIANTS:
+            print(f"cp-eval: unknown extension {e!r}; choose from {', '.join(VARIANTS)}", file=sys.stderr)
+            return 2
+        if e not in variants:
+            variants.append(e)
+    roundabout = args.sumocfg is None and args.scenario == "roundabout"
+    rng = args.range_m if args.range_m is not None else (DEFAULT_RANGE_M if roundabout else 50.0)
+    region = None
+    if args.aoi_radius is not None:
+        cx, cy = args.aoi_centre if args.aoi_centre else (0.0, 0.0)
+        region = Region(cx, cy, args.aoi_radius)
+    elif roundabout:
+        region = ROUNDABOUT_REGION
+    sensor = SensorConfig(range_m=rng, fov_deg=args.fov)
+    fusion_every = max(1, int(round(10.0 / args.fusion_hz)))
+    from sim_bridge.world.sumo_world import scenario_sumocfg
+
+    sumocfg = args.sumocfg
+    if sumocfg is None:
+        try:
+            sumocfg = scenario_sumocfg(args.scenario)
+        except FileNotFoundError:
+            if args.mcap is None:
+                raise
+    params = EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
+                        configs=configs, variants=tuple(variants), fusion_every=fusion_every,
+                        warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
+                        sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
+                        progress=not args.no_progress)
+    world = views = None
+    log_info = None
+    if args.mcap is not None:
+        from .aoi import net_file_of
+        from .mcap_source import read_log
+
+        tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)
+        params.step_length = step_s
+        params.fusion_every = max(1, int(round(1.0 / (args.fusion_hz * step_s))))
+        params.noises = (round(noise, 3),)
+        params.variants = ("baseline",)
+        params.duration_s = len(tables) * step_s
+        net = net_file_of(sumocfg) if sumocfg is not None else None
+        world = build_world(params, tables, occluders, net)
+    res = run_evaluation(params, world=world, views=views)
+    if log_info is not None:
+        res["params"]["mcap"] = log_info
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    noise_keys = [f"{n:g}" for n in params.noises]
+    cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
+    md = [f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
+          f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
+          f"{params.duration_s:g} s simulated, jobs {params.jobs}.\n",
+          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")]
+    if all(n in noise_keys for n in ("0", "1", "2")):
+        md.append("## Beside the paper (0 / 1 / 2 m)\n\n" + comparison_table(res["table"]))
+    for v in variants[1:]:
+        md.append(format_table(res["variants"][v]["table"], noise_keys, f"## {v}: {VARIANTS[v]}"))
+    if len(variants) > 1:
+        md.append("## Extensions against the baseline at the highest noise\n\n"
+                  + extension_table(res, noise_keys[-1]))
+    (out / "table.md").write_text("\n".join(md))
+    files = []
+    if not args.no_plots:
+        from .plots import write_all
+
+        x0, y0, x1, y1 = world_extent(res, params)
+        files = write_all(res, out, (x0, y0, x1, y1))
+    res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
+    res["command"] = cmd
+    res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
+    public = {k: v for k, v in res.items() if not k.startswith("_")}
+    (out / "results.json").write_text(json.dumps(_clean(public), indent=1, default=_json_default))
+    print((out / "table.md").read_text())
+    print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
+          file=sys.stderr)
+    return 0
+
+
+def world_extent(res: dict, params: EvalParams) -> tuple[float, float, float, float]:
+    r = res["params"]["region"]
+    if r["radius"] is not None:
+        return (r["cx"] - r["radius"], r["cy"] - r["radius"], r["cx"] + r["radius"], r["cy"] + r["radius"])
+    return tuple(r["rect"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,461 @@
+"""The evaluation runner: simulate once per seed, sense once per noise level, fuse per run.
+
+Pipeline (all in-process, no bus):
+
+1. ``simulate``: libsumo in lock-step for ``duration`` s; every step's vehicle table is kept.
+2. ``sense``: fresh ``VirtualSensor``s (seeded by (seed, station)) turn the tables into every
+   connected agent's view at every step, once per (noise level, misbehaviour) and cached; the
+   same seed gives the same standard-normal draws at every noise level (common random numbers).
+3. ``fuse_run``: a ``FusionCore`` (the live server's core) for one set of agents fuses every
+   ``fusion_every``-th step; per frame we keep only the confusion counts over the area of
+   interest (and a snapshot frame when asked). Identical runs are computed once: the six-agent
+   set is the same for every ego, so it is fused once per noise level and scored six times.
+4. ``evaluate``: each (ego, configuration, noise) evaluation picks its frames — the ego's time
+   of presence, i.e. the steps at which the ego is in the simulation and inside the region —
+   and aggregates every metric by its time-normalised AUC; the table averages over egos.
+
+Parallel over fusion runs with ``multiprocessing`` (fork: workers inherit the cached tables and
+views copy-on-write).
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore
+from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
+from sim_bridge.world.truth import occluder_grid, truth_grid
+
+from .aoi import Region, net_file_of, region_mask, road_surface
+from .locaware import LocAwareCore
+from .metrics import METRICS, auc, metrics_from_counts
+
+__all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
+
+COUNT_KEYS = ("aoi", "seen", "unknown", "tp", "fp", "fn", "tn")
+CONFIGS = ("ego", "cp3", "cp6")
+# variant name -> description (baseline = the paper's method)
+VARIANTS = {
+    "baseline": "the paper's method (reset tracking, binary labels)",
+    "predict": "BOF-style predict tracking (tau 1 s)",
+    "delay100": "CPMs 100 ms old, no compensation",
+    "delay100+comp": "CPMs 100 ms old, latency compensation",
+    "delay200": "CPMs 200 ms old, no compensation",
+    "delay200+comp": "CPMs 200 ms old, latency compensation",
+    "delay300": "CPMs 300 ms old, no compensation",
+    "delay300+comp": "CPMs 300 ms old, latency compensation",
+    "misbehave": "one agent of six reports a biased position, baseline fusion",
+    "misbehave+trust": "same inputs, trust weighting",
+    "locaware": "localization-uncertainty-aware sensor model (sim_bridge.evaluate.locaware)",
+}
+
+
+@dataclass
+class EvalParams:
+    sumocfg: Path
+    seed: int = 42
+    duration_s: float = 120.0
+    noises: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5, 2.0)
+    configs: tuple[str, ...] = CONFIGS
+    variants: tuple[str, ...] = ("baseline",)
+    step_length: float = 0.1
+    fusion_every: int = 2          # fuse every 2nd SUMO step: 5 Hz
+    warmup_s: float = 5.0          # frames before this are fused (filters settle) but not scored
+    resolution: float = 0.5
+    region: Region | None = None   # None: the whole network
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    connected: str = "type:connected"
+    misbehave_bias: tuple[float, float] = (4.0, 0.0)
+    jobs: int = 1
+    snapshot: bool = True
+    progress: bool = True
+
+
+# ---------------------------------------------------------------------------------- world
+@dataclass
+class World:
+    """Everything a fusion run needs that does not depend on the noise level."""
+
+    step_s: float
+    tables: list[np.ndarray]
+    occluders: Occluders
+    stations: list[int]
+    spec: object                      # full fusion GridSpec (AOI bbox + sensor range)
+    crop: tuple[slice, slice]         # the AOI bbox inside it
+    aoi: np.ndarray                   # bool, crop shape
+    static: np.ndarray                # bool, full grid
+    region: Region
+    truth: dict[int, np.ndarray] = field(default_factory=dict)   # step -> bool crop
+    present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
+    in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
+    pos: dict[int, np.ndarray] = field(default_factory=dict)       # station -> (steps, 2), NaN absent
+
+
+def simulate(p: EvalParams) -> World:
+    """Run SUMO once (libsumo, lock-step) and prepare grids, AOI, truth and presence."""
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    n_steps = int(round(p.duration_s / p.step_length))
+    w = SumoWorld(p.sumocfg, seed=p.seed, connected=p.connected, step_length=p.step_length)
+    try:
+        tables = [w.step().copy() for _ in range(n_steps)]
+        occluders = w.occluders
+    finally:
+        w.close()
+    return build_world(p, tables, occluders, net_file_of(p.sumocfg))
+
+
+def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, net: Path | None) -> World:
+    """World from per-step vehicle tables (SUMO or a log). ``net`` None: AOI = whole region."""
+    from cp_fusion_server.core import GridSpec
+
+    n_steps = len(tables)
+    if p.region is not None:
+        region = p.region
+    elif net is not None:
+        import sumolib
+
+        (x0, y0, x1, y1) = sumolib.net.readNet(str(net)).getBoundary()
+        region = Region((x0 + x1) / 2, (y0 + y1) / 2, None, (x0, y0, x1, y1))
+    else:
+        xs = np.concatenate([t["x"] for t in tables if len(t)] or [np.zeros(1)])
+        ys = np.concatenate([t["y"] for t in tables if len(t)] or [np.zeros(1)])
+        region = Region(0, 0, None, (float(xs.min()) - 5, float(ys.min()) - 5, float(xs.max()) + 5, float(ys.max()) + 5))
+    bx0, by0, bx1, by1 = region.bbox()
+    pad = p.sensor.range_m
+    spec = GridSpec.from_region(bx0 - pad, by0 - pad, bx1 + pad, by1 + pad, p.resolution)
+    c0 = int(round(pad / p.resolution))
+    r0 = c0
+    w_c = int(math.ceil((bx1 - bx0) / p.resolution - 1e-9))
+    h_c = int(math.ceil((by1 - by0) / p.resolution - 1e-9))
+    crop = (slice(r0, r0 + h_c), slice(c0, c0 + w_c))
+    static = occluder_grid(occluders.polygons, spec).astype(bool)
+    surface = road_surface(net, spec) if net is not None else np.ones(spec.shape, dtype=bool)
+    aoi = surface & region_mask(spec, region) & ~static
+    stations = sorted({int(s) for t in tables for s in t["station_id"][t["connected"]]})
+    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region)
+    for s in stations:
+        pos = np.full((n_steps, 2), np.nan)
+        for k, t in enumerate(tables):
+            i = np.flatnonzero(t["station_id"] == s)
+            if len(i):
+                pos[k] = (t["x"][i[0]], t["y"][i[0]])
+        world.pos[s] = pos
+        world.present[s] = np.isfinite(pos[:, 0])
+        world.in_region[s] = world.present[s] & region.contains(np.nan_to_num(pos[:, 0], nan=1e9),
+                                                                 np.nan_to_num(pos[:, 1], nan=1e9))
+    for k in fusion_steps(p, n_steps):
+        world.truth[k] = truth_grid(tables[k], spec)[crop].astype(bool)
+    return world
+
+
+def fusion_steps(p: EvalParams, n_steps: int) -> list[int]:
+    return list(range(p.fusion_every - 1, n_steps, p.fusion_every))
+
+
+def cp3_partners(world: World, ego: int, n: int = 2) -> list[int]:
+    """The rule for 'ego + two others': the n connected agents with the smallest mean distance
+    to the ego over the ego's time of presence (steps where both exist; never together: last),
+    ties broken by station id. Deterministic under the seed (it depends only on the SUMO run)."""
+    mask = world.in_region[ego]
+    scores = []
+    for s in world.stations:
+        if s == ego:
+            continue
+        both = mask & world.present[s]
+        d = np.hypot(*(world.pos[s][both] - world.pos[ego][both]).T) if both.any() else np.array([])
+        scores.append((float(d.mean()) if len(d) else math.inf, s))
+    return [s for _, s in sorted(scores)[:n]]
+
+
+def members(world: World, ego: int, config: str) -> tuple[int, ...]:
+    if config == "ego":
+        return (ego,)
+    if config == "cp3":
+        return tuple(sorted([ego] + cp3_partners(world, ego)))
+    if config == "cp6":
+        return tuple(world.stations)
+    raise ValueError(f"unknown configuration {config!r} (ego, cp3, cp6)")
+
+
+# ---------------------------------------------------------------------------------- views
+_WORLD: World | None = None
+_VIEWS: dict[tuple[float, bool], list[dict]] = {}
+_PARAMS: EvalParams | None = None
+
+
+def misbehaving_station(world: World) -> int:
+    """The misbehaving agent of the trust study: the highest station id (documented rule)."""
+    return max(world.stations)
+
+
+def sense(world: World, p: EvalParams, noise: float, misbehave: bool = False) -> list[dict]:
+    """Every connected agent's report at every step: list (step) of {station: AgentInput}."""
+    base = p.sensor.model_copy(update={"loc_std": float(noise)})
+    bad = misbehaving_station(world) if misbehave else None
+    sensors = {}
+    for s in world.stations:
+        cfg = base
+        if s == bad:
+            cfg = base.model_copy(update={"loc_bias_x": p.misbehave_bias[0], "loc_bias_y": p.misbehave_bias[1]})
+        sensors[s] = VirtualSensor(s, cfg, seed=p.seed)
+    out = []
+    step_ns = int(round(world.step_s * 1e9))
+    for k, t in enumerate(world.tables):
+        idx = np.flatnonzero(t["connected"])
+        fr = {}
+        if len(idx):
+            scene = SensorScene(t)
+            for i in idx:
+                s = int(t["station_id"][i])
+                fr[s] = agent_input(sensors[s].observe(scene, int(i), world.occluders, time_ns=(k + 1) * step_ns))
+        out.append(fr)
+    return out
+
+
+def agent_input(o) -> AgentInput:
+    e = o.ego
+    c = o.sensor
+    return AgentInput(
+        station_id=o.station_id, t_ns=o.time_ns, x=float(e[0]), y=float(e[1]), yaw=float(e[2]),
+        vx=float(e[3]), vy=float(e[4]), yaw_rate=float(e[5]), length=float(e[6]), width=float(e[7]),
+        pos_std=float(e[8]), yaw_std=max(float(c.loc_yaw_std), 0.01),
+        sensors=[(math.radians(c.fov_deg), c.range_m, c.mount_x, c.mount_y, c.mount_yaw)],
+        objects=o.objects,
+    )
+
+
+def variant_setup(variant: str) -> tuple[dict, int, bool, bool]:
+    """(FusionConfig overrides, delay in ms, misbehaving inputs?, loc-aware core?)."""
+    if variant == "baseline":
+        return {}, 0, False, False
+    if variant == "predict":
+        return {"tracking_mode": "predict"}, 0, False, False
+    if variant.startswith("delay"):
+        ms = int(variant[5:].split("+")[0])
+        return ({"latency_compensation": True} if variant.endswith("+comp") else {}), ms, False, False
+    if variant == "misbehave":
+        return {}, 0, True, False
+    if variant == "misbehave+trust":
+        return {"trust_weighting": True}, 0, True, False
+    if variant == "locaware":
+        return {}, 0, False, True
+    raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
+
+
+# ---------------------------------------------------------------------------------- fusion
+def fuse_run(task: tuple) -> tuple:
+    """One fusion run: (variant, noise, members, snapshot_step|None) -> per-frame counts."""
+    variant, noise, mem, snap_step = task
+    world, p = _WORLD, _PARAMS
+    assert world is not None and p is not None
+    over, delay_ms, misbehave, locaware = variant_setup(variant)
+    views = _VIEWS[(float(noise), misbehave)]
+    cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
+    core = (LocAwareCore if locaware else FusionCore)(cfg, static_occluders=world.static)
+    delay = int(round(delay_ms / 1000.0 / world.step_s))
+    steps = fusion_steps(p, len(world.tables))
+    counts = np.full((len(steps), len(COUNT_KEYS)), -1, dtype=np.int64)
+    snap = None
+    step_ns = int(round(world.step_s * 1e9))
+    for j, k in enumerate(steps):
+        src = k - delay
+        if src < 0:
+            continue
+        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]]
+        if not agents:
+            continue
+        out = core.step((k + 1) * step_ns, agents)
+        prob = out.probability[world.crop]
+        seen = out.joint_fov[world.crop]
+        truth = world.truth[k]
+        aoi = world.aoi
+        region = seen & aoi
+        occ = (prob > 0.5) & region
+        free = (prob < 0.5) & region
+        counts[j] = (
+            int(np.count_nonzero(aoi)), int(np.count_nonzero(region)),
+            int(np.count_nonzero(region & (prob == 0.5))),
+            int(np.count_nonzero(occ & truth)), int(np.count_nonzero(occ & ~truth)),
+            int(np.count_nonzero(free & truth)), int(np.count_nonzero(free & ~truth)),
+        )
+        if snap_step is not None and k == snap_step:
+            unc = np.abs(prob.astype(np.float32) - 0.5)
+            snap = {"prob": prob.copy(), "truth": truth.copy(), "seen": seen.copy(), "aoi": aoi.copy(),
+                    "uncertainty": (1.0 - 2.0 * unc), "t_s": (k + 1) * world.step_s,
+                    "poses": out.poses.copy(), "stations": list(out.station_ids)}
+    return task, counts, snap
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except Exception:  # noqa: BLE001
+        pass
+
+
+class Progress:
+    """A one-line progress bar on stderr (no dependency)."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True, width: int = 30) -> None:
+        self.total, self.label, self.enabled, self.width = max(total, 1), label, enabled, width
+        self.n = 0
+        self.t0 = time.monotonic()
+        self._draw()
+
+    def update(self, k: int = 1) -> None:
+        self.n += k
+        self._draw()
+
+    def _draw(self) -> None:
+        if not self.enabled:
+            return
+        el = time.monotonic() - self.t0
+        frac = self.n / self.total
+        eta = el / frac - el if frac > 0 else float("nan")
+        bar = "#" * int(self.width * frac) + "." * (self.width - int(self.width * frac))
+        sys.stderr.write(f"\r{self.label} [{bar}] {self.n}/{self.total} {el:5.0f}s"
+                         + (f" eta {eta:4.0f}s" if math.isfinite(eta) else "") + " ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+# ---------------------------------------------------------------------------------- driver
+def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] | None = None) -> dict:
+    """Run every (variant, ego, configuration, noise) evaluation; return the results dict."""
+    global _WORLD, _PARAMS
+    t0 = time.monotonic()
+    if world is None:
+        world = simulate(p)
+    t_sim = time.monotonic() - t0
+    _WORLD, _PARAMS = world, p
+    if not world.stations:
+        raise RuntimeError("no connected vehicles in the run: check --connected / the scenario")
+    egos = [s for s in world.stations if world.in_region[s].any()]
+    # sensing, once per (noise, misbehaviour)
+    t1 = time.monotonic()
+    need = sorted({(float(n), variant_setup(v)[2]) for v in p.variants for n in p.noises})
+    if views is not None:  # given (a recorded log): one noise level, as recorded
+        _VIEWS.clear()
+        _VIEWS.update({(float(n), False): views for n in p.noises})
+    else:
+        _VIEWS.clear()
+        for key in need:
+            _VIEWS[key] = sense(world, p, *key)
+    t_sense = time.monotonic() - t1
+    steps = fusion_steps(p, len(world.tables))
+    # snapshot: first ego, middle of its presence, first noise level, baseline
+    snap_steps = {}
+    if p.snapshot and egos:
+        pres = [k for k in steps if world.in_region[egos[0]][k]]
+        if pres:
+            snap_steps = {c: pres[len(pres) // 2] for c in p.configs}
+    # unique fusion runs
+    evals = []
+    tasks: dict[tuple, None] = {}
+    snap_cfg: dict[tuple, str] = {}
+    for v in p.variants:
+        for n in p.noises:
+            for e in egos:
+                for c in p.configs:
+                    mem = members(world, e, c)
+                    snap = None
+                    if v == p.variants[0] and n == p.noises[0] and e == egos[0]:
+                        snap = snap_steps.get(c)
+                    evals.append((v, float(n), e, c, mem))
+                    tasks.setdefault((v, float(n), mem, snap), None)
+                    if snap is not None:
+                        snap_cfg[(v, float(n), mem, snap)] = c
+    # a run with a snapshot makes the same-run without one redundant
+    snap_runs = {(t[0], t[1], t[2]) for t in tasks if t[3] is not None}
+    task_list = [t for t in tasks if t[3] is not None or (t[0], t[1], t[2]) not in snap_runs]
+    task_list.sort(key=lambda t: -len(t[2]))  # biggest first: better load balance
+    results: dict[tuple, np.ndarray] = {}
+    snaps: dict[str, dict] = {}
+    bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
+    t2 = time.monotonic()
+    if p.jobs > 1 and len(task_list) > 1:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(min(p.jobs, len(task_list)), initializer=_init_worker) as pool:
+            for task, counts, snap in pool.imap_unordered(fuse_run, task_list):
+                results[(task[0], task[1], task[2])] = counts
+                if snap is not None:
+                    snaps[snap_cfg[task]] = snap
+                bar.update()
+    else:
+        for task in task_list:
+            task, counts, snap = fuse_run(task)
+            results[(task[0], task[1], task[2])] = counts
+            if snap is not None:
+                snaps[snap_cfg[task]] = snap
+            bar.update()
+    bar.close()
+    t_fuse = time.monotonic() - t2
+    # aggregation
+    times = np.array([(k + 1) * world.step_s for k in steps])
+    scored = times >= p.warmup_s
+    per_eval = []
+    for v, n, e, c, mem in evals:
+        counts = results[(v, n, mem)]
+        sel = np.array([world.in_region[e][k] for k in steps]) & scored & (counts[:, 0] >= 0)
+        m = {name: [] for name in METRICS + ("unknown",)}
+        for row in counts[sel]:
+            fm = metrics_from_counts(dict(zip(COUNT_KEYS, (int(x) for x in row))))
+            for name in m:
+                m[name].append(fm[name])
+        agg = {name: auc(times[sel], np.array(vals)) for name, vals in m.items()}
+        per_eval.append({"variant": v, "noise": n, "ego": e, "config": c, "members": list(mem),
+                         "presence_s": float(sel.sum() * p.fusion_every * world.step_s),
+                         "frames": int(sel.sum()), **agg,
+                         "_series": {"t": times[sel].tolist(), "fov": m["fov"]}})
+    tables = {}
+    for v in p.variants:
+        tab: dict = {}
+        for c in p.configs:
+            tab[c] = {}
+            for n in p.noises:
+                rows = [r for r in per_eval if r["variant"] == v and r["config"] == c and r["noise"] == n]
+                tab[c][f"{n:g}"] = {name: _nanmean([r[name] for r in rows]) for name in METRICS + ("unknown",)}
+        tables[v] = tab
+    wall = time.monotonic() - t0
+    res = {
+        "evaluations": sum(1 for r in per_eval if r["variant"] == p.variants[0]),
+        "evaluations_total": len(per_eval),
+        "fusion_runs": len(task_list),
+        "table": tables[p.variants[0]],
+        "variants": {v: {"description": VARIANTS[v], "table": tables[v]} for v in p.variants},
+        "per_evaluation": [{k: val for k, val in r.items() if k != "_series"} for r in per_eval],
+        "params": {
+            "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
+            "configs": list(p.configs), "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
+            "warmup_s": p.warmup_s, "resolution_m": p.resolution, "region": world.region.to_dict(),
+            "aoi_cells": int(world.aoi.sum()), "sensor": p.sensor.model_dump(),
+            "stations": world.stations, "egos": egos,
+            "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
+            "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
+        },
+        "timing_s": {"simulate": t_sim, "sense": t_sense, "fuse": t_fuse, "total": wall},
+    }
+    res["_series"] = [r for r in per_eval if r["variant"] == p.variants[0]]
+    res["_snapshots"] = snaps
+    return res
+
+
+def _nanmean(xs) -> float:
+    a = np.array([x for x in xs if x is not None], dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if len(a) else float("nan")
