@@ -119,7 +119,8 @@ def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
 
 
 def time_fusion(n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: str = "reset") -> dict[str, float]:
-    """Median seconds per step (per timing key) over ``steps`` steps after one warm-up step."""
+    """Seconds per step for each timing key: the minimum over ``steps`` steps after one warm-up
+    step (the least-disturbed run: on a shared machine the median measures the neighbours)."""
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
     core = FusionCore(FusionConfig(grid=spec, seed=seed, tracking_mode=mode))
     agents = synthetic_scene(spec, n_agents, seed=seed)
@@ -132,7 +133,7 @@ def time_fusion(n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: st
                 samples[k].append(out.timing[k])
         agents = _advance(agents, 0.1)
         t += 100_000_000
-    return {k: statistics.median(v) for k, v in samples.items()}
+    return {k: min(v) for k, v in samples.items()} | {"total_median": statistics.median(samples["total"])}
 
 
 # ---------------------------------------------------------------------------------------------

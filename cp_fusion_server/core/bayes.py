@@ -98,25 +98,25 @@ def _bbox(views: list[AgentView], spec: GridSpec) -> tuple[int, int, int, int]:
 def count_labels(spec: GridSpec, views: list[AgentView], full: bool = False) -> LabelCounts:
     """Occupied / free label counts over the views' union bounding box (or the full grid)."""
     r0, c0, r1, c1 = (0, 0, spec.height, spec.width) if full else _bbox(views, spec)
-    # uint8 with OpenCV's saturating add is several times faster than numpy on uint16; exact
-    # as long as fewer than 256 agents can overlap, which len(views) < 256 guarantees
+    # uint8 with OpenCV's masked saturating add is several times faster than numpy on uint16;
+    # exact while fewer than 256 agents can overlap, which len(views) < 256 guarantees.
+    # Visible cells are counted densely (the label itself is the mask: no compare needed);
+    # occupied cells sparsely (fancy-index += counts a repeated cell once, as wanted).
     small = len(views) < 256
     dtype = np.uint8 if small else np.uint16
+    n_vis = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
     n_occ = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
-    n_free = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
     for v in views:
         h, w = v.labels.shape
         if h == 0 or w == 0:
             continue
         sl = (slice(v.r0 - r0, v.r0 - r0 + h), slice(v.c0 - c0, v.c0 - c0 + w))
-        is_free = (v.labels == VISIBLE_FREE).view(np.uint8)
-        is_occ = (v.labels == VISIBLE_OCCUPIED).view(np.uint8)
         if small:
-            cv2.add(n_free[sl], is_free, dst=n_free[sl])
-            cv2.add(n_occ[sl], is_occ, dst=n_occ[sl])
+            cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=v.labels)
         else:
-            np.add(n_free[sl], is_free, out=n_free[sl], casting="unsafe")
-            np.add(n_occ[sl], is_occ, out=n_occ[sl], casting="unsafe")
+            n_vis[sl] += v.labels > 0
+        n_occ[v.occ_rows - r0, v.occ_cols - c0] += 1
+    n_free = n_vis - n_occ
     return LabelCounts(r0, c0, n_occ, n_free)
 
 
@@ -148,14 +148,20 @@ def fuse_logodds(
         sl = c.window
         if c.n_occ.size == 0:
             continue
-        lo[sl] += l_occ * c.n_occ + l_free * c.n_free
+        # float64 throughout (OpenCV's addWeighted rounds through float32: not exact enough)
+        inc = np.multiply(c.n_occ, l_occ, dtype=np.float64)
+        inc += np.multiply(c.n_free, l_free, dtype=np.float64)
+        if prior_logodds is None and len(groups) == 1:
+            lo[sl] = inc
+        else:
+            lo[sl] += inc
     return lo
 
 
 def logodds_to_prob(lo: np.ndarray) -> np.ndarray:
     """Probability grid float32 from log-odds (computed in float32: the output precision)."""
     lo32 = np.asarray(lo, dtype=np.float32)
-    out = np.exp(-lo32)
+    out = cv2.exp(np.negative(lo32))
     out += 1.0
     np.reciprocal(out, out=out)
     return out

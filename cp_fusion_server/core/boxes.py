@@ -30,13 +30,13 @@ def box_corners(boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
 
 
 def box_spans(
-    spec: GridSpec, boxes: np.ndarray, margin: float = 0.0, clip: bool = True
+    spec: GridSpec, boxes: np.ndarray, margin: float | np.ndarray = 0.0, clip: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Row spans of each box: ``(box_index, row, col_first, col_last)`` (inclusive, non-empty).
 
     For a row of cell centres at height y, |u| <= hl and |v| <= hw are two linear interval
     constraints on x; their intersection is the span. Vectorised over (box, row) pairs, so the
-    cost is the boxes' height in cells, not their area.
+    cost is the boxes' height in cells, not their area. ``margin`` may be one value per box.
     """
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     e = np.zeros(0, dtype=np.int64)
@@ -88,7 +88,7 @@ def box_spans(
 def box_cells(
     spec: GridSpec,
     boxes: np.ndarray,
-    margin: float = 0.0,
+    margin: float | np.ndarray = 0.0,
     clip: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells covered by each box: ``(rows, cols, box_index)``, int64 arrays of equal length.

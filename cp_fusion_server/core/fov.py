@@ -53,6 +53,8 @@ __all__ = [
     "Sensor",
     "AgentView",
     "compute_view",
+    "compute_views",
+    "ViewRequest",
     "rasterize_boxes",
     "polar_table",
 ]
@@ -154,19 +156,26 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _box_first_hit(
-    table: PolarTable, sx: float, sy: float, boxes: np.ndarray, margin: float, res: float
-) -> np.ndarray:
-    """First-hit distance (cells) per bin from the sensor at (sx, sy) (metres) to the boxes.
+def _pair_first_hits(
+    hit: np.ndarray,
+    bin_angle: np.ndarray,
+    off: np.ndarray,
+    nb: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    b: np.ndarray,
+    margin: np.ndarray,
+    res: float,
+) -> None:
+    """Lower ``hit`` (concatenated per-sensor bin arrays, cells) by the (sensor, box) pairs.
 
-    Only the bins inside each box's angular span are intersected (flattened (box, bin) pairs),
-    so the cost grows with the boxes' angular size, not with the number of bins.
+    Pair arrays: sensor bin offset ``off`` and bin count ``nb``, sensor position ``sx, sy``
+    (metres), box ``b`` (p, 5) and its dilation ``margin``. Only the bins inside each box's
+    angular span are intersected (flattened (pair, bin) triples, slab method), so the cost
+    grows with the boxes' angular size, not with the number of bins.
     """
-    n_bins = table.n_bins
-    hit = np.full(n_bins, np.inf, dtype=np.float64)
-    if len(boxes) == 0:
-        return hit
-    b = boxes
+    if len(b) == 0:
+        return
     hl = b[:, 3] / 2 + margin
     hw = b[:, 4] / 2 + margin
     dx = b[:, 0] - sx
@@ -174,49 +183,43 @@ def _box_first_hit(
     rho = np.hypot(dx, dy)
     half_diag = np.hypot(hl, hw)
     c, s = np.cos(b[:, 2]), np.sin(b[:, 2])
-    # sensor in box frame
-    ox = -(dx * c + dy * s)
-    oy = -(-dx * s + dy * c)
-    inside = (np.abs(ox) <= hl) & (np.abs(oy) <= hw)
-    keep = ~inside  # a box around the sensor would blind it entirely: ignore it
-    if not keep.any():
-        return hit
-    bw = 2 * math.pi / n_bins
+    ox = -(dx * c + dy * s)  # sensor in the box frame
+    oy = dx * s - dy * c
+    inside = (np.abs(ox) <= hl) & (np.abs(oy) <= hw)  # a box round the sensor would blind it: ignore
+    bw = 2 * math.pi / nb
     centre = np.arctan2(dy, dx)
     span = np.where(rho > half_diag, np.arcsin(np.clip(half_diag / np.maximum(rho, 1e-9), 0, 1)), math.pi)
     first = np.floor((centre - span + math.pi) / bw).astype(np.int64)
     last = np.floor((centre + span + math.pi) / bw).astype(np.int64)
-    count = np.minimum(last - first + 1, n_bins)
-    count[~keep] = 0
+    count = np.minimum(last - first + 1, nb)
+    count[inside] = 0
     total = int(count.sum())
     if total == 0:
-        return hit
+        return
     idx = np.repeat(np.arange(len(b)), count)
     starts = np.cumsum(count) - count
-    bins = (np.repeat(first, count) + np.arange(total) - np.repeat(starts, count)) % n_bins
-    a = table.bin_angle[bins] - b[idx, 2]
+    nbi = nb[idx]
+    bins = (first[idx] + np.arange(total) - starts[idx]) % nbi
+    flat = off[idx] + bins
+    a = bin_angle[flat] - b[idx, 2]
     ddx = np.cos(a)
     ddy = np.sin(a)
+    oxi, oyi, hli, hwi = ox[idx], oy[idx], hl[idx], hw[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
-        tx1 = (-hl[idx] - ox[idx]) / ddx
-        tx2 = (hl[idx] - ox[idx]) / ddx
-        ty1 = (-hw[idx] - oy[idx]) / ddy
-        ty2 = (hw[idx] - oy[idx]) / ddy
-    # rays parallel to a slab: inside it -> (-inf, inf), outside -> empty
-    par_x = ddx == 0
-    par_y = ddy == 0
-    inx = np.abs(ox[idx]) <= hl[idx]
-    iny = np.abs(oy[idx]) <= hw[idx]
-    txmin = np.where(par_x, np.where(inx, -np.inf, np.inf), np.minimum(tx1, tx2))
-    txmax = np.where(par_x, np.where(inx, np.inf, -np.inf), np.maximum(tx1, tx2))
-    tymin = np.where(par_y, np.where(iny, -np.inf, np.inf), np.minimum(ty1, ty2))
-    tymax = np.where(par_y, np.where(iny, np.inf, -np.inf), np.maximum(ty1, ty2))
-    tmin = np.maximum(txmin, tymin)
-    tmax = np.minimum(txmax, tymax)
+        inv_x = 1.0 / ddx
+        inv_y = 1.0 / ddy
+        tx1 = (-hli - oxi) * inv_x
+        tx2 = (hli - oxi) * inv_x
+        ty1 = (-hwi - oyi) * inv_y
+        ty2 = (hwi - oyi) * inv_y
+        tmin = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
+        tmax = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+    # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
+    # which is right unless the sensor lies inside that slab; the bins are ~0.6 mrad wide and
+    # centred off-axis, so exact parallels do not survive rounding in practice
     ok = (tmax >= tmin) & (tmax >= 0)
     d = np.where(ok, np.maximum(tmin, 0.0), np.inf) / res
-    np.minimum.at(hit, bins, d)
-    return hit
+    np.minimum.at(hit, flat, d)
 
 
 def _static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
@@ -231,18 +234,6 @@ def _static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
     return np.where(any_hit, first, np.inf)
 
 
-def _cells_two_margins(
-    spec: GridSpec, objects: np.ndarray, ego: np.ndarray, margin: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cells of the objects (dilated by ``margin``) and of the ego box (not dilated): the ego
-    index is ``len(objects)``."""
-    if margin == 0.0:
-        return box_cells(spec, np.concatenate([objects, ego]))
-    r, c, i = box_cells(spec, objects, margin)
-    er, ec, _ = box_cells(spec, ego)
-    return np.concatenate([r, er]), np.concatenate([c, ec]), np.concatenate([i, np.full(len(er), len(objects))])
-
-
 def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float]:
     x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -251,6 +242,18 @@ def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float
         y + s * sensor.mount_x + c * sensor.mount_y,
         yaw + sensor.mount_yaw,
     )
+
+
+@dataclass
+class ViewRequest:
+    """Inputs of one agent for ``compute_views``: its estimated pose (x, y, yaw), its sensors,
+    its perceived boxes (n, 5) = [x, y, yaw, length, width] and its size (None: no footprint)."""
+
+    station_id: int
+    pose: np.ndarray
+    sensors: list[Sensor]
+    objects: np.ndarray
+    ego_size: tuple[float, float] | None = None
 
 
 def compute_view(
@@ -270,94 +273,198 @@ def compute_view(
     ``margin`` dilates them (metres) for occlusion and footprint; ``ego_size`` = (length, width)
     marks the agent's own footprint occupied; ``static`` is an optional boolean occluder grid.
     """
+    req = ViewRequest(station_id, np.asarray(pose, dtype=np.float64), list(sensors), objects, ego_size)
+    return compute_views(spec, [req], margin, static, bin_scale)[0]
+
+
+def compute_views(
+    spec: GridSpec,
+    requests: list[ViewRequest],
+    margin: float = 0.0,
+    static: np.ndarray | None = None,
+    bin_scale: float = 1.0,
+) -> list[AgentView]:
+    """Labels of several agents at once.
+
+    The sparse geometry (box cells, box-ray intersections, footprint coverage) is vectorised
+    over all agents together, so its per-call overhead is paid once per step; only the dense
+    window work (one gather and one compare per sensor) is per agent.
+    """
     res = spec.resolution
-    objects = np.asarray(objects, dtype=np.float64).reshape(-1, 5)
-    n_obj = len(objects)
-    # window of the agent = union of its sensors' windows, clipped to the grid
-    geo = []
-    for sensor in sensors:
-        sx, sy, syaw = _sensor_world(pose, sensor)
-        radius = max(1, int(math.ceil(sensor.range / res)))
-        sr, sc = spec.world_to_cell(sx, sy)
-        geo.append((sensor, sx, sy, syaw, radius, int(sr), int(sc)))
-    if ego_size is not None:
-        ego_box = np.array([[pose[0], pose[1], pose[2], ego_size[0], ego_size[1]]], dtype=np.float64)
-        a_rows, a_cols, a_idx = _cells_two_margins(spec, objects, ego_box, margin)
-    else:
-        a_rows, a_cols, a_idx = box_cells(spec, objects, margin)
-    is_ego = a_idx == n_obj
-    e_rows, e_cols = a_rows[is_ego], a_cols[is_ego]
-    o_rows, o_cols, o_idx = a_rows[~is_ego], a_cols[~is_ego], a_idx[~is_ego]
-    lo_r = [g[5] - g[4] for g in geo] + ([int(e_rows.min())] if len(e_rows) else [])
-    hi_r = [g[5] + g[4] + 1 for g in geo] + ([int(e_rows.max()) + 1] if len(e_rows) else [])
-    lo_c = [g[6] - g[4] for g in geo] + ([int(e_cols.min())] if len(e_cols) else [])
-    hi_c = [g[6] + g[4] + 1 for g in geo] + ([int(e_cols.max()) + 1] if len(e_cols) else [])
-    if lo_r:
-        r0, r1 = max(0, min(lo_r)), min(spec.height, max(hi_r))
-        c0, c1 = max(0, min(lo_c)), min(spec.width, max(hi_c))
-    else:
-        r0 = r1 = c0 = c1 = 0
-    r1 = max(r1, r0)
-    c1 = max(c1, c0)
-    vis = np.zeros((r1 - r0, c1 - c0), dtype=bool)
-    covered = np.zeros(len(o_rows), dtype=bool)
+    k_agents = len(requests)
+    # ---- boxes of all agents: each agent's objects (dilated), then its ego box
+    blocks, owner, local, marg = [], [], [], []
+    obj_start = np.zeros(k_agents, dtype=np.int64)
+    n_obj = np.zeros(k_agents, dtype=np.int64)
+    pos = 0
+    for k, q in enumerate(requests):
+        obj = np.asarray(q.objects, dtype=np.float64).reshape(-1, 5)
+        obj_start[k], n_obj[k] = pos, len(obj)
+        blocks.append(obj)
+        owner.append(np.full(len(obj), k))
+        local.append(np.arange(len(obj)))
+        marg.append(np.full(len(obj), float(margin)))
+        pos += len(obj)
+        if q.ego_size is not None:
+            p = q.pose
+            blocks.append(np.array([[p[0], p[1], p[2], q.ego_size[0], q.ego_size[1]]], dtype=np.float64))
+            owner.append(np.array([k]))
+            local.append(np.array([-1]))
+            marg.append(np.zeros(1))
+            pos += 1
+    boxes = np.concatenate(blocks) if blocks else np.zeros((0, 5))
+    b_owner = np.concatenate(owner).astype(np.int64) if owner else np.zeros(0, np.int64)
+    b_local = np.concatenate(local).astype(np.int64) if local else np.zeros(0, np.int64)
+    b_marg = np.concatenate(marg) if marg else np.zeros(0)
+    c_rows, c_cols, c_box = box_cells(spec, boxes, b_marg)
+    c_owner = b_owner[c_box]
+    c_ego = b_local[c_box] < 0
+    cell_bounds = np.searchsorted(c_owner, np.arange(k_agents + 1))
 
-    for sensor, sx, sy, syaw, radius, sr, sc in geo:
-        table = polar_table(radius, bin_scale)
-        # sensor position snapped to its cell centre (see module docstring)
-        cx, cy = spec.cell_centre(sr, sc)
-        cx, cy = float(cx), float(cy)
-        cap = np.full(table.n_bins, sensor.range / res, dtype=np.float64)
+    # ---- sensors of all agents
+    s_agent, s_geo, tables = [], [], []
+    for k, q in enumerate(requests):
+        for sensor in q.sensors:
+            sxw, syw, syaw = _sensor_world(q.pose, sensor)
+            radius = max(1, int(math.ceil(sensor.range / res)))
+            sr, sc = (int(v) for v in spec.world_to_cell(sxw, syw))
+            s_agent.append(k)
+            s_geo.append((sensor, syaw, radius, sr, sc))
+            tables.append(polar_table(radius, bin_scale))
+    n_s = len(s_geo)
+    s_agent_a = np.array(s_agent, dtype=np.int64)
+    nb_s = np.array([t.n_bins for t in tables], dtype=np.int64)
+    off_s = np.cumsum(nb_s) - nb_s
+    sr_a = np.array([g[3] for g in s_geo], dtype=np.int64)
+    sc_a = np.array([g[4] for g in s_geo], dtype=np.int64)
+    # sensor snapped to its cell centre (see module docstring)
+    sx_a, sy_a = spec.cell_centre(sr_a, sc_a)
+    range_a = np.array([g[0].range for g in s_geo], dtype=np.float64)
+    bin_angle = np.concatenate([t.bin_angle for t in tables]) if tables else np.zeros(0)
+    cap = np.repeat(range_a / res, nb_s)
+    for i, (sensor, syaw, radius, sr, sc) in enumerate(s_geo):
+        sl = slice(off_s[i], off_s[i] + nb_s[i])
         if sensor.fov < 2 * math.pi - 1e-9:
-            off = np.abs(_wrap(table.bin_angle - syaw))
-            cap[off > sensor.fov / 2] = -1.0
-        # window of this sensor in grid and in table coordinates
-        wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
-        wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
-        if wr1 <= wr0 or wc1 <= wc0:
-            continue
-        tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
-        tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
-        static_crop = None
+            cap[sl][np.abs(_wrap(bin_angle[sl] - syaw)) > sensor.fov / 2] = -1.0
         if static is not None:
-            static_crop = static[wr0:wr1, wc0:wc1]
-            full = np.zeros(table.dist.shape, dtype=np.uint8)
-            full[tsl] = static_crop
-            cap = np.minimum(cap, _static_first_hit(table, full))
-        hit = np.minimum(cap, _box_first_hit(table, cx, cy, objects, margin, res))
-        v = table.dist[tsl] <= hit.astype(np.float32).take(table.bin_index[tsl])
-        if static_crop is not None:
-            v &= ~static_crop.astype(bool)
-        vis[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v
-        if len(o_rows):
-            # coverage of claimed footprint cells: range, sector, static map; not other objects
-            lr = o_rows - (sr - radius)
-            lc = o_cols - (sc - radius)
-            inwin = (lr >= 0) & (lr < 2 * radius + 1) & (lc >= 0) & (lc < 2 * radius + 1)
-            lr, lc = lr[inwin], lc[inwin]
-            covered[inwin] |= table.dist[lr, lc] <= cap[table.bin_index[lr, lc]]
+            t = tables[i]
+            wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
+            wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
+            if wr1 > wr0 and wc1 > wc0:
+                full = np.zeros(t.dist.shape, dtype=np.uint8)
+                tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
+                full[tr0 : tr0 + wr1 - wr0, tc0 : tc0 + wc1 - wc0] = static[wr0:wr1, wc0:wc1]
+                cap[sl] = np.minimum(cap[sl], _static_first_hit(t, full))
 
-    labels = vis.view(np.uint8)
-    occ_r = np.concatenate([o_rows[covered], e_rows])
-    occ_c = np.concatenate([o_cols[covered], e_cols])
-    h, w = labels.shape
-    inw = (occ_r >= r0) & (occ_r < r0 + h) & (occ_c >= c0) & (occ_c < c0 + w)
-    occ_r, occ_c = occ_r[inw], occ_c[inw]
-    labels[occ_r - r0, occ_c - c0] = VISIBLE_OCCUPIED
-    obj_cells = np.bincount(o_idx, minlength=n_obj).astype(np.int64)
-    obj_cov = np.bincount(o_idx, weights=covered, minlength=n_obj).astype(np.int64)
-    return AgentView(
-        station_id=station_id,
-        r0=r0,
-        c0=c0,
-        labels=labels,
-        occ_rows=occ_r,
-        occ_cols=occ_c,
-        ego_rows=e_rows,
-        ego_cols=e_cols,
-        obj_cells=obj_cells,
-        obj_covered=obj_cov,
-        obj_cell_rows=o_rows,
-        obj_cell_cols=o_cols,
-        obj_cell_index=o_idx,
-    )
+    # ---- (sensor, object box of the same agent) pairs -> first hits per bin
+    hit = cap.copy()
+    cnt = n_obj[s_agent_a] if n_s else np.zeros(0, np.int64)
+    total = int(cnt.sum())
+    box_full = np.zeros(len(boxes), dtype=bool)
+    if total:
+        p_s = np.repeat(np.arange(n_s), cnt)
+        p_b = np.repeat(obj_start[s_agent_a], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        _pair_first_hits(hit, bin_angle, off_s[p_s], nb_s[p_s], sx_a[p_s], sy_a[p_s], boxes[p_b], b_marg[p_b], res)
+        # boxes entirely inside an all-round sensor's range with no static map: fully covered
+        if static is None:
+            full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in s_geo])[p_s]
+            bb = boxes[p_b]
+            reach = np.hypot(bb[:, 0] - sx_a[p_s], bb[:, 1] - sy_a[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b_marg[p_b]
+            ok = full_fov & (reach + res <= range_a[p_s])
+            box_full[p_b[ok]] = True
+
+    # ---- coverage of claimed object cells: range, sector, static; not other objects
+    covered = box_full[c_box] & ~c_ego
+    todo = np.flatnonzero(~covered & ~c_ego)
+    if len(todo) and n_s:
+        # pairs (cell, sensor of its owner)
+        s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
+        own = c_owner[todo]
+        ns = s_bounds[own + 1] - s_bounds[own]
+        tot = int(ns.sum())
+        q_cell = np.repeat(todo, ns)
+        q_s = np.repeat(s_bounds[own], ns) + np.arange(tot) - np.repeat(np.cumsum(ns) - ns, ns)
+        dr = (c_rows[q_cell] - sr_a[q_s]).astype(np.float64)
+        dc = (c_cols[q_cell] - sc_a[q_s]).astype(np.float64)
+        dist = np.hypot(dc, dr).astype(np.float32)
+        bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * nb_s[q_s]).astype(np.int64)) % nb_s[q_s]
+        cov_q = dist <= cap[off_s[q_s] + bins].astype(np.float32)
+        cov_cell = np.zeros(len(c_rows), dtype=bool)
+        np.logical_or.at(cov_cell, q_cell[cov_q], True)
+        covered |= cov_cell
+    occupied = covered | c_ego
+    obj_cells_all = np.bincount(c_box[~c_ego], minlength=len(boxes))
+    obj_cov_all = np.bincount(c_box[covered], minlength=len(boxes))
+
+    # ---- dense work per agent: one gather + one compare per sensor window
+    hit32 = hit.astype(np.float32)
+    views = []
+    s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
+    for k, q in enumerate(requests):
+        ca, cb = cell_bounds[k], cell_bounds[k + 1]
+        sens = range(s_bounds[k], s_bounds[k + 1])
+        e_sel = c_ego[ca:cb]
+        e_rows, e_cols = c_rows[ca:cb][e_sel], c_cols[ca:cb][e_sel]
+        lo_r = [sr_a[i] - s_geo[i][2] for i in sens]
+        hi_r = [sr_a[i] + s_geo[i][2] + 1 for i in sens]
+        lo_c = [sc_a[i] - s_geo[i][2] for i in sens]
+        hi_c = [sc_a[i] + s_geo[i][2] + 1 for i in sens]
+        if len(e_rows):
+            lo_r.append(int(e_rows.min()))
+            hi_r.append(int(e_rows.max()) + 1)
+            lo_c.append(int(e_cols.min()))
+            hi_c.append(int(e_cols.max()) + 1)
+        if lo_r:
+            r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
+            c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+        else:
+            r0 = r1 = c0 = c1 = 0
+        r1, c1 = max(r1, r0), max(c1, c0)
+        labels = None
+        for i in sens:
+            t = tables[i]
+            radius, sr, sc = s_geo[i][2], int(sr_a[i]), int(sc_a[i])
+            wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
+            wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
+            if wr1 <= wr0 or wc1 <= wc0:
+                continue
+            tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
+            tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
+            h_s = hit32[off_s[i] : off_s[i] + nb_s[i]]
+            v = t.dist[tsl] <= h_s.take(t.bin_index[tsl], mode="wrap")
+            if static is not None:
+                v &= ~static[wr0:wr1, wc0:wc1]
+            if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
+                labels = v.view(np.uint8)
+            else:
+                if labels is None:
+                    labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+                labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
+        if labels is None:
+            labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        occ = occupied[ca:cb]
+        occ_r, occ_c = c_rows[ca:cb][occ], c_cols[ca:cb][occ]
+        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
+        if not inw.all():
+            occ_r, occ_c = occ_r[inw], occ_c[inw]
+        labels[occ_r - r0, occ_c - c0] = VISIBLE_OCCUPIED
+        o0, o1 = obj_start[k], obj_start[k] + n_obj[k]
+        o_sel = ~c_ego[ca:cb]
+        views.append(
+            AgentView(
+                station_id=q.station_id,
+                r0=r0,
+                c0=c0,
+                labels=labels,
+                occ_rows=occ_r,
+                occ_cols=occ_c,
+                ego_rows=e_rows,
+                ego_cols=e_cols,
+                obj_cells=obj_cells_all[o0:o1].astype(np.int64),
+                obj_covered=obj_cov_all[o0:o1].astype(np.int64),
+                obj_cell_rows=c_rows[ca:cb][o_sel],
+                obj_cell_cols=c_cols[ca:cb][o_sel],
+                obj_cell_index=b_local[c_box[ca:cb][o_sel]],
+            )
+        )
+    return views

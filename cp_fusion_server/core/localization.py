@@ -84,6 +84,7 @@ class PoseEstimate:
     cov: np.ndarray
     reinitialised: bool = False
     ignored: bool = False
+    sigma: float | None = None  # cached pos_sigma (computed for all agents at once)
 
     @property
     def pose(self) -> np.ndarray:
@@ -92,6 +93,8 @@ class PoseEstimate:
     @property
     def pos_sigma(self) -> float:
         """√(largest eigenvalue) of the position covariance: the 1σ semi-major axis, metres."""
+        if self.sigma is not None:
+            return self.sigma
         return float(math.sqrt(max(np.linalg.eigvalsh(self.cov[:2, :2]).max(), 0.0)))
 
 
@@ -242,7 +245,8 @@ class ParticleFilterBank:
         mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
         mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
         dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
-        cov = np.einsum("kn,kni,knj->kij", w, dev, dev)
+        cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
+        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
         # write back
         self._particles[slots] = parts
         self._logw[slots] = np.log(np.maximum(w, 1e-300))
@@ -258,6 +262,7 @@ class ParticleFilterBank:
                     cov[i],
                     reinitialised=bool(init[i]),
                     ignored=bool(ignore[i]),
+                    sigma=float(sig[i]),
                 )
             )
         self.stats["reinit"] += int(init.sum())

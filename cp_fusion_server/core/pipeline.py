@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .bayes import SensorModel, count_labels, fuse_logodds, logodds_to_prob
 from .extensions import compensate_objects, compensate_pose, trust_weight
-from .fov import AgentView, Sensor, compute_view
+from .fov import AgentView, Sensor, ViewRequest, compute_views
 from .grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, wrap_angle
 from .reliability import ReliabilityReport, assess, uncertain_mask
@@ -187,7 +187,7 @@ class FusionCore:
         t1 = time.perf_counter()
         timing["localize"] = t1 - t0
         # 2 fov
-        views: list[AgentView] = []
+        requests: list[ViewRequest] = []
         objs_used: list[np.ndarray] = []
         for i, a in enumerate(agents):
             obj = np.asarray(a.objects, dtype=np.float64).reshape(-1, 8)
@@ -202,19 +202,16 @@ class FusionCore:
                 pose = compensate_pose(pose, a.vx, a.vy, a.yaw_rate, age)
                 poses[i] = pose
             objs_used.append(obj)
-            views.append(
-                compute_view(
-                    spec,
+            requests.append(
+                ViewRequest(
                     a.station_id,
                     pose,
                     a.sensor_list(),
                     obj[:, [0, 1, 4, 5, 6]],
-                    margin=cfg.dilation_margin,
-                    ego_size=(a.length, a.width) if cfg.ego_footprint_occupied else None,
-                    static=self.static,
-                    bin_scale=cfg.bin_scale,
+                    (a.length, a.width) if cfg.ego_footprint_occupied else None,
                 )
             )
+        views: list[AgentView] = compute_views(spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
         t2 = time.perf_counter()
         timing["fov"] = t2 - t1
         # 3a counts (shared by fusion and check 2.2)

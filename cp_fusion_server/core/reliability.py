@@ -128,6 +128,22 @@ def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
     return np.abs(logodds) < lim
 
 
+def _pair_table(
+    a_agent: np.ndarray, a_cell: np.ndarray, f_agent: np.ndarray, f_start: np.ndarray, n_f: np.ndarray, k: int
+) -> np.ndarray:
+    """K×K counts: for every entry (agent i, cell c) of the first list and every agent j that
+    labels c free, one count at [i, j]. Expanded as flat pairs (a join on the cell), so the cost
+    is the number of disagreeing pairs, not K·C·K."""
+    reps = n_f[a_cell]
+    total = int(reps.sum())
+    if total == 0:
+        return np.zeros((k, k), dtype=np.int64)
+    first = np.repeat(f_start[a_cell], reps)
+    j = f_agent[first + np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)]
+    i = np.repeat(a_agent, reps)
+    return np.bincount(i * k + j, minlength=k * k).reshape(k, k)
+
+
 def assess(
     spec: GridSpec,
     views: list[AgentView],
@@ -159,38 +175,76 @@ def assess(
         return reports
     cr = cr + counts.r0
     cc = cc + counts.c0
-    lab = np.stack([v.labels_at(cr, cc) for v in views])  # K×C
-    occ = lab == VISIBLE_OCCUPIED
-    free = lab == VISIBLE_FREE
-    n_o = occ.sum(axis=0)
-    n_f = free.sum(axis=0)
-    dis = occ * n_f + free * n_o  # others disagreeing with k on each cell
-    agree = occ * n_o + free * n_f  # agents agreeing, k included
-    of = occ.astype(np.float32)
-    ff = free.astype(np.float32)
-    against = (of @ ff.T + ff @ of.T).astype(np.int64)  # K×K, symmetric
-    lin = cr * spec.width + cc  # sorted (row-major nonzero)
+    n_c = len(cr)
+    # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
+    # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
+    e_c, e_a, e_l = [], [], []
+    for i, v in enumerate(views):
+        h, w = v.labels.shape
+        a, b = np.searchsorted(cr, [v.r0, v.r0 + h])
+        if b <= a:
+            continue
+        lc = cc[a:b] - v.c0
+        ok = (lc >= 0) & (lc < w)
+        idx = a + np.flatnonzero(ok)
+        lv = v.labels[cr[idx] - v.r0, lc[ok]]
+        seen = lv > 0
+        e_c.append(idx[seen])
+        e_a.append(np.full(int(seen.sum()), i))
+        e_l.append(lv[seen])
+    cell = np.concatenate(e_c)
+    agent = np.concatenate(e_a)
+    is_o = np.concatenate(e_l) == VISIBLE_OCCUPIED
+    n_o = np.bincount(cell[is_o], minlength=n_c)
+    n_f = np.bincount(cell[~is_o], minlength=n_c)
+    dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
+    agree = np.where(is_o, n_o[cell], n_f[cell])  # agents agreeing, itself included
+    c22 = np.bincount(agent[dis > 0], minlength=k)
+    c11 = np.bincount(agent[dis == 1], minlength=k)
+    c1m = np.bincount(agent[dis >= 2], minlength=k)
+    outv = np.bincount(agent[dis > agree], minlength=k)
+    tied = np.bincount(agent[(dis > 0) & (dis == agree)], minlength=k)
+    # free entries sorted by cell (a merge of K sorted runs: cheap for a stable sort)
+    order = np.argsort(cell, kind="stable")
+    fe = order[~is_o[order]]
+    f_agent = agent[fe]
+    f_start = np.concatenate([[0], np.cumsum(n_f)])
+    m = _pair_table(agent[is_o], cell[is_o], f_agent, f_start, n_f, k)
+    against = m + m.T  # K×K, symmetric: cells where i and j disagree
     ids = [v.station_id for v in views]
-    for i, (v, rep) in enumerate(zip(views, reports)):
-        d = dis[i]
-        rep.check22_cells = int(np.count_nonzero(d))
-        rep.check22_one_vs_one = int(np.count_nonzero(d == 1))
-        rep.check22_one_vs_more = int(np.count_nonzero(d >= 2))
-        rep.outvoted_cells = int(np.count_nonzero(d > agree[i]))
-        rep.tied_cells = int(np.count_nonzero((d > 0) & (d == agree[i])))
-        rep.check22_against = {ids[j]: int(against[i, j]) for j in range(k) if j != i and against[i, j] > 0}
-        if len(v.ego_rows):
-            el = np.unique(v.ego_rows * spec.width + v.ego_cols)
-            pos = np.searchsorted(lin, el)
-            valid = pos < len(lin)
-            pos_v = pos[valid]
-            hit = pos_v[lin[pos_v] == el[valid]]
-            hit = hit[occ[i, hit]]
-            if len(hit):
-                nf = n_f[hit]
-                rep.check21_cells = int(np.count_nonzero(nf))
-                rep.check21_one_vs_one = int(np.count_nonzero(nf == 1))
-                rep.check21_one_vs_more = int(np.count_nonzero(nf >= 2))
-                per = free[:, hit].sum(axis=1)
-                rep.check21_against = {ids[j]: int(per[j]) for j in range(k) if j != i and per[j] > 0}
+    # check 2.1: each agent's own footprint cells (labelled occupied by it) that others see free
+    lin = cr * spec.width + cc  # sorted
+    ego_a = np.concatenate([np.full(len(v.ego_rows), i) for i, v in enumerate(views)])
+    ego_lin = np.concatenate([v.ego_rows * spec.width + v.ego_cols for v in views])
+    pos = np.searchsorted(lin, ego_lin)
+    valid = pos < n_c
+    ego_a, pos = ego_a[valid], pos[valid]
+    hit = lin[pos] == ego_lin[valid]
+    ego_a, pos = ego_a[hit], pos[hit]
+    if len(pos):  # an ego cell listed twice (overlapping boxes) counts once
+        uniq = np.unique(ego_a * n_c + pos)
+        ego_a, pos = uniq // n_c, uniq % n_c
+    keys = agent * n_c + cell  # sorted: agent-major, cells ascending within an agent
+    kpos = np.searchsorted(keys, ego_a * n_c + pos)
+    kpos = np.minimum(kpos, len(keys) - 1)
+    keep = (keys[kpos] == ego_a * n_c + pos) & is_o[kpos] & (n_f[pos] > 0)
+    ego_a, pos = ego_a[keep], pos[keep]
+    c21 = np.bincount(ego_a, minlength=k)
+    c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
+    c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
+    against21 = _pair_table(ego_a, pos, f_agent, f_start, n_f, k)
+    for i, rep in enumerate(reports):
+        rep.check22_cells = int(c22[i])
+        rep.check22_one_vs_one = int(c11[i])
+        rep.check22_one_vs_more = int(c1m[i])
+        rep.outvoted_cells = int(outv[i])
+        rep.tied_cells = int(tied[i])
+        rep.check21_cells = int(c21[i])
+        rep.check21_one_vs_one = int(c21_11[i])
+        rep.check21_one_vs_more = int(c21_1m[i])
+    for table, attr in ((against, "check22_against"), (against21, "check21_against")):
+        ii, jj = np.nonzero(table)
+        vals = table[ii, jj]
+        for i, j, val in zip(ii.tolist(), jj.tolist(), vals.tolist()):
+            getattr(reports[i], attr)[ids[j]] = val
     return reports
