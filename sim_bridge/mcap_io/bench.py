@@ -61,10 +61,12 @@ def make_traffic(agents: int, hz: float, objects: int, grid_size: int, seconds: 
 def bench_writer(traffic, path: Path) -> dict:
     nbytes = sum(len(p) for _, p, _ in traffic)
     t = time.perf_counter()
+    c = time.process_time()
     with LogWriter(path) as w:
         for key, payload, t_ns in traffic:
             w.record(key, payload, t_ns)
     dt = time.perf_counter() - t
+    cpu = time.process_time() - c
     span = (traffic[-1][2] - traffic[0][2]) / 1e9
     return {
         "messages": len(traffic),
@@ -73,6 +75,9 @@ def bench_writer(traffic, path: Path) -> dict:
         "msgs_per_s": len(traffic) / dt,
         "MB_per_s": nbytes / 1e6 / dt,
         "x_realtime": span / dt if dt else 0.0,
+        "cpu_s": cpu,
+        "msgs_per_cpu_s": len(traffic) / cpu if cpu else 0.0,
+        "MB_per_cpu_s": nbytes / 1e6 / cpu if cpu else 0.0,
         "file_MB": path.stat().st_size / 1e6,
         "visual_messages": w.stats.visual,
     }
@@ -176,7 +181,8 @@ def format_result(r: dict) -> str:
         f"+ grid {c['grid_size']}x{c['grid_size']} ({tr['grid_bytes']} B) + uncertainty map at {c['hz']:g} Hz, "
         f"{c['seconds']:g} s = {tr['messages']} messages, offered {tr['offered_msgs_per_s']:.0f} msg/s, "
         f"{tr['offered_MB_per_s']:.2f} MB/s",
-        f"writer:  {w['msgs_per_s']:.0f} msg/s, {w['MB_per_s']:.1f} MB/s of payload ({w['x_realtime']:.1f}x real time); "
+        f"writer:  {w['msgs_per_s']:.0f} msg/s, {w['MB_per_s']:.1f} MB/s of payload ({w['x_realtime']:.1f}x real time; "
+        f"per CPU second {w['msgs_per_cpu_s']:.0f} msg, {w['MB_per_cpu_s']:.1f} MB); "
         f"file {w['file_MB']:.1f} MB for {w['messages']} raw + {w['visual_messages']} visual messages",
     ]
     for rp in r.get("replay", []):
