@@ -36,6 +36,30 @@ def _kv_float(s: str) -> tuple[int, float]:
     return int(k), float(v)
 
 
+def _kv_json(s: str) -> tuple[int, dict]:
+    k, _, v = s.partition("=")
+    if not k.isdigit() or not v:
+        raise argparse.ArgumentTypeError(f"expected STATION=JSON, got {s!r}")
+    text = v if v.lstrip().startswith("{") else Path(v).read_text()
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"station {k}: bad JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise argparse.ArgumentTypeError(f"station {k}: expected a JSON object")
+    return int(k), d
+
+
+def station_configs(base: SensorConfig, args: argparse.Namespace) -> dict[int, SensorConfig]:
+    """Per-station overrides of the common sensor config (validated now, not mid-run)."""
+    out: dict[int, dict] = {}
+    for sid, sigma in args.station_loc_noise:
+        out.setdefault(sid, {})["loc_std"] = sigma
+    for sid, d in args.station_config:
+        out.setdefault(sid, {}).update(d)
+    return {sid: SensorConfig(**{**base.model_dump(), **d}) for sid, d in out.items()}
+
+
 def add_sensor_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("virtual sensors (all connected vehicles)")
     g.add_argument("--sensor-config", type=Path, default=None, metavar="JSON",
@@ -57,6 +81,9 @@ def add_sensor_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--loc-yaw-noise", type=float, default=None, help="ego yaw sigma rad")
     g.add_argument("--station-loc-noise", type=_kv_float, action="append", default=[], metavar="N=SIGMA",
                    help="per-station localization sigma (repeatable)")
+    g.add_argument("--station-config", type=_kv_json, action="append", default=[], metavar="N=JSON",
+                   help="per-station SensorConfig fields, inline JSON or a file, e.g. "
+                        "3='{\"fov_deg\": 120, \"loc_std\": 2}' (repeatable)")
     g.add_argument("--no-vehicle-occlusion", action="store_true")
     g.add_argument("--no-static-occlusion", action="store_true")
 
@@ -130,7 +157,7 @@ class _Stop:
 def run(args: argparse.Namespace) -> int:
     cfg_path = args.sumocfg if args.sumocfg is not None else scenario_sumocfg(args.scenario)
     sensor_cfg = sensor_config_from_args(args)
-    per_station = dict(args.station_loc_noise)
+    per_station = station_configs(sensor_cfg, args)
     occl_types = tuple(args.occluder_types.split(",")) if args.occluder_types else None
     parse_connected(args.connected)  # fail early on a bad spec
     stop = _Stop()
@@ -197,9 +224,7 @@ def run(args: argparse.Namespace) -> int:
                         sid = int(v["station_id"][i])
                         s = sensors.get(sid)
                         if s is None:
-                            c = sensor_cfg
-                            if sid in per_station:
-                                c = c.model_copy(update={"loc_std": per_station[sid]})
+                            c = per_station.get(sid, sensor_cfg)
                             s = sensors[sid] = VirtualSensor(sid, c, seed=args.seed)
                             log.info("t=%.1fs station %d = vehicle %s joined", world.time_s, sid, v["id"][i])
                         obs = s.observe(scene, int(i), world.occluders, t_ns)

@@ -107,3 +107,27 @@ def test_cp_sim_lockstep_sync_agents_keep_up(procs, router, bus):
     assert len(gen[1]) == 100          # cv1 from t=0.1 s: one CPM per 0.1 s step
     assert len(gen[2]) >= 85           # cv2 departs at 1 s
     assert "0 timeouts" in procs.output(p)
+
+
+def test_cp_sim_sync_survives_a_killed_agent(procs, router, bus):
+    """An agent process killed mid-run: cp-sim notices it leave (liveliness) and goes on."""
+    views = bus.subscribe(keys.view("killsync", 1))
+    agents = {sid: procs.start(console("cp-agent"), "--scenario", "killsync", "--mode", "client", "--connect",
+                               router, "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
+              for sid in (1, 2)}
+    p = procs.start(console("cp-sim"), "--scenario", "killsync", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
+                    "--mode", "client", "--connect", router, "--duration", "60", "--wait-agents", "2", "--step-delay-ms", "5",
+                    "--sync-agents", "--sync-timeout-ms", "300", "--station-config", '2={"fov_deg": 90}',
+                    name="simkill")
+    deadline = time.monotonic() + 30
+    n = 0
+    while n < 50 and time.monotonic() < deadline:   # run a while in lock-step with both
+        n += views.get(timeout=0.2) is not None
+    assert n >= 50, procs.output(p)
+    agents[1].kill()
+    assert p.wait(timeout=60) == 0, procs.output(p)
+    out = procs.output(p)
+    assert "done: 600 steps" in out
+    timeouts = int(out.split(" timeouts")[0].rsplit(" ", 1)[1])
+    assert timeouts <= 10, out    # a killed process is noticed at once (TCP close) or after the 1 s lease
+    assert agents[2].poll() is None

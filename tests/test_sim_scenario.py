@@ -143,3 +143,13 @@ def test_truth_message_roundtrip(roundabout):
     spec = roundabout_grid_spec(0.5)
     assert np.array_equal(truth_grid(back, spec), truth_grid(v, spec))
     assert len(msg.occluders) == 5 and all(len(o.points) >= 5 for o in msg.occluders)
+
+
+def test_occluders_from_files_match_libsumo(roundabout):
+    from sim_bridge.world.occluders import occluders_from_sumocfg
+    occ = occluders_from_sumocfg(CFG)
+    live = roundabout["occluders"]
+    assert occ.ids == live.ids
+    for a, b in zip(occ.polygons, live.polygons):
+        assert np.allclose(a, b)
+    assert occluders_from_sumocfg(CFG, types=("building",)).ids == [i for i in live.ids if i != "island"]
