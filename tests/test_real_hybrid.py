@@ -1,0 +1,87 @@
+"""Hybrid mode: real vehicles mirrored into a real SUMO world (RealVehicleMirror), seen by
+virtual sensors and listed in ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cp_agent.generation import cpm_from_view
+from cp_schemas import models
+from sim_bridge.hybrid import RealVehicleMirror
+from sim_bridge.world import wire
+from sim_bridge.world.sensors import SensorConfig, SensorScene, VirtualSensor
+from sim_bridge.world.sumo_world import SumoWorld, scenario_sumocfg
+
+SID = 150
+
+
+def real_cpm(t_ns: int, x: float, y: float, yaw: float, speed: float = 0.0, seq: int = 0,
+             source=models.SourceKind.REAL) -> models.CPM:
+    view = models.AgentView(station_id=SID, time_ns=t_ns, source=source,
+                            ego=models.OriginatingVehicle(x=x, y=y, yaw=yaw, vx=speed * math.cos(yaw),
+                                                          vy=speed * math.sin(yaw), length=4.6, width=1.9))
+    return cpm_from_view(view, seq=seq, generation_time_ns=t_ns)
+
+
+@pytest.fixture
+def world():
+    w = SumoWorld(scenario_sumocfg("roundabout"), seed=42)
+    yield w
+    w.close()
+
+
+def test_real_vehicle_is_mirrored_seen_by_a_virtual_sensor_and_in_ground_truth(world):
+    v = world.step(20)
+    cv = v[v["id"] == "cv1"][0]
+    yaw = float(cv["yaw"])
+    # the real vehicle drives 12 m ahead of cv1, 3 m to its left, same heading, 5 m/s
+    x0 = float(cv["x"]) + 12 * math.cos(yaw) - 3 * math.sin(yaw)
+    y0 = float(cv["y"]) + 12 * math.sin(yaw) + 3 * math.cos(yaw)
+    mirror = RealVehicleMirror(world)
+    sensor = VirtualSensor(1, SensorConfig(p_detect=1.0, pos_std=0.0), seed=1)
+    seen = []
+    for k in range(10):
+        t_sim = world.time_ns + world.step_ns  # the time the next step reaches
+        x, y = x0 + 0.5 * k * math.cos(yaw), y0 + 0.5 * k * math.sin(yaw)
+        # a non-real CPM on the same station is ignored
+        mirror.update([real_cpm(t_sim, x, y, yaw, 5.0, seq=k),
+                       real_cpm(t_sim + 1, 0.0, 0.0, 0.0, source=models.SourceKind.VIRTUAL)])
+        mirror.apply(t_sim)
+        v = world.step()
+        row = v[v["id"] == "real_150"]
+        assert len(row) == 1
+        row = row[0]
+        assert row["external"] and row["station_id"] == SID
+        assert math.hypot(row["x"] - x, row["y"] - y) < 0.02 and abs(math.remainder(row["yaw"] - yaw, 2 * math.pi)) < 1e-3
+        i_cv = int(np.flatnonzero(v["id"] == "cv1")[0])
+        obs = sensor.observe(SensorScene(v), i_cv, world.occluders, world.time_ns)
+        if int(row["uid"]) in obs.object_ids.tolist():
+            j = obs.object_ids.tolist().index(int(row["uid"]))
+            seen.append(math.hypot(obs.objects[j][0] - x, obs.objects[j][1] - y))
+    assert mirror.added == 1 and mirror.moved == 9 and mirror.ignored == 10
+    assert len(seen) >= 8 and max(seen) < 0.05, seen
+    gt = wire.ground_truth(v, world.time_ns, world.step_count, [])
+    mine = [s for s in gt.vehicles if s.vehicle_id == "real_150"]
+    assert len(mine) == 1 and mine[0].real and mine[0].station_id == SID and mine[0].connected
+    assert sum(s.real for s in gt.vehicles) == 1
+
+
+def test_pose_is_moved_on_to_sim_time_and_a_silent_vehicle_is_removed(world):
+    world.step(5)
+    mirror = RealVehicleMirror(world, timeout_s=1.0, max_extrapolate_s=0.5)
+    t_sim = world.time_ns + world.step_ns
+    mirror.update([real_cpm(t_sim - 200_000_000, 50.0, -5.0, 0.0, speed=10.0)], now_mono=100.0)
+    mirror.apply(t_sim, now_mono=100.0)   # 200 ms old: moved on 2 m
+    v = world.step()
+    row = v[v["id"] == "real_150"][0]
+    assert row["x"] == pytest.approx(52.0, abs=0.02) and row["y"] == pytest.approx(-5.0, abs=0.02)
+    mirror.apply(world.time_ns + world.step_ns, now_mono=101.5)   # silent for 1.5 s > 1 s
+    v = world.step()
+    assert "real_150" not in v["id"].tolist() and mirror.removed == 1 and not mirror.mirrored
+    mirror.update([real_cpm(world.time_ns + world.step_ns, 40.0, -5.0, 0.0)], now_mono=102.0)
+    mirror.apply(world.time_ns + world.step_ns, now_mono=102.0)    # it comes back
+    v = world.step()
+    assert "real_150_1" in v["id"].tolist() and mirror.added == 2 and mirror.vehicle_id(SID) == "real_150_1"
