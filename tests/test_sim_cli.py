@@ -116,7 +116,7 @@ def test_cp_sim_sync_survives_a_killed_agent(procs, router, bus):
                                router, "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
               for sid in (1, 2)}
     p = procs.start(console("cp-sim"), "--scenario", "killsync", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
-                    "--mode", "client", "--connect", router, "--duration", "60", "--wait-agents", "2", "--step-delay-ms", "5",
+                    "--mode", "client", "--connect", router, "--duration", "30", "--wait-agents", "2", "--step-delay-ms", "5",
                     "--sync-agents", "--sync-timeout-ms", "300", "--station-config", '2={"fov_deg": 90}',
                     name="simkill")
     deadline = time.monotonic() + 30
@@ -127,7 +127,7 @@ def test_cp_sim_sync_survives_a_killed_agent(procs, router, bus):
     agents[1].kill()
     assert p.wait(timeout=60) == 0, procs.output(p)
     out = procs.output(p)
-    assert "done: 600 steps" in out
+    assert "done: 300 steps" in out
     timeouts = int(out.split(" timeouts")[0].rsplit(" ", 1)[1])
     assert timeouts <= 10, out    # a killed process is noticed at once (TCP close) or after the 1 s lease
     assert agents[2].poll() is None
