@@ -124,13 +124,16 @@ def time_fusion(n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: st
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
     core = FusionCore(FusionConfig(grid=spec, seed=seed, tracking_mode=mode))
     agents = synthetic_scene(spec, n_agents, seed=seed)
-    samples: dict[str, list[float]] = {k: [] for k in STEPS + ("total",)}
+    samples: dict[str, list[float]] = {k: [] for k in STEPS + ("total", "cpu")}
     t = 0
     for i in range(steps + 1):
+        c0 = time.process_time()
         out = core.step(agents[0].t_ns if agents else t, agents)
+        cpu = time.process_time() - c0
         if i:
-            for k in samples:
+            for k in STEPS + ("total",):
                 samples[k].append(out.timing[k])
+            samples["cpu"].append(cpu)
         agents = _advance(agents, 0.1)
         t += 100_000_000
     return {k: min(v) for k, v in samples.items()} | {"total_median": statistics.median(samples["total"])}
@@ -215,9 +218,12 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
 def _run_fusion(args: argparse.Namespace) -> int:
     cv2.setNumThreads(1)
     steps = args.steps or (3 if args.quick else 10)
-    print(f"cp-bench fusion: 0.2 m cells, 50 m range, 30 objects/agent, 1 core, tracking={args.mode}, "
-          f"median of {steps} steps (ms)")
-    head = f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS) + f" {'total':>9}"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, 1 core, tracking={args.mode}, "
+          f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
+          f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs")
+    head = (f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS)
+            + f" {'total':>9} {'median':>9} {'cpu':>9}")
     print(head)
     print("-" * len(head))
     results = {}
@@ -227,8 +233,8 @@ def _run_fusion(args: argparse.Namespace) -> int:
                 continue
             r = time_fusion(k, n, steps, args.seed, args.mode)
             results[(k, n)] = r
-            print(f"{k:>6} {f'{n}x{n}':>9} " + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS) + f" {r['total'] * 1e3:>9.2f}",
-                  flush=True)
+            print(f"{k:>6} {f'{n}x{n}':>9} " + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
+                  + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}", flush=True)
     for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 100.0)):
         if (k, n) in results:
             ms = results[(k, n)]["total"] * 1e3

@@ -114,3 +114,15 @@ def test_per_station_sensor_model_override_is_used():
     r, c = SPEC.world_to_cell(8.1, 0.1)
     assert out.probability[r, c] == pytest.approx(0.99, rel=1e-6)
     assert logodds_to_prob(np.array([0.0]))[0] == np.float32(0.5)
+
+
+def test_table_lookup_fast_path_is_bit_identical_to_the_arithmetic_path():
+    from cp_fusion_server.bench import synthetic_scene
+    from cp_fusion_server.core import uncertain_mask
+
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=300, height=300)
+    out = FusionCore(FusionConfig(grid=spec, seed=4)).step(0, synthetic_scene(spec, 5, seed=4))
+    lo = fuse_logodds(spec, out.views, [SensorModel()] * len(out.views))
+    assert np.array_equal(out.logodds, lo)
+    assert np.array_equal(out.probability, logodds_to_prob(lo))
+    assert np.array_equal(out.uncertain, uncertain_mask(lo, 0.1))

@@ -25,7 +25,15 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
 from .grid import GridSpec
 
-__all__ = ["SensorModel", "LabelCounts", "count_labels", "fuse_logodds", "logodds_to_prob", "prob_to_logodds"]
+__all__ = [
+    "SensorModel",
+    "LabelCounts",
+    "count_labels",
+    "fuse_logodds",
+    "fused_from_counts",
+    "logodds_to_prob",
+    "prob_to_logodds",
+]
 
 
 class SensorModel(BaseModel):
@@ -83,6 +91,30 @@ class LabelCounts:
     def window(self) -> tuple[slice, slice]:
         h, w = self.n_occ.shape
         return slice(self.r0, self.r0 + h), slice(self.c0, self.c0 + w)
+
+    @property
+    def pair_index(self) -> np.ndarray | None:
+        """uint16 ``n_occ·256 + n_free`` per cell (None for 256+ agents), computed once.
+
+        Every per-cell quantity that depends only on the two counts (posterior log-odds and
+        probability in reset mode, the uncertain mask, the joint FoV, conflict cells) is then a
+        gather from a 65 536-entry table instead of several arithmetic passes over the grid.
+        """
+        if self.n_occ.dtype != np.uint8:
+            return None
+        if getattr(self, "_pair_index", None) is None:
+            idx = self.n_occ.astype(np.uint16)
+            idx <<= 8
+            idx |= self.n_free
+            self._pair_index = idx
+        return self._pair_index
+
+    def lookup(self, table: np.ndarray) -> np.ndarray:
+        """Gather ``table`` (256×256, indexed [n_occ, n_free]) at every cell of the window."""
+        idx = self.pair_index
+        if idx is None:
+            return table[self.n_occ, self.n_free]
+        return table.reshape(-1).take(idx)
 
 
 def _bbox(views: list[AgentView], spec: GridSpec) -> tuple[int, int, int, int]:
@@ -156,6 +188,35 @@ def fuse_logodds(
         else:
             lo[sl] += inc
     return lo
+
+
+def fused_from_counts(
+    spec: GridSpec, counts: LabelCounts, model: SensorModel, band: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reset-mode fusion when every agent shares one sensor model: ``(logodds, prob, uncertain)``.
+
+    Bit-identical to ``fuse_logodds`` (the table entries are the same float64 expression
+    a·l_occ + b·l_free) and to ``logodds_to_prob`` / ``uncertain_mask``, but one gather per
+    output instead of several passes over the grid.
+    """
+    from .reliability import uncertain_mask  # local: reliability imports this module
+
+    a = np.arange(256, dtype=np.float64)
+    t_lo = np.multiply(a[:, None], model.l_occ) + np.multiply(a[None, :], model.l_free)
+    t_p = logodds_to_prob(t_lo)
+    t_u = uncertain_mask(t_lo, band)
+    full = counts.n_occ.shape == spec.shape
+    if full:
+        return counts.lookup(t_lo), counts.lookup(t_p), counts.lookup(t_u)
+    lo = np.zeros(spec.shape, dtype=np.float64)
+    p = np.full(spec.shape, 0.5, dtype=np.float32)
+    u = np.full(spec.shape, band > 0, dtype=bool)
+    if counts.n_occ.size:
+        sl = counts.window
+        lo[sl] = counts.lookup(t_lo)
+        p[sl] = counts.lookup(t_p)
+        u[sl] = counts.lookup(t_u)
+    return lo, p, u
 
 
 def logodds_to_prob(lo: np.ndarray) -> np.ndarray:

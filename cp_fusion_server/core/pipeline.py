@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .bayes import SensorModel, count_labels, fuse_logodds, logodds_to_prob
+from .bayes import SensorModel, count_labels, fuse_logodds, fused_from_counts, logodds_to_prob
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
 from .grid import GridSpec
@@ -45,6 +45,7 @@ class FusionConfig(BaseModel):
     grid: GridSpec
     tracking_mode: Literal["reset", "predict"] = "reset"
     tracking_tau_s: float = Field(1.0, gt=0, description="predict mode: decay time constant toward 0.5")
+    tracking_clamp: float = Field(8.0, gt=0, description="predict mode: |log-odds| bound of the carried state")
     sensor_model: SensorModel = SensorModel()
     sensor_models: dict[int, SensorModel] = Field(default_factory=dict, description="per station_id overrides")
     dilation_margin: float = Field(0.0, ge=0, description="metres added round perceived boxes")
@@ -154,7 +155,7 @@ class FusionCore:
             ),
             rng,
         )
-        self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s)
+        self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
 
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)
@@ -232,19 +233,24 @@ class FusionCore:
             vel = velocity_cells(spec, allobj, self.tracker.dt_s(t_ns), cfg.dilation_margin)
         prior = self.tracker.prior(t_ns, vel)
         t5 = time.perf_counter()
-        # 3b fusion
-        lo = fuse_logodds(spec, views, models, prior, counts)
-        prob = logodds_to_prob(lo)
+        # 3b fusion (one shared model and no prior: table look-ups on the counts, bit-identical)
+        unc = None
+        if prior is None and models and counts.pair_index is not None and all(m == models[0] for m in models):
+            lo, prob, unc = fused_from_counts(spec, counts, models[0], cfg.uncertainty_band)
+        else:
+            lo = fuse_logodds(spec, views, models, prior, counts)
+            prob = logodds_to_prob(lo)
         t6 = time.perf_counter()
         # 4b remember
         self.tracker.commit(t_ns, lo)
         t7 = time.perf_counter()
         # 5b uncertain map
-        unc = uncertain_mask(lo, cfg.uncertainty_band)
+        if unc is None:
+            unc = uncertain_mask(lo, cfg.uncertainty_band)
         joint = np.zeros(spec.shape, dtype=bool)
         sl = counts.window
         if counts.n_occ.size:
-            joint[sl] = (counts.n_occ | counts.n_free) > 0
+            joint[sl] = counts.pair_index != 0 if counts.pair_index is not None else (counts.n_occ | counts.n_free) > 0
         n_joint = int(np.count_nonzero(joint))
         n_unc = int(np.count_nonzero(unc))
         frac_in = float(np.count_nonzero(unc[sl] & joint[sl]) / n_joint) if n_joint else 1.0

@@ -169,7 +169,12 @@ def assess(
         )
     if k < 2 or counts.n_occ.size == 0:
         return reports
-    conf = (counts.n_occ > 0) & (counts.n_free > 0)
+    if counts.pair_index is not None:
+        t_conf = np.zeros((256, 256), dtype=bool)
+        t_conf[1:, 1:] = True
+        conf = counts.lookup(t_conf)
+    else:
+        conf = (counts.n_occ > 0) & (counts.n_free > 0)
     cr, cc = np.nonzero(conf)
     if len(cr) == 0:
         return reports

@@ -70,12 +70,15 @@ def _bilinear(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarra
 class Tracker:
     """Holds the previous posterior and produces each step's prior log-odds."""
 
-    def __init__(self, spec: GridSpec, mode: TrackingMode = "reset", tau_s: float = 1.0) -> None:
+    def __init__(
+        self, spec: GridSpec, mode: TrackingMode = "reset", tau_s: float = 1.0, clamp: float = 8.0
+    ) -> None:
         if mode not in ("reset", "predict"):
             raise ValueError(f"unknown tracking mode {mode!r}")
         self.spec = spec
         self.mode = mode
         self.tau_s = tau_s
+        self.clamp = clamp
         self._prev: np.ndarray | None = None
         self._t_ns: int | None = None
 
@@ -107,7 +110,11 @@ class Tracker:
         return prior
 
     def commit(self, t_ns: int, posterior_logodds: np.ndarray) -> None:
-        """Remember the posterior of the step at ``t_ns`` (only needed in predict mode)."""
+        """Remember the posterior of the step at ``t_ns`` (only needed in predict mode).
+
+        The stored state is clamped to ±``clamp`` log-odds (the usual occupancy-grid guard): with
+        repeated observations the sum would otherwise grow until a change takes many steps to show.
+        """
         if self.mode == "predict":
-            self._prev = posterior_logodds
+            self._prev = np.clip(posterior_logodds, -self.clamp, self.clamp)
             self._t_ns = t_ns
