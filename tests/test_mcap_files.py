@@ -264,3 +264,12 @@ def test_replay_options(tmp_path: Path) -> None:
     got.clear()
     st = replay(str(path), pub, speed=4.0, reader="thread", keys=["cp/s/cpm/*"])
     assert st.published == 20 and 0.15 < got[-1][1] - got[0][1] < 0.35
+
+
+def test_iter_models_for_offline_evaluation(tmp_path: Path) -> None:
+    path = tmp_path / "a.mcap"
+    write_sample_log(path, n=4)
+    got = list(reader.iter_models(path, keys=["cp/s/cpm/*"]))
+    assert len(got) == 8 and all(isinstance(m, models.CPM) for _, m, _, _ in got)
+    assert [m.header.seq for k, m, _, _ in got if k == keys.cpm("s", 2)] == [0, 1, 2, 3]
+    assert all(pt == m.header.generation_time_ns for _, m, _, pt in got)

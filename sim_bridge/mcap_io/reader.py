@@ -12,6 +12,7 @@ import json
 import os
 from collections import Counter
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterator
 
@@ -86,6 +87,35 @@ def iter_messages(path: str | os.PathLike, result: StreamResult | None = None) -
             if ch is None:
                 continue
             yield LogMessage(ch.topic, ch, schemas.get(ch.schema_id), rec)
+
+
+def iter_models(path: str | os.PathLike, keys: list[str] | None = None, result: StreamResult | None = None):
+    """Raw messages of a log decoded to wire models, for offline evaluation:
+    yields ``(key, model, log_time_ns, publish_time_ns)``. Malformed payloads are skipped
+    (counted in ``result.error`` only if the file itself is damaged). ``keys``: Zenoh key
+    expressions to keep (default all)."""
+    import zenoh
+
+    from cp_schemas import codec
+
+    patterns = [zenoh.KeyExpr(k) for k in (keys or ["**"])]
+    hit: dict[str, bool] = {}
+    for lm in iter_messages(path, result):
+        if lm.kind != registry.KIND_RAW:
+            continue
+        ok = hit.get(lm.topic)
+        if ok is None:
+            ok = hit[lm.topic] = any(p.intersects(zenoh.KeyExpr(lm.topic)) for p in patterns)
+        if not ok:
+            continue
+        model = (registry.model_for_schema_name(lm.schema.name) if lm.schema else None) or registry.model_for_key(lm.topic)
+        if model is None:
+            continue
+        try:
+            msg = codec.decode(model, lm.message.data)
+        except codec.Rejected:
+            continue
+        yield lm.topic, msg, lm.message.log_time, lm.message.publish_time
 
 
 # --- info ------------------------------------------------------------------------------
@@ -191,13 +221,14 @@ def info(path: str | os.PathLike) -> LogInfo:
 
 def format_info(li: LogInfo) -> str:
     def t(ns: int) -> str:
-        return f"{ns / 1e9:.3f}"
+        utc = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
+        return f"{utc} ({ns / 1e9:.3f})"
 
     lines = [
         f"file:      {li.path}",
         f"state:     {'complete' if li.stream.complete else 'INCOMPLETE (' + (li.stream.error or 'no footer') + '; try cp-record --recover)'}",
         f"messages:  {li.messages}",
-        f"time span: {t(li.start_ns)} .. {t(li.end_ns)} s  ({li.duration_s:.3f} s)",
+        f"time span: {t(li.start_ns)} .. {t(li.end_ns)}  = {li.duration_s:.3f} s (receive time)",
         f"rejected:  {li.rejected}" + (f"  {dict(li.rejected_by_reason)}" if li.rejected else ""),
     ]
     for ex in li.rejected_examples:
