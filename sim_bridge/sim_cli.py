@@ -141,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of SUMO polygon types that block sight (default: all polygons)")
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
+                   help="write a run summary (steps, rates, messages, stations) as JSON at the end")
     add_sensor_arguments(p)
     add_bus_arguments(p)
     return p
@@ -236,6 +238,9 @@ def run(args: argparse.Namespace) -> int:
                                       t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, stop)
                         sync_waits += w
                         sync_timeouts += to
+                if step == int(round(10.0 / args.step_length)) and not world.stations:
+                    log.warning("no connected vehicle after 10 s simulated: check --connected %s "
+                                "(ids:a,b | type:NAME | count:N)", args.connected)
                 if args.pace == "lockstep" and args.step_delay_ms > 0:
                     time.sleep(args.step_delay_ms / 1000.0)
                 now = time.monotonic()
@@ -252,6 +257,16 @@ def run(args: argparse.Namespace) -> int:
                      sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, max_lag)
             if cpm_in is not None:
                 log.info("agent sync: %d waits, %d timeouts", sync_waits, sync_timeouts)
+            if args.summary_json is not None:
+                summary = {
+                    "sumocfg": str(cfg_path), "scenario": args.scenario, "seed": args.seed,
+                    "pace": args.pace, "rt_factor": args.rt_factor, "steps": world.step_count,
+                    "sim_s": world.time_s, "wall_s": wall, "steps_per_s": world.step_count / max(wall, 1e-9),
+                    "max_realtime_lag_s": max_lag, "sent": sent, "stations": world.stations,
+                    "sync": {"waits": sync_waits, "timeouts": sync_timeouts} if cpm_in is not None else None,
+                    "occluders": len(world.occluders),
+                }
+                Path(args.summary_json).write_text(json.dumps(summary, indent=2))
             world.close()
     return 0
 

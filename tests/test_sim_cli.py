@@ -20,14 +20,15 @@ def collect(inbox, until_s, stop=None):
     return out
 
 
-def test_cp_sim_publishes_truth_clock_views(procs, router, bus):
+def test_cp_sim_publishes_truth_clock_views(procs, router, bus, tmp_path):
     views = bus.subscribe(keys.all_of("simtest", "view"))
     truth = bus.subscribe(keys.truth("simtest"))
     clock = bus.subscribe(keys.clock("simtest"))
     time.sleep(0.3)
     p = procs.start(console("cp-sim"), "--scenario", "simtest", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
                     "--mode", "client", "--connect", router, "--duration", "12", "--loc-noise", "1.0",
-                    "--step-delay-ms", "1", "--progress-every", "1", name="sim")
+                    "--step-delay-ms", "1", "--progress-every", "1", "--summary-json", str(tmp_path / "s.json"),
+                    name="sim")
     got = collect(views, 40, stop=lambda: p.poll() is not None)
     assert p.wait(timeout=30) == 0, procs.output(p)
     got_t = truth.drain()
@@ -46,6 +47,10 @@ def test_cp_sim_publishes_truth_clock_views(procs, router, bus):
     steps = [r.msg.step for r in got_c]
     assert steps == sorted(steps) and steps[-1] == 120
     assert "done: 120 steps" in procs.output(p)
+    import json
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["steps"] == 120 and summary["stations"]["cv6"] == 6
+    assert 0.9 * summary["sent"]["views"] <= len(got) <= summary["sent"]["views"]
 
 
 def test_cp_sim_realtime_pacing(procs, router, bus):
