@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
         stats.published, stats.skipped_malformed, stats.filtered, stats.wall_s, stats.loops,
         lat["p50"], lat["p99"], lat["max"],
     )
+    if stats.truncated and stats.published == 0:
+        log.error("nothing replayable in %s: %s", args.log, stats.truncated)
+        return 1
     return 0
 
 

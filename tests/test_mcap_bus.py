@@ -143,3 +143,30 @@ def test_replay_skips_malformed_message(router: str, tmp_path: Path) -> None:
     assert rec.stop() == 0
     assert [p for _, p, _, _ in raw_messages(out)] == good
     assert reader.info(out).rejected == 0
+
+
+def _limit_file_size() -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of being killed
+
+
+def test_recorder_stops_with_error_when_disk_refuses_data(router: str, pub: Bus, tmp_path: Path) -> None:
+    """The file system refuses more data mid-run (a file size limit: EFBIG, the same path as a
+    full disk's ENOSPC): cp-record stops with the file and the reason, exit code 3."""
+    path = tmp_path / "full.mcap"
+    rec = Proc([str(BIN / "cp-record"), "--out", str(path), "--keys", f"cp/{SC}/**", "--status-every", "0",
+                *bus_args(router)], preexec_fn=_limit_file_size)
+    assert rec.wait_for("recording", 20), rec.stderr
+    time.sleep(1.5)
+    t0 = time.time_ns()
+    for i in range(400):
+        if rec.p.poll() is not None:
+            break
+        pub.publish(keys.grid(SC), synth.fused_grid(i, t0 + i, size=100), large=True)
+        time.sleep(0.01)
+    assert rec.wait(30) == 3, rec.stderr
+    assert "recording stopped" in rec.stderr and "File too large" in rec.stderr and str(path) in rec.stderr
+    fixed = tmp_path / "fixed.mcap"
+    assert reader.recover(path, fixed).messages > 0

@@ -67,6 +67,8 @@ def iter_records(path: str | os.PathLike, result: StreamResult | None = None) ->
                 return
             except Exception as err:  # EndOfFile, bad chunk, bad magic, decompression error...
                 result.error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+                if result.good_bytes == 0:
+                    result.error = f"not an MCAP file, or empty ({result.error})"
                 return
             result.good_bytes = reader._stream.count
             if isinstance(rec, Footer):
