@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aoi-radius", type=float, default=None, help="region: disc radius m (roundabout: 60)")
     p.add_argument("--aoi-centre", type=_floats, default=None, help="region centre X,Y (default: net centre)")
     p.add_argument("--connected", default="type:connected", help="ids:a,b | type:NAME | count:N")
+    p.add_argument("--sensor-model", default="auto",
+                   help="forward sensor model: auto (calibrated on a separate seed, noise 0) | paper "
+                        "(the core default 0.9/0.1) | P11,P10")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -185,6 +188,15 @@ def main(argv: list[str] | None = None) -> int:
                         warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
                         sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
                         progress=not args.no_progress)
+    calibration = None
+    if args.sensor_model == "auto" and args.mcap is None:
+        from .runner import calibrate_sensor_model
+
+        calibration = calibrate_sensor_model(params)
+        params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
+    elif args.sensor_model not in ("auto", "paper"):
+        a, b = _floats(args.sensor_model)
+        params.sensor_model = (a, b)
     world = views = None
     log_info = None
     if args.mcap is not None:
@@ -202,13 +214,16 @@ def main(argv: list[str] | None = None) -> int:
     res = run_evaluation(params, world=world, views=views)
     if log_info is not None:
         res["params"]["mcap"] = log_info
+    if calibration is not None:
+        res["params"]["calibration"] = calibration
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     noise_keys = [f"{n:g}" for n in params.noises]
     cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
     md = [f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
           f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
-          f"{params.duration_s:g} s simulated, jobs {params.jobs}.\n",
+          f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
+          f"{res['params']['sensor_model']}.\n",
           format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")]
     if all(n in noise_keys for n in ("0", "1", "2")):
         md.append("## Beside the paper (0 / 1 / 2 m)\n\n" + comparison_table(res["table"]))

@@ -39,6 +39,20 @@ def cpm_input(m: models.CPM) -> AgentInput:
     )
 
 
+def view_input(v: models.AgentView) -> AgentInput:
+    """An AgentView (simulator -> agent) as the fusion core's input (same fields as a CPM)."""
+    ov = v.ego
+    objs = np.array([[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence] for o in v.objects],
+                    dtype=float).reshape(-1, 8)
+    return AgentInput(
+        station_id=int(v.station_id), t_ns=int(v.time_ns), x=ov.x, y=ov.y, yaw=ov.yaw, vx=ov.vx, vy=ov.vy,
+        yaw_rate=ov.yaw_rate, pos_std=max(ov.x_std, ov.y_std), yaw_std=max(ov.yaw_std, 0.01),
+        length=ov.length, width=ov.width,
+        sensors=[(math.radians(s.fov_deg), s.range_m, s.mount_x, s.mount_y, s.mount_yaw) for s in v.sensors],
+        objects=objs,
+    )
+
+
 def _table(gt: models.GroundTruth, uids: dict[str, int]) -> np.ndarray:
     a = np.zeros(len(gt.vehicles), dtype=VEHICLE_DTYPE)
     for i, v in enumerate(gt.vehicles):
@@ -54,6 +68,8 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
     truths: list[models.GroundTruth] = []
     cpms: dict[int, list[tuple[int, AgentInput]]] = {}
     res = StreamResult()
+    last_sensors: dict[int, list] = {}
+    views_seen: dict[int, list[tuple[int, AgentInput]]] = {}
     for lm in iter_messages(path, res):
         if lm.kind != "raw":
             continue
@@ -62,7 +78,9 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
         except Exception:  # noqa: BLE001 - not one of ours
             continue
         kind = getattr(p, "kind", None)
-        if kind not in ("truth", "cpm"):
+        if kind == "view":  # a log of cp-sim alone: the simulator's views stand in for CPMs
+            kind = "cpm_view"
+        if kind not in ("truth", "cpm", "cpm_view"):
             continue
         try:
             msg = codec.decode_for_key(lm.topic, lm.message.data)
@@ -70,11 +88,20 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             continue
         if kind == "truth":
             truths.append(msg)
+        elif kind == "cpm_view":
+            views_seen.setdefault(int(msg.station_id), []).append((int(msg.time_ns), view_input(msg)))
         else:
             ai = cpm_input(msg)
+            # the sensor information container is sent at least every 1 s, not in every CPM
+            if ai.sensors:
+                last_sensors[ai.station_id] = ai.sensors
+            else:
+                ai.sensors = last_sensors.get(ai.station_id, [])
             cpms.setdefault(ai.station_id, []).append((ai.t_ns, ai))
     if not truths:
         raise ValueError(f"{path}: no ground truth frames (cp/<scenario>/truth) in the log")
+    if not cpms and views_seen:
+        cpms = views_seen
     if not cpms:
         raise ValueError(f"{path}: no CPMs (cp/<scenario>/cpm/<id>) in the log")
     truths.sort(key=lambda g: g.time_ns)

@@ -82,9 +82,9 @@ def auc(t_s: np.ndarray, values: np.ndarray) -> float:
     t, v = t[ok], v[ok]
     if len(v) == 0:
         return float("nan")
-    if len(v) == 1 or t[-1] <= t[0]:
-        return float(v.mean())
     order = np.argsort(t, kind="stable")
     t, v = t[order], v[order]
+    if len(v) == 1 or t[-1] <= t[0]:
+        return float(v.mean())
     area = float(np.sum((v[1:] + v[:-1]) * np.diff(t)) / 2.0)
     return area / float(t[-1] - t[0])

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore
+from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
@@ -73,6 +73,7 @@ class EvalParams:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     connected: str = "type:connected"
     misbehave_bias: tuple[float, float] = (4.0, 0.0)
+    sensor_model: tuple[float, float] | None = None  # (P(M=1|A=1), P(M=1|A=0)); None: core default
     jobs: int = 1
     snapshot: bool = True
     progress: bool = True
@@ -258,10 +259,13 @@ def fuse_run(task: tuple) -> tuple:
     assert world is not None and p is not None
     over, delay_ms, misbehave, locaware = variant_setup(variant)
     views = _VIEWS[(float(noise), misbehave)]
+    if p.sensor_model is not None:
+        over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
     cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
     core = (LocAwareCore if locaware else FusionCore)(cfg, static_occluders=world.static)
     delay = int(round(delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
+    gx0, gy0, gx1, gy1 = world.spec.extent
     counts = np.full((len(steps), len(COUNT_KEYS)), -1, dtype=np.int64)
     snap = None
     step_ns = int(round(world.step_s * 1e9))
@@ -269,7 +273,11 @@ def fuse_run(task: tuple) -> tuple:
         src = k - delay
         if src < 0:
             continue
-        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]]
+        # agents off the fusion grid (AOI box + sensor range) cannot see any AOI cell: the
+        # fusion region ignores them (as a regional live server would); this also avoids
+        # compute_view's off-grid window (r0 beyond the grid), see docs/evaluation.md
+        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]
+                  and gx0 <= views[src][s].x < gx1 and gy0 <= views[src][s].y < gy1]
         if not agents:
             continue
         out = core.step((k + 1) * step_ns, agents)
@@ -442,6 +450,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
         "params": {
             "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
             "configs": list(p.configs), "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
+            "sensor_model": list(p.sensor_model) if p.sensor_model else "core default (0.9, 0.1)",
             "warmup_s": p.warmup_s, "resolution_m": p.resolution, "region": world.region.to_dict(),
             "aoi_cells": int(world.aoi.sum()), "sensor": p.sensor.model_dump(),
             "stations": world.stations, "egos": egos,
@@ -459,3 +468,38 @@ def _nanmean(xs) -> float:
     a = np.array([x for x in xs if x is not None], dtype=float)
     a = a[np.isfinite(a)]
     return float(a.mean()) if len(a) else float("nan")
+
+
+# ---------------------------------------------------------------------------------- calibration
+def calibrate_sensor_model(p: EvalParams, seed_offset: int = 1000, duration_s: float = 60.0,
+                           every: int = 5) -> dict:
+    """Measure the virtual sensor's forward model (the paper's "known individual perception
+    model") on a *separate* calibration run (seed + ``seed_offset``, noise 0): over the AOI
+    cells each agent labels, P(M=1|A=1) = occupied labels on truly occupied cells / truly
+    occupied labelled cells, P(M=1|A=0) likewise on free cells. Each agent's labels come from
+    the core's ``compute_view`` at its reported pose with its perceived objects, exactly as
+    in fusion step 2."""
+    from cp_fusion_server.core import compute_view
+
+    q = EvalParams(**{**p.__dict__, "seed": p.seed + seed_offset, "duration_s": min(duration_s, p.duration_s * 2)})
+    world = simulate(q)
+    views = sense(world, q, 0.0)
+    n = np.zeros((2, 2), dtype=np.int64)  # [truth, label_occ]
+    for k in fusion_steps(q, len(world.tables))[::every]:
+        truth = world.truth[k]
+        for s, a in views[k].items():
+            v = compute_view(world.spec, s, np.array([a.x, a.y, a.yaw]), a.sensor_list(),
+                             np.asarray(a.objects)[:, [0, 1, 4, 5, 6]], ego_size=(a.length, a.width),
+                             static=world.static)
+            lab = v.full_labels(world.spec)[world.crop]
+            vis = (lab > 0) & world.aoi
+            occ = lab == 2
+            n[1, 1] += np.count_nonzero(vis & occ & truth)
+            n[1, 0] += np.count_nonzero(vis & ~occ & truth)
+            n[0, 1] += np.count_nonzero(vis & occ & ~truth)
+            n[0, 0] += np.count_nonzero(vis & ~occ & ~truth)
+    p11 = n[1, 1] / max(n[1].sum(), 1)
+    p10 = n[0, 1] / max(n[0].sum(), 1)
+    clip = lambda x: float(min(max(x, 1e-3), 1 - 1e-3))  # noqa: E731
+    return {"p_m1_given_a1": clip(p11), "p_m1_given_a0": clip(p10), "seed": q.seed,
+            "duration_s": q.duration_s, "cells": n.tolist()}
