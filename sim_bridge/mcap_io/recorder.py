@@ -34,7 +34,7 @@ def record_loop(
     stop: threading.Event,
     duration_s: float = 0.0,
     status_every_s: float = 10.0,
-    queue_size: int = 200_000,
+    queue_size: int = 50_000,
     on_ready=None,
 ) -> RecordResult:
     """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError."""
@@ -42,6 +42,7 @@ def record_loop(
     res = RecordResult()
     t0 = time.monotonic()
     last_status = t0
+    warned_overflow = 0
     if on_ready:
         on_ready()
     try:
@@ -63,6 +64,10 @@ def record_loop(
             if got == 0 and len(inboxes) > 1:
                 time.sleep(0.01)
             writer.tick()
+            ov = sum(i.overflow for i in inboxes)
+            if ov > warned_overflow and now - last_status >= 1.0:
+                log.warning("recorder falling behind: %d messages dropped so far (receive queue full)", ov)
+                warned_overflow = ov
             if status_every_s and now - last_status >= status_every_s:
                 last_status = now
                 ov = sum(i.overflow for i in inboxes)
