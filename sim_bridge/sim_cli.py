@@ -79,6 +79,8 @@ def add_sensor_arguments(p: argparse.ArgumentParser) -> None:
                    help="ego localization sigma m (paper: 0, 0.5, 1, 1.5, 2)")
     g.add_argument("--loc-bias", type=str, default=None, metavar="BX,BY", help="ego position bias m")
     g.add_argument("--loc-yaw-noise", type=float, default=None, help="ego yaw sigma rad")
+    g.add_argument("--loc-tau", type=float, default=None, metavar="S",
+                   help="ego position error correlation time s (0: white per step)")
     g.add_argument("--station-loc-noise", type=_kv_float, action="append", default=[], metavar="N=SIGMA",
                    help="per-station localization sigma (repeatable)")
     g.add_argument("--station-config", type=_kv_json, action="append", default=[], metavar="N=JSON",
@@ -95,7 +97,7 @@ def sensor_config_from_args(args: argparse.Namespace) -> SensorConfig:
     m = {"fov": "fov_deg", "range_m": "range_m", "mount_x": "mount_x", "mount_yaw": "mount_yaw",
          "p_detect": "p_detect", "min_visible": "min_visible_fraction", "pos_noise": "pos_std",
          "vel_noise": "vel_std", "yaw_noise": "yaw_std", "fp_rate": "fp_rate", "loc_noise": "loc_std",
-         "loc_yaw_noise": "loc_yaw_std"}
+         "loc_yaw_noise": "loc_yaw_std", "loc_tau": "loc_tau_s"}
     for a, f in m.items():
         v = getattr(args, a)
         if v is not None:

@@ -179,3 +179,12 @@ def test_scene_kernel_matches_reference_kernel():
             fast = _visible_in_scene(scene, v["x"][ego], v["y"][ego], v["yaw"][ego], fov, 30.0, others, others,
                                      occ.edges)
             assert np.allclose(ref, fast)
+
+
+def test_correlated_localization_noise():
+    v = scene()
+    s = VirtualSensor(2, SensorConfig(loc_std=1.5, loc_tau_s=2.0), seed=4)
+    xs = np.array([s.observe(v, 1, None, time_ns=k * 100_000_000).ego[0] - 30.0 for k in range(20000)])
+    assert np.std(xs) == pytest.approx(1.5, rel=0.1)
+    lag1 = np.corrcoef(xs[:-1], xs[1:])[0, 1]
+    assert lag1 == pytest.approx(math.exp(-0.1 / 2.0), abs=0.02)

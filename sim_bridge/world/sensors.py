@@ -13,7 +13,8 @@ Per agent and step:
    agent measures relative to itself and reports in the map frame through its own
    believed pose), plus Gaussian noise on position, velocity and yaw.
 5. False positives: Poisson(``fp_rate``) per step, uniform over the FoV sector.
-6. The ego report: true centre pose + N(0, loc_std) + bias; yaw and speed noise.
+6. The ego report: true centre pose + N(0, loc_std) + bias (white per step, or a Gauss-Markov
+   drift with correlation time ``loc_tau_s``); yaw and speed noise.
 
 Every agent has its own ``np.random.Generator`` seeded from (seed, station_id), so adding or
 removing an agent does not change the draws of another.
@@ -59,6 +60,8 @@ class SensorConfig(BaseModel):
     fp_rate: float = Field(0.0, ge=0.0, description="mean false positives per step (Poisson)")
     fp_conf: tuple[float, float] = (0.3, 0.7)
     loc_std: float = Field(0.0, ge=0.0, description="ego position noise sigma (m): paper 0, 0.5, 1, 1.5, 2")
+    loc_tau_s: float = Field(0.0, ge=0.0, description="ego position error correlation time (s): 0 = white "
+                             "per step; > 0 = first-order Gauss-Markov (GNSS-like drift), same sigma")
     loc_bias_x: float = 0.0
     loc_bias_y: float = 0.0
     loc_yaw_std: float = Field(0.0, ge=0.0, description="ego yaw noise sigma (rad)")
@@ -251,6 +254,8 @@ class VirtualSensor:
         self.config = config or SensorConfig()
         self.rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, self.station_id])
         self._fp_counter = 0
+        self._loc_err: np.ndarray | None = None   # Gauss-Markov state (unit variance)
+        self._loc_t: int | None = None
 
     # ------------------------------------------------------------------------------
     def sensor_pose(self, ego_row) -> tuple[float, float, float]:
@@ -291,8 +296,14 @@ class VirtualSensor:
         # -- ego report (localization noise + bias) ---------------------------------------
         ex_true, ey_true, eyaw_true = float(ego["x"]), float(ego["y"]), float(ego["yaw"])
         nz = rng.standard_normal(5)
-        ex = ex_true + c.loc_std * nz[0] + c.loc_bias_x
-        ey = ey_true + c.loc_std * nz[1] + c.loc_bias_y
+        err = nz[:2]
+        if c.loc_tau_s > 0.0:
+            if self._loc_err is not None and self._loc_t is not None:
+                a = float(np.exp(-max(int(time_ns) - self._loc_t, 0) / 1e9 / c.loc_tau_s))
+                err = a * self._loc_err + np.sqrt(1.0 - a * a) * nz[:2]
+            self._loc_err, self._loc_t = err, int(time_ns)
+        ex = ex_true + c.loc_std * err[0] + c.loc_bias_x
+        ey = ey_true + c.loc_std * err[1] + c.loc_bias_y
         dyaw = c.loc_yaw_std * nz[2]
         eyaw = float(wrap_angle(eyaw_true + dyaw))
         evx = float(ego["vx"]) + c.speed_std * nz[3]
