@@ -42,7 +42,7 @@ def record_loop(
     res = RecordResult()
     t0 = time.monotonic()
     last_status = t0
-    warned_overflow = 0
+    warned_overflow, warned_at = 0, 0.0
     if on_ready:
         on_ready()
     try:
@@ -65,9 +65,9 @@ def record_loop(
                 time.sleep(0.01)
             writer.tick()
             ov = sum(i.overflow for i in inboxes)
-            if ov > warned_overflow and now - last_status >= 1.0:
+            if ov > warned_overflow and now - warned_at >= 1.0:
                 log.warning("recorder falling behind: %d messages dropped so far (receive queue full)", ov)
-                warned_overflow = ov
+                warned_overflow, warned_at = ov, now
             if status_every_s and now - last_status >= status_every_s:
                 last_status = now
                 ov = sum(i.overflow for i in inboxes)
