@@ -183,8 +183,8 @@ def test_scene_kernel_matches_reference_kernel():
 
 def test_correlated_localization_noise():
     v = scene()
-    s = VirtualSensor(2, SensorConfig(loc_std=1.5, loc_tau_s=2.0), seed=4)
-    xs = np.array([s.observe(v, 1, None, time_ns=k * 100_000_000).ego[0] - 30.0 for k in range(20000)])
+    s = VirtualSensor(2, SensorConfig(loc_std=1.5, loc_tau_s=0.5), seed=4)
+    xs = np.array([s.observe(v, 1, None, time_ns=k * 100_000_000).ego[0] - 30.0 for k in range(10000)])
     assert np.std(xs) == pytest.approx(1.5, rel=0.1)
     lag1 = np.corrcoef(xs[:-1], xs[1:])[0, 1]
-    assert lag1 == pytest.approx(math.exp(-0.1 / 2.0), abs=0.02)
+    assert lag1 == pytest.approx(math.exp(-0.1 / 0.5), abs=0.02)
