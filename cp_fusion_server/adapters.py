@@ -1,0 +1,101 @@
+"""Conversions between wire models (cp_schemas) and the pure core's inputs and outputs.
+
+Kept apart from the core so the core never imports the wire contract, and shared by the
+live server, replay evaluation and tests so a CPM means the same thing everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cp_schemas import grids, models
+
+from .core.grid import GridSpec
+from .core.pipeline import AgentInput, FusionOutput
+from .core.reliability import ReliabilityReport as CoreReport
+
+
+def sensors_of(sensors: list[models.SensorInfo]) -> list[tuple[float, float, float, float, float]]:
+    return [(math.radians(s.fov_deg), s.range_m, s.mount_x, s.mount_y, s.mount_yaw) for s in sensors]
+
+
+def objects_array(objects: list[models.PerceivedObject]) -> np.ndarray:
+    """(n, 8) [x, y, vx, vy, yaw, length, width, existence_conf], the core's object layout."""
+    if not objects:
+        return np.zeros((0, 8))
+    return np.array([[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence]
+                     for o in objects], dtype=np.float64)
+
+
+def agent_input_from_cpm(cpm: models.CPM,
+                         sensors: list[models.SensorInfo] | None = None) -> AgentInput:
+    """The core's view of one CPM. ``sensors`` stands in when the CPM omits its sensor
+    container (ETSI sends it at least once a second, not in every message)."""
+    ov = cpm.originating_vehicle
+    sens = cpm.sensors or sensors or [models.SensorInfo()]
+    return AgentInput(
+        station_id=cpm.header.station_id,
+        t_ns=cpm.header.generation_time_ns,
+        x=ov.x, y=ov.y, yaw=ov.yaw, vx=ov.vx, vy=ov.vy, yaw_rate=ov.yaw_rate,
+        pos_std=max(ov.x_std, ov.y_std, 1e-3), yaw_std=max(ov.yaw_std, 1e-3),
+        length=ov.length, width=ov.width,
+        sensors=sensors_of(sens),
+        objects=objects_array(cpm.objects),
+    )
+
+
+def region_header(region: str, t_ns: int, seq: int, agents: list[int]) -> models.RegionHeader:
+    return models.RegionHeader(region=region, generation_time_ns=t_ns, seq=seq % 2**32, agents=agents)
+
+
+def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str) -> models.FusedGrid:
+    s = out.spec
+    return models.FusedGrid(
+        header=region_header(region, out.t_ns, seq, out.station_ids),
+        grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
+                                   origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
+                                   stamp_ns=out.t_ns),
+        tracking=tracking,  # type: ignore[arg-type]
+    )
+
+
+def uncertainty_msg(out: FusionOutput, region: str, seq: int, band: float) -> models.UncertaintyMap:
+    s = out.spec
+    return models.UncertaintyMap(
+        header=region_header(region, out.t_ns, seq, out.station_ids),
+        grid=grids.grid_from_array(out.uncertain.astype(np.uint8), field="uncertain",
+                                   origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
+                                   stamp_ns=out.t_ns),
+        band=band, uncertain_fraction=float(out.uncertain_fraction),
+    )
+
+
+def agent_reliability(r: CoreReport, age_ms: float = 0.0) -> models.AgentReliability:
+    against: dict[int, int] = {}
+    for other, n in list(r.check21_against.items()) + list(r.check22_against.items()):
+        against[int(other)] = against.get(int(other), 0) + int(n)
+    return models.AgentReliability(
+        station_id=r.station_id,
+        age_ms=float(np.clip(age_ms, -1e7, 1e7)),
+        position_std_m=float(min(r.pos_sigma, 1e6)),
+        localization_reliable=bool(r.localization_ok),
+        self_contradicting_objects=len(r.self_contradicting_objects),
+        self_contradicting_cells=int(r.self_contradiction_cells),
+        unseen_by_others_cells=int(r.check21_cells),
+        unseen_one_vs_one=int(r.check21_one_vs_one),
+        unseen_one_vs_more=int(r.check21_one_vs_more),
+        disagreement_cells=int(r.check22_cells),
+        disagreement_one_vs_one=int(r.check22_one_vs_one),
+        disagreement_one_vs_more=int(r.check22_one_vs_more),
+        against=[models.Conflict(other=k, cells=v) for k, v in sorted(against.items())],
+        trust=float(np.clip(r.trust_weight, 0.0, 1.0)),
+        summary=r.describe()[:4096],
+    )
+
+
+def grid_spec_for(center_x: float, center_y: float, size: int, resolution: float) -> GridSpec:
+    half = size * resolution / 2.0
+    return GridSpec(origin_x=center_x - half, origin_y=center_y - half, resolution=resolution,
+                    width=size, height=size)

@@ -1,0 +1,348 @@
+"""cp-fusion: the fusion server. Subscribes to CPMs, runs the core each period, publishes
+the fused grid, the uncertainty map and the reliability report for its region.
+
+Input handling (all counted in the report's ``inputs``, none fatal):
+
+* rejected: payloads that fail validation, by reason and field (``codec.Rejected``);
+* duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
+* stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
+  agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
+* gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten.
+
+The server's clock is the run's clock: the simulator's Clock messages when they are flowing
+(so lock-step runs faster than real time work), otherwise wall-clock UTC.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from cp_schemas import cli, keys, models
+from cp_schemas.bus import Bus, bus_config_from_args
+
+from . import adapters
+from .core.bayes import SensorModel
+from .core.pipeline import FusionConfig, FusionCore
+from .core.polygons import rasterize_polygons
+
+
+class ServerConfig(BaseModel):
+    """Everything a fusion server needs besides the bus; same fields as the CLI flags."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: str = cli.DEFAULT_SCENARIO
+    region: str = "main"
+    center_x: float = 0.0
+    center_y: float = 0.0
+    grid_size: int = Field(400, ge=8, le=4096)
+    resolution: float = Field(0.5, gt=0.0, le=10.0)
+    period_ms: float = Field(100.0, ge=5.0, le=10000.0)
+    max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
+    clock: Literal["auto", "wall", "sim"] = "auto"
+    static_map: Literal["none", "truth"] = "none"
+    tracking: Literal["reset", "predict"] = "reset"
+    latency_compensation: bool = False
+    trust_weighting: bool = False
+    dilation_m: float = Field(0.0, ge=0.0, le=5.0)
+    uncertainty_band: float = Field(0.1, ge=0.0, le=0.5)
+    cov_threshold_m: float = Field(0.5, gt=0.0)
+    p_hit: float = Field(0.9, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
+    p_false_alarm: float = Field(0.1, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
+    seed: int = 0
+    duration_s: float = 0.0
+
+    def fusion_config(self) -> FusionConfig:
+        return FusionConfig(
+            grid=adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution),
+            tracking_mode=self.tracking,
+            sensor_model=SensorModel(p_m1_given_a1=self.p_hit, p_m1_given_a0=self.p_false_alarm),
+            dilation_margin=self.dilation_m,
+            uncertainty_band=self.uncertainty_band,
+            cov_threshold=self.cov_threshold_m,
+            latency_compensation=self.latency_compensation,
+            trust_weighting=self.trust_weighting,
+            seed=self.seed,
+        )
+
+
+@dataclass
+class AgentState:
+    """What the server holds about one agent between fusion steps."""
+
+    latest: models.CPM | None = None
+    sensors: list[models.SensorInfo] = field(default_factory=list)
+    seen: OrderedDict = field(default_factory=OrderedDict)  # recent seqs, bounded
+    received: int = 0
+    last_age_ms: float = 0.0
+    ages_ms: list[float] = field(default_factory=list)
+
+
+class FusionServer:
+    """The I/O shell around ``FusionCore``: intake, clock, periodic step, publishing."""
+
+    def __init__(self, cfg: ServerConfig, bus: Bus, log) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.log = log
+        self.core = FusionCore(cfg.fusion_config())
+        self.agents: dict[int, AgentState] = {}
+        self.health = models.InputHealth()
+        self.gone: set[int] = set()
+        self.seq = 0
+        self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
+        self.static_loaded = cfg.static_map == "none"
+        s = cfg.scenario
+        self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000)
+        self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
+        self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
+        self.presence = bus.watch_alive(s, role="agent")
+        self.k_grid = keys.grid(s, cfg.region)
+        self.k_unc = keys.uncertainty(s, cfg.region)
+        self.k_rel = keys.reliability(s, cfg.region)
+        bus.declare_alive(s, "fusion", cfg.region)
+        self.step_ms: list[float] = []
+        self.steps = 0
+
+    # -- clock ---------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """Fusion time: the simulator's clock (advanced by its real-time factor since the
+        last tick) when it is flowing or when ``--clock sim``; otherwise UTC."""
+        if self.cfg.clock != "wall" and self.sim_clock is not None:
+            clk, at = self.sim_clock
+            since = time.monotonic() - at
+            if self.cfg.clock == "sim" or since < 1.0:
+                ahead = since * clk.rt_factor if clk.pace == "realtime" else 0.0
+                return clk.time_ns + int(ahead * 1e9)
+        return time.time_ns()
+
+    # -- intake --------------------------------------------------------------------
+    def intake(self) -> None:
+        for r in self.clock_in.drain():
+            if isinstance(r.msg, models.Clock):
+                self.sim_clock = (r.msg, time.monotonic())
+        if self.truth_in is not None and not self.static_loaded:
+            for r in self.truth_in.drain():
+                if isinstance(r.msg, models.GroundTruth):
+                    self._load_static(r.msg)
+                    break
+        for r in self.cpms.drain():
+            self.health.received += 1
+            if r.msg is None:
+                assert r.rejected is not None
+                label = r.rejected.label
+                self.health.rejected[label] = self.health.rejected.get(label, 0) + 1
+                continue
+            cpm = r.msg
+            assert isinstance(cpm, models.CPM)
+            sid = cpm.header.station_id
+            try:
+                key_sid = keys.parse(r.key).station_id
+            except keys.KeyError_:
+                key_sid = None
+            if key_sid != sid:
+                label = "station_id_mismatch:header.station_id"
+                self.health.rejected[label] = self.health.rejected.get(label, 0) + 1
+                continue
+            st = self.agents.setdefault(sid, AgentState())
+            self.gone.discard(sid)
+            seq = cpm.header.seq
+            if seq in st.seen and st.seen[seq] == cpm.header.generation_time_ns:
+                self.health.duplicates += 1
+                continue
+            st.seen[seq] = cpm.header.generation_time_ns
+            while len(st.seen) > 256:
+                st.seen.popitem(last=False)
+            st.received += 1
+            age = (self.now_ns() - cpm.header.generation_time_ns) / 1e6
+            st.last_age_ms = age
+            st.ages_ms.append(age)
+            del st.ages_ms[:-200]
+            if cpm.sensors:
+                st.sensors = cpm.sensors
+            if st.latest is not None and cpm.header.generation_time_ns <= st.latest.header.generation_time_ns:
+                self.health.out_of_order += 1
+                continue
+            st.latest = cpm
+        while (ev := self.presence.get(timeout=0)) is not None:
+            try:
+                sid = int(ev.ident)
+            except ValueError:
+                continue
+            if ev.alive:
+                self.gone.discard(sid)
+                self.log.info("agent %d joined", sid)
+            else:
+                self.gone.add(sid)
+                self.agents.pop(sid, None)
+                self.core.bank.forget(sid)
+                self.log.warning("agent %d gone (liveliness lost)", sid)
+
+    def _load_static(self, gt: models.GroundTruth) -> None:
+        polys = [np.asarray(o.points, dtype=float) for o in gt.occluders]
+        grid = rasterize_polygons(self.core.spec, polys).astype(bool)
+        self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid)
+        self.static_loaded = True
+        self.log.info("static occluder map from ground truth: %d polygons, %d cells", len(polys), int(grid.sum()))
+
+    # -- one period ----------------------------------------------------------------
+    def step(self) -> models.ReliabilityReport | None:
+        now = self.now_ns()
+        max_age_ns = int(self.cfg.max_age_ms * 1e6)
+        inputs, ages = [], {}
+        stale_now = 0
+        for sid in sorted(self.agents):
+            st = self.agents[sid]
+            if st.latest is None:
+                continue
+            age_ns = now - st.latest.header.generation_time_ns
+            if age_ns > max_age_ns:
+                stale_now += 1
+                continue
+            inputs.append(adapters.agent_input_from_cpm(st.latest, st.sensors))
+            ages[sid] = age_ns / 1e6
+        self.health.stale += stale_now
+        t0 = time.perf_counter()
+        out = self.core.step(now, inputs)
+        self.seq += 1
+        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking)
+        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
+        self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
+        self.health.agents_gone = sorted(self.gone)
+        joint = out.joint_fov
+        report = models.ReliabilityReport(
+            header=adapters.region_header(self.cfg.region, now, self.seq, out.station_ids),
+            agents=[adapters.agent_reliability(r, ages.get(r.station_id, 0.0)) for r in out.reports],
+            uncertain_fraction=float(out.uncertain_fraction),
+            fov_coverage=float(joint.mean()) if joint.size else 0.0,
+            inputs=self.health.model_copy(deep=True),
+            timings_ms={k: v * 1e3 for k, v in out.timing.items()},
+        )
+        self.bus.publish(self.k_grid, grid, large=True)
+        self.bus.publish(self.k_unc, unc, large=True)
+        self.bus.publish(self.k_rel, report, large=True)
+        self.step_ms.append((time.perf_counter() - t0) * 1e3)
+        del self.step_ms[:-100]
+        self.steps += 1
+        return report
+
+    def status(self) -> str:
+        ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
+        rej = sum(self.health.rejected.values())
+        return (f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
+                f"received={self.health.received} rejected={rej} stale={self.health.stale} "
+                f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
+                f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
+                f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.parser("cp-fusion", "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) "
+                   "and publish the grid, the uncertainty map and the reliability report.")
+    d = ServerConfig()
+    p.add_argument("--region", default=d.region, help="region name (several servers can split an area)")
+    p.add_argument("--center", default=f"{d.center_x:g},{d.center_y:g}", metavar="X,Y",
+                   help="centre of the region's square grid, map metres")
+    p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
+    p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
+    p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
+    p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
+    p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
+                   help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
+    p.add_argument("--static-map", choices=["none", "truth"], default=d.static_map,
+                   help="static occluder map: none, or the occluder polygons of the simulator's ground truth")
+    p.add_argument("--tracking", choices=["reset", "predict"], default=d.tracking,
+                   help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay")
+    p.add_argument("--latency-compensation", action="store_true", help="move objects to fusion time")
+    p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
+    p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
+    p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
+    p.add_argument("--cov-threshold-m", type=float, default=d.cov_threshold_m,
+                   help="localization 1-sigma above this is unreliable")
+    p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
+    p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
+    p.add_argument("--settings", type=Path, default=None,
+                   help="JSON file of ServerConfig fields (flags given explicitly still apply on top)")
+    p.add_argument("--status-every", type=float, default=5.0)
+    return p
+
+
+def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> ServerConfig:
+    base = {}
+    if args.settings is not None:
+        base = json.loads(Path(args.settings).read_text())
+    try:
+        cx, cy = (float(v) for v in args.center.split(","))
+    except ValueError:
+        raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
+    flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
+                 resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
+                 clock=args.clock, static_map=args.static_map, tracking=args.tracking,
+                 latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
+                 dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
+                 cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
+                 seed=args.seed, duration_s=args.duration)
+    if base:
+        given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
+        flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}
+    return ServerConfig(**flags)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    log = cli.setup_logging(args.log_level, f"cp-fusion[{args.region}]")
+    import sys
+
+    try:
+        cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+    except ValueError as err:
+        cli.fail(log, f"invalid settings: {err}")
+    stop = cli.stop_event()
+    with Bus(bus_config_from_args(args)) as bus:
+        server = FusionServer(cfg, bus, log)
+        spec = server.core.spec
+        log.info("region %s: %dx%d cells of %.2f m, x %.1f..%.1f y %.1f..%.1f, period %.0f ms, max age %.0f ms, "
+                 "tracking %s", cfg.region, spec.width, spec.height, spec.resolution, spec.extent[0],
+                 spec.extent[2], spec.extent[1], spec.extent[3], cfg.period_ms, cfg.max_age_ms, cfg.tracking)
+        period = cfg.period_ms / 1000.0
+        t0 = time.monotonic()
+        last_status = t0
+        k = 0
+        while not stop.is_set():
+            k += 1
+            deadline = t0 + k * period
+            while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():
+                time.sleep(min(wait, 0.02))
+                server.intake()
+            if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
+                break
+            if deadline < time.monotonic() - period:
+                k = int((time.monotonic() - t0) / period)  # overrun: skip missed periods, don't burst
+            try:
+                server.intake()
+                server.step()
+            except Exception as err:  # noqa: BLE001 - one bad step must not end the server
+                label = f"fusion_error:{type(err).__name__}"
+                server.health.rejected[label] = server.health.rejected.get(label, 0) + 1
+                log.exception("fusion step failed; continuing")
+            if time.monotonic() - last_status >= args.status_every:
+                last_status = time.monotonic()
+                log.info("%s", server.status())
+        log.info("stopped: %s", server.status())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
