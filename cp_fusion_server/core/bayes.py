@@ -94,7 +94,7 @@ class LabelCounts:
 
     @property
     def pair_index(self) -> np.ndarray | None:
-        """uint16 ``n_occ·256 + n_free`` per cell (None for 256+ agents), computed once.
+        """``n_occ·256 + n_free`` per cell (intp) (None for 256+ agents), computed once.
 
         Every per-cell quantity that depends only on the two counts (posterior log-odds and
         probability in reset mode, the uncertain mask, the joint FoV, conflict cells) is then a
@@ -103,7 +103,8 @@ class LabelCounts:
         if self.n_occ.dtype != np.uint8:
             return None
         if getattr(self, "_pair_index", None) is None:
-            idx = self.n_occ.astype(np.uint16)
+            # intp: np.take would convert a smaller index type on every call
+            idx = self.n_occ.astype(np.intp)
             idx <<= 8
             idx |= self.n_free
             self._pair_index = idx

@@ -23,8 +23,9 @@ from .reliability import ReliabilityReport
 __all__ = ["compensate_objects", "compensate_pose", "trust_weight"]
 
 
-def compensate_objects(objects: np.ndarray, age_s: float) -> np.ndarray:
-    """Objects ``(n, 8)`` [x, y, vx, vy, yaw, l, w, conf] moved forward by ``age_s`` seconds."""
+def compensate_objects(objects: np.ndarray, age_s: float | np.ndarray) -> np.ndarray:
+    """Objects ``(n, 8)`` [x, y, vx, vy, yaw, l, w, conf] moved forward by ``age_s`` seconds
+    (one value, or one per object)."""
     o = np.array(objects, dtype=np.float64).reshape(-1, 8)
     o[:, 0] += o[:, 2] * age_s
     o[:, 1] += o[:, 3] * age_s

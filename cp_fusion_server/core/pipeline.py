@@ -188,30 +188,34 @@ class FusionCore:
         t1 = time.perf_counter()
         timing["localize"] = t1 - t0
         # 2 fov
-        requests: list[ViewRequest] = []
-        objs_used: list[np.ndarray] = []
-        for i, a in enumerate(agents):
-            obj = np.asarray(a.objects, dtype=np.float64).reshape(-1, 8)
-            if cfg.min_existence_conf > 0:
-                obj = obj[obj[:, 7] >= cfg.min_existence_conf]
-            pose = poses[i]
-            if cfg.objects_follow_pose_correction and len(obj):
-                obj = _rigid_move(obj, np.array([a.x, a.y, a.yaw]), pose)
-            if cfg.latency_compensation:
-                age = max(0.0, (t_ns - a.t_ns) * 1e-9)
-                obj = compensate_objects(obj, age)
-                pose = compensate_pose(pose, a.vx, a.vy, a.yaw_rate, age)
-                poses[i] = pose
-            objs_used.append(obj)
-            requests.append(
-                ViewRequest(
-                    a.station_id,
-                    pose,
-                    a.sensor_list(),
-                    obj[:, [0, 1, 4, 5, 6]],
-                    (a.length, a.width) if cfg.ego_footprint_occupied else None,
-                )
+        # all agents' objects in one array (one vectorised pass for the pose correction and the
+        # latency compensation), then split back per agent
+        objs = [np.asarray(a.objects, dtype=np.float64).reshape(-1, 8) for a in agents]
+        if cfg.min_existence_conf > 0:
+            objs = [o[o[:, 7] >= cfg.min_existence_conf] for o in objs]
+        n_per = np.array([len(o) for o in objs], dtype=np.int64)
+        allobj = np.concatenate(objs) if objs else np.zeros((0, 8))
+        owner = np.repeat(np.arange(len(agents)), n_per)
+        reported = np.array([[a.x, a.y, a.yaw] for a in agents]).reshape(-1, 3)
+        if cfg.objects_follow_pose_correction and len(allobj):
+            allobj = _rigid_move(allobj, reported[owner], poses[owner])
+        if cfg.latency_compensation:
+            age = np.maximum(0.0, (t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9)
+            if len(allobj):
+                allobj = compensate_objects(allobj, age[owner])
+            for i, a in enumerate(agents):
+                poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
+        objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
+        requests = [
+            ViewRequest(
+                a.station_id,
+                poses[i],
+                a.sensor_list(),
+                objs_used[i][:, [0, 1, 4, 5, 6]],
+                (a.length, a.width) if cfg.ego_footprint_occupied else None,
             )
+            for i, a in enumerate(agents)
+        ]
         views: list[AgentView] = compute_views(spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
         t2 = time.perf_counter()
         timing["fov"] = t2 - t1
@@ -229,7 +233,6 @@ class FusionCore:
         # 4a prior
         vel = None
         if cfg.tracking_mode == "predict":
-            allobj = np.concatenate(objs_used) if objs_used else np.zeros((0, 8))
             vel = velocity_cells(spec, allobj, self.tracker.dt_s(t_ns), cfg.dilation_margin)
         prior = self.tracker.prior(t_ns, vel)
         t5 = time.perf_counter()
@@ -278,14 +281,16 @@ class FusionCore:
 
 
 def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
-    """Apply the pose correction (reported -> estimated) to objects (n, 8), velocities too."""
-    dyaw = float(wrap_angle(estimated[2] - reported[2]))
-    c, s = math.cos(dyaw), math.sin(dyaw)
+    """Apply each object's agent pose correction (reported -> estimated), velocities too.
+
+    ``reported`` and ``estimated`` are (n, 3) poses, one row per object (its agent's)."""
+    dyaw = wrap_angle(estimated[:, 2] - reported[:, 2])
+    c, s = np.cos(dyaw), np.sin(dyaw)
     o = obj.copy()
-    dx = obj[:, 0] - reported[0]
-    dy = obj[:, 1] - reported[1]
-    o[:, 0] = estimated[0] + c * dx - s * dy
-    o[:, 1] = estimated[1] + s * dx + c * dy
+    dx = obj[:, 0] - reported[:, 0]
+    dy = obj[:, 1] - reported[:, 1]
+    o[:, 0] = estimated[:, 0] + c * dx - s * dy
+    o[:, 1] = estimated[:, 1] + s * dx + c * dy
     o[:, 2] = c * obj[:, 2] - s * obj[:, 3]
     o[:, 3] = s * obj[:, 2] + c * obj[:, 3]
     o[:, 4] = obj[:, 4] + dyaw
