@@ -1,6 +1,7 @@
 """cp-log: inspect MCAP logs.
 
     cp-log info run.mcap [--json]
+    cp-log validate run.mcap      every message against the JSON Schema stored with it
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ def main(argv: list[str] | None = None) -> int:
     pi = sub.add_parser("info", help="channels, counts, rates, time span, rejected messages")
     pi.add_argument("logs", nargs="+", help="MCAP file(s)")
     pi.add_argument("--json", action="store_true", help="machine-readable output")
+    pv = sub.add_parser("validate", help="check every message against the JSON Schema stored in the log")
+    pv.add_argument("logs", nargs="+", help="MCAP file(s)")
     args = p.parse_args(argv)
+    if args.cmd == "validate":
+        return _validate(args.logs)
     code = 0
     for path in args.logs:
         try:
@@ -32,6 +37,25 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(reader.format_info(li))
         if not li.stream.complete:
+            code = max(code, 1)
+    return code
+
+
+def _validate(paths: list[str]) -> int:
+    code = 0
+    for path in paths:
+        try:
+            checked, errors, res = reader.validate(path)
+        except OSError as err:
+            print(f"cp-log: cannot read {path}: {err.strerror or err}", file=sys.stderr)
+            code = 3
+            continue
+        for line in errors:
+            if line:
+                print(f"  INVALID {line}")
+        state = "" if res.complete else f" (file incomplete: {res.error or 'no footer'})"
+        print(f"{path}: {checked} messages checked, {len(errors)} invalid{state}")
+        if errors:
             code = max(code, 1)
     return code
 

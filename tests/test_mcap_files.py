@@ -273,3 +273,16 @@ def test_iter_models_for_offline_evaluation(tmp_path: Path) -> None:
     assert len(got) == 8 and all(isinstance(m, models.CPM) for _, m, _, _ in got)
     assert [m.header.seq for k, m, _, _ in got if k == keys.cpm("s", 2)] == [0, 1, 2, 3]
     assert all(pt == m.header.generation_time_ns for _, m, _, pt in got)
+
+
+def test_cp_log_validate(tmp_path: Path) -> None:
+    good = tmp_path / "good.mcap"
+    write_sample_log(good, n=3)
+    out = subprocess.run([str(BIN / "cp-log"), "validate", str(good)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and " 0 invalid" in out.stdout, out.stdout + out.stderr
+    bad = tmp_path / "bad.mcap"
+    with LogWriter(bad) as w:
+        w.write_raw(keys.cpm("s", 1), codec.encode(synth.cpm(1, 0, T0)), T0, T0, models.CPM)
+        w.write_raw(keys.cpm("s", 1), b'{"header": 5}', T0 + 1, T0 + 1, models.CPM)
+    out = subprocess.run([str(BIN / "cp-log"), "validate", str(bad)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "INVALID cp/s/cpm/1" in out.stdout and "1 invalid" in out.stdout, out.stdout

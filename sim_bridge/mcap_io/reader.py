@@ -243,6 +243,37 @@ def format_info(li: LogInfo) -> str:
     return "\n".join(lines)
 
 
+def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[str], StreamResult]:
+    """Validate every message against the JSON Schema stored with its channel (``jsonschema``
+    encoding): returns (messages checked, error lines, how the stream ended)."""
+    import jsonschema
+
+    validators: dict[int, object] = {}
+    errors: list[str] = []
+    checked = 0
+    res = StreamResult()
+    for lm in iter_messages(path, res):
+        if lm.schema is None or lm.schema.encoding != registry.SCHEMA_ENCODING:
+            continue
+        v = validators.get(lm.schema.id)
+        if v is None:
+            sch = json.loads(lm.schema.data)
+            v = validators[lm.schema.id] = jsonschema.validators.validator_for(sch)(sch)
+        checked += 1
+        try:
+            doc = json.loads(lm.message.data)
+        except ValueError as err:
+            errors.append(f"{lm.topic} @ {lm.message.log_time}: not JSON: {err}")
+            continue
+        err = next(iter(v.iter_errors(doc)), None)
+        if err is not None and len(errors) < max_errors:
+            where = "/".join(str(p) for p in err.absolute_path)
+            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {err.message[:160]}")
+        elif err is not None:
+            errors.append("")
+    return checked, errors, res
+
+
 # --- recover ---------------------------------------------------------------------------
 
 
