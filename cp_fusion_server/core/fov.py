@@ -33,7 +33,7 @@ a bin, about half a cell at full range).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -90,9 +90,6 @@ class AgentView:
     ego_cols: np.ndarray
     obj_cells: np.ndarray  # (n_obj,) footprint cells per perceived object (on the grid)
     obj_covered: np.ndarray  # (n_obj,) of those, cells covered by a sensor
-    obj_cell_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    obj_cell_cols: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    obj_cell_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def window(self) -> tuple[slice, slice]:
@@ -400,16 +397,23 @@ def compute_views(
     hit32 = hit.astype(np.float32)
     views = []
     s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
+    ego_cells = c_ego.copy()
     for k, q in enumerate(requests):
         ca, cb = cell_bounds[k], cell_bounds[k + 1]
         sens = range(s_bounds[k], s_bounds[k + 1])
-        e_sel = c_ego[ca:cb]
+        e_sel = ego_cells[ca:cb]
         e_rows, e_cols = c_rows[ca:cb][e_sel], c_cols[ca:cb][e_sel]
         lo_r = [sr_a[i] - s_geo[i][2] for i in sens]
         hi_r = [sr_a[i] + s_geo[i][2] + 1 for i in sens]
         lo_c = [sc_a[i] - s_geo[i][2] for i in sens]
         hi_c = [sc_a[i] + s_geo[i][2] + 1 for i in sens]
-        if len(e_rows):
+        # the ego footprint lies inside a sensor window unless the range is shorter than the car
+        ego_inside = q.ego_size is None or any(
+            math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) + math.hypot(s_geo[i][0].mount_x, s_geo[i][0].mount_y) + res
+            <= s_geo[i][2] * res
+            for i in sens
+        )
+        if len(e_rows) and not ego_inside:
             lo_r.append(int(e_rows.min()))
             hi_r.append(int(e_rows.max()) + 1)
             lo_c.append(int(e_cols.min()))
@@ -444,12 +448,11 @@ def compute_views(
             labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
         occ = occupied[ca:cb]
         occ_r, occ_c = c_rows[ca:cb][occ], c_cols[ca:cb][occ]
-        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
-        if not inw.all():
+        if not ego_inside:
+            inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
             occ_r, occ_c = occ_r[inw], occ_c[inw]
         labels[occ_r - r0, occ_c - c0] = VISIBLE_OCCUPIED
         o0, o1 = obj_start[k], obj_start[k] + n_obj[k]
-        o_sel = ~c_ego[ca:cb]
         views.append(
             AgentView(
                 station_id=q.station_id,
@@ -460,11 +463,8 @@ def compute_views(
                 occ_cols=occ_c,
                 ego_rows=e_rows,
                 ego_cols=e_cols,
-                obj_cells=obj_cells_all[o0:o1].astype(np.int64),
-                obj_covered=obj_cov_all[o0:o1].astype(np.int64),
-                obj_cell_rows=c_rows[ca:cb][o_sel],
-                obj_cell_cols=c_cols[ca:cb][o_sel],
-                obj_cell_index=b_local[c_box[ca:cb][o_sel]],
+                obj_cells=obj_cells_all[o0:o1],
+                obj_covered=obj_cov_all[o0:o1],
             )
         )
     return views

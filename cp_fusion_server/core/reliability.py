@@ -46,7 +46,6 @@ class ReliabilityReport:
     pos_sigma: float = 0.0
     cov_threshold: float = 0.5
     n_objects: int = 0
-    visible_cells: int = 0
     self_contradicting_objects: list[int] = field(default_factory=list)
     self_contradiction_cells: int = 0
     check21_cells: int = 0
@@ -153,18 +152,26 @@ def assess(
 ) -> list[ReliabilityReport]:
     """Run checks (a)–(d) for all agents; returns one report per view, in the views' order."""
     k = len(views)
+    # self-contradiction for all agents at once: objects with cells, none of them covered
+    n_objs = np.array([len(v.obj_cells) for v in views], dtype=np.int64)
+    cells_all = np.concatenate([v.obj_cells for v in views]) if k else np.zeros(0, np.int64)
+    cov_all = np.concatenate([v.obj_covered for v in views]) if k else np.zeros(0, np.int64)
+    obj_start = np.cumsum(n_objs) - n_objs
+    bad_all = np.flatnonzero((cells_all > 0) & (cov_all == 0))
+    bad_owner = np.searchsorted(obj_start, bad_all, side="right") - 1
+    bad_bounds = np.searchsorted(bad_owner, np.arange(k + 1))
+    uncovered = np.bincount(np.repeat(np.arange(k), n_objs), weights=cells_all - cov_all, minlength=k)
     reports = []
-    for v, s in zip(views, pos_sigmas):
-        bad = np.flatnonzero((v.obj_cells > 0) & (v.obj_covered == 0))
+    for i, (v, s) in enumerate(zip(views, pos_sigmas)):
+        bad = (bad_all[bad_bounds[i] : bad_bounds[i + 1]] - obj_start[i]).tolist()
         reports.append(
             ReliabilityReport(
                 station_id=v.station_id,
                 pos_sigma=float(s),
                 cov_threshold=cov_threshold,
-                n_objects=len(v.obj_cells),
-                visible_cells=v.n_visible,
-                self_contradicting_objects=[int(i) for i in bad],
-                self_contradiction_cells=int((v.obj_cells - v.obj_covered).sum()),
+                n_objects=int(n_objs[i]),
+                self_contradicting_objects=bad,
+                self_contradiction_cells=int(uncovered[i]),
             )
         )
     if k < 2 or counts.n_occ.size == 0:
@@ -184,18 +191,22 @@ def assess(
     # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
     # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
     e_c, e_a, e_l = [], [], []
+    heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
+    r0s = np.array([v.r0 for v in views], dtype=np.int64)
+    run_a = np.searchsorted(cr, r0s)
+    run_b = np.searchsorted(cr, r0s + heights)
     for i, v in enumerate(views):
-        h, w = v.labels.shape
-        a, b = np.searchsorted(cr, [v.r0, v.r0 + h])
+        a, b = int(run_a[i]), int(run_b[i])
         if b <= a:
             continue
+        w = v.labels.shape[1]
         lc = cc[a:b] - v.c0
         ok = (lc >= 0) & (lc < w)
         idx = a + np.flatnonzero(ok)
-        lv = v.labels[cr[idx] - v.r0, lc[ok]]
-        seen = lv > 0
+        lv = v.labels.reshape(-1)[(cr[idx] - v.r0) * w + lc[ok]]
+        seen = lv.nonzero()[0]
         e_c.append(idx[seen])
-        e_a.append(np.full(int(seen.sum()), i))
+        e_a.append(np.full(len(seen), i))
         e_l.append(lv[seen])
     cell = np.concatenate(e_c)
     agent = np.concatenate(e_a)
