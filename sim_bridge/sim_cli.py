@@ -139,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the agents' CPM period in simulated ms (default 100: 10 Hz)")
     p.add_argument("--sync-timeout-ms", type=float, default=500.0,
                    help="give up waiting for a silent agent after this long (wall ms)")
+    p.add_argument("--hybrid", action="store_true",
+                   help="vehicle-in-the-loop: mirror real vehicles (source=REAL CPMs on cp/<s>/cpm/*) into SUMO "
+                        "and stamp clock, truth and views in UTC (use with --pace realtime)")
+    p.add_argument("--real-timeout", type=float, default=2.0,
+                   help="hybrid: remove a real vehicle's mirror after this many s without a CPM")
     p.add_argument("--occluder-types", default=None,
                    help="comma list of SUMO polygon types that block sight (default: all polygons)")
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
@@ -196,6 +201,15 @@ def run(args: argparse.Namespace) -> int:
                  cfg_path, len(world.occluders), args.connected, args.seed, args.pace,
                  f" x{args.rt_factor:g}" if args.pace == "realtime" else "",
                  n_steps if n_steps is not None else "until end")
+        hybrid = None
+        if args.hybrid:
+            from .hybrid import HybridMode
+            if args.pace != "realtime":
+                log.warning("--hybrid without --pace realtime: real vehicles will not keep pace")
+            hybrid = HybridMode(bus, args.scenario, world, timeout_s=args.real_timeout)
+            log.info("hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
+                     hybrid.time_offset_ns / 1e9, keys.all_of(args.scenario, "cpm"))
+        offset_ns = hybrid.time_offset_ns if hybrid is not None else 0
         t0 = time.monotonic()
         last_progress = t0
         sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
@@ -214,8 +228,10 @@ def run(args: argparse.Namespace) -> int:
                         time.sleep(deadline - now)
                     else:
                         max_lag = max(max_lag, now - deadline)
+                if hybrid is not None:
+                    hybrid.before_step()
                 v = world.step()
-                t_ns, step = world.time_ns, world.step_count
+                t_ns, step = offset_ns + world.time_ns, world.step_count
                 sent["bytes"] += bus.publish(k_clock, wire.clock(t_ns, step, args.step_length, args.pace,
                                                                  args.rt_factor))
                 sent["clock"] += 1
@@ -225,6 +241,8 @@ def run(args: argparse.Namespace) -> int:
                 if step % max(args.view_every, 1) == 0:
                     scene = SensorScene(v)
                     for i in world.connected_indices():
+                        if v["external"][i]:
+                            continue  # a real vehicle's mirror: it speaks for itself
                         sid = int(v["station_id"][i])
                         s = sensors.get(sid)
                         if s is None:
@@ -235,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
                         sent["bytes"] += bus.publish(keys.view(args.scenario, sid), wire.agent_view(obs))
                         sent["views"] += 1
                     if cpm_in is not None:
-                        published = {int(x) for x in v["station_id"][v["connected"]]}
+                        published = {int(x) for x in v["station_id"][v["connected"] & ~v["external"]]}
                         w, to = _sync(cpm_in, watch_all, published, latest_gen,
                                       t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, stop)
                         sync_waits += w
@@ -251,6 +269,8 @@ def run(args: argparse.Namespace) -> int:
                     log.info("t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
                              world.time_s, step, len(v), int(v["connected"].sum()),
                              step / max(now - t0, 1e-9), sent["views"], sent["bytes"] / 1e6, max_lag)
+                    if hybrid is not None:
+                        log.info("hybrid: %s", hybrid.status())
         finally:
             wall = time.monotonic() - t0
             log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "

@@ -97,3 +97,15 @@ def test_external_vehicle_moves_to_centre_pose(straight):
         assert r["x"] == pytest.approx(110.0, abs=0.05) and r["y"] == pytest.approx(-1.6, abs=0.05)
         assert r["yaw"] == pytest.approx(0.0, abs=1e-3)
         assert r["external"] and r["connected"] and r["length"] == 5.0
+
+
+def test_remove_external_vehicle_cleans_up(straight):
+    with SumoWorld(straight, seed=3, connected="none") as w:
+        w.step(1)
+        w.add_external("ext", 100.0, -1.6, 0.0)
+        w.set_station("ext", 150)
+        w.step(2)
+        assert w.vehicles[w.vehicles["id"] == "ext"]["station_id"][0] == 150
+        w.remove_vehicle("ext")
+        w.step(2)   # no "vehicle not known" from a stale subscription
+        assert "ext" not in w.vehicles["id"].tolist() and "ext" not in w.stations

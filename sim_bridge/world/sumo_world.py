@@ -296,8 +296,24 @@ class SumoWorld:
         if speed is not None:
             tr.vehicle.setSpeed(vid, max(float(speed), 0.0))
 
+    def set_station(self, vid: str, station_id: int) -> None:
+        """Give vehicle ``vid`` a fixed station id (e.g. a real vehicle's own id in hybrid mode)."""
+        self._station[vid] = int(station_id)
+
     def remove_vehicle(self, vid: str) -> None:
-        self.traci.vehicle.remove(vid)
+        """Remove a vehicle now, with its subscription and bookkeeping (a removed vehicle is
+        not reported as arrived, so the tables are cleaned here)."""
+        try:
+            self.traci.vehicle.unsubscribe(vid)
+        except Exception:  # noqa: BLE001 - not subscribed
+            pass
+        try:
+            self.traci.vehicle.remove(vid)
+        except Exception:  # noqa: BLE001 - already gone
+            pass
+        for table in (self._static, self._uid, self._prev_yaw, self._station):
+            table.pop(vid, None)
+        self._external.discard(vid)
 
     # -- lifecycle ---------------------------------------------------------------------
     def min_expected(self) -> int:
