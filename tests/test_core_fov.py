@@ -125,3 +125,11 @@ def test_fov_agrees_with_a_per_ray_bresenham_reference():
     union = (ref == VISIBLE_FREE) | (lab == VISIBLE_FREE)
     both = (ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)
     assert both.sum() / union.sum() > 0.95
+
+
+def test_grid_spec_positional_and_keyword_agree_and_is_hashable():
+    a = GridSpec(0.0, 1.0, 0.2, 10, 20)
+    b = GridSpec(origin_x=0.0, origin_y=1.0, resolution=0.2, width=10, height=20)
+    assert a == b and hash(a) == hash(b) and a.shape == (20, 10)
+    with pytest.raises(ValueError):
+        GridSpec(0.0, 0.0, -1.0, 10, 10)

@@ -44,6 +44,14 @@ class SensorModel(BaseModel):
     p_m1_given_a1: float = Field(0.9, gt=0, lt=1, description="P(M=1|A=1), detection probability")
     p_m1_given_a0: float = Field(0.1, gt=0, lt=1, description="P(M=1|A=0), false-alarm probability")
 
+    def __init__(self, *args: float, **kwargs: float) -> None:
+        """Also positional: ``SensorModel(p_m1_given_a1, p_m1_given_a0)``."""
+        names = ("p_m1_given_a1", "p_m1_given_a0")
+        if len(args) > len(names):
+            raise TypeError("SensorModel takes at most 2 positional arguments")
+        kwargs.update(zip(names, args))
+        super().__init__(**kwargs)
+
     @model_validator(mode="after")
     def _informative(self) -> "SensorModel":
         if self.p_m1_given_a1 < self.p_m1_given_a0:

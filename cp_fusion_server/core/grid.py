@@ -28,6 +28,15 @@ class GridSpec(BaseModel):
     width: int = Field(gt=0, description="number of columns (x direction)")
     height: int = Field(gt=0, description="number of rows (y direction)")
 
+    def __init__(self, *args: float, **kwargs: float) -> None:
+        """Also positional, in the documented order: ``GridSpec(origin_x, origin_y, resolution,
+        width, height)`` (CONTRIBUTING-LAYOUT.md writes it so)."""
+        names = ("origin_x", "origin_y", "resolution", "width", "height")
+        if len(args) > len(names):
+            raise TypeError("GridSpec takes at most 5 positional arguments")
+        kwargs.update(zip(names, args))
+        super().__init__(**kwargs)
+
     @classmethod
     def from_region(cls, xmin: float, ymin: float, xmax: float, ymax: float, res: float) -> "GridSpec":
         """Smallest grid of cells of size ``res`` that covers the rectangle (rounded up)."""

@@ -54,8 +54,10 @@ class FusionConfig(BaseModel):
     latency_compensation: bool = False
     trust_weighting: bool = False
     trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m²) that divides trust by e")
-    ego_footprint_occupied: bool = True
-    objects_follow_pose_correction: bool = True
+    ego_footprint_occupied: bool = Field(True, description="an agent's own footprint is occupied in its labels (check 2.1 needs it)")
+    objects_follow_pose_correction: bool = Field(
+        True, description="move an agent's objects rigidly with its pose correction (reported -> estimated)"
+    )
     min_existence_conf: float = Field(0.0, ge=0, le=1)
     wheelbase: float = Field(2.7, gt=0)
     n_particles: int = Field(256, ge=8)
@@ -156,6 +158,14 @@ class FusionCore:
             rng,
         )
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
+
+    def forget(self, station_id: int) -> None:
+        """Drop an agent's filter (the server calls this when an agent leaves for good)."""
+        self.bank.forget(station_id)
+
+    def reset(self) -> None:
+        """Forget every agent and the tracked grid (same state as a new core, same seed)."""
+        self.__init__(self.config, self.static)
 
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)
