@@ -85,3 +85,56 @@ def test_pose_is_moved_on_to_sim_time_and_a_silent_vehicle_is_removed(world):
     mirror.apply(world.time_ns + world.step_ns, now_mono=102.0)    # it comes back
     v = world.step()
     assert "real_150_1" in v["id"].tolist() and mirror.added == 2 and mirror.vehicle_id(SID) == "real_150_1"
+
+
+def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs, router, bus):
+    """cp-sim --pace realtime --hybrid + a real vehicle (Python API) driving the roundabout ring."""
+    import time
+
+    from cp_agent.real import RealVehicleAdapter
+    from cp_agent.real.synth import local_track
+    from cp_schemas import keys
+    from cp_schemas.bus import BusConfig
+    from conftest import console
+
+    import subprocess
+
+    help_text = subprocess.run([console("cp-sim"), "--help"], capture_output=True, text=True).stdout
+    if "--hybrid" not in help_text:
+        pytest.skip("cp-sim has no --hybrid flag in this build")
+    scen, sid = "hybrid", 150
+    truth = bus.subscribe(keys.truth(scen), maxsize=10000)
+    views = bus.subscribe(keys.all_of(scen, "view"), maxsize=20000)
+    time.sleep(0.3)
+    sim = procs.start(console("cp-sim"), "--scenario", scen, "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
+                      "--pace", "realtime", "--hybrid", "--duration", "14", "--mode", "client", "--connect", router,
+                      "--progress-every", "2", name="sim")
+    with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), sid, scenario=scen,
+                            status_every=0) as car:
+        t0 = time.time_ns() + 300_000_000
+        recs = local_track(n=120, t0_ns=t0)  # 12 s on the ring, radius 22 m, 8 m/s
+        for r in recs:
+            time.sleep(max(0.0, (r["stamp"] - time.time_ns()) / 1e9))
+            assert car.publish_record(r)
+        status = car.status()
+    assert sim.wait(timeout=20) == 0, procs.output(sim)
+    gts = [r.msg for r in truth.drain() if r.ok]
+    vs = [r.msg for r in views.drain() if r.ok]
+    assert gts and vs
+    assert abs(gts[-1].time_ns - time.time_ns()) < 3e9, "hybrid clock is not UTC"
+    real_pos = {}
+    for g in gts:
+        mine = [s for s in g.vehicles if s.real]
+        if mine:
+            assert len(mine) == 1 and mine[0].vehicle_id == f"real_{sid}" and mine[0].station_id == sid
+            real_pos[g.time_ns] = (mine[0].x, mine[0].y)
+            assert abs(math.hypot(mine[0].x, mine[0].y) - 22.0) < 0.5  # on the ring, as fed
+    assert len(real_pos) > 80, (len(real_pos), procs.output(sim)[-3000:])
+    assert not any(v.station_id == sid for v in vs), "cp-sim must not make views for a real vehicle"
+    seen = 0
+    for v in vs:
+        p = real_pos.get(v.time_ns)
+        if p is not None and any(math.hypot(o.x - p[0], o.y - p[1]) < 1.5 for o in v.objects):
+            seen += 1
+    assert seen >= 10, (seen, status)
+    assert "real vehicle 150 mirrored as real_150" in procs.output(sim)

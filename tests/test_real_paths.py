@@ -59,9 +59,10 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     for p in (p_udp, p_tcp, p_zen):
         _wait_log(procs, p, "publishing on")
     deadline = time.monotonic() + 10
-    while len(watch.alive_idents("agent")) < 4 and time.monotonic() < deadline:
+    while len(watch.alive_idents("agent")) < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert {"102", "103", "104", "105"} <= watch.alive_idents("agent")
+    # (the stdin agent may already be done: it ends at end of input)
+    assert {"103", "104", "105"} <= watch.alive_idents("agent")
     time.sleep(0.5)  # let the agents' subscriptions reach the router
 
     # Python API: plain dicts through publish(ego, objects, stamp, frame)
