@@ -1,7 +1,8 @@
 """Synthetic real-vehicle traces (record format v1) on a known local track.
 
     python -m cp_agent.real.synth --out tests/data            # the shipped test traces
-    python -m cp_agent.real.synth --now --seconds 30 > live.ndjson   # stamps from now
+    python -m cp_agent.real.synth --realtime --seconds 30 | cp-agent --station-id 100 --source real \\
+        --input stdin --origin 48.2656,11.6707,480       # a live-looking feed, one record per 100 ms
 
 The track: the ego drives counter-clockwise on a circle (default: the roundabout ring,
 radius 22 m, 8 m/s); object 1 is a car on the same circle 90° ahead, object 2 a pedestrian
@@ -99,7 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--hz", type=float, default=10.0)
     p.add_argument("--frame", choices=["local", "wgs84"], default="wgs84")
+    p.add_argument("--realtime", action="store_true", help="write each record at its stamp (implies --now)")
     a = p.parse_args(argv)
+    a.now = a.now or a.realtime
     t0 = time.time_ns() if a.now else T0_NS
     recs = local_track(int(a.seconds * a.hz), a.hz, t0)
     if a.out is not None:
@@ -107,8 +110,16 @@ def main(argv: list[str] | None = None) -> int:
         write(a.out / "real_trace_local.ndjson", recs)
         write(a.out / "real_trace.ndjson", to_wgs84(recs))
         return 0
-    out = recs if a.frame == "local" else to_wgs84(recs)
-    sys.stdout.write("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in out))
+    out = recs if a.frame == "local" else to_wgs84(recs, iso_stamps=False)
+    try:
+        for r in out:
+            if a.realtime:
+                time.sleep(max(0.0, (r["stamp"] - time.time_ns()) / 1e9))
+            sys.stdout.write(json.dumps(r, separators=(",", ":")) + "\n")
+            if a.realtime:
+                sys.stdout.flush()
+    except (BrokenPipeError, KeyboardInterrupt):
+        return 0
     return 0
 
 

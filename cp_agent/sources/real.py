@@ -42,6 +42,7 @@ class RealSource:
         self.overflow = 0
         self._lock = threading.Lock()
         self.reader = None
+        self._closing = threading.Event()
 
     def start(self, ctx: SourceContext) -> None:
         s = self.settings
@@ -67,7 +68,16 @@ class RealSource:
                     else self.intake.accept(payload, where))
         if view is None:
             return
-        while True:
+        if self.reader is not None and self.reader.kind in ("stdin", "tcp"):
+            # streams: back-pressure (the pipe or socket waits), nothing is dropped
+            while not self._closing.is_set():
+                try:
+                    self._q.put(view, timeout=0.2)
+                    return
+                except queue.Full:
+                    continue
+            return
+        while True:  # datagrams and bus samples: newest wins when the agent falls behind
             try:
                 self._q.put_nowait(view)
                 return
@@ -94,5 +104,6 @@ class RealSource:
         return s + (f" queue_overflow={self.overflow}" if self.overflow else "")
 
     def close(self) -> None:
+        self._closing.set()
         if self.reader is not None:
             self.reader.close()
