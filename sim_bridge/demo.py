@@ -1,0 +1,376 @@
+"""cp-demo: a full local Collective Perception run on the shipped roundabout.
+
+Starts an embedded Zenoh router (in this process), cp-sim (SUMO in real time), one
+cp-agent process per connected vehicle, cp-fusion and cp-record, shows progress, then
+prints a summary (agents seen, messages, rejected, FoV coverage, occupied recall and
+precision against ground truth) and writes a picture: ground truth | fused grid |
+uncertainty map. Everything the run put on the bus is in the MCAP log beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cp_schemas import cli, grids, keys, models
+from cp_schemas.bus import Bus, BusConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Tally:
+    cpm: collections.Counter = field(default_factory=collections.Counter)
+    rejected: collections.Counter = field(default_factory=collections.Counter)
+    grids: int = 0
+    frames: list[dict] = field(default_factory=list)
+    last_grid: models.FusedGrid | None = None
+    last_unc: models.UncertaintyMap | None = None
+    last_rel: models.ReliabilityReport | None = None
+    shown: tuple | None = None  # (grid, truth, uncertainty, reliability) of the last scored frame
+    agents_seen: set[int] = field(default_factory=set)
+
+
+def _bin(name: str) -> str:
+    path = Path(sys.executable).parent / name
+    if not path.exists():
+        raise SystemExit(f"cp-demo: {path} not found; run ./cp-hybrid setup")
+    return str(path)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.parser("cp-demo", "Run the whole cp-hybrid stack locally on the roundabout and summarise it.",
+                   bus_mode=None)
+    p.add_argument("--duration", type=float, default=40.0, help="simulated seconds (real time)")
+    p.add_argument("--agents", type=int, default=6, help="connected agents (one cp-agent process each)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/demo-<time>)")
+    p.add_argument("--seed", type=int, default=42)
+    p.add_argument("--loc-noise", type=float, default=0.5, help="agents' localization noise sigma, metres")
+    p.add_argument("--rate-hz", type=float, default=10.0)
+    p.add_argument("--delay-ms", type=float, default=20.0)
+    p.add_argument("--jitter-ms", type=float, default=5.0)
+    p.add_argument("--loss", type=float, default=0.01)
+    p.add_argument("--grid-size", type=int, default=400)
+    p.add_argument("--resolution", type=float, default=0.5)
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="embedded router endpoint (default: a free tcp/127.0.0.1 port)")
+    p.add_argument("--no-record", action="store_true", help="skip the MCAP recorder")
+    return p
+
+
+class Demo:
+    def __init__(self, args: argparse.Namespace, log) -> None:
+        self.args = args
+        self.log = log
+        self.out: Path = args.out or ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "logs").mkdir(exist_ok=True)
+        self.endpoint = args.listen or f"tcp/127.0.0.1:{_free_port()}"
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.tally = Tally()
+        self.truth: collections.deque[models.GroundTruth] = collections.deque(maxlen=100)
+        self._aoi_cache: dict[tuple, np.ndarray] = {}
+        self.unc_by_seq: dict[int, models.UncertaintyMap] = {}
+
+    def start(self, name: str, *cmd: str) -> None:
+        log = open(self.out / "logs" / f"{name}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.procs[name] = subprocess.Popen([*cmd, "--connect", self.endpoint, "--mode", "client"],
+                                            stdout=log, stderr=subprocess.STDOUT, env=env)
+
+    # -- metrics -----------------------------------------------------------------
+    def _aoi(self, spec) -> np.ndarray:
+        from sim_bridge.evaluate.aoi import Region, region_mask, road_surface
+
+        k = (spec.origin_x, spec.origin_y, spec.resolution, spec.width, spec.height)
+        if k not in self._aoi_cache:
+            net = ROOT / "scenarios" / "roundabout" / "roundabout.net.xml"
+            self._aoi_cache[k] = road_surface(net, spec) & region_mask(spec, Region(0.0, 0.0, 60.0))
+        return self._aoi_cache[k]
+
+    def score(self, g: models.FusedGrid) -> None:
+        from cp_fusion_server.core.grid import GridSpec
+        from sim_bridge.evaluate.metrics import frame_metrics
+        from sim_bridge.world.truth import truth_grid, vehicles_from_truth
+
+        if not self.truth:
+            return
+        t = g.header.generation_time_ns
+        gt = min(self.truth, key=lambda m: abs(m.time_ns - t))
+        if abs(gt.time_ns - t) > 200_000_000:
+            return
+        prob = grids.array_from_grid(g.grid, "occupancy")
+        spec = GridSpec(origin_x=g.grid.pose.position.x, origin_y=g.grid.pose.position.y,
+                        resolution=g.grid.cell_size.x, width=g.grid.column_count, height=prob.shape[0])
+        truth = truth_grid(vehicles_from_truth(gt), spec).astype(bool)
+        m = frame_metrics(prob, truth, prob != 0.5, self._aoi(spec))
+        m["t_s"] = t / 1e9
+        self.tally.frames.append(m)
+        # the picture and the report show this moment (the final grids, after the agents
+        # have stopped, are empty by design: stale agents leave the prior)
+        self.tally.shown = (g, gt, self.unc_by_seq.get(g.header.seq), self.tally.last_rel)
+
+    # -- bus intake ---------------------------------------------------------------
+    def intake(self, inboxes: dict) -> None:
+        for r in inboxes["cpm"].drain():
+            if r.msg is None:
+                self.tally.rejected[r.rejected.label] += 1
+                continue
+            sid = r.msg.header.station_id
+            self.tally.cpm[sid] += 1
+            self.tally.agents_seen.add(sid)
+        for r in inboxes["truth"].drain():
+            if r.msg is not None:
+                self.truth.append(r.msg)
+        for r in inboxes["unc"].drain():
+            if r.msg is not None:
+                self.tally.last_unc = r.msg
+                self.unc_by_seq[r.msg.header.seq] = r.msg
+                while len(self.unc_by_seq) > 50:
+                    del self.unc_by_seq[next(iter(self.unc_by_seq))]
+        for r in inboxes["rel"].drain():
+            if r.msg is not None:
+                self.tally.last_rel = r.msg
+        for r in inboxes["grid"].drain():
+            if r.msg is None:
+                continue
+            self.tally.grids += 1
+            self.tally.last_grid = r.msg
+            if self.tally.grids % 5 == 0:  # score every 0.5 s: plenty for a summary
+                self.score(r.msg)
+
+    def progress(self, t_sim: float, final: bool = False) -> None:
+        a = self.args
+        frac = min(1.0, t_sim / a.duration) if a.duration else 0.0
+        bar = "#" * int(frac * 30) + "." * (30 - int(frac * 30))
+        f = self.tally.frames[-1] if self.tally.frames else {}
+        line = (f"[{bar}] {t_sim:5.1f}/{a.duration:.0f} s | agents {len(self.tally.agents_seen)} | "
+                f"CPMs {sum(self.tally.cpm.values())} | grids {self.tally.grids} | "
+                f"FoV {f.get('fov', float('nan')):.2f} occ.recall {f.get('occ_recall', float('nan')):.2f}")
+        if sys.stderr.isatty():
+            print("\r" + line, end="\n" if final else "", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def run(self) -> int:
+        a = self.args
+        log = self.log
+        log.info("output folder %s; embedded router on %s", self.out, self.endpoint)
+        with Bus(BusConfig(mode="router", listen=[self.endpoint])) as bus:
+            s = "roundabout"
+            inboxes = {
+                "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
+                "truth": bus.subscribe(keys.truth(s), maxsize=1000),
+                "grid": bus.subscribe(keys.grid(s, "main"), maxsize=1000),
+                "unc": bus.subscribe(keys.uncertainty(s, "main"), maxsize=1000),
+                "rel": bus.subscribe(keys.reliability(s, "main"), maxsize=1000),
+            }
+            watch = bus.watch_alive(s)
+            if not a.no_record:
+                self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
+            self.start("fusion", _bin("cp-fusion"), "--scenario", s, "--static-map", "truth",
+                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed))
+            for sid in range(1, a.agents + 1):
+                self.start(f"agent{sid}", _bin("cp-agent"), "--scenario", s, "--station-id", str(sid),
+                           "--source", "sim", "--rate-hz", str(a.rate_hz), "--delay-ms", str(a.delay_ms),
+                           "--jitter-ms", str(a.jitter_ms), "--loss", str(a.loss), "--seed", str(a.seed + sid))
+            # the simulator waits until every agent process is alive, then starts the clock
+            self.start("sim", _bin("cp-sim"), "--scenario", s, "--pace", "realtime", "--duration",
+                       str(a.duration), "--seed", str(a.seed), "--loc-noise", str(a.loc_noise),
+                       "--connected", "type:connected" if a.agents == 6 else f"count:{a.agents}",
+                       "--wait-agents", str(a.agents),
+                       "--wait-timeout", "60")
+            t_wall0 = time.monotonic()
+            last = 0.0
+            sim_t = 0.0
+            failed = None
+            while True:
+                time.sleep(0.1)
+                self.intake(inboxes)
+                if self.truth:
+                    sim_t = self.truth[-1].time_ns / 1e9
+                if time.monotonic() - last >= 1.0:
+                    last = time.monotonic()
+                    self.progress(sim_t)
+                dead = [n for n, p in self.procs.items() if p.poll() not in (None, 0) or
+                        (n != "sim" and p.poll() == 0)]
+                if dead:
+                    failed = f"process(es) {', '.join(dead)} exited early; see {self.out / 'logs'}"
+                    break
+                if self.procs["sim"].poll() == 0:
+                    break
+                if time.monotonic() - t_wall0 > a.duration + 120:
+                    failed = "the simulation did not finish in time"
+                    break
+            time.sleep(0.5)
+            self.intake(inboxes)
+            self.progress(sim_t, final=True)
+            alive_at_end = sorted(watch.alive_idents("agent"))
+            self.stop_all()
+        summary = self.summary(alive_at_end, failed)
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        self.print_summary(summary)
+        if self.tally.shown is not None:
+            png = self.picture()
+            print(f"picture:  {png}")
+        if failed:
+            log.error("%s", failed)
+            return 1
+        if not summary["grids"] or summary["agents_seen"] < a.agents:
+            log.error("incomplete run: %d grids, %d/%d agents seen", summary["grids"], summary["agents_seen"], a.agents)
+            return 1
+        return 0
+
+    def stop_all(self) -> None:
+        order = ["sim"] + [n for n in self.procs if n.startswith("agent")] + ["fusion", "record"]
+        for n in order:
+            p = self.procs.get(n)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+    def summary(self, alive_at_end: list[str], failed: str | None) -> dict:
+        frames = self.tally.frames
+
+        def mean(k: str) -> float:
+            v = np.array([f[k] for f in frames], dtype=float)
+            v = v[np.isfinite(v)]
+            return float(v.mean()) if len(v) else float("nan")
+
+        rel = self.tally.shown[3] if self.tally.shown else self.tally.last_rel
+        final = self.tally.last_rel
+        out = {
+            "ok": failed is None,
+            "out": str(self.out),
+            "duration_s": self.args.duration,
+            "agents_seen": len(self.tally.agents_seen),
+            "cpm_per_agent": dict(sorted(self.tally.cpm.items())),
+            "cpm_total": sum(self.tally.cpm.values()),
+            "rejected_at_observer": dict(self.tally.rejected),
+            "rejected_at_fusion": dict(final.inputs.rejected) if final else {},
+            "stale_at_fusion": final.inputs.stale if final else 0,
+            "grids": self.tally.grids,
+            "scored_frames": len(frames),
+            "fov_coverage": mean("fov"),
+            "occ_recall": mean("occ_recall"),
+            "occ_precision": mean("occ_precision"),
+            "unocc_recall": mean("unocc_recall"),
+            "unocc_precision": mean("unocc_precision"),
+            "uncertain_fraction": rel.uncertain_fraction if rel else float("nan"),
+            "fusion_step_ms": rel.timings_ms.get("total", float("nan")) * 1.0 if rel else float("nan"),
+            "reliability_flags": {a.station_id: a.summary for a in rel.agents} if rel else {},
+            "mcap": None if self.args.no_record else str(self.out / "run.mcap"),
+        }
+        if not self.args.no_record and (self.out / "run.mcap").exists():
+            try:
+                from sim_bridge.mcap_io import reader
+
+                out["mcap_messages"] = reader.info(self.out / "run.mcap").messages
+            except Exception as err:  # noqa: BLE001 - the summary must still print
+                out["mcap_error"] = str(err)
+        return out
+
+    def print_summary(self, s: dict) -> None:
+        print("\n== cp-demo summary ==")
+        print(f"run folder:         {s['out']}")
+        print(f"agents seen:        {s['agents_seen']}  (CPMs per agent: {s['cpm_per_agent']})")
+        print(f"messages:           {s['cpm_total']} CPMs, {s['grids']} fused grids")
+        print(f"rejected:           {sum(s['rejected_at_fusion'].values())} at fusion, "
+              f"{sum(s['rejected_at_observer'].values())} at observer; stale agent-steps {s['stale_at_fusion']}")
+        print(f"FoV coverage:       {s['fov_coverage']:.3f} of the roundabout's road surface (mean over "
+              f"{s['scored_frames']} frames)")
+        print(f"occupied:           recall {s['occ_recall']:.3f}  precision {s['occ_precision']:.3f}")
+        print(f"unoccupied:         recall {s['unocc_recall']:.3f}  precision {s['unocc_precision']:.3f}")
+        print(f"uncertain cells:    {s['uncertain_fraction']:.3f} of the grid; fusion step {s['fusion_step_ms']:.1f} ms")
+        if s.get("mcap"):
+            print(f"recording:          {s['mcap']} ({s.get('mcap_messages', '?')} messages)")
+
+    def picture(self) -> Path:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from cp_fusion_server.core.grid import GridSpec
+        from cp_fusion_server.core.polygons import rasterize_polygons
+        from sim_bridge.world.truth import truth_grid, vehicles_from_truth
+
+        g, gt, unc_msg, _ = self.tally.shown
+        prob = grids.array_from_grid(g.grid, "occupancy")
+        spec = GridSpec(origin_x=g.grid.pose.position.x, origin_y=g.grid.pose.position.y,
+                        resolution=g.grid.cell_size.x, width=g.grid.column_count, height=prob.shape[0])
+        ext = (spec.extent[0], spec.extent[2], spec.extent[1], spec.extent[3])
+        fig, axes = plt.subplots(1, 3, figsize=(18, 6.4))
+        img = np.full(spec.shape + (3,), 1.0)
+        if gt is not None:
+            occl = rasterize_polygons(spec, [np.asarray(o.points) for o in gt.occluders]).astype(bool)
+            img[occl] = (0.75, 0.75, 0.75)
+            img[truth_grid(vehicles_from_truth(gt), spec).astype(bool)] = (0.0, 0.0, 0.0)
+        axes[0].imshow(img, origin="lower", extent=ext)
+        axes[0].set_title("ground truth (vehicles black, buildings grey)")
+        axes[1].imshow(1.0 - prob, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
+        axes[1].set_title("fused occupancy grid (dark = occupied, grey = unknown)")
+        if unc_msg is not None:
+            unc = grids.array_from_grid(unc_msg.grid, "uncertain")
+            axes[2].imshow(unc, origin="lower", extent=ext, cmap="Reds", vmin=0, vmax=1)
+            axes[2].set_title(f"uncertainty map (|p-0.5| < {unc_msg.band:g}): "
+                              f"{unc_msg.uncertain_fraction:.2f} of the grid")
+        if gt is not None:
+            for v in gt.vehicles:
+                if v.connected:
+                    for ax in axes:
+                        ax.plot(v.x, v.y, "o", ms=7, mfc="none", mec="tab:blue", mew=2)
+                        ax.annotate(str(v.station_id), (v.x, v.y), xytext=(5, 5), textcoords="offset points",
+                                    color="tab:blue", fontsize=9)
+        for ax in axes:
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+        f = self.tally.frames
+        if f:
+            fig.suptitle(f"cp-demo: {len(self.tally.agents_seen)} agents, t = {g.header.generation_time_ns / 1e9:.1f} s; "
+                         f"FoV {f[-1]['fov']:.2f}, occupied recall {f[-1]['occ_recall']:.2f}, "
+                         f"precision {f[-1]['occ_precision']:.2f}")
+        fig.tight_layout()
+        png = self.out / "demo.png"
+        fig.savefig(png, dpi=90)
+        plt.close(fig)
+        return png
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = cli.setup_logging(args.log_level, "cp-demo")
+    if args.agents < 1:
+        cli.fail(log, "--agents must be at least 1")
+    demo = Demo(args, log)
+    try:
+        return demo.run()
+    except KeyboardInterrupt:
+        demo.stop_all()
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
