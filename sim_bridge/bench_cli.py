@@ -1,0 +1,41 @@
+"""cp-bench: every benchmark of the project behind one command.
+
+    cp-bench fusion [--quick]   fusion core: time per step, split by step; speed-up vs a reference
+    cp-bench bus [--quick]      codec throughput; end-to-end latency through a router (1/10/100 agents)
+    cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
+    cp-bench mcap [...]         recorder throughput; replay timing accuracy
+
+Each prints its figures; docs/benchmarks.md records them with the command that printed them.
+Benchmarks are imported lazily so one with a missing part cannot break the others.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
+    # name: (module, function taking argv, argv prefix)
+    "fusion": ("cp_fusion_server.bench", "main", ["fusion"]),
+    "bus": ("cp_schemas.bench_bus", "main", []),
+    "sim": ("sim_bridge.world.bench", "main", []),
+    "mcap": ("sim_bridge.mcap_io.bench", "main", []),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in BENCHMARKS:
+        print(__doc__.strip())
+        if argv and argv[0] not in ("-h", "--help"):
+            print(f"\ncp-bench: unknown benchmark {argv[0]!r}", file=sys.stderr)
+            return 2
+        return 0
+    module, func, prefix = BENCHMARKS[argv[0]]
+    fn = getattr(importlib.import_module(module), func)
+    sys.argv = [f"cp-bench {argv[0]}", *argv[1:]]
+    return int(fn(prefix + argv[1:]) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
