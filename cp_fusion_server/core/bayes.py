@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -101,29 +102,48 @@ class LabelCounts:
         return slice(self.r0, self.r0 + h), slice(self.c0, self.c0 + w)
 
     @property
-    def pair_index(self) -> np.ndarray | None:
-        """``n_occ·256 + n_free`` per cell (intp) (None for 256+ agents), computed once.
+    def fast(self) -> bool:
+        """True when the counts are uint8 (fewer than 256 agents): table look-ups apply."""
+        return self.n_occ.dtype == np.uint8
 
-        Every per-cell quantity that depends only on the two counts (posterior log-odds and
-        probability in reset mode, the uncertain mask, the joint FoV, conflict cells) is then a
-        gather from a 65 536-entry table instead of several arithmetic passes over the grid.
-        """
-        if self.n_occ.dtype != np.uint8:
-            return None
-        if getattr(self, "_pair_index", None) is None:
-            # intp: np.take would convert a smaller index type on every call
-            idx = self.n_occ.astype(np.intp)
-            idx <<= 8
-            idx |= self.n_free
-            self._pair_index = idx
-        return self._pair_index
+    @property
+    def occ_flat(self) -> np.ndarray:
+        """Flat window indices of the cells some agent labels occupied (computed once)."""
+        if getattr(self, "_occ_flat", None) is None:
+            self._occ_flat = np.flatnonzero(self.n_occ)
+        return self._occ_flat
 
     def lookup(self, table: np.ndarray) -> np.ndarray:
-        """Gather ``table`` (256×256, indexed [n_occ, n_free]) at every cell of the window."""
-        idx = self.pair_index
-        if idx is None:
+        """``table[n_occ, n_free]`` at every cell of the window (table 256×256).
+
+        Every per-cell quantity that depends only on the two counts (posterior log-odds and
+        probability in reset mode, the uncertain mask, the joint FoV, conflict cells) is a look-up.
+        Occupied claims are sparse, so it is one ``cv2.LUT`` pass over ``n_free`` with the
+        ``n_occ = 0`` row, then a sparse fix-up of the cells with occupied claims.
+        """
+        if not self.fast:
             return table[self.n_occ, self.n_free]
-        return table.reshape(-1).take(idx)
+        is_bool = table.dtype == bool
+        row0 = np.ascontiguousarray(table[0].view(np.uint8) if is_bool else table[0])
+        out = cv2.LUT(self.n_free, row0)
+        idx = self.occ_flat
+        if len(idx):
+            flat = out.reshape(-1)
+            flat[idx] = (table.view(np.uint8) if is_bool else table)[
+                self.n_occ.reshape(-1)[idx], self.n_free.reshape(-1)[idx]
+            ]
+        return out.view(bool) if is_bool else out
+
+    def conflict_cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """Global (rows, cols), row-major sorted, of the cells labelled occupied by some agent
+        and free by another: the only cells where checks 2.1 / 2.2 can fire."""
+        h, w = self.n_occ.shape
+        if self.fast:
+            idx = self.occ_flat
+            idx = idx[self.n_free.reshape(-1)[idx] > 0]
+        else:
+            idx = np.flatnonzero((self.n_occ > 0) & (self.n_free > 0))
+        return idx // max(w, 1) + self.r0, idx % max(w, 1) + self.c0
 
 
 def _bbox(views: list[AgentView], spec: GridSpec) -> tuple[int, int, int, int]:
@@ -199,6 +219,21 @@ def fuse_logodds(
     return lo
 
 
+@lru_cache(maxsize=64)
+def _count_tables(l_occ: float, l_free: float, band: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """256×256 tables [n_occ, n_free] of log-odds, probability and uncertainty (cached: the
+    sensor models rarely change)."""
+    from .reliability import uncertain_mask  # local: reliability imports this module
+
+    a = np.arange(256, dtype=np.float64)
+    t_lo = np.multiply(a[:, None], l_occ) + np.multiply(a[None, :], l_free)
+    t_p = logodds_to_prob(t_lo)
+    t_u = uncertain_mask(t_lo, band)
+    for t in (t_lo, t_p, t_u):
+        t.setflags(write=False)
+    return t_lo, t_p, t_u
+
+
 def fused_from_counts(
     spec: GridSpec, counts: LabelCounts, model: SensorModel, band: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,12 +243,7 @@ def fused_from_counts(
     a·l_occ + b·l_free) and to ``logodds_to_prob`` / ``uncertain_mask``, but one gather per
     output instead of several passes over the grid.
     """
-    from .reliability import uncertain_mask  # local: reliability imports this module
-
-    a = np.arange(256, dtype=np.float64)
-    t_lo = np.multiply(a[:, None], model.l_occ) + np.multiply(a[None, :], model.l_free)
-    t_p = logodds_to_prob(t_lo)
-    t_u = uncertain_mask(t_lo, band)
+    t_lo, t_p, t_u = _count_tables(model.l_occ, model.l_free, float(band))
     full = counts.n_occ.shape == spec.shape
     if full:
         return counts.lookup(t_lo), counts.lookup(t_p), counts.lookup(t_u)

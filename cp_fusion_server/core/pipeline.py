@@ -248,7 +248,7 @@ class FusionCore:
         t5 = time.perf_counter()
         # 3b fusion (one shared model and no prior: table look-ups on the counts, bit-identical)
         unc = None
-        if prior is None and models and counts.pair_index is not None and all(m == models[0] for m in models):
+        if prior is None and models and counts.fast and all(m == models[0] for m in models):
             lo, prob, unc = fused_from_counts(spec, counts, models[0], cfg.uncertainty_band)
         else:
             lo = fuse_logodds(spec, views, models, prior, counts)
@@ -263,7 +263,9 @@ class FusionCore:
         joint = np.zeros(spec.shape, dtype=bool)
         sl = counts.window
         if counts.n_occ.size:
-            joint[sl] = counts.pair_index != 0 if counts.pair_index is not None else (counts.n_occ | counts.n_free) > 0
+            t_joint = np.ones((256, 256), dtype=bool)
+            t_joint[0, 0] = False
+            joint[sl] = counts.lookup(t_joint) if counts.fast else (counts.n_occ | counts.n_free) > 0
         n_joint = int(np.count_nonzero(joint))
         n_unc = int(np.count_nonzero(unc))
         frac_in = float(np.count_nonzero(unc[sl] & joint[sl]) / n_joint) if n_joint else 1.0

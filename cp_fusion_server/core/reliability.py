@@ -176,17 +176,9 @@ def assess(
         )
     if k < 2 or counts.n_occ.size == 0:
         return reports
-    if counts.pair_index is not None:
-        t_conf = np.zeros((256, 256), dtype=bool)
-        t_conf[1:, 1:] = True
-        conf = counts.lookup(t_conf)
-    else:
-        conf = (counts.n_occ > 0) & (counts.n_free > 0)
-    cr, cc = np.nonzero(conf)
+    cr, cc = counts.conflict_cells()
     if len(cr) == 0:
         return reports
-    cr = cr + counts.r0
-    cc = cc + counts.c0
     n_c = len(cr)
     # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
     # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
