@@ -2,48 +2,29 @@
 #
 # Normal machine (a registry is reachable), from the repository root:
 #     docker build -f deploy/Dockerfile -t cp-hybrid .          # or: cd deploy && docker compose build
-# No registry (what deploy/harness does): a base image made by deploy/build-base and a wheelhouse:
-#     docker build -f deploy/Dockerfile --build-arg BASE_IMAGE=cp-hybrid-base:<hash> \
-#         --build-arg WHEELHOUSE=<dir of dependency wheels> --build-arg PROJECT_WHEEL=<dir with cp_hybrid-*.whl> CONTEXT
-# WHEELHOUSE and PROJECT_WHEEL are directories inside the build context. With neither given the
-# project and its dependencies come from PyPI. The classic builder and BuildKit both work
-# (no RUN --mount, no syntax directive to fetch).
+# No registry: a base image made by deploy/build-base, and the dependency wheels from the host,
+# either served over HTTP (what deploy/harness does; nothing of the wheelhouse lands in a layer):
+#     docker build --network host -f deploy/Dockerfile --build-arg BASE_IMAGE=cp-hybrid-base:<hash> \
+#         --build-arg WHEELHOUSE_URL=http://127.0.0.1:PORT/wheelhouse/ --build-arg WHEELHOUSE_ID=<hash> \
+#         --build-arg PROJECT_WHEEL=<dir with cp_hybrid-*.whl> CONTEXT
+# or as a directory inside the build context (simplest; the wheels stay in one image layer):
+#         --build-arg WHEELHOUSE=deploy/.cache/wheelhouse --build-arg PROJECT_WHEEL=deploy/.cache/project-wheel
+# With none of them, the dependencies and the project come from PyPI. Works with the classic
+# builder and with BuildKit (no RUN --mount, no syntax directive to fetch).
 ARG BASE_IMAGE=python:3.11-slim
-
-# ---- stage 1: a venv with every dependency (cached as long as the wheelhouse is unchanged) ----
-FROM ${BASE_IMAGE} AS deps
-ARG WHEELHOUSE=deploy/no-wheelhouse
-ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
-COPY ${WHEELHOUSE}/ /wheels/
-# A venv in both bases: Debian's python3 is "externally managed" (PEP 668); python:3.11-slim's is not,
-# but one layout for both keeps PATH and the COPY below the same.
-RUN set -eu; \
-    python3 -c 'import sys; assert sys.version_info[:2] == (3, 11), sys.version'; \
-    python3 -m venv /opt/cp; \
-    if ls /wheels/*.whl >/dev/null 2>&1; then \
-        ls /wheels/*.whl | grep -v '/cp_hybrid-' > /tmp/wheels.txt || true; \
-        if [ -s /tmp/wheels.txt ]; then \
-            /opt/cp/bin/pip install --no-index --find-links /wheels $(cat /tmp/wheels.txt); \
-        fi; \
-        if ls /wheels/cp_hybrid-*.whl >/dev/null 2>&1; then \
-            /opt/cp/bin/pip install --no-index --find-links /wheels /wheels/cp_hybrid-*.whl; \
-        fi; \
-    fi; \
-    rm -rf /wheels /tmp/wheels.txt; \
-    find /opt/cp -name '__pycache__' -prune -exec rm -rf {} +
-
-# ---- stage 2: the runtime image ----
 FROM ${BASE_IMAGE}
-ARG PROJECT_WHEEL=deploy/no-wheelhouse
+
 LABEL org.opencontainers.image.title="cp-hybrid" \
       org.opencontainers.image.description="V2X Collective Perception hybrid-testing middleware (Zenoh)" \
       org.opencontainers.image.licenses="Apache-2.0"
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
-    PYTHONUNBUFFERED=1 MPLBACKEND=Agg LANG=C.UTF-8
+    PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 MPLBACKEND=Agg LANG=C.UTF-8
+SHELL ["/bin/sh", "-eu", "-c"]
+
 # libsumo and the sumo binary need libX11/libXext/libXrender/libGL/libatomic even headless;
 # iproute2 gives `tc` for netem (cap_add NET_ADMIN). The debootstrapped base already has them,
 # so apt-get only runs where something is missing (python:3.11-slim).
-RUN set -eu; missing=""; \
+RUN missing=""; \
     for lib in libX11.so.6 libXext.so.6 libXrender.so.1 libGL.so.1 libatomic.so.1; do \
         ldconfig -p | grep -q "$lib" || missing="$missing $lib"; \
     done; \
@@ -55,32 +36,66 @@ RUN set -eu; missing=""; \
             libx11-6 libxext6 libxrender1 libgl1 libatomic1 iproute2 ca-certificates; \
         rm -rf /var/lib/apt/lists/*; \
     fi
-COPY --from=deps /opt/cp /opt/cp
+
+# A venv in both bases: Debian's python3 is "externally managed" (PEP 668); python:3.11-slim's
+# is not, but one layout keeps PATH the same everywhere.
+RUN python3 -c 'import sys; assert sys.version_info[:2] == (3, 11), sys.version'; \
+    python3 -m venv /opt/cp
 ENV PATH=/opt/cp/bin:$PATH VIRTUAL_ENV=/opt/cp
-# The project itself: from PROJECT_WHEEL when given, already in the venv when the wheelhouse
-# held it, else built from these sources with dependencies from PyPI.
-COPY ${PROJECT_WHEEL}/ /tmp/project-wheel/
+
+# Runtime metadata early: every step after the dependency layer is redone on a source change.
+WORKDIR /opt/cp-hybrid
+RUN mkdir -p /data
+VOLUME ["/data"]
+EXPOSE 7447
+CMD ["cp-router", "--listen", "tcp/0.0.0.0:7447"]
+
+# Dependencies first (their own layer: a source change does not reinstall them), read from
+# pyproject.toml's [project].dependencies.
+# Build args are declared where they are used: a RUN's cache key holds every ARG declared above it.
+# WHEELHOUSE: a directory of wheels in the context; or WHEELHOUSE_URL: a find-links URL, plus
+# WHEELHOUSE_ID, which changes with its contents, so the layer cache is not fooled by a URL
+# that stays the same.
+ARG WHEELHOUSE=deploy/no-wheelhouse
+ARG WHEELHOUSE_URL=
+ARG WHEELHOUSE_ID=
+COPY pyproject.toml /tmp/deps/pyproject.toml
+COPY ${WHEELHOUSE}/ /tmp/wheels/
+RUN python -c 'import tomllib; d = tomllib.load(open("/tmp/deps/pyproject.toml", "rb")); \
+print("\n".join(d["project"]["dependencies"]))' > /tmp/deps/requirements.txt; \
+    if [ -n "$WHEELHOUSE_URL" ]; then \
+        echo "dependencies from $WHEELHOUSE_URL (${WHEELHOUSE_ID:-no id})"; \
+        pip install --no-index --find-links "$WHEELHOUSE_URL" -r /tmp/deps/requirements.txt; \
+    elif ls /tmp/wheels/*.whl >/dev/null 2>&1; then \
+        echo "dependencies from the wheelhouse in the build context"; \
+        pip install --no-index --find-links /tmp/wheels -r /tmp/deps/requirements.txt; \
+        mkdir -p /tmp/cp-wheel; mv /tmp/wheels/cp_hybrid-*.whl /tmp/cp-wheel/ 2>/dev/null || true; \
+    else \
+        echo "dependencies from PyPI"; \
+        pip install -r /tmp/deps/requirements.txt; \
+    fi; \
+    rm -rf /tmp/wheels /tmp/deps
+
+# Scenario files (SUMO network, routes, buildings) are not Python package data: ship them beside
+# the venv; relative paths such as scenarios/roundabout resolve from the working directory.
+ENV CP_SCENARIOS_DIR=/opt/cp-hybrid/scenarios
+COPY scenarios /opt/cp-hybrid/scenarios
+
+# The project itself: from PROJECT_WHEEL (or a cp_hybrid wheel in the context's wheelhouse),
+# else built from these sources (deploy/harness passes empty source folders and the wheel).
 COPY pyproject.toml README.md /tmp/src/
 COPY cp_schemas /tmp/src/cp_schemas
 COPY cp_agent /tmp/src/cp_agent
 COPY cp_fusion_server /tmp/src/cp_fusion_server
 COPY sim_bridge /tmp/src/sim_bridge
-RUN set -eu; \
-    if ls /tmp/project-wheel/cp_hybrid-*.whl >/dev/null 2>&1; then \
-        pip install --no-index --no-deps --force-reinstall /tmp/project-wheel/cp_hybrid-*.whl; \
-    elif pip show -q cp-hybrid >/dev/null 2>&1; then \
-        echo "cp-hybrid already installed from the wheelhouse"; \
+ARG PROJECT_WHEEL=deploy/no-wheelhouse
+COPY ${PROJECT_WHEEL}/ /tmp/project-wheel/
+RUN whl="$(ls /tmp/project-wheel/cp_hybrid-*.whl /tmp/cp-wheel/cp_hybrid-*.whl 2>/dev/null | head -n1 || true)"; \
+    if [ -n "$whl" ]; then \
+        pip install --no-index --no-deps "$whl"; \
     else \
-        pip install /tmp/src; \
+        pip install --no-deps /tmp/src; \
     fi; \
-    rm -rf /tmp/project-wheel /tmp/src; \
-    mkdir -p /data; \
+    pip check; \
+    rm -rf /tmp/project-wheel /tmp/cp-wheel /tmp/src; \
     python -c "import cp_schemas, cp_agent, cp_fusion_server, sim_bridge"
-# Scenario files (SUMO network, routes, buildings) are not Python package data: ship them beside
-# the venv; relative paths such as scenarios/roundabout resolve from the working directory.
-COPY scenarios /opt/cp-hybrid/scenarios
-ENV CP_SCENARIOS_DIR=/opt/cp-hybrid/scenarios
-WORKDIR /opt/cp-hybrid
-VOLUME ["/data"]
-EXPOSE 7447
-CMD ["cp-router", "--listen", "tcp/0.0.0.0:7447"]

@@ -305,6 +305,35 @@ class Scenario:
     about: str
 
 
+class WheelServer:
+    """The wheelhouse as a pip find-links page on 127.0.0.1 for the length of a docker build."""
+
+    def __init__(self, directory: Path, port: int = 0) -> None:
+        self.directory = directory
+        self.port = port
+
+    def __enter__(self) -> str:
+        import functools
+        import http.server
+        import threading
+
+        class Quiet(http.server.SimpleHTTPRequestHandler):
+            def log_message(self, *a: object) -> None:
+                pass
+
+        handler = functools.partial(Quiet, directory=str(self.directory))
+        try:
+            self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", self.port), handler)
+        except OSError:  # taken: any port (the dependency layer is rebuilt, correctly)
+            self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/"
+
+    def __exit__(self, *exc: object) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
 class Harness:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -320,7 +349,12 @@ class Harness:
         for step, flag in (("base image", "--base-only"), ("wheelhouse", "--wheels-only")):
             t = time.monotonic()
             p = run([str(DEPLOY / "build-base"), flag] + (["--force"] if self.args.rebuild else []), timeout=1800)
-            cached = "cached" if re.search(r"cached|up to date", p.stderr) and "built in" not in p.stderr else "built"
+            if flag == "--base-only":
+                cached = "cached" if "(cached)" in p.stderr else "built"
+            else:
+                deps = "deps cached" if "up to date (cached" in p.stderr else "deps downloaded"
+                proj = "project wheel cached" if "project wheel is up to date" in p.stderr else "project wheel built"
+                cached = f"{deps}, {proj}"
             self.build_times.append((step, time.monotonic() - t, cached))
         base = (CACHE / "base-image.tag").read_text().strip()
         t = time.monotonic()
@@ -343,38 +377,55 @@ class Harness:
             log(f"image {tag} exists (cached)")
             run(["docker", "tag", tag, "cp-hybrid:harness"], quiet=True)
             return tag, "cached"
-        # A clean build context: the wheels (hard links), the project wheel, the sources, the
-        # scenario files; never the repo's .venv or caches.
+        # A small, clean build context: the project wheel, the sources, the scenario files; never
+        # the repo's .venv or caches. The dependency wheels are served to the build over HTTP
+        # on loopback (docker build --network host), so none of them is copied into a layer.
         ctx = CACHE / "context"
         shutil.rmtree(ctx, ignore_errors=True)
         (ctx / "deploy").mkdir(parents=True)
-        (ctx / "wheels").mkdir()
-        for p in wh:
-            try:
-                os.link(p, ctx / "wheels" / p.name)
-            except OSError:
-                shutil.copy2(p, ctx / "wheels" / p.name)
         shutil.copytree(CACHE / "project-wheel", ctx / "project-wheel")
         shutil.copy2(DEPLOY / "Dockerfile", ctx / "deploy" / "Dockerfile")
         shutil.copytree(DEPLOY / "no-wheelhouse", ctx / "deploy" / "no-wheelhouse")
         ign = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
-        for name in ("pyproject.toml", "README.md"):
-            shutil.copy2(ROOT / name, ctx / name)
-        for d in ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "scenarios"):
-            if (ROOT / d).is_dir():
-                shutil.copytree(ROOT / d, ctx / d, ignore=ign)
-            else:
-                (ctx / d).mkdir()
-        log(f"docker build -> {tag} (base {base})")
-        p = run(["docker", "build", "--label", f"{LABEL}=1", "-t", tag, "-t", "cp-hybrid:harness",
-                 "-f", str(ctx / "deploy" / "Dockerfile"),
-                 "--build-arg", f"BASE_IMAGE={base}", "--build-arg", "WHEELHOUSE=wheels",
-                 "--build-arg", "PROJECT_WHEEL=project-wheel", str(ctx)], check=False, timeout=1800)
+        shutil.copy2(ROOT / "pyproject.toml", ctx / "pyproject.toml")   # the dependency list
+        (ctx / "README.md").write_text("installed from the project wheel\n")
+        # The project arrives as its wheel: the source COPY steps get empty folders that never
+        # change, so only the wheel's COPY and RUN are redone when the sources change.
+        for d in ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge"):
+            (ctx / d).mkdir()
+        if (ROOT / "scenarios").is_dir():
+            shutil.copytree(ROOT / "scenarios", ctx / "scenarios", ignore=ign)
+        else:
+            (ctx / "scenarios").mkdir()
+        wheel_id = hashlib.sha256((CACHE / "wheelhouse.stamp").read_bytes()
+                                  + "\n".join(p.name for p in wh).encode()).hexdigest()[:16]
+        # A port that stays the same for the same wheelhouse keeps the URL build arg, and so the
+        # dependency layer's cache key, stable between runs.
+        with WheelServer(CACHE / "wheelhouse", 20000 + int(wheel_id[:8], 16) % 20000) as url:
+            log(f"docker build -> {tag} (base {base}, wheels {url})")
+            p = run(["docker", "build", "--network", "host", "--label", f"{LABEL}=1",
+                     "-t", tag, "-t", "cp-hybrid:harness", "-f", str(ctx / "deploy" / "Dockerfile"),
+                     "--build-arg", f"BASE_IMAGE={base}", "--build-arg", f"WHEELHOUSE_URL={url}",
+                     "--build-arg", f"WHEELHOUSE_ID={wheel_id}", "--build-arg", "PROJECT_WHEEL=project-wheel",
+                     str(ctx)], check=False, timeout=1800)
         (CACHE / "image-build.log").write_text(p.stdout + p.stderr)
         shutil.rmtree(ctx, ignore_errors=True)
         if p.returncode != 0:
             raise Fail(f"docker build failed; see {CACHE / 'image-build.log'}\n{p.stdout[-3000:]}{p.stderr[-2000:]}")
+        self.prune_images(keep=tag)
         return tag, "built"
+
+    @staticmethod
+    def prune_images(keep: str, n_keep: int = 2) -> None:
+        """Old harness images (cp-hybrid:h-*) beyond the newest few go; layers they share stay."""
+        r = run(["docker", "images", "--filter", f"label={LABEL}=1", "--format", "{{.Repository}}:{{.Tag}}\t{{.CreatedAt}}"],
+                check=False, quiet=True)
+        tags = [line.split("\t") for line in r.stdout.splitlines() if line.startswith("cp-hybrid:h-")]
+        tags.sort(key=lambda x: x[1], reverse=True)
+        old = [t for t, _ in tags if t != keep][n_keep - 1:]
+        if old:
+            run(["docker", "rmi", *old], check=False, quiet=True)
+        run(["docker", "image", "prune", "-f", "--filter", f"label={LABEL}=1"], check=False, quiet=True)
 
     @staticmethod
     def scenarios_hash() -> str:
