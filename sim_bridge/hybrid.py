@@ -109,7 +109,7 @@ class RealVehicleMirror:
                     self.log.warning("real vehicle %d: station id also used by virtual vehicle %s; "
                                      "give the real vehicle another --station-id", sid, clash[0])
                 w.add_external(vid, x, y, yaw, length=e.length, width=e.width, speed=speed, connected=False)
-                w._station[vid] = sid  # ground truth carries the real station id
+                w.set_station(vid, sid)  # ground truth carries the real station id
                 self.mirrored.add(sid)
                 self.added += 1
                 self.log.info("real vehicle %d mirrored as %s at (%.1f, %.1f)", sid, vid, x, y)
@@ -119,18 +119,8 @@ class RealVehicleMirror:
             r.applied_ns = r.cpm.header.generation_time_ns
 
     def _remove(self, vid: str) -> None:
-        """Remove a mirror. SumoWorld.remove_vehicle alone leaves the vehicle's subscription in
-        place (libsumo then fails the next step with "Vehicle ... is not known") and its row
-        state behind (a removed vehicle is not in the arrived list), so clean both here."""
-        w = self.world
-        try:
-            w.traci.vehicle.unsubscribe(vid)
-        except Exception:  # noqa: BLE001 - already gone
-            pass
-        w.remove_vehicle(vid)
-        for table in (w._static, w._uid, w._prev_yaw, w._station):
-            table.pop(vid, None)
-        w._external.discard(vid)
+        """Remove a mirror (SumoWorld.remove_vehicle drops its subscription and tables too)."""
+        self.world.remove_vehicle(vid)
 
     def status(self) -> str:
         return f"real={sorted(self.mirrored)} added={self.added} moved={self.moved} removed={self.removed}"

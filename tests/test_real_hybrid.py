@@ -97,11 +97,6 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
     from cp_schemas.bus import BusConfig
     from conftest import console
 
-    import subprocess
-
-    help_text = subprocess.run([console("cp-sim"), "--help"], capture_output=True, text=True).stdout
-    if "--hybrid" not in help_text:
-        pytest.skip("cp-sim has no --hybrid flag in this build")
     scen, sid = "hybrid", 150
     truth = bus.subscribe(keys.truth(scen), maxsize=10000)
     views = bus.subscribe(keys.all_of(scen, "view"), maxsize=20000)
@@ -136,5 +131,7 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
         p = real_pos.get(v.time_ns)
         if p is not None and any(math.hypot(o.x - p[0], o.y - p[1]) < 1.5 for o in v.objects):
             seen += 1
+    print(f"hybrid: {len(gts)} truth frames, {len(real_pos)} with the mirror, {len(vs)} views, "
+          f"{seen} views see it; adapter: {status}")
     assert seen >= 10, (seen, status)
     assert "real vehicle 150 mirrored as real_150" in procs.output(sim)
