@@ -133,3 +133,14 @@ def test_grid_spec_positional_and_keyword_agree_and_is_hashable():
     assert a == b and hash(a) == hash(b) and a.shape == (20, 10)
     with pytest.raises(ValueError):
         GridSpec(0.0, 0.0, -1.0, 10, 10)
+
+
+def test_static_map_may_be_uint8_like_rasterize_polygons_output():
+    spec = GridSpec.from_region(-30, -30, 30, 30, 0.5)
+    wall = np.zeros(spec.shape, dtype=np.uint8)
+    r, c = spec.world_to_cell(8.0, 0.0)
+    wall[int(r) - 10 : int(r) + 10, int(c) : int(c) + 2] = 1
+    args = (spec, 1, np.array([0.1, 0.1, 0.0]), [Sensor(2 * math.pi, 20.0)], np.zeros((0, 5)))
+    a = compute_view(*args, static=wall).full_labels(spec)
+    b = compute_view(*args, static=wall.astype(bool)).full_labels(spec)
+    assert np.array_equal(a, b) and np.all(a[wall > 0] == INVISIBLE)

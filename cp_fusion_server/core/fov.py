@@ -289,6 +289,8 @@ def compute_views(
     """
     res = spec.resolution
     k_agents = len(requests)
+    if static is not None:
+        static = np.asarray(static, dtype=bool)  # a uint8 map (e.g. rasterize_polygons) works too
     # ---- boxes of all agents: each agent's objects (dilated), then its ego box
     blocks, owner, local, marg = [], [], [], []
     obj_start = np.zeros(k_agents, dtype=np.int64)
