@@ -204,8 +204,11 @@ class ParticleFilterBank:
                 elif dt[i] > p.max_gap_s:
                     init[i] = True
         n = p.n_particles
-        parts = self._particles[slots]  # (k, N, 3) copy
-        logw = self._logw[slots]
+        # contiguous slots (the usual case: a stable set of agents) are views, not copies
+        contiguous = bool(np.all(np.diff(slots) == 1))
+        sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
+        parts = self._particles[sel]  # (k, N, 3)
+        logw = self._logw[sel]
         # predict (agents with dt > 0)
         move = (~init) & (~ignore) & (dt > 0)
         if move.any():
@@ -248,8 +251,9 @@ class ParticleFilterBank:
         cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
         sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
         # write back
-        self._particles[slots] = parts
-        self._logw[slots] = np.log(np.maximum(w, 1e-300))
+        if not contiguous:
+            self._particles[slots] = parts
+        self._logw[sel] = np.log(np.maximum(w, 1e-300))
         out = []
         for i, a in enumerate(agent_ids):
             if not ignore[i]:
@@ -281,7 +285,7 @@ class ParticleFilterBank:
     ) -> None:
         """Kinematic prediction (in place) of the rows in ``move``."""
         p = self.params
-        mi = np.flatnonzero(move)
+        mi = slice(None) if move.all() else np.flatnonzero(move)
         v = speed[mi]
         w = yaw_rate[mi]
         tmax = math.tan(p.max_steer)
@@ -294,7 +298,7 @@ class ParticleFilterBank:
         thm = th + 0.5 * (omega * h)[:, None]
         c, s = np.cos(thm), np.sin(thm)
         n = p.n_particles
-        noise = self.rng.standard_normal((len(mi), n, 3))
+        noise = self.rng.standard_normal((len(v), n, 3))
         sq = np.sqrt(h)[:, None]
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
         parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq
