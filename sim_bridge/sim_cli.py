@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the agents' CPM period in simulated ms (default 100: 10 Hz)")
     p.add_argument("--sync-timeout-ms", type=float, default=500.0,
                    help="give up waiting for a silent agent after this long (wall ms)")
+    p.add_argument("--stamps", choices=["auto", "utc", "sim"], default="auto",
+                   help="clock of all stamps: UTC, or simulation time from 0; auto: UTC when pacing "
+                        "real time x1 (so ages are measurable against wall clocks), else sim")
     p.add_argument("--hybrid", action="store_true",
                    help="vehicle-in-the-loop: mirror real vehicles (source=REAL CPMs on cp/<s>/cpm/*) into SUMO "
                         "and stamp clock, truth and views in UTC (use with --pace realtime)")
@@ -210,6 +213,12 @@ def run(args: argparse.Namespace) -> int:
             log.info("hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
                      hybrid.time_offset_ns / 1e9, keys.all_of(args.scenario, "cpm"))
         offset_ns = hybrid.time_offset_ns if hybrid is not None else 0
+        if hybrid is None and (args.stamps == "utc" or (args.stamps == "auto" and args.pace == "realtime"
+                                                        and args.rt_factor == 1.0)):
+            # Real time at x1: put the run's clock on UTC so every receiver can measure a
+            # message's age against its own wall clock (cp-listen, fusion, the harness).
+            offset_ns = (time.time_ns() // world.step_ns) * world.step_ns - world.time_ns
+            log.info("stamps are UTC (offset %.3f s)", offset_ns / 1e9)
         t0 = time.monotonic()
         last_progress = t0
         sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
