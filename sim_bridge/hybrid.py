@@ -136,8 +136,9 @@ class HybridMode:
         self.world = world
         self.inbox = bus.subscribe(keys.all_of(scenario, "cpm"), maxsize=20000)
         self.mirror = RealVehicleMirror(world, timeout_s=timeout_s, logger=logger)
-        step = world.step_ns
-        self.time_offset_ns = (time.time_ns() // step) * step - world.time_ns
+        # sim time t <-> UTC offset + t, taken now (not rounded to a step: that alone would
+        # put the sim clock up to a step behind the vehicles' stamps)
+        self.time_offset_ns = time.time_ns() - world.time_ns
 
     def before_step(self) -> None:
         msgs = [r.msg for r in self.inbox.drain() if r.ok]

@@ -112,6 +112,8 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
             time.sleep(max(0.0, (r["stamp"] - time.time_ns()) / 1e9))
             assert car.publish_record(r)
         status = car.status()
+        skew = car.intake.skew_ms.p50_max()
+    assert skew is not None and abs(skew[0]) < 50, status  # vehicle clock vs the hybrid sim clock
     assert sim.wait(timeout=20) == 0, procs.output(sim)
     gts = [r.msg for r in truth.drain() if r.ok]
     vs = [r.msg for r in views.drain() if r.ok]
