@@ -91,7 +91,8 @@ def box_cells(
     margin: float | np.ndarray = 0.0,
     clip: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cells covered by each box: ``(rows, cols, box_index)``, int64 arrays of equal length.
+    """Cells covered by each box: ``(rows, cols, box_index)``, int32 arrays of equal length
+    (int32 halves the memory traffic of the per-cell work; no grid has 2³¹ rows).
 
     A cell can appear several times if boxes overlap (once per box). With ``clip`` only cells
     on the grid are returned.
@@ -100,11 +101,11 @@ def box_cells(
     n = cl - cf + 1
     total = int(n.sum())
     if total == 0:
-        e = np.zeros(0, dtype=np.int64)
+        e = np.zeros(0, dtype=np.int32)
         return e, e, e
     starts = np.cumsum(n) - n
-    cols = np.arange(total) - np.repeat(starts - cf, n)
-    return np.repeat(rows, n), cols, np.repeat(idx, n)
+    cols = np.arange(total, dtype=np.int32) - np.repeat((starts - cf).astype(np.int32), n)
+    return np.repeat(rows.astype(np.int32), n), cols, np.repeat(idx.astype(np.int32), n)
 
 
 def rasterize_boxes(spec: GridSpec, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:

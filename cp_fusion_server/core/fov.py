@@ -185,9 +185,19 @@ def _pair_first_hits(
     inside = (np.abs(ox) <= hl) & (np.abs(oy) <= hw)  # a box round the sensor would blind it: ignore
     bw = 2 * math.pi / nb
     centre = np.arctan2(dy, dx)
-    span = np.where(rho > half_diag, np.arcsin(np.clip(half_diag / np.maximum(rho, 1e-9), 0, 1)), math.pi)
-    first = np.floor((centre - span + math.pi) / bw).astype(np.int64)
-    last = np.floor((centre + span + math.pi) / bw).astype(np.int64)
+    # angular extent from the four corners (tighter than the circumscribed circle), relative to
+    # the centre direction so that it cannot wrap; a box closer than its half diagonal may
+    # surround the sensor's direction range: take the whole circle then
+    cx = np.stack([hl, -hl, -hl, hl], axis=1)
+    cy = np.stack([hw, hw, -hw, -hw], axis=1)
+    kx = b[:, 0:1] + cx * c[:, None] - cy * s[:, None] - sx[:, None]
+    ky = b[:, 1:2] + cx * s[:, None] + cy * c[:, None] - sy[:, None]
+    rel = (np.arctan2(ky, kx) - centre[:, None] + math.pi) % (2 * math.pi) - math.pi
+    near = rho <= half_diag
+    lo_a = np.where(near, -math.pi, rel.min(axis=1))
+    hi_a = np.where(near, math.pi, rel.max(axis=1))
+    first = np.floor((centre + lo_a + math.pi) / bw).astype(np.int64)
+    last = np.floor((centre + hi_a + math.pi) / bw).astype(np.int64)
     count = np.minimum(last - first + 1, nb)
     count[inside] = 0
     total = int(count.sum())
@@ -198,10 +208,12 @@ def _pair_first_hits(
     nbi = nb[idx]
     bins = (first[idx] + np.arange(total) - starts[idx]) % nbi
     flat = off[idx] + bins
-    a = bin_angle[flat] - b[idx, 2]
+    # per-triple math in float32 (distances of at most a few hundred cells: ample precision)
+    a = (bin_angle[flat] - b[idx, 2]).astype(np.float32)
     ddx = np.cos(a)
     ddy = np.sin(a)
-    oxi, oyi, hli, hwi = ox[idx], oy[idx], hl[idx], hw[idx]
+    f32 = np.float32
+    oxi, oyi, hli, hwi = ox.astype(f32)[idx], oy.astype(f32)[idx], hl.astype(f32)[idx], hw.astype(f32)[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_x = 1.0 / ddx
         inv_y = 1.0 / ddy
@@ -215,8 +227,8 @@ def _pair_first_hits(
     # which is right unless the sensor lies inside that slab; the bins are ~0.6 mrad wide and
     # centred off-axis, so exact parallels do not survive rounding in practice
     ok = (tmax >= tmin) & (tmax >= 0)
-    d = np.where(ok, np.maximum(tmin, 0.0), np.inf) / res
-    np.minimum.at(hit, flat, d)
+    d = np.where(ok, np.maximum(tmin, f32(0.0)), f32(np.inf)) / f32(res)
+    np.minimum.at(hit, flat, d.astype(np.float64))
 
 
 def _static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
@@ -392,8 +404,11 @@ def compute_views(
         np.logical_or.at(cov_cell, q_cell[cov_q], True)
         covered |= cov_cell
     occupied = covered | c_ego
-    obj_cells_all = np.bincount(c_box[~c_ego], minlength=len(boxes))
-    obj_cov_all = np.bincount(c_box[covered], minlength=len(boxes))
+    obj_cells_all = np.bincount(c_box, minlength=len(boxes))  # ego boxes counted too: never read
+    obj_cov_all = np.where(box_full, obj_cells_all, 0)
+    part = ~box_full[c_box] & covered
+    if part.any():
+        obj_cov_all = obj_cov_all + np.bincount(c_box[part], minlength=len(boxes))
 
     # ---- dense work per agent: one gather + one compare per sensor window
     hit32 = hit.astype(np.float32)

@@ -43,7 +43,7 @@ def velocity_cells(
     past[:, 1] -= o[:, 3] * dt_s
     r, c, i = box_cells(spec, np.concatenate([now, past]), margin)
     i = i % len(o)
-    lin = r * spec.width + c
+    lin = r.astype(np.int64) * spec.width + c
     uniq, inv = np.unique(lin, return_inverse=True)
     cnt = np.bincount(inv)
     vx = np.bincount(inv, weights=o[i, 2]) / cnt
