@@ -25,5 +25,5 @@ services:
     depends_on: [router-b]
 
   recorder:
-    command: cp-record --scenario ${CP_SCENARIO:-roundabout} --mode client --connect tcp/router-b:7447 --out /data/run.mcap ${CP_RECORD_ARGS:-}
+    command: cp-record --mode client --connect tcp/router-b:7447 --out /data/run.mcap ${CP_RECORD_ARGS:-}
     depends_on: [router-b]

@@ -45,7 +45,7 @@ services:
 
   sim:
     <<: *cp
-    command: cp-sim --scenario ${CP_SCENARIO:-roundabout} --mode client --connect tcp/router:7447 ${CP_SIM_ARGS:-}
+    command: cp-sim --scenario ${CP_SCENARIO:-roundabout} --sumocfg /opt/cp-hybrid/scenarios/${CP_SCENARIO:-roundabout}/${CP_SCENARIO:-roundabout}.sumocfg --pace realtime --mode client --connect tcp/router:7447 ${CP_SIM_ARGS:-}
     networks: [edge]
     depends_on: [router]
 
@@ -76,7 +76,7 @@ services:
 
   recorder:
     <<: *cp
-    command: cp-record --scenario ${CP_SCENARIO:-roundabout} --mode client --connect tcp/router:7447 --out /data/run.mcap ${CP_RECORD_ARGS:-}
+    command: cp-record --mode client --connect tcp/router:7447 --out /data/run.mcap ${CP_RECORD_ARGS:-}
     volumes:
       - ${CP_DATA:-recordings}:/data
     networks: [core]

@@ -100,6 +100,9 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
     scen, sid = "hybrid", 150
     truth = bus.subscribe(keys.truth(scen), maxsize=10000)
     views = bus.subscribe(keys.all_of(scen, "view"), maxsize=20000)
+    cpms = bus.subscribe(keys.all_of(scen, "cpm"), maxsize=20000)
+    agents = [procs.start(console("cp-agent"), "--scenario", scen, "--station-id", str(k), "--source", "sim",
+                          "--mode", "client", "--connect", router, name=f"agent{k}") for k in (1, 2)]
     time.sleep(0.3)
     sim = procs.start(console("cp-sim"), "--scenario", scen, "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
                       "--pace", "realtime", "--hybrid", "--duration", "14", "--mode", "client", "--connect", router,
@@ -129,11 +132,20 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
     assert len(real_pos) > 80, (len(real_pos), procs.output(sim)[-3000:])
     assert not any(v.station_id == sid for v in vs), "cp-sim must not make views for a real vehicle"
     seen = 0
+    seen_by: set[int] = set()
     for v in vs:
         p = real_pos.get(v.time_ns)
         if p is not None and any(math.hypot(o.x - p[0], o.y - p[1]) < 1.5 for o in v.objects):
             seen += 1
+            seen_by.add(v.station_id)
     print(f"hybrid: {len(gts)} truth frames, {len(real_pos)} with the mirror, {len(vs)} views, "
-          f"{seen} views see it; adapter: {status}")
+          f"{seen} views see it (stations {sorted(seen_by)}); adapter: {status}")
     assert seen >= 10, (seen, status)
     assert "real vehicle 150 mirrored as real_150" in procs.output(sim)
+    # virtual agents' CPMs about the real vehicle reach the bus beside the real vehicle's own
+    cs = [r.msg for r in cpms.drain() if r.ok]
+    assert sum(c.header.station_id == sid and c.source == models.SourceKind.REAL for c in cs) >= 100
+    about = [c for c in cs if c.header.station_id in (1, 2) and (p := real_pos.get(c.header.generation_time_ns))
+             and any(math.hypot(o.x - p[0], o.y - p[1]) < 1.5 for o in c.objects)]
+    assert about, [procs.output(a)[-1500:] for a in agents]
+    print(f"virtual CPMs about the real vehicle: {len(about)} (stations {sorted({c.header.station_id for c in about})})")
