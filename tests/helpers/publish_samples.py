@@ -1,6 +1,6 @@
 """Publish one sample of every wire model (and optionally bad payloads) from its own process.
 
-Usage: python -m helpers.publish_samples ENDPOINT SCENARIO [--bad] [--repeat N]
+Usage: python -m helpers.publish_samples ENDPOINT SCENARIO [--bad | --only-bad] [--repeat N]
 """
 
 from __future__ import annotations
@@ -45,12 +45,13 @@ def key_for(kind: str, scenario: str) -> str:
 
 def main() -> int:
     endpoint, scenario = sys.argv[1], sys.argv[2]
-    bad = "--bad" in sys.argv
+    bad = "--bad" in sys.argv or "--only-bad" in sys.argv
+    good = "--only-bad" not in sys.argv
     repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 1
     with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
         time.sleep(0.5)  # let the subscriber's interest reach us
         for _ in range(repeat):
-            for kind, make in samples.ALL.items():
+            for kind, make in samples.ALL.items() if good else ():
                 bus.publish(key_for(kind, scenario), make())
             if bad:
                 for payload in BAD:
