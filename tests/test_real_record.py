@@ -147,3 +147,29 @@ def test_gnss_gate_rejects_a_500_m_jump_and_reacquires_after_n_consistent_fixes(
     # a lasting jump (the old track was wrong): accepted after 5 consistent fixes
     out = [g.check((7 + i) * 100_000_000, 500.0 + i, 0.0, 10.0, 0.0)[0] for i in range(6)]
     assert out == ["jump", "jump", "jump", "jump", "reacquired", "ok"]
+
+
+def test_vectorised_object_conversion_equals_the_per_object_one():
+    from cp_agent.real.record import _objects_wgs84, _pose_to_local
+
+    base = json.loads(_lines("real_trace.ndjson")[0])
+    o = base["objects"][0]
+    rng = np.random.default_rng(3)
+    objs = []
+    for i in range(40):
+        d = dict(o, id=i, lat=o["lat"] + rng.uniform(-1e-3, 1e-3), lon=o["lon"] + rng.uniform(-1e-3, 1e-3))
+        k = i % 4
+        if k == 1:
+            d.pop("heading_deg")
+            d["yaw"] = float(rng.uniform(-3, 3))
+        elif k == 2:
+            d.pop("heading_deg"), d.pop("vx"), d.pop("vy")
+            d["speed"] = 3.0
+        elif k == 3:
+            d.pop("heading_deg")
+            d["alt"] = 500.0
+        objs.append(d)
+    rec = validate_record({**base, "objects": objs})
+    a = [_pose_to_local(x, "wgs84", DEFAULT_ORIGIN) for x in rec.objects]
+    b = _objects_wgs84(rec.objects, DEFAULT_ORIGIN)
+    assert np.allclose(np.array(a), np.array(b), atol=1e-9, rtol=0)

@@ -108,6 +108,16 @@ class Origin:
         e = self._R @ v  # type: ignore[attr-defined]
         return float(e[0]), float(e[1])
 
+    def vectors_to_map(self, lat_deg, lon_deg, east, north):
+        """Vectorised ``rotate_from``: arrays of horizontal vectors at (lat, lon) -> map (x, y)."""
+        lat, lon = np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float))
+        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+        e, n = np.asarray(east, float), np.asarray(north, float)
+        # ECEF vector = e * east_hat + n * north_hat at each point
+        v = np.stack([-so * e - sl * co * n, co * e - sl * so * n, cl * n], axis=-1)
+        m = v @ self._R.T  # type: ignore[attr-defined]
+        return m[..., 0], m[..., 1]
+
     def yaw_from_heading(self, lat_deg: float, lon_deg: float, heading_deg: float) -> float:
         """Compass heading (deg, 0 = north, clockwise) at (lat, lon) -> map yaw (rad, CCW from +x)."""
         h = math.radians(heading_deg)

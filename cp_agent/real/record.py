@@ -390,6 +390,42 @@ def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: flo
     return x, y, _wrap(yaw), float(vx), float(vy)
 
 
+def _objects_wgs84(objs: list[ObjectRecord], origin: Origin | None) -> list[tuple[float, float, float, float, float]]:
+    """``_pose_to_local`` for many wgs84 objects at once (same results, whole-array numpy)."""
+    if origin is None:
+        raise codec.Rejected("no_origin", "", "record is in frame 'wgs84' but no --origin LAT,LON is configured")
+    import numpy as np
+    lat = np.array([o.lat for o in objs], float)
+    lon = np.array([o.lon for o in objs], float)
+    alt = np.array([origin.alt if o.alt is None else o.alt for o in objs], float)
+    x, y = origin.to_local(lat, lon, alt)
+    x, y = np.atleast_1d(x), np.atleast_1d(y)
+    h = np.array([math.radians(o.heading_deg) if o.heading_deg is not None else np.nan for o in objs])
+    yl = np.array([o.yaw if o.yaw is not None else np.nan for o in objs])
+    de = np.where(np.isfinite(h), np.sin(h), np.cos(yl))
+    dn = np.where(np.isfinite(h), np.cos(h), np.sin(yl))
+    hx, hy = origin.vectors_to_map(lat, lon, np.nan_to_num(de), np.nan_to_num(dn))
+    has_yaw = np.isfinite(h) | np.isfinite(yl)
+    vxl = np.array([o.vx if o.vx is not None else 0.0 for o in objs])
+    vyl = np.array([o.vy if o.vy is not None else 0.0 for o in objs])
+    mvx, mvy = origin.vectors_to_map(lat, lon, vxl, vyl)
+    out = []
+    for i, o in enumerate(objs):
+        if has_yaw[i]:
+            yaw = math.atan2(hy[i], hx[i])
+        elif o.vx is not None and math.hypot(mvx[i], mvy[i]) > 0.5:
+            yaw = math.atan2(mvy[i], mvx[i])
+        else:
+            yaw = 0.0
+        if o.vx is not None:
+            vx, vy = float(mvx[i]), float(mvy[i])
+        else:
+            sp = o.speed or 0.0
+            vx, vy = sp * math.cos(yaw), sp * math.sin(yaw)
+        out.append((float(x[i]), float(y[i]), _wrap(yaw), vx, vy))
+    return out
+
+
 def record_to_view(rec: RealRecord, station_id: int, origin: Origin | None,
                    sensors: list[models.SensorInfo] | None = None) -> models.AgentView:
     """The record as an AgentView in the local map frame (source = REAL, time = the record stamp)."""
@@ -400,8 +436,9 @@ def record_to_view(rec: RealRecord, station_id: int, origin: Origin | None,
     ego = models.OriginatingVehicle(x=x, y=y, vx=vx, vy=vy, yaw=yaw, yaw_rate=e.yaw_rate, x_std=xs, y_std=ys,
                                     yaw_std=e.yaw_std, speed_std=e.speed_std, length=e.length, width=e.width)
     objs = []
-    for o in rec.objects:
-        ox, oy, oyaw, ovx, ovy = _pose_to_local(o, rec.frame, origin)
+    poses = (_objects_wgs84(rec.objects, origin) if rec.frame == "wgs84" and len(rec.objects) > 4
+             else [_pose_to_local(o, rec.frame, origin) for o in rec.objects])
+    for o, (ox, oy, oyaw, ovx, ovy) in zip(rec.objects, poses):
         objs.append(models.PerceivedObject(
             object_id=o.id, x=ox, y=oy, vx=ovx, vy=ovy, yaw=oyaw, length=o.length, width=o.width,
             x_std=o.x_std or 0.0, y_std=o.y_std or 0.0, existence_confidence=o.confidence,
