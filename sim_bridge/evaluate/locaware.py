@@ -70,3 +70,139 @@ class LocAwareCore(FusionCore):
         out.probability = logodds_to_prob(lo)
         out.uncertain = uncertain_mask(lo, self.config.uncertainty_band)
         return out
+
+
+# ------------------------------------------------------------------------------ registration
+def shift_view(v, dr: int, dc: int, spec):
+    """The view translated by (dr, dc) cells, its window clipped to the grid."""
+    from dataclasses import replace
+
+    h, w = v.labels.shape
+    r0, c0 = v.r0 + dr, v.c0 + dc
+    rr0, cc0 = max(r0, 0), max(c0, 0)
+    rr1, cc1 = min(r0 + h, spec.height), min(c0 + w, spec.width)
+    if rr1 <= rr0 or cc1 <= cc0:
+        lab = np.zeros((0, 0), dtype=np.uint8)
+        rr0 = cc0 = 0
+    else:
+        lab = v.labels[rr0 - r0 : rr1 - r0, cc0 - c0 : cc1 - c0]
+    orow, ocol = v.occ_rows + dr, v.occ_cols + dc
+    ok = (orow >= rr0) & (orow < rr0 + lab.shape[0]) & (ocol >= cc0) & (ocol < cc0 + lab.shape[1])
+    erow, ecol = v.ego_rows + dr, v.ego_cols + dc
+    eok = spec.inside(erow, ecol)
+    return replace(v, r0=rr0, c0=cc0, labels=lab, occ_rows=orow[ok], occ_cols=ocol[ok],
+                   ego_rows=erow[eok], ego_cols=ecol[eok])
+
+
+def _evidence(v, m) -> np.ndarray:
+    lab = v.labels
+    return np.where(lab == VISIBLE_OCCUPIED, m.l_occ, np.where(lab == INVISIBLE, 0.0, m.l_free)).astype(np.float32)
+
+
+def best_shift(labels: np.ndarray, others: np.ndarray, s: int, min_gain: float,
+               free_weight: float = 0.5) -> tuple[int, int, float]:
+    """Shift (dr, dc) in [-s, s]² of an agent's window that best puts its occupied cells on
+    the others' evidence and keeps its free cells off the others' occupied claims:
+    score(d) = Σ O(x − d)·others(x) − w·Σ F(x − d)·max(others(x), 0) (cv2.matchTemplate).
+    ``others`` is the window padded by s on every side. Free-on-free agreement is deliberately
+    not rewarded (it would pull views toward more FoV overlap, not toward aligned objects).
+    Zero unless the best beats the unshifted score by ``min_gain`` (flat or ambiguous scores
+    keep the filter's pose)."""
+    occ = (labels == VISIBLE_OCCUPIED).astype(np.float32)
+    if not occ.any():
+        return 0, 0, 0.0
+    score = cv2.matchTemplate(others, occ, cv2.TM_CCORR)
+    if free_weight > 0:
+        free = (labels == 1).astype(np.float32)
+        score -= free_weight * cv2.matchTemplate(np.maximum(others, 0), free, cv2.TM_CCORR)
+    zero = float(score[s, s])
+    r, c = np.unravel_index(int(np.argmax(score)), score.shape)
+    best = float(score[r, c])
+    if best - zero <= min_gain:
+        return 0, 0, 0.0
+    return int(r) - s, int(c) - s, best - zero
+
+
+class RegisterCore(FusionCore):
+    """Uncertainty-bounded grid registration + (optionally) soft evidence, around ``FusionCore``.
+
+    After the core's own steps 1–2, each agent's label window is translated (whole cells) to
+    agree best with the evidence of the *other* agents (correlation of its own log-odds
+    evidence with the others' summed log-odds, clipped to ±``clip``), searching only within
+    ±2σ of the agent's position uncertainty (σ = max(reported std, particle-filter σ); at most
+    ``max_shift_m``) — so a well-localized agent is never moved and one whose view overlaps
+    nobody's is left where its filter put it. Two rounds (the reference improves as the others
+    are registered). Then step 3 (the paper's binary evidence, or ``soft_evidence`` with the
+    residual σ) fuses the registered views. Unlike clustering detections (the paper's §III-B
+    objection), registration needs no association and no vehicle count: it matches grids.
+    """
+
+    def __init__(self, config, static_occluders=None, max_shift_m: float = 3.0, rounds: int = 2,
+                 clip: float = 3.0, soft: bool = False, min_gain: float = 5.0) -> None:
+        super().__init__(config, static_occluders)
+        self.max_shift_m, self.rounds, self.clip, self.soft, self.min_gain = max_shift_m, rounds, clip, soft, min_gain
+        self.last_shifts: dict[int, tuple[int, int]] = {}
+
+    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+        from cp_fusion_server.core import fuse_logodds
+
+        out = super().step(t_ns, agents)
+        spec = self.spec
+        res = spec.resolution
+        rep = {}
+        for a in agents:
+            rep[a.station_id] = float(a.pos_std)
+        views = list(out.views)
+        models = [self.model_for(v.station_id) for v in views]
+        sig = []
+        for i, v in enumerate(views):
+            cov = out.covariances[i][:2, :2]
+            pf = float(math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
+            sig.append(max(pf, rep.get(v.station_id, 0.0)))
+        base = list(views)
+        shifts = [(0, 0)] * len(views)
+        if len(views) >= 2:
+            for _ in range(self.rounds):
+                total = fuse_logodds(spec, views, models).astype(np.float32)
+                new = []
+                for i, v in enumerate(base):
+                    s = int(min(math.floor(2 * sig[i] / res), math.floor(self.max_shift_m / res)))
+                    if s < 1 or base[i].labels.size == 0:
+                        new.append(views[i])
+                        continue
+                    cur = views[i]
+                    # others' evidence = total − this agent's current contribution
+                    others_full = total.copy()
+                    if cur.labels.size:
+                        others_full[cur.window] -= _evidence(cur, models[i])
+                    h, w = v.labels.shape
+                    pad = np.zeros((h + 2 * s, w + 2 * s), dtype=np.float32)
+                    r0, c0 = v.r0 - s, v.c0 - s
+                    gr0, gc0 = max(r0, 0), max(c0, 0)
+                    gr1, gc1 = min(r0 + h + 2 * s, spec.height), min(c0 + w + 2 * s, spec.width)
+                    pad[gr0 - r0 : gr1 - r0, gc0 - c0 : gc1 - c0] = others_full[gr0:gr1, gc0:gc1]
+                    np.clip(pad, -self.clip, self.clip, out=pad)
+                    dr, dc, _ = best_shift(v.labels, pad, s, self.min_gain)
+                    shifts[i] = (dr, dc)
+                    new.append(shift_view(v, dr, dc, spec) if (dr or dc) else v)
+                views = new
+        self.last_shifts = {v.station_id: sh for v, sh in zip(base, shifts)}
+        if self.soft:
+            lo = np.zeros(spec.shape, dtype=np.float64)
+            for i, v in enumerate(views):
+                if v.labels.size:
+                    m = models[i]
+                    resid = 0.5 * res  # registration works in whole cells: ±½ cell remains
+                    lo[v.window] += soft_evidence(v.labels, resid / res, m.p_m1_given_a1, m.p_m1_given_a0)
+        else:
+            lo = fuse_logodds(spec, views, models)
+        joint = np.zeros(spec.shape, dtype=bool)
+        for v in views:
+            if v.labels.size:
+                joint[v.window] |= v.labels > 0
+        out.views = views
+        out.logodds = lo
+        out.probability = logodds_to_prob(lo)
+        out.uncertain = uncertain_mask(lo, self.config.uncertainty_band)
+        out.joint_fov = joint
+        return out

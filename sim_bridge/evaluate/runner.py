@@ -34,7 +34,7 @@ from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, Virtu
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import LocAwareCore
+from .locaware import LocAwareCore, RegisterCore
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -53,7 +53,8 @@ VARIANTS = {
     "delay300+comp": "CPMs 300 ms old, latency compensation",
     "misbehave": "one agent of six reports a biased position, baseline fusion",
     "misbehave+trust": "same inputs, trust weighting",
-    "locaware": "localization-uncertainty-aware sensor model (sim_bridge.evaluate.locaware)",
+    "locaware": "localization-uncertainty-aware soft evidence (sim_bridge.evaluate.locaware)",
+    "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
 }
 
 
@@ -233,8 +234,8 @@ def agent_input(o) -> AgentInput:
     )
 
 
-def variant_setup(variant: str) -> tuple[dict, int, bool, bool]:
-    """(FusionConfig overrides, delay in ms, misbehaving inputs?, loc-aware core?)."""
+def variant_setup(variant: str) -> tuple[dict, int, bool, str | bool]:
+    """(FusionConfig overrides, delay in ms, misbehaving inputs?, core wrapper: False | name)."""
     if variant == "baseline":
         return {}, 0, False, False
     if variant == "predict":
@@ -247,7 +248,9 @@ def variant_setup(variant: str) -> tuple[dict, int, bool, bool]:
     if variant == "misbehave+trust":
         return {"trust_weighting": True}, 0, True, False
     if variant == "locaware":
-        return {}, 0, False, True
+        return {}, 0, False, "locaware"
+    if variant == "register":
+        return {}, 0, False, "register"
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
 
 
@@ -262,7 +265,8 @@ def fuse_run(task: tuple) -> tuple:
     if p.sensor_model is not None:
         over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
     cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
-    core = (LocAwareCore if locaware else FusionCore)(cfg, static_occluders=world.static)
+    core = {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore}[locaware](
+        cfg, static_occluders=world.static)
     delay = int(round(delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
     gx0, gy0, gx1, gy1 = world.spec.extent
