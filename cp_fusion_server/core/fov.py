@@ -129,11 +129,23 @@ class PolarTable:
     bin_index: np.ndarray  # (2R+1, 2R+1) intp angle bin of each cell
     bin_angle: np.ndarray  # (n_bins,) centre angle of each bin, rad in [-π, π)
     polar_map: tuple[np.ndarray, np.ndarray]  # cv2 fixed-point map: polar (bins, R+1) -> window
+    # the dense pass runs on 16-bit copies (a third less memory traffic than float32 + intp):
+    dist_q: np.ndarray  # uint16 round(dist·q_scale) + 1 (≥ 1, so a 0 threshold hides a bin)
+    bin_q: np.ndarray  # uint16 bin index
+    q_scale: float  # quantization steps per cell (64 up to R ≈ 720 cells)
+
+    def quantize_hits(self, hit: np.ndarray) -> np.ndarray:
+        """Per-bin first-hit distances (cells; negative = bin hidden) as uint16 thresholds for
+        ``dist_q``: a cell is visible when ``dist_q <= threshold`` (exact to 1/q_scale cell)."""
+        q = np.floor(np.minimum(hit, 2.0 * self.radius) * self.q_scale) + 1.0
+        return np.where(hit < 0, 0.0, np.clip(q, 0.0, 65535.0)).astype(np.uint16)
 
 
 @lru_cache(maxsize=16)
 def polar_table(radius: int, bin_scale: float = 1.0) -> PolarTable:
     """Polar look-up table for a sensor range of ``radius`` cells (cached: ranges repeat)."""
+    if radius > 10000:
+        raise ValueError("sensor range too long for the grid resolution (more than 10 000 cells)")
     n_bins = max(16, int(math.ceil(2 * math.pi * max(radius, 1) * bin_scale)))
     yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1].astype(np.float64)
     dist = np.hypot(xx, yy).astype(np.float32)
@@ -144,9 +156,12 @@ def polar_table(radius: int, bin_scale: float = 1.0) -> PolarTable:
     mx = (radius + r[None, :] * np.cos(bin_angle)[:, None]).astype(np.float32)
     my = (radius + r[None, :] * np.sin(bin_angle)[:, None]).astype(np.float32)
     m1, m2 = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=True)
-    for a in (dist, bin_index, bin_angle):
+    q_scale = float(min(64.0, 65000.0 / (radius * math.sqrt(2.0) + 2.0)))
+    dist_q = (np.round(dist.astype(np.float64) * q_scale) + 1.0).astype(np.uint16)
+    bin_q = bin_index.astype(np.uint16)
+    for a in (dist, bin_index, bin_angle, dist_q, bin_q):
         a.setflags(write=False)
-    return PolarTable(radius, n_bins, dist, bin_index, bin_angle, (m1, m2))
+    return PolarTable(radius, n_bins, dist, bin_index, bin_angle, (m1, m2), dist_q, bin_q, q_scale)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -411,7 +426,6 @@ def compute_views(
         obj_cov_all = obj_cov_all + np.bincount(c_box[part], minlength=len(boxes))
 
     # ---- dense work per agent: one gather + one compare per sensor window
-    hit32 = hit.astype(np.float32)
     views = []
     s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
     ego_cells = c_ego.copy()
@@ -451,8 +465,8 @@ def compute_views(
                 continue
             tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
             tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
-            h_s = hit32[off_s[i] : off_s[i] + nb_s[i]]
-            v = t.dist[tsl] <= h_s.take(t.bin_index[tsl], mode="wrap")
+            h_q = t.quantize_hits(hit[off_s[i] : off_s[i] + nb_s[i]])
+            v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
             if static is not None:
                 v &= ~static[wr0:wr1, wc0:wc1]
             if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
