@@ -11,7 +11,6 @@ vehicle itself, and the most occupied cell within --radius.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 

@@ -20,7 +20,7 @@ import numpy as np
 from cp_schemas import codec, keys, models
 
 from .geo import Origin
-from .record import RealRecord, record_to_view, validate_record
+from .record import record_to_view, validate_record
 
 LOG_FIRST = 5
 """Each rejection reason is logged this many times; after that it is only counted."""
