@@ -3,7 +3,15 @@
 Import the public API from here: ``from cp_fusion_server.core import FusionCore, FusionConfig``.
 """
 
-from .bayes import SensorModel, count_labels, fuse_logodds, logodds_to_prob, prob_to_logodds
+from .bayes import (
+    SensorModel,
+    count_labels,
+    fuse_logodds,
+    fused_from_counts,
+    logodds_from_counts,
+    logodds_to_prob,
+    prob_to_logodds,
+)
 from .boxes import box_cells, box_corners, rasterize_boxes
 from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView, Sensor, compute_view
 from .grid import GridSpec
@@ -17,6 +25,8 @@ __all__ = [
     "SensorModel",
     "count_labels",
     "fuse_logodds",
+    "fused_from_counts",
+    "logodds_from_counts",
     "logodds_to_prob",
     "prob_to_logodds",
     "box_cells",

@@ -32,6 +32,7 @@ __all__ = [
     "count_labels",
     "fuse_logodds",
     "fused_from_counts",
+    "logodds_from_counts",
     "logodds_to_prob",
     "prob_to_logodds",
 ]
@@ -176,7 +177,9 @@ def count_labels(spec: GridSpec, views: list[AgentView], full: bool = False) -> 
             cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=v.labels)
         else:
             n_vis[sl] += v.labels > 0
-        n_occ[v.occ_rows - r0, v.occ_cols - c0] += 1
+        # flat 1-D fancy index: about 3x faster than a 2-D (rows, cols) one
+        lin = (v.occ_rows - r0).astype(np.intp) * n_occ.shape[1] + (v.occ_cols - c0)
+        n_occ.reshape(-1)[lin] += 1
     n_free = n_vis - n_occ
     return LabelCounts(r0, c0, n_occ, n_free)
 
@@ -236,26 +239,35 @@ def _count_tables(l_occ: float, l_free: float, band: float) -> tuple[np.ndarray,
 
 def fused_from_counts(
     spec: GridSpec, counts: LabelCounts, model: SensorModel, band: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reset-mode fusion when every agent shares one sensor model: ``(logodds, prob, uncertain)``.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reset-mode fusion when every agent shares one sensor model: ``(prob, uncertain)``.
 
-    Bit-identical to ``fuse_logodds`` (the table entries are the same float64 expression
-    a·l_occ + b·l_free) and to ``logodds_to_prob`` / ``uncertain_mask``, but one gather per
-    output instead of several passes over the grid.
+    Bit-identical to ``logodds_to_prob(fuse_logodds(...))`` and ``uncertain_mask`` (the table
+    entries are the same float64 expression a·l_occ + b·l_free), but one gather per output
+    instead of several passes over the grid. The log-odds grid itself is
+    ``logodds_from_counts`` (computed only when someone asks for it).
     """
-    t_lo, t_p, t_u = _count_tables(model.l_occ, model.l_free, float(band))
-    full = counts.n_occ.shape == spec.shape
-    if full:
-        return counts.lookup(t_lo), counts.lookup(t_p), counts.lookup(t_u)
-    lo = np.zeros(spec.shape, dtype=np.float64)
+    _, t_p, t_u = _count_tables(model.l_occ, model.l_free, float(band))
+    if counts.n_occ.shape == spec.shape:
+        return counts.lookup(t_p), counts.lookup(t_u)
     p = np.full(spec.shape, 0.5, dtype=np.float32)
     u = np.full(spec.shape, band > 0, dtype=bool)
     if counts.n_occ.size:
         sl = counts.window
-        lo[sl] = counts.lookup(t_lo)
         p[sl] = counts.lookup(t_p)
         u[sl] = counts.lookup(t_u)
-    return lo, p, u
+    return p, u
+
+
+def logodds_from_counts(spec: GridSpec, counts: LabelCounts, model: SensorModel) -> np.ndarray:
+    """Posterior log-odds (float64 H×W, prior 0) from the counts, for one shared sensor model."""
+    t_lo = _count_tables(model.l_occ, model.l_free, 0.0)[0]
+    if counts.n_occ.shape == spec.shape:
+        return counts.lookup(t_lo)
+    lo = np.zeros(spec.shape, dtype=np.float64)
+    if counts.n_occ.size:
+        lo[counts.window] = counts.lookup(t_lo)
+    return lo
 
 
 def logodds_to_prob(lo: np.ndarray) -> np.ndarray:

@@ -482,7 +482,8 @@ def compute_views(
         if not ego_inside:
             inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
             occ_r, occ_c = occ_r[inw], occ_c[inw]
-        labels[occ_r - r0, occ_c - c0] = VISIBLE_OCCUPIED
+        labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
+        labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
         o0, o1 = obj_start[k], obj_start[k] + n_obj[k]
         views.append(
             AgentView(

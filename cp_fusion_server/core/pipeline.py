@@ -18,12 +18,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from functools import partial
+from typing import Callable, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .bayes import SensorModel, count_labels, fuse_logodds, fused_from_counts, logodds_to_prob
+from .bayes import SensorModel, count_labels, fuse_logodds, fused_from_counts, logodds_from_counts, logodds_to_prob
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
 from .grid import GridSpec
@@ -103,7 +104,7 @@ class FusionOutput:
     t_ns: int
     spec: GridSpec
     probability: np.ndarray  # float32 H×W
-    logodds: np.ndarray  # float64 H×W
+    _logodds: np.ndarray | Callable[[], np.ndarray]  # float64 H×W, or how to compute it
     uncertain: np.ndarray  # bool H×W
     uncertain_fraction: float  # of the whole grid
     uncertain_fraction_in_fov: float  # of the joint FoV
@@ -114,6 +115,13 @@ class FusionOutput:
     views: list[AgentView]
     reports: list[ReliabilityReport]
     timing: dict[str, float]  # step -> seconds
+
+    @property
+    def logodds(self) -> np.ndarray:
+        """Posterior log-odds, float64 H×W (computed on first access in the reset fast path)."""
+        if callable(self._logodds):
+            self._logodds = self._logodds()
+        return self._logodds
 
     @property
     def labels(self) -> np.ndarray:
@@ -249,13 +257,17 @@ class FusionCore:
         # 3b fusion (one shared model and no prior: table look-ups on the counts, bit-identical)
         unc = None
         if prior is None and models and counts.fast and all(m == models[0] for m in models):
-            lo, prob, unc = fused_from_counts(spec, counts, models[0], cfg.uncertainty_band)
+            prob, unc = fused_from_counts(spec, counts, models[0], cfg.uncertainty_band)
+            lo: np.ndarray | Callable[[], np.ndarray] = partial(logodds_from_counts, spec, counts, models[0])
         else:
             lo = fuse_logodds(spec, views, models, prior, counts)
             prob = logodds_to_prob(lo)
         t6 = time.perf_counter()
-        # 4b remember
-        self.tracker.commit(t_ns, lo)
+        # 4b remember (predict mode only: reset mode needs no state)
+        if cfg.tracking_mode == "predict":
+            if callable(lo):
+                lo = lo()
+            self.tracker.commit(t_ns, lo)
         t7 = time.perf_counter()
         # 5b uncertain map
         if unc is None:
@@ -278,7 +290,7 @@ class FusionCore:
             t_ns=t_ns,
             spec=spec,
             probability=prob,
-            logodds=lo,
+            _logodds=lo,
             uncertain=unc,
             uncertain_fraction=n_unc / unc.size,
             uncertain_fraction_in_fov=frac_in,
