@@ -220,26 +220,34 @@ def _pair_first_hits(
         return
     idx = np.repeat(np.arange(len(b)), count)
     starts = np.cumsum(count) - count
+    j = np.arange(total) - starts[idx]  # position inside the pair's span
+    bins = first[idx] + j
     nbi = nb[idx]
-    bins = (first[idx] + np.arange(total) - starts[idx]) % nbi
+    bins = np.where(bins < 0, bins + nbi, np.where(bins >= nbi, bins - nbi, bins))
     flat = off[idx] + bins
-    # per-triple math in float32 (distances of at most a few hundred cells: ample precision)
-    a = (bin_angle[flat] - b[idx, 2]).astype(np.float32)
-    ddx = np.cos(a)
-    ddy = np.sin(a)
+    # ray direction in the box frame without per-triple trigonometry: the angle is
+    # φ0 + j·bw (φ0 per pair), so cos/sin follow from the angle-addition formulas with
+    # cos(j·bw), sin(j·bw) (per triple, one multiply-add each). Float32: distances of a few
+    # hundred cells need no more.
     f32 = np.float32
-    oxi, oyi, hli, hwi = ox.astype(f32)[idx], oy.astype(f32)[idx], hl.astype(f32)[idx], hw.astype(f32)[idx]
+    phi0 = -math.pi + (first + 0.5) * bw - b[:, 2]
+    jb = (j * bw[idx]).astype(f32)
+    cj, sj = np.cos(jb), np.sin(jb)
+    c0, s0 = np.cos(phi0).astype(f32)[idx], np.sin(phi0).astype(f32)[idx]
+    ddx = c0 * cj - s0 * sj
+    ddy = s0 * cj + c0 * sj
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_x = 1.0 / ddx
-        inv_y = 1.0 / ddy
-        tx1 = (-hli - oxi) * inv_x
-        tx2 = (hli - oxi) * inv_x
-        ty1 = (-hwi - oyi) * inv_y
-        ty2 = (hwi - oyi) * inv_y
-        tmin = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
-        tmax = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+        inv_x = f32(1.0) / ddx
+        inv_y = f32(1.0) / ddy
+        # slab method, symmetric form: entry/exit along x at a ∓ e, with a = −o·inv, e = h·|inv|
+        ax = -ox.astype(f32)[idx] * inv_x
+        ay = -oy.astype(f32)[idx] * inv_y
+        ex = hl.astype(f32)[idx] * np.abs(inv_x)
+        ey = hw.astype(f32)[idx] * np.abs(inv_y)
+        tmin = np.maximum(ax - ex, ay - ey)
+        tmax = np.minimum(ax + ex, ay + ey)
     # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
-    # which is right unless the sensor lies inside that slab; the bins are ~0.6 mrad wide and
+    # which is right unless the sensor lies inside that slab; bins are ~0.6 mrad wide and
     # centred off-axis, so exact parallels do not survive rounding in practice
     ok = (tmax >= tmin) & (tmax >= 0)
     d = np.where(ok, np.maximum(tmin, f32(0.0)), f32(np.inf)) / f32(res)
