@@ -351,9 +351,14 @@ def compute_views(
     b_local = np.concatenate(local).astype(np.int64) if local else np.zeros(0, np.int64)
     b_marg = np.concatenate(marg) if marg else np.zeros(0)
     c_rows, c_cols, c_box = box_cells(spec, boxes, b_marg)
-    c_owner = b_owner[c_box]
-    c_ego = b_local[c_box] < 0
-    cell_bounds = np.searchsorted(c_owner, np.arange(k_agents + 1))
+    # cells come grouped by box and boxes by agent: per-box / per-agent ranges of the cell
+    # arrays replace per-cell gathers (sequential repeats are much cheaper than gathers)
+    cpb = np.bincount(c_box, minlength=len(boxes)) if len(boxes) else np.zeros(0, np.int64)
+    cell_start = np.concatenate([[0], np.cumsum(cpb)])
+    agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
+    cell_bounds = cell_start[agent_box0]
+    ego_box = b_local < 0
+    c_ego = np.repeat(ego_box, cpb)
 
     # ---- sensors of all agents
     s_agent, s_geo, tables = [], [], []
@@ -408,12 +413,13 @@ def compute_views(
             box_full[p_b[ok]] = True
 
     # ---- coverage of claimed object cells: range, sector, static; not other objects
-    covered = box_full[c_box] & ~c_ego
-    todo = np.flatnonzero(~covered & ~c_ego)
+    covered = np.repeat(box_full & ~ego_box, cpb)
+    todo = np.flatnonzero(np.repeat(~box_full & ~ego_box, cpb))
+    part_cells = np.zeros(0, dtype=np.int64)
     if len(todo) and n_s:
         # pairs (cell, sensor of its owner)
         s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-        own = c_owner[todo]
+        own = b_owner[c_box[todo]]
         ns = s_bounds[own + 1] - s_bounds[own]
         tot = int(ns.sum())
         q_cell = np.repeat(todo, ns)
@@ -423,20 +429,22 @@ def compute_views(
         dist = np.hypot(dc, dr).astype(np.float32)
         bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * nb_s[q_s]).astype(np.int64)) % nb_s[q_s]
         cov_q = dist <= cap[off_s[q_s] + bins].astype(np.float32)
-        cov_cell = np.zeros(len(c_rows), dtype=bool)
-        np.logical_or.at(cov_cell, q_cell[cov_q], True)
-        covered |= cov_cell
+        part_cells = np.unique(q_cell[cov_q])
+        covered[part_cells] = True
     occupied = covered | c_ego
-    obj_cells_all = np.bincount(c_box, minlength=len(boxes))  # ego boxes counted too: never read
-    obj_cov_all = np.where(box_full, obj_cells_all, 0)
-    part = ~box_full[c_box] & covered
-    if part.any():
-        obj_cov_all = obj_cov_all + np.bincount(c_box[part], minlength=len(boxes))
+    obj_cells_all = cpb  # ego boxes counted too: never read
+    obj_cov_all = np.where(box_full, cpb, 0)
+    if len(part_cells):
+        obj_cov_all = obj_cov_all + np.bincount(c_box[part_cells], minlength=len(boxes))
 
     # ---- dense work per agent: one gather + one compare per sensor window
     views = []
     s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-    ego_cells = c_ego.copy()
+    ego_cells = c_ego
+    ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
+    mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in s_geo])
+    s_ok = (ego_hd[s_agent_a] + mount_r + res <= np.array([g[2] for g in s_geo]) * res) if n_s else np.zeros(0, bool)
+    ego_ok = np.bincount(s_agent_a, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
     for k, q in enumerate(requests):
         ca, cb = cell_bounds[k], cell_bounds[k + 1]
         sens = range(s_bounds[k], s_bounds[k + 1])
@@ -447,11 +455,7 @@ def compute_views(
         lo_c = [sc_a[i] - s_geo[i][2] for i in sens]
         hi_c = [sc_a[i] + s_geo[i][2] + 1 for i in sens]
         # the ego footprint lies inside a sensor window unless the range is shorter than the car
-        ego_inside = q.ego_size is None or any(
-            math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) + math.hypot(s_geo[i][0].mount_x, s_geo[i][0].mount_y) + res
-            <= s_geo[i][2] * res
-            for i in sens
-        )
+        ego_inside = q.ego_size is None or bool(ego_ok[k])
         if len(e_rows) and not ego_inside:
             lo_r.append(int(e_rows.min()))
             hi_r.append(int(e_rows.max()) + 1)
