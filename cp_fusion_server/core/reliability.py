@@ -222,8 +222,10 @@ def assess(
     ids = [v.station_id for v in views]
     # check 2.1: each agent's own footprint cells (labelled occupied by it) that others see free
     lin = cr * spec.width + cc  # sorted
-    ego_a = np.concatenate([np.full(len(v.ego_rows), i) for i, v in enumerate(views)])
-    ego_lin = np.concatenate([v.ego_rows.astype(np.int64) * spec.width + v.ego_cols for v in views])
+    ego_a = np.repeat(np.arange(k), [len(v.ego_rows) for v in views])
+    ego_lin = np.concatenate([v.ego_rows for v in views]).astype(np.int64) * spec.width + np.concatenate(
+        [v.ego_cols for v in views]
+    )
     pos = np.searchsorted(lin, ego_lin)
     valid = pos < n_c
     ego_a, pos = ego_a[valid], pos[valid]
