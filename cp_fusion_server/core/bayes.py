@@ -148,6 +148,9 @@ class LabelCounts:
 
 
 def _bbox(views: list[AgentView], spec: GridSpec) -> tuple[int, int, int, int]:
+    # an agent whose sensor window misses the grid has an empty view whose (r0, c0) may lie
+    # off the grid: it must not stretch the union box past the grid's edge
+    views = [v for v in views if v.labels.size]
     if not views:
         return 0, 0, 0, 0
     r0 = min(v.r0 for v in views)
