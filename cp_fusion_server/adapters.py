@@ -46,14 +46,22 @@ def agent_input_from_cpm(cpm: models.CPM,
     )
 
 
-def region_header(region: str, t_ns: int, seq: int, agents: list[int]) -> models.RegionHeader:
-    return models.RegionHeader(region=region, generation_time_ns=t_ns, seq=seq % 2**32, agents=agents)
+def region_header(region: str, t_ns: int, seq: int, agents: list[int],
+                  inputs: list[models.InputRef] | None = None) -> models.RegionHeader:
+    return models.RegionHeader(region=region, generation_time_ns=t_ns, seq=seq % 2**32, agents=agents,
+                               inputs=inputs or [])
 
 
-def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str) -> models.FusedGrid:
+def input_refs(cpms: list[models.CPM]) -> list[models.InputRef]:
+    return [models.InputRef(station_id=c.header.station_id, seq=c.header.seq,
+                            generation_time_ns=c.header.generation_time_ns) for c in cpms]
+
+
+def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
+                   inputs: list[models.InputRef] | None = None) -> models.FusedGrid:
     s = out.spec
     return models.FusedGrid(
-        header=region_header(region, out.t_ns, seq, out.station_ids),
+        header=region_header(region, out.t_ns, seq, out.station_ids, inputs),
         grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
                                    stamp_ns=out.t_ns),

@@ -112,6 +112,7 @@ class FusionServer:
         bus.declare_alive(s, "fusion", cfg.region)
         self.step_ms: list[float] = []
         self.steps = 0
+        self.config_json = cfg.model_dump_json()
 
     # -- clock ---------------------------------------------------------------------
     def now_ns(self) -> int:
@@ -196,9 +197,12 @@ class FusionServer:
 
     # -- one period ----------------------------------------------------------------
     def step(self) -> models.ReliabilityReport | None:
+        if not self.static_loaded:
+            return None  # --static-map truth: no step before the map is known (a core made
+            # without it and then replaced would make the run irreproducible from its log)
         now = self.now_ns()
         max_age_ns = int(self.cfg.max_age_ms * 1e6)
-        inputs, ages = [], {}
+        inputs, used, ages = [], [], {}
         stale_now = 0
         for sid in sorted(self.agents):
             st = self.agents[sid]
@@ -209,12 +213,14 @@ class FusionServer:
                 stale_now += 1
                 continue
             inputs.append(adapters.agent_input_from_cpm(st.latest, st.sensors))
+            used.append(st.latest)
             ages[sid] = age_ns / 1e6
         self.health.stale += stale_now
         t0 = time.perf_counter()
         out = self.core.step(now, inputs)
         self.seq += 1
-        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking)
+        refs = adapters.input_refs(used)
+        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs)
         unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
         self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_gone = sorted(self.gone)
@@ -226,6 +232,7 @@ class FusionServer:
             fov_coverage=float(joint.mean()) if joint.size else 0.0,
             inputs=self.health.model_copy(deep=True),
             timings_ms={k: v * 1e3 for k, v in out.timing.items()},
+            config_json=self.config_json,
         )
         self.bus.publish(self.k_grid, grid, large=True)
         self.bus.publish(self.k_unc, unc, large=True)

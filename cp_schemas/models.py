@@ -308,14 +308,27 @@ class FoxgloveGrid(Strict):
         return base64.b64decode(self.data, validate=True)
 
 
+class InputRef(Strict):
+    """One CPM a fusion step used: enough to find it again in a log and redo the step."""
+
+    station_id: U32
+    seq: U32
+    generation_time_ns: StampNs
+
+
 class RegionHeader(Strict):
-    """Header for server outputs: who made it, for which region, when, which inputs."""
+    """Header for server outputs: who made it, for which region, when, which inputs.
+
+    ``inputs`` names the exact CPMs fused in this step, so a recorded run can be recomputed
+    bit for bit from its log (``cp-log reproduce``) whatever the network timing was.
+    """
 
     protocol_version: int = PROTOCOL_VERSION
     region: Annotated[str, Field(max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")] = "main"
     generation_time_ns: StampNs
     seq: U32
     agents: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
+    inputs: list[InputRef] = Field(default_factory=list, max_length=MAX_AGENTS)
 
     @field_validator("protocol_version")
     @classmethod
@@ -389,6 +402,8 @@ class ReliabilityReport(Strict):
     fov_coverage: Prob = 0.0
     inputs: InputHealth = Field(default_factory=InputHealth)
     timings_ms: dict[str, Annotated[float, _finite(0.0, 1e7)]] = Field(default_factory=dict)
+    config_json: Annotated[str, Field(max_length=16384)] = Field(
+        "", description="the server's ServerConfig as JSON, so a log says how it was fused")
 
 
 # --- ground truth and clock ----------------------------------------------------------

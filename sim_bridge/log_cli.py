@@ -2,6 +2,7 @@
 
     cp-log info run.mcap [--json]
     cp-log validate run.mcap      every message against the JSON Schema stored with it
+    cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
 """
 
 from __future__ import annotations
@@ -21,9 +22,15 @@ def main(argv: list[str] | None = None) -> int:
     pi.add_argument("--json", action="store_true", help="machine-readable output")
     pv = sub.add_parser("validate", help="check every message against the JSON Schema stored in the log")
     pv.add_argument("logs", nargs="+", help="MCAP file(s)")
+    pr = sub.add_parser("reproduce", help="recompute every recorded fused grid from the log's CPMs with a "
+                        "fresh fusion core (same config and seed) and compare")
+    pr.add_argument("log", help="MCAP file")
+    pr.add_argument("--region", default="main")
     args = p.parse_args(argv)
     if args.cmd == "validate":
         return _validate(args.logs)
+    if args.cmd == "reproduce":
+        return _reproduce(args.log, args.region)
     code = 0
     for path in args.logs:
         try:
@@ -62,3 +69,16 @@ def _validate(paths: list[str]) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def _reproduce(path: str, region: str) -> int:
+    from cp_fusion_server.reproduce import reproduce
+
+    try:
+        res = reproduce(((k, m) for k, m, _lt, _pt in reader.iter_models(path)), region=region)
+    except (OSError, ValueError) as err:
+        print(f"cp-log: cannot reproduce {path}: {err}", file=sys.stderr)
+        return 3
+    print(f"{path}: {res.grids} fused grids recomputed, {res.identical} identical, "
+          f"max |dp| = {res.max_abs_diff:.3g}, {res.missing_inputs} inputs missing from the log")
+    return 0 if res.ok else 1

@@ -26,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
         "log opens in Foxglove or Lichtblick. With --recover, salvage a damaged log instead.",
         scenario=False,
     )
+    p.add_argument("--scenario", default=None,
+                   help="record only this scenario's key space cp/<scenario>/** (default: every cp/** key)")
     p.add_argument("--out", "-o", help="output MCAP file (with rotation: NAME_0000.mcap, NAME_0001.mcap, ...)")
     p.add_argument("--keys", action="append", default=None, metavar="KEYEXPR",
                    help="key expression to record (repeatable; default cp/**)")
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.out:
         cli.fail(log, "--out FILE.mcap is required")
-    keyexprs = args.keys or ["cp/**"]
+    keyexprs = args.keys or [f"cp/{args.scenario}/**" if args.scenario else "cp/**"]
     stop = cli.stop_event()
     try:
         writer = LogWriter(

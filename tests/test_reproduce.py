@@ -1,0 +1,47 @@
+"""A recorded live run is recomputed bit for bit from its MCAP log by a fresh fusion core."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+
+from conftest import ROOT, console
+from cp_fusion_server.reproduce import reproduce
+from cp_schemas import models
+from sim_bridge.mcap_io import reader
+
+
+def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, tmp_path):
+    common = ["--scenario", "repro", "--connect", router, "--mode", "client"]
+    log = tmp_path / "run.mcap"
+    rec = procs.start(console("cp-record"), *common, "--out", str(log), name="record")
+    fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "200",
+                         "--resolution", "0.5", "--tracking", "predict", "--seed", "3", name="fusion")
+    for sid in (1, 2, 3):
+        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--delay-ms", "60",
+                    "--jitter-ms", "30", "--loss", "0.1", name=f"agent{sid}")
+    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+                      "--pace", "realtime", "--duration", "10", "--connected", "ids:cv1,cv2,cv3",
+                      "--wait-agents", "3", "--loc-noise", "1.0", name="sim")
+    assert sim.wait(timeout=90) == 0, procs.output(sim)
+    time.sleep(1.0)
+    for p in (fusion, rec):
+        p.terminate()
+        p.wait(timeout=20)
+    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = int(out.stdout.split(": ")[1].split()[0])
+    assert n > 50 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+
+    # the comparison can fail: with another seed the particle filters differ, and so do grids
+    msgs = [(k, m) for k, m, _lt, _pt in reader.iter_models(log)]
+    changed = []
+    for k, m in msgs:
+        if isinstance(m, models.ReliabilityReport) and m.config_json:
+            cfg = json.loads(m.config_json)
+            cfg["seed"] = 4
+            m = m.model_copy(update={"config_json": json.dumps(cfg)})
+        changed.append((k, m))
+    res = reproduce(changed)
+    assert res.grids == n and res.identical < n and res.max_abs_diff > 0.1
