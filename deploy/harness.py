@@ -654,7 +654,10 @@ def scn_agent_loss(h: Harness) -> str:
                    for r in probe.reports_since(t))
 
     def back(station: int, t: float):
-        return any(station in set(a) for a in probe.grids_since(t))
+        """Fused again (in a grid's header) and reported alive again, both after t."""
+        return (any(station in set(a) for a in probe.grids_since(t))
+                and any(station in r.inputs.agents_alive and station not in r.inputs.agents_gone
+                        for r in probe.reports_since(t)))
 
     try:
         h.wait_grids(s, probe, set(AGENTS), timeout=150)
@@ -690,23 +693,29 @@ def scn_router_restart(h: Harness) -> str:
     try:
         h.wait_grids(s, probe, set(AGENTS), timeout=150)
         probe.collect(3)
-        t = time.monotonic()
-        t_wall_ns = time.time_ns()
+        t_down = time.monotonic()
         s.compose("restart", "-t", "2", "router")
+        t_up, t_up_wall_ns = time.monotonic(), time.time_ns()
         # The probe reconnects by address; a restarted container normally keeps it, but re-read.
         ip = s.ip("router", "core")
         if f"tcp/{ip}:7447" != probe.endpoint:
             probe.close()
             probe = h.probe(s)
-        _, dt_any = wait_for("grids after the restart", lambda: len(probe.grids_since(t + 0.5)) > 0, bound)
-        dt_all = h.wait_grids(s, probe, set(AGENTS), timeout=bound, since=t)
+        _, dt_any = wait_for("grids after the restart", lambda: len(probe.grids_since(t_up)) > 0, bound)
+        dt_all = h.wait_grids(s, probe, set(AGENTS), timeout=bound, since=t_up)
         probe.collect(3)
+        # The longest silence in fused grids around the restart, as the host saw it.
+        ts = [x for x, _ in probe.grid_log if x >= t_down - 5]
+        gap = max((b - a for a, b in zip(ts, ts[1:])), default=float("nan"))
         topics = stop_recorder_and_read(h, s)
-        after = sum(1 for name, tt in topics.items() if "/grid/" in name and tt["last_ns"] > t_wall_ns)
+        after = [n for n, tt in topics.items() if re.search(r"/grid/", n) and tt["last_ns"] > t_up_wall_ns]
         if not after:
             raise Fail("the recording holds no grid after the restart")
-        return (f"grids resumed {dt_any:.1f} s after restart, all six agents {dt_all:.1f} s "
-                f"(bound {bound:.0f} s); recording readable, {topic_count(topics, 'grid')} grids")
+        if not gap < bound:
+            raise Fail(f"grids stopped for {gap:.1f} s (bound {bound:.0f} s)")
+        return (f"router restart took {t_up - t_down:.1f} s; grids back {dt_any:.1f} s after it was up, "
+                f"from all six agents {dt_all:.1f} s; longest grid gap {gap:.1f} s (bound {bound:.0f} s); "
+                f"recording readable, {topic_count(topics, 'grid')} grids, some after the restart")
     finally:
         probe.close()
 
