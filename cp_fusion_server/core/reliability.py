@@ -182,7 +182,7 @@ def assess(
     n_c = len(cr)
     # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
     # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
-    e_c, e_a, e_l = [], [], []
+    e_c, e_l, e_n = [], [], []
     heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
     r0s = np.array([v.r0 for v in views], dtype=np.int64)
     run_a = np.searchsorted(cr, r0s)
@@ -190,18 +190,20 @@ def assess(
     for i, v in enumerate(views):
         a, b = int(run_a[i]), int(run_b[i])
         if b <= a:
+            e_n.append(0)
             continue
         w = v.labels.shape[1]
         lc = cc[a:b] - v.c0
-        ok = (lc >= 0) & (lc < w)
-        idx = a + np.flatnonzero(ok)
-        lv = v.labels.reshape(-1)[(cr[idx] - v.r0) * w + lc[ok]]
+        ok = np.less(lc.view(np.uint64), w)  # 0 <= lc < w in one compare
+        lin = (cr[a:b] - v.r0) * w + lc
+        idx = np.flatnonzero(ok)
+        lv = v.labels.reshape(-1)[lin[idx]]
         seen = lv.nonzero()[0]
-        e_c.append(idx[seen])
-        e_a.append(np.full(len(seen), i))
+        e_c.append(idx[seen] + a)
         e_l.append(lv[seen])
+        e_n.append(len(seen))
     cell = np.concatenate(e_c)
-    agent = np.concatenate(e_a)
+    agent = np.repeat(np.arange(k), e_n)
     is_o = np.concatenate(e_l) == VISIBLE_OCCUPIED
     n_o = np.bincount(cell[is_o], minlength=n_c)
     n_f = np.bincount(cell[~is_o], minlength=n_c)
