@@ -52,10 +52,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int) -> None:
-    """Runs in its own process: n_agents sessions, each putting at ``hz``, staggered."""
-    buses = [Bus(BusConfig(mode="client", connect=[endpoint])) for _ in range(n_agents)]
-    pubs = [b.publisher(keys.cpm("bench", i)) for i, b in enumerate(buses)]
+def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int,
+               n_sessions: int = 0) -> None:
+    """Runs in its own process: n_agents publishers, each putting at ``hz``, staggered, over
+    ``n_sessions`` Zenoh sessions (0: one per agent, as separate agent processes would)."""
+    n_sessions = n_sessions or n_agents
+    buses = [Bus(BusConfig(mode="client", connect=[endpoint])) for _ in range(n_sessions)]
+    pubs = [buses[i % n_sessions].publisher(keys.cpm("bench", i)) for i in range(n_agents)]
     templates = [sample_cpm(i, 0, n_objects) for i in range(n_agents)]
     time.sleep(1.0)
     period = 1.0 / hz
@@ -76,7 +79,8 @@ def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_object
         b.close()
 
 
-def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int = 30) -> dict[str, float]:
+def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int = 30,
+                 n_sessions: int = 0) -> dict[str, float]:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     bindir = os.path.dirname(sys.executable)
@@ -91,7 +95,7 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             inbox = bus.subscribe("cp/bench/cpm/*", maxsize=1_000_000, decode=False)
             pub = subprocess.Popen([sys.executable, "-m", "cp_schemas.bench_bus", "--publisher", endpoint,
-                                    str(n_agents), str(hz), str(seconds), str(n_objects)])
+                                    str(n_agents), str(hz), str(seconds), str(n_objects), str(n_sessions)])
             pub.wait(timeout=seconds + 120)
             time.sleep(0.3)
             got = inbox.drain(max_items=10_000_000)
@@ -117,12 +121,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"codec: 30-object CPM ({c['bytes']:.0f} B JSON): encode+validate+decode "
           f"{c['msgs_per_s']:,.0f} msg/s per core ({c['us_per_msg']:.1f} us/msg)")
     print(f"\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
-    print(f"{'agents':>7} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
-    for n in (1, 10, 100):
+    print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
+          "agents sharing one session, the baseline that isolates per-session cost)")
+    print(f"{'agents':>7} {'sessions':>9} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
+    for n, sessions in ((1, 1), (10, 10), (100, 100), (100, 1)):
         seconds = (3.0 if args.quick else 10.0) if n == 1 else (2.0 if args.quick else 5.0)
-        r = latency_case(n, seconds)
-        print(f"{r['agents']:>7} {r['received']:>9} {r['expected']:>9} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
-              f"{r['max_ms']:>8.2f}", flush=True)
+        r = latency_case(n, seconds, n_sessions=sessions)
+        print(f"{r['agents']:>7} {sessions:>9} {r['received']:>9} {r['expected']:>9} {r['p50_ms']:>8.2f} "
+              f"{r['p99_ms']:>8.2f} {r['max_ms']:>8.2f}", flush=True)
     return 0
 
 
@@ -138,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
-        _publisher(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]))
+        _publisher(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]),
+                   int(sys.argv[7]))
     else:
         raise SystemExit(main())
