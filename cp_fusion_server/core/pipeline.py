@@ -123,6 +123,10 @@ class FusionOutput:
             self._logodds = self._logodds()
         return self._logodds
 
+    @logodds.setter
+    def logodds(self, value: np.ndarray) -> None:
+        self._logodds = value
+
     @property
     def labels(self) -> np.ndarray:
         """Per-agent labels K×H×W uint8 (built on demand: windows are what is stored)."""
