@@ -3,6 +3,7 @@
 Layout (``<s>`` is the scenario, the key space of one run)::
 
     cp/<s>/cpm/<station_id>            CPM from one agent
+    cp/<s>/real/<station_id>           a real vehicle's own CPMs, before its adapter checks them
     cp/<s>/view/<station_id>           simulator -> agent virtual view
     cp/<s>/truth                       ground truth frame
     cp/<s>/clock                       simulation clock
@@ -24,6 +25,7 @@ _CHUNK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 KIND_MODEL: dict[str, type[models.Strict]] = {
     "cpm": models.CPM,
+    "real": models.CPM,
     "view": models.AgentView,
     "truth": models.GroundTruth,
     "clock": models.Clock,
@@ -31,7 +33,8 @@ KIND_MODEL: dict[str, type[models.Strict]] = {
     "uncertainty": models.UncertaintyMap,
     "reliability": models.ReliabilityReport,
 }
-_KINDS_WITH_ID = {"cpm", "view", "grid", "uncertainty", "reliability"}
+_KINDS_WITH_ID = {"cpm", "real", "view", "grid", "uncertainty", "reliability"}
+_STATION_KINDS = {"cpm", "real", "view"}
 
 
 class KeyError_(ValueError):
@@ -47,6 +50,10 @@ def _chunk(value: object, what: str) -> str:
 
 def cpm(scenario: str, station_id: int) -> str:
     return f"{ROOT}/{_chunk(scenario, 'scenario')}/cpm/{int(station_id)}"
+
+
+def real(scenario: str, station_id: int) -> str:
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/real/{int(station_id)}"
 
 
 def view(scenario: str, station_id: int) -> str:
@@ -100,7 +107,7 @@ class ParsedKey:
 
     @property
     def station_id(self) -> int | None:
-        if self.kind in ("cpm", "view") and self.ident is not None:
+        if self.kind in _STATION_KINDS and self.ident is not None:
             return int(self.ident)
         return None
 
@@ -114,7 +121,7 @@ def parse(key: str) -> ParsedKey:
     if kind == "alive" and len(rest) == 2:
         return ParsedKey(scenario, kind, ident=rest[1], role=rest[0])
     if kind in _KINDS_WITH_ID and len(rest) == 1:
-        if kind in ("cpm", "view") and not rest[0].isdigit():
+        if kind in _STATION_KINDS and not rest[0].isdigit():
             raise KeyError_(f"station id in {key!r} is not an integer")
         return ParsedKey(scenario, kind, ident=rest[0])
     if kind in KIND_MODEL and kind not in _KINDS_WITH_ID and not rest:

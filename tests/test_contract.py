@@ -93,6 +93,7 @@ def test_keys_build_and_parse():
     p = keys.parse(k)
     assert (p.scenario, p.kind, p.station_id, p.model) == ("roundabout", "cpm", 42, models.CPM)
     assert keys.parse(keys.alive("s", "agent", 3)).role == "agent"
+    assert keys.parse(keys.real("s", 4)).station_id == 4 and keys.model_for_key(keys.real("s", 4)) is models.CPM
     assert keys.model_for_key(keys.grid("s", "north")) is models.FusedGrid
     assert keys.model_for_key(keys.truth("s")) is models.GroundTruth
     for bad in ("cp/s/cpm/abc", "zz/s/cpm/1", "cp/s/unknown", "cp/s/truth/extra"):

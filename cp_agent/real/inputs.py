@@ -26,8 +26,7 @@ Handler = Callable[[bytes, str, str], None]
 def real_key(scenario: str, station_id: int) -> str:
     """Where a vehicle's own stack puts its CPMs for the adapter to check and forward."""
     from cp_schemas import keys
-    keys._chunk(scenario, "scenario")
-    return f"{keys.ROOT}/{scenario}/real/{int(station_id)}"
+    return keys.real(scenario, station_id)
 
 
 def parse_input(spec: str) -> tuple[str, int | None]:
