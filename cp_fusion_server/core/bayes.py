@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+from .fov import AgentView
 from .grid import GridSpec
 
 __all__ = [

@@ -26,8 +26,12 @@ Method (whole-array, cost proportional to the sensor range, not to the grid):
   the static map, so they make no claim about it.
 
 Approximations (documented, bounded): the sensor sits at the centre of its cell (error at most
-half a cell), and a cell's visibility is decided along its bin's centre ray (error at most half
-a bin, about half a cell at full range).
+half a cell); a cell's visibility is decided along its bin's centre ray (error at most half
+a bin, about half a cell at full range); the dense compare runs on distances quantized to
+1/64 cell (uint16), which is what keeps the window pass small in memory traffic.
+
+All agents of a step go through ``compute_views`` together: the sparse geometry is batched
+over agents, only the dense window pass is per agent.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bayes import LabelCounts, prob_to_logodds
-from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+from .fov import VISIBLE_OCCUPIED, AgentView
 from .grid import GridSpec
 
 __all__ = ["ReliabilityReport", "assess", "uncertain_mask"]
