@@ -20,9 +20,11 @@ Per agent:
 Per grid: the uncertain-cell map |p − 0.5| < band and its fraction (of the grid and of the joint
 FoV).
 
-Conflicts can only be where some agent says occupied and another free, so the dense work is two
-compares over the count grids; the per-agent work is on that (small) conflict set, stacked as a
-K×C label matrix, and the pairwise ``against`` table is two small matrix products.
+Conflicts can only be where some agent says occupied and another free, and occupied claims are
+sparse, so the conflict set comes from the count grids without a dense pass. The per-agent work
+is on that (small) set, as sparse (agent, cell, label) entries; the pairwise ``against`` tables
+are a join of the occupied and the free entries on the cell, so they cost the number of
+disagreeing pairs, not agents² × cells.
 """
 
 from __future__ import annotations
