@@ -215,9 +215,11 @@ def fuse_logodds(
         sl = c.window
         if c.n_occ.size == 0:
             continue
-        # float64 throughout (OpenCV's addWeighted rounds through float32: not exact enough)
-        inc = np.multiply(c.n_occ, l_occ, dtype=np.float64)
-        inc += np.multiply(c.n_free, l_free, dtype=np.float64)
+        if c.fast:  # table look-up: the same float64 expression, bit-identical
+            inc = c.lookup(_count_tables(l_occ, l_free, 0.0)[0])
+        else:  # float64 throughout (OpenCV's addWeighted rounds through float32: not exact enough)
+            inc = np.multiply(c.n_occ, l_occ, dtype=np.float64)
+            inc += np.multiply(c.n_free, l_free, dtype=np.float64)
         if prior_logodds is None and len(groups) == 1:
             lo[sl] = inc
         else:

@@ -42,13 +42,22 @@ def velocity_cells(
     past[:, 0] -= o[:, 2] * dt_s
     past[:, 1] -= o[:, 3] * dt_s
     r, c, i = box_cells(spec, np.concatenate([now, past]), margin)
+    if len(r) == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0), np.zeros(0)
     i = i % len(o)
-    lin = r.astype(np.int64) * spec.width + c
-    uniq, inv = np.unique(lin, return_inverse=True)
-    cnt = np.bincount(inv)
-    vx = np.bincount(inv, weights=o[i, 2]) / cnt
-    vy = np.bincount(inv, weights=o[i, 3]) / cnt
-    return uniq // spec.width, uniq % spec.width, vx, vy
+    # per-cell means by bincount over the cells' bounding box (no sort: many agents report the
+    # same objects, so the cell list is long and full of repeats)
+    r0, c0 = int(r.min()), int(c.min())
+    w = int(c.max()) - c0 + 1
+    n = (int(r.max()) - r0 + 1) * w
+    lin = (r - r0).astype(np.int64) * w + (c - c0)
+    cnt = np.bincount(lin, minlength=n)
+    sx = np.bincount(lin, weights=o[i, 2], minlength=n)
+    sy = np.bincount(lin, weights=o[i, 3], minlength=n)
+    cells = np.flatnonzero(cnt)
+    k = cnt[cells]
+    return cells // w + r0, cells % w + c0, sx[cells] / k, sy[cells] / k
 
 
 def _bilinear(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
