@@ -1,0 +1,79 @@
+"""The dockerised harness (deploy/harness), and quick checks of the deploy/ files.
+
+The full harness is slow (a cached build plus six scenarios, minutes) and needs Docker:
+    .venv/bin/python -m pytest -m harness tests/test_harness.py
+The other tests here are fast and run in the normal suite (they skip without docker-compose).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+
+
+def _compose() -> list[str] | None:
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"],
+                                                 capture_output=True).returncode == 0:
+        return ["docker", "compose"]
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    return None
+
+
+@pytest.mark.parametrize("files", [
+    ["compose.yaml"],
+    ["compose.yaml", "compose.harness.yaml"],
+    ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml"],
+    ["compose.yaml", "compose.publish.yaml", "compose.vehicle.yaml"],
+])
+def test_compose_files_resolve(files: list[str]) -> None:
+    compose = _compose()
+    if compose is None:
+        pytest.skip("no docker compose / docker-compose")
+    cmd = [*compose, "-p", "cph-config-check"]
+    for f in files:
+        cmd += ["-f", str(DEPLOY / f)]
+    p = subprocess.run(cmd + ["config"], capture_output=True, text=True, cwd=DEPLOY,
+                       env={**os.environ, "CP_IMAGE": "cp-hybrid:check", "AGENT3_DELAY_MS": "80"})
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    for svc in ["router", "sim", "fusion", "recorder", *[f"agent{i}" for i in range(1, 7)]]:
+        assert f"  {svc}:" in out
+    assert "--station-id 3" in out and "--delay-ms 80" in out
+    if "compose.two-routers.yaml" in files:
+        assert "tcp/router-b:7447" in out
+
+
+def test_router_configs_load() -> None:
+    zenoh = pytest.importorskip("zenoh")
+    for f in sorted((DEPLOY / "routers").glob("*.json5")):
+        zenoh.Config.from_file(str(f))
+
+
+def test_harness_lists_scenarios() -> None:
+    p = subprocess.run([sys.executable, str(DEPLOY / "harness.py"), "--list"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    names = [line.split()[0] for line in p.stdout.splitlines() if line.strip()]
+    assert names[:1] == ["image-smoke"]
+    assert {"e2e", "netem-delay", "agent-loss", "router-restart", "two-routers"} <= set(names)
+
+
+@pytest.mark.harness
+@pytest.mark.timeout(1800)
+def test_harness_all_scenarios(tmp_path: Path) -> None:
+    if _compose() is None:
+        pytest.skip("no docker compose / docker-compose")
+    out = tmp_path / "harness.json"
+    p = subprocess.run([str(DEPLOY / "harness"), "--json", str(out)], text=True, timeout=1750)
+    res = json.loads(out.read_text())
+    failed = [r for r in res["results"] if r["status"] == "FAIL"]
+    assert p.returncode == 0 and not failed, failed
