@@ -24,7 +24,7 @@ from sim_bridge.world.sensors import SensorConfig
 
 from .aoi import Region
 from .metrics import METRICS
-from .runner import CONFIGS, VARIANTS, EvalParams, build_world, run_evaluation
+from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
 
 # the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
 PAPER_TABLE = {
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("eval-out"))
     p.add_argument("--quick", action="store_true", help="CI: noise 0 and 2 m, 30 s, all configurations")
     p.add_argument("--extensions", default="", help=f"comma list of extra variants: {', '.join(v for v in VARIANTS if v != 'baseline')}")
-    p.add_argument("--study", action="store_true", help="all extensions (same as --extensions all)")
+    p.add_argument("--study", action="store_true", help="the extension study: " + ", ".join(STUDY))
     p.add_argument("--fusion-hz", type=float, default=5.0, help="fusion rate (SUMO steps at 10 Hz)")
     p.add_argument("--warmup", type=float, default=5.0, help="seconds fused but not scored at the start")
     p.add_argument("--resolution", type=float, default=0.5, help="grid cell size, m")
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     variants = ["baseline"]
     ext = [e.strip() for e in args.extensions.split(",") if e.strip()]
     if args.study or ext == ["all"]:
-        ext = [v for v in VARIANTS if v != "baseline"]
+        ext = list(STUDY)
     for e in ext:
         if e not in VARIANTS:
             print(f"cp-eval: unknown extension {e!r}; choose from {', '.join(VARIANTS)}", file=sys.stderr)

@@ -52,21 +52,51 @@ def soft_evidence(labels: np.ndarray, sigma_cells: float, p11: float, p10: float
     return ev
 
 
+def _set_logodds(out, lo: np.ndarray) -> None:
+    """Replace the output's log-odds (a plain field in older cores, a lazy property now)."""
+    try:
+        out.logodds = lo
+    except AttributeError:
+        out._logodds = lo
+
+
 class LocAwareCore(FusionCore):
-    """``FusionCore`` whose fusion step uses ``soft_evidence`` (reset tracking only)."""
+    """``FusionCore`` whose fusion step uses ``soft_evidence`` (reset or predict tracking).
+
+    ``sigma_scale`` multiplies the filter's σ before blurring. 0.5, chosen on a tuning run
+    (seed 1, 40 s, σ = 2 m, six agents; never on the reported seed 42): at 1.0 the blur costs
+    more recall than it buys precision, at 0.25 it does almost nothing.
+    """
+
+    sigma_scale: float = 0.5
+
+    def __init__(self, config, static_occluders=None, sigma_scale: float | None = None) -> None:
+        super().__init__(config, static_occluders)
+        if sigma_scale is not None:
+            self.sigma_scale = float(sigma_scale)
 
     def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+        from cp_fusion_server.core import fuse_logodds
+
         out = super().step(t_ns, agents)
         res = self.spec.resolution
-        lo = np.zeros(self.spec.shape, dtype=np.float64)
+        if self.config.tracking_mode == "predict":
+            # the core's posterior = its prior + the binary evidence: recover the prior, add
+            # the soft evidence instead, and make that the remembered posterior
+            models = [self.model_for(v.station_id) for v in out.views]
+            lo = np.asarray(out.logodds, dtype=np.float64) - fuse_logodds(self.spec, out.views, models)
+        else:
+            lo = np.zeros(self.spec.shape, dtype=np.float64)
         for i, v in enumerate(out.views):
             if v.labels.size == 0:
                 continue
             cov = out.covariances[i][:2, :2]
             sigma = float(math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
             m = self.model_for(v.station_id)
-            lo[v.window] += soft_evidence(v.labels, sigma / res, m.p_m1_given_a1, m.p_m1_given_a0)
-        out.logodds = lo
+            lo[v.window] += soft_evidence(v.labels, self.sigma_scale * sigma / res, m.p_m1_given_a1, m.p_m1_given_a0)
+        if self.config.tracking_mode == "predict":
+            self.tracker.commit(t_ns, lo)
+        _set_logodds(out, lo)
         out.probability = logodds_to_prob(lo)
         out.uncertain = uncertain_mask(lo, self.config.uncertainty_band)
         return out
@@ -201,8 +231,71 @@ class RegisterCore(FusionCore):
             if v.labels.size:
                 joint[v.window] |= v.labels > 0
         out.views = views
-        out.logodds = lo
+        _set_logodds(out, lo)
         out.probability = logodds_to_prob(lo)
         out.uncertain = uncertain_mask(lo, self.config.uncertainty_band)
         out.joint_fov = joint
         return out
+
+
+# ------------------------------------------------------------------------ cooperative localization
+def cooperative_fix(agents: list, gate_sigma: float = 3.0, obj_std: float = 0.3, passes: int = 2) -> list:
+    """Each agent's position report fused with the other agents' detections of it.
+
+    Agent j perceives agent k as an object placed through j's own pose, so j's error is
+    independent of k's: the detection nearest to k's position estimate (gated at
+    ``gate_sigma``·√(σk² + σj² + σobj²), re-gated around the fused estimate on the second pass)
+    is a second measurement of k with std √(σj² + σobj²). Inverse-variance weighting gives the
+    fused position and its std; k's objects move with it (they were placed through k's pose).
+    No clustering and no vehicle count: one gated nearest neighbour per (observer, agent).
+    """
+    from dataclasses import replace
+
+    out = []
+    for k in agents:
+        sk = max(float(k.pos_std), 0.05)
+        fx, fy, fs = float(k.x), float(k.y), sk
+        for _ in range(passes):
+            sx, sy, sw = k.x / sk**2, k.y / sk**2, 1.0 / sk**2
+            for j in agents:
+                if j.station_id == k.station_id:
+                    continue
+                o = np.asarray(j.objects).reshape(-1, 8)
+                if len(o) == 0:
+                    continue
+                sj2 = max(float(j.pos_std), 0.05) ** 2 + obj_std**2
+                d = np.hypot(o[:, 0] - fx, o[:, 1] - fy)
+                i = int(np.argmin(d))
+                if d[i] <= gate_sigma * math.sqrt(fs**2 + sj2):
+                    sx += o[i, 0] / sj2
+                    sy += o[i, 1] / sj2
+                    sw += 1.0 / sj2
+            fx, fy, fs = sx / sw, sy / sw, 1.0 / math.sqrt(sw)
+        dx, dy = fx - float(k.x), fy - float(k.y)
+        objs = np.array(k.objects, dtype=np.float64).reshape(-1, 8)
+        objs[:, 0] += dx
+        objs[:, 1] += dy
+        out.append(replace(k, x=fx, y=fy, pos_std=fs if fs < sk else sk, objects=objs))
+    return out
+
+
+class CoopLocCore(FusionCore):
+    """``FusionCore`` fed with ``cooperative_fix``-ed reports (then the paper's steps 1–5)."""
+
+    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+        latest: dict = {}
+        for a in agents:
+            if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
+                latest[a.station_id] = a
+        return super().step(t_ns, cooperative_fix([latest[s] for s in sorted(latest)]))
+
+
+class CoopLocAwareCore(LocAwareCore):
+    """Cooperative localization (``cooperative_fix``) + the soft-evidence sensor model."""
+
+    def step(self, t_ns, agents):  # noqa: D102
+        latest: dict = {}
+        for a in agents:
+            if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
+                latest[a.station_id] = a
+        return super().step(t_ns, cooperative_fix([latest[s] for s in sorted(latest)]))

@@ -34,7 +34,7 @@ from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, Virtu
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import LocAwareCore, RegisterCore
+from .locaware import CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -55,7 +55,19 @@ VARIANTS = {
     "misbehave+trust": "same inputs, trust weighting",
     "locaware": "localization-uncertainty-aware soft evidence (sim_bridge.evaluate.locaware)",
     "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
+    "coloc": "cooperative localization: each agent's report fused with the others' detections of it",
+    "coloc+locaware": "cooperative localization, then the soft-evidence sensor model",
+    "predict+locaware": "predict tracking with the soft-evidence sensor model",
+    "pfmatch": "particle-filter kinematics matched to the simulator (no lateral-slip term)",
+    "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
+    "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
 }
+#: what ``cp-eval --study`` runs beside the baseline
+STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
+         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware")
+# SUMO moves a vehicle's centre along its heading; the paper's model adds a lateral speed
+# v·tan(φ)/2 = ω·l/2 at the reference point. A vanishing wheelbase removes that term.
+PF_MATCHED = {"wheelbase": 0.01}
 
 
 @dataclass
@@ -251,6 +263,16 @@ def variant_setup(variant: str) -> tuple[dict, int, bool, str | bool]:
         return {}, 0, False, "locaware"
     if variant == "register":
         return {}, 0, False, "register"
+    if variant in ("coloc", "coloc+locaware"):
+        return {}, 0, False, variant
+    if variant == "predict+locaware":
+        return {"tracking_mode": "predict"}, 0, False, "locaware"
+    if variant == "pfmatch":
+        return dict(PF_MATCHED), 0, False, False
+    if variant == "pfmatch+locaware":
+        return dict(PF_MATCHED), 0, False, "locaware"
+    if variant == "pfmatch+coloc+locaware":
+        return dict(PF_MATCHED), 0, False, "coloc+locaware"
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
 
 
@@ -265,7 +287,8 @@ def fuse_run(task: tuple) -> tuple:
     if p.sensor_model is not None:
         over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
     cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
-    core = {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore}[locaware](
+    core = {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore, "coloc": CoopLocCore,
+            "coloc+locaware": CoopLocAwareCore}[locaware](
         cfg, static_occluders=world.static)
     delay = int(round(delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
