@@ -617,10 +617,13 @@ def scn_netem_delay(h: Harness) -> str:
 
         stale0 = max((r.inputs.stale for r in probe.reports_since(0)), default=0)
         before = ages(probe.collect(10))
-        if use_netem:
-            s.exec("agent1", "tc", "qdisc", "add", "dev", "eth0", "root", "netem", "delay", f"{added:.0f}ms")
-        else:
-            s.exec("link1", "sh", "-c", f"echo {added:.0f} > /tmp/delay_ms")
+        def set_delay(ms: float) -> None:
+            if use_netem:
+                s.exec("agent1", "tc", "qdisc", "replace", "dev", "eth0", "root", "netem", "delay", f"{ms:.0f}ms")
+            else:
+                s.exec("link1", "sh", "-c", f"echo {ms:.0f} > /tmp/delay_ms")
+
+        set_delay(added)
         time.sleep(3)
         after = ages(probe.collect(10))
         stale1 = max((r.inputs.stale for r in probe.reports_since(0)), default=0)
@@ -635,8 +638,24 @@ def scn_netem_delay(h: Harness) -> str:
             raise Fail(f"agent1's age rose by {rise:.0f} ms, expected {added:.0f} ms ± 60/80; {detail}")
         if others and abs(median(others)) > 50:
             raise Fail(f"the other agents' age moved too: {detail}")
-        # TODO(issue 8, once cp-fusion documents its stale-data policy): assert the documented
-        # reaction (e.g. inputs.stale grows, or agent1 marked late / down-weighted) here.
+        # Stale-data handling (cp-fusion --max-age-ms, default 500: "CPMs older than this are
+        # stale" and are left out of the fusion step). +200 ms stays under it; push agent1 past
+        # it and back, and check that it drops out of the fused inputs and returns.
+        max_age = 500.0
+        set_delay(max_age + 300)
+        time.sleep(2)
+        t = probe.collect(5)
+        grids = probe.grids_since(t)
+        with1 = sum(1 for a in grids if 1 in a)
+        others_in = sum(1 for a in grids if set(AGENTS[1:]) <= set(a))
+        stale2 = max((r.inputs.stale for r in probe.reports_since(t)), default=0)
+        set_delay(0)
+        t = time.monotonic()
+        _, dt_back = wait_for("agent1 back in the fused inputs", lambda: any(1 in a for a in probe.grids_since(t)), 15)
+        detail += (f"; at +{max_age + 300:.0f} ms (> max age {max_age:.0f}) agent1 in {with1}/{len(grids)} "
+                   f"grids (others in {others_in}), stale count {stale2}; back {dt_back:.1f} s after the delay went")
+        if not grids or with1 > 0.2 * len(grids) or stale2 <= stale1:
+            raise Fail(f"stale CPMs of agent1 were not left out as documented: {detail}")
         return detail
     finally:
         probe.close()
