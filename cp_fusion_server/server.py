@@ -60,6 +60,8 @@ class ServerConfig(BaseModel):
     p_false_alarm: float = Field(0.1, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     seed: int = 0
     duration_s: float = 0.0
+    follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
+                               "recorded step with exactly the CPMs it names")
 
     def fusion_config(self) -> FusionConfig:
         return FusionConfig(
@@ -113,6 +115,10 @@ class FusionServer:
         self.step_ms: list[float] = []
         self.steps = 0
         self.config_json = cfg.model_dump_json()
+        # --follow: recorded grids (from a replay) to recompute, and the CPMs they name
+        self.follow_in = bus.subscribe(keys.grid(s, cfg.follow), maxsize=100000) if cfg.follow else None
+        self.pending: list[tuple[models.FusedGrid, float]] = []
+        self.by_ref: OrderedDict = OrderedDict()
 
     # -- clock ---------------------------------------------------------------------
     def now_ns(self) -> int:
@@ -164,12 +170,16 @@ class FusionServer:
             while len(st.seen) > 256:
                 st.seen.popitem(last=False)
             st.received += 1
+            if cpm.sensors:
+                st.sensors = cpm.sensors
+            if self.follow_in is not None:
+                self.by_ref[(sid, seq, cpm.header.generation_time_ns)] = (cpm, st.sensors)
+                while len(self.by_ref) > 100000:
+                    self.by_ref.popitem(last=False)
             age = (self.now_ns() - cpm.header.generation_time_ns) / 1e6
             st.last_age_ms = age
             st.ages_ms.append(age)
             del st.ages_ms[:-200]
-            if cpm.sensors:
-                st.sensors = cpm.sensors
             if st.latest is not None and cpm.header.generation_time_ns <= st.latest.header.generation_time_ns:
                 self.health.out_of_order += 1
                 continue
@@ -216,6 +226,34 @@ class FusionServer:
             used.append(st.latest)
             ages[sid] = age_ns / 1e6
         self.health.stale += stale_now
+        return self._step_and_publish(now, inputs, used, ages)
+
+    def step_follow(self) -> int:
+        """--follow: recompute each followed (recorded) grid's step with the CPMs it names.
+        Waits up to 1 s for named CPMs that have not arrived yet; returns steps done."""
+        assert self.follow_in is not None
+        for r in self.follow_in.drain():
+            if isinstance(r.msg, models.FusedGrid):
+                self.pending.append((r.msg, time.monotonic()))
+        done = 0
+        while self.pending and self.static_loaded:
+            g, since = self.pending[0]
+            found = [self.by_ref.get((i.station_id, i.seq, i.generation_time_ns)) for i in g.header.inputs]
+            if any(f is None for f in found) and time.monotonic() - since < 1.0:
+                break
+            self.pending.pop(0)
+            missing = sum(f is None for f in found)
+            if missing:
+                label = "follow_missing_input"
+                self.health.rejected[label] = self.health.rejected.get(label, 0) + missing
+            present = [f for f in found if f is not None]
+            inputs = [adapters.agent_input_from_cpm(c, sens) for c, sens in present]
+            self._step_and_publish(g.header.generation_time_ns, inputs, [c for c, _ in present], {})
+            done += 1
+        return done
+
+    def _step_and_publish(self, now: int, inputs: list, used: list[models.CPM],
+                          ages: dict[int, float]) -> models.ReliabilityReport:
         t0 = time.perf_counter()
         out = self.core.step(now, inputs)
         self.seq += 1
@@ -281,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--settings", type=Path, default=None,
                    help="JSON file of ServerConfig fields (flags given explicitly still apply on top)")
+    p.add_argument("--follow", default=None, metavar="REGION",
+                   help="instead of a timer, step on REGION's grids as they arrive (from cp-replay of a "
+                        "log): each step redone with exactly the CPMs it names; publish under --region")
     p.add_argument("--status-every", type=float, default=5.0)
     return p
 
@@ -299,7 +340,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
                  dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
                  cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
-                 seed=args.seed, duration_s=args.duration)
+                 seed=args.seed, duration_s=args.duration, follow=args.follow)
     if base:
         given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
         flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}
@@ -316,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
+    if cfg.follow is not None and cfg.follow == cfg.region:
+        cli.fail(log, "--follow must name another region than --region (it would follow itself)")
     stop = cli.stop_event()
     with Bus(bus_config_from_args(args)) as bus:
         server = FusionServer(cfg, bus, log)
@@ -327,7 +370,23 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         last_status = t0
         k = 0
-        while not stop.is_set():
+        while not stop.is_set() and cfg.follow is not None:
+            try:
+                server.intake()
+                stepped = server.step_follow()
+            except Exception as err:  # noqa: BLE001 - one bad step must not end the server
+                label = f"fusion_error:{type(err).__name__}"
+                server.health.rejected[label] = server.health.rejected.get(label, 0) + 1
+                log.exception("fusion step failed; continuing")
+                stepped = 0
+            if not stepped:
+                time.sleep(0.005)
+            if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
+                break
+            if time.monotonic() - last_status >= args.status_every:
+                last_status = time.monotonic()
+                log.info("%s", server.status())
+        while not stop.is_set() and cfg.follow is None:
             k += 1
             deadline = t0 + k * period
             while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():

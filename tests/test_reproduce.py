@@ -45,3 +45,49 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
         changed.append((k, m))
     res = reproduce(changed)
     assert res.grids == n and res.identical < n and res.max_abs_diff > 0.1
+
+
+def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grids(router, procs, tmp_path):
+    """Live run -> log A; cp-replay A onto the bus -> a fresh cp-fusion --follow main, same flags
+    -> log B: B's grids equal A's, step for step, whatever the replay's timing."""
+    import numpy as np
+
+    from cp_schemas import grids
+
+    flags = ["--static-map", "truth", "--grid-size", "200", "--resolution", "0.5", "--seed", "5"]
+    common = ["--scenario", "rep2", "--connect", router, "--mode", "client"]
+    log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    rec = procs.start(console("cp-record"), *common, "--out", str(log_a), name="record-a")
+    fusion = procs.start(console("cp-fusion"), *common, *flags, name="fusion")
+    for sid in (1, 2):
+        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--jitter-ms", "40",
+                    "--delay-ms", "50", name=f"agent{sid}")
+    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+                      "--pace", "realtime", "--duration", "8", "--connected", "ids:cv1,cv2", "--wait-agents", "2",
+                      "--loc-noise", "1.0", name="sim")
+    assert sim.wait(timeout=90) == 0
+    time.sleep(1.0)
+    for p in procs.procs[1:]:
+        if p.poll() is None:
+            p.terminate()
+            p.wait(timeout=20)
+    # a second bus key space would need key rewriting: reuse rep2, with the live processes gone
+    rec_b = procs.start(console("cp-record"), *common, "--out", str(log_b), "--keys", "cp/rep2/grid/again",
+                        name="record-b")
+    fresh = procs.start(console("cp-fusion"), *common, *flags, "--region", "again", "--follow", "main",
+                        name="fresh")
+    time.sleep(2.0)
+    replay = procs.start(console("cp-replay"), str(log_a), "--as-fast-as-possible", "--connect", router,
+                         "--mode", "client", name="replay")
+    assert replay.wait(timeout=120) == 0, procs.output(replay)
+    time.sleep(3.0)
+    for p in (fresh, rec_b):
+        p.terminate()
+        p.wait(timeout=20)
+    a = {m.header.generation_time_ns: m for _k, m, _l, _p in reader.iter_models(log_a, ["cp/rep2/grid/main"])}
+    b = {m.header.generation_time_ns: m for _k, m, _l, _p in reader.iter_models(log_b, ["cp/rep2/grid/again"])}
+    assert len(a) > 40 and set(b) == set(a), (len(a), len(b))
+    for t, ga in a.items():
+        gb = b[t]
+        assert [i.model_dump() for i in gb.header.inputs] == [i.model_dump() for i in ga.header.inputs]
+        np.testing.assert_array_equal(grids.array_from_grid(gb.grid), grids.array_from_grid(ga.grid))
