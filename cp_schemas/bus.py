@@ -99,6 +99,16 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
+def _undeclare(sub: zenoh.Subscriber | None) -> None:
+    """Undeclare a subscriber if there is one (a closed session makes that a no-op)."""
+    if sub is not None:
+        try:
+            sub.undeclare()
+        except zenoh.ZError:
+            pass
+    return None
+
+
 @dataclass(slots=True)
 class Received:
     """One sample handed from Zenoh's thread to ours, decoded on our side."""
@@ -166,12 +176,7 @@ class Inbox:
         return self._q.qsize()
 
     def close(self) -> None:
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except zenoh.ZError:
-                pass
-            self._sub = None
+        self._sub = _undeclare(self._sub)
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,12 +224,7 @@ class PresenceWatch:
             return {e.ident for e in self.alive.values() if role is None or e.role == role}
 
     def close(self) -> None:
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except zenoh.ZError:
-                pass
-            self._sub = None
+        self._sub = _undeclare(self._sub)
 
 
 class Bus:

@@ -6,23 +6,13 @@ the grid layout: array ``[row, col]``, row 0 at origin_y growing +y, cell (r, c)
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from cp_fusion_server.core.boxes import rasterize_boxes
 from cp_fusion_server.core.grid import GridSpec
+from cp_fusion_server.core.polygons import rasterize_polygons
 
 __all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
-
-_SHIFT = 8  # fixed-point bits for sub-cell precision in cv2.fillPoly
-
-
-def _to_pixels(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
-    # pixel (col, row) integer coordinates sit at cell centres
-    col = (pts[..., 0] - spec.origin_x) / spec.resolution - 0.5
-    row = (pts[..., 1] - spec.origin_y) / spec.resolution - 0.5
-    return np.round(np.stack([col, row], axis=-1) * (1 << _SHIFT)).astype(np.int32)
-
 
 def vehicle_boxes(vehicles: np.ndarray) -> np.ndarray:
     """(n, 5) boxes [x, y, yaw, length, width] of a vehicle table (the fusion core's layout)."""
@@ -45,12 +35,8 @@ def truth_grid(vehicles: np.ndarray, spec: GridSpec, margin: float = 0.0) -> np.
 
 def occluder_grid(polygons, spec: GridSpec) -> np.ndarray:
     """uint8 grid: 1 inside the static occluder polygons (buildings are not 'occupied' by
-    vehicles; evaluators usually mask them out)."""
-    grid = np.zeros(spec.shape, dtype=np.uint8)
-    polys = [_to_pixels(spec, np.asarray(p, dtype=float)) for p in polygons if len(p) >= 3]
-    if polys:
-        cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
-    return grid
+    vehicles; evaluators usually mask them out). The fusion core's polygon rule."""
+    return rasterize_polygons(spec, polygons)
 
 
 def roundabout_grid_spec(resolution: float = 0.5, half_extent: float = 100.0) -> GridSpec:
