@@ -223,13 +223,19 @@ class Probe:
         self.presence: list[tuple[float, str, str, bool]] = []  # (monotonic, role, ident, alive)
 
     def pump(self) -> None:
-        now = time.monotonic()
+        """Drain the inboxes. Times are when Zenoh handed the sample over (recv_ns, wall clock),
+        mapped onto time.monotonic(), so a sample that waited in the inbox keeps its own time."""
+        now, wall = time.monotonic(), time.time_ns()
+
+        def when(r) -> float:
+            return now - (wall - r.recv_ns) / 1e9
+
         for r in self.grids.drain():
             if r.msg is not None:
-                self.grid_log.append((now, list(r.msg.header.agents)))
+                self.grid_log.append((when(r), list(r.msg.header.agents)))
         for r in self.reports.drain():
             if r.msg is not None:
-                self.report_log.append((now, r.msg))
+                self.report_log.append((when(r), r.msg))
         while (ev := self.alive.get(timeout=0)) is not None:
             self.presence.append((now, ev.role, ev.ident, ev.alive))
 
@@ -264,8 +270,9 @@ class Probe:
             pass
 
 
-def read_mcap(path: Path) -> dict[str, dict]:
-    """Topic -> {count, first_ns, last_ns, schema} of a recorder file; Fail if unreadable."""
+def read_mcap(path: Path, after_ns: int | None = None) -> dict[str, dict]:
+    """Topic -> {count, first_ns, last_ns, schema, after} of a recorder file (after: messages
+    logged after after_ns); Fail if unreadable."""
     from mcap.reader import make_reader
     topics: dict[str, dict] = {}
     try:
@@ -273,8 +280,10 @@ def read_mcap(path: Path) -> dict[str, dict]:
             for schema, channel, message in make_reader(f).iter_messages():
                 t = topics.setdefault(channel.topic, {"count": 0, "first_ns": message.log_time,
                                                       "last_ns": message.log_time,
-                                                      "schema": schema.name if schema else ""})
+                                                      "schema": schema.name if schema else "", "after": 0})
                 t["count"] += 1
+                if after_ns is not None and message.log_time > after_ns:
+                    t["after"] += 1
                 t["last_ns"] = max(t["last_ns"], message.log_time)
     except Exception as e:  # noqa: BLE001 - any reader error means "not readable"
         raise Fail(f"{path.name} is not a readable MCAP file: {type(e).__name__}: {e}") from e
@@ -504,14 +513,15 @@ class Harness:
             seen = sorted({x for a in probe.grids_since(t) for x in a})
             raise Fail(f"{e} (grids seen: {len(probe.grids_since(t))}, agents in them: {seen})\n"
                        + stack.dump_logs(services or ["fusion", "sim", "agent1"])) from e
-        return dt
+        # Seconds from t to the first such grid (by its receive time, not by when we polled).
+        return next((x - t for x, a in probe.grid_log if x >= t and agents <= set(a)), dt)
 
 
-def stop_recorder_and_read(h: Harness, stack: Stack) -> dict[str, dict]:
+def stop_recorder_and_read(h: Harness, stack: Stack, after_ns: int | None = None) -> dict[str, dict]:
     stack.compose("stop", "-t", "15", "recorder")
     dest = h.work / f"{stack.project}.mcap"
     stack.copy_out("recorder", "/data/run.mcap", dest)
-    return read_mcap(dest)
+    return read_mcap(dest, after_ns)
 
 
 def topic_count(topics: dict[str, dict], kind: str, ident: object | None = None) -> int:
@@ -646,6 +656,8 @@ def scn_netem_delay(h: Harness) -> str:
         time.sleep(2)
         t = probe.collect(5)
         grids = probe.grids_since(t)
+        ages1 = [a.age_ms for r in probe.reports_since(t) for a in r.agents if a.station_id == 1]
+        pattern = "".join("1" if 1 in a else "." for a in grids)
         with1 = sum(1 for a in grids if 1 in a)
         others_in = sum(1 for a in grids if set(AGENTS[1:]) <= set(a))
         stale2 = max((r.inputs.stale for r in probe.reports_since(t)), default=0)
@@ -654,6 +666,9 @@ def scn_netem_delay(h: Harness) -> str:
         _, dt_back = wait_for("agent1 back in the fused inputs", lambda: any(1 in a for a in probe.grids_since(t)), 15)
         detail += (f"; at +{max_age + 300:.0f} ms (> max age {max_age:.0f}) agent1 in {with1}/{len(grids)} "
                    f"grids (others in {others_in}), stale count {stale2}; back {dt_back:.1f} s after the delay went")
+        if with1 > 0.2 * len(grids):
+            detail += (f"\n  agent1 in grid (1) or not (.) over time: {pattern}\n  agent1 age_ms in reports: "
+                       f"{[round(x) for x in ages1][:60]}")
         if not grids or with1 > 0.2 * len(grids) or stale2 <= stale1:
             raise Fail(f"stale CPMs of agent1 were not left out as documented: {detail}")
         return detail
@@ -720,21 +735,28 @@ def scn_router_restart(h: Harness) -> str:
         if f"tcp/{ip}:7447" != probe.endpoint:
             probe.close()
             probe = h.probe(s)
-        _, dt_any = wait_for("grids after the restart", lambda: len(probe.grids_since(t_up)) > 0, bound)
-        dt_all = h.wait_grids(s, probe, set(AGENTS), timeout=bound, since=t_up)
+        wait_for("grids after the restart", lambda: len(probe.grids_since(t_up)) > 0, bound)
+        h.wait_grids(s, probe, set(AGENTS), timeout=bound, since=t_up)
         probe.collect(3)
+        after_up = [(x, a) for x, a in probe.grid_log if x >= t_up]
+        dt_any = after_up[0][0] - t_up
+        dt_all = next(x for x, a in after_up if set(AGENTS) <= set(a)) - t_up
         # The longest silence in fused grids around the restart, as the host saw it.
         ts = [x for x, _ in probe.grid_log if x >= t_down - 5]
         gap = max((b - a for a, b in zip(ts, ts[1:])), default=float("nan"))
-        topics = stop_recorder_and_read(h, s)
-        after = [n for n, tt in topics.items() if re.search(r"/grid/", n) and tt["last_ns"] > t_up_wall_ns]
-        if not after:
-            raise Fail("the recording holds no grid after the restart")
+        topics = stop_recorder_and_read(h, s, after_ns=t_up_wall_ns)
+        grids_after = sum(tt["after"] for n, tt in topics.items() if re.search(r"/grid/", n))
+        if not grids_after:
+            summary = {n: (tt["count"], tt["after"], round((tt["last_ns"] - t_up_wall_ns) / 1e9, 1))
+                       for n, tt in sorted(topics.items())[:12]}
+            raise Fail("the recording holds no grid after the restart (the recorder did not get data "
+                       f"again?); topic: (count, after restart, last - restart s) {summary}\n"
+                       + s.dump_logs(["recorder", "router"]))
         if not gap < bound:
             raise Fail(f"grids stopped for {gap:.1f} s (bound {bound:.0f} s)")
         return (f"router restart took {t_up - t_down:.1f} s; grids back {dt_any:.1f} s after it was up, "
                 f"from all six agents {dt_all:.1f} s; longest grid gap {gap:.1f} s (bound {bound:.0f} s); "
-                f"recording readable, {topic_count(topics, 'grid')} grids, some after the restart")
+                f"recording readable, {topic_count(topics, 'grid')} grids, {grids_after} after the restart")
     finally:
         probe.close()
 
