@@ -61,6 +61,8 @@ VARIANTS = {
     "pfmatch": "particle-filter kinematics matched to the simulator (no lateral-slip term)",
     "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
     "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
+    "pfmatch+register": "matched kinematics + grid registration",
+    "pfmatch+register+locaware": "matched kinematics + grid registration + soft evidence (residual ½ cell)",
 }
 #: what ``cp-eval --study`` runs beside the baseline
 STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
@@ -273,10 +275,18 @@ def variant_setup(variant: str) -> tuple[dict, int, bool, str | bool]:
         return dict(PF_MATCHED), 0, False, "locaware"
     if variant == "pfmatch+coloc+locaware":
         return dict(PF_MATCHED), 0, False, "coloc+locaware"
+    if variant == "pfmatch+register":
+        return dict(PF_MATCHED), 0, False, "register"
+    if variant == "pfmatch+register+locaware":
+        return dict(PF_MATCHED), 0, False, "register+soft"
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
 
 
 # ---------------------------------------------------------------------------------- fusion
+def _register_soft(cfg, static_occluders=None):
+    return RegisterCore(cfg, static_occluders, soft=True)
+
+
 def fuse_run(task: tuple) -> tuple:
     """One fusion run: (variant, noise, members, snapshot_step|None) -> per-frame counts."""
     variant, noise, mem, snap_step = task
@@ -288,7 +298,7 @@ def fuse_run(task: tuple) -> tuple:
         over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
     cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
     core = {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore, "coloc": CoopLocCore,
-            "coloc+locaware": CoopLocAwareCore}[locaware](
+            "coloc+locaware": CoopLocAwareCore, "register+soft": _register_soft}[locaware](
         cfg, static_occluders=world.static)
     delay = int(round(delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
@@ -423,9 +433,17 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     snaps: dict[str, dict] = {}
     bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
     t2 = time.monotonic()
-    if p.jobs > 1 and len(task_list) > 1:
+    jobs = p.jobs
+    if jobs > 1 and _other_os_threads():
+        # fork() copies only the calling thread: a lock held by another thread at that
+        # moment (Zenoh's runtime, a logging handler) stays locked forever in the child and
+        # the pool hangs. Seen when the evaluation ran in a process that had used the bus.
+        print(f"cp-eval: this process runs {_other_os_threads()} other OS threads; fusing serially "
+              "instead of forking workers (run cp-eval in its own process for --jobs)", file=sys.stderr)
+        jobs = 1
+    if jobs > 1 and len(task_list) > 1:
         ctx = mp.get_context("fork")
-        with ctx.Pool(min(p.jobs, len(task_list)), initializer=_init_worker) as pool:
+        with ctx.Pool(min(jobs, len(task_list)), initializer=_init_worker) as pool:
             for task, counts, snap in pool.imap_unordered(fuse_run, task_list):
                 results[(task[0], task[1], task[2])] = counts
                 if snap is not None:
@@ -530,3 +548,11 @@ def calibrate_sensor_model(p: EvalParams, seed_offset: int = 1000, duration_s: f
     clip = lambda x: float(min(max(x, 1e-3), 1 - 1e-3))  # noqa: E731
     return {"p_m1_given_a1": clip(p11), "p_m1_given_a0": clip(p10), "seed": q.seed,
             "duration_s": q.duration_s, "cells": n.tolist()}
+
+
+def _other_os_threads() -> int:
+    """OS threads of this process besides the calling one (Rust and C threads included)."""
+    try:
+        return max(0, len(os.listdir("/proc/self/task")) - 1)
+    except OSError:
+        return 0
