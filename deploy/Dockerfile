@@ -74,7 +74,16 @@ print("\n".join(d["project"]["dependencies"]))' > /tmp/deps/requirements.txt; \
         echo "dependencies from PyPI"; \
         pip install -r /tmp/deps/requirements.txt; \
     fi; \
-    rm -rf /tmp/wheels /tmp/deps
+    rm -rf /tmp/wheels /tmp/deps; \
+    # libsumo and eclipse-sumo each vendor the same 111 shared libraries (230 MB): hard-link
+    # the identical ones, so the layer holds them once.
+    sp="$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"; \
+    if [ -d "$sp/libsumo.libs" ] && [ -d "$sp/eclipse_sumo.libs" ]; then \
+        for f in "$sp"/libsumo.libs/*; do \
+            g="$sp/eclipse_sumo.libs/${f##*/}"; \
+            if [ -f "$g" ] && cmp -s "$f" "$g"; then ln -f "$g" "$f"; fi; \
+        done; \
+    fi
 
 # Scenario files (SUMO network, routes, buildings) are not Python package data: ship them beside
 # the venv; relative paths such as scenarios/roundabout resolve from the working directory.
