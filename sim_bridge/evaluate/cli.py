@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="CI: noise 0 and 2 m, 30 s, all configurations")
     p.add_argument("--extensions", default="", help=f"comma list of extra variants: {', '.join(v for v in VARIANTS if v != 'baseline')}")
     p.add_argument("--study", action="store_true", help="the extension study: " + ", ".join(STUDY))
-    p.add_argument("--fusion-hz", type=float, default=5.0, help="fusion rate (SUMO steps at 10 Hz)")
+    p.add_argument("--fusion-hz", type=float, default=10.0,
+                   help="fusion rate (default 10 Hz: the live cp-fusion server's 100 ms period)")
     p.add_argument("--warmup", type=float, default=5.0, help="seconds fused but not scored at the start")
     p.add_argument("--resolution", type=float, default=0.5, help="grid cell size, m")
     p.add_argument("--range", dest="range_m", type=float, default=None,

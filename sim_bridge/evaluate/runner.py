@@ -81,7 +81,7 @@ class EvalParams:
     configs: tuple[str, ...] = CONFIGS
     variants: tuple[str, ...] = ("baseline",)
     step_length: float = 0.1
-    fusion_every: int = 2          # fuse every 2nd SUMO step: 5 Hz
+    fusion_every: int = 1          # fuse every SUMO step: 10 Hz, the live server's 100 ms period
     warmup_s: float = 5.0          # frames before this are fused (filters settle) but not scored
     resolution: float = 0.5
     region: Region | None = None   # None: the whole network
