@@ -102,7 +102,9 @@ class Demo:
 
         k = (spec.origin_x, spec.origin_y, spec.resolution, spec.width, spec.height)
         if k not in self._aoi_cache:
-            net = ROOT / "scenarios" / "roundabout" / "roundabout.net.xml"
+            from sim_bridge.world.sumo_world import SCENARIOS
+
+            net = SCENARIOS / "roundabout" / "roundabout.net.xml"
             self._aoi_cache[k] = road_surface(net, spec) & region_mask(spec, Region(0.0, 0.0, 60.0))
         return self._aoi_cache[k]
 

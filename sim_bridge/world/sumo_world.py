@@ -22,7 +22,8 @@ from .state import TRUE_ID_MAX, VEHICLE_DTYPE
 __all__ = ["SumoWorld", "ConnectedSpec", "parse_connected", "SCENARIOS", "scenario_sumocfg"]
 
 REPO = Path(__file__).resolve().parents[2]
-SCENARIOS = REPO / "scenarios"
+SCENARIOS = Path(os.environ.get("CP_SCENARIOS_DIR") or REPO / "scenarios")
+"""Shipped scenarios: the checkout's scenarios/ folder, or $CP_SCENARIOS_DIR (installed images)."""
 
 _ACTIVE: "SumoWorld | None" = None
 
@@ -33,7 +34,8 @@ def scenario_sumocfg(name: str) -> Path:
     if not p.is_file():
         cands = sorted((SCENARIOS / name).glob("*.sumocfg")) if (SCENARIOS / name).is_dir() else []
         if not cands:
-            raise FileNotFoundError(f"no shipped scenario {name!r} (looked for {p})")
+            raise FileNotFoundError(f"no shipped scenario {name!r} (looked for {p}; set CP_SCENARIOS_DIR "
+                                    "or pass --sumocfg)")
         p = cands[0]
     return p
 
