@@ -33,7 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", type=float, default=0.0, help="probability that a CPM is dropped (0..1)")
     p.add_argument("--seed", type=int, default=None, help="seed for loss/jitter draws (default: station id)")
     p.add_argument("--etsi-rules", action="store_true",
-                   help="include objects by ETSI rules (new, moved >4 m, speed >0.5 m/s, heading >4 deg, 1 s)")
+                   help="include objects by ETSI rules (new, moved >4 m, speed >0.5 m/s, heading >4 deg, 1 s). "
+                        "For message-size and channel-load studies: cp-fusion reads every CPM as the agent's "
+                        "complete view, so objects left out of a CPM are fused as free space")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
     sources.add_all_arguments(p)
