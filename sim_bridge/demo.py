@@ -89,12 +89,20 @@ class Demo:
         self.truth: collections.deque[models.GroundTruth] = collections.deque(maxlen=100)
         self._aoi_cache: dict[tuple, np.ndarray] = {}
         self.unc_by_seq: dict[int, models.UncertaintyMap] = {}
+        self.t0_ns: int | None = None  # the run clock at simulation step 0
+        self.step_ns = 100_000_000  # the shipped scenario's step; updated from the Clock
 
     def start(self, name: str, *cmd: str) -> None:
         log = open(self.out / "logs" / f"{name}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.procs[name] = subprocess.Popen([*cmd, "--connect", self.endpoint, "--mode", "client"],
                                             stdout=log, stderr=subprocess.STDOUT, env=env)
+
+    def sim_seconds(self, t_ns: int) -> float:
+        """Simulated seconds since the start of the run (stamps may be UTC or sim time)."""
+        if self.t0_ns is None:
+            return 0.0
+        return (t_ns - self.t0_ns) / 1e9
 
     # -- metrics -----------------------------------------------------------------
     def _aoi(self, spec) -> np.ndarray:
@@ -124,7 +132,7 @@ class Demo:
                         resolution=g.grid.cell_size.x, width=g.grid.column_count, height=prob.shape[0])
         truth = truth_grid(vehicles_from_truth(gt), spec).astype(bool)
         m = frame_metrics(prob, truth, prob != 0.5, self._aoi(spec))
-        m["t_s"] = t / 1e9
+        m["t_s"] = self.sim_seconds(t)
         self.tally.frames.append(m)
         # the picture and the report show this moment (the final grids, after the agents
         # have stopped, are empty by design: stale agents leave the prior)
@@ -139,9 +147,15 @@ class Demo:
             sid = r.msg.header.station_id
             self.tally.cpm[sid] += 1
             self.tally.agents_seen.add(sid)
+        for r in inboxes["clock"].drain():
+            if r.msg is not None:
+                self.step_ns = int(round(r.msg.step_length_s * 1e9))
         for r in inboxes["truth"].drain():
             if r.msg is not None:
                 self.truth.append(r.msg)
+                if self.t0_ns is None and r.msg.step > 0:
+                    # step k is stamped k step-lengths after step 0; the clock gives the length
+                    self.t0_ns = r.msg.time_ns - r.msg.step * self.step_ns
         for r in inboxes["unc"].drain():
             if r.msg is not None:
                 self.tally.last_unc = r.msg
@@ -181,6 +195,7 @@ class Demo:
             inboxes = {
                 "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
                 "truth": bus.subscribe(keys.truth(s), maxsize=1000),
+                "clock": bus.subscribe(keys.clock(s), maxsize=1000),
                 "grid": bus.subscribe(keys.grid(s, "main"), maxsize=1000),
                 "unc": bus.subscribe(keys.uncertainty(s, "main"), maxsize=1000),
                 "rel": bus.subscribe(keys.reliability(s, "main"), maxsize=1000),
@@ -208,7 +223,7 @@ class Demo:
                 time.sleep(0.1)
                 self.intake(inboxes)
                 if self.truth:
-                    sim_t = self.truth[-1].time_ns / 1e9
+                    sim_t = self.sim_seconds(self.truth[-1].time_ns)
                 if time.monotonic() - last >= 1.0:
                     last = time.monotonic()
                     self.progress(sim_t)
@@ -351,7 +366,7 @@ class Demo:
             ax.set_ylabel("y [m]")
         f = self.tally.frames
         if f:
-            fig.suptitle(f"cp-demo: {len(self.tally.agents_seen)} agents, t = {g.header.generation_time_ns / 1e9:.1f} s; "
+            fig.suptitle(f"cp-demo: {len(self.tally.agents_seen)} agents, t = {self.sim_seconds(g.header.generation_time_ns):.1f} s; "
                          f"FoV {f[-1]['fov']:.2f}, occupied recall {f[-1]['occ_recall']:.2f}, "
                          f"precision {f[-1]['occ_precision']:.2f}")
         fig.tight_layout()
