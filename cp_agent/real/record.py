@@ -151,9 +151,7 @@ class _Pose(_Strict):
     @field_validator("x_std", "y_std")
     @classmethod
     def _std(cls, v, info):
-        if v is not None and not 0.0 <= v <= 1000.0:
-            raise _err("out_of_range", f"{info.field_name} {v} must be in [0, 1000] m")
-        return v
+        return _check_std(v, info.field_name)
 
     def _check_frame(self, frame: str, what: str, need_yaw: bool) -> None:
         local = {k for k in ("x", "y") if getattr(self, k) is not None}
@@ -180,6 +178,13 @@ class _Pose(_Strict):
             raise _err("missing_field", f"{what}: vx and vy go together")
 
 
+def _check_std(v, name: str):
+    """A one-sigma value: absent, or in [0, 1000] (m or m/s)."""
+    if v is not None and not 0.0 <= v <= 1000.0:
+        raise _err("out_of_range", f"{name} {v} must be in [0, 1000]")
+    return v
+
+
 class EgoRecord(_Pose):
     """The vehicle's own state (reference point: footprint centre)."""
 
@@ -198,9 +203,7 @@ class EgoRecord(_Pose):
     @field_validator("pos_std", "speed_std")
     @classmethod
     def _std2(cls, v, info):
-        if v is not None and not 0.0 <= v <= 1000.0:
-            raise _err("out_of_range", f"{info.field_name} {v} must be in [0, 1000]")
-        return v
+        return _check_std(v, info.field_name)
 
     @field_validator("yaw_std")
     @classmethod

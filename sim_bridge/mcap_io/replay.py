@@ -119,6 +119,17 @@ SPIN_S = 0.0002
 """Sleep until this close to a deadline, then spin: Linux sleeps overshoot by ~60 us."""
 
 
+def _sleep_until(deadline: float, stop) -> bool:
+    """Sleep to ``deadline`` (time.monotonic), spinning the last SPIN_S for precision.
+    False if ``stop`` was set meanwhile."""
+    remaining = deadline - time.monotonic()
+    if remaining > SPIN_S and _wait(stop, remaining - SPIN_S):
+        return False
+    while time.monotonic() < deadline:
+        pass
+    return True
+
+
 def _wait(stop: threading.Event, seconds: float) -> bool:
     """Sleep ``seconds``; True if ``stop`` was set. Short waits use time.sleep (Event.wait
     has coarser wake-ups); long ones wake on ``stop``."""
@@ -126,6 +137,8 @@ def _wait(stop: threading.Event, seconds: float) -> bool:
         time.sleep(seconds)
         return stop.is_set()
     return stop.wait(seconds)
+
+
 _END = object()
 
 
@@ -238,11 +251,8 @@ def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, st
             deadline = base_mono + (log_time - base_log) / 1e9 / speed
             while not ended and len(buf) < READ_AHEAD and deadline - time.monotonic() > 0.0008 and parent.poll(0):
                 receive()
-            remaining = deadline - time.monotonic()
-            if remaining > SPIN_S and _wait(stop, remaining - SPIN_S):
+            if not _sleep_until(deadline, stop):
                 break
-            while time.monotonic() < deadline:
-                pass
             late = time.monotonic() - deadline
             publish(key, payload)
             buf.popleft()
@@ -331,11 +341,8 @@ def replay(
                     base_log = item.log_time
                     base_mono = time.monotonic()
                 deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
-                remaining = deadline - time.monotonic()
-                if remaining > SPIN_S and _wait(stop, remaining - SPIN_S):
+                if not _sleep_until(deadline, stop):
                     break
-                while time.monotonic() < deadline:
-                    pass
                 late = time.monotonic() - deadline
                 publish(item.key, item.payload)
                 if keep_lateness:
