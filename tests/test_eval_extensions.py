@@ -50,7 +50,7 @@ def test_extension_variants_run_on_sumo():
     p = EvalParams(sumocfg=scenario_sumocfg("roundabout"), seed=3, duration_s=12.0, noises=(1.0,),
                    configs=("ego", "cp6"), region=Region(0.0, 0.0, 60.0), sensor=SensorConfig(range_m=30.0),
                    variants=("baseline", "delay200", "delay200+comp", "misbehave+trust", "pfmatch+locaware",
-                             "register", "coloc", "predict"),
+                             "pfmatch+calocc+prior", "register", "coloc", "predict"),
                    warmup_s=2.0, jobs=2, progress=False, snapshot=False, sensor_model=(0.9, 0.006))
     res = run_evaluation(p)
     for v, d in res["variants"].items():

@@ -93,3 +93,31 @@ def test_soft_evidence_limits():
     assert 0 < soft[10, 10] < hard[10, 10]  # the centre of a claim is less sure
     assert hard[8, 6] < soft[8, 6] < 0  # free next to a claim is softened toward 0
     assert soft[20, 20] == pytest.approx(math.log(1 / 9), abs=1e-3)  # far away: unchanged
+
+
+def test_calibrated_soft_evidence_mechanics():
+    from sim_bridge.evaluate.locaware import NB_Q, calibrated_evidence, calibrated_table, soft_bins
+
+    lab = np.ones((21, 21), np.uint8)
+    lab[8:13, 6:15] = 2  # one perceived box
+    lab[0, :] = 0        # an invisible row
+    hard = soft_bins(lab, 0.0)
+    assert hard[0, 3] == -1 and hard[20, 20] == 0 and hard[10, 10] == 2 * NB_Q - 1  # q exactly 0 / 1
+    b = soft_bins(lab, 2.0)
+    assert b[0, 3] == -1
+    assert NB_Q <= b[8, 6] < b[10, 10] <= 2 * NB_Q - 1   # box corner less sure than its centre
+    assert 0 < b[7, 10] < NB_Q and b[20, 20] == 0          # free beside the box: q > 0; far: q = 0
+    # counts per bin: truth occupied / truth free
+    n1 = np.zeros(2 * NB_Q, int)
+    n0 = np.zeros(2 * NB_Q, int)
+    n1[NB_Q:] = 10 * np.arange(1, NB_Q + 1)       # occupied claims: surer toward box centres
+    n0[NB_Q:] = 10 * np.arange(NB_Q, 0, -1)
+    n1[0], n0[0] = 10, 900                        # free far from boxes
+    n1[3], n0[3] = 20, 10                         # free beside boxes: often a misplaced car
+    t = calibrated_table(n1, n0)
+    assert t[2 * NB_Q - 1] > t[NB_Q + 5] > t[0] and t[3] > 0 and np.all(np.diff(t[NB_Q:]) > 0)
+    tp = calibrated_table(n1, n0, pool_free=True)
+    assert np.allclose(tp[:NB_Q], tp[0]) and tp[0] < 0 and np.allclose(tp[NB_Q:], t[NB_Q:])
+    ev = calibrated_evidence(lab, 2.0, tp)
+    assert ev[0, 3] == 0.0 and ev[20, 20] == pytest.approx(tp[0]) and ev[7, 10] == pytest.approx(tp[0])
+    assert ev[10, 10] == pytest.approx(tp[b[10, 10]]) and ev[10, 10] > ev[8, 6]

@@ -31,7 +31,7 @@ import numpy as np
 from cp_fusion_server.core import FusionCore, logodds_to_prob, uncertain_mask
 from cp_fusion_server.core.fov import INVISIBLE, VISIBLE_OCCUPIED
 
-__all__ = ["LocAwareCore", "soft_evidence"]
+__all__ = ["LocAwareCore", "soft_evidence", "CalSoftCore", "soft_bins", "calibrated_table", "calibrated_evidence"]
 
 
 def soft_evidence(labels: np.ndarray, sigma_cells: float, p11: float, p10: float,
@@ -299,3 +299,105 @@ class CoopLocAwareCore(LocAwareCore):
             if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
                 latest[a.station_id] = a
         return super().step(t_ns, cooperative_fix([latest[s] for s in sorted(latest)]))
+
+
+# ------------------------------------------------------------------ calibrated soft evidence
+#: bins of the soft-evidence feature: (label free | occupied) × q in NB_Q equal bins
+NB_Q = 10
+N_BINS = 2 * NB_Q
+
+
+def _pf_sigma(cov) -> float:
+    """1σ position semi-axis of a particle covariance (its largest eigenvalue's root)."""
+    return float(math.sqrt(max(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).max(), 0.0)))
+
+
+def soft_bins(labels: np.ndarray, sigma_cells: float, min_sigma_cells: float = 0.25) -> np.ndarray:
+    """Feature bin of every cell of one agent's window (int16, labels' shape; −1 invisible).
+
+    The feature is (label, q): q = G_σ * O as in ``soft_evidence`` but with the *full* 1σ of the
+    agent's position uncertainty (the probability that the cell lies in what the agent perceives,
+    given its pose uncertainty), and the cell's own label (free / occupied). Bin = label·NB_Q +
+    ⌊q·NB_Q⌋ (q = 1 in the top bin)."""
+    occ = (labels == VISIBLE_OCCUPIED).astype(np.float32)
+    if sigma_cells > min_sigma_cells:
+        k = int(2 * math.ceil(3 * sigma_cells) + 1)
+        q = cv2.GaussianBlur(occ, (k, k), sigmaX=sigma_cells, sigmaY=sigma_cells, borderType=cv2.BORDER_CONSTANT)
+    else:
+        q = occ
+    qb = np.minimum((np.clip(q, 0.0, 1.0) * NB_Q).astype(np.int16), NB_Q - 1)
+    b = qb + NB_Q * (labels == VISIBLE_OCCUPIED)
+    b[labels == INVISIBLE] = -1
+    return b.astype(np.int16)
+
+
+def calibrated_table(n_occ: np.ndarray, n_free: np.ndarray, pool_free: bool = False) -> np.ndarray:
+    """Per-bin log-likelihood ratio log P(bin | A=1) / P(bin | A=0) from calibration counts
+    (Laplace +1 per bin, so an empty bin carries ~no information). ``pool_free``: every
+    free-labelled bin gets the ratio of the free label as a whole (a binary free measurement)."""
+    n1 = np.asarray(n_occ, dtype=np.float64) + 1.0
+    n0 = np.asarray(n_free, dtype=np.float64) + 1.0
+    t = np.log(n1 / n1.sum()) - np.log(n0 / n0.sum())
+    if pool_free:
+        t[:NB_Q] = math.log(n1[:NB_Q].sum() / n1.sum()) - math.log(n0[:NB_Q].sum() / n0.sum())
+    return t
+
+
+def calibrated_evidence(labels: np.ndarray, sigma_cells: float, table: np.ndarray) -> np.ndarray:
+    """Per-cell log-odds increments of one agent's window under a calibrated bin table."""
+    b = soft_bins(labels, sigma_cells)
+    return np.where(b >= 0, np.asarray(table, dtype=np.float64)[np.maximum(b, 0)], 0.0)
+
+
+class CalSoftCore(FusionCore):
+    """``FusionCore`` whose step 3 uses a *calibrated* soft-evidence model (reset tracking).
+
+    The paper assumes "a known individual perception model". With localization noise the
+    model that matters is the one in the map frame, through the agent's estimated pose, and it
+    depends on where a cell lies relative to what the agent perceives: a cell labelled occupied
+    in the middle of a perceived box is almost surely occupied, one on its outline often is not,
+    and a free cell right next to a box is doubtful. ``soft_bins`` describes each labelled cell by
+    (label, q) with q the full-σ blur of the occupied labels; ``table`` holds the measured
+    log-likelihood ratio of each bin (``calibrate_soft_model`` in the runner: a separate
+    calibration run, seed + 1000, at the agent's reported noise level, same localization). Each
+    visible cell adds table[bin]; invisible cells add 0 (the paper's rule). No tuned parameter:
+    the blur width is the filter's own σ and the weights are measured, not chosen.
+
+    Two measured facts shape the variants (runner: ``calsoft``, ``calocc``, ``+prior``):
+
+    * Free cells next to a perceived box are, per agent, evidence *for* occupancy (a misplaced
+      car). But every agent that sees the car puts such a halo round it, so summing them across
+      agents counts one cause many times (naive Bayes' independence fails) and fills the halo
+      with false positives. ``calocc`` therefore keeps the graded table for occupied claims
+      only and gives every free label the measured ratio of the free label as a whole
+      (``calibrated_table(pool_free=True)``): a binary free measurement, as in the paper.
+    * With measured likelihoods, p > ½ is the Bayes decision only with the real base rate.
+      ``prior_logodds`` (``+prior``) adds the measured log-odds of occupancy among labelled
+      AOI cells on the calibration run (≈ −2.6) to every cell in the joint FoV, i.e. the
+      posterior P(A | labels) with the measured prior instead of the paper's ½. A single
+      agent's claim on the outline of its box (bin ratio ≈ +2.3) then no longer beats the
+      prior, one from the middle of a box (≈ +5.7) does; cells outside every FoV keep ½.
+    """
+
+    def __init__(self, config, static_occluders=None, table: np.ndarray | None = None,
+                 prior_logodds: float = 0.0) -> None:
+        super().__init__(config, static_occluders)
+        if table is None:
+            raise ValueError("CalSoftCore needs a calibrated table (runner.calibrate_soft_model)")
+        self.table = np.asarray(table, dtype=np.float64)
+        self.prior_logodds = float(prior_logodds)
+
+    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+        out = super().step(t_ns, agents)
+        res = self.spec.resolution
+        lo = np.zeros(self.spec.shape, dtype=np.float64)
+        for i, v in enumerate(out.views):
+            if v.labels.size == 0:
+                continue
+            lo[v.window] += calibrated_evidence(v.labels, _pf_sigma(out.covariances[i]) / res, self.table)
+        if self.prior_logodds:
+            lo[out.joint_fov] += self.prior_logodds
+        _set_logodds(out, lo)
+        out.probability = logodds_to_prob(lo)
+        out.uncertain = uncertain_mask(lo, self.config.uncertainty_band)
+        return out

@@ -34,7 +34,8 @@ from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, Virtu
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore
+from .locaware import (CalSoftCore, CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore, calibrated_table,
+                       soft_bins, _pf_sigma)
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -63,10 +64,16 @@ VARIANTS = {
     "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
     "pfmatch+register": "matched kinematics + grid registration",
     "pfmatch+register+locaware": "matched kinematics + grid registration + soft evidence (residual ½ cell)",
+    "calsoft": "soft evidence with a calibrated (label, full-σ blur) sensor model",
+    "pfmatch+calsoft": "matched kinematics + the calibrated soft-evidence sensor model",
+    "pfmatch+calsoft+prior": "matched kinematics + calibrated soft evidence + the measured occupancy prior",
+    "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
+    "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
 }
 #: what ``cp-eval --study`` runs beside the baseline
 STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
-         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware")
+         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware",
+         "pfmatch+calocc+prior")
 # SUMO moves a vehicle's centre along its heading; the paper's model adds a lateral speed
 # v·tan(φ)/2 = ω·l/2 at the reference point. A vanishing wheelbase removes that term.
 PF_MATCHED = {"wheelbase": 0.01}
@@ -205,6 +212,7 @@ def members(world: World, ego: int, config: str) -> tuple[int, ...]:
 _WORLD: World | None = None
 _VIEWS: dict[tuple[float, bool], list[dict]] = {}
 _PARAMS: EvalParams | None = None
+_CALSOFT: dict[tuple, dict] = {}
 
 
 def misbehaving_station(world: World) -> int:
@@ -279,6 +287,10 @@ def variant_setup(variant: str) -> tuple[dict, int, bool, str | bool]:
         return dict(PF_MATCHED), 0, False, "register"
     if variant == "pfmatch+register+locaware":
         return dict(PF_MATCHED), 0, False, "register+soft"
+    if variant == "calsoft":
+        return {}, 0, False, "calsoft"
+    if variant in ("pfmatch+calsoft", "pfmatch+calsoft+prior", "pfmatch+calocc", "pfmatch+calocc+prior"):
+        return dict(PF_MATCHED), 0, False, "calsoft"
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
 
 
@@ -297,7 +309,14 @@ def fuse_run(task: tuple) -> tuple:
     if p.sensor_model is not None:
         over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
     cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
-    core = {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore, "coloc": CoopLocCore,
+    if locaware == "calsoft":
+        cal = _CALSOFT[_calsoft_key(variant, noise)]
+        core = CalSoftCore(cfg, static_occluders=world.static,
+                           table=cal["table_pooled_free"] if "calocc" in variant else cal["table"],
+                           prior_logodds=cal["prior_logodds"] if variant.endswith("+prior") else 0.0)
+    else:
+        core = None
+    core = core or {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore, "coloc": CoopLocCore,
             "coloc+locaware": CoopLocAwareCore, "register+soft": _register_soft}[locaware](
         cfg, static_occluders=world.static)
     delay = int(round(delay_ms / 1000.0 / world.step_s))
@@ -402,6 +421,22 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
         for key in need:
             _VIEWS[key] = sense(world, p, *key)
     t_sense = time.monotonic() - t1
+    t_cal = time.monotonic()
+    _CALSOFT.clear()
+    cal_keys = sorted({_calsoft_key(v, n) for v in p.variants for n in p.noises if variant_setup(v)[3] == "calsoft"})
+    if cal_keys:
+        q = EvalParams(**{**p.__dict__, "seed": p.seed + CALIB_SEED_OFFSET,
+                          "duration_s": min(CALIB_DURATION_S, p.duration_s * 2)})
+        global _CAL
+        _CAL = (simulate(q), q)
+        # in forked workers (one per key): cv2 in this process would start threads, and the
+        # fusion pool below refuses to fork a multi-threaded process
+        ctx = mp.get_context("fork")
+        with ctx.Pool(max(1, min(p.jobs, len(cal_keys))), initializer=_init_worker) as pool:
+            for key, d in pool.imap_unordered(_calibrate_task, cal_keys):
+                _CALSOFT[key] = d
+        _CAL = None
+    t_cal = time.monotonic() - t_cal
     steps = fusion_steps(p, len(world.tables))
     # snapshot: first ego, middle of its presence, first noise level, baseline
     snap_steps = {}
@@ -501,8 +536,11 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
             "stations": world.stations, "egos": egos,
             "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
             "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
+            "soft_calibration": [{"overrides": {k: v for k, v in key[0]}, "noise": key[1],
+                                  **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}}
+                                 for key, d in _CALSOFT.items()],
         },
-        "timing_s": {"simulate": t_sim, "sense": t_sense, "fuse": t_fuse, "total": wall},
+        "timing_s": {"simulate": t_sim, "sense": t_sense, "soft_calibration": t_cal, "fuse": t_fuse, "total": wall},
     }
     res["_series"] = [r for r in per_eval if r["variant"] == p.variants[0]]
     res["_snapshots"] = snaps
@@ -548,6 +586,66 @@ def calibrate_sensor_model(p: EvalParams, seed_offset: int = 1000, duration_s: f
     clip = lambda x: float(min(max(x, 1e-3), 1 - 1e-3))  # noqa: E731
     return {"p_m1_given_a1": clip(p11), "p_m1_given_a0": clip(p10), "seed": q.seed,
             "duration_s": q.duration_s, "cells": n.tolist()}
+
+
+CALIB_SEED_OFFSET = 1000
+CALIB_DURATION_S = 60.0
+
+
+_CAL: tuple | None = None
+
+
+def _calibrate_task(key: tuple) -> tuple:
+    world, q = _CAL
+    return key, calibrate_soft_model(world, q, key[1], dict(key[0]))
+
+
+def _calsoft_key(variant: str, noise: float) -> tuple:
+    """Calibrated soft models are shared by variants with the same localization overrides."""
+    over = variant_setup(variant)[0]
+    return (tuple(sorted(over.items())), float(noise))
+
+
+def calibrate_soft_model(world: World, p: EvalParams, noise: float, overrides: dict) -> dict:
+    """Measure the soft-evidence model of ``CalSoftCore`` on a calibration run (``world``: its
+    own SUMO run, seed + 1000, never the evaluated one) at localization noise ``noise``: all
+    connected agents are fused with the same core configuration as the variant (so the same
+    localization and the same particle-filter σ), and over every AOI cell each agent labels we
+    count (bin of ``soft_bins``, truth). Returns the counts and the per-bin log-likelihood
+    ratio."""
+    views = sense(world, p, noise)
+    over = dict(overrides)
+    if p.sensor_model is not None:
+        over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
+    core = FusionCore(FusionConfig(grid=world.spec, seed=p.seed, **over), static_occluders=world.static)
+    from .locaware import N_BINS
+
+    n1 = np.zeros(N_BINS, dtype=np.int64)
+    n0 = np.zeros(N_BINS, dtype=np.int64)
+    gx0, gy0, gx1, gy1 = world.spec.extent
+    step_ns = int(round(world.step_s * 1e9))
+    res = world.spec.resolution
+    full = np.empty(world.spec.shape, dtype=np.int16)
+    for k in fusion_steps(p, len(world.tables)):
+        agents = [a for a in views[k].values() if gx0 <= a.x < gx1 and gy0 <= a.y < gy1]
+        if not agents:
+            continue
+        out = core.step((k + 1) * step_ns, agents)
+        if (k + 1) * world.step_s < p.warmup_s:
+            continue
+        truth = world.truth[k]
+        for i, v in enumerate(out.views):
+            if v.labels.size == 0:
+                continue
+            full.fill(-1)
+            full[v.window] = soft_bins(v.labels, _pf_sigma(out.covariances[i]) / res)
+            b = full[world.crop]
+            sel = (b >= 0) & world.aoi
+            n1 += np.bincount(b[sel & truth], minlength=N_BINS)
+            n0 += np.bincount(b[sel & ~truth], minlength=N_BINS)
+    return {"seed": p.seed, "duration_s": p.duration_s, "n_occ": n1, "n_free": n0,
+            "table": calibrated_table(n1, n0), "table_pooled_free": calibrated_table(n1, n0, pool_free=True),
+            "prior_logodds": float(np.log(max(n1.sum(), 1) / max(n0.sum(), 1)))}
 
 
 def _other_os_threads() -> int:
