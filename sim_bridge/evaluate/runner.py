@@ -431,10 +431,8 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
         _CAL = (simulate(q), q)
         # in forked workers (one per key): cv2 in this process would start threads, and the
         # fusion pool below refuses to fork a multi-threaded process
-        ctx = mp.get_context("fork")
-        with ctx.Pool(max(1, min(p.jobs, len(cal_keys))), initializer=_init_worker) as pool:
-            for key, d in pool.imap_unordered(_calibrate_task, cal_keys):
-                _CALSOFT[key] = d
+        for key, d in _imap(_calibrate_task, cal_keys, max(1, p.jobs), always_fork=True):
+            _CALSOFT[key] = d
         _CAL = None
     t_cal = time.monotonic() - t_cal
     steps = fusion_steps(p, len(world.tables))
@@ -468,29 +466,11 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     snaps: dict[str, dict] = {}
     bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
     t2 = time.monotonic()
-    jobs = p.jobs
-    if jobs > 1 and _other_os_threads():
-        # fork() copies only the calling thread: a lock held by another thread at that
-        # moment (Zenoh's runtime, a logging handler) stays locked forever in the child and
-        # the pool hangs. Seen when the evaluation ran in a process that had used the bus.
-        print(f"cp-eval: this process runs {_other_os_threads()} other OS threads; fusing serially "
-              "instead of forking workers (run cp-eval in its own process for --jobs)", file=sys.stderr)
-        jobs = 1
-    if jobs > 1 and len(task_list) > 1:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(min(jobs, len(task_list)), initializer=_init_worker) as pool:
-            for task, counts, snap in pool.imap_unordered(fuse_run, task_list):
-                results[(task[0], task[1], task[2])] = counts
-                if snap is not None:
-                    snaps[snap_cfg[task]] = snap
-                bar.update()
-    else:
-        for task in task_list:
-            task, counts, snap = fuse_run(task)
-            results[(task[0], task[1], task[2])] = counts
-            if snap is not None:
-                snaps[snap_cfg[task]] = snap
-            bar.update()
+    for task, counts, snap in _imap(fuse_run, task_list, p.jobs):
+        results[(task[0], task[1], task[2])] = counts
+        if snap is not None:
+            snaps[snap_cfg[task]] = snap
+        bar.update()
     bar.close()
     t_fuse = time.monotonic() - t2
     # aggregation
@@ -646,6 +626,31 @@ def calibrate_soft_model(world: World, p: EvalParams, noise: float, overrides: d
     return {"seed": p.seed, "duration_s": p.duration_s, "n_occ": n1, "n_free": n0,
             "table": calibrated_table(n1, n0), "table_pooled_free": calibrated_table(n1, n0, pool_free=True),
             "prior_logodds": float(np.log(max(n1.sum(), 1) / max(n0.sum(), 1)))}
+
+
+def _imap(func, items: list, jobs: int, always_fork: bool = False):
+    """``func`` over ``items``, unordered, in forked workers (they inherit the cached world
+    tables) when that is safe, else in this process.
+
+    fork() copies only the calling thread: a lock held by another thread at that moment
+    (Zenoh's runtime, a logging handler, OpenCV's pool) stays locked forever in the child and
+    the pool hangs (seen when the evaluation ran in a process that had used the bus). So a
+    process with other OS threads runs the work here, and says so.
+    ``always_fork``: fork even for one job, to keep the work's own threads out of this process.
+    """
+    others = _other_os_threads()
+    if others:
+        if jobs > 1 or always_fork:
+            print(f"cp-eval: this process runs {others} other OS threads; working in-process instead of "
+                  "forking workers (run cp-eval in its own process for --jobs)", file=sys.stderr)
+        yield from map(func, items)
+        return
+    if (jobs > 1 and len(items) > 1) or always_fork:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(max(1, min(jobs, len(items))), initializer=_init_worker) as pool:
+            yield from pool.imap_unordered(func, items)
+        return
+    yield from map(func, items)
 
 
 def _other_os_threads() -> int:
