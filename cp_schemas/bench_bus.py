@@ -79,8 +79,14 @@ def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_object
         b.close()
 
 
+WARMUP_S = 2.0
+"""Messages of the first seconds are reported apart: right after 100 sessions open, their
+routes are still settling and the first second's p50 is ~60 ms (measured), which is start-up,
+not the steady state the latency target is about."""
+
+
 def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int = 30,
-                 n_sessions: int = 0) -> dict[str, float]:
+                 n_sessions: int = 0, warmup_s: float = WARMUP_S) -> dict[str, float]:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     bindir = os.path.dirname(sys.executable)
@@ -95,17 +101,21 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             inbox = bus.subscribe("cp/bench/cpm/*", maxsize=1_000_000, decode=False)
             pub = subprocess.Popen([sys.executable, "-m", "cp_schemas.bench_bus", "--publisher", endpoint,
-                                    str(n_agents), str(hz), str(seconds), str(n_objects), str(n_sessions)])
-            pub.wait(timeout=seconds + 120)
+                                    str(n_agents), str(hz), str(seconds + warmup_s), str(n_objects),
+                                    str(n_sessions)])
+            pub.wait(timeout=seconds + warmup_s + 120)
             time.sleep(0.3)
             got = inbox.drain(max_items=10_000_000)
-        lat = []
+        lat, warm = [], []
+        first_tick = int(round(warmup_s * hz))
         for r in got:
             m = codec.decode(models.CPM, r.payload)
-            lat.append((r.recv_ns - m.header.generation_time_ns) / 1e6)
+            (lat if m.header.seq >= first_tick else warm).append((r.recv_ns - m.header.generation_time_ns) / 1e6)
         a = np.array(lat)
-        expected = int(seconds * hz) * n_agents
+        expected = (int((seconds + warmup_s) * hz) - first_tick) * n_agents
         return {"agents": n_agents, "received": len(a), "expected": expected,
+                "warmup_received": len(warm), "warmup_p50_ms": float(np.percentile(warm, 50)) if warm else math.nan,
+                "warmup_p99_ms": float(np.percentile(warm, 99)) if warm else math.nan,
                 "p50_ms": float(np.percentile(a, 50)) if len(a) else math.nan,
                 "p99_ms": float(np.percentile(a, 99)) if len(a) else math.nan,
                 "max_ms": float(a.max()) if len(a) else math.nan,
@@ -123,12 +133,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
     print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
           "agents sharing one session, the baseline that isolates per-session cost)")
-    print(f"{'agents':>7} {'sessions':>9} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
+    print(f"(steady state, after {WARMUP_S:g} s of warm-up; the warm-up's own p50/p99 in the last columns)")
+    print(f"{'agents':>7} {'sessions':>9} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}"
+          f" {'warm_p50':>9} {'warm_p99':>9}")
     for n, sessions in ((1, 1), (10, 10), (100, 100), (100, 1)):
         seconds = (3.0 if args.quick else 10.0) if n == 1 else (2.0 if args.quick else 5.0)
         r = latency_case(n, seconds, n_sessions=sessions)
         print(f"{r['agents']:>7} {sessions:>9} {r['received']:>9} {r['expected']:>9} {r['p50_ms']:>8.2f} "
-              f"{r['p99_ms']:>8.2f} {r['max_ms']:>8.2f}", flush=True)
+              f"{r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} {r['warmup_p50_ms']:>9.2f} {r['warmup_p99_ms']:>9.2f}",
+              flush=True)
     return 0
 
 
