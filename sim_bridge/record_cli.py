@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         writer.visual_sink = live.log
     try:
         with Bus(bus_config_from_args(args)) as bus:
+            # presence like every other process (under the default key space when recording all)
+            bus.declare_alive(args.scenario or cli.DEFAULT_SCENARIO, "recorder", str(bus.session.zid())[:16])
             res = record_loop(
                 bus, writer, keyexprs, stop=stop, duration_s=args.duration, status_every_s=args.status_every,
                 on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
