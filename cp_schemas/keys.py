@@ -6,6 +6,7 @@ Layout (``<s>`` is the scenario, the key space of one run)::
     cp/<s>/real/<station_id>           a real vehicle's own CPMs, before its adapter checks them
     cp/<s>/view/<station_id>           simulator -> agent virtual view
     cp/<s>/truth                       ground truth frame
+    cp/<s>/truthgrid                   ground-truth occupancy grid
     cp/<s>/clock                       simulation clock
     cp/<s>/grid/<region>               fused occupancy grid
     cp/<s>/uncertainty/<region>        uncertainty map
@@ -28,6 +29,7 @@ KIND_MODEL: dict[str, type[models.Strict]] = {
     "real": models.CPM,
     "view": models.AgentView,
     "truth": models.GroundTruth,
+    "truthgrid": models.TruthGrid,
     "clock": models.Clock,
     "grid": models.FusedGrid,
     "uncertainty": models.UncertaintyMap,
@@ -62,6 +64,10 @@ def view(scenario: str, station_id: int) -> str:
 
 def truth(scenario: str) -> str:
     return f"{ROOT}/{_chunk(scenario, 'scenario')}/truth"
+
+
+def truth_grid(scenario: str) -> str:
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/truthgrid"
 
 
 def clock(scenario: str) -> str:

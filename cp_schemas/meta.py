@@ -23,6 +23,6 @@ def meta_of(msg: models.Strict) -> Meta:
         return Meta(f"fusion:{msg.header.region}", msg.header.seq, msg.header.generation_time_ns)
     if isinstance(msg, models.AgentView):
         return Meta(f"sim->{msg.station_id}", None, msg.time_ns)
-    if isinstance(msg, (models.GroundTruth, models.Clock)):
+    if isinstance(msg, (models.GroundTruth, models.TruthGrid, models.Clock)):
         return Meta("sim", msg.step, msg.time_ns)
     raise TypeError(f"not a wire model: {type(msg).__name__}")

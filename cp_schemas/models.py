@@ -448,6 +448,22 @@ class GroundTruth(Strict):
         return Header._version(v)
 
 
+class TruthGrid(Strict):
+    """The ground-truth occupancy grid: vehicle footprints rasterized (field ``occupied``,
+    uint8 0/1), with the cell rule the fusion core uses. Published by the simulator beside
+    ``GroundTruth`` so evaluators and viewers need not rasterize themselves."""
+
+    protocol_version: int = PROTOCOL_VERSION
+    time_ns: StampNs
+    step: Annotated[int, Field(ge=0)]
+    grid: FoxgloveGrid
+
+    @field_validator("protocol_version")
+    @classmethod
+    def _version(cls, v: int) -> int:
+        return Header._version(v)
+
+
 class Clock(Strict):
     """Simulation clock. ``time_ns`` is the run's clock; ``wall_time_ns`` is UTC."""
 
@@ -466,6 +482,7 @@ WIRE_MODELS: tuple[type[Strict], ...] = (
     UncertaintyMap,
     ReliabilityReport,
     GroundTruth,
+    TruthGrid,
     Clock,
 )
 """Every top-level message type on the bus."""

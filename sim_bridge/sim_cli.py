@@ -129,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: pause after each step so slower consumers keep up")
     p.add_argument("--view-every", type=int, default=1, help="publish views every N steps")
     p.add_argument("--truth-every", type=int, default=1, help="publish ground truth every N steps")
+    p.add_argument("--truth-grid-every", type=int, default=1,
+                   help="publish the ground-truth occupancy grid every N steps (0: never)")
+    p.add_argument("--truth-grid", default="0,0,400,0.5", metavar="CX,CY,N,RES",
+                   help="ground-truth grid: centre, cells per side, cell size (m)")
     p.add_argument("--wait-agents", type=int, default=0,
                    help="before stepping, wait until this many cp-agent processes are alive")
     p.add_argument("--wait-timeout", type=float, default=30.0)
@@ -199,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
         occluders = wire.occluder_models(world.occluders)
         sensors: dict[int, VirtualSensor] = {}
         k_clock, k_truth = keys.clock(args.scenario), keys.truth(args.scenario)
+        k_tgrid = keys.truth_grid(args.scenario)
+        tgrid_spec = _truth_grid_spec(args.truth_grid)
         n_steps = int(round(args.duration / args.step_length)) if args.duration > 0 else None
         log.info("%s: %d occluders, connected=%s, seed=%d, pace=%s%s, %s steps",
                  cfg_path, len(world.occluders), args.connected, args.seed, args.pace,
@@ -247,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
                 if step % max(args.truth_every, 1) == 0:
                     sent["bytes"] += bus.publish(k_truth, wire.ground_truth(v, t_ns, step, occluders))
                     sent["truth"] += 1
+                if args.truth_grid_every > 0 and step % args.truth_grid_every == 0:
+                    sent["bytes"] += bus.publish(k_tgrid, wire.truth_grid_msg(v, t_ns, step, tgrid_spec))
                 if step % max(args.view_every, 1) == 0:
                     scene = SensorScene(v)
                     for i in world.connected_indices():
@@ -323,6 +331,18 @@ def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: in
         alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
         pending = {s for s in pending & alive if latest.get(s, -1) < need_ns}
     return 1, 0
+
+
+def _truth_grid_spec(text: str):
+    """--truth-grid CX,CY,N,RES -> GridSpec (a square of N cells of RES metres round CX,CY)."""
+    from cp_fusion_server.core.grid import GridSpec
+
+    try:
+        cx, cy, n, res = (float(v) for v in text.split(","))
+        half = int(n) * res / 2.0
+        return GridSpec(origin_x=cx - half, origin_y=cy - half, resolution=res, width=int(n), height=int(n))
+    except ValueError as err:
+        raise SystemExit(f"cp-sim: --truth-grid must be CX,CY,N,RES with N >= 1 and RES > 0 ({err})") from None
 
 
 def main(argv: list[str] | None = None) -> int:

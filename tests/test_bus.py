@@ -45,11 +45,12 @@ def test_bad_messages_are_counted_and_good_ones_still_arrive(bus, router, procs)
     inbox = bus.subscribe("cp/bad/**")
     p = procs.start(sys.executable, "-m", "helpers.publish_samples", router, "bad", "--bad", "--repeat", "3",
                     name="pub", env=ENV)
-    # each repeat: 7 good messages; after the CPM, 7 bad CPM payloads
-    got = _collect(inbox, 3 * (7 + 7), 20)
+    # each repeat: one good message of every model, then 7 bad CPM payloads
+    n_good = len(samples.ALL)
+    got = _collect(inbox, 3 * (n_good + 7), 20)
     p.wait(timeout=20)
     good = [r for r in got if r.ok]
-    assert len(good) == 3 * 7
+    assert len(good) == 3 * n_good
     reasons = inbox.rejects.snapshot()
     assert reasons == {
         "malformed_json": 3, "truncated_json": 3, "not_finite:originating_vehicle.x": 3, "too_long:objects": 3,

@@ -46,6 +46,7 @@ def run(tmp_path_factory):
     bus = Bus(BusConfig(mode="client", connect=[ep]))
     inbox = {k: bus.subscribe(kx, maxsize=200000) for k, kx in {
         "grid": keys.grid(SCEN), "truth": keys.truth(SCEN), "rel": keys.reliability(SCEN),
+        "tgrid": keys.truth_grid(SCEN),
         "cpm": keys.all_of(SCEN, "cpm")}.items()}
     common = ["--scenario", SCEN, "--connect", ep, "--mode", "client"]
     fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "320",
@@ -118,6 +119,19 @@ def test_stack_ran_to_the_end_and_every_agent_was_fused(run):
     assert len(grids_) > 150
     fused = set().union(*(set(g.header.agents) for g in grids_))
     assert {1, 2, 3, 4, 5, 6} <= fused
+
+
+def test_ground_truth_grid_on_the_bus_is_the_rasterized_truth(run):
+    truth = {r.msg.time_ns: r.msg for r in run["got"]["truth"]}
+    tgrids = [r.msg for r in run["got"]["tgrid"]]
+    assert len(tgrids) > 100
+    checked = 0
+    for tg in tgrids[::20]:
+        occ = grids.array_from_grid(tg.grid, "occupied")
+        expect = truth_grid(vehicles_from_truth(truth[tg.time_ns]), _spec(tg.grid, occ.shape[0]))
+        np.testing.assert_array_equal(occ, expect)
+        checked += int(occ.sum() > 0)
+    assert checked >= 3
 
 
 def test_fused_grid_matches_ground_truth_where_agents_see(run):

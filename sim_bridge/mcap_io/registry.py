@@ -95,6 +95,8 @@ def viz_topics(key: str) -> dict[str, str]:
         return {"scene": f"{base}/agents", "tf": f"{base}/tf"}
     if p.kind == "truth":
         return {"scene": f"{base}/truth"}
+    if p.kind == "truthgrid":
+        return {"grid": f"{base}/truthgrid"}
     return {}
 
 
@@ -105,7 +107,7 @@ def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
         topics = viz_topics(key)
     except keys.KeyError_:
         return out
-    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap)):
+    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)):
         out.append((topics["grid"], foxglove.GRID, foxglove.grid_to_foxglove(msg)))
     elif isinstance(msg, models.CPM):
         out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.cpm_to_scene_update(msg)))

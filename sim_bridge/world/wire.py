@@ -65,6 +65,17 @@ def ground_truth(vehicles: np.ndarray, time_ns: int, step: int,
     return models.GroundTruth(time_ns=int(time_ns), step=int(step), vehicles=vs, occluders=occluders)
 
 
+def truth_grid_msg(vehicles: np.ndarray, time_ns: int, step: int, spec) -> models.TruthGrid:
+    """Ground-truth occupancy grid message (the fusion core's footprint rule)."""
+    from cp_schemas import grids
+
+    from .truth import truth_grid
+
+    return models.TruthGrid(time_ns=int(time_ns), step=int(step), grid=grids.grid_from_array(
+        truth_grid(vehicles, spec), field="occupied", origin_x=spec.origin_x, origin_y=spec.origin_y,
+        resolution=spec.resolution, stamp_ns=int(time_ns)))
+
+
 def clock(time_ns: int, step: int, step_length_s: float, pace: str, rt_factor: float) -> models.Clock:
     return models.Clock(time_ns=int(time_ns), wall_time_ns=time.time_ns(), step=int(step),
                         step_length_s=float(step_length_s), pace=pace, rt_factor=float(rt_factor))

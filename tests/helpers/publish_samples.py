@@ -35,7 +35,7 @@ def huge_list() -> bytes:
 
 
 def key_for(kind: str, scenario: str) -> str:
-    builder = getattr(keys, kind)
+    builder = keys.truth_grid if kind == "truthgrid" else getattr(keys, kind)
     if kind in ("cpm", "view"):
         return builder(scenario, 7)
     if kind in ("grid", "uncertainty", "reliability"):

@@ -64,6 +64,12 @@ def ground_truth() -> models.GroundTruth:
         occluders=[models.Occluder(occluder_id="b1", points=[(0, 0), (10, 0), (10, 10), (0, 10)])])
 
 
+def truth_grid() -> models.TruthGrid:
+    occ = np.zeros((30, 40), dtype=np.uint8)
+    occ[10:14, 5:14] = 1
+    return models.TruthGrid(time_ns=1_700_000_000_000_000_000, step=10, grid=_grid("occupied", occ))
+
+
 def clock() -> models.Clock:
     return models.Clock(time_ns=1_700_000_000_000_000_000, wall_time_ns=1_700_000_000_000_000_001, step=10,
                         step_length_s=0.1, pace="realtime")
@@ -76,5 +82,6 @@ ALL = {
     "uncertainty": uncertainty_map,
     "reliability": reliability_report,
     "truth": ground_truth,
+    "truthgrid": truth_grid,
     "clock": clock,
 }
