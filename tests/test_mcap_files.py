@@ -79,8 +79,14 @@ def test_publish_time_is_generation_stamp_log_time_is_receive(tmp_path: Path) ->
 def test_grid_matches_foxglove_layout(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     write_sample_log(path, n=2)
-    grid_schema = json.loads((Path(foxglove.__file__).parent / "foxglove_schemas" / "Grid.json").read_text())
+    # foxglove-sdk's own definition of foxglove.Grid (its shipped protobuf descriptor), as JSON Schema
+    from sim_bridge.mcap_io.foxglove_jsonschema import _descriptor_set, json_schema
+
+    grid_schema = json_schema("foxglove.Grid")
     assert grid_schema["title"] == "foxglove.Grid"
+    sdk_fields = {f.name for fd in _descriptor_set("foxglove.Grid").file for m in fd.message_type
+                  if m.name == "Grid" for f in m.field}
+    assert set(grid_schema["required"]) == sdk_fields
     grids = [lm for lm in reader.iter_messages(path) if lm.schema.name == "foxglove.Grid"]
     assert {lm.topic for lm in grids} == {"viz/s/grid/main", "viz/s/uncertainty/main"}
     for lm in grids:

@@ -1,8 +1,8 @@
 """Pure converters from wire models to Foxglove well-known JSON messages.
 
 Every function here takes a model (or plain numbers) and returns a plain ``dict`` that
-validates against the vendored Foxglove JSON Schema of the same name
-(``foxglove_schemas/``, MIT, copied unmodified from foxglove-sdk). No I/O.
+validates against Foxglove's JSON Schema of the same name, derived from the schema that
+foxglove-sdk ships (``foxglove_jsonschema``). No I/O.
 
 Frames: everything lives in ``map`` (ENU metres, the contract's one local frame). Each
 agent also gets a frame ``agent/<station_id>`` (its ego pose) through
@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 from functools import lru_cache
-from importlib import resources
 from typing import Any, Iterable
 
 MAP_FRAME = "map"
@@ -24,18 +23,12 @@ SCENE_UPDATE = "foxglove.SceneUpdate"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 FRAME_TRANSFORMS = "foxglove.FrameTransforms"
 
-_FILES = {
-    GRID: "Grid.json",
-    SCENE_UPDATE: "SceneUpdate.json",
-    FRAME_TRANSFORM: "FrameTransform.json",
-    FRAME_TRANSFORMS: "FrameTransforms.json",
-}
-
-
 @lru_cache(maxsize=None)
 def schema_bytes(name: str) -> bytes:
-    """The vendored JSON Schema for a Foxglove well-known type, as stored in MCAP."""
-    return resources.files(__package__).joinpath("foxglove_schemas", _FILES[name]).read_bytes()
+    """The JSON Schema for a Foxglove well-known type, as stored in MCAP."""
+    from .foxglove_jsonschema import json_schema_bytes
+
+    return json_schema_bytes(name)
 
 
 @lru_cache(maxsize=None)

@@ -5,7 +5,7 @@
   (``Model.model_json_schema()``), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
   one schema per message type, shared by all keys of that type.
 - Visual channels: Foxglove well-known types (``foxglove.Grid``, ``foxglove.SceneUpdate``,
-  ``foxglove.FrameTransform``) with the vendored schemas, topics under ``viz/``.
+  ``foxglove.FrameTransform``) with schemas derived from foxglove-sdk's, topics under ``viz/``.
 - The rejected channel ``cp/_rejected``: messages that failed decoding, with the reason.
 
 Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay and
