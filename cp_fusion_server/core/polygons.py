@@ -17,16 +17,18 @@ from .grid import GridSpec
 _SHIFT = 8  # fixed-point bits for sub-cell precision in cv2.fillPoly
 
 
-def _to_pixels(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
+def to_pixels(spec: GridSpec, pts: np.ndarray, shift: int = _SHIFT) -> np.ndarray:
+    """Map points (..., 2) to OpenCV fixed-point pixel coordinates (col, row) with ``shift``
+    fractional bits; pixel centres sit at cell centres. For cv2 drawing with ``shift``."""
     col = (pts[..., 0] - spec.origin_x) / spec.resolution - 0.5
     row = (pts[..., 1] - spec.origin_y) / spec.resolution - 0.5
-    return np.round(np.stack([col, row], axis=-1) * (1 << _SHIFT)).astype(np.int32)
+    return np.round(np.stack([col, row], axis=-1) * (1 << shift)).astype(np.int32)
 
 
 def rasterize_polygons(spec: GridSpec, polygons: Iterable[np.ndarray]) -> np.ndarray:
     """uint8 grid (height, width): 1 inside any polygon (each an (n, 2) array, n >= 3)."""
     grid = np.zeros(spec.shape, dtype=np.uint8)
-    polys = [_to_pixels(spec, np.asarray(p, dtype=float)) for p in polygons if len(p) >= 3]
+    polys = [to_pixels(spec, np.asarray(p, dtype=float)) for p in polygons if len(p) >= 3]
     if polys:
         cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
     return grid

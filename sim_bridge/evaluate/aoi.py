@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from cp_fusion_server.core.grid import GridSpec
+from cp_fusion_server.core.polygons import to_pixels
 
 __all__ = ["net_file_of", "road_surface", "region_mask", "Region"]
 
@@ -61,9 +62,7 @@ def net_file_of(sumocfg: str | Path) -> Path:
 
 
 def _px(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
-    col = (pts[:, 0] - spec.origin_x) / spec.resolution - 0.5
-    row = (pts[:, 1] - spec.origin_y) / spec.resolution - 0.5
-    return np.round(np.stack([col, row], axis=-1) * (1 << _SHIFT)).astype(np.int32)
+    return to_pixels(spec, pts, _SHIFT)
 
 
 def road_surface(net_file: str | Path, spec: GridSpec, vclass: str = "passenger") -> np.ndarray:
