@@ -13,6 +13,7 @@ import numpy as np
 from cp_schemas import grids, models
 
 from .core.grid import GridSpec
+from .core.polygons import rasterize_polygons
 from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 
@@ -101,6 +102,17 @@ def agent_reliability(r: CoreReport, age_ms: float = 0.0) -> models.AgentReliabi
         trust=float(np.clip(r.trust_weight, 0.0, 1.0)),
         summary=r.describe()[:4096],
     )
+
+
+def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
+    """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
+    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
+                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)
+
+
+def static_map(spec: GridSpec, occluders: list[models.Occluder]) -> np.ndarray:
+    """Bool grid of the static occluders (buildings, walls) of a ground-truth message."""
+    return rasterize_polygons(spec, [np.asarray(o.points, dtype=float) for o in occluders]).astype(bool)
 
 
 def grid_spec_for(center_x: float, center_y: float, size: int, resolution: float) -> GridSpec:

@@ -17,7 +17,6 @@ from cp_schemas import grids, models
 
 from . import adapters
 from .core.pipeline import FusionCore
-from .core.polygons import rasterize_polygons
 
 
 @dataclass
@@ -64,8 +63,7 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
     if config.static_map == "truth":
         if first_truth is None:
             raise ValueError("the server used the ground truth's occluders, but the log holds no ground truth")
-        core_spec = config.fusion_config().grid
-        static = rasterize_polygons(core_spec, [np.asarray(o.points, float) for o in first_truth.occluders]).astype(bool)
+        static = adapters.static_map(config.fusion_config().grid, first_truth.occluders)
     core = FusionCore(config.fusion_config(), static_occluders=static)
     for g in sorted(recorded, key=lambda g: g.header.seq):
         inputs = []

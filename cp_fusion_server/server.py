@@ -32,7 +32,6 @@ from cp_schemas.bus import Bus, bus_config_from_args
 from . import adapters
 from .core.bayes import SensorModel
 from .core.pipeline import FusionConfig, FusionCore
-from .core.polygons import rasterize_polygons
 
 
 class ServerConfig(BaseModel):
@@ -84,8 +83,6 @@ class AgentState:
     latest: models.CPM | None = None
     sensors: list[models.SensorInfo] = field(default_factory=list)
     seen: OrderedDict = field(default_factory=OrderedDict)  # recent seqs, bounded
-    received: int = 0
-    last_age_ms: float = 0.0
     ages_ms: list[float] = field(default_factory=list)
 
 
@@ -132,6 +129,20 @@ class FusionServer:
                 return clk.time_ns + int(ahead * 1e9)
         return time.time_ns()
 
+    def count_reject(self, label: str, n: int = 1) -> None:
+        self.health.rejected[label] = self.health.rejected.get(label, 0) + n
+
+    def guarded(self, step_fn):
+        """Intake, then ``step_fn()``; an exception is counted and logged, never fatal
+        (one bad step must not end the server). Returns the step's result, or None."""
+        try:
+            self.intake()
+            return step_fn()
+        except Exception as err:  # noqa: BLE001
+            self.count_reject(f"fusion_error:{type(err).__name__}")
+            self.log.exception("fusion step failed; continuing")
+            return None
+
     # -- intake --------------------------------------------------------------------
     def intake(self) -> None:
         for r in self.clock_in.drain():
@@ -146,8 +157,7 @@ class FusionServer:
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
-                label = r.rejected.label
-                self.health.rejected[label] = self.health.rejected.get(label, 0) + 1
+                self.count_reject(r.rejected.label)
                 continue
             cpm = r.msg
             assert isinstance(cpm, models.CPM)
@@ -157,8 +167,7 @@ class FusionServer:
             except keys.KeyError_:
                 key_sid = None
             if key_sid != sid:
-                label = "station_id_mismatch:header.station_id"
-                self.health.rejected[label] = self.health.rejected.get(label, 0) + 1
+                self.count_reject("station_id_mismatch:header.station_id")
                 continue
             st = self.agents.setdefault(sid, AgentState())
             self.gone.discard(sid)
@@ -169,16 +178,13 @@ class FusionServer:
             st.seen[seq] = cpm.header.generation_time_ns
             while len(st.seen) > 256:
                 st.seen.popitem(last=False)
-            st.received += 1
             if cpm.sensors:
                 st.sensors = cpm.sensors
             if self.follow_in is not None:
                 self.by_ref[(sid, seq, cpm.header.generation_time_ns)] = (cpm, st.sensors)
                 while len(self.by_ref) > 100000:
                     self.by_ref.popitem(last=False)
-            age = (self.now_ns() - cpm.header.generation_time_ns) / 1e6
-            st.last_age_ms = age
-            st.ages_ms.append(age)
+            st.ages_ms.append((self.now_ns() - cpm.header.generation_time_ns) / 1e6)
             del st.ages_ms[:-200]
             if st.latest is not None and cpm.header.generation_time_ns <= st.latest.header.generation_time_ns:
                 self.health.out_of_order += 1
@@ -195,15 +201,15 @@ class FusionServer:
             else:
                 self.gone.add(sid)
                 self.agents.pop(sid, None)
-                self.core.bank.forget(sid)
+                self.core.forget(sid)
                 self.log.warning("agent %d gone (liveliness lost)", sid)
 
     def _load_static(self, gt: models.GroundTruth) -> None:
-        polys = [np.asarray(o.points, dtype=float) for o in gt.occluders]
-        grid = rasterize_polygons(self.core.spec, polys).astype(bool)
+        grid = adapters.static_map(self.core.spec, gt.occluders)
         self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid)
         self.static_loaded = True
-        self.log.info("static occluder map from ground truth: %d polygons, %d cells", len(polys), int(grid.sum()))
+        self.log.info("static occluder map from ground truth: %d polygons, %d cells", len(gt.occluders),
+                      int(grid.sum()))
 
     # -- one period ----------------------------------------------------------------
     def step(self) -> models.ReliabilityReport | None:
@@ -244,8 +250,7 @@ class FusionServer:
             self.pending.pop(0)
             missing = sum(f is None for f in found)
             if missing:
-                label = "follow_missing_input"
-                self.health.rejected[label] = self.health.rejected.get(label, 0) + missing
+                self.count_reject("follow_missing_input", missing)
             present = [f for f in found if f is not None]
             inputs = [adapters.agent_input_from_cpm(c, sens) for c, sens in present]
             self._step_and_publish(g.header.generation_time_ns, inputs, [c for c, _ in present], {})
@@ -371,14 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         last_status = t0
         k = 0
         while not stop.is_set() and cfg.follow is not None:
-            try:
-                server.intake()
-                stepped = server.step_follow()
-            except Exception as err:  # noqa: BLE001 - one bad step must not end the server
-                label = f"fusion_error:{type(err).__name__}"
-                server.health.rejected[label] = server.health.rejected.get(label, 0) + 1
-                log.exception("fusion step failed; continuing")
-                stepped = 0
+            stepped = server.guarded(server.step_follow)
             if not stepped:
                 time.sleep(0.005)
             if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
@@ -396,13 +394,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if deadline < time.monotonic() - period:
                 k = int((time.monotonic() - t0) / period)  # overrun: skip missed periods, don't burst
-            try:
-                server.intake()
-                server.step()
-            except Exception as err:  # noqa: BLE001 - one bad step must not end the server
-                label = f"fusion_error:{type(err).__name__}"
-                server.health.rejected[label] = server.health.rejected.get(label, 0) + 1
-                log.exception("fusion step failed; continuing")
+            server.guarded(server.step)
             if time.monotonic() - last_status >= args.status_every:
                 last_status = time.monotonic()
                 log.info("%s", server.status())

@@ -34,8 +34,6 @@ class Tally:
     rejected: collections.Counter = field(default_factory=collections.Counter)
     grids: int = 0
     frames: list[dict] = field(default_factory=list)
-    last_grid: models.FusedGrid | None = None
-    last_unc: models.UncertaintyMap | None = None
     last_rel: models.ReliabilityReport | None = None
     shown: tuple | None = None  # (grid, truth, uncertainty, reliability) of the last scored frame
     agents_seen: set[int] = field(default_factory=set)
@@ -117,7 +115,7 @@ class Demo:
         return self._aoi_cache[k]
 
     def score(self, g: models.FusedGrid) -> None:
-        from cp_fusion_server.core.grid import GridSpec
+        from cp_fusion_server.adapters import spec_of_grid
         from sim_bridge.evaluate.metrics import frame_metrics
         from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 
@@ -128,8 +126,7 @@ class Demo:
         if abs(gt.time_ns - t) > 200_000_000:
             return
         prob = grids.array_from_grid(g.grid, "occupancy")
-        spec = GridSpec(origin_x=g.grid.pose.position.x, origin_y=g.grid.pose.position.y,
-                        resolution=g.grid.cell_size.x, width=g.grid.column_count, height=prob.shape[0])
+        spec = spec_of_grid(g.grid)
         truth = truth_grid(vehicles_from_truth(gt), spec).astype(bool)
         m = frame_metrics(prob, truth, prob != 0.5, self._aoi(spec))
         m["t_s"] = self.sim_seconds(t)
@@ -158,7 +155,6 @@ class Demo:
                     self.t0_ns = r.msg.time_ns - r.msg.step * self.step_ns
         for r in inboxes["unc"].drain():
             if r.msg is not None:
-                self.tally.last_unc = r.msg
                 self.unc_by_seq[r.msg.header.seq] = r.msg
                 while len(self.unc_by_seq) > 50:
                     del self.unc_by_seq[next(iter(self.unc_by_seq))]
@@ -169,7 +165,6 @@ class Demo:
             if r.msg is None:
                 continue
             self.tally.grids += 1
-            self.tally.last_grid = r.msg
             if self.tally.grids % 5 == 0:  # score every 0.5 s: plenty for a summary
                 self.score(r.msg)
 
@@ -330,20 +325,17 @@ class Demo:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from cp_fusion_server.core.grid import GridSpec
-        from cp_fusion_server.core.polygons import rasterize_polygons
+        from cp_fusion_server.adapters import spec_of_grid, static_map
         from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 
         g, gt, unc_msg, _ = self.tally.shown
         prob = grids.array_from_grid(g.grid, "occupancy")
-        spec = GridSpec(origin_x=g.grid.pose.position.x, origin_y=g.grid.pose.position.y,
-                        resolution=g.grid.cell_size.x, width=g.grid.column_count, height=prob.shape[0])
+        spec = spec_of_grid(g.grid)
         ext = (spec.extent[0], spec.extent[2], spec.extent[1], spec.extent[3])
         fig, axes = plt.subplots(1, 3, figsize=(18, 6.4))
         img = np.full(spec.shape + (3,), 1.0)
         if gt is not None:
-            occl = rasterize_polygons(spec, [np.asarray(o.points) for o in gt.occluders]).astype(bool)
-            img[occl] = (0.75, 0.75, 0.75)
+            img[static_map(spec, gt.occluders)] = (0.75, 0.75, 0.75)
             img[truth_grid(vehicles_from_truth(gt), spec).astype(bool)] = (0.0, 0.0, 0.0)
         axes[0].imshow(img, origin="lower", extent=ext)
         axes[0].set_title("ground truth (vehicles black, buildings grey)")

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, Procs, console, free_port, wait_port
+from cp_fusion_server.adapters import spec_of_grid
 from cp_fusion_server.core.grid import GridSpec
 from cp_schemas import grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
@@ -31,8 +32,9 @@ HERE = Path(__file__).parent
 
 
 def _spec(g: models.FoxgloveGrid, rows: int) -> GridSpec:
-    return GridSpec(origin_x=g.pose.position.x, origin_y=g.pose.position.y, resolution=g.cell_size.x,
-                    width=g.column_count, height=rows)
+    spec = spec_of_grid(g)
+    assert spec.height == rows
+    return spec
 
 
 @pytest.fixture(scope="module")
