@@ -80,11 +80,8 @@ class LinkShaper:
                     self._cv.wait(timeout=wait)
                 if self._closed and not self._heap:
                     return
-                if self._closed:
-                    # On close, messages still in flight are sent now rather than lost.
-                    _, _, payload = heapq.heappop(self._heap)
-                else:
-                    _, _, payload = heapq.heappop(self._heap)
+                # due now, or closing: messages still in flight are sent rather than lost
+                _, _, payload = heapq.heappop(self._heap)
             try:
                 self._send(payload)
                 self.stats.sent += 1
