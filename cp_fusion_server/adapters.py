@@ -12,8 +12,8 @@ import numpy as np
 
 from cp_schemas import grids, models
 
-from .core.grid import GridSpec
-from .core.polygons import rasterize_polygons
+from cp_schemas.geometry.grid import GridSpec
+from cp_schemas.geometry.polygons import rasterize_polygons
 from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 
@@ -102,12 +102,6 @@ def agent_reliability(r: CoreReport, age_ms: float = 0.0) -> models.AgentReliabi
         trust=float(np.clip(r.trust_weight, 0.0, 1.0)),
         summary=r.describe()[:4096],
     )
-
-
-def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
-    """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
-    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
-                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)
 
 
 def static_map(spec: GridSpec, occluders: list[models.Occluder]) -> np.ndarray:

@@ -7,6 +7,7 @@ import base64
 import numpy as np
 
 from . import models
+from .geometry.grid import GridSpec
 
 _DTYPE = {
     models.NumericType.UINT8: np.uint8,
@@ -65,3 +66,9 @@ def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.n
     cells = raw.reshape(rows, grid.row_stride)[:, : grid.column_count * grid.cell_stride]
     cells = cells.reshape(rows, grid.column_count, grid.cell_stride)[:, :, f.offset : f.offset + dtype.itemsize]
     return np.ascontiguousarray(cells).view(dtype).reshape(rows, grid.column_count).astype(dtype.newbyteorder("="))
+
+
+def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
+    """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
+    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
+                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)

@@ -115,7 +115,7 @@ class Demo:
         return self._aoi_cache[k]
 
     def score(self, g: models.FusedGrid) -> None:
-        from cp_fusion_server.adapters import spec_of_grid
+        from cp_schemas.grids import spec_of_grid
         from sim_bridge.evaluate.metrics import frame_metrics
         from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 
@@ -325,7 +325,8 @@ class Demo:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from cp_fusion_server.adapters import spec_of_grid, static_map
+        from cp_fusion_server.adapters import static_map
+        from cp_schemas.grids import spec_of_grid
         from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 
         g, gt, unc_msg, _ = self.tally.shown

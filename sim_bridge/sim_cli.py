@@ -335,7 +335,7 @@ def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: in
 
 def _truth_grid_spec(text: str):
     """--truth-grid CX,CY,N,RES -> GridSpec (a square of N cells of RES metres round CX,CY)."""
-    from cp_fusion_server.core.grid import GridSpec
+    from cp_schemas.geometry.grid import GridSpec
 
     try:
         cx, cy, n, res = (float(v) for v in text.split(","))

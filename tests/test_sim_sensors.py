@@ -156,7 +156,7 @@ def test_truth_grid_rasterizes_footprints():
     r2, c2 = np.nonzero(truth_grid(v, spec))
     assert (r2.max() - r2.min()) > (c2.max() - c2.min())
     # the same cell rule as the fusion core
-    from cp_fusion_server.core.boxes import rasterize_boxes
+    from cp_schemas.geometry.boxes import rasterize_boxes
     assert np.array_equal(truth_grid(v, spec).astype(bool), rasterize_boxes(spec, np.array([[0.0, 0.0, math.pi / 2, 4.0, 2.0]])))
     og = occluder_grid([BUILDING - 12.0], spec)  # x -2..8, y -17..-7: rows 0..5 of this grid
     assert og[spec.world_to_cell(3.0, -8.0)] == 1 and og[spec.world_to_cell(-5.0, -8.0)] == 0

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, Procs, console, free_port, wait_port
-from cp_fusion_server.adapters import spec_of_grid
-from cp_fusion_server.core.grid import GridSpec
+from cp_schemas.grids import spec_of_grid
+from cp_schemas.geometry.grid import GridSpec
 from cp_schemas import grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from helpers import samples

@@ -11,13 +11,14 @@ from .bayes import (
     logodds_from_counts,
     logodds_to_prob,
     prob_to_logodds,
+    uncertain_mask,
 )
-from .boxes import box_cells, box_corners, rasterize_boxes
+from cp_schemas.geometry.boxes import box_cells, box_corners, rasterize_boxes
 from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView, Sensor, compute_view
-from .grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, PoseEstimate, systematic_resample_rows
 from .pipeline import OBJECT_COLUMNS, AgentInput, FusionConfig, FusionCore, FusionOutput
-from .reliability import ReliabilityReport, assess, uncertain_mask
+from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells
 
 __all__ = [

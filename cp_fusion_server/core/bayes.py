@@ -24,7 +24,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .fov import AgentView
-from .grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 
 __all__ = [
     "SensorModel",
@@ -231,8 +231,6 @@ def fuse_logodds(
 def _count_tables(l_occ: float, l_free: float, band: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """256×256 tables [n_occ, n_free] of log-odds, probability and uncertainty (cached: the
     sensor models rarely change)."""
-    from .reliability import uncertain_mask  # local: reliability imports this module
-
     a = np.arange(256, dtype=np.float64)
     t_lo = np.multiply(a[:, None], l_occ) + np.multiply(a[None, :], l_free)
     t_p = logodds_to_prob(t_lo)
@@ -288,3 +286,13 @@ def prob_to_logodds(p: np.ndarray | float) -> np.ndarray:
     """Log-odds of probability ``p``."""
     p = np.asarray(p, dtype=np.float64)
     return np.log(p / (1.0 - p))
+
+
+def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
+    """Cells with |p − 0.5| < band, computed on log-odds (monotone, no sigmoid needed)."""
+    if band <= 0:
+        return np.zeros(logodds.shape, dtype=bool)
+    if band >= 0.5:
+        return np.ones(logodds.shape, dtype=bool)
+    lim = float(prob_to_logodds(0.5 + band))
+    return np.abs(logodds) < lim

@@ -43,8 +43,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from .boxes import box_cells, rasterize_boxes
-from .grid import GridSpec
+from cp_schemas.geometry.boxes import box_cells, rasterize_boxes
+from cp_schemas.geometry.grid import GridSpec
 
 INVISIBLE: int = 0
 VISIBLE_FREE: int = 1

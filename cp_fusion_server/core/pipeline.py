@@ -24,12 +24,20 @@ from typing import Callable, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .bayes import SensorModel, count_labels, fuse_logodds, fused_from_counts, logodds_from_counts, logodds_to_prob
+from .bayes import (
+    SensorModel,
+    count_labels,
+    fuse_logodds,
+    fused_from_counts,
+    logodds_from_counts,
+    logodds_to_prob,
+    uncertain_mask,
+)
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
-from .grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, wrap_angle
-from .reliability import ReliabilityReport, assess, uncertain_mask
+from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells
 
 __all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]

@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bayes import LabelCounts, prob_to_logodds
+from .bayes import LabelCounts, prob_to_logodds, uncertain_mask
 from .fov import VISIBLE_OCCUPIED, AgentView
-from .grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 
-__all__ = ["ReliabilityReport", "assess", "uncertain_mask"]
+__all__ = ["ReliabilityReport", "assess"]
 
 
 @dataclass
@@ -117,16 +117,6 @@ class ReliabilityReport:
 
 def _fmt_against(d: dict[int, int]) -> str:
     return ", ".join(f"agent {k}: {v} cells" for k, v in sorted(d.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
-
-
-def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
-    """Cells with |p − 0.5| < band, computed on log-odds (monotone, no sigmoid needed)."""
-    if band <= 0:
-        return np.zeros(logodds.shape, dtype=bool)
-    if band >= 0.5:
-        return np.ones(logodds.shape, dtype=bool)
-    lim = float(prob_to_logodds(0.5 + band))
-    return np.abs(logodds) < lim
 
 
 def _pair_table(

@@ -19,8 +19,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from .boxes import box_cells
-from .grid import GridSpec
+from cp_schemas.geometry.boxes import box_cells
+from cp_schemas.geometry.grid import GridSpec
 
 __all__ = ["Tracker", "velocity_cells"]
 

@@ -17,8 +17,8 @@ from xml.etree import ElementTree as ET
 import cv2
 import numpy as np
 
-from cp_fusion_server.core.grid import GridSpec
-from cp_fusion_server.core.polygons import to_pixels
+from cp_schemas.geometry.grid import GridSpec
+from cp_schemas.geometry.polygons import to_pixels
 
 __all__ = ["net_file_of", "road_surface", "region_mask", "Region"]
 

@@ -1,6 +1,6 @@
 """Ground truth: the rasterized occupancy grid of all vehicle footprints.
 
-GridSpec comes from the fusion core (cp_fusion_server/core/grid.py), the one definition of
+GridSpec comes from the wire contract (cp_schemas/geometry/grid.py), the one definition of
 the grid layout: array ``[row, col]``, row 0 at origin_y growing +y, cell (r, c) centre at
 (origin_x + (c + .5) res, origin_y + (r + .5) res).
 """
@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cp_fusion_server.core.boxes import rasterize_boxes
-from cp_fusion_server.core.grid import GridSpec
-from cp_fusion_server.core.polygons import rasterize_polygons
+from cp_schemas.geometry.boxes import rasterize_boxes
+from cp_schemas.geometry.grid import GridSpec
+from cp_schemas.geometry.polygons import rasterize_polygons
 
 __all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
 
@@ -23,7 +23,7 @@ def vehicle_boxes(vehicles: np.ndarray) -> np.ndarray:
 def truth_grid(vehicles: np.ndarray, spec: GridSpec, margin: float = 0.0) -> np.ndarray:
     """uint8 grid (height, width): 1 where a cell centre lies in some vehicle footprint.
 
-    Uses the fusion core's box rasterizer (``cp_fusion_server.core.boxes``) so ground truth,
+    Uses the contract's box rasterizer (``cp_schemas.geometry.boxes``) so ground truth,
     evaluation and the fused grid share one cell rule; cv2.fillPoly would also mark cells
     whose centre is just outside an edge (about 40 % more cells for a car at 0.5 m)."""
     grid = np.zeros(spec.shape, dtype=np.uint8)
