@@ -7,7 +7,8 @@ import pytest
 from cp_fusion_server.core import AgentInput, GridSpec
 from cp_fusion_server.core.fov import AgentView
 from sim_bridge.evaluate.aoi import Region
-from sim_bridge.evaluate.locaware import cooperative_fix, shift_view
+from cp_fusion_server.core.coloc import CoopLocConfig, cooperative_fix
+from cp_fusion_server.core.registration import shift_view
 from sim_bridge.evaluate.runner import EvalParams, run_evaluation
 from sim_bridge.world.sensors import SensorConfig
 from sim_bridge.world.sumo_world import scenario_sumocfg
@@ -20,7 +21,7 @@ def test_cooperative_fix_averages_independent_detections():
                     objects=np.array([[12.0, 0, 0, 0, 0, 4.5, 1.8, 1.0]]))
     a2 = AgentInput(station_id=2, t_ns=0, x=10.0, y=0.0, yaw=0.0, pos_std=0.3, objects=obj)
     a3 = AgentInput(station_id=3, t_ns=0, x=0.0, y=10.0, yaw=0.0, pos_std=0.3, objects=obj)
-    f1, f2, f3 = cooperative_fix([a1, a2, a3])
+    f1, f2, f3 = cooperative_fix([a1, a2, a3], CoopLocConfig())
     # two detections with σ² = 0.09 + 0.09 each against one report with σ² = 4
     w_obs, w_rep = 2 / 0.18, 1 / 4.0
     assert f1.x == pytest.approx(2.0 * w_rep / (w_rep + w_obs), abs=1e-9)
@@ -28,7 +29,7 @@ def test_cooperative_fix_averages_independent_detections():
     assert f1.objects[0, 0] == pytest.approx(12.0 + (f1.x - 2.0))  # objects move with the pose
     assert f2.x == pytest.approx(10.0, abs=0.5)  # nobody detects agents 2, 3 near their reports
     # far detections are gated out: nothing changes
-    lone = cooperative_fix([a1.__class__(**{**a1.__dict__, "x": 50.0}), a2])[0]
+    lone = cooperative_fix([a1.__class__(**{**a1.__dict__, "x": 50.0}), a2], CoopLocConfig())[0]
     assert lone.x == 50.0 and lone.pos_std == 2.0
 
 

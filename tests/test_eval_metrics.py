@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.evaluate.locaware import soft_evidence
+from cp_fusion_server.core.evidence import log_ratio_table, soft_bins, soft_evidence
 from sim_bridge.evaluate.metrics import auc, confusion, frame_metrics
 
 
@@ -96,14 +96,13 @@ def test_soft_evidence_limits():
 
 
 def test_calibrated_soft_evidence_mechanics():
-    from sim_bridge.evaluate.locaware import NB_Q, calibrated_evidence, calibrated_table, soft_bins
-
+    NB_Q = 10
     lab = np.ones((21, 21), np.uint8)
     lab[8:13, 6:15] = 2  # one perceived box
     lab[0, :] = 0        # an invisible row
-    hard = soft_bins(lab, 0.0)
+    hard = soft_bins(lab, 0.0, NB_Q)
     assert hard[0, 3] == -1 and hard[20, 20] == 0 and hard[10, 10] == 2 * NB_Q - 1  # q exactly 0 / 1
-    b = soft_bins(lab, 2.0)
+    b = soft_bins(lab, 2.0, NB_Q)
     assert b[0, 3] == -1
     assert NB_Q <= b[8, 6] < b[10, 10] <= 2 * NB_Q - 1   # box corner less sure than its centre
     assert 0 < b[7, 10] < NB_Q and b[20, 20] == 0          # free beside the box: q > 0; far: q = 0
@@ -114,10 +113,10 @@ def test_calibrated_soft_evidence_mechanics():
     n0[NB_Q:] = 10 * np.arange(NB_Q, 0, -1)
     n1[0], n0[0] = 10, 900                        # free far from boxes
     n1[3], n0[3] = 20, 10                         # free beside boxes: often a misplaced car
-    t = calibrated_table(n1, n0)
+    t = log_ratio_table(n1, n0, NB_Q, pooled_free=False)
     assert t[2 * NB_Q - 1] > t[NB_Q + 5] > t[0] and t[3] > 0 and np.all(np.diff(t[NB_Q:]) > 0)
-    tp = calibrated_table(n1, n0, pool_free=True)
+    tp = log_ratio_table(n1, n0, NB_Q, pooled_free=True)
     assert np.allclose(tp[:NB_Q], tp[0]) and tp[0] < 0 and np.allclose(tp[NB_Q:], t[NB_Q:])
-    ev = calibrated_evidence(lab, 2.0, tp)
+    ev = np.where(b >= 0, tp[np.maximum(b, 0)], 0.0)
     assert ev[0, 3] == 0.0 and ev[20, 20] == pytest.approx(tp[0]) and ev[7, 10] == pytest.approx(tp[0])
     assert ev[10, 10] == pytest.approx(tp[b[10, 10]]) and ev[10, 10] > ev[8, 6]

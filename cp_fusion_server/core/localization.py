@@ -1,7 +1,7 @@
 """Step 1: one particle filter per agent, on the paper's kinematic model (§III-B step 1).
 
 State per particle: (x, y, θ) of the vehicle's reference point (centre of the axis) in the map
-frame. Motion model (paper): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
+frame. Motion model (``motion_model="paper"``, the default): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
 θ̇ = (v / l) tanφ, with φ the steering angle and l the wheelbase. (The paper prints
 ``− … cosθ`` in ẏ; the lateral velocity of a point half a wheelbase ahead of the rear axle is
 +(v tanφ / 2) along the left normal (−sinθ, cosθ), so the sign here is +.)
@@ -10,6 +10,9 @@ The agents report speed and yaw rate, not φ: tanφ = l·ω / v, clipped to the 
 The clip is also the v ≈ 0 guard: a car cannot turn on the spot, so with v → 0 the effective
 yaw rate v·tanφ / l → 0 and no division by zero happens. Integration over dt uses the midpoint
 heading (exact for straight motion; second order in ω·dt otherwise).
+
+``motion_model="centre"`` takes the reference point at the vehicle centre instead (no lateral
+term, the reported yaw rate as is): what a simulator or a GNSS/INS output reports.
 
 Additive Gaussian process noise (scaled by √dt) keeps the particle cloud from degenerating;
 the measurement is the agent's self-reported x, y, θ with Gaussian noise (angle difference
@@ -72,6 +75,7 @@ class PFParams:
     lost_sigma: float = 8.0  # re-init when the report is this many σ from every particle
     min_std_xy: float = 0.02  # floor on the measurement σ (avoids a zero-width likelihood)
     min_std_yaw: float = 0.002
+    motion_model: str = "paper"  # "paper": reference point on the axis (lateral term); "centre"
 
 
 @dataclass(frozen=True)
@@ -274,6 +278,21 @@ class ParticleFilterBank:
         self.stats["updates"] += int(upd.sum())
         return out
 
+    def _turn(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(effective yaw rate, lateral speed of the reference point) of each row.
+
+        ``paper``: the kinematic model with its lateral term v·tanφ/2 and the steering limit.
+        ``centre``: the reference point is the vehicle centre, which moves along its heading
+        (what SUMO and most localization outputs report): no lateral term, the reported yaw
+        rate as is (a vehicle at rest with a yaw rate reported turns on the spot)."""
+        p = self.params
+        if p.motion_model == "centre":
+            return w, np.zeros_like(v)
+        tmax = math.tan(p.max_steer)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tan_phi = np.where(np.abs(v) > 1e-3, np.clip(p.wheelbase * w / v, -tmax, tmax), 0.0)
+        return v * tan_phi / p.wheelbase, v * tan_phi / 2.0
+
     def _predict(
         self,
         parts: np.ndarray,
@@ -287,12 +306,7 @@ class ParticleFilterBank:
         p = self.params
         mi = slice(None) if move.all() else np.flatnonzero(move)
         v = speed[mi]
-        w = yaw_rate[mi]
-        tmax = math.tan(p.max_steer)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tan_phi = np.where(np.abs(v) > 1e-3, np.clip(p.wheelbase * w / v, -tmax, tmax), 0.0)
-        omega = v * tan_phi / p.wheelbase  # effective yaw rate (= ω unless steering-limited)
-        lat = v * tan_phi / 2.0  # lateral speed of the reference point
+        omega, lat = self._turn(v, yaw_rate[mi])
         h = dt[mi]
         th = parts[mi, :, 2]
         thm = th + 0.5 * (omega * h)[:, None]

@@ -2,12 +2,19 @@
 
 ``FusionCore(config).step(t_ns, agents) -> FusionOutput`` runs the paper's steps in order:
 
-1. localize: each agent's self-report updates its particle filter (all agents vectorised);
+0. (optional, ``cooperative_localization``) each report fused with the others' detections of it;
+1. localize: each agent's self-report updates its particle filter (all agents vectorised),
+   on the ``motion_model`` (``paper`` or ``centre``);
 2. fov: each agent's labels at its estimated pose, its objects moved rigidly with the pose
    correction (the paper: "measurements and observations are placed accordingly");
-3. fuse: label counts, then log-odds fusion with per-agent sensor models;
+   (optional, ``registration``) each view translated to agree with the others';
+3. fuse: label counts, then log-odds fusion under the ``evidence`` model (``binary``, the
+   paper's; ``soft``; ``calibrated``) with per-agent sensor models;
 4. track: the prior (reset or predict) and remembering the posterior;
-5. reliability: checks (a)–(d), trust weights (if on), uncertain-cell map.
+5. reliability: checks (a)–(d) on the views that are fused, trust weights (if on),
+   uncertain-cell map of the final posterior.
+
+Every option is a field of ``FusionConfig``; no caller edits the output afterwards.
 
 The live server and the offline evaluation both call exactly this; with the same config (seed)
 and inputs the output is identical.
@@ -24,7 +31,8 @@ from typing import Callable, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .bayes import (
+from .bayes import (  # noqa: I001
+    LabelCounts,
     SensorModel,
     count_labels,
     fuse_logodds,
@@ -33,10 +41,14 @@ from .bayes import (
     logodds_to_prob,
     uncertain_mask,
 )
+from .coloc import CoopLocConfig, cooperative_fix
+from .evidence import BinaryEvidence, CalibratedEvidence, EvidenceModel, SoftEvidence, calibrated_rows, \
+    soft_bins, soft_evidence
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
 from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, wrap_angle
+from .registration import RegistrationConfig, register_views
 from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells
 
@@ -69,6 +81,12 @@ class FusionConfig(BaseModel):
     )
     min_existence_conf: float = Field(0.0, ge=0, le=1)
     wheelbase: float = Field(2.7, gt=0)
+    motion_model: Literal["paper", "centre"] = Field(
+        "paper", description="particle filter kinematics: paper (lateral term) or centre (vehicle centre)")
+    evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model")
+    registration: RegistrationConfig | None = Field(None, description="register views to each other (None: off)")
+    cooperative_localization: CoopLocConfig | None = Field(
+        None, description="fuse each report with the others' detections of it before localizing (None: off)")
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
@@ -123,6 +141,8 @@ class FusionOutput:
     views: list[AgentView]
     reports: list[ReliabilityReport]
     timing: dict[str, float]  # step -> seconds
+    shifts: dict[int, tuple[int, int]] = field(default_factory=dict)  # registration: station -> (rows, cols)
+    evidence_sigma_cells: list[float] = field(default_factory=list)  # σ each view's graded evidence used
 
     @property
     def logodds(self) -> np.ndarray:
@@ -155,6 +175,40 @@ class FusionOutput:
         return "\n".join(lines)
 
 
+class _Laps:
+    """Accumulated wall time per stage name (a stage may run in several pieces)."""
+
+    def __init__(self) -> None:
+        self.t0 = self.last = time.perf_counter()
+        self.timing: dict[str, float] = {"localize": 0.0, "fov": 0.0, "fuse": 0.0, "track": 0.0, "reliability": 0.0}
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timing[name] = self.timing.get(name, 0.0) + now - self.last
+        self.last = now
+
+    def done(self) -> dict[str, float]:
+        self.timing["total"] = time.perf_counter() - self.t0
+        return self.timing
+
+
+def freshest(agents: list[AgentInput]) -> list[AgentInput]:
+    """One report per agent (the freshest), in a fixed order: station id."""
+    latest: dict[int, AgentInput] = {}
+    for a in agents:
+        if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
+            latest[a.station_id] = a
+    return [latest[k] for k in sorted(latest)]
+
+
+@dataclass
+class _Fused:
+    logodds: np.ndarray | Callable[[], np.ndarray]
+    probability: np.ndarray
+    uncertain: np.ndarray | None  # None: computed from the log-odds afterwards
+    base_rate: np.ndarray | None  # the calibrated occupancy prior added this step (not remembered)
+
+
 class FusionCore:
     """Stateful fusion core (particle filters and tracker persist between steps)."""
 
@@ -174,10 +228,13 @@ class FusionCore:
                 proc_std_xy=config.pf_proc_std_xy,
                 proc_std_yaw=config.pf_proc_std_yaw,
                 max_gap_s=config.pf_max_gap_s,
+                motion_model=config.motion_model,
             ),
             rng,
         )
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
+        ev = config.evidence
+        self._calibrated = calibrated_rows(ev) if isinstance(ev, CalibratedEvidence) else None
 
     def forget(self, station_id: int) -> None:
         """Drop an agent's filter (the server calls this when an agent leaves for good)."""
@@ -190,19 +247,52 @@ class FusionCore:
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)
 
+    # -- the step, stage by stage -------------------------------------------------------------
     def step(self, t_ns: int, agents: list[AgentInput]) -> FusionOutput:
         """Fuse the agents' latest reports into the grid at fusion time ``t_ns``."""
-        cfg = self.config
-        spec = self.spec
-        timing: dict[str, float] = {}
-        t0 = time.perf_counter()
-        # one report per agent (the freshest), in a fixed order: station id
-        latest: dict[int, AgentInput] = {}
-        for a in agents:
-            if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
-                latest[a.station_id] = a
-        agents = [latest[k] for k in sorted(latest)]
-        # 1 localize
+        cfg, spec = self.config, self.spec
+        laps = _Laps()
+        agents = freshest(agents)
+        reported_std = [float(a.pos_std) for a in agents]  # before cooperative localization
+        if cfg.cooperative_localization is not None:
+            agents = cooperative_fix(agents, cfg.cooperative_localization)
+        poses, covs, sigmas = self.localize(agents)
+        laps.lap("localize")
+        views, allobj = self.place_views(t_ns, agents, poses)
+        models = [self.model_for(a.station_id) for a in agents]
+        shifts: dict[int, tuple[int, int]] = {}
+        if cfg.registration is not None:
+            search = [max(s, a.pos_std) for s, a in zip(sigmas, agents)]
+            views, sh = register_views(spec, views, models, search, cfg.registration)
+            shifts = {a.station_id: d for a, d in zip(agents, sh)}
+        laps.lap("fov")
+        counts = count_labels(spec, views)
+        joint = self.joint_fov(counts)
+        laps.lap("fuse")
+        reports = assess(spec, views, sigmas, counts, cfg.cov_threshold)
+        trust = self.trust(reports)
+        laps.lap("reliability")
+        prior = self.tracker.prior(t_ns, self._velocity(t_ns, allobj))
+        laps.lap("track")
+        ev_sigma = self.evidence_sigma_cells(sigmas)
+        fused = self.fuse(views, models, trust, ev_sigma, reported_std, counts, joint, prior)
+        laps.lap("fuse")
+        lo = self.remember(t_ns, fused)
+        laps.lap("track")
+        unc = fused.uncertain if fused.uncertain is not None else uncertain_mask(self._lo(fused), cfg.uncertainty_band)
+        n_joint = int(np.count_nonzero(joint))
+        sl = counts.window
+        frac_in = float(np.count_nonzero(unc[sl] & joint[sl]) / n_joint) if n_joint else 1.0
+        laps.lap("reliability")
+        return FusionOutput(
+            t_ns=t_ns, spec=spec, probability=fused.probability, _logodds=lo, uncertain=unc,
+            uncertain_fraction=int(np.count_nonzero(unc)) / unc.size, uncertain_fraction_in_fov=frac_in,
+            joint_fov=joint, station_ids=[a.station_id for a in agents], poses=poses, covariances=covs,
+            views=views, reports=reports, timing=laps.done(), shifts=shifts, evidence_sigma_cells=ev_sigma,
+        )
+
+    def localize(self, agents: list[AgentInput]) -> tuple[np.ndarray, np.ndarray, list[float]]:
+        """Step 1: (K×3 estimated poses, K×3×3 covariances, K position 1σ in m)."""
         ests = self.bank.update_many(
             [a.station_id for a in agents],
             [a.t_ns for a in agents],
@@ -214,10 +304,13 @@ class FusionCore:
         )
         poses = np.array([e.pose for e in ests]).reshape(-1, 3)
         covs = np.array([e.cov for e in ests]).reshape(-1, 3, 3)
-        sigmas = [e.pos_sigma for e in ests]
-        t1 = time.perf_counter()
-        timing["localize"] = t1 - t0
-        # 2 fov
+        return poses, covs, [e.pos_sigma for e in ests]
+
+    def place_views(self, t_ns: int, agents: list[AgentInput], poses: np.ndarray,
+                    ) -> tuple[list[AgentView], np.ndarray]:
+        """Step 2: every agent's labels at its estimated pose (poses compensated in place when
+        latency compensation is on); returns the views and all objects as placed."""
+        cfg = self.config
         # all agents' objects in one array (one vectorised pass for the pose correction and the
         # latency compensation), then split back per agent
         objs = [np.asarray(a.objects, dtype=np.float64).reshape(-1, 8) for a in agents]
@@ -237,83 +330,102 @@ class FusionCore:
                 poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
         objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
         requests = [
-            ViewRequest(
-                a.station_id,
-                poses[i],
-                a.sensor_list(),
-                objs_used[i][:, [0, 1, 4, 5, 6]],
-                (a.length, a.width) if cfg.ego_footprint_occupied else None,
-            )
+            ViewRequest(a.station_id, poses[i], a.sensor_list(), objs_used[i][:, [0, 1, 4, 5, 6]],
+                        (a.length, a.width) if cfg.ego_footprint_occupied else None)
             for i, a in enumerate(agents)
         ]
-        views: list[AgentView] = compute_views(spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
-        t2 = time.perf_counter()
-        timing["fov"] = t2 - t1
-        # 3a counts (shared by fusion and check 2.2)
-        counts = count_labels(spec, views)
-        t3 = time.perf_counter()
-        # 5a reliability checks (before fusion: trust weighting needs them)
-        reports = assess(spec, views, sigmas, counts, cfg.cov_threshold)
-        models = [self.model_for(a.station_id) for a in agents]
-        if cfg.trust_weighting:
-            for j, r in enumerate(reports):
-                r.trust_weight = trust_weight(r, cfg.trust_scale_m2 / spec.resolution**2)
-                models[j] = models[j].softened(r.trust_weight)
-        t4 = time.perf_counter()
-        # 4a prior
-        vel = None
-        if cfg.tracking_mode == "predict":
-            vel = velocity_cells(spec, allobj, self.tracker.dt_s(t_ns), cfg.dilation_margin)
-        prior = self.tracker.prior(t_ns, vel)
-        t5 = time.perf_counter()
-        # 3b fusion (one shared model and no prior: table look-ups on the counts, bit-identical)
-        unc = None
-        if prior is None and models and counts.fast and all(m == models[0] for m in models):
-            prob, unc = fused_from_counts(spec, counts, models[0], cfg.uncertainty_band)
-            lo: np.ndarray | Callable[[], np.ndarray] = partial(logodds_from_counts, spec, counts, models[0])
-        else:
-            lo = fuse_logodds(spec, views, models, prior, counts)
-            prob = logodds_to_prob(lo)
-        t6 = time.perf_counter()
-        # 4b remember (predict mode only: reset mode needs no state)
-        if cfg.tracking_mode == "predict":
-            if callable(lo):
-                lo = lo()
-            self.tracker.commit(t_ns, lo)
-        t7 = time.perf_counter()
-        # 5b uncertain map
-        if unc is None:
-            unc = uncertain_mask(lo, cfg.uncertainty_band)
-        joint = np.zeros(spec.shape, dtype=bool)
-        sl = counts.window
+        views = compute_views(self.spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
+        return views, allobj
+
+    def joint_fov(self, counts: LabelCounts) -> np.ndarray:
+        """Cells labelled (free or occupied) by at least one agent."""
+        joint = np.zeros(self.spec.shape, dtype=bool)
         if counts.n_occ.size:
-            t_joint = np.ones((256, 256), dtype=bool)
-            t_joint[0, 0] = False
-            joint[sl] = counts.lookup(t_joint) if counts.fast else (counts.n_occ | counts.n_free) > 0
-        n_joint = int(np.count_nonzero(joint))
-        n_unc = int(np.count_nonzero(unc))
-        frac_in = float(np.count_nonzero(unc[sl] & joint[sl]) / n_joint) if n_joint else 1.0
-        t8 = time.perf_counter()
-        timing["fuse"] = (t3 - t2) + (t6 - t5)
-        timing["track"] = (t5 - t4) + (t7 - t6)
-        timing["reliability"] = (t4 - t3) + (t8 - t7)
-        timing["total"] = t8 - t0
-        return FusionOutput(
-            t_ns=t_ns,
-            spec=spec,
-            probability=prob,
-            _logodds=lo,
-            uncertain=unc,
-            uncertain_fraction=n_unc / unc.size,
-            uncertain_fraction_in_fov=frac_in,
-            joint_fov=joint,
-            station_ids=[a.station_id for a in agents],
-            poses=poses,
-            covariances=covs,
-            views=views,
-            reports=reports,
-            timing=timing,
-        )
+            if counts.fast:
+                t_joint = np.ones((256, 256), dtype=bool)
+                t_joint[0, 0] = False
+                joint[counts.window] = counts.lookup(t_joint)
+            else:
+                joint[counts.window] = (counts.n_occ | counts.n_free) > 0
+        return joint
+
+    def trust(self, reports: list[ReliabilityReport]) -> list[float]:
+        """Each agent's trust weight (1 unless trust weighting is on); written into its report."""
+        cfg = self.config
+        if not cfg.trust_weighting:
+            return [1.0] * len(reports)
+        for r in reports:
+            r.trust_weight = trust_weight(r, cfg.trust_scale_m2 / self.spec.resolution**2)
+        return [r.trust_weight for r in reports]
+
+    def evidence_sigma_cells(self, sigmas_m: list[float]) -> list[float]:
+        """The σ (cells) each agent's graded evidence uses: its filter's 1σ; with registration,
+        at most ½ cell (registration works in whole cells: ±½ cell remains)."""
+        res = self.spec.resolution
+        if self.config.registration is not None:
+            return [min(s / res, 0.5) for s in sigmas_m]
+        return [s / res for s in sigmas_m]
+
+    def _velocity(self, t_ns: int, allobj: np.ndarray) -> np.ndarray | None:
+        if self.config.tracking_mode != "predict":
+            return None
+        return velocity_cells(self.spec, allobj, self.tracker.dt_s(t_ns), self.config.dilation_margin)
+
+    def fuse(self, views: list[AgentView], models: list[SensorModel], trust: list[float], sigma_cells: list[float],
+             reported_std: list[float], counts: LabelCounts, joint: np.ndarray, prior: np.ndarray | None) -> _Fused:
+        """Step 3 under the configured evidence model (prior: the tracker's, or None)."""
+        cfg = self.config
+        ev = cfg.evidence
+        models = [m.softened(w) if w < 1.0 else m for m, w in zip(models, trust)]
+        if isinstance(ev, BinaryEvidence):
+            if prior is None and models and counts.fast and all(m == models[0] for m in models):
+                # one shared model, no prior: table look-ups on the counts, bit-identical
+                prob, unc = fused_from_counts(self.spec, counts, models[0], cfg.uncertainty_band)
+                return _Fused(partial(logodds_from_counts, self.spec, counts, models[0]), prob, unc, None)
+            lo = fuse_logodds(self.spec, views, models, prior, counts)
+            return _Fused(lo, logodds_to_prob(lo), None, None)
+        lo = np.zeros(self.spec.shape, dtype=np.float64) if prior is None else np.array(prior, dtype=np.float64)
+        base_rate = None
+        for i, v in enumerate(views):
+            if v.labels.size == 0:
+                continue
+            if isinstance(ev, SoftEvidence):
+                m = models[i]
+                lo[v.window] += soft_evidence(v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0)
+            else:
+                lo[v.window] += self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
+        if isinstance(ev, CalibratedEvidence) and ev.occupied_prior and views:
+            assert self._calibrated is not None
+            rows = [ev.table.row_for(s) for s in reported_std]
+            base_rate = np.where(joint, float(np.mean(self._calibrated[1][rows])), 0.0)
+            lo += base_rate
+        return _Fused(lo, logodds_to_prob(lo), None, base_rate)
+
+    def _calibrated_increment(self, labels: np.ndarray, sigma_cells: float, reported_std: float,
+                              trust: float) -> np.ndarray:
+        """One view's calibrated increments: its noise row's ratio of each cell's bin, scaled
+        by the agent's trust (the first-order effect of softening its likelihoods)."""
+        ev = self.config.evidence
+        assert isinstance(ev, CalibratedEvidence) and self._calibrated is not None
+        table = self._calibrated[0][ev.table.row_for(reported_std)]
+        b = soft_bins(labels, sigma_cells, ev.table.q_bins)
+        inc = np.where(b >= 0, table[np.maximum(b, 0)], 0.0)
+        return inc * trust if trust < 1.0 else inc
+
+    def remember(self, t_ns: int, fused: _Fused) -> np.ndarray | Callable[[], np.ndarray]:
+        """Step 4b (predict mode): remember the posterior, without this step's base rate (a
+        decision threshold, not evidence: carried over it would add up step after step)."""
+        if self.config.tracking_mode != "predict":
+            return fused.logodds
+        lo = self._lo(fused)
+        self.tracker.commit(t_ns, lo if fused.base_rate is None else lo - fused.base_rate)
+        return lo
+
+    @staticmethod
+    def _lo(fused: _Fused) -> np.ndarray:
+        if callable(fused.logodds):
+            fused.logodds = fused.logodds()
+        return fused.logodds
 
 
 def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:

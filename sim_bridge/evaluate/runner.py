@@ -14,11 +14,12 @@ Pipeline (all in-process, no bus):
    of presence, i.e. the steps at which the ego is in the simulation and inside the region —
    and aggregates every metric by its time-normalised AUC; the table averages over egos.
 
-Parallel over fusion runs with ``multiprocessing`` (fork: workers inherit the cached tables and
-views copy-on-write).
+Parallel over fusion runs with ``multiprocessing`` forkserver workers, each handed the run
+state (world, views, evidence tables) once when it starts.
 """
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing as mp
 import os
@@ -30,12 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
+from cp_fusion_server.core.calibration import BinCounter
+from cp_fusion_server.core.coloc import CoopLocConfig
+from cp_fusion_server.core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceTable, SoftEvidence
+from cp_fusion_server.core.registration import RegistrationConfig
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import (CalSoftCore, CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore, calibrated_table,
-                       soft_bins, _pf_sigma)
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -54,12 +57,12 @@ VARIANTS = {
     "delay300+comp": "CPMs 300 ms old, latency compensation",
     "misbehave": "one agent of six reports a biased position, baseline fusion",
     "misbehave+trust": "same inputs, trust weighting",
-    "locaware": "localization-uncertainty-aware soft evidence (sim_bridge.evaluate.locaware)",
+    "locaware": "localization-uncertainty-aware soft evidence (--evidence soft)",
     "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
     "coloc": "cooperative localization: each agent's report fused with the others' detections of it",
     "coloc+locaware": "cooperative localization, then the soft-evidence sensor model",
     "predict+locaware": "predict tracking with the soft-evidence sensor model",
-    "pfmatch": "particle-filter kinematics matched to the simulator (no lateral-slip term)",
+    "pfmatch": "particle-filter kinematics matched to the simulator (--motion-model centre)",
     "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
     "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
     "pfmatch+register": "matched kinematics + grid registration",
@@ -74,9 +77,6 @@ VARIANTS = {
 STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
          "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware",
          "pfmatch+calocc+prior")
-# SUMO moves a vehicle's centre along its heading; the paper's model adds a lateral speed
-# v·tan(φ)/2 = ω·l/2 at the reference point. A vanishing wheelbase removes that term.
-PF_MATCHED = {"wheelbase": 0.01}
 
 
 @dataclass
@@ -209,10 +209,15 @@ def members(world: World, ego: int, config: str) -> tuple[int, ...]:
 
 
 # ---------------------------------------------------------------------------------- views
-_WORLD: World | None = None
-_VIEWS: dict[tuple[float, bool], list[dict]] = {}
-_PARAMS: EvalParams | None = None
-_CALSOFT: dict[tuple, dict] = {}
+@dataclass
+class RunState:
+    """What every fusion run of one evaluation reads (passed explicitly; a worker process
+    receives it once, when it starts)."""
+
+    world: World
+    params: EvalParams
+    views: dict[tuple[float, bool], list[dict]]   # (noise, misbehave) -> per step {station: AgentInput}
+    tables: dict[str, EvidenceTable]               # calibration key -> table
 
 
 def misbehaving_station(world: World) -> int:
@@ -256,70 +261,82 @@ def agent_input(o) -> AgentInput:
     )
 
 
-def variant_setup(variant: str) -> tuple[dict, int, bool, str | bool]:
-    """(FusionConfig overrides, delay in ms, misbehaving inputs?, core wrapper: False | name)."""
-    if variant == "baseline":
-        return {}, 0, False, False
-    if variant == "predict":
-        return {"tracking_mode": "predict"}, 0, False, False
-    if variant.startswith("delay"):
-        ms = int(variant[5:].split("+")[0])
-        return ({"latency_compensation": True} if variant.endswith("+comp") else {}), ms, False, False
-    if variant == "misbehave":
-        return {}, 0, True, False
-    if variant == "misbehave+trust":
-        return {"trust_weighting": True}, 0, True, False
-    if variant == "locaware":
-        return {}, 0, False, "locaware"
-    if variant == "register":
-        return {}, 0, False, "register"
-    if variant in ("coloc", "coloc+locaware"):
-        return {}, 0, False, variant
-    if variant == "predict+locaware":
-        return {"tracking_mode": "predict"}, 0, False, "locaware"
-    if variant == "pfmatch":
-        return dict(PF_MATCHED), 0, False, False
-    if variant == "pfmatch+locaware":
-        return dict(PF_MATCHED), 0, False, "locaware"
-    if variant == "pfmatch+coloc+locaware":
-        return dict(PF_MATCHED), 0, False, "coloc+locaware"
-    if variant == "pfmatch+register":
-        return dict(PF_MATCHED), 0, False, "register"
-    if variant == "pfmatch+register+locaware":
-        return dict(PF_MATCHED), 0, False, "register+soft"
-    if variant == "calsoft":
-        return {}, 0, False, "calsoft"
-    if variant in ("pfmatch+calsoft", "pfmatch+calsoft+prior", "pfmatch+calocc", "pfmatch+calocc+prior"):
-        return dict(PF_MATCHED), 0, False, "calsoft"
+@dataclass(frozen=True)
+class Variant:
+    """What a variant name means: core settings (``FusionConfig`` fields; the calibrated
+    evidence model as ``calibrated``: its ``free`` / ``occupied_prior`` options, the table
+    comes from the calibration job), CPM age and misbehaving inputs."""
+
+    overrides: dict = field(default_factory=dict)
+    delay_ms: int = 0
+    misbehave: bool = False
+    calibrated: dict | None = None
+
+
+_CENTRE = {"motion_model": "centre"}
+_SOFT = {"evidence": SoftEvidence()}
+_REG = {"registration": RegistrationConfig()}
+_COLOC = {"cooperative_localization": CoopLocConfig()}
+
+
+def variant_setup(variant: str) -> Variant:
+    """The variant's meaning; every one is a ``FusionConfig`` (a live ``cp-fusion`` option)."""
+    fixed = {
+        "baseline": Variant(), "predict": Variant({"tracking_mode": "predict"}),
+        "misbehave": Variant(misbehave=True), "misbehave+trust": Variant({"trust_weighting": True}, misbehave=True),
+        "locaware": Variant(_SOFT), "register": Variant(_REG), "coloc": Variant(_COLOC),
+        "coloc+locaware": Variant({**_COLOC, **_SOFT}), "predict+locaware": Variant({"tracking_mode": "predict", **_SOFT}),
+        "pfmatch": Variant(_CENTRE), "pfmatch+locaware": Variant({**_CENTRE, **_SOFT}),
+        "pfmatch+coloc+locaware": Variant({**_CENTRE, **_COLOC, **_SOFT}),
+        "pfmatch+register": Variant({**_CENTRE, **_REG}), "pfmatch+register+locaware": Variant({**_CENTRE, **_REG, **_SOFT}),
+        "calsoft": Variant(calibrated={"free": "graded", "occupied_prior": False}),
+        "pfmatch+calsoft": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": False}),
+        "pfmatch+calsoft+prior": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": True}),
+        "pfmatch+calocc": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": False}),
+        "pfmatch+calocc+prior": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": True}),
+    }
+    if variant in fixed:
+        return fixed[variant]
+    if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
+        comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
+        return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
 
 
+def base_overrides(p: EvalParams) -> dict:
+    """FusionConfig fields every variant shares (the evaluation's sensor model)."""
+    if p.sensor_model is None:
+        return {}
+    return {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1])}
+
+
+def calibration_key(variant: str) -> str | None:
+    """Calibrated variants share a table when their other core settings are equal."""
+    v = variant_setup(variant)
+    if v.calibrated is None:
+        return None
+    return json.dumps({k: (val.model_dump() if hasattr(val, "model_dump") else val)
+                       for k, val in sorted(v.overrides.items())}, sort_keys=True)
+
+
+def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, EvidenceTable]) -> FusionConfig:
+    """The one ``FusionConfig`` a variant name stands for."""
+    v = variant_setup(variant)
+    over = {**base_overrides(p), **v.overrides}
+    if v.calibrated is not None:
+        over["evidence"] = CalibratedEvidence(table=tables[calibration_key(variant)], **v.calibrated)
+    return FusionConfig(grid=world.spec, seed=p.seed, **over)
+
+
 # ---------------------------------------------------------------------------------- fusion
-def _register_soft(cfg, static_occluders=None):
-    return RegisterCore(cfg, static_occluders, soft=True)
-
-
-def fuse_run(task: tuple) -> tuple:
+def fuse_run(state: RunState, task: tuple) -> tuple:
     """One fusion run: (variant, noise, members, snapshot_step|None) -> per-frame counts."""
     variant, noise, mem, snap_step = task
-    world, p = _WORLD, _PARAMS
-    assert world is not None and p is not None
-    over, delay_ms, misbehave, locaware = variant_setup(variant)
-    views = _VIEWS[(float(noise), misbehave)]
-    if p.sensor_model is not None:
-        over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
-    cfg = FusionConfig(grid=world.spec, seed=p.seed, **over)
-    if locaware == "calsoft":
-        cal = _CALSOFT[_calsoft_key(variant, noise)]
-        core = CalSoftCore(cfg, static_occluders=world.static,
-                           table=cal["table_pooled_free"] if "calocc" in variant else cal["table"],
-                           prior_logodds=cal["prior_logodds"] if variant.endswith("+prior") else 0.0)
-    else:
-        core = None
-    core = core or {False: FusionCore, "locaware": LocAwareCore, "register": RegisterCore, "coloc": CoopLocCore,
-            "coloc+locaware": CoopLocAwareCore, "register+soft": _register_soft}[locaware](
-        cfg, static_occluders=world.static)
-    delay = int(round(delay_ms / 1000.0 / world.step_s))
+    world, p = state.world, state.params
+    v = variant_setup(variant)
+    views = state.views[(float(noise), v.misbehave)]
+    core = FusionCore(fusion_config(world, p, variant, state.tables), static_occluders=world.static)
+    delay = int(round(v.delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
     gx0, gy0, gx1, gy1 = world.spec.extent
     counts = np.full((len(steps), len(COUNT_KEYS)), -1, dtype=np.int64)
@@ -358,14 +375,24 @@ def fuse_run(task: tuple) -> tuple:
     return task, counts, snap
 
 
-def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+_WORKER_STATE: RunState | None = None  # set once in each worker process by its initializer
+
+
+def _init_worker(state: RunState) -> None:
+    """Worker start: one thread for OpenCV/BLAS (the pool is the parallelism), the run state."""
+    global _WORKER_STATE
     try:
         import cv2
 
         cv2.setNumThreads(1)
-    except Exception:  # noqa: BLE001
+    except ImportError:
         pass
+    _WORKER_STATE = state
+
+
+def _worker_fuse(task: tuple) -> tuple:
+    assert _WORKER_STATE is not None
+    return fuse_run(_WORKER_STATE, task)
 
 
 class Progress:
@@ -401,40 +428,26 @@ class Progress:
 # ---------------------------------------------------------------------------------- driver
 def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] | None = None) -> dict:
     """Run every (variant, ego, configuration, noise) evaluation; return the results dict."""
-    global _WORLD, _PARAMS
     t0 = time.monotonic()
     if world is None:
         world = simulate(p)
     t_sim = time.monotonic() - t0
-    _WORLD, _PARAMS = world, p
     if not world.stations:
         raise RuntimeError("no connected vehicles in the run: check --connected / the scenario")
     egos = [s for s in world.stations if world.in_region[s].any()]
     # sensing, once per (noise, misbehaviour)
     t1 = time.monotonic()
-    need = sorted({(float(n), variant_setup(v)[2]) for v in p.variants for n in p.noises})
+    need = sorted({(float(n), variant_setup(v).misbehave) for v in p.variants for n in p.noises})
     if views is not None:  # given (a recorded log): one noise level, as recorded
-        _VIEWS.clear()
-        _VIEWS.update({(float(n), False): views for n in p.noises})
+        sensed = {(float(n), False): views for n in p.noises}
     else:
-        _VIEWS.clear()
-        for key in need:
-            _VIEWS[key] = sense(world, p, *key)
+        sensed = {key: sense(world, p, *key) for key in need}
     t_sense = time.monotonic() - t1
     t_cal = time.monotonic()
-    _CALSOFT.clear()
-    cal_keys = sorted({_calsoft_key(v, n) for v in p.variants for n in p.noises if variant_setup(v)[3] == "calsoft"})
-    if cal_keys:
-        q = EvalParams(**{**p.__dict__, "seed": p.seed + CALIB_SEED_OFFSET,
-                          "duration_s": min(CALIB_DURATION_S, p.duration_s * 2)})
-        global _CAL
-        _CAL = (simulate(q), q)
-        # in forked workers (one per key): cv2 in this process would start threads, and the
-        # fusion pool below refuses to fork a multi-threaded process
-        for key, d in _imap(_calibrate_task, cal_keys, max(1, p.jobs), always_fork=True):
-            _CALSOFT[key] = d
-        _CAL = None
+    cal_keys = sorted({k for v in p.variants if (k := calibration_key(v)) is not None})
+    tables = calibrate_tables(p, cal_keys) if cal_keys else {}
     t_cal = time.monotonic() - t_cal
+    state = RunState(world, p, sensed, tables)
     steps = fusion_steps(p, len(world.tables))
     # snapshot: first ego, middle of its presence, first noise level, baseline
     snap_steps = {}
@@ -466,7 +479,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     snaps: dict[str, dict] = {}
     bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
     t2 = time.monotonic()
-    for task, counts, snap in _imap(fuse_run, task_list, p.jobs):
+    for task, counts, snap in _imap(state, task_list, p.jobs):
         results[(task[0], task[1], task[2])] = counts
         if snap is not None:
             snaps[snap_cfg[task]] = snap
@@ -490,7 +503,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
                          "presence_s": float(sel.sum() * p.fusion_every * world.step_s),
                          "frames": int(sel.sum()), **agg,
                          "_series": {"t": times[sel].tolist(), "fov": m["fov"]}})
-    tables = {}
+    by_variant = {}
     for v in p.variants:
         tab: dict = {}
         for c in p.configs:
@@ -498,14 +511,14 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
             for n in p.noises:
                 rows = [r for r in per_eval if r["variant"] == v and r["config"] == c and r["noise"] == n]
                 tab[c][f"{n:g}"] = {name: _nanmean([r[name] for r in rows]) for name in METRICS + ("unknown",)}
-        tables[v] = tab
+        by_variant[v] = tab
     wall = time.monotonic() - t0
     res = {
         "evaluations": sum(1 for r in per_eval if r["variant"] == p.variants[0]),
         "evaluations_total": len(per_eval),
         "fusion_runs": len(task_list),
-        "table": tables[p.variants[0]],
-        "variants": {v: {"description": VARIANTS[v], "table": tables[v]} for v in p.variants},
+        "table": by_variant[p.variants[0]],
+        "variants": {v: {"description": VARIANTS[v], "table": by_variant[v]} for v in p.variants},
         "per_evaluation": [{k: val for k, val in r.items() if k != "_series"} for r in per_eval],
         "params": {
             "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
@@ -516,9 +529,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
             "stations": world.stations, "egos": egos,
             "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
             "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
-            "soft_calibration": [{"overrides": {k: v for k, v in key[0]}, "noise": key[1],
-                                  **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}}
-                                 for key, d in _CALSOFT.items()],
+            "evidence_tables": {key: t.model_dump(mode="json") for key, t in tables.items()},
         },
         "timing_s": {"simulate": t_sim, "sense": t_sense, "soft_calibration": t_cal, "fuse": t_fuse, "total": wall},
     }
@@ -572,90 +583,84 @@ CALIB_SEED_OFFSET = 1000
 CALIB_DURATION_S = 60.0
 
 
-_CAL: tuple | None = None
+def calibration_params(p: EvalParams) -> EvalParams:
+    """The calibration run of an evaluation: its own SUMO run (seed + 1000), never the scored one."""
+    return EvalParams(**{**p.__dict__, "seed": p.seed + CALIB_SEED_OFFSET,
+                         "duration_s": min(CALIB_DURATION_S, p.duration_s * 2)})
 
 
-def _calibrate_task(key: tuple) -> tuple:
-    world, q = _CAL
-    return key, calibrate_soft_model(world, q, key[1], dict(key[0]))
-
-
-def _calsoft_key(variant: str, noise: float) -> tuple:
-    """Calibrated soft models are shared by variants with the same localization overrides."""
-    over = variant_setup(variant)[0]
-    return (tuple(sorted(over.items())), float(noise))
-
-
-def calibrate_soft_model(world: World, p: EvalParams, noise: float, overrides: dict) -> dict:
-    """Measure the soft-evidence model of ``CalSoftCore`` on a calibration run (``world``: its
-    own SUMO run, seed + 1000, never the evaluated one) at localization noise ``noise``: all
-    connected agents are fused with the same core configuration as the variant (so the same
-    localization and the same particle-filter σ), and over every AOI cell each agent labels we
-    count (bin of ``soft_bins``, truth). Returns the counts and the per-bin log-likelihood
-    ratio."""
-    views = sense(world, p, noise)
-    over = dict(overrides)
-    if p.sensor_model is not None:
-        over = {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1]), **over}
-    core = FusionCore(FusionConfig(grid=world.spec, seed=p.seed, **over), static_occluders=world.static)
-    from .locaware import N_BINS
-
-    n1 = np.zeros(N_BINS, dtype=np.int64)
-    n0 = np.zeros(N_BINS, dtype=np.int64)
+def calibrate_evidence(world: World, p: EvalParams, config: FusionConfig, noises: tuple[float, ...],
+                       source: dict) -> EvidenceTable:
+    """An ``EvidenceTable`` measured on ``world`` (a calibration run): at each noise level all
+    connected agents are fused with ``config`` (its localization and registration; binary
+    evidence) and every labelled AOI cell is counted by bin and truth (``core.calibration``)."""
+    config = config.model_copy(update={"evidence": BinaryEvidence()})
+    counter = BinCounter(list(noises))
+    mask = np.zeros(world.spec.shape, dtype=bool)
+    mask[world.crop] = world.aoi
+    truth = np.zeros_like(mask)
     gx0, gy0, gx1, gy1 = world.spec.extent
     step_ns = int(round(world.step_s * 1e9))
-    res = world.spec.resolution
-    full = np.empty(world.spec.shape, dtype=np.int16)
-    for k in fusion_steps(p, len(world.tables)):
-        agents = [a for a in views[k].values() if gx0 <= a.x < gx1 and gy0 <= a.y < gy1]
-        if not agents:
-            continue
-        out = core.step((k + 1) * step_ns, agents)
-        if (k + 1) * world.step_s < p.warmup_s:
-            continue
-        truth = world.truth[k]
-        for i, v in enumerate(out.views):
-            if v.labels.size == 0:
+    for row, noise in enumerate(noises):
+        views = sense(world, p, noise)
+        core = FusionCore(config, static_occluders=world.static)
+        for k in fusion_steps(p, len(world.tables)):
+            agents = [a for a in views[k].values() if gx0 <= a.x < gx1 and gy0 <= a.y < gy1]
+            if not agents:
                 continue
-            full.fill(-1)
-            full[v.window] = soft_bins(v.labels, _pf_sigma(out.covariances[i]) / res)
-            b = full[world.crop]
-            sel = (b >= 0) & world.aoi
-            n1 += np.bincount(b[sel & truth], minlength=N_BINS)
-            n0 += np.bincount(b[sel & ~truth], minlength=N_BINS)
-    return {"seed": p.seed, "duration_s": p.duration_s, "n_occ": n1, "n_free": n0,
-            "table": calibrated_table(n1, n0), "table_pooled_free": calibrated_table(n1, n0, pool_free=True),
-            "prior_logodds": float(np.log(max(n1.sum(), 1) / max(n0.sum(), 1)))}
+            out = core.step((k + 1) * step_ns, agents)
+            if (k + 1) * world.step_s < p.warmup_s:
+                continue
+            truth[world.crop] = world.truth[k]
+            counter.add(row, out, truth, mask)
+    return counter.table(source)
 
 
-def _imap(func, items: list, jobs: int, always_fork: bool = False):
-    """``func`` over ``items``, unordered, in forked workers (they inherit the cached world
-    tables) when that is safe, else in this process.
+def calibration_source(p: EvalParams, config: FusionConfig) -> dict:
+    """What an evidence table states about its making."""
+    return {"map": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "warmup_s": p.warmup_s,
+            "resolution_m": p.resolution, "sensor_range_m": p.sensor.range_m, "connected": p.connected,
+            "motion_model": config.motion_model, "registration": "on" if config.registration else "off",
+            "cooperative_localization": "on" if config.cooperative_localization else "off"}
 
-    fork() copies only the calling thread: a lock held by another thread at that moment
-    (Zenoh's runtime, a logging handler, OpenCV's pool) stays locked forever in the child and
-    the pool hangs (seen when the evaluation ran in a process that had used the bus). So a
-    process with other OS threads runs the work here, and says so.
-    ``always_fork``: fork even for one job, to keep the work's own threads out of this process.
-    """
-    others = _other_os_threads()
-    if others:
-        if jobs > 1 or always_fork:
-            print(f"cp-eval: this process runs {others} other OS threads; working in-process instead of "
-                  "forking workers (run cp-eval in its own process for --jobs)", file=sys.stderr)
-        yield from map(func, items)
+
+def calibrate_tables(p: EvalParams, keys_: list[str]) -> dict[str, EvidenceTable]:
+    """One table per calibration key (shared settings), on one calibration run."""
+    if not keys_:
+        return {}
+    q = calibration_params(p)
+    world = simulate(q)
+    out = {}
+    for key in keys_:
+        cfg = FusionConfig(grid=world.spec, seed=q.seed, **base_overrides(p),
+                           **variant_setup(_variant_of_key(p, key)).overrides)
+        out[key] = calibrate_evidence(world, q, cfg, tuple(p.noises), calibration_source(q, cfg))
+    return out
+
+
+def _variant_of_key(p: EvalParams, key: str) -> str:
+    return next(v for v in p.variants if calibration_key(v) == key)
+
+
+def _imap(state: RunState, items: list, jobs: int):
+    """``fuse_run`` over ``items``, unordered: in ``jobs`` forkserver workers (fresh processes,
+    so threads this process runs — BLAS, OpenCV, Zenoh — cannot deadlock them, unlike fork),
+    each receiving the run state once; in this process for one job."""
+    if jobs > 1 and len(items) > 1:
+        ctx = mp.get_context("forkserver")
+        env = {k: os.environ.get(k) for k in _THREAD_ENV}
+        os.environ.update({k: "1" for k in _THREAD_ENV})  # the workers' BLAS: one thread each
+        try:
+            with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state,)) as pool:
+                yield from pool.imap_unordered(_worker_fuse, items)
+        finally:
+            for k, v in env.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         return
-    if (jobs > 1 and len(items) > 1) or always_fork:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(max(1, min(jobs, len(items))), initializer=_init_worker) as pool:
-            yield from pool.imap_unordered(func, items)
-        return
-    yield from map(func, items)
+    yield from (fuse_run(state, t) for t in items)
 
 
-def _other_os_threads() -> int:
-    """OS threads of this process besides the calling one (Rust and C threads included)."""
-    try:
-        return max(0, len(os.listdir("/proc/self/task")) - 1)
-    except OSError:
-        return 0
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
