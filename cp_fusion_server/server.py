@@ -31,7 +31,10 @@ from cp_schemas.bus import Bus, bus_config_from_args
 
 from . import adapters
 from .core.bayes import SensorModel
+from .core.coloc import CoopLocConfig
+from .core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceModel, EvidenceTable, SoftEvidence
 from .core.pipeline import FusionConfig, FusionCore
+from .core.registration import RegistrationConfig
 
 
 class ServerConfig(BaseModel):
@@ -57,6 +60,11 @@ class ServerConfig(BaseModel):
     cov_threshold_m: float = Field(0.5, gt=0.0)
     p_hit: float = Field(0.9, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.1, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
+    motion_model: Literal["paper", "centre"] = Field("paper", description="particle filter kinematics")
+    evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model "
+                                    "(a calibrated one carries its whole table and the table's hash)")
+    registration: bool = False
+    cooperative_localization: bool = False
     seed: int = 0
     duration_s: float = 0.0
     follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
@@ -72,6 +80,10 @@ class ServerConfig(BaseModel):
             cov_threshold=self.cov_threshold_m,
             latency_compensation=self.latency_compensation,
             trust_weighting=self.trust_weighting,
+            motion_model=self.motion_model,
+            evidence=self.evidence,
+            registration=RegistrationConfig() if self.registration else None,
+            cooperative_localization=CoopLocConfig() if self.cooperative_localization else None,
             seed=self.seed,
         )
 
@@ -320,6 +332,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="localization 1-sigma above this is unreliable")
     p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
     p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
+    p.add_argument("--motion-model", choices=["paper", "centre"], default=d.motion_model,
+                   help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
+                        "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)")
+    p.add_argument("--evidence", choices=["binary", "soft", "calibrated"], default=d.evidence.kind,
+                   help="evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
+                        "the agent's localization sigma), calibrated (measured likelihoods, needs --evidence-table)")
+    p.add_argument("--evidence-table", type=Path, default=None, metavar="FILE",
+                   help="calibrated evidence: the table cp-eval --calibrate wrote (its hash goes into the config)")
+    p.add_argument("--soft-sigma-scale", type=float, default=SoftEvidence().sigma_scale,
+                   help="soft evidence: multiplies the filter's sigma before blurring")
+    p.add_argument("--calibrated-free", choices=["pooled", "graded"], default="pooled",
+                   help="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims")
+    p.add_argument("--occupied-prior", choices=["on", "off"], default="on",
+                   help="calibrated evidence: add the table's measured occupancy prior inside the joint FoV")
+    p.add_argument("--registration", action="store_true",
+                   help="register each agent's view to the others' within its localization uncertainty")
+    p.add_argument("--cooperative-localization", action="store_true",
+                   help="fuse each agent's position with the other agents' detections of it")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--settings", type=Path, default=None,
@@ -329,6 +359,32 @@ def build_parser() -> argparse.ArgumentParser:
                         "log): each step redone with exactly the CPMs it names; publish under --region")
     p.add_argument("--status-every", type=float, default=5.0)
     return p
+
+
+EVIDENCE_FLAGS = {"evidence", "evidence_table", "soft_sigma_scale", "calibrated_free", "occupied_prior"}
+
+
+def load_evidence_table(path: Path) -> EvidenceTable:
+    """An evidence table file (``cp-eval --calibrate``); a bad file is a one-line ValueError."""
+    try:
+        return EvidenceTable.model_validate_json(Path(path).read_text())
+    except OSError as err:
+        raise ValueError(f"--evidence-table {path}: {err.strerror}") from None
+    except ValueError as err:
+        raise ValueError(f"--evidence-table {path}: not an evidence table ({str(err).splitlines()[0]})") from None
+
+
+def evidence_from_args(args: argparse.Namespace) -> BinaryEvidence | SoftEvidence | CalibratedEvidence:
+    if args.evidence == "calibrated":
+        if args.evidence_table is None:
+            raise ValueError("--evidence calibrated needs --evidence-table FILE (cp-eval --calibrate FILE makes one)")
+        return CalibratedEvidence(table=load_evidence_table(args.evidence_table), free=args.calibrated_free,
+                                  occupied_prior=args.occupied_prior == "on")
+    if args.evidence_table is not None:
+        raise ValueError("--evidence-table is used by --evidence calibrated only")
+    if args.evidence == "soft":
+        return SoftEvidence(sigma_scale=args.soft_sigma_scale)
+    return BinaryEvidence()
 
 
 def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> ServerConfig:
@@ -345,9 +401,13 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
                  dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
                  cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
+                 motion_model=args.motion_model, evidence=evidence_from_args(args),
+                 registration=args.registration, cooperative_localization=args.cooperative_localization,
                  seed=args.seed, duration_s=args.duration, follow=args.follow)
     if base:
         given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
+        if given & EVIDENCE_FLAGS:
+            given.add("evidence")
         flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}
     return ServerConfig(**flags)
 

@@ -91,3 +91,50 @@ def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grid
         gb = b[t]
         assert [i.model_dump() for i in gb.header.inputs] == [i.model_dump() for i in ga.header.inputs]
         np.testing.assert_array_equal(grids.array_from_grid(gb.grid), grids.array_from_grid(ga.grid))
+
+
+def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bit_for_bit(router, procs, tmp_path):
+    """cp-eval --calibrate writes a table (its own run: seed 11); cp-fusion runs with the centre motion
+    model and calibrated evidence from it; cp-log reproduce recomputes every recorded grid exactly."""
+    table = tmp_path / "table.json"
+    cal = subprocess.run([console("cp-eval"), "--calibrate", str(table), "--seed", "11", "--duration", "6",
+                          "--noise", "0,1", "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert cal.returncode == 0 and table.exists(), cal.stderr
+    stated = json.loads(table.read_text())
+    assert stated["source"]["seed"] == 11 and stated["sigmas_m"] == [0.0, 1.0]
+    assert "roundabout" in stated["source"]["map"]
+    common = ["--scenario", "repcal", "--connect", router, "--mode", "client"]
+    log = tmp_path / "run.mcap"
+    rec = procs.start(console("cp-record"), *common, "--out", str(log), name="record")
+    fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "200",
+                         "--motion-model", "centre", "--evidence", "calibrated", "--evidence-table", str(table),
+                         "--seed", "3", name="fusion")
+    for sid in (1, 2, 3):
+        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--delay-ms", "40",
+                    "--jitter-ms", "20", name=f"agent{sid}")
+    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+                      "--pace", "realtime", "--duration", "6", "--connected", "ids:cv1,cv2,cv3",
+                      "--wait-agents", "3", "--loc-noise", "1.0", name="sim")
+    assert sim.wait(timeout=90) == 0, procs.output(sim)
+    time.sleep(1.0)
+    for p in (fusion, rec):
+        p.terminate()
+        p.wait(timeout=20)
+    reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/reliability/main"])]
+    cfg = json.loads(reports[-1].config_json)
+    assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
+    assert cfg["evidence"]["table"]["sha256"] == stated["sha256"]
+    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = int(out.stdout.split(": ")[1].split()[0])
+    assert n > 25 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+    # the models matter: the same inputs under the paper's binary evidence give other grids
+    msgs = []
+    for k, m, _lt, _pt in reader.iter_models(log):
+        if isinstance(m, models.ReliabilityReport) and m.config_json:
+            c = json.loads(m.config_json)
+            c["evidence"] = {"kind": "binary"}
+            m = m.model_copy(update={"config_json": json.dumps(c)})
+        msgs.append((k, m))
+    res = reproduce(msgs)
+    assert res.grids == n and res.identical < n

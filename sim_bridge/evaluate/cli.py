@@ -77,6 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-model", default="auto",
                    help="forward sensor model: auto (calibrated on a separate seed, noise 0) | paper "
                         "(the core default 0.9/0.1) | P11,P10")
+    p.add_argument("--calibrate", type=Path, default=None, metavar="OUT.json",
+                   help="instead of scoring: measure the calibrated evidence model's table on this run (the "
+                        "--scenario/--sumocfg map, --seed, --duration, one row per --noise) and write it to "
+                        "OUT.json, for cp-fusion --evidence calibrated --evidence-table OUT.json")
+    p.add_argument("--motion-model", choices=["paper", "centre"], default="centre",
+                   help="--calibrate: the particle filter kinematics the table is for (as cp-fusion's flag)")
+    p.add_argument("--evidence-table", type=Path, default=None, metavar="FILE",
+                   help="calibrated variants use this table (made on another map or seed) instead of "
+                        "calibrating on seed + 1000 of the evaluated map")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -189,6 +198,16 @@ def main(argv: list[str] | None = None) -> int:
                         warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
                         sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
                         progress=not args.no_progress)
+    if args.calibrate is not None:
+        return write_calibration(params, args.calibrate, args.motion_model)
+    if args.evidence_table is not None:
+        from cp_fusion_server.server import load_evidence_table
+
+        try:
+            params.evidence_table = load_evidence_table(args.evidence_table)
+        except ValueError as err:
+            print(f"cp-eval: {err}", file=sys.stderr)
+            return 2
     calibration = None
     if args.sensor_model == "auto" and args.mcap is None:
         from .runner import calibrate_sensor_model
@@ -247,6 +266,25 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(_clean(public), indent=1, default=_json_default))
     print((out / "table.md").read_text())
     print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
+          file=sys.stderr)
+    return 0
+
+
+def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
+    """``--calibrate``: one SUMO run, one table row per noise level, written as JSON."""
+    from cp_fusion_server.core import FusionConfig
+
+    from .runner import base_overrides, calibrate_evidence, calibration_source, simulate
+
+    t0 = time.monotonic()
+    world = simulate(params)
+    cfg = FusionConfig(grid=world.spec, seed=params.seed, motion_model=motion_model, **base_overrides(params))
+    table = calibrate_evidence(world, params, cfg, params.noises, calibration_source(params, cfg))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(table.model_dump_json(indent=1))
+    cells = sum(map(sum, table.n_occ)) + sum(map(sum, table.n_free))
+    print(f"cp-eval: wrote {out}: {len(table.sigmas_m)} noise rows x {2 * table.q_bins} bins, {cells} labelled cells, "
+          f"map {params.sumocfg}, seed {params.seed}, sha256 {table.sha256[:16]} ({time.monotonic() - t0:.1f} s)",
           file=sys.stderr)
     return 0
 

@@ -96,6 +96,7 @@ class EvalParams:
     connected: str = "type:connected"
     misbehave_bias: tuple[float, float] = (4.0, 0.0)
     sensor_model: tuple[float, float] | None = None  # (P(M=1|A=1), P(M=1|A=0)); None: core default
+    evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
     jobs: int = 1
     snapshot: bool = True
     progress: bool = True
@@ -445,7 +446,10 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     t_sense = time.monotonic() - t1
     t_cal = time.monotonic()
     cal_keys = sorted({k for v in p.variants if (k := calibration_key(v)) is not None})
-    tables = calibrate_tables(p, cal_keys) if cal_keys else {}
+    if p.evidence_table is not None:
+        tables = {k: p.evidence_table for k in cal_keys}
+    else:
+        tables = calibrate_tables(p, cal_keys)
     t_cal = time.monotonic() - t_cal
     state = RunState(world, p, sensed, tables)
     steps = fusion_steps(p, len(world.tables))
