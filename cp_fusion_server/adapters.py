@@ -1,7 +1,8 @@
 """Conversions between wire models (cp_schemas) and the pure core's inputs and outputs.
 
 Kept apart from the core so the core never imports the wire contract, and shared by the
-live server, replay evaluation and tests so a CPM means the same thing everywhere.
+live server, reproduce, replay, the evaluator (its simulated views go through the wire model
+too) and tests, so a CPM means the same thing everywhere.
 """
 
 from __future__ import annotations
@@ -18,6 +19,12 @@ from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 
 
+#: floors of the reported standard deviations (a report of exactly 0 would make the particle
+#: filter's likelihood a spike; the filter has its own, lower floors)
+MIN_POS_STD_M = 1e-3
+MIN_YAW_STD_RAD = 0.01
+
+
 def sensors_of(sensors: list[models.SensorInfo]) -> list[tuple[float, float, float, float, float]]:
     return [(math.radians(s.fov_deg), s.range_m, s.mount_x, s.mount_y, s.mount_yaw) for s in sensors]
 
@@ -30,20 +37,27 @@ def objects_array(objects: list[models.PerceivedObject]) -> np.ndarray:
                      for o in objects], dtype=np.float64)
 
 
-def agent_input_from_cpm(cpm: models.CPM,
-                         sensors: list[models.SensorInfo] | None = None) -> AgentInput:
-    """The core's view of one CPM. ``sensors`` stands in when the CPM omits its sensor
-    container (ETSI sends it at least once a second, not in every message)."""
-    ov = cpm.originating_vehicle
-    sens = cpm.sensors or sensors or [models.SensorInfo()]
+def agent_input(msg: models.CPM | models.AgentView,
+                last_sensors: list[models.SensorInfo] | None = None) -> AgentInput:
+    """The core's view of one CPM or AgentView (live, replayed, recorded or simulated: the one
+    conversion, so a message means the same thing everywhere).
+
+    Sensor container: the message's own, else ``last_sensors`` (the sender's last one: ETSI sends
+    it at least once a second, not in every CPM), else none: no field of view is assumed for a
+    sender that never said what it senses (its cells keep the prior; it is still localized).
+    Standard deviations are floored at ``MIN_POS_STD_M`` / ``MIN_YAW_STD_RAD``."""
+    if isinstance(msg, models.CPM):
+        ov, sid, t_ns = msg.originating_vehicle, msg.header.station_id, msg.header.generation_time_ns
+    else:
+        ov, sid, t_ns = msg.ego, msg.station_id, msg.time_ns
+    sens = msg.sensors or last_sensors or []
     return AgentInput(
-        station_id=cpm.header.station_id,
-        t_ns=cpm.header.generation_time_ns,
+        station_id=int(sid), t_ns=int(t_ns),
         x=ov.x, y=ov.y, yaw=ov.yaw, vx=ov.vx, vy=ov.vy, yaw_rate=ov.yaw_rate,
-        pos_std=max(ov.x_std, ov.y_std, 1e-3), yaw_std=max(ov.yaw_std, 1e-3),
+        pos_std=max(ov.x_std, ov.y_std, MIN_POS_STD_M), yaw_std=max(ov.yaw_std, MIN_YAW_STD_RAD),
         length=ov.length, width=ov.width,
         sensors=sensors_of(sens),
-        objects=objects_array(cpm.objects),
+        objects=objects_array(msg.objects),
     )
 
 

@@ -73,7 +73,7 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
             if c is None:
                 res.missing_inputs += 1
                 continue
-            inputs.append(adapters.agent_input_from_cpm(c, sensors.get(k)))
+            inputs.append(adapters.agent_input(c, sensors.get(k)))
         out = core.step(g.header.generation_time_ns, inputs)
         mine = out.probability.astype(np.float32)
         theirs = grids.array_from_grid(g.grid, "occupancy")

@@ -240,7 +240,7 @@ class FusionServer:
             if age_ns > max_age_ns:
                 stale_now += 1
                 continue
-            inputs.append(adapters.agent_input_from_cpm(st.latest, st.sensors))
+            inputs.append(adapters.agent_input(st.latest, st.sensors))
             used.append(st.latest)
             ages[sid] = age_ns / 1e6
         self.health.stale += stale_now
@@ -264,7 +264,7 @@ class FusionServer:
             if missing:
                 self.count_reject("follow_missing_input", missing)
             present = [f for f in found if f is not None]
-            inputs = [adapters.agent_input_from_cpm(c, sens) for c, sens in present]
+            inputs = [adapters.agent_input(c, sens) for c, sens in present]
             self._step_and_publish(g.header.generation_time_ns, inputs, [c for c, _ in present], {})
             done += 1
         return done

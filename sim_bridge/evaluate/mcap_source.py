@@ -17,40 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cp_fusion_server.adapters import agent_input
 from cp_fusion_server.core import AgentInput
 from cp_schemas import codec, keys, models
 from sim_bridge.mcap_io.reader import StreamResult, iter_messages
 from sim_bridge.world.sensors import Occluders
 from sim_bridge.world.state import VEHICLE_DTYPE
 
-__all__ = ["read_log", "cpm_input"]
-
-
-def cpm_input(m: models.CPM) -> AgentInput:
-    ov = m.originating_vehicle
-    objs = np.array([[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence] for o in m.objects],
-                    dtype=float).reshape(-1, 8)
-    return AgentInput(
-        station_id=int(m.header.station_id), t_ns=int(m.header.generation_time_ns), x=ov.x, y=ov.y, yaw=ov.yaw,
-        vx=ov.vx, vy=ov.vy, yaw_rate=ov.yaw_rate, pos_std=max(ov.x_std, ov.y_std), yaw_std=max(ov.yaw_std, 0.01),
-        length=ov.length, width=ov.width,
-        sensors=[(math.radians(s.fov_deg), s.range_m, s.mount_x, s.mount_y, s.mount_yaw) for s in m.sensors],
-        objects=objs,
-    )
-
-
-def view_input(v: models.AgentView) -> AgentInput:
-    """An AgentView (simulator -> agent) as the fusion core's input (same fields as a CPM)."""
-    ov = v.ego
-    objs = np.array([[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence] for o in v.objects],
-                    dtype=float).reshape(-1, 8)
-    return AgentInput(
-        station_id=int(v.station_id), t_ns=int(v.time_ns), x=ov.x, y=ov.y, yaw=ov.yaw, vx=ov.vx, vy=ov.vy,
-        yaw_rate=ov.yaw_rate, pos_std=max(ov.x_std, ov.y_std), yaw_std=max(ov.yaw_std, 0.01),
-        length=ov.length, width=ov.width,
-        sensors=[(math.radians(s.fov_deg), s.range_m, s.mount_x, s.mount_y, s.mount_yaw) for s in v.sensors],
-        objects=objs,
-    )
+__all__ = ["read_log"]
 
 
 def _table(gt: models.GroundTruth, uids: dict[str, int]) -> np.ndarray:
@@ -89,14 +63,12 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
         if kind == "truth":
             truths.append(msg)
         elif kind == "cpm_view":
-            views_seen.setdefault(int(msg.station_id), []).append((int(msg.time_ns), view_input(msg)))
+            views_seen.setdefault(int(msg.station_id), []).append((int(msg.time_ns), agent_input(msg)))
         else:
-            ai = cpm_input(msg)
-            # the sensor information container is sent at least every 1 s, not in every CPM
-            if ai.sensors:
-                last_sensors[ai.station_id] = ai.sensors
-            else:
-                ai.sensors = last_sensors.get(ai.station_id, [])
+            sid = int(msg.header.station_id)
+            if msg.sensors:  # sent at least every 1 s, not in every CPM
+                last_sensors[sid] = msg.sensors
+            ai = agent_input(msg, last_sensors.get(sid))
             cpms.setdefault(ai.station_id, []).append((ai.t_ns, ai))
     if not truths:
         raise ValueError(f"{path}: no ground truth frames (cp/<scenario>/truth) in the log")

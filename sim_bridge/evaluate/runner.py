@@ -30,13 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
+from cp_fusion_server.adapters import agent_input
+from cp_fusion_server.core import FusionConfig, FusionCore, SensorModel
 from cp_fusion_server.core.calibration import BinCounter
 from cp_fusion_server.core.coloc import CoopLocConfig
 from cp_fusion_server.core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
 from sim_bridge.world.truth import occluder_grid, truth_grid
+from sim_bridge.world.wire import agent_view
 
 from .aoi import Region, net_file_of, region_mask, road_surface
 from .metrics import METRICS, auc, metrics_from_counts
@@ -245,21 +247,10 @@ def sense(world: World, p: EvalParams, noise: float, misbehave: bool = False) ->
             scene = SensorScene(t)
             for i in idx:
                 s = int(t["station_id"][i])
-                fr[s] = agent_input(sensors[s].observe(scene, int(i), world.occluders, time_ns=(k + 1) * step_ns))
+                obs = sensors[s].observe(scene, int(i), world.occluders, time_ns=(k + 1) * step_ns)
+                fr[s] = agent_input(agent_view(obs))  # through the wire model, as a live agent sends it
         out.append(fr)
     return out
-
-
-def agent_input(o) -> AgentInput:
-    e = o.ego
-    c = o.sensor
-    return AgentInput(
-        station_id=o.station_id, t_ns=o.time_ns, x=float(e[0]), y=float(e[1]), yaw=float(e[2]),
-        vx=float(e[3]), vy=float(e[4]), yaw_rate=float(e[5]), length=float(e[6]), width=float(e[7]),
-        pos_std=float(e[8]), yaw_std=max(float(c.loc_yaw_std), 0.01),
-        sensors=[(math.radians(c.fov_deg), c.range_m, c.mount_x, c.mount_y, c.mount_yaw)],
-        objects=o.objects,
-    )
 
 
 @dataclass(frozen=True)
