@@ -274,7 +274,9 @@ def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
     """``--calibrate``: one SUMO run, one table row per noise level, written as JSON."""
     from cp_fusion_server.core import FusionConfig
 
-    from .runner import base_overrides, calibrate_evidence, calibration_source, simulate
+    from .calibration import calibrate_evidence, calibration_source
+    from .variants import base_overrides
+    from .world import simulate
 
     t0 = time.monotonic()
     world = simulate(params)

@@ -20,9 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["METRICS", "frame_metrics", "auc", "confusion"]
+__all__ = ["METRICS", "OWN_EXCLUDED", "COUNT_KEYS", "frame_metrics", "auc", "confusion", "metrics_from_counts", "row_metrics"]
 
 METRICS = ("fov", "occ_recall", "occ_precision", "unocc_recall", "unocc_precision")
+#: the same scores with the fused agents' own footprints left out of the scored cells
+#: (an agent's footprint is occupied in its own labels: a true positive it always gets)
+OWN_EXCLUDED = ("occ_recall_xown", "occ_precision_xown", "unocc_recall_xown", "unocc_precision_xown")
+COUNT_KEYS = ("aoi", "seen", "unknown", "tp", "fp", "fn", "tn")
 
 
 def _ratio(a: int, b: int) -> float:
@@ -61,6 +65,16 @@ def metrics_from_counts(c: dict[str, int]) -> dict[str, float]:
         "unocc_precision": _ratio(c["tn"], c["tn"] + c["fn"]),
         "unknown": _ratio(c["unknown"], c["seen"]),
     }
+
+
+def row_metrics(row) -> dict[str, float]:
+    """The scores of one ``confusion_row`` (with own footprints, then ``*_xown`` without)."""
+    n = len(COUNT_KEYS)
+    m = metrics_from_counts(dict(zip(COUNT_KEYS, (int(x) for x in row[:n]))))
+    if len(row) >= 2 * n:
+        x = metrics_from_counts(dict(zip(COUNT_KEYS, (int(v) for v in row[n : 2 * n]))))
+        m.update({f"{k}_xown": x[k] for k in ("occ_recall", "occ_precision", "unocc_recall", "unocc_precision")})
+    return m
 
 
 def frame_metrics(prob: np.ndarray, truth: np.ndarray, seen: np.ndarray, aoi: np.ndarray) -> dict[str, float]:

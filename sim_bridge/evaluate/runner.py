@@ -14,377 +14,32 @@ Pipeline (all in-process, no bus):
    of presence, i.e. the steps at which the ego is in the simulation and inside the region —
    and aggregates every metric by its time-normalised AUC; the table averages over egos.
 
+Modules by job: ``world`` (SUMO run, grid, AOI, truth, configurations), ``sensing``,
+``variants`` (name -> FusionConfig), ``calibration``, ``fusion_runs`` (one run, scored; the
+worker pool), ``aggregate`` (per-evaluation AUCs and tables); this module drives them.
+
 Parallel over fusion runs with ``multiprocessing`` forkserver workers, each handed the run
 state (world, views, evidence tables) once when it starts.
 """
 from __future__ import annotations
 
-import json
 import math
-import multiprocessing as mp
-import os
 import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from cp_fusion_server.adapters import agent_input
-from cp_fusion_server.core import FusionConfig, FusionCore, SensorModel
-from cp_fusion_server.core.calibration import BinCounter
-from cp_fusion_server.core.coloc import CoopLocConfig
-from cp_fusion_server.core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceTable, SoftEvidence
-from cp_fusion_server.core.registration import RegistrationConfig
-from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
-from sim_bridge.world.truth import occluder_grid, truth_grid
-from sim_bridge.world.wire import agent_view
+from .aggregate import aggregate, tables_by_variant
+from .calibration import calibrate_sensor_model, calibrate_tables
+from .fusion_runs import COUNT_KEYS, RunState, fuse_run, imap_runs
+from .sensing import sense
+from .variants import STUDY, VARIANTS, base_overrides, calibration_key, fusion_config, variant_setup
+from .world import (CONFIGS, EvalParams, World, build_world, cp3_partners, fusion_steps, members,
+                    misbehaving_station, simulate)
 
-from .aoi import Region, net_file_of, region_mask, road_surface
-from .metrics import METRICS, auc, metrics_from_counts
-
-__all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
-
-COUNT_KEYS = ("aoi", "seen", "unknown", "tp", "fp", "fn", "tn")
-CONFIGS = ("ego", "cp3", "cp6")
-# variant name -> description (baseline = the paper's method)
-VARIANTS = {
-    "baseline": "the paper's method (reset tracking, binary labels)",
-    "predict": "BOF-style predict tracking (tau 1 s)",
-    "delay100": "CPMs 100 ms old, no compensation",
-    "delay100+comp": "CPMs 100 ms old, latency compensation",
-    "delay200": "CPMs 200 ms old, no compensation",
-    "delay200+comp": "CPMs 200 ms old, latency compensation",
-    "delay300": "CPMs 300 ms old, no compensation",
-    "delay300+comp": "CPMs 300 ms old, latency compensation",
-    "misbehave": "one agent of six reports a biased position, baseline fusion",
-    "misbehave+trust": "same inputs, trust weighting",
-    "locaware": "localization-uncertainty-aware soft evidence (--evidence soft)",
-    "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
-    "coloc": "cooperative localization: each agent's report fused with the others' detections of it",
-    "coloc+locaware": "cooperative localization, then the soft-evidence sensor model",
-    "predict+locaware": "predict tracking with the soft-evidence sensor model",
-    "pfmatch": "particle-filter kinematics matched to the simulator (--motion-model centre)",
-    "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
-    "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
-    "pfmatch+register": "matched kinematics + grid registration",
-    "pfmatch+register+locaware": "matched kinematics + grid registration + soft evidence (residual ½ cell)",
-    "calsoft": "soft evidence with a calibrated (label, full-σ blur) sensor model",
-    "pfmatch+calsoft": "matched kinematics + the calibrated soft-evidence sensor model",
-    "pfmatch+calsoft+prior": "matched kinematics + calibrated soft evidence + the measured occupancy prior",
-    "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
-    "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
-}
-#: what ``cp-eval --study`` runs beside the baseline
-STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
-         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware",
-         "pfmatch+calocc+prior")
-
-
-@dataclass
-class EvalParams:
-    sumocfg: Path
-    seed: int = 42
-    duration_s: float = 120.0
-    noises: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5, 2.0)
-    configs: tuple[str, ...] = CONFIGS
-    variants: tuple[str, ...] = ("baseline",)
-    step_length: float = 0.1
-    fusion_every: int = 1          # fuse every SUMO step: 10 Hz, the live server's 100 ms period
-    warmup_s: float = 5.0          # frames before this are fused (filters settle) but not scored
-    resolution: float = 0.5
-    region: Region | None = None   # None: the whole network
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    connected: str = "type:connected"
-    misbehave_bias: tuple[float, float] = (4.0, 0.0)
-    sensor_model: tuple[float, float] | None = None  # (P(M=1|A=1), P(M=1|A=0)); None: core default
-    evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
-    jobs: int = 1
-    snapshot: bool = True
-    progress: bool = True
-
-
-# ---------------------------------------------------------------------------------- world
-@dataclass
-class World:
-    """Everything a fusion run needs that does not depend on the noise level."""
-
-    step_s: float
-    tables: list[np.ndarray]
-    occluders: Occluders
-    stations: list[int]
-    spec: object                      # full fusion GridSpec (AOI bbox + sensor range)
-    crop: tuple[slice, slice]         # the AOI bbox inside it
-    aoi: np.ndarray                   # bool, crop shape
-    static: np.ndarray                # bool, full grid
-    region: Region
-    truth: dict[int, np.ndarray] = field(default_factory=dict)   # step -> bool crop
-    present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
-    in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
-    pos: dict[int, np.ndarray] = field(default_factory=dict)       # station -> (steps, 2), NaN absent
-
-
-def simulate(p: EvalParams) -> World:
-    """Run SUMO once (libsumo, lock-step) and prepare grids, AOI, truth and presence."""
-    from sim_bridge.world.sumo_world import SumoWorld
-
-    n_steps = int(round(p.duration_s / p.step_length))
-    w = SumoWorld(p.sumocfg, seed=p.seed, connected=p.connected, step_length=p.step_length)
-    try:
-        tables = [w.step().copy() for _ in range(n_steps)]
-        occluders = w.occluders
-    finally:
-        w.close()
-    return build_world(p, tables, occluders, net_file_of(p.sumocfg))
-
-
-def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, net: Path | None) -> World:
-    """World from per-step vehicle tables (SUMO or a log). ``net`` None: AOI = whole region."""
-    from cp_fusion_server.core import GridSpec
-
-    n_steps = len(tables)
-    if p.region is not None:
-        region = p.region
-    elif net is not None:
-        import sumolib
-
-        (x0, y0, x1, y1) = sumolib.net.readNet(str(net)).getBoundary()
-        region = Region((x0 + x1) / 2, (y0 + y1) / 2, None, (x0, y0, x1, y1))
-    else:
-        xs = np.concatenate([t["x"] for t in tables if len(t)] or [np.zeros(1)])
-        ys = np.concatenate([t["y"] for t in tables if len(t)] or [np.zeros(1)])
-        region = Region(0, 0, None, (float(xs.min()) - 5, float(ys.min()) - 5, float(xs.max()) + 5, float(ys.max()) + 5))
-    bx0, by0, bx1, by1 = region.bbox()
-    pad = p.sensor.range_m
-    spec = GridSpec.from_region(bx0 - pad, by0 - pad, bx1 + pad, by1 + pad, p.resolution)
-    c0 = int(round(pad / p.resolution))
-    r0 = c0
-    w_c = int(math.ceil((bx1 - bx0) / p.resolution - 1e-9))
-    h_c = int(math.ceil((by1 - by0) / p.resolution - 1e-9))
-    crop = (slice(r0, r0 + h_c), slice(c0, c0 + w_c))
-    static = occluder_grid(occluders.polygons, spec).astype(bool)
-    surface = road_surface(net, spec) if net is not None else np.ones(spec.shape, dtype=bool)
-    aoi = surface & region_mask(spec, region) & ~static
-    stations = sorted({int(s) for t in tables for s in t["station_id"][t["connected"]]})
-    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region)
-    for s in stations:
-        pos = np.full((n_steps, 2), np.nan)
-        for k, t in enumerate(tables):
-            i = np.flatnonzero(t["station_id"] == s)
-            if len(i):
-                pos[k] = (t["x"][i[0]], t["y"][i[0]])
-        world.pos[s] = pos
-        world.present[s] = np.isfinite(pos[:, 0])
-        world.in_region[s] = world.present[s] & region.contains(np.nan_to_num(pos[:, 0], nan=1e9),
-                                                                 np.nan_to_num(pos[:, 1], nan=1e9))
-    for k in fusion_steps(p, n_steps):
-        world.truth[k] = truth_grid(tables[k], spec)[crop].astype(bool)
-    return world
-
-
-def fusion_steps(p: EvalParams, n_steps: int) -> list[int]:
-    return list(range(p.fusion_every - 1, n_steps, p.fusion_every))
-
-
-def cp3_partners(world: World, ego: int, n: int = 2) -> list[int]:
-    """The rule for 'ego + two others': the n connected agents with the smallest mean distance
-    to the ego over the ego's time of presence (steps where both exist; never together: last),
-    ties broken by station id. Deterministic under the seed (it depends only on the SUMO run)."""
-    mask = world.in_region[ego]
-    scores = []
-    for s in world.stations:
-        if s == ego:
-            continue
-        both = mask & world.present[s]
-        d = np.hypot(*(world.pos[s][both] - world.pos[ego][both]).T) if both.any() else np.array([])
-        scores.append((float(d.mean()) if len(d) else math.inf, s))
-    return [s for _, s in sorted(scores)[:n]]
-
-
-def members(world: World, ego: int, config: str) -> tuple[int, ...]:
-    if config == "ego":
-        return (ego,)
-    if config == "cp3":
-        return tuple(sorted([ego] + cp3_partners(world, ego)))
-    if config == "cp6":
-        return tuple(world.stations)
-    raise ValueError(f"unknown configuration {config!r} (ego, cp3, cp6)")
-
-
-# ---------------------------------------------------------------------------------- views
-@dataclass
-class RunState:
-    """What every fusion run of one evaluation reads (passed explicitly; a worker process
-    receives it once, when it starts)."""
-
-    world: World
-    params: EvalParams
-    views: dict[tuple[float, bool], list[dict]]   # (noise, misbehave) -> per step {station: AgentInput}
-    tables: dict[str, EvidenceTable]               # calibration key -> table
-
-
-def misbehaving_station(world: World) -> int:
-    """The misbehaving agent of the trust study: the highest station id (documented rule)."""
-    return max(world.stations)
-
-
-def sense(world: World, p: EvalParams, noise: float, misbehave: bool = False) -> list[dict]:
-    """Every connected agent's report at every step: list (step) of {station: AgentInput}."""
-    base = p.sensor.model_copy(update={"loc_std": float(noise)})
-    bad = misbehaving_station(world) if misbehave else None
-    sensors = {}
-    for s in world.stations:
-        cfg = base
-        if s == bad:
-            cfg = base.model_copy(update={"loc_bias_x": p.misbehave_bias[0], "loc_bias_y": p.misbehave_bias[1]})
-        sensors[s] = VirtualSensor(s, cfg, seed=p.seed)
-    out = []
-    step_ns = int(round(world.step_s * 1e9))
-    for k, t in enumerate(world.tables):
-        idx = np.flatnonzero(t["connected"])
-        fr = {}
-        if len(idx):
-            scene = SensorScene(t)
-            for i in idx:
-                s = int(t["station_id"][i])
-                obs = sensors[s].observe(scene, int(i), world.occluders, time_ns=(k + 1) * step_ns)
-                fr[s] = agent_input(agent_view(obs))  # through the wire model, as a live agent sends it
-        out.append(fr)
-    return out
-
-
-@dataclass(frozen=True)
-class Variant:
-    """What a variant name means: core settings (``FusionConfig`` fields; the calibrated
-    evidence model as ``calibrated``: its ``free`` / ``occupied_prior`` options, the table
-    comes from the calibration job), CPM age and misbehaving inputs."""
-
-    overrides: dict = field(default_factory=dict)
-    delay_ms: int = 0
-    misbehave: bool = False
-    calibrated: dict | None = None
-
-
-_CENTRE = {"motion_model": "centre"}
-_SOFT = {"evidence": SoftEvidence()}
-_REG = {"registration": RegistrationConfig()}
-_COLOC = {"cooperative_localization": CoopLocConfig()}
-
-
-def variant_setup(variant: str) -> Variant:
-    """The variant's meaning; every one is a ``FusionConfig`` (a live ``cp-fusion`` option)."""
-    fixed = {
-        "baseline": Variant(), "predict": Variant({"tracking_mode": "predict"}),
-        "misbehave": Variant(misbehave=True), "misbehave+trust": Variant({"trust_weighting": True}, misbehave=True),
-        "locaware": Variant(_SOFT), "register": Variant(_REG), "coloc": Variant(_COLOC),
-        "coloc+locaware": Variant({**_COLOC, **_SOFT}), "predict+locaware": Variant({"tracking_mode": "predict", **_SOFT}),
-        "pfmatch": Variant(_CENTRE), "pfmatch+locaware": Variant({**_CENTRE, **_SOFT}),
-        "pfmatch+coloc+locaware": Variant({**_CENTRE, **_COLOC, **_SOFT}),
-        "pfmatch+register": Variant({**_CENTRE, **_REG}), "pfmatch+register+locaware": Variant({**_CENTRE, **_REG, **_SOFT}),
-        "calsoft": Variant(calibrated={"free": "graded", "occupied_prior": False}),
-        "pfmatch+calsoft": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": False}),
-        "pfmatch+calsoft+prior": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": True}),
-        "pfmatch+calocc": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": False}),
-        "pfmatch+calocc+prior": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": True}),
-    }
-    if variant in fixed:
-        return fixed[variant]
-    if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
-        comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
-        return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
-    raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
-
-
-def base_overrides(p: EvalParams) -> dict:
-    """FusionConfig fields every variant shares (the evaluation's sensor model)."""
-    if p.sensor_model is None:
-        return {}
-    return {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1])}
-
-
-def calibration_key(variant: str) -> str | None:
-    """Calibrated variants share a table when their other core settings are equal."""
-    v = variant_setup(variant)
-    if v.calibrated is None:
-        return None
-    return json.dumps({k: (val.model_dump() if hasattr(val, "model_dump") else val)
-                       for k, val in sorted(v.overrides.items())}, sort_keys=True)
-
-
-def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, EvidenceTable]) -> FusionConfig:
-    """The one ``FusionConfig`` a variant name stands for."""
-    v = variant_setup(variant)
-    over = {**base_overrides(p), **v.overrides}
-    if v.calibrated is not None:
-        over["evidence"] = CalibratedEvidence(table=tables[calibration_key(variant)], **v.calibrated)
-    return FusionConfig(grid=world.spec, seed=p.seed, **over)
-
-
-# ---------------------------------------------------------------------------------- fusion
-def fuse_run(state: RunState, task: tuple) -> tuple:
-    """One fusion run: (variant, noise, members, snapshot_step|None) -> per-frame counts."""
-    variant, noise, mem, snap_step = task
-    world, p = state.world, state.params
-    v = variant_setup(variant)
-    views = state.views[(float(noise), v.misbehave)]
-    core = FusionCore(fusion_config(world, p, variant, state.tables), static_occluders=world.static)
-    delay = int(round(v.delay_ms / 1000.0 / world.step_s))
-    steps = fusion_steps(p, len(world.tables))
-    gx0, gy0, gx1, gy1 = world.spec.extent
-    counts = np.full((len(steps), len(COUNT_KEYS)), -1, dtype=np.int64)
-    snap = None
-    step_ns = int(round(world.step_s * 1e9))
-    for j, k in enumerate(steps):
-        src = k - delay
-        if src < 0:
-            continue
-        # agents off the fusion grid (AOI box + sensor range) cannot see any AOI cell: the
-        # fusion region ignores them (as a regional live server would); this also avoids
-        # compute_view's off-grid window (r0 beyond the grid), see docs/evaluation.md
-        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]
-                  and gx0 <= views[src][s].x < gx1 and gy0 <= views[src][s].y < gy1]
-        if not agents:
-            continue
-        out = core.step((k + 1) * step_ns, agents)
-        prob = out.probability[world.crop]
-        seen = out.joint_fov[world.crop]
-        truth = world.truth[k]
-        aoi = world.aoi
-        region = seen & aoi
-        occ = (prob > 0.5) & region
-        free = (prob < 0.5) & region
-        counts[j] = (
-            int(np.count_nonzero(aoi)), int(np.count_nonzero(region)),
-            int(np.count_nonzero(region & (prob == 0.5))),
-            int(np.count_nonzero(occ & truth)), int(np.count_nonzero(occ & ~truth)),
-            int(np.count_nonzero(free & truth)), int(np.count_nonzero(free & ~truth)),
-        )
-        if snap_step is not None and k == snap_step:
-            unc = np.abs(prob.astype(np.float32) - 0.5)
-            snap = {"prob": prob.copy(), "truth": truth.copy(), "seen": seen.copy(), "aoi": aoi.copy(),
-                    "uncertainty": (1.0 - 2.0 * unc), "t_s": (k + 1) * world.step_s,
-                    "poses": out.poses.copy(), "stations": list(out.station_ids)}
-    return task, counts, snap
-
-
-_WORKER_STATE: RunState | None = None  # set once in each worker process by its initializer
-
-
-def _init_worker(state: RunState) -> None:
-    """Worker start: one thread for OpenCV/BLAS (the pool is the parallelism), the run state."""
-    global _WORKER_STATE
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)
-    except ImportError:
-        pass
-    _WORKER_STATE = state
-
-
-def _worker_fuse(task: tuple) -> tuple:
-    assert _WORKER_STATE is not None
-    return fuse_run(_WORKER_STATE, task)
+__all__ = ["EvalParams", "World", "simulate", "build_world", "run_evaluation", "VARIANTS", "STUDY", "CONFIGS",
+           "Progress", "calibrate_sensor_model", "sense", "fuse_run", "fusion_config", "base_overrides",
+           "COUNT_KEYS", "RunState", "members", "cp3_partners", "misbehaving_station", "fusion_steps"]
 
 
 class Progress:
@@ -417,40 +72,82 @@ class Progress:
             sys.stderr.flush()
 
 
-# ---------------------------------------------------------------------------------- driver
 def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] | None = None) -> dict:
     """Run every (variant, ego, configuration, noise) evaluation; return the results dict."""
     t0 = time.monotonic()
+    state, egos, timing = prepare(p, world, views)
+    world = state.world
+    evals, task_list, snap_cfg = plan_runs(world, p, egos)
+    results: dict[tuple, np.ndarray] = {}
+    snaps: dict[str, dict] = {}
+    bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
+    t2 = time.monotonic()
+    for task, counts, snap in imap_runs(state, task_list, p.jobs):
+        results[(task[0], task[1], task[2])] = counts
+        if snap is not None:
+            snaps[snap_cfg[task]] = snap
+        bar.update()
+    bar.close()
+    timing["fuse"] = time.monotonic() - t2
+    steps = fusion_steps(p, len(world.tables))
+    times = np.array([(k + 1) * world.step_s for k in steps])
+    scored = {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
+    per_eval = aggregate(evals, results, scored, times, p.fusion_every * world.step_s)
+    by_variant = tables_by_variant(per_eval, p.variants, p.configs, p.noises)
+    timing["total"] = time.monotonic() - t0
+    res = {
+        "evaluations": sum(1 for r in per_eval if r["variant"] == p.variants[0]),
+        "evaluations_total": len(per_eval),
+        "fusion_runs": len(task_list),
+        "table": by_variant[p.variants[0]],
+        "variants": {v: {"description": VARIANTS[v], "table": by_variant[v]} for v in p.variants},
+        "per_evaluation": [{k: val for k, val in r.items() if k != "_series"} for r in per_eval],
+        "params": run_params(p, state, egos),
+        "timing_s": timing,
+    }
+    res["_series"] = [r for r in per_eval if r["variant"] == p.variants[0]]
+    res["_snapshots"] = snaps
+    return res
+
+
+def prepare(p: EvalParams, world: World | None, views: list[dict] | None) -> tuple[RunState, list[int], dict]:
+    """The world (simulated unless given), the sensed views per (noise, misbehaviour) and the
+    evidence tables of the calibrated variants; the egos; timings."""
+    t0 = time.monotonic()
     if world is None:
         world = simulate(p)
-    t_sim = time.monotonic() - t0
+    timing = {"simulate": time.monotonic() - t0}
     if not world.stations:
         raise RuntimeError("no connected vehicles in the run: check --connected / the scenario")
     egos = [s for s in world.stations if world.in_region[s].any()]
-    # sensing, once per (noise, misbehaviour)
+    if not egos:
+        raise RuntimeError("no connected vehicle ever enters the evaluated region: nothing to score")
     t1 = time.monotonic()
     need = sorted({(float(n), variant_setup(v).misbehave) for v in p.variants for n in p.noises})
     if views is not None:  # given (a recorded log): one noise level, as recorded
         sensed = {(float(n), False): views for n in p.noises}
     else:
         sensed = {key: sense(world, p, *key) for key in need}
-    t_sense = time.monotonic() - t1
-    t_cal = time.monotonic()
+    timing["sense"] = time.monotonic() - t1
+    t2 = time.monotonic()
     cal_keys = sorted({k for v in p.variants if (k := calibration_key(v)) is not None})
     if p.evidence_table is not None:
         tables = {k: p.evidence_table for k in cal_keys}
     else:
         tables = calibrate_tables(p, cal_keys)
-    t_cal = time.monotonic() - t_cal
-    state = RunState(world, p, sensed, tables)
+    timing["evidence_calibration"] = time.monotonic() - t2
+    return RunState(world, p, sensed, tables), egos, timing
+
+
+def plan_runs(world: World, p: EvalParams, egos: list[int]) -> tuple[list[tuple], list[tuple], dict]:
+    """Every evaluation, and the distinct fusion runs they need (an agent set is fused once per
+    variant and noise, whatever ego it is scored for); the snapshot run of each configuration."""
     steps = fusion_steps(p, len(world.tables))
-    # snapshot: first ego, middle of its presence, first noise level, baseline
     snap_steps = {}
-    if p.snapshot and egos:
+    if p.snapshot and egos:  # first ego, middle of its presence, first noise level and variant
         pres = [k for k in steps if world.in_region[egos[0]][k]]
         if pres:
             snap_steps = {c: pres[len(pres) // 2] for c in p.configs}
-    # unique fusion runs
     evals = []
     tasks: dict[tuple, None] = {}
     snap_cfg: dict[tuple, str] = {}
@@ -466,196 +163,24 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
                     tasks.setdefault((v, float(n), mem, snap), None)
                     if snap is not None:
                         snap_cfg[(v, float(n), mem, snap)] = c
-    # a run with a snapshot makes the same-run without one redundant
+    # a run with a snapshot makes the same run without one redundant
     snap_runs = {(t[0], t[1], t[2]) for t in tasks if t[3] is not None}
     task_list = [t for t in tasks if t[3] is not None or (t[0], t[1], t[2]) not in snap_runs]
     task_list.sort(key=lambda t: -len(t[2]))  # biggest first: better load balance
-    results: dict[tuple, np.ndarray] = {}
-    snaps: dict[str, dict] = {}
-    bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
-    t2 = time.monotonic()
-    for task, counts, snap in _imap(state, task_list, p.jobs):
-        results[(task[0], task[1], task[2])] = counts
-        if snap is not None:
-            snaps[snap_cfg[task]] = snap
-        bar.update()
-    bar.close()
-    t_fuse = time.monotonic() - t2
-    # aggregation
-    times = np.array([(k + 1) * world.step_s for k in steps])
-    scored = times >= p.warmup_s
-    per_eval = []
-    for v, n, e, c, mem in evals:
-        counts = results[(v, n, mem)]
-        sel = np.array([world.in_region[e][k] for k in steps]) & scored & (counts[:, 0] >= 0)
-        m = {name: [] for name in METRICS + ("unknown",)}
-        for row in counts[sel]:
-            fm = metrics_from_counts(dict(zip(COUNT_KEYS, (int(x) for x in row))))
-            for name in m:
-                m[name].append(fm[name])
-        agg = {name: auc(times[sel], np.array(vals)) for name, vals in m.items()}
-        per_eval.append({"variant": v, "noise": n, "ego": e, "config": c, "members": list(mem),
-                         "presence_s": float(sel.sum() * p.fusion_every * world.step_s),
-                         "frames": int(sel.sum()), **agg,
-                         "_series": {"t": times[sel].tolist(), "fov": m["fov"]}})
-    by_variant = {}
-    for v in p.variants:
-        tab: dict = {}
-        for c in p.configs:
-            tab[c] = {}
-            for n in p.noises:
-                rows = [r for r in per_eval if r["variant"] == v and r["config"] == c and r["noise"] == n]
-                tab[c][f"{n:g}"] = {name: _nanmean([r[name] for r in rows]) for name in METRICS + ("unknown",)}
-        by_variant[v] = tab
-    wall = time.monotonic() - t0
-    res = {
-        "evaluations": sum(1 for r in per_eval if r["variant"] == p.variants[0]),
-        "evaluations_total": len(per_eval),
-        "fusion_runs": len(task_list),
-        "table": by_variant[p.variants[0]],
-        "variants": {v: {"description": VARIANTS[v], "table": by_variant[v]} for v in p.variants},
-        "per_evaluation": [{k: val for k, val in r.items() if k != "_series"} for r in per_eval],
-        "params": {
-            "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
-            "configs": list(p.configs), "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
-            "sensor_model": list(p.sensor_model) if p.sensor_model else "core default (0.9, 0.1)",
-            "warmup_s": p.warmup_s, "resolution_m": p.resolution, "region": world.region.to_dict(),
-            "aoi_cells": int(world.aoi.sum()), "sensor": p.sensor.model_dump(),
-            "stations": world.stations, "egos": egos,
-            "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
-            "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
-            "evidence_tables": {key: t.model_dump(mode="json") for key, t in tables.items()},
-        },
-        "timing_s": {"simulate": t_sim, "sense": t_sense, "soft_calibration": t_cal, "fuse": t_fuse, "total": wall},
+    return evals, task_list, snap_cfg
+
+
+def run_params(p: EvalParams, state: RunState, egos: list[int]) -> dict:
+    """Every parameter of the run, as results.json states them."""
+    world = state.world
+    return {
+        "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
+        "configs": list(p.configs), "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
+        "sensor_model": list(p.sensor_model) if p.sensor_model else "core default (0.9, 0.1)",
+        "warmup_s": p.warmup_s, "resolution_m": p.resolution, "region": world.region.to_dict(),
+        "aoi_cells": int(world.aoi.sum()), "sensor": p.sensor.model_dump(),
+        "stations": world.stations, "egos": egos,
+        "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
+        "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
+        "evidence_tables": {key: t.model_dump(mode="json") for key, t in state.tables.items()},
     }
-    res["_series"] = [r for r in per_eval if r["variant"] == p.variants[0]]
-    res["_snapshots"] = snaps
-    return res
-
-
-def _nanmean(xs) -> float:
-    a = np.array([x for x in xs if x is not None], dtype=float)
-    a = a[np.isfinite(a)]
-    return float(a.mean()) if len(a) else float("nan")
-
-
-# ---------------------------------------------------------------------------------- calibration
-def calibrate_sensor_model(p: EvalParams, seed_offset: int = 1000, duration_s: float = 60.0,
-                           every: int = 5) -> dict:
-    """Measure the virtual sensor's forward model (the paper's "known individual perception
-    model") on a *separate* calibration run (seed + ``seed_offset``, noise 0): over the AOI
-    cells each agent labels, P(M=1|A=1) = occupied labels on truly occupied cells / truly
-    occupied labelled cells, P(M=1|A=0) likewise on free cells. Each agent's labels come from
-    the core's ``compute_view`` at its reported pose with its perceived objects, exactly as
-    in fusion step 2."""
-    from cp_fusion_server.core import compute_view
-
-    q = EvalParams(**{**p.__dict__, "seed": p.seed + seed_offset, "duration_s": min(duration_s, p.duration_s * 2)})
-    world = simulate(q)
-    views = sense(world, q, 0.0)
-    n = np.zeros((2, 2), dtype=np.int64)  # [truth, label_occ]
-    for k in fusion_steps(q, len(world.tables))[::every]:
-        truth = world.truth[k]
-        for s, a in views[k].items():
-            v = compute_view(world.spec, s, np.array([a.x, a.y, a.yaw]), a.sensor_list(),
-                             np.asarray(a.objects)[:, [0, 1, 4, 5, 6]], ego_size=(a.length, a.width),
-                             static=world.static)
-            lab = v.full_labels(world.spec)[world.crop]
-            vis = (lab > 0) & world.aoi
-            occ = lab == 2
-            n[1, 1] += np.count_nonzero(vis & occ & truth)
-            n[1, 0] += np.count_nonzero(vis & ~occ & truth)
-            n[0, 1] += np.count_nonzero(vis & occ & ~truth)
-            n[0, 0] += np.count_nonzero(vis & ~occ & ~truth)
-    p11 = n[1, 1] / max(n[1].sum(), 1)
-    p10 = n[0, 1] / max(n[0].sum(), 1)
-    clip = lambda x: float(min(max(x, 1e-3), 1 - 1e-3))  # noqa: E731
-    return {"p_m1_given_a1": clip(p11), "p_m1_given_a0": clip(p10), "seed": q.seed,
-            "duration_s": q.duration_s, "cells": n.tolist()}
-
-
-CALIB_SEED_OFFSET = 1000
-CALIB_DURATION_S = 60.0
-
-
-def calibration_params(p: EvalParams) -> EvalParams:
-    """The calibration run of an evaluation: its own SUMO run (seed + 1000), never the scored one."""
-    return EvalParams(**{**p.__dict__, "seed": p.seed + CALIB_SEED_OFFSET,
-                         "duration_s": min(CALIB_DURATION_S, p.duration_s * 2)})
-
-
-def calibrate_evidence(world: World, p: EvalParams, config: FusionConfig, noises: tuple[float, ...],
-                       source: dict) -> EvidenceTable:
-    """An ``EvidenceTable`` measured on ``world`` (a calibration run): at each noise level all
-    connected agents are fused with ``config`` (its localization and registration; binary
-    evidence) and every labelled AOI cell is counted by bin and truth (``core.calibration``)."""
-    config = config.model_copy(update={"evidence": BinaryEvidence()})
-    counter = BinCounter(list(noises))
-    mask = np.zeros(world.spec.shape, dtype=bool)
-    mask[world.crop] = world.aoi
-    truth = np.zeros_like(mask)
-    gx0, gy0, gx1, gy1 = world.spec.extent
-    step_ns = int(round(world.step_s * 1e9))
-    for row, noise in enumerate(noises):
-        views = sense(world, p, noise)
-        core = FusionCore(config, static_occluders=world.static)
-        for k in fusion_steps(p, len(world.tables)):
-            agents = [a for a in views[k].values() if gx0 <= a.x < gx1 and gy0 <= a.y < gy1]
-            if not agents:
-                continue
-            out = core.step((k + 1) * step_ns, agents)
-            if (k + 1) * world.step_s < p.warmup_s:
-                continue
-            truth[world.crop] = world.truth[k]
-            counter.add(row, out, truth, mask)
-    return counter.table(source)
-
-
-def calibration_source(p: EvalParams, config: FusionConfig) -> dict:
-    """What an evidence table states about its making."""
-    return {"map": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "warmup_s": p.warmup_s,
-            "resolution_m": p.resolution, "sensor_range_m": p.sensor.range_m, "connected": p.connected,
-            "motion_model": config.motion_model, "registration": "on" if config.registration else "off",
-            "cooperative_localization": "on" if config.cooperative_localization else "off"}
-
-
-def calibrate_tables(p: EvalParams, keys_: list[str]) -> dict[str, EvidenceTable]:
-    """One table per calibration key (shared settings), on one calibration run."""
-    if not keys_:
-        return {}
-    q = calibration_params(p)
-    world = simulate(q)
-    out = {}
-    for key in keys_:
-        cfg = FusionConfig(grid=world.spec, seed=q.seed, **base_overrides(p),
-                           **variant_setup(_variant_of_key(p, key)).overrides)
-        out[key] = calibrate_evidence(world, q, cfg, tuple(p.noises), calibration_source(q, cfg))
-    return out
-
-
-def _variant_of_key(p: EvalParams, key: str) -> str:
-    return next(v for v in p.variants if calibration_key(v) == key)
-
-
-def _imap(state: RunState, items: list, jobs: int):
-    """``fuse_run`` over ``items``, unordered: in ``jobs`` forkserver workers (fresh processes,
-    so threads this process runs — BLAS, OpenCV, Zenoh — cannot deadlock them, unlike fork),
-    each receiving the run state once; in this process for one job."""
-    if jobs > 1 and len(items) > 1:
-        ctx = mp.get_context("forkserver")
-        env = {k: os.environ.get(k) for k in _THREAD_ENV}
-        os.environ.update({k: "1" for k in _THREAD_ENV})  # the workers' BLAS: one thread each
-        try:
-            with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state,)) as pool:
-                yield from pool.imap_unordered(_worker_fuse, items)
-        finally:
-            for k, v in env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-        return
-    yield from (fuse_run(state, t) for t in items)
-
-
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")

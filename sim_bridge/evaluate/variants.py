@@ -1,0 +1,121 @@
+"""Variant names -> ``FusionConfig``: every evaluated variant is a live ``cp-fusion`` option
+(plus, for the latency and misbehaviour studies, how the offline inputs are made)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from cp_fusion_server.core import FusionConfig, SensorModel
+from cp_fusion_server.core.coloc import CoopLocConfig
+from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
+from cp_fusion_server.core.registration import RegistrationConfig
+
+from .world import EvalParams, World
+
+__all__ = ["VARIANTS", "STUDY", "Variant", "variant_setup", "base_overrides", "calibration_key", "fusion_config"]
+
+VARIANTS = {
+    "baseline": "the paper's method (reset tracking, binary labels)",
+    "predict": "BOF-style predict tracking (tau 1 s)",
+    "delay100": "CPMs 100 ms old, no compensation",
+    "delay100+comp": "CPMs 100 ms old, latency compensation",
+    "delay200": "CPMs 200 ms old, no compensation",
+    "delay200+comp": "CPMs 200 ms old, latency compensation",
+    "delay300": "CPMs 300 ms old, no compensation",
+    "delay300+comp": "CPMs 300 ms old, latency compensation",
+    "misbehave": "one agent of six reports a biased position, baseline fusion",
+    "misbehave+trust": "same inputs, trust weighting",
+    "locaware": "localization-uncertainty-aware soft evidence (--evidence soft)",
+    "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
+    "coloc": "cooperative localization: each agent's report fused with the others' detections of it",
+    "coloc+locaware": "cooperative localization, then the soft-evidence sensor model",
+    "predict+locaware": "predict tracking with the soft-evidence sensor model",
+    "pfmatch": "particle-filter kinematics matched to the simulator (--motion-model centre)",
+    "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
+    "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
+    "pfmatch+register": "matched kinematics + grid registration",
+    "pfmatch+register+locaware": "matched kinematics + grid registration + soft evidence (residual ½ cell)",
+    "calsoft": "soft evidence with a calibrated (label, full-σ blur) sensor model",
+    "pfmatch+calsoft": "matched kinematics + the calibrated soft-evidence sensor model",
+    "pfmatch+calsoft+prior": "matched kinematics + calibrated soft evidence + the measured occupancy prior",
+    "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
+    "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
+}
+
+
+STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
+         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware",
+         "pfmatch+calocc+prior")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What a variant name means: core settings (``FusionConfig`` fields; the calibrated
+    evidence model as ``calibrated``: its ``free`` / ``occupied_prior`` options, the table
+    comes from the calibration job), CPM age and misbehaving inputs."""
+
+    overrides: dict = field(default_factory=dict)
+    delay_ms: int = 0
+    misbehave: bool = False
+    calibrated: dict | None = None
+
+
+_CENTRE = {"motion_model": "centre"}
+
+
+_SOFT = {"evidence": SoftEvidence()}
+
+
+_REG = {"registration": RegistrationConfig()}
+
+
+_COLOC = {"cooperative_localization": CoopLocConfig()}
+
+
+def variant_setup(variant: str) -> Variant:
+    """The variant's meaning; every one is a ``FusionConfig`` (a live ``cp-fusion`` option)."""
+    fixed = {
+        "baseline": Variant(), "predict": Variant({"tracking_mode": "predict"}),
+        "misbehave": Variant(misbehave=True), "misbehave+trust": Variant({"trust_weighting": True}, misbehave=True),
+        "locaware": Variant(_SOFT), "register": Variant(_REG), "coloc": Variant(_COLOC),
+        "coloc+locaware": Variant({**_COLOC, **_SOFT}), "predict+locaware": Variant({"tracking_mode": "predict", **_SOFT}),
+        "pfmatch": Variant(_CENTRE), "pfmatch+locaware": Variant({**_CENTRE, **_SOFT}),
+        "pfmatch+coloc+locaware": Variant({**_CENTRE, **_COLOC, **_SOFT}),
+        "pfmatch+register": Variant({**_CENTRE, **_REG}), "pfmatch+register+locaware": Variant({**_CENTRE, **_REG, **_SOFT}),
+        "calsoft": Variant(calibrated={"free": "graded", "occupied_prior": False}),
+        "pfmatch+calsoft": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": False}),
+        "pfmatch+calsoft+prior": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": True}),
+        "pfmatch+calocc": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": False}),
+        "pfmatch+calocc+prior": Variant(_CENTRE, calibrated={"free": "pooled", "occupied_prior": True}),
+    }
+    if variant in fixed:
+        return fixed[variant]
+    if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
+        comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
+        return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
+    raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
+
+
+def base_overrides(p: EvalParams) -> dict:
+    """FusionConfig fields every variant shares (the evaluation's sensor model)."""
+    if p.sensor_model is None:
+        return {}
+    return {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1])}
+
+
+def calibration_key(variant: str) -> str | None:
+    """Calibrated variants share a table when their other core settings are equal."""
+    v = variant_setup(variant)
+    if v.calibrated is None:
+        return None
+    return json.dumps({k: (val.model_dump() if hasattr(val, "model_dump") else val)
+                       for k, val in sorted(v.overrides.items())}, sort_keys=True)
+
+
+def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, EvidenceTable]) -> FusionConfig:
+    """The one ``FusionConfig`` a variant name stands for."""
+    v = variant_setup(variant)
+    over = {**base_overrides(p), **v.overrides}
+    if v.calibrated is not None:
+        over["evidence"] = CalibratedEvidence(table=tables[calibration_key(variant)], **v.calibrated)
+    return FusionConfig(grid=world.spec, seed=p.seed, **over)
