@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@cli.entry_point("cp-agent")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = cli.setup_logging(args.log_level, f"cp-agent[{args.station_id}]")

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import ConfigurationError
 
 from . import adapters
 from .core.bayes import SensorModel
@@ -338,7 +339,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     try:
         cx, cy = (float(v) for v in args.center.split(","))
     except ValueError:
-        raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
+        raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
@@ -352,6 +353,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     return ServerConfig(**flags)
 
 
+@cli.entry_point("cp-fusion")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

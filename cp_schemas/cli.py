@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
+import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
+from typing import NoReturn
+
+from .errors import ConfigurationError, CpError
 
 DEFAULT_SCENARIO = "roundabout"
 
@@ -45,6 +51,47 @@ def stop_event() -> threading.Event:
     return ev
 
 
-def fail(log: logging.Logger, message: str, code: int = 2) -> "NoReturn":  # type: ignore[name-defined]
-    log.error(message)
-    raise SystemExit(code)
+def fail(log: logging.Logger, message: str) -> NoReturn:
+    """Stop a command on a bad flag: raises :class:`ConfigurationError`, which the command's
+    :func:`entry_point` prints as one line and turns into exit status 2."""
+    del log  # the message is printed once, by entry_point
+    raise ConfigurationError(message)
+
+
+def entry_point(prog: str) -> Callable[[Callable[..., int]], Callable[..., int]]:
+    """Decorate a command's ``main``: the one place where errors become exit codes.
+
+    - :class:`~cp_schemas.errors.CpError` → ``prog: message`` on stderr, its ``exit_code``;
+    - a closed pipe (``cp-log info run.mcap | head``) → quiet exit 141, like any Unix tool
+      killed by SIGPIPE, with no traceback and no "Exception ignored" at interpreter exit;
+    - Ctrl-C before the command installed its own handler → exit 130.
+    """
+
+    def wrap(main: Callable[..., int]) -> Callable[..., int]:
+        @functools.wraps(main)
+        def run(argv: list[str] | None = None) -> int:
+            try:
+                code = main(argv)
+                sys.stdout.flush()
+                return code
+            except CpError as err:
+                print(f"{prog}: {err}", file=sys.stderr)
+                return err.exit_code
+            except BrokenPipeError:
+                _drop_stdout()
+                return 141
+            except KeyboardInterrupt:
+                return 130
+
+        return run
+
+    return wrap
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass

@@ -16,6 +16,7 @@ from typing import TypeVar
 from pydantic import ValidationError
 
 from . import keys, models
+from .errors import RejectedInput
 
 M = TypeVar("M", bound=models.Strict)
 
@@ -28,7 +29,7 @@ DEFAULT_MAX_PAYLOAD = 64 * 1024 * 1024
 """Grids and ground truth may be large; everything else is bounded well below."""
 
 
-class Rejected(Exception):
+class Rejected(RejectedInput):
     """A payload that is not a valid message. ``reason`` is a short stable label."""
 
     def __init__(self, reason: str, field: str = "", detail: str = "") -> None:

@@ -20,6 +20,7 @@ import re
 from dataclasses import dataclass
 
 from . import models
+from .errors import RejectedInput
 
 ROOT = "cp"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -39,7 +40,7 @@ _KINDS_WITH_ID = {"cpm", "real", "view", "grid", "uncertainty", "reliability"}
 _STATION_KINDS = {"cpm", "real", "view"}
 
 
-class KeyError_(ValueError):
+class KeyError_(RejectedInput, ValueError):
     """A key that does not follow the layout above."""
 
 

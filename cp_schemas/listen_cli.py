@@ -23,6 +23,7 @@ class KeyStats:
     rate: RateMeter = field(default_factory=RateMeter)
 
 
+@cli.entry_point("cp-listen")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("cp-listen", "Print live traffic on the cp bus: one line per message, or a "
                    "per-key table with --table.", scenario=False)

@@ -6,8 +6,10 @@ import time
 
 from . import cli
 from .bus import Bus, bus_config_from_args
+from .errors import Unavailable
 
 
+@cli.entry_point("cp-router")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("cp-router", "Run a Zenoh router that agents, simulator, fusion and recorder "
                    "connect to. Without --listen it listens on tcp/0.0.0.0:7447.", bus_mode="router")
@@ -22,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         bus = Bus(bus_config_from_args(args))
     except Exception as err:  # noqa: BLE001 - report why the router could not start
-        cli.fail(log, f"could not start router on {args.listen}: {err}", 1)
+        raise Unavailable(f"could not start router on {args.listen}: {err}") from err
     with bus:
         watch = bus.watch_alive(args.scenario)
         bus.declare_alive(args.scenario, "router", str(bus.session.zid())[:16])

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+from cp_schemas.cli import entry_point
 
 BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     # name: (module, function taking argv, argv prefix)
@@ -23,6 +24,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
 }
 
 
+@entry_point("cp-bench")
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in BENCHMARKS:

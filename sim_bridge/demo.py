@@ -24,6 +24,7 @@ import numpy as np
 
 from cp_schemas import cli, grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
+from cp_schemas.errors import Unavailable
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,7 +43,7 @@ class Tally:
 def _bin(name: str) -> str:
     path = Path(sys.executable).parent / name
     if not path.exists():
-        raise SystemExit(f"cp-demo: {path} not found; run ./cp-hybrid setup")
+        raise Unavailable(f"{path} not found; run ./cp-hybrid setup")
     return str(path)
 
 
@@ -369,6 +370,7 @@ class Demo:
         return png
 
 
+@cli.entry_point("cp-demo")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-demo")

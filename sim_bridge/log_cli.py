@@ -12,8 +12,10 @@ import json
 import sys
 
 from sim_bridge.mcap_io import reader
+from cp_schemas.cli import entry_point
 
 
+@entry_point("cp-log")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="cp-log", description="Inspect cp-hybrid MCAP logs.")
     sub = p.add_subparsers(dest="cmd", required=True)

@@ -10,14 +10,16 @@ import sys
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import StorageError
 
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.recorder import record_loop
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError
 
-EXIT_IO = 3
+EXIT_IO = StorageError.exit_code
 
 
+@cli.entry_point("cp-record")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser(
         "cp-record",
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             rep = reader.recover(args.recover, args.out)
         except (OSError, ValueError) as err:
-            cli.fail(log, f"recover failed: {err}", EXIT_IO)
+            raise StorageError(f"recover failed: {err}") from err
         print(rep.summary(), flush=True)
         return 0 if rep.messages or rep.complete else 1
 
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             metadata={"tool": "cp-record", "keys": ",".join(keyexprs), "argv": " ".join(sys.argv[1:])[:1000]},
         )
     except RecordingError as err:
-        cli.fail(log, f"cannot record: {err}", EXIT_IO)
+        raise StorageError(f"cannot record: {err}") from err
     code = 0
     live = None
     if args.foxglove_ws:

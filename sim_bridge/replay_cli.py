@@ -9,10 +9,12 @@ import time
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import StorageError
 
 from sim_bridge.mcap_io.replay import replay
 
 
+@cli.entry_point("cp-replay")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser(
         "cp-replay",
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         open(args.log, "rb").close()
     except OSError as err:
-        cli.fail(log, f"cannot read {args.log}: {err.strerror or err}", 3)
+        raise StorageError(f"cannot read {args.log}: {err.strerror or err}") from err
     with Bus(bus_config_from_args(args)) as bus:
         bus.declare_alive(args.scenario, "replay", str(bus.session.zid())[:16])
         if stop.wait(args.startup_delay):

@@ -25,6 +25,8 @@ from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 from .world import wire
 from .world.sensors import SensorConfig, SensorScene, VirtualSensor
 from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
+from cp_schemas.cli import entry_point
+from cp_schemas.errors import ConfigurationError
 
 log = logging.getLogger("cp-sim")
 
@@ -342,9 +344,10 @@ def _truth_grid_spec(text: str):
         half = int(n) * res / 2.0
         return GridSpec(origin_x=cx - half, origin_y=cy - half, resolution=res, width=int(n), height=int(n))
     except ValueError as err:
-        raise SystemExit(f"cp-sim: --truth-grid must be CX,CY,N,RES with N >= 1 and RES > 0 ({err})") from None
+        raise ConfigurationError(f"--truth-grid must be CX,CY,N,RES with N >= 1 and RES > 0 ({err})") from None
 
 
+@entry_point("cp-sim")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,

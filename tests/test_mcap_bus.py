@@ -12,7 +12,7 @@ import pytest
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from sim_bridge.mcap_io import reader, synth
-from sim_bridge.mcap_io.testing import Proc, bus_args
+from sim_bridge.processes import Proc, bus_args
 from sim_bridge.mcap_io.writer import LogWriter
 
 BIN = Path(sys.executable).parent

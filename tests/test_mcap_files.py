@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cp_schemas import codec, keys, models
-from sim_bridge.mcap_io import foxglove, reader, registry, synth
+from sim_bridge.mcap_io import reader, registry, synth, visuals
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError
 
 BIN = Path(sys.executable).parent
@@ -59,8 +59,8 @@ def test_schemas_in_file_validate_messages(tmp_path: Path) -> None:
     # one schema per message type, generated from the pydantic model
     for model in (models.CPM, models.FusedGrid, models.UncertaintyMap, models.GroundTruth, models.Clock):
         assert json.loads(seen_schemas[registry.schema_name(model)]) == model.model_json_schema()
-    for name in (foxglove.GRID, foxglove.SCENE_UPDATE, foxglove.FRAME_TRANSFORM):
-        assert seen_schemas[name] == foxglove.schema_bytes(name)
+    for name in (visuals.GRID, visuals.SCENE_UPDATE, visuals.FRAME_TRANSFORM):
+        assert seen_schemas[name] == visuals.schema_bytes(name)
     # raw payloads are stored byte for byte, in order
     raw = [(lm.topic, bytes(lm.message.data)) for lm in reader.iter_messages(path) if lm.kind == "raw"]
     assert raw == sent
@@ -106,15 +106,15 @@ def test_grid_matches_foxglove_layout(tmp_path: Path) -> None:
 
 
 def test_scene_update_and_frames_validate() -> None:
-    su = json.loads(foxglove.schema_bytes(foxglove.SCENE_UPDATE))
-    ft = json.loads(foxglove.schema_bytes(foxglove.FRAME_TRANSFORM))
+    su = json.loads(visuals.schema_bytes(visuals.SCENE_UPDATE))
+    ft = json.loads(visuals.schema_bytes(visuals.FRAME_TRANSFORM))
     c = synth.cpm(4, 1, T0)
-    msg = foxglove.cpm_to_scene_update(c)
+    msg = visuals.cpm_to_scene_update(c)
     jsonschema.validate(msg, su)
     assert [e["id"] for e in msg["entities"]] == ["agent/4", "agent/4/objects"]
     assert len(msg["entities"][1]["cubes"]) == 30
-    jsonschema.validate(foxglove.truth_to_scene_update(synth.truth(1, T0)), su)
-    tf = foxglove.cpm_frame_transform(c)
+    jsonschema.validate(visuals.truth_to_scene_update(synth.truth(1, T0)), su)
+    tf = visuals.cpm_frame_transform(c)
     jsonschema.validate(tf, ft)
     assert tf["parent_frame_id"] == "map" and tf["child_frame_id"] == "agent/4"
 

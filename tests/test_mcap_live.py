@@ -19,7 +19,7 @@ pytest.importorskip("foxglove.websocket", reason="foxglove-sdk not installed (op
 from cp_schemas import keys  # noqa: E402
 from cp_schemas.bus import Bus, BusConfig  # noqa: E402
 from sim_bridge.mcap_io import synth  # noqa: E402
-from sim_bridge.mcap_io.testing import Proc, bus_args, free_port  # noqa: E402
+from sim_bridge.processes import Proc, bus_args, free_port  # noqa: E402
 
 BIN = Path(sys.executable).parent
 

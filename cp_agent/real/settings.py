@@ -9,6 +9,7 @@ from cp_schemas import models
 
 from .geo import Origin
 from .intake import GateConfig
+from cp_schemas.errors import ConfigurationError
 
 
 @dataclass
@@ -47,8 +48,8 @@ def from_args(args: argparse.Namespace) -> RealSettings:
         gate = GateConfig(gate_m=args.gate_m, slack_mps=args.gate_slack_mps, reacquire=max(1, args.gate_reacquire),
                           enabled=not args.no_gate)
     except ValueError as e:
-        raise SystemExit(f"cp-agent: {e}") from None
+        raise ConfigurationError(str(e)) from None
     if args.stall_s <= 0 or args.max_skew_ms <= 0:
-        raise SystemExit("cp-agent: --stall-s and --max-skew-ms must be > 0")
+        raise ConfigurationError("--stall-s and --max-skew-ms must be > 0")
     return RealSettings(origin=origin, gate=gate, stall_s=args.stall_s, max_skew_ms=args.max_skew_ms,
                         sensors=sensors)

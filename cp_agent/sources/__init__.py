@@ -20,6 +20,7 @@ from typing import Protocol
 
 from cp_schemas import models
 from cp_schemas.bus import Bus
+from cp_schemas.errors import ConfigurationError, CpError, Unavailable
 
 REGISTRY: dict[str, str] = {
     "replay-file": "cp_agent.sources.replay_file:ReplayFileSource",
@@ -60,19 +61,19 @@ class Source(Protocol):
 
 def load(name: str) -> type:
     if name not in REGISTRY:
-        raise SystemExit(f"cp-agent: unknown source {name!r}; choose one of: {', '.join(sorted(REGISTRY))}")
+        raise ConfigurationError(f"unknown source {name!r}; choose one of: {', '.join(sorted(REGISTRY))}")
     mod, cls = REGISTRY[name].split(":")
     try:
         return getattr(importlib.import_module(mod), cls)
     except ModuleNotFoundError as err:
-        raise SystemExit(f"cp-agent: source {name!r} is not available in this build ({err})") from None
+        raise Unavailable(f"source {name!r} is not available in this build ({err})") from None
 
 
 def add_all_arguments(parser: argparse.ArgumentParser) -> None:
     for name in REGISTRY:
         try:
             cls = load(name)
-        except SystemExit:
+        except CpError:
             continue
         adder = getattr(cls, "add_arguments", None)
         if adder is not None:

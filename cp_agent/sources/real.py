@@ -19,6 +19,7 @@ from ..real import settings as real_settings
 from ..real.inputs import make_reader, parse_input
 from ..real.intake import ClockWatch, Intake
 from . import SourceContext
+from cp_schemas.errors import ConfigurationError, Unavailable
 
 
 class RealSource:
@@ -28,13 +29,13 @@ class RealSource:
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
-            raise SystemExit("cp-agent: --source real takes no argument; choose the path with --input")
+            raise ConfigurationError("--source real takes no argument; choose the path with --input")
         if not args.input:
-            raise SystemExit("cp-agent: --source real needs --input stdin | udp:PORT | tcp:PORT | zenoh")
+            raise ConfigurationError("--source real needs --input stdin | udp:PORT | tcp:PORT | zenoh")
         try:
             parse_input(args.input)
         except ValueError as e:
-            raise SystemExit(f"cp-agent: {e}") from None
+            raise ConfigurationError(str(e)) from None
         self.spec = args.input
         self.bind = args.bind
         self.settings = real_settings.from_args(args)
@@ -53,7 +54,7 @@ class RealSource:
             self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
                                       scenario=ctx.scenario, station_id=ctx.station_id)
         except OSError as e:
-            raise SystemExit(f"cp-agent: cannot open --input {self.spec} on {self.bind}: {e}") from None
+            raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader.start()
         ctx.log.info("real vehicle input: %s, origin %s", self.reader.describe,
                      f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)")

@@ -15,6 +15,7 @@ from pathlib import Path
 from cp_schemas import codec, models
 
 from . import SourceContext
+from cp_schemas.errors import ConfigurationError, RejectedInput
 
 
 class ReplayFileSource:
@@ -29,15 +30,15 @@ class ReplayFileSource:
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if len(source_args) != 1:
-            raise SystemExit("cp-agent: --source replay-file needs one argument: the NDJSON trace path")
+            raise ConfigurationError("--source replay-file needs one argument: the NDJSON trace path")
         self.path = Path(source_args[0])
         if not self.path.is_file():
-            raise SystemExit(f"cp-agent: trace file not found: {self.path}")
+            raise ConfigurationError(f"trace file not found: {self.path}")
         self.loop = bool(getattr(args, "loop", False))
         self.keep_stamps = bool(getattr(args, "keep_stamps", False))
         self.speed = float(getattr(args, "speed", 1.0))
         if self.speed <= 0:
-            raise SystemExit("cp-agent: --speed must be > 0")
+            raise ConfigurationError("--speed must be > 0")
         self.bad_lines = 0
         self._views: list[models.AgentView] = []
         self._i = 0
@@ -57,7 +58,7 @@ class ReplayFileSource:
                     continue
                 self._views.append(v.model_copy(update={"station_id": ctx.station_id}))
         if not self._views:
-            raise SystemExit(f"cp-agent: no readable views in {self.path}")
+            raise RejectedInput(f"no readable views in {self.path}")
         self._views.sort(key=lambda v: v.time_ns)
         self._t0_trace = self._views[0].time_ns
         self._t0_wall = time.time_ns()

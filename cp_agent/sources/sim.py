@@ -8,6 +8,7 @@ import argparse
 from cp_schemas import keys, models
 
 from . import SourceContext
+from cp_schemas.errors import ConfigurationError
 
 
 class SimSource:
@@ -15,7 +16,7 @@ class SimSource:
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
-            raise SystemExit("cp-agent: --source sim takes no argument")
+            raise ConfigurationError("--source sim takes no argument")
         self.views = 0
         self.rejected = 0
         self._last_ns = -1

@@ -25,6 +25,7 @@ from sim_bridge.world.sensors import SensorConfig
 from .aoi import Region
 from .metrics import METRICS
 from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
+from cp_schemas.cli import entry_point
 
 # the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
 PAPER_TABLE = {
@@ -144,6 +145,7 @@ def _clean(o):
     return o
 
 
+@entry_point("cp-eval")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.monotonic()

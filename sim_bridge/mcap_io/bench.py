@@ -86,7 +86,7 @@ def bench_writer(traffic, path: Path) -> dict:
 def bench_live(traffic, tmp: Path, endpoint: str) -> dict:
     from cp_schemas.bus import Bus, BusConfig
 
-    from .testing import Proc, bus_args
+    from sim_bridge.processes import Proc, bus_args
 
     out = tmp / "live.mcap"
     rec = Proc([sys.executable, "-m", "sim_bridge.record_cli", "--out", str(out), "--keys", f"cp/{SCENARIO}/**",
@@ -144,7 +144,7 @@ def bench_replay(path: Path, endpoint: str, speed: float) -> dict:
 
 def run(agents: int = 100, hz: float = 10.0, objects: int = 30, grid_size: int = 200, seconds: float = 10.0,
         live: bool = False, speeds=(1.0,)) -> dict:
-    from .testing import start_router
+    from sim_bridge.processes import start_router
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import logging
 
-from . import foxglove as fx
+from cp_schemas.errors import Unavailable
+
+from . import visuals as fx
 
 log = logging.getLogger("cp-record")
 
 
-class LiveViewUnavailable(RuntimeError):
-    pass
+class LiveViewUnavailable(Unavailable, RuntimeError):
+    """The live Foxglove view cannot start (foxglove-sdk server missing or port taken)."""
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -29,7 +31,7 @@ class LiveView:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "cp-hybrid") -> None:
         try:
-            import foxglove as sdk  # the foxglove-sdk package (not our .foxglove module)
+            import foxglove as sdk
         except ImportError as err:  # pragma: no cover - depends on the environment
             raise LiveViewUnavailable("the live view needs foxglove-sdk: pip install foxglove-sdk") from err
         self._sdk = sdk

@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field
 
 from cp_schemas import keys, models
 
-from . import foxglove
+from . import visuals
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
@@ -108,10 +108,10 @@ def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
     except keys.KeyError_:
         return out
     if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)):
-        out.append((topics["grid"], foxglove.GRID, foxglove.grid_to_foxglove(msg)))
+        out.append((topics["grid"], visuals.GRID, visuals.grid_to_foxglove(msg)))
     elif isinstance(msg, models.CPM):
-        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.cpm_to_scene_update(msg)))
-        out.append((topics["tf"], foxglove.FRAME_TRANSFORM, foxglove.cpm_frame_transform(msg)))
+        out.append((topics["scene"], visuals.SCENE_UPDATE, visuals.cpm_to_scene_update(msg)))
+        out.append((topics["tf"], visuals.FRAME_TRANSFORM, visuals.cpm_frame_transform(msg)))
     elif isinstance(msg, models.GroundTruth):
-        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.truth_to_scene_update(msg)))
+        out.append((topics["scene"], visuals.SCENE_UPDATE, visuals.truth_to_scene_update(msg)))
     return out

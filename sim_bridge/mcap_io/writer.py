@@ -27,15 +27,16 @@ import pydantic_core
 from mcap.writer import CompressionType, Writer
 
 from cp_schemas import codec
+from cp_schemas.errors import StorageError
 
-from . import foxglove, registry
+from . import registry, visuals
 
 PROFILE = ""
 LIBRARY = "cp-hybrid sim_bridge.mcap_io"
 MAX_REJECTED_PAYLOAD = 256 * 1024
 
 
-class RecordingError(RuntimeError):
+class RecordingError(StorageError, RuntimeError):
     """The recording cannot go on (I/O error). The message names the file and the cause."""
 
 
@@ -199,7 +200,7 @@ class LogWriter:
 
     def write_visual(self, topic: str, schema_name: str, obj: dict, log_time_ns: int, publish_time_ns: int) -> None:
         cid = self._channel_id(
-            topic, schema_name, lambda: foxglove.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
+            topic, schema_name, lambda: visuals.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
         )
         data = pydantic_core.to_json(obj)  # ~5x faster than json.dumps
         self._add(cid, log_time_ns, data, publish_time_ns)

@@ -1,4 +1,4 @@
-"""Helpers for tests and benchmarks that run real processes on a loopback Zenoh router."""
+"""Child processes on a loopback Zenoh router: started, watched line by line, stopped; for cp-bench and the tests."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
