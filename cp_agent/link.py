@@ -85,7 +85,7 @@ class LinkShaper:
             try:
                 self._send(payload)
                 self.stats.sent += 1
-            except Exception:  # noqa: BLE001 - a failing put must not kill the link thread
+            except Exception:
                 self.stats.send_errors += 1
 
     def pending(self) -> int:

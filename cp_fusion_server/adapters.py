@@ -11,9 +11,9 @@ import math
 import numpy as np
 
 from cp_schemas import grids, models
-
 from cp_schemas.geometry.grid import GridSpec
 from cp_schemas.geometry.polygons import rasterize_polygons
+
 from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 

@@ -139,7 +139,7 @@ class FusionServer:
         try:
             self.intake()
             return step_fn()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self.count_reject(f"fusion_error:{type(err).__name__}")
             self.log.exception("fusion step failed; continuing")
             return None

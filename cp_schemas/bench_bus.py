@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     c = codec_throughput(1.0 if args.quick else 3.0)
     print(f"codec: 30-object CPM ({c['bytes']:.0f} B JSON): encode+validate+decode "
           f"{c['msgs_per_s']:,.0f} msg/s per core ({c['us_per_msg']:.1f} us/msg)")
-    print(f"\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
+    print("\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
     print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
           "agents sharing one session, the baseline that isolates per-session cost)")
     print(f"(steady state, after {WARMUP_S:g} s of warm-up; the warm-up's own p50/p99 in the last columns)")

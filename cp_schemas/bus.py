@@ -292,21 +292,21 @@ class Bus:
                     c.close()
                 else:
                     c.undeclare()  # type: ignore[attr-defined]
-            except Exception:  # noqa: BLE001 - closing must not raise on a dying session
+            except Exception:
                 pass
         self._closeables.clear()
         for pub in self._publishers.values():
             try:
                 pub.undeclare()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         self._publishers.clear()
         try:
             self.session.close()
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:

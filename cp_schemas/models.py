@@ -205,7 +205,7 @@ class Time(Strict):
     nsec: Annotated[int, Field(ge=0, lt=1_000_000_000)]
 
     @classmethod
-    def from_ns(cls, ns: int) -> "Time":
+    def from_ns(cls, ns: int) -> Time:
         return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
     def to_ns(self) -> int:
@@ -284,7 +284,7 @@ class FoxgloveGrid(Strict):
     data: str = Field(description="base64 of row-major cell data")
 
     @model_validator(mode="after")
-    def _layout(self) -> "FoxgloveGrid":
+    def _layout(self) -> FoxgloveGrid:
         if self.row_stride < self.column_count * self.cell_stride:
             raise ValueError("row_stride smaller than column_count * cell_stride")
         for f in self.fields:

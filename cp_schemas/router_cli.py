@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = cli.stop_event()
     try:
         bus = Bus(bus_config_from_args(args))
-    except Exception as err:  # noqa: BLE001 - report why the router could not start
+    except Exception as err:
         raise Unavailable(f"could not start router on {args.listen}: {err}") from err
     with bus:
         watch = bus.watch_alive(args.scenario)

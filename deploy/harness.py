@@ -34,9 +34,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
 
 DEPLOY = Path(__file__).resolve().parent
 ROOT = DEPLOY.parent
@@ -135,7 +135,7 @@ CLEANUP = Cleanup()
 class Stack:
     """One compose project: compose.yaml (+ overrides) under a unique project name."""
 
-    def __init__(self, h: "Harness", name: str, extra_files: Iterable[str] = (), env: dict | None = None) -> None:
+    def __init__(self, h: Harness, name: str, extra_files: Iterable[str] = (), env: dict | None = None) -> None:
         self.h = h
         self.project = re.sub(r"[^a-z0-9_-]", "", f"cph{RUN_ID}-{name}".lower())
         self.files = ["compose.yaml", "compose.harness.yaml", *extra_files]
@@ -266,7 +266,7 @@ class Probe:
     def close(self) -> None:
         try:
             self.bus.close()
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
 
 
@@ -285,7 +285,7 @@ def read_mcap(path: Path, after_ns: int | None = None) -> dict[str, dict]:
                 if after_ns is not None and message.log_time > after_ns:
                     t["after"] += 1
                 t["last_ns"] = max(t["last_ns"], message.log_time)
-    except Exception as e:  # noqa: BLE001 - any reader error means "not readable"
+    except Exception as e:
         raise Fail(f"{path.name} is not a readable MCAP file: {type(e).__name__}: {e}") from e
     return topics
 
@@ -309,7 +309,7 @@ class Result:
 @dataclass
 class Scenario:
     name: str
-    fn: Callable[["Harness"], str]
+    fn: Callable[[Harness], str]
     needs: list[str]
     about: str
 
@@ -464,7 +464,7 @@ class Harness:
         try:
             return json.loads(p.stdout.strip().splitlines()[-1])
         except (ValueError, IndexError):
-            return {n: f"probe failed: {p.stderr[-300:]}" for n in ENTRY_POINTS}
+            return dict.fromkeys(ENTRY_POINTS, f"probe failed: {p.stderr[-300:]}")
 
     # -- scenarios ---------------------------------------------------------------------------
     def run_scenarios(self, selected: list[Scenario]) -> list[Result]:
@@ -485,7 +485,7 @@ class Harness:
                 results.append(Result(sc.name, "PENDING", time.monotonic() - t, str(e)))
             except Fail as e:
                 results.append(Result(sc.name, "FAIL", time.monotonic() - t, str(e)))
-            except Exception as e:  # noqa: BLE001 - a harness bug is a failure, with its type
+            except Exception as e:
                 results.append(Result(sc.name, "FAIL", time.monotonic() - t, f"{type(e).__name__}: {e}"))
             finally:
                 for s in list(CLEANUP.stacks):
@@ -539,7 +539,7 @@ ALL = ["router", "sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS]]
 def scn_image_smoke(h: Harness) -> str:
     """The image starts, every entry point answers --help, the native pieces load."""
     checks = {
-        "imports": ["python", "-c", "import libsumo, zenoh, cv2, numpy, mcap, pydantic, sumolib, json5, filterpy; "
+        "imports": ["python", "-c", "import libsumo, zenoh, cv2, numpy, mcap, pydantic, sumolib, json5; "
                     "print('libsumo', libsumo.__file__ is not None, 'zenoh', zenoh.__version__ if hasattr(zenoh,'__version__') else '?')"],
         "sumo --version": ["sumo", "--version"],
         "tc (iproute2)": ["tc", "-V"],
@@ -777,7 +777,7 @@ def scn_two_routers(h: Harness) -> str:
         missing = [i for i in AGENTS if topic_count(topics, "cpm", i) == 0]
         if missing:
             raise Fail(f"recorder behind B lacks cpm from agents {missing}")
-        return (f"grids with all six agents behind B after {dt:.1f} s, and back behind A; "
+        return (f"grids with all six agents behind B after {dt:.1f} s, and back behind A after {dt_a:.1f} s more; "
                 f"recorder behind B saw every agent")
     finally:
         probe_a.close()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+
 from cp_schemas.cli import entry_point
 
 BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {

@@ -26,8 +26,6 @@ from cp_schemas import cli, grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 @dataclass
 class Tally:
@@ -60,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                    bus_mode=None)
     p.add_argument("--duration", type=float, default=40.0, help="simulated seconds (real time)")
     p.add_argument("--agents", type=int, default=6, help="connected agents (one cp-agent process each)")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/demo-<time>)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default ./runs/demo-<time> under the current directory)")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--loc-noise", type=float, default=0.5, help="agents' localization noise sigma, metres")
     p.add_argument("--rate-hz", type=float, default=10.0)
@@ -79,7 +77,7 @@ class Demo:
     def __init__(self, args: argparse.Namespace, log) -> None:
         self.args = args
         self.log = log
-        self.out: Path = args.out or ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
+        self.out: Path = args.out or Path.cwd() / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "logs").mkdir(exist_ok=True)
         self.endpoint = args.listen or f"tcp/127.0.0.1:{_free_port()}"
@@ -92,10 +90,10 @@ class Demo:
         self.step_ns = 100_000_000  # the shipped scenario's step; updated from the Clock
 
     def start(self, name: str, *cmd: str) -> None:
-        log = open(self.out / "logs" / f"{name}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.procs[name] = subprocess.Popen([*cmd, "--connect", self.endpoint, "--mode", "client"],
-                                            stdout=log, stderr=subprocess.STDOUT, env=env)
+        with open(self.out / "logs" / f"{name}.log", "wb") as log:  # the child keeps its own descriptor
+            self.procs[name] = subprocess.Popen([*cmd, "--connect", self.endpoint, "--mode", "client"],
+                                                stdout=log, stderr=subprocess.STDOUT, env=env)
 
     def sim_seconds(self, t_ns: int) -> float:
         """Simulated seconds since the start of the run (stamps may be UTC or sim time)."""
@@ -301,7 +299,7 @@ class Demo:
                 from sim_bridge.mcap_io import reader
 
                 out["mcap_messages"] = reader.info(self.out / "run.mcap").messages
-            except Exception as err:  # noqa: BLE001 - the summary must still print
+            except Exception as err:
                 out["mcap_error"] = str(err)
         return out
 

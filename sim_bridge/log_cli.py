@@ -11,8 +11,8 @@ import argparse
 import json
 import sys
 
-from sim_bridge.mcap_io import reader
 from cp_schemas.cli import entry_point
+from sim_bridge.mcap_io import reader
 
 
 @entry_point("cp-log")

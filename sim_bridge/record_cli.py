@@ -11,7 +11,6 @@ import sys
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
-
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.recorder import record_loop
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError

@@ -10,7 +10,6 @@ import time
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
-
 from sim_bridge.mcap_io.replay import replay
 
 

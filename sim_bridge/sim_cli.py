@@ -21,12 +21,12 @@ from pathlib import Path
 
 from cp_schemas import keys
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
+from cp_schemas.cli import entry_point
+from cp_schemas.errors import ConfigurationError
 
 from .world import wire
 from .world.sensors import SensorConfig, SensorScene, VirtualSensor
 from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
-from cp_schemas.cli import entry_point
-from cp_schemas.errors import ConfigurationError
 
 log = logging.getLogger("cp-sim")
 
@@ -313,7 +313,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,
-          stop: "_Stop") -> tuple[int, int]:
+          stop: _Stop) -> tuple[int, int]:
     """Wait until each live agent in ``published`` has a CPM generated at or after need_ns."""
     alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
     pending = {s for s in published & alive if latest.get(s, -1) < need_ns}

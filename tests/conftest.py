@@ -47,12 +47,13 @@ class Procs:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, *cmd: str, name: str = "proc", env: dict | None = None) -> subprocess.Popen:
-        log = open(self.tmp / f"{name}-{len(self.procs)}.log", "w+b")
+        log_path = self.tmp / f"{name}-{len(self.procs)}.log"
         e = dict(os.environ, PYTHONUNBUFFERED="1")
         if env:
             e.update(env)
-        p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=e, cwd=ROOT)
-        p.log_path = Path(log.name)  # type: ignore[attr-defined]
+        with open(log_path, "w+b") as log:  # the child keeps its own descriptor
+            p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=e, cwd=ROOT)
+        p.log_path = log_path  # type: ignore[attr-defined]
         self.procs.append(p)
         return p
 

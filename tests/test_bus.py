@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from conftest import ROOT, console, free_port, wait_port
+from helpers import samples
 
 from cp_schemas import keys
 from cp_schemas.bus import Bus, BusConfig
-from conftest import ROOT, console, free_port, wait_port
-from helpers import samples
 
 HERE = Path(__file__).parent
 ENV = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}

@@ -8,9 +8,9 @@ import math
 import jsonschema
 import numpy as np
 import pytest
+from helpers import samples
 
 from cp_schemas import codec, grids, keys, models
-from helpers import samples
 
 
 @pytest.mark.parametrize("kind", sorted(samples.ALL))

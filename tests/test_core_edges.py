@@ -7,8 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from cp_schemas.geometry.grid import GridSpec
 from cp_fusion_server.core.pipeline import AgentInput, FusionConfig, FusionCore
+from cp_schemas.geometry.grid import GridSpec
 
 POSITIONS = [(0, 0), (0, -60), (0, -120), (45, 45), (200, 0), (-49, 10), (0, 55), (-70, -70)]
 

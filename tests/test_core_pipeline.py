@@ -7,12 +7,12 @@ import pytest
 
 from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.core import (
+    VISIBLE_OCCUPIED,
     AgentInput,
     FusionConfig,
     FusionCore,
     GridSpec,
     Tracker,
-    VISIBLE_OCCUPIED,
     velocity_cells,
 )
 

@@ -1,10 +1,8 @@
 """cp-eval end to end on real SUMO (short runs): results.json layout and the coverage trend,
 and the --mcap path on a real MCAP log written with the project's writer."""
 import json
-import math
 
 import numpy as np
-import pytest
 
 from sim_bridge.evaluate import cli
 from sim_bridge.evaluate.metrics import METRICS

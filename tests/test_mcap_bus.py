@@ -12,8 +12,8 @@ import pytest
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from sim_bridge.mcap_io import reader, synth
-from sim_bridge.processes import Proc, bus_args
 from sim_bridge.mcap_io.writer import LogWriter
+from sim_bridge.processes import Proc, bus_args
 
 BIN = Path(sys.executable).parent
 SC = "mcaptest"
@@ -69,7 +69,7 @@ def test_record_replay_record_is_identical(router: str, pub: Bus, tmp_path: Path
     rec2 = start_recorder(router, second)
     rep = Proc([str(BIN / "cp-replay"), str(first), "--startup-delay", "1.0", *bus_args(router)])
     assert rep.wait(60) == 0, rep.stderr
-    assert "published %d messages" % len(a) in rep.stderr, rep.stderr
+    assert f"published {len(a)} messages" in rep.stderr, rep.stderr
     time.sleep(0.5)
     assert rec2.stop() == 0, rec2.stderr
     b = raw_messages(second)

@@ -16,10 +16,10 @@ import pytest
 
 pytest.importorskip("foxglove.websocket", reason="foxglove-sdk not installed (optional live view)")
 
-from cp_schemas import keys  # noqa: E402
-from cp_schemas.bus import Bus, BusConfig  # noqa: E402
-from sim_bridge.mcap_io import synth  # noqa: E402
-from sim_bridge.processes import Proc, bus_args, free_port  # noqa: E402
+from cp_schemas import keys
+from cp_schemas.bus import Bus, BusConfig
+from sim_bridge.mcap_io import synth
+from sim_bridge.processes import Proc, bus_args, free_port
 
 BIN = Path(sys.executable).parent
 
@@ -61,7 +61,7 @@ def ws_frames(s: socket.socket, until: float):
         s.settimeout(max(0.1, until - time.monotonic()))
         try:
             b0, b1 = _read_exact(s, 2)
-        except (socket.timeout, EOFError):
+        except (TimeoutError, EOFError):
             return
         n = b1 & 0x7F
         if n == 126:
@@ -77,7 +77,7 @@ def test_live_view_advertises_visual_channels(router: str, tmp_path: Path) -> No
                 "--status-every", "0", "--foxglove-ws", f"127.0.0.1:{port}", *bus_args(router)])
     try:
         assert rec.wait_for("recording", 20), rec.stderr
-        assert "Foxglove live view on ws://127.0.0.1:%d" % port in rec.stderr
+        assert f"Foxglove live view on ws://127.0.0.1:{port}" in rec.stderr
         time.sleep(1.5)
         with Bus(BusConfig(mode="client", connect=[router])) as pub:
             t0 = time.time_ns()

@@ -91,11 +91,12 @@ def test_cp_sim_hybrid_mirrors_a_real_vehicle_into_truth_and_virtual_views(procs
     """cp-sim --pace realtime --hybrid + a real vehicle (Python API) driving the roundabout ring."""
     import time
 
+    from conftest import console
+
     from cp_agent.real import RealVehicleAdapter
     from cp_agent.real.synth import local_track
     from cp_schemas import keys
     from cp_schemas.bus import BusConfig
-    from conftest import console
 
     scen, sid = "hybrid", 150
     truth = bus.subscribe(keys.truth(scen), maxsize=10000)

@@ -9,13 +9,14 @@ import socket
 import time
 from pathlib import Path
 
+from conftest import console, free_port
+
 from cp_agent.generation import cpm_from_view
 from cp_agent.real import RealVehicleAdapter, record_to_view, validate_record
 from cp_agent.real.inputs import real_key
 from cp_agent.real.synth import DEFAULT_ORIGIN, local_track
 from cp_schemas import keys, models
 from cp_schemas.bus import BusConfig
-from conftest import console, free_port
 
 DATA = Path(__file__).parent / "data"
 TRACE = DATA / "real_trace.ndjson"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cp_agent.real import Origin, record_to_view, validate_record
-from cp_agent.real.geo import A, E2
+from cp_agent.real.geo import E2, A
 from cp_agent.real.intake import GateConfig, PlausibilityGate
 from cp_agent.real.synth import DEFAULT_ORIGIN, local_track, to_wgs84
 from cp_schemas import codec, models

@@ -7,11 +7,12 @@ import sys
 import threading
 import time
 
+from conftest import ROOT
+from helpers import samples
+
 from cp_agent.real import RealVehicleAdapter
 from cp_schemas import keys, models
 from cp_schemas.bus import BusConfig
-from conftest import ROOT
-from helpers import samples
 
 
 def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
@@ -37,7 +38,7 @@ def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
                                 max_skew_ms=200.0) as car:
             time.sleep(0.8)
             ego = {"x": 1.0, "y": 2.0, "yaw": 0.0, "speed": 0.0}
-            for i in range(10):  # stamps 30 ms old: in sync
+            for _ in range(10):  # stamps 30 ms old: in sync
                 car.publish(ego, stamp=time.time_ns() - 30_000_000)
                 time.sleep(0.02)
             st = car.status()
@@ -45,7 +46,7 @@ def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
             assert "clock skew" not in caplog.text
             sim_lag_ns[0] = 600_000_000  # the simulation falls 600 ms behind the vehicle's clock
             time.sleep(0.3)
-            for i in range(5):
+            for _ in range(5):
                 car.publish(ego, stamp=time.time_ns())
                 time.sleep(0.02)
             assert "clock skew: the vehicle's stamps are +6" in caplog.text, caplog.text

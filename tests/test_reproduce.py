@@ -7,6 +7,7 @@ import subprocess
 import time
 
 from conftest import ROOT, console
+
 from cp_fusion_server.reproduce import reproduce
 from cp_schemas import models
 from sim_bridge.mcap_io import reader
@@ -57,8 +58,8 @@ def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grid
     flags = ["--static-map", "truth", "--grid-size", "200", "--resolution", "0.5", "--seed", "5"]
     common = ["--scenario", "rep2", "--connect", router, "--mode", "client"]
     log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    rec = procs.start(console("cp-record"), *common, "--out", str(log_a), name="record-a")
-    fusion = procs.start(console("cp-fusion"), *common, *flags, name="fusion")
+    procs.start(console("cp-record"), *common, "--out", str(log_a), name="record-a")
+    procs.start(console("cp-fusion"), *common, *flags, name="fusion")
     for sid in (1, 2):
         procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--jitter-ms", "40",
                     "--delay-ms", "50", name=f"agent{sid}")

@@ -2,10 +2,9 @@
 import time
 
 import pytest
+from conftest import console
 
 from cp_schemas import keys, models
-
-from conftest import console
 
 
 def collect(inbox, until_s, stop=None):

@@ -7,8 +7,13 @@ import numpy as np
 import pytest
 import sumolib
 
-from sim_bridge.world.conversions import (centre_to_front, front_to_centre, sumo_angle_to_yaw,
-                                          wrap_angle, yaw_to_sumo_angle)
+from sim_bridge.world.conversions import (
+    centre_to_front,
+    front_to_centre,
+    sumo_angle_to_yaw,
+    wrap_angle,
+    yaw_to_sumo_angle,
+)
 from sim_bridge.world.sumo_world import SumoWorld
 
 

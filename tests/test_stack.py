@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, Procs, console, free_port, wait_port
-from cp_schemas.grids import spec_of_grid
-from cp_schemas.geometry.grid import GridSpec
+from helpers import samples
+
 from cp_schemas import grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
-from helpers import samples
+from cp_schemas.geometry.grid import GridSpec
+from cp_schemas.grids import spec_of_grid
 from sim_bridge.evaluate.metrics import confusion, metrics_from_counts
 from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 

@@ -132,7 +132,7 @@ class RealVehicleAdapter:
         self.sender.close(flush=True)
         try:
             self._token.undeclare()
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
         if self._own_bus:
             self.bus.close()
@@ -140,7 +140,7 @@ class RealVehicleAdapter:
         self.log.info("stopped: generated=%d sent=%d dropped=%d | %s", s.submitted, s.sent, s.dropped,
                       self.intake.status())
 
-    def __enter__(self) -> "RealVehicleAdapter":
+    def __enter__(self) -> RealVehicleAdapter:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -75,7 +75,7 @@ class Origin:
         object.__setattr__(self, "_R", enu_basis(self.lat, self.lon))
 
     @classmethod
-    def parse(cls, text: str) -> "Origin":
+    def parse(cls, text: str) -> Origin:
         """``LAT,LON[,ALT]`` in degrees (and metres)."""
         parts = [p.strip() for p in str(text).split(",")]
         if len(parts) not in (2, 3):

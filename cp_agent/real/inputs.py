@@ -118,7 +118,7 @@ class UdpReader(_Reader):
         while not self._stop.is_set():
             try:
                 data, peer = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 break
@@ -149,7 +149,7 @@ class TcpReader(_Reader):
         while not self._stop.is_set():
             try:
                 conn, peer = self.sock.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 break

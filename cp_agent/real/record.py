@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import math
 import re
-from datetime import datetime, timezone
-from typing import Annotated, Any, Literal, Union
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_core import PydanticCustomError
@@ -218,7 +218,7 @@ class ObjectRecord(_Pose):
 
     id: Annotated[int, Field(ge=0, le=65535)]
     confidence: Finite = 1.0
-    class_: Union[str, int] = Field("vehicle", alias="class")
+    class_: str | int = Field("vehicle", alias="class")
     age_ms: Annotated[int, Field(ge=-2048, le=2047)] = 0
 
     @field_validator("confidence")
@@ -276,7 +276,7 @@ def parse_stamp(v: Any) -> int:
             dt = datetime.fromisoformat(f"{day}T{tod}{z}")
         except ValueError as e:
             raise _err("bad_stamp", f"stamp {v!r}: {e}") from None
-        ns = int(dt.astimezone(timezone.utc).timestamp()) * 10**9 + int((frac or "0").ljust(9, "0"))
+        ns = int(dt.astimezone(UTC).timestamp()) * 10**9 + int((frac or "0").ljust(9, "0"))
         return parse_stamp(ns)
     raise _err("wrong_type", "stamp must be integer ns or an ISO-8601 UTC string")
 
@@ -285,7 +285,7 @@ class RealRecord(_Strict):
     """One real-vehicle record, format version 1 (see the module docstring)."""
 
     v: int = Field(description="record format version, must be 1")
-    stamp: Union[int, str, float] = Field(description="UTC: integer ns since the epoch or ISO-8601 with zone")
+    stamp: int | str | float = Field(description="UTC: integer ns since the epoch or ISO-8601 with zone")
     frame: Literal["wgs84", "local"]
     ego: EgoRecord
     objects: list[ObjectRecord] = Field(default_factory=list, max_length=models.MAX_OBJECTS)
@@ -304,7 +304,7 @@ class RealRecord(_Strict):
         return parse_stamp(v)
 
     @model_validator(mode="after")
-    def _frames(self) -> "RealRecord":
+    def _frames(self) -> RealRecord:
         self.ego._check_frame(self.frame, "ego", need_yaw=True)
         for i, o in enumerate(self.objects):
             try:

@@ -6,10 +6,10 @@ import argparse
 from dataclasses import dataclass, field
 
 from cp_schemas import models
+from cp_schemas.errors import ConfigurationError
 
 from .geo import Origin
 from .intake import GateConfig
-from cp_schemas.errors import ConfigurationError
 
 
 @dataclass

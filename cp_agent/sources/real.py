@@ -14,12 +14,12 @@ import queue
 import threading
 
 from cp_schemas import models
+from cp_schemas.errors import ConfigurationError, Unavailable
 
 from ..real import settings as real_settings
 from ..real.inputs import make_reader, parse_input
 from ..real.intake import ClockWatch, Intake
 from . import SourceContext
-from cp_schemas.errors import ConfigurationError, Unavailable
 
 
 class RealSource:

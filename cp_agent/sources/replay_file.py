@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 from cp_schemas import codec, models
+from cp_schemas.errors import ConfigurationError, RejectedInput
 
 from . import SourceContext
-from cp_schemas.errors import ConfigurationError, RejectedInput
 
 
 class ReplayFileSource:

@@ -6,9 +6,9 @@ from __future__ import annotations
 import argparse
 
 from cp_schemas import keys, models
+from cp_schemas.errors import ConfigurationError
 
 from . import SourceContext
-from cp_schemas.errors import ConfigurationError
 
 
 class SimSource:

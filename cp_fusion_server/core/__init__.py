@@ -3,6 +3,9 @@
 Import the public API from here: ``from cp_fusion_server.core import FusionCore, FusionConfig``.
 """
 
+from cp_schemas.geometry.boxes import box_cells, box_corners, rasterize_boxes
+from cp_schemas.geometry.grid import GridSpec
+
 from .bayes import (
     SensorModel,
     count_labels,
@@ -13,9 +16,7 @@ from .bayes import (
     prob_to_logodds,
     uncertain_mask,
 )
-from cp_schemas.geometry.boxes import box_cells, box_corners, rasterize_boxes
 from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView, Sensor, compute_view
-from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, PoseEstimate, systematic_resample_rows
 from .pipeline import OBJECT_COLUMNS, AgentInput, FusionConfig, FusionCore, FusionOutput
 from .reliability import ReliabilityReport, assess

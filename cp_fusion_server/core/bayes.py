@@ -23,8 +23,9 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .fov import AgentView
 from cp_schemas.geometry.grid import GridSpec
+
+from .fov import AgentView
 
 __all__ = [
     "SensorModel",
@@ -55,7 +56,7 @@ class SensorModel(BaseModel):
         super().__init__(**kwargs)
 
     @model_validator(mode="after")
-    def _informative(self) -> "SensorModel":
+    def _informative(self) -> SensorModel:
         if self.p_m1_given_a1 < self.p_m1_given_a0:
             raise ValueError("P(M=1|A=1) must not be below P(M=1|A=0)")
         return self
@@ -78,7 +79,7 @@ class SensorModel(BaseModel):
         """Log-odds increment (negative) of a cell the agent labels free."""
         return math.log(self.p_m0_given_a1 / self.p_m0_given_a0)
 
-    def softened(self, w: float) -> "SensorModel":
+    def softened(self, w: float) -> SensorModel:
         """Model pulled toward 0.5 (no information) by trust ``w`` in [0, 1]: p' = 0.5 + w(p − 0.5)."""
         w = min(max(float(w), 0.0), 1.0)
         if w == 1.0:

@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from cp_schemas.geometry.grid import GridSpec
 
 from .bayes import (
     SensorModel,
@@ -35,7 +38,6 @@ from .bayes import (
 )
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
-from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, wrap_angle
 from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells

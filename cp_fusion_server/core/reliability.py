@@ -33,9 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bayes import LabelCounts, prob_to_logodds, uncertain_mask
-from .fov import VISIBLE_OCCUPIED, AgentView
 from cp_schemas.geometry.grid import GridSpec
+
+from .bayes import LabelCounts
+from .fov import VISIBLE_OCCUPIED, AgentView
 
 __all__ = ["ReliabilityReport", "assess"]
 

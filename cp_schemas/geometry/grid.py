@@ -38,7 +38,7 @@ class GridSpec(BaseModel):
         super().__init__(**kwargs)
 
     @classmethod
-    def from_region(cls, xmin: float, ymin: float, xmax: float, ymax: float, res: float) -> "GridSpec":
+    def from_region(cls, xmin: float, ymin: float, xmax: float, ymax: float, res: float) -> GridSpec:
         """Smallest grid of cells of size ``res`` that covers the rectangle (rounded up)."""
         if xmax <= xmin or ymax <= ymin:
             raise ValueError("empty region")

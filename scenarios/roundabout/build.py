@@ -197,7 +197,7 @@ def routes_xml() -> str:
                          f'begin="0" end="3600" period="exp({vph / 3600.0:.5f})" '
                          f'departLane="best" departSpeed="max"/>')
     # departures must be sorted: the flows (begin 0) first, then the connected vehicles (0..8 s)
-    for cid, entry, exit_, depart in CONNECTED:
+    for cid, _entry, _exit, depart in CONNECTED:
         lines.append(f'    <vehicle id="{cid}" type="connected" route="loop_{cid}" depart="{depart:.1f}" '
                      f'departLane="best" departSpeed="max"/>')
     lines.append("</routes>")

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cp_schemas.cli import entry_point
 from sim_bridge.world.sensors import SensorConfig
 
 from .aoi import Region
 from .metrics import METRICS
 from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
-from cp_schemas.cli import entry_point
 
 # the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
 PAPER_TABLE = {
@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def format_table(table: dict, noises: list[str], title: str = "") -> str:
-    cols = [m for m in METRICS]
+    cols = list(METRICS)
     head1 = "| Configuration | " + " | ".join(f"{HEAD[m]} " + " / ".join(f"{n} m" for n in noises) for m in cols) + " |"
     lines = [title, ""] if title else []
     # one column per (metric, noise), grouped like Table I
@@ -110,7 +110,7 @@ def comparison_table(table: dict) -> str:
     for cfg in table:
         lines.append(f"| {NAMES.get(cfg, cfg)} | ours | " + " | ".join(_f(table[cfg][n][m]) for m in METRICS for n in noises) + " |")
         if cfg in PAPER_TABLE:
-            lines.append(f"| | paper | " + " | ".join(f"{PAPER_TABLE[cfg][n][i]:.3f}" for i, _ in enumerate(METRICS) for n in noises) + " |")
+            lines.append("| | paper | " + " | ".join(f"{PAPER_TABLE[cfg][n][i]:.3f}" for i, _ in enumerate(METRICS) for n in noises) + " |")
     return "\n".join(lines) + "\n"
 
 

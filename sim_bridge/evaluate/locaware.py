@@ -75,7 +75,7 @@ class LocAwareCore(FusionCore):
         if sigma_scale is not None:
             self.sigma_scale = float(sigma_scale)
 
-    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+    def step(self, t_ns, agents):
         from cp_fusion_server.core import fuse_logodds
 
         out = super().step(t_ns, agents)
@@ -173,7 +173,7 @@ class RegisterCore(FusionCore):
         self.max_shift_m, self.rounds, self.clip, self.soft, self.min_gain = max_shift_m, rounds, clip, soft, min_gain
         self.last_shifts: dict[int, tuple[int, int]] = {}
 
-    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+    def step(self, t_ns, agents):
         from cp_fusion_server.core import fuse_logodds
 
         out = super().step(t_ns, agents)
@@ -282,7 +282,7 @@ def cooperative_fix(agents: list, gate_sigma: float = 3.0, obj_std: float = 0.3,
 class CoopLocCore(FusionCore):
     """``FusionCore`` fed with ``cooperative_fix``-ed reports (then the paper's steps 1–5)."""
 
-    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+    def step(self, t_ns, agents):
         latest: dict = {}
         for a in agents:
             if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
@@ -293,7 +293,7 @@ class CoopLocCore(FusionCore):
 class CoopLocAwareCore(LocAwareCore):
     """Cooperative localization (``cooperative_fix``) + the soft-evidence sensor model."""
 
-    def step(self, t_ns, agents):  # noqa: D102
+    def step(self, t_ns, agents):
         latest: dict = {}
         for a in agents:
             if a.station_id not in latest or a.t_ns >= latest[a.station_id].t_ns:
@@ -387,7 +387,7 @@ class CalSoftCore(FusionCore):
         self.table = np.asarray(table, dtype=np.float64)
         self.prior_logodds = float(prior_logodds)
 
-    def step(self, t_ns, agents):  # noqa: D102 - same contract as FusionCore.step
+    def step(self, t_ns, agents):
         out = super().step(t_ns, agents)
         res = self.spec.resolution
         lo = np.zeros(self.spec.shape, dtype=np.float64)

@@ -75,7 +75,7 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             continue
         try:
             p = keys.parse(lm.topic)
-        except Exception:  # noqa: BLE001 - not one of ours
+        except Exception:
             continue
         kind = getattr(p, "kind", None)
         if kind == "view":  # a log of cp-sim alone: the simulator's views stand in for CPMs
@@ -84,7 +84,7 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             continue
         try:
             msg = codec.decode_for_key(lm.topic, lm.message.data)
-        except Exception:  # noqa: BLE001 - the reader already reports rejected messages
+        except Exception:
             continue
         if kind == "truth":
             truths.append(msg)

@@ -6,10 +6,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .metrics import METRICS  # noqa: E402
+from .metrics import METRICS
 
 __all__ = ["plot_metrics_vs_noise", "plot_coverage_over_time", "plot_snapshot", "write_all"]
 

@@ -34,8 +34,16 @@ from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, Virtu
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import (CalSoftCore, CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore, calibrated_table,
-                       soft_bins, _pf_sigma)
+from .locaware import (
+    CalSoftCore,
+    CoopLocAwareCore,
+    CoopLocCore,
+    LocAwareCore,
+    RegisterCore,
+    _pf_sigma,
+    calibrated_table,
+    soft_bins,
+)
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -364,7 +372,7 @@ def _init_worker() -> None:
         import cv2
 
         cv2.setNumThreads(1)
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
 
 
@@ -516,7 +524,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
             "stations": world.stations, "egos": egos,
             "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
             "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
-            "soft_calibration": [{"overrides": {k: v for k, v in key[0]}, "noise": key[1],
+            "soft_calibration": [{"overrides": dict(key[0]), "noise": key[1],
                                   **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}}
                                  for key, d in _CALSOFT.items()],
         },

@@ -85,7 +85,6 @@ def bench_writer(traffic, path: Path) -> dict:
 
 def bench_live(traffic, tmp: Path, endpoint: str) -> dict:
     from cp_schemas.bus import Bus, BusConfig
-
     from sim_bridge.processes import Proc, bus_args
 
     out = tmp / "live.mcap"

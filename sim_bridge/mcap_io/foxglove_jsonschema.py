@@ -11,7 +11,7 @@ our logs always matches the installed SDK's definition and nothing is copied by 
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 
 from google.protobuf import descriptor_pb2
 
@@ -60,7 +60,7 @@ def _descriptor_set(type_name: str) -> descriptor_pb2.FileDescriptorSet:
     return fds
 
 
-@lru_cache(maxsize=None)
+@cache
 def json_schema(type_name: str) -> dict:
     """The JSON Schema of a Foxglove well-known type, e.g. ``json_schema("foxglove.Grid")``."""
     fds = _descriptor_set(type_name)

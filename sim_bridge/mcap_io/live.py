@@ -52,5 +52,5 @@ class LiveView:
     def close(self) -> None:
         try:
             self.server.stop()
-        except Exception:  # noqa: BLE001 - best effort on shutdown
+        except Exception:
             pass

@@ -15,7 +15,8 @@ Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay 
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 from pydantic import BaseModel, Field
@@ -52,7 +53,7 @@ class RejectedMessage(BaseModel):
 MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE_MODELS}
 
 
-@lru_cache(maxsize=None)
+@cache
 def model_schema_bytes(model: type[BaseModel]) -> bytes:
     return json.dumps(model.model_json_schema(), separators=(",", ":"), sort_keys=True).encode()
 
@@ -98,6 +99,20 @@ def viz_topics(key: str) -> dict[str, str]:
     if p.kind == "truthgrid":
         return {"grid": f"{base}/truthgrid"}
     return {}
+
+
+@dataclass(frozen=True)
+class Described:
+    """Everything the recorder needs to write one decoded message, asked of the registry once."""
+
+    model: type[BaseModel]
+    stamp_ns: int
+    visuals: list[tuple[str, str, dict]]
+
+
+def describe(key: str, msg: BaseModel, *, with_visuals: bool = True) -> Described:
+    """Model, MCAP publish stamp and visual channels of one decoded message."""
+    return Described(type(msg), stamp_ns(msg), visuals_for(key, msg) if with_visuals else [])
 
 
 def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:

@@ -20,8 +20,8 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
 
 import numpy as np
 import zenoh
@@ -154,7 +154,7 @@ def _read_ahead(it: Iterator[ReplayItem], q: queue.Queue, stop: threading.Event)
             if stop.is_set():
                 return
         q.put(_END)
-    except BaseException as err:  # noqa: BLE001 - hand it to the publishing thread
+    except BaseException as err:
         q.put(err)
 
 
@@ -192,7 +192,7 @@ def _reader_process(path, keys, start_s, end_s, validate, conn) -> None:
         conn.send(("end", (stats.skipped_malformed, stats.filtered, stats.truncated)))
     except (BrokenPipeError, EOFError):
         pass
-    except BaseException as err:  # noqa: BLE001
+    except BaseException as err:
         try:
             conn.send(("error", f"{type(err).__name__}: {err}"))
         except OSError:

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import json
 import math
-from functools import lru_cache
-from typing import Any, Iterable
+from collections.abc import Iterable
+from functools import cache
+from typing import Any
 
 MAP_FRAME = "map"
 
@@ -23,7 +24,7 @@ SCENE_UPDATE = "foxglove.SceneUpdate"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 FRAME_TRANSFORMS = "foxglove.FrameTransforms"
 
-@lru_cache(maxsize=None)
+@cache
 def schema_bytes(name: str) -> bytes:
     """The JSON Schema for a Foxglove well-known type, as stored in MCAP."""
     from .foxglove_jsonschema import json_schema_bytes
@@ -31,7 +32,7 @@ def schema_bytes(name: str) -> bytes:
     return json_schema_bytes(name)
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema(name: str) -> dict:
     return json.loads(schema_bytes(name))
 

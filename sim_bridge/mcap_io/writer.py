@@ -154,9 +154,7 @@ class LogWriter:
         self._file = None
 
     def _maybe_rotate(self) -> None:
-        if self.rotate_bytes and self._file.tell() >= self.rotate_bytes:
-            pass
-        elif self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
+        if self.rotate_bytes and self._file.tell() >= self.rotate_bytes or self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
             pass
         else:
             return
@@ -244,11 +242,10 @@ class LogWriter:
             self.write_rejected(key, payload, rej, receive_ns)
             self.tick()
             return None
-        publish = registry.stamp_ns(msg)
-        self.write_raw(key, payload, receive_ns, publish, model)
-        if self.visuals:
-            for topic, schema_name, obj in registry.visuals_for(key, msg):
-                self.write_visual(topic, schema_name, obj, receive_ns, publish)
+        d = registry.describe(key, msg, with_visuals=self.visuals)
+        self.write_raw(key, payload, receive_ns, d.stamp_ns, d.model)
+        for topic, schema_name, obj in d.visuals:
+            self.write_visual(topic, schema_name, obj, receive_ns, d.stamp_ns)
         self.tick()
         return msg
 
@@ -293,7 +290,7 @@ class LogWriter:
             except OSError:
                 pass
 
-    def __enter__(self) -> "LogWriter":
+    def __enter__(self) -> LogWriter:
         return self
 
     def __exit__(self, *exc) -> None:

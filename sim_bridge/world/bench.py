@@ -71,8 +71,9 @@ def _top_up(world: SumoWorld, n_connected: int) -> None:
 def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
                   sensor: SensorConfig | None = None, sumocfg=None, verbose: bool = True) -> list[dict]:
     """Measure steps/s for each number of connected vehicles; returns one dict per size."""
-    from . import wire
     from cp_schemas import codec
+
+    from . import wire
 
     cfg = sumocfg or scenario_sumocfg("roundabout")
     sensor = sensor or SensorConfig(fp_rate=0.5, loc_std=1.0)

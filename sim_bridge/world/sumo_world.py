@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = Path(os.environ.get("CP_SCENARIOS_DIR") or REPO / "scenarios")
 """Shipped scenarios: the checkout's scenarios/ folder, or $CP_SCENARIOS_DIR (installed images)."""
 
-_ACTIVE: "SumoWorld | None" = None
+_ACTIVE: SumoWorld | None = None
 
 
 def scenario_sumocfg(name: str) -> Path:
@@ -307,11 +307,11 @@ class SumoWorld:
         not reported as arrived, so the tables are cleaned here)."""
         try:
             self.traci.vehicle.unsubscribe(vid)
-        except Exception:  # noqa: BLE001 - not subscribed
+        except Exception:
             pass
         try:
             self.traci.vehicle.remove(vid)
-        except Exception:  # noqa: BLE001 - already gone
+        except Exception:
             pass
         for table in (self._static, self._uid, self._prev_yaw, self._station):
             table.pop(vid, None)
@@ -326,13 +326,13 @@ class SumoWorld:
         if self._open:
             try:
                 self.traci.close()
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:
                 print(f"sumo close: {e}", file=sys.stderr)
             self._open = False
             if _ACTIVE is self:
                 _ACTIVE = None
 
-    def __enter__(self) -> "SumoWorld":
+    def __enter__(self) -> SumoWorld:
         return self
 
     def __exit__(self, *exc) -> None:

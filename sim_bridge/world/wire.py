@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+
 from cp_schemas import models
 
 from .sensors import AgentObservation, Occluders

@@ -10,7 +10,6 @@ import time
 
 from cp_schemas import keys
 from cp_schemas.bus import Bus, BusConfig
-
 from helpers import samples
 
 BAD = [

@@ -1,0 +1,193 @@
+"""Import rules between the project's packages, read from the source (no code is run).
+
+The layers (docs/architecture.md):
+- ``cp_schemas`` is the wire contract and imports no other project package;
+- ``cp_agent``, ``cp_fusion_server`` and ``sim_bridge`` build on ``cp_schemas``;
+- ``cp_fusion_server.core`` is the pure algorithm: of the project it sees only the grid
+  geometry of the contract, and it imports no transport, simulator or file format;
+- ``sim_bridge`` (the simulator side) uses the fusion server only in the entry points that
+  exist to run or score it (evaluation, reproduction, the demo), named in ``SIM_MAY_IMPORT_FUSION``;
+- no import circles between project modules, at module level or inside functions.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "deploy")
+
+ALLOWED = {
+    "cp_schemas": set(),
+    "cp_agent": {"cp_schemas"},
+    "cp_fusion_server": {"cp_schemas"},
+    "sim_bridge": {"cp_schemas", "cp_fusion_server"},
+    "deploy": {"cp_schemas"},
+}
+MUST_USE_CONTRACT = ("cp_agent", "cp_fusion_server", "sim_bridge")
+
+# The sim_bridge modules that exist to run or score the fusion server.
+SIM_MAY_IMPORT_FUSION = (
+    "sim_bridge.evaluate",  # cp-eval: scores fusion configurations
+    "sim_bridge.demo",  # cp-demo: runs the whole chain and draws its grid
+    "sim_bridge.log_cli",  # cp-log reproduce: recomputes recorded grids
+)
+
+CORE = "cp_fusion_server.core"
+CORE_MAY_IMPORT = ("cp_schemas.geometry",)
+CORE_FORBIDDEN_THIRD_PARTY = {"zenoh", "mcap", "libsumo", "traci", "sumolib", "socket", "subprocess", "json5"}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    out: dict[str, Path] = {}
+    for pkg in PACKAGES:
+        for path in (ROOT / pkg).rglob("*.py"):
+            out[_module_name(path)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _resolve(name: str) -> str | None:
+    """The longest project module that ``name`` denotes, or None for third-party code."""
+    parts = name.split(".")
+    while parts:
+        cand = ".".join(parts)
+        if cand in MODULES:
+            return cand
+        parts.pop()
+    return None
+
+
+def _imports(mod: str, path: Path) -> list[tuple[str, int]]:
+    """(imported name, line) for every import in the file, relative ones made absolute; for
+    ``from X import y`` both ``X.y`` (when it is a module) and ``X`` are candidates."""
+    is_pkg = path.name == "__init__.py"
+    base = mod.split(".") if is_pkg else mod.split(".")[:-1]
+    out: list[tuple[str, int]] = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                anchor = base[: len(base) - (node.level - 1)]
+                target = ".".join(anchor + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            for a in node.names:
+                sub = f"{target}.{a.name}"
+                out.append((sub if _resolve(sub) == sub else target, node.lineno))
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    g: dict[str, set[str]] = defaultdict(set)
+    for mod, path in MODULES.items():
+        for name, _ in _imports(mod, path):
+            dst = _resolve(name)
+            if dst is not None and dst != mod:
+                g[mod].add(dst)
+    return g
+
+
+def _violations(rule) -> list[str]:
+    bad = []
+    for mod, path in sorted(MODULES.items()):
+        for name, line in _imports(mod, path):
+            why = rule(mod, name)
+            if why:
+                bad.append(f"{path.relative_to(ROOT)}:{line}: {why}")
+    return bad
+
+
+def _layer_rule(mod: str, name: str) -> str | None:
+    src, dst = mod.split(".")[0], name.split(".")[0]
+    if dst in PACKAGES and dst != src and dst not in ALLOWED[src]:
+        return f"{src} must not import {dst} ({name})"
+    if src == "sim_bridge" and dst == "cp_fusion_server" and not mod.startswith(SIM_MAY_IMPORT_FUSION):
+        return f"{mod} is not an evaluation/replay/demo entry point but imports {name}"
+    return None
+
+
+def _core_rule(mod: str, name: str) -> str | None:
+    if not mod.startswith(CORE):
+        return None
+    top = name.split(".")[0]
+    if top in CORE_FORBIDDEN_THIRD_PARTY:
+        return f"the pure core imports {name} (I/O belongs in the server around it)"
+    if top in PACKAGES and not name.startswith((CORE, *CORE_MAY_IMPORT)):
+        return f"the pure core imports {name}; it may see only {', '.join(CORE_MAY_IMPORT)}"
+    return None
+
+
+def _cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    """Import circles, leaving out a package's __init__ re-exporting its own submodules."""
+    cycles: list[list[str]] = []
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(g.get(m, ())):
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d) :] + [d])
+            elif d not in state:
+                visit(d)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(g):
+        if m not in state:
+            visit(m)
+    return [c for c in cycles if not all(a.startswith(b + ".") or b.startswith(a + ".") for a, b in zip(c, c[1:]))]
+
+
+def test_packages_import_only_the_layers_below() -> None:
+    assert _violations(_layer_rule) == []
+
+
+def test_fusion_core_is_pure() -> None:
+    assert _violations(_core_rule) == []
+
+
+@pytest.mark.parametrize("pkg", MUST_USE_CONTRACT)
+def test_every_layer_speaks_the_contract(pkg: str) -> None:
+    assert any(dst.startswith("cp_schemas") for mod, dsts in _graph().items() if mod.startswith(pkg) for dst in dsts)
+
+
+def test_no_import_circles() -> None:
+    real = _cycles(_graph())
+    assert real == [], "\n".join(" -> ".join(c) for c in real)
+
+
+def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
+    """Each rule flags a known-bad import, so none of the tests above can pass vacuously."""
+    probe = tmp_path / "probe.py"
+    probe.write_text("from cp_fusion_server.core import FusionCore\nfrom . import bayes\n")
+    assert [n for n, _ in _imports("cp_fusion_server.core.probe", probe)] == [
+        "cp_fusion_server.core",
+        "cp_fusion_server.core.bayes",
+    ]
+    assert _layer_rule("cp_schemas.models", "cp_fusion_server.core")
+    assert _layer_rule("cp_agent.cli", "sim_bridge.world")
+    assert _layer_rule("sim_bridge.world.truth", "cp_fusion_server.core.grid")
+    assert _layer_rule("sim_bridge.evaluate.runner", "cp_fusion_server.core") is None
+    assert _core_rule("cp_fusion_server.core.fov", "zenoh")
+    assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.bus")
+    assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.geometry.grid") is None
+    circle = {"a.bayes": {"a.reliability"}, "a.reliability": {"a.bayes"}, "a": {"a.bayes"}}
+    assert _cycles(circle) == [["a.bayes", "a.reliability", "a.bayes"]]
