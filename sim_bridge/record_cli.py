@@ -6,20 +6,22 @@
 
 from __future__ import annotations
 
+import argparse
+import logging
 import sys
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
 from sim_bridge.mcap_io import reader
+from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
 from sim_bridge.mcap_io.recorder import record_loop
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError
 
 EXIT_IO = StorageError.exit_code
 
 
-@cli.entry_point("cp-record")
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = cli.parser(
         "cp-record",
         "Record every message on the bus into MCAP: one raw channel per key (JSON, schema from "
@@ -46,25 +48,23 @@ def main(argv: list[str] | None = None) -> int:
                    help="also serve the visual channels live to the Foxglove app over WebSocket "
                         "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765")
     p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
-    args = p.parse_args(argv)
-    log = cli.setup_logging(args.log_level, "cp-record")
+    return p
 
-    if args.recover:
-        if not args.out:
-            cli.fail(log, "--recover needs -o/--out FIXED.mcap")
-        try:
-            rep = reader.recover(args.recover, args.out)
-        except (OSError, ValueError) as err:
-            raise StorageError(f"recover failed: {err}") from err
-        print(rep.summary(), flush=True)
-        return 0 if rep.messages or rep.complete else 1
 
+def _recover(args: argparse.Namespace, log: logging.Logger) -> int:
     if not args.out:
-        cli.fail(log, "--out FILE.mcap is required")
-    keyexprs = args.keys or [f"cp/{args.scenario}/**" if args.scenario else "cp/**"]
-    stop = cli.stop_event()
+        cli.fail(log, "--recover needs -o/--out FIXED.mcap")
     try:
-        writer = LogWriter(
+        rep = reader.recover(args.recover, args.out)
+    except (OSError, ValueError) as err:
+        raise StorageError(f"recover failed: {err}") from err
+    print(rep.summary(), flush=True)
+    return 0 if rep.messages or rep.complete else 1
+
+
+def _open_writer(args: argparse.Namespace, keyexprs: list[str]) -> LogWriter:
+    try:
+        return LogWriter(
             args.out,
             rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
             rotate_s=args.rotate_s,
@@ -76,18 +76,33 @@ def main(argv: list[str] | None = None) -> int:
         )
     except RecordingError as err:
         raise StorageError(f"cannot record: {err}") from err
-    code = 0
-    live = None
-    if args.foxglove_ws:
-        from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
 
-        try:
-            host, port = parse_address(args.foxglove_ws)
-            live = LiveView(host, port)
-        except (LiveViewUnavailable, ValueError, RuntimeError, OSError) as err:
-            writer.abort()
-            cli.fail(log, f"cannot start the Foxglove live view: {err}")
-        writer.visual_sink = live.log
+
+def _start_live_view(address: str, writer: LogWriter, log: logging.Logger) -> LiveView:
+    """The optional Foxglove WebSocket view, fed by the writer's visual channels."""
+
+    try:
+        host, port = parse_address(address)
+        live = LiveView(host, port)
+    except (LiveViewUnavailable, ValueError, RuntimeError, OSError) as err:
+        writer.abort()
+        cli.fail(log, f"cannot start the Foxglove live view: {err}")
+    writer.visual_sink = live.log
+    return live
+
+
+@cli.entry_point("cp-record")
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = cli.setup_logging(args.log_level, "cp-record")
+    if args.recover:
+        return _recover(args, log)
+    if not args.out:
+        cli.fail(log, "--out FILE.mcap is required")
+    keyexprs = args.keys or [f"cp/{args.scenario}/**" if args.scenario else "cp/**"]
+    stop = cli.stop_event()
+    writer = _open_writer(args, keyexprs)
+    live = _start_live_view(args.foxglove_ws, writer, log) if args.foxglove_ws else None
     try:
         with Bus(bus_config_from_args(args)) as bus:
             # presence like every other process (under the default key space when recording all)
@@ -110,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     s = writer.stats
     log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped: queue full) in %.1f s into %s",
              s.raw, s.visual, s.rejected, res.overflow, res.elapsed_s, ", ".join(s.files))
-    return code
+    return 0
 
 
 if __name__ == "__main__":

@@ -294,72 +294,81 @@ def replay(
     n_loop = 0
     while not stop.is_set() and (loop or n_loop < loops):
         n_loop += 1
-        it = _valid_items(iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats),
-                          validate, stats)
-        if as_fast_as_possible:
-            first = last = None
-            for item in it:
-                if stop.is_set():
-                    break
-                publish(item.key, item.payload)
-                stats.published += 1
-                first = item.log_time if first is None else first
-                last = item.log_time
-            stats.loops = n_loop
-            if first is None:
-                break
-            stats.log_span_s = (last - first) / 1e9
-            continue
-        if reader == "process":
-            base_log, last_log = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
-                                                     stats, keep_lateness)
-            stats.loops = n_loop
-            if base_log is None:
-                break
-            stats.log_span_s = (last_log - base_log) / 1e9
-            continue
-        # Paced: a reader thread reads, decompresses and validates ahead into a bounded
-        # queue; this thread only waits for deadlines and publishes. A short GIL switch
-        # interval keeps the reader from delaying a due message by more than ~0.5 ms.
-        q: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
-        reader_stop = threading.Event()
-        th = threading.Thread(target=_read_ahead, args=(it, q, reader_stop), daemon=True, name="replay-reader")
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(min(old_switch, 0.0005))
-        th.start()
-        base_log: int | None = None
-        base_mono = 0.0
-        last_log = 0
-        try:
-            while not stop.is_set():
-                item = q.get()
-                if item is _END:
-                    break
-                if isinstance(item, BaseException):
-                    raise item
-                if base_log is None:
-                    base_log = item.log_time
-                    base_mono = time.monotonic()
-                deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
-                if not _sleep_until(deadline, stop):
-                    break
-                late = time.monotonic() - deadline
-                publish(item.key, item.payload)
-                if keep_lateness:
-                    stats.lateness_ns.append(int(late * 1e9))
-                stats.published += 1
-                last_log = max(last_log, item.log_time)
-        finally:
-            reader_stop.set()
-            while th.is_alive():
-                try:
-                    q.get_nowait()
-                except queue.Empty:
-                    th.join(0.05)
-            sys.setswitchinterval(old_switch)
+        if reader == "process" and not as_fast_as_possible:
+            first, last = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
+                                              stats, keep_lateness)
+        else:
+            it = _valid_items(iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats),
+                              validate, stats)
+            if as_fast_as_possible:
+                first, last = _publish_unpaced(it, publish, stop, stats)
+            else:
+                first, last = _paced_by_thread(it, publish, speed, stop, stats, keep_lateness)
         stats.loops = n_loop
-        if base_log is None:
+        if first is None:
             break  # nothing to replay: do not spin on --loop
-        stats.log_span_s = (last_log - base_log) / 1e9
+        stats.log_span_s = (last - first) / 1e9
     stats.wall_s = time.monotonic() - t_wall0
     return stats
+
+
+def _publish_unpaced(it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], stop: threading.Event,
+                     stats: ReplayStats) -> tuple[int | None, int]:
+    """Everything as fast as the bus takes it; returns the first and last log times."""
+    first: int | None = None
+    last = 0
+    for item in it:
+        if stop.is_set():
+            break
+        publish(item.key, item.payload)
+        stats.published += 1
+        first = item.log_time if first is None else first
+        last = item.log_time
+    return first, last
+
+
+def _paced_by_thread(it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], speed: float,
+                     stop: threading.Event, stats: ReplayStats, keep_lateness: bool) -> tuple[int | None, int]:
+    """Original timing, with a reader thread in this process.
+
+    The reader thread reads, decompresses and validates ahead into a bounded queue; this thread
+    only waits for deadlines and publishes. A short GIL switch interval keeps the reader from
+    delaying a due message by more than ~0.5 ms.
+    """
+    q: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+    reader_stop = threading.Event()
+    th = threading.Thread(target=_read_ahead, args=(it, q, reader_stop), daemon=True, name="replay-reader")
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(old_switch, 0.0005))
+    th.start()
+    base_log: int | None = None
+    base_mono = 0.0
+    last_log = 0
+    try:
+        while not stop.is_set():
+            item = q.get()
+            if item is _END:
+                break
+            if isinstance(item, BaseException):
+                raise item
+            if base_log is None:
+                base_log = item.log_time
+                base_mono = time.monotonic()
+            deadline = base_mono + (item.log_time - base_log) / 1e9 / speed
+            if not _sleep_until(deadline, stop):
+                break
+            late = time.monotonic() - deadline
+            publish(item.key, item.payload)
+            if keep_lateness:
+                stats.lateness_ns.append(int(late * 1e9))
+            stats.published += 1
+            last_log = max(last_log, item.log_time)
+    finally:
+        reader_stop.set()
+        while th.is_alive():
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+        sys.setswitchinterval(old_switch)
+    return base_log, last_log

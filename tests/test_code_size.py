@@ -1,0 +1,66 @@
+"""Small modules with one job: no function over 80 lines, no module over 500, outside tests.
+
+The exceptions are listed here with the reason they stand; an entry that no longer needs to be
+here fails the test too, so the list only ever shrinks.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "deploy", "scenarios")
+MAX_FUNCTION_LINES = 80
+MAX_MODULE_LINES = 500
+
+# "path" or "path:function" -> why it is still longer than the limit
+EXCEPTIONS: dict[str, str] = {
+    "cp_fusion_server/core/fov.py": "ray casting and its vectorised helpers; to be split by sensor model",
+    "cp_fusion_server/core/fov.py:compute_views": "one batched pass over all agents' rays; to be split by stage",
+    "cp_fusion_server/core/fov.py:_pair_first_hits": "one vectorised first-hit search over ray/occluder pairs",
+    "cp_fusion_server/core/localization.py:update_many": "one vectorised predict/weight/resample of every filter",
+    "cp_fusion_server/core/pipeline.py:step": "the fusion step; to be split into its stages",
+    "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
+    "sim_bridge/evaluate/cli.py:main": "the evaluation CLI; to be split by mode",
+    "sim_bridge/evaluate/runner.py": "evaluation run; to be split by job",
+    "sim_bridge/evaluate/runner.py:run_evaluation": "evaluation run; to be split by job",
+    "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",
+    "sim_bridge/world/sensors.py:observe": "virtual sensor model; to be split by stage",
+    "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",
+}
+
+
+def _oversized() -> dict[str, int]:
+    found: dict[str, int] = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if "/build/" in rel:
+                continue
+            src = path.read_text()
+            n = len(src.splitlines())
+            if n > MAX_MODULE_LINES:
+                found[rel] = n
+            for node in ast.walk(ast.parse(src)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    length = (node.end_lineno or node.lineno) - node.lineno + 1
+                    if length > MAX_FUNCTION_LINES:
+                        found[f"{rel}:{node.name}"] = length
+    return found
+
+
+def test_no_long_functions_or_modules_beyond_the_listed_exceptions() -> None:
+    found = _oversized()
+    new = {k: v for k, v in found.items() if k not in EXCEPTIONS}
+    assert new == {}, f"over {MAX_FUNCTION_LINES} lines per function / {MAX_MODULE_LINES} per module: {new}"
+
+
+def test_every_exception_is_still_needed() -> None:
+    found = _oversized()
+    stale = sorted(k for k in EXCEPTIONS if k not in found)
+    assert stale == [], f"now within the limits, remove from EXCEPTIONS: {stale}"
+
+
+def test_the_exception_list_is_short() -> None:
+    assert len(EXCEPTIONS) <= 12
