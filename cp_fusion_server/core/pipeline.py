@@ -24,14 +24,17 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .bayes import (  # noqa: I001
+from cp_schemas.geometry.grid import GridSpec
+
+from .bayes import (
     LabelCounts,
     SensorModel,
     count_labels,
@@ -42,11 +45,17 @@ from .bayes import (  # noqa: I001
     uncertain_mask,
 )
 from .coloc import CoopLocConfig, cooperative_fix
-from .evidence import BinaryEvidence, CalibratedEvidence, EvidenceModel, SoftEvidence, calibrated_rows, \
-    soft_bins, soft_evidence
+from .evidence import (
+    BinaryEvidence,
+    CalibratedEvidence,
+    EvidenceModel,
+    SoftEvidence,
+    calibrated_rows,
+    soft_bins,
+    soft_evidence,
+)
 from .extensions import compensate_objects, compensate_pose, trust_weight
 from .fov import AgentView, Sensor, ViewRequest, compute_views
-from cp_schemas.geometry.grid import GridSpec
 from .localization import ParticleFilterBank, PFParams, wrap_angle
 from .registration import RegistrationConfig, register_views
 from .reliability import ReliabilityReport, assess

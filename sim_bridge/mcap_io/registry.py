@@ -15,14 +15,15 @@ Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay 
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 from pydantic import BaseModel, Field
 
 from cp_schemas import keys, models
 
-from . import foxglove
+from . import visuals
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
@@ -52,7 +53,7 @@ class RejectedMessage(BaseModel):
 MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE_MODELS}
 
 
-@lru_cache(maxsize=None)
+@cache
 def model_schema_bytes(model: type[BaseModel]) -> bytes:
     return json.dumps(model.model_json_schema(), separators=(",", ":"), sort_keys=True).encode()
 
@@ -100,6 +101,20 @@ def viz_topics(key: str) -> dict[str, str]:
     return {}
 
 
+@dataclass(frozen=True)
+class Described:
+    """Everything the recorder needs to write one decoded message, asked of the registry once."""
+
+    model: type[BaseModel]
+    stamp_ns: int
+    visuals: list[tuple[str, str, dict]]
+
+
+def describe(key: str, msg: BaseModel, *, with_visuals: bool = True) -> Described:
+    """Model, MCAP publish stamp and visual channels of one decoded message."""
+    return Described(type(msg), stamp_ns(msg), visuals_for(key, msg) if with_visuals else [])
+
+
 def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
     """[(topic, foxglove schema name, json dict)] to write beside the raw message."""
     out: list[tuple[str, str, dict]] = []
@@ -108,10 +123,10 @@ def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
     except keys.KeyError_:
         return out
     if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)):
-        out.append((topics["grid"], foxglove.GRID, foxglove.grid_to_foxglove(msg)))
+        out.append((topics["grid"], visuals.GRID, visuals.grid_to_foxglove(msg)))
     elif isinstance(msg, models.CPM):
-        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.cpm_to_scene_update(msg)))
-        out.append((topics["tf"], foxglove.FRAME_TRANSFORM, foxglove.cpm_frame_transform(msg)))
+        out.append((topics["scene"], visuals.SCENE_UPDATE, visuals.cpm_to_scene_update(msg)))
+        out.append((topics["tf"], visuals.FRAME_TRANSFORM, visuals.cpm_frame_transform(msg)))
     elif isinstance(msg, models.GroundTruth):
-        out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.truth_to_scene_update(msg)))
+        out.append((topics["scene"], visuals.SCENE_UPDATE, visuals.truth_to_scene_update(msg)))
     return out
