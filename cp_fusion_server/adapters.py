@@ -18,7 +18,6 @@ from cp_schemas.geometry.polygons import rasterize_polygons
 from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 
-
 #: floors of the reported standard deviations (a report of exactly 0 would make the particle
 #: filter's likelihood a spike; the filter has its own, lower floors)
 MIN_POS_STD_M = 1e-3

@@ -12,13 +12,11 @@ at once in numpy.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-if TYPE_CHECKING:  # AgentInput lives in pipeline, which imports this module
-    from .pipeline import AgentInput
+from .inputs import AgentInput
 
 __all__ = ["CoopLocConfig", "cooperative_fix"]
 
@@ -35,7 +33,7 @@ class CoopLocConfig(BaseModel):
     passes: int = Field(2, ge=1, le=5)
 
 
-def _nearest_detections(agents: list["AgentInput"], fx: np.ndarray, fy: np.ndarray,
+def _nearest_detections(agents: list[AgentInput], fx: np.ndarray, fy: np.ndarray,
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per (agent k, observer j): distance, x, y of j's detection nearest k's estimate (inf: none)."""
     n = len(agents)
@@ -54,7 +52,7 @@ def _nearest_detections(agents: list["AgentInput"], fx: np.ndarray, fy: np.ndarr
     return d, ox, oy
 
 
-def cooperative_fix(agents: list["AgentInput"], cfg: CoopLocConfig) -> list["AgentInput"]:
+def cooperative_fix(agents: list[AgentInput], cfg: CoopLocConfig) -> list[AgentInput]:
     """Each agent's position report fused with the other agents' detections of it."""
     if len(agents) < 2:
         return list(agents)

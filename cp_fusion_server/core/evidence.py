@@ -30,7 +30,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
@@ -66,7 +66,7 @@ class EvidenceTable(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    format: Literal["cp-hybrid/evidence-table/1"] = TABLE_FORMAT
+    format: Literal["cp-hybrid/evidence-table/1"] = "cp-hybrid/evidence-table/1"
     q_bins: int = Field(10, ge=1, le=100)
     sigmas_m: list[float] = Field(min_length=1, description="reported position std of each row, ascending")
     n_occ: list[list[int]] = Field(description="per row, per bin: labelled cells truly occupied")
@@ -76,7 +76,7 @@ class EvidenceTable(BaseModel):
     sha256: str = ""
 
     @model_validator(mode="after")
-    def _consistent(self) -> "EvidenceTable":
+    def _consistent(self) -> EvidenceTable:
         rows, bins = len(self.sigmas_m), 2 * self.q_bins
         if any(b <= a for a, b in zip(self.sigmas_m, self.sigmas_m[1:])):
             raise ValueError("sigmas_m must be strictly ascending")
@@ -125,23 +125,24 @@ class CalibratedEvidence(BaseModel):
     occupied_prior: bool = True
 
 
-EvidenceModel = Annotated[Union[BinaryEvidence, SoftEvidence, CalibratedEvidence], Field(discriminator="kind")]
+EvidenceModel = Annotated[BinaryEvidence | SoftEvidence | CalibratedEvidence, Field(discriminator="kind")]
 
 
 def occupied_blur(labels: np.ndarray, sigma_cells: float) -> np.ndarray:
     """q = G_σ * [label == occupied], float32, clipped to [0, 1] (no blur below ¼ cell)."""
-    occ = (labels == VISIBLE_OCCUPIED).astype(np.float32)
+    occ: np.ndarray = (labels == VISIBLE_OCCUPIED).astype(np.float32)
     if sigma_cells <= MIN_SIGMA_CELLS:
         return occ
     k = int(2 * math.ceil(3 * sigma_cells) + 1)
     q = cv2.GaussianBlur(occ, (k, k), sigmaX=sigma_cells, sigmaY=sigma_cells, borderType=cv2.BORDER_CONSTANT)
-    return np.clip(q, 0.0, 1.0)
+    out: np.ndarray = np.clip(q, 0.0, 1.0)
+    return out
 
 
 def soft_evidence(labels: np.ndarray, sigma_cells: float, p11: float, p10: float) -> np.ndarray:
     """``soft`` increments (float64, the window's shape) of one agent's labels."""
     q = occupied_blur(labels, sigma_cells).astype(np.float64)
-    ev = np.log((q * p11 + (1.0 - q) * (1.0 - p11)) / (q * p10 + (1.0 - q) * (1.0 - p10)))
+    ev: np.ndarray = np.log((q * p11 + (1.0 - q) * (1.0 - p11)) / (q * p10 + (1.0 - q) * (1.0 - p10)))
     ev[labels == INVISIBLE] = 0.0
     return ev
 
@@ -152,7 +153,8 @@ def soft_bins(labels: np.ndarray, sigma_cells: float, q_bins: int) -> np.ndarray
     qb = np.minimum((q * q_bins).astype(np.int16), q_bins - 1)
     b = qb + np.int16(q_bins) * (labels == VISIBLE_OCCUPIED)
     b[labels == INVISIBLE] = -1
-    return b.astype(np.int16)
+    out: np.ndarray = b.astype(np.int16)
+    return out
 
 
 def log_ratio_table(n_occ: np.ndarray, n_free: np.ndarray, q_bins: int, pooled_free: bool) -> np.ndarray:
@@ -160,7 +162,7 @@ def log_ratio_table(n_occ: np.ndarray, n_free: np.ndarray, q_bins: int, pooled_f
     carries almost no information). ``pooled_free``: every free bin gets the free label's ratio."""
     n1 = np.asarray(n_occ, dtype=np.float64) + 1.0
     n0 = np.asarray(n_free, dtype=np.float64) + 1.0
-    t = np.log(n1 / n1.sum()) - np.log(n0 / n0.sum())
+    t: np.ndarray = np.log(n1 / n1.sum()) - np.log(n0 / n0.sum())
     if pooled_free:
         t[:q_bins] = math.log(n1[:q_bins].sum() / n1.sum()) - math.log(n0[:q_bins].sum() / n0.sum())
     return t

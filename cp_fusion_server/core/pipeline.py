@@ -55,17 +55,14 @@ from .evidence import (
     soft_evidence,
 )
 from .extensions import compensate_objects, compensate_pose, trust_weight
-from .fov import AgentView, Sensor, ViewRequest, compute_views
+from .fov import AgentView, ViewRequest, compute_views
+from .inputs import OBJECT_COLUMNS, AgentInput
 from .localization import ParticleFilterBank, PFParams, wrap_angle
 from .registration import RegistrationConfig, register_views
 from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells
 
 __all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
-
-#: columns of ``AgentInput.objects``
-OBJECT_COLUMNS = ("x", "y", "vx", "vy", "yaw", "length", "width", "existence_conf")
-
 
 class FusionConfig(BaseModel):
     """Everything that decides the core's output (with the inputs)."""
@@ -102,34 +99,6 @@ class FusionConfig(BaseModel):
     pf_max_gap_s: float = Field(2.0, gt=0)
     bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
     seed: int = 0
-
-
-@dataclass
-class AgentInput:
-    """One agent's latest report, in the map frame (ENU m, rad CCW from +x, ns).
-
-    ``sensors``: list of (fov_rad, range_m, mount_x, mount_y, mount_yaw) or ``Sensor``.
-    ``objects``: (n, 8) float array, columns ``OBJECT_COLUMNS`` =
-    [x, y, vx, vy, yaw, length, width, existence_conf], map frame, centre of the box.
-    """
-
-    station_id: int
-    t_ns: int
-    x: float
-    y: float
-    yaw: float
-    vx: float = 0.0
-    vy: float = 0.0
-    yaw_rate: float = 0.0
-    pos_std: float = 0.3
-    yaw_std: float = 0.02
-    length: float = 4.5
-    width: float = 1.8
-    sensors: list = field(default_factory=lambda: [(2 * math.pi, 50.0, 0.0, 0.0, 0.0)])
-    objects: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
-
-    def sensor_list(self) -> list[Sensor]:
-        return [s if isinstance(s, Sensor) else Sensor(*map(float, s)) for s in self.sensors]
 
 
 @dataclass
@@ -251,7 +220,7 @@ class FusionCore:
 
     def reset(self) -> None:
         """Forget every agent and the tracked grid (same state as a new core, same seed)."""
-        self.__init__(self.config, self.static)
+        FusionCore.__init__(self, self.config, self.static)
 
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)
@@ -375,7 +344,7 @@ class FusionCore:
             return [min(s / res, 0.5) for s in sigmas_m]
         return [s / res for s in sigmas_m]
 
-    def _velocity(self, t_ns: int, allobj: np.ndarray) -> np.ndarray | None:
+    def _velocity(self, t_ns: int, allobj: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         if self.config.tracking_mode != "predict":
             return None
         return velocity_cells(self.spec, allobj, self.tracker.dt_s(t_ns), self.config.dilation_margin)

@@ -53,7 +53,7 @@ def tables_by_variant(per_eval: list[dict], variants, configs, noises) -> dict[s
             tab[c] = {}
             for n in noises:
                 rows = [r for r in per_eval if r["variant"] == v and r["config"] == c and r["noise"] == n]
-                cell = {name: nanmean([r[name] for r in rows]) for name in SCORES}
+                cell: dict[str, float | dict[str, float]] = {name: nanmean([r[name] for r in rows]) for name in SCORES}
                 cell["spread"] = {name: _nanspread([r[name] for r in rows]) for name in SCORES}
                 tab[c][f"{n:g}"] = cell
         out[v] = tab

@@ -10,7 +10,6 @@ import numpy as np
 
 from cp_fusion_server.core import FusionCore
 from cp_fusion_server.core.evidence import EvidenceTable
-
 from sim_bridge.world.truth import truth_grid
 
 from .metrics import COUNT_KEYS, confusion
@@ -115,7 +114,7 @@ def imap_runs(state: RunState, items: list, jobs: int):
     if jobs > 1 and len(items) > 1:
         ctx = mp.get_context("forkserver")
         env = {k: os.environ.get(k) for k in _THREAD_ENV}
-        os.environ.update({k: "1" for k in _THREAD_ENV})  # the workers' BLAS: one thread each
+        os.environ.update(dict.fromkeys(_THREAD_ENV, "1"))  # the workers' BLAS: one thread each
         try:
             with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state,)) as pool:
                 yield from pool.imap_unordered(_worker_fuse, items)

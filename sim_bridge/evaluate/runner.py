@@ -34,8 +34,17 @@ from .calibration import calibrate_sensor_model, calibrate_tables
 from .fusion_runs import COUNT_KEYS, RunState, fuse_run, imap_runs
 from .sensing import sense
 from .variants import STUDY, VARIANTS, base_overrides, calibration_key, fusion_config, variant_setup
-from .world import (CONFIGS, EvalParams, World, build_world, cp3_partners, fusion_steps, members,
-                    misbehaving_station, simulate)
+from .world import (
+    CONFIGS,
+    EvalParams,
+    World,
+    build_world,
+    cp3_partners,
+    fusion_steps,
+    members,
+    misbehaving_station,
+    simulate,
+)
 
 __all__ = ["EvalParams", "World", "simulate", "build_world", "run_evaluation", "VARIANTS", "STUDY", "CONFIGS",
            "Progress", "calibrate_sensor_model", "sense", "fuse_run", "fusion_config", "base_overrides",
@@ -132,7 +141,7 @@ def prepare(p: EvalParams, world: World | None, views: list[dict] | None) -> tup
     t2 = time.monotonic()
     cal_keys = sorted({k for v in p.variants if (k := calibration_key(v)) is not None})
     if p.evidence_table is not None:
-        tables = {k: p.evidence_table for k in cal_keys}
+        tables = dict.fromkeys(cal_keys, p.evidence_table)
     else:
         tables = calibrate_tables(p, cal_keys)
     timing["evidence_calibration"] = time.monotonic() - t2

@@ -116,6 +116,7 @@ def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, E
     """The one ``FusionConfig`` a variant name stands for."""
     v = variant_setup(variant)
     over = {**base_overrides(p), **v.overrides}
-    if v.calibrated is not None:
-        over["evidence"] = CalibratedEvidence(table=tables[calibration_key(variant)], **v.calibrated)
+    key = calibration_key(variant)
+    if v.calibrated is not None and key is not None:
+        over["evidence"] = CalibratedEvidence(table=tables[key], **v.calibrated)
     return FusionConfig(grid=world.spec, seed=p.seed, **over)

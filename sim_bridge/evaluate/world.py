@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from cp_fusion_server.core.evidence import EvidenceTable
+from cp_schemas.geometry.grid import GridSpec
 from sim_bridge.world.sensors import Occluders, SensorConfig
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
@@ -51,7 +52,7 @@ class World:
     tables: list[np.ndarray]
     occluders: Occluders
     stations: list[int]
-    spec: object                      # full fusion GridSpec (AOI bbox + sensor range)
+    spec: GridSpec                    # full fusion GridSpec (AOI bbox + sensor range)
     crop: tuple[slice, slice]         # the AOI bbox inside it
     aoi: np.ndarray                   # bool, crop shape
     static: np.ndarray                # bool, full grid
@@ -78,8 +79,6 @@ def simulate(p: EvalParams) -> World:
 
 def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, net: Path | None) -> World:
     """World from per-step vehicle tables (SUMO or a log). ``net`` None: AOI = whole region."""
-    from cp_fusion_server.core import GridSpec
-
     n_steps = len(tables)
     if p.region is not None:
         region = p.region
