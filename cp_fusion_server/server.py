@@ -38,6 +38,22 @@ from .core.pipeline import FusionConfig, FusionCore
 from .core.registration import RegistrationConfig
 
 
+def file_static_map(cfg: "ServerConfig") -> np.ndarray | None:
+    """The occluder grid of ``--static-map FILE`` (None for none / truth); the file must be the
+    one the configuration names by hash (a changed file would make a run irreproducible)."""
+    if cfg.static_map in ("none", "truth"):
+        return None
+    from .static_maps import file_sha256, static_map_from_file
+
+    try:
+        digest = file_sha256(cfg.static_map)
+    except OSError as err:
+        raise ValueError(f"--static-map {cfg.static_map}: {err.strerror}") from None
+    if cfg.static_map_sha256 is not None and digest != cfg.static_map_sha256:
+        raise ValueError(f"--static-map {cfg.static_map}: the file changed since the run (hash mismatch)")
+    return static_map_from_file(cfg.fusion_config().grid, cfg.static_map)
+
+
 class ServerConfig(BaseModel):
     """Everything a fusion server needs besides the bus; same fields as the CLI flags."""
 
@@ -52,7 +68,8 @@ class ServerConfig(BaseModel):
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
     clock: Literal["auto", "wall", "sim"] = "auto"
-    static_map: Literal["none", "truth"] = "none"
+    static_map: str = Field("none", description="none | truth | a SUMO .poly.xml or GeoJSON file of occluders")
+    static_map_sha256: str | None = Field(None, description="--static-map FILE: the file's hash (checked on reproduce)")
     tracking: Literal["reset", "predict"] = "reset"
     latency_compensation: bool = False
     trust_weighting: bool = False
@@ -106,13 +123,13 @@ class FusionServer:
         self.cfg = cfg
         self.bus = bus
         self.log = log
-        self.core = FusionCore(cfg.fusion_config())
+        self.core = FusionCore(cfg.fusion_config(), static_occluders=file_static_map(cfg))
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
         self.gone: set[int] = set()
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
-        self.static_loaded = cfg.static_map == "none"
+        self.static_loaded = cfg.static_map != "truth"
         s = cfg.scenario
         self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
@@ -321,8 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
     p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
                    help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
-    p.add_argument("--static-map", choices=["none", "truth"], default=d.static_map,
-                   help="static occluder map: none, or the occluder polygons of the simulator's ground truth")
+    p.add_argument("--static-map", default=d.static_map, metavar="none|truth|FILE",
+                   help="static occluder map: none, the occluder polygons of the simulator's ground truth, or a "
+                        "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config")
     p.add_argument("--tracking", choices=["reset", "predict"], default=d.tracking,
                    help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay")
     p.add_argument("--latency-compensation", action="store_true", help="move objects to fusion time")
@@ -405,6 +423,13 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
                  motion_model=args.motion_model, evidence=evidence_from_args(args),
                  registration=args.registration, cooperative_localization=args.cooperative_localization,
                  seed=args.seed, duration_s=args.duration, follow=args.follow)
+    if flags["static_map"] not in ("none", "truth"):
+        from .static_maps import file_sha256
+
+        try:
+            flags["static_map_sha256"] = file_sha256(flags["static_map"])
+        except OSError as err:
+            raise ValueError(f"--static-map {flags['static_map']}: {err.strerror}") from None
     if base:
         given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
         if given & EVIDENCE_FLAGS:
@@ -422,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        file_static_map(cfg)  # a bad --static-map FILE fails here, in one line
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
     if cfg.follow is not None and cfg.follow == cfg.region:

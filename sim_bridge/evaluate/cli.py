@@ -25,7 +25,7 @@ from sim_bridge.world.sensors import SensorConfig
 
 from .aoi import Region
 from .metrics import METRICS
-from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
+from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, run_evaluation
 
 # the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
 PAPER_TABLE = {
@@ -87,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--evidence-table", type=Path, default=None, metavar="FILE",
                    help="calibrated variants use this table (made on another map or seed) instead of "
                         "calibrating on seed + 1000 of the evaluated map")
+    p.add_argument("--score", choices=["published", "refused", "both"], default="both",
+                   help="--mcap: score the grids the server published (against the recorded truth grids), "
+                        "re-fuse the recorded CPMs in-process with the recorded server config, or both "
+                        "(and their difference)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -109,6 +113,19 @@ def format_table(table: dict, noises: list[str], title: str = "") -> str:
 
 def _f(x) -> str:
     return "–" if x is None or not np.isfinite(x) else f"{x:.3f}"
+
+
+def own_footprint_table(table: dict, noises: list[str]) -> str:
+    """Occupied recall / precision with and without the fused agents' own footprints (mean ± per-ego std)."""
+    lines = ["| Configuration | noise | occ. R | occ. P | occ. R excl. own | occ. P excl. own |", "|---|---|---:|---:|---:|---:|"]
+    for cfg in table:
+        for n in noises:
+            c = table[cfg].get(n, {})
+            sp = c.get("spread", {})
+            cells = [f"{_f(c.get(m))} ± {_f(sp.get(m))}" for m in ("occ_recall", "occ_precision", "occ_recall_xown",
+                                                                     "occ_precision_xown")]
+            lines.append(f"| {NAMES.get(cfg, cfg)} | {n} m | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def comparison_table(table: dict) -> str:
@@ -219,23 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     elif args.sensor_model not in ("auto", "paper"):
         a, b = _floats(args.sensor_model)
         params.sensor_model = (a, b)
-    world = views = None
-    log_info = None
     if args.mcap is not None:
-        from .aoi import net_file_of
-        from .mcap_source import read_log
+        from .logeval import evaluate_log
 
-        tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)
-        params.step_length = step_s
-        params.fusion_every = max(1, int(round(1.0 / (args.fusion_hz * step_s))))
-        params.noises = (round(noise, 3),)
-        params.variants = ("baseline",)
-        params.duration_s = len(tables) * step_s
-        net = net_file_of(sumocfg) if sumocfg is not None else None
-        world = build_world(params, tables, occluders, net)
-    res = run_evaluation(params, world=world, views=views)
-    if log_info is not None:
-        res["params"]["mcap"] = log_info
+        res = evaluate_log(params, args.mcap, args.scenario, args.fusion_hz, args.score)
+    else:
+        res = run_evaluation(params)
     if calibration is not None:
         res["params"]["calibration"] = calibration
     out: Path = args.out
@@ -246,7 +252,16 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
           f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
           f"{res['params']['sensor_model']}.\n",
-          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")]
+          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")
+          if res["table"] else "",
+          own_footprint_table(res["table"], noise_keys) if res["table"] else ""]
+    if "published" in res:
+        pub = res["published"]["table"]
+        md.append(format_table(pub, noise_keys, f"## Published grids of the live chain ({res['published']['grids']} "
+                               f"grids, {res['published']['scored_frames']} frames scored)"))
+        md.append(own_footprint_table(pub, noise_keys))
+        if "difference" in res:
+            md.append(format_table(res["difference"], noise_keys, "## Published − re-fused (cp6)"))
     if all(n in noise_keys for n in ("0", "1", "2")):
         md.append("## Beside the paper (0 / 1 / 2 m)\n\n" + comparison_table(res["table"]))
     for v in variants[1:]:
@@ -256,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
                   + extension_table(res, noise_keys[-1]))
     (out / "table.md").write_text("\n".join(md))
     files = []
-    if not args.no_plots:
+    if not args.no_plots and res["table"]:
         from .plots import write_all
 
         x0, y0, x1, y1 = world_extent(res, params)

@@ -98,9 +98,10 @@ def variant_setup(variant: str) -> Variant:
 
 def base_overrides(p: EvalParams) -> dict:
     """FusionConfig fields every variant shares (the evaluation's sensor model)."""
-    if p.sensor_model is None:
-        return {}
-    return {"sensor_model": SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1])}
+    over: dict = {}
+    if p.sensor_model is not None:
+        over["sensor_model"] = SensorModel(p_m1_given_a1=p.sensor_model[0], p_m1_given_a0=p.sensor_model[1])
+    return {**over, **(p.fusion_overrides or {})}
 
 
 def calibration_key(variant: str) -> str | None:

@@ -38,6 +38,7 @@ class EvalParams:
     connected: str = "type:connected"
     misbehave_bias: tuple[float, float] = (4.0, 0.0)
     sensor_model: tuple[float, float] | None = None  # (P(M=1|A=1), P(M=1|A=0)); None: core default
+    fusion_overrides: dict | None = None  # FusionConfig fields shared by every variant (e.g. a recorded server's)
     evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
     jobs: int = 1
     snapshot: bool = True
