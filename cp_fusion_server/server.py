@@ -38,7 +38,7 @@ from .core.pipeline import FusionConfig, FusionCore
 from .core.registration import RegistrationConfig
 
 
-def file_static_map(cfg: "ServerConfig") -> np.ndarray | None:
+def file_static_map(cfg: ServerConfig) -> np.ndarray | None:
     """The occluder grid of ``--static-map FILE`` (None for none / truth); the file must be the
     one the configuration names by hash (a changed file would make a run irreproducible)."""
     if cfg.static_map in ("none", "truth"):
@@ -76,10 +76,13 @@ class ServerConfig(BaseModel):
     dilation_m: float = Field(0.0, ge=0.0, le=5.0)
     uncertainty_band: float = Field(0.1, ge=0.0, le=0.5)
     cov_threshold_m: float = Field(0.5, gt=0.0)
-    p_hit: float = Field(0.9, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
-    p_false_alarm: float = Field(0.1, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
-    motion_model: Literal["paper", "centre"] = Field("paper", description="particle filter kinematics")
-    evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model "
+    # the defaults are the evaluated live configuration (docs/evaluation.md, "The shipped default"):
+    # the sensor model measured on a calibration run (roundabout, seed 1042, 30 m sensors), the
+    # centre motion model (the wire's reference point is the vehicle centre) and soft evidence
+    p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
+    p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
+    motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
+    evidence: EvidenceModel = Field(default_factory=SoftEvidence, description="step 3's evidence model "
                                     "(a calibrated one carries its whole table and the table's hash)")
     registration: bool = False
     cooperative_localization: bool = False

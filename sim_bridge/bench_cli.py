@@ -4,6 +4,7 @@
     cp-bench bus [--quick]      codec throughput; end-to-end latency through a router (1/10/100 agents)
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
+    cp-bench eval [...]         cp-eval's fusion runs on 1 vs N worker processes (--jobs speed-up)
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
 Benchmarks are imported lazily so one with a missing part cannot break the others.
@@ -22,6 +23,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "bus": ("cp_schemas.bench_bus", "main", []),
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
+    "eval": ("sim_bridge.evaluate.bench", "main", []),
 }
 
 

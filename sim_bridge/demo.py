@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="output folder (default ./runs/demo-<time> under the current directory)")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--loc-noise", type=float, default=0.5, help="agents' localization noise sigma, metres")
+    p.add_argument("--sensor-range", type=float, default=30.0,
+                   help="virtual sensor range, metres (30: the evaluation protocol, docs/evaluation.md)")
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--delay-ms", type=float, default=20.0)
     p.add_argument("--jitter-ms", type=float, default=5.0)
@@ -206,6 +208,7 @@ class Demo:
             # the simulator waits until every agent process is alive, then starts the clock
             self.start("sim", _bin("cp-sim"), "--scenario", s, "--pace", "realtime", "--duration",
                        str(a.duration), "--seed", str(a.seed), "--loc-noise", str(a.loc_noise),
+                       "--range", str(a.sensor_range),
                        "--connected", "type:connected" if a.agents == 6 else f"count:{a.agents}",
                        "--wait-agents", str(a.agents),
                        "--wait-timeout", "60")

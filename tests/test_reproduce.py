@@ -139,3 +139,17 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
         msgs.append((k, m))
     res = reproduce(msgs)
     assert res.grids == n and res.identical < n
+    # the live chain as published, and re-fused with the recorded configuration, are both scored
+    ev = subprocess.run([console("cp-eval"), "--mcap", str(log), "--scenario", "repcal", "--aoi-radius", "40",
+                         "--score", "both", "--no-plots", "--no-progress", "--warmup", "1", "--out", str(tmp_path / "ev")],
+                        capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert ev.returncode == 0, ev.stderr
+    got = json.loads((tmp_path / "ev" / "results.json").read_text())
+    pub, ref = got["published"]["table"]["cp6"], got["table"]["cp6"]
+    (key,) = pub
+    assert got["published"]["scored_frames"] > 20 and 0.0 < pub[key]["fov"] <= 1.0
+    assert 0.0 <= pub[key]["occ_recall"] <= 1.0 and 0.0 <= pub[key]["occ_precision"] <= 1.0
+    assert {"occ_recall_xown", "occ_precision_xown"} <= set(pub[key])  # NaN (null) when nothing else is in view
+    assert got["params"]["mcap"]["server_config"]["evidence"]["kind"] == "calibrated"
+    assert got["difference"]["cp6"][key]["fov"] == pub[key]["fov"] - ref[key]["fov"]
+    assert "Published grids of the live chain" in (tmp_path / "ev" / "table.md").read_text()

@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
+
 from cp_fusion_server.adapters import grid_spec_for
 from cp_fusion_server.server import ServerConfig, file_static_map
 from cp_fusion_server.static_maps import file_sha256, read_polygons, static_map_from_file

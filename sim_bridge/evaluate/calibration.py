@@ -105,8 +105,8 @@ def calibrate_tables(p: EvalParams, keys_: list[str]) -> dict[str, EvidenceTable
     world = simulate(q)
     out = {}
     for key in keys_:
-        cfg = FusionConfig(grid=world.spec, seed=q.seed, **base_overrides(p),
-                           **variant_setup(_variant_of_key(p, key)).overrides)
+        over = {**base_overrides(p), **variant_setup(_variant_of_key(p, key)).overrides}
+        cfg = FusionConfig(**{"grid": world.spec, "seed": q.seed, **over})
         out[key] = calibrate_evidence(world, q, cfg, tuple(p.noises), calibration_source(q, cfg))
     return out
 

@@ -297,7 +297,7 @@ def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
 
     t0 = time.monotonic()
     world = simulate(params)
-    cfg = FusionConfig(grid=world.spec, seed=params.seed, motion_model=motion_model, **base_overrides(params))
+    cfg = FusionConfig(**{"grid": world.spec, "seed": params.seed, **base_overrides(params), "motion_model": motion_model})
     table = calibrate_evidence(world, params, cfg, params.noises, calibration_source(params, cfg))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(table.model_dump_json(indent=1))

@@ -40,6 +40,7 @@ VARIANTS = {
     "pfmatch+calsoft+prior": "matched kinematics + calibrated soft evidence + the measured occupancy prior",
     "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
     "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
+    "live": "the shipped cp-fusion default configuration (ServerConfig's defaults), sensor model included",
 }
 
 
@@ -90,10 +91,20 @@ def variant_setup(variant: str) -> Variant:
     }
     if variant in fixed:
         return fixed[variant]
+    if variant == "live":
+        return Variant(live_overrides())
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
         comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
         return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
+
+
+def live_overrides() -> dict:
+    """The FusionConfig fields of a bare ``cp-fusion`` (all but its grid and seed)."""
+    from cp_fusion_server.server import ServerConfig
+
+    fc = ServerConfig().fusion_config()
+    return {k: getattr(fc, k) for k in type(fc).model_fields if k not in ("grid", "seed")}
 
 
 def base_overrides(p: EvalParams) -> dict:
@@ -120,4 +131,4 @@ def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, E
     key = calibration_key(variant)
     if v.calibrated is not None and key is not None:
         over["evidence"] = CalibratedEvidence(table=tables[key], **v.calibrated)
-    return FusionConfig(grid=world.spec, seed=p.seed, **over)
+    return FusionConfig(**{"grid": world.spec, "seed": p.seed, **over})
