@@ -102,6 +102,25 @@ class PoseEstimate:
         return float(math.sqrt(max(np.linalg.eigvalsh(self.cov[:2, :2]).max(), 0.0)))
 
 
+def _mahalanobis2(parts: np.ndarray, meas: np.ndarray, sxy: np.ndarray, syaw: np.ndarray) -> np.ndarray:
+    """(K, N) squared normalised distance of every particle to its agent's report."""
+    d = parts - meas[:, None, :]
+    d[:, :, 2] = wrap_angle(d[:, :, 2])
+    z2: np.ndarray = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+    return z2
+
+
+def _weighted_estimate(parts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted mean (x, y), circular mean yaw, 3×3 covariance and 1σ position semi-axis per agent."""
+    mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
+    mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
+    dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :],
+                          wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
+    cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
+    sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
+    return mean_xy, mean_yaw, cov, sig
+
+
 class ParticleFilterBank:
     """All agents' particle filters, in one pool so updates vectorise over agents."""
 
@@ -189,11 +208,40 @@ class ParticleFilterBank:
         if len(set(agent_ids)) != k:
             raise ValueError("agent ids must be unique within one update_many call")
         meas = np.asarray(meas, dtype=np.float64).reshape(k, 3)
-        speed = np.asarray(speed, dtype=np.float64)
-        yaw_rate = np.asarray(yaw_rate, dtype=np.float64)
         sxy = np.maximum(np.asarray(std_xy, dtype=np.float64), p.min_std_xy)
         syaw = np.maximum(np.asarray(std_yaw, dtype=np.float64), p.min_std_yaw)
         slots = np.array([self._slot_for(a) for a in agent_ids])
+        dt, init, ignore = self._timing(agent_ids, t_ns)
+        # contiguous slots (the usual case: a stable set of agents) are views, not copies
+        contiguous = bool(np.all(np.diff(slots) == 1))
+        sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
+        parts = self._particles[sel]  # (k, N, 3)
+        logw = self._logw[sel]
+        move = (~init) & (~ignore) & (dt > 0)  # predict the agents with dt > 0
+        if move.any():
+            self._predict(parts, logw, move, dt, np.asarray(speed, dtype=np.float64),
+                          np.asarray(yaw_rate, dtype=np.float64))
+        z2, init = self._reinit_lost(parts, logw, meas, sxy, syaw, init, ignore)
+        w = self._weight_resample(parts, logw, z2, ~ignore)
+        mean_xy, mean_yaw, cov, sig = _weighted_estimate(parts, w)
+        if not contiguous:  # write back
+            self._particles[slots] = parts
+        self._logw[sel] = np.log(np.maximum(w, 1e-300))
+        out = []
+        for i, a in enumerate(agent_ids):
+            if not ignore[i]:
+                self._t_ns[a] = int(t_ns[i])
+            out.append(PoseEstimate(float(mean_xy[i, 0]), float(mean_xy[i, 1]), float(mean_yaw[i]), cov[i],
+                                    reinitialised=bool(init[i]), ignored=bool(ignore[i]), sigma=float(sig[i])))
+        self.stats["reinit"] += int(init.sum())
+        self.stats["ignored_out_of_order"] += int(ignore.sum())
+        self.stats["updates"] += int((~ignore).sum())
+        return out
+
+    def _timing(self, agent_ids: list[int], t_ns: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dt s, re-initialise?, ignore?) per agent: first report or a gap over ``max_gap_s``
+        re-initialises; an older stamp than the last one is ignored."""
+        k = len(agent_ids)
         dt = np.zeros(k)
         init = np.zeros(k, dtype=bool)
         ignore = np.zeros(k, dtype=bool)
@@ -205,24 +253,19 @@ class ParticleFilterBank:
                 dt[i] = (int(t_ns[i]) - prev) * 1e-9
                 if dt[i] < 0:
                     ignore[i] = True
-                elif dt[i] > p.max_gap_s:
+                elif dt[i] > self.params.max_gap_s:
                     init[i] = True
+        return dt, init, ignore
+
+    def _reinit_lost(self, parts: np.ndarray, logw: np.ndarray, meas: np.ndarray, sxy: np.ndarray,
+                     syaw: np.ndarray, init: np.ndarray, ignore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Re-initialise (in place) the agents to re-initialise and those whose report is far
+        from every particle (lost track); returns each particle's squared Mahalanobis distance
+        to its report, and the updated re-init mask."""
+        p = self.params
         n = p.n_particles
-        # contiguous slots (the usual case: a stable set of agents) are views, not copies
-        contiguous = bool(np.all(np.diff(slots) == 1))
-        sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
-        parts = self._particles[sel]  # (k, N, 3)
-        logw = self._logw[sel]
-        # predict (agents with dt > 0)
-        move = (~init) & (~ignore) & (dt > 0)
-        if move.any():
-            self._predict(parts, logw, move, dt, speed, yaw_rate)
-        # lost track: report far from every particle -> re-init
-        d = parts - meas[:, None, :]
-        d[:, :, 2] = wrap_angle(d[:, :, 2])
-        z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
-        lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
-        init |= lost
+        z2 = _mahalanobis2(parts, meas, sxy, syaw)
+        init = init | ((~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2))
         if init.any():
             ii = np.flatnonzero(init)
             noise = self.rng.standard_normal((len(ii), n, 3))
@@ -231,52 +274,23 @@ class ParticleFilterBank:
             parts[ii] = meas[ii, None, :] + noise
             parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
             logw[ii] = -math.log(n)
-            d = parts - meas[:, None, :]
-            d[:, :, 2] = wrap_angle(d[:, :, 2])
-            z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
-        # weight (all but ignored)
-        upd = ~ignore
+            z2 = _mahalanobis2(parts, meas, sxy, syaw)
+        return z2, init
+
+    def _weight_resample(self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray) -> np.ndarray:
+        """Weights after the measurement (rows in ``upd``), resampled in place where N_eff < N/2."""
+        n = self.params.n_particles
         logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
         logw -= logw.max(axis=1, keepdims=True)
         w = np.exp(logw)
         w /= w.sum(axis=1, keepdims=True)
-        # resample where N_eff < N/2
-        neff = 1.0 / np.sum(w**2, axis=1)
-        rs = upd & (neff < n / 2)
+        rs = upd & (1.0 / np.sum(w**2, axis=1) < n / 2)
         if rs.any():
             ri = np.flatnonzero(rs)
             idx = systematic_resample_rows(w[ri], self.rng)
             parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
             w[ri] = 1.0 / n
-        # estimate
-        mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
-        mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
-        dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
-        cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
-        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
-        # write back
-        if not contiguous:
-            self._particles[slots] = parts
-        self._logw[sel] = np.log(np.maximum(w, 1e-300))
-        out = []
-        for i, a in enumerate(agent_ids):
-            if not ignore[i]:
-                self._t_ns[a] = int(t_ns[i])
-            out.append(
-                PoseEstimate(
-                    float(mean_xy[i, 0]),
-                    float(mean_xy[i, 1]),
-                    float(mean_yaw[i]),
-                    cov[i],
-                    reinitialised=bool(init[i]),
-                    ignored=bool(ignore[i]),
-                    sigma=float(sig[i]),
-                )
-            )
-        self.stats["reinit"] += int(init.sum())
-        self.stats["ignored_out_of_order"] += int(ignore.sum())
-        self.stats["updates"] += int(upd.sum())
-        return out
+        return w
 
     def _turn(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(effective yaw rate, lateral speed of the reference point) of each row.

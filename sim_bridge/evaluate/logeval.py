@@ -38,7 +38,7 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
     tables, views, occluders, step_s, noise, log_info = read_log(log)
     params.step_length = step_s
     params.fusion_every = 1 if mode != "refused" else max(1, int(round(1.0 / (fusion_hz * step_s))))
-    params.noises = (round(noise, 3),)
+    params.noises = (round(noise, 2),)
     params.variants = ("baseline",)
     params.duration_s = len(tables) * step_s
     cfg_json = recorded_config(log, scenario)
