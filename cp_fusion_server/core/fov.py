@@ -313,24 +313,27 @@ def compute_view(
     return compute_views(spec, [req], margin, static, bin_scale)[0]
 
 
-def compute_views(
-    spec: GridSpec,
-    requests: list[ViewRequest],
-    margin: float = 0.0,
-    static: np.ndarray | None = None,
-    bin_scale: float = 1.0,
-) -> list[AgentView]:
-    """Labels of several agents at once.
+@dataclass
+class _Boxes:
+    """Every agent's boxes (its objects, dilated, then its own footprint) and their cells,
+    grouped by box and boxes by agent, so per-box / per-agent ranges replace per-cell gathers."""
 
-    The sparse geometry (box cells, box-ray intersections, footprint coverage) is vectorised
-    over all agents together, so its per-call overhead is paid once per step; only the dense
-    window work (one gather and one compare per sensor) is per agent.
-    """
-    res = spec.resolution
+    boxes: np.ndarray  # (B, 5) x, y, yaw, length, width
+    owner: np.ndarray  # (B,) agent index
+    is_ego: np.ndarray  # (B,) the agent's own footprint
+    marg: np.ndarray  # (B,) dilation margin
+    obj_start: np.ndarray  # (K,) first object box of each agent
+    n_obj: np.ndarray  # (K,)
+    c_rows: np.ndarray  # cells of all boxes
+    c_cols: np.ndarray
+    c_box: np.ndarray
+    cpb: np.ndarray  # cells per box
+    cell_bounds: np.ndarray  # (K + 1,) each agent's range of cells
+    c_ego: np.ndarray  # per cell: of an own footprint
+
+
+def _gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> _Boxes:
     k_agents = len(requests)
-    if static is not None:
-        static = np.asarray(static, dtype=bool)  # a uint8 map (e.g. rasterize_polygons) works too
-    # ---- boxes of all agents: each agent's objects (dilated), then its ego box
     blocks, owner, local, marg = [], [], [], []
     obj_start = np.zeros(k_agents, dtype=np.int64)
     n_obj = np.zeros(k_agents, dtype=np.int64)
@@ -355,16 +358,35 @@ def compute_views(
     b_local = np.concatenate(local).astype(np.int64) if local else np.zeros(0, np.int64)
     b_marg = np.concatenate(marg) if marg else np.zeros(0)
     c_rows, c_cols, c_box = box_cells(spec, boxes, b_marg)
-    # cells come grouped by box and boxes by agent: per-box / per-agent ranges of the cell
-    # arrays replace per-cell gathers (sequential repeats are much cheaper than gathers)
     cpb = np.bincount(c_box, minlength=len(boxes)) if len(boxes) else np.zeros(0, np.int64)
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
-    cell_bounds = cell_start[agent_box0]
     ego_box = b_local < 0
-    c_ego = np.repeat(ego_box, cpb)
+    return _Boxes(boxes, b_owner, ego_box, b_marg, obj_start, n_obj, c_rows, c_cols, c_box, cpb,
+                  cell_start[agent_box0], np.repeat(ego_box, cpb))
 
-    # ---- sensors of all agents
+
+@dataclass
+class _Sensors:
+    """Every agent's sensors, their polar tables and per-bin range caps (FoV sector, static map)."""
+
+    agent: np.ndarray  # (S,) agent index
+    geo: list[tuple[Sensor, float, int, int, int]]  # sensor, world yaw, radius cells, row, col
+    tables: list[PolarTable]
+    nb: np.ndarray  # bins per sensor
+    off: np.ndarray  # first bin of each sensor
+    sr: np.ndarray
+    sc: np.ndarray
+    sx: np.ndarray  # sensor snapped to its cell centre (see module docstring)
+    sy: np.ndarray
+    range_m: np.ndarray
+    bin_angle: np.ndarray
+    cap: np.ndarray  # per bin: free range in cells (−1 outside the FoV sector)
+
+
+def _gather_sensors(spec: GridSpec, requests: list[ViewRequest], static: np.ndarray | None,
+                    bin_scale: float) -> _Sensors:
+    res = spec.resolution
     s_agent, s_geo, tables = [], [], []
     for k, q in enumerate(requests):
         for sensor in q.sensors:
@@ -374,13 +396,10 @@ def compute_views(
             s_agent.append(k)
             s_geo.append((sensor, syaw, radius, sr, sc))
             tables.append(polar_table(radius, bin_scale))
-    n_s = len(s_geo)
-    s_agent_a = np.array(s_agent, dtype=np.int64)
     nb_s = np.array([t.n_bins for t in tables], dtype=np.int64)
     off_s = np.cumsum(nb_s) - nb_s
     sr_a = np.array([g[3] for g in s_geo], dtype=np.int64)
     sc_a = np.array([g[4] for g in s_geo], dtype=np.int64)
-    # sensor snapped to its cell centre (see module docstring)
     sx_a, sy_a = spec.cell_centre(sr_a, sc_a)
     range_a = np.array([g[0].range for g in s_geo], dtype=np.float64)
     bin_angle = np.concatenate([t.bin_angle for t in tables]) if tables else np.zeros(0)
@@ -398,121 +417,143 @@ def compute_views(
                 tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
                 full[tr0 : tr0 + wr1 - wr0, tc0 : tc0 + wc1 - wc0] = static[wr0:wr1, wc0:wc1]
                 cap[sl] = np.minimum(cap[sl], _static_first_hit(t, full))
+    return _Sensors(np.array(s_agent, dtype=np.int64), s_geo, tables, nb_s, off_s, sr_a, sc_a, sx_a, sy_a, range_a,
+                    bin_angle, cap)
 
-    # ---- (sensor, object box of the same agent) pairs -> first hits per bin
-    hit = cap.copy()
-    cnt = n_obj[s_agent_a] if n_s else np.zeros(0, np.int64)
+
+def _object_hits(b: _Boxes, s: _Sensors, res: float, static: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Per bin, the first hit of the agent's own object boxes (capped); boxes fully covered."""
+    hit = s.cap.copy()
+    n_s = len(s.geo)
+    cnt = b.n_obj[s.agent] if n_s else np.zeros(0, np.int64)
     total = int(cnt.sum())
-    box_full = np.zeros(len(boxes), dtype=bool)
+    box_full = np.zeros(len(b.boxes), dtype=bool)
     if total:
         p_s = np.repeat(np.arange(n_s), cnt)
-        p_b = np.repeat(obj_start[s_agent_a], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        _pair_first_hits(hit, bin_angle, off_s[p_s], nb_s[p_s], sx_a[p_s], sy_a[p_s], boxes[p_b], b_marg[p_b], res)
+        p_b = np.repeat(b.obj_start[s.agent], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        _pair_first_hits(hit, s.bin_angle, s.off[p_s], s.nb[p_s], s.sx[p_s], s.sy[p_s], b.boxes[p_b], b.marg[p_b], res)
         # boxes entirely inside an all-round sensor's range with no static map: fully covered
         if static is None:
-            full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in s_geo])[p_s]
-            bb = boxes[p_b]
-            reach = np.hypot(bb[:, 0] - sx_a[p_s], bb[:, 1] - sy_a[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b_marg[p_b]
-            ok = full_fov & (reach + res <= range_a[p_s])
+            full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in s.geo])[p_s]
+            bb = b.boxes[p_b]
+            reach = np.hypot(bb[:, 0] - s.sx[p_s], bb[:, 1] - s.sy[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b.marg[p_b]
+            ok = full_fov & (reach + res <= s.range_m[p_s])
             box_full[p_b[ok]] = True
+    return hit, box_full
 
-    # ---- coverage of claimed object cells: range, sector, static; not other objects
-    covered = np.repeat(box_full & ~ego_box, cpb)
-    todo = np.flatnonzero(np.repeat(~box_full & ~ego_box, cpb))
+
+def _object_coverage(b: _Boxes, s: _Sensors, box_full: np.ndarray, k_agents: int,
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell, occupied in its agent's labels (claimed object cells its sensors cover: range,
+    sector, static, not other objects; and its own footprint); covered cells per box."""
+    covered = np.repeat(box_full & ~b.is_ego, b.cpb)
+    todo = np.flatnonzero(np.repeat(~box_full & ~b.is_ego, b.cpb))
     part_cells = np.zeros(0, dtype=np.int64)
-    if len(todo) and n_s:
+    if len(todo) and len(s.geo):
         # pairs (cell, sensor of its owner)
-        s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-        own = b_owner[c_box[todo]]
+        s_bounds = np.searchsorted(s.agent, np.arange(k_agents + 1))
+        own = b.owner[b.c_box[todo]]
         ns = s_bounds[own + 1] - s_bounds[own]
         tot = int(ns.sum())
         q_cell = np.repeat(todo, ns)
         q_s = np.repeat(s_bounds[own], ns) + np.arange(tot) - np.repeat(np.cumsum(ns) - ns, ns)
-        dr = (c_rows[q_cell] - sr_a[q_s]).astype(np.float64)
-        dc = (c_cols[q_cell] - sc_a[q_s]).astype(np.float64)
+        dr = (b.c_rows[q_cell] - s.sr[q_s]).astype(np.float64)
+        dc = (b.c_cols[q_cell] - s.sc[q_s]).astype(np.float64)
         dist = np.hypot(dc, dr).astype(np.float32)
-        bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * nb_s[q_s]).astype(np.int64)) % nb_s[q_s]
-        cov_q = dist <= cap[off_s[q_s] + bins].astype(np.float32)
+        bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * s.nb[q_s]).astype(np.int64)) % s.nb[q_s]
+        cov_q = dist <= s.cap[s.off[q_s] + bins].astype(np.float32)
         part_cells = np.unique(q_cell[cov_q])
         covered[part_cells] = True
-    occupied = covered | c_ego
-    obj_cells_all = cpb  # ego boxes counted too: never read
-    obj_cov_all = np.where(box_full, cpb, 0)
+    obj_cov_all = np.where(box_full, b.cpb, 0)
     if len(part_cells):
-        obj_cov_all = obj_cov_all + np.bincount(c_box[part_cells], minlength=len(boxes))
+        obj_cov_all = obj_cov_all + np.bincount(b.c_box[part_cells], minlength=len(b.boxes))
+    return covered | b.c_ego, obj_cov_all
 
-    # ---- dense work per agent: one gather + one compare per sensor window
-    views = []
-    s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-    ego_cells = c_ego
+
+def compute_views(
+    spec: GridSpec,
+    requests: list[ViewRequest],
+    margin: float = 0.0,
+    static: np.ndarray | None = None,
+    bin_scale: float = 1.0,
+) -> list[AgentView]:
+    """Labels of several agents at once.
+
+    The sparse geometry (box cells, box-ray intersections, footprint coverage) is vectorised
+    over all agents together, so its per-call overhead is paid once per step; only the dense
+    window work (one gather and one compare per sensor) is per agent.
+    """
+    res = spec.resolution
+    k_agents = len(requests)
+    if static is not None:
+        static = np.asarray(static, dtype=bool)  # a uint8 map (e.g. rasterize_polygons) works too
+    b = _gather_boxes(spec, requests, margin)
+    s = _gather_sensors(spec, requests, static, bin_scale)
+    hit, box_full = _object_hits(b, s, res, static)
+    occupied, obj_cov_all = _object_coverage(b, s, box_full, k_agents)
+    s_bounds = np.searchsorted(s.agent, np.arange(k_agents + 1))
     ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
-    mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in s_geo])
-    s_ok = (ego_hd[s_agent_a] + mount_r + res <= np.array([g[2] for g in s_geo]) * res) if n_s else np.zeros(0, bool)
-    ego_ok = np.bincount(s_agent_a, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
-    for k, q in enumerate(requests):
-        ca, cb = cell_bounds[k], cell_bounds[k + 1]
-        sens = range(s_bounds[k], s_bounds[k + 1])
-        e_sel = ego_cells[ca:cb]
-        e_rows, e_cols = c_rows[ca:cb][e_sel], c_cols[ca:cb][e_sel]
-        lo_r = [sr_a[i] - s_geo[i][2] for i in sens]
-        hi_r = [sr_a[i] + s_geo[i][2] + 1 for i in sens]
-        lo_c = [sc_a[i] - s_geo[i][2] for i in sens]
-        hi_c = [sc_a[i] + s_geo[i][2] + 1 for i in sens]
-        # the ego footprint lies inside a sensor window unless the range is shorter than the car
-        ego_inside = q.ego_size is None or bool(ego_ok[k])
-        if len(e_rows) and not ego_inside:
-            lo_r.append(int(e_rows.min()))
-            hi_r.append(int(e_rows.max()) + 1)
-            lo_c.append(int(e_cols.min()))
-            hi_c.append(int(e_cols.max()) + 1)
-        if lo_r:
-            r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
-            c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+    mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in s.geo])
+    n_s = len(s.geo)
+    s_ok = (ego_hd[s.agent] + mount_r + res <= np.array([g[2] for g in s.geo]) * res) if n_s else np.zeros(0, bool)
+    ego_ok = np.bincount(s.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
+    return [_agent_view(spec, k, q, b, s, hit, occupied, obj_cov_all, range(s_bounds[k], s_bounds[k + 1]),
+                        q.ego_size is None or bool(ego_ok[k]), static)
+            for k, q in enumerate(requests)]
+
+
+def _agent_view(spec: GridSpec, k: int, q: ViewRequest, b: _Boxes, s: _Sensors, hit: np.ndarray,
+                occupied: np.ndarray, obj_cov_all: np.ndarray, sens: range, ego_inside: bool,
+                static: np.ndarray | None) -> AgentView:
+    """One agent's window: one gather + one compare per sensor, then its occupied cells.
+    ``ego_inside``: the own footprint lies in a sensor window (unless the range is shorter than the car)."""
+    ca, cb = b.cell_bounds[k], b.cell_bounds[k + 1]
+    e_sel = b.c_ego[ca:cb]
+    e_rows, e_cols = b.c_rows[ca:cb][e_sel], b.c_cols[ca:cb][e_sel]
+    lo_r = [s.sr[i] - s.geo[i][2] for i in sens]
+    hi_r = [s.sr[i] + s.geo[i][2] + 1 for i in sens]
+    lo_c = [s.sc[i] - s.geo[i][2] for i in sens]
+    hi_c = [s.sc[i] + s.geo[i][2] + 1 for i in sens]
+    if len(e_rows) and not ego_inside:
+        lo_r.append(int(e_rows.min()))
+        hi_r.append(int(e_rows.max()) + 1)
+        lo_c.append(int(e_cols.min()))
+        hi_c.append(int(e_cols.max()) + 1)
+    if lo_r:
+        r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
+        c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+    else:
+        r0 = r1 = c0 = c1 = 0
+    r1, c1 = max(r1, r0), max(c1, c0)
+    labels = None
+    for i in sens:
+        t = s.tables[i]
+        radius, sr, sc = s.geo[i][2], int(s.sr[i]), int(s.sc[i])
+        wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
+        wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
+        if wr1 <= wr0 or wc1 <= wc0:
+            continue
+        tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
+        tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
+        h_q = t.quantize_hits(hit[s.off[i] : s.off[i] + s.nb[i]])
+        v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
+        if static is not None:
+            v &= ~static[wr0:wr1, wc0:wc1]
+        if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
+            labels = v.view(np.uint8)
         else:
-            r0 = r1 = c0 = c1 = 0
-        r1, c1 = max(r1, r0), max(c1, c0)
-        labels = None
-        for i in sens:
-            t = tables[i]
-            radius, sr, sc = s_geo[i][2], int(sr_a[i]), int(sc_a[i])
-            wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
-            wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
-            if wr1 <= wr0 or wc1 <= wc0:
-                continue
-            tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
-            tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
-            h_q = t.quantize_hits(hit[off_s[i] : off_s[i] + nb_s[i]])
-            v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
-            if static is not None:
-                v &= ~static[wr0:wr1, wc0:wc1]
-            if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
-                labels = v.view(np.uint8)
-            else:
-                if labels is None:
-                    labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-                labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
-        if labels is None:
-            labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-        occ = occupied[ca:cb]
-        occ_r, occ_c = c_rows[ca:cb][occ], c_cols[ca:cb][occ]
-        if not ego_inside:
-            inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
-            occ_r, occ_c = occ_r[inw], occ_c[inw]
-        labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
-        labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
-        o0, o1 = obj_start[k], obj_start[k] + n_obj[k]
-        views.append(
-            AgentView(
-                station_id=q.station_id,
-                r0=r0,
-                c0=c0,
-                labels=labels,
-                occ_rows=occ_r,
-                occ_cols=occ_c,
-                ego_rows=e_rows,
-                ego_cols=e_cols,
-                obj_cells=obj_cells_all[o0:o1],
-                obj_covered=obj_cov_all[o0:o1],
-            )
-        )
-    return views
+            if labels is None:
+                labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+            labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
+    if labels is None:
+        labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    occ = occupied[ca:cb]
+    occ_r, occ_c = b.c_rows[ca:cb][occ], b.c_cols[ca:cb][occ]
+    if not ego_inside:
+        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
+        occ_r, occ_c = occ_r[inw], occ_c[inw]
+    labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
+    labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
+    o0, o1 = b.obj_start[k], b.obj_start[k] + b.n_obj[k]
+    return AgentView(station_id=q.station_id, r0=r0, c0=c0, labels=labels, occ_rows=occ_r, occ_cols=occ_c,
+                     ego_rows=e_rows, ego_cols=e_cols, obj_cells=b.cpb[o0:o1], obj_covered=obj_cov_all[o0:o1])
