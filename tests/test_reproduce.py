@@ -13,23 +13,30 @@ from cp_schemas import models
 from sim_bridge.mcap_io import reader
 
 
-def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, tmp_path):
-    common = ["--scenario", "repro", "--connect", router, "--mode", "client"]
-    log = tmp_path / "run.mcap"
+def _record_live_run(procs, router: str, scenario: str, log, fusion_flags: list[str], link_flags: list[str],
+                     duration: float) -> None:
+    """cp-record + cp-fusion (seed 3, 200 cells, static map from truth) + three cp-agents + cp-sim."""
+    common = ["--scenario", scenario, "--connect", router, "--mode", "client"]
     rec = procs.start(console("cp-record"), *common, "--out", str(log), name="record")
     fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "200",
-                         "--resolution", "0.5", "--tracking", "predict", "--seed", "3", name="fusion")
+                         "--seed", "3", *fusion_flags, name="fusion")
     for sid in (1, 2, 3):
-        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--delay-ms", "60",
-                    "--jitter-ms", "30", "--loss", "0.1", name=f"agent{sid}")
+        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", *link_flags,
+                    name=f"agent{sid}")
     sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
-                      "--pace", "realtime", "--duration", "10", "--connected", "ids:cv1,cv2,cv3",
+                      "--pace", "realtime", "--duration", str(duration), "--connected", "ids:cv1,cv2,cv3",
                       "--wait-agents", "3", "--loc-noise", "1.0", name="sim")
     assert sim.wait(timeout=90) == 0, procs.output(sim)
     time.sleep(1.0)
     for p in (fusion, rec):
         p.terminate()
         p.wait(timeout=20)
+
+
+def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, tmp_path):
+    log = tmp_path / "run.mcap"
+    _record_live_run(procs, router, "repro", log, ["--resolution", "0.5", "--tracking", "predict"],
+                     ["--delay-ms", "60", "--jitter-ms", "30", "--loss", "0.1"], duration=10)
     out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     n = int(out.stdout.split(": ")[1].split()[0])
@@ -104,23 +111,10 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     stated = json.loads(table.read_text())
     assert stated["source"]["seed"] == 11 and stated["sigmas_m"] == [0.0, 1.0]
     assert "roundabout" in stated["source"]["map"]
-    common = ["--scenario", "repcal", "--connect", router, "--mode", "client"]
     log = tmp_path / "run.mcap"
-    rec = procs.start(console("cp-record"), *common, "--out", str(log), name="record")
-    fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "200",
-                         "--motion-model", "centre", "--evidence", "calibrated", "--evidence-table", str(table),
-                         "--seed", "3", name="fusion")
-    for sid in (1, 2, 3):
-        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--delay-ms", "40",
-                    "--jitter-ms", "20", name=f"agent{sid}")
-    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
-                      "--pace", "realtime", "--duration", "6", "--connected", "ids:cv1,cv2,cv3",
-                      "--wait-agents", "3", "--loc-noise", "1.0", name="sim")
-    assert sim.wait(timeout=90) == 0, procs.output(sim)
-    time.sleep(1.0)
-    for p in (fusion, rec):
-        p.terminate()
-        p.wait(timeout=20)
+    _record_live_run(procs, router, "repcal", log, ["--motion-model", "centre", "--evidence", "calibrated",
+                                                    "--evidence-table", str(table)],
+                     ["--delay-ms", "40", "--jitter-ms", "20"], duration=6)
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/reliability/main"])]
     cfg = json.loads(reports[-1].config_json)
     assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +37,7 @@ class AgentInput:
     yaw_std: float = 0.02
     length: float = 4.5
     width: float = 1.8
-    sensors: list[Sensor | tuple[float, ...]] = field(default_factory=lambda: [(2 * math.pi, 50.0, 0.0, 0.0, 0.0)])
+    sensors: Sequence[Sensor | tuple[float, ...]] = field(default_factory=lambda: [(2 * math.pi, 50.0, 0.0, 0.0, 0.0)])
     objects: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
 
     def sensor_list(self) -> list[Sensor]:

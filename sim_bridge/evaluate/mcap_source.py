@@ -60,11 +60,11 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             msg = codec.decode_for_key(lm.topic, lm.message.data)
         except Exception:
             continue
-        if kind == "truth":
+        if isinstance(msg, models.GroundTruth):
             truths.append(msg)
-        elif kind == "cpm_view":
+        elif isinstance(msg, models.AgentView):
             views_seen.setdefault(int(msg.station_id), []).append((int(msg.time_ns), agent_input(msg)))
-        else:
+        elif isinstance(msg, models.CPM):
             sid = int(msg.header.station_id)
             if msg.sensors:  # sent at least every 1 s, not in every CPM
                 last_sensors[sid] = msg.sensors

@@ -30,7 +30,8 @@ from .world import World, fusion_steps
 __all__ = ["published_counts", "read_published", "recorded_config"]
 
 
-def read_published(path: str | Path, scenario: str, region: str = "main") -> tuple[list, dict[int, np.ndarray]]:
+def read_published(path: str | Path, scenario: str, region: str = "main",
+                   ) -> tuple[list[models.FusedGrid], dict[int, tuple[int, np.ndarray, GridSpec]]]:
     """(the region's FusedGrids in time order, truth step -> TruthGrid array) from a log."""
     fused: list[models.FusedGrid] = []
     truth: dict[int, tuple[int, np.ndarray, GridSpec]] = {}
@@ -73,7 +74,7 @@ def _crop_in(spec: GridSpec, world: World) -> tuple[slice, slice]:
     return rows, cols
 
 
-def published_counts(world: World, params, fused: list, truth: dict[int, np.ndarray],
+def published_counts(world: World, params, fused: list[models.FusedGrid], truth: dict[int, tuple[int, np.ndarray, GridSpec]],
                      step_ns: int) -> np.ndarray:
     """Per fusion step of ``world`` (one per truth frame): ``confusion_row`` of the published grid
     nearest that step, or −1 where none is within half a step."""
