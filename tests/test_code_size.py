@@ -19,7 +19,6 @@ EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/fov.py": "ray casting and its vectorised helpers; to be split by sensor model",
     "cp_fusion_server/core/fov.py:_pair_first_hits": "one vectorised first-hit search over ray/occluder pairs",
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
-    "sim_bridge/evaluate/cli.py:main": "the evaluation CLI; to be split by mode",
     "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",
     "sim_bridge/world/sensors.py:observe": "virtual sensor model; to be split by stage",
     "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",

@@ -172,14 +172,16 @@ def _clean(o):
 
 
 @entry_point("cp-eval")
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    t0 = time.monotonic()
+class UsageError(ValueError):
+    """A bad combination of cp-eval arguments (one line, exit code 2)."""
+
+
+def params_from_args(args: argparse.Namespace) -> EvalParams:
+    """The evaluation parameters the flags describe (the protocol's defaults for the roundabout)."""
     configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
     bad = [c for c in configs if c not in CONFIGS]
     if bad:
-        print(f"cp-eval: unknown configuration(s) {bad}; use {','.join(CONFIGS)}", file=sys.stderr)
-        return 2
+        raise UsageError(f"unknown configuration(s) {bad}; use {','.join(CONFIGS)}")
     noises, duration = args.noise, args.duration
     if args.quick:
         noises, duration = (0.0, 2.0), min(duration, 30.0)
@@ -189,8 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         ext = list(STUDY)
     for e in ext:
         if e not in VARIANTS:
-            print(f"cp-eval: unknown extension {e!r}; choose from {', '.join(VARIANTS)}", file=sys.stderr)
-            return 2
+            raise UsageError(f"unknown extension {e!r}; choose from {', '.join(VARIANTS)}")
         if e not in variants:
             variants.append(e)
     roundabout = args.sumocfg is None and args.scenario == "roundabout"
@@ -201,8 +202,6 @@ def main(argv: list[str] | None = None) -> int:
         region = Region(cx, cy, args.aoi_radius)
     elif roundabout:
         region = ROUNDABOUT_REGION
-    sensor = SensorConfig(range_m=rng, fov_deg=args.fov)
-    fusion_every = max(1, int(round(10.0 / args.fusion_hz)))
     from sim_bridge.world.sumo_world import scenario_sumocfg
 
     sumocfg = args.sumocfg
@@ -212,30 +211,43 @@ def main(argv: list[str] | None = None) -> int:
         except FileNotFoundError:
             if args.mcap is None:
                 raise
-    params = EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
-                        configs=configs, variants=tuple(variants), fusion_every=fusion_every,
-                        warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
-                        sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
-                        progress=not args.no_progress)
-    if args.calibrate is not None:
-        return write_calibration(params, args.calibrate, args.motion_model)
+    return EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
+                      configs=configs, variants=tuple(variants), fusion_every=max(1, int(round(10.0 / args.fusion_hz))),
+                      warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
+                      sensor=SensorConfig(range_m=rng, fov_deg=args.fov), connected=args.connected,
+                      jobs=max(1, args.jobs), progress=not args.no_progress)
+
+
+def set_models(args: argparse.Namespace, params: EvalParams) -> dict | None:
+    """The sensor model (measured on its own run unless given) and an evidence table; returns
+    the sensor-model calibration, if one was run."""
     if args.evidence_table is not None:
         from cp_fusion_server.server import load_evidence_table
 
-        try:
-            params.evidence_table = load_evidence_table(args.evidence_table)
-        except ValueError as err:
-            print(f"cp-eval: {err}", file=sys.stderr)
-            return 2
-    calibration = None
+        params.evidence_table = load_evidence_table(args.evidence_table)
     if args.sensor_model == "auto" and args.mcap is None:
         from .runner import calibrate_sensor_model
 
         calibration = calibrate_sensor_model(params)
         params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
-    elif args.sensor_model not in ("auto", "paper"):
+        return calibration
+    if args.sensor_model not in ("auto", "paper"):
         a, b = _floats(args.sensor_model)
         params.sensor_model = (a, b)
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    t0 = time.monotonic()
+    try:
+        params = params_from_args(args)
+        if args.calibrate is not None:
+            return write_calibration(params, args.calibrate, args.motion_model)
+        calibration = set_models(args, params)
+    except ValueError as err:
+        print(f"cp-eval: {err}", file=sys.stderr)
+        return 2
     if args.mcap is not None:
         from .logeval import evaluate_log
 
@@ -244,17 +256,21 @@ def main(argv: list[str] | None = None) -> int:
         res = run_evaluation(params)
     if calibration is not None:
         res["params"]["calibration"] = calibration
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    noise_keys = [f"{n:g}" for n in params.noises]
     cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
+    write_outputs(res, params, args, cmd, t0)
+    return 0
+
+
+def markdown(res: dict, params: EvalParams, cmd: str, t0: float) -> str:
+    """table.md: Table I layout, own-footprint table, published grids, beside the paper, variants."""
+    noise_keys = [f"{n:g}" for n in params.noises]
     md = [f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
           f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
           f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
-          f"{res['params']['sensor_model']}.\n",
-          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")
-          if res["table"] else "",
-          own_footprint_table(res["table"], noise_keys) if res["table"] else ""]
+          f"{res['params']['sensor_model']}.\n"]
+    if res["table"]:
+        md.append(format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)"))
+        md.append(own_footprint_table(res["table"], noise_keys))
     if "published" in res:
         pub = res["published"]["table"]
         md.append(format_table(pub, noise_keys, f"## Published grids of the live chain ({res['published']['grids']} "
@@ -262,20 +278,26 @@ def main(argv: list[str] | None = None) -> int:
         md.append(own_footprint_table(pub, noise_keys))
         if "difference" in res:
             md.append(format_table(res["difference"], noise_keys, "## Published − re-fused (cp6)"))
-    if all(n in noise_keys for n in ("0", "1", "2")):
+    if res["table"] and all(n in noise_keys for n in ("0", "1", "2")):
         md.append("## Beside the paper (0 / 1 / 2 m)\n\n" + comparison_table(res["table"]))
+    variants = list(res.get("variants", {}))
     for v in variants[1:]:
         md.append(format_table(res["variants"][v]["table"], noise_keys, f"## {v}: {VARIANTS[v]}"))
     if len(variants) > 1:
-        md.append("## Extensions against the baseline at the highest noise\n\n"
-                  + extension_table(res, noise_keys[-1]))
-    (out / "table.md").write_text("\n".join(md))
+        md.append("## Extensions against the baseline at the highest noise\n\n" + extension_table(res, noise_keys[-1]))
+    return "\n".join(md)
+
+
+def write_outputs(res: dict, params: EvalParams, args: argparse.Namespace, cmd: str, t0: float) -> None:
+    """OUT/table.md, the plots, OUT/results.json; the table on stdout."""
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(markdown(res, params, cmd, t0))
     files = []
     if not args.no_plots and res["table"]:
         from .plots import write_all
 
-        x0, y0, x1, y1 = world_extent(res, params)
-        files = write_all(res, out, (x0, y0, x1, y1))
+        files = write_all(res, out, world_extent(res, params))
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
@@ -284,7 +306,6 @@ def main(argv: list[str] | None = None) -> int:
     print((out / "table.md").read_text())
     print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
           file=sys.stderr)
-    return 0
 
 
 def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
