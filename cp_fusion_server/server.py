@@ -71,14 +71,16 @@ class ServerConfig(BaseModel):
     static_map: str = Field("none", description="none | truth | a SUMO .poly.xml or GeoJSON file of occluders")
     static_map_sha256: str | None = Field(None, description="--static-map FILE: the file's hash (checked on reproduce)")
     tracking: Literal["reset", "predict"] = "reset"
-    latency_compensation: bool = False
+    latency_compensation: bool = Field(True, description="move objects and poses to fusion time (CPMs are "
+                                       "always older than it: link delay plus the period's phase)")
     trust_weighting: bool = False
     dilation_m: float = Field(0.0, ge=0.0, le=5.0)
     uncertainty_band: float = Field(0.1, ge=0.0, le=0.5)
     cov_threshold_m: float = Field(0.5, gt=0.0)
     # the defaults are the evaluated live configuration (docs/evaluation.md, "The shipped default"):
     # the sensor model measured on a calibration run (roundabout, seed 1042, 30 m sensors), the
-    # centre motion model (the wire's reference point is the vehicle centre) and soft evidence
+    # centre motion model (the wire's reference point is the vehicle centre), soft evidence and
+    # latency compensation
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
@@ -346,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config")
     p.add_argument("--tracking", choices=["reset", "predict"], default=d.tracking,
                    help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay")
-    p.add_argument("--latency-compensation", action="store_true", help="move objects to fusion time")
+    p.add_argument("--latency-compensation", action=argparse.BooleanOptionalAction, default=d.latency_compensation,
+                   help="move objects and poses forward to fusion time by their age")
     p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
     p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
     p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")

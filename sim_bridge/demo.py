@@ -13,6 +13,7 @@ import argparse
 import collections
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -67,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delay-ms", type=float, default=20.0)
     p.add_argument("--jitter-ms", type=float, default=5.0)
     p.add_argument("--loss", type=float, default=0.01)
+    p.add_argument("--fusion-args", default="", metavar="'FLAGS'",
+                   help="extra cp-fusion flags, e.g. '--latency-compensation --evidence binary' (default: none, "
+                        "cp-fusion's defaults, the evaluated configuration)")
     p.add_argument("--grid-size", type=int, default=400)
     p.add_argument("--resolution", type=float, default=0.5)
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
@@ -200,7 +204,8 @@ class Demo:
             if not a.no_record:
                 self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
             self.start("fusion", _bin("cp-fusion"), "--scenario", s, "--static-map", "truth",
-                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed))
+                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed),
+                       *shlex.split(a.fusion_args))
             for sid in range(1, a.agents + 1):
                 self.start(f"agent{sid}", _bin("cp-agent"), "--scenario", s, "--station-id", str(sid),
                            "--source", "sim", "--rate-hz", str(a.rate_hz), "--delay-ms", str(a.delay_ms),

@@ -125,7 +125,14 @@ def imap_runs(state: RunState, items: list, jobs: int):
                 else:
                     os.environ[k] = v
         return
-    yield from (fuse_run(state, t) for t in items)
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # one job, one core (as each worker): --jobs N means N cores
+    try:
+        yield from (fuse_run(state, t) for t in items)
+    finally:
+        cv2.setNumThreads(threads)
 
 
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
