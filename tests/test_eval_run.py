@@ -75,3 +75,5 @@ def test_mcap_log_evaluation(tmp_path):
     _check_table(res["table"], ["0.5"])
     assert res["params"]["mcap"]["truth_frames"] == 150
     assert res["table"]["cp6"]["0.5"]["fov"] > res["table"]["ego"]["0.5"]["fov"]
+    # a log with no fusion server in it: the published-grid scoring says so, the re-fusion is scored
+    assert "no fused grids" in res["published"]["missing"]

@@ -271,7 +271,7 @@ def markdown(res: dict, params: EvalParams, cmd: str, t0: float) -> str:
     if res["table"]:
         md.append(format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)"))
         md.append(own_footprint_table(res["table"], noise_keys))
-    if "published" in res:
+    if "published" in res and "table" in res["published"]:
         pub = res["published"]["table"]
         md.append(format_table(pub, noise_keys, f"## Published grids of the live chain ({res['published']['grids']} "
                                f"grids, {res['published']['scored_frames']} frames scored)"))

@@ -11,6 +11,7 @@ Both are scored for each ego's time of presence; ``difference`` = published − 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,15 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
     res["params"]["mcap"] = {**log_info, "server_config": json.loads(cfg_json) if cfg_json else None, "mode": mode}
     if mode == "refused":
         return res
-    fused, truth = read_published(log, scenario)
+    try:
+        fused, truth = read_published(log, scenario)
+    except ValueError as err:
+        if mode == "published":
+            raise
+        # --score both on a log without a server's grids (e.g. cp-sim and agents only): say so
+        print(f"cp-eval: {err}; scoring the re-fusion only", file=sys.stderr)
+        res["published"] = {"missing": str(err)}
+        return res
     counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)))
     n = params.noises[0]
     egos = [s for s in world.stations if world.in_region[s].any()]
