@@ -8,6 +8,7 @@ Layout (``<s>`` is the scenario, the key space of one run)::
     cp/<s>/truth                       ground truth frame
     cp/<s>/truthgrid                   ground-truth occupancy grid
     cp/<s>/clock                       simulation clock
+    cp/<s>/map                         the map frame's WGS84 origin (retained: queryable + periodic)
     cp/<s>/grid/<region>               fused occupancy grid
     cp/<s>/uncertainty/<region>        uncertainty map
     cp/<s>/reliability/<region>        reliability report
@@ -19,7 +20,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from . import models
+from . import mapframe, models
 
 ROOT = "cp"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -31,6 +32,7 @@ KIND_MODEL: dict[str, type[models.Strict]] = {
     "truth": models.GroundTruth,
     "truthgrid": models.TruthGrid,
     "clock": models.Clock,
+    "map": mapframe.MapFrame,
     "grid": models.FusedGrid,
     "uncertainty": models.UncertaintyMap,
     "reliability": models.ReliabilityReport,
@@ -72,6 +74,10 @@ def truth_grid(scenario: str) -> str:
 
 def clock(scenario: str) -> str:
     return f"{ROOT}/{_chunk(scenario, 'scenario')}/clock"
+
+
+def map_frame(scenario: str) -> str:
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/map"
 
 
 def grid(scenario: str, region: str = "main") -> str:

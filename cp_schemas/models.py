@@ -21,8 +21,11 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-PROTOCOL_VERSION = 1
-"""Version of this contract. Receivers reject any other value (see ``Header``)."""
+PROTOCOL_VERSION = 2
+"""Version of this contract. Receivers reject any other value (see ``Header``).
+
+2: ``ObjectClass`` numbered as ETSI's classes; the scenario's WGS84 origin on ``cp/<s>/map``
+(``cp_schemas.mapframe.MapFrame``). 1: first release (local frame only, coarse classes)."""
 
 MAX_OBJECTS = 255  # ETSI TS 103 324: perceived object container, at most 255 objects
 MAX_SENSORS = 128  # ETSI TS 103 324: sensor information container, at most 128 sensors
@@ -79,13 +82,37 @@ class StationType(IntEnum):
 
 
 class ObjectClass(IntEnum):
-    """Perceived object classification (ETSI-style, coarse)."""
+    """Perceived object classification, numbered one-to-one with ETSI (TS 102 894-2 CDD).
+
+    0..14 are ETSI ``TrafficParticipantType`` numbers (the same numbering as ``StationType``);
+    256 + n is ETSI ``OtherSubClass`` n. Each value has exactly one ETSI ``ObjectClass`` form
+    and back (the table is ``cp_agent.etsi.classes`` and docs/etsi-cpm.md). Protocol version 1
+    numbered coarsely (1 = vehicle), which collided with ETSI's 1 = pedestrian.
+    """
 
     UNKNOWN = 0
-    VEHICLE = 1
-    PERSON = 2
-    ANIMAL = 3
-    OTHER = 4
+    PEDESTRIAN = 1
+    CYCLIST = 2
+    MOPED = 3
+    MOTORCYCLE = 4
+    PASSENGER_CAR = 5
+    BUS = 6
+    LIGHT_TRUCK = 7
+    HEAVY_TRUCK = 8
+    TRAILER = 9
+    SPECIAL_VEHICLE = 10
+    TRAM = 11
+    LIGHT_VRU_VEHICLE = 12
+    ANIMAL = 13
+    AGRICULTURAL = 14
+    OTHER_UNKNOWN = 256
+    OTHER_SINGLE_OBJECT = 257
+    OTHER_MULTIPLE_OBJECTS = 258
+    OTHER_BULK_MATERIAL = 259
+    # coarse names kept for readability; aliases of the ETSI numbers above
+    VEHICLE = 5
+    PERSON = 1
+    OTHER = 257
 
 
 class SourceKind(IntEnum):

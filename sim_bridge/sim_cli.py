@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from cp_schemas import keys
+from cp_schemas import keys, mapframe
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 
 from .world import wire
@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hybrid: remove a real vehicle's mirror after this many s without a CPM")
     p.add_argument("--occluder-types", default=None,
                    help="comma list of SUMO polygon types that block sight (default: all polygons)")
+    p.add_argument("--origin", default=None, metavar="LAT,LON[,ALT]",
+                   help="WGS84 point of the map frame's (0, 0), published retained on cp/<s>/map "
+                        "(default: origin.json beside the .sumocfg; none: no map frame, with a warning)")
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
@@ -225,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
             # message's age against its own wall clock (cp-listen, fusion, the harness).
             offset_ns = (time.time_ns() // world.step_ns) * world.step_ns - world.time_ns
             log.info("stamps are UTC (offset %.3f s)", offset_ns / 1e9)
+        map_service = _start_map_frame(bus, args, cfg_path, offset_ns)
         t0 = time.monotonic()
         last_progress = t0
         sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
@@ -289,6 +293,8 @@ def run(args: argparse.Namespace) -> int:
                     if hybrid is not None:
                         log.info("hybrid: %s", hybrid.status())
         finally:
+            if map_service is not None:
+                map_service.close()
             wall = time.monotonic() - t0
             log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
                      "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
@@ -308,6 +314,20 @@ def run(args: argparse.Namespace) -> int:
                 Path(args.summary_json).write_text(json.dumps(summary, indent=2))
             world.close()
     return 0
+
+
+def _start_map_frame(bus, args: argparse.Namespace, cfg_path: Path, offset_ns: int):
+    """Publish the scenario's geo-reference (cp/<s>/map), retained, for the whole run."""
+    frame = mapframe.resolve(args.scenario, cfg_path, args.origin,
+                             utc_offset_ns=0 if offset_ns else time.time_ns())
+    if frame is None:
+        log.warning("no WGS84 origin for %s: pass --origin LAT,LON[,ALT] or add %s beside it; "
+                    "without it no cp/%s/map is published and ETSI bridges cannot geo-reference CPMs",
+                    cfg_path, mapframe.ORIGIN_FILE, args.scenario)
+        return None
+    log.info("map frame origin %s (%s) on %s", frame.origin.as_text(), frame.origin_source,
+             keys.map_frame(args.scenario))
+    return mapframe.MapFrameService(bus, frame)
 
 
 def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,

@@ -49,7 +49,7 @@ class RejectedMessage(BaseModel):
     truncated: bool = False
 
 
-MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE_MODELS}
+MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in (*models.WIRE_MODELS, *keys.KIND_MODEL.values())}
 
 
 @lru_cache(maxsize=None)
