@@ -128,3 +128,9 @@ class Origin:
         """ENU yaw at (lat, lon) (rad CCW from east there) -> map yaw."""
         ex, ey = self.rotate_from(lat_deg, lon_deg, math.cos(yaw_local), math.sin(yaw_local))
         return math.atan2(ey, ex)
+
+    def vectors_from_map(self, lat_deg: float, lon_deg: float, x, y):
+        """Inverse of ``vectors_to_map``: map-frame horizontal vectors -> (east, north) at (lat, lon)."""
+        v = np.stack(np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), 0.0), -1) @ self._R  # type: ignore[attr-defined]
+        en = v @ enu_basis(lat_deg, lon_deg)[:2].T
+        return en[..., 0], en[..., 1]

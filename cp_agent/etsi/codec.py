@@ -1,0 +1,194 @@
+"""UPER bytes <-> project CPMs: the ETSI CPM codec, with the 1398-byte limit and segmentation.
+
+    spec = asn1.load(asn1_dir)                          # compiled once
+    codec = EtsiCodec(spec, GeoContext.from_frame(frame))
+    datagrams, deferred = codec.encode_segments(cpm)    # each <= 1398 B
+    decoded = codec.decode(datagram)                    # DecodedCpm, constraints checked
+    cpm = codec.to_cpm(decoded, seq=0)
+
+Containers are open types (``WrappedCpmContainer``): each is encoded to UPER on its own and
+the octets go into the wrapper (asn1tools' representation of an open type), and back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from cp_schemas import models
+
+from . import convert as cv
+from .asn1 import Spec
+
+MAX_SDU = 1398
+"""GeoNetworking's maximum SDU (Vanetza ``itsGnMaxSduSize``): a CPM larger cannot be sent."""
+MAX_SEGMENTS = 8  # MessageSegmentationInfo: totalMsgNo is CardinalNumber3b (1..8)
+PROTOCOL_VERSION = 2  # ItsPduHeader.protocolVersion the CPM V2.1.1 header constraint fixes
+MESSAGE_ID_CPM = 14
+
+_TYPES = {cv.CONTAINER_VEHICLE: "OriginatingVehicleContainer", cv.CONTAINER_RSU: "OriginatingRsuContainer",
+          cv.CONTAINER_SENSORS: "SensorInformationContainer", cv.CONTAINER_REGIONS: "PerceptionRegionContainer",
+          cv.CONTAINER_OBJECTS: "PerceivedObjectContainer"}
+
+
+class EtsiRejected(ValueError):
+    """A datagram that is not a usable ETSI CPM; ``reason`` is the counter name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class DecodedCpm:
+    """One decoded ETSI CPM (or segment): station, management and its containers by id."""
+
+    station_id: int
+    management: dict
+    containers: dict[int, object]
+    segment: tuple[int, int] | None = None  # (thisMsgNo, totalMsgNo)
+
+    @property
+    def reference_time(self) -> int:
+        return int(self.management["referenceTime"])
+
+
+@dataclass
+class EtsiCodec:
+    spec: Spec
+    ctx: cv.GeoContext
+    max_bytes: int = MAX_SDU
+    motion: cv.EgoMotion = field(default_factory=cv.EgoMotion)
+
+    def __post_init__(self) -> None:
+        self._c = self.spec.compiled
+        self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
+
+    # -- encode ------------------------------------------------------------------------
+    def _message(self, cpm: models.CPM, ref: cv.Reference, containers: list[tuple[int, object]],
+                 segment: tuple[int, int] | None) -> bytes:
+        mgmt = cv.management(cpm, self.ctx, ref)
+        if segment is not None:
+            mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
+        # values are in range by construction (cp_agent.etsi.units); decoders check constraints
+        wrapped = [{"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value)}
+                   for cid, value in containers]
+        return self._c.encode("CollectivePerceptionMessage", {
+            "header": {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM,
+                       "stationId": cpm.header.station_id},
+            "payload": {"managementContainer": mgmt, "cpmContainers": wrapped}})
+
+    def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, object]:
+        if cpm.header.station_type == models.StationType.ROAD_SIDE_UNIT:
+            return cv.CONTAINER_RSU, {}
+        return cv.CONTAINER_VEHICLE, cv.vehicle_container(cpm, self.ctx, ref)
+
+    def encode(self, cpm: models.CPM) -> bytes:
+        """One UPER CPM with every object (may exceed ``max_bytes``: see ``encode_segments``)."""
+        ref = cv.reference_of(self.ctx, cpm.originating_vehicle.x, cpm.originating_vehicle.y)
+        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
+        containers = [self._station_container(cpm, ref)]
+        if cpm.sensors:
+            containers.append((cv.CONTAINER_SENSORS, cv.sensor_container(cpm.sensors)))
+        containers.append((cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs))))
+        return self._message(cpm, ref, containers, None)
+
+    def encode_segments(self, cpm: models.CPM, max_segments: int = MAX_SEGMENTS
+                        ) -> tuple[list[bytes], list[models.PerceivedObject]]:
+        """UPER datagrams, each <= ``max_bytes``, and the objects that did not fit (deferred).
+
+        Objects go in the CPM's order (the caller orders them by inclusion priority); when one
+        message cannot hold them all, they are split over up to ``max_segments`` segments
+        (ETSI message segmentation: every segment has the management container with
+        ``segmentationInfo`` and the originating station container; the first also the
+        sensor information container).
+        """
+        ref = cv.reference_of(self.ctx, cpm.originating_vehicle.x, cpm.originating_vehicle.y)
+        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
+        station = self._station_container(cpm, ref)
+        sensors = [(cv.CONTAINER_SENSORS, cv.sensor_container(cpm.sensors))] if cpm.sensors else []
+        whole = self._message(cpm, ref, [station, *sensors, (cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs)))],
+                              None)
+        if len(whole) <= self.max_bytes:
+            return [whole], []
+        sizes = [len(self._c.encode("PerceivedObject", o)) for o in objs]
+        groups: list[list[dict]] = []
+        i = 0
+        while i < len(objs) and len(groups) < max_segments:
+            head = [station, *sensors] if not groups else [station]
+            base = len(self._message(cpm, ref, [*head, (cv.CONTAINER_OBJECTS, cv.object_container([], 0))],
+                                     (1, 1))) + 6  # + length determinants and padding
+            take, used = 0, base
+            while i + take < len(objs) and used + sizes[i + take] <= self.max_bytes:
+                used += sizes[i + take]
+                take += 1
+            if take == 0:
+                break
+            groups.append(objs[i:i + take])
+            i += take
+        out = []
+        for k, g in enumerate(groups):
+            head = [station, *sensors] if k == 0 else [station]
+            seg = (k + 1, len(groups)) if len(groups) > 1 else None
+            msg = self._message(cpm, ref, [*head, (cv.CONTAINER_OBJECTS, cv.object_container(g, len(objs)))], seg)
+            if len(msg) > self.max_bytes:  # the size bound above is conservative; never send an oversize SDU
+                raise AssertionError(f"segment {k + 1} is {len(msg)} B > {self.max_bytes} B")
+            out.append(msg)
+        return out, list(cpm.objects[i:])
+
+    # -- decode ------------------------------------------------------------------------
+    def decode(self, data: bytes) -> DecodedCpm:
+        """Decode and check one UPER CPM; EtsiRejected (with a counter reason) on anything else."""
+        if len(data) > 65535:
+            raise EtsiRejected("too_large", f"{len(data)} B")
+        if len(data) >= 6:  # ItsPduHeader: 8 + 8 + 32 bits, the same for every ITS message
+            version, message_id = data[0], data[1]
+            if message_id != MESSAGE_ID_CPM or version != PROTOCOL_VERSION:
+                raise EtsiRejected("not_cpm_v2", f"messageId {message_id}, protocolVersion {version} "
+                                                 f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})")
+        try:
+            msg = self._c.decode("CollectivePerceptionMessage", data, check_constraints=True)
+            h = msg["header"]
+            containers: dict[int, object] = {}
+            for w in msg["payload"]["cpmContainers"]:
+                cid = w["containerId"]
+                if cid in containers:
+                    raise EtsiRejected("duplicate_container", f"container {cid} twice")
+                if cid in _TYPES:
+                    containers[cid] = self._c.decode(_TYPES[cid], w["containerData"], check_constraints=True)
+        except EtsiRejected:
+            raise
+        except Exception as e:  # noqa: BLE001 - asn1tools raises several error types for bad input
+            raise EtsiRejected("malformed_uper", f"{type(e).__name__}: {str(e)[:200]}") from None
+        seg = msg["payload"]["managementContainer"].get("segmentationInfo")
+        return DecodedCpm(h["stationId"], msg["payload"]["managementContainer"], containers,
+                          (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None)
+
+    def to_cpm(self, d: DecodedCpm, *, seq: int, source: models.SourceKind = models.SourceKind.REAL,
+               extra_objects: list[dict] | None = None) -> tuple[models.CPM, dict[str, int]]:
+        """The project CPM for a decoded ETSI CPM, and the objects dropped by reason."""
+        from . import units
+        try:
+            ref = cv.reference_back(self.ctx, d.management)
+            t_ns = units.utc_ns(d.reference_time) - self.ctx.utc_offset_ns
+        except cv.Dropped as e:
+            raise EtsiRejected(e.reason, str(e)) from None
+        if t_ns < 0:
+            raise EtsiRejected("before_run", f"reference time {d.reference_time} is before the run's clock starts")
+        ego = cv.ego_back(self.ctx, d.management, d.containers.get(cv.CONTAINER_VEHICLE), ref)
+        vx, vy, yaw_rate = self.motion.update(d.station_id, t_ns, ego["x"], ego["y"], ego["yaw"])
+        raw = list((d.containers.get(cv.CONTAINER_OBJECTS) or {}).get("perceivedObjects", [])) + (extra_objects or [])
+        objects, dropped = cv.objects_back(raw, self.ctx, ref, self._vehicle_set)
+        station_type = (models.StationType.ROAD_SIDE_UNIT if cv.CONTAINER_RSU in d.containers
+                        else models.StationType.PASSENGER_CAR)
+        try:
+            cpm = models.CPM(
+                header=models.Header(station_id=d.station_id, station_type=station_type,
+                                     generation_time_ns=t_ns, seq=seq % 2**32),
+                source=source,
+                originating_vehicle=models.OriginatingVehicle(vx=vx, vy=vy, yaw_rate=yaw_rate, **ego),
+                sensors=cv.sensors_back(d.containers.get(cv.CONTAINER_SENSORS) or []),
+                objects=objects[:models.MAX_OBJECTS])
+        except ValueError as e:
+            raise EtsiRejected("out_of_contract", str(e).splitlines()[0][:200]) from None
+        return cpm, dropped

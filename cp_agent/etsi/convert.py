@@ -1,0 +1,322 @@
+"""Project CPM (map-frame JSON) <-> ETSI CPM V2.1.1 values, field by field (docs/etsi-cpm.md).
+
+Geometry: ETSI positions are offsets (0.01 m) from the reference position, the sending
+station's own position in WGS84, along east/north *at that position*; the project's are map
+metres. The map frame's WGS84 origin (``cp/<s>/map``) links the two: the reference position
+is the ego position projected exactly (``cp_agent.real.geo``), offsets are taken from the
+*quantized* reference position so the only error left on an object is its own 0.005 m rounding.
+
+Values ETSI's CPM does not carry (ego velocity, yaw rate, size, speed std; object velocity
+and yaw stds) come back as the project's "not given" (0 or the model default); ego velocity
+and yaw rate are then estimated from consecutive reference positions (``EgoMotion``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cp_schemas import models
+from cp_schemas.mapframe import MapFrame
+
+from ..real.geo import Origin
+from . import classes
+from . import units as u
+
+CONTAINER_VEHICLE, CONTAINER_RSU, CONTAINER_SENSORS, CONTAINER_REGIONS, CONTAINER_OBJECTS = 1, 2, 3, 4, 5
+SENSOR_TYPES = {"other": 0, "radar": 1, "lidar": 2, "camera": 3, "fusion": 12}
+_SENSOR_BACK = {0: "other", 1: "radar", 2: "lidar", 3: "camera", 4: "camera", 5: "camera", 9: "camera",
+                12: "fusion", 13: "fusion"}
+_UNAVAILABLE_ALT = 800001
+_POS = dict(unit=0.01, hi_valid=4094, out_of_range=4095, unavailable=4096)      # CoordinateConfidence
+_AXIS = dict(unit=0.01, hi_valid=4093, out_of_range=4094, unavailable=4095)     # SemiAxisLength
+_ANG = dict(unit=math.radians(0.1), hi_valid=125, out_of_range=126, unavailable=127)  # angle confidences
+
+
+@dataclass(frozen=True)
+class GeoContext:
+    """What a conversion needs besides the CPM: the map origin and the run clock's UTC offset."""
+
+    origin: Origin
+    utc_offset_ns: int = 0
+
+    @classmethod
+    def from_frame(cls, frame: MapFrame) -> "GeoContext":
+        o = frame.origin
+        return cls(Origin(o.lat, o.lon, o.alt), frame.utc_offset_ns)
+
+
+@dataclass
+class Reference:
+    """The quantized reference position and where it sits in the map frame."""
+
+    lat7: int
+    lon7: int
+    alt_cm: int
+    x: float
+    y: float
+
+    @property
+    def lat(self) -> float:
+        return self.lat7 * 1e-7
+
+    @property
+    def lon(self) -> float:
+        return self.lon7 * 1e-7
+
+
+def reference_of(ctx: GeoContext, x: float, y: float) -> Reference:
+    lat, lon, alt = ctx.origin.to_geodetic(x, y)
+    lat7, lon7 = int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7))
+    alt_cm = u.q_signed_oor(float(alt), 0.01, -100000, 800000)
+    return _place(ctx, lat7, lon7, alt_cm)
+
+
+def _place(ctx: GeoContext, lat7: int, lon7: int, alt_cm: int) -> Reference:
+    alt = None if alt_cm == _UNAVAILABLE_ALT else alt_cm / 100.0
+    rx, ry = ctx.origin.to_local(lat7 * 1e-7, lon7 * 1e-7, alt)
+    return Reference(lat7, lon7, alt_cm, float(rx), float(ry))
+
+
+def _local_yaw(ctx: GeoContext, ref: Reference, yaw_map: float) -> float:
+    e, n = ctx.origin.vectors_from_map(ref.lat, ref.lon, math.cos(yaw_map), math.sin(yaw_map))
+    return math.atan2(float(n), float(e))
+
+
+def _ellipse(ov: models.OriginatingVehicle) -> dict:
+    major_x = ov.x_std >= ov.y_std
+    a, b = (ov.x_std, ov.y_std) if major_x else (ov.y_std, ov.x_std)
+    conf = {k: _AXIS[k] for k in ("hi_valid", "out_of_range", "unavailable")}
+    if a <= 0.0:
+        return {"semiMajorConfidence": 4095, "semiMinorConfidence": 4095, "semiMajorOrientation": 3601}
+    return {"semiMajorConfidence": u.q_confidence(a, 0.01, **conf),
+            "semiMinorConfidence": u.q_confidence(b if b > 0 else a, 0.01, **conf),
+            "semiMajorOrientation": 900 if major_x else 0}
+
+
+def _ellipse_back(e: dict) -> tuple[float, float]:
+    conf = {k: _AXIS[k] for k in ("out_of_range", "unavailable")}
+    a = u.v_confidence(e["semiMajorConfidence"], 0.01, **conf)
+    b = u.v_confidence(e["semiMinorConfidence"], 0.01, **conf)
+    th = math.radians(e["semiMajorOrientation"] / 10.0) if e["semiMajorOrientation"] < 3600 else 0.0
+    # major axis at bearing th (clockwise from north): its east share is sin(th)
+    sx = math.sqrt((a * math.sin(th)) ** 2 + (b * math.cos(th)) ** 2)
+    sy = math.sqrt((a * math.cos(th)) ** 2 + (b * math.sin(th)) ** 2)
+    return sx, sy
+
+
+def _pconf(std: float) -> int:
+    return u.q_confidence(std, 0.01, _POS["hi_valid"], _POS["out_of_range"], _POS["unavailable"])
+
+
+def _pconf_back(code: int) -> float:
+    return u.v_confidence(code, 0.01, _POS["out_of_range"], _POS["unavailable"])
+
+
+def management(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> dict:
+    ov = cpm.originating_vehicle
+    return {
+        "referenceTime": u.its_timestamp(cpm.header.generation_time_ns + ctx.utc_offset_ns),
+        "referencePosition": {
+            "latitude": ref.lat7, "longitude": ref.lon7, "positionConfidenceEllipse": _ellipse(ov),
+            "altitude": {"altitudeValue": ref.alt_cm, "altitudeConfidence": 15},
+        },
+    }
+
+
+def vehicle_container(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> dict:
+    ov = cpm.originating_vehicle
+    heading = (math.pi / 2 - _local_yaw(ctx, ref, ov.yaw)) % (2 * math.pi)  # CW from north
+    code = int(round(math.degrees(heading) * 10.0)) % 3600
+    return {"orientationAngle": {"value": code, "confidence": u.q_confidence(ov.yaw_std, **_ANG)}}
+
+
+def sensor_container(sensors: list[models.SensorInfo]) -> list[dict]:
+    out = []
+    for s in sensors:
+        ref_point = {"xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensor mount_x"),
+                     "yCoordinate": u.q_int(s.mount_y, 0.01, -32767, 32766, "sensor mount_y")}
+        rng = u.q_int(s.range_m, 0.1, 0, 4095, "sensor range_m")
+        if s.fov_deg >= 360.0 - 0.05:
+            shape = ("circular", {"shapeReferencePoint": ref_point, "radius": rng})
+        else:
+            half = math.radians(s.fov_deg) / 2.0
+            shape = ("radial", {"shapeReferencePoint": ref_point, "range": rng,
+                                "horizontalOpeningAngleStart": u.q_angle(s.mount_yaw - half),
+                                "horizontalOpeningAngleEnd": u.q_angle(s.mount_yaw + half)})
+        out.append({"sensorId": s.sensor_id, "sensorType": SENSOR_TYPES[s.sensor_type],
+                    "perceptionRegionShape": shape, "shadowingApplies": True})
+    return out
+
+
+def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[dict]:
+    """ETSI ``PerceivedObject`` values for map-frame objects (geometry for all at once)."""
+    if not objects:
+        return []
+    a = np.array([(o.x - ref.x, o.y - ref.y, o.vx, o.vy, o.yaw) for o in objects], dtype=float)
+    e, n = ctx.origin.vectors_from_map(ref.lat, ref.lon, a[:, 0], a[:, 1])
+    ve, vn = ctx.origin.vectors_from_map(ref.lat, ref.lon, a[:, 2], a[:, 3])
+    ce, cn = ctx.origin.vectors_from_map(ref.lat, ref.lon, np.cos(a[:, 4]), np.sin(a[:, 4]))
+    pos = np.clip(np.rint(np.stack([e, n]) * 100.0), -131072, 131071).astype(int)
+    vel = np.clip(np.rint(np.stack([ve, vn]) * 100.0), -16383, 16382).astype(int)
+    yaw = (np.rint(np.degrees(np.arctan2(cn, ce)) * 10.0).astype(int)) % 3600
+    out = []
+    for k, o in enumerate(objects):
+        out.append({
+            "objectId": o.object_id,
+            "measurementDeltaTime": o.measurement_age_ms,
+            "position": {"xCoordinate": {"value": int(pos[0, k]), "confidence": _pconf(o.x_std)},
+                         "yCoordinate": {"value": int(pos[1, k]), "confidence": _pconf(o.y_std)}},
+            "velocity": ("cartesianVelocity", {"xVelocity": {"value": int(vel[0, k]), "confidence": 127},
+                                               "yVelocity": {"value": int(vel[1, k]), "confidence": 127}}),
+            "angles": {"zAngle": {"value": int(yaw[k]), "confidence": 127}},
+            "objectDimensionY": {"value": u.q_dimension(o.width), "confidence": 32},
+            "objectDimensionX": {"value": u.q_dimension(o.length), "confidence": 32},
+            "objectPerceptionQuality": int(round(o.existence_confidence * 15)),
+            "classification": [{"objectClass": classes.to_etsi(o.classification), "confidence": 101}],
+        })
+    return out
+
+
+def object_container(objects: list[dict], total: int) -> dict:
+    return {"numberOfPerceivedObjects": min(255, total), "perceivedObjects": objects}
+
+
+# --- ETSI -> project ------------------------------------------------------------------------
+
+
+@dataclass
+class EgoMotion:
+    """Ego velocity and yaw rate from consecutive reference positions (ETSI's CPM has none)."""
+
+    max_gap_ns: int = 1_500_000_000
+    _last: dict[int, tuple[int, float, float, float]] = field(default_factory=dict)
+
+    def update(self, station: int, t_ns: int, x: float, y: float, yaw: float) -> tuple[float, float, float]:
+        prev = self._last.get(station)
+        self._last[station] = (t_ns, x, y, yaw)
+        if len(self._last) > 4096:
+            self._last.pop(next(iter(self._last)))
+        if prev is None or not 0 < t_ns - prev[0] <= self.max_gap_ns:
+            return 0.0, 0.0, 0.0
+        dt = (t_ns - prev[0]) / 1e9
+        dyaw = (yaw - prev[3] + math.pi) % (2 * math.pi) - math.pi
+        lim = models.SPEED
+        vx, vy = (x - prev[1]) / dt, (y - prev[2]) / dt
+        if math.hypot(vx, vy) > lim:
+            return 0.0, 0.0, 0.0
+        return vx, vy, max(-models.YAW_RATE, min(models.YAW_RATE, dyaw / dt))
+
+
+class Dropped(ValueError):
+    """An object or message the standard's special values make unusable (counted by reason)."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+def reference_back(ctx: GeoContext, mgmt: dict) -> Reference:
+    rp = mgmt["referencePosition"]
+    if rp["latitude"] == 900000001 or rp["longitude"] == 1800000001:
+        raise Dropped("reference_unavailable", "reference position latitude/longitude unavailable")
+    return _place(ctx, rp["latitude"], rp["longitude"], rp["altitude"]["altitudeValue"])
+
+
+def ego_back(ctx: GeoContext, mgmt: dict, vehicle: dict | None, ref: Reference) -> dict:
+    sx, sy = _ellipse_back(mgmt["referencePosition"]["positionConfidenceEllipse"])
+    yaw, yaw_std = 0.0, 0.0
+    if vehicle is not None:
+        a = vehicle["orientationAngle"]
+        if a["value"] < 3600:
+            yaw = ctx.origin.yaw_to_map(ref.lat, ref.lon, math.pi / 2 - math.radians(a["value"] / 10.0))
+        yaw_std = u.v_confidence(a["confidence"], _ANG["unit"], _ANG["out_of_range"], _ANG["unavailable"])
+    return dict(x=ref.x, y=ref.y, yaw=yaw, x_std=sx, y_std=sy, yaw_std=min(yaw_std, models.ANGLE))
+
+
+def sensors_back(items: list[dict]) -> list[models.SensorInfo]:
+    out = []
+    for s in items:
+        kind, shape = s.get("perceptionRegionShape", (None, None))
+        if kind not in ("radial", "circular"):
+            continue  # other shapes (polygons, ellipses) have no FoV/range form in the project
+        rp = shape.get("shapeReferencePoint", {"xCoordinate": 0, "yCoordinate": 0})
+        common = dict(sensor_id=s["sensorId"], sensor_type=_SENSOR_BACK.get(s["sensorType"], "other"),
+                      mount_x=rp["xCoordinate"] / 100.0, mount_y=rp["yCoordinate"] / 100.0)
+        if kind == "circular":
+            rng = shape["radius"] / 10.0
+            if rng > 0:
+                out.append(models.SensorInfo(fov_deg=360.0, range_m=rng, **common))
+            continue
+        a0, a1 = shape["horizontalOpeningAngleStart"], shape["horizontalOpeningAngleEnd"]
+        width = (a1 - a0) % 3600 or 3600
+        rng = shape["range"] / 10.0
+        if rng > 0 and a0 < 3600 and a1 < 3600:
+            yaw = math.radians(((a0 + width / 2.0) % 3600) / 10.0)
+            out.append(models.SensorInfo(fov_deg=width / 10.0, range_m=rng,
+                                         mount_yaw=yaw - 2 * math.pi if yaw > math.pi else yaw, **common))
+    return out
+
+
+def _class_back(p: dict, vehicle_set: frozenset[int] | None) -> models.ObjectClass:
+    """The most confident classification entry the table knows (101 = unavailable ranks last)."""
+    for entry in sorted(p.get("classification", []), key=lambda c: -(c["confidence"] % 101)):
+        got = classes.from_etsi(entry["objectClass"], vehicle_set)
+        if got is not None:
+            return got
+    return models.ObjectClass.UNKNOWN
+
+
+def _velocity_local(p: dict) -> tuple[float, float]:
+    kind, vel = p.get("velocity", (None, None))
+    if kind == "cartesianVelocity":
+        ve, vn = vel["xVelocity"]["value"], vel["yVelocity"]["value"]
+        if 16383 not in (ve, vn):
+            return ve / 100.0, vn / 100.0
+    elif kind == "polarVelocity" and vel["velocityMagnitude"]["speedValue"] < 16382 \
+            and vel["velocityDirection"]["value"] < 3600:
+        s, d = vel["velocityMagnitude"]["speedValue"] / 100.0, math.radians(vel["velocityDirection"]["value"] / 10.0)
+        return s * math.cos(d), s * math.sin(d)
+    return 0.0, 0.0
+
+
+def objects_back(raw: list[dict], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
+                 ) -> tuple[list[models.PerceivedObject], dict[str, int]]:
+    """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
+    dropped: dict[str, int] = {}
+    keep = []
+    for p in raw:
+        pos = p["position"]
+        if {pos["xCoordinate"]["value"], pos["yCoordinate"]["value"]} & {-131072, 131071}:
+            dropped["position_out_of_range"] = dropped.get("position_out_of_range", 0) + 1
+            continue
+        keep.append(p)
+    if not keep:
+        return [], dropped
+    a = np.array([(p["position"]["xCoordinate"]["value"] / 100.0, p["position"]["yCoordinate"]["value"] / 100.0,
+                   *_velocity_local(p), p.get("angles", {}).get("zAngle", {"value": 3601})["value"]) for p in keep])
+    x, y = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 0], a[:, 1])
+    vx, vy = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 2], a[:, 3])
+    known = a[:, 4] < 3600
+    zl = np.radians(np.where(known, a[:, 4], 0.0) / 10.0)
+    cx, cy = ctx.origin.vectors_to_map(ref.lat, ref.lon, np.cos(zl), np.sin(zl))
+    yaw = np.where(known, np.arctan2(cy, cx), 0.0)
+    default = models.PerceivedObject.model_fields
+    out = []
+    for k, p in enumerate(keep):
+        pos = p["position"]
+        try:
+            out.append(models.PerceivedObject(
+                object_id=p.get("objectId", 0), x=ref.x + float(x[k]), y=ref.y + float(y[k]),
+                vx=float(vx[k]), vy=float(vy[k]), yaw=float(yaw[k]),
+                length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
+                width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
+                x_std=_pconf_back(pos["xCoordinate"]["confidence"]), y_std=_pconf_back(pos["yCoordinate"]["confidence"]),
+                existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
+                classification=_class_back(p, vehicle_set), measurement_age_ms=p["measurementDeltaTime"]))
+        except ValueError as e:
+            reason = "value_set" if "value set" in str(e) else "out_of_contract"
+            dropped[reason] = dropped.get(reason, 0) + 1
+    return out, dropped

@@ -1,0 +1,108 @@
+"""cp-bench etsi: the ETSI UPER codec against the project's JSON, on a simulated run's CPMs.
+
+    cp-bench etsi [--seconds 20] [--objects 30] [--asn1-dir DIR]
+
+Prints (1) UPER encode+decode rate per CPM with N objects on one core (and JSON's, measured in
+the same command, as the baseline ratio), (2) bytes per CPM, JSON vs UPER, over the shipped
+scenario's CPMs, (3) the share of those CPMs within the 1398-byte GeoNetworking SDU, as one
+message and with ETSI segmentation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from cp_schemas import codec, models
+
+from .world import wire
+from .world.sensors import SensorScene, VirtualSensor
+from .world.sumo_world import SumoWorld, scenario_sumocfg
+
+
+def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "roundabout",
+                   connected: str = "type:connected") -> list[models.CPM]:
+    """One CPM per connected vehicle per 0.1 s step from a real SUMO run (in this process)."""
+    from cp_agent.generation import cpm_from_view
+    world = SumoWorld(scenario_sumocfg(scenario), seed=seed, connected=connected)
+    sensors: dict[int, VirtualSensor] = {}
+    seqs: dict[int, int] = {}
+    out: list[models.CPM] = []
+    try:
+        for _ in range(int(round(seconds / world.step_length))):
+            v = world.step()
+            scene = SensorScene(v)
+            for i in world.connected_indices():
+                sid = int(v["station_id"][i])
+                s = sensors.setdefault(sid, VirtualSensor(sid, seed=seed))
+                view = wire.agent_view(s.observe(scene, int(i), world.occluders, world.time_ns))
+                seq = seqs.get(sid, 0)
+                seqs[sid] = seq + 1
+                out.append(cpm_from_view(view, seq=seq, generation_time_ns=view.time_ns))
+    finally:
+        world.close()
+    return out
+
+
+def synthetic_cpm(n_objects: int, seed: int = 0) -> models.CPM:
+    rng = np.random.default_rng(seed)
+    objs = [models.PerceivedObject(object_id=i, x=float(rng.uniform(-60, 60)), y=float(rng.uniform(-60, 60)),
+                                   vx=float(rng.normal(0, 8)), vy=float(rng.normal(0, 8)),
+                                   yaw=float(rng.uniform(-math.pi, math.pi)), x_std=0.2, y_std=0.2,
+                                   existence_confidence=0.9) for i in range(n_objects)]
+    return models.CPM(header=models.Header(station_id=1, generation_time_ns=5_000_000_000, seq=0),
+                      originating_vehicle=models.OriginatingVehicle(x=3.0, y=-4.0, yaw=0.7, vx=8.0, x_std=0.3,
+                                                                    y_std=0.3),
+                      sensors=[models.SensorInfo(fov_deg=120.0, range_m=60.0)], objects=objs)
+
+
+def _rate(fn, min_s: float = 1.0) -> float:
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_s:
+        fn()
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cp_agent.etsi import asn1
+    from cp_agent.etsi.codec import MAX_SDU, EtsiCodec
+    from cp_agent.etsi.convert import GeoContext
+    from cp_agent.real.geo import Origin
+
+    p = argparse.ArgumentParser(prog="cp-bench etsi", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of the shipped scenario")
+    p.add_argument("--objects", type=int, default=30, help="objects per CPM for the rate figure")
+    p.add_argument("--asn1-dir", default=None, help=f"ETSI ASN.1 directory (default ${asn1.ENV})")
+    p.add_argument("--seed", type=int, default=7)
+    args = p.parse_args(argv)
+    try:
+        spec = asn1.load(args.asn1_dir)
+    except asn1.Asn1Missing as e:
+        raise SystemExit(f"cp-bench etsi: {e}") from None
+    c = EtsiCodec(spec, GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9))
+    cpm = synthetic_cpm(args.objects)
+    uper, js = c.encode(cpm), codec.encode(cpm)
+    r_uper = _rate(lambda: c.to_cpm(c.decode(c.encode(cpm)), seq=0))
+    r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)))
+    print(f"codec, one core, CPM with {args.objects} objects (encode + decode + conversion):")
+    print(f"  UPER {r_uper:8.0f} CPM/s  ({len(uper)} B)   JSON {r_json:8.0f} CPM/s  ({len(js)} B)   "
+          f"UPER/JSON rate {r_uper / r_json:.2f}")
+    cpms = simulated_cpms(args.seconds, seed=args.seed)
+    sizes = np.array([(len(codec.encode(m)), len(c.encode(m)), len(m.objects)) for m in cpms])
+    seg = [c.encode_segments(m) for m in cpms]
+    n_seg = np.array([len(s[0]) for s in seg])
+    deferred = sum(len(s[1]) for s in seg)
+    print(f"roundabout, {args.seconds:g} s, {len(cpms)} CPMs, objects per CPM mean {sizes[:, 2].mean():.1f} "
+          f"max {sizes[:, 2].max()}:")
+    for name, col in (("JSON", 0), ("UPER", 1)):
+        b = sizes[:, col]
+        print(f"  {name}: bytes per CPM mean {b.mean():7.0f}  p50 {np.median(b):7.0f}  max {b.max():7d}  "
+              f"within {MAX_SDU} B: {100.0 * (b <= MAX_SDU).mean():5.1f} %")
+    print(f"  UPER/JSON bytes {sizes[:, 1].sum() / sizes[:, 0].sum():.3f}; with segmentation: "
+          f"{100.0 * np.mean(n_seg >= 1):.1f} % sent, {int((n_seg > 1).sum())} CPMs segmented, "
+          f"{deferred} objects deferred")
+    return 0
