@@ -54,15 +54,14 @@ MAX_LENGTH = 30.0
 MAX_WIDTH = 5.0
 TWO_PI = 2.0 * math.pi + 1e-9
 
+C = models.ObjectClass
 CLASS_NAMES = {
-    "unknown": models.ObjectClass.UNKNOWN, "vehicle": models.ObjectClass.VEHICLE,
-    "car": models.ObjectClass.VEHICLE, "truck": models.ObjectClass.VEHICLE, "bus": models.ObjectClass.VEHICLE,
-    "van": models.ObjectClass.VEHICLE, "motorcycle": models.ObjectClass.VEHICLE,
-    "person": models.ObjectClass.PERSON, "pedestrian": models.ObjectClass.PERSON,
-    "cyclist": models.ObjectClass.PERSON, "bicycle": models.ObjectClass.PERSON,
-    "animal": models.ObjectClass.ANIMAL, "other": models.ObjectClass.OTHER,
+    "unknown": C.UNKNOWN, "vehicle": C.PASSENGER_CAR, "car": C.PASSENGER_CAR, "truck": C.HEAVY_TRUCK,
+    "bus": C.BUS, "van": C.LIGHT_TRUCK, "trailer": C.TRAILER, "tram": C.TRAM, "moped": C.MOPED,
+    "motorcycle": C.MOTORCYCLE, "person": C.PEDESTRIAN, "pedestrian": C.PEDESTRIAN, "cyclist": C.CYCLIST,
+    "bicycle": C.CYCLIST, "scooter": C.LIGHT_VRU_VEHICLE, "animal": C.ANIMAL, "other": C.OTHER_SINGLE_OBJECT,
 }
-"""Cyclists count as PERSON (vulnerable road users), as in ETSI's VRU grouping."""
+"""Names a record may use for ``class``; numbers are ``ObjectClass`` (= ETSI's) numbers."""
 
 
 def _err(kind: str, msg: str) -> PydanticCustomError:
