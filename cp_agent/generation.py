@@ -51,6 +51,11 @@ class EtsiInclusion:
             del self._last[k]
         return chosen
 
+    def defer(self, objects: list[models.PerceivedObject]) -> None:
+        """Objects selected but not sent (no room in the message): due again next time."""
+        for o in objects:
+            self._last.pop(o.object_id, None)
+
     def sensors_due(self, t_ns: int) -> bool:
         if self._last_sensors_ns is None or t_ns - self._last_sensors_ns >= self.sensor_gap_ns:
             self._last_sensors_ns = t_ns
