@@ -6,6 +6,7 @@ hands raw bytes to a handler; all checking happens in ``Intake``.
     udp:PORT       one record per datagram (≤ 64 KiB), on --bind (default 127.0.0.1)
     tcp:PORT       NDJSON stream, any number of clients one after another or at once
     zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
+    ros2           ROS 2 topics (CDR) via rmw_zenoh or zenoh-bridge-ros2dds (``cp_agent.ros2.reader``)
 """
 
 from __future__ import annotations
@@ -33,12 +34,12 @@ def parse_input(spec: str) -> tuple[str, int | None]:
     s = str(spec).strip().lower()
     if s in ("stdin", "-"):
         return "stdin", None
-    if s == "zenoh":
-        return "zenoh", None
+    if s in ("zenoh", "ros2"):
+        return s, None
     kind, _, port = s.partition(":")
     if kind in ("udp", "tcp") and port.isdigit() and 0 <= int(port) < 65536:
         return kind, int(port)
-    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh")
+    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2")
 
 
 class _Reader:
@@ -192,7 +193,8 @@ class ZenohReader(_Reader):
 
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
-                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None):
+                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None,
+                ros2=None, origin=None):
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
@@ -201,5 +203,8 @@ def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str =
     if kind == "tcp":
         return TcpReader(handler, log, bind, port)
     if bus is None:
-        raise ValueError("--input zenoh needs the bus")
+        raise ValueError(f"--input {kind} needs the bus")
+    if kind == "ros2":
+        from ..ros2.reader import Ros2Reader
+        return Ros2Reader(handler, log, bus, scenario, ros2, map_origin=origin)
     return ZenohReader(handler, log, bus, real_key(scenario, station_id))

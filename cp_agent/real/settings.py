@@ -22,7 +22,7 @@ class RealSettings:
 
 def add_arguments(g: argparse._ArgumentGroup) -> None:
     g.add_argument("--input", default=None, metavar="PATH",
-                   help="real: stdin | udp:PORT | tcp:PORT | zenoh (CPMs on cp/<s>/real/<station-id>)")
+                   help="real: stdin | udp:PORT | tcp:PORT | zenoh (CPMs on cp/<s>/real/<station-id>) | ros2 (see --ros-*)")
     g.add_argument("--origin", default=None, metavar="LAT,LON[,ALT]",
                    help="real: WGS84 point that is (0, 0) of the local map frame (needed for wgs84 records)")
     g.add_argument("--bind", default="127.0.0.1", help="real: address for udp/tcp inputs (loopback by default)")

@@ -24,13 +24,17 @@ from . import SourceContext
 class RealSource:
     name = "real"
 
-    add_arguments = staticmethod(real_settings.add_arguments)
+    @staticmethod
+    def add_arguments(g: argparse._ArgumentGroup) -> None:
+        from ..ros2 import reader as ros2_reader
+        real_settings.add_arguments(g)
+        ros2_reader.add_arguments(g)
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
             raise SystemExit("cp-agent: --source real takes no argument; choose the path with --input")
         if not args.input:
-            raise SystemExit("cp-agent: --source real needs --input stdin | udp:PORT | tcp:PORT | zenoh")
+            raise SystemExit("cp-agent: --source real needs --input stdin | udp:PORT | tcp:PORT | zenoh | ros2")
         try:
             parse_input(args.input)
         except ValueError as e:
@@ -38,6 +42,10 @@ class RealSource:
         self.spec = args.input
         self.bind = args.bind
         self.settings = real_settings.from_args(args)
+        self.ros2 = None
+        if parse_input(args.input)[0] == "ros2":
+            from ..ros2 import reader as ros2_reader
+            self.ros2 = ros2_reader.from_args(args)
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
         self._lock = threading.Lock()
@@ -51,7 +59,8 @@ class RealSource:
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
             self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
-                                      scenario=ctx.scenario, station_id=ctx.station_id)
+                                      scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
+                                      origin=s.origin)
         except OSError as e:
             raise SystemExit(f"cp-agent: cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader.start()
@@ -63,6 +72,10 @@ class RealSource:
             if kind == "too_long":
                 self.intake.touch()
                 self.intake.reject("too_long", "line longer than 256 KiB, skipped", where)
+                return
+            if kind not in ("record", "cpm"):  # a reader's own refusal (e.g. ros2 bad_cdr): detail in payload
+                self.intake.touch()
+                self.intake.reject(kind, payload.decode(errors="replace") or kind, where)
                 return
             view = (self.intake.accept_cpm(payload, where) if kind == "cpm"
                     else self.intake.accept(payload, where))
