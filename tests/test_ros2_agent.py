@@ -124,3 +124,72 @@ def test_ros2_topics_in_occupancy_grid_out(router: str, procs, tmp_path: Path, s
     assert cell(ego_x + 12.0, 0.0) >= 60 and 0 <= cell(ego_x + 6.0, 0.0) <= 40
     assert cell(-45.0, -45.0) == -1  # outside the vehicle's 50 m: no information
     assert "bad_cdr" in out
+
+
+def _ros_cpm_builder():
+    from cp_agent.etsi import asn1
+    from cp_agent.etsi.codec import EtsiCodec
+    from cp_agent.etsi.convert import GeoContext
+    from cp_agent.real.geo import Origin
+    from cp_agent.ros2 import etsi_msgs
+    from helpers.etsi_asn1 import asn1_dir
+
+    d = asn1_dir()
+    spec = asn1.load(d)
+    etsi = EtsiCodec(spec, GeoContext(Origin.parse("48.2656,11.6707,480"), utc_offset_ns=0))
+    builder = etsi_msgs.RosBuilder(types.typestore(), d)
+    msgtype = etsi_msgs.register(types.typestore(), d)
+
+    def ros_cpm(t_ns: int, ego_x: float) -> bytes:
+        """The vehicle's CPM as etsi_its_cpm_ts_msgs CDR (built from the UPER one's values)."""
+        cpm = models.CPM(
+            header=models.Header(station_id=STATION, generation_time_ns=t_ns, seq=0),
+            originating_vehicle=models.OriginatingVehicle(x=ego_x, y=0.0, x_std=0.05, y_std=0.05),
+            objects=[models.PerceivedObject(object_id=3, x=ego_x + 12.0, y=0.0, x_std=0.1, y_std=0.1)])
+        value = spec.compiled.decode("CollectivePerceptionMessage", etsi.encode(cpm))
+        for w in value["payload"]["cpmContainers"]:
+            w["containerData"] = spec.compiled.decode(etsi_msgs.CONTAINERS[w["containerId"] - 1], w["containerData"])
+        return types.encode(builder.build("CollectivePerceptionMessage", value), msgtype)
+
+    return ros_cpm, msgtype, d
+
+
+def test_ros2_etsi_cpm_topic_to_grid(router: str, procs, tmp_path: Path) -> None:
+    ros_cpm, msgtype, asn1_path = _ros_cpm_builder()
+    style = topics.KeyStyle("rmw_zenoh", domain=0)
+    common = ["--scenario", SCEN, "--connect", router, "--mode", "client"]
+    agent = procs.start(console("cp-agent"), *common, "--station-id", str(STATION), "--source", "real",
+                        "--input", "ros2", "--ros-odom-topic", "", "--ros-objects-topic", "",
+                        "--ros-cpm-topic", "/etsi/cpm", "--asn1-dir", str(asn1_path),
+                        "--origin", "48.2656,11.6707,480", name="agent")
+    procs.start(console("cp-fusion"), *common, "--grid-size", "200", "--resolution", "0.5", "--clock", "wall",
+                "--max-age-ms", "2000", name="fusion")
+    cpm_key = style.publish_key("/etsi/cpm", msgtype)
+    assert "etsi_its_cpm_ts_msgs::msg::dds_::CollectivePerceptionMessage_" in cpm_key
+    grids_back = []
+    with Bus(BusConfig(mode="client", connect=[router])) as bus:
+        occ_sub = bus.session.declare_subscriber(style.subscribe_key("/cp/fused_grid", types.OCCUPANCY_GRID),
+                                                 lambda s: grids_back.append(s.payload.to_bytes()))
+        cpm_in = bus.subscribe(keys.cpm(SCEN, STATION), maxsize=1000)
+        ready = time.monotonic() + 30
+        while "real vehicle input: ros2" not in procs.output(agent) and time.monotonic() < ready:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        deadline = time.monotonic() + 40
+        i = 0
+        while time.monotonic() < deadline and (i < 10 or len(grids_back) < 3):
+            bus.session.put(cpm_key, ros_cpm(time.time_ns(), 0.1 * i))
+            i += 1
+            time.sleep(0.1)
+        cpms = [r.msg for r in cpm_in.drain() if r.ok]
+        occ_sub.undeclare()
+    out = procs.output(agent)
+    assert agent.poll() is None and cpms, out
+    last = cpms[-1]
+    assert last.source == models.SourceKind.REAL and len(last.objects) == 1
+    assert last.objects[0].x - last.originating_vehicle.x == pytest.approx(12.0, abs=0.02)
+    assert len(grids_back) >= 3, out[-3000:]
+    grid = types.decode(grids_back[-1], types.OCCUPANCY_GRID)
+    res, ox, oy = grid.info.resolution, grid.info.origin.position.x, grid.info.origin.position.y
+    at = int((0.0 - oy) / res) * grid.info.width + int((last.objects[0].x - ox) / res)
+    assert int(grid.data[at]) >= 60

@@ -35,6 +35,8 @@ class Ros2Settings:
     world_frame: str = "map"
     body_frame: str = "base_link"
     ros_origin: Origin | None = None
+    cpm_topic: str | None = None
+    asn1_dir: str | None = None
 
 
 def add_arguments(g: argparse._ArgumentGroup) -> None:
@@ -49,6 +51,11 @@ def add_arguments(g: argparse._ArgumentGroup) -> None:
                    help="ros2: geometry_msgs/PoseWithCovarianceStamped topic, instead of odometry")
     g.add_argument("--ros-objects-topic", default="/detections",
                    help="ros2: vision_msgs/Detection3DArray topic ('' for none)")
+    g.add_argument("--ros-cpm-topic", default="",
+                   help="ros2: etsi_its_cpm_ts_msgs/CollectivePerceptionMessage topic of the vehicle's own CPMs "
+                        "('' for none; needs --asn1-dir and --origin)")
+    g.add_argument("--asn1-dir", default=None,
+                   help="ros2: ETSI CPM ASN.1 directory the CPM message types are made from (default $CP_ETSI_ASN1)")
     g.add_argument("--ros-grid-topic", default="/cp/fused_grid",
                    help="ros2: where the fused grid goes as nav_msgs/OccupancyGrid ('' for nowhere)")
     g.add_argument("--ros-world-frame", default="map", help="ros2: frame of odometry poses and world-frame boxes")
@@ -63,14 +70,17 @@ def from_args(args: argparse.Namespace) -> Ros2Settings:
         origin = Origin.parse(args.ros_origin) if args.ros_origin else None
         s = Ros2Settings(style, odom_topic=args.ros_odom_topic or "", pose_topic=args.ros_pose_topic or None,
                          objects_topic=args.ros_objects_topic or None, grid_topic=args.ros_grid_topic or None,
-                         world_frame=args.ros_world_frame, body_frame=args.ros_body_frame, ros_origin=origin)
-        for t in (s.pose_topic or s.odom_topic, s.objects_topic, s.grid_topic):
+                         world_frame=args.ros_world_frame, body_frame=args.ros_body_frame, ros_origin=origin,
+                         cpm_topic=args.ros_cpm_topic or None, asn1_dir=args.asn1_dir)
+        for t in (s.pose_topic or s.odom_topic, s.objects_topic, s.grid_topic, s.cpm_topic):
             if t:
                 style.subscribe_key(t, types.ODOMETRY)  # validates the name
     except ValueError as e:
         raise SystemExit(f"cp-agent: {e}") from None
-    if not (s.pose_topic or s.odom_topic):
-        raise SystemExit("cp-agent: --input ros2 needs --ros-odom-topic or --ros-pose-topic")
+    if not (s.pose_topic or s.odom_topic or s.cpm_topic):
+        raise SystemExit("cp-agent: --input ros2 needs --ros-odom-topic, --ros-pose-topic or --ros-cpm-topic")
+    if s.cpm_topic and not args.origin:
+        raise SystemExit("cp-agent: --ros-cpm-topic needs --origin LAT,LON[,ALT] (ETSI positions are WGS84)")
     return s
 
 
@@ -94,20 +104,29 @@ class Ros2Reader:
             lat, lon, _ = map_origin.to_geodetic(0.0, 0.0)
             self._shift = settings.ros_origin.to_local(float(lat), float(lon))
         ego_type = types.POSE_COV if settings.pose_topic else types.ODOMETRY
-        self.ego_key = settings.keys.subscribe_key(settings.pose_topic or settings.odom_topic, ego_type)
+        ego_topic = settings.pose_topic or settings.odom_topic
+        self.ego_key = settings.keys.subscribe_key(ego_topic, ego_type) if ego_topic else None
         self._ego_type = ego_type
+        self.cpm_key = self._etsi = None
+        if settings.cpm_topic:
+            self._etsi = _RosCpm(settings.asn1_dir, map_origin)
+            self.cpm_key = settings.keys.subscribe_key(settings.cpm_topic, self._etsi.msgtype)
         self.objects_key = (settings.keys.subscribe_key(settings.objects_topic, types.DETECTIONS)
                             if settings.objects_topic else None)
         self.grid_key = (settings.keys.publish_key(settings.grid_topic, types.OCCUPANCY_GRID)
                          if settings.grid_topic else None)
         self.describe = f"ros2 {settings.keys.flavour} ego {self.ego_key}" + (
+            f", cpm {self.cpm_key}" if self.cpm_key else "") + (
             f", objects {self.objects_key}" if self.objects_key else "") + (
             f", grid -> {self.grid_key}" if self.grid_key else "")
 
     def start(self) -> None:
         types.typestore()  # register types before the first sample arrives
         s = self.bus.session
-        self._subs.append(s.declare_subscriber(self.ego_key, self._on_ego))
+        if self.ego_key:
+            self._subs.append(s.declare_subscriber(self.ego_key, self._on_ego))
+        if self.cpm_key:
+            self._subs.append(s.declare_subscriber(self.cpm_key, self._on_cpm))
         if self.objects_key:
             self._subs.append(s.declare_subscriber(self.objects_key, self._on_objects))
         if self.grid_key:
@@ -131,6 +150,19 @@ class Ros2Reader:
             self._ego, self._ego_ns = ego, t
         if self.objects_key is None:
             self._emit(t, ego, [], f"ros2 {sample.key_expr}")
+
+    def _on_cpm(self, sample) -> None:
+        where = f"ros2 {sample.key_expr}"
+        msg = self._decode(sample, self._etsi.msgtype, where)
+        if msg is None:
+            return
+        try:
+            cpm = self._etsi.convert(msg)
+        except Exception as e:  # noqa: BLE001 - EtsiRejected or a value the conversion cannot use
+            self.handler(str(e)[:200].encode(), where, getattr(e, "reason", "bad_etsi_cpm"))
+            return
+        from cp_schemas import codec
+        self.handler(codec.encode(cpm), where, "cpm")
 
     def _on_objects(self, sample) -> None:
         where = f"ros2 {sample.key_expr}"
@@ -177,3 +209,35 @@ class Ros2Reader:
             except Exception:  # noqa: BLE001
                 pass
         self._subs.clear()
+
+
+class _RosCpm:
+    """etsi_its_cpm_ts_msgs CPMs -> project CPMs, through the ETSI codec's conversion."""
+
+    def __init__(self, asn1_dir: str | None, map_origin: Origin | None) -> None:
+        from ..etsi import asn1
+        from ..etsi.codec import EtsiCodec
+        from ..etsi.convert import GeoContext
+        from . import etsi_msgs
+        try:
+            spec = asn1.load(asn1_dir)
+        except asn1.Asn1Missing as e:
+            raise SystemExit(f"cp-agent: {e}") from None
+        if map_origin is None:
+            raise SystemExit("cp-agent: --ros-cpm-topic needs --origin LAT,LON[,ALT]")
+        self.dir = spec.directory
+        self.msgtype = etsi_msgs.register(types.typestore(), self.dir)
+        self.codec = EtsiCodec(spec, GeoContext(map_origin, utc_offset_ns=0))
+        self._to_asn1 = etsi_msgs.to_asn1
+
+    def convert(self, msg):
+        from cp_schemas import models
+        from ..etsi.codec import DecodedCpm
+        v = self._to_asn1(msg, self.dir)
+        mgmt = v["payload"]["managementContainer"]
+        containers = {w["containerId"]: w["containerData"] for w in v["payload"]["cpmContainers"]}
+        seg = mgmt.get("segmentationInfo")
+        d = DecodedCpm(v["header"]["stationId"], mgmt, containers,
+                       (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None)
+        cpm, _ = self.codec.to_cpm(d, seq=0, source=models.SourceKind.REAL)
+        return cpm
