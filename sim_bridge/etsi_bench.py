@@ -88,9 +88,17 @@ def main(argv: list[str] | None = None) -> int:
     uper, js = c.encode(cpm), codec.encode(cpm)
     r_uper = _rate(lambda: c.to_cpm(c.decode(c.encode(cpm)), seq=0))
     r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)))
+    d = c.decode(uper)
+    r_conv = _rate(lambda: c.to_cpm(d, seq=0))
+    objs = c.spec.compiled.decode("PerceivedObjectContainer", c.spec.compiled.encode(
+        "PerceivedObjectContainer", d.containers[5]))
+    r_asn1 = _rate(lambda: c.spec.compiled.decode("PerceivedObjectContainer", c.spec.compiled.encode(
+        "PerceivedObjectContainer", objs)))
     print(f"codec, one core, CPM with {args.objects} objects (encode + decode + conversion):")
     print(f"  UPER {r_uper:8.0f} CPM/s  ({len(uper)} B)   JSON {r_json:8.0f} CPM/s  ({len(js)} B)   "
           f"UPER/JSON rate {r_uper / r_json:.2f}")
+    print(f"  of which: asn1tools encode+decode of the object container alone {r_asn1:8.0f}/s; "
+          f"ETSI values -> project CPM alone {r_conv:8.0f}/s")
     cpms = simulated_cpms(args.seconds, seed=args.seed)
     sizes = np.array([(len(codec.encode(m)), len(c.encode(m)), len(m.objects)) for m in cpms])
     seg = [c.encode_segments(m) for m in cpms]
@@ -105,4 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  UPER/JSON bytes {sizes[:, 1].sum() / sizes[:, 0].sum():.3f}; with segmentation: "
           f"{100.0 * np.mean(n_seg >= 1):.1f} % sent, {int((n_seg > 1).sum())} CPMs segmented, "
           f"{deferred} objects deferred")
+    print("crowded CPMs (synthetic objects 60 m around the sender):")
+    for n in (30, 49, 60, 120, 255):
+        m = synthetic_cpm(n, seed=n)
+        parts, left = c.encode_segments(m)
+        print(f"  {n:3d} objects: one message {len(c.encode(m)):5d} B -> {len(parts)} segment(s) "
+              f"max {max(len(x) for x in parts)} B, {len(left)} deferred")
     return 0
