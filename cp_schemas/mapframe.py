@@ -60,16 +60,20 @@ class MapFrame(models.Strict):
         return models.Header._version(v)
 
 
-def parse_origin(text: str) -> GeoPoint:
-    """``LAT,LON[,ALT]`` (degrees, metres) -> GeoPoint; ValueError with the fix on bad text."""
+def origin_numbers(text: str) -> tuple[float, ...]:
+    """``LAT,LON[,ALT]`` -> numbers; ValueError with the fix on bad text (shared by every --origin)."""
     parts = [p.strip() for p in str(text).split(",")]
     if len(parts) not in (2, 3):
-        raise ValueError(f"origin wants LAT,LON[,ALT], got {text!r}")
+        raise ValueError(f"--origin wants LAT,LON[,ALT], got {text!r}")
     try:
-        vals = [float(p) for p in parts]
+        return tuple(float(p) for p in parts)
     except ValueError:
-        raise ValueError(f"origin wants numbers LAT,LON[,ALT], got {text!r}") from None
-    return GeoPoint(**dict(zip(("lat", "lon", "alt"), vals)))
+        raise ValueError(f"--origin wants numbers LAT,LON[,ALT], got {text!r}") from None
+
+
+def parse_origin(text: str) -> GeoPoint:
+    """``LAT,LON[,ALT]`` (degrees, metres) -> GeoPoint."""
+    return GeoPoint(**dict(zip(("lat", "lon", "alt"), origin_numbers(text), strict=False)))
 
 
 def scenario_origin(sumocfg: Path) -> GeoPoint | None:

@@ -54,7 +54,10 @@ def test_uper_from_the_obu_reaches_the_fused_grid(router: str, procs, tmp_path: 
         grids_seen: list[models.FusedGrid] = []
         cpms: list[models.CPM] = []
         i = 0
-        while time.monotonic() < deadline and (i < 12 or len([g for g in grids_seen if OBU_STATION in g.header.agents]) < 5):
+        def fused() -> int:
+            return len([g for g in grids_seen if OBU_STATION in g.header.agents])
+
+        while time.monotonic() < deadline and (i < 12 or fused() < 5):
             datagrams, deferred = etsi.encode_segments(_obu_cpm(time.time_ns(), 120 if i % 3 == 0 else 4,
                                                                 ego_x=0.1 * i))
             assert deferred == [] and all(len(d) <= 1398 for d in datagrams)

@@ -86,7 +86,7 @@ def test_project_to_etsi_and_back_within_etsi_resolution(etsi) -> None:
     assert math.hypot(ov.x - ob.x, ov.y - ob.y) < 0.009  # 1e-7 deg reference position
     assert _close_angle(ov.yaw, ob.yaw, math.radians(0.05))
     assert 0 <= ob.x_std - ov.x_std <= 0.01 / u.Z95 and 0 <= ob.y_std - ov.y_std <= 0.01 / u.Z95
-    for a, b in zip(cpm.objects, back.objects):
+    for a, b in zip(cpm.objects, back.objects, strict=True):
         assert a.object_id == b.object_id and a.classification == b.classification
         assert abs(a.x - b.x) <= 0.0051 and abs(a.y - b.y) <= 0.0051  # 0.01 m offsets
         assert abs(a.vx - b.vx) <= 0.0051 and abs(a.vy - b.vy) <= 0.0051
@@ -135,7 +135,8 @@ def test_timestamp_its_counts_leap_seconds() -> None:
 
 
 @pytest.mark.parametrize("payload,reason", [
-    (b"", "malformed_uper"), (b"\x00", "malformed_uper"), (b"\xff" * 40, "not_cpm_v2"), (b"\x02\x0e" + b"\xff" * 40, "malformed_uper"),
+    (b"", "malformed_uper"), (b"\x00", "malformed_uper"), (b"\xff" * 40, "not_cpm_v2"),
+    (b"\x02\x0e" + b"\xff" * 40, "malformed_uper"),
     (b"\x02\x02" + b"\x00" * 20, "not_cpm_v2"),
 ])
 def test_hostile_datagrams_are_rejected_by_reason(etsi, payload: bytes, reason: str) -> None:

@@ -20,9 +20,11 @@ def test_generated_cpm_types_follow_the_etsi_its_messages_rules() -> None:
     p = "etsi_its_cpm_ts_msgs/"
     assert defs[p + "msg/Latitude"] == "int32 value\n"
     assert defs[p + "msg/TimestampIts"] == "uint64 value\n"
-    assert defs[p + "msg/ObjectClass"].splitlines()[:2] == ["uint8 choice", p + "TrafficParticipantType vehicle_sub_class"]
+    assert defs[p + "msg/ObjectClass"].splitlines()[:2] == [
+        "uint8 choice", p + "TrafficParticipantType vehicle_sub_class"]
     po = defs[p + "msg/PerceivedObject"].splitlines()
-    assert po[:3] == [p + "Identifier2B object_id", "bool object_id_is_present", p + "DeltaTimeMilliSecondSigned measurement_delta_time"]
+    assert po[:3] == [p + "Identifier2B object_id", "bool object_id_is_present",
+                      p + "DeltaTimeMilliSecondSigned measurement_delta_time"]
     assert defs[p + "msg/WrappedCpmContainer"].splitlines()[1:] == [
         p + f"{c} container_data_{etsi_msgs.snake(c)}" for c in etsi_msgs.CONTAINERS]
     assert defs[p + "msg/VruClusterProfiles"] == "uint8[] value\nuint8 bits_unused\n"

@@ -62,7 +62,7 @@ def _resolve_value(v, named: dict[str, int]) -> int:
 def patch_value_sets(parsed: dict) -> list[ValueSet]:
     """Rewrite named-value unions in member constraints to their PER-effective range, in place."""
     fixed: list[ValueSet] = []
-    for mod_name, mod in parsed.items():
+    for mod in parsed.values():
         for type_name, t in mod.get("types", {}).items():
             for m in t.get("members", []) or []:
                 if not isinstance(m, dict) or "restricted-to" not in m:

@@ -107,8 +107,8 @@ class EtsiCodec:
         objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
         station = self._station_container(cpm, ref)
         sensors = [(cv.CONTAINER_SENSORS, cv.sensor_container(cpm.sensors))] if cpm.sensors else []
-        whole = self._message(cpm, ref, [station, *sensors, (cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs)))],
-                              None)
+        all_objects = (cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs)))
+        whole = self._message(cpm, ref, [station, *sensors, all_objects], None)
         if len(whole) <= self.max_bytes:
             return [whole], []
         sizes = [len(self._c.encode("PerceivedObject", o)) for o in objs]

@@ -313,7 +313,8 @@ def objects_back(raw: list[dict], ctx: GeoContext, ref: Reference, vehicle_set: 
                 vx=float(vx[k]), vy=float(vy[k]), yaw=float(yaw[k]),
                 length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
                 width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
-                x_std=_pconf_back(pos["xCoordinate"]["confidence"]), y_std=_pconf_back(pos["yCoordinate"]["confidence"]),
+                x_std=_pconf_back(pos["xCoordinate"]["confidence"]),
+                y_std=_pconf_back(pos["yCoordinate"]["confidence"]),
                 existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
                 classification=_class_back(p, vehicle_set), measurement_age_ms=p["measurementDeltaTime"]))
         except ValueError as e:

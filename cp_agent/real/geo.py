@@ -77,14 +77,8 @@ class Origin:
     @classmethod
     def parse(cls, text: str) -> "Origin":
         """``LAT,LON[,ALT]`` in degrees (and metres)."""
-        parts = [p.strip() for p in str(text).split(",")]
-        if len(parts) not in (2, 3):
-            raise ValueError(f"--origin wants LAT,LON[,ALT], got {text!r}")
-        try:
-            vals = [float(p) for p in parts]
-        except ValueError:
-            raise ValueError(f"--origin wants numbers LAT,LON[,ALT], got {text!r}") from None
-        return cls(*vals)
+        from cp_schemas.mapframe import origin_numbers
+        return cls(*origin_numbers(text))
 
     def to_local(self, lat_deg, lon_deg, alt_m=None):
         """(x east, y north) metres in the map frame. Altitude defaults to the origin's."""
