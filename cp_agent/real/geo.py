@@ -75,7 +75,7 @@ class Origin:
         object.__setattr__(self, "_R", enu_basis(self.lat, self.lon))
 
     @classmethod
-    def parse(cls, text: str) -> "Origin":
+    def parse(cls, text: str) -> Origin:
         """``LAT,LON[,ALT]`` in degrees (and metres)."""
         from cp_schemas.mapframe import origin_numbers
         return cls(*origin_numbers(text))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from cp_schemas import keys, models
+from cp_schemas.errors import ConfigurationError
 
 from . import SourceContext
 
@@ -15,7 +16,7 @@ class SimSource:
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
-            raise SystemExit("cp-agent: --source sim takes no argument")
+            raise ConfigurationError("--source sim takes no argument")
         self.views = 0
         self.rejected = 0
         self._last_ns = -1

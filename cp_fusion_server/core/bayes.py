@@ -23,8 +23,9 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from cp_schemas.geometry.grid import GridSpec
+
 from .fov import AgentView
-from .grid import GridSpec
 
 __all__ = [
     "SensorModel",
@@ -55,7 +56,7 @@ class SensorModel(BaseModel):
         super().__init__(**kwargs)
 
     @model_validator(mode="after")
-    def _informative(self) -> "SensorModel":
+    def _informative(self) -> SensorModel:
         if self.p_m1_given_a1 < self.p_m1_given_a0:
             raise ValueError("P(M=1|A=1) must not be below P(M=1|A=0)")
         return self
@@ -78,7 +79,7 @@ class SensorModel(BaseModel):
         """Log-odds increment (negative) of a cell the agent labels free."""
         return math.log(self.p_m0_given_a1 / self.p_m0_given_a0)
 
-    def softened(self, w: float) -> "SensorModel":
+    def softened(self, w: float) -> SensorModel:
         """Model pulled toward 0.5 (no information) by trust ``w`` in [0, 1]: p' = 0.5 + w(p − 0.5)."""
         w = min(max(float(w), 0.0), 1.0)
         if w == 1.0:
@@ -231,8 +232,6 @@ def fuse_logodds(
 def _count_tables(l_occ: float, l_free: float, band: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """256×256 tables [n_occ, n_free] of log-odds, probability and uncertainty (cached: the
     sensor models rarely change)."""
-    from .reliability import uncertain_mask  # local: reliability imports this module
-
     a = np.arange(256, dtype=np.float64)
     t_lo = np.multiply(a[:, None], l_occ) + np.multiply(a[None, :], l_free)
     t_p = logodds_to_prob(t_lo)
@@ -288,3 +287,13 @@ def prob_to_logodds(p: np.ndarray | float) -> np.ndarray:
     """Log-odds of probability ``p``."""
     p = np.asarray(p, dtype=np.float64)
     return np.log(p / (1.0 - p))
+
+
+def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
+    """Cells with |p − 0.5| < band, computed on log-odds (monotone, no sigmoid needed)."""
+    if band <= 0:
+        return np.zeros(logodds.shape, dtype=bool)
+    if band >= 0.5:
+        return np.ones(logodds.shape, dtype=bool)
+    lim = float(prob_to_logodds(0.5 + band))
+    return np.abs(logodds) < lim

@@ -27,15 +27,16 @@ import pydantic_core
 from mcap.writer import CompressionType, Writer
 
 from cp_schemas import codec
+from cp_schemas.errors import StorageError
 
-from . import foxglove, registry
+from . import registry, visuals
 
 PROFILE = ""
 LIBRARY = "cp-hybrid sim_bridge.mcap_io"
 MAX_REJECTED_PAYLOAD = 256 * 1024
 
 
-class RecordingError(RuntimeError):
+class RecordingError(StorageError, RuntimeError):
     """The recording cannot go on (I/O error). The message names the file and the cause."""
 
 
@@ -153,9 +154,7 @@ class LogWriter:
         self._file = None
 
     def _maybe_rotate(self) -> None:
-        if self.rotate_bytes and self._file.tell() >= self.rotate_bytes:
-            pass
-        elif self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
+        if self.rotate_bytes and self._file.tell() >= self.rotate_bytes or self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
             pass
         else:
             return
@@ -199,7 +198,7 @@ class LogWriter:
 
     def write_visual(self, topic: str, schema_name: str, obj: dict, log_time_ns: int, publish_time_ns: int) -> None:
         cid = self._channel_id(
-            topic, schema_name, lambda: foxglove.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
+            topic, schema_name, lambda: visuals.schema_bytes(schema_name), {"cp.kind": registry.KIND_VISUAL}
         )
         data = pydantic_core.to_json(obj)  # ~5x faster than json.dumps
         self._add(cid, log_time_ns, data, publish_time_ns)
@@ -243,11 +242,10 @@ class LogWriter:
             self.write_rejected(key, payload, rej, receive_ns)
             self.tick()
             return None
-        publish = registry.stamp_ns(msg)
-        self.write_raw(key, payload, receive_ns, publish, model)
-        if self.visuals:
-            for topic, schema_name, obj in registry.visuals_for(key, msg):
-                self.write_visual(topic, schema_name, obj, receive_ns, publish)
+        d = registry.describe(key, msg, with_visuals=self.visuals)
+        self.write_raw(key, payload, receive_ns, d.stamp_ns, d.model)
+        for topic, schema_name, obj in d.visuals:
+            self.write_visual(topic, schema_name, obj, receive_ns, d.stamp_ns)
         self.tick()
         return msg
 
@@ -292,7 +290,7 @@ class LogWriter:
             except OSError:
                 pass
 
-    def __enter__(self) -> "LogWriter":
+    def __enter__(self) -> LogWriter:
         return self
 
     def __exit__(self, *exc) -> None:
