@@ -2,27 +2,23 @@
 
 Every position on the bus is in metres of one local East-North-Up map frame. ``MapFrame``
 says where that frame's (0, 0) is in WGS84, so any receiver (an ETSI bridge, a real vehicle,
-a viewer) can turn map metres into latitude/longitude and back (``cp_agent.real.geo.Origin``
+a viewer) can turn map metres into latitude/longitude and back (``cp_schemas.geodesy.Origin``
 does the exact ellipsoid maths), and how to turn the run's clock into UTC.
 
-The message is *retained*: the publisher answers Zenoh queries on the key with the current
-frame (a late joiner asks once, ``fetch``) and also re-publishes it periodically, so every
-recording of ``cp/<s>/**`` holds it (cp-record writes it as a channel like any other key).
+The message is *retained* (``cp_schemas.map_service``): the publisher answers Zenoh queries on
+the key with the current frame (a late joiner asks once, ``fetch``) and also re-publishes it
+periodically, so every recording of ``cp/<s>/**`` holds it.
 """
 
 from __future__ import annotations
 
 import json
-import logging
-import threading
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
 from . import models
-
-log = logging.getLogger("cp.mapframe")
 
 ORIGIN_FILE = "origin.json"
 """Sidecar file next to a scenario's .sumocfg: ``{"lat": .., "lon": .., "alt": ..}``."""
@@ -96,60 +92,3 @@ def resolve(scenario: str, sumocfg: Path | None, cli_origin: str | None, utc_off
     if point is None:
         return None
     return MapFrame(scenario=scenario, origin=point, origin_source="scenario", utc_offset_ns=utc_offset_ns)
-
-
-class MapFrameService:
-    """Keeps ``cp/<s>/map`` retained: answers queries and re-publishes every ``period_s``."""
-
-    def __init__(self, bus, frame: MapFrame, period_s: float = 1.0) -> None:
-        from . import codec, keys
-        self.bus, self.frame, self.period_s = bus, frame, period_s
-        self.key = keys.map_frame(frame.scenario)
-        self.payload = codec.encode(frame)
-        self._stop = threading.Event()
-        self._queryable = bus.session.declare_queryable(self.key, self._answer)
-        self.bus.publish(self.key, self.payload)
-        self._thread = threading.Thread(target=self._run, name="map-frame", daemon=True)
-        self._thread.start()
-
-    def _answer(self, query) -> None:
-        try:
-            query.reply(self.key, self.payload)
-        except Exception as e:  # noqa: BLE001 - a failed reply must not stop the service
-            log.debug("map frame reply failed: %s", e)
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
-            try:
-                self.bus.publish(self.key, self.payload)
-            except Exception as e:  # noqa: BLE001 - the session may be closing
-                log.debug("map frame publish failed: %s", e)
-                return
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        try:
-            self._queryable.undeclare()
-        except Exception:  # noqa: BLE001
-            pass
-
-
-def fetch(bus, scenario: str, timeout_s: float = 2.0) -> MapFrame | None:
-    """Ask the bus for the scenario's MapFrame (a query, then the periodic publication)."""
-    from . import codec, keys
-    key = keys.map_frame(scenario)
-    try:
-        for reply in bus.session.get(key, timeout=min(timeout_s, 1.0)):
-            if reply.ok is not None:
-                return codec.decode(MapFrame, reply.ok.payload.to_bytes())
-    except Exception as e:  # noqa: BLE001 - fall back to waiting for the periodic put
-        log.debug("map frame query failed: %s", e)
-    inbox = bus.subscribe(key, maxsize=4)
-    try:
-        r = inbox.get(timeout=timeout_s)
-        if r is not None and r.ok:
-            return r.msg  # type: ignore[return-value]
-    finally:
-        inbox.close()
-    return None

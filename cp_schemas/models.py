@@ -86,7 +86,7 @@ class ObjectClass(IntEnum):
 
     0..14 are ETSI ``TrafficParticipantType`` numbers (the same numbering as ``StationType``);
     256 + n is ETSI ``OtherSubClass`` n. Each value has exactly one ETSI ``ObjectClass`` form
-    and back (the table is ``cp_agent.etsi.classes`` and docs/etsi-cpm.md). Protocol version 1
+    and back (the table is ``cp_schemas.etsi.classes`` and docs/etsi-cpm.md). Protocol version 1
     numbered coarsely (1 = vehicle), which collided with ETSI's 1 = pedestrian.
     """
 

@@ -26,7 +26,6 @@ from .world.sumo_world import SumoWorld, scenario_sumocfg
 def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "roundabout",
                    connected: str = "type:connected") -> list[models.CPM]:
     """One CPM per connected vehicle per 0.1 s step from a real SUMO run (in this process)."""
-    from cp_agent.generation import cpm_from_view
     world = SumoWorld(scenario_sumocfg(scenario), seed=seed, connected=connected)
     sensors: dict[int, VirtualSensor] = {}
     seqs: dict[int, int] = {}
@@ -41,7 +40,8 @@ def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "rounda
                 view = wire.agent_view(s.observe(scene, int(i), world.occluders, world.time_ns))
                 seq = seqs.get(sid, 0)
                 seqs[sid] = seq + 1
-                out.append(cpm_from_view(view, seq=seq, generation_time_ns=view.time_ns))
+                out.append(models.CPM(header=models.Header(station_id=sid, generation_time_ns=view.time_ns, seq=seq),
+                                      originating_vehicle=view.ego, sensors=view.sensors, objects=view.objects))
     finally:
         world.close()
     return out
@@ -68,10 +68,10 @@ def _rate(fn, min_s: float = 1.0) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cp_agent.etsi import asn1
-    from cp_agent.etsi.codec import MAX_SDU, EtsiCodec
-    from cp_agent.etsi.convert import GeoContext
-    from cp_agent.real.geo import Origin
+    from cp_schemas.etsi import asn1
+    from cp_schemas.etsi.codec import MAX_SDU, EtsiCodec
+    from cp_schemas.etsi.convert import GeoContext
+    from cp_schemas.geodesy import Origin
 
     p = argparse.ArgumentParser(prog="cp-bench etsi", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of the shipped scenario")
@@ -79,10 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--asn1-dir", default=None, help=f"ETSI ASN.1 directory (default ${asn1.ENV})")
     p.add_argument("--seed", type=int, default=7)
     args = p.parse_args(argv)
-    try:
-        spec = asn1.load(args.asn1_dir)
-    except asn1.Asn1Missing as e:
-        raise SystemExit(f"cp-bench etsi: {e}") from None
+    spec = asn1.load(args.asn1_dir)  # Asn1Missing: one line and exit 4 from cp-bench
     c = EtsiCodec(spec, GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9))
     cpm = synthetic_cpm(args.objects)
     uper, js = c.encode(cpm), codec.encode(cpm)

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from cp_schemas import keys, mapframe
+from cp_schemas import keys, map_service, mapframe
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 from cp_schemas.cli import entry_point
 from cp_schemas.errors import ConfigurationError
@@ -329,7 +329,7 @@ def _start_map_frame(bus, args: argparse.Namespace, cfg_path: Path, offset_ns: i
         return None
     log.info("map frame origin %s (%s) on %s", frame.origin.as_text(), frame.origin_source,
              keys.map_frame(args.scenario))
-    return mapframe.MapFrameService(bus, frame)
+    return map_service.MapFrameService(bus, frame)
 
 
 def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,

@@ -10,15 +10,15 @@ from pathlib import Path
 
 import asn1tools
 import numpy as np
-
 from conftest import console, free_port
-from cp_agent.etsi import asn1
-from cp_agent.etsi.codec import EtsiCodec
-from cp_agent.etsi.convert import GeoContext
-from cp_agent.real.geo import Origin
-from cp_schemas import grids, keys, mapframe, models
-from cp_schemas.bus import Bus, BusConfig
 from helpers.etsi_asn1 import asn1_dir
+
+from cp_schemas import grids, keys, map_service, mapframe, models
+from cp_schemas.bus import Bus, BusConfig
+from cp_schemas.etsi import asn1
+from cp_schemas.etsi.codec import EtsiCodec
+from cp_schemas.etsi.convert import GeoContext
+from cp_schemas.geodesy import Origin
 
 SCEN = "obu"
 ORIGIN = "48.2656,11.6707,480"
@@ -116,7 +116,7 @@ def test_virtual_agents_go_out_as_etsi_datagrams_within_1398_bytes(router: str, 
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
         frame = mapframe.MapFrame(scenario=SCEN, origin=mapframe.parse_origin(ORIGIN), origin_source="cli",
                                   utc_offset_ns=1_797_163_200 * 10**9)
-        service = mapframe.MapFrameService(bus, frame)  # the bridge finds the origin on cp/<s>/map
+        service = map_service.MapFrameService(bus, frame)  # the bridge finds the origin on cp/<s>/map
         bridge = procs.start(console("cp-etsi-bridge"), *common, "--asn1-dir", str(asn1_dir()),
                              "--obu-send", f"127.0.0.1:{obu.getsockname()[1]}", "--max-segments", "2",
                              "--status-every", "1", name="bridge")
@@ -131,7 +131,7 @@ def test_virtual_agents_go_out_as_etsi_datagrams_within_1398_bytes(router: str, 
         while time.monotonic() < deadline:
             try:
                 datagrams.append(obu.recv(65535))
-            except socket.timeout:
+            except TimeoutError:
                 if len(datagrams) > 60 and time.monotonic() > deadline - 15:
                     break
         time.sleep(1.5)

@@ -9,14 +9,14 @@ from pathlib import Path
 
 import asn1tools
 import pytest
-
-from cp_agent.etsi import asn1, classes
-from cp_agent.etsi import units as u
-from cp_agent.etsi.codec import EtsiCodec, EtsiRejected
-from cp_agent.etsi.convert import GeoContext
-from cp_agent.real.geo import Origin
-from cp_schemas import codec, models
 from helpers.etsi_asn1 import asn1_dir
+
+from cp_schemas import codec, models
+from cp_schemas.etsi import asn1, classes
+from cp_schemas.etsi import units as u
+from cp_schemas.etsi.codec import EtsiCodec, EtsiRejected
+from cp_schemas.etsi.convert import GeoContext
+from cp_schemas.geodesy import Origin
 from sim_bridge.etsi_bench import synthetic_cpm
 
 UTC_2026 = 1_797_163_200 * 10**9

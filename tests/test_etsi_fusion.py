@@ -9,16 +9,16 @@ import asn1tools
 import cv2
 import numpy as np
 import pytest
+from helpers.etsi_asn1 import asn1_dir
 
-from cp_agent.etsi import asn1
-from cp_agent.etsi.codec import EtsiCodec
-from cp_agent.etsi.convert import GeoContext
-from cp_agent.real.geo import Origin
 from cp_fusion_server.adapters import agent_input_from_cpm
 from cp_fusion_server.core.grid import GridSpec
 from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
 from cp_schemas import codec, models
-from helpers.etsi_asn1 import asn1_dir
+from cp_schemas.etsi import asn1
+from cp_schemas.etsi.codec import EtsiCodec
+from cp_schemas.etsi.convert import GeoContext
+from cp_schemas.geodesy import Origin
 from sim_bridge.etsi_bench import simulated_cpms
 
 VALUE_SET = "TrafficParticipantType (unknown|passengerCar..tram|agricultural)"
@@ -26,7 +26,7 @@ VALUE_SET = "TrafficParticipantType (unknown|passengerCar..tram|agricultural)"
 
 def second_decoder(tmp_path) -> EtsiCodec:
     """asn1tools compiled again, from a text-patched copy of the modules, with named enums:
-    shares no compiled state and none of ``cp_agent.etsi.asn1``'s patching with the encoder."""
+    shares no compiled state and none of ``cp_schemas.etsi.asn1``'s patching with the encoder."""
     files = []
     for p in sorted(asn1_dir().glob("*.asn")):
         text = p.read_text(encoding="latin-1")

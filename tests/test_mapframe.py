@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, console
-from cp_schemas import codec, keys, mapframe, models
+
+from cp_schemas import codec, keys, map_service, mapframe, models
 from cp_schemas.bus import Bus, BusConfig
 from sim_bridge.mcap_io import reader
 
@@ -29,7 +29,7 @@ def test_map_frame_is_retained_on_the_bus_and_recorded(router: str, procs, tmp_p
         deadline = time.monotonic() + 30
         while late is None and time.monotonic() < deadline and sim.poll() is None:
             time.sleep(0.5)
-            late = mapframe.fetch(bus, SCEN, timeout_s=0.5)  # joins after cp-sim published
+            late = map_service.fetch(bus, SCEN, timeout_s=0.5)  # joins after cp-sim published
     assert sim.wait(timeout=60) == 0, procs.output(sim)
     rec.terminate()
     rec.wait(timeout=10)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import console
+
 from cp_agent.ros2 import topics, types
 from cp_schemas import keys, models
 from cp_schemas.bus import Bus, BusConfig
@@ -127,12 +127,13 @@ def test_ros2_topics_in_occupancy_grid_out(router: str, procs, tmp_path: Path, s
 
 
 def _ros_cpm_builder():
-    from cp_agent.etsi import asn1
-    from cp_agent.etsi.codec import EtsiCodec
-    from cp_agent.etsi.convert import GeoContext
-    from cp_agent.real.geo import Origin
-    from cp_agent.ros2 import etsi_msgs
     from helpers.etsi_asn1 import asn1_dir
+
+    from cp_agent.ros2 import etsi_msgs
+    from cp_schemas.etsi import asn1
+    from cp_schemas.etsi.codec import EtsiCodec
+    from cp_schemas.etsi.convert import GeoContext
+    from cp_schemas.geodesy import Origin
 
     d = asn1_dir()
     spec = asn1.load(d)

@@ -4,13 +4,13 @@ names of rmw_zenoh and zenoh-bridge-ros2dds."""
 from __future__ import annotations
 
 import pytest
-
-from cp_agent.etsi import asn1
-from cp_agent.etsi.codec import EtsiCodec
-from cp_agent.etsi.convert import GeoContext
-from cp_agent.real.geo import Origin
-from cp_agent.ros2 import etsi_msgs, topics, types
 from helpers.etsi_asn1 import asn1_dir
+
+from cp_agent.ros2 import etsi_msgs, topics, types
+from cp_schemas.etsi import asn1
+from cp_schemas.etsi.codec import EtsiCodec
+from cp_schemas.etsi.convert import GeoContext
+from cp_schemas.geodesy import Origin
 from sim_bridge.etsi_bench import synthetic_cpm
 
 

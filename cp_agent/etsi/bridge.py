@@ -19,9 +19,9 @@ from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 from cp_schemas import codec, keys, models
+from cp_schemas.etsi.codec import MAX_SEGMENTS, DecodedCpm, EtsiCodec, EtsiRejected
 
 from ..generation import EtsiInclusion
-from .codec import MAX_SEGMENTS, DecodedCpm, EtsiCodec, EtsiRejected
 
 MAX_STATIONS = 1024  # per-station state is capped; the least recently heard station is evicted
 
@@ -91,7 +91,7 @@ class UplinkFromObu:
         while not self._stop.is_set():
             try:
                 data, peer = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 self._expire_segments()
                 continue
             except OSError:
@@ -107,9 +107,10 @@ class UplinkFromObu:
             self._reject(e.reason, e.detail, where)
             return
         if d.segment is not None and d.segment[1] > 1:
-            d = self._join(d, where)
-            if d is None:
+            joined = self._join(d, where)
+            if joined is None:
                 return
+            d = joined
         last = self._last_time.get(d.station_id)
         if last is not None and d.reference_time <= last:
             self._reject("out_of_order" if d.reference_time < last else "duplicate_time",
@@ -190,7 +191,8 @@ class DownlinkToObu:
             if not r.ok:
                 self.counts.rejected[r.rejected.label if r.rejected else "undecodable"] += 1
                 continue
-            self.send(r.msg)  # type: ignore[arg-type]
+            if isinstance(r.msg, models.CPM):
+                self.send(r.msg)
 
     def send(self, cpm: models.CPM) -> list[bytes]:
         """Encode one CPM for the OBU and send it (never raises; returns the datagrams)."""

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import time
 
-from cp_schemas import cli, mapframe
+from cp_schemas import cli, map_service, mapframe
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import Unavailable
+from cp_schemas.etsi import asn1
+from cp_schemas.etsi.codec import MAX_SDU, MAX_SEGMENTS, EtsiCodec
+from cp_schemas.etsi.convert import GeoContext
 
-from . import asn1
 from .bridge import DownlinkToObu, UplinkFromObu
-from .codec import MAX_SDU, MAX_SEGMENTS, EtsiCodec
-from .convert import GeoContext
 
 
 def build_parser():
@@ -52,6 +53,7 @@ def _address(text: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
+@cli.entry_point("cp-etsi-bridge")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-etsi-bridge")
@@ -59,23 +61,24 @@ def main(argv: list[str] | None = None) -> int:
         cli.fail(log, "nothing to bridge: give --obu-listen PORT and/or --obu-send HOST:PORT")
     if not 100 <= args.max_bytes <= 65535 or not 1 <= args.max_segments <= MAX_SEGMENTS:
         cli.fail(log, f"--max-bytes must be 100..65535 and --max-segments 1..{MAX_SEGMENTS}")
+    spec = asn1.load(args.asn1_dir)  # Asn1Missing: exit 4 with the flag to give
     try:
-        spec = asn1.load(args.asn1_dir)
         send_to = _address(args.obu_send) if args.obu_send else None
         stations = {int(s) for s in args.stations.split(",")} if args.stations else None
         frame = mapframe.resolve(args.scenario, None, args.origin) if args.origin else None
-    except (asn1.Asn1Missing, ValueError) as e:
+    except ValueError as e:
         cli.fail(log, str(e).splitlines()[0])
     stop = cli.stop_event()
     with Bus(bus_config_from_args(args)) as bus:
         if frame is None:
-            frame = mapframe.fetch(bus, args.scenario, timeout_s=args.map_timeout)
+            frame = map_service.fetch(bus, args.scenario, timeout_s=args.map_timeout)
             if frame is None:
-                cli.fail(log, f"no map origin: nothing on cp/{args.scenario}/map after {args.map_timeout:g} s "
-                              "(start cp-sim, or pass --origin LAT,LON[,ALT])")
+                raise Unavailable(f"no map origin: nothing on cp/{args.scenario}/map after {args.map_timeout:g} s "
+                                  "(start cp-sim, or pass --origin LAT,LON[,ALT])")
         etsi = EtsiCodec(spec, GeoContext.from_frame(frame), max_bytes=args.max_bytes)
         bus.declare_alive(args.scenario, "etsi-bridge", "0")
-        parts = []
+        parts: list[tuple[str, UplinkFromObu | DownlinkToObu]] = []
+        up: UplinkFromObu | None = None
         try:
             if args.obu_listen is not None:
                 up = UplinkFromObu(bus, args.scenario, etsi, args.bind, args.obu_listen, log)
@@ -85,11 +88,11 @@ def main(argv: list[str] | None = None) -> int:
                                                       etsi_rules=not args.no_etsi_rules,
                                                       max_segments=args.max_segments, stations=stations)))
         except OSError as e:
-            cli.fail(log, f"cannot open the OBU socket: {e}")
+            raise Unavailable(f"cannot open the OBU socket: {e}") from None
         for _, part in parts:
             part.start()
         log.info("bridging %s, origin %s (%s)%s%s", args.scenario, frame.origin.as_text(), frame.origin_source,
-                 f", from OBU on udp {args.bind}:{parts[0][1].port}" if args.obu_listen is not None else "",
+                 f", from OBU on udp {args.bind}:{up.port}" if up is not None else "",
                  f", to OBU at udp {args.obu_send} (<= {args.max_bytes} B)" if send_to else "")
         t0 = last = time.monotonic()
         try:

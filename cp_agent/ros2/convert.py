@@ -16,8 +16,8 @@ import zlib
 import numpy as np
 
 from cp_schemas import grids, models
+from cp_schemas.geodesy import Origin
 
-from ..real.geo import Origin
 from ..real.record import CLASS_NAMES, RECORD_VERSION
 
 

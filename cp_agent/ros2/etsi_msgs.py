@@ -17,7 +17,7 @@ the same modules (a CDR layout depends only on the field list):
 
 The layout matches etsi_its_cpm_ts_msgs built from the *same* ASN.1 version (the CDD changes
 fields between versions). ``to_asn1`` turns a decoded message into asn1tools' value form, so
-``cp_agent.etsi`` converts it like a UPER CPM.
+``cp_schemas.etsi`` converts it like a UPER CPM.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import re
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 PACKAGE = "etsi_its_cpm_ts_msgs"
 ROOT_TYPE = "CollectivePerceptionMessage"
@@ -122,7 +123,7 @@ class _Schema:
 
 @lru_cache(maxsize=4)
 def _schema(asn1_dir: Path) -> _Schema:
-    from ..etsi import asn1
+    from cp_schemas.etsi import asn1
     parsed = asn1.parse(Path(asn1_dir))
     asn1.patch_value_sets(parsed)  # the PER ranges (same layout: ROS carries the number)
     return _Schema(parsed)
@@ -190,7 +191,7 @@ def _value(schema: _Schema, name: str, msg):
     if kind == "CHOICE":
         m = members[int(msg.choice)]
         return m["name"], _member(schema, m, getattr(msg, snake(m["name"])))
-    out = {}
+    out: dict[str, Any] = {}
     for m in members:
         fname = snake(m["name"])
         if (m.get("optional") or "default" in m) and not getattr(msg, f"{fname}_is_present"):

@@ -19,8 +19,9 @@ import threading
 from dataclasses import dataclass
 
 from cp_schemas import keys
+from cp_schemas.errors import ConfigurationError
+from cp_schemas.geodesy import Origin
 
-from ..real.geo import Origin
 from . import convert, topics, types
 
 
@@ -76,11 +77,11 @@ def from_args(args: argparse.Namespace) -> Ros2Settings:
             if t:
                 style.subscribe_key(t, types.ODOMETRY)  # validates the name
     except ValueError as e:
-        raise SystemExit(f"cp-agent: {e}") from None
+        raise ConfigurationError(str(e)) from None
     if not (s.pose_topic or s.odom_topic or s.cpm_topic):
-        raise SystemExit("cp-agent: --input ros2 needs --ros-odom-topic, --ros-pose-topic or --ros-cpm-topic")
+        raise ConfigurationError("--input ros2 needs --ros-odom-topic, --ros-pose-topic or --ros-cpm-topic")
     if s.cpm_topic and not args.origin:
-        raise SystemExit("cp-agent: --ros-cpm-topic needs --origin LAT,LON[,ALT] (ETSI positions are WGS84)")
+        raise ConfigurationError("--ros-cpm-topic needs --origin LAT,LON[,ALT] (ETSI positions are WGS84)")
     return s
 
 
@@ -136,7 +137,7 @@ class Ros2Reader:
     def _decode(self, sample, msgtype: str, where: str):
         try:
             return types.decode(sample.payload.to_bytes(), msgtype)
-        except Exception as e:  # noqa: BLE001 - any CDR error is a bad message, not a crash
+        except Exception as e:
             self.handler(f"{type(e).__name__}: {str(e)[:120]}".encode(), where, "bad_cdr")
             return None
 
@@ -153,12 +154,13 @@ class Ros2Reader:
 
     def _on_cpm(self, sample) -> None:
         where = f"ros2 {sample.key_expr}"
+        assert self._etsi is not None  # subscribed only when the CPM topic is set
         msg = self._decode(sample, self._etsi.msgtype, where)
         if msg is None:
             return
         try:
             cpm = self._etsi.convert(msg)
-        except Exception as e:  # noqa: BLE001 - EtsiRejected or a value the conversion cannot use
+        except Exception as e:
             self.handler(str(e)[:200].encode(), where, getattr(e, "reason", "bad_etsi_cpm"))
             return
         from cp_schemas import codec
@@ -191,7 +193,7 @@ class Ros2Reader:
             fused = codec.decode(models.FusedGrid, sample.payload.to_bytes())
             occ = convert.occupancy_grid(fused, self.s.world_frame, self._shift)
             payload = types.encode(occ, types.OCCUPANCY_GRID)
-        except Exception as e:  # noqa: BLE001 - a bad grid must not stop the vehicle's input
+        except Exception as e:
             self.log.warning("fused grid not forwarded to ROS 2: %s", e)
             return
         kw = {}
@@ -206,7 +208,7 @@ class Ros2Reader:
         for sub in self._subs:
             try:
                 sub.undeclare()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         self._subs.clear()
 
@@ -215,16 +217,14 @@ class _RosCpm:
     """etsi_its_cpm_ts_msgs CPMs -> project CPMs, through the ETSI codec's conversion."""
 
     def __init__(self, asn1_dir: str | None, map_origin: Origin | None) -> None:
-        from ..etsi import asn1
-        from ..etsi.codec import EtsiCodec
-        from ..etsi.convert import GeoContext
+        from cp_schemas.etsi import asn1
+        from cp_schemas.etsi.codec import EtsiCodec
+        from cp_schemas.etsi.convert import GeoContext
+
         from . import etsi_msgs
-        try:
-            spec = asn1.load(asn1_dir)
-        except asn1.Asn1Missing as e:
-            raise SystemExit(f"cp-agent: {e}") from None
+        spec = asn1.load(asn1_dir)  # Asn1Missing (Unavailable) names the flag and the variable
         if map_origin is None:
-            raise SystemExit("cp-agent: --ros-cpm-topic needs --origin LAT,LON[,ALT]")
+            raise ConfigurationError("--ros-cpm-topic needs --origin LAT,LON[,ALT]")
         self.dir = spec.directory
         self.msgtype = etsi_msgs.register(types.typestore(), self.dir)
         self.codec = EtsiCodec(spec, GeoContext(map_origin, utc_offset_ns=0))
@@ -232,7 +232,7 @@ class _RosCpm:
 
     def convert(self, msg):
         from cp_schemas import models
-        from ..etsi.codec import DecodedCpm
+        from cp_schemas.etsi.codec import DecodedCpm
         v = self._to_asn1(msg, self.dir)
         mgmt = v["payload"]["managementContainer"]
         containers = {w["containerId"]: w["containerData"] for w in v["payload"]["cpmContainers"]}

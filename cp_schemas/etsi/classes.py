@@ -14,7 +14,9 @@ their profile (e.g. any bicyclist sub-profile -> CYCLIST) or, for ``groupSubClas
 
 from __future__ import annotations
 
-from cp_schemas.models import ObjectClass as C
+from typing import Any
+
+from ..models import ObjectClass as C
 
 VEHICLE_SUBCLASS = {C.UNKNOWN, C.PASSENGER_CAR, C.BUS, C.LIGHT_TRUCK, C.HEAVY_TRUCK, C.TRAILER,
                     C.SPECIAL_VEHICLE, C.TRAM, C.AGRICULTURAL}
@@ -34,7 +36,7 @@ _VRU_PROFILE_DEFAULT = {"pedestrian": C.PEDESTRIAN, "bicyclistAndLightVruVehicle
 OTHER_BASE = 256
 
 
-def to_etsi(c: C) -> tuple:
+def to_etsi(c: C) -> tuple[str, Any]:
     """The asn1tools value of ETSI ``ObjectClass`` for a project class."""
     c = C(c)
     if c in VEHICLE_SUBCLASS:
@@ -45,7 +47,7 @@ def to_etsi(c: C) -> tuple:
     return ("otherSubClass", int(c) - OTHER_BASE)
 
 
-def from_etsi(value: tuple, vehicle_set: frozenset[int] | None = None) -> C | None:
+def from_etsi(value: tuple[str, Any], vehicle_set: frozenset[int] | None = None) -> C | None:
     """A project class for an ETSI ``ObjectClass`` value; None if it has none (VRU cluster)."""
     alt, inner = value
     if alt == "vehicleSubClass":

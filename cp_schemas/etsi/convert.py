@@ -3,7 +3,7 @@
 Geometry: ETSI positions are offsets (0.01 m) from the reference position, the sending
 station's own position in WGS84, along east/north *at that position*; the project's are map
 metres. The map frame's WGS84 origin (``cp/<s>/map``) links the two: the reference position
-is the ego position projected exactly (``cp_agent.real.geo``), offsets are taken from the
+is the ego position projected exactly (``cp_schemas.geodesy``), offsets are taken from the
 *quantized* reference position so the only error left on an object is its own 0.005 m rounding.
 
 Values ETSI's CPM does not carry (ego velocity, yaw rate, size, speed std; object velocity
@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from cp_schemas import models
-from cp_schemas.mapframe import MapFrame
-
-from ..real.geo import Origin
+from .. import models
+from ..geodesy import Origin
+from ..mapframe import MapFrame
 from . import classes
 from . import units as u
 
@@ -30,9 +30,29 @@ SENSOR_TYPES = {"other": 0, "radar": 1, "lidar": 2, "camera": 3, "fusion": 12}
 _SENSOR_BACK = {0: "other", 1: "radar", 2: "lidar", 3: "camera", 4: "camera", 5: "camera", 9: "camera",
                 12: "fusion", 13: "fusion"}
 _UNAVAILABLE_ALT = 800001
-_POS = dict(unit=0.01, hi_valid=4094, out_of_range=4095, unavailable=4096)      # CoordinateConfidence
-_AXIS = dict(unit=0.01, hi_valid=4093, out_of_range=4094, unavailable=4095)     # SemiAxisLength
-_ANG = dict(unit=math.radians(0.1), hi_valid=125, out_of_range=126, unavailable=127)  # angle confidences
+Value = dict[str, Any]
+"""An asn1tools value of a SEQUENCE (CHOICE values are ``(alternative, value)`` tuples)."""
+
+
+@dataclass(frozen=True)
+class Confidence:
+    """One ETSI 95 % confidence type: unit, last valid code, outOfRange and unavailable codes."""
+
+    unit: float
+    hi_valid: int
+    out_of_range: int
+    unavailable: int
+
+    def code(self, std: float) -> int:
+        return u.q_confidence(std, self.unit, self.hi_valid, self.out_of_range, self.unavailable)
+
+    def std(self, code: int) -> float:
+        return u.v_confidence(code, self.unit, self.out_of_range, self.unavailable)
+
+
+_POS = Confidence(0.01, 4094, 4095, 4096)  # CoordinateConfidence
+_AXIS = Confidence(0.01, 4093, 4094, 4095)  # SemiAxisLength
+_ANG = Confidence(math.radians(0.1), 125, 126, 127)  # Wgs84AngleConfidence
 
 
 @dataclass(frozen=True)
@@ -43,7 +63,7 @@ class GeoContext:
     utc_offset_ns: int = 0
 
     @classmethod
-    def from_frame(cls, frame: MapFrame) -> "GeoContext":
+    def from_frame(cls, frame: MapFrame) -> GeoContext:
         o = frame.origin
         return cls(Origin(o.lat, o.lon, o.alt), frame.utc_offset_ns)
 
@@ -85,21 +105,18 @@ def _local_yaw(ctx: GeoContext, ref: Reference, yaw_map: float) -> float:
     return math.atan2(float(n), float(e))
 
 
-def _ellipse(ov: models.OriginatingVehicle) -> dict:
+def _ellipse(ov: models.OriginatingVehicle) -> Value:
     major_x = ov.x_std >= ov.y_std
     a, b = (ov.x_std, ov.y_std) if major_x else (ov.y_std, ov.x_std)
-    conf = {k: _AXIS[k] for k in ("hi_valid", "out_of_range", "unavailable")}
     if a <= 0.0:
         return {"semiMajorConfidence": 4095, "semiMinorConfidence": 4095, "semiMajorOrientation": 3601}
-    return {"semiMajorConfidence": u.q_confidence(a, 0.01, **conf),
-            "semiMinorConfidence": u.q_confidence(b if b > 0 else a, 0.01, **conf),
+    return {"semiMajorConfidence": _AXIS.code(a),
+            "semiMinorConfidence": _AXIS.code(b if b > 0 else a),
             "semiMajorOrientation": 900 if major_x else 0}
 
 
-def _ellipse_back(e: dict) -> tuple[float, float]:
-    conf = {k: _AXIS[k] for k in ("out_of_range", "unavailable")}
-    a = u.v_confidence(e["semiMajorConfidence"], 0.01, **conf)
-    b = u.v_confidence(e["semiMinorConfidence"], 0.01, **conf)
+def _ellipse_back(e: Value) -> tuple[float, float]:
+    a, b = _AXIS.std(e["semiMajorConfidence"]), _AXIS.std(e["semiMinorConfidence"])
     th = math.radians(e["semiMajorOrientation"] / 10.0) if e["semiMajorOrientation"] < 3600 else 0.0
     # major axis at bearing th (clockwise from north): its east share is sin(th)
     sx = math.sqrt((a * math.sin(th)) ** 2 + (b * math.cos(th)) ** 2)
@@ -107,15 +124,7 @@ def _ellipse_back(e: dict) -> tuple[float, float]:
     return sx, sy
 
 
-def _pconf(std: float) -> int:
-    return u.q_confidence(std, 0.01, _POS["hi_valid"], _POS["out_of_range"], _POS["unavailable"])
-
-
-def _pconf_back(code: int) -> float:
-    return u.v_confidence(code, 0.01, _POS["out_of_range"], _POS["unavailable"])
-
-
-def management(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> dict:
+def management(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> Value:
     ov = cpm.originating_vehicle
     return {
         "referenceTime": u.its_timestamp(cpm.header.generation_time_ns + ctx.utc_offset_ns),
@@ -126,14 +135,14 @@ def management(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> dict:
     }
 
 
-def vehicle_container(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> dict:
+def vehicle_container(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> Value:
     ov = cpm.originating_vehicle
     heading = (math.pi / 2 - _local_yaw(ctx, ref, ov.yaw)) % (2 * math.pi)  # CW from north
     code = int(round(math.degrees(heading) * 10.0)) % 3600
-    return {"orientationAngle": {"value": code, "confidence": u.q_confidence(ov.yaw_std, **_ANG)}}
+    return {"orientationAngle": {"value": code, "confidence": _ANG.code(ov.yaw_std)}}
 
 
-def sensor_container(sensors: list[models.SensorInfo]) -> list[dict]:
+def sensor_container(sensors: list[models.SensorInfo]) -> list[Value]:
     out = []
     for s in sensors:
         ref_point = {"xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensor mount_x"),
@@ -151,7 +160,7 @@ def sensor_container(sensors: list[models.SensorInfo]) -> list[dict]:
     return out
 
 
-def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[dict]:
+def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[Value]:
     """ETSI ``PerceivedObject`` values for map-frame objects (geometry for all at once)."""
     if not objects:
         return []
@@ -167,8 +176,8 @@ def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, re
         out.append({
             "objectId": o.object_id,
             "measurementDeltaTime": o.measurement_age_ms,
-            "position": {"xCoordinate": {"value": int(pos[0, k]), "confidence": _pconf(o.x_std)},
-                         "yCoordinate": {"value": int(pos[1, k]), "confidence": _pconf(o.y_std)}},
+            "position": {"xCoordinate": {"value": int(pos[0, k]), "confidence": _POS.code(o.x_std)},
+                         "yCoordinate": {"value": int(pos[1, k]), "confidence": _POS.code(o.y_std)}},
             "velocity": ("cartesianVelocity", {"xVelocity": {"value": int(vel[0, k]), "confidence": 127},
                                                "yVelocity": {"value": int(vel[1, k]), "confidence": 127}}),
             "angles": {"zAngle": {"value": int(yaw[k]), "confidence": 127}},
@@ -180,7 +189,7 @@ def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, re
     return out
 
 
-def object_container(objects: list[dict], total: int) -> dict:
+def object_container(objects: list[Value], total: int) -> Value:
     return {"numberOfPerceivedObjects": min(255, total), "perceivedObjects": objects}
 
 
@@ -218,25 +227,25 @@ class Dropped(ValueError):
         self.reason = reason
 
 
-def reference_back(ctx: GeoContext, mgmt: dict) -> Reference:
+def reference_back(ctx: GeoContext, mgmt: Value) -> Reference:
     rp = mgmt["referencePosition"]
     if rp["latitude"] == 900000001 or rp["longitude"] == 1800000001:
         raise Dropped("reference_unavailable", "reference position latitude/longitude unavailable")
     return _place(ctx, rp["latitude"], rp["longitude"], rp["altitude"]["altitudeValue"])
 
 
-def ego_back(ctx: GeoContext, mgmt: dict, vehicle: dict | None, ref: Reference) -> dict:
+def ego_back(ctx: GeoContext, mgmt: Value, vehicle: Value | None, ref: Reference) -> Value:
     sx, sy = _ellipse_back(mgmt["referencePosition"]["positionConfidenceEllipse"])
     yaw, yaw_std = 0.0, 0.0
     if vehicle is not None:
         a = vehicle["orientationAngle"]
         if a["value"] < 3600:
             yaw = ctx.origin.yaw_to_map(ref.lat, ref.lon, math.pi / 2 - math.radians(a["value"] / 10.0))
-        yaw_std = u.v_confidence(a["confidence"], _ANG["unit"], _ANG["out_of_range"], _ANG["unavailable"])
+        yaw_std = _ANG.std(a["confidence"])
     return dict(x=ref.x, y=ref.y, yaw=yaw, x_std=sx, y_std=sy, yaw_std=min(yaw_std, models.ANGLE))
 
 
-def sensors_back(items: list[dict]) -> list[models.SensorInfo]:
+def sensors_back(items: list[Value]) -> list[models.SensorInfo]:
     out = []
     for s in items:
         kind, shape = s.get("perceptionRegionShape", (None, None))
@@ -260,7 +269,7 @@ def sensors_back(items: list[dict]) -> list[models.SensorInfo]:
     return out
 
 
-def _class_back(p: dict, vehicle_set: frozenset[int] | None) -> models.ObjectClass:
+def _class_back(p: Value, vehicle_set: frozenset[int] | None) -> models.ObjectClass:
     """The most confident classification entry the table knows (101 = unavailable ranks last)."""
     for entry in sorted(p.get("classification", []), key=lambda c: -(c["confidence"] % 101)):
         got = classes.from_etsi(entry["objectClass"], vehicle_set)
@@ -269,7 +278,7 @@ def _class_back(p: dict, vehicle_set: frozenset[int] | None) -> models.ObjectCla
     return models.ObjectClass.UNKNOWN
 
 
-def _velocity_local(p: dict) -> tuple[float, float]:
+def _velocity_local(p: Value) -> tuple[float, float]:
     kind, vel = p.get("velocity", (None, None))
     if kind == "cartesianVelocity":
         ve, vn = vel["xVelocity"]["value"], vel["yVelocity"]["value"]
@@ -282,7 +291,7 @@ def _velocity_local(p: dict) -> tuple[float, float]:
     return 0.0, 0.0
 
 
-def objects_back(raw: list[dict], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
+def objects_back(raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
                  ) -> tuple[list[models.PerceivedObject], dict[str, int]]:
     """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
     dropped: dict[str, int] = {}
@@ -313,8 +322,8 @@ def objects_back(raw: list[dict], ctx: GeoContext, ref: Reference, vehicle_set: 
                 vx=float(vx[k]), vy=float(vy[k]), yaw=float(yaw[k]),
                 length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
                 width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
-                x_std=_pconf_back(pos["xCoordinate"]["confidence"]),
-                y_std=_pconf_back(pos["yCoordinate"]["confidence"]),
+                x_std=_POS.std(pos["xCoordinate"]["confidence"]),
+                y_std=_POS.std(pos["yCoordinate"]["confidence"]),
                 existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
                 classification=_class_back(p, vehicle_set), measurement_age_ms=p["measurementDeltaTime"]))
         except ValueError as e:

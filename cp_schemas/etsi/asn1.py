@@ -14,7 +14,7 @@ Two asn1tools pitfalls are handled here, in memory, never by editing the user's 
   original value set, which ``values_allowed`` checks separately (PER cannot).
 * **Open types and JER.** ``WrappedCpmContainer.containerData`` is an information-object open
   type; asn1tools' UPER treats it as the octets of the inner encoding (two-pass encoding, done
-  by ``cp_agent.etsi.codec``), and its JER compiler fails on it ("Type 'OpenType' not found").
+  by ``cp_schemas.etsi.codec``), and its JER compiler fails on it ("Type 'OpenType' not found").
   The readable form is therefore the project's JSON CPM (or ``codec.to_readable``), not JER.
 """
 
@@ -24,17 +24,20 @@ import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
+
+from ..errors import Unavailable
 
 ENV = "CP_ETSI_ASN1"
 MODULES = ("CPM-PDU-Descriptions", "CPM-OriginatingStationContainers", "CPM-SensorInformationContainer",
            "CPM-PerceptionRegionContainer", "CPM-PerceivedObjectContainer", "ETSI-ITS-CDD")
 
 
-class Asn1Missing(RuntimeError):
+class Asn1Missing(Unavailable):
     """No usable ETSI ASN.1 directory: the message says where we looked and what to do."""
 
 
-def find_dir(asn1_dir: str | os.PathLike | None = None) -> Path:
+def find_dir(asn1_dir: str | os.PathLike[str] | None = None) -> Path:
     """The ASN.1 directory: the argument, else ``$CP_ETSI_ASN1``; Asn1Missing if neither works."""
     raw = asn1_dir if asn1_dir not in (None, "") else os.environ.get(ENV)
     if not raw:
@@ -55,11 +58,11 @@ class ValueSet:
     per_range: tuple[int, int]
 
 
-def _resolve_value(v, named: dict[str, int]) -> int:
+def _resolve_value(v: str | int, named: dict[str, int]) -> int:
     return named[v] if isinstance(v, str) else int(v)
 
 
-def patch_value_sets(parsed: dict) -> list[ValueSet]:
+def patch_value_sets(parsed: dict[str, Any]) -> list[ValueSet]:
     """Rewrite named-value unions in member constraints to their PER-effective range, in place."""
     fixed: list[ValueSet] = []
     for mod in parsed.values():
@@ -90,7 +93,7 @@ def patch_value_sets(parsed: dict) -> list[ValueSet]:
 class Spec:
     """A compiled CPM specification and the value sets PER could not check."""
 
-    compiled: object
+    compiled: Any  # asn1tools.compiler.Specification
     directory: Path
     value_sets: tuple[ValueSet, ...]
 
@@ -101,10 +104,10 @@ class Spec:
         return None
 
 
-def parse(directory: Path) -> dict:
+def parse(directory: Path) -> dict[str, Any]:
     import asn1tools
     files = sorted(str(p) for p in directory.glob("*.asn"))
-    parsed = asn1tools.parse_files(files, encoding="latin-1")
+    parsed: dict[str, Any] = asn1tools.parse_files(files, encoding="latin-1")
     missing = [m for m in MODULES if m not in parsed]
     if missing:
         raise Asn1Missing(f"{directory}: modules {', '.join(missing)} not found (need TS 103 324 V2.1.1 + CDD)")
@@ -120,6 +123,6 @@ def _compile(directory: Path, numeric_enums: bool) -> Spec:
     return Spec(compiled, directory, tuple(fixed))
 
 
-def load(asn1_dir: str | os.PathLike | None = None, *, numeric_enums: bool = True) -> Spec:
+def load(asn1_dir: str | os.PathLike[str] | None = None, *, numeric_enums: bool = True) -> Spec:
     """Compile (once per directory and option) the CPM specification for UPER."""
     return _compile(find_dir(asn1_dir), numeric_enums)

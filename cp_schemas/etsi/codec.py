@@ -13,9 +13,10 @@ the octets go into the wrapper (asn1tools' representation of an open type), and 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
-from cp_schemas import models
-
+from .. import models
+from ..errors import RejectedInput
 from . import convert as cv
 from .asn1 import Spec
 
@@ -30,7 +31,7 @@ _TYPES = {cv.CONTAINER_VEHICLE: "OriginatingVehicleContainer", cv.CONTAINER_RSU:
           cv.CONTAINER_OBJECTS: "PerceivedObjectContainer"}
 
 
-class EtsiRejected(ValueError):
+class EtsiRejected(RejectedInput, ValueError):
     """A datagram that is not a usable ETSI CPM; ``reason`` is the counter name."""
 
     def __init__(self, reason: str, detail: str) -> None:
@@ -44,8 +45,8 @@ class DecodedCpm:
     """One decoded ETSI CPM (or segment): station, management and its containers by id."""
 
     station_id: int
-    management: dict
-    containers: dict[int, object]
+    management: cv.Value
+    containers: dict[int, Any]  # containerId -> decoded container value
     segment: tuple[int, int] | None = None  # (thisMsgNo, totalMsgNo)
 
     @property
@@ -65,20 +66,21 @@ class EtsiCodec:
         self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
 
     # -- encode ------------------------------------------------------------------------
-    def _message(self, cpm: models.CPM, ref: cv.Reference, containers: list[tuple[int, object]],
+    def _message(self, cpm: models.CPM, ref: cv.Reference, containers: list[tuple[int, Any]],
                  segment: tuple[int, int] | None) -> bytes:
         mgmt = cv.management(cpm, self.ctx, ref)
         if segment is not None:
             mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
-        # values are in range by construction (cp_agent.etsi.units); decoders check constraints
+        # values are in range by construction (cp_schemas.etsi.units); decoders check constraints
         wrapped = [{"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value)}
                    for cid, value in containers]
-        return self._c.encode("CollectivePerceptionMessage", {
+        data: bytes = self._c.encode("CollectivePerceptionMessage", {
             "header": {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM,
                        "stationId": cpm.header.station_id},
             "payload": {"managementContainer": mgmt, "cpmContainers": wrapped}})
+        return data
 
-    def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, object]:
+    def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, Any]:
         if cpm.header.station_type == models.StationType.ROAD_SIDE_UNIT:
             return cv.CONTAINER_RSU, {}
         return cv.CONTAINER_VEHICLE, cv.vehicle_container(cpm, self.ctx, ref)
@@ -112,7 +114,7 @@ class EtsiCodec:
         if len(whole) <= self.max_bytes:
             return [whole], []
         sizes = [len(self._c.encode("PerceivedObject", o)) for o in objs]
-        groups: list[list[dict]] = []
+        groups: list[list[cv.Value]] = []
         i = 0
         while i < len(objs) and len(groups) < max_segments:
             head = [station, *sensors] if not groups else [station]
@@ -149,7 +151,7 @@ class EtsiCodec:
         try:
             msg = self._c.decode("CollectivePerceptionMessage", data, check_constraints=True)
             h = msg["header"]
-            containers: dict[int, object] = {}
+            containers: dict[int, Any] = {}
             for w in msg["payload"]["cpmContainers"]:
                 cid = w["containerId"]
                 if cid in containers:
@@ -158,14 +160,14 @@ class EtsiCodec:
                     containers[cid] = self._c.decode(_TYPES[cid], w["containerData"], check_constraints=True)
         except EtsiRejected:
             raise
-        except Exception as e:  # noqa: BLE001 - asn1tools raises several error types for bad input
+        except Exception as e:
             raise EtsiRejected("malformed_uper", f"{type(e).__name__}: {str(e)[:200]}") from None
         seg = msg["payload"]["managementContainer"].get("segmentationInfo")
         return DecodedCpm(h["stationId"], msg["payload"]["managementContainer"], containers,
                           (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None)
 
     def to_cpm(self, d: DecodedCpm, *, seq: int, source: models.SourceKind = models.SourceKind.REAL,
-               extra_objects: list[dict] | None = None) -> tuple[models.CPM, dict[str, int]]:
+               extra_objects: list[cv.Value] | None = None) -> tuple[models.CPM, dict[str, int]]:
         """The project CPM for a decoded ETSI CPM, and the objects dropped by reason."""
         from . import units
         try:
