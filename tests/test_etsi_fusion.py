@@ -12,13 +12,13 @@ import pytest
 from helpers.etsi_asn1 import asn1_dir
 
 from cp_fusion_server.adapters import agent_input_from_cpm
-from cp_fusion_server.core.grid import GridSpec
 from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
 from cp_schemas import codec, models
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi.codec import EtsiCodec
 from cp_schemas.etsi.convert import GeoContext
 from cp_schemas.geodesy import Origin
+from cp_schemas.geometry import GridSpec
 from sim_bridge.etsi_bench import simulated_cpms
 
 VALUE_SET = "TrafficParticipantType (unknown|passengerCar..tram|agricultural)"
