@@ -8,28 +8,29 @@ from __future__ import annotations
 import sys
 import time
 
-from cp_schemas import keys
+from cp_schemas import keys, models
 from cp_schemas.bus import Bus, BusConfig
 from helpers import samples
 
+_V = b'"protocol_version":%d' % models.PROTOCOL_VERSION  # bad for another reason than the version
 BAD = [
     b"\x00\xffgarbage\x10",
-    b'{"header": {"protocol_version": 1, "station_id": 7',
-    b'{"header":{"protocol_version":1,"station_id":7,"generation_time_ns":1,"seq":1},'
+    b'{"header": {' + _V + b', "station_id": 7',
+    b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
     b'"originating_vehicle":{"x":NaN,"y":0}}',
     None,  # huge list, built below
     b'{"header":{"protocol_version":99,"station_id":7,"generation_time_ns":1,"seq":1},'
     b'"originating_vehicle":{"x":0,"y":0}}',
-    b'{"header":{"protocol_version":1,"station_id":7,"generation_time_ns":1,"seq":1},'
+    b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
     b'"originating_vehicle":{"x":0,"y":0},"evil":1}',
-    b'{"header":{"protocol_version":1,"station_id":7,"generation_time_ns":1,"seq":1},'
+    b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
     b'"originating_vehicle":{"x":0,"y":0,"vx":5000}}',
 ]
 
 
 def huge_list() -> bytes:
     obj = b'{"object_id":1,"x":0,"y":0}'
-    return (b'{"header":{"protocol_version":1,"station_id":7,"generation_time_ns":1,"seq":1},'
+    return (b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
             b'"originating_vehicle":{"x":0,"y":0},"objects":[' + b",".join([obj] * 1000) + b"]}")
 
 
