@@ -71,13 +71,14 @@ class EtsiCodec:
         mgmt = cv.management(cpm, self.ctx, ref)
         if segment is not None:
             mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
-        # values are in range by construction (cp_schemas.etsi.units); decoders check constraints
-        wrapped = [{"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value)}
+        # values are typed and in range by construction (units.q_*): asn1tools checks are skipped here;
+        # every decoder checks constraints (the tests decode all we send with checks on)
+        wrapped = [{"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value, check_types=False)}
                    for cid, value in containers]
         data: bytes = self._c.encode("CollectivePerceptionMessage", {
             "header": {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM,
                        "stationId": cpm.header.station_id},
-            "payload": {"managementContainer": mgmt, "cpmContainers": wrapped}})
+            "payload": {"managementContainer": mgmt, "cpmContainers": wrapped}}, check_types=False)
         return data
 
     def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, Any]:
