@@ -66,7 +66,7 @@ def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
         grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
                                    stamp_ns=out.t_ns),
-        tracking=tracking,  # type: ignore[arg-type]
+        tracking=tracking,
     )
 
 

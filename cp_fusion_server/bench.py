@@ -201,7 +201,7 @@ def compare_reference(seed: int = 0) -> dict[str, float]:
     lab = view.full_labels(spec)
     # free space is comparable; the core also marks claimed (possibly hidden) footprints occupied
     union = (ref == VISIBLE_FREE) | (lab == VISIBLE_FREE)
-    agree = float(np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(np.count_nonzero(union), 1))
+    agree = float(np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(int(np.count_nonzero(union)), 1))
     return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "visible_agreement": agree}
 
 

@@ -49,7 +49,8 @@ def codec_throughput(seconds: float = 2.0) -> dict[str, float]:
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int,
@@ -106,7 +107,8 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
             pub.wait(timeout=seconds + warmup_s + 120)
             time.sleep(0.3)
             got = inbox.drain(max_items=10_000_000)
-        lat, warm = [], []
+        lat: list[float] = []
+        warm: list[float] = []
         first_tick = int(round(warmup_s * hz))
         for r in got:
             m = codec.decode(models.CPM, r.payload)

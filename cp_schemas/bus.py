@@ -99,14 +99,13 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
-def _undeclare(sub: zenoh.Subscriber | None) -> None:
+def _undeclare(sub: zenoh.Subscriber[None] | None) -> None:
     """Undeclare a subscriber if there is one (a closed session makes that a no-op)."""
     if sub is not None:
         try:
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
         except zenoh.ZError:
             pass
-    return None
 
 
 @dataclass(slots=True)
@@ -137,7 +136,7 @@ class Inbox:
         self.overflow = 0
         self.received = 0
         self.rejects = codec.RejectCounter()
-        self._sub: zenoh.Subscriber | None = None
+        self._sub: zenoh.Subscriber[None] | None = None
 
     def _callback(self, sample: zenoh.Sample) -> None:
         # Runs on a Zenoh thread: copy and enqueue, nothing else.
@@ -176,7 +175,8 @@ class Inbox:
         return self._q.qsize()
 
     def close(self) -> None:
-        self._sub = _undeclare(self._sub)
+        _undeclare(self._sub)
+        self._sub = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,7 +196,7 @@ class PresenceWatch:
         self._q: queue.Queue[PresenceEvent] = queue.Queue()
         self.alive: dict[str, PresenceEvent] = {}
         self._lock = threading.Lock()
-        self._sub: zenoh.Subscriber | None = None
+        self._sub: zenoh.Subscriber[None] | None = None
 
     def _callback(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -224,7 +224,8 @@ class PresenceWatch:
             return {e.ident for e in self.alive.values() if role is None or e.role == role}
 
     def close(self) -> None:
-        self._sub = _undeclare(self._sub)
+        _undeclare(self._sub)
+        self._sub = None
 
 
 class Bus:
@@ -234,7 +235,7 @@ class Bus:
         self.cfg = cfg or BusConfig()
         self.session = zenoh.open(zenoh_config(self.cfg))
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
-        self._closeables: list[object] = []
+        self._closeables: list[Inbox | PresenceWatch | zenoh.LivelinessToken] = []
         self._lock = threading.Lock()
 
     # -- publishing ----------------------------------------------------------------
@@ -291,18 +292,18 @@ class Bus:
                 if isinstance(c, (Inbox, PresenceWatch)):
                     c.close()
                 else:
-                    c.undeclare()  # type: ignore[attr-defined]
+                    c.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
             except Exception:
                 pass
         self._closeables.clear()
         for pub in self._publishers.values():
             try:
-                pub.undeclare()
+                pub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
             except Exception:
                 pass
         self._publishers.clear()
         try:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
         except Exception:
             pass
 

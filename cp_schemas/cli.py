@@ -10,14 +10,17 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from .errors import ConfigurationError, CpError
+
+if TYPE_CHECKING:  # the bus (and zenoh) is imported only when a command asks for its flags
+    from .bus import Mode
 
 DEFAULT_SCENARIO = "roundabout"
 
 
-def parser(prog: str, description: str, *, bus_mode: str | None = "peer",
+def parser(prog: str, description: str, *, bus_mode: Mode | None = "peer",
            scenario: bool = True) -> argparse.ArgumentParser:
     """An ArgumentParser with the flags every cp-* command shares."""
     from .bus import add_bus_arguments
@@ -28,7 +31,7 @@ def parser(prog: str, description: str, *, bus_mode: str | None = "peer",
         p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                        help="scenario name: the key space cp/<scenario>/... of this run")
     if bus_mode is not None:
-        add_bus_arguments(p, default_mode=bus_mode)  # type: ignore[arg-type]
+        add_bus_arguments(p, default_mode=bus_mode)
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 

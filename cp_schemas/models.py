@@ -17,7 +17,7 @@ from __future__ import annotations
 import base64
 import math
 from enum import IntEnum
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -40,7 +40,7 @@ YAW_RATE = 20.0  # rad/s
 ANGLE = 2.0 * math.pi + 1e-9
 
 
-def _finite(lo: float, hi: float, **kw) -> object:
+def _finite(lo: float, hi: float, **kw: Any) -> object:
     return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
 
 

@@ -124,7 +124,8 @@ class LabelCounts:
         ``n_occ = 0`` row, then a sparse fix-up of the cells with occupied claims.
         """
         if not self.fast:
-            return table[self.n_occ, self.n_free]
+            direct: np.ndarray = table[self.n_occ, self.n_free]
+            return direct
         is_bool = table.dtype == bool
         row0 = np.ascontiguousarray(table[0].view(np.uint8) if is_bool else table[0])
         out = cv2.LUT(self.n_free, row0)
@@ -277,7 +278,7 @@ def logodds_from_counts(spec: GridSpec, counts: LabelCounts, model: SensorModel)
 def logodds_to_prob(lo: np.ndarray) -> np.ndarray:
     """Probability grid float32 from log-odds (computed in float32: the output precision)."""
     lo32 = np.asarray(lo, dtype=np.float32)
-    out = cv2.exp(np.negative(lo32))
+    out = np.asarray(cv2.exp(np.negative(lo32)), dtype=np.float32)  # already float32: no copy
     out += 1.0
     np.reciprocal(out, out=out)
     return out
@@ -286,7 +287,8 @@ def logodds_to_prob(lo: np.ndarray) -> np.ndarray:
 def prob_to_logodds(p: np.ndarray | float) -> np.ndarray:
     """Log-odds of probability ``p``."""
     p = np.asarray(p, dtype=np.float64)
-    return np.log(p / (1.0 - p))
+    lo: np.ndarray = np.log(p / (1.0 - p))
+    return lo
 
 
 def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
@@ -296,4 +298,5 @@ def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
     if band >= 0.5:
         return np.ones(logodds.shape, dtype=bool)
     lim = float(prob_to_logodds(0.5 + band))
-    return np.abs(logodds) < lim
+    inside: np.ndarray = np.abs(logodds) < lim
+    return inside

@@ -56,7 +56,8 @@ def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator) -> n
     positions = (rng.random((k, 1)) + np.arange(n)[None, :]) / n
     flat = np.searchsorted((cum + offs).ravel(), (positions + offs).ravel(), side="right")
     idx = flat.reshape(k, n) - (np.arange(k) * n)[:, None]
-    return np.clip(idx, 0, n - 1)
+    clipped: np.ndarray = np.clip(idx, 0, n - 1)
+    return clipped
 
 
 @dataclass(frozen=True)
@@ -130,7 +131,8 @@ class ParticleFilterBank:
 
     def particles(self, agent_id: int) -> np.ndarray:
         """Copy of the agent's particles (N, 3)."""
-        return self._particles[self._slot[agent_id]].copy()
+        own: np.ndarray = self._particles[self._slot[agent_id]].copy()
+        return own
 
     def _slot_for(self, agent_id: int) -> int:
         if agent_id in self._slot:
@@ -159,10 +161,10 @@ class ParticleFilterBank:
         meas_std: tuple[float, float] | float,
     ) -> PoseEstimate:
         """Feed one self-report; ``meas_std`` = (σ_xy m, σ_yaw rad) or a single σ_xy."""
-        if np.isscalar(meas_std):
-            std_xy, std_yaw = float(meas_std), 0.05
-        else:
+        if isinstance(meas_std, tuple):
             std_xy, std_yaw = float(meas_std[0]), float(meas_std[1])
+        else:
+            std_xy, std_yaw = float(meas_std), 0.05
         return self.update_many(
             [agent_id], [t_ns], np.array([[x, y, yaw]]), [speed], [yaw_rate], [std_xy], [std_yaw]
         )[0]

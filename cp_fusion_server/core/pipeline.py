@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Literal
@@ -100,7 +100,7 @@ class AgentInput:
     yaw_std: float = 0.02
     length: float = 4.5
     width: float = 1.8
-    sensors: list = field(default_factory=lambda: [(2 * math.pi, 50.0, 0.0, 0.0, 0.0)])
+    sensors: Sequence[Sensor | tuple[float, ...]] = field(default_factory=lambda: [(2 * math.pi, 50.0, 0.0, 0.0, 0.0)])
     objects: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
 
     def sensor_list(self) -> list[Sensor]:
@@ -168,6 +168,11 @@ class FusionCore:
             if static_occluders.shape != self.spec.shape:
                 raise ValueError("static occluder grid must match the grid shape")
         self.static = static_occluders
+        self._fresh_state()
+
+    def _fresh_state(self) -> None:
+        """The particle filters (seeded from the config) and the tracked grid of a new core."""
+        config = self.config
         rng = np.random.default_rng(config.seed)
         self.bank = ParticleFilterBank(
             PFParams(
@@ -186,8 +191,11 @@ class FusionCore:
         self.bank.forget(station_id)
 
     def reset(self) -> None:
-        """Forget every agent and the tracked grid (same state as a new core, same seed)."""
-        self.__init__(self.config, self.static)
+        """Forget every agent and the tracked grid (same state as a new core, same seed).
+
+        Only the core's state is rebuilt: re-running ``__init__`` would also reset a subclass's
+        own parameters to their defaults."""
+        self._fresh_state()
 
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)
@@ -285,6 +293,7 @@ class FusionCore:
         t7 = time.perf_counter()
         # 5b uncertain map
         if unc is None:
+            assert not callable(lo)  # unc is missing only after full fusion, which made lo an array
             unc = uncertain_mask(lo, cfg.uncertainty_band)
         joint = np.zeros(spec.shape, dtype=bool)
         sl = counts.window
