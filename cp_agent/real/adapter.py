@@ -49,7 +49,7 @@ class RealVehicleAdapter:
             origin = Origin.parse(origin)
         self.origin = origin
         self._own_bus = not isinstance(bus_or_config, Bus)
-        self.bus = Bus(bus_or_config) if self._own_bus else bus_or_config  # type: ignore[arg-type]
+        self.bus = bus_or_config if isinstance(bus_or_config, Bus) else Bus(bus_or_config)
         cfg = link or LinkConfig(rate_hz=rate_hz, delay_ms=delay_ms, jitter_ms=jitter_ms, loss=loss,
                                  seed=self.station_id if seed is None else seed)
         self.sender = CpmSender(self.bus, scenario, self.station_id, cfg, station_type=station_type,
@@ -77,9 +77,10 @@ class RealVehicleAdapter:
         stamp = time.time_ns() if stamp is None else stamp
         objs = list(objects)
         if isinstance(ego, models.OriginatingVehicle):
-            if not all(isinstance(o, models.PerceivedObject) for o in objs):
+            wire_objs = [o for o in objs if isinstance(o, models.PerceivedObject)]
+            if len(wire_objs) != len(objs):
                 raise TypeError("with an OriginatingVehicle ego, pass PerceivedObject objects")
-            rec: dict[str, Any] = local_record_from_wire(ego, objs, 0)
+            rec: dict[str, Any] = local_record_from_wire(ego, wire_objs, 0)
             rec["stamp"] = stamp
         else:
             e = ego.model_dump(exclude_none=True, by_alias=True) if isinstance(ego, EgoRecord) else dict(ego)

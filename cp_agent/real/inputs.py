@@ -52,6 +52,10 @@ class _Reader:
         self._threads: list[threading.Thread] = []
         self.describe = self.kind
 
+    def start(self) -> None:
+        """Start the reading thread(s); each input kind has its own."""
+        raise NotImplementedError
+
     def _spawn(self, fn, *a, name: str) -> None:
         t = threading.Thread(target=fn, args=a, name=name, daemon=True)
         t.start()
@@ -192,13 +196,16 @@ class ZenohReader(_Reader):
 
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
-                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None):
+                bus=None, scenario: str = "roundabout", station_id: int = 0,
+                stream: BinaryIO | None = None) -> _Reader:
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
     if kind == "udp":
+        assert port is not None  # parse_input gives udp and tcp a port
         return UdpReader(handler, log, bind, port)
     if kind == "tcp":
+        assert port is not None
         return TcpReader(handler, log, bind, port)
     if bus is None:
         raise ValueError("--input zenoh needs the bus")

@@ -364,10 +364,14 @@ def _wrap(a: float) -> float:
 
 def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: float | None = None
                    ) -> tuple[float, float, float, float, float]:
-    """(x, y, yaw, vx, vy) in the map frame."""
+    """(x, y, yaw, vx, vy) in the map frame (of a pose ``RealRecord`` has checked with ``_check_frame``)."""
+    yaw: float | None
+    vx: float | None
+    vy: float | None
     if frame == "wgs84":
         if origin is None:
             raise codec.Rejected("no_origin", "", "record is in frame 'wgs84' but no --origin LAT,LON is configured")
+        assert p.lat is not None and p.lon is not None  # _check_frame: wgs84 needs lat and lon
         x, y = origin.to_local(p.lat, p.lon, p.alt)
         if p.heading_deg is not None:
             yaw = origin.yaw_from_heading(p.lat, p.lon, p.heading_deg)
@@ -376,18 +380,20 @@ def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: flo
         else:
             yaw = None
         if p.vx is not None:
+            assert p.vy is not None  # _check_frame: vx and vy go together
             vx, vy = origin.rotate_from(p.lat, p.lon, p.vx, p.vy)
         else:
             vx = vy = None
     else:
+        assert p.x is not None and p.y is not None  # _check_frame: local needs x and y
         x, y, yaw = float(p.x), float(p.y), p.yaw
         vx, vy = p.vx, p.vy
     if yaw is None:
-        if vx is not None and math.hypot(vx, vy) > 0.5:
+        if vx is not None and vy is not None and math.hypot(vx, vy) > 0.5:
             yaw = math.atan2(vy, vx)
         else:
             yaw = default_yaw if default_yaw is not None else 0.0
-    if vx is None:
+    if vx is None or vy is None:  # (both or neither: _check_frame)
         s = p.speed or 0.0
         vx, vy = s * math.cos(yaw), s * math.sin(yaw)
     return x, y, _wrap(yaw), float(vx), float(vy)
