@@ -34,7 +34,9 @@ class Tally:
     grids: int = 0
     frames: list[dict] = field(default_factory=list)
     last_rel: models.ReliabilityReport | None = None
-    shown: tuple | None = None  # (grid, truth, uncertainty, reliability) of the last scored frame
+    # (grid, truth, uncertainty, reliability) of the last scored frame
+    shown: tuple[models.FusedGrid, models.GroundTruth, models.UncertaintyMap | None,
+                 models.ReliabilityReport | None] | None = None
     agents_seen: set[int] = field(default_factory=set)
 
 
@@ -328,6 +330,7 @@ class Demo:
         from cp_schemas.grids import spec_of_grid
         from sim_bridge.world.truth import truth_grid, vehicles_from_truth
 
+        assert self.tally.shown is not None  # run() draws only when a frame was scored
         g, gt, unc_msg, _ = self.tally.shown
         prob = grids.array_from_grid(g.grid, "occupancy")
         spec = spec_of_grid(g.grid)

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
@@ -52,10 +53,11 @@ def main(argv: list[str] | None = None) -> int:
         if stop.wait(args.startup_delay):
             return 0
         if args.drop_when_congested:
-            publish = bus.publish
+            publish: Callable[[str, bytes], object] = bus.publish
         else:
-            def publish(key: str, payload: bytes) -> None:
+            def publish_blocking(key: str, payload: bytes) -> None:
                 bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
+            publish = publish_blocking
         log.info("replaying %s (speed %s)", args.log, "max" if args.as_fast_as_possible else args.speed)
         stats = replay(
             args.log,

@@ -114,3 +114,23 @@ def test_duplicate_station_keeps_the_freshest_report():
     new = _agent(1, 5.1, 0.1, t_ns=50_000_000)
     out = FusionCore(FusionConfig(grid=SPEC)).step(100_000_000, [new, old])
     assert out.station_ids == [1] and out.poses[0, 0] == pytest.approx(5.1, abs=0.05)
+
+
+def test_reset_forgets_the_run_but_keeps_a_subclass_parameter():
+    class Tuned(FusionCore):
+        def __init__(self, config, static_occluders=None, gain: float = 1.0) -> None:
+            super().__init__(config, static_occluders)
+            self.gain = gain
+
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=250, height=250)
+    cfg = FusionConfig(grid=spec, seed=9, tracking_mode="predict")
+    agents = synthetic_scene(spec, 3, seed=2)
+    fresh = FusionCore(cfg).step(0, agents)
+    core = Tuned(cfg, gain=0.25)
+    core.step(0, agents)
+    core.step(500_000_000, agents)  # particle filters and tracked grid now hold state
+    core.reset()
+    assert core.gain == 0.25 and core.bank.agents == []
+    again = core.step(0, agents)
+    assert np.array_equal(again.probability, fresh.probability)
+    assert np.array_equal(again.poses, fresh.poses)

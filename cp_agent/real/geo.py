@@ -13,7 +13,7 @@ meridian convergence (about dlon*sin(lat), 1e-4 rad per km at mid latitudes) is 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,6 +65,9 @@ class Origin:
     lat: float
     lon: float
     alt: float = 0.0
+    # derived in __post_init__ (not arguments, not compared): the origin in ECEF and its ENU basis
+    _ecef: np.ndarray = field(init=False, repr=False, compare=False)
+    _R: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (-90.0 <= self.lat <= 90.0) or not (-180.0 <= self.lon <= 180.0):
@@ -89,8 +92,8 @@ class Origin:
     def to_local(self, lat_deg, lon_deg, alt_m=None):
         """(x east, y north) metres in the map frame. Altitude defaults to the origin's."""
         alt = self.alt if alt_m is None else alt_m
-        d = geodetic_to_ecef(lat_deg, lon_deg, alt) - self._ecef  # type: ignore[attr-defined]
-        enu = d @ self._R.T  # type: ignore[attr-defined]
+        d = geodetic_to_ecef(lat_deg, lon_deg, alt) - self._ecef
+        enu = d @ self._R.T
         x, y = enu[..., 0], enu[..., 1]
         if np.ndim(x) == 0:
             return float(x), float(y)
@@ -99,13 +102,13 @@ class Origin:
     def to_geodetic(self, x, y, up=0.0):
         """Map frame (x, y[, up]) -> (lat, lon, alt): the exact inverse of ``to_local``."""
         enu = np.stack(np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(up, float)), -1)
-        xyz = self._ecef + enu @ self._R  # type: ignore[attr-defined]
+        xyz = self._ecef + enu @ self._R
         return ecef_to_geodetic(xyz)
 
     def rotate_from(self, lat_deg: float, lon_deg: float, east: float, north: float) -> tuple[float, float]:
         """A horizontal vector given in the local ENU at (lat, lon) -> the map frame's (x, y)."""
         v = enu_basis(lat_deg, lon_deg)[:2].T @ np.array([east, north])  # ECEF
-        e = self._R @ v  # type: ignore[attr-defined]
+        e = self._R @ v
         return float(e[0]), float(e[1])
 
     def vectors_to_map(self, lat_deg, lon_deg, east, north):
@@ -115,7 +118,7 @@ class Origin:
         e, n = np.asarray(east, float), np.asarray(north, float)
         # ECEF vector = e * east_hat + n * north_hat at each point
         v = np.stack([-so * e - sl * co * n, co * e - sl * so * n, cl * n], axis=-1)
-        m = v @ self._R.T  # type: ignore[attr-defined]
+        m = v @ self._R.T
         return m[..., 0], m[..., 1]
 
     def yaw_from_heading(self, lat_deg: float, lon_deg: float, heading_deg: float) -> float:

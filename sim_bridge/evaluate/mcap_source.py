@@ -13,11 +13,12 @@ left behind is read up to its last good record) and ``cp_schemas.codec.decode_fo
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from cp_fusion_server.core import AgentInput
+from cp_fusion_server.core import AgentInput, Sensor
 from cp_schemas import codec, keys, models
 from sim_bridge.mcap_io.reader import StreamResult, iter_messages
 from sim_bridge.world.sensors import Occluders
@@ -68,7 +69,7 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
     truths: list[models.GroundTruth] = []
     cpms: dict[int, list[tuple[int, AgentInput]]] = {}
     res = StreamResult()
-    last_sensors: dict[int, list] = {}
+    last_sensors: dict[int, Sequence[Sensor | tuple[float, ...]]] = {}
     views_seen: dict[int, list[tuple[int, AgentInput]]] = {}
     for lm in iter_messages(path, res):
         if lm.kind != "raw":
@@ -86,11 +87,12 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             msg = codec.decode_for_key(lm.topic, lm.message.data)
         except Exception:
             continue
-        if kind == "truth":
+        # (the key's kind chose the model: truth -> GroundTruth, view -> AgentView, cpm -> CPM)
+        if isinstance(msg, models.GroundTruth):
             truths.append(msg)
-        elif kind == "cpm_view":
+        elif isinstance(msg, models.AgentView):
             views_seen.setdefault(int(msg.station_id), []).append((int(msg.time_ns), view_input(msg)))
-        else:
+        elif isinstance(msg, models.CPM):
             ai = cpm_input(msg)
             # the sensor information container is sent at least every 1 s, not in every CPM
             if ai.sensors:

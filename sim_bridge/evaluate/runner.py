@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
+from cp_schemas.geometry.grid import GridSpec
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
 from sim_bridge.world.truth import occluder_grid, truth_grid
 
@@ -118,7 +119,7 @@ class World:
     tables: list[np.ndarray]
     occluders: Occluders
     stations: list[int]
-    spec: object                      # full fusion GridSpec (AOI bbox + sensor range)
+    spec: GridSpec                    # full fusion grid (AOI bbox + sensor range)
     crop: tuple[slice, slice]         # the AOI bbox inside it
     aoi: np.ndarray                   # bool, crop shape
     static: np.ndarray                # bool, full grid
@@ -488,7 +489,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     for v, n, e, c, mem in evals:
         counts = results[(v, n, mem)]
         sel = np.array([world.in_region[e][k] for k in steps]) & scored & (counts[:, 0] >= 0)
-        m = {name: [] for name in METRICS + ("unknown",)}
+        m: dict[str, list[float]] = {name: [] for name in METRICS + ("unknown",)}
         for row in counts[sel]:
             fm = metrics_from_counts(dict(zip(COUNT_KEYS, (int(x) for x in row))))
             for name in m:
@@ -580,10 +581,11 @@ CALIB_SEED_OFFSET = 1000
 CALIB_DURATION_S = 60.0
 
 
-_CAL: tuple | None = None
+_CAL: tuple[World, EvalParams] | None = None
 
 
 def _calibrate_task(key: tuple) -> tuple:
+    assert _CAL is not None  # set before the pool is started
     world, q = _CAL
     return key, calibrate_soft_model(world, q, key[1], dict(key[0]))
 

@@ -22,8 +22,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
-from cp_schemas import codec, keys
+from cp_schemas import codec, keys, models
 
 from . import reader, synth
 from .replay import replay
@@ -37,7 +38,7 @@ def make_traffic(agents: int, hz: float, objects: int, grid_size: int, seconds: 
     period = int(1e9 / hz)
     steps = int(seconds * hz)
     out = []
-    grid_cache = {}
+    grid_cache: dict[int, tuple[models.FusedGrid, models.UncertaintyMap]] = {}
     for s in range(steps):
         base = t0 + s * period
         for a in range(agents):
@@ -153,7 +154,7 @@ def run(agents: int = 100, hz: float = 10.0, objects: int = 30, grid_size: int =
         gen_s = time.perf_counter() - t
         cpm_bytes = [len(p) for k, p, _ in traffic if "/cpm/" in k]
         grid_bytes = [len(p) for k, p, _ in traffic if "/grid/" in k]
-        result = {
+        result: dict[str, Any] = {
             "config": {"agents": agents, "hz": hz, "objects": objects, "grid_size": grid_size, "seconds": seconds},
             "traffic": {"messages": len(traffic), "cpm_bytes_avg": sum(cpm_bytes) / len(cpm_bytes),
                         "grid_bytes": grid_bytes[0] if grid_bytes else 0,

@@ -17,7 +17,7 @@ from google.protobuf import descriptor_pb2
 
 _F = descriptor_pb2.FieldDescriptorProto
 
-_SCALARS = {
+_SCALARS: dict[int, dict[str, object]] = {
     _F.TYPE_DOUBLE: {"type": "number"},
     _F.TYPE_FLOAT: {"type": "number"},
     _F.TYPE_INT64: {"type": "integer"},

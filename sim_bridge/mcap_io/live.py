@@ -8,10 +8,14 @@ live view and the log look the same. Needs the optional ``foxglove-sdk`` package
 from __future__ import annotations
 
 import logging
+from typing import TYPE_CHECKING
 
 from cp_schemas.errors import Unavailable
 
 from . import visuals as fx
+
+if TYPE_CHECKING:  # foxglove-sdk is optional: imported only when a live view starts
+    from foxglove import Channel
 
 log = logging.getLogger("cp-record")
 
@@ -38,7 +42,7 @@ class LiveView:
         self._ctx = sdk.Context()
         self.server = sdk.start_server(name=name, host=host, port=port, context=self._ctx)
         self.port = self.server.port
-        self._channels: dict[str, object] = {}
+        self._channels: dict[str, Channel] = {}
         log.info("Foxglove live view on ws://%s:%d", host, self.port)
 
     def log(self, topic: str, schema_name: str, data: bytes, log_time_ns: int) -> None:

@@ -15,12 +15,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import registry
+
+if TYPE_CHECKING:
+    from jsonschema.protocols import Validator
 
 
 @dataclass
@@ -248,7 +252,7 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
     encoding): returns (messages checked, error lines, how the stream ended)."""
     import jsonschema
 
-    validators: dict[int, object] = {}
+    validators: dict[int, Validator] = {}
     errors: list[str] = []
     checked = 0
     res = StreamResult()
@@ -265,11 +269,11 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
         except ValueError as err:
             errors.append(f"{lm.topic} @ {lm.message.log_time}: not JSON: {err}")
             continue
-        err = next(iter(v.iter_errors(doc)), None)
-        if err is not None and len(errors) < max_errors:
-            where = "/".join(str(p) for p in err.absolute_path)
-            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {err.message[:160]}")
-        elif err is not None:
+        bad = next(iter(v.iter_errors(doc)), None)
+        if bad is not None and len(errors) < max_errors:
+            where = "/".join(str(p) for p in bad.absolute_path)
+            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {bad.message[:160]}")
+        elif bad is not None:
             errors.append("")
     return checked, errors, res
 

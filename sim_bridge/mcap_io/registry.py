@@ -50,7 +50,7 @@ class RejectedMessage(BaseModel):
     truncated: bool = False
 
 
-MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE_MODELS}
+MODELS_BY_NAME: dict[str, type[models.Strict]] = {m.__name__: m for m in models.WIRE_MODELS}
 
 
 @cache
@@ -64,13 +64,13 @@ def schema_name(model: type[BaseModel]) -> str:
     return SCHEMA_PREFIX + model.__name__
 
 
-def model_for_schema_name(name: str) -> type[BaseModel] | None:
+def model_for_schema_name(name: str) -> type[models.Strict] | None:
     if name.startswith(SCHEMA_PREFIX):
         return MODELS_BY_NAME.get(name[len(SCHEMA_PREFIX) :])
     return None
 
 
-def model_for_key(key: str) -> type[BaseModel] | None:
+def model_for_key(key: str) -> type[models.Strict] | None:
     try:
         return keys.model_for_key(key)
     except keys.KeyError_:

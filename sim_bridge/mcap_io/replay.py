@@ -297,7 +297,8 @@ def replay(
         it = _valid_items(iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats),
                           validate, stats)
         if as_fast_as_possible:
-            first = last = None
+            first: int | None = None
+            last = 0
             for item in it:
                 if stop.is_set():
                     break
@@ -311,12 +312,12 @@ def replay(
             stats.log_span_s = (last - first) / 1e9
             continue
         if reader == "process":
-            base_log, last_log = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
+            first_log, end_log = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
                                                      stats, keep_lateness)
             stats.loops = n_loop
-            if base_log is None:
+            if first_log is None:
                 break
-            stats.log_span_s = (last_log - base_log) / 1e9
+            stats.log_span_s = (end_log - first_log) / 1e9
             continue
         # Paced: a reader thread reads, decompresses and validates ahead into a bounded
         # queue; this thread only waits for deadlines and publishes. A short GIL switch

@@ -76,7 +76,7 @@ def entity(
     *,
     cubes: Iterable[dict] = (),
     texts: Iterable[dict] = (),
-    metadata: dict[str, str] | None = None,
+    metadata: dict[str, object] | None = None,
     frame_id: str = MAP_FRAME,
     lifetime_ns: int = 0,
 ) -> dict:

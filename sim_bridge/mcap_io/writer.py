@@ -19,9 +19,10 @@ import json
 import os
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import pydantic_core
 from mcap.writer import CompressionType, Writer
@@ -87,10 +88,11 @@ class LogWriter:
         self.fsync = fsync
         self.metadata = dict(metadata or {})
         self.end_metadata: dict[str, str] = {}
-        self.visual_sink = None  # optional callable(topic, schema_name, data, log_time_ns), e.g. LiveView.log
+        # optional callable(topic, schema_name, data, log_time_ns), e.g. LiveView.log
+        self.visual_sink: Callable[[str, str, bytes, int], None] | None = None
         self.stats = WriterStats()
         self._index = 0
-        self._file = None
+        self._file: BinaryIO | None = None
         self._writer: Writer | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -118,18 +120,18 @@ class LogWriter:
 
     def _open_next(self) -> None:
         path = self.current_path
-        self._file = self._io("open", open, path, "wb", buffering=1024 * 1024)
-        self._writer = Writer(
-            self._file,
+        self._file = file = self._io("open", open, path, "wb", buffering=1024 * 1024)
+        self._writer = writer = Writer(
+            file,
             chunk_size=self.chunk_size,
             compression=self.compression,
         )
         self._schemas.clear()
         self._channels.clear()
-        self._io("write", self._writer.start, PROFILE, LIBRARY)
+        self._io("write", writer.start, PROFILE, LIBRARY)
         meta = {"file_index": str(self._index), "started_utc_ns": str(time.time_ns()), **self.metadata}
-        self._io("write", self._writer.add_metadata, "cp_hybrid.recording", meta)
-        self._io("flush", self._file.flush)
+        self._io("write", writer.add_metadata, "cp_hybrid.recording", meta)
+        self._io("flush", file.flush)
         self.stats.files.append(str(path))
         self._opened_mono = time.monotonic()
         self._last_flush = self._opened_mono
@@ -137,6 +139,7 @@ class LogWriter:
     def _finish_current(self) -> None:
         if self._writer is None:
             return
+        assert self._file is not None  # a writer always has its file
         summary = {
             "messages": str(self.stats.messages),
             "rejected": str(self.stats.rejected),
@@ -154,6 +157,7 @@ class LogWriter:
         self._file = None
 
     def _maybe_rotate(self) -> None:
+        assert self._file is not None  # called only while a file is open
         if self.rotate_bytes and self._file.tell() >= self.rotate_bytes or self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
             pass
         else:
@@ -167,6 +171,7 @@ class LogWriter:
     def _schema_id(self, name: str, data_fn) -> int:
         sid = self._schemas.get(name)
         if sid is None:
+            assert self._writer is not None  # channels are registered only while a file is open
             sid = self._writer.register_schema(name, registry.SCHEMA_ENCODING, data_fn())
             self._schemas[name] = sid
         return sid
@@ -175,6 +180,7 @@ class LogWriter:
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._schema_id(schema, data_fn)
+            assert self._writer is not None
             cid = self._writer.register_channel(topic, registry.MESSAGE_ENCODING, sid, meta)
             self._channels[topic] = cid
         return cid
@@ -182,6 +188,7 @@ class LogWriter:
     # --- writing -------------------------------------------------------------------
 
     def _add(self, cid: int, log_time: int, data: bytes, publish_time: int) -> None:
+        assert self._writer is not None  # writes come only while a file is open (_check_open)
         self._io("write", self._writer.add_message, cid, log_time, data, publish_time)
         self.stats.messages += 1
 
@@ -267,6 +274,7 @@ class LogWriter:
             return
         self._io("write", self._writer.flush)
         if self.fsync:
+            assert self._file is not None  # a writer always has its file
             self._io("sync", os.fsync, self._file.fileno())
         self._last_flush = time.monotonic()
 

@@ -86,7 +86,8 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
             occ_models = wire.occluder_models(w.occluders)
             sensors: dict[int, VirtualSensor] = {}
             t_sumo = t_sens = t_wire = 0.0
-            n_veh, n_obj, n_conn, n_bytes = [], [], [], 0
+            n_veh, n_conn, n_bytes = [], [], 0
+            n_obj: list[float] = []
             for _ in range(steps):
                 a = time.process_time()
                 v = w.step()
@@ -110,7 +111,7 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
                 n_veh.append(len(v))
                 n_conn.append(len(obs))
                 _top_up(w, n)
-                n_obj.append(np.mean([o.n_objects for o in obs]) if obs else 0.0)
+                n_obj.append(float(np.mean([o.n_objects for o in obs])) if obs else 0.0)
             row = {
                 "connected": n, "connected_reached": reached, "connected_mean": float(np.mean(n_conn)), "vehicles": float(np.mean(n_veh)),
                 "objects_per_view": float(np.mean(n_obj)), "steps": steps,
