@@ -16,7 +16,12 @@ import socket
 import sys
 import threading
 from collections.abc import Callable
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
+
+if TYPE_CHECKING:
+    from cp_schemas.geodesy import Origin
+
+    from ..ros2.reader import Ros2Reader, Ros2Settings
 
 MAX_LINE = 256 * 1024
 
@@ -52,6 +57,10 @@ class _Reader:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.describe = self.kind
+
+    def start(self) -> None:
+        """Start the reading thread(s); each input kind has its own."""
+        raise NotImplementedError
 
     def _spawn(self, fn, *a, name: str) -> None:
         t = threading.Thread(target=fn, args=a, name=name, daemon=True)
@@ -193,18 +202,23 @@ class ZenohReader(_Reader):
 
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
-                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None,
-                ros2=None, origin=None):
+                bus=None, scenario: str = "roundabout", station_id: int = 0,
+                stream: BinaryIO | None = None, ros2: Ros2Settings | None = None,
+                origin: Origin | None = None) -> _Reader | Ros2Reader:
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
     if kind == "udp":
+        assert port is not None  # parse_input gives udp and tcp a port
         return UdpReader(handler, log, bind, port)
     if kind == "tcp":
+        assert port is not None
         return TcpReader(handler, log, bind, port)
     if bus is None:
         raise ValueError(f"--input {kind} needs the bus")
     if kind == "ros2":
         from ..ros2.reader import Ros2Reader
+        if ros2 is None:
+            raise ValueError("--input ros2 needs its settings (cp_agent.ros2.reader.from_args)")
         return Ros2Reader(handler, log, bus, scenario, ros2, map_origin=origin)
     return ZenohReader(handler, log, bus, real_key(scenario, station_id))
