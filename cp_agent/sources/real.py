@@ -19,6 +19,7 @@ from cp_schemas.errors import ConfigurationError, Unavailable
 from ..real import settings as real_settings
 from ..real.inputs import _Reader, make_reader, parse_input
 from ..real.intake import ClockWatch, Intake
+from ..ros2.reader import Ros2Reader
 from . import SourceContext
 
 
@@ -50,7 +51,7 @@ class RealSource:
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
         self._lock = threading.Lock()
-        self.reader: _Reader | None = None
+        self.reader: _Reader | Ros2Reader | None = None
         self._closing = threading.Event()
 
     def start(self, ctx: SourceContext) -> None:
@@ -59,13 +60,14 @@ class RealSource:
                              stall_s=s.stall_s, max_skew_ms=s.max_skew_ms,
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
-            self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
-                                      scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
-                                      origin=s.origin)
+            reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
+                                 scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
+                                 origin=s.origin)
         except OSError as e:
             raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
-        self.reader.start()
-        ctx.log.info("real vehicle input: %s, origin %s", self.reader.describe,
+        self.reader = reader
+        reader.start()
+        ctx.log.info("real vehicle input: %s, origin %s", reader.describe,
                      f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)")
 
     def _handle(self, payload: bytes, where: str, kind: str) -> None:
