@@ -213,8 +213,11 @@ class DownlinkToObu:
             datagrams, deferred = self.etsi.encode_segments(cpm.model_copy(update={"objects": objects}),
                                                             self.max_segments)
         except ValueError as e:
-            self.counts.rejected[type(e).__name__.lower()] += 1
-            self.log.warning("CPM of station %d not sendable as ETSI: %s", sid, e)
+            reason = type(e).__name__.lower()
+            self.counts.rejected[reason] += 1
+            if self.counts.rejected[reason] <= 5:  # then only counted, in the status line
+                self.log.warning("CPM of station %d not sendable as ETSI [%s]: %s — %d so far, still running",
+                                 sid, reason, e, self.counts.rejected[reason])
             return []
         if inc is not None:
             inc.defer(deferred)
@@ -225,7 +228,8 @@ class DownlinkToObu:
                 self.sock.sendto(d, self.address)
             except OSError as e:
                 self.counts.rejected["send_error"] += 1
-                self.log.warning("send to %s:%d failed: %s", *self.address, e)
+                if self.counts.rejected["send_error"] <= 5:
+                    self.log.warning("send to %s:%d failed: %s", *self.address, e)
                 continue
             self.counts.sent += 1
             self.counts.max_bytes = max(self.counts.max_bytes, len(d))
