@@ -25,6 +25,15 @@ ORIGIN = "48.2656,11.6707,480"
 OBU_STATION = 900
 
 
+def _wait_for(procs, proc, text: str, timeout: float = 30.0) -> None:
+    """Until the process has logged ``text`` (it is ready), so no early datagram is lost."""
+    deadline = time.monotonic() + timeout
+    while text not in procs.output(proc) and time.monotonic() < deadline:
+        assert proc.poll() is None, procs.output(proc)
+        time.sleep(0.1)
+    time.sleep(0.3)
+
+
 def _obu_cpm(t_ns: int, n_objects: int, ego_x: float = 0.0) -> models.CPM:
     """What a real vehicle's OBU would receive: ego near the origin, a car 12 m east of it."""
     objs = [models.PerceivedObject(object_id=1, x=ego_x + 12.0, y=0.0, length=4.5, width=1.8, x_std=0.1, y_std=0.1)]
@@ -47,7 +56,7 @@ def test_uper_from_the_obu_reaches_the_fused_grid(router: str, procs, tmp_path: 
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
         grid_in = bus.subscribe(keys.grid(SCEN), maxsize=1000)
         cpm_in = bus.subscribe(keys.cpm(SCEN, OBU_STATION), maxsize=1000)
-        time.sleep(2.0)
+        _wait_for(procs, bridge, "bridging obu")
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sent_segmented = 0
         deadline = time.monotonic() + 40
@@ -120,7 +129,7 @@ def test_virtual_agents_go_out_as_etsi_datagrams_within_1398_bytes(router: str, 
         bridge = procs.start(console("cp-etsi-bridge"), *common, "--asn1-dir", str(asn1_dir()),
                              "--obu-send", f"127.0.0.1:{obu.getsockname()[1]}", "--max-segments", "2",
                              "--status-every", "1", name="bridge")
-        time.sleep(2.5)
+        _wait_for(procs, bridge, "bridging obu")  # it has the origin from cp/<s>/map and listens
         for sid, n in ((1, 3), (2, 60), (3, 150)):
             trace = tmp_path / f"v{sid}.ndjson"
             _crowd_trace(trace, sid, n, 4.0)

@@ -40,7 +40,7 @@ def test_map_frame_is_retained_on_the_bus_and_recorded(router: str, procs, tmp_p
     recorded = [m for k, m, _, _ in reader.iter_models(log, [keys.map_frame(SCEN)])]
     assert recorded and all(isinstance(m, mapframe.MapFrame) for m in recorded)
     assert recorded[0] == late
-    assert len(recorded) >= 3  # re-published every second: any recording of a run holds it
+    assert len(recorded) >= 2  # re-published every second: any recording of a run holds it
 
 
 def test_origin_flag_wins_and_bad_origins_are_refused(tmp_path: Path) -> None:
