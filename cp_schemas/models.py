@@ -17,12 +17,18 @@ from __future__ import annotations
 import base64
 import math
 from enum import IntEnum
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-PROTOCOL_VERSION = 1
-"""Version of this contract. Receivers reject any other value (see ``Header``)."""
+from .numbering import ObjectClass as ObjectClass  # ETSI's numbers, part of this contract
+from .numbering import StationType as StationType
+
+PROTOCOL_VERSION = 2
+"""Version of this contract. Receivers reject any other value (see ``Header``).
+
+2: ``ObjectClass`` numbered as ETSI's classes; the scenario's WGS84 origin on ``cp/<s>/map``
+(``cp_schemas.mapframe.MapFrame``). 1: first release (local frame only, coarse classes)."""
 
 MAX_OBJECTS = 255  # ETSI TS 103 324: perceived object container, at most 255 objects
 MAX_SENSORS = 128  # ETSI TS 103 324: sensor information container, at most 128 sensors
@@ -40,7 +46,7 @@ YAW_RATE = 20.0  # rad/s
 ANGLE = 2.0 * math.pi + 1e-9
 
 
-def _finite(lo: float, hi: float, **kw) -> object:
+def _finite(lo: float, hi: float, **kw: Any) -> object:
     return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
 
 
@@ -58,34 +64,6 @@ class Strict(BaseModel):
     """Base for all wire models: unknown fields rejected, no NaN/inf anywhere."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=False)
-
-
-class StationType(IntEnum):
-    """ETSI ITS station types (subset)."""
-
-    UNKNOWN = 0
-    PEDESTRIAN = 1
-    CYCLIST = 2
-    MOPED = 3
-    MOTORCYCLE = 4
-    PASSENGER_CAR = 5
-    BUS = 6
-    LIGHT_TRUCK = 7
-    HEAVY_TRUCK = 8
-    TRAILER = 9
-    SPECIAL_VEHICLE = 10
-    TRAM = 11
-    ROAD_SIDE_UNIT = 15
-
-
-class ObjectClass(IntEnum):
-    """Perceived object classification (ETSI-style, coarse)."""
-
-    UNKNOWN = 0
-    VEHICLE = 1
-    PERSON = 2
-    ANIMAL = 3
-    OTHER = 4
 
 
 class SourceKind(IntEnum):

@@ -5,6 +5,7 @@
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
     cp-bench eval [...]         cp-eval's fusion runs on 1 vs N worker processes (--jobs speed-up)
+    cp-bench etsi [...]         ETSI UPER codec rate; bytes per CPM JSON vs UPER; share within 1398 B
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
 Benchmarks are imported lazily so one with a missing part cannot break the others.
@@ -24,6 +25,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
     "eval": ("sim_bridge.evaluate.bench", "main", []),
+    "etsi": ("sim_bridge.etsi_bench", "main", []),
 }
 
 

@@ -198,6 +198,11 @@ class FusionCore:
             if static_occluders.shape != self.spec.shape:
                 raise ValueError("static occluder grid must match the grid shape")
         self.static = static_occluders
+        self._fresh_state()
+
+    def _fresh_state(self) -> None:
+        """The particle filters (seeded from the config) and the tracked grid of a new core."""
+        config = self.config
         rng = np.random.default_rng(config.seed)
         self.bank = ParticleFilterBank(
             PFParams(
@@ -220,7 +225,7 @@ class FusionCore:
 
     def reset(self) -> None:
         """Forget every agent and the tracked grid (same state as a new core, same seed)."""
-        FusionCore.__init__(self, self.config, self.static)
+        self._fresh_state()
 
     def model_for(self, station_id: int) -> SensorModel:
         return self.config.sensor_models.get(station_id, self.config.sensor_model)

@@ -42,7 +42,7 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
     truths: list[models.GroundTruth] = []
     cpms: dict[int, list[tuple[int, AgentInput]]] = {}
     res = StreamResult()
-    last_sensors: dict[int, list] = {}
+    last_sensors: dict[int, list[models.SensorInfo]] = {}
     views_seen: dict[int, list[tuple[int, AgentInput]]] = {}
     for lm in iter_messages(path, res):
         if lm.kind != "raw":
