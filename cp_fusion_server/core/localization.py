@@ -284,7 +284,7 @@ class ParticleFilterBank:
         n = self.params.n_particles
         logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
         logw -= logw.max(axis=1, keepdims=True)
-        w = np.exp(logw)
+        w: np.ndarray = np.exp(logw)
         w /= w.sum(axis=1, keepdims=True)
         rs = upd & (1.0 / np.sum(w**2, axis=1) < n / 2)
         if rs.any():

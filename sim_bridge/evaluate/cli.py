@@ -171,7 +171,6 @@ def _clean(o):
     return o
 
 
-@entry_point("cp-eval")
 class UsageError(ValueError):
     """A bad combination of cp-eval arguments (one line, exit code 2)."""
 
@@ -237,6 +236,7 @@ def set_models(args: argparse.Namespace, params: EvalParams) -> dict | None:
     return None
 
 
+@entry_point("cp-eval")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.monotonic()
