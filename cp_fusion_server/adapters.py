@@ -21,7 +21,7 @@ from .core.reliability import ReliabilityReport as CoreReport
 #: floors of the reported standard deviations (a report of exactly 0 would make the particle
 #: filter's likelihood a spike; the filter has its own, lower floors)
 MIN_POS_STD_M = 1e-3
-MIN_YAW_STD_RAD = 0.01
+MIN_YAW_STD_RAD = 1e-3
 
 
 def sensors_of(sensors: list[models.SensorInfo]) -> list[tuple[float, float, float, float, float]]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from helpers.etsi_asn1 import asn1_dir
 
-from cp_fusion_server.adapters import agent_input_from_cpm
+from cp_fusion_server.adapters import agent_input
 from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
 from cp_schemas import codec, models
 from cp_schemas.etsi import asn1
@@ -65,8 +65,15 @@ def test_uper_cpms_fuse_to_the_json_grid_within_the_resolution_bound(run_cpms, t
     assert len(by_time) >= 70 and sum(len(m.objects) for m in run_cpms) > 100
     kernel = np.ones((3, 3), np.uint8)
     steps = 0
+    last_sensors: dict[int, list[models.SensorInfo]] = {}
+    last_json: dict[int, list[models.SensorInfo]] = {}
     for t_ns, cpms in sorted(by_time.items()):
-        via_json = [agent_input_from_cpm(codec.decode(models.CPM, codec.encode(m))) for m in cpms]
+        via_json = []
+        for m in cpms:
+            j = codec.decode(models.CPM, codec.encode(m))
+            if j.sensors:  # the server's rule: a CPM without the container uses the sender's last one
+                last_json[j.header.station_id] = j.sensors
+            via_json.append(agent_input(j, last_json.get(j.header.station_id)))
         via_uper = []
         for m in cpms:
             data = encoder.encode(m)
@@ -78,7 +85,9 @@ def test_uper_cpms_fuse_to_the_json_grid_within_the_resolution_bound(run_cpms, t
             assert a.containers[5] == b.containers[5]  # the two decoders agree field by field
             cpm, dropped = decoder.to_cpm(b, seq=m.header.seq, source=m.source)
             assert dropped == {} and len(cpm.objects) == len(m.objects)
-            via_uper.append(agent_input_from_cpm(cpm))
+            if cpm.sensors:  # the server's rule: a CPM without the container uses the sender's last one
+                last_sensors[cpm.header.station_id] = cpm.sensors
+            via_uper.append(agent_input(cpm, last_sensors.get(cpm.header.station_id)))
         pj = json_core.step(t_ns, via_json).probability
         pu = uper_core.step(t_ns, via_uper).probability
         edge = cv2.dilate(pj, kernel) != cv2.erode(pj, kernel)
