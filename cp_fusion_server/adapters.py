@@ -59,24 +59,29 @@ def input_refs(cpms: list[models.CPM]) -> list[models.InputRef]:
 
 
 def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
-                   inputs: list[models.InputRef] | None = None) -> models.FusedGrid:
+                   inputs: list[models.InputRef] | None = None,
+                   encoding: str = "float32") -> models.FusedGrid:
+    """``encoding``: a ``cp_schemas.grids.ENCODINGS`` name (``cp-fusion --grid-encoding``)."""
     s = out.spec
+    quantization, compression = grids.ENCODINGS[encoding]
     return models.FusedGrid(
         header=region_header(region, out.t_ns, seq, out.station_ids, inputs),
         grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
-                                   stamp_ns=out.t_ns),
+                                   stamp_ns=out.t_ns, quantization=quantization, compression=compression),
         tracking=tracking,  # type: ignore[arg-type]
     )
 
 
-def uncertainty_msg(out: FusionOutput, region: str, seq: int, band: float) -> models.UncertaintyMap:
+def uncertainty_msg(out: FusionOutput, region: str, seq: int, band: float,
+                    encoding: str = "float32") -> models.UncertaintyMap:
+    """The 0/1 uncertain mask; compressed when the fused grid's ``encoding`` is."""
     s = out.spec
     return models.UncertaintyMap(
         header=region_header(region, out.t_ns, seq, out.station_ids),
         grid=grids.grid_from_array(out.uncertain.astype(np.uint8), field="uncertain",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
-                                   stamp_ns=out.t_ns),
+                                   stamp_ns=out.t_ns, compression=grids.ENCODINGS[encoding][1]),
         band=band, uncertain_fraction=float(out.uncertain_fraction),
     )
 

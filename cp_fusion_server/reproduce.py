@@ -75,13 +75,16 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
                 continue
             inputs.append(adapters.agent_input_from_cpm(c, sensors.get(k)))
         out = core.step(g.header.generation_time_ns, inputs)
-        mine = out.probability.astype(np.float32)
-        theirs = grids.array_from_grid(g.grid, "occupancy")
+        # compare the cells as stored: the recomputed grid quantised as the log's was
+        quantization = g.grid.encoding.quantization
+        mine = grids.quantize(out.probability.astype(np.float32), quantization)
+        theirs = grids.stored_array(g.grid, "occupancy")
         res.grids += 1
         if mine.shape != theirs.shape:
             res.max_abs_diff = float("inf")
             continue
-        d = float(np.max(np.abs(mine - theirs))) if mine.size else 0.0
+        diff = grids.dequantize(mine, quantization) - grids.dequantize(theirs, quantization)
+        d = float(np.max(np.abs(diff))) if mine.size else 0.0
         res.max_abs_diff = max(res.max_abs_diff, d)
-        res.identical += int(d == 0.0)
+        res.identical += int(np.array_equal(mine, theirs))
     return res

@@ -58,6 +58,9 @@ class ServerConfig(BaseModel):
     p_hit: float = Field(0.9, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.1, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     seed: int = 0
+    grid_encoding: Literal["float32", "float32+zstd", "u8", "u8+zstd"] = Field(
+        "u8+zstd", description="fused grid on the wire: float32 or uint8 probability (|error| <= 1/508), "
+        "zstd-compressed or not (cp_schemas.grids)")
     duration_s: float = 0.0
     follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
                                "recorded step with exactly the CPMs it names")
@@ -263,8 +266,9 @@ class FusionServer:
         out = self.core.step(now, inputs)
         self.seq += 1
         refs = adapters.input_refs(used)
-        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs)
-        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
+        enc = self.cfg.grid_encoding
+        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc)
+        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc)
         self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_gone = sorted(self.gone)
         joint = out.joint_fov
@@ -321,6 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
     p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
     p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--grid-encoding", choices=["float32", "float32+zstd", "u8", "u8+zstd"],
+                   default=d.grid_encoding,
+                   help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
+                        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--settings", type=Path, default=None,
                    help="JSON file of ServerConfig fields (flags given explicitly still apply on top)")
@@ -345,7 +353,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
                  dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
                  cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
-                 seed=args.seed, duration_s=args.duration, follow=args.follow)
+                 seed=args.seed, grid_encoding=args.grid_encoding, duration_s=args.duration, follow=args.follow)
     if base:
         given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
         flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}

@@ -1,10 +1,30 @@
-"""numpy arrays <-> foxglove.Grid-compatible messages (one place for the byte layout)."""
+"""numpy arrays <-> foxglove.Grid-compatible messages: the one place for the byte layout.
+
+A grid on the wire is a ``models.FoxgloveGrid``: foxglove.Grid's fields plus ``encoding``,
+which names how ``data`` is packed (``models.GridEncoding``):
+
+* quantization ``probability_u8``: a probability ``p`` in [0, 1] is sent as the uint8
+  ``q = round(p * 254)`` and read back as ``q / 254``. 254 levels (not 255) so that the prior
+  0.5 is exact (q = 127) and a mostly-unknown grid is one repeated byte. The error bound is
+  ``|read - p| <= 1/508`` (``PROBABILITY_U8_BOUND``), well inside the uncertainty band (0.1)
+  and the occupied/free decision thresholds, and uniform over [0, 1].
+* compression ``zstd``: the cells are one zstd frame (level ``ZSTD_LEVEL``); decompression
+  is bounded by ``raw_bytes``, itself bounded by the grid-size limit, so a hostile frame
+  cannot blow up memory.
+
+``grid_from_array`` packs, ``array_from_grid`` unpacks (and dequantises), ``stored_array``
+returns the cells as stored (for bit-exact comparisons), ``plain_grid`` gives the
+uncompressed foxglove.Grid a viewer can show.
+"""
 
 from __future__ import annotations
 
 import base64
+import binascii
+from typing import Literal
 
 import numpy as np
+import zstandard
 
 from . import models
 
@@ -20,6 +40,41 @@ _DTYPE = {
 }
 _NUMERIC = {np.dtype(v): k for k, v in _DTYPE.items()}
 
+Quantization = Literal["none", "probability_u8"]
+Compression = Literal["none", "zstd"]
+
+PROBABILITY_U8_LEVELS = 254
+PROBABILITY_U8_BOUND = 0.5 / PROBABILITY_U8_LEVELS
+"""Largest |dequantised - original| of ``probability_u8`` (1/508 ≈ 0.00197)."""
+ZSTD_LEVEL = 3
+"""zstd's default: ~1 ms for a 1000² uint8 grid; higher levels gain little on these grids."""
+
+ENCODINGS: dict[str, tuple[Quantization, Compression]] = {
+    "float32": ("none", "none"),
+    "float32+zstd": ("none", "zstd"),
+    "u8": ("probability_u8", "none"),
+    "u8+zstd": ("probability_u8", "zstd"),
+}
+"""User-facing names of the fused grid's encodings (``cp-fusion --grid-encoding``)."""
+
+
+def quantize(array: np.ndarray, quantization: Quantization) -> np.ndarray:
+    """The stored cell values of ``array`` under ``quantization`` (deterministic)."""
+    if quantization == "none":
+        return array
+    if quantization == "probability_u8":
+        p = np.clip(np.asarray(array, dtype=np.float32), 0.0, 1.0)
+        return np.rint(p * np.float32(PROBABILITY_U8_LEVELS)).astype(np.uint8)
+    raise ValueError(f"unknown grid quantization {quantization!r}")
+
+
+def dequantize(cells: np.ndarray, quantization: Quantization) -> np.ndarray:
+    if quantization == "none":
+        return cells
+    if quantization == "probability_u8":
+        return cells.astype(np.float32) / np.float32(PROBABILITY_U8_LEVELS)
+    raise ValueError(f"unknown grid quantization {quantization!r}")
+
 
 def grid_from_array(
     array: np.ndarray,
@@ -30,9 +85,14 @@ def grid_from_array(
     resolution: float,
     stamp_ns: int,
     frame_id: str = "map",
+    quantization: Quantization = "none",
+    compression: Compression = "none",
 ) -> models.FoxgloveGrid:
-    """One-field grid. ``array[row, col]``: row along +y from ``origin_y``, col along +x."""
-    a = np.ascontiguousarray(array)
+    """One-field grid. ``array[row, col]``: row along +y from ``origin_y``, col along +x.
+
+    With ``quantization="probability_u8"`` the array is a probability (floats in [0, 1]).
+    """
+    a = np.ascontiguousarray(quantize(array, quantization))
     if a.ndim != 2:
         raise ValueError(f"grid array must be 2-D, got shape {a.shape}")
     ntype = _NUMERIC.get(a.dtype)
@@ -41,6 +101,12 @@ def grid_from_array(
     a = a.astype(a.dtype.newbyteorder("<"), copy=False)
     rows, cols = a.shape
     cell = a.dtype.itemsize
+    raw = a.tobytes()
+    packed = raw
+    if compression == "zstd":
+        packed = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
+    elif compression != "none":
+        raise ValueError(f"unknown grid compression {compression!r}")
     return models.FoxgloveGrid(
         timestamp=models.Time.from_ns(stamp_ns),
         frame_id=frame_id,
@@ -50,12 +116,43 @@ def grid_from_array(
         row_stride=cols * cell,
         cell_stride=cell,
         fields=[models.PackedElementField(name=field, offset=0, type=ntype)],
-        data=base64.b64encode(a.tobytes()).decode("ascii"),
+        data=base64.b64encode(packed).decode("ascii"),
+        encoding=models.GridEncoding(quantization=quantization, compression=compression,
+                                     raw_bytes=len(raw) if compression == "zstd" else 0),
     )
 
 
-def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndarray:
-    """The named field (default: the first) as a 2-D array [row, col]."""
+def unpack_cells(grid: models.FoxgloveGrid, max_bytes: int) -> bytes:
+    """The decompressed cells of ``grid``, checked against its layout. Raises ValueError
+    (which the codec turns into a counted rejection) on anything inconsistent."""
+    enc = grid.encoding
+    try:
+        packed = base64.b64decode(grid.data, validate=True)
+    except (binascii.Error, ValueError) as err:
+        raise ValueError(f"grid data is not base64: {err}") from None
+    if enc.compression == "zstd":
+        if not 0 < enc.raw_bytes <= max_bytes:
+            raise ValueError(f"raw_bytes {enc.raw_bytes} outside 1..{max_bytes}")
+        try:
+            cells = zstandard.ZstdDecompressor().decompress(packed, max_output_size=enc.raw_bytes)
+        except zstandard.ZstdError as err:
+            raise ValueError(f"grid data is not a valid zstd frame: {err}") from None
+        if len(cells) != enc.raw_bytes:
+            raise ValueError(f"zstd frame holds {len(cells)} bytes, raw_bytes says {enc.raw_bytes}")
+    else:
+        if enc.raw_bytes not in (0, len(packed)):
+            raise ValueError("raw_bytes set on an uncompressed grid")
+        cells = packed
+    if len(cells) % grid.row_stride != 0:
+        raise ValueError(f"data length {len(cells)} is not a multiple of row_stride {grid.row_stride}")
+    if enc.quantization == "probability_u8":
+        if len(grid.fields) != 1 or grid.fields[0].type != models.NumericType.UINT8:
+            raise ValueError("probability_u8 needs exactly one uint8 field")
+    return cells
+
+
+def stored_array(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndarray:
+    """The named field (default: the first) as stored, a 2-D array [row, col] of its type."""
     f = grid.fields[0] if field is None else next((x for x in grid.fields if x.name == field), None)
     if f is None:
         raise KeyError(f"grid has no field {field!r}; fields: {[x.name for x in grid.fields]}")
@@ -65,3 +162,21 @@ def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.n
     cells = raw.reshape(rows, grid.row_stride)[:, : grid.column_count * grid.cell_stride]
     cells = cells.reshape(rows, grid.column_count, grid.cell_stride)[:, :, f.offset : f.offset + dtype.itemsize]
     return np.ascontiguousarray(cells).view(dtype).reshape(rows, grid.column_count).astype(dtype.newbyteorder("="))
+
+
+def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndarray:
+    """The named field (default: the first) as values [row, col]: dequantised (a
+    ``probability_u8`` grid reads as float32 probabilities), whatever the compression."""
+    return dequantize(stored_array(grid, field), grid.encoding.quantization)
+
+
+def plain_grid(grid: models.FoxgloveGrid) -> models.FoxgloveGrid:
+    """The same grid uncompressed (stored values kept, e.g. uint8 for ``probability_u8``):
+    a message any foxglove.Grid reader shows as is."""
+    if grid.encoding.compression == "none":
+        return grid
+    return grid.model_copy(update={
+        "data": base64.b64encode(grid.raw()).decode("ascii"),
+        "encoding": models.GridEncoding(quantization=grid.encoding.quantization),
+    })
+

@@ -14,12 +14,11 @@ the field instead of poisoning the fusion downstream.
 
 from __future__ import annotations
 
-import base64
 import math
 from enum import IntEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 PROTOCOL_VERSION = 1
 """Version of this contract. Receivers reject any other value (see ``Header``)."""
@@ -267,10 +266,35 @@ class PackedElementField(Strict):
     type: NumericType
 
 
-class FoxgloveGrid(Strict):
-    """Exactly the field layout of ``foxglove.Grid`` (JSON encoding: data is base64).
+class GridEncoding(Strict):
+    """How a grid's ``data`` is packed, named in every grid message.
 
-    Row 0 is at the grid pose's origin and rows grow along +y; columns along +x.
+    Added to contract version 1 as a field with defaults: a grid without it (older senders,
+    older logs) reads as ``none``/``none``, the plain foxglove.Grid layout. A build that
+    predates it rejects a grid carrying it as ``unknown_field:grid.encoding`` rather than
+    misreading the bytes.
+
+    * ``quantization``: ``none`` -- every field holds its values as its ``type`` says;
+      ``probability_u8`` -- the one field is uint8 ``q`` in 0..254 and stands for the
+      probability ``q / 254`` (0.5 is exact; the bound is ``cp_schemas.grids.PROBABILITY_U8_BOUND``).
+    * ``compression``: ``none`` -- ``data`` is base64 of the cells (exactly foxglove.Grid);
+      ``zstd`` -- ``data`` is base64 of one zstd frame of the cells, ``raw_bytes`` long.
+    """
+
+    quantization: Literal["none", "probability_u8"] = "none"
+    compression: Literal["none", "zstd"] = "none"
+    raw_bytes: Annotated[int, Field(ge=0, le=MAX_GRID_CELLS * 8,
+                                    description="size of the cells after decompression (zstd only)")] = 0
+
+
+class FoxgloveGrid(Strict):
+    """The field layout of ``foxglove.Grid`` (JSON encoding: data is base64), plus how the data
+    is packed (``encoding``; with the defaults the message is exactly a foxglove.Grid).
+
+    Row 0 is at the grid pose's origin and rows grow along +y; columns along +x. The layout
+    fields (strides, field types) always describe the cells after decompression.
+    Validation unpacks the data (``cp_schemas.grids``), so a corrupt or oversized payload is
+    rejected at the codec, never later in a consumer.
     """
 
     timestamp: Time
@@ -281,10 +305,14 @@ class FoxgloveGrid(Strict):
     row_stride: Annotated[int, Field(ge=1)]
     cell_stride: Annotated[int, Field(ge=1, le=1024)]
     fields: list[PackedElementField] = Field(min_length=1, max_length=16)
-    data: str = Field(description="base64 of row-major cell data")
+    data: str = Field(description="base64 of row-major cell data (zstd-compressed when encoding says so)")
+    encoding: GridEncoding = Field(default_factory=GridEncoding)
+    _cells: bytes = PrivateAttr(b"")
 
     @model_validator(mode="after")
     def _layout(self) -> "FoxgloveGrid":
+        from . import grids  # the one place that knows the byte layout (imports this module)
+
         if self.row_stride < self.column_count * self.cell_stride:
             raise ValueError("row_stride smaller than column_count * cell_stride")
         for f in self.fields:
@@ -294,18 +322,16 @@ class FoxgloveGrid(Strict):
         max_bytes = MAX_GRID_CELLS * self.cell_stride
         if len(self.data) > (max_bytes * 4) // 3 + 4:
             raise ValueError("grid data too large")
-        n = len(self.data) * 3 // 4 - self.data[-2:].count("=")
-        if n % self.row_stride != 0:
-            raise ValueError(f"data length {n} is not a multiple of row_stride {self.row_stride}")
+        self._cells = grids.unpack_cells(self, max_bytes)
         return self
 
     @property
     def row_count(self) -> int:
-        n = len(self.data) * 3 // 4 - self.data[-2:].count("=")
-        return n // self.row_stride
+        return len(self._cells) // self.row_stride
 
     def raw(self) -> bytes:
-        return base64.b64decode(self.data, validate=True)
+        """The cells, decompressed (row-major, ``row_stride`` bytes per row)."""
+        return self._cells
 
 
 class InputRef(Strict):
@@ -337,7 +363,9 @@ class RegionHeader(Strict):
 
 
 class FusedGrid(Strict):
-    """The fused probabilistic occupancy grid: field ``occupancy`` = P(A=1), float32."""
+    """The fused probabilistic occupancy grid: field ``occupancy`` = P(A=1), float32, or
+    uint8 when ``grid.encoding.quantization`` is ``probability_u8`` (read it with
+    ``cp_schemas.grids.array_from_grid``, which returns the probability either way)."""
 
     header: RegionHeader
     grid: FoxgloveGrid

@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jitter-ms", type=float, default=5.0)
     p.add_argument("--loss", type=float, default=0.01)
     p.add_argument("--grid-size", type=int, default=400)
+    p.add_argument("--grid-encoding", choices=["float32", "float32+zstd", "u8", "u8+zstd"], default="u8+zstd",
+                   help="the fused grid's wire encoding (cp-fusion --grid-encoding)")
     p.add_argument("--resolution", type=float, default=0.5)
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="embedded router endpoint (default: a free tcp/127.0.0.1 port)")
@@ -199,7 +201,8 @@ class Demo:
             if not a.no_record:
                 self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
             self.start("fusion", _bin("cp-fusion"), "--scenario", s, "--static-map", "truth",
-                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed))
+                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed),
+                       "--grid-encoding", a.grid_encoding)
             for sid in range(1, a.agents + 1):
                 self.start(f"agent{sid}", _bin("cp-agent"), "--scenario", s, "--station-id", str(sid),
                            "--source", "sim", "--rate-hz", str(a.rate_hz), "--delay-ms", str(a.delay_ms),
@@ -208,7 +211,7 @@ class Demo:
             self.start("sim", _bin("cp-sim"), "--scenario", s, "--pace", "realtime", "--duration",
                        str(a.duration), "--seed", str(a.seed), "--loc-noise", str(a.loc_noise),
                        "--connected", "type:connected" if a.agents == 6 else f"count:{a.agents}",
-                       "--wait-agents", str(a.agents),
+                       "--wait-agents", str(a.agents), "--truth-grid", f"0,0,{a.grid_size},{a.resolution}",
                        "--wait-timeout", "60")
             t_wall0 = time.monotonic()
             last = 0.0

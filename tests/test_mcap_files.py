@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cp_schemas import codec, keys, models
-from sim_bridge.mcap_io import foxglove, reader, registry, synth
+from sim_bridge.mcap_io import foxglove, grid_store, reader, registry, synth
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError
 
 BIN = Path(sys.executable).parent
@@ -50,17 +50,22 @@ def test_schemas_in_file_validate_messages(tmp_path: Path) -> None:
     seen_schemas: dict[str, bytes] = {}
     n = 0
     for lm in reader.iter_messages(path):
-        assert lm.schema is not None and lm.schema.encoding == "jsonschema"
-        assert lm.channel.message_encoding == "json"
+        assert lm.schema is not None
         seen_schemas.setdefault(lm.schema.name, lm.schema.data)
+        if lm.schema.name == foxglove.GRID:  # grid cells: protobuf foxglove.Grid (grid_store)
+            assert lm.schema.encoding == lm.channel.message_encoding == "protobuf"
+            continue
+        assert lm.schema.encoding == "jsonschema"
+        assert lm.channel.message_encoding == "json"
         jsonschema.validate(json.loads(lm.message.data), json.loads(lm.schema.data))
         n += 1
     assert n > len(sent)
     # one schema per message type, generated from the pydantic model
     for model in (models.CPM, models.FusedGrid, models.UncertaintyMap, models.GroundTruth, models.Clock):
         assert json.loads(seen_schemas[registry.schema_name(model)]) == model.model_json_schema()
-    for name in (foxglove.GRID, foxglove.SCENE_UPDATE, foxglove.FRAME_TRANSFORM):
+    for name in (foxglove.SCENE_UPDATE, foxglove.FRAME_TRANSFORM):
         assert seen_schemas[name] == foxglove.schema_bytes(name)
+    assert seen_schemas[foxglove.GRID] == grid_store.schema_bytes()
     # raw payloads are stored byte for byte, in order
     raw = [(lm.topic, bytes(lm.message.data)) for lm in reader.iter_messages(path) if lm.kind == "raw"]
     assert raw == sent
@@ -79,30 +84,25 @@ def test_publish_time_is_generation_stamp_log_time_is_receive(tmp_path: Path) ->
 def test_grid_matches_foxglove_layout(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     write_sample_log(path, n=2)
-    # foxglove-sdk's own definition of foxglove.Grid (its shipped protobuf descriptor), as JSON Schema
-    from sim_bridge.mcap_io.foxglove_jsonschema import _descriptor_set, json_schema
+    # foxglove-sdk's own definition of foxglove.Grid (its shipped protobuf descriptor)
+    import foxglove.messages as fm
 
-    grid_schema = json_schema("foxglove.Grid")
-    assert grid_schema["title"] == "foxglove.Grid"
-    sdk_fields = {f.name for fd in _descriptor_set("foxglove.Grid").file for m in fd.message_type
-                  if m.name == "Grid" for f in m.field}
-    assert set(grid_schema["required"]) == sdk_fields
+    assert grid_store.schema_bytes() == bytes(fm.Grid.get_schema().data)
     grids = [lm for lm in reader.iter_messages(path) if lm.schema.name == "foxglove.Grid"]
     assert {lm.topic for lm in grids} == {"viz/s/grid/main", "viz/s/uncertainty/main"}
     for lm in grids:
-        g = json.loads(lm.message.data)
-        jsonschema.validate(g, grid_schema)
-        assert set(g) == set(grid_schema["required"])
-        assert isinstance(g["timestamp"]["sec"], int) and 0 <= g["timestamp"]["nsec"] < 1_000_000_000
-        raw = base64.b64decode(g["data"])
-        assert len(raw) % g["row_stride"] == 0 and g["row_stride"] == g["column_count"] * g["cell_stride"]
+        g = grid_store._grid_class()()
+        g.ParseFromString(lm.message.data)
+        assert g.timestamp.seconds * 10**9 + g.timestamp.nanos == T0 + int(lm.message.publish_time - T0)
+        assert len(g.data) % g.row_stride == 0 and g.row_stride == g.column_count * g.cell_stride
     # the float32 occupancy survives the trip exactly
     fused = synth.fused_grid(0, T0, size=50)
-    g0 = next(json.loads(lm.message.data) for lm in grids if lm.topic == "viz/s/grid/main")
-    arr = np.frombuffer(base64.b64decode(g0["data"]), dtype="<f4").reshape(50, 50)
+    g0 = grid_store._grid_class()()
+    g0.ParseFromString(next(lm.message.data for lm in grids if lm.topic == "viz/s/grid/main"))
+    arr = np.frombuffer(g0.data, dtype="<f4").reshape(50, 50)
     np.testing.assert_array_equal(arr, np.frombuffer(fused.grid.raw(), dtype="<f4").reshape(50, 50))
-    assert g0["fields"] == [{"name": "occupancy", "offset": 0, "type": 7}]
-    assert g0["pose"]["position"] == {"x": -100.0, "y": -100.0, "z": 0.0}
+    assert [(f.name, f.offset, f.type) for f in g0.fields] == [("occupancy", 0, 7)]
+    assert (g0.pose.position.x, g0.pose.position.y, g0.pose.position.z) == (-100.0, -100.0, 0.0)
 
 
 def test_scene_update_and_frames_validate() -> None:

@@ -102,5 +102,6 @@ def test_live_view_advertises_visual_channels(router: str, tmp_path: Path) -> No
     assert chans["viz/live/grid/main"]["schemaName"] == "foxglove.Grid"
     assert chans["viz/live/agents"]["schemaName"] == "foxglove.SceneUpdate"
     assert chans["viz/live/tf"]["schemaName"] == "foxglove.FrameTransform"
-    assert chans["viz/live/grid/main"]["encoding"] == "json"
+    assert chans["viz/live/grid/main"]["encoding"] == "protobuf"  # the grid's cells, as bytes
+    assert chans["viz/live/agents"]["encoding"] == "json"
     assert not any(t.startswith("cp/") for t in chans)  # raw channels are not served

@@ -36,6 +36,8 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
 
     # the comparison can fail: with another seed the particle filters differ, and so do grids
     msgs = [(k, m) for k, m, _lt, _pt in reader.iter_models(log)]
+    enc = {m.grid.encoding.model_dump_json(exclude={"raw_bytes"}) for _k, m in msgs if isinstance(m, models.FusedGrid)}
+    assert enc == {'{"quantization":"probability_u8","compression":"zstd"}'}  # the default, compact encoding
     changed = []
     for k, m in msgs:
         if isinstance(m, models.ReliabilityReport) and m.config_json:

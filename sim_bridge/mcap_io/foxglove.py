@@ -116,16 +116,6 @@ def scene_update(entities: list[dict], deletions: list[dict] | None = None) -> d
 # --- model -> foxglove ----------------------------------------------------------------
 
 
-def grid_to_foxglove(msg: Any) -> dict:
-    """FusedGrid / UncertaintyMap (anything with a ``grid: FoxgloveGrid``) -> foxglove.Grid.
-
-    The wire grid already has foxglove.Grid's exact layout; this is a JSON dump with the
-    enum values as integers and the base64 data kept as is.
-    """
-    grid = getattr(msg, "grid", msg)
-    return grid.model_dump(mode="json")
-
-
 def cpm_to_scene_update(cpm: Any, lifetime_ns: int = 1_000_000_000) -> dict:
     """One CPM -> a SceneUpdate with the agent (entity ``agent/<id>``) and its perceived
     objects (entity ``agent/<id>/objects``). Entities replace the previous ones of the same

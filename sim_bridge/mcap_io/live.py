@@ -39,11 +39,17 @@ class LiveView:
         self._channels: dict[str, object] = {}
         log.info("Foxglove live view on ws://%s:%d", host, self.port)
 
-    def log(self, topic: str, schema_name: str, data: bytes, log_time_ns: int) -> None:
+    def log(self, topic: str, schema_name: str, data: bytes, log_time_ns: int, encoding: str = "json") -> None:
+        """``encoding``: ``json`` (JSON Schema of ``schema_name``) or ``protobuf`` (grids)."""
         ch = self._channels.get(topic)
         if ch is None:
-            schema = self._sdk.Schema(name=schema_name, encoding="jsonschema", data=fx.schema_bytes(schema_name))
-            ch = self._sdk.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
+            if encoding == "protobuf":
+                from .grid_store import schema_bytes
+
+                schema = self._sdk.Schema(name=schema_name, encoding="protobuf", data=schema_bytes())
+            else:
+                schema = self._sdk.Schema(name=schema_name, encoding="jsonschema", data=fx.schema_bytes(schema_name))
+            ch = self._sdk.Channel(topic, schema=schema, message_encoding=encoding, context=self._ctx)
             self._channels[topic] = ch
         ch.log(data, log_time=log_time_ns)
 

@@ -20,7 +20,8 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from . import registry
+from . import grid_store, registry
+from .grid_store import GridJoiner
 
 
 @dataclass
@@ -77,8 +78,11 @@ def iter_records(path: str | os.PathLike, result: StreamResult | None = None) ->
 
 
 def iter_messages(path: str | os.PathLike, result: StreamResult | None = None) -> Iterator[LogMessage]:
+    """Every message in file order. Raw grid messages come back whole: their cells, stored
+    once in the visual channel, are put back (``grid_store``)."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
+    joiner = GridJoiner()
     for rec in iter_records(path, result):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
@@ -88,6 +92,13 @@ def iter_messages(path: str | os.PathLike, result: StreamResult | None = None) -
             ch = channels.get(rec.channel_id)
             if ch is None:
                 continue
+            if ch.message_encoding == grid_store.PROTOBUF:
+                joiner.visual(ch.topic, rec.data)
+            elif grid_store.META_CELLS_TOPIC in ch.metadata:
+                data = joiner.raw(ch.metadata[grid_store.META_CELLS_TOPIC], rec.data)
+                if data is not rec.data:
+                    rec = Message(channel_id=rec.channel_id, sequence=rec.sequence, log_time=rec.log_time,
+                                  publish_time=rec.publish_time, data=data)
             yield LogMessage(ch.topic, ch, schemas.get(ch.schema_id), rec)
 
 

@@ -4,8 +4,10 @@
   exactly as received. Their schema is the JSON Schema generated from the pydantic model
   (``Model.model_json_schema()``), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
   one schema per message type, shared by all keys of that type.
-- Visual channels: Foxglove well-known types (``foxglove.Grid``, ``foxglove.SceneUpdate``,
-  ``foxglove.FrameTransform``) with schemas derived from foxglove-sdk's, topics under ``viz/``.
+- Visual channels: Foxglove well-known types (``foxglove.SceneUpdate``,
+  ``foxglove.FrameTransform``) with JSON Schemas derived from foxglove-sdk's, topics under
+  ``viz/``; grids as protobuf ``foxglove.Grid`` holding the grid's only copy of its cells
+  (``grid_store``: the raw grid channel keeps the rest of the message).
 - The rejected channel ``cp/_rejected``: messages that failed decoding, with the reason.
 
 Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay and
@@ -85,6 +87,9 @@ def stamp_ns(msg: Any) -> int:
     return int(t) if t is not None else 0
 
 
+GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
+
+
 def viz_topics(key: str) -> dict[str, str]:
     """Visual topics derived from a raw key (``cp/<s>/grid/<r>`` -> ``viz/<s>/grid/<r>``)."""
     p = keys.parse(key)
@@ -101,15 +106,14 @@ def viz_topics(key: str) -> dict[str, str]:
 
 
 def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
-    """[(topic, foxglove schema name, json dict)] to write beside the raw message."""
+    """[(topic, foxglove schema name, json dict)] to write beside the raw message. Grids are
+    not here: their visual channel holds their cells (``grid_store``), written by the writer."""
     out: list[tuple[str, str, dict]] = []
     try:
         topics = viz_topics(key)
     except keys.KeyError_:
         return out
-    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)):
-        out.append((topics["grid"], foxglove.GRID, foxglove.grid_to_foxglove(msg)))
-    elif isinstance(msg, models.CPM):
+    if isinstance(msg, models.CPM):
         out.append((topics["scene"], foxglove.SCENE_UPDATE, foxglove.cpm_to_scene_update(msg)))
         out.append((topics["tf"], foxglove.FRAME_TRANSFORM, foxglove.cpm_frame_transform(msg)))
     elif isinstance(msg, models.GroundTruth):

@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 
 from cp_schemas import codec
 
-from . import foxglove, registry
+from . import foxglove, grid_store, registry
 
 PROFILE = ""
 LIBRARY = "cp-hybrid sim_bridge.mcap_io"
@@ -86,7 +86,7 @@ class LogWriter:
         self.fsync = fsync
         self.metadata = dict(metadata or {})
         self.end_metadata: dict[str, str] = {}
-        self.visual_sink = None  # optional callable(topic, schema_name, data, log_time_ns), e.g. LiveView.log
+        self.visual_sink = None  # optional callable(topic, schema_name, data, log_time_ns[, encoding]), e.g. LiveView.log
         self.stats = WriterStats()
         self._index = 0
         self._file = None
@@ -165,18 +165,19 @@ class LogWriter:
 
     # --- registry ------------------------------------------------------------------
 
-    def _schema_id(self, name: str, data_fn) -> int:
+    def _schema_id(self, name: str, data_fn, encoding: str) -> int:
         sid = self._schemas.get(name)
         if sid is None:
-            sid = self._writer.register_schema(name, registry.SCHEMA_ENCODING, data_fn())
+            sid = self._writer.register_schema(name, encoding, data_fn())
             self._schemas[name] = sid
         return sid
 
-    def _channel_id(self, topic: str, schema: str, data_fn, meta: dict[str, str]) -> int:
+    def _channel_id(self, topic: str, schema: str, data_fn, meta: dict[str, str], protobuf: bool = False) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            sid = self._schema_id(schema, data_fn)
-            cid = self._writer.register_channel(topic, registry.MESSAGE_ENCODING, sid, meta)
+            sid = self._schema_id(schema, data_fn, grid_store.PROTOBUF if protobuf else registry.SCHEMA_ENCODING)
+            encoding = grid_store.PROTOBUF if protobuf else registry.MESSAGE_ENCODING
+            cid = self._writer.register_channel(topic, encoding, sid, meta)
             self._channels[topic] = cid
         return cid
 
@@ -186,16 +187,31 @@ class LogWriter:
         self._io("write", self._writer.add_message, cid, log_time, data, publish_time)
         self.stats.messages += 1
 
-    def write_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int, model) -> None:
-        cid = self._channel_id(
-            key,
-            registry.schema_name(model),
-            lambda: registry.model_schema_bytes(model),
-            {"cp.kind": registry.KIND_RAW, "cp.model": model.__name__},
-        )
-        self._add(cid, log_time_ns, bytes(payload), publish_time_ns)
+    def write_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int, model,
+                  stored: bytes | None = None, cells_topic: str = "") -> None:
+        """``stored``: what to write instead of ``payload`` (a grid's envelope, see
+        ``grid_store``); ``cells_topic``: the visual topic holding that grid's cells."""
+        meta = {"cp.kind": registry.KIND_RAW, "cp.model": model.__name__}
+        if cells_topic:
+            meta[grid_store.META_CELLS_TOPIC] = cells_topic
+        cid = self._channel_id(key, registry.schema_name(model), lambda: registry.model_schema_bytes(model), meta)
+        self._add(cid, log_time_ns, bytes(payload if stored is None else stored), publish_time_ns)
         self.stats.raw += 1
         self.stats.bytes_in += len(payload)
+
+    def write_grid(self, key: str, payload: bytes, msg, log_time_ns: int, publish_time_ns: int) -> None:
+        """A grid message, stored once: its cells in the protobuf foxglove.Grid visual
+        channel, the rest on the raw channel (``grid_store``)."""
+        topic = registry.viz_topics(key)["grid"]
+        data = grid_store.visual_bytes(msg.grid)
+        cid = self._channel_id(topic, foxglove.GRID, grid_store.schema_bytes, {"cp.kind": registry.KIND_VISUAL},
+                               protobuf=True)
+        self._add(cid, log_time_ns, data, publish_time_ns)
+        self.stats.visual += 1
+        if self.visual_sink is not None:
+            self.visual_sink(topic, foxglove.GRID, data, log_time_ns, grid_store.PROTOBUF)
+        self.write_raw(key, payload, log_time_ns, publish_time_ns, type(msg),
+                       stored=grid_store.split(payload, msg.grid), cells_topic=topic)
 
     def write_visual(self, topic: str, schema_name: str, obj: dict, log_time_ns: int, publish_time_ns: int) -> None:
         cid = self._channel_id(
@@ -244,7 +260,10 @@ class LogWriter:
             self.tick()
             return None
         publish = registry.stamp_ns(msg)
-        self.write_raw(key, payload, receive_ns, publish, model)
+        if self.visuals and isinstance(msg, registry.GRID_MODELS):
+            self.write_grid(key, payload, msg, receive_ns, publish)
+        else:
+            self.write_raw(key, payload, receive_ns, publish, model)
         if self.visuals:
             for topic, schema_name, obj in registry.visuals_for(key, msg):
                 self.write_visual(topic, schema_name, obj, receive_ns, publish)

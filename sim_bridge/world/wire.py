@@ -73,7 +73,7 @@ def truth_grid_msg(vehicles: np.ndarray, time_ns: int, step: int, spec) -> model
 
     return models.TruthGrid(time_ns=int(time_ns), step=int(step), grid=grids.grid_from_array(
         truth_grid(vehicles, spec), field="occupied", origin_x=spec.origin_x, origin_y=spec.origin_y,
-        resolution=spec.resolution, stamp_ns=int(time_ns)))
+        resolution=spec.resolution, stamp_ns=int(time_ns), compression="zstd"))
 
 
 def clock(time_ns: int, step: int, step_length_s: float, pace: str, rt_factor: float) -> models.Clock:
