@@ -117,7 +117,7 @@ def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
 
 def static_map(spec: GridSpec, occluders: list[models.Occluder]) -> np.ndarray:
     """Bool grid of the static occluders (buildings, walls) of a ground-truth message."""
-    return rasterize_polygons(spec, [np.asarray(o.points, dtype=float) for o in occluders]).astype(bool)
+    return rasterize_polygons(spec, [np.asarray(o.xy(), dtype=float) for o in occluders]).astype(bool)
 
 
 def grid_spec_for(center_x: float, center_y: float, size: int, resolution: float) -> GridSpec:

@@ -18,7 +18,7 @@ import math
 from enum import IntEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_serializer, model_validator
 
 PROTOCOL_VERSION = 1
 """Version of this contract. Receivers reject any other value (see ``Header``)."""
@@ -441,7 +441,7 @@ class VehicleState(Strict):
     """One vehicle's true state (centre reference point)."""
 
     vehicle_id: Annotated[str, Field(max_length=128)]
-    station_id: U32 | None = Field(None, description="set for connected vehicles")
+    station_id: U32 | None = Field(None, description="set for connected vehicles (absent otherwise)")
     x: Coord
     y: Coord
     yaw: Yaw
@@ -452,12 +452,39 @@ class VehicleState(Strict):
     connected: bool = False
     real: bool = Field(False, description="mirrored from a real vehicle (hybrid mode)")
 
+    @model_serializer(mode="wrap")
+    def _leave_out_unset_station(self, handler):
+        # absent, not null: Foxglove's JSON-schema parser has no nullable types
+        out = handler(self)
+        if out.get("station_id", 0) is None:
+            del out["station_id"]
+        return out
+
+
+class Point2(Strict):
+    x: Coord
+    y: Coord
+
 
 class Occluder(Strict):
-    """A static occluder (building, wall) as a closed polygon in the map frame."""
+    """A static occluder (building, wall) as a closed polygon in the map frame.
+
+    ``points`` are ``{x, y}`` objects on the wire (Foxglove's JSON-schema parser reads no
+    nested arrays); ``[x, y]`` pairs, as older senders and logs have them, are accepted."""
 
     occluder_id: Annotated[str, Field(max_length=128)]
-    points: list[tuple[Coord, Coord]] = Field(min_length=3, max_length=MAX_POLYGON_POINTS)
+    points: list[Point2] = Field(min_length=3, max_length=MAX_POLYGON_POINTS)
+
+    @field_validator("points", mode="before")
+    @classmethod
+    def _pairs(cls, v: object) -> object:
+        if isinstance(v, (list, tuple)):
+            return [{"x": p[0], "y": p[1]} if isinstance(p, (list, tuple)) and len(p) == 2 else p for p in v]
+        return v
+
+    def xy(self) -> list[tuple[float, float]]:
+        """The polygon as (x, y) pairs, e.g. for ``np.asarray(o.xy())``."""
+        return [(p.x, p.y) for p in self.points]
 
 
 class GroundTruth(Strict):

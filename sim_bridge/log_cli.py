@@ -3,6 +3,7 @@
     cp-log info run.mcap [--json]
     cp-log validate run.mcap      every message against the JSON Schema stored with it
     cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
+    cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
 """
 
 from __future__ import annotations
@@ -26,7 +27,24 @@ def main(argv: list[str] | None = None) -> int:
                         "fresh fusion core (same config and seed) and compare")
     pr.add_argument("log", help="MCAP file")
     pr.add_argument("--region", default="main")
+    pl = sub.add_parser("layout", help="write a Foxglove layout for a scenario's logs (Foxglove: Layouts -> "
+                        "Import from file)")
+    pl.add_argument("--scenario", default="roundabout", help="the key space cp/<scenario>/... of the log")
+    pl.add_argument("--region", default="main", help="fusion region whose grids to show")
+    pl.add_argument("--float32", action="store_true", help="the log's fused grid is float32 (cp-fusion "
+                    "--grid-encoding float32): colour 0..1 instead of 0..254")
+    pl.add_argument("-o", "--out", default="-", help="output file (default: stdout)")
     args = p.parse_args(argv)
+    if args.cmd == "layout":
+        from sim_bridge.mcap_io.layout import cp_layout
+
+        text = cp_layout(args.scenario, args.region, args.float32).to_json()
+        if args.out == "-":
+            print(text)
+        else:
+            with open(args.out, "w") as f:
+                f.write(text + "\n")
+        return 0
     if args.cmd == "validate":
         return _validate(args.logs)
     if args.cmd == "reproduce":

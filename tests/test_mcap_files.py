@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from cp_schemas import codec, keys, models
+from cp_schemas.jsonschema_flat import foxglove_schema
 from sim_bridge.mcap_io import foxglove, grid_store, reader, registry, synth
 from sim_bridge.mcap_io.writer import LogWriter, RecordingError
 
@@ -62,7 +63,7 @@ def test_schemas_in_file_validate_messages(tmp_path: Path) -> None:
     assert n > len(sent)
     # one schema per message type, generated from the pydantic model
     for model in (models.CPM, models.FusedGrid, models.UncertaintyMap, models.GroundTruth, models.Clock):
-        assert json.loads(seen_schemas[registry.schema_name(model)]) == model.model_json_schema()
+        assert json.loads(seen_schemas[registry.schema_name(model)]) == foxglove_schema(model)
     for name in (foxglove.SCENE_UPDATE, foxglove.FRAME_TRANSFORM):
         assert seen_schemas[name] == foxglove.schema_bytes(name)
     assert seen_schemas[foxglove.GRID] == grid_store.schema_bytes()

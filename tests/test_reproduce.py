@@ -34,6 +34,23 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
     n = int(out.stdout.split(": ")[1].split()[0])
     assert n > 50 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
 
+    # the log opens in Foxglove/Lichtblick: every raw and visual schema is one their parser reads,
+    # every message validates against it, and the layout's topics are all there
+    from test_foxglove_schemas import log_schema_problems
+
+    from sim_bridge.mcap_io.layout import cp_layout
+
+    probs = log_schema_problems(log)
+    assert {f"cp_schemas.{m.__name__}" for m in models.WIRE_MODELS} <= set(probs)
+    assert {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= set(probs)
+    assert all(p == [] for p in probs.values()), probs
+    checked, errors, _res = reader.validate(log)
+    assert checked > 1000 and errors == []
+    topics = {lm.topic for lm in reader.iter_messages(log)}
+    layout = json.loads(cp_layout("repro").to_json())
+    panels = [i["content"] for i in layout["content"]["items"][0]["content"]["items"]]
+    assert set().union(*(p["config"]["topics"] for p in panels)) <= topics
+
     # the comparison can fail: with another seed the particle filters differ, and so do grids
     msgs = [(k, m) for k, m, _lt, _pt in reader.iter_models(log)]
     enc = {m.grid.encoding.model_dump_json(exclude={"raw_bytes"}) for _k, m in msgs if isinstance(m, models.FusedGrid)}

@@ -185,7 +185,7 @@ def test_vehicle_hidden_from_one_agent_is_reported_by_another_and_fused(run):
         if gt is None or len(per) < 2:
             continue
         if polys is None:
-            polys = [np.asarray(o.points, dtype=float) for o in gt.occluders]
+            polys = [np.asarray(o.xy(), dtype=float) for o in gt.occluders]
         for v in gt.vehicles:
             if v.connected:
                 continue

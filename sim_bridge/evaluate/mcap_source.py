@@ -122,7 +122,7 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
                 fr[s] = lst[j][1]
         views.append(fr)
     occl = truths[0].occluders
-    occluders = Occluders([np.array(o.points, dtype=float) for o in occl], [o.occluder_id for o in occl])
+    occluders = Occluders([np.array(o.xy(), dtype=float) for o in occl], [o.occluder_id for o in occl])
     stds = [a.pos_std for lst in cpms.values() for _, a in lst]
     noise = float(np.median(stds)) if stds else 0.0
     info = {"log": str(path), "complete": res.complete, "error": res.error, "truth_frames": len(truths),

@@ -1,8 +1,9 @@
 """Schema registry: which MCAP schema and channel each key and message type gets.
 
 - Raw channels: one per bus key, topic = the key, message encoding ``json``, the payload
-  exactly as received. Their schema is the JSON Schema generated from the pydantic model
-  (``Model.model_json_schema()``), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
+  exactly as received. Their schema is the JSON Schema generated from the pydantic model,
+  flattened into what Foxglove/Lichtblick parse (``cp_schemas.jsonschema_flat.foxglove_schema``:
+  no ``$ref``, no nullable unions, no tuples), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
   one schema per message type, shared by all keys of that type.
 - Visual channels: Foxglove well-known types (``foxglove.SceneUpdate``,
   ``foxglove.FrameTransform``) with JSON Schemas derived from foxglove-sdk's, topics under
@@ -23,6 +24,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from cp_schemas import keys, models
+from cp_schemas.jsonschema_flat import foxglove_schema
 
 from . import foxglove
 
@@ -56,7 +58,8 @@ MODELS_BY_NAME: dict[str, type[BaseModel]] = {m.__name__: m for m in models.WIRE
 
 @lru_cache(maxsize=None)
 def model_schema_bytes(model: type[BaseModel]) -> bytes:
-    return json.dumps(model.model_json_schema(), separators=(",", ":"), sort_keys=True).encode()
+    """The model's JSON Schema as Foxglove/Lichtblick read it (``cp_schemas.jsonschema_flat``)."""
+    return json.dumps(foxglove_schema(model), separators=(",", ":"), sort_keys=True).encode()
 
 
 def schema_name(model: type[BaseModel]) -> str:
