@@ -65,10 +65,16 @@ def transcode(src: Path, today: Path, compact: Path) -> dict[str, dict[str, list
     """Write ``src``'s raw messages into ``today`` and ``compact``; per grid kind, the payload
     sizes of each: {kind: {"today": [...], "compact": [...]}}."""
     sizes: dict[str, dict[str, list[int]]] = defaultdict(lambda: {"today": [], "compact": []})
+    flushed_at = 0
     with LogWriter(today) as w_today, LogWriter(compact) as w_compact:
         for lm in reader.iter_messages(src):
             if lm.kind != registry.KIND_RAW:
                 continue
+            if lm.message.log_time - flushed_at >= w_today.flush_interval_s * 1e9:
+                # chunks close as in a live recording: at least every flush interval of log time
+                flushed_at = lm.message.log_time
+                w_today.flush()
+                w_compact.flush()
             payload = bytes(lm.message.data)
             model = registry.model_for_key(lm.topic)
             if model not in GRID_MODELS:
