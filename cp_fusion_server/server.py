@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 
-from . import adapters
+from . import adapters, tiles
 from .core.bayes import SensorModel
 from .core.pipeline import FusionConfig, FusionCore
 
@@ -45,6 +45,11 @@ class ServerConfig(BaseModel):
     center_y: float = 0.0
     grid_size: int = Field(400, ge=8, le=4096)
     resolution: float = Field(0.5, gt=0.0, le=10.0)
+    tile: tuple[float, float, float, float] | None = Field(
+        None, description="xmin, ymin, xmax, ymax: the part of the map this server owns (instead of "
+        "center/grid_size); its grid is the tile grown by overlap_m on every side")
+    overlap_m: float = Field(0.0, ge=0.0, le=1000.0, description="margin round the tile: at least the "
+                             "agents' sensor range, so cells in the tile see every agent that sees them")
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
     clock: Literal["auto", "wall", "sim"] = "auto"
@@ -65,9 +70,14 @@ class ServerConfig(BaseModel):
     follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
                                "recorded step with exactly the CPMs it names")
 
+    def grid_spec(self):
+        if self.tile is None:
+            return adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution)
+        return tiles.tile_grid_spec(self.tile, self.overlap_m, self.resolution)
+
     def fusion_config(self) -> FusionConfig:
         return FusionConfig(
-            grid=adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution),
+            grid=self.grid_spec(),
             tracking_mode=self.tracking,
             sensor_model=SensorModel(p_m1_given_a1=self.p_hit, p_m1_given_a0=self.p_false_alarm),
             dilation_margin=self.dilation_m,
@@ -307,6 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--center", default=f"{d.center_x:g},{d.center_y:g}", metavar="X,Y",
                    help="centre of the region's square grid, map metres")
     p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
+    p.add_argument("--tile", default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+                   help="own this rectangle of the map instead of --center/--grid-size (region sharding)")
+    p.add_argument("--overlap-m", type=float, default=d.overlap_m,
+                   help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)")
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
@@ -347,7 +361,9 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         cx, cy = (float(v) for v in args.center.split(","))
     except ValueError:
         raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
+    tile = tiles.parse_tile(args.tile) if args.tile else None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
+                 tile=tile, overlap_m=args.overlap_m,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,

@@ -5,6 +5,7 @@
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
     cp-bench grids [...]        grid bytes on the wire and recording size: today's layout vs compact
+    cp-bench e2e [...]          N agents -> router -> 1/2/4 fusion shards: CPM age in grids, jitter, bytes, CPU, drops
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
 Benchmarks are imported lazily so one with a missing part cannot break the others.
@@ -22,6 +23,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
     "grids": ("sim_bridge.mcap_io.bench_grids", "main", []),
+    "e2e": ("cp_fusion_server.bench_e2e", "main", []),
 }
 
 

@@ -103,3 +103,69 @@ def test_uncertain_map_marks_unseen_and_conflicting_cells():
     frac = out.uncertain.mean()
     assert out.uncertain_fraction == pytest.approx(frac)
     assert 0 < out.uncertain_fraction_in_fov < out.uncertain_fraction
+
+
+def _reference_2_2(spec, views):
+    """Check 2.2 the slow, obvious way: full label grids, every pair of agents, every cell."""
+    from cp_fusion_server.core import VISIBLE_FREE, VISIBLE_OCCUPIED
+
+    full = np.stack([v.full_labels(spec) for v in views])
+    occ, free = full == VISIBLE_OCCUPIED, full == VISIBLE_FREE
+    n_o, n_f = occ.sum(0), free.sum(0)
+    conflict = (n_o > 0) & (n_f > 0)
+    dis = np.where(occ, n_f, np.where(free, n_o, 0)) * conflict
+    agree = np.where(occ, n_o, np.where(free, n_f, 0))
+    k = len(views)
+    against = np.zeros((k, k), dtype=np.int64)
+    for i in range(k):
+        for j in range(k):
+            against[i, j] = np.count_nonzero(conflict & ((occ[i] & free[j]) | (free[i] & occ[j])))
+    seen = occ | free
+    return {"c22": (dis > 0).sum((1, 2)), "c11": (dis == 1).sum((1, 2)), "c1m": (dis >= 2).sum((1, 2)),
+            "outv": (seen & (dis > agree)).sum((1, 2)), "tied": (seen & (dis > 0) & (dis == agree)).sum((1, 2)),
+            "against": against}
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_dense_checks_equal_the_pairwise_reference(threads):
+    """Many agents seeing each other's noisy objects (the dense case): every count and every
+    agent-vs-agent table entry equals a brute-force per-cell, per-pair count, on 1 or 2 threads."""
+    from cp_fusion_server.bench import synthetic_scene
+    from cp_fusion_server.core import parallel
+
+    spec = GridSpec.from_region(0, 0, 30, 30, 0.2)
+    agents = synthetic_scene(spec, 12, n_objects=20, sensor_range=15.0, seed=3, noise=0.3)
+    parallel.set_threads(threads)
+    try:
+        out = FusionCore(FusionConfig(grid=spec, seed=0)).step(0, agents)
+    finally:
+        parallel.set_threads(None)
+    ref = _reference_2_2(spec, out.views)
+    ids = [v.station_id for v in out.views]
+    assert ref["c22"].sum() > 1000 and (ref["c1m"] > 0).all()  # a dense scene, not a trivial one
+    for i, r in enumerate(out.reports):
+        assert (r.check22_cells, r.check22_one_vs_one, r.check22_one_vs_more) == (
+            ref["c22"][i], ref["c11"][i], ref["c1m"][i])
+        assert (r.outvoted_cells, r.tied_cells) == (ref["outv"][i], ref["tied"][i])
+        assert r.check22_against == {ids[j]: int(n) for j, n in enumerate(ref["against"][i]) if n}
+
+
+def test_threads_do_not_change_the_output():
+    from cp_fusion_server.bench import synthetic_scene
+    from cp_fusion_server.core import parallel
+
+    spec = GridSpec.from_region(0, 0, 60, 60, 0.2)
+    outs = []
+    for threads in (1, 2, 3):
+        parallel.set_threads(threads)
+        try:
+            core = FusionCore(FusionConfig(grid=spec, seed=1))
+            outs.append([core.step(t * 100_000_000, synthetic_scene(spec, 9, seed=2, t_ns=t * 100_000_000))
+                         for t in range(2)])
+        finally:
+            parallel.set_threads(None)
+    for run in outs[1:]:
+        for a, b in zip(outs[0], run):
+            np.testing.assert_array_equal(a.probability, b.probability)
+            assert [r.describe() for r in a.reports] == [r.describe() for r in b.reports]
+            assert all(np.array_equal(va.labels, vb.labels) for va, vb in zip(a.views, b.views))

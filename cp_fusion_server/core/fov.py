@@ -38,11 +38,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import cv2
 import numpy as np
 
+from . import parallel
 from .boxes import box_cells, rasterize_boxes
 from .grid import GridSpec
 
@@ -441,78 +442,107 @@ def compute_views(
     if len(part_cells):
         obj_cov_all = obj_cov_all + np.bincount(c_box[part_cells], minlength=len(boxes))
 
-    # ---- dense work per agent: one gather + one compare per sensor window
-    views = []
-    s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-    ego_cells = c_ego
+    # ---- dense work per agent: one gather + one compare per sensor window (on threads)
     ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
     mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in s_geo])
     s_ok = (ego_hd[s_agent_a] + mount_r + res <= np.array([g[2] for g in s_geo]) * res) if n_s else np.zeros(0, bool)
-    ego_ok = np.bincount(s_agent_a, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
-    for k, q in enumerate(requests):
-        ca, cb = cell_bounds[k], cell_bounds[k + 1]
-        sens = range(s_bounds[k], s_bounds[k + 1])
-        e_sel = ego_cells[ca:cb]
-        e_rows, e_cols = c_rows[ca:cb][e_sel], c_cols[ca:cb][e_sel]
-        lo_r = [sr_a[i] - s_geo[i][2] for i in sens]
-        hi_r = [sr_a[i] + s_geo[i][2] + 1 for i in sens]
-        lo_c = [sc_a[i] - s_geo[i][2] for i in sens]
-        hi_c = [sc_a[i] + s_geo[i][2] + 1 for i in sens]
-        # the ego footprint lies inside a sensor window unless the range is shorter than the car
-        ego_inside = q.ego_size is None or bool(ego_ok[k])
-        if len(e_rows) and not ego_inside:
-            lo_r.append(int(e_rows.min()))
-            hi_r.append(int(e_rows.max()) + 1)
-            lo_c.append(int(e_cols.min()))
-            hi_c.append(int(e_cols.max()) + 1)
-        if lo_r:
-            r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
-            c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+    dense = _DenseInputs(
+        spec=spec, requests=requests, static=static, tables=tables, s_geo=s_geo, sr_a=sr_a, sc_a=sc_a, hit=hit,
+        off_s=off_s, nb_s=nb_s, c_rows=c_rows, c_cols=c_cols, ego_cells=c_ego, occupied=occupied,
+        cell_bounds=cell_bounds, s_bounds=np.searchsorted(s_agent_a, np.arange(k_agents + 1)),
+        ego_ok=np.bincount(s_agent_a, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
+        obj_start=obj_start, n_obj=n_obj, obj_cells=obj_cells_all, obj_covered=obj_cov_all)
+    return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
+
+
+@dataclass
+class _DenseInputs:
+    """What the per-agent dense pass of ``compute_views`` reads (shared, read-only)."""
+
+    spec: GridSpec
+    requests: list[ViewRequest]
+    static: np.ndarray | None
+    tables: list[PolarTable]
+    s_geo: list[tuple]
+    sr_a: np.ndarray
+    sc_a: np.ndarray
+    hit: np.ndarray
+    off_s: np.ndarray
+    nb_s: np.ndarray
+    c_rows: np.ndarray
+    c_cols: np.ndarray
+    ego_cells: np.ndarray
+    occupied: np.ndarray
+    cell_bounds: np.ndarray
+    s_bounds: np.ndarray
+    ego_ok: np.ndarray
+    obj_start: np.ndarray
+    n_obj: np.ndarray
+    obj_cells: np.ndarray
+    obj_covered: np.ndarray
+
+
+def _dense_window(d: _DenseInputs, k: int, e_rows: np.ndarray, e_cols: np.ndarray) -> tuple[int, int, int, int, bool]:
+    """Agent ``k``'s label window (r0, r1, c0, c1): its sensors' windows, and its footprint
+    when a sensor's range is shorter than the car; and whether the footprint lies inside."""
+    spec, q = d.spec, d.requests[k]
+    sens = range(d.s_bounds[k], d.s_bounds[k + 1])
+    lo_r = [d.sr_a[i] - d.s_geo[i][2] for i in sens]
+    hi_r = [d.sr_a[i] + d.s_geo[i][2] + 1 for i in sens]
+    lo_c = [d.sc_a[i] - d.s_geo[i][2] for i in sens]
+    hi_c = [d.sc_a[i] + d.s_geo[i][2] + 1 for i in sens]
+    ego_inside = q.ego_size is None or bool(d.ego_ok[k])
+    if len(e_rows) and not ego_inside:
+        lo_r.append(int(e_rows.min()))
+        hi_r.append(int(e_rows.max()) + 1)
+        lo_c.append(int(e_cols.min()))
+        hi_c.append(int(e_cols.max()) + 1)
+    if lo_r:
+        r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
+        c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+    else:
+        r0 = r1 = c0 = c1 = 0
+    return r0, max(r1, r0), c0, max(c1, c0), ego_inside
+
+
+def _dense_view(d: _DenseInputs, k: int) -> AgentView:
+    """One agent's labels: per sensor one gather of the first-hit distances and one compare."""
+    spec, q = d.spec, d.requests[k]
+    ca, cb = d.cell_bounds[k], d.cell_bounds[k + 1]
+    e_sel = d.ego_cells[ca:cb]
+    e_rows, e_cols = d.c_rows[ca:cb][e_sel], d.c_cols[ca:cb][e_sel]
+    r0, r1, c0, c1, ego_inside = _dense_window(d, k, e_rows, e_cols)
+    labels = None
+    for i in range(d.s_bounds[k], d.s_bounds[k + 1]):
+        t = d.tables[i]
+        radius, sr, sc = d.s_geo[i][2], int(d.sr_a[i]), int(d.sc_a[i])
+        wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
+        wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
+        if wr1 <= wr0 or wc1 <= wc0:
+            continue
+        tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
+        tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
+        h_q = t.quantize_hits(d.hit[d.off_s[i] : d.off_s[i] + d.nb_s[i]])
+        v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
+        if d.static is not None:
+            v &= ~d.static[wr0:wr1, wc0:wc1]
+        if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
+            labels = v.view(np.uint8)
         else:
-            r0 = r1 = c0 = c1 = 0
-        r1, c1 = max(r1, r0), max(c1, c0)
-        labels = None
-        for i in sens:
-            t = tables[i]
-            radius, sr, sc = s_geo[i][2], int(sr_a[i]), int(sc_a[i])
-            wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
-            wc0, wc1 = max(0, sc - radius), min(spec.width, sc + radius + 1)
-            if wr1 <= wr0 or wc1 <= wc0:
-                continue
-            tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
-            tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
-            h_q = t.quantize_hits(hit[off_s[i] : off_s[i] + nb_s[i]])
-            v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
-            if static is not None:
-                v &= ~static[wr0:wr1, wc0:wc1]
-            if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
-                labels = v.view(np.uint8)
-            else:
-                if labels is None:
-                    labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-                labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
-        if labels is None:
-            labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-        occ = occupied[ca:cb]
-        occ_r, occ_c = c_rows[ca:cb][occ], c_cols[ca:cb][occ]
-        if not ego_inside:
-            inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
-            occ_r, occ_c = occ_r[inw], occ_c[inw]
-        labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
-        labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
-        o0, o1 = obj_start[k], obj_start[k] + n_obj[k]
-        views.append(
-            AgentView(
-                station_id=q.station_id,
-                r0=r0,
-                c0=c0,
-                labels=labels,
-                occ_rows=occ_r,
-                occ_cols=occ_c,
-                ego_rows=e_rows,
-                ego_cols=e_cols,
-                obj_cells=obj_cells_all[o0:o1],
-                obj_covered=obj_cov_all[o0:o1],
-            )
-        )
-    return views
+            if labels is None:
+                labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+            labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
+    if labels is None:
+        labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    occ = d.occupied[ca:cb]
+    occ_r, occ_c = d.c_rows[ca:cb][occ], d.c_cols[ca:cb][occ]
+    if not ego_inside:
+        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
+        occ_r, occ_c = occ_r[inw], occ_c[inw]
+    labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
+    labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
+    o0, o1 = d.obj_start[k], d.obj_start[k] + d.n_obj[k]
+    return AgentView(station_id=q.station_id, r0=r0, c0=c0, labels=labels, occ_rows=occ_r, occ_cols=occ_c,
+                     ego_rows=e_rows, ego_cols=e_cols, obj_cells=d.obj_cells[o0:o1],
+                     obj_covered=d.obj_covered[o0:o1])
+

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import parallel
 from .bayes import LabelCounts, prob_to_logodds
 from .fov import VISIBLE_OCCUPIED, AgentView
 from .grid import GridSpec
@@ -129,20 +130,53 @@ def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
     return np.abs(logodds) < lim
 
 
-def _pair_table(
-    a_agent: np.ndarray, a_cell: np.ndarray, f_agent: np.ndarray, f_start: np.ndarray, n_f: np.ndarray, k: int
-) -> np.ndarray:
-    """K×K counts: for every entry (agent i, cell c) of the first list and every agent j that
-    labels c free, one count at [i, j]. Expanded as flat pairs (a join on the cell), so the cost
-    is the number of disagreeing pairs, not K·C·K."""
-    reps = n_f[a_cell]
-    total = int(reps.sum())
-    if total == 0:
-        return np.zeros((k, k), dtype=np.int64)
-    first = np.repeat(f_start[a_cell], reps)
-    j = f_agent[first + np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)]
-    i = np.repeat(a_agent, reps)
-    return np.bincount(i * k + j, minlength=k * k).reshape(k, k)
+CO_BLOCK_BYTES = 32 * 1024 * 1024
+"""Memory bound of one block of the co-occurrence product (two float32 agents x cells blocks)."""
+
+
+def _cooccurrence(b_agent: np.ndarray, b_cell: np.ndarray, k: int, n_cells: int,
+                  *a_lists: tuple[np.ndarray, np.ndarray]) -> list[np.ndarray]:
+    """For each (a_agent, a_cell) list: the K×K counts [i, j] = number of cells c with an entry
+    (i, c) in that list and an entry (j, c) in the b list (each list holds a pair at most once).
+
+    A matrix product of agent × cell indicator matrices: BLAS does the K·K·cells
+    multiply-adds (vectorised, on every core), where expanding the pairs cell by cell cost
+    one numpy element per disagreeing pair, which grows with the square of the agents per
+    cell in a dense scene. Exact: float32 sums of 0/1 are exact below 2^24 cells. Done in
+    blocks of cells so memory stays under ``CO_BLOCK_BYTES``."""
+    outs = [np.zeros((k, k), dtype=np.float64) for _ in a_lists]
+    if k == 0 or len(b_agent) == 0:
+        return [o.astype(np.int64) for o in outs]
+    block = max(1024, CO_BLOCK_BYTES // (8 * k))
+
+    def indicator(ag: np.ndarray, ce: np.ndarray, c0: int, w: int) -> np.ndarray:
+        sel = (ce >= c0) & (ce < c0 + w) if n_cells > block else slice(None)
+        m = np.zeros((k, w), dtype=np.float32)
+        m.reshape(-1)[ag[sel] * w + (ce[sel] - c0)] = 1.0
+        return m
+
+    for c0 in range(0, n_cells, block):
+        w = min(block, n_cells - c0)
+        b_t = indicator(b_agent, b_cell, c0, w).T
+        for out, (ag, ce) in zip(outs, a_lists):
+            if len(ag):
+                out += indicator(ag, ce, c0, w) @ b_t
+    return [np.rint(o).astype(np.int64) for o in outs]
+
+
+def _agent_entries(v: AgentView, cr: np.ndarray, cc: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """(conflict-cell index, label) of the conflict cells ``a:b`` (the rows of ``v``'s window)
+    that agent ``v`` sees."""
+    if b <= a:
+        return np.zeros(0, np.int64), np.zeros(0, np.uint8)
+    w = v.labels.shape[1]
+    lc = cc[a:b] - v.c0
+    ok = np.less(lc.view(np.uint64), w)  # 0 <= lc < w in one compare
+    lin = (cr[a:b] - v.r0) * w + lc
+    idx = np.flatnonzero(ok)
+    lv = v.labels.reshape(-1)[lin[idx]]
+    seen = lv.nonzero()[0]
+    return idx[seen] + a, lv[seen]
 
 
 def assess(
@@ -184,26 +218,15 @@ def assess(
     n_c = len(cr)
     # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
     # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
-    e_c, e_l, e_n = [], [], []
     heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
     r0s = np.array([v.r0 for v in views], dtype=np.int64)
     run_a = np.searchsorted(cr, r0s)
     run_b = np.searchsorted(cr, r0s + heights)
-    for i, v in enumerate(views):
-        a, b = int(run_a[i]), int(run_b[i])
-        if b <= a:
-            e_n.append(0)
-            continue
-        w = v.labels.shape[1]
-        lc = cc[a:b] - v.c0
-        ok = np.less(lc.view(np.uint64), w)  # 0 <= lc < w in one compare
-        lin = (cr[a:b] - v.r0) * w + lc
-        idx = np.flatnonzero(ok)
-        lv = v.labels.reshape(-1)[lin[idx]]
-        seen = lv.nonzero()[0]
-        e_c.append(idx[seen] + a)
-        e_l.append(lv[seen])
-        e_n.append(len(seen))
+    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])),
+                                   range(k))
+    e_c = [e[0] for e in entries]
+    e_l = [e[1] for e in entries]
+    e_n = [len(e[0]) for e in entries]
     cell = np.concatenate(e_c)
     agent = np.repeat(np.arange(k), e_n)
     is_o = np.concatenate(e_l) == VISIBLE_OCCUPIED
@@ -211,18 +234,14 @@ def assess(
     n_f = np.bincount(cell[~is_o], minlength=n_c)
     dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
     agree = np.where(is_o, n_o[cell], n_f[cell])  # agents agreeing, itself included
-    c22 = np.bincount(agent[dis > 0], minlength=k)
-    c11 = np.bincount(agent[dis == 1], minlength=k)
-    c1m = np.bincount(agent[dis >= 2], minlength=k)
-    outv = np.bincount(agent[dis > agree], minlength=k)
-    tied = np.bincount(agent[(dis > 0) & (dis == agree)], minlength=k)
-    # free entries sorted by cell (a merge of K sorted runs: cheap for a stable sort)
-    order = np.argsort(cell, kind="stable")
-    fe = order[~is_o[order]]
-    f_agent = agent[fe]
-    f_start = np.concatenate([[0], np.cumsum(n_f)])
-    m = _pair_table(agent[is_o], cell[is_o], f_agent, f_start, n_f, k)
-    against = m + m.T  # K×K, symmetric: cells where i and j disagree
+    # one pass: each entry's class = (disagreeing: 0 / 1 / more) x (vote: lost / tied / won)
+    klass = np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1
+    per = np.bincount(agent * 9 + klass, minlength=9 * k).reshape(k, 3, 3)  # [agent, dis, vote]
+    c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
+    c22 = c11 + c1m
+    outv = per[:, :, 0].sum(axis=1)
+    tied = per[:, 1:, 1].sum(axis=1)
+    f_agent, f_cell = agent[~is_o], cell[~is_o]
     ids = [v.station_id for v in views]
     # check 2.1: each agent's own footprint cells (labelled occupied by it) that others see free
     lin = cr * spec.width + cc  # sorted
@@ -246,7 +265,8 @@ def assess(
     c21 = np.bincount(ego_a, minlength=k)
     c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
     c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
-    against21 = _pair_table(ego_a, pos, f_agent, f_start, n_f, k)
+    m, against21 = _cooccurrence(f_agent, f_cell, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
+    against = m + m.T  # K×K, symmetric: cells where i and j disagree
     for i, rep in enumerate(reports):
         rep.check22_cells = int(c22[i])
         rep.check22_one_vs_one = int(c11[i])

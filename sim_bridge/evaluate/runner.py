@@ -360,6 +360,7 @@ def fuse_run(task: tuple) -> tuple:
 
 def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("CP_FUSION_THREADS", "1")  # one core per worker: the workers are the parallelism
     try:
         import cv2
 

@@ -1,0 +1,342 @@
+"""``cp-bench e2e``: virtual agents -> router -> fusion shards, the latency users feel.
+
+    cp-bench e2e [--agents 10 100 500] [--shards 1 2 4] [--seconds 10] [--map-m 400]
+
+Per case: a ``cp-router`` on loopback; ``N`` virtual agents at 10 Hz (moving on small circles
+over a square map, 10 parked cars each in their CPMs, 360° 50 m sensors), spread over two
+publisher processes with one Zenoh session each; ``S`` ``cp-fusion`` processes, each owning
+one tile of the map (``--tile``, 2 = halves, 4 = quadrants, grown by the 50 m sensor range);
+this process observes the grids. After a warm-up (reported apart) it measures:
+
+* **age of the newest CPM in each published grid**: the grid's receive time here minus the
+  newest ``generation_time_ns`` among the CPMs it names (``header.inputs``), p50/p99 over
+  every grid of every shard; and the same for the **oldest** CPM a grid used;
+* **grid publish jitter**: per shard, |interval between grids - period|, p99 and max;
+* **bytes/s on the wire**: CPMs published, CPMs delivered to shards (the router sends one
+  copy per interested shard), grids + uncertainty maps + reports published;
+* **CPU per process** (user + system, % of one core, from /proc), every process of the case;
+* **dropped messages**: CPMs sent minus CPMs each shard received (its last report's
+  ``inputs.received``), the shards' rejected counts, and the agent-steps the shards left out
+  as stale (older than ``--max-age-ms``) during the measured seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cp_schemas import codec, keys, models
+from cp_schemas.bus import Bus, BusConfig
+
+from . import tiles
+
+SCENARIO = "e2e"
+SENSOR_RANGE_M = 50.0
+PARKED_CARS = 10
+BINDIR = Path(sys.executable).parent
+
+
+# --- virtual agents (a publisher process) ------------------------------------------------------
+def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict]:
+    """Each agent: home on the map, 10 parked cars within 40 m of it, as CPM dicts to restamp."""
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = extent
+    out = []
+    for sid in ids:
+        hx, hy = rng.uniform([xmin + 10, ymin + 10], [xmax - 10, ymax - 10])
+        cars = [models.PerceivedObject(object_id=k, x=float(np.clip(hx + dx, xmin, xmax)),
+                                       y=float(np.clip(hy + dy, ymin, ymax)), yaw=float(yaw))
+                for k, (dx, dy, yaw) in enumerate(rng.uniform([-40, -40, -3], [40, 40, 3], (PARKED_CARS, 3)))]
+        cpm = models.CPM(header=models.Header(station_id=sid, generation_time_ns=0, seq=0),
+                         originating_vehicle=models.OriginatingVehicle(x=hx, y=hy, x_std=0.2, y_std=0.2, yaw_std=0.02),
+                         sensors=[models.SensorInfo(fov_deg=360.0, range_m=SENSOR_RANGE_M)], objects=cars)
+        d = json.loads(codec.encode(cpm))
+        d["_home"] = (hx, hy, rng.uniform(0, 2 * math.pi))
+        out.append(d)
+    return out
+
+
+def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, extent: tiles.Tile,
+               seed: int) -> None:
+    """n agents on one session, each at ``hz``, staggered; prints {sent, bytes} as JSON at the end."""
+    import pydantic_core
+
+    bus = Bus(BusConfig(mode="client", connect=[endpoint]))
+    ids = list(range(first_id, first_id + n))
+    agents = _agent_templates(ids, extent, seed + first_id)
+    pubs = [bus.publisher(keys.cpm(SCENARIO, sid)) for sid in ids]
+    time.sleep(1.0)
+    period, radius, speed = 1.0 / hz, 10.0, 8.0
+    t0 = time.monotonic() + 0.2
+    sent = nbytes = 0
+    for k in range(int(seconds * hz)):
+        for i, d in enumerate(agents):
+            due = t0 + k * period + i * period / n
+            if (wait := due - time.monotonic()) > 0:
+                time.sleep(wait)
+            hx, hy, phase = d["_home"]
+            a = phase + speed / radius * k * period
+            ov = d["originating_vehicle"]
+            ov.update(x=hx + radius * math.cos(a), y=hy + radius * math.sin(a), yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
+                      vx=-speed * math.sin(a), vy=speed * math.cos(a))
+            d["header"].update(seq=k, generation_time_ns=time.time_ns())
+            payload = pydantic_core.to_json({kk: v for kk, v in d.items() if kk != "_home"})
+            pubs[i].put(payload)
+            sent += 1
+            nbytes += len(payload)
+    time.sleep(0.5)
+    print(json.dumps({"sent": sent, "bytes": nbytes}), flush=True)
+    bus.close()
+
+
+# --- one case ---------------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (and its threads)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+@dataclass
+class GridSeen:
+    region: str
+    recv_ns: int
+    newest_age_ms: float
+    oldest_age_ms: float
+    inputs: int
+
+
+@dataclass
+class CaseResult:
+    agents: int
+    shards: int
+    grids: list[GridSeen] = field(default_factory=list)
+    cpu: dict[str, float] = field(default_factory=dict)
+    sent: int = 0
+    cpm_bytes: int = 0
+    out_bytes: int = 0
+    received: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    stale: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    publish_s: float = 0.0
+    bad_grids: int = 0
+
+
+def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
+    nx, ny = {1: (1, 1), 2: (2, 1), 4: (2, 2)}.get(shards, (shards, 1))
+    return tiles.split(extent, nx, ny)
+
+
+def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_m: float, resolution: float,
+             hz: float = 10.0, seed: int = 1, log_dir: Path | None = None) -> CaseResult:
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bus_flags = ["--mode", "client", "--connect", endpoint, "--scenario", SCENARIO, "--log-level", "WARNING"]
+    extent = (0.0, 0.0, map_m, map_m)
+    log_dir = log_dir or Path(tempfile.mkdtemp(prefix="cp-bench-e2e-"))
+    procs: dict[str, subprocess.Popen] = {}
+
+    def start(name: str, *cmd: str, stdout=subprocess.DEVNULL) -> subprocess.Popen:
+        err = open(log_dir / f"{name}.log", "w")
+        procs[name] = subprocess.Popen(list(cmd), stdout=stdout, stderr=err, text=True)
+        return procs[name]
+
+    res = CaseResult(n_agents, n_shards)
+    try:
+        start("router", str(BINDIR / "cp-router"), "--listen", endpoint, "--log-level", "WARNING")
+        _wait_port(port)
+        total_s = warmup_s + seconds
+        res.publish_s = total_s
+        for k, tile in enumerate(shard_tiles(extent, n_shards)):
+            start(f"fusion{k}", str(BINDIR / "cp-fusion"), *bus_flags, "--region", f"shard{k}",
+                  "--tile", ",".join(f"{v:g}" for v in tile), "--overlap-m", f"{SENSOR_RANGE_M:g}",
+                  "--resolution", f"{resolution:g}", "--clock", "wall", "--status-every", "1000")
+        with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
+            grid_in = bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000, decode=False)
+            unc_in = bus.subscribe(keys.all_of(SCENARIO, "uncertainty"), maxsize=100000, decode=False)
+            rel_in = bus.subscribe(keys.all_of(SCENARIO, "reliability"), maxsize=100000, decode=False)
+            watch = bus.watch_alive(SCENARIO, role="fusion")
+            deadline = time.monotonic() + 60
+            while len(watch.alive_idents("fusion")) < n_shards and time.monotonic() < deadline:
+                time.sleep(0.1)
+            half = (n_agents + 1) // 2
+            for k, (first, n) in enumerate([(1, half), (1 + half, n_agents - half)]):
+                if n:
+                    start(f"agents{k}", sys.executable, "-m", "cp_fusion_server.bench_e2e", "--publisher", endpoint,
+                          str(first), str(n), str(hz), str(total_s), json.dumps(extent), str(seed),
+                          stdout=subprocess.PIPE)
+            t_start = time.monotonic()
+            time.sleep(1.2 + warmup_s)  # sessions open (1 s), then the warm-up
+            cpu0 = {name: _cpu_s(p.pid) for name, p in procs.items()}
+            t_measure, wall_measure = time.monotonic(), time.time_ns()
+            grid_in.drain(max_items=10_000_000)
+            unc_in.drain(max_items=10_000_000)
+            rel_in.drain(max_items=10_000_000)
+            time.sleep(max(0.0, t_start + 1.2 + total_s - time.monotonic()))
+            dt = time.monotonic() - t_measure
+            res.cpu = {name: 100.0 * (_cpu_s(p.pid) - cpu0[name]) / dt for name, p in procs.items()}
+            res.seconds = dt
+            for name, p in procs.items():
+                if name.startswith("agents"):
+                    out, _ = p.communicate(timeout=120)
+                    got = json.loads(out.strip().splitlines()[-1])
+                    res.sent += got["sent"]
+                    res.cpm_bytes += got["bytes"]
+            time.sleep(1.0)  # the shards' last reports, counting every CPM that arrived
+            for r in grid_in.drain(max_items=10_000_000):
+                if r.recv_ns >= wall_measure + dt * 1e9:
+                    continue
+                try:
+                    g = codec.decode(models.FusedGrid, r.payload)
+                except codec.Rejected as err:
+                    res.bad_grids += 1
+                    (log_dir / f"bad-grid-{res.bad_grids}.json").write_bytes(bytes(r.payload[:1_000_000]))
+                    print(f"cp-bench e2e: a grid on {r.key} did not decode ({err}); kept in {log_dir}",
+                          file=sys.stderr)
+                    continue
+                res.out_bytes += len(r.payload)
+                gens = [i.generation_time_ns for i in g.header.inputs]
+                if gens:
+                    res.grids.append(GridSeen(g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6,
+                                              (r.recv_ns - min(gens)) / 1e6, len(gens)))
+            res.out_bytes += sum(len(r.payload) for r in unc_in.drain(max_items=10_000_000)
+                                 if r.recv_ns < wall_measure + dt * 1e9)
+            stale_span: dict[str, list[int]] = {}
+            for r in rel_in.drain(max_items=10_000_000):
+                rep = codec.decode(models.ReliabilityReport, r.payload)
+                reg = rep.header.region
+                res.received[reg] = max(res.received.get(reg, 0), rep.inputs.received)
+                res.rejected[reg] = sum(rep.inputs.rejected.values())
+                if r.recv_ns < wall_measure + dt * 1e9:
+                    res.out_bytes += len(r.payload)
+                    stale_span.setdefault(reg, []).append(rep.inputs.stale)
+            res.stale = {reg: max(v) - min(v) for reg, v in stale_span.items()}
+    finally:
+        for p in reversed(list(procs.values())):
+            if p.poll() is None:
+                p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return res
+
+
+def _wait_port(port: int) -> None:
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise SystemExit(f"cp-bench e2e: router did not listen on port {port}")
+
+
+# --- report -------------------------------------------------------------------------------------
+def _pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(xs, q)) if xs else math.nan
+
+
+def jitter_ms(res: CaseResult, period_ms: float = 100.0) -> tuple[float, float]:
+    """p99 and max of |interval - period| over every shard's consecutive grids."""
+    dev: list[float] = []
+    for region in {g.region for g in res.grids}:
+        t = np.array(sorted(g.recv_ns for g in res.grids if g.region == region), dtype=np.float64) / 1e6
+        dev += list(np.abs(np.diff(t) - period_ms))
+    return _pct(dev, 99), (max(dev) if dev else math.nan)
+
+
+def summarize(res: CaseResult) -> dict:
+    newest = [g.newest_age_ms for g in res.grids]
+    oldest = [g.oldest_age_ms for g in res.grids]
+    j99, jmax = jitter_ms(res)
+    delivered = sum(res.received.values())
+    mean_cpm = res.cpm_bytes / res.sent if res.sent else 0.0
+    return {
+        "agents": res.agents, "shards": res.shards, "grids": len(res.grids),
+        "grid_hz_per_shard": len(res.grids) / res.seconds / res.shards if res.seconds else 0.0,
+        "newest_p50_ms": _pct(newest, 50), "newest_p99_ms": _pct(newest, 99),
+        "oldest_p50_ms": _pct(oldest, 50), "oldest_p99_ms": _pct(oldest, 99),
+        "jitter_p99_ms": j99, "jitter_max_ms": jmax,
+        "cpm_kB_s": res.cpm_bytes / res.publish_s / 1e3 if res.publish_s else 0.0,
+        "delivered_kB_s": mean_cpm * delivered / res.publish_s / 1e3 if res.publish_s else 0.0,
+        "out_kB_s": res.out_bytes / res.seconds / 1e3 if res.seconds else 0.0,
+        "sent": res.sent, "received": dict(res.received), "rejected": dict(res.rejected), "stale": dict(res.stale),
+        "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
+    }
+
+
+def dropped(res: CaseResult) -> dict[str, int]:
+    """CPMs sent that a shard never received (every shard subscribes to every CPM)."""
+    return {reg: res.sent - got for reg, got in sorted(res.received.items())}
+
+
+def print_row(s: dict, res: CaseResult) -> None:
+    cpu = s["cpu"]
+    fusion = [v for k, v in cpu.items() if k.startswith("fusion")]
+    agents = [v for k, v in cpu.items() if k.startswith("agents")]
+    print(f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} | {s['newest_p50_ms']:.0f} | "
+          f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
+          f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
+          f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
+          f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
+          f"{sum(s['stale'].values())} |", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="cp-bench e2e", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--agents", type=int, nargs="+", default=[10, 100, 500])
+    p.add_argument("--shards", type=int, nargs="+", default=[1, 2, 4], choices=[1, 2, 4])
+    p.add_argument("--seconds", type=float, default=10.0, help="measured seconds per case")
+    p.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring")
+    p.add_argument("--map-m", type=float, default=400.0, help="side of the square map, metres")
+    p.add_argument("--resolution", type=float, default=0.5, help="grid cell, metres")
+    p.add_argument("--json", type=Path, default=None, help="also write every case's figures here")
+    a = p.parse_args(argv)
+    print(f"== cp-bench e2e: {a.map_m:g} m map, {a.resolution:g} m cells, 10 Hz agents, tiles grown by "
+          f"{SENSOR_RANGE_M:g} m, {a.seconds:g} s measured after {a.warmup:g} s ==")
+    print("| agents | shards | grids/s per shard | newest CPM age p50 ms | p99 ms | oldest CPM age p99 ms | "
+          "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
+          "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |")
+    print("|" + "---|" * 15)
+    out = []
+    for n in a.agents:
+        for s in a.shards:
+            res = run_case(n, s, a.seconds, a.warmup, a.map_m, a.resolution)
+            summary = summarize(res)
+            summary["dropped"] = dropped(res)
+            out.append(summary)
+            print_row(summary, res)
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
+        _publisher(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6]),
+                   tuple(json.loads(sys.argv[7])), int(sys.argv[8]))
+    else:
+        raise SystemExit(main())
