@@ -3,26 +3,36 @@
 Add a subcommand by adding one entry to ``SUBCOMMANDS``: name -> ``Subcommand(help, configure,
 run)``; ``configure(parser)`` adds its arguments, ``run(args)`` returns the exit code.
 
-``cp-bench fusion [--quick]``: time per fusion step of the core, split by step (localize, fov,
-fuse, track, reliability), for agents × grid sizes at 0.2 m cells on one core, on synthetic
-scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors); then a
-straightforward reference (per-ray Bresenham in pure Python) on a small case and the speed-up.
+``cp-bench fusion [--quick] [--threads 1 2]``: time per fusion step of the core, split by step
+(localize, fov, fuse, track, reliability), for agents × grid sizes at 0.2 m cells, on synthetic
+scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors), with 1 thread
+and, with ``--threads``, each other count (each in a child process whose numpy/BLAS/OpenCV
+threads match), and the speed-up; then two straightforward references on small cases: per-ray
+Bresenham in pure Python for the FoV, and the previous per-pair expansion for the reliability
+checks' agent-vs-agent tables (dense case).
 """
 
 from __future__ import annotations
 
 import os
 
-# one core: must be set before numpy / OpenCV load their thread pools
+# one core unless told (--threads runs each count in a child process with these set to it):
+# must be set before numpy / OpenCV load their thread pools
+_THREADS = os.environ.get("CP_FUSION_THREADS", "1")
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+    os.environ.setdefault(_v, _THREADS)
+os.environ.setdefault("CP_FUSION_THREADS", _THREADS)
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import math  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
 from typing import Callable  # noqa: E402
 
 import cv2  # noqa: E402
@@ -215,13 +225,19 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grids", type=int, nargs="*", default=[250, 500, 1000])
     p.add_argument("--mode", choices=["reset", "predict"], default="reset")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, nargs="*", default=[], help="also time with these thread counts "
+                   "(core.parallel + numpy/BLAS/OpenCV), each in a child process, and print the speed-ups")
+    p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
 
 def _run_fusion(args: argparse.Namespace) -> int:
-    cv2.setNumThreads(1)
+    if args.threads:
+        return _run_threads(args)
+    threads = int(os.environ["CP_FUSION_THREADS"])
+    cv2.setNumThreads(threads)
     steps = args.steps or (3 if args.quick else 10)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, 1 core, tracking={args.mode}, "
+    print(f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), tracking={args.mode}, "
           f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
           f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs")
     head = (f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS)
@@ -237,10 +253,17 @@ def _run_fusion(args: argparse.Namespace) -> int:
             results[(k, n)] = r
             print(f"{k:>6} {f'{n}x{n}':>9} " + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
                   + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}", flush=True)
-    for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 100.0)):
+    for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 50.0), ((100, 500), 100.0)):
         if (k, n) in results:
             ms = results[(k, n)]["total"] * 1e3
             print(f"target {k} agents on {n}²: {ms:.2f} ms (<= {limit:.0f} ms) {'MET' if ms <= limit else 'MISSED'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
+        return 0
+    pairs = compare_pair_tables(args.seed)
+    print(f"reference (previous per-pair expansion), agent-vs-agent tables of checks 2.1/2.2, 100 agents on 500²: "
+          f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
+          f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}")
     ref = compare_reference(args.seed)
     print(
         f"reference (per-ray Bresenham, pure Python), 1 agent, 50 m, 30 objects: {ref['reference_s'] * 1e3:.1f} ms; "
@@ -248,6 +271,72 @@ def _run_fusion(args: argparse.Namespace) -> int:
         f"free-space agreement (IoU) {ref['visible_agreement'] * 100:.1f} %"
     )
     return 0
+
+
+def _run_threads(args: argparse.Namespace) -> int:
+    """Each thread count in a child process (numpy/BLAS/OpenCV threads fixed at its start)."""
+    counts = sorted({1, *args.threads})
+    totals: dict[int, dict] = {}
+    for n in counts:
+        with tempfile.NamedTemporaryFile(suffix=".json") as f:
+            argv = [sys.executable, "-m", "cp_fusion_server.bench", "fusion", "--json", f.name, "--mode", args.mode,
+                    "--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
+            argv += ["--quick"] if args.quick else []
+            argv += ["--steps", str(args.steps)] if args.steps else []
+            env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+            env["CP_FUSION_THREADS"] = str(n)
+            subprocess.run(argv, env=env, check=True)
+            totals[n] = json.loads(Path(f.name).read_text())
+        print()
+    for n in counts[1:]:
+        print(f"speed-up with {n} threads over 1 (total, minimum over the steps; cpu = process CPU time):")
+        for case, r in totals[n].items():
+            base = totals[1][case]
+            k, g = case.split(",")
+            print(f"  {k:>4} agents on {g}²: {base['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
+                  f"(x{base['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)")
+    return 0
+
+
+def compare_pair_tables(seed: int = 0) -> dict:
+    """The agent-vs-agent disagreement table of one dense step (100 agents on 500²): the
+    previous per-pair expansion (``pairwise_table``) against the BLAS product in the core."""
+    from .core.bayes import count_labels
+    from .core.reliability import _cooccurrence, conflict_entries
+
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
+    out = FusionCore(FusionConfig(grid=spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
+    cr, _cc, cell, agent, is_o = conflict_entries(out.views, count_labels(spec, out.views))
+    k, n_c = len(out.views), len(cr)
+    t_ref = t_core = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        ref = pairwise_table(agent[is_o], cell[is_o], agent[~is_o], cell[~is_o], k, n_c)
+        t_ref = min(t_ref, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        (mine,) = _cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
+        t_core = min(t_core, time.perf_counter() - t0)
+    pairs = int(np.bincount(cell[~is_o], minlength=n_c)[cell[is_o]].sum())
+    return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "pairs": pairs,
+            "identical": bool(np.array_equal(ref, mine))}
+
+
+def pairwise_table(a_agent: np.ndarray, a_cell: np.ndarray, f_agent: np.ndarray, f_cell: np.ndarray,
+                   k: int, n_c: int) -> np.ndarray:
+    """The previous release's agent-vs-agent counts: every (entry, free agent of its cell) pair
+    expanded as flat arrays (a join on the cell), cost = disagreeing pairs."""
+    order = np.argsort(f_cell, kind="stable")
+    f_agent = f_agent[order]
+    n_f = np.bincount(f_cell, minlength=n_c)
+    f_start = np.concatenate([[0], np.cumsum(n_f)])
+    reps = n_f[a_cell]
+    total = int(reps.sum())
+    if total == 0:
+        return np.zeros((k, k), dtype=np.int64)
+    first = np.repeat(f_start[a_cell], reps)
+    j = f_agent[first + np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)]
+    i = np.repeat(a_agent, reps)
+    return np.bincount(i * k + j, minlength=k * k).reshape(k, k)
 
 
 SUBCOMMANDS: dict[str, Subcommand] = {

@@ -179,6 +179,29 @@ def _agent_entries(v: AgentView, cr: np.ndarray, cc: np.ndarray, a: int, b: int)
     return idx[seen] + a, lv[seen]
 
 
+def conflict_entries(views: list[AgentView], counts: LabelCounts):
+    """The conflict cells (row-major sorted ``cr, cc``: labelled occupied by some agent and
+    free by another) and the sparse entries ``(cell index, agent index, is_occupied)`` of
+    every agent that labels one of them, agent-major; None when there are none."""
+    k = len(views)
+    if k < 2 or counts.n_occ.size == 0:
+        return None
+    cr, cc = counts.conflict_cells()
+    if len(cr) == 0:
+        return None
+    # each agent's window is a contiguous run of the sorted conflict cells: searchsorted
+    heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
+    r0s = np.array([v.r0 for v in views], dtype=np.int64)
+    run_a = np.searchsorted(cr, r0s)
+    run_b = np.searchsorted(cr, r0s + heights)
+    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])),
+                                   range(k))
+    cell = np.concatenate([e[0] for e in entries])
+    agent = np.repeat(np.arange(k), [len(e[0]) for e in entries])
+    is_o = np.concatenate([e[1] for e in entries]) == VISIBLE_OCCUPIED
+    return cr, cc, cell, agent, is_o
+
+
 def assess(
     spec: GridSpec,
     views: list[AgentView],
@@ -210,26 +233,11 @@ def assess(
                 self_contradiction_cells=int(uncovered[i]),
             )
         )
-    if k < 2 or counts.n_occ.size == 0:
+    found = conflict_entries(views, counts)
+    if found is None:
         return reports
-    cr, cc = counts.conflict_cells()
-    if len(cr) == 0:
-        return reports
+    cr, cc, cell, agent, is_o = found
     n_c = len(cr)
-    # sparse (agent, conflict cell, label) entries for the cells each agent labels; conflict
-    # cells are row-major sorted, so each agent's window is a contiguous run found by searchsorted
-    heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
-    r0s = np.array([v.r0 for v in views], dtype=np.int64)
-    run_a = np.searchsorted(cr, r0s)
-    run_b = np.searchsorted(cr, r0s + heights)
-    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])),
-                                   range(k))
-    e_c = [e[0] for e in entries]
-    e_l = [e[1] for e in entries]
-    e_n = [len(e[0]) for e in entries]
-    cell = np.concatenate(e_c)
-    agent = np.repeat(np.arange(k), e_n)
-    is_o = np.concatenate(e_l) == VISIBLE_OCCUPIED
     n_o = np.bincount(cell[is_o], minlength=n_c)
     n_f = np.bincount(cell[~is_o], minlength=n_c)
     dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
