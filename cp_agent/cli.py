@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="include objects by ETSI rules (new, moved >4 m, speed >0.5 m/s, heading >4 deg, 1 s). "
                         "For message-size and channel-load studies: cp-fusion reads every CPM as the agent's "
                         "complete view, so objects left out of a CPM are fused as free space")
+    p.add_argument("--zone-m", type=float, default=0.0,
+                   help="publish on the zone-routed key cp/<s>/cpm/<id>/z<ix>_<iy> of zones this many metres "
+                        "wide (region sharding; cp-fusion --zone-m must match); 0: the plain key")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
     sources.add_all_arguments(p)
@@ -50,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                               loss=args.loss, seed=args.station_id if args.seed is None else args.seed)
     except ValueError as err:
         cli.fail(log, f"invalid link settings: {err}")
+    if args.zone_m < 0:
+        cli.fail(log, "--zone-m must be >= 0")
     if not 0 <= args.station_id < 2**32:
         cli.fail(log, "--station-id must be in 0 .. 2^32-1")
     source_cls = sources.load(args.source[0])
@@ -58,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(bus_config_from_args(args)) as bus:
         sender = CpmSender(bus, args.scenario, args.station_id, link_cfg,
                            station_type=models.StationType(args.station_type), etsi_rules=args.etsi_rules,
-                           log=log)
+                           log=log, zone_m=args.zone_m)
         link = sender.link
         bus.declare_alive(args.scenario, "agent", args.station_id)
         source.start(sources.SourceContext(bus, args.scenario, args.station_id, stop, log))

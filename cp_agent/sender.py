@@ -17,13 +17,19 @@ from .link import LinkConfig, LinkShaper
 class CpmSender:
     def __init__(self, bus: Bus, scenario: str, station_id: int, link_cfg: LinkConfig, *,
                  station_type: models.StationType = models.StationType.PASSENGER_CAR,
-                 etsi_rules: bool = False, log: logging.Logger | None = None) -> None:
+                 etsi_rules: bool = False, log: logging.Logger | None = None, zone_m: float = 0.0) -> None:
+        """``zone_m`` > 0: publish on the zone-routed key of the agent's position (region
+        sharding: a region's server subscribes only to the zones near its tile)."""
         self.key = keys.cpm(scenario, station_id)
+        self.scenario, self.station_id, self.zone_m = scenario, station_id, zone_m
         self.link_cfg = link_cfg
         self.station_type = models.StationType(station_type)
         self.log = log or logging.getLogger("cp-agent")
         self._publisher = bus.publisher(self.key)
-        self.link = LinkShaper(link_cfg, self._publisher.put)
+        if zone_m > 0:  # the shaper hands back (key, payload): the key of the zone at generation
+            self.link = LinkShaper(link_cfg, lambda kp: bus.publisher(kp[0]).put(kp[1]))
+        else:
+            self.link = LinkShaper(link_cfg, self._publisher.put)
         self.period_ns = int(1e9 / link_cfg.rate_hz)
         self.inclusion = EtsiInclusion() if etsi_rules else None
         self.seq = 0
@@ -48,7 +54,12 @@ class CpmSender:
             self.log.warning("view not publishable, skipped: %s", err)
             return None
         self.seq += 1
-        self.link.submit(encode(cpm))
+        if self.zone_m > 0:
+            ov = cpm.originating_vehicle
+            zone = keys.zone_of(ov.x, ov.y, self.zone_m)
+            self.link.submit((keys.cpm(self.scenario, self.station_id, zone), encode(cpm)))  # type: ignore[arg-type]
+        else:
+            self.link.submit(encode(cpm))
         return cpm
 
     @property

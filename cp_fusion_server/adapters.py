@@ -48,9 +48,10 @@ def agent_input_from_cpm(cpm: models.CPM,
 
 
 def region_header(region: str, t_ns: int, seq: int, agents: list[int],
-                  inputs: list[models.InputRef] | None = None) -> models.RegionHeader:
+                  inputs: list[models.InputRef] | None = None,
+                  tile: tuple[float, float, float, float] | None = None) -> models.RegionHeader:
     return models.RegionHeader(region=region, generation_time_ns=t_ns, seq=seq % 2**32, agents=agents,
-                               inputs=inputs or [])
+                               inputs=inputs or [], tile=list(tile or []))
 
 
 def input_refs(cpms: list[models.CPM]) -> list[models.InputRef]:
@@ -60,12 +61,13 @@ def input_refs(cpms: list[models.CPM]) -> list[models.InputRef]:
 
 def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
                    inputs: list[models.InputRef] | None = None,
-                   encoding: str = "float32") -> models.FusedGrid:
-    """``encoding``: a ``cp_schemas.grids.ENCODINGS`` name (``cp-fusion --grid-encoding``)."""
+                   encoding: str = "float32", tile: tuple[float, float, float, float] | None = None) -> models.FusedGrid:
+    """``encoding``: a ``cp_schemas.grids.ENCODINGS`` name (``cp-fusion --grid-encoding``);
+    ``tile``: the part of the grid the region owns (region sharding)."""
     s = out.spec
     quantization, compression = grids.ENCODINGS[encoding]
     return models.FusedGrid(
-        header=region_header(region, out.t_ns, seq, out.station_ids, inputs),
+        header=region_header(region, out.t_ns, seq, out.station_ids, inputs, tile),
         grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
                                    stamp_ns=out.t_ns, quantization=quantization, compression=compression),
@@ -74,11 +76,11 @@ def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
 
 
 def uncertainty_msg(out: FusionOutput, region: str, seq: int, band: float,
-                    encoding: str = "float32") -> models.UncertaintyMap:
+                    encoding: str = "float32", tile: tuple[float, float, float, float] | None = None) -> models.UncertaintyMap:
     """The 0/1 uncertain mask; compressed when the fused grid's ``encoding`` is."""
     s = out.spec
     return models.UncertaintyMap(
-        header=region_header(region, out.t_ns, seq, out.station_ids),
+        header=region_header(region, out.t_ns, seq, out.station_ids, tile=tile),
         grid=grids.grid_from_array(out.uncertain.astype(np.uint8), field="uncertain",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
                                    stamp_ns=out.t_ns, compression=grids.ENCODINGS[encoding][1]),

@@ -50,6 +50,8 @@ class ServerConfig(BaseModel):
         "center/grid_size); its grid is the tile grown by overlap_m on every side")
     overlap_m: float = Field(0.0, ge=0.0, le=1000.0, description="margin round the tile: at least the "
                              "agents' sensor range, so cells in the tile see every agent that sees them")
+    zone_m: float = Field(0.0, ge=0.0, le=10000.0, description="with a tile: subscribe only to the CPM zones "
+                          "(cp-agent --zone-m, same value) that meet the tile grown by overlap_m")
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
     clock: Literal["auto", "wall", "sim"] = "auto"
@@ -114,7 +116,7 @@ class FusionServer:
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.static_loaded = cfg.static_map == "none"
         s = cfg.scenario
-        self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000)
+        self.cpms = bus.subscribe(tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m), maxsize=100000)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
         self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
         self.presence = bus.watch_alive(s, role="agent")
@@ -277,8 +279,9 @@ class FusionServer:
         self.seq += 1
         refs = adapters.input_refs(used)
         enc = self.cfg.grid_encoding
-        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc)
-        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc)
+        tile = self.cfg.tile
+        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc, tile)
+        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc, tile)
         self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_gone = sorted(self.gone)
         joint = out.joint_fov
@@ -321,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="own this rectangle of the map instead of --center/--grid-size (region sharding)")
     p.add_argument("--overlap-m", type=float, default=d.overlap_m,
                    help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)")
+    p.add_argument("--zone-m", type=float, default=d.zone_m,
+                   help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile")
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
@@ -363,7 +368,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
     tile = tiles.parse_tile(args.tile) if args.tile else None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
-                 tile=tile, overlap_m=args.overlap_m,
+                 tile=tile, overlap_m=args.overlap_m, zone_m=args.zone_m,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,

@@ -177,6 +177,9 @@ class Inbox:
 
     def close(self) -> None:
         self._sub = _undeclare(self._sub)
+        for sub in getattr(self, "_more", ()):
+            _undeclare(sub)
+        self._more = []
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,6 +228,9 @@ class PresenceWatch:
 
     def close(self) -> None:
         self._sub = _undeclare(self._sub)
+        for sub in getattr(self, "_more", ()):
+            _undeclare(sub)
+        self._more = []
 
 
 class Bus:
@@ -265,9 +271,13 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+        """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
+        of a region)."""
+        exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
         inbox = Inbox(maxsize=maxsize, decode=decode)
-        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
+        inbox._sub = self.session.declare_subscriber(exprs[0], inbox._callback)
+        inbox._more = [self.session.declare_subscriber(k, inbox._callback) for k in exprs[1:]]
         self._closeables.append(inbox)
         return inbox
 

@@ -3,6 +3,9 @@
 Layout (``<s>`` is the scenario, the key space of one run)::
 
     cp/<s>/cpm/<station_id>            CPM from one agent
+    cp/<s>/cpm/<station_id>/z<ix>_<iy>   the same, routed by the agent's zone (region sharding):
+                                       the square of ``zone_m`` metres holding its position,
+                                       ix = floor(x / zone_m), iy = floor(y / zone_m)
     cp/<s>/real/<station_id>           a real vehicle's own CPMs, before its adapter checks them
     cp/<s>/view/<station_id>           simulator -> agent virtual view
     cp/<s>/truth                       ground truth frame
@@ -16,6 +19,7 @@ Layout (``<s>`` is the scenario, the key space of one run)::
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -23,6 +27,7 @@ from . import models
 
 ROOT = "cp"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_ZONE = re.compile(r"^z(-?\d{1,9})_(-?\d{1,9})$")
 
 KIND_MODEL: dict[str, type[models.Strict]] = {
     "cpm": models.CPM,
@@ -50,8 +55,28 @@ def _chunk(value: object, what: str) -> str:
     return s
 
 
-def cpm(scenario: str, station_id: int) -> str:
-    return f"{ROOT}/{_chunk(scenario, 'scenario')}/cpm/{int(station_id)}"
+def cpm(scenario: str, station_id: int, zone: tuple[int, int] | None = None) -> str:
+    base = f"{ROOT}/{_chunk(scenario, 'scenario')}/cpm/{int(station_id)}"
+    return base if zone is None else f"{base}/{zone_chunk(zone)}"
+
+
+def zone_of(x: float, y: float, zone_m: float) -> tuple[int, int]:
+    """The zone (square of ``zone_m`` metres on the map frame's lattice) that holds (x, y)."""
+    return (math.floor(x / zone_m), math.floor(y / zone_m))
+
+
+def zone_chunk(zone: tuple[int, int]) -> str:
+    return f"z{int(zone[0])}_{int(zone[1])}"
+
+
+def cpm_plain_all(scenario: str) -> str:
+    """Every agent's CPMs on plain (not zone-routed) keys."""
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/cpm/*"
+
+
+def cpms_in_zone(scenario: str, zone: tuple[int, int]) -> str:
+    """Every agent's CPMs routed through one zone: what a region's server subscribes to."""
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/cpm/*/{zone_chunk(zone)}"
 
 
 def real(scenario: str, station_id: int) -> str:
@@ -91,8 +116,11 @@ def alive(scenario: str, role: str, ident: object) -> str:
 
 
 def all_of(scenario: str, kind: str) -> str:
-    """Wildcard over one kind, e.g. ``all_of('roundabout', 'cpm') == 'cp/roundabout/cpm/*'``."""
+    """Wildcard over one kind, e.g. ``all_of('roundabout', 'grid') == 'cp/roundabout/grid/*'``;
+    for CPMs ``cp/<s>/cpm/**``: plain and zone-routed keys alike."""
     base = f"{ROOT}/{_chunk(scenario, 'scenario')}/{kind}"
+    if kind == "cpm":
+        return f"{base}/**"
     return f"{base}/*" if kind in _KINDS_WITH_ID else base
 
 
@@ -106,6 +134,7 @@ class ParsedKey:
     kind: str
     ident: str | None = None
     role: str | None = None
+    zone: tuple[int, int] | None = None
 
     @property
     def model(self) -> type[models.Strict] | None:
@@ -126,6 +155,11 @@ def parse(key: str) -> ParsedKey:
     scenario, kind, rest = parts[1], parts[2], parts[3:]
     if kind == "alive" and len(rest) == 2:
         return ParsedKey(scenario, kind, ident=rest[1], role=rest[0])
+    if kind == "cpm" and len(rest) == 2 and rest[0].isdigit():
+        m = _ZONE.match(rest[1])
+        if m is None:
+            raise KeyError_(f"zone in {key!r} is not z<ix>_<iy>")
+        return ParsedKey(scenario, kind, ident=rest[0], zone=(int(m.group(1)), int(m.group(2))))
     if kind in _KINDS_WITH_ID and len(rest) == 1:
         if kind in _STATION_KINDS and not rest[0].isdigit():
             raise KeyError_(f"station id in {key!r} is not an integer")

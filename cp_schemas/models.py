@@ -355,6 +355,16 @@ class RegionHeader(Strict):
     seq: U32
     agents: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     inputs: list[InputRef] = Field(default_factory=list, max_length=MAX_AGENTS)
+    tile: list[Coord] = Field(default_factory=list, max_length=4, description=(
+        "xmin, ymin, xmax, ymax of the part of the grid this region owns (region sharding: the grid "
+        "is the tile grown by an overlap); empty: the whole grid"))
+
+    @field_validator("tile")
+    @classmethod
+    def _tile(cls, v: list[float]) -> list[float]:
+        if v and (len(v) != 4 or not (v[2] > v[0] and v[3] > v[1])):
+            raise ValueError("tile must be empty or xmin, ymin, xmax, ymax with xmax > xmin and ymax > ymin")
+        return v
 
     @field_validator("protocol_version")
     @classmethod

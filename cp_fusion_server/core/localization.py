@@ -41,19 +41,21 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator | np.ndarray) -> np.ndarray:
     """Systematic resampling of every row of ``weights`` (K, N) at once.
 
     Returns indices (K, N) into each row. Row k's cumulative sum is shifted by k so that a single
     searchsorted serves all rows; its last value is forced to exactly k+1, so the search can never
-    run past the end even when rounding leaves the sum just below 1.
+    run past the end even when rounding leaves the sum just below 1. ``rng``: a generator, or
+    the K uniform offsets in [0, 1) themselves (one per row, e.g. from per-agent generators).
     """
     w = np.asarray(weights, dtype=np.float64)
     k, n = w.shape
     cum = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
     cum[:, -1] = 1.0
     offs = np.arange(k, dtype=np.float64)[:, None]
-    positions = (rng.random((k, 1)) + np.arange(n)[None, :]) / n
+    u = rng.random((k, 1)) if isinstance(rng, np.random.Generator) else np.asarray(rng, dtype=np.float64).reshape(k, 1)
+    positions = (u + np.arange(n)[None, :]) / n
     flat = np.searchsorted((cum + offs).ravel(), (positions + offs).ravel(), side="right")
     idx = flat.reshape(k, n) - (np.arange(k) * n)[:, None]
     return np.clip(idx, 0, n - 1)
@@ -99,11 +101,19 @@ class PoseEstimate:
 
 
 class ParticleFilterBank:
-    """All agents' particle filters, in one pool so updates vectorise over agents."""
+    """All agents' particle filters, in one pool so updates vectorise over agents.
+
+    Each agent draws its noise from its own generator, seeded by (seed, station id): an
+    agent's estimate depends on its own reports and the seed only, not on which other agents
+    the bank holds or in which order. Region sharding needs that: two servers that see one
+    agent among different neighbours estimate it identically.
+    """
 
     def __init__(self, params: PFParams | None = None, rng: np.random.Generator | int | None = 0) -> None:
         self.params = params or PFParams()
-        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        # one base seed for the per-agent generators (drawn once from a generator, if given one)
+        self._base_seed = int(rng.integers(2**63)) if isinstance(rng, np.random.Generator) else int(rng or 0)
+        self._rngs: dict[int, np.random.Generator] = {}
         n = self.params.n_particles
         self._cap = 8
         self._particles = np.zeros((self._cap, n, 3))
@@ -127,6 +137,19 @@ class ParticleFilterBank:
         if slot is not None:
             self._free.append(slot)
             self._t_ns.pop(agent_id, None)
+        self._rngs.pop(agent_id, None)
+
+    def _rng(self, agent_id: int) -> np.random.Generator:
+        g = self._rngs.get(agent_id)
+        if g is None:
+            g = self._rngs[agent_id] = np.random.default_rng([self._base_seed, int(agent_id) & (2**63 - 1)])
+        return g
+
+    def _normal(self, agent_ids: list[int], rows: np.ndarray) -> np.ndarray:
+        """(len(rows), N, 3) standard normal noise, row r from agent agent_ids[r]'s generator."""
+        n = self.params.n_particles
+        return np.stack([self._rng(agent_ids[int(r)]).standard_normal((n, 3)) for r in rows]) if len(rows) \
+            else np.zeros((0, n, 3))
 
     def particles(self, agent_id: int) -> np.ndarray:
         """Copy of the agent's particles (N, 3)."""
@@ -212,7 +235,7 @@ class ParticleFilterBank:
         # predict (agents with dt > 0)
         move = (~init) & (~ignore) & (dt > 0)
         if move.any():
-            self._predict(parts, logw, move, dt, speed, yaw_rate)
+            self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids)
         # lost track: report far from every particle -> re-init
         d = parts - meas[:, None, :]
         d[:, :, 2] = wrap_angle(d[:, :, 2])
@@ -221,7 +244,7 @@ class ParticleFilterBank:
         init |= lost
         if init.any():
             ii = np.flatnonzero(init)
-            noise = self.rng.standard_normal((len(ii), n, 3))
+            noise = self._normal(agent_ids, ii)
             noise[:, :, :2] *= sxy[ii, None, None]
             noise[:, :, 2] *= syaw[ii, None]
             parts[ii] = meas[ii, None, :] + noise
@@ -241,7 +264,7 @@ class ParticleFilterBank:
         rs = upd & (neff < n / 2)
         if rs.any():
             ri = np.flatnonzero(rs)
-            idx = systematic_resample_rows(w[ri], self.rng)
+            idx = systematic_resample_rows(w[ri], np.array([self._rng(agent_ids[int(r)]).random() for r in ri]))
             parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
             w[ri] = 1.0 / n
         # estimate
@@ -282,6 +305,7 @@ class ParticleFilterBank:
         dt: np.ndarray,
         speed: np.ndarray,
         yaw_rate: np.ndarray,
+        agent_ids: list[int],
     ) -> None:
         """Kinematic prediction (in place) of the rows in ``move``."""
         p = self.params
@@ -298,7 +322,7 @@ class ParticleFilterBank:
         thm = th + 0.5 * (omega * h)[:, None]
         c, s = np.cos(thm), np.sin(thm)
         n = p.n_particles
-        noise = self.rng.standard_normal((len(v), n, 3))
+        noise = self._normal(agent_ids, np.flatnonzero(move))
         sq = np.sqrt(h)[:, None]
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
         parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq

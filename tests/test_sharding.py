@@ -1,0 +1,119 @@
+"""Region sharding: tiles fused apart give the single server's grid, bit for bit; zone keys route."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from conftest import console
+from cp_fusion_server import adapters, tiles
+from cp_fusion_server.bench import synthetic_scene
+from cp_fusion_server.core import FusionConfig, FusionCore, GridSpec
+from cp_schemas import codec, keys, models
+from cp_schemas.bus import Bus, BusConfig
+
+MAP = (0.0, 0.0, 120.0, 80.0)
+RES = 0.2
+RANGE = 20.0
+OVERLAP = RANGE + 2.0  # the sensor range plus the localisation's slack
+ZONE = 10.0
+BUILDINGS = [models.Occluder(occluder_id=f"b{i}", points=[(x, y), (x + 6, y), (x + 6, y + 4), (x, y + 4)])
+             for i, (x, y) in enumerate([(20, 20), (58, 38), (61, 10), (95, 55), (30, 60)])]
+
+
+def _scene(step: int) -> list:
+    """30 agents over the map, each with a 20 m all-round sensor and the vehicles near it."""
+    spec = GridSpec.from_region(*MAP, RES)
+    agents = synthetic_scene(spec, 30, n_objects=15, sensor_range=RANGE, seed=7, t_ns=step * 100_000_000)
+    for a in agents:
+        a.sensors = [(2 * math.pi, RANGE, 0.0, 0.0, 0.0)]
+    return agents
+
+
+def _core(spec: GridSpec) -> FusionCore:
+    return FusionCore(FusionConfig(grid=spec, seed=11), static_occluders=adapters.static_map(spec, BUILDINGS))
+
+
+def _routed(agents: list, tile: tiles.Tile) -> list:
+    """The agents a tile's server hears: those whose reported position is in a zone it subscribes to."""
+    near = set(tiles.zones_near(tile, OVERLAP, ZONE))
+    return [a for a in agents if keys.zone_of(a.x, a.y, ZONE) in near]
+
+
+@pytest.mark.parametrize("layout", [(2, 1), (2, 2), (3, 2)])
+def test_union_of_tiles_equals_the_single_server_bit_for_bit(layout):
+    whole = GridSpec.from_region(*MAP, RES)
+    single = _core(whole)
+    parts = tiles.split(MAP, *layout)
+    shards = [(_core(tiles.tile_grid_spec(t, OVERLAP, RES)), t) for t in parts]
+    for step in range(3):  # several steps: the particle filters carry state between them
+        agents = _scene(step)
+        t_ns = step * 100_000_000
+        ref = single.step(t_ns, agents)
+        outs = [(core.spec, tile, core.step(t_ns, _routed(agents, tile))) for core, tile in shards]
+        assert all(len(o.station_ids) < len(agents) for _s, _t, o in outs)  # each hears only its part
+        spec, prob = tiles.stitch([(s, t, o.probability) for s, t, o in outs])
+        _, unc = tiles.stitch([(s, t, o.uncertain.astype(np.float32)) for s, t, o in outs])
+        assert spec == whole
+        assert np.array_equal(prob, ref.probability.astype(np.float32))  # bit for bit, every cell
+        assert np.array_equal(unc, ref.uncertain.astype(np.float32))
+        assert 0.05 < float(np.mean(ref.probability != 0.5)) < 0.95  # a scene with evidence and gaps
+
+
+def test_without_the_overlap_the_seams_differ():
+    """The check above can fail: tiles not grown by the sensor range miss agents across the seam."""
+    whole = GridSpec.from_region(*MAP, RES)
+    ref = _core(whole).step(0, _scene(0))
+    outs = []
+    for t in tiles.split(MAP, 2, 2):
+        core = _core(tiles.tile_grid_spec(t, 0.0, RES))
+        outs.append((core.spec, t, core.step(0, [a for a in _scene(0) if t[0] <= a.x < t[2] and t[1] <= a.y < t[3]]).probability))
+    _, prob = tiles.stitch(outs)
+    assert not np.array_equal(prob, ref.probability.astype(np.float32))
+
+
+def test_tiles_must_share_the_lattice():
+    with pytest.raises(ValueError, match="lattice"):
+        tiles.tile_grid_spec((0.0, 0.0, 10.05, 10.0), 0.0, RES)
+    with pytest.raises(ValueError):
+        tiles.parse_tile("0,0,-1,5")
+
+
+def _cpm(sid: int, x: float, y: float, seq: int) -> models.CPM:
+    return models.CPM(header=models.Header(station_id=sid, generation_time_ns=time.time_ns(), seq=seq),
+                      originating_vehicle=models.OriginatingVehicle(x=x, y=y, x_std=0.2, y_std=0.2),
+                      sensors=[models.SensorInfo(range_m=RANGE)])
+
+
+def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
+    """Two cp-fusion shards on a real router: agents publishing on zone keys reach only the shards
+    whose tile they can see into; an agent on a plain key still reaches every shard."""
+    common = ["--scenario", "shard", "--connect", router, "--mode", "client"]
+    west, east = tiles.split(MAP, 2, 1)
+    for name, t in (("west", west), ("east", east)):
+        procs.start(console("cp-fusion"), *common, "--region", name, "--tile", ",".join(f"{v:g}" for v in t),
+                    "--overlap-m", f"{OVERLAP:g}", "--zone-m", f"{ZONE:g}", "--resolution", "0.5",
+                    "--clock", "wall", name=name)
+    placed = {1: (10.0, 40.0), 2: (55.0, 40.0), 3: (65.0, 40.0), 4: (110.0, 40.0)}  # 2, 3: near the seam at 60
+    with Bus(BusConfig(mode="client", connect=[router])) as bus:
+        grids = bus.subscribe(keys.all_of("shard", "grid"), maxsize=10000)
+        watch = bus.watch_alive("shard", role="fusion")
+        deadline = time.monotonic() + 30
+        while len(watch.alive_idents("fusion")) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        for seq in range(30):
+            for sid, (x, y) in placed.items():
+                bus.publish(keys.cpm("shard", sid, keys.zone_of(x, y, ZONE)), _cpm(sid, x, y, seq))
+            bus.publish(keys.cpm("shard", 9), _cpm(9, 30.0, 70.0, seq))  # no zone: everyone hears it
+            time.sleep(0.05)
+        time.sleep(0.5)
+        heard: dict[str, set[int]] = {}
+        for r in grids.drain():
+            assert r.msg is not None, r.rejected
+            heard.setdefault(r.msg.header.region, set()).update(r.msg.header.agents)
+            assert r.msg.header.tile == list(west if r.msg.header.region == "west" else east)
+    assert heard["west"] == {1, 2, 3, 9} and heard["east"] == {2, 3, 4, 9}, heard
