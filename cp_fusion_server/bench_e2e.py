@@ -5,7 +5,7 @@
 Per case: a ``cp-router`` on loopback; ``N`` virtual agents at 10 Hz (moving on small circles
 over a square map, 10 parked cars each in their CPMs, 360° 50 m sensors), spread over two
 publisher processes with one Zenoh session each; ``S`` ``cp-fusion`` processes, each owning
-one tile of the map (``--tile``, 2 = halves, 4 = quadrants, grown by the 50 m sensor range);
+one tile of the map (``--tile``, 2 = halves, 4 = quadrants, grown by the 50 m sensor range + 2 m);
 this process observes the grids. After a warm-up (reported apart) it measures:
 
 * **age of the newest CPM in each published grid**: the grid's receive time here minus the
@@ -15,9 +15,13 @@ this process observes the grids. After a warm-up (reported apart) it measures:
 * **bytes/s on the wire**: CPMs published, CPMs delivered to shards (the router sends one
   copy per interested shard), grids + uncertainty maps + reports published;
 * **CPU per process** (user + system, % of one core, from /proc), every process of the case;
-* **dropped messages**: CPMs sent minus CPMs each shard received (its last report's
-  ``inputs.received``), the shards' rejected counts, and the agent-steps the shards left out
-  as stale (older than ``--max-age-ms``) during the measured seconds.
+* **dropped messages**: per shard, the CPMs sent on the zone keys it subscribes to minus the
+  CPMs it took in (its report's ``inputs.received``, read until it has caught up), the
+  shards' rejected counts, and the agent-steps they left out as stale (older than
+  ``--max-age-ms``) during the measured seconds.
+
+Agents publish on zone-routed keys (``cp-agent --zone-m 50``), the shards subscribe only to the
+zones near their tile (``cp-fusion --zone-m 50``): each CPM goes to the shards that need it.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ from . import tiles
 
 SCENARIO = "e2e"
 SENSOR_RANGE_M = 50.0
+OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
+ZONE_M = 50.0
 PARKED_CARS = 10
 BINDIR = Path(sys.executable).parent
 
@@ -69,13 +75,14 @@ def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict
 
 def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, extent: tiles.Tile,
                seed: int) -> None:
-    """n agents on one session, each at ``hz``, staggered; prints {sent, bytes} as JSON at the end."""
+    """n agents on one session, each at ``hz``, staggered, on the zone-routed key of their position;
+    prints {sent, bytes, zones: {"ix_iy": count}} as JSON at the end."""
     import pydantic_core
 
     bus = Bus(BusConfig(mode="client", connect=[endpoint]))
     ids = list(range(first_id, first_id + n))
     agents = _agent_templates(ids, extent, seed + first_id)
-    pubs = [bus.publisher(keys.cpm(SCENARIO, sid)) for sid in ids]
+    zones: dict[str, int] = {}
     time.sleep(1.0)
     period, radius, speed = 1.0 / hz, 10.0, 8.0
     t0 = time.monotonic() + 0.2
@@ -92,11 +99,13 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
                       vx=-speed * math.sin(a), vy=speed * math.cos(a))
             d["header"].update(seq=k, generation_time_ns=time.time_ns())
             payload = pydantic_core.to_json({kk: v for kk, v in d.items() if kk != "_home"})
-            pubs[i].put(payload)
+            zone = keys.zone_of(ov["x"], ov["y"], ZONE_M)
+            bus.publisher(keys.cpm(SCENARIO, ids[i], zone)).put(payload)
+            zones[keys.zone_chunk(zone)] = zones.get(keys.zone_chunk(zone), 0) + 1
             sent += 1
             nbytes += len(payload)
     time.sleep(0.5)
-    print(json.dumps({"sent": sent, "bytes": nbytes}), flush=True)
+    print(json.dumps({"sent": sent, "bytes": nbytes, "zones": zones}), flush=True)
     bus.close()
 
 
@@ -140,6 +149,10 @@ class CaseResult:
     seconds: float = 0.0
     publish_s: float = 0.0
     bad_grids: int = 0
+    zones: dict[str, int] = field(default_factory=dict)
+    expected: dict[str, int] = field(default_factory=dict)
+    reports: list = field(default_factory=list)
+    behind: dict[str, int] = field(default_factory=dict)
 
 
 def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
@@ -169,7 +182,7 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
         res.publish_s = total_s
         for k, tile in enumerate(shard_tiles(extent, n_shards)):
             start(f"fusion{k}", str(BINDIR / "cp-fusion"), *bus_flags, "--region", f"shard{k}",
-                  "--tile", ",".join(f"{v:g}" for v in tile), "--overlap-m", f"{SENSOR_RANGE_M:g}",
+                  "--tile", ",".join(f"{v:g}" for v in tile), "--overlap-m", f"{OVERLAP_M:g}", "--zone-m", f"{ZONE_M:g}",
                   "--resolution", f"{resolution:g}", "--clock", "wall", "--status-every", "1000")
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             grid_in = bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000, decode=False)
@@ -202,7 +215,12 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
                     got = json.loads(out.strip().splitlines()[-1])
                     res.sent += got["sent"]
                     res.cpm_bytes += got["bytes"]
-            time.sleep(1.0)  # the shards' last reports, counting every CPM that arrived
+                    for z, c in got["zones"].items():
+                        res.zones[z] = res.zones.get(z, 0) + c
+            for k, tile in enumerate(shard_tiles(extent, n_shards)):
+                near = {keys.zone_chunk(z) for z in tiles.zones_near(tile, OVERLAP_M, ZONE_M)}
+                res.expected[f"shard{k}"] = sum(c for z, c in res.zones.items() if z in near)
+            _settle(rel_in, res, n_shards)
             for r in grid_in.drain(max_items=10_000_000):
                 if r.recv_ns >= wall_measure + dt * 1e9:
                     continue
@@ -222,14 +240,11 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
             res.out_bytes += sum(len(r.payload) for r in unc_in.drain(max_items=10_000_000)
                                  if r.recv_ns < wall_measure + dt * 1e9)
             stale_span: dict[str, list[int]] = {}
-            for r in rel_in.drain(max_items=10_000_000):
+            for r in res.reports:
                 rep = codec.decode(models.ReliabilityReport, r.payload)
-                reg = rep.header.region
-                res.received[reg] = max(res.received.get(reg, 0), rep.inputs.received)
-                res.rejected[reg] = sum(rep.inputs.rejected.values())
                 if r.recv_ns < wall_measure + dt * 1e9:
                     res.out_bytes += len(r.payload)
-                    stale_span.setdefault(reg, []).append(rep.inputs.stale)
+                    stale_span.setdefault(rep.header.region, []).append(rep.inputs.stale)
             res.stale = {reg: max(v) - min(v) for reg, v in stale_span.items()}
     finally:
         for p in reversed(list(procs.values())):
@@ -241,6 +256,29 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
             except subprocess.TimeoutExpired:
                 p.kill()
     return res
+
+
+def _settle(rel_in, res: CaseResult, n_shards: int, timeout_s: float = 30.0) -> None:
+    """Read the shards' reports until each has taken in every CPM it was sent (or its count
+    stops growing for 3 s, or ``timeout_s``): a shard still busy is behind, not lossy."""
+    last_change = time.monotonic()
+    deadline = last_change + timeout_s
+    while time.monotonic() < deadline:
+        grew = False
+        for r in rel_in.drain(max_items=10_000_000):
+            res.reports.append(r)
+            rep = codec.decode(models.ReliabilityReport, r.payload)
+            reg = rep.header.region
+            if rep.inputs.received > res.received.get(reg, -1):
+                res.received[reg] = rep.inputs.received
+                grew = True
+            res.rejected[reg] = sum(rep.inputs.rejected.values())
+        if grew:
+            last_change = time.monotonic()
+        done = len(res.received) == n_shards and all(res.received.get(k, 0) >= v for k, v in res.expected.items())
+        if done or time.monotonic() - last_change > 3.0:
+            break
+        time.sleep(0.2)
 
 
 def _wait_port(port: int) -> None:
@@ -288,8 +326,8 @@ def summarize(res: CaseResult) -> dict:
 
 
 def dropped(res: CaseResult) -> dict[str, int]:
-    """CPMs sent that a shard never received (every shard subscribes to every CPM)."""
-    return {reg: res.sent - got for reg, got in sorted(res.received.items())}
+    """CPMs sent on a shard's zones that it never took in (after it settled, see ``_settle``)."""
+    return {reg: exp - res.received.get(reg, 0) for reg, exp in sorted(res.expected.items())}
 
 
 def print_row(s: dict, res: CaseResult) -> None:
@@ -316,7 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="also write every case's figures here")
     a = p.parse_args(argv)
     print(f"== cp-bench e2e: {a.map_m:g} m map, {a.resolution:g} m cells, 10 Hz agents, tiles grown by "
-          f"{SENSOR_RANGE_M:g} m, {a.seconds:g} s measured after {a.warmup:g} s ==")
+          f"{OVERLAP_M:g} m, zones of {ZONE_M:g} m, {a.seconds:g} s measured after {a.warmup:g} s; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs ==")
     print("| agents | shards | grids/s per shard | newest CPM age p50 ms | p99 ms | oldest CPM age p99 ms | "
           "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
           "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |")

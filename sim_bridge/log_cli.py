@@ -4,6 +4,7 @@
     cp-log validate run.mcap      every message against the JSON Schema stored with it
     cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
     cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
+    cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step
 """
 
 from __future__ import annotations
@@ -34,7 +35,21 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("--float32", action="store_true", help="the log's fused grid is float32 (cp-fusion "
                     "--grid-encoding float32): colour 0..1 instead of 0..254")
     pl.add_argument("-o", "--out", default="-", help="output file (default: stdout)")
+    ps = sub.add_parser("stitch", help="the tiles of a sharded run (cp-fusion --tile) as one grid per step, "
+                        "region 'stitched', in a new log")
+    ps.add_argument("log", help="MCAP file")
+    ps.add_argument("-o", "--out", required=True, help="output MCAP file")
     args = p.parse_args(argv)
+    if args.cmd == "stitch":
+        from sim_bridge.mcap_io.stitch import stitch_log
+
+        try:
+            n = stitch_log(args.log, args.out)
+        except (OSError, ValueError) as err:
+            print(f"cp-log: cannot stitch {args.log}: {err}", file=sys.stderr)
+            return 3
+        print(f"{args.out}: {n} stitched grids")
+        return 0 if n else 1
     if args.cmd == "layout":
         from sim_bridge.mcap_io.layout import cp_layout
 

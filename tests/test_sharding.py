@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
@@ -117,3 +116,32 @@ def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
             heard.setdefault(r.msg.header.region, set()).update(r.msg.header.agents)
             assert r.msg.header.tile == list(west if r.msg.header.region == "west" else east)
     assert heard["west"] == {1, 2, 3, 9} and heard["east"] == {2, 3, 4, 9}, heard
+
+
+def test_cp_log_stitch_writes_the_single_servers_grid(tmp_path):
+    """Shards' grids in a log -> cp-log stitch -> one grid per step equal to one server's."""
+    import subprocess
+
+    from sim_bridge.mcap_io import reader
+    from sim_bridge.mcap_io.writer import LogWriter
+
+    whole = GridSpec.from_region(*MAP, RES)
+    ref = _core(whole).step(0, _scene(0))
+    log = tmp_path / "shards.mcap"
+    with LogWriter(log) as w:
+        for k, t in enumerate(tiles.split(MAP, 2, 2)):
+            core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
+            msg = adapters.fused_grid_msg(core.step(0, _routed(_scene(0), t)), f"r{k}", 1, "reset",
+                                          encoding="float32+zstd", tile=t)
+            w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
+    out = tmp_path / "stitched.mcap"
+    res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    stitched = [m for _k, m, _l, _p in reader.iter_models(out) if isinstance(m, models.FusedGrid)]
+    assert len(stitched) == 4
+    from cp_schemas import grids
+
+    last = grids.array_from_grid(stitched[-1].grid)
+    assert last.shape == whole.shape
+    assert np.abs(last - ref.probability).max() <= grids.PROBABILITY_U8_BOUND + 1e-7
+    assert np.array_equal(grids.stored_array(stitched[-1].grid), grids.quantize(ref.probability, "probability_u8"))
