@@ -152,7 +152,6 @@ class CaseResult:
     zones: dict[str, int] = field(default_factory=dict)
     expected: dict[str, int] = field(default_factory=dict)
     reports: list = field(default_factory=list)
-    behind: dict[str, int] = field(default_factory=dict)
 
 
 def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
