@@ -261,7 +261,7 @@ def _run_fusion(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
         return 0
     pairs = compare_pair_tables(args.seed)
-    print(f"reference (previous per-pair expansion), agent-vs-agent tables of checks 2.1/2.2, 100 agents on 500²: "
+    print(f"agent-vs-agent table of check 2.2, 100 agents on 500² (dense): per-pair expansion (the previous way) "
           f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
           f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}")
     ref = compare_reference(args.seed)
@@ -299,44 +299,31 @@ def _run_threads(args: argparse.Namespace) -> int:
 
 
 def compare_pair_tables(seed: int = 0) -> dict:
-    """The agent-vs-agent disagreement table of one dense step (100 agents on 500²): the
-    previous per-pair expansion (``pairwise_table``) against the BLAS product in the core."""
+    """The agent-vs-agent disagreement table of one dense step (100 agents on 500²) both exact
+    ways: the per-pair expansion (the previous release's only way) and the matrix product."""
     from .core.bayes import count_labels
-    from .core.reliability import _cooccurrence, conflict_entries
+    from .core.reliability import _cooccurrence, conflict_entries, pairwise_table
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
     out = FusionCore(FusionConfig(grid=spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
-    cr, _cc, cell, agent, is_o = conflict_entries(out.views, count_labels(spec, out.views))
+    found = conflict_entries(out.views, count_labels(spec, out.views))
+    assert found is not None, "the dense scene has conflict cells"
+    cr, _cc, cell, agent, is_o = found
     k, n_c = len(out.views), len(cr)
+    n_f = np.bincount(cell[~is_o], minlength=n_c)
     t_ref = t_core = math.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        ref = pairwise_table(agent[is_o], cell[is_o], agent[~is_o], cell[~is_o], k, n_c)
+        order = np.argsort(cell[~is_o], kind="stable")
+        f_start = np.concatenate([[0], np.cumsum(n_f)])
+        ref = pairwise_table(agent[is_o], cell[is_o], agent[~is_o][order], f_start, n_f, k)
         t_ref = min(t_ref, time.perf_counter() - t0)
         t0 = time.perf_counter()
         (mine,) = _cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
         t_core = min(t_core, time.perf_counter() - t0)
-    pairs = int(np.bincount(cell[~is_o], minlength=n_c)[cell[is_o]].sum())
+    pairs = int(n_f[cell[is_o]].sum())
     return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "pairs": pairs,
             "identical": bool(np.array_equal(ref, mine))}
-
-
-def pairwise_table(a_agent: np.ndarray, a_cell: np.ndarray, f_agent: np.ndarray, f_cell: np.ndarray,
-                   k: int, n_c: int) -> np.ndarray:
-    """The previous release's agent-vs-agent counts: every (entry, free agent of its cell) pair
-    expanded as flat arrays (a join on the cell), cost = disagreeing pairs."""
-    order = np.argsort(f_cell, kind="stable")
-    f_agent = f_agent[order]
-    n_f = np.bincount(f_cell, minlength=n_c)
-    f_start = np.concatenate([[0], np.cumsum(n_f)])
-    reps = n_f[a_cell]
-    total = int(reps.sum())
-    if total == 0:
-        return np.zeros((k, k), dtype=np.int64)
-    first = np.repeat(f_start[a_cell], reps)
-    j = f_agent[first + np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)]
-    i = np.repeat(a_agent, reps)
-    return np.bincount(i * k + j, minlength=k * k).reshape(k, k)
 
 
 SUBCOMMANDS: dict[str, Subcommand] = {

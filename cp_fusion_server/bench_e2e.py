@@ -208,43 +208,15 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
             dt = time.monotonic() - t_measure
             res.cpu = {name: 100.0 * (_cpu_s(p.pid) - cpu0[name]) / dt for name, p in procs.items()}
             res.seconds = dt
-            for name, p in procs.items():
-                if name.startswith("agents"):
-                    out, _ = p.communicate(timeout=120)
-                    got = json.loads(out.strip().splitlines()[-1])
-                    res.sent += got["sent"]
-                    res.cpm_bytes += got["bytes"]
-                    for z, c in got["zones"].items():
-                        res.zones[z] = res.zones.get(z, 0) + c
+            _collect_publishers(procs, res)
             for k, tile in enumerate(shard_tiles(extent, n_shards)):
                 near = {keys.zone_chunk(z) for z in tiles.zones_near(tile, OVERLAP_M, ZONE_M)}
                 res.expected[f"shard{k}"] = sum(c for z, c in res.zones.items() if z in near)
             _settle(rel_in, res, n_shards)
-            for r in grid_in.drain(max_items=10_000_000):
-                if r.recv_ns >= wall_measure + dt * 1e9:
-                    continue
-                try:
-                    g = codec.decode(models.FusedGrid, r.payload)
-                except codec.Rejected as err:
-                    res.bad_grids += 1
-                    (log_dir / f"bad-grid-{res.bad_grids}.json").write_bytes(bytes(r.payload[:1_000_000]))
-                    print(f"cp-bench e2e: a grid on {r.key} did not decode ({err}); kept in {log_dir}",
-                          file=sys.stderr)
-                    continue
-                res.out_bytes += len(r.payload)
-                gens = [i.generation_time_ns for i in g.header.inputs]
-                if gens:
-                    res.grids.append(GridSeen(g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6,
-                                              (r.recv_ns - min(gens)) / 1e6, len(gens)))
-            res.out_bytes += sum(len(r.payload) for r in unc_in.drain(max_items=10_000_000)
-                                 if r.recv_ns < wall_measure + dt * 1e9)
-            stale_span: dict[str, list[int]] = {}
-            for r in res.reports:
-                rep = codec.decode(models.ReliabilityReport, r.payload)
-                if r.recv_ns < wall_measure + dt * 1e9:
-                    res.out_bytes += len(r.payload)
-                    stale_span.setdefault(rep.header.region, []).append(rep.inputs.stale)
-            res.stale = {reg: max(v) - min(v) for reg, v in stale_span.items()}
+            until_ns = wall_measure + int(dt * 1e9)
+            _collect_grids(grid_in, res, until_ns, log_dir)
+            res.out_bytes += sum(len(r.payload) for r in unc_in.drain(max_items=10_000_000) if r.recv_ns < until_ns)
+            _collect_reports(res, until_ns)
     finally:
         for p in reversed(list(procs.values())):
             if p.poll() is None:
@@ -255,6 +227,48 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
             except subprocess.TimeoutExpired:
                 p.kill()
     return res
+
+
+def _collect_publishers(procs: dict[str, subprocess.Popen], res: CaseResult) -> None:
+    """What the publisher processes sent (their last stdout line), per zone too."""
+    for name, p in procs.items():
+        if name.startswith("agents"):
+            out, _ = p.communicate(timeout=120)
+            got = json.loads(out.strip().splitlines()[-1])
+            res.sent += got["sent"]
+            res.cpm_bytes += got["bytes"]
+            for z, c in got["zones"].items():
+                res.zones[z] = res.zones.get(z, 0) + c
+
+
+def _collect_grids(grid_in, res: CaseResult, until_ns: int, log_dir: Path) -> None:
+    """Every grid received in the measured window: its size and the age of its CPMs."""
+    for r in grid_in.drain(max_items=10_000_000):
+        if r.recv_ns >= until_ns:
+            continue
+        try:
+            g = codec.decode(models.FusedGrid, r.payload)
+        except codec.Rejected as err:
+            res.bad_grids += 1
+            (log_dir / f"bad-grid-{res.bad_grids}.json").write_bytes(bytes(r.payload[:1_000_000]))
+            print(f"cp-bench e2e: a grid on {r.key} did not decode ({err}); kept in {log_dir}", file=sys.stderr)
+            continue
+        res.out_bytes += len(r.payload)
+        gens = [i.generation_time_ns for i in g.header.inputs]
+        if gens:
+            res.grids.append(GridSeen(g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6,
+                                      (r.recv_ns - min(gens)) / 1e6, len(gens)))
+
+
+def _collect_reports(res: CaseResult, until_ns: int) -> None:
+    """Report bytes in the window, and the stale agent-steps each shard counted in it."""
+    stale_span: dict[str, list[int]] = {}
+    for r in res.reports:
+        rep = codec.decode(models.ReliabilityReport, r.payload)
+        if r.recv_ns < until_ns:
+            res.out_bytes += len(r.payload)
+            stale_span.setdefault(rep.header.region, []).append(rep.inputs.stale)
+    res.stale = {reg: max(v) - min(v) for reg, v in stale_span.items()}
 
 
 def _settle(rel_in, res: CaseResult, n_shards: int, timeout_s: float = 30.0) -> None:

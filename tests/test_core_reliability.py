@@ -127,11 +127,16 @@ def _reference_2_2(spec, views):
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_dense_checks_equal_the_pairwise_reference(threads):
+@pytest.mark.parametrize("ratio", [0.0, 1e12], ids=["pair-expansion", "matrix-product"])
+def test_dense_checks_equal_the_pairwise_reference(threads, ratio, monkeypatch):
     """Many agents seeing each other's noisy objects (the dense case): every count and every
-    agent-vs-agent table entry equals a brute-force per-cell, per-pair count, on 1 or 2 threads."""
+    agent-vs-agent table entry equals a brute-force per-cell, per-pair count, on 1 or 2 threads,
+    whichever of the two exact table methods runs."""
     from cp_fusion_server.bench import synthetic_scene
     from cp_fusion_server.core import parallel
+    from cp_fusion_server.core import reliability as rel
+
+    monkeypatch.setattr(rel, "DENSE_PRODUCT_RATIO", ratio)
 
     spec = GridSpec.from_region(0, 0, 30, 30, 0.2)
     agents = synthetic_scene(spec, 12, n_objects=20, sensor_range=15.0, seed=3, noise=0.3)

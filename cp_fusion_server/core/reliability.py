@@ -164,6 +164,42 @@ def _cooccurrence(b_agent: np.ndarray, b_cell: np.ndarray, k: int, n_cells: int,
     return [np.rint(o).astype(np.int64) for o in outs]
 
 
+DENSE_PRODUCT_RATIO = 200.0
+"""Use the matrix product when its multiply-adds (K·K·cells) are fewer than this many times the
+disagreeing pairs: BLAS does ~200 multiply-adds in the time numpy expands one pair (measured
+on the dense case of ``cp-bench fusion``)."""
+
+
+def disagreement_tables(f_agent: np.ndarray, f_cell: np.ndarray, n_f: np.ndarray, k: int, n_cells: int,
+                        *a_lists: tuple[np.ndarray, np.ndarray]) -> list[np.ndarray]:
+    """For each (a_agent, a_cell) list, the K×K counts of cells where agent i has an entry in
+    the list and agent j labels the cell free. Two exact ways, the cheaper one chosen: the
+    matrix product (few agents, many shared cells: the dense case) or the expansion of every
+    pair (many agents that mostly do not overlap: a large map)."""
+    pairs = sum(int(n_f[c].sum()) for _a, c in a_lists)
+    if k * k * n_cells <= DENSE_PRODUCT_RATIO * pairs:
+        return _cooccurrence(f_agent, f_cell, k, n_cells, *a_lists)
+    order = np.argsort(f_cell, kind="stable")
+    f_sorted = f_agent[order]
+    f_start = np.concatenate([[0], np.cumsum(n_f)])
+    return [pairwise_table(a, c, f_sorted, f_start, n_f, k) for a, c in a_lists]
+
+
+def pairwise_table(a_agent: np.ndarray, a_cell: np.ndarray, f_sorted: np.ndarray, f_start: np.ndarray,
+                   n_f: np.ndarray, k: int) -> np.ndarray:
+    """K×K counts by expanding every (entry, agent labelling its cell free) pair as flat arrays
+    (a join on the cell; ``f_sorted``: the free entries' agents sorted by cell, ``f_start``:
+    where each cell's run begins). Cost: the number of pairs."""
+    reps = n_f[a_cell]
+    total = int(reps.sum())
+    if total == 0:
+        return np.zeros((k, k), dtype=np.int64)
+    first = np.repeat(f_start[a_cell], reps)
+    j = f_sorted[first + np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)]
+    i = np.repeat(a_agent, reps)
+    return np.bincount(i * k + j, minlength=k * k).reshape(k, k)
+
+
 def _agent_entries(v: AgentView, cr: np.ndarray, cc: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
     """(conflict-cell index, label) of the conflict cells ``a:b`` (the rows of ``v``'s window)
     that agent ``v`` sees."""
@@ -273,7 +309,7 @@ def assess(
     c21 = np.bincount(ego_a, minlength=k)
     c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
     c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
-    m, against21 = _cooccurrence(f_agent, f_cell, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
+    m, against21 = disagreement_tables(f_agent, f_cell, n_f, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
     against = m + m.T  # K×K, symmetric: cells where i and j disagree
     for i, rep in enumerate(reports):
         rep.check22_cells = int(c22[i])
