@@ -11,9 +11,9 @@ import math
 import numpy as np
 
 from cp_schemas import grids, models
+from cp_schemas.geometry.grid import GridSpec
+from cp_schemas.geometry.polygons import rasterize_polygons
 
-from .core.grid import GridSpec
-from .core.polygons import rasterize_polygons
 from .core.pipeline import AgentInput, FusionOutput
 from .core.reliability import ReliabilityReport as CoreReport
 
@@ -71,7 +71,7 @@ def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
         grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
                                    origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
                                    stamp_ns=out.t_ns, quantization=quantization, compression=compression),
-        tracking=tracking,  # type: ignore[arg-type]
+        tracking=tracking,
     )
 
 
@@ -109,12 +109,6 @@ def agent_reliability(r: CoreReport, age_ms: float = 0.0) -> models.AgentReliabi
         trust=float(np.clip(r.trust_weight, 0.0, 1.0)),
         summary=r.describe()[:4096],
     )
-
-
-def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
-    """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
-    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
-                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)
 
 
 def static_map(spec: GridSpec, occluders: list[models.Occluder]) -> np.ndarray:

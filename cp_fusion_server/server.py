@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import ConfigurationError
 
 from . import adapters, tiles
 from .core.bayes import SensorModel
@@ -153,7 +154,7 @@ class FusionServer:
         try:
             self.intake()
             return step_fn()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self.count_reject(f"fusion_error:{type(err).__name__}")
             self.log.exception("fusion step failed; continuing")
             return None
@@ -365,7 +366,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     try:
         cx, cy = (float(v) for v in args.center.split(","))
     except ValueError:
-        raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
+        raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
     tile = tiles.parse_tile(args.tile) if args.tile else None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
                  tile=tile, overlap_m=args.overlap_m, zone_m=args.zone_m,
@@ -381,6 +382,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     return ServerConfig(**flags)
 
 
+@cli.entry_point("cp-fusion")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -389,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
     if cfg.follow is not None and cfg.follow == cfg.region:

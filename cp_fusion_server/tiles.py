@@ -13,8 +13,7 @@ import math
 import numpy as np
 
 from cp_schemas import keys
-
-from .core.grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 
 Tile = tuple[float, float, float, float]
 

@@ -13,8 +13,7 @@ which names how ``data`` is packed (``models.GridEncoding``):
   cannot blow up memory.
 
 ``grid_from_array`` packs, ``array_from_grid`` unpacks (and dequantises), ``stored_array``
-returns the cells as stored (for bit-exact comparisons), ``plain_grid`` gives the
-uncompressed foxglove.Grid a viewer can show.
+returns the cells as stored (for bit-exact comparisons), ``spec_of_grid`` the grid's geometry.
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ import numpy as np
 import zstandard
 
 from . import models
+from .geometry.grid import GridSpec
 
 _DTYPE = {
     models.NumericType.UINT8: np.uint8,
@@ -170,13 +170,7 @@ def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.n
     return dequantize(stored_array(grid, field), grid.encoding.quantization)
 
 
-def plain_grid(grid: models.FoxgloveGrid) -> models.FoxgloveGrid:
-    """The same grid uncompressed (stored values kept, e.g. uint8 for ``probability_u8``):
-    a message any foxglove.Grid reader shows as is."""
-    if grid.encoding.compression == "none":
-        return grid
-    return grid.model_copy(update={
-        "data": base64.b64encode(grid.raw()).decode("ascii"),
-        "encoding": models.GridEncoding(quantization=grid.encoding.quantization),
-    })
-
+def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
+    """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
+    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
+                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)

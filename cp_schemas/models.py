@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_serializer, model_validator
 
@@ -39,7 +39,7 @@ YAW_RATE = 20.0  # rad/s
 ANGLE = 2.0 * math.pi + 1e-9
 
 
-def _finite(lo: float, hi: float, **kw) -> object:
+def _finite(lo: float, hi: float, **kw: Any) -> object:
     return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
 
 
@@ -204,7 +204,7 @@ class Time(Strict):
     nsec: Annotated[int, Field(ge=0, lt=1_000_000_000)]
 
     @classmethod
-    def from_ns(cls, ns: int) -> "Time":
+    def from_ns(cls, ns: int) -> Time:
         return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
     def to_ns(self) -> int:
@@ -310,7 +310,7 @@ class FoxgloveGrid(Strict):
     _cells: bytes = PrivateAttr(b"")
 
     @model_validator(mode="after")
-    def _layout(self) -> "FoxgloveGrid":
+    def _layout(self) -> FoxgloveGrid:
         from . import grids  # the one place that knows the byte layout (imports this module)
 
         if self.row_stride < self.column_count * self.cell_stride:

@@ -13,9 +13,11 @@ import argparse
 import json
 import sys
 
+from cp_schemas.cli import entry_point
 from sim_bridge.mcap_io import reader
 
 
+@entry_point("cp-log")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="cp-log", description="Inspect cp-hybrid MCAP logs.")
     sub = p.add_subparsers(dest="cmd", required=True)

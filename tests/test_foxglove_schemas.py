@@ -11,7 +11,7 @@ from helpers import samples
 
 from cp_schemas import codec, models
 from cp_schemas.jsonschema_flat import foxglove_schema, problems
-from sim_bridge.mcap_io import foxglove, grid_store, reader, registry
+from sim_bridge.mcap_io import grid_store, reader, registry, visuals
 
 T0 = 1_700_000_000_000_000_000
 
@@ -35,8 +35,8 @@ def test_every_wire_model_has_a_foxglove_readable_schema():
     for model in (*models.WIRE_MODELS, registry.RejectedMessage):
         s = foxglove_schema(model)
         assert problems(s) == [] and "$defs" not in s, model.__name__
-    for name in (foxglove.SCENE_UPDATE, foxglove.FRAME_TRANSFORM):
-        assert problems(foxglove.schema(name)) == []
+    for name in (visuals.SCENE_UPDATE, visuals.FRAME_TRANSFORM):
+        assert problems(visuals.schema(name)) == []
 
 
 def test_the_check_rejects_what_the_parser_rejects():

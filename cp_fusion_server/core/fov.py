@@ -43,9 +43,10 @@ from functools import lru_cache, partial
 import cv2
 import numpy as np
 
+from cp_schemas.geometry.boxes import box_cells, rasterize_boxes
+from cp_schemas.geometry.grid import GridSpec
+
 from . import parallel
-from .boxes import box_cells, rasterize_boxes
-from .grid import GridSpec
 
 INVISIBLE: int = 0
 VISIBLE_FREE: int = 1

@@ -33,12 +33,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import parallel
-from .bayes import LabelCounts, prob_to_logodds
-from .fov import VISIBLE_OCCUPIED, AgentView
-from .grid import GridSpec
+from cp_schemas.geometry.grid import GridSpec
 
-__all__ = ["ReliabilityReport", "assess", "uncertain_mask"]
+from . import parallel
+from .bayes import LabelCounts
+from .fov import VISIBLE_OCCUPIED, AgentView
+
+__all__ = ["ReliabilityReport", "assess"]
 
 
 @dataclass
@@ -118,16 +119,6 @@ class ReliabilityReport:
 
 def _fmt_against(d: dict[int, int]) -> str:
     return ", ".join(f"agent {k}: {v} cells" for k, v in sorted(d.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
-
-
-def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
-    """Cells with |p − 0.5| < band, computed on log-odds (monotone, no sigmoid needed)."""
-    if band <= 0:
-        return np.zeros(logodds.shape, dtype=bool)
-    if band >= 0.5:
-        return np.ones(logodds.shape, dtype=bool)
-    lim = float(prob_to_logodds(0.5 + band))
-    return np.abs(logodds) < lim
 
 
 CO_BLOCK_BYTES = 32 * 1024 * 1024

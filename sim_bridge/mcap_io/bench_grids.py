@@ -32,7 +32,7 @@ from pathlib import Path
 
 from cp_schemas import codec, grids, models
 
-from . import foxglove, reader, registry
+from . import reader, registry, visuals
 from .writer import LogWriter
 
 GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
@@ -57,7 +57,7 @@ def write_as_first_release(w: LogWriter, key: str, payload: bytes, log_time: int
     msg = codec.decode(registry.model_for_key(key), payload)
     publish = registry.stamp_ns(msg)
     w.write_raw(key, payload, log_time, publish, type(msg))
-    w.write_visual(registry.viz_topics(key)["grid"], foxglove.GRID,
+    w.write_visual(registry.viz_topics(key)["grid"], visuals.GRID,
                    msg.grid.model_dump(mode="json", exclude={"encoding"}), log_time, publish)
 
 

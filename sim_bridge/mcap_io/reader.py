@@ -11,10 +11,11 @@ from __future__ import annotations
 import json
 import os
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING
 
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -22,6 +23,9 @@ from mcap.writer import CompressionType, Writer
 
 from . import grid_store, registry
 from .grid_store import GridJoiner
+
+if TYPE_CHECKING:
+    from jsonschema.protocols import Validator
 
 
 @dataclass
@@ -234,7 +238,7 @@ def info(path: str | os.PathLike) -> LogInfo:
 
 def format_info(li: LogInfo) -> str:
     def t(ns: int) -> str:
-        utc = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
+        utc = datetime.fromtimestamp(ns / 1e9, tz=UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
         return f"{utc} ({ns / 1e9:.3f})"
 
     lines = [
@@ -259,7 +263,7 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
     encoding): returns (messages checked, error lines, how the stream ended)."""
     import jsonschema
 
-    validators: dict[int, object] = {}
+    validators: dict[int, Validator] = {}
     errors: list[str] = []
     checked = 0
     res = StreamResult()
@@ -276,11 +280,11 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
         except ValueError as err:
             errors.append(f"{lm.topic} @ {lm.message.log_time}: not JSON: {err}")
             continue
-        err = next(iter(v.iter_errors(doc)), None)
-        if err is not None and len(errors) < max_errors:
-            where = "/".join(str(p) for p in err.absolute_path)
-            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {err.message[:160]}")
-        elif err is not None:
+        bad = next(iter(v.iter_errors(doc)), None)
+        if bad is not None and len(errors) < max_errors:
+            where = "/".join(str(p) for p in bad.absolute_path)
+            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {bad.message[:160]}")
+        elif bad is not None:
             errors.append("")
     return checked, errors, res
 

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from cp_fusion_server import adapters, tiles
+from cp_fusion_server import tiles
 from cp_schemas import codec, grids, keys, models
 
 from . import reader
@@ -32,7 +32,7 @@ def stitch_log(src: str | os.PathLike, dst: str | os.PathLike, encoding: str = "
             scenario = keys.parse(key).scenario
             tile = tuple(msg.header.tile) if msg.header.tile else None
             prob = grids.array_from_grid(msg.grid, "occupancy")
-            latest[(scenario, msg.header.region)] = (adapters.spec_of_grid(msg.grid), tile, prob, msg)
+            latest[(scenario, msg.header.region)] = (grids.spec_of_grid(msg.grid), tile, prob, msg)
             parts = [v for (s, _r), v in sorted(latest.items()) if s == scenario]
             spec, canvas = tiles.stitch([(sp, t, a) for sp, t, a, _m in parts])
             canvas = np.where(np.isnan(canvas), np.float32(0.5), canvas)  # no region owns it: unknown
