@@ -5,6 +5,7 @@ model (loss, delay, jitter). One code path, so every source gets identical CPMs.
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 from cp_schemas import keys, models
 from cp_schemas.bus import Bus
@@ -26,8 +27,11 @@ class CpmSender:
         self.station_type = models.StationType(station_type)
         self.log = log or logging.getLogger("cp-agent")
         self._publisher = bus.publisher(self.key)
-        if zone_m > 0:  # the shaper hands back (key, payload): the key of the zone at generation
-            self.link = LinkShaper(link_cfg, lambda kp: bus.publisher(kp[0]).put(kp[1]))
+        if zone_m > 0:
+            def send_routed(item: Any) -> None:  # (key, payload): the key of the zone at generation
+                bus.publisher(item[0]).put(item[1])
+
+            self.link = LinkShaper(link_cfg, send_routed)
         else:
             self.link = LinkShaper(link_cfg, self._publisher.put)
         self.period_ns = int(1e9 / link_cfg.rate_hz)

@@ -168,9 +168,9 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
     log_dir = log_dir or Path(tempfile.mkdtemp(prefix="cp-bench-e2e-"))
     procs: dict[str, subprocess.Popen] = {}
 
-    def start(name: str, *cmd: str, stdout=subprocess.DEVNULL) -> subprocess.Popen:
-        err = open(log_dir / f"{name}.log", "w")
-        procs[name] = subprocess.Popen(list(cmd), stdout=stdout, stderr=err, text=True)
+    def start(name: str, *cmd: str, stdout: int = subprocess.DEVNULL) -> subprocess.Popen:
+        with open(log_dir / f"{name}.log", "w") as err:  # the child keeps its own copy of the fd
+            procs[name] = subprocess.Popen(list(cmd), stdout=stdout, stderr=err, text=True)
         return procs[name]
 
     res = CaseResult(n_agents, n_shards)

@@ -64,7 +64,8 @@ def quantize(array: np.ndarray, quantization: Quantization) -> np.ndarray:
         return array
     if quantization == "probability_u8":
         p = np.clip(np.asarray(array, dtype=np.float32), 0.0, 1.0)
-        return np.rint(p * np.float32(PROBABILITY_U8_LEVELS)).astype(np.uint8)
+        q: np.ndarray = np.rint(p * np.float32(PROBABILITY_U8_LEVELS)).astype(np.uint8)
+        return q
     raise ValueError(f"unknown grid quantization {quantization!r}")
 
 
@@ -145,9 +146,9 @@ def unpack_cells(grid: models.FoxgloveGrid, max_bytes: int) -> bytes:
         cells = packed
     if len(cells) % grid.row_stride != 0:
         raise ValueError(f"data length {len(cells)} is not a multiple of row_stride {grid.row_stride}")
-    if enc.quantization == "probability_u8":
-        if len(grid.fields) != 1 or grid.fields[0].type != models.NumericType.UINT8:
-            raise ValueError("probability_u8 needs exactly one uint8 field")
+    if enc.quantization == "probability_u8" and (
+            len(grid.fields) != 1 or grid.fields[0].type != models.NumericType.UINT8):
+        raise ValueError("probability_u8 needs exactly one uint8 field")
     return cells
 
 

@@ -20,19 +20,19 @@ from pydantic import BaseModel
 PRIMITIVES = ("boolean", "integer", "number", "string")
 
 
-def foxglove_schema(model: type[BaseModel]) -> dict:
+def foxglove_schema(model: type[BaseModel]) -> dict[str, Any]:
     """``model.model_json_schema()`` with every ``$ref`` inlined, optional fields as their
     non-null type, tuples of one type as arrays, and dicts as objects with (empty)
     ``properties``. Validation keywords (bounds, enums, patterns) are kept."""
     schema = model.model_json_schema()
     defs = schema.pop("$defs", {})
-    out = _flatten(schema, defs, ())
+    out: dict[str, Any] = _flatten(schema, defs, ())
     if problems(out):
         raise ValueError(f"{model.__name__}: no Foxglove-readable JSON Schema: {problems(out)}")
     return out
 
 
-def _flatten(node: Any, defs: dict, seen: tuple[str, ...]) -> Any:
+def _flatten(node: Any, defs: dict[str, Any], seen: tuple[str, ...]) -> Any:
     if isinstance(node, list):
         return [_flatten(n, defs, seen) for n in node]
     if not isinstance(node, dict):
@@ -68,7 +68,7 @@ def _flatten(node: Any, defs: dict, seen: tuple[str, ...]) -> Any:
     return out
 
 
-def problems(schema: dict, path: str = "") -> list[str]:
+def problems(schema: dict[str, Any], path: str = "") -> list[str]:
     """What Foxglove's/Lichtblick's JSON-schema parser would reject in ``schema`` (a message
     schema: an object). Empty when the schema opens there."""
     if "$ref" in repr(schema):

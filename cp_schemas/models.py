@@ -1,7 +1,8 @@
 """The wire contract: every message on the bus, as strict pydantic v2 models.
 
 These models are the single source of truth for the wire format and for the JSON
-Schemas written into MCAP logs (``Model.model_json_schema()``). They are modelled on
+Schemas written into MCAP logs (``Model.model_json_schema()``, flattened for Foxglove by
+``jsonschema_flat``). They are modelled on
 ETSI TS 103 324 (Collective Perception Message): a management/header part, an
 originating-vehicle container, a sensor-information container and a perceived-object
 container, with the fields the fusion algorithm needs at least.
@@ -14,49 +15,48 @@ the field instead of poisoning the fusion downstream.
 
 from __future__ import annotations
 
-import math
 from enum import IntEnum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_serializer, model_validator
+from pydantic import (
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+)
 
-PROTOCOL_VERSION = 1
-"""Version of this contract. Receivers reject any other value (see ``Header``)."""
-
-MAX_OBJECTS = 255  # ETSI TS 103 324: perceived object container, at most 255 objects
-MAX_SENSORS = 128  # ETSI TS 103 324: sensor information container, at most 128 sensors
-MAX_VEHICLES = 5000  # ground truth: bounded so a hostile truth message cannot eat memory
-MAX_OCCLUDERS = 2000
-MAX_POLYGON_POINTS = 512
-MAX_GRID_CELLS = 4096 * 4096
-MAX_AGENTS = 1024
-
-# Physical bounds. Wide enough for any real scene, narrow enough to catch unit mistakes
-# (a longitude passed as metres, km/h passed as m/s, degrees passed as radians).
-COORD = 1.0e6  # metres from the local origin
-SPEED = 120.0  # m/s (432 km/h)
-YAW_RATE = 20.0  # rad/s
-ANGLE = 2.0 * math.pi + 1e-9
-
-
-def _finite(lo: float, hi: float, **kw: Any) -> object:
-    return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
-
-
-Coord = Annotated[float, _finite(-COORD, COORD, description="metres, local ENU map frame")]
-Speed = Annotated[float, _finite(-SPEED, SPEED, description="m/s, map frame")]
-Yaw = Annotated[float, _finite(-ANGLE, ANGLE, description="radians, CCW from +x (east)")]
-Std = Annotated[float, _finite(0.0, 1.0e3, description="standard deviation, same unit as the value")]
-Size = Annotated[float, _finite(0.0, 100.0, description="metres")]
-Prob = Annotated[float, _finite(0.0, 1.0)]
-StampNs = Annotated[int, Field(ge=0, lt=2**63, description="nanoseconds on the run's clock")]
-U32 = Annotated[int, Field(ge=0, lt=2**32)]
-
-
-class Strict(BaseModel):
-    """Base for all wire models: unknown fields rejected, no NaN/inf anywhere."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=False)
+from .grid_layout import NUMERIC_SIZE as NUMERIC_SIZE
+from .grid_layout import FoxgloveGrid as FoxgloveGrid
+from .grid_layout import GridEncoding as GridEncoding
+from .grid_layout import NumericType as NumericType
+from .grid_layout import PackedElementField as PackedElementField
+from .grid_layout import Pose as Pose
+from .grid_layout import Quaternion as Quaternion
+from .grid_layout import Time as Time
+from .grid_layout import Vector2 as Vector2
+from .grid_layout import Vector3 as Vector3
+from .strict import ANGLE as ANGLE
+from .strict import COORD as COORD
+from .strict import MAX_AGENTS as MAX_AGENTS
+from .strict import MAX_GRID_CELLS as MAX_GRID_CELLS
+from .strict import MAX_OBJECTS as MAX_OBJECTS
+from .strict import MAX_OCCLUDERS as MAX_OCCLUDERS
+from .strict import MAX_POLYGON_POINTS as MAX_POLYGON_POINTS
+from .strict import MAX_SENSORS as MAX_SENSORS
+from .strict import MAX_VEHICLES as MAX_VEHICLES
+from .strict import PROTOCOL_VERSION as PROTOCOL_VERSION
+from .strict import SPEED as SPEED
+from .strict import U32 as U32
+from .strict import YAW_RATE as YAW_RATE
+from .strict import Coord as Coord
+from .strict import Prob as Prob
+from .strict import Size as Size
+from .strict import Speed as Speed
+from .strict import StampNs as StampNs
+from .strict import Std as Std
+from .strict import Strict as Strict
+from .strict import Yaw as Yaw
+from .strict import _finite as _finite
 
 
 class StationType(IntEnum):
@@ -194,146 +194,6 @@ class AgentView(Strict):
     objects: list[PerceivedObject] = Field(default_factory=list, max_length=MAX_OBJECTS)
 
 
-# --- foxglove.Grid-compatible layout -------------------------------------------------
-
-
-class Time(Strict):
-    """foxglove time: seconds + nanoseconds."""
-
-    sec: Annotated[int, Field(ge=0, lt=2**32)]
-    nsec: Annotated[int, Field(ge=0, lt=1_000_000_000)]
-
-    @classmethod
-    def from_ns(cls, ns: int) -> Time:
-        return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
-
-    def to_ns(self) -> int:
-        return self.sec * 1_000_000_000 + self.nsec
-
-
-class Vector2(Strict):
-    x: Annotated[float, _finite(-COORD, COORD)]
-    y: Annotated[float, _finite(-COORD, COORD)]
-
-
-class Vector3(Strict):
-    x: Annotated[float, _finite(-COORD, COORD)] = 0.0
-    y: Annotated[float, _finite(-COORD, COORD)] = 0.0
-    z: Annotated[float, _finite(-COORD, COORD)] = 0.0
-
-
-class Quaternion(Strict):
-    x: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    y: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    z: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    w: Annotated[float, _finite(-1.0, 1.0)] = 1.0
-
-
-class Pose(Strict):
-    position: Vector3 = Field(default_factory=Vector3)
-    orientation: Quaternion = Field(default_factory=Quaternion)
-
-
-class NumericType(IntEnum):
-    """foxglove.NumericType."""
-
-    UNKNOWN = 0
-    UINT8 = 1
-    INT8 = 2
-    UINT16 = 3
-    INT16 = 4
-    UINT32 = 5
-    INT32 = 6
-    FLOAT32 = 7
-    FLOAT64 = 8
-
-
-NUMERIC_SIZE = {
-    NumericType.UINT8: 1,
-    NumericType.INT8: 1,
-    NumericType.UINT16: 2,
-    NumericType.INT16: 2,
-    NumericType.UINT32: 4,
-    NumericType.INT32: 4,
-    NumericType.FLOAT32: 4,
-    NumericType.FLOAT64: 8,
-}
-
-
-class PackedElementField(Strict):
-    name: Annotated[str, Field(max_length=64)]
-    offset: Annotated[int, Field(ge=0, le=1024)]
-    type: NumericType
-
-
-class GridEncoding(Strict):
-    """How a grid's ``data`` is packed, named in every grid message.
-
-    Added to contract version 1 as a field with defaults: a grid without it (older senders,
-    older logs) reads as ``none``/``none``, the plain foxglove.Grid layout. A build that
-    predates it rejects a grid carrying it as ``unknown_field:grid.encoding`` rather than
-    misreading the bytes.
-
-    * ``quantization``: ``none`` -- every field holds its values as its ``type`` says;
-      ``probability_u8`` -- the one field is uint8 ``q`` in 0..254 and stands for the
-      probability ``q / 254`` (0.5 is exact; the bound is ``cp_schemas.grids.PROBABILITY_U8_BOUND``).
-    * ``compression``: ``none`` -- ``data`` is base64 of the cells (exactly foxglove.Grid);
-      ``zstd`` -- ``data`` is base64 of one zstd frame of the cells, ``raw_bytes`` long.
-    """
-
-    quantization: Literal["none", "probability_u8"] = "none"
-    compression: Literal["none", "zstd"] = "none"
-    raw_bytes: Annotated[int, Field(ge=0, le=MAX_GRID_CELLS * 8,
-                                    description="size of the cells after decompression (zstd only)")] = 0
-
-
-class FoxgloveGrid(Strict):
-    """The field layout of ``foxglove.Grid`` (JSON encoding: data is base64), plus how the data
-    is packed (``encoding``; with the defaults the message is exactly a foxglove.Grid).
-
-    Row 0 is at the grid pose's origin and rows grow along +y; columns along +x. The layout
-    fields (strides, field types) always describe the cells after decompression.
-    Validation unpacks the data (``cp_schemas.grids``), so a corrupt or oversized payload is
-    rejected at the codec, never later in a consumer.
-    """
-
-    timestamp: Time
-    frame_id: Annotated[str, Field(max_length=128)] = "map"
-    pose: Pose = Field(default_factory=Pose)
-    column_count: Annotated[int, Field(ge=1, le=4096)]
-    cell_size: Vector2
-    row_stride: Annotated[int, Field(ge=1)]
-    cell_stride: Annotated[int, Field(ge=1, le=1024)]
-    fields: list[PackedElementField] = Field(min_length=1, max_length=16)
-    data: str = Field(description="base64 of row-major cell data (zstd-compressed when encoding says so)")
-    encoding: GridEncoding = Field(default_factory=GridEncoding)
-    _cells: bytes = PrivateAttr(b"")
-
-    @model_validator(mode="after")
-    def _layout(self) -> FoxgloveGrid:
-        from . import grids  # the one place that knows the byte layout (imports this module)
-
-        if self.row_stride < self.column_count * self.cell_stride:
-            raise ValueError("row_stride smaller than column_count * cell_stride")
-        for f in self.fields:
-            if f.offset + NUMERIC_SIZE.get(f.type, 1) > self.cell_stride:
-                raise ValueError(f"field {f.name!r} does not fit in cell_stride")
-        # base64 length: 4 chars per 3 bytes; reject before decoding anything huge.
-        max_bytes = MAX_GRID_CELLS * self.cell_stride
-        if len(self.data) > (max_bytes * 4) // 3 + 4:
-            raise ValueError("grid data too large")
-        self._cells = grids.unpack_cells(self, max_bytes)
-        return self
-
-    @property
-    def row_count(self) -> int:
-        return len(self._cells) // self.row_stride
-
-    def raw(self) -> bytes:
-        """The cells, decompressed (row-major, ``row_stride`` bytes per row)."""
-        return self._cells
-
-
 class InputRef(Strict):
     """One CPM a fusion step used: enough to find it again in a log and redo the step."""
 
@@ -463,9 +323,9 @@ class VehicleState(Strict):
     real: bool = Field(False, description="mirrored from a real vehicle (hybrid mode)")
 
     @model_serializer(mode="wrap")
-    def _leave_out_unset_station(self, handler):
+    def _leave_out_unset_station(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         # absent, not null: Foxglove's JSON-schema parser has no nullable types
-        out = handler(self)
+        out: dict[str, Any] = handler(self)
         if out.get("station_id", 0) is None:
             del out["station_id"]
         return out

@@ -101,8 +101,8 @@ def test_bad_packing_is_rejected_by_the_codec_with_a_reason(changes):
 
 def _protobuf_grid(data: bytes):
     """Parse with foxglove-sdk's own shipped descriptor (what Foxglove reads)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     import foxglove.messages as fm
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     fds = descriptor_pb2.FileDescriptorSet()
     fds.ParseFromString(bytes(fm.Grid.get_schema().data))

@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import console
+
 from cp_fusion_server import adapters, tiles
 from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.core import FusionConfig, FusionCore, GridSpec

@@ -464,7 +464,7 @@ class _DenseInputs:
     requests: list[ViewRequest]
     static: np.ndarray | None
     tables: list[PolarTable]
-    s_geo: list[tuple]
+    s_geo: list[tuple[Sensor, float, int, int, int]]
     sr_a: np.ndarray
     sc_a: np.ndarray
     hit: np.ndarray

@@ -323,7 +323,6 @@ class ParticleFilterBank:
         th = parts[mi, :, 2]
         thm = th + 0.5 * (omega * h)[:, None]
         c, s = np.cos(thm), np.sin(thm)
-        n = p.n_particles
         noise = self._normal(agent_ids, np.flatnonzero(move))
         sq = np.sqrt(h)[:, None]
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq

@@ -206,7 +206,10 @@ def _agent_entries(v: AgentView, cr: np.ndarray, cc: np.ndarray, a: int, b: int)
     return idx[seen] + a, lv[seen]
 
 
-def conflict_entries(views: list[AgentView], counts: LabelCounts):
+ConflictEntries = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def conflict_entries(views: list[AgentView], counts: LabelCounts) -> ConflictEntries | None:
     """The conflict cells (row-major sorted ``cr, cc``: labelled occupied by some agent and
     free by another) and the sparse entries ``(cell index, agent index, is_occupied)`` of
     every agent that labels one of them, agent-major; None when there are none."""

@@ -54,7 +54,10 @@ def _regrid(msg, quantization: str, compression: str, legacy: bool) -> bytes:
 
 def write_as_first_release(w: LogWriter, key: str, payload: bytes, log_time: int) -> None:
     """A plain grid message as the first release's recorder wrote it: raw + JSON foxglove.Grid."""
-    msg = codec.decode(registry.model_for_key(key), payload)
+    model = registry.model_for_key(key)
+    assert model in GRID_MODELS, key
+    msg = codec.decode(model, payload)
+    assert isinstance(msg, GRID_MODELS)
     publish = registry.stamp_ns(msg)
     w.write_raw(key, payload, log_time, publish, type(msg))
     w.write_visual(registry.viz_topics(key)["grid"], visuals.GRID,

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import base64
 import json
-from functools import lru_cache
+from functools import cache
 
 import zstandard
 
@@ -33,7 +33,7 @@ META_CELLS_TOPIC = "cp.grid_cells_topic"
 _EMPTY_DATA = b'"data":""'
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema_bytes() -> bytes:
     """foxglove.Grid's protobuf FileDescriptorSet, as foxglove-sdk ships it."""
     import foxglove.messages as fm
@@ -41,7 +41,7 @@ def schema_bytes() -> bytes:
     return bytes(fm.Grid.get_schema().data)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _grid_class():
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
