@@ -42,8 +42,7 @@ import numpy as np
 
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
-
-from . import tiles
+from cp_schemas.geometry import tiles
 
 SCENARIO = "e2e"
 SENSOR_RANGE_M = 50.0

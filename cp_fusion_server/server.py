@@ -29,8 +29,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import ConfigurationError
+from cp_schemas.geometry import tiles
 
-from . import adapters, tiles
+from . import adapters
 from .core.bayes import SensorModel
 from .core.pipeline import FusionConfig, FusionCore
 

@@ -1,7 +1,7 @@
 """numpy arrays <-> foxglove.Grid-compatible messages: the one place for the byte layout.
 
-A grid on the wire is a ``models.FoxgloveGrid``: foxglove.Grid's fields plus ``encoding``,
-which names how ``data`` is packed (``models.GridEncoding``):
+A grid on the wire is a ``FoxgloveGrid``: foxglove.Grid's fields plus ``encoding``,
+which names how ``data`` is packed (``GridEncoding``):
 
 * quantization ``probability_u8``: a probability ``p`` in [0, 1] is sent as the uint8
   ``q = round(p * 254)`` and read back as ``q / 254``. 254 levels (not 255) so that the prior
@@ -20,23 +20,25 @@ from __future__ import annotations
 
 import base64
 import binascii
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import zstandard
+from pydantic import Field, PrivateAttr, model_validator
 
-from . import models
 from .geometry.grid import GridSpec
+from .grid_layout import NUMERIC_SIZE, NumericType, PackedElementField, Pose, Time, Vector2, Vector3
+from .strict import MAX_GRID_CELLS, Strict
 
 _DTYPE = {
-    models.NumericType.UINT8: np.uint8,
-    models.NumericType.INT8: np.int8,
-    models.NumericType.UINT16: np.uint16,
-    models.NumericType.INT16: np.int16,
-    models.NumericType.UINT32: np.uint32,
-    models.NumericType.INT32: np.int32,
-    models.NumericType.FLOAT32: np.float32,
-    models.NumericType.FLOAT64: np.float64,
+    NumericType.UINT8: np.uint8,
+    NumericType.INT8: np.int8,
+    NumericType.UINT16: np.uint16,
+    NumericType.INT16: np.int16,
+    NumericType.UINT32: np.uint32,
+    NumericType.INT32: np.int32,
+    NumericType.FLOAT32: np.float32,
+    NumericType.FLOAT64: np.float64,
 }
 _NUMERIC = {np.dtype(v): k for k, v in _DTYPE.items()}
 
@@ -56,6 +58,72 @@ ENCODINGS: dict[str, tuple[Quantization, Compression]] = {
     "u8+zstd": ("probability_u8", "zstd"),
 }
 """User-facing names of the fused grid's encodings (``cp-fusion --grid-encoding``)."""
+
+
+class GridEncoding(Strict):
+    """How a grid's ``data`` is packed, named in every grid message.
+
+    Added to contract version 1 as a field with defaults: a grid without it (older senders,
+    older logs) reads as ``none``/``none``, the plain foxglove.Grid layout. A build that
+    predates it rejects a grid carrying it as ``unknown_field:grid.encoding`` rather than
+    misreading the bytes.
+
+    * ``quantization``: ``none`` -- every field holds its values as its ``type`` says;
+      ``probability_u8`` -- the one field is uint8 ``q`` in 0..254 and stands for the
+      probability ``q / 254`` (0.5 is exact; the bound is ``cp_schemas.grids.PROBABILITY_U8_BOUND``).
+    * ``compression``: ``none`` -- ``data`` is base64 of the cells (exactly foxglove.Grid);
+      ``zstd`` -- ``data`` is base64 of one zstd frame of the cells, ``raw_bytes`` long.
+    """
+
+    quantization: Literal["none", "probability_u8"] = "none"
+    compression: Literal["none", "zstd"] = "none"
+    raw_bytes: Annotated[int, Field(ge=0, le=MAX_GRID_CELLS * 8,
+                                    description="size of the cells after decompression (zstd only)")] = 0
+
+
+class FoxgloveGrid(Strict):
+    """The field layout of ``foxglove.Grid`` (JSON encoding: data is base64), plus how the data
+    is packed (``encoding``; with the defaults the message is exactly a foxglove.Grid).
+
+    Row 0 is at the grid pose's origin and rows grow along +y; columns along +x. The layout
+    fields (strides, field types) always describe the cells after decompression.
+    Validation unpacks the data (``cp_schemas.grids``), so a corrupt or oversized payload is
+    rejected at the codec, never later in a consumer.
+    """
+
+    timestamp: Time
+    frame_id: Annotated[str, Field(max_length=128)] = "map"
+    pose: Pose = Field(default_factory=Pose)
+    column_count: Annotated[int, Field(ge=1, le=4096)]
+    cell_size: Vector2
+    row_stride: Annotated[int, Field(ge=1)]
+    cell_stride: Annotated[int, Field(ge=1, le=1024)]
+    fields: list[PackedElementField] = Field(min_length=1, max_length=16)
+    data: str = Field(description="base64 of row-major cell data (zstd-compressed when encoding says so)")
+    encoding: GridEncoding = Field(default_factory=GridEncoding)
+    _cells: bytes = PrivateAttr(b"")
+
+    @model_validator(mode="after")
+    def _layout(self) -> FoxgloveGrid:
+        if self.row_stride < self.column_count * self.cell_stride:
+            raise ValueError("row_stride smaller than column_count * cell_stride")
+        for f in self.fields:
+            if f.offset + NUMERIC_SIZE.get(f.type, 1) > self.cell_stride:
+                raise ValueError(f"field {f.name!r} does not fit in cell_stride")
+        # base64 length: 4 chars per 3 bytes; reject before decoding anything huge.
+        max_bytes = MAX_GRID_CELLS * self.cell_stride
+        if len(self.data) > (max_bytes * 4) // 3 + 4:
+            raise ValueError("grid data too large")
+        self._cells = unpack_cells(self, max_bytes)
+        return self
+
+    @property
+    def row_count(self) -> int:
+        return len(self._cells) // self.row_stride
+
+    def raw(self) -> bytes:
+        """The cells, decompressed (row-major, ``row_stride`` bytes per row)."""
+        return self._cells
 
 
 def quantize(array: np.ndarray, quantization: Quantization) -> np.ndarray:
@@ -88,7 +156,7 @@ def grid_from_array(
     frame_id: str = "map",
     quantization: Quantization = "none",
     compression: Compression = "none",
-) -> models.FoxgloveGrid:
+) -> FoxgloveGrid:
     """One-field grid. ``array[row, col]``: row along +y from ``origin_y``, col along +x.
 
     With ``quantization="probability_u8"`` the array is a probability (floats in [0, 1]).
@@ -108,22 +176,22 @@ def grid_from_array(
         packed = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
     elif compression != "none":
         raise ValueError(f"unknown grid compression {compression!r}")
-    return models.FoxgloveGrid(
-        timestamp=models.Time.from_ns(stamp_ns),
+    return FoxgloveGrid(
+        timestamp=Time.from_ns(stamp_ns),
         frame_id=frame_id,
-        pose=models.Pose(position=models.Vector3(x=origin_x, y=origin_y)),
+        pose=Pose(position=Vector3(x=origin_x, y=origin_y)),
         column_count=cols,
-        cell_size=models.Vector2(x=resolution, y=resolution),
+        cell_size=Vector2(x=resolution, y=resolution),
         row_stride=cols * cell,
         cell_stride=cell,
-        fields=[models.PackedElementField(name=field, offset=0, type=ntype)],
+        fields=[PackedElementField(name=field, offset=0, type=ntype)],
         data=base64.b64encode(packed).decode("ascii"),
-        encoding=models.GridEncoding(quantization=quantization, compression=compression,
+        encoding=GridEncoding(quantization=quantization, compression=compression,
                                      raw_bytes=len(raw) if compression == "zstd" else 0),
     )
 
 
-def unpack_cells(grid: models.FoxgloveGrid, max_bytes: int) -> bytes:
+def unpack_cells(grid: FoxgloveGrid, max_bytes: int) -> bytes:
     """The decompressed cells of ``grid``, checked against its layout. Raises ValueError
     (which the codec turns into a counted rejection) on anything inconsistent."""
     enc = grid.encoding
@@ -147,12 +215,12 @@ def unpack_cells(grid: models.FoxgloveGrid, max_bytes: int) -> bytes:
     if len(cells) % grid.row_stride != 0:
         raise ValueError(f"data length {len(cells)} is not a multiple of row_stride {grid.row_stride}")
     if enc.quantization == "probability_u8" and (
-            len(grid.fields) != 1 or grid.fields[0].type != models.NumericType.UINT8):
+            len(grid.fields) != 1 or grid.fields[0].type != NumericType.UINT8):
         raise ValueError("probability_u8 needs exactly one uint8 field")
     return cells
 
 
-def stored_array(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndarray:
+def stored_array(grid: FoxgloveGrid, field: str | None = None) -> np.ndarray:
     """The named field (default: the first) as stored, a 2-D array [row, col] of its type."""
     f = grid.fields[0] if field is None else next((x for x in grid.fields if x.name == field), None)
     if f is None:
@@ -165,13 +233,13 @@ def stored_array(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndar
     return np.ascontiguousarray(cells).view(dtype).reshape(rows, grid.column_count).astype(dtype.newbyteorder("="))
 
 
-def array_from_grid(grid: models.FoxgloveGrid, field: str | None = None) -> np.ndarray:
+def array_from_grid(grid: FoxgloveGrid, field: str | None = None) -> np.ndarray:
     """The named field (default: the first) as values [row, col]: dequantised (a
     ``probability_u8`` grid reads as float32 probabilities), whatever the compression."""
     return dequantize(stored_array(grid, field), grid.encoding.quantization)
 
 
-def spec_of_grid(grid: models.FoxgloveGrid) -> GridSpec:
+def spec_of_grid(grid: FoxgloveGrid) -> GridSpec:
     """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
     return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
                     resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)

@@ -26,8 +26,6 @@ from pydantic import (
 )
 
 from .grid_layout import NUMERIC_SIZE as NUMERIC_SIZE
-from .grid_layout import FoxgloveGrid as FoxgloveGrid
-from .grid_layout import GridEncoding as GridEncoding
 from .grid_layout import NumericType as NumericType
 from .grid_layout import PackedElementField as PackedElementField
 from .grid_layout import Pose as Pose
@@ -35,6 +33,8 @@ from .grid_layout import Quaternion as Quaternion
 from .grid_layout import Time as Time
 from .grid_layout import Vector2 as Vector2
 from .grid_layout import Vector3 as Vector3
+from .grids import FoxgloveGrid as FoxgloveGrid
+from .grids import GridEncoding as GridEncoding
 from .strict import ANGLE as ANGLE
 from .strict import COORD as COORD
 from .strict import MAX_AGENTS as MAX_AGENTS

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from conftest import console
 
-from cp_fusion_server import adapters, tiles
+from cp_fusion_server import adapters
 from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.core import FusionConfig, FusionCore, GridSpec
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
+from cp_schemas.geometry import tiles
 
 MAP = (0.0, 0.0, 120.0, 80.0)
 RES = 0.2

@@ -12,8 +12,8 @@ import os
 
 import numpy as np
 
-from cp_fusion_server import tiles
 from cp_schemas import codec, grids, keys, models
+from cp_schemas.geometry import tiles
 
 from . import reader
 from .writer import LogWriter

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from cp_schemas import keys
-from cp_schemas.geometry.grid import GridSpec
+from .. import keys
+from .grid import GridSpec
 
 Tile = tuple[float, float, float, float]
 
