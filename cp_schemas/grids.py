@@ -63,10 +63,10 @@ ENCODINGS: dict[str, tuple[Quantization, Compression]] = {
 class GridEncoding(Strict):
     """How a grid's ``data`` is packed, named in every grid message.
 
-    Added to contract version 1 as a field with defaults: a grid without it (older senders,
-    older logs) reads as ``none``/``none``, the plain foxglove.Grid layout. A build that
-    predates it rejects a grid carrying it as ``unknown_field:grid.encoding`` rather than
-    misreading the bytes.
+    Part of contract version 2, as a field with defaults: a grid without it reads as
+    ``none``/``none``, the plain foxglove.Grid layout. A build that predates it rejects a grid
+    carrying it (``unknown_field:grid.encoding``, besides the version) rather than misreading
+    the bytes.
 
     * ``quantization``: ``none`` -- every field holds its values as its ``type`` says;
       ``probability_u8`` -- the one field is uint8 ``q`` in 0..254 and stands for the

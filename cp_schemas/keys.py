@@ -11,6 +11,7 @@ Layout (``<s>`` is the scenario, the key space of one run)::
     cp/<s>/truth                       ground truth frame
     cp/<s>/truthgrid                   ground-truth occupancy grid
     cp/<s>/clock                       simulation clock
+    cp/<s>/map                         the map frame's WGS84 origin (retained: queryable + periodic)
     cp/<s>/grid/<region>               fused occupancy grid
     cp/<s>/uncertainty/<region>        uncertainty map
     cp/<s>/reliability/<region>        reliability report
@@ -23,7 +24,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from . import models
+from . import mapframe, models
 from .errors import RejectedInput
 
 ROOT = "cp"
@@ -37,6 +38,7 @@ KIND_MODEL: dict[str, type[models.Strict]] = {
     "truth": models.GroundTruth,
     "truthgrid": models.TruthGrid,
     "clock": models.Clock,
+    "map": mapframe.MapFrame,
     "grid": models.FusedGrid,
     "uncertainty": models.UncertaintyMap,
     "reliability": models.ReliabilityReport,
@@ -98,6 +100,10 @@ def truth_grid(scenario: str) -> str:
 
 def clock(scenario: str) -> str:
     return f"{ROOT}/{_chunk(scenario, 'scenario')}/clock"
+
+
+def map_frame(scenario: str) -> str:
+    return f"{ROOT}/{_chunk(scenario, 'scenario')}/map"
 
 
 def grid(scenario: str, region: str = "main") -> str:

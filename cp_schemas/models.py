@@ -57,34 +57,8 @@ from .strict import Std as Std
 from .strict import Strict as Strict
 from .strict import Yaw as Yaw
 from .strict import _finite as _finite
-
-
-class StationType(IntEnum):
-    """ETSI ITS station types (subset)."""
-
-    UNKNOWN = 0
-    PEDESTRIAN = 1
-    CYCLIST = 2
-    MOPED = 3
-    MOTORCYCLE = 4
-    PASSENGER_CAR = 5
-    BUS = 6
-    LIGHT_TRUCK = 7
-    HEAVY_TRUCK = 8
-    TRAILER = 9
-    SPECIAL_VEHICLE = 10
-    TRAM = 11
-    ROAD_SIDE_UNIT = 15
-
-
-class ObjectClass(IntEnum):
-    """Perceived object classification (ETSI-style, coarse)."""
-
-    UNKNOWN = 0
-    VEHICLE = 1
-    PERSON = 2
-    ANIMAL = 3
-    OTHER = 4
+from .numbering import ObjectClass as ObjectClass  # ETSI's numbers, part of this contract
+from .numbering import StationType as StationType
 
 
 class SourceKind(IntEnum):

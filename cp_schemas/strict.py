@@ -11,8 +11,13 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-PROTOCOL_VERSION = 1
-"""Version of this contract. Receivers reject any other value (see ``Header``)."""
+PROTOCOL_VERSION = 2
+"""Version of this contract. Receivers reject any other value (see ``Header``).
+
+2: ``ObjectClass`` numbered as ETSI's classes; the scenario's WGS84 origin on ``cp/<s>/map``
+(``cp_schemas.mapframe.MapFrame``); grids name their packing (``grid.encoding``), region
+headers their tile, occluder points are ``{x, y}``. 1: first release (local frame only,
+coarse classes)."""
 
 MAX_OBJECTS = 255  # ETSI TS 103 324: perceived object container, at most 255 objects
 MAX_SENSORS = 128  # ETSI TS 103 324: sensor information container, at most 128 sensors

@@ -4,6 +4,7 @@
     cp-bench bus [--quick]      codec throughput; end-to-end latency through a router (1/10/100 agents)
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
+    cp-bench etsi [...]         ETSI UPER codec rate; bytes per CPM JSON vs UPER; share within 1398 B
     cp-bench grids [...]        grid bytes on the wire and recording size: today's layout vs compact
     cp-bench e2e [...]          N agents -> router -> 1/2/4 fusion shards: CPM age in grids, jitter, bytes, CPU, drops
 
@@ -24,6 +25,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "bus": ("cp_schemas.bench_bus", "main", []),
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
+    "etsi": ("sim_bridge.etsi_bench", "main", []),
     "grids": ("sim_bridge.mcap_io.bench_grids", "main", []),
     "e2e": ("cp_fusion_server.bench_e2e", "main", []),
 }

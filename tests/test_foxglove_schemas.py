@@ -61,7 +61,7 @@ def test_messages_validate_against_their_flattened_schema(msg):
 def test_occluder_pairs_and_unset_station_ids():
     """Points are {x, y} objects now; [x, y] pairs from older senders and logs still read.
     An unconnected vehicle leaves station_id out rather than sending null."""
-    old = {"protocol_version": 1, "time_ns": 1, "step": 0,
+    old = {"protocol_version": models.PROTOCOL_VERSION, "time_ns": 1, "step": 0,
            "vehicles": [{"vehicle_id": "v", "station_id": None, "x": 0, "y": 0, "yaw": 0, "length": 4, "width": 2}],
            "occluders": [{"occluder_id": "b", "points": [[0, 0], [1, 0], [1, 1]]}]}
     gt = codec.decode(models.GroundTruth, json.dumps(old).encode())

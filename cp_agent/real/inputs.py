@@ -6,6 +6,7 @@ hands raw bytes to a handler; all checking happens in ``Intake``.
     udp:PORT       one record per datagram (≤ 64 KiB), on --bind (default 127.0.0.1)
     tcp:PORT       NDJSON stream, any number of clients one after another or at once
     zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
+    ros2           ROS 2 topics (CDR) via rmw_zenoh or zenoh-bridge-ros2dds (``cp_agent.ros2.reader``)
 """
 
 from __future__ import annotations
@@ -15,7 +16,12 @@ import socket
 import sys
 import threading
 from collections.abc import Callable
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
+
+if TYPE_CHECKING:
+    from cp_schemas.geodesy import Origin
+
+    from ..ros2.reader import Ros2Reader, Ros2Settings
 
 MAX_LINE = 256 * 1024
 
@@ -33,12 +39,12 @@ def parse_input(spec: str) -> tuple[str, int | None]:
     s = str(spec).strip().lower()
     if s in ("stdin", "-"):
         return "stdin", None
-    if s == "zenoh":
-        return "zenoh", None
+    if s in ("zenoh", "ros2"):
+        return s, None
     kind, _, port = s.partition(":")
     if kind in ("udp", "tcp") and port.isdigit() and 0 <= int(port) < 65536:
         return kind, int(port)
-    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh")
+    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2")
 
 
 class _Reader:
@@ -197,7 +203,8 @@ class ZenohReader(_Reader):
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
                 bus=None, scenario: str = "roundabout", station_id: int = 0,
-                stream: BinaryIO | None = None) -> _Reader:
+                stream: BinaryIO | None = None, ros2: Ros2Settings | None = None,
+                origin: Origin | None = None) -> _Reader | Ros2Reader:
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
@@ -208,5 +215,10 @@ def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str =
         assert port is not None
         return TcpReader(handler, log, bind, port)
     if bus is None:
-        raise ValueError("--input zenoh needs the bus")
+        raise ValueError(f"--input {kind} needs the bus")
+    if kind == "ros2":
+        from ..ros2.reader import Ros2Reader
+        if ros2 is None:
+            raise ValueError("--input ros2 needs its settings (cp_agent.ros2.reader.from_args)")
+        return Ros2Reader(handler, log, bus, scenario, ros2, map_origin=origin)
     return ZenohReader(handler, log, bus, real_key(scenario, station_id))

@@ -54,7 +54,8 @@ class RejectedMessage(BaseModel):
     truncated: bool = False
 
 
-MODELS_BY_NAME: dict[str, type[models.Strict]] = {m.__name__: m for m in models.WIRE_MODELS}
+MODELS_BY_NAME: dict[str, type[models.Strict]] = {
+    m.__name__: m for m in (*models.WIRE_MODELS, *keys.KIND_MODEL.values())}
 
 
 @cache
