@@ -35,6 +35,8 @@ from .grid_layout import Vector2 as Vector2
 from .grid_layout import Vector3 as Vector3
 from .grids import FoxgloveGrid as FoxgloveGrid
 from .grids import GridEncoding as GridEncoding
+from .numbering import ObjectClass as ObjectClass  # ETSI's numbers, part of this contract
+from .numbering import StationType as StationType
 from .strict import ANGLE as ANGLE
 from .strict import COORD as COORD
 from .strict import MAX_AGENTS as MAX_AGENTS
@@ -57,8 +59,6 @@ from .strict import Std as Std
 from .strict import Strict as Strict
 from .strict import Yaw as Yaw
 from .strict import _finite as _finite
-from .numbering import ObjectClass as ObjectClass  # ETSI's numbers, part of this contract
-from .numbering import StationType as StationType
 
 
 class SourceKind(IntEnum):
