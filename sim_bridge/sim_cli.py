@@ -151,8 +151,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "and stamp clock, truth and views in UTC (use with --pace realtime)")
     p.add_argument("--real-timeout", type=float, default=2.0,
                    help="hybrid: remove a real vehicle's mirror after this many s without a CPM")
+    p.add_argument("--occluder-map", default=None, metavar="default|all|FILE",
+                   help="which polygon types block sight: the built-in map (buildings, walls; not land use, "
+                        "vegetation, water, parking, lines), all filled polygons, or a rules file "
+                        "(docs/evaluation.md, 'Occluders')")
     p.add_argument("--occluder-types", default=None,
-                   help="comma list of SUMO polygon types that block sight (default: all polygons)")
+                   help="comma list of SUMO polygon types that block sight (replaces --occluder-map)")
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
@@ -175,6 +179,9 @@ def run(args: argparse.Namespace) -> int:
     sensor_cfg = sensor_config_from_args(args)
     per_station = station_configs(sensor_cfg, args)
     occl_types = tuple(args.occluder_types.split(",")) if args.occluder_types else None
+    from .world.occluder_types import load_type_map
+
+    occl_map = load_type_map(args.occluder_map)
     parse_connected(args.connected)  # fail early on a bad spec
     stop = _Stop()
     signal.signal(signal.SIGINT, stop)
@@ -199,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
         sync_waits = sync_timeouts = 0
 
         world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
-                          step_length=args.step_length, occluder_types=occl_types)
+                          step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map)
+        log.info("%s", world.occluders.classification.summary())
         occluders = wire.occluder_models(world.occluders)
         sensors: dict[int, VirtualSensor] = {}
         k_clock, k_truth = keys.clock(args.scenario), keys.truth(args.scenario)

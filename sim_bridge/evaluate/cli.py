@@ -5,6 +5,12 @@
     cp-eval --sumocfg my/x.sumocfg --aoi-radius 80       # any scenario
     cp-eval --mcap run.mcap --scenario roundabout        # a recorded log (truth + CPMs)
     cp-eval --study --out /tmp/study                     # + every extension vs the baseline
+    cp-eval --sumocfg gen:city --connected count:6 --quick   # a generated 3.4 km² map, region auto
+    cp-eval --sumocfg gen:grid --sumocfg gen:spider --quick  # several scenarios, one summary.md
+
+Degenerate outcomes (no labelled calibration cells, fewer connected vehicles than count:N, an
+ego with zero FoV, an all-unknown grid, an empty table cell) exit with status 3 and one line
+naming the cause, after writing what was computed; --allow-degenerate goes on.
 
 Runs the live server's fusion core in-process (libsumo lock-step, no bus), so it takes no bus
 arguments. Writes OUT/results.json, OUT/table.md, PNG plots and one snapshot per configuration.
@@ -52,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cp-eval", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--sumocfg", type=Path, default=None, help="any SUMO config (default: the --scenario's)")
+    src.add_argument("--sumocfg", type=Path, action="append", default=None,
+                     help="any SUMO config (default: the --scenario's); gen:NAME for a generated test map "
+                          "(python -m sim_bridge.world.mapgen --list); repeat for several scenarios")
     src.add_argument("--mcap", type=Path, default=None, help="evaluate a recorded log (truth + CPMs)")
     p.add_argument("--scenario", default="roundabout", help="shipped scenario (default roundabout)")
     p.add_argument("--noise", type=_floats, default=(0.0, 0.5, 1.0, 1.5, 2.0), help="localization σ list, m")
@@ -77,12 +85,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-model", default="auto",
                    help="forward sensor model: auto (calibrated on a separate seed, noise 0) | paper "
                         "(the core default 0.9/0.1) | P11,P10")
+    p.add_argument("--region", default=None, metavar="auto[:SIDE]|X0,Y0,X1,Y1|CX,CY,R|net",
+                   help="evaluated region (default: the roundabout's 60 m disc; auto elsewhere: a 200 m square "
+                        "where the routes are densest); truth and grids cover only the region")
+    p.add_argument("--occluder-map", default=None, metavar="default|all|FILE",
+                   help="which polygon types block sight (default: buildings and walls; docs/evaluation.md)")
+    p.add_argument("--settle", type=float, default=None,
+                   help="simulated s SUMO runs before the recorded run (default 0 for the roundabout, 60 otherwise: "
+                        "generated and imported scenarios start empty)")
+    p.add_argument("--allow-degenerate", action="store_true",
+                   help="go on (exit 0) when a check finds a degenerate outcome (see below)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
-def format_table(table: dict, noises: list[str], title: str = "") -> str:
+def format_table(table: dict, noises: list[str], title: str = "", agents: dict | None = None) -> str:
     cols = [m for m in METRICS]
     head1 = "| Configuration | " + " | ".join(f"{HEAD[m]} " + " / ".join(f"{n} m" for n in noises) for m in cols) + " |"
     lines = [title, ""] if title else []
@@ -91,10 +109,18 @@ def format_table(table: dict, noises: list[str], title: str = "") -> str:
     sep = "|---|" + "|".join("---:" for _ in cols for _ in noises) + "|"
     lines += [h, sep]
     for cfg in table:
-        row = [NAMES.get(cfg, cfg)] + [_f(table[cfg].get(n, {}).get(m)) for m in cols for n in noises]
+        row = [config_name(cfg, agents)] + [_f(table[cfg].get(n, {}).get(m)) for m in cols for n in noises]
         lines.append("| " + " | ".join(row) + " |")
     del head1
     return "\n".join(lines) + "\n"
+
+
+def config_name(cfg: str, agents: dict | None = None) -> str:
+    """``ego (1 agent)``, ``cp3 (3.0 agents)``: the mean number of agents actually fused."""
+    if not agents or cfg not in agents:
+        return NAMES.get(cfg, cfg)
+    n = agents[cfg]
+    return f"{cfg} ({n:.1f} agent{'s' if abs(n - 1) > 0.05 else ''})"
 
 
 def _f(x) -> str:
@@ -146,6 +172,23 @@ def _clean(o):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.sumocfg and len(args.sumocfg) > 1:
+        from .maps import run_many
+
+        return run_many(list(sys.argv[1:] if argv is None else argv), args.sumocfg, args.out)
+    from .maps import resolve_sumocfg
+
+    args.sumocfg = resolve_sumocfg(args.sumocfg[0]) if args.sumocfg else None
+    try:
+        return _main(args, argv)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"cp-eval: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    from . import checks
+
     t0 = time.monotonic()
     configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
     bad = [c for c in configs if c not in CONFIGS]
@@ -167,12 +210,6 @@ def main(argv: list[str] | None = None) -> int:
             variants.append(e)
     roundabout = args.sumocfg is None and args.scenario == "roundabout"
     rng = args.range_m if args.range_m is not None else (DEFAULT_RANGE_M if roundabout else 50.0)
-    region = None
-    if args.aoi_radius is not None:
-        cx, cy = args.aoi_centre if args.aoi_centre else (0.0, 0.0)
-        region = Region(cx, cy, args.aoi_radius)
-    elif roundabout:
-        region = ROUNDABOUT_REGION
     sensor = SensorConfig(range_m=rng, fov_deg=args.fov)
     fusion_every = max(1, int(round(10.0 / args.fusion_hz)))
     from sim_bridge.world.sumo_world import scenario_sumocfg
@@ -184,17 +221,30 @@ def main(argv: list[str] | None = None) -> int:
         except FileNotFoundError:
             if args.mcap is None:
                 raise
+    from .maps import resolve_region
+
+    region = resolve_region(args, sumocfg if args.mcap is None else None, ROUNDABOUT_REGION if roundabout else None,
+                            rng, args.resolution)
+    settle = args.settle if args.settle is not None else (0.0 if roundabout else 60.0)
     params = EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
                         configs=configs, variants=tuple(variants), fusion_every=fusion_every,
                         warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
                         sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, occluder_map=args.occluder_map, settle_s=settle)
+    out: Path = args.out
+    problems: list[str] = []
     calibration = None
     if args.sensor_model == "auto" and args.mcap is None:
         from .runner import calibrate_sensor_model
 
         calibration = calibrate_sensor_model(params)
         params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
+        problems += checks.check_calibration(calibration)
+        if problems and not args.allow_degenerate:
+            return _partial(out, {"problems": problems, "params": {"calibration": calibration}}, problems)
+        if problems:
+            print(f"cp-eval: {problems[0]}; going on with the core's default sensor model", file=sys.stderr)
+            params.sensor_model = None
     elif args.sensor_model not in ("auto", "paper"):
         a, b = _floats(args.sensor_model)
         params.sensor_model = (a, b)
@@ -212,12 +262,31 @@ def main(argv: list[str] | None = None) -> int:
         params.duration_s = len(tables) * step_s
         net = net_file_of(sumocfg) if sumocfg is not None else None
         world = build_world(params, tables, occluders, net)
+    else:
+        from .runner import simulate
+
+        world = simulate(params)
+    occ_line = world.occluders.classification.summary() if world.occluders.classification else \
+        f"occluders: {len(world.occluders)} from the log"
+    print(f"cp-eval: {occ_line}", file=sys.stderr)
+    print(f"cp-eval: region {world.region.to_dict()}, {int(world.aoi.sum())} AOI cells, "
+          f"{len(world.stations)} connected vehicles over the run", file=sys.stderr)
+    from .runner import fusion_steps
+
+    steps = fusion_steps(params, len(world.tables))
+    scored = np.array([(k + 1) * world.step_s >= params.warmup_s for k in steps], dtype=bool)
+    problems += checks.check_count(world, params, steps, scored)
+    if problems and not args.allow_degenerate:
+        return _partial(out, {"problems": problems, "stations": world.stations}, problems)
     res = run_evaluation(params, world=world, views=views)
+    res["agents_per_config"] = checks.agents_per_config(res, world, params)
+    res["occluders"] = world.occluders.classification.to_dict() if world.occluders.classification else None
+    problems += checks.check_results(res)
+    res["problems"] = problems
     if log_info is not None:
         res["params"]["mcap"] = log_info
     if calibration is not None:
         res["params"]["calibration"] = calibration
-    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     noise_keys = [f"{n:g}" for n in params.noises]
     cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -225,7 +294,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
           f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
           f"{res['params']['sensor_model']}.\n",
-          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)")]
+          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)",
+                       res["agents_per_config"]),
+          f"{occ_line}.\n"]
     if all(n in noise_keys for n in ("0", "1", "2")):
         md.append("## Beside the paper (0 / 1 / 2 m)\n\n" + comparison_table(res["table"]))
     for v in variants[1:]:
@@ -248,7 +319,20 @@ def main(argv: list[str] | None = None) -> int:
     print((out / "table.md").read_text())
     print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
           file=sys.stderr)
+    if problems:
+        print(checks.fail_line(problems), file=sys.stderr)
+        return 0 if args.allow_degenerate else checks.EXIT_DEGENERATE
     return 0
+
+
+def _partial(out: Path, partial: dict, problems: list[str]) -> int:
+    """Write what is known so far (OUT/results.json) and fail with the one-line cause."""
+    from . import checks
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(_clean({"partial": True, **partial}), indent=1, default=_json_default))
+    print(checks.fail_line(problems), file=sys.stderr)
+    return checks.EXIT_DEGENERATE
 
 
 def world_extent(res: dict, params: EvalParams) -> tuple[float, float, float, float]:

@@ -31,7 +31,7 @@ import numpy as np
 
 from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
-from sim_bridge.world.truth import occluder_grid, truth_grid
+from sim_bridge.world.truth import TruthFrames, occluder_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
 from .locaware import (CalSoftCore, CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore, calibrated_table,
@@ -99,6 +99,8 @@ class EvalParams:
     jobs: int = 1
     snapshot: bool = True
     progress: bool = True
+    occluder_map: str | None = None  # occluder type map: None/default | all | a rules file
+    settle_s: float = 0.0            # SUMO runs this long before the first recorded step
 
 
 # ---------------------------------------------------------------------------------- world
@@ -115,7 +117,7 @@ class World:
     aoi: np.ndarray                   # bool, crop shape
     static: np.ndarray                # bool, full grid
     region: Region
-    truth: dict[int, np.ndarray] = field(default_factory=dict)   # step -> bool crop
+    truth: "TruthFrames | dict" = field(default_factory=dict)   # step -> bool crop, on demand
     present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
     in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
     pos: dict[int, np.ndarray] = field(default_factory=dict)       # station -> (steps, 2), NaN absent
@@ -125,10 +127,16 @@ def simulate(p: EvalParams) -> World:
     """Run SUMO once (libsumo, lock-step) and prepare grids, AOI, truth and presence."""
     from sim_bridge.world.sumo_world import SumoWorld
 
+    from sim_bridge.world.occluder_types import load_type_map
+    from sim_bridge.world.region import crop_rows, keep_box
+
     n_steps = int(round(p.duration_s / p.step_length))
-    w = SumoWorld(p.sumocfg, seed=p.seed, connected=p.connected, step_length=p.step_length)
+    box = keep_box(p.region, p.sensor.range_m)
+    w = SumoWorld(p.sumocfg, seed=p.seed, connected=p.connected, step_length=p.step_length,
+                  occluder_map=load_type_map(p.occluder_map), occluder_box=box, count_region=p.region)
     try:
-        tables = [w.step().copy() for _ in range(n_steps)]
+        w.step(int(round(p.settle_s / p.step_length)))
+        tables = [crop_rows(w.step(), box) for _ in range(n_steps)]
         occluders = w.occluders
     finally:
         w.close()
@@ -174,8 +182,8 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
         world.present[s] = np.isfinite(pos[:, 0])
         world.in_region[s] = world.present[s] & region.contains(np.nan_to_num(pos[:, 0], nan=1e9),
                                                                  np.nan_to_num(pos[:, 1], nan=1e9))
-    for k in fusion_steps(p, n_steps):
-        world.truth[k] = truth_grid(tables[k], spec)[crop].astype(bool)
+    # computed per frame when asked for: a dense grid per step is never held (issue: 19 GB)
+    world.truth = TruthFrames(tables, spec, crop)
     return world
 
 

@@ -56,16 +56,16 @@ MAPS: dict[str, MapRecipe] = {
     "grid": MapRecipe(
         "grid", "4 x 4 signalised grid, 120 m blocks (0.13 km²)",
         ("--grid", "--grid.x-number", "4", "--grid.y-number", "4", "--grid.length", "120",
-         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), period_s=1.5),
+         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), period_s=0.5, fringe_factor=1.0),
     "spider": MapRecipe(
         "spider", "spider web, 6 arms x 3 rings of 60 m (0.10 km²)",
         ("--spider", "--spider.arm-number", "6", "--spider.circle-number", "3",
          "--spider.space-radius", "60", "--spider.omit-center", "true", "--default.lanenumber", "1",
-         *_TLS), period_s=1.5),
+         *_TLS), period_s=0.5, fringe_factor=1.0),
     "random": MapRecipe(
         "random", "random planar network, 60 iterations (about 0.3 km²)",
         ("--rand", "--rand.iterations", "60", "--rand.max-distance", "120", "--rand.min-distance", "60",
-         "--rand.min-angle", "60", "--default.lanenumber", "1", "--rand.grid", *_TLS), period_s=1.2),
+         "--rand.min-angle", "60", "--default.lanenumber", "1", "--rand.grid", *_TLS), period_s=0.4, fringe_factor=1.0),
     "crossing": MapRecipe(
         "crossing", "one signalised crossing with only four vehicles (the count:N failure)",
         ("--grid", "--grid.x-number", "3", "--grid.y-number", "3", "--grid.length", "80",
@@ -74,7 +74,7 @@ MAPS: dict[str, MapRecipe] = {
     "city": MapRecipe(
         "city", "OSM-like district, 22 x 17 signalised grid of 100 m blocks (3.4 km²)",
         ("--grid", "--grid.x-number", "22", "--grid.y-number", "17", "--grid.length", "100",
-         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), end_s=600.0, period_s=0.35, fringe_factor=2.0, buildings_per_km2=330.0),
+         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), end_s=600.0, period_s=0.12, fringe_factor=1.0, buildings_per_km2=330.0),
 }
 """The shipped recipes. ``city`` is the several-km² map of the memory benchmark."""
 

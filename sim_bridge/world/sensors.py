@@ -78,6 +78,7 @@ class Occluders:
         self.ids = list(ids) if ids is not None else [f"occluder_{i}" for i in range(len(self.polygons))]
         # edges of counter-clockwise outlines, so that back faces can be culled per sensor
         self.edges = polygon_edges([p if _signed_area(p) >= 0 else p[::-1] for p in self.polygons])
+        self.classification = None   # occluder_types.Classification when built from a scenario
 
     def __len__(self) -> int:
         return len(self.polygons)

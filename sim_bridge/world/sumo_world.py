@@ -83,7 +83,12 @@ class SumoWorld:
 
     def __init__(self, sumocfg: str | os.PathLike, seed: int = 42, connected="type:connected",
                  step_length: float = 0.1, occluder_types: tuple[str, ...] | None = None,
-                 extra_args: list[str] | None = None, count_accept: float = 0.5) -> None:
+                 occluder_map=None, occluder_box: tuple[float, float, float, float] | None = None,
+                 extra_args: list[str] | None = None, count_region=None) -> None:
+        """``connected="count:N"`` keeps N connected vehicles inside ``count_region`` (anything
+        with ``contains(x, y)``; None: the whole network): a connected vehicle that leaves the
+        region (or arrives) stops being connected and a vehicle inside takes its place, with a
+        new station id; a vehicle is connected at most once."""
         global _ACTIVE
         import libsumo
         from libsumo import constants as tc
@@ -96,7 +101,6 @@ class SumoWorld:
         self.step_length = float(step_length)
         self.step_ns = int(round(self.step_length * 1e9))
         self.connected_spec = parse_connected(connected)
-        self._count_accept = float(count_accept)
         self._rng = np.random.default_rng([self.seed & 0xFFFFFFFF, 0xC0])
         if _ACTIVE is not None:
             _ACTIVE.close()
@@ -116,27 +120,30 @@ class SumoWorld:
         self._next_station = 1
         self._prev_yaw: dict[str, float] = {}
         self._external: set[str] = set()
+        self._retired: set[str] = set()        # count:N vehicles that were connected once
+        self._count_region = count_region
         self.arrived: list[str] = []
         if self.connected_spec.kind == "ids":
             for k, vid in enumerate(self.connected_spec.ids):
                 self._station[vid] = k + 1
             self._next_station = len(self.connected_spec.ids) + 1
-        self.occluders = self._read_occluders(occluder_types)
+        self.occluders = self._read_occluders(occluder_types, occluder_map, occluder_box)
         self.vehicles = np.zeros(0, dtype=VEHICLE_DTYPE)
         self._subscribe_new(libsumo.vehicle.getIDList())
 
     # -- static world ------------------------------------------------------------------
-    def _read_occluders(self, types) -> Occluders:
+    def _read_occluders(self, types, type_map, box) -> Occluders:
+        """The scenario's polygons sorted by the occluder type map (``occluder_types``);
+        ``types`` (a tuple): exactly these types occlude."""
+        from .occluder_types import OccluderTypeMap, PolygonShape
+        from .occluders import occluders_of
+
+        if types is not None:
+            type_map = OccluderTypeMap.only_types(types)
         p = self.traci.polygon
-        polys, ids = [], []
-        for pid in p.getIDList():
-            if types is not None and p.getType(pid) not in types:
-                continue
-            shape = np.asarray(p.getShape(pid), dtype=float)
-            if len(shape) >= 3:
-                polys.append(shape)
-                ids.append(pid)
-        return Occluders(polys, ids)
+        polys = [PolygonShape(pid, p.getType(pid), np.asarray(p.getShape(pid), dtype=float).reshape(-1, 2),
+                              bool(p.getFilled(pid))) for pid in p.getIDList()]
+        return occluders_of(polys, type_map, box)
 
     # -- time --------------------------------------------------------------------------
     @property
@@ -175,15 +182,26 @@ class SumoWorld:
                 if self._static[vid][2] == spec.vtype and vid not in self._station:
                     self._station[vid] = self._next_station
                     self._next_station += 1
-        elif spec.kind == "count":
-            for vid in sorted(new):
-                if self._next_station - 1 >= spec.count:
-                    break
-                if vid in self._external:
-                    continue
-                if self._rng.random() < self._count_accept:
-                    self._station[vid] = self._next_station
-                    self._next_station += 1
+
+    def _keep_count(self) -> None:
+        """The count:N rule on the current table (see ``__init__``)."""
+        v = self.vehicles
+        if self.connected_spec.kind != "count" or len(v) == 0:
+            return
+        region = self._count_region
+        inside = region.contains(v["x"], v["y"]) if region is not None else np.ones(len(v), dtype=bool)
+        conn = v["connected"] & ~v["external"]
+        for vid in v["id"][conn & ~inside]:
+            self._station.pop(str(vid), None)
+            self._retired.add(str(vid))
+        need = self.connected_spec.count - int(np.count_nonzero(conn & inside))
+        if need > 0:
+            cand = [str(i) for i in v["id"][~v["connected"] & inside & ~v["external"]] if str(i) not in self._retired]
+            for k in sorted(self._rng.permutation(len(cand))[:need]):
+                self._station[cand[k]] = self._next_station
+                self._next_station += 1
+        v["station_id"] = [self._station.get(str(i), 0) for i in v["id"]]
+        v["connected"] = v["station_id"] > 0
 
     def step(self, n: int = 1) -> np.ndarray:
         """Advance n steps; returns (and keeps in ``self.vehicles``) the vehicle table."""
@@ -195,11 +213,14 @@ class SumoWorld:
             arrived = sim.getArrivedIDList()
             self.arrived = list(arrived)
             for vid in arrived:
+                if self.connected_spec.kind == "count" and self._station.pop(vid, None) is not None:
+                    self._retired.add(vid)
                 self._static.pop(vid, None)
                 self._uid.pop(vid, None)
                 self._prev_yaw.pop(vid, None)
                 self._external.discard(vid)
         self.vehicles = self._read()
+        self._keep_count()
         return self.vehicles
 
     def _read(self) -> np.ndarray:

@@ -12,7 +12,7 @@ from cp_schemas.geometry.boxes import rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 from cp_schemas.geometry.polygons import rasterize_polygons
 
-__all__ = ["GridSpec", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
+__all__ = ["GridSpec", "TruthFrames", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
 
 def vehicle_boxes(vehicles: np.ndarray) -> np.ndarray:
     """(n, 5) boxes [x, y, yaw, length, width] of a vehicle table (the fusion core's layout)."""
@@ -54,3 +54,28 @@ def vehicles_from_truth(gt) -> np.ndarray:
              length=v.length, width=v.width, connected=v.connected, external=v.real)
         for v in gt.vehicles
     ])
+
+
+class TruthFrames:
+    """Ground truth per step, rasterized when asked for (``frames[k]``: bool grid of the crop
+    of ``spec``) and cached for the last few steps only: memory stays one grid, whatever the
+    run's length or the network's size."""
+
+    def __init__(self, tables: list[np.ndarray], spec: GridSpec, crop: tuple[slice, slice], keep: int = 4) -> None:
+        self.tables, self.spec, self.crop, self.keep = tables, spec, crop, keep
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.tables)
+
+    def __contains__(self, k: int) -> bool:
+        return 0 <= k < len(self.tables)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        g = self._cache.get(k)
+        if g is None:
+            g = truth_grid(self.tables[k], self.spec)[self.crop].astype(bool)
+            if len(self._cache) >= self.keep:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[k] = g
+        return g
