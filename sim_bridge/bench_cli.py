@@ -4,6 +4,7 @@
     cp-bench bus [--quick]      codec throughput; end-to-end latency through a router (1/10/100 agents)
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
+    cp-bench eval-memory [--quick]  cp-eval peak RSS and time: 3.4 km² generated map vs the roundabout
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
 Benchmarks are imported lazily so one with a missing part cannot break the others.
@@ -20,6 +21,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "bus": ("cp_schemas.bench_bus", "main", []),
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
+    "eval-memory": ("sim_bridge.evaluate.bench_memory", "main", []),
 }
 
 

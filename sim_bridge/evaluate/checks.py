@@ -4,6 +4,7 @@ Each check returns one line per problem that names the cause and the flag that f
 ``cp-eval`` writes what it has (partial results), prints the first line and exits non-zero
 (``EXIT_DEGENERATE``) unless ``--allow-degenerate`` is given. The checks:
 
+* ``empty_aoi``: the region holds no drivable, unoccluded cell;
 * ``calibration``: the sensor-model calibration labelled no occupied or no free cell (both
   probabilities would be clipped to 0.001 and every cell would stay at p = 0.5);
 * ``count``: ``--connected count:N`` but fewer than N connected vehicles in the region for
@@ -20,10 +21,11 @@ import math
 
 import numpy as np
 
-__all__ = ["EXIT_DEGENERATE", "fail_line", "check_calibration", "check_count", "check_results",
+__all__ = ["EXIT_DEGENERATE", "fail_line", "check_aoi", "check_calibration", "check_count", "check_results",
            "agents_per_config", "COUNT_MIN_SHARE"]
 
 EXIT_DEGENERATE = 3
+GOAL_RSS_MB = 2048.0      # the memory goal of an evaluation on a several-km² network
 COUNT_MIN_SHARE = 0.9     # count:N must hold in this share of the scored frames
 ALLOW = "--allow-degenerate"
 
@@ -38,6 +40,14 @@ def check_calibration(cal: dict) -> list[str]:
     return [f"calibration: no labelled {what} cells in the region over {cal['duration_s']:g} s (labelled: "
             f"{occ} occupied, {free} free); agents see no part of the area of interest: pass --region "
             f"where they drive (--region auto), check --occluder-map, or use --sensor-model paper"]
+
+
+def check_aoi(world) -> list[str]:
+    """The area of interest must hold some drivable, unoccluded cell."""
+    if int(world.aoi.sum()) > 0:
+        return []
+    return ["empty_aoi: the region holds no drivable cell that is not an occluder (region "
+            f"{world.region.to_dict()}): pass --region auto or one on the roads, and check --occluder-map"]
 
 
 def check_count(world, p, steps: list[int], scored: np.ndarray) -> list[str]:
@@ -108,3 +118,12 @@ def check_results(res: dict) -> list[str]:
 def fail_line(problems: list[str]) -> str:
     more = f" (+{len(problems) - 1} more in results.json)" if len(problems) > 1 else ""
     return f"cp-eval: {problems[0]}{more}; {ALLOW} to continue anyway"
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process and its waited-for children, MB."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, kids) / 1024.0

@@ -233,21 +233,6 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
                         progress=not args.no_progress, occluder_map=args.occluder_map, settle_s=settle)
     out: Path = args.out
     problems: list[str] = []
-    calibration = None
-    if args.sensor_model == "auto" and args.mcap is None:
-        from .runner import calibrate_sensor_model
-
-        calibration = calibrate_sensor_model(params)
-        params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
-        problems += checks.check_calibration(calibration)
-        if problems and not args.allow_degenerate:
-            return _partial(out, {"problems": problems, "params": {"calibration": calibration}}, problems)
-        if problems:
-            print(f"cp-eval: {problems[0]}; going on with the core's default sensor model", file=sys.stderr)
-            params.sensor_model = None
-    elif args.sensor_model not in ("auto", "paper"):
-        a, b = _floats(args.sensor_model)
-        params.sensor_model = (a, b)
     world = views = None
     log_info = None
     if args.mcap is not None:
@@ -275,9 +260,24 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
 
     steps = fusion_steps(params, len(world.tables))
     scored = np.array([(k + 1) * world.step_s >= params.warmup_s for k in steps], dtype=bool)
-    problems += checks.check_count(world, params, steps, scored)
+    problems += checks.check_aoi(world) + checks.check_count(world, params, steps, scored)
     if problems and not args.allow_degenerate:
         return _partial(out, {"problems": problems, "stations": world.stations}, problems)
+    calibration = None
+    if args.sensor_model == "auto" and args.mcap is None:
+        from .runner import calibrate_sensor_model
+
+        calibration = calibrate_sensor_model(params)
+        params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
+        problems += checks.check_calibration(calibration)
+        if problems and not args.allow_degenerate:
+            return _partial(out, {"problems": problems, "params": {"calibration": calibration}}, problems)
+        if problems:
+            print(f"cp-eval: {problems[0]}; going on with the core's default sensor model", file=sys.stderr)
+            params.sensor_model = None
+    elif args.sensor_model not in ("auto", "paper"):
+        a, b = _floats(args.sensor_model)
+        params.sensor_model = (a, b)
     res = run_evaluation(params, world=world, views=views)
     res["agents_per_config"] = checks.agents_per_config(res, world, params)
     res["occluders"] = world.occluders.classification.to_dict() if world.occluders.classification else None
@@ -312,6 +312,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
         x0, y0, x1, y1 = world_extent(res, params)
         files = write_all(res, out, (x0, y0, x1, y1))
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
+    res["peak_rss_mb"] = checks.peak_rss_mb()
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
     public = {k: v for k, v in res.items() if not k.startswith("_")}
@@ -319,6 +320,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     print((out / "table.md").read_text())
     print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
           file=sys.stderr)
+    print(f"cp-eval: peak RSS {res['peak_rss_mb']:.0f} MB (goal <= {checks.GOAL_RSS_MB:.0f} MB)", file=sys.stderr)
     if problems:
         print(checks.fail_line(problems), file=sys.stderr)
         return 0 if args.allow_degenerate else checks.EXIT_DEGENERATE

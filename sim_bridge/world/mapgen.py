@@ -74,7 +74,7 @@ MAPS: dict[str, MapRecipe] = {
     "city": MapRecipe(
         "city", "OSM-like district, 22 x 17 signalised grid of 100 m blocks (3.4 km²)",
         ("--grid", "--grid.x-number", "22", "--grid.y-number", "17", "--grid.length", "100",
-         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), end_s=600.0, period_s=0.12, fringe_factor=1.0, buildings_per_km2=330.0),
+         "--grid.attach-length", "0", "--default.lanenumber", "1", *_TLS), end_s=250.0, period_s=0.08, fringe_factor=1.0, buildings_per_km2=330.0),
 }
 """The shipped recipes. ``city`` is the several-km² map of the memory benchmark."""
 

@@ -1,0 +1,132 @@
+"""Generated users'-style maps (SUMO's netgenerate + randomTrips + polyconvert-style polygons),
+the occluder type map, region clipping, --region auto and the count:N rule, on real SUMO."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sumolib
+
+from sim_bridge.evaluate.aoi import net_file_of
+from sim_bridge.world.mapgen import MAPS
+from sim_bridge.world.occluder_types import (OccluderTypeMap, clip_polygon_to_box, load_type_map)
+from sim_bridge.world.occluders import additional_files, occluders_from_sumocfg, polygons_from_files
+from sim_bridge.world.region import RegionTooLarge, auto_region, check_region_cells, parse_region
+from helpers.maps import map_cfg
+
+
+@pytest.fixture(scope="module")
+def maps():
+    """Every recipe, generated once per test process into a temp folder."""
+    return {name: map_cfg(name) for name in MAPS}
+
+
+def _bounds(cfg):
+    return sumolib.net.readNet(str(net_file_of(cfg))).getBoundary()
+
+
+def test_generated_maps_look_like_osm_imports(maps):
+    for name, cfg in maps.items():
+        x0, y0, x1, y1 = _bounds(cfg)
+        polys = polygons_from_files(additional_files(cfg))
+        types = {p.type for p in polys}
+        assert {"building", "building.yes", "landuse.residential", "natural.wood", "natural.tree_row",
+                "amenity.parking", "barrier.wall"} <= types, (name, types)
+        wood = next(p for p in polys if p.type == "natural.wood")
+        # the unfilled outline is far larger than the map
+        assert not wood.filled and np.ptp(wood.shape[:, 0]) > 2 * (x1 - x0)
+        assert all(not p.filled for p in polys if p.type == "natural.tree_row")
+    x0, y0, x1, y1 = _bounds(maps["city"])
+    assert (x1 - x0) * (y1 - y0) >= 3e6          # several km²
+    assert sum(p.type.startswith("building") for p in polygons_from_files(additional_files(maps["city"]))) > 400
+
+
+def test_default_type_map_buildings_and_walls_occlude_land_use_does_not(maps):
+    occ = occluders_from_sumocfg(maps["city"])
+    c = occ.classification
+    assert set(c.kept) == {"buildings", "walls"}
+    assert c.ignored["landuse"] == 3 and c.ignored["natural"] >= 1 and c.ignored["parking"] == 1
+    assert c.ignored["lines"] >= 4            # tree rows and the unfilled forest outline
+    assert not c.unknown_types
+    assert not any(i.startswith(("landuse", "natural", "residential", "amenity")) for i in occ.ids)
+    line = c.summary()
+    assert line.startswith(f"occluders: {c.kept['buildings']} buildings, {c.kept['walls']} walls; ignored: ")
+    assert "3 landuse" in line and "lines" in line
+    # the old behaviour, on request: every filled polygon blocks sight
+    every = occluders_from_sumocfg(maps["city"], type_map=load_type_map("all"))
+    assert len(every) == len(occ) + 6     # + three land use, water, parking, park
+
+
+def test_user_type_map_file(tmp_path, maps):
+    f = tmp_path / "occ.map"
+    f.write_text("# mine\nbuilding.house  occlude houses\nlanduse.grass occlude\nbuilding* ignore\n")
+    occ = occluders_from_sumocfg(maps["grid"], type_map=load_type_map(f))
+    c = occ.classification
+    assert set(c.kept) == {"houses", "landuse"} and c.kept["landuse"] == 1
+    assert c.ignored["building"] > 0 and "barrier.wall" in c.unknown_types
+    assert "unknown (" in c.summary()
+    bad = tmp_path / "bad.map"
+    bad.write_text("building* block\n")
+    with pytest.raises(ValueError, match="bad.map:1"):
+        load_type_map(bad)
+    with pytest.raises(FileNotFoundError):
+        load_type_map(tmp_path / "missing.map")
+    assert OccluderTypeMap.only_types(["building"]).decide("building").occlude
+
+
+def test_polygons_larger_than_the_region_are_clipped():
+    huge = np.array([[-5000.0, -5000.0], [5000.0, -5000.0], [5000.0, 5000.0], [-5000.0, 5000.0]])
+    c = clip_polygon_to_box(huge, (0.0, 0.0, 100.0, 50.0))
+    assert c[:, 0].min() == 0 and c[:, 0].max() == 100 and c[:, 1].max() == 50
+    tri = np.array([[50.0, -10.0], [60.0, 10.0], [40.0, 10.0]])      # crosses y = 0
+    ct = clip_polygon_to_box(tri, (0.0, 0.0, 100.0, 50.0))
+    assert (ct[:, 1] >= 0).all() and len(ct) == 4
+    assert len(clip_polygon_to_box(huge + 20000.0, (0.0, 0.0, 1.0, 1.0))) == 0
+
+
+def test_occluders_clipped_to_a_box_match_between_libsumo_and_sumolib(maps):
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    box = (100.0, 100.0, 250.0, 250.0)
+    files = occluders_from_sumocfg(maps["grid"], box=box)
+    with SumoWorld(maps["grid"], seed=1, connected="none", occluder_box=box) as w:
+        live = w.occluders
+    assert live.ids == files.ids and 0 < len(live) < 40
+    assert live.classification.outside > 0
+    for p in live.polygons:
+        assert p[:, 0].min() >= 100 and p[:, 0].max() <= 250
+
+
+def test_region_flag_and_memory_bound(maps):
+    assert parse_region("auto") == ("auto", 200.0) and parse_region("auto:300") == ("auto", 300.0)
+    assert parse_region("1,2,3") .radius == 3 and parse_region("0,0,10,20").bbox() == (0, 0, 10, 20)
+    with pytest.raises(ValueError, match="--region"):
+        parse_region("0,0,-1,5")
+    x0, y0, x1, y1 = _bounds(maps["city"])
+    with pytest.raises(RegionTooLarge, match="--region auto"):
+        check_region_cells((x0, y0, x1, y1), 0.5, 50.0)
+    r = auto_region(maps["city"], net_file_of(maps["city"]))
+    bx0, by0, bx1, by1 = r.bbox()
+    assert bx1 - bx0 == 200 and x0 <= bx0 and bx1 <= x1 + 10
+    assert check_region_cells(r.bbox(), 0.5, 50.0) <= 600 * 600
+
+
+def test_count_keeps_n_connected_in_the_region(maps):
+    """count:4 in a region: 4 connected vehicles inside at every step once traffic has
+    settled; those that leave are replaced (new station ids), none comes back."""
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    cfg = maps["grid"]
+    region = auto_region(cfg, net_file_of(cfg), 150.0)
+    with SumoWorld(cfg, seed=3, connected="count:4", count_region=region) as w:
+        w.step(300)
+        inside, stations, owner = [], set(), {}
+        for _ in range(200):
+            v = w.step()
+            c = v["connected"]
+            inside.append(int(np.count_nonzero(c & region.contains(v["x"], v["y"]))))
+            assert not (c & ~region.contains(v["x"], v["y"])).any()     # left: no longer connected
+            for vid, sid in zip(v["id"][c], v["station_id"][c]):
+                assert owner.setdefault(int(sid), str(vid)) == str(vid)  # a station is one vehicle
+            stations |= set(int(s) for s in v["station_id"][c])
+    assert min(inside) == 4 and max(inside) == 4
+    assert len(stations) > 4          # replacements happened
