@@ -1,4 +1,8 @@
-"""cp-demo: a full local Collective Perception run on the shipped roundabout.
+"""cp-demo: a full local Collective Perception run on the shipped roundabout or any scenario.
+
+    cp-demo                                  # the roundabout, its six connected vehicles
+    cp-demo --sumocfg gen:city --agents 6    # a generated 3.4 km² map: count:6 in --region auto
+    cp-demo --sumocfg my/x.sumocfg --region 100,100,300,300
 
 Starts an embedded Zenoh router (in this process), cp-sim (SUMO in real time), one
 cp-agent process per connected vehicle, cp-fusion and cp-record, shows progress, then
@@ -71,7 +75,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="embedded router endpoint (default: a free tcp/127.0.0.1 port)")
     p.add_argument("--no-record", action="store_true", help="skip the MCAP recorder")
+    p.add_argument("--sumocfg", default=None, metavar="PATH|gen:NAME",
+                   help="any SUMO scenario instead of the roundabout (gen:NAME: a generated test map); its "
+                        "--agents connected vehicles are kept inside --region (count:N), SUMO settles 60 s first")
+    p.add_argument("--region", default="auto", metavar="auto|X0,Y0,X1,Y1",
+                   help="with --sumocfg: the region scored and fused (auto: where the routes are densest, one "
+                        "fusion grid wide)")
     return p
+
+
+@dataclass
+class Scene:
+    """What the demo runs: the scenario, its fused and scored region, cp-sim's extra flags."""
+
+    name: str
+    net: Path
+    region: object                 # sim_bridge.evaluate.aoi.Region
+    sim_flags: list[str]
+    settle_s: float = 0.0          # cp-sim steps this long before the run (stamps include it)
+
+
+def scene_of(args: argparse.Namespace) -> Scene:
+    from sim_bridge.evaluate.aoi import Region, net_file_of
+    from sim_bridge.world.sumo_world import SCENARIOS
+
+    if args.sumocfg is None:
+        flags = ["--connected", "type:connected" if args.agents == 6 else f"count:{args.agents}"]
+        return Scene("roundabout", SCENARIOS / "roundabout" / "roundabout.net.xml", Region(0.0, 0.0, 60.0), flags)
+    from sim_bridge.evaluate.maps import resolve_sumocfg
+    from sim_bridge.world.region import auto_region, parse_region
+
+    cfg = resolve_sumocfg(args.sumocfg).resolve()
+    side = args.grid_size * args.resolution * 0.8
+    want = parse_region(args.region)
+    region = auto_region(cfg, net_file_of(cfg), side) if isinstance(want, tuple) or want == "net" else want
+    x0, y0, x1, y1 = region.bbox()
+    flags = ["--sumocfg", str(cfg), "--connected", f"count:{args.agents}", "--settle", "60",
+             "--region", f"{x0:g},{y0:g},{x1:g},{y1:g}" if region.radius is None else
+             f"{region.cx:g},{region.cy:g},{region.radius:g}"]
+    return Scene(cfg.stem, net_file_of(cfg), region, flags, settle_s=60.0)
 
 
 class Demo:
@@ -89,6 +131,7 @@ class Demo:
         self.unc_by_seq: dict[int, models.UncertaintyMap] = {}
         self.t0_ns: int | None = None  # the run clock at simulation step 0
         self.step_ns = 100_000_000  # the shipped scenario's step; updated from the Clock
+        self.scene = scene_of(args)
 
     def start(self, name: str, *cmd: str) -> None:
         log = open(self.out / "logs" / f"{name}.log", "wb")
@@ -104,14 +147,11 @@ class Demo:
 
     # -- metrics -----------------------------------------------------------------
     def _aoi(self, spec) -> np.ndarray:
-        from sim_bridge.evaluate.aoi import Region, region_mask, road_surface
+        from sim_bridge.evaluate.aoi import region_mask, road_surface
 
         k = (spec.origin_x, spec.origin_y, spec.resolution, spec.width, spec.height)
         if k not in self._aoi_cache:
-            from sim_bridge.world.sumo_world import SCENARIOS
-
-            net = SCENARIOS / "roundabout" / "roundabout.net.xml"
-            self._aoi_cache[k] = road_surface(net, spec) & region_mask(spec, Region(0.0, 0.0, 60.0))
+            self._aoi_cache[k] = road_surface(self.scene.net, spec) & region_mask(spec, self.scene.region)
         return self._aoi_cache[k]
 
     def score(self, g: models.FusedGrid) -> None:
@@ -152,7 +192,8 @@ class Demo:
                 self.truth.append(r.msg)
                 if self.t0_ns is None and r.msg.step > 0:
                     # step k is stamped k step-lengths after step 0; the clock gives the length
-                    self.t0_ns = r.msg.time_ns - r.msg.step * self.step_ns
+                    settle = int(round(self.scene.settle_s * 1e9 / self.step_ns))
+                    self.t0_ns = r.msg.time_ns - (r.msg.step - settle) * self.step_ns
         for r in inboxes["unc"].drain():
             if r.msg is not None:
                 self.unc_by_seq[r.msg.header.seq] = r.msg
@@ -186,7 +227,8 @@ class Demo:
         log = self.log
         log.info("output folder %s; embedded router on %s", self.out, self.endpoint)
         with Bus(BusConfig(mode="router", listen=[self.endpoint])) as bus:
-            s = "roundabout"
+            s = self.scene.name
+            cx, cy = self.scene.region.cx, self.scene.region.cy
             inboxes = {
                 "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
                 "truth": bus.subscribe(keys.truth(s), maxsize=1000),
@@ -199,7 +241,7 @@ class Demo:
             if not a.no_record:
                 self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
             self.start("fusion", _bin("cp-fusion"), "--scenario", s, "--static-map", "truth",
-                       "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed))
+                       "--center", f"{cx:g},{cy:g}", "--grid-size", str(a.grid_size), "--resolution", str(a.resolution), "--seed", str(a.seed))
             for sid in range(1, a.agents + 1):
                 self.start(f"agent{sid}", _bin("cp-agent"), "--scenario", s, "--station-id", str(sid),
                            "--source", "sim", "--rate-hz", str(a.rate_hz), "--delay-ms", str(a.delay_ms),
@@ -207,8 +249,7 @@ class Demo:
             # the simulator waits until every agent process is alive, then starts the clock
             self.start("sim", _bin("cp-sim"), "--scenario", s, "--pace", "realtime", "--duration",
                        str(a.duration), "--seed", str(a.seed), "--loc-noise", str(a.loc_noise),
-                       "--connected", "type:connected" if a.agents == 6 else f"count:{a.agents}",
-                       "--wait-agents", str(a.agents),
+                       *self.scene.sim_flags, "--wait-agents", str(a.agents),
                        "--wait-timeout", "60")
             t_wall0 = time.monotonic()
             last = 0.0
@@ -311,7 +352,7 @@ class Demo:
         print(f"messages:           {s['cpm_total']} CPMs, {s['grids']} fused grids")
         print(f"rejected:           {sum(s['rejected_at_fusion'].values())} at fusion, "
               f"{sum(s['rejected_at_observer'].values())} at observer; stale agent-steps {s['stale_at_fusion']}")
-        print(f"FoV coverage:       {s['fov_coverage']:.3f} of the roundabout's road surface (mean over "
+        print(f"FoV coverage:       {s['fov_coverage']:.3f} of the {self.scene.name} region's road surface (mean over "
               f"{s['scored_frames']} frames)")
         print(f"occupied:           recall {s['occ_recall']:.3f}  precision {s['occ_precision']:.3f}")
         print(f"unoccupied:         recall {s['unocc_recall']:.3f}  precision {s['unocc_precision']:.3f}")

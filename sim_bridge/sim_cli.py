@@ -24,6 +24,7 @@ from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 
 from .world import wire
 from .world.sensors import SensorConfig, SensorScene, VirtualSensor
+from .world.region import crop_rows, keep_box
 from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
 
 log = logging.getLogger("cp-sim")
@@ -151,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "and stamp clock, truth and views in UTC (use with --pace realtime)")
     p.add_argument("--real-timeout", type=float, default=2.0,
                    help="hybrid: remove a real vehicle's mirror after this many s without a CPM")
+    p.add_argument("--region", default=None, metavar="X0,Y0,X1,Y1|CX,CY,R|auto[:SIDE]",
+                   help="count:N keeps N connected vehicles inside this region (default: the whole network); "
+                        "a vehicle that leaves hands its station id to one inside")
+    p.add_argument("--settle", type=float, default=0.0, metavar="S",
+                   help="run SUMO this many simulated seconds (as fast as possible, nothing published) "
+                        "before the run: imported and generated scenarios start empty")
     p.add_argument("--occluder-map", default=None, metavar="default|all|FILE",
                    help="which polygon types block sight: the built-in map (buildings, walls; not land use, "
                         "vegetation, water, parking, lines), all filled polygons, or a rules file "
@@ -183,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
 
     occl_map = load_type_map(args.occluder_map)
     parse_connected(args.connected)  # fail early on a bad spec
+    count_region = _count_region(args.region, cfg_path, args.connected)
     stop = _Stop()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
@@ -206,8 +214,15 @@ def run(args: argparse.Namespace) -> int:
         sync_waits = sync_timeouts = 0
 
         world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
-                          step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map)
+                          step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map,
+                          count_region=count_region, count_reuse_ids=True,
+                          occluder_box=keep_box(count_region, sensor_cfg.range_m))
         log.info("%s", world.occluders.classification.summary())
+        if args.settle > 0:
+            world.step(int(round(args.settle / args.step_length)))
+            log.info("settled %.0f s: %d vehicles", args.settle, len(world.vehicles))
+        k0 = world.step_count   # the run's steps are counted (and paced) from here
+        truth_box = keep_box(count_region, sensor_cfg.range_m)  # truth: the region and what it can see
         occluders = wire.occluder_models(world.occluders)
         sensors: dict[int, VirtualSensor] = {}
         k_clock, k_truth = keys.clock(args.scenario), keys.truth(args.scenario)
@@ -240,12 +255,12 @@ def run(args: argparse.Namespace) -> int:
         step_dt = args.step_length / max(args.rt_factor, 1e-9)
         try:
             while not stop.flag:
-                if n_steps is not None and world.step_count >= n_steps:
+                if n_steps is not None and world.step_count - k0 >= n_steps:
                     break
                 if n_steps is None and world.step_count > 0 and world.min_expected() == 0:
                     break
                 if args.pace == "realtime":
-                    deadline = t0 + (world.step_count + 1) * step_dt
+                    deadline = t0 + (world.step_count - k0 + 1) * step_dt
                     now = time.monotonic()
                     if deadline > now:
                         time.sleep(deadline - now)
@@ -259,7 +274,8 @@ def run(args: argparse.Namespace) -> int:
                                                                  args.rt_factor))
                 sent["clock"] += 1
                 if step % max(args.truth_every, 1) == 0:
-                    sent["bytes"] += bus.publish(k_truth, wire.ground_truth(v, t_ns, step, occluders))
+                    sent["bytes"] += bus.publish(k_truth, wire.ground_truth(crop_rows(v, truth_box), t_ns, step,
+                                                                            occluders))
                     sent["truth"] += 1
                 if args.truth_grid_every > 0 and step % args.truth_grid_every == 0:
                     sent["bytes"] += bus.publish(k_tgrid, wire.truth_grid_msg(v, t_ns, step, tgrid_spec))
@@ -283,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
                                       t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, stop)
                         sync_waits += w
                         sync_timeouts += to
-                if step == int(round(10.0 / args.step_length)) and not world.stations:
+                if step - k0 == int(round(10.0 / args.step_length)) and not world.stations:
                     log.warning("no connected vehicle after 10 s simulated: check --connected %s "
                                 "(ids:a,b | type:NAME | count:N)", args.connected)
                 if args.pace == "lockstep" and args.step_delay_ms > 0:
@@ -339,6 +355,21 @@ def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: in
         alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
         pending = {s for s in pending & alive if latest.get(s, -1) < need_ns}
     return 1, 0
+
+
+def _count_region(text: str | None, sumocfg: Path, connected: str):
+    """--region for the count:N rule (None: the whole network)."""
+    if text is None:
+        return None
+    from .evaluate.aoi import net_file_of
+    from .world.region import auto_region, parse_region
+
+    r = parse_region(text)
+    if r == "net":
+        return None
+    if isinstance(r, tuple):
+        return auto_region(sumocfg, net_file_of(sumocfg), r[1])
+    return r
 
 
 def _truth_grid_spec(text: str):

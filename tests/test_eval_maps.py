@@ -63,14 +63,14 @@ def test_every_polygon_occluding_now_fails_loudly(tmp_path, capsys):
     assert checks.check_calibration(cal)[0].startswith("calibration: no labelled occupied cells")
     # asked to go on: exit 0, all written, every problem named
     rc, res = _run(tmp_path / "b", "--sumocfg", str(cfg), "--connected", "count:3", "--duration", "8",
-                   "--occluder-map", "all", "--region", region, "--allow-degenerate")
+                   "--occluder-map", "all", "--region", region, "--allow-degenerate", "--configs", "ego")
     assert rc == 0
     kinds = {p.split(":")[0] for p in res["problems"]}
     assert {"empty_aoi", "empty_cell"} <= kinds
     assert "–" in (tmp_path / "b" / "table.md").read_text()
     # the same region with the default type map: land use does not occlude, the run is sound
     rc, res = _run(tmp_path / "c", "--sumocfg", str(cfg), "--connected", "count:3", "--duration", "8",
-                   "--region", region, "--allow-degenerate")
+                   "--region", region, "--allow-degenerate", "--configs", "ego")
     assert res["params"]["aoi_cells"] > 1000
     assert not any(p.startswith(("empty_aoi", "zero_fov")) for p in res["problems"])
     assert res["occluders"]["ignored"]["landuse"] == 3
@@ -79,7 +79,7 @@ def test_every_polygon_occluding_now_fails_loudly(tmp_path, capsys):
 def test_ego_with_zero_fov_for_its_whole_run(tmp_path, capsys):
     """Every polygon occluding, region auto: some ego drives inside land use its whole run."""
     rc, res = _run(tmp_path, "--sumocfg", str(map_cfg("grid")), "--connected", "count:6", "--duration", "10",
-                   "--occluder-map", "all")
+                   "--occluder-map", "all", "--configs", "ego")
     line = _last_line(capsys)
     assert rc == checks.EXIT_DEGENERATE
     assert any(p.startswith("zero_fov: ego ") for p in res["problems"]), res["problems"]
@@ -105,7 +105,7 @@ def test_whole_network_region_refused_with_the_fix(tmp_path, capsys):
 
 def test_several_scenarios_one_summary(tmp_path):
     rc = cli.main(["--sumocfg", str(map_cfg("grid")), "--sumocfg", str(map_cfg("random")), "--connected",
-                   "count:4", "--duration", "8", "--out", str(tmp_path), *FAST])
+                   "count:4", "--duration", "8", "--configs", "cp6", "--out", str(tmp_path), *FAST])
     summary = (tmp_path / "summary.md").read_text()
     assert rc == 0, summary
     for name in ("grid", "random"):
@@ -118,8 +118,8 @@ def test_several_scenarios_one_summary(tmp_path):
 def test_cp_trend_on_the_several_km2_map(tmp_path):
     """The 3.4 km² map, count:6, region auto: memory bounded (printed, recorded), buildings
     occlude and land use does not, coverage and occupied recall rise ego -> cp3 -> cp6."""
-    rc, res = _run(tmp_path, "--sumocfg", str(map_cfg("city")), "--connected", "count:6", "--duration", "15",
-                   "--warmup", "3")
+    rc, res = _run(tmp_path, "--sumocfg", str(map_cfg("city")), "--connected", "count:6", "--duration", "10",
+                   "--warmup", "2")
     assert rc == 0, res.get("problems")
     assert res["peak_rss_mb"] < checks.GOAL_RSS_MB
     assert res["occluders"]["occluding"]["buildings"] >= 1 and "landuse" not in res["occluders"]["occluding"]

@@ -39,7 +39,9 @@ def test_quick_evaluation(tmp_path):
     for f in ("table.md", "metrics_vs_noise.png", "coverage_over_time.png",
               "snapshot_ego.png", "snapshot_cp3.png", "snapshot_cp6.png"):
         assert (out / f).stat().st_size > 0, f
-    assert "CP (6 agents)" in (out / "table.md").read_text()
+    # the table names the agents actually fused: all six connected vehicles drive the whole run
+    assert res["agents_per_config"]["cp6"] == pytest.approx(6.0, abs=0.05)
+    assert "cp6 (6.0 agents)" in (out / "table.md").read_text()
 
 
 def test_mcap_log_evaluation(tmp_path):

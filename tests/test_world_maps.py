@@ -130,3 +130,20 @@ def test_count_keeps_n_connected_in_the_region(maps):
             stations |= set(int(s) for s in v["station_id"][c])
     assert min(inside) == 4 and max(inside) == 4
     assert len(stations) > 4          # replacements happened
+
+
+def test_demo_runs_on_a_generated_map(tmp_path):
+    """cp-demo --sumocfg: the live chain (router, cp-sim with count:3 in the region after a
+    settle, three cp-agent processes, cp-fusion centred on the region) on a generated map."""
+    import json
+    import subprocess
+
+    from conftest import console
+
+    r = subprocess.run([console("cp-demo"), "--sumocfg", str(map_cfg("spider")), "--agents", "3", "--duration", "8",
+                        "--no-record", "--out", str(tmp_path)], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["agents_seen"] == 3 and s["grids"] > 20
+    assert 0.0 < s["fov_coverage"] <= 1.0 and s["occ_recall"] > 0.3
+    assert "of the spider region's road surface" in r.stdout

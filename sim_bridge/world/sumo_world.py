@@ -84,11 +84,13 @@ class SumoWorld:
     def __init__(self, sumocfg: str | os.PathLike, seed: int = 42, connected="type:connected",
                  step_length: float = 0.1, occluder_types: tuple[str, ...] | None = None,
                  occluder_map=None, occluder_box: tuple[float, float, float, float] | None = None,
-                 extra_args: list[str] | None = None, count_region=None) -> None:
+                 extra_args: list[str] | None = None, count_region=None,
+                 count_reuse_ids: bool = False) -> None:
         """``connected="count:N"`` keeps N connected vehicles inside ``count_region`` (anything
         with ``contains(x, y)``; None: the whole network): a connected vehicle that leaves the
         region (or arrives) stops being connected and a vehicle inside takes its place, with a
-        new station id; a vehicle is connected at most once."""
+        new station id (``count_reuse_ids``: the station id it frees, so N long-lived agent
+        processes with ids 1..N keep serving, as cp-sim does); a vehicle is connected at most once."""
         global _ACTIVE
         import libsumo
         from libsumo import constants as tc
@@ -122,6 +124,7 @@ class SumoWorld:
         self._external: set[str] = set()
         self._retired: set[str] = set()        # count:N vehicles that were connected once
         self._count_region = count_region
+        self._count_reuse = bool(count_reuse_ids)
         self.arrived: list[str] = []
         if self.connected_spec.kind == "ids":
             for k, vid in enumerate(self.connected_spec.ids):
@@ -183,6 +186,13 @@ class SumoWorld:
                     self._station[vid] = self._next_station
                     self._next_station += 1
 
+    def _new_count_station(self) -> int:
+        if self._count_reuse:
+            used = set(self._station.values())
+            return next(i for i in range(1, self.connected_spec.count + len(used) + 2) if i not in used)
+        self._next_station += 1
+        return self._next_station - 1
+
     def _keep_count(self) -> None:
         """The count:N rule on the current table (see ``__init__``)."""
         v = self.vehicles
@@ -198,8 +208,7 @@ class SumoWorld:
         if need > 0:
             cand = [str(i) for i in v["id"][~v["connected"] & inside & ~v["external"]] if str(i) not in self._retired]
             for k in sorted(self._rng.permutation(len(cand))[:need]):
-                self._station[cand[k]] = self._next_station
-                self._next_station += 1
+                self._station[cand[k]] = self._new_count_station()
         v["station_id"] = [self._station.get(str(i), 0) for i in v["id"]]
         v["connected"] = v["station_id"] > 0
 
