@@ -46,7 +46,8 @@ def _one(name: str, flags: list[str], out: Path) -> dict:
     res = json.loads((out / name / "results.json").read_text())
     sim_s = float(res["params"]["duration_s"])
     wall = float(res["timing_s"]["total_with_outputs"])
-    return {"name": name, "sumocfg": res["params"]["sumocfg"], "area_km2": _net_area_km2(res["params"]["sumocfg"]),
+    cpu = float(res["timing_s"]["cpu"])
+    return {"cpu_s": cpu, "cpu_per_sim_s": cpu / sim_s,"name": name, "sumocfg": res["params"]["sumocfg"], "area_km2": _net_area_km2(res["params"]["sumocfg"]),
             "region": res["params"]["region"], "peak_rss_mb": float(res["peak_rss_mb"]), "wall_s": wall,
             "sim_s": sim_s, "s_per_sim_s": wall / sim_s, "agents": res.get("agents_per_config", {})}
 
@@ -62,18 +63,20 @@ def main(argv: list[str] | None = None) -> int:
     rows = [_one("roundabout", common, out),
             _one("city", city + ["--range", "30", "--region", "auto:120"], out),
             _one("city-defaults", city, out)]
-    base = rows[0]["s_per_sim_s"]
-    print("scenario | network km² | region | peak RSS MB | wall s | s per simulated s | time ratio")
-    print("---|---:|---|---:|---:|---:|---:")
+    base = rows[0]["cpu_per_sim_s"]
+    print("scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "
+          "| time ratio")
+    print("---|---:|---|---:|---:|---:|---:|---:|---:")
     for r in rows:
         reg = r["region"]
         rtxt = f"disc r={reg['radius']:g} m" if reg["radius"] else "{:.0f} x {:.0f} m".format(
             reg["rect"][2] - reg["rect"][0], reg["rect"][3] - reg["rect"][1])
-        print(f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | "
-              f"{r['s_per_sim_s']:.2f} | {r['s_per_sim_s'] / base:.2f}")
+        print(f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | "
+              f"{r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['cpu_per_sim_s']:.2f} | "
+              f"{r['cpu_per_sim_s'] / base:.2f}")
     city = rows[1]
     ok_mem = max(r["peak_rss_mb"] for r in rows[1:]) <= GOAL_RSS_MB
-    ok_time = city["s_per_sim_s"] / base <= GOAL_TIME_RATIO
+    ok_time = city["cpu_per_sim_s"] / base <= GOAL_TIME_RATIO
     print(f"goals: peak <= {GOAL_RSS_MB:.0f} MB: {'met' if ok_mem else 'MISSED'}; time <= {GOAL_TIME_RATIO:g}x the "
           f"roundabout per simulated second (city, like for like): {'met' if ok_time else 'MISSED'}")
     return 0

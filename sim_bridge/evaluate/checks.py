@@ -21,7 +21,8 @@ import math
 
 import numpy as np
 
-__all__ = ["EXIT_DEGENERATE", "fail_line", "check_aoi", "check_calibration", "check_count", "check_results",
+__all__ = ["EXIT_DEGENERATE", "fail_line", "describe_world", "world_problems", "check_aoi", "cpu_seconds",
+           "peak_rss_mb", "check_calibration", "check_count", "check_results",
            "agents_per_config", "COUNT_MIN_SHARE"]
 
 EXIT_DEGENERATE = 3
@@ -48,6 +49,28 @@ def check_aoi(world) -> list[str]:
         return []
     return ["empty_aoi: the region holds no drivable cell that is not an occluder (region "
             f"{world.region.to_dict()}): pass --region auto or one on the roads, and check --occluder-map"]
+
+
+def describe_world(world) -> str:
+    """Print (stderr) what the run loaded: occluders, region, connected vehicles; returns the
+    occluder line."""
+    import sys
+
+    c = world.occluders.classification
+    line = c.summary() if c is not None else f"occluders: {len(world.occluders)} from the log"
+    print(f"cp-eval: {line}", file=sys.stderr)
+    print(f"cp-eval: region {world.region.to_dict()}, {int(world.aoi.sum())} AOI cells, "
+          f"{len(world.stations)} connected vehicles over the run", file=sys.stderr)
+    return line
+
+
+def world_problems(world, p) -> list[str]:
+    """The checks that need only the simulated world (before any fusion run)."""
+    from .runner import fusion_steps
+
+    steps = fusion_steps(p, len(world.tables))
+    scored = np.array([(k + 1) * world.step_s >= p.warmup_s for k in steps], dtype=bool)
+    return check_aoi(world) + check_count(world, p, steps, scored)
 
 
 def check_count(world, p, steps: list[int], scored: np.ndarray) -> list[str]:
@@ -127,3 +150,12 @@ def peak_rss_mb() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(own, kids) / 1024.0
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process and its waited-for children, s (a figure a
+    shared machine's other load does not inflate, unlike wall time)."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime

@@ -251,16 +251,8 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
         from .runner import simulate
 
         world = simulate(params)
-    occ_line = world.occluders.classification.summary() if world.occluders.classification else \
-        f"occluders: {len(world.occluders)} from the log"
-    print(f"cp-eval: {occ_line}", file=sys.stderr)
-    print(f"cp-eval: region {world.region.to_dict()}, {int(world.aoi.sum())} AOI cells, "
-          f"{len(world.stations)} connected vehicles over the run", file=sys.stderr)
-    from .runner import fusion_steps
-
-    steps = fusion_steps(params, len(world.tables))
-    scored = np.array([(k + 1) * world.step_s >= params.warmup_s for k in steps], dtype=bool)
-    problems += checks.check_aoi(world) + checks.check_count(world, params, steps, scored)
+    occ_line = checks.describe_world(world)
+    problems += checks.world_problems(world, params)
     if problems and not args.allow_degenerate:
         return _partial(out, {"problems": problems, "stations": world.stations}, problems)
     calibration = None
@@ -313,6 +305,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
         files = write_all(res, out, (x0, y0, x1, y1))
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
     res["peak_rss_mb"] = checks.peak_rss_mb()
+    res["timing_s"]["cpu"] = checks.cpu_seconds()
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
     public = {k: v for k, v in res.items() if not k.startswith("_")}
