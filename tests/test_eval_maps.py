@@ -127,5 +127,6 @@ def test_cp_trend_on_the_several_km2_map(tmp_path):
     t = res["table"]
     for m in ("fov", "occ_recall"):
         assert t["ego"]["0"][m] < t["cp3"]["0"][m] < t["cp6"]["0"][m], (m, t)
-    assert res["agents_per_config"]["cp6"] == pytest.approx(6.0, abs=0.2)
-    assert "cp6 (6.0 agents)" in (tmp_path / "table.md").read_text()
+    n6 = res["agents_per_config"]["cp6"]
+    assert n6 == pytest.approx(6.0, abs=0.2)          # count:6 held in the region
+    assert f"cp6 ({n6:.1f} agents)" in (tmp_path / "table.md").read_text()

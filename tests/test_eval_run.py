@@ -39,9 +39,10 @@ def test_quick_evaluation(tmp_path):
     for f in ("table.md", "metrics_vs_noise.png", "coverage_over_time.png",
               "snapshot_ego.png", "snapshot_cp3.png", "snapshot_cp6.png"):
         assert (out / f).stat().st_size > 0, f
-    # the table names the agents actually fused: all six connected vehicles drive the whole run
-    assert res["agents_per_config"]["cp6"] == pytest.approx(6.0, abs=0.05)
-    assert "cp6 (6.0 agents)" in (out / "table.md").read_text()
+    # the table names the agents actually fused (six connected vehicles, present nearly all the run)
+    n6 = res["agents_per_config"]["cp6"]
+    assert 5.5 <= n6 <= 6.0 and res["agents_per_config"]["ego"] == 1.0
+    assert f"cp6 ({n6:.1f} agents)" in (out / "table.md").read_text()
 
 
 def test_mcap_log_evaluation(tmp_path):

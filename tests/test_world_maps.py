@@ -147,3 +147,27 @@ def test_demo_runs_on_a_generated_map(tmp_path):
     assert s["agents_seen"] == 3 and s["grids"] > 20
     assert 0.0 < s["fov_coverage"] <= 1.0 and s["occ_recall"] > 0.3
     assert "of the spider region's road surface" in r.stdout
+
+
+def test_evaluation_world_holds_no_per_step_grid(maps):
+    """On the 3.4 km² map: truth is rasterised per frame (a few cached), vehicle rows and
+    occluders are cut to the region's box, the fusion grid covers the region only."""
+    from sim_bridge.evaluate.runner import EvalParams, simulate
+    from sim_bridge.world.region import keep_box
+    from sim_bridge.world.sensors import SensorConfig
+    from sim_bridge.world.truth import TruthFrames
+
+    cfg = maps["city"]
+    region = auto_region(cfg, net_file_of(cfg))
+    p = EvalParams(sumocfg=cfg, duration_s=2.0, region=region, connected="count:6", settle_s=30.0,
+                   sensor=SensorConfig(range_m=50.0), progress=False)
+    world = simulate(p)
+    assert isinstance(world.truth, TruthFrames)
+    for k in range(len(world.tables)):
+        assert world.truth[k].shape == world.aoi.shape
+    assert len(world.truth._cache) <= world.truth.keep
+    assert world.spec.width * world.spec.height <= 600 * 600
+    x0, y0, x1, y1 = keep_box(region, 50.0)
+    for t in world.tables:
+        assert ((t["x"] >= x0) & (t["x"] <= x1)).all() and ((t["y"] >= y0) & (t["y"] <= y1)).all()
+    assert 0 < len(world.occluders) < 200          # of 1116 on the whole map

@@ -47,7 +47,8 @@ def _one(name: str, flags: list[str], out: Path) -> dict:
     sim_s = float(res["params"]["duration_s"])
     wall = float(res["timing_s"]["total_with_outputs"])
     cpu = float(res["timing_s"]["cpu"])
-    return {"cpu_s": cpu, "cpu_per_sim_s": cpu / sim_s,"name": name, "sumocfg": res["params"]["sumocfg"], "area_km2": _net_area_km2(res["params"]["sumocfg"]),
+    ours = cpu - float(res["timing_s"]["cpu_sumo_step"])
+    return {"cpu_s": cpu, "cpu_per_sim_s": cpu / sim_s, "ours_per_sim_s": ours / sim_s,"name": name, "sumocfg": res["params"]["sumocfg"], "area_km2": _net_area_km2(res["params"]["sumocfg"]),
             "region": res["params"]["region"], "peak_rss_mb": float(res["peak_rss_mb"]), "wall_s": wall,
             "sim_s": sim_s, "s_per_sim_s": wall / sim_s, "agents": res.get("agents_per_config", {})}
 
@@ -64,16 +65,17 @@ def main(argv: list[str] | None = None) -> int:
             _one("city", city + ["--range", "30", "--region", "auto:120"], out),
             _one("city-defaults", city, out)]
     base = rows[0]["cpu_per_sim_s"]
+    ours0 = rows[0]["ours_per_sim_s"]
     print("scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "
-          "| time ratio")
-    print("---|---:|---|---:|---:|---:|---:|---:|---:")
+          "| time ratio | ratio without SUMO's own step")
+    print("---|---:|---|---:|---:|---:|---:|---:|---:|---:")
     for r in rows:
         reg = r["region"]
         rtxt = f"disc r={reg['radius']:g} m" if reg["radius"] else "{:.0f} x {:.0f} m".format(
             reg["rect"][2] - reg["rect"][0], reg["rect"][3] - reg["rect"][1])
         print(f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | "
               f"{r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['cpu_per_sim_s']:.2f} | "
-              f"{r['cpu_per_sim_s'] / base:.2f}")
+              f"{r['cpu_per_sim_s'] / base:.2f} | {r['ours_per_sim_s'] / ours0:.2f}")
     city = rows[1]
     ok_mem = max(r["peak_rss_mb"] for r in rows[1:]) <= GOAL_RSS_MB
     ok_time = city["cpu_per_sim_s"] / base <= GOAL_TIME_RATIO

@@ -108,9 +108,17 @@ def agents_per_config(res: dict, world, p) -> dict[str, float]:
         sel = np.array([bool(world.in_region[r["ego"]][k]) for k in steps]) & scored
         if not sel.any():
             continue
-        n = sum(world.present[m][steps] for m in r["members"])
+        n = sum(_on_grid(world, m)[steps] for m in r["members"])
         out.setdefault(r["config"], []).append(float(np.mean(n[sel])))
     return {c: float(np.mean(v)) for c, v in out.items()}
+
+
+def _on_grid(world, station: int) -> np.ndarray:
+    """Per step: the station is present and on the fusion grid (what fuse_run fuses)."""
+    gx0, gy0, gx1, gy1 = world.spec.extent
+    x = np.nan_to_num(world.pos[station][:, 0], nan=np.inf)
+    y = np.nan_to_num(world.pos[station][:, 1], nan=np.inf)
+    return world.present[station] & (x >= gx0) & (x < gx1) & (y >= gy0) & (y < gy1)
 
 
 def check_results(res: dict) -> list[str]:

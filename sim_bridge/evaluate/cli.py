@@ -223,8 +223,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
                 raise
     from .maps import resolve_region
 
-    region = resolve_region(args, sumocfg if args.mcap is None else None, ROUNDABOUT_REGION if roundabout else None,
-                            rng, args.resolution)
+    region = resolve_region(args, sumocfg, ROUNDABOUT_REGION if roundabout else None, rng, args.resolution)
     settle = args.settle if args.settle is not None else (0.0 if roundabout else 60.0)
     params = EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
                         configs=configs, variants=tuple(variants), fusion_every=fusion_every,
@@ -306,6 +305,9 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
     res["peak_rss_mb"] = checks.peak_rss_mb()
     res["timing_s"]["cpu"] = checks.cpu_seconds()
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    res["timing_s"]["cpu_sumo_step"] = SumoWorld.sumo_cpu_s
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
     public = {k: v for k, v in res.items() if not k.startswith("_")}

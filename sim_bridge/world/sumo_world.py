@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,9 @@ class SumoWorld:
     """libsumo co-simulation: steps SUMO and exposes the world as arrays."""
 
     EXTERNAL_TYPE = "cp_external"
+    #: CPU seconds spent inside SUMO's own step, summed over every world of this process
+    #: (benchmarks split a run's cost into SUMO's and ours)
+    sumo_cpu_s: float = 0.0
 
     def __init__(self, sumocfg: str | os.PathLike, seed: int = 42, connected="type:connected",
                  step_length: float = 0.1, occluder_types: tuple[str, ...] | None = None,
@@ -216,7 +220,9 @@ class SumoWorld:
         """Advance n steps; returns (and keeps in ``self.vehicles``) the vehicle table."""
         sim = self.traci.simulation
         for _ in range(n):
+            t = time.process_time()
             sim.step()
+            SumoWorld.sumo_cpu_s += time.process_time() - t
             self.step_count += 1
             self._subscribe_new(sim.getDepartedIDList())
             arrived = sim.getArrivedIDList()
