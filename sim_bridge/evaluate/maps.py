@@ -72,7 +72,8 @@ def summary_table(results: dict[str, dict]) -> str:
              "|---|---|---:|" + "---:|" * len(METRICS) + "---|"]
     for name, res in results.items():
         if "table" not in res:
-            lines.append(f"| {name} | – | – | " + " | ".join("–" for _ in METRICS) + f" | {res.get('error', 'failed')} |")
+            why = res["problems"][0] if res.get("problems") else res.get("error", "failed")
+            lines.append(f"| {name} | – | – | " + " | ".join("–" for _ in METRICS) + f" | {why} |")
             continue
         n0 = next(iter(next(iter(res["table"].values()))))
         agents = res.get("agents_per_config", {})
