@@ -6,13 +6,15 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
-
+from cp_schemas.errors import StorageError
 from sim_bridge.mcap_io.replay import replay
 
 
+@cli.entry_point("cp-replay")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser(
         "cp-replay",
@@ -45,16 +47,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         open(args.log, "rb").close()
     except OSError as err:
-        cli.fail(log, f"cannot read {args.log}: {err.strerror or err}", 3)
+        raise StorageError(f"cannot read {args.log}: {err.strerror or err}") from err
     with Bus(bus_config_from_args(args)) as bus:
         bus.declare_alive(args.scenario, "replay", str(bus.session.zid())[:16])
         if stop.wait(args.startup_delay):
             return 0
         if args.drop_when_congested:
-            publish = bus.publish
+            publish: Callable[[str, bytes], object] = bus.publish
         else:
-            def publish(key: str, payload: bytes) -> None:
+            def publish_blocking(key: str, payload: bytes) -> None:
                 bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
+            publish = publish_blocking
         log.info("replaying %s (speed %s)", args.log, "max" if args.as_fast_as_possible else args.speed)
         stats = replay(
             args.log,

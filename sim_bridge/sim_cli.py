@@ -21,6 +21,8 @@ from pathlib import Path
 
 from cp_schemas import keys
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
+from cp_schemas.cli import entry_point
+from cp_schemas.errors import ConfigurationError
 
 from .world import wire
 from .world.sensors import SensorConfig, SensorScene, VirtualSensor
@@ -335,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,
-          stop: "_Stop") -> tuple[int, int]:
+          stop: _Stop) -> tuple[int, int]:
     """Wait until each live agent in ``published`` has a CPM generated at or after need_ns."""
     alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
     pending = {s for s in published & alive if latest.get(s, -1) < need_ns}
@@ -381,9 +383,10 @@ def _truth_grid_spec(text: str):
         half = int(n) * res / 2.0
         return GridSpec(origin_x=cx - half, origin_y=cy - half, resolution=res, width=int(n), height=int(n))
     except ValueError as err:
-        raise SystemExit(f"cp-sim: --truth-grid must be CX,CY,N,RES with N >= 1 and RES > 0 ({err})") from None
+        raise ConfigurationError(f"--truth-grid must be CX,CY,N,RES with N >= 1 and RES > 0 ({err})") from None
 
 
+@entry_point("cp-sim")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import math
 import re
-from datetime import datetime, timezone
-from typing import Annotated, Any, Literal, Union
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_core import PydanticCustomError
@@ -218,7 +218,7 @@ class ObjectRecord(_Pose):
 
     id: Annotated[int, Field(ge=0, le=65535)]
     confidence: Finite = 1.0
-    class_: Union[str, int] = Field("vehicle", alias="class")
+    class_: str | int = Field("vehicle", alias="class")
     age_ms: Annotated[int, Field(ge=-2048, le=2047)] = 0
 
     @field_validator("confidence")
@@ -276,7 +276,7 @@ def parse_stamp(v: Any) -> int:
             dt = datetime.fromisoformat(f"{day}T{tod}{z}")
         except ValueError as e:
             raise _err("bad_stamp", f"stamp {v!r}: {e}") from None
-        ns = int(dt.astimezone(timezone.utc).timestamp()) * 10**9 + int((frac or "0").ljust(9, "0"))
+        ns = int(dt.astimezone(UTC).timestamp()) * 10**9 + int((frac or "0").ljust(9, "0"))
         return parse_stamp(ns)
     raise _err("wrong_type", "stamp must be integer ns or an ISO-8601 UTC string")
 
@@ -285,7 +285,7 @@ class RealRecord(_Strict):
     """One real-vehicle record, format version 1 (see the module docstring)."""
 
     v: int = Field(description="record format version, must be 1")
-    stamp: Union[int, str, float] = Field(description="UTC: integer ns since the epoch or ISO-8601 with zone")
+    stamp: int | str | float = Field(description="UTC: integer ns since the epoch or ISO-8601 with zone")
     frame: Literal["wgs84", "local"]
     ego: EgoRecord
     objects: list[ObjectRecord] = Field(default_factory=list, max_length=models.MAX_OBJECTS)
@@ -304,7 +304,7 @@ class RealRecord(_Strict):
         return parse_stamp(v)
 
     @model_validator(mode="after")
-    def _frames(self) -> "RealRecord":
+    def _frames(self) -> RealRecord:
         self.ego._check_frame(self.frame, "ego", need_yaw=True)
         for i, o in enumerate(self.objects):
             try:
@@ -364,10 +364,14 @@ def _wrap(a: float) -> float:
 
 def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: float | None = None
                    ) -> tuple[float, float, float, float, float]:
-    """(x, y, yaw, vx, vy) in the map frame."""
+    """(x, y, yaw, vx, vy) in the map frame (of a pose ``RealRecord`` has checked with ``_check_frame``)."""
+    yaw: float | None
+    vx: float | None
+    vy: float | None
     if frame == "wgs84":
         if origin is None:
             raise codec.Rejected("no_origin", "", "record is in frame 'wgs84' but no --origin LAT,LON is configured")
+        assert p.lat is not None and p.lon is not None  # _check_frame: wgs84 needs lat and lon
         x, y = origin.to_local(p.lat, p.lon, p.alt)
         if p.heading_deg is not None:
             yaw = origin.yaw_from_heading(p.lat, p.lon, p.heading_deg)
@@ -376,18 +380,20 @@ def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: flo
         else:
             yaw = None
         if p.vx is not None:
+            assert p.vy is not None  # _check_frame: vx and vy go together
             vx, vy = origin.rotate_from(p.lat, p.lon, p.vx, p.vy)
         else:
             vx = vy = None
     else:
+        assert p.x is not None and p.y is not None  # _check_frame: local needs x and y
         x, y, yaw = float(p.x), float(p.y), p.yaw
         vx, vy = p.vx, p.vy
     if yaw is None:
-        if vx is not None and math.hypot(vx, vy) > 0.5:
+        if vx is not None and vy is not None and math.hypot(vx, vy) > 0.5:
             yaw = math.atan2(vy, vx)
         else:
             yaw = default_yaw if default_yaw is not None else 0.0
-    if vx is None:
+    if vx is None or vy is None:  # (both or neither: _check_frame)
         s = p.speed or 0.0
         vx, vy = s * math.cos(yaw), s * math.sin(yaw)
     return x, y, _wrap(yaw), float(vx), float(vy)

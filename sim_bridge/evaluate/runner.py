@@ -30,12 +30,21 @@ from pathlib import Path
 import numpy as np
 
 from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, SensorModel
+from cp_schemas.geometry.grid import GridSpec
 from sim_bridge.world.sensors import Occluders, SensorConfig, SensorScene, VirtualSensor
 from sim_bridge.world.truth import TruthFrames, occluder_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
-from .locaware import (CalSoftCore, CoopLocAwareCore, CoopLocCore, LocAwareCore, RegisterCore, calibrated_table,
-                       soft_bins, _pf_sigma)
+from .locaware import (
+    CalSoftCore,
+    CoopLocAwareCore,
+    CoopLocCore,
+    LocAwareCore,
+    RegisterCore,
+    _pf_sigma,
+    calibrated_table,
+    soft_bins,
+)
 from .metrics import METRICS, auc, metrics_from_counts
 
 __all__ = ["EvalParams", "World", "simulate", "run_evaluation", "VARIANTS", "Progress"]
@@ -112,7 +121,7 @@ class World:
     tables: list[np.ndarray]
     occluders: Occluders
     stations: list[int]
-    spec: object                      # full fusion GridSpec (AOI bbox + sensor range)
+    spec: GridSpec                    # full fusion grid (AOI bbox + sensor range)
     crop: tuple[slice, slice]         # the AOI bbox inside it
     aoi: np.ndarray                   # bool, crop shape
     static: np.ndarray                # bool, full grid
@@ -372,7 +381,7 @@ def _init_worker() -> None:
         import cv2
 
         cv2.setNumThreads(1)
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
 
 
@@ -488,7 +497,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     for v, n, e, c, mem in evals:
         counts = results[(v, n, mem)]
         sel = np.array([world.in_region[e][k] for k in steps]) & scored & (counts[:, 0] >= 0)
-        m = {name: [] for name in METRICS + ("unknown",)}
+        m: dict[str, list[float]] = {name: [] for name in METRICS + ("unknown",)}
         for row in counts[sel]:
             fm = metrics_from_counts(dict(zip(COUNT_KEYS, (int(x) for x in row))))
             for name in m:
@@ -524,7 +533,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
             "stations": world.stations, "egos": egos,
             "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
             "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
-            "soft_calibration": [{"overrides": {k: v for k, v in key[0]}, "noise": key[1],
+            "soft_calibration": [{"overrides": dict(key[0]), "noise": key[1],
                                   **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}}
                                  for key, d in _CALSOFT.items()],
         },
@@ -580,10 +589,11 @@ CALIB_SEED_OFFSET = 1000
 CALIB_DURATION_S = 60.0
 
 
-_CAL: tuple | None = None
+_CAL: tuple[World, EvalParams] | None = None
 
 
 def _calibrate_task(key: tuple) -> tuple:
+    assert _CAL is not None  # set before the pool is started
     world, q = _CAL
     return key, calibrate_soft_model(world, q, key[1], dict(key[0]))
 

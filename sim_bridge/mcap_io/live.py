@@ -8,14 +8,20 @@ live view and the log look the same. Needs the optional ``foxglove-sdk`` package
 from __future__ import annotations
 
 import logging
+from typing import TYPE_CHECKING
 
-from . import foxglove as fx
+from cp_schemas.errors import Unavailable
+
+from . import visuals as fx
+
+if TYPE_CHECKING:  # foxglove-sdk is optional: imported only when a live view starts
+    from foxglove import Channel
 
 log = logging.getLogger("cp-record")
 
 
-class LiveViewUnavailable(RuntimeError):
-    pass
+class LiveViewUnavailable(Unavailable, RuntimeError):
+    """The live Foxglove view cannot start (foxglove-sdk server missing or port taken)."""
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -29,14 +35,14 @@ class LiveView:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "cp-hybrid") -> None:
         try:
-            import foxglove as sdk  # the foxglove-sdk package (not our .foxglove module)
+            import foxglove as sdk
         except ImportError as err:  # pragma: no cover - depends on the environment
             raise LiveViewUnavailable("the live view needs foxglove-sdk: pip install foxglove-sdk") from err
         self._sdk = sdk
         self._ctx = sdk.Context()
         self.server = sdk.start_server(name=name, host=host, port=port, context=self._ctx)
         self.port = self.server.port
-        self._channels: dict[str, object] = {}
+        self._channels: dict[str, Channel] = {}
         log.info("Foxglove live view on ws://%s:%d", host, self.port)
 
     def log(self, topic: str, schema_name: str, data: bytes, log_time_ns: int) -> None:
@@ -50,5 +56,5 @@ class LiveView:
     def close(self) -> None:
         try:
             self.server.stop()
-        except Exception:  # noqa: BLE001 - best effort on shutdown
+        except Exception:
             pass
