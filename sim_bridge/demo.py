@@ -23,12 +23,16 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cp_schemas import cli, grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
+
+if TYPE_CHECKING:
+    from sim_bridge.evaluate.aoi import Region
 
 
 @dataclass
@@ -91,7 +95,7 @@ class Scene:
 
     name: str
     net: Path
-    region: object                 # sim_bridge.evaluate.aoi.Region
+    region: Region
     sim_flags: list[str]
     settle_s: float = 0.0          # cp-sim steps this long before the run (stamps include it)
 

@@ -25,8 +25,8 @@ from cp_schemas.cli import entry_point
 from cp_schemas.errors import ConfigurationError
 
 from .world import wire
-from .world.sensors import SensorConfig, SensorScene, VirtualSensor
 from .world.region import crop_rows, keep_box
+from .world.sensors import SensorConfig, SensorScene, VirtualSensor
 from .world.sumo_world import SumoWorld, parse_connected, scenario_sumocfg
 
 log = logging.getLogger("cp-sim")
@@ -219,7 +219,8 @@ def run(args: argparse.Namespace) -> int:
                           step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map,
                           count_region=count_region, count_reuse_ids=True,
                           occluder_box=keep_box(count_region, sensor_cfg.range_m))
-        log.info("%s", world.occluders.classification.summary())
+        if world.occluders.classification is not None:
+            log.info("%s", world.occluders.classification.summary())
         if args.settle > 0:
             world.step(int(round(args.settle / args.step_length)))
             log.info("settled %.0f s: %d vehicles", args.settle, len(world.vehicles))

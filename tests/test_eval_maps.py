@@ -7,8 +7,8 @@ import json
 import re
 
 import pytest
-
 from helpers.maps import map_cfg
+
 from sim_bridge.evaluate import checks, cli
 
 FAST = ["--noise", "0", "--sensor-model", "paper", "--no-plots", "--no-progress", "--jobs", "1"]
@@ -44,7 +44,7 @@ def test_every_polygon_occluding_now_fails_loudly(tmp_path, capsys):
     from sim_bridge.world.sensors import SensorConfig
 
     cfg = map_cfg("grid")
-    lu = next(p for p in open(cfg.with_suffix("").with_suffix(".poly.xml")).read().split("<poly ")
+    lu = next(p for p in cfg.with_suffix("").with_suffix(".poly.xml").read_text().split("<poly ")
               if 'id="residential_1"' in p)
     xs = [float(v.split(",")[0]) for v in lu.split('shape="')[1].split('"')[0].split()]
     ys = [float(v.split(",")[1]) for v in lu.split('shape="')[1].split('"')[0].split()]

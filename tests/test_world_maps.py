@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sumolib
+from helpers.maps import map_cfg
 
 from sim_bridge.evaluate.aoi import net_file_of
 from sim_bridge.world.mapgen import MAPS
-from sim_bridge.world.occluder_types import (OccluderTypeMap, clip_polygon_to_box, load_type_map)
+from sim_bridge.world.occluder_types import OccluderTypeMap, clip_polygon_to_box, load_type_map
 from sim_bridge.world.occluders import additional_files, occluders_from_sumocfg, polygons_from_files
 from sim_bridge.world.region import RegionTooLarge, auto_region, check_region_cells, parse_region
-from helpers.maps import map_cfg
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_count_keeps_n_connected_in_the_region(maps):
             assert not (c & ~region.contains(v["x"], v["y"])).any()     # left: no longer connected
             for vid, sid in zip(v["id"][c], v["station_id"][c]):
                 assert owner.setdefault(int(sid), str(vid)) == str(vid)  # a station is one vehicle
-            stations |= set(int(s) for s in v["station_id"][c])
+            stations |= {int(s) for s in v["station_id"][c]}
     assert min(inside) == 4 and max(inside) == 4
     assert len(stations) > 4          # replacements happened
 

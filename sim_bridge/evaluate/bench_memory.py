@@ -58,12 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="12 s simulated, noise 0 only")
     p.add_argument("--out", type=Path, default=None, help="keep the cp-eval outputs here")
     args = p.parse_args(argv)
-    common = ["--quick"] + (["--duration", "12", "--noise", "0"] if args.quick else [])
+    common: list[str] = ["--quick"] + (["--duration", "12", "--noise", "0"] if args.quick else [])
     out = args.out or Path(tempfile.mkdtemp(prefix="cp-bench-evalmem-"))
-    city = common + ["--sumocfg", "gen:city", "--connected", "count:6"]
+    city_flags = common + ["--sumocfg", "gen:city", "--connected", "count:6"]
     rows = [_one("roundabout", common, out),
-            _one("city", city + ["--range", "30", "--region", "auto:120"], out),
-            _one("city-defaults", city, out)]
+            _one("city", city_flags + ["--range", "30", "--region", "auto:120"], out),
+            _one("city-defaults", city_flags, out)]
     base = rows[0]["cpu_per_sim_s"]
     ours0 = rows[0]["ours_per_sim_s"]
     print("scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "

@@ -108,7 +108,7 @@ def agents_per_config(res: dict, world, p) -> dict[str, float]:
         sel = np.array([bool(world.in_region[r["ego"]][k]) for k in steps]) & scored
         if not sel.any():
             continue
-        n = sum(_on_grid(world, m)[steps] for m in r["members"])
+        n = np.sum([_on_grid(world, m)[steps] for m in r["members"]], axis=0)
         out.setdefault(r["config"], []).append(float(np.mean(n[sel])))
     return {c: float(np.mean(v)) for c, v in out.items()}
 

@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+from .aoi import Region
+
 __all__ = ["resolve_region", "resolve_sumocfg", "run_many", "summary_table"]
 
 
@@ -30,13 +32,14 @@ def resolve_sumocfg(text: Path | str) -> Path:
     return Path(r.stdout.strip().splitlines()[-1])
 
 
-def resolve_region(args, sumocfg: Path | None, default_region, range_m: float, resolution: float):
+def resolve_region(args, sumocfg: Path | None, default_region, range_m: float, resolution: float) -> Region | None:
     """The evaluated region, or None (the whole network / log extent, size-checked later)."""
     from sim_bridge.world.region import auto_region, check_region_cells, parse_region
     from sim_bridge.world.sumo_world import parse_connected
 
-    from .aoi import Region, net_file_of
+    from .aoi import net_file_of
 
+    region: Region | None
     if args.aoi_radius is not None:
         cx, cy = args.aoi_centre if args.aoi_centre else (0.0, 0.0)
         region = Region(cx, cy, args.aoi_radius)

@@ -126,7 +126,7 @@ class World:
     aoi: np.ndarray                   # bool, crop shape
     static: np.ndarray                # bool, full grid
     region: Region
-    truth: "TruthFrames | dict" = field(default_factory=dict)   # step -> bool crop, on demand
+    truth: TruthFrames | dict = field(default_factory=dict)   # step -> bool crop, on demand
     present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
     in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
     pos: dict[int, np.ndarray] = field(default_factory=dict)       # station -> (steps, 2), NaN absent
@@ -134,10 +134,9 @@ class World:
 
 def simulate(p: EvalParams) -> World:
     """Run SUMO once (libsumo, lock-step) and prepare grids, AOI, truth and presence."""
-    from sim_bridge.world.sumo_world import SumoWorld
-
     from sim_bridge.world.occluder_types import load_type_map
     from sim_bridge.world.region import crop_rows, keep_box
+    from sim_bridge.world.sumo_world import SumoWorld
 
     n_steps = int(round(p.duration_s / p.step_length))
     box = keep_box(p.region, p.sensor.range_m)

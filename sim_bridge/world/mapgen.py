@@ -84,7 +84,7 @@ def _sumo_version() -> str:
         from importlib.metadata import version
 
         return version("eclipse-sumo")
-    except Exception:  # noqa: BLE001 - a source build without metadata
+    except Exception:
         return "unknown"
 
 

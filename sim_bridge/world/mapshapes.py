@@ -23,6 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cp_schemas.geometry.grid import GridSpec
+
 __all__ = ["write_shapes", "BUILDING_TYPES"]
 
 BUILDING_TYPES = ("building", "building.yes", "building.house", "building.apartments")
@@ -42,8 +44,7 @@ def _rect(cx: float, cy: float, w: float, h: float, a: float = 0.0) -> np.ndarra
     return np.stack([cx + loc[:, 0] * c - loc[:, 1] * s, cy + loc[:, 0] * s + loc[:, 1] * c], axis=1)
 
 
-def _distance_to_road(net_file: Path, bounds) -> tuple[np.ndarray, object]:
-    from cp_schemas.geometry.grid import GridSpec
+def _distance_to_road(net_file: Path, bounds) -> tuple[np.ndarray, GridSpec]:
     from sim_bridge.evaluate.aoi import road_surface
 
     x0, y0, x1, y1 = bounds
@@ -59,7 +60,7 @@ def _place_buildings(rng, dist, spec, n_target: int) -> list[np.ndarray]:
     if len(free_r) == 0:
         return []
     placed: list[tuple[float, float, float]] = []
-    out = []
+    out: list[np.ndarray] = []
     for _ in range(n_target * 6):
         if len(out) >= n_target:
             break
@@ -101,7 +102,8 @@ def write_shapes(net_file: Path, out: Path, seed: int = 7, buildings_per_km2: fl
     rng = np.random.default_rng(seed)
     dist, spec = _distance_to_road(net_file, (x0, y0, x1, y1))
     area_km2 = max((x1 - x0) * (y1 - y0), 1.0) / 1e6
-    lines, counts = [], {}
+    lines: list[str] = []
+    counts: dict[str, int] = {}
 
     def add(ptype: str, pts, fill: bool, color: str, layer: int) -> None:
         counts[ptype] = counts.get(ptype, 0) + 1
@@ -112,7 +114,7 @@ def write_shapes(net_file: Path, out: Path, seed: int = 7, buildings_per_km2: fl
     w, h = x1 - x0, y1 - y0
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     # land use over whole blocks and the roads between them
-    for k, t in enumerate(("landuse.residential", "landuse.grass", "residential")):
+    for t in ("landuse.residential", "landuse.grass", "residential"):
         fx, fy = rng.uniform(0.15, 0.85), rng.uniform(0.15, 0.85)
         add(t, _rect(x0 + fx * w, y0 + fy * h, 0.35 * w + 60, 0.3 * h + 60), True, "0.92,0.92,0.89", -3)
     # a forest outline far larger than the map, drawn unfilled

@@ -85,7 +85,7 @@ class OccluderTypeMap:
         return None
 
     @classmethod
-    def parse(cls, text: str, source: str = "text") -> "OccluderTypeMap":
+    def parse(cls, text: str, source: str = "text") -> OccluderTypeMap:
         rules = []
         for n, raw in enumerate(text.splitlines(), 1):
             line = raw.split("#", 1)[0].strip()
@@ -99,7 +99,7 @@ class OccluderTypeMap:
         return cls(tuple(rules), source=source)
 
     @classmethod
-    def only_types(cls, types) -> "OccluderTypeMap":
+    def only_types(cls, types) -> OccluderTypeMap:
         """Exactly these polygon types occlude (cp-sim's older ``--occluder-types``)."""
         return cls(tuple(Rule(str(t).lower(), True, str(t)) for t in types), source="--occluder-types")
 

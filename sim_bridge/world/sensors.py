@@ -22,11 +22,15 @@ removing an agent does not change the draws of another.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from .conversions import wrap_angle
+
+if TYPE_CHECKING:
+    from .occluder_types import Classification
 from .geometry import boxes_edges, footprint_corners, polygon_edges, segments_blocked
 from .state import FP_ID_BASE, FP_ID_SPAN
 
@@ -78,7 +82,8 @@ class Occluders:
         self.ids = list(ids) if ids is not None else [f"occluder_{i}" for i in range(len(self.polygons))]
         # edges of counter-clockwise outlines, so that back faces can be culled per sensor
         self.edges = polygon_edges([p if _signed_area(p) >= 0 else p[::-1] for p in self.polygons])
-        self.classification = None   # occluder_types.Classification when built from a scenario
+        # occluder_types.Classification when built from a scenario's polygons
+        self.classification: Classification | None = None
 
     def __len__(self) -> int:
         return len(self.polygons)
