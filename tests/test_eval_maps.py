@@ -1,5 +1,5 @@
 """cp-eval on generated users'-style maps: each silent failure of an OSM import now fails
-loudly (exit 3, one line naming the cause and the flag), the count:N rule, several scenarios
+loudly (exit 1, one line naming the cause and the flag), the count:N rule, several scenarios
 in one call, and the CP trend on the several-km² map (short runs, real SUMO)."""
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def test_count_asks_more_vehicles_than_exist(tmp_path, capsys):
 
 def test_every_polygon_occluding_now_fails_loudly(tmp_path, capsys):
     """The issue's chain: every polygon an occluder (land use over the roads), the region all
-    static, calibration labelling nothing, every score '–' -- exit 3 now, and with
+    static, calibration labelling nothing, every score "–" -- a failing exit now, and with
     --allow-degenerate the partial results name each problem."""
     from sim_bridge.evaluate.runner import EvalParams, calibrate_sensor_model
     from sim_bridge.world.region import parse_region

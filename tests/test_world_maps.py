@@ -7,6 +7,7 @@ import pytest
 import sumolib
 from helpers.maps import map_cfg
 
+from cp_schemas.errors import ConfigurationError
 from sim_bridge.evaluate.aoi import net_file_of
 from sim_bridge.world.mapgen import MAPS
 from sim_bridge.world.occluder_types import OccluderTypeMap, clip_polygon_to_box, load_type_map
@@ -66,9 +67,9 @@ def test_user_type_map_file(tmp_path, maps):
     assert "unknown (" in c.summary()
     bad = tmp_path / "bad.map"
     bad.write_text("building* block\n")
-    with pytest.raises(ValueError, match="bad.map:1"):
+    with pytest.raises(ConfigurationError, match="bad.map:1"):
         load_type_map(bad)
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(ConfigurationError, match="not found"):
         load_type_map(tmp_path / "missing.map")
     assert OccluderTypeMap.only_types(["building"]).decide("building").occlude
 
@@ -99,7 +100,7 @@ def test_occluders_clipped_to_a_box_match_between_libsumo_and_sumolib(maps):
 def test_region_flag_and_memory_bound(maps):
     assert parse_region("auto") == ("auto", 200.0) and parse_region("auto:300") == ("auto", 300.0)
     assert parse_region("1,2,3") .radius == 3 and parse_region("0,0,10,20").bbox() == (0, 0, 10, 20)
-    with pytest.raises(ValueError, match="--region"):
+    with pytest.raises(ConfigurationError, match="--region"):
         parse_region("0,0,-1,5")
     x0, y0, x1, y1 = _bounds(maps["city"])
     with pytest.raises(RegionTooLarge, match="--region auto"):

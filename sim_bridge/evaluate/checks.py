@@ -25,7 +25,7 @@ __all__ = ["EXIT_DEGENERATE", "fail_line", "describe_world", "world_problems", "
            "peak_rss_mb", "check_calibration", "check_count", "check_results",
            "agents_per_config", "COUNT_MIN_SHARE"]
 
-EXIT_DEGENERATE = 3
+EXIT_DEGENERATE = 1       # cp_schemas.errors: "the command ran and found a failure"
 GOAL_RSS_MB = 2048.0      # the memory goal of an evaluation on a several-km² network
 COUNT_MIN_SHARE = 0.9     # count:N must hold in this share of the scored frames
 ALLOW = "--allow-degenerate"

@@ -9,7 +9,7 @@
     cp-eval --sumocfg gen:grid --sumocfg gen:spider --quick  # several scenarios, one summary.md
 
 Degenerate outcomes (no labelled calibration cells, fewer connected vehicles than count:N, an
-ego with zero FoV, an all-unknown grid, an empty table cell) exit with status 3 and one line
+ego with zero FoV, an all-unknown grid, an empty table cell) exit with status 1 and one line
 naming the cause, after writing what was computed; --allow-degenerate goes on.
 
 Runs the live server's fusion core in-process (libsumo lock-step, no bus), so it takes no bus
@@ -181,11 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     from .maps import resolve_sumocfg
 
     args.sumocfg = resolve_sumocfg(args.sumocfg[0]) if args.sumocfg else None
-    try:
-        return _main(args, argv)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"cp-eval: {e}", file=sys.stderr)
-        return 2
+    return _main(args, argv)
 
 
 def _main(args: argparse.Namespace, argv: list[str] | None) -> int:

@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+from cp_schemas.errors import ConfigurationError
+
 from .aoi import Region
 
 __all__ = ["resolve_region", "resolve_sumocfg", "run_many", "summary_table"]
@@ -28,7 +30,7 @@ def resolve_sumocfg(text: Path | str) -> Path:
         return Path(s)
     r = subprocess.run([sys.executable, "-m", "sim_bridge.world.mapgen", s[4:]], capture_output=True, text=True)
     if r.returncode != 0:
-        raise ValueError(f"--sumocfg {s}: {r.stderr.strip() or 'map generation failed'}")
+        raise ConfigurationError(f"--sumocfg {s}: {r.stderr.strip() or 'map generation failed'}")
     return Path(r.stdout.strip().splitlines()[-1])
 
 

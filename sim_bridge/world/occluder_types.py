@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cp_schemas.errors import ConfigurationError
+
 __all__ = ["Rule", "OccluderTypeMap", "PolygonShape", "Classification", "DEFAULT_RULES", "classify",
            "load_type_map", "clip_polygon_to_box"]
 
@@ -93,7 +95,7 @@ class OccluderTypeMap:
                 continue
             parts = line.split()
             if len(parts) not in (2, 3) or parts[1] not in ("occlude", "ignore"):
-                raise ValueError(f"{source}:{n}: expected 'PATTERN occlude|ignore [CATEGORY]', got {raw.strip()!r}")
+                raise ConfigurationError(f"{source}:{n}: expected 'PATTERN occlude|ignore [CATEGORY]', got {raw.strip()!r}")
             cat = parts[2] if len(parts) == 3 else parts[0].split(".")[0].rstrip("*") or "other"
             rules.append(Rule(parts[0].lower(), parts[1] == "occlude", cat))
         return cls(tuple(rules), source=source)
@@ -112,7 +114,7 @@ def load_type_map(spec: str | Path | None) -> OccluderTypeMap:
         return OccluderTypeMap(all_filled=True, source="all")
     path = Path(spec)
     if not path.is_file():
-        raise FileNotFoundError(f"occluder map not found: {path} (use default, all, or a rules file)")
+        raise ConfigurationError(f"occluder map not found: {path} (use default, all, or a rules file)")
     return OccluderTypeMap.parse(path.read_text(), str(path))
 
 

@@ -18,6 +18,8 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
+from cp_schemas.errors import ConfigurationError
+
 __all__ = ["keep_box", "crop_rows", "RegionTooLarge", "parse_region", "auto_region", "route_edge_weights", "check_region_cells",
            "MAX_REGION_CELLS", "AUTO_SIDE_M"]
 
@@ -26,7 +28,7 @@ AUTO_SIDE_M = 200.0
 _BIN = 10.0                        # m, traffic-density raster
 
 
-class RegionTooLarge(ValueError):
+class RegionTooLarge(ConfigurationError):
     """A region whose grids would not fit the memory bound."""
 
 
@@ -50,7 +52,7 @@ def parse_region(text: str | None):
         return Region((v[0] + v[2]) / 2, (v[1] + v[3]) / 2, None, (v[0], v[1], v[2], v[3]))
     if len(v) == 3 and v[2] > 0:
         return Region(v[0], v[1], v[2])
-    raise ValueError(f"bad --region {text!r}: use auto[:SIDE] | X0,Y0,X1,Y1 | CX,CY,R | net")
+    raise ConfigurationError(f"bad --region {text!r}: use auto[:SIDE] | X0,Y0,X1,Y1 | CX,CY,R | net")
 
 
 def check_region_cells(bbox, resolution: float, pad: float) -> int:
@@ -112,7 +114,7 @@ def auto_region(sumocfg: str | Path, net_file: str | Path, side: float = AUTO_SI
     if not weights and (vtype is not None or ids):
         weights = route_edge_weights(sumocfg)      # no such vehicles in the files: all traffic
     if not weights:
-        raise ValueError(f"--region auto: no routes in {sumocfg}'s route files; pass --region X0,Y0,X1,Y1")
+        raise ConfigurationError(f"--region auto: no routes in {sumocfg}'s route files; pass --region X0,Y0,X1,Y1")
     net = sumolib.net.readNet(str(net_file))
     x0, y0, x1, y1 = net.getBoundary()
     nx, ny = max(1, int(math.ceil((x1 - x0) / _BIN))), max(1, int(math.ceil((y1 - y0) / _BIN)))
