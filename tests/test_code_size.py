@@ -22,7 +22,6 @@ EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/localization.py:update_many": "one vectorised predict/weight/resample of every filter",
     "cp_fusion_server/core/pipeline.py:step": "the fusion step; to be split into its stages",
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
-    "sim_bridge/evaluate/cli.py:main": "the evaluation CLI; to be split by mode",
     "sim_bridge/evaluate/runner.py": "evaluation run; to be split by job",
     "sim_bridge/evaluate/runner.py:run_evaluation": "evaluation run; to be split by job",
     "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cp_schemas.cli import entry_point
+from cp_schemas.errors import ConfigurationError
 from sim_bridge.world.sensors import SensorConfig
 
 from .aoi import Region
@@ -177,22 +178,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.sumocfg and len(args.sumocfg) > 1:
         from .maps import run_many
 
-        return run_many(list(sys.argv[1:] if argv is None else argv), args.sumocfg, args.out)
+        return run_many(list(sys.argv[1:] if argv is None else argv), args.sumocfg, args.out, main, HEAD)
     from .maps import resolve_sumocfg
 
     args.sumocfg = resolve_sumocfg(args.sumocfg[0]) if args.sumocfg else None
     return _main(args, argv)
 
 
-def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
-    from . import checks
-
-    t0 = time.monotonic()
+def _params(args: argparse.Namespace) -> EvalParams:
+    """The evaluation's parameters from the flags (ConfigurationError on a bad one)."""
     configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
     bad = [c for c in configs if c not in CONFIGS]
     if bad:
-        print(f"cp-eval: unknown configuration(s) {bad}; use {','.join(CONFIGS)}", file=sys.stderr)
-        return 2
+        raise ConfigurationError(f"unknown configuration(s) {bad}; use {','.join(CONFIGS)}")
     noises, duration = args.noise, args.duration
     if args.quick:
         noises, duration = (0.0, 2.0), min(duration, 30.0)
@@ -202,8 +200,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
         ext = list(STUDY)
     for e in ext:
         if e not in VARIANTS:
-            print(f"cp-eval: unknown extension {e!r}; choose from {', '.join(VARIANTS)}", file=sys.stderr)
-            return 2
+            raise ConfigurationError(f"unknown extension {e!r}; choose from {', '.join(VARIANTS)}")
         if e not in variants:
             variants.append(e)
     roundabout = args.sumocfg is None and args.scenario == "roundabout"
@@ -223,50 +220,67 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
 
     region = resolve_region(args, sumocfg, ROUNDABOUT_REGION if roundabout else None, rng, args.resolution)
     settle = args.settle if args.settle is not None else (0.0 if roundabout else 60.0)
-    params = EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
-                        configs=configs, variants=tuple(variants), fusion_every=fusion_every,
-                        warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
-                        sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
-                        progress=not args.no_progress, occluder_map=args.occluder_map, settle_s=settle)
-    out: Path = args.out
-    problems: list[str] = []
-    world = views = None
-    log_info = None
-    if args.mcap is not None:
-        from .aoi import net_file_of
-        from .mcap_source import read_log
+    return EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
+                      configs=configs, variants=tuple(variants), fusion_every=fusion_every,
+                      warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
+                      sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
+                      progress=not args.no_progress, occluder_map=args.occluder_map, settle_s=settle)
 
-        tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)
-        params.step_length = step_s
-        params.fusion_every = max(1, int(round(1.0 / (args.fusion_hz * step_s))))
-        params.noises = (round(noise, 3),)
-        params.variants = ("baseline",)
-        params.duration_s = len(tables) * step_s
-        net = net_file_of(sumocfg) if sumocfg is not None else None
-        world = build_world(params, tables, occluders, net)
-    else:
+
+def _world(args: argparse.Namespace, params: EvalParams) -> tuple:
+    """(world, views or None, log info or None): a SUMO run, or the recorded log."""
+    if args.mcap is None:
         from .runner import simulate
 
-        world = simulate(params)
-    occ_line = checks.describe_world(world)
-    problems += checks.world_problems(world, params)
-    if problems and not args.allow_degenerate:
-        return _partial(out, {"problems": problems, "stations": world.stations}, problems)
-    calibration = None
-    if args.sensor_model == "auto" and args.mcap is None:
-        from .runner import calibrate_sensor_model
+        return simulate(params), None, None
+    from .aoi import net_file_of
+    from .mcap_source import read_log
 
-        calibration = calibrate_sensor_model(params)
-        params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
-        problems += checks.check_calibration(calibration)
-        if problems and not args.allow_degenerate:
-            return _partial(out, {"problems": problems, "params": {"calibration": calibration}}, problems)
-        if problems:
-            print(f"cp-eval: {problems[0]}; going on with the core's default sensor model", file=sys.stderr)
-            params.sensor_model = None
-    elif args.sensor_model not in ("auto", "paper"):
+    tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)
+    params.step_length = step_s
+    params.fusion_every = max(1, int(round(1.0 / (args.fusion_hz * step_s))))
+    params.noises = (round(noise, 3),)
+    params.variants = ("baseline",)
+    params.duration_s = len(tables) * step_s
+    net = net_file_of(params.sumocfg) if params.sumocfg is not None else None
+    return build_world(params, tables, occluders, net), views, log_info
+
+
+def _sensor_model(args: argparse.Namespace, params: EvalParams, problems: list[str]) -> dict | None:
+    """Set ``params.sensor_model``; returns the calibration (auto), its problems appended."""
+    from . import checks
+
+    if args.sensor_model not in ("auto", "paper"):
         a, b = _floats(args.sensor_model)
         params.sensor_model = (a, b)
+    if args.sensor_model != "auto" or args.mcap is not None:
+        return None
+    from .runner import calibrate_sensor_model
+
+    calibration = calibrate_sensor_model(params)
+    params.sensor_model = (calibration["p_m1_given_a1"], calibration["p_m1_given_a0"])
+    found = checks.check_calibration(calibration)
+    problems += found
+    if found and args.allow_degenerate:
+        print(f"cp-eval: {found[0]}; going on with the core's default sensor model", file=sys.stderr)
+        params.sensor_model = None
+    return calibration
+
+
+def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    from . import checks
+
+    t0 = time.monotonic()
+    params = _params(args)
+    out: Path = args.out
+    world, views, log_info = _world(args, params)
+    occ_line = checks.describe_world(world)
+    problems = checks.world_problems(world, params)
+    if problems and not args.allow_degenerate:
+        return _partial(out, {"problems": problems, "stations": world.stations}, problems)
+    calibration = _sensor_model(args, params, problems)
+    if problems and not args.allow_degenerate:
+        return _partial(out, {"problems": problems, "params": {"calibration": calibration}}, problems)
     res = run_evaluation(params, world=world, views=views)
     res["agents_per_config"] = checks.agents_per_config(res, world, params)
     res["occluders"] = world.occluders.classification.to_dict() if world.occluders.classification else None
@@ -276,7 +290,23 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
         res["params"]["mcap"] = log_info
     if calibration is not None:
         res["params"]["calibration"] = calibration
+    _write_outputs(args, argv, res, params, occ_line, t0)
+    if problems:
+        print(checks.fail_line(problems), file=sys.stderr)
+        return 0 if args.allow_degenerate else checks.EXIT_DEGENERATE
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, argv: list[str] | None, res: dict, params: EvalParams,
+                   occ_line: str, t0: float) -> None:
+    """OUT/table.md, the plots and OUT/results.json; the table and the peak memory printed."""
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    from . import checks
+
+    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    variants = list(params.variants)
     noise_keys = [f"{n:g}" for n in params.noises]
     cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
     md = [f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
@@ -303,8 +333,6 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
     res["peak_rss_mb"] = checks.peak_rss_mb()
     res["timing_s"]["cpu"] = checks.cpu_seconds()
-    from sim_bridge.world.sumo_world import SumoWorld
-
     res["timing_s"]["cpu_sumo_step"] = SumoWorld.sumo_cpu_s
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
@@ -314,10 +342,6 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
           file=sys.stderr)
     print(f"cp-eval: peak RSS {res['peak_rss_mb']:.0f} MB (goal <= {checks.GOAL_RSS_MB:.0f} MB)", file=sys.stderr)
-    if problems:
-        print(checks.fail_line(problems), file=sys.stderr)
-        return 0 if args.allow_degenerate else checks.EXIT_DEGENERATE
-    return 0
 
 
 def _partial(out: Path, partial: dict, problems: list[str]) -> int:

@@ -68,12 +68,11 @@ def resolve_region(args, sumocfg: Path | None, default_region, range_m: float, r
     return region
 
 
-def summary_table(results: dict[str, dict]) -> str:
-    """One row per (scenario, configuration) at the lowest noise level."""
-    from .cli import HEAD
+def summary_table(results: dict[str, dict], head: dict[str, str]) -> str:
+    """One row per (scenario, configuration) at the lowest noise level; ``head``: metric -> column."""
     from .metrics import METRICS
 
-    lines = ["| scenario | configuration | agents | " + " | ".join(HEAD[m] for m in METRICS) + " | status |",
+    lines = ["| scenario | configuration | agents | " + " | ".join(head[m] for m in METRICS) + " | status |",
              "|---|---|---:|" + "---:|" * len(METRICS) + "---|"]
     for name, res in results.items():
         if "table" not in res:
@@ -91,10 +90,9 @@ def summary_table(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_many(argv: list[str], sumocfgs: list[Path], out: Path) -> int:
-    """cp-eval once per scenario (same flags), then OUT/summary.md; the worst exit code."""
-    from .cli import main as eval_main
-
+def run_many(argv: list[str], sumocfgs: list[Path], out: Path, eval_main, head: dict[str, str]) -> int:
+    """``eval_main`` (cp-eval's main) once per scenario with the same flags, then
+    OUT/summary.md (columns named by ``head``); returns the worst exit code."""
     rest, skip = [], False
     for a in argv:                       # drop every --sumocfg X and --out X
         if skip:
@@ -116,7 +114,7 @@ def run_many(argv: list[str], sumocfgs: list[Path], out: Path) -> int:
         f = sub / "results.json"
         results[name] = json.loads(f.read_text()) if f.is_file() else {"error": f"exit {c}"}
     out.mkdir(parents=True, exist_ok=True)
-    md = "# cp-eval summary\n\nLowest noise level; agents = mean agents fused per scored frame.\n\n" + summary_table(results)
+    md = "# cp-eval summary\n\nLowest noise level; agents = mean agents fused per scored frame.\n\n" + summary_table(results, head)
     (out / "summary.md").write_text(md)
     print(md)
     return code
