@@ -29,7 +29,7 @@ def test_count_asks_more_vehicles_than_exist(tmp_path, capsys):
                    "--duration", "15", "--settle", "5")
     line = _last_line(capsys)
     assert rc == checks.EXIT_DEGENERATE
-    m = re.search(r"count:6 asked, but only (\d+) connected vehicles exist", line)
+    m = re.search(r"count:6 asked, but only (\d+) connected vehicles? exists? in the region", line)
     assert m and int(m.group(1)) <= 4, line
     assert "--allow-degenerate" in line and line.count("\n") == 0
     assert res["partial"] and res["problems"][0].startswith("count:")

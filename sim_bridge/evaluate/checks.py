@@ -89,8 +89,9 @@ def check_count(world, p, steps: list[int], scored: np.ndarray) -> list[str]:
     share = float(np.mean(n_in >= spec.count))
     if share >= COUNT_MIN_SHARE:
         return []
-    return [f"count: --connected count:{spec.count} asked, but only {int(n_in.max())} connected vehicles exist "
-            f"in the region at most (median {int(np.median(n_in))}, {spec.count} in {share:.0%} of the scored "
+    most = int(n_in.max())
+    return [f"count: --connected count:{spec.count} asked, but only {most} connected vehicle"
+            f"{'s exist' if most != 1 else ' exists'} in the region at most (median {int(np.median(n_in))}, {spec.count} in {share:.0%} of the scored "
             f"time): use --connected count:{int(np.median(n_in)) or 1}, a busier --region, or a longer --settle"]
 
 
