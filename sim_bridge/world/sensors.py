@@ -252,6 +252,20 @@ class AgentObservation:
         return int(sum(1 for t in self.truth_ids if t == ""))
 
 
+
+@dataclass(frozen=True)
+class _EgoReport:
+    """One step's ego self-report and the truth it was drawn from."""
+
+    reported: np.ndarray  # [x, y, yaw, vx, vy, yaw_rate, length, width, loc_std]
+    true: np.ndarray
+    x: float
+    y: float
+    dyaw: float
+    x_true: float
+    y_true: float
+
+
 class VirtualSensor:
     """The virtual sensor + localization model of one connected vehicle."""
 
@@ -274,15 +288,52 @@ class VirtualSensor:
     def observe(self, vehicles, ego_index: int, occluders: Occluders | None,
                 time_ns: int = 0) -> AgentObservation:
         """Observe the world from row ``ego_index``. ``vehicles`` is the vehicle table or a
-        ``SensorScene`` built from it (build one per step when many agents observe)."""
+        ``SensorScene`` built from it (build one per step when many agents observe).
+
+        The random draws happen in one fixed order (detection, ego report, object noise, false
+        positives), so a seed gives the same observation whatever else changes."""
         scene = vehicles if isinstance(vehicles, SensorScene) else SensorScene(vehicles)
         vehicles = scene.vehicles
         c = self.config
-        rng = self.rng
         ego = vehicles[ego_index]
         sx, sy, heading = self.sensor_pose(ego)
+        det_idx, vis = self._detect(scene, ego_index, occluders, sx, sy, heading)
+        report = self._ego_report(ego, time_ns)
+        objs = self._true_positives(scene, det_idx, vis, report)
+        ids = scene.uid[det_idx]
+        truth_ids = [str(s) for s in vehicles[det_idx]["id"]]
+        fp = self._false_positives(sx, sy, heading)
+        if fp is not None:
+            fp_objs, fp_ids = fp
+            objs = np.concatenate([objs, fp_objs], axis=0)
+            ids = np.concatenate([ids, fp_ids])
+            truth_ids += [""] * len(fp_objs)
+            vis = np.concatenate([vis, np.zeros(len(fp_objs))])
+        if len(objs) > MAX_OBJECTS:  # keep the nearest
+            keep = np.argsort(np.hypot(objs[:, 0] - report.x, objs[:, 1] - report.y), kind="stable")[:MAX_OBJECTS]
+            keep.sort()
+            objs, ids, vis = objs[keep], ids[keep], vis[keep]
+            truth_ids = [truth_ids[i] for i in keep]
+        return AgentObservation(
+            station_id=self.station_id,
+            vehicle_id=str(ego["id"]),
+            time_ns=int(time_ns),
+            ego=report.reported,
+            ego_std={"x_std": c.loc_std, "y_std": c.loc_std, "yaw_std": c.loc_yaw_std,
+                     "speed_std": c.speed_std},
+            sensor=c,
+            objects=objs,
+            object_ids=ids,
+            truth_ids=truth_ids,
+            visible=vis,
+            ego_true=report.true,
+        )
 
-        # -- candidates: others whose footprint can reach into range --------------------
+    def _detect(self, scene: SensorScene, ego_index: int, occluders: Occluders | None, sx: float, sy: float,
+                heading: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows detected this step and their visible fractions: in range, visible enough, and
+        passing the detection draw."""
+        c = self.config
         d2 = (scene.x - sx) ** 2 + (scene.y - sy) ** 2
         reach = c.range_m + scene.half_diag
         near = d2 <= reach * reach
@@ -293,15 +344,16 @@ class VirtualSensor:
         if occluders is not None and c.static_occlusion:
             static = occluders.edges if len(occluders.edges) <= 256 else occluders.edges_near(sx, sy, c.range_m)
         frac = _visible_in_scene(scene, sx, sy, heading, c.fov_deg, c.range_m, cand_idx, occ_idx, static)
-        u = rng.random(len(cand_idx))
+        u = self.rng.random(len(cand_idx))
         det = (frac >= max(c.min_visible_fraction, 1e-9)) & (u < c.p_detect)
-        det_idx = cand_idx[det]
-        tv = vehicles[det_idx]
-        n = len(det_idx)
+        return cand_idx[det], frac[det]
 
-        # -- ego report (localization noise + bias) ---------------------------------------
+    def _ego_report(self, ego: np.void, time_ns: int) -> _EgoReport:
+        """The ego's self-report: localization noise (optionally correlated over ``loc_tau_s``)
+        plus bias, heading and speed noise."""
+        c = self.config
         ex_true, ey_true, eyaw_true = float(ego["x"]), float(ego["y"]), float(ego["yaw"])
-        nz = rng.standard_normal(5)
+        nz = self.rng.standard_normal(5)
         err = nz[:2]
         if c.loc_tau_s > 0.0:
             if self._loc_err is not None and self._loc_t is not None:
@@ -314,22 +366,28 @@ class VirtualSensor:
         eyaw = float(wrap_angle(eyaw_true + dyaw))
         evx = float(ego["vx"]) + c.speed_std * nz[3]
         evy = float(ego["vy"]) + c.speed_std * nz[4]
-        ego_rep = np.array([ex, ey, eyaw, evx, evy, float(ego["yaw_rate"]), float(ego["length"]),
-                            float(ego["width"]), c.loc_std], dtype=float)
-        ego_true = np.array([ex_true, ey_true, eyaw_true, float(ego["vx"]), float(ego["vy"]),
-                             float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), 0.0])
+        reported = np.array([ex, ey, eyaw, evx, evy, float(ego["yaw_rate"]), float(ego["length"]),
+                             float(ego["width"]), c.loc_std], dtype=float)
+        true = np.array([ex_true, ey_true, eyaw_true, float(ego["vx"]), float(ego["vy"]),
+                         float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), 0.0])
+        return _EgoReport(reported, true, ex, ey, dyaw, ex_true, ey_true)
 
-        # -- true positives -----------------------------------------------------------------
+    def _true_positives(self, scene: SensorScene, det_idx: np.ndarray, vis: np.ndarray,
+                        report: _EgoReport) -> np.ndarray:
+        """``(n, 8)`` reported objects of the detected rows: measurement noise, and the ego's
+        own pose error carried over when objects are reported relative to the ego."""
+        c = self.config
         px, py = scene.x[det_idx], scene.y[det_idx]
         vx, vy = scene.vx[det_idx], scene.vy[det_idx]
         oyaw = scene.yaw[det_idx]
         if c.objects_follow_ego_error:
-            cs, sn = np.cos(dyaw), np.sin(dyaw)
-            rx, ry = px - ex_true, py - ey_true
-            px, py = ex + cs * rx - sn * ry, ey + sn * rx + cs * ry
+            cs, sn = np.cos(report.dyaw), np.sin(report.dyaw)
+            rx, ry = px - report.x_true, py - report.y_true
+            px, py = report.x + cs * rx - sn * ry, report.y + sn * rx + cs * ry
             vx, vy = cs * vx - sn * vy, sn * vx + cs * vy
-            oyaw = oyaw + dyaw
-        noise = rng.standard_normal((n, 7))
+            oyaw = oyaw + report.dyaw
+        n = len(det_idx)
+        noise = self.rng.standard_normal((n, 7))
         objs = np.empty((n, 8))
         objs[:, 0] = px + c.pos_std * noise[:, 0]
         objs[:, 1] = py + c.pos_std * noise[:, 1]
@@ -338,48 +396,27 @@ class VirtualSensor:
         objs[:, 4] = wrap_angle(oyaw + c.yaw_std * noise[:, 4])
         objs[:, 5] = np.maximum(scene.length[det_idx] + c.size_std * noise[:, 5], 0.1)
         objs[:, 6] = np.maximum(scene.width[det_idx] + c.size_std * noise[:, 6], 0.1)
-        vis = frac[det]
         objs[:, 7] = np.clip(0.6 + 0.4 * vis, 0.0, 1.0)
-        ids = scene.uid[det_idx]
-        truth_ids = [str(s) for s in tv["id"]]
+        return objs
 
-        # -- false positives ----------------------------------------------------------------
-        nfp = int(rng.poisson(c.fp_rate)) if c.fp_rate > 0 else 0
-        if nfp:
-            r = c.range_m * np.sqrt(rng.random(nfp))
-            b = heading + (rng.random(nfp) - 0.5) * np.radians(c.fov_deg)
-            fp = np.empty((nfp, 8))
-            fp[:, 0] = sx + r * np.cos(b)
-            fp[:, 1] = sy + r * np.sin(b)
-            fp[:, 2:4] = rng.normal(0.0, 1.0, (nfp, 2))
-            fp[:, 4] = rng.uniform(-np.pi, np.pi, nfp)
-            fp[:, 5] = 4.5
-            fp[:, 6] = 1.8
-            fp[:, 7] = rng.uniform(c.fp_conf[0], c.fp_conf[1], nfp)
-            fp_ids = FP_ID_BASE + (self._fp_counter + np.arange(nfp)) % FP_ID_SPAN
-            self._fp_counter += nfp
-            objs = np.concatenate([objs, fp], axis=0)
-            ids = np.concatenate([ids, fp_ids.astype(np.int64)])
-            truth_ids += [""] * nfp
-            vis = np.concatenate([vis, np.zeros(nfp)])
-
-        if len(objs) > MAX_OBJECTS:  # keep the nearest
-            keep = np.argsort(np.hypot(objs[:, 0] - ex, objs[:, 1] - ey), kind="stable")[:MAX_OBJECTS]
-            keep.sort()
-            objs, ids, vis = objs[keep], ids[keep], vis[keep]
-            truth_ids = [truth_ids[i] for i in keep]
-
-        return AgentObservation(
-            station_id=self.station_id,
-            vehicle_id=str(ego["id"]),
-            time_ns=int(time_ns),
-            ego=ego_rep,
-            ego_std={"x_std": c.loc_std, "y_std": c.loc_std, "yaw_std": c.loc_yaw_std,
-                     "speed_std": c.speed_std},
-            sensor=c,
-            objects=objs,
-            object_ids=ids,
-            truth_ids=truth_ids,
-            visible=vis,
-            ego_true=ego_true,
-        )
+    def _false_positives(self, sx: float, sy: float, heading: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Poisson-many ghost objects uniform in the sensor's sector, with their ids; None when
+        there are none this step."""
+        c = self.config
+        nfp = int(self.rng.poisson(c.fp_rate)) if c.fp_rate > 0 else 0
+        if not nfp:
+            return None
+        rng = self.rng
+        r = c.range_m * np.sqrt(rng.random(nfp))
+        b = heading + (rng.random(nfp) - 0.5) * np.radians(c.fov_deg)
+        fp = np.empty((nfp, 8))
+        fp[:, 0] = sx + r * np.cos(b)
+        fp[:, 1] = sy + r * np.sin(b)
+        fp[:, 2:4] = rng.normal(0.0, 1.0, (nfp, 2))
+        fp[:, 4] = rng.uniform(-np.pi, np.pi, nfp)
+        fp[:, 5] = 4.5
+        fp[:, 6] = 1.8
+        fp[:, 7] = rng.uniform(c.fp_conf[0], c.fp_conf[1], nfp)
+        fp_ids = FP_ID_BASE + (self._fp_counter + np.arange(nfp)) % FP_ID_SPAN
+        self._fp_counter += nfp
+        return fp, fp_ids.astype(np.int64)
