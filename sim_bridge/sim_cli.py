@@ -202,22 +202,8 @@ def run(args: argparse.Namespace) -> int:
 
     with Bus(bus_config_from_args(args)) as bus:
         bus.declare_alive(args.scenario, "sim", "0")
-        if args.wait_agents > 0:
-            watch = bus.watch_alive(args.scenario, role="agent")
-            deadline = time.monotonic() + args.wait_timeout
-            while len(watch.alive_idents("agent")) < args.wait_agents and time.monotonic() < deadline:
-                if stop.flag:
-                    return 130
-                watch.get(timeout=0.2)
-            log.info("agents alive: %s", sorted(watch.alive_idents("agent")))
-
-        cpm_in = watch_all = None
-        if args.sync_agents:
-            cpm_in = bus.subscribe(keys.all_of(args.scenario, "cpm"), maxsize=100000)
-            watch_all = bus.watch_alive(args.scenario, role="agent")
-        latest_gen: dict[int, int] = {}
-        sync_waits = sync_timeouts = 0
-
+        if args.wait_agents > 0 and not _wait_for_agents(bus, args, stop):
+            return 130
         world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
                           step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map,
                           count_region=count_region, count_reuse_ids=True,
@@ -227,120 +213,186 @@ def run(args: argparse.Namespace) -> int:
         if args.settle > 0:
             world.step(int(round(args.settle / args.step_length)))
             log.info("settled %.0f s: %d vehicles", args.settle, len(world.vehicles))
-        k0 = world.step_count   # the run's steps are counted (and paced) from here
-        truth_box = keep_box(count_region, sensor_cfg.range_m)  # truth: the region and what it can see
-        occluders = wire.occluder_models(world.occluders)
-        sensors: dict[int, VirtualSensor] = {}
-        k_clock, k_truth = keys.clock(args.scenario), keys.truth(args.scenario)
-        k_tgrid = keys.truth_grid(args.scenario)
-        tgrid_spec = _truth_grid_spec(args.truth_grid)
-        n_steps = int(round(args.duration / args.step_length)) if args.duration > 0 else None
+        run = _SimRun(bus, args, world, sensor_cfg, per_station, count_region, stop)
         log.info("%s: %d occluders, connected=%s, seed=%d, pace=%s%s, %s steps",
                  cfg_path, len(world.occluders), args.connected, args.seed, args.pace,
                  f" x{args.rt_factor:g}" if args.pace == "realtime" else "",
-                 n_steps if n_steps is not None else "until end")
-        hybrid = None
-        if args.hybrid:
-            from .hybrid import HybridMode
-            if args.pace != "realtime":
-                log.warning("--hybrid without --pace realtime: real vehicles will not keep pace")
-            hybrid = HybridMode(bus, args.scenario, world, timeout_s=args.real_timeout)
-            log.info("hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
-                     hybrid.time_offset_ns / 1e9, keys.all_of(args.scenario, "cpm"))
-        offset_ns = hybrid.time_offset_ns if hybrid is not None else 0
-        if hybrid is None and (args.stamps == "utc" or (args.stamps == "auto" and args.pace == "realtime"
-                                                        and args.rt_factor == 1.0)):
-            # Real time at x1: put the run's clock on UTC so every receiver can measure a
-            # message's age against its own wall clock (cp-listen, fusion, the harness).
-            offset_ns = (time.time_ns() // world.step_ns) * world.step_ns - world.time_ns
-            log.info("stamps are UTC (offset %.3f s)", offset_ns / 1e9)
+                 run.n_steps if run.n_steps is not None else "until end")
+        hybrid = _start_hybrid(bus, args, world)
+        offset_ns = _stamp_offset_ns(args, world, hybrid)
         map_service = _start_map_frame(bus, args, cfg_path, offset_ns)
-        t0 = time.monotonic()
-        last_progress = t0
-        sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
-        max_lag = 0.0
-        step_dt = args.step_length / max(args.rt_factor, 1e-9)
         try:
-            while not stop.flag:
-                if n_steps is not None and world.step_count - k0 >= n_steps:
-                    break
-                if n_steps is None and world.step_count > 0 and world.min_expected() == 0:
-                    break
-                if args.pace == "realtime":
-                    deadline = t0 + (world.step_count - k0 + 1) * step_dt
-                    now = time.monotonic()
-                    if deadline > now:
-                        time.sleep(deadline - now)
-                    else:
-                        max_lag = max(max_lag, now - deadline)
-                if hybrid is not None:
-                    hybrid.before_step()
-                v = world.step()
-                t_ns, step = offset_ns + world.time_ns, world.step_count
-                sent["bytes"] += bus.publish(k_clock, wire.clock(t_ns, step, args.step_length, args.pace,
-                                                                 args.rt_factor))
-                sent["clock"] += 1
-                if step % max(args.truth_every, 1) == 0:
-                    sent["bytes"] += bus.publish(k_truth, wire.ground_truth(crop_rows(v, truth_box), t_ns, step,
-                                                                            occluders))
-                    sent["truth"] += 1
-                if args.truth_grid_every > 0 and step % args.truth_grid_every == 0:
-                    sent["bytes"] += bus.publish(k_tgrid, wire.truth_grid_msg(v, t_ns, step, tgrid_spec))
-                if step % max(args.view_every, 1) == 0:
-                    scene = SensorScene(v)
-                    for i in world.connected_indices():
-                        if v["external"][i]:
-                            continue  # a real vehicle's mirror: it speaks for itself
-                        sid = int(v["station_id"][i])
-                        s = sensors.get(sid)
-                        if s is None:
-                            c = per_station.get(sid, sensor_cfg)
-                            s = sensors[sid] = VirtualSensor(sid, c, seed=args.seed)
-                            log.info("t=%.1fs station %d = vehicle %s joined", world.time_s, sid, v["id"][i])
-                        obs = s.observe(scene, int(i), world.occluders, t_ns)
-                        sent["bytes"] += bus.publish(keys.view(args.scenario, sid), wire.agent_view(obs))
-                        sent["views"] += 1
-                    if cpm_in is not None:
-                        published = {int(x) for x in v["station_id"][v["connected"] & ~v["external"]]}
-                        w, to = _sync(cpm_in, watch_all, published, latest_gen,
-                                      t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, stop)
-                        sync_waits += w
-                        sync_timeouts += to
-                if step - k0 == int(round(10.0 / args.step_length)) and not world.stations:
-                    log.warning("no connected vehicle after 10 s simulated: check --connected %s "
-                                "(ids:a,b | type:NAME | count:N)", args.connected)
-                if args.pace == "lockstep" and args.step_delay_ms > 0:
-                    time.sleep(args.step_delay_ms / 1000.0)
-                now = time.monotonic()
-                if not args.quiet and now - last_progress >= args.progress_every:
-                    last_progress = now
-                    log.info("t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
-                             world.time_s, step, len(v), int(v["connected"].sum()),
-                             step / max(now - t0, 1e-9), sent["views"], sent["bytes"] / 1e6, max_lag)
-                    if hybrid is not None:
-                        log.info("hybrid: %s", hybrid.status())
+            run.loop(hybrid, offset_ns)
         finally:
             if map_service is not None:
                 map_service.close()
-            wall = time.monotonic() - t0
-            log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
-                     "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
-                     world.step_count, world.time_s, wall, world.step_count / max(wall, 1e-9),
-                     sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, max_lag)
-            if cpm_in is not None:
-                log.info("agent sync: %d waits, %d timeouts", sync_waits, sync_timeouts)
-            if args.summary_json is not None:
-                summary = {
-                    "sumocfg": str(cfg_path), "scenario": args.scenario, "seed": args.seed,
-                    "pace": args.pace, "rt_factor": args.rt_factor, "steps": world.step_count,
-                    "sim_s": world.time_s, "wall_s": wall, "steps_per_s": world.step_count / max(wall, 1e-9),
-                    "max_realtime_lag_s": max_lag, "sent": sent, "stations": world.stations,
-                    "sync": {"waits": sync_waits, "timeouts": sync_timeouts} if cpm_in is not None else None,
-                    "occluders": len(world.occluders),
-                }
-                Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+            run.finish(cfg_path)
             world.close()
     return 0
+
+
+def _wait_for_agents(bus: Bus, args: argparse.Namespace, stop: _Stop) -> bool:
+    """Hold the clock until --wait-agents agents are alive (or the timeout); False on a stop."""
+    watch = bus.watch_alive(args.scenario, role="agent")
+    deadline = time.monotonic() + args.wait_timeout
+    while len(watch.alive_idents("agent")) < args.wait_agents and time.monotonic() < deadline:
+        if stop.flag:
+            return False
+        watch.get(timeout=0.2)
+    log.info("agents alive: %s", sorted(watch.alive_idents("agent")))
+    return True
+
+
+def _start_hybrid(bus: Bus, args: argparse.Namespace, world: SumoWorld):  # -> HybridMode | None
+    if not args.hybrid:
+        return None
+    from .hybrid import HybridMode
+
+    if args.pace != "realtime":
+        log.warning("--hybrid without --pace realtime: real vehicles will not keep pace")
+    hybrid = HybridMode(bus, args.scenario, world, timeout_s=args.real_timeout)
+    log.info("hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
+             hybrid.time_offset_ns / 1e9, keys.all_of(args.scenario, "cpm"))
+    return hybrid
+
+
+def _stamp_offset_ns(args: argparse.Namespace, world: SumoWorld, hybrid) -> int:
+    """What is added to the simulation time to stamp messages: 0 (sim time) or the UTC offset."""
+    if hybrid is not None:
+        return int(hybrid.time_offset_ns)
+    if args.stamps == "utc" or (args.stamps == "auto" and args.pace == "realtime" and args.rt_factor == 1.0):
+        # Real time at x1: put the run's clock on UTC so every receiver can measure a
+        # message's age against its own wall clock (cp-listen, fusion, the harness).
+        offset_ns = (time.time_ns() // world.step_ns) * world.step_ns - world.time_ns
+        log.info("stamps are UTC (offset %.3f s)", offset_ns / 1e9)
+        return offset_ns
+    return 0
+
+
+class _SimRun:
+    """One cp-sim run after set-up: pacing, what each step publishes, progress and the summary."""
+
+    def __init__(self, bus: Bus, args: argparse.Namespace, world: SumoWorld, sensor_cfg: SensorConfig,
+                 per_station: dict[int, SensorConfig], count_region, stop: _Stop) -> None:
+        self.bus, self.args, self.world, self.stop = bus, args, world, stop
+        self.sensor_cfg, self.per_station = sensor_cfg, per_station
+        self.k0 = world.step_count  # the run's steps are counted (and paced) from here
+        self.truth_box = keep_box(count_region, sensor_cfg.range_m)  # truth: the region and what it can see
+        self.occluders = wire.occluder_models(world.occluders)
+        self.sensors: dict[int, VirtualSensor] = {}
+        self.k_clock, self.k_truth = keys.clock(args.scenario), keys.truth(args.scenario)
+        self.k_tgrid = keys.truth_grid(args.scenario)
+        self.tgrid_spec = _truth_grid_spec(args.truth_grid)
+        self.n_steps = int(round(args.duration / args.step_length)) if args.duration > 0 else None
+        self.sent = {"views": 0, "truth": 0, "clock": 0, "bytes": 0}
+        self.max_lag = 0.0
+        self.t0 = self.last_progress = time.monotonic()
+        self.cpm_in = self.watch_all = None
+        if args.sync_agents:
+            self.cpm_in = bus.subscribe(keys.all_of(args.scenario, "cpm"), maxsize=100000)
+            self.watch_all = bus.watch_alive(args.scenario, role="agent")
+        self.latest_gen: dict[int, int] = {}
+        self.sync_waits = self.sync_timeouts = 0
+
+    def loop(self, hybrid, offset_ns: int) -> None:
+        args, world = self.args, self.world
+        self.t0 = self.last_progress = time.monotonic()
+        while not self.stop.flag:
+            if self.n_steps is not None and world.step_count - self.k0 >= self.n_steps:
+                break
+            if self.n_steps is None and world.step_count > 0 and world.min_expected() == 0:
+                break
+            if args.pace == "realtime":
+                self._pace()
+            if hybrid is not None:
+                hybrid.before_step()
+            v = world.step()
+            self._publish_step(v, offset_ns + world.time_ns, world.step_count)
+            if world.step_count - self.k0 == int(round(10.0 / args.step_length)) and not world.stations:
+                log.warning("no connected vehicle after 10 s simulated: check --connected %s "
+                            "(ids:a,b | type:NAME | count:N)", args.connected)
+            if args.pace == "lockstep" and args.step_delay_ms > 0:
+                time.sleep(args.step_delay_ms / 1000.0)
+            self._progress(v, hybrid)
+
+    def _pace(self) -> None:
+        step_dt = self.args.step_length / max(self.args.rt_factor, 1e-9)
+        deadline = self.t0 + (self.world.step_count - self.k0 + 1) * step_dt
+        now = time.monotonic()
+        if deadline > now:
+            time.sleep(deadline - now)
+        else:
+            self.max_lag = max(self.max_lag, now - deadline)
+
+    def _publish_step(self, v, t_ns: int, step: int) -> None:
+        args, bus, sent = self.args, self.bus, self.sent
+        sent["bytes"] += bus.publish(self.k_clock, wire.clock(t_ns, step, args.step_length, args.pace,
+                                                              args.rt_factor))
+        sent["clock"] += 1
+        if step % max(args.truth_every, 1) == 0:
+            sent["bytes"] += bus.publish(self.k_truth, wire.ground_truth(crop_rows(v, self.truth_box), t_ns, step,
+                                                                         self.occluders))
+            sent["truth"] += 1
+        if args.truth_grid_every > 0 and step % args.truth_grid_every == 0:
+            sent["bytes"] += bus.publish(self.k_tgrid, wire.truth_grid_msg(v, t_ns, step, self.tgrid_spec))
+        if step % max(args.view_every, 1) == 0:
+            self._publish_views(v, t_ns)
+            if self.cpm_in is not None:
+                published = {int(x) for x in v["station_id"][v["connected"] & ~v["external"]]}
+                w, to = _sync(self.cpm_in, self.watch_all, published, self.latest_gen,
+                              t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, self.stop)
+                self.sync_waits += w
+                self.sync_timeouts += to
+
+    def _publish_views(self, v, t_ns: int) -> None:
+        """One virtual view per connected vehicle the simulator speaks for."""
+        world, scene = self.world, SensorScene(v)
+        for i in world.connected_indices():
+            if v["external"][i]:
+                continue  # a real vehicle's mirror: it speaks for itself
+            sid = int(v["station_id"][i])
+            s = self.sensors.get(sid)
+            if s is None:
+                c = self.per_station.get(sid, self.sensor_cfg)
+                s = self.sensors[sid] = VirtualSensor(sid, c, seed=self.args.seed)
+                log.info("t=%.1fs station %d = vehicle %s joined", world.time_s, sid, v["id"][i])
+            obs = s.observe(scene, int(i), world.occluders, t_ns)
+            self.sent["bytes"] += self.bus.publish(keys.view(self.args.scenario, sid), wire.agent_view(obs))
+            self.sent["views"] += 1
+
+    def _progress(self, v, hybrid) -> None:
+        now = time.monotonic()
+        if self.args.quiet or now - self.last_progress < self.args.progress_every:
+            return
+        self.last_progress = now
+        w = self.world
+        log.info("t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
+                 w.time_s, w.step_count, len(v), int(v["connected"].sum()),
+                 w.step_count / max(now - self.t0, 1e-9), self.sent["views"], self.sent["bytes"] / 1e6, self.max_lag)
+        if hybrid is not None:
+            log.info("hybrid: %s", hybrid.status())
+
+    def finish(self, cfg_path: Path) -> None:
+        """The closing line and, with --summary-json, the run's summary file."""
+        args, world, sent = self.args, self.world, self.sent
+        wall = time.monotonic() - self.t0
+        log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
+                 "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
+                 world.step_count, world.time_s, wall, world.step_count / max(wall, 1e-9),
+                 sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, self.max_lag)
+        if self.cpm_in is not None:
+            log.info("agent sync: %d waits, %d timeouts", self.sync_waits, self.sync_timeouts)
+        if args.summary_json is None:
+            return
+        summary = {
+            "sumocfg": str(cfg_path), "scenario": args.scenario, "seed": args.seed,
+            "pace": args.pace, "rt_factor": args.rt_factor, "steps": world.step_count,
+            "sim_s": world.time_s, "wall_s": wall, "steps_per_s": world.step_count / max(wall, 1e-9),
+            "max_realtime_lag_s": self.max_lag, "sent": sent, "stations": world.stations,
+            "sync": {"waits": self.sync_waits, "timeouts": self.sync_timeouts} if self.cpm_in is not None else None,
+            "occluders": len(world.occluders),
+        }
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2))
 
 
 def _start_map_frame(bus, args: argparse.Namespace, cfg_path: Path, offset_ns: int):

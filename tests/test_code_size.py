@@ -24,7 +24,6 @@ EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
     "sim_bridge/evaluate/runner.py": "evaluation run; to be split by job",
     "sim_bridge/evaluate/runner.py:run_evaluation": "evaluation run; to be split by job",
-    "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",
     "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",
 }
 
