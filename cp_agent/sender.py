@@ -5,6 +5,7 @@ model (loss, delay, jitter). One code path, so every source gets identical CPMs.
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 from cp_schemas import keys, models
 from cp_schemas.bus import Bus
@@ -17,13 +18,22 @@ from .link import LinkConfig, LinkShaper
 class CpmSender:
     def __init__(self, bus: Bus, scenario: str, station_id: int, link_cfg: LinkConfig, *,
                  station_type: models.StationType = models.StationType.PASSENGER_CAR,
-                 etsi_rules: bool = False, log: logging.Logger | None = None) -> None:
+                 etsi_rules: bool = False, log: logging.Logger | None = None, zone_m: float = 0.0) -> None:
+        """``zone_m`` > 0: publish on the zone-routed key of the agent's position (region
+        sharding: a region's server subscribes only to the zones near its tile)."""
         self.key = keys.cpm(scenario, station_id)
+        self.scenario, self.station_id, self.zone_m = scenario, station_id, zone_m
         self.link_cfg = link_cfg
         self.station_type = models.StationType(station_type)
         self.log = log or logging.getLogger("cp-agent")
         self._publisher = bus.publisher(self.key)
-        self.link = LinkShaper(link_cfg, self._publisher.put)
+        if zone_m > 0:
+            def send_routed(item: Any) -> None:  # (key, payload): the key of the zone at generation
+                bus.publisher(item[0]).put(item[1])
+
+            self.link = LinkShaper(link_cfg, send_routed)
+        else:
+            self.link = LinkShaper(link_cfg, self._publisher.put)
         self.period_ns = int(1e9 / link_cfg.rate_hz)
         self.inclusion = EtsiInclusion() if etsi_rules else None
         self.seq = 0
@@ -48,7 +58,12 @@ class CpmSender:
             self.log.warning("view not publishable, skipped: %s", err)
             return None
         self.seq += 1
-        self.link.submit(encode(cpm))
+        if self.zone_m > 0:
+            ov = cpm.originating_vehicle
+            zone = keys.zone_of(ov.x, ov.y, self.zone_m)
+            self.link.submit((keys.cpm(self.scenario, self.station_id, zone), encode(cpm)))  # type: ignore[arg-type]
+        else:
+            self.link.submit(encode(cpm))
         return cpm
 
     @property

@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import ConfigurationError
+from cp_schemas.geometry import tiles
 
 from . import adapters
 from .core.bayes import SensorModel
@@ -65,6 +66,13 @@ class ServerConfig(BaseModel):
     center_y: float = 0.0
     grid_size: int = Field(400, ge=8, le=4096)
     resolution: float = Field(0.5, gt=0.0, le=10.0)
+    tile: tuple[float, float, float, float] | None = Field(
+        None, description="xmin, ymin, xmax, ymax: the part of the map this server owns (instead of "
+        "center/grid_size); its grid is the tile grown by overlap_m on every side")
+    overlap_m: float = Field(0.0, ge=0.0, le=1000.0, description="margin round the tile: at least the "
+                             "agents' sensor range, so cells in the tile see every agent that sees them")
+    zone_m: float = Field(0.0, ge=0.0, le=10000.0, description="with a tile: subscribe only to the CPM zones "
+                          "(cp-agent --zone-m, same value) that meet the tile grown by overlap_m")
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
     clock: Literal["auto", "wall", "sim"] = "auto"
@@ -89,13 +97,21 @@ class ServerConfig(BaseModel):
     registration: bool = False
     cooperative_localization: bool = False
     seed: int = 0
+    grid_encoding: Literal["float32", "float32+zstd", "u8", "u8+zstd"] = Field(
+        "u8+zstd", description="fused grid on the wire: float32 or uint8 probability (|error| <= 1/508), "
+        "zstd-compressed or not (cp_schemas.grids)")
     duration_s: float = 0.0
     follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
                                "recorded step with exactly the CPMs it names")
 
+    def grid_spec(self):
+        if self.tile is None:
+            return adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution)
+        return tiles.tile_grid_spec(self.tile, self.overlap_m, self.resolution)
+
     def fusion_config(self) -> FusionConfig:
         return FusionConfig(
-            grid=adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution),
+            grid=self.grid_spec(),
             tracking_mode=self.tracking,
             sensor_model=SensorModel(p_m1_given_a1=self.p_hit, p_m1_given_a0=self.p_false_alarm),
             dilation_margin=self.dilation_m,
@@ -136,7 +152,7 @@ class FusionServer:
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.static_loaded = cfg.static_map != "truth"
         s = cfg.scenario
-        self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000)
+        self.cpms = bus.subscribe(tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m), maxsize=100000)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
         self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
         self.presence = bus.watch_alive(s, role="agent")
@@ -298,8 +314,10 @@ class FusionServer:
         out = self.core.step(now, inputs)
         self.seq += 1
         refs = adapters.input_refs(used)
-        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs)
-        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
+        enc = self.cfg.grid_encoding
+        tile = self.cfg.tile
+        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc, tile)
+        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc, tile)
         self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_gone = sorted(self.gone)
         joint = out.joint_fov
@@ -338,6 +356,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--center", default=f"{d.center_x:g},{d.center_y:g}", metavar="X,Y",
                    help="centre of the region's square grid, map metres")
     p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
+    p.add_argument("--tile", default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+                   help="own this rectangle of the map instead of --center/--grid-size (region sharding)")
+    p.add_argument("--overlap-m", type=float, default=d.overlap_m,
+                   help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)")
+    p.add_argument("--zone-m", type=float, default=d.zone_m,
+                   help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile")
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
@@ -376,6 +400,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cooperative-localization", action="store_true",
                    help="fuse each agent's position with the other agents' detections of it")
     p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--grid-encoding", choices=["float32", "float32+zstd", "u8", "u8+zstd"],
+                   default=d.grid_encoding,
+                   help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
+                        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--settings", type=Path, default=None,
                    help="JSON file of ServerConfig fields (flags given explicitly still apply on top)")
@@ -420,7 +448,9 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         cx, cy = (float(v) for v in args.center.split(","))
     except ValueError:
         raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
+    tile = tiles.parse_tile(args.tile) if args.tile else None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
+                 tile=tile, overlap_m=args.overlap_m, zone_m=args.zone_m,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
@@ -428,7 +458,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
                  cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
                  motion_model=args.motion_model, evidence=evidence_from_args(args),
                  registration=args.registration, cooperative_localization=args.cooperative_localization,
-                 seed=args.seed, duration_s=args.duration, follow=args.follow)
+                 seed=args.seed, grid_encoding=args.grid_encoding, duration_s=args.duration, follow=args.follow)
     if flags["static_map"] not in ("none", "truth"):
         from .static_maps import file_sha256
 
@@ -453,6 +483,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
         file_static_map(cfg)  # a bad --static-map FILE fails here, in one line
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")

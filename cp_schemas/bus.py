@@ -137,6 +137,7 @@ class Inbox:
         self.received = 0
         self.rejects = codec.RejectCounter()
         self._sub: zenoh.Subscriber[None] | None = None
+        self._more: list[zenoh.Subscriber[None]] = []  # further key expressions into the same queue
 
     def _callback(self, sample: zenoh.Sample) -> None:
         # Runs on a Zenoh thread: copy and enqueue, nothing else.
@@ -177,6 +178,9 @@ class Inbox:
     def close(self) -> None:
         _undeclare(self._sub)
         self._sub = None
+        for sub in self._more:
+            _undeclare(sub)
+        self._more = []
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,9 +270,13 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+        """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
+        of a region)."""
+        exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
         inbox = Inbox(maxsize=maxsize, decode=decode)
-        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
+        inbox._sub = self.session.declare_subscriber(exprs[0], inbox._callback)
+        inbox._more = [self.session.declare_subscriber(k, inbox._callback) for k in exprs[1:]]
         self._closeables.append(inbox)
         return inbox
 

@@ -1,7 +1,8 @@
 """Step 1: one particle filter per agent, on the paper's kinematic model (§III-B step 1).
 
 State per particle: (x, y, θ) of the vehicle's reference point (centre of the axis) in the map
-frame. Motion model (``motion_model="paper"``, the default): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
+frame. Motion model (``motion_model="paper"``, the default; ``"centre"`` takes the reference
+point at the vehicle centre: no lateral term, the reported yaw rate as is): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
 θ̇ = (v / l) tanφ, with φ the steering angle and l the wheelbase. (The paper prints
 ``− … cosθ`` in ẏ; the lateral velocity of a point half a wheelbase ahead of the rear axle is
 +(v tanφ / 2) along the left normal (−sinθ, cosθ), so the sign here is +.)
@@ -10,9 +11,6 @@ The agents report speed and yaw rate, not φ: tanφ = l·ω / v, clipped to the 
 The clip is also the v ≈ 0 guard: a car cannot turn on the spot, so with v → 0 the effective
 yaw rate v·tanφ / l → 0 and no division by zero happens. Integration over dt uses the midpoint
 heading (exact for straight motion; second order in ω·dt otherwise).
-
-``motion_model="centre"`` takes the reference point at the vehicle centre instead (no lateral
-term, the reported yaw rate as is): what a simulator or a GNSS/INS output reports.
 
 Additive Gaussian process noise (scaled by √dt) keeps the particle cloud from degenerating;
 the measurement is the agent's self-reported x, y, θ with Gaussian noise (angle difference
@@ -44,19 +42,21 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator | np.ndarray) -> np.ndarray:
     """Systematic resampling of every row of ``weights`` (K, N) at once.
 
     Returns indices (K, N) into each row. Row k's cumulative sum is shifted by k so that a single
     searchsorted serves all rows; its last value is forced to exactly k+1, so the search can never
-    run past the end even when rounding leaves the sum just below 1.
+    run past the end even when rounding leaves the sum just below 1. ``rng``: a generator, or
+    the K uniform offsets in [0, 1) themselves (one per row, e.g. from per-agent generators).
     """
     w = np.asarray(weights, dtype=np.float64)
     k, n = w.shape
     cum = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
     cum[:, -1] = 1.0
     offs = np.arange(k, dtype=np.float64)[:, None]
-    positions = (rng.random((k, 1)) + np.arange(n)[None, :]) / n
+    u = rng.random((k, 1)) if isinstance(rng, np.random.Generator) else np.asarray(rng, dtype=np.float64).reshape(k, 1)
+    positions = (u + np.arange(n)[None, :]) / n
     flat = np.searchsorted((cum + offs).ravel(), (positions + offs).ravel(), side="right")
     idx = flat.reshape(k, n) - (np.arange(k) * n)[:, None]
     clipped: np.ndarray = np.clip(idx, 0, n - 1)
@@ -103,31 +103,20 @@ class PoseEstimate:
         return float(math.sqrt(max(np.linalg.eigvalsh(self.cov[:2, :2]).max(), 0.0)))
 
 
-def _mahalanobis2(parts: np.ndarray, meas: np.ndarray, sxy: np.ndarray, syaw: np.ndarray) -> np.ndarray:
-    """(K, N) squared normalised distance of every particle to its agent's report."""
-    d = parts - meas[:, None, :]
-    d[:, :, 2] = wrap_angle(d[:, :, 2])
-    z2: np.ndarray = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
-    return z2
-
-
-def _weighted_estimate(parts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Weighted mean (x, y), circular mean yaw, 3×3 covariance and 1σ position semi-axis per agent."""
-    mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
-    mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
-    dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :],
-                          wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
-    cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
-    sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
-    return mean_xy, mean_yaw, cov, sig
-
-
 class ParticleFilterBank:
-    """All agents' particle filters, in one pool so updates vectorise over agents."""
+    """All agents' particle filters, in one pool so updates vectorise over agents.
+
+    Each agent draws its noise from its own generator, seeded by (seed, station id): an
+    agent's estimate depends on its own reports and the seed only, not on which other agents
+    the bank holds or in which order. Region sharding needs that: two servers that see one
+    agent among different neighbours estimate it identically.
+    """
 
     def __init__(self, params: PFParams | None = None, rng: np.random.Generator | int | None = 0) -> None:
         self.params = params or PFParams()
-        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        # one base seed for the per-agent generators (drawn once from a generator, if given one)
+        self._base_seed = int(rng.integers(2**63)) if isinstance(rng, np.random.Generator) else int(rng or 0)
+        self._rngs: dict[int, np.random.Generator] = {}
         n = self.params.n_particles
         self._cap = 8
         self._particles = np.zeros((self._cap, n, 3))
@@ -151,6 +140,19 @@ class ParticleFilterBank:
         if slot is not None:
             self._free.append(slot)
             self._t_ns.pop(agent_id, None)
+        self._rngs.pop(agent_id, None)
+
+    def _rng(self, agent_id: int) -> np.random.Generator:
+        g = self._rngs.get(agent_id)
+        if g is None:
+            g = self._rngs[agent_id] = np.random.default_rng([self._base_seed, int(agent_id) & (2**63 - 1)])
+        return g
+
+    def _normal(self, agent_ids: list[int], rows: np.ndarray) -> np.ndarray:
+        """(len(rows), N, 3) standard normal noise, row r from agent agent_ids[r]'s generator."""
+        n = self.params.n_particles
+        return np.stack([self._rng(agent_ids[int(r)]).standard_normal((n, 3)) for r in rows]) if len(rows) \
+            else np.zeros((0, n, 3))
 
     def particles(self, agent_id: int) -> np.ndarray:
         """Copy of the agent's particles (N, 3)."""
@@ -210,40 +212,11 @@ class ParticleFilterBank:
         if len(set(agent_ids)) != k:
             raise ValueError("agent ids must be unique within one update_many call")
         meas = np.asarray(meas, dtype=np.float64).reshape(k, 3)
+        speed = np.asarray(speed, dtype=np.float64)
+        yaw_rate = np.asarray(yaw_rate, dtype=np.float64)
         sxy = np.maximum(np.asarray(std_xy, dtype=np.float64), p.min_std_xy)
         syaw = np.maximum(np.asarray(std_yaw, dtype=np.float64), p.min_std_yaw)
         slots = np.array([self._slot_for(a) for a in agent_ids])
-        dt, init, ignore = self._timing(agent_ids, t_ns)
-        # contiguous slots (the usual case: a stable set of agents) are views, not copies
-        contiguous = bool(np.all(np.diff(slots) == 1))
-        sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
-        parts = self._particles[sel]  # (k, N, 3)
-        logw = self._logw[sel]
-        move = (~init) & (~ignore) & (dt > 0)  # predict the agents with dt > 0
-        if move.any():
-            self._predict(parts, logw, move, dt, np.asarray(speed, dtype=np.float64),
-                          np.asarray(yaw_rate, dtype=np.float64))
-        z2, init = self._reinit_lost(parts, logw, meas, sxy, syaw, init, ignore)
-        w = self._weight_resample(parts, logw, z2, ~ignore)
-        mean_xy, mean_yaw, cov, sig = _weighted_estimate(parts, w)
-        if not contiguous:  # write back
-            self._particles[slots] = parts
-        self._logw[sel] = np.log(np.maximum(w, 1e-300))
-        out = []
-        for i, a in enumerate(agent_ids):
-            if not ignore[i]:
-                self._t_ns[a] = int(t_ns[i])
-            out.append(PoseEstimate(float(mean_xy[i, 0]), float(mean_xy[i, 1]), float(mean_yaw[i]), cov[i],
-                                    reinitialised=bool(init[i]), ignored=bool(ignore[i]), sigma=float(sig[i])))
-        self.stats["reinit"] += int(init.sum())
-        self.stats["ignored_out_of_order"] += int(ignore.sum())
-        self.stats["updates"] += int((~ignore).sum())
-        return out
-
-    def _timing(self, agent_ids: list[int], t_ns: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(dt s, re-initialise?, ignore?) per agent: first report or a gap over ``max_gap_s``
-        re-initialises; an older stamp than the last one is ignored."""
-        k = len(agent_ids)
         dt = np.zeros(k)
         init = np.zeros(k, dtype=bool)
         ignore = np.zeros(k, dtype=bool)
@@ -255,44 +228,78 @@ class ParticleFilterBank:
                 dt[i] = (int(t_ns[i]) - prev) * 1e-9
                 if dt[i] < 0:
                     ignore[i] = True
-                elif dt[i] > self.params.max_gap_s:
+                elif dt[i] > p.max_gap_s:
                     init[i] = True
-        return dt, init, ignore
-
-    def _reinit_lost(self, parts: np.ndarray, logw: np.ndarray, meas: np.ndarray, sxy: np.ndarray,
-                     syaw: np.ndarray, init: np.ndarray, ignore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Re-initialise (in place) the agents to re-initialise and those whose report is far
-        from every particle (lost track); returns each particle's squared Mahalanobis distance
-        to its report, and the updated re-init mask."""
-        p = self.params
         n = p.n_particles
-        z2 = _mahalanobis2(parts, meas, sxy, syaw)
-        init = init | ((~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2))
+        # contiguous slots (the usual case: a stable set of agents) are views, not copies
+        contiguous = bool(np.all(np.diff(slots) == 1))
+        sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
+        parts = self._particles[sel]  # (k, N, 3)
+        logw = self._logw[sel]
+        # predict (agents with dt > 0)
+        move = (~init) & (~ignore) & (dt > 0)
+        if move.any():
+            self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids)
+        # lost track: report far from every particle -> re-init
+        d = parts - meas[:, None, :]
+        d[:, :, 2] = wrap_angle(d[:, :, 2])
+        z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+        lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
+        init |= lost
         if init.any():
             ii = np.flatnonzero(init)
-            noise = self.rng.standard_normal((len(ii), n, 3))
+            noise = self._normal(agent_ids, ii)
             noise[:, :, :2] *= sxy[ii, None, None]
             noise[:, :, 2] *= syaw[ii, None]
             parts[ii] = meas[ii, None, :] + noise
             parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
             logw[ii] = -math.log(n)
-            z2 = _mahalanobis2(parts, meas, sxy, syaw)
-        return z2, init
-
-    def _weight_resample(self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray) -> np.ndarray:
-        """Weights after the measurement (rows in ``upd``), resampled in place where N_eff < N/2."""
-        n = self.params.n_particles
+            d = parts - meas[:, None, :]
+            d[:, :, 2] = wrap_angle(d[:, :, 2])
+            z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+        # weight (all but ignored)
+        upd = ~ignore
         logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
         logw -= logw.max(axis=1, keepdims=True)
-        w: np.ndarray = np.exp(logw)
+        w = np.exp(logw)
         w /= w.sum(axis=1, keepdims=True)
-        rs = upd & (1.0 / np.sum(w**2, axis=1) < n / 2)
+        # resample where N_eff < N/2
+        neff = 1.0 / np.sum(w**2, axis=1)
+        rs = upd & (neff < n / 2)
         if rs.any():
             ri = np.flatnonzero(rs)
-            idx = systematic_resample_rows(w[ri], self.rng)
+            idx = systematic_resample_rows(w[ri], np.array([self._rng(agent_ids[int(r)]).random() for r in ri]))
             parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
             w[ri] = 1.0 / n
-        return w
+        # estimate
+        mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
+        mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
+        dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
+        cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
+        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
+        # write back
+        if not contiguous:
+            self._particles[slots] = parts
+        self._logw[sel] = np.log(np.maximum(w, 1e-300))
+        out = []
+        for i, a in enumerate(agent_ids):
+            if not ignore[i]:
+                self._t_ns[a] = int(t_ns[i])
+            out.append(
+                PoseEstimate(
+                    float(mean_xy[i, 0]),
+                    float(mean_xy[i, 1]),
+                    float(mean_yaw[i]),
+                    cov[i],
+                    reinitialised=bool(init[i]),
+                    ignored=bool(ignore[i]),
+                    sigma=float(sig[i]),
+                )
+            )
+        self.stats["reinit"] += int(init.sum())
+        self.stats["ignored_out_of_order"] += int(ignore.sum())
+        self.stats["updates"] += int(upd.sum())
+        return out
 
     def _turn(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(effective yaw rate, lateral speed of the reference point) of each row.
@@ -300,7 +307,7 @@ class ParticleFilterBank:
         ``paper``: the kinematic model with its lateral term v·tanφ/2 and the steering limit.
         ``centre``: the reference point is the vehicle centre, which moves along its heading
         (what SUMO and most localization outputs report): no lateral term, the reported yaw
-        rate as is (a vehicle at rest with a yaw rate reported turns on the spot)."""
+        rate as is."""
         p = self.params
         if p.motion_model == "centre":
             return w, np.zeros_like(v)
@@ -317,6 +324,7 @@ class ParticleFilterBank:
         dt: np.ndarray,
         speed: np.ndarray,
         yaw_rate: np.ndarray,
+        agent_ids: list[int],
     ) -> None:
         """Kinematic prediction (in place) of the rows in ``move``."""
         p = self.params
@@ -327,8 +335,7 @@ class ParticleFilterBank:
         th = parts[mi, :, 2]
         thm = th + 0.5 * (omega * h)[:, None]
         c, s = np.cos(thm), np.sin(thm)
-        n = p.n_particles
-        noise = self.rng.standard_normal((len(v), n, 3))
+        noise = self._normal(agent_ids, np.flatnonzero(move))
         sq = np.sqrt(h)[:, None]
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
         parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq

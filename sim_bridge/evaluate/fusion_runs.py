@@ -135,4 +135,4 @@ def imap_runs(state: RunState, items: list, jobs: int):
         cv2.setNumThreads(threads)
 
 
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "CP_FUSION_THREADS")

@@ -1,11 +1,14 @@
 """Schema registry: which MCAP schema and channel each key and message type gets.
 
 - Raw channels: one per bus key, topic = the key, message encoding ``json``, the payload
-  exactly as received. Their schema is the JSON Schema generated from the pydantic model
-  (``Model.model_json_schema()``), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
+  exactly as received. Their schema is the JSON Schema generated from the pydantic model,
+  flattened into what Foxglove/Lichtblick parse (``cp_schemas.jsonschema_flat.foxglove_schema``:
+  no ``$ref``, no nullable unions, no tuples), encoding ``jsonschema``, named ``cp_schemas.<Model>``;
   one schema per message type, shared by all keys of that type.
-- Visual channels: Foxglove well-known types (``foxglove.Grid``, ``foxglove.SceneUpdate``,
-  ``foxglove.FrameTransform``) with schemas derived from foxglove-sdk's, topics under ``viz/``.
+- Visual channels: Foxglove well-known types (``foxglove.SceneUpdate``,
+  ``foxglove.FrameTransform``) with JSON Schemas derived from foxglove-sdk's, topics under
+  ``viz/``; grids as protobuf ``foxglove.Grid`` holding the grid's only copy of its cells
+  (``grid_store``: the raw grid channel keeps the rest of the message).
 - The rejected channel ``cp/_rejected``: messages that failed decoding, with the reason.
 
 Channel metadata ``cp.kind`` (``raw`` | ``visual`` | ``rejected``) tells replay and
@@ -22,6 +25,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from cp_schemas import keys, models
+from cp_schemas.jsonschema_flat import foxglove_schema
 
 from . import visuals
 
@@ -56,7 +60,8 @@ MODELS_BY_NAME: dict[str, type[models.Strict]] = {
 
 @cache
 def model_schema_bytes(model: type[BaseModel]) -> bytes:
-    return json.dumps(model.model_json_schema(), separators=(",", ":"), sort_keys=True).encode()
+    """The model's JSON Schema as Foxglove/Lichtblick read it (``cp_schemas.jsonschema_flat``)."""
+    return json.dumps(foxglove_schema(model), separators=(",", ":"), sort_keys=True).encode()
 
 
 def schema_name(model: type[BaseModel]) -> str:
@@ -85,6 +90,9 @@ def stamp_ns(msg: Any) -> int:
         return int(header.generation_time_ns)
     t = getattr(msg, "time_ns", None)
     return int(t) if t is not None else 0
+
+
+GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
 
 
 def viz_topics(key: str) -> dict[str, str]:
@@ -117,15 +125,14 @@ def describe(key: str, msg: BaseModel, *, with_visuals: bool = True) -> Describe
 
 
 def visuals_for(key: str, msg: Any) -> list[tuple[str, str, dict]]:
-    """[(topic, foxglove schema name, json dict)] to write beside the raw message."""
+    """[(topic, foxglove schema name, json dict)] to write beside the raw message. Grids are
+    not here: their visual channel holds their cells (``grid_store``), written by the writer."""
     out: list[tuple[str, str, dict]] = []
     try:
         topics = viz_topics(key)
     except keys.KeyError_:
         return out
-    if isinstance(msg, (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)):
-        out.append((topics["grid"], visuals.GRID, visuals.grid_to_foxglove(msg)))
-    elif isinstance(msg, models.CPM):
+    if isinstance(msg, models.CPM):
         out.append((topics["scene"], visuals.SCENE_UPDATE, visuals.cpm_to_scene_update(msg)))
         out.append((topics["tf"], visuals.FRAME_TRANSFORM, visuals.cpm_frame_transform(msg)))
     elif isinstance(msg, models.GroundTruth):
