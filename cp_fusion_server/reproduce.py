@@ -59,9 +59,9 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
     if config is None:
         raise ValueError("the log holds no reliability report with the server's configuration")
     res.config = config.model_dump()
-    from .server import file_static_map
+    from .options import file_static_map
 
-    static = file_static_map(config)
+    static = file_static_map(config.static_map, config.static_map_sha256, config.fusion_config().grid)
     if config.static_map == "truth":
         if first_truth is None:
             raise ValueError("the server used the ground truth's occluders, but the log holds no ground truth")

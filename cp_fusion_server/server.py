@@ -34,25 +34,10 @@ from cp_schemas.geometry import tiles
 from . import adapters
 from .core.bayes import SensorModel
 from .core.coloc import CoopLocConfig
-from .core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceModel, EvidenceTable, SoftEvidence
+from .core.evidence import EvidenceModel, SoftEvidence
 from .core.pipeline import FusionConfig, FusionCore
 from .core.registration import RegistrationConfig
-
-
-def file_static_map(cfg: ServerConfig) -> np.ndarray | None:
-    """The occluder grid of ``--static-map FILE`` (None for none / truth); the file must be the
-    one the configuration names by hash (a changed file would make a run irreproducible)."""
-    if cfg.static_map in ("none", "truth"):
-        return None
-    from .static_maps import file_sha256, static_map_from_file
-
-    try:
-        digest = file_sha256(cfg.static_map)
-    except OSError as err:
-        raise ValueError(f"--static-map {cfg.static_map}: {err.strerror}") from None
-    if cfg.static_map_sha256 is not None and digest != cfg.static_map_sha256:
-        raise ValueError(f"--static-map {cfg.static_map}: the file changed since the run (hash mismatch)")
-    return static_map_from_file(cfg.fusion_config().grid, cfg.static_map)
+from .options import EVIDENCE_FLAGS, evidence_from_args, file_static_map
 
 
 class ServerConfig(BaseModel):
@@ -144,7 +129,7 @@ class FusionServer:
         self.cfg = cfg
         self.bus = bus
         self.log = log
-        self.core = FusionCore(cfg.fusion_config(), static_occluders=file_static_map(cfg))
+        self.core = FusionCore(cfg.fusion_config(), static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid))
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
         self.gone: set[int] = set()
@@ -414,32 +399,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-EVIDENCE_FLAGS = {"evidence", "evidence_table", "soft_sigma_scale", "calibrated_free", "occupied_prior"}
-
-
-def load_evidence_table(path: Path) -> EvidenceTable:
-    """An evidence table file (``cp-eval --calibrate``); a bad file is a one-line ValueError."""
-    try:
-        return EvidenceTable.model_validate_json(Path(path).read_text())
-    except OSError as err:
-        raise ValueError(f"--evidence-table {path}: {err.strerror}") from None
-    except ValueError as err:
-        raise ValueError(f"--evidence-table {path}: not an evidence table ({str(err).splitlines()[0]})") from None
-
-
-def evidence_from_args(args: argparse.Namespace) -> BinaryEvidence | SoftEvidence | CalibratedEvidence:
-    if args.evidence == "calibrated":
-        if args.evidence_table is None:
-            raise ValueError("--evidence calibrated needs --evidence-table FILE (cp-eval --calibrate FILE makes one)")
-        return CalibratedEvidence(table=load_evidence_table(args.evidence_table), free=args.calibrated_free,
-                                  occupied_prior=args.occupied_prior == "on")
-    if args.evidence_table is not None:
-        raise ValueError("--evidence-table is used by --evidence calibrated only")
-    if args.evidence == "soft":
-        return SoftEvidence(sigma_scale=args.soft_sigma_scale)
-    return BinaryEvidence()
-
-
 def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> ServerConfig:
     base = {}
     if args.settings is not None:
@@ -484,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
         cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
-        file_static_map(cfg)  # a bad --static-map FILE fails here, in one line
+        file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid)  # a bad --static-map FILE fails here, in one line
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
     if cfg.follow is not None and cfg.follow == cfg.region:

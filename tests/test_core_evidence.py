@@ -116,7 +116,7 @@ def test_registration_moves_a_misplaced_view_onto_the_others_and_reports_it():
     assert out.shifts[1] == (0, 0) and out.shifts[3] == (0, 0)
     assert out.shifts[2][1] <= -2  # moved back west by about 4 cells
     plain = FusionCore(FusionConfig(grid=SPEC)).step(0, agents)
-    r, c = _cell(12.0, 0.0)
+    r, c = _cell(13.5, 0.0)  # inside the misplaced copy of the car (9.75 … 14.25 m), outside the car
     assert out.probability[r, c] < plain.probability[r, c]  # the misplaced copy of the car is gone
 
 

@@ -8,7 +8,8 @@ import pytest
 from conftest import ROOT
 
 from cp_fusion_server.adapters import grid_spec_for
-from cp_fusion_server.server import ServerConfig, file_static_map
+from cp_fusion_server.options import file_static_map
+from cp_fusion_server.server import ServerConfig
 from cp_fusion_server.static_maps import file_sha256, read_polygons, static_map_from_file
 
 POLY = ROOT / "scenarios/roundabout/roundabout.poly.xml"
@@ -42,7 +43,7 @@ def test_a_changed_static_map_file_is_detected(tmp_path):
     f = tmp_path / "occ.poly.xml"
     f.write_text(POLY.read_text())
     cfg = ServerConfig(static_map=str(f), static_map_sha256=file_sha256(f))
-    assert file_static_map(cfg).any()
+    assert file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid).any()
     f.write_text(POLY.read_text().replace("90.00,90.00", "80.00,80.00"))
     with pytest.raises(ValueError, match="changed"):
-        file_static_map(cfg)
+        file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid)

@@ -302,7 +302,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     if args.calibrate is not None:
         return write_calibration(params, args.calibrate, args.motion_model)
     if args.evidence_table is not None:
-        from cp_fusion_server.server import load_evidence_table
+        from cp_fusion_server.options import load_evidence_table
 
         try:
             params.evidence_table = load_evidence_table(args.evidence_table)
