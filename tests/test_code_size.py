@@ -17,7 +17,6 @@ MAX_MODULE_LINES = 500
 # "path" or "path:function" -> why it is still longer than the limit
 EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/fov.py:compute_views": "one batched pass over all agents' rays; to be split by stage",
-    "cp_fusion_server/core/localization.py:update_many": "one vectorised predict/weight/resample of every filter",
     "cp_fusion_server/core/fov.py": "ray casting and its vectorised helpers; to be split by sensor model",
     "cp_fusion_server/core/fov.py:_pair_first_hits": "one vectorised first-hit search over ray/occluder pairs",
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",

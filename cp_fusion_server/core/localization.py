@@ -217,20 +217,7 @@ class ParticleFilterBank:
         sxy = np.maximum(np.asarray(std_xy, dtype=np.float64), p.min_std_xy)
         syaw = np.maximum(np.asarray(std_yaw, dtype=np.float64), p.min_std_yaw)
         slots = np.array([self._slot_for(a) for a in agent_ids])
-        dt = np.zeros(k)
-        init = np.zeros(k, dtype=bool)
-        ignore = np.zeros(k, dtype=bool)
-        for i, a in enumerate(agent_ids):
-            prev = self._t_ns.get(a)
-            if prev is None:
-                init[i] = True
-            else:
-                dt[i] = (int(t_ns[i]) - prev) * 1e-9
-                if dt[i] < 0:
-                    ignore[i] = True
-                elif dt[i] > p.max_gap_s:
-                    init[i] = True
-        n = p.n_particles
+        dt, init, ignore = self._timing(agent_ids, t_ns)
         # contiguous slots (the usual case: a stable set of agents) are views, not copies
         contiguous = bool(np.all(np.diff(slots) == 1))
         sel = slice(int(slots[0]), int(slots[0]) + k) if contiguous else slots
@@ -241,42 +228,15 @@ class ParticleFilterBank:
         if move.any():
             self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids)
         # lost track: report far from every particle -> re-init
-        d = parts - meas[:, None, :]
-        d[:, :, 2] = wrap_angle(d[:, :, 2])
-        z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+        z2 = _mahalanobis2(parts, meas, sxy, syaw)
         lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
         init |= lost
         if init.any():
-            ii = np.flatnonzero(init)
-            noise = self._normal(agent_ids, ii)
-            noise[:, :, :2] *= sxy[ii, None, None]
-            noise[:, :, 2] *= syaw[ii, None]
-            parts[ii] = meas[ii, None, :] + noise
-            parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
-            logw[ii] = -math.log(n)
-            d = parts - meas[:, None, :]
-            d[:, :, 2] = wrap_angle(d[:, :, 2])
-            z2 = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
-        # weight (all but ignored)
+            self._reinit(parts, logw, np.flatnonzero(init), meas, sxy, syaw, agent_ids)
+            z2 = _mahalanobis2(parts, meas, sxy, syaw)
         upd = ~ignore
-        logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
-        logw -= logw.max(axis=1, keepdims=True)
-        w = np.exp(logw)
-        w /= w.sum(axis=1, keepdims=True)
-        # resample where N_eff < N/2
-        neff = 1.0 / np.sum(w**2, axis=1)
-        rs = upd & (neff < n / 2)
-        if rs.any():
-            ri = np.flatnonzero(rs)
-            idx = systematic_resample_rows(w[ri], np.array([self._rng(agent_ids[int(r)]).random() for r in ri]))
-            parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
-            w[ri] = 1.0 / n
-        # estimate
-        mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
-        mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
-        dev = np.concatenate([parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2)
-        cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
-        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
+        w = self._weight_and_resample(parts, logw, z2, upd, agent_ids)
+        mean_xy, mean_yaw, cov, sig = _weighted_estimate(parts, w)
         # write back
         if not contiguous:
             self._particles[slots] = parts
@@ -300,6 +260,53 @@ class ParticleFilterBank:
         self.stats["ignored_out_of_order"] += int(ignore.sum())
         self.stats["updates"] += int(upd.sum())
         return out
+
+    def _timing(self, agent_ids: list[int], t_ns: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per agent: dt since its last update (s), whether to (re)initialise (first report, or
+        a gap over ``max_gap_s``) and whether to ignore the report (older than the last)."""
+        k = len(agent_ids)
+        dt = np.zeros(k)
+        init = np.zeros(k, dtype=bool)
+        ignore = np.zeros(k, dtype=bool)
+        for i, a in enumerate(agent_ids):
+            prev = self._t_ns.get(a)
+            if prev is None:
+                init[i] = True
+            else:
+                dt[i] = (int(t_ns[i]) - prev) * 1e-9
+                if dt[i] < 0:
+                    ignore[i] = True
+                elif dt[i] > self.params.max_gap_s:
+                    init[i] = True
+        return dt, init, ignore
+
+    def _reinit(self, parts: np.ndarray, logw: np.ndarray, ii: np.ndarray, meas: np.ndarray, sxy: np.ndarray,
+                syaw: np.ndarray, agent_ids: list[int]) -> None:
+        """Rows ``ii``: particles drawn afresh around the report, uniform weights (in place)."""
+        noise = self._normal(agent_ids, ii)
+        noise[:, :, :2] *= sxy[ii, None, None]
+        noise[:, :, 2] *= syaw[ii, None]
+        parts[ii] = meas[ii, None, :] + noise
+        parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
+        logw[ii] = -math.log(self.params.n_particles)
+
+    def _weight_and_resample(self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray,
+                             agent_ids: list[int]) -> np.ndarray:
+        """Normalised weights after the measurement update of rows ``upd``; rows whose effective
+        sample size fell below N/2 are resampled (systematic, in place) to uniform weights."""
+        n = self.params.n_particles
+        logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
+        logw -= logw.max(axis=1, keepdims=True)
+        w: np.ndarray = np.exp(logw)
+        w /= w.sum(axis=1, keepdims=True)
+        neff = 1.0 / np.sum(w**2, axis=1)
+        rs = upd & (neff < n / 2)
+        if rs.any():
+            ri = np.flatnonzero(rs)
+            idx = systematic_resample_rows(w[ri], np.array([self._rng(agent_ids[int(r)]).random() for r in ri]))
+            parts[ri] = np.take_along_axis(parts[ri], idx[:, :, None], axis=1)
+            w[ri] = 1.0 / n
+        return w
 
     def _turn(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(effective yaw rate, lateral speed of the reference point) of each row.
@@ -340,3 +347,24 @@ class ParticleFilterBank:
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
         parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq
         parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None] + noise[:, :, 2] * p.proc_std_yaw * sq)
+
+
+def _mahalanobis2(parts: np.ndarray, meas: np.ndarray, sxy: np.ndarray, syaw: np.ndarray) -> np.ndarray:
+    """``(k, N)`` squared normalised distance of every particle to its agent's report."""
+    d = parts - meas[:, None, :]
+    d[:, :, 2] = wrap_angle(d[:, :, 2])
+    z2: np.ndarray = (d[:, :, 0] ** 2 + d[:, :, 1] ** 2) / (sxy**2)[:, None] + d[:, :, 2] ** 2 / (syaw**2)[:, None]
+    return z2
+
+
+def _weighted_estimate(parts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted mean position and circular-mean yaw, the K×3×3 covariance, and the 1-σ of
+    the position's major axis, of every row."""
+    mean_xy = np.einsum("kn,knd->kd", w, parts[:, :, :2])
+    mean_yaw = np.arctan2(np.sum(w * np.sin(parts[:, :, 2]), axis=1), np.sum(w * np.cos(parts[:, :, 2]), axis=1))
+    dev = np.concatenate(
+        [parts[:, :, :2] - mean_xy[:, None, :], wrap_angle(parts[:, :, 2:] - mean_yaw[:, None, None])], axis=2
+    )
+    cov = np.matmul((dev * w[:, :, None]).transpose(0, 2, 1), dev)  # K×3×3 weighted covariance
+    sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:, :2, :2])[:, -1], 0.0))
+    return mean_xy, mean_yaw, cov, sig
