@@ -16,9 +16,8 @@ MAX_MODULE_LINES = 500
 
 # "path" or "path:function" -> why it is still longer than the limit
 EXCEPTIONS: dict[str, str] = {
-    "cp_fusion_server/core/fov.py:compute_views": "one batched pass over all agents' rays; to be split by stage",
-    "cp_fusion_server/core/fov.py": "ray casting and its vectorised helpers; to be split by sensor model",
-    "cp_fusion_server/core/fov.py:_pair_first_hits": "one vectorised first-hit search over ray/occluder pairs",
+    "cp_fusion_server/core/rays.py:pair_first_hits": "one vectorised slab intersection over every (box, bin) pair; "
+    "its steps share a dozen flat index arrays that a split would have to pass around",
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
     "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",
 }

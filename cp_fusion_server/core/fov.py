@@ -38,15 +38,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache, partial
+from functools import partial
 
-import cv2
 import numpy as np
 
 from cp_schemas.geometry.boxes import box_cells, rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
+from .rays import PolarTable, pair_first_hits, polar_table, static_first_hit, wrap_angle
 
 INVISIBLE: int = 0
 VISIBLE_FREE: int = 1
@@ -125,153 +125,6 @@ class AgentView:
         return out
 
 
-@dataclass(frozen=True)
-class PolarTable:
-    """Cached geometry of a ``(2R+1)²`` window centred on the sensor cell."""
-
-    radius: int  # R, cells
-    n_bins: int
-    dist: np.ndarray  # (2R+1, 2R+1) float32 distance of each cell centre to the centre, cells
-    bin_index: np.ndarray  # (2R+1, 2R+1) intp angle bin of each cell
-    bin_angle: np.ndarray  # (n_bins,) centre angle of each bin, rad in [-π, π)
-    polar_map: tuple[np.ndarray, np.ndarray]  # cv2 fixed-point map: polar (bins, R+1) -> window
-    # the dense pass runs on 16-bit copies (a third less memory traffic than float32 + intp):
-    dist_q: np.ndarray  # uint16 round(dist·q_scale) + 1 (≥ 1, so a 0 threshold hides a bin)
-    bin_q: np.ndarray  # uint16 bin index
-    q_scale: float  # quantization steps per cell (64 up to R ≈ 720 cells)
-
-    def quantize_hits(self, hit: np.ndarray) -> np.ndarray:
-        """Per-bin first-hit distances (cells; negative = bin hidden) as uint16 thresholds for
-        ``dist_q``: a cell is visible when ``dist_q <= threshold`` (exact to 1/q_scale cell)."""
-        q = np.floor(np.minimum(hit, 2.0 * self.radius) * self.q_scale) + 1.0
-        return np.where(hit < 0, 0.0, np.clip(q, 0.0, 65535.0)).astype(np.uint16)
-
-
-@lru_cache(maxsize=16)
-def polar_table(radius: int, bin_scale: float = 1.0) -> PolarTable:
-    """Polar look-up table for a sensor range of ``radius`` cells (cached: ranges repeat)."""
-    if radius > 10000:
-        raise ValueError("sensor range too long for the grid resolution (more than 10 000 cells)")
-    n_bins = max(16, int(math.ceil(2 * math.pi * max(radius, 1) * bin_scale)))
-    yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1].astype(np.float64)
-    dist = np.hypot(xx, yy).astype(np.float32)
-    ang = np.arctan2(yy, xx)
-    bin_index = (np.floor((ang + math.pi) / (2 * math.pi) * n_bins).astype(np.intp)) % n_bins
-    bin_angle = -math.pi + (np.arange(n_bins) + 0.5) * (2 * math.pi / n_bins)
-    r = np.arange(radius + 1, dtype=np.float64)
-    mx = (radius + r[None, :] * np.cos(bin_angle)[:, None]).astype(np.float32)
-    my = (radius + r[None, :] * np.sin(bin_angle)[:, None]).astype(np.float32)
-    m1, m2 = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=True)
-    q_scale = float(min(64.0, 65000.0 / (radius * math.sqrt(2.0) + 2.0)))
-    dist_q = (np.round(dist.astype(np.float64) * q_scale) + 1.0).astype(np.uint16)
-    bin_q = bin_index.astype(np.uint16)
-    for a in (dist, bin_index, bin_angle, dist_q, bin_q):
-        a.setflags(write=False)
-    return PolarTable(radius, n_bins, dist, bin_index, bin_angle, (m1, m2), dist_q, bin_q, q_scale)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def _pair_first_hits(
-    hit: np.ndarray,
-    bin_angle: np.ndarray,
-    off: np.ndarray,
-    nb: np.ndarray,
-    sx: np.ndarray,
-    sy: np.ndarray,
-    b: np.ndarray,
-    margin: np.ndarray,
-    res: float,
-) -> None:
-    """Lower ``hit`` (concatenated per-sensor bin arrays, cells) by the (sensor, box) pairs.
-
-    Pair arrays: sensor bin offset ``off`` and bin count ``nb``, sensor position ``sx, sy``
-    (metres), box ``b`` (p, 5) and its dilation ``margin``. Only the bins inside each box's
-    angular span are intersected (flattened (pair, bin) triples, slab method), so the cost
-    grows with the boxes' angular size, not with the number of bins.
-    """
-    if len(b) == 0:
-        return
-    hl = b[:, 3] / 2 + margin
-    hw = b[:, 4] / 2 + margin
-    dx = b[:, 0] - sx
-    dy = b[:, 1] - sy
-    rho = np.hypot(dx, dy)
-    half_diag = np.hypot(hl, hw)
-    c, s = np.cos(b[:, 2]), np.sin(b[:, 2])
-    ox = -(dx * c + dy * s)  # sensor in the box frame
-    oy = dx * s - dy * c
-    inside = (np.abs(ox) <= hl) & (np.abs(oy) <= hw)  # a box round the sensor would blind it: ignore
-    bw = 2 * math.pi / nb
-    centre = np.arctan2(dy, dx)
-    # angular extent from the four corners (tighter than the circumscribed circle), relative to
-    # the centre direction so that it cannot wrap; a box closer than its half diagonal may
-    # surround the sensor's direction range: take the whole circle then
-    cx = np.stack([hl, -hl, -hl, hl], axis=1)
-    cy = np.stack([hw, hw, -hw, -hw], axis=1)
-    kx = b[:, 0:1] + cx * c[:, None] - cy * s[:, None] - sx[:, None]
-    ky = b[:, 1:2] + cx * s[:, None] + cy * c[:, None] - sy[:, None]
-    rel = (np.arctan2(ky, kx) - centre[:, None] + math.pi) % (2 * math.pi) - math.pi
-    near = rho <= half_diag
-    lo_a = np.where(near, -math.pi, rel.min(axis=1))
-    hi_a = np.where(near, math.pi, rel.max(axis=1))
-    first = np.floor((centre + lo_a + math.pi) / bw).astype(np.int64)
-    last = np.floor((centre + hi_a + math.pi) / bw).astype(np.int64)
-    count = np.minimum(last - first + 1, nb)
-    count[inside] = 0
-    total = int(count.sum())
-    if total == 0:
-        return
-    idx = np.repeat(np.arange(len(b)), count)
-    starts = np.cumsum(count) - count
-    j = np.arange(total) - starts[idx]  # position inside the pair's span
-    bins = first[idx] + j
-    nbi = nb[idx]
-    bins = np.where(bins < 0, bins + nbi, np.where(bins >= nbi, bins - nbi, bins))
-    flat = off[idx] + bins
-    # ray direction in the box frame without per-triple trigonometry: the angle is
-    # φ0 + j·bw (φ0 per pair), so cos/sin follow from the angle-addition formulas with
-    # cos(j·bw), sin(j·bw) (per triple, one multiply-add each). Float32: distances of a few
-    # hundred cells need no more.
-    f32 = np.float32
-    phi0 = -math.pi + (first + 0.5) * bw - b[:, 2]
-    jb = (j * bw[idx]).astype(f32)
-    cj, sj = np.cos(jb), np.sin(jb)
-    c0, s0 = np.cos(phi0).astype(f32)[idx], np.sin(phi0).astype(f32)[idx]
-    ddx = c0 * cj - s0 * sj
-    ddy = s0 * cj + c0 * sj
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_x = f32(1.0) / ddx
-        inv_y = f32(1.0) / ddy
-        # slab method, symmetric form: entry/exit along x at a ∓ e, with a = −o·inv, e = h·|inv|
-        ax = -ox.astype(f32)[idx] * inv_x
-        ay = -oy.astype(f32)[idx] * inv_y
-        ex = hl.astype(f32)[idx] * np.abs(inv_x)
-        ey = hw.astype(f32)[idx] * np.abs(inv_y)
-        tmin = np.maximum(ax - ex, ay - ey)
-        tmax = np.minimum(ax + ex, ay + ey)
-    # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
-    # which is right unless the sensor lies inside that slab; bins are ~0.6 mrad wide and
-    # centred off-axis, so exact parallels do not survive rounding in practice
-    ok = (tmax >= tmin) & (tmax >= 0)
-    d = np.where(ok, np.maximum(tmin, f32(0.0)), f32(np.inf)) / f32(res)
-    np.minimum.at(hit, flat, d.astype(np.float64))
-
-
-def _static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
-    """First-hit distance (cells) per bin to a static occluder window (full (2R+1)² size).
-
-    The occluder cell itself is not visible: the hit distance is half a cell before it.
-    """
-    polar = cv2.remap(crop, table.polar_map[0], table.polar_map[1], cv2.INTER_NEAREST)
-    polar[:, 0] = 0  # a sensor standing in an occluder cell is not blinded by it
-    any_hit = polar.any(axis=1)
-    first = np.argmax(polar, axis=1).astype(np.float64) - 0.5
-    return np.where(any_hit, first, np.inf)
-
-
 def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float]:
     x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -332,7 +185,45 @@ def compute_views(
     k_agents = len(requests)
     if static is not None:
         static = np.asarray(static, dtype=bool)  # a uint8 map (e.g. rasterize_polygons) works too
-    # ---- boxes of all agents: each agent's objects (dilated), then its ego box
+    b = _gather_boxes(spec, requests, margin)
+    sn = _gather_sensors(spec, requests, static, bin_scale)
+    hit, box_full = _object_first_hits(sn, b, res, static is None)
+    occupied, obj_cov_all = _object_coverage(sn, b, box_full, k_agents)
+
+    # ---- dense work per agent: one gather + one compare per sensor window (on threads)
+    n_s = len(sn.geo)
+    ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
+    mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in sn.geo])
+    s_ok = (ego_hd[sn.agent] + mount_r + res <= np.array([g[2] for g in sn.geo]) * res) if n_s else np.zeros(0, bool)
+    dense = _DenseInputs(
+        spec=spec, requests=requests, static=static, tables=sn.tables, s_geo=sn.geo, sr_a=sn.sr, sc_a=sn.sc, hit=hit,
+        off_s=sn.off, nb_s=sn.nb, c_rows=b.c_rows, c_cols=b.c_cols, ego_cells=b.c_ego, occupied=occupied,
+        cell_bounds=b.cell_bounds, s_bounds=np.searchsorted(sn.agent, np.arange(k_agents + 1)),
+        ego_ok=np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
+        obj_start=b.obj_start, n_obj=b.n_obj, obj_cells=b.cpb, obj_covered=obj_cov_all)  # ego boxes counted: never read
+    return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
+
+
+@dataclass
+class _Boxes:
+    """Every agent's boxes (its objects, dilated, then its ego box) and the cells they cover."""
+
+    boxes: np.ndarray
+    owner: np.ndarray
+    marg: np.ndarray
+    ego_box: np.ndarray
+    obj_start: np.ndarray
+    n_obj: np.ndarray
+    c_rows: np.ndarray
+    c_cols: np.ndarray
+    c_box: np.ndarray
+    cpb: np.ndarray  # cells per box
+    cell_bounds: np.ndarray  # per agent: its range of the cell arrays
+    c_ego: np.ndarray  # per cell: of an ego box
+
+
+def _gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> _Boxes:
+    k_agents = len(requests)
     blocks, owner, local, marg = [], [], [], []
     obj_start = np.zeros(k_agents, dtype=np.int64)
     n_obj = np.zeros(k_agents, dtype=np.int64)
@@ -362,11 +253,32 @@ def compute_views(
     cpb = np.bincount(c_box, minlength=len(boxes)) if len(boxes) else np.zeros(0, np.int64)
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
-    cell_bounds = cell_start[agent_box0]
     ego_box = b_local < 0
-    c_ego = np.repeat(ego_box, cpb)
+    return _Boxes(boxes, b_owner, b_marg, ego_box, obj_start, n_obj, c_rows, c_cols, c_box, cpb,
+                  cell_start[agent_box0], np.repeat(ego_box, cpb))
 
-    # ---- sensors of all agents
+
+@dataclass
+class _Sensors:
+    """Every agent's sensors: where each sits on the grid and its per-bin range cap."""
+
+    agent: np.ndarray
+    geo: list[tuple[Sensor, float, int, int, int]]  # (sensor, world yaw, radius in cells, row, col)
+    tables: list[PolarTable]
+    nb: np.ndarray  # bins per sensor
+    off: np.ndarray  # first bin of each sensor in the flat bin arrays
+    sr: np.ndarray
+    sc: np.ndarray
+    sx: np.ndarray
+    sy: np.ndarray
+    range_m: np.ndarray
+    bin_angle: np.ndarray
+    cap: np.ndarray  # per bin: range in cells, -1 outside the sector, shortened by the static map
+
+
+def _gather_sensors(spec: GridSpec, requests: list[ViewRequest], static: np.ndarray | None,
+                    bin_scale: float) -> _Sensors:
+    res = spec.resolution
     s_agent, s_geo, tables = [], [], []
     for k, q in enumerate(requests):
         for sensor in q.sensors:
@@ -376,7 +288,6 @@ def compute_views(
             s_agent.append(k)
             s_geo.append((sensor, syaw, radius, sr, sc))
             tables.append(polar_table(radius, bin_scale))
-    n_s = len(s_geo)
     s_agent_a = np.array(s_agent, dtype=np.int64)
     nb_s = np.array([t.n_bins for t in tables], dtype=np.int64)
     off_s = np.cumsum(nb_s) - nb_s
@@ -390,7 +301,7 @@ def compute_views(
     for i, (sensor, syaw, radius, sr, sc) in enumerate(s_geo):
         sl = slice(off_s[i], off_s[i] + nb_s[i])
         if sensor.fov < 2 * math.pi - 1e-9:
-            cap[sl][np.abs(_wrap(bin_angle[sl] - syaw)) > sensor.fov / 2] = -1.0
+            cap[sl][np.abs(wrap_angle(bin_angle[sl] - syaw)) > sensor.fov / 2] = -1.0
         if static is not None:
             t = tables[i]
             wr0, wr1 = max(0, sr - radius), min(spec.height, sr + radius + 1)
@@ -399,61 +310,61 @@ def compute_views(
                 full = np.zeros(t.dist.shape, dtype=np.uint8)
                 tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
                 full[tr0 : tr0 + wr1 - wr0, tc0 : tc0 + wc1 - wc0] = static[wr0:wr1, wc0:wc1]
-                cap[sl] = np.minimum(cap[sl], _static_first_hit(t, full))
+                cap[sl] = np.minimum(cap[sl], static_first_hit(t, full))
+    return _Sensors(s_agent_a, s_geo, tables, nb_s, off_s, sr_a, sc_a, sx_a, sy_a, range_a, bin_angle, cap)
 
-    # ---- (sensor, object box of the same agent) pairs -> first hits per bin
-    hit = cap.copy()
-    cnt = n_obj[s_agent_a] if n_s else np.zeros(0, np.int64)
+
+def _object_first_hits(sn: _Sensors, b: _Boxes, res: float, no_static: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per bin the first hit on one of the sensor's own agent's objects (the cap where none),
+    and per box whether it lies wholly inside an all-round sensor's range (no static map)."""
+    n_s = len(sn.geo)
+    hit = sn.cap.copy()
+    cnt = b.n_obj[sn.agent] if n_s else np.zeros(0, np.int64)
     total = int(cnt.sum())
-    box_full = np.zeros(len(boxes), dtype=bool)
-    if total:
-        p_s = np.repeat(np.arange(n_s), cnt)
-        p_b = np.repeat(obj_start[s_agent_a], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        _pair_first_hits(hit, bin_angle, off_s[p_s], nb_s[p_s], sx_a[p_s], sy_a[p_s], boxes[p_b], b_marg[p_b], res)
-        # boxes entirely inside an all-round sensor's range with no static map: fully covered
-        if static is None:
-            full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in s_geo])[p_s]
-            bb = boxes[p_b]
-            reach = np.hypot(bb[:, 0] - sx_a[p_s], bb[:, 1] - sy_a[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b_marg[p_b]
-            ok = full_fov & (reach + res <= range_a[p_s])
-            box_full[p_b[ok]] = True
+    box_full = np.zeros(len(b.boxes), dtype=bool)
+    if not total:
+        return hit, box_full
+    p_s = np.repeat(np.arange(n_s), cnt)
+    p_b = np.repeat(b.obj_start[sn.agent], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    pair_first_hits(hit, sn.bin_angle, sn.off[p_s], sn.nb[p_s], sn.sx[p_s], sn.sy[p_s], b.boxes[p_b],
+                     b.marg[p_b], res)
+    # boxes entirely inside an all-round sensor's range with no static map: fully covered
+    if no_static:
+        full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in sn.geo])[p_s]
+        bb = b.boxes[p_b]
+        reach = np.hypot(bb[:, 0] - sn.sx[p_s], bb[:, 1] - sn.sy[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b.marg[p_b]
+        ok = full_fov & (reach + res <= sn.range_m[p_s])
+        box_full[p_b[ok]] = True
+    return hit, box_full
 
-    # ---- coverage of claimed object cells: range, sector, static; not other objects
-    covered = np.repeat(box_full & ~ego_box, cpb)
-    todo = np.flatnonzero(np.repeat(~box_full & ~ego_box, cpb))
+
+def _object_coverage(sn: _Sensors, b: _Boxes, box_full: np.ndarray, k_agents: int) -> tuple[np.ndarray, np.ndarray]:
+    """Which claimed object cells the owner's sensors cover (range, sector, static map; other
+    objects do not hide them), with the ego cells: the cells labelled occupied; and per box
+    how many of its cells are covered."""
+    covered = np.repeat(box_full & ~b.ego_box, b.cpb)
+    todo = np.flatnonzero(np.repeat(~box_full & ~b.ego_box, b.cpb))
     part_cells = np.zeros(0, dtype=np.int64)
-    if len(todo) and n_s:
+    if len(todo) and len(sn.geo):
         # pairs (cell, sensor of its owner)
-        s_bounds = np.searchsorted(s_agent_a, np.arange(k_agents + 1))
-        own = b_owner[c_box[todo]]
+        s_bounds = np.searchsorted(sn.agent, np.arange(k_agents + 1))
+        own = b.owner[b.c_box[todo]]
         ns = s_bounds[own + 1] - s_bounds[own]
         tot = int(ns.sum())
         q_cell = np.repeat(todo, ns)
         q_s = np.repeat(s_bounds[own], ns) + np.arange(tot) - np.repeat(np.cumsum(ns) - ns, ns)
-        dr = (c_rows[q_cell] - sr_a[q_s]).astype(np.float64)
-        dc = (c_cols[q_cell] - sc_a[q_s]).astype(np.float64)
+        dr = (b.c_rows[q_cell] - sn.sr[q_s]).astype(np.float64)
+        dc = (b.c_cols[q_cell] - sn.sc[q_s]).astype(np.float64)
         dist = np.hypot(dc, dr).astype(np.float32)
-        bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * nb_s[q_s]).astype(np.int64)) % nb_s[q_s]
-        cov_q = dist <= cap[off_s[q_s] + bins].astype(np.float32)
+        bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * sn.nb[q_s]).astype(np.int64)) % sn.nb[q_s]
+        cov_q = dist <= sn.cap[sn.off[q_s] + bins].astype(np.float32)
         part_cells = np.unique(q_cell[cov_q])
         covered[part_cells] = True
-    occupied = covered | c_ego
-    obj_cells_all = cpb  # ego boxes counted too: never read
-    obj_cov_all = np.where(box_full, cpb, 0)
+    occupied = covered | b.c_ego
+    obj_cov_all = np.where(box_full, b.cpb, 0)
     if len(part_cells):
-        obj_cov_all = obj_cov_all + np.bincount(c_box[part_cells], minlength=len(boxes))
-
-    # ---- dense work per agent: one gather + one compare per sensor window (on threads)
-    ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
-    mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in s_geo])
-    s_ok = (ego_hd[s_agent_a] + mount_r + res <= np.array([g[2] for g in s_geo]) * res) if n_s else np.zeros(0, bool)
-    dense = _DenseInputs(
-        spec=spec, requests=requests, static=static, tables=tables, s_geo=s_geo, sr_a=sr_a, sc_a=sc_a, hit=hit,
-        off_s=off_s, nb_s=nb_s, c_rows=c_rows, c_cols=c_cols, ego_cells=c_ego, occupied=occupied,
-        cell_bounds=cell_bounds, s_bounds=np.searchsorted(s_agent_a, np.arange(k_agents + 1)),
-        ego_ok=np.bincount(s_agent_a, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
-        obj_start=obj_start, n_obj=n_obj, obj_cells=obj_cells_all, obj_covered=obj_cov_all)
-    return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
+        obj_cov_all = obj_cov_all + np.bincount(b.c_box[part_cells], minlength=len(b.boxes))
+    return occupied, obj_cov_all
 
 
 @dataclass
