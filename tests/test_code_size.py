@@ -18,7 +18,6 @@ MAX_MODULE_LINES = 500
 EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/rays.py:pair_first_hits": "one vectorised slab intersection over every (box, bin) pair; "
     "its steps share a dozen flat index arrays that a split would have to pass around",
-    "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
     "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",
 }
 

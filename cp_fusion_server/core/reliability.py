@@ -240,8 +240,50 @@ def assess(
     cov_threshold: float,
 ) -> list[ReliabilityReport]:
     """Run checks (a)–(d) for all agents; returns one report per view, in the views' order."""
+    reports = _self_contradiction_reports(views, pos_sigmas, cov_threshold)
+    found = conflict_entries(views, counts)
+    if found is None:
+        return reports
     k = len(views)
-    # self-contradiction for all agents at once: objects with cells, none of them covered
+    cr, cc, cell, agent, is_o = found
+    n_c = len(cr)
+    n_o = np.bincount(cell[is_o], minlength=n_c)
+    n_f = np.bincount(cell[~is_o], minlength=n_c)
+    dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
+    agree = np.where(is_o, n_o[cell], n_f[cell])  # agents agreeing, itself included
+    # one pass: each entry's class = (disagreeing: 0 / 1 / more) x (vote: lost / tied / won)
+    klass = np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1
+    per = np.bincount(agent * 9 + klass, minlength=9 * k).reshape(k, 3, 3)  # [agent, dis, vote]
+    c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
+    ego_a, pos = _contested_ego_cells(spec, views, found, n_f)
+    m, against21 = disagreement_tables(agent[~is_o], cell[~is_o], n_f, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
+    for i, rep in enumerate(reports):
+        rep.check22_cells = int(c11[i] + c1m[i])
+        rep.check22_one_vs_one = int(c11[i])
+        rep.check22_one_vs_more = int(c1m[i])
+        rep.outvoted_cells = int(per[i, :, 0].sum())
+        rep.tied_cells = int(per[i, 1:, 1].sum())
+    c21 = np.bincount(ego_a, minlength=k)
+    c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
+    c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
+    for i, rep in enumerate(reports):
+        rep.check21_cells = int(c21[i])
+        rep.check21_one_vs_one = int(c21_11[i])
+        rep.check21_one_vs_more = int(c21_1m[i])
+    ids = [v.station_id for v in views]
+    for table, attr in ((m + m.T, "check22_against"), (against21, "check21_against")):  # m + m.T: symmetric
+        ii, jj = np.nonzero(table)
+        vals = table[ii, jj]
+        for i, j, val in zip(ii.tolist(), jj.tolist(), vals.tolist()):
+            getattr(reports[i], attr)[ids[j]] = val
+    return reports
+
+
+def _self_contradiction_reports(views: list[AgentView], pos_sigmas: list[float],
+                                cov_threshold: float) -> list[ReliabilityReport]:
+    """One report per agent with check (a), for all agents at once: objects with cells, none
+    of them covered by the agent's own sensors."""
+    k = len(views)
     n_objs = np.array([len(v.obj_cells) for v in views], dtype=np.int64)
     cells_all = np.concatenate([v.obj_cells for v in views]) if k else np.zeros(0, np.int64)
     cov_all = np.concatenate([v.obj_covered for v in views]) if k else np.zeros(0, np.int64)
@@ -263,25 +305,16 @@ def assess(
                 self_contradiction_cells=int(uncovered[i]),
             )
         )
-    found = conflict_entries(views, counts)
-    if found is None:
-        return reports
+    return reports
+
+
+def _contested_ego_cells(spec: GridSpec, views: list[AgentView], found: ConflictEntries,
+                         n_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Check 2.1's entries: (agent, conflict-cell index) of each agent's own footprint cells
+    that it labels occupied and at least one other agent sees free, each cell once."""
     cr, cc, cell, agent, is_o = found
     n_c = len(cr)
-    n_o = np.bincount(cell[is_o], minlength=n_c)
-    n_f = np.bincount(cell[~is_o], minlength=n_c)
-    dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
-    agree = np.where(is_o, n_o[cell], n_f[cell])  # agents agreeing, itself included
-    # one pass: each entry's class = (disagreeing: 0 / 1 / more) x (vote: lost / tied / won)
-    klass = np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1
-    per = np.bincount(agent * 9 + klass, minlength=9 * k).reshape(k, 3, 3)  # [agent, dis, vote]
-    c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
-    c22 = c11 + c1m
-    outv = per[:, :, 0].sum(axis=1)
-    tied = per[:, 1:, 1].sum(axis=1)
-    f_agent, f_cell = agent[~is_o], cell[~is_o]
-    ids = [v.station_id for v in views]
-    # check 2.1: each agent's own footprint cells (labelled occupied by it) that others see free
+    k = len(views)
     lin = cr * spec.width + cc  # sorted
     ego_a = np.repeat(np.arange(k), [len(v.ego_rows) for v in views])
     ego_lin = np.concatenate([v.ego_rows for v in views]).astype(np.int64) * spec.width + np.concatenate(
@@ -299,24 +332,4 @@ def assess(
     kpos = np.searchsorted(keys, ego_a * n_c + pos)
     kpos = np.minimum(kpos, len(keys) - 1)
     keep = (keys[kpos] == ego_a * n_c + pos) & is_o[kpos] & (n_f[pos] > 0)
-    ego_a, pos = ego_a[keep], pos[keep]
-    c21 = np.bincount(ego_a, minlength=k)
-    c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
-    c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
-    m, against21 = disagreement_tables(f_agent, f_cell, n_f, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
-    against = m + m.T  # K×K, symmetric: cells where i and j disagree
-    for i, rep in enumerate(reports):
-        rep.check22_cells = int(c22[i])
-        rep.check22_one_vs_one = int(c11[i])
-        rep.check22_one_vs_more = int(c1m[i])
-        rep.outvoted_cells = int(outv[i])
-        rep.tied_cells = int(tied[i])
-        rep.check21_cells = int(c21[i])
-        rep.check21_one_vs_one = int(c21_11[i])
-        rep.check21_one_vs_more = int(c21_1m[i])
-    for table, attr in ((against, "check22_against"), (against21, "check21_against")):
-        ii, jj = np.nonzero(table)
-        vals = table[ii, jj]
-        for i, j, val in zip(ii.tolist(), jj.tolist(), vals.tolist()):
-            getattr(reports[i], attr)[ids[j]] = val
-    return reports
+    return ego_a[keep], pos[keep]
