@@ -4,10 +4,17 @@ the fused grid, the uncertainty map and the reliability report for its region.
 Input handling (all counted in the report's ``inputs``, none fatal):
 
 * rejected: payloads that fail validation, by reason and field (``codec.Rejected``);
+* admission (``admission.py``), before anything is stored: stamps from the future
+  (``future_stamp``), stations without a liveliness token (``no_liveliness``) or off the
+  allow-list (``not_allowed``), stations beyond ``--max-stations`` (``station_cap``);
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
-* stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
-  agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
-* gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten.
+* stale: a CPM older than ``--max-age-ms`` on arrival (not stored), or, at fusion time, the
+  freshest CPM of an agent is older than that: the agent is left out of that step (its
+  cells keep the prior) until a fresh CPM arrives;
+* gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten;
+  evicted: an admitted station silent for ``--evict-after-s``: its state is forgotten;
+* errors: a step that failed (a bug, never a message) is counted by exception type and a
+  health-only report is published in its place, so the failure is visible on the bus.
 
 The server's clock is the run's clock: the simulator's Clock messages when they are flowing
 (so lock-step runs faster than real time work), otherwise wall-clock UTC.
@@ -30,6 +37,7 @@ from cp_schemas import cli, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 
 from . import adapters
+from .admission import Admission, AdmissionPolicy, parse_admit
 from .core.bayes import SensorModel
 from .core.pipeline import FusionConfig, FusionCore
 
@@ -47,6 +55,10 @@ class ServerConfig(BaseModel):
     resolution: float = Field(0.5, gt=0.0, le=10.0)
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
+    max_future_ms: float = Field(500.0, ge=0.0, description="CPMs stamped further ahead are rejected")
+    admit: str = Field("alive", description="alive (liveliness token) | any | ids:1,2,3")
+    max_stations: int = Field(256, ge=1, le=models.MAX_AGENTS, description="stations with state at once")
+    evict_after_s: float = Field(10.0, gt=0.0, description="a silent station's state is dropped after this")
     clock: Literal["auto", "wall", "sim"] = "auto"
     static_map: Literal["none", "truth"] = "none"
     tracking: Literal["reset", "predict"] = "reset"
@@ -61,6 +73,13 @@ class ServerConfig(BaseModel):
     duration_s: float = 0.0
     follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
                                "recorded step with exactly the CPMs it names")
+
+    def admission_policy(self) -> AdmissionPolicy:
+        """--follow redoes recorded steps: no clock window and no liveliness (a replay has none)."""
+        mode, allow = parse_admit(self.admit)
+        return AdmissionPolicy(max_age_ns=int(self.max_age_ms * 1e6), max_future_ns=int(self.max_future_ms * 1e6),
+                               mode="any" if self.follow else mode, allow=allow, max_stations=self.max_stations,
+                               evict_after_s=self.evict_after_s, check_stamps=self.follow is None)
 
     def fusion_config(self) -> FusionConfig:
         return FusionConfig(
@@ -96,6 +115,7 @@ class FusionServer:
         self.core = FusionCore(cfg.fusion_config())
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
+        self.admission = Admission(cfg.admission_policy())
         self.gone: set[int] = set()
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
@@ -132,15 +152,27 @@ class FusionServer:
     def count_reject(self, label: str, n: int = 1) -> None:
         self.health.rejected[label] = self.health.rejected.get(label, 0) + n
 
+    def count_error(self, where: str, err: Exception) -> None:
+        label = f"{where}:{type(err).__name__}"
+        self.health.errors[label] = self.health.errors.get(label, 0) + 1
+        self.log.exception("%s failed; continuing", where)
+
     def guarded(self, step_fn):
-        """Intake, then ``step_fn()``; an exception is counted and logged, never fatal
-        (one bad step must not end the server). Returns the step's result, or None."""
+        """Intake, then ``step_fn()``; an exception in either is counted and logged, never
+        fatal (one bad step must not end the server), and a failed step still publishes a
+        health report. Returns the step's result, or None."""
         try:
             self.intake()
+        except Exception as err:  # noqa: BLE001
+            self.count_error("intake", err)
+        try:
             return step_fn()
         except Exception as err:  # noqa: BLE001
-            self.count_reject(f"fusion_error:{type(err).__name__}")
-            self.log.exception("fusion step failed; continuing")
+            self.count_error("step", err)
+            try:
+                self._publish_health(self.now_ns())
+            except Exception as err2:  # noqa: BLE001
+                self.count_error("health", err2)
             return None
 
     # -- intake --------------------------------------------------------------------
@@ -153,6 +185,8 @@ class FusionServer:
                 if isinstance(r.msg, models.GroundTruth):
                     self._load_static(r.msg)
                     break
+        alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
+        now = self.now_ns()
         for r in self.cpms.drain():
             self.health.received += 1
             if r.msg is None:
@@ -168,6 +202,14 @@ class FusionServer:
                 key_sid = None
             if key_sid != sid:
                 self.count_reject("station_id_mismatch:header.station_id")
+                continue
+            verdict = self.admission.stamp(cpm.header.generation_time_ns, now)
+            if verdict == "stale":
+                self.health.stale += 1
+                continue
+            verdict = verdict or self.admission.station(sid, alive)
+            if verdict is not None:
+                self.count_reject(verdict)
                 continue
             st = self.agents.setdefault(sid, AgentState())
             self.gone.discard(sid)
@@ -200,9 +242,17 @@ class FusionServer:
                 self.log.info("agent %d joined", sid)
             else:
                 self.gone.add(sid)
-                self.agents.pop(sid, None)
-                self.core.forget(sid)
+                self._drop_station(sid)
                 self.log.warning("agent %d gone (liveliness lost)", sid)
+        for sid in self.admission.silent():
+            self._drop_station(sid)
+            self.health.evicted += 1
+
+    def _drop_station(self, sid: int) -> None:
+        """Forget everything held about one station (it left, or fell silent)."""
+        self.agents.pop(sid, None)
+        self.admission.forget(sid)
+        self.core.forget(sid)
 
     def _load_static(self, gt: models.GroundTruth) -> None:
         grid = adapters.static_map(self.core.spec, gt.occluders)
@@ -265,8 +315,7 @@ class FusionServer:
         refs = adapters.input_refs(used)
         grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs)
         unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
-        self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
-        self.health.agents_gone = sorted(self.gone)
+        self._refresh_presence()
         joint = out.joint_fov
         report = models.ReliabilityReport(
             header=adapters.region_header(self.cfg.region, now, self.seq, out.station_ids),
@@ -284,6 +333,22 @@ class FusionServer:
         del self.step_ms[:-100]
         self.steps += 1
         return report
+
+    def _refresh_presence(self) -> None:
+        cap = models.MAX_AGENTS
+        alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
+        self.health.agents_alive = alive[:cap]
+        while len(self.gone) > cap:  # a token storm must not make the report unpublishable
+            self.gone.discard(min(self.gone))
+        self.health.agents_gone = sorted(self.gone)
+
+    def _publish_health(self, now: int) -> None:
+        """A report with no grid behind it: a failed step still says so on the bus."""
+        self.seq += 1
+        self._refresh_presence()
+        report = models.ReliabilityReport(header=adapters.region_header(self.cfg.region, now, self.seq, []),
+                                          inputs=self.health.model_copy(deep=True), config_json=self.config_json)
+        self.bus.publish(self.k_rel, report, large=True)
 
     def status(self) -> str:
         ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
@@ -306,6 +371,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
+    p.add_argument("--max-future-ms", type=float, default=d.max_future_ms,
+                   help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)")
+    p.add_argument("--admit", default=d.admit, metavar="alive|any|ids:1,2",
+                   help="which stations may have state: alive = those with a liveliness token (cp-agent "
+                        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)")
+    p.add_argument("--max-stations", type=int, default=d.max_stations,
+                   help="at most this many stations have state at once; more are rejected (station_cap)")
+    p.add_argument("--evict-after-s", type=float, default=d.evict_after_s,
+                   help="drop the state of a station silent for this long")
     p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
                    help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
     p.add_argument("--static-map", choices=["none", "truth"], default=d.static_map,
@@ -341,6 +415,8 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
+                 max_future_ms=args.max_future_ms, admit=args.admit, max_stations=args.max_stations,
+                 evict_after_s=args.evict_after_s,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
                  dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
@@ -360,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        cfg.admission_policy()
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
     if cfg.follow is not None and cfg.follow == cfg.region:

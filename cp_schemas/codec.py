@@ -4,10 +4,15 @@ JSON (UTF-8) on the wire: readable in logs, the encoding Foxglove reads from MCA
 fast enough (pydantic-core parses and validates in one pass in Rust). Every failure is
 turned into a ``Rejected`` with a short machine-countable ``reason`` and the ``field``
 it concerns, so receivers can count and report bad input without crashing.
+
+Parsing is strict (pydantic strict mode): ``"x": true`` is not the number 1.0 and
+``"station_id": "1"`` is not the integer 1. JSON objects with a key given twice are
+rejected too (``duplicate_key``): two receivers must never read one message differently.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 from collections import Counter
 from dataclasses import dataclass
@@ -67,6 +72,8 @@ _ERROR_REASON = {
     "string_type": "wrong_type",
     "int_parsing": "wrong_type",
     "float_parsing": "wrong_type",
+    "bool_type": "wrong_type",
+    "tuple_type": "wrong_type",
     "enum": "bad_enum",
     "literal_error": "bad_enum",
 }
@@ -93,11 +100,43 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview) -> M:
         raise Rejected("too_large", "", f"{len(payload)} bytes > {limit}")
     if len(payload) == 0:
         raise Rejected("empty", "")
+    data = bytes(payload)
     try:
-        return model.model_validate_json(bytes(payload))
+        msg = model.model_validate_json(data, strict=True)
     except ValidationError as err:
         raise _from_validation_error(err) from None
     except (ValueError, UnicodeDecodeError, RecursionError) as err:
+        raise Rejected("malformed_json", "", str(err)[:200]) from None
+    reject_duplicate_keys(data)
+    return msg
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _no_duplicates(pairs: list[tuple[str, object]]) -> dict:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise _DuplicateKey(k)
+            seen.add(k)
+    return out
+
+
+def reject_duplicate_keys(data: bytes) -> None:
+    """Raise ``Rejected('duplicate_key', key)`` if any JSON object names a key twice.
+
+    pydantic-core keeps the last of repeated keys; another parser may keep the first, so a
+    message with both would mean two things. Called only on payloads that already
+    validated (their nesting depth is bounded by the schema), one linear pass."""
+    try:
+        json.loads(data, object_pairs_hook=_no_duplicates)
+    except _DuplicateKey as dup:
+        raise Rejected("duplicate_key", str(dup.args[0])[:64]) from None
+    except (ValueError, RecursionError) as err:  # valid for pydantic, not for json: still refuse
         raise Rejected("malformed_json", "", str(err)[:200]) from None
 
 

@@ -391,6 +391,10 @@ class InputHealth(Strict):
     stale: Annotated[int, Field(ge=0)] = 0
     duplicates: Annotated[int, Field(ge=0)] = 0
     out_of_order: Annotated[int, Field(ge=0)] = 0
+    evicted: Annotated[int, Field(ge=0)] = Field(0, description="stations whose state was dropped for silence")
+    dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped before decoding, by "
+                                    "cause (receive queue full of items or bytes, oversize payload)")
+    errors: dict[str, int] = Field(default_factory=dict, description="the server's own failures, by stage:type")
     agents_alive: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
 

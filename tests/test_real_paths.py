@@ -12,6 +12,7 @@ from pathlib import Path
 from cp_agent.generation import cpm_from_view
 from cp_agent.real import RealVehicleAdapter, record_to_view, validate_record
 from cp_agent.real.inputs import real_key
+from cp_agent.real.intake import StampWindow
 from cp_agent.real.synth import DEFAULT_ORIGIN, local_track
 from cp_schemas import keys, models
 from cp_schemas.bus import BusConfig
@@ -36,7 +37,8 @@ def _wait_log(procs, p, text: str, timeout: float = 15.0) -> None:
 
 def _agent(procs, router, station, *extra, name="agent"):
     return procs.start(console("cp-agent"), "--scenario", SCEN, "--station-id", str(station), "--source", "real",
-                       "--origin", ORIGIN, "--connect", router, "--mode", "client", *extra, name=name)
+                       "--origin", ORIGIN, "--connect", router, "--mode", "client", "--max-age-ms", "0", *extra,
+                       name=name)
 
 
 def _normalised(cpm: models.CPM) -> str:
@@ -50,7 +52,7 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     watch = bus.watch_alive(SCEN, role="agent")
     time.sleep(0.3)
     cmd_stdin = (f"(sleep 1.5; cat {TRACE}) | {console('cp-agent')} --scenario {SCEN} --station-id "
-                 f"{STATIONS['stdin']} --source real --input stdin --origin {ORIGIN} --connect {router} --mode client")
+                 f"{STATIONS['stdin']} --source real --input stdin --origin {ORIGIN} --connect {router} --mode client --max-age-ms 0")
     p_stdin = procs.start("/bin/sh", "-c", cmd_stdin, name="stdin")
     udp_port, tcp_port = free_port(), free_port()
     p_udp = _agent(procs, router, STATIONS["udp"], "--input", f"udp:{udp_port}", name="udp")
@@ -67,7 +69,7 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
 
     # Python API: plain dicts through publish(ego, objects, stamp, frame)
     with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), STATIONS["api"], ORIGIN,
-                            scenario=SCEN) as api:
+                            scenario=SCEN, window=StampWindow(max_age_ms=0)) as api:  # a recorded trace
         time.sleep(0.5)
         assert "101" in watch.alive_idents("agent")
         for ln in lines:
@@ -116,8 +118,9 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
     recs = local_track(n=30, t0_ns=t0)
     inbox = bus.subscribe(keys.cpm(SCEN, sid), maxsize=1000)
     port = free_port()
+    # the synthetic track runs 3 s ahead of the moment it is sent: allow that much future
     p = _agent(procs, router, sid, "--input", f"tcp:{port}", "--stall-s", "1.0", "--status-every", "0.5",
-               name="faults")
+               "--max-future-ms", "5000", name="faults")
     _wait_log(procs, p, "publishing on")
     time.sleep(0.5)
 

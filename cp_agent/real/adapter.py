@@ -27,7 +27,7 @@ from cp_schemas.bus import Bus, BusConfig
 from ..link import LinkConfig
 from ..sender import CpmSender
 from .geo import Origin
-from .intake import ClockWatch, GateConfig, Intake
+from .intake import ClockWatch, GateConfig, Intake, StampWindow
 from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, local_record_from_wire
 
 
@@ -39,6 +39,7 @@ class RealVehicleAdapter:
                  station_type: models.StationType = models.StationType.PASSENGER_CAR,
                  gate: GateConfig | None = None, stall_s: float = 2.0, max_skew_ms: float = 200.0,
                  sensors: list[models.SensorInfo] | None = None, status_every: float = 5.0,
+                 window: StampWindow | None = None,
                  log: logging.Logger | None = None) -> None:
         if not 0 <= int(station_id) < 2**32:
             raise ValueError("station_id must be in 0 .. 2^32-1")
@@ -55,7 +56,7 @@ class RealVehicleAdapter:
         self.sender = CpmSender(self.bus, scenario, self.station_id, cfg, station_type=station_type,
                                 etsi_rules=etsi_rules, log=self.log)
         self.intake = Intake(self.station_id, origin, self.log, gate=gate, sensors=sensors, stall_s=stall_s,
-                             max_skew_ms=max_skew_ms, clock=ClockWatch(self.bus, scenario))
+                             max_skew_ms=max_skew_ms, clock=ClockWatch(self.bus, scenario), window=window)
         self._lock = threading.Lock()
         self._token = self.bus.declare_alive(scenario, "agent", self.station_id)
         self._stop = threading.Event()

@@ -1,5 +1,5 @@
 """Checking real-vehicle input before it becomes a view: parse, units, frame, GNSS plausibility,
-stamp order, feed stalls, message age and clock skew. Shared by every input path (Python API,
+stamp window and order, feed stalls, message age and clock skew. Shared by every input path (Python API,
 stdin, UDP, TCP, Zenoh), so each rejects the same things with the same counted message.
 
 Nothing here raises on bad input: a rejected record is logged (the first few of each reason at
@@ -38,6 +38,27 @@ class GateConfig:
     reacquire: int = 5
     reset_s: float = 5.0
     enabled: bool = True
+
+
+@dataclass
+class StampWindow:
+    """Stamps must lie in ``[now - max_age_ms, now + max_future_ms]`` of this host's UTC clock
+    when they arrive. The future bound keeps one record stamped ahead (a year, an hour) from
+    becoming the last accepted stamp, which would reject every real record after it as out of
+    order; the age bound keeps a stuck or replayed feed from being sent as live. ``max_age_ms``
+    0 turns the age bound off (feeding a recorded trace with its original stamps)."""
+
+    max_future_ms: float = 500.0
+    max_age_ms: float = 5000.0
+
+    def check(self, stamp_ns: int, now_ns: int) -> tuple[str, str] | None:
+        ahead_ms = (stamp_ns - now_ns) / 1e6
+        if ahead_ms > self.max_future_ms:
+            return "future_stamp", (f"stamp {ahead_ms:+.0f} ms ahead of this host's clock "
+                                    f"(limit +{self.max_future_ms:g} ms): check the vehicle's time sync")
+        if self.max_age_ms > 0 and -ahead_ms > self.max_age_ms:
+            return "too_old", f"stamp {-ahead_ms:.0f} ms old on arrival (limit {self.max_age_ms:g} ms)"
+        return None
 
 
 class PlausibilityGate:
@@ -122,12 +143,14 @@ class Intake:
 
     def __init__(self, station_id: int, origin: Origin | None, log: logging.Logger, *,
                  gate: GateConfig | None = None, sensors: list[models.SensorInfo] | None = None,
-                 stall_s: float = 2.0, max_skew_ms: float = 200.0, clock: ClockWatch | None = None) -> None:
+                 stall_s: float = 2.0, max_skew_ms: float = 200.0, clock: ClockWatch | None = None,
+                 window: StampWindow | None = None) -> None:
         self.station_id = station_id
         self.origin = origin
         self.log = log
         self.sensors = sensors
         self.gate = PlausibilityGate(gate or GateConfig())
+        self.window = window or StampWindow()
         self.stall_s = stall_s
         self.max_skew_ms = max_skew_ms
         self.clock = clock
@@ -224,6 +247,10 @@ class Intake:
 
     def _checked(self, view: models.AgentView, recv_ns: int, where: str) -> models.AgentView | None:
         t = view.time_ns
+        outside = self.window.check(t, recv_ns)
+        if outside is not None:
+            self.reject(outside[0], outside[1], where)
+            return None
         if self._last_stamp is not None and t <= self._last_stamp:
             kind = "duplicate_stamp" if t == self._last_stamp else "out_of_order"
             self.reject(kind, f"stamp {t} is not after the previous record's {self._last_stamp} "

@@ -328,7 +328,9 @@ def validate_record(data: bytes | str | dict | RealRecord) -> RealRecord:
     try:
         if isinstance(data, dict):
             return RealRecord.model_validate(data)
-        return RealRecord.model_validate_json(data)
+        rec = RealRecord.model_validate_json(data)
+        codec.reject_duplicate_keys(data.encode() if isinstance(data, str) else bytes(data))
+        return rec
     except ValidationError as err:
         e = err.errors(include_url=False)[0]
         typ = e.get("type", "invalid")

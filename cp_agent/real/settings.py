@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from cp_schemas import models
 
 from .geo import Origin
-from .intake import GateConfig
+from .intake import GateConfig, StampWindow
 
 
 @dataclass
@@ -17,6 +17,7 @@ class RealSettings:
     gate: GateConfig = field(default_factory=GateConfig)
     stall_s: float = 2.0
     max_skew_ms: float = 200.0
+    window: StampWindow = field(default_factory=StampWindow)
     sensors: list[models.SensorInfo] | None = None
 
 
@@ -29,6 +30,10 @@ def add_arguments(g: argparse._ArgumentGroup) -> None:
     g.add_argument("--stall-s", type=float, default=2.0, help="real: warn when no input came for this long")
     g.add_argument("--max-skew-ms", type=float, default=200.0,
                    help="real: warn when vehicle stamps and the sim clock (cp/<s>/clock) differ by more")
+    g.add_argument("--max-future-ms", type=float, default=500.0,
+                   help="real: reject records stamped more than this ahead of this host's UTC clock")
+    g.add_argument("--max-age-ms", type=float, default=5000.0,
+                   help="real: reject records older than this on arrival (0: off, for recorded traces)")
     g.add_argument("--gate-m", type=float, default=10.0,
                    help="real: GNSS plausibility gate, metres beyond speed*dt before a fix is rejected")
     g.add_argument("--gate-slack-mps", type=float, default=5.0, help="real: gate growth per second between fixes")
@@ -50,5 +55,8 @@ def from_args(args: argparse.Namespace) -> RealSettings:
         raise SystemExit(f"cp-agent: {e}") from None
     if args.stall_s <= 0 or args.max_skew_ms <= 0:
         raise SystemExit("cp-agent: --stall-s and --max-skew-ms must be > 0")
+    if args.max_future_ms < 0 or args.max_age_ms < 0:
+        raise SystemExit("cp-agent: --max-future-ms and --max-age-ms must be >= 0")
     return RealSettings(origin=origin, gate=gate, stall_s=args.stall_s, max_skew_ms=args.max_skew_ms,
+                        window=StampWindow(args.max_future_ms, args.max_age_ms),
                         sensors=sensors)

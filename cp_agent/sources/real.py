@@ -47,7 +47,7 @@ class RealSource:
     def start(self, ctx: SourceContext) -> None:
         s = self.settings
         self.intake = Intake(ctx.station_id, s.origin, ctx.log, gate=s.gate, sensors=s.sensors,
-                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms,
+                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms, window=s.window,
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
             self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,

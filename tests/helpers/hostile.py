@@ -1,0 +1,107 @@
+"""Building blocks for hostile-input tests: a live cp-fusion, an honest agent publishing from
+the test process (with its liveliness token), and collectors of what fusion publishes."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+from cp_schemas import keys, models
+from cp_schemas.bus import Bus
+
+from helpers import samples
+
+FUSION_FLAGS = ["--grid-size", "100", "--resolution", "0.5", "--period-ms", "100", "--max-age-ms", "500",
+                "--status-every", "1"]
+
+
+def start_fusion(procs, console, router: str, scenario: str, *extra: str):
+    """A real cp-fusion process on the router (wall clock: no simulator)."""
+    return procs.start(console("cp-fusion"), "--scenario", scenario, "--connect", router, "--mode", "client",
+                       *FUSION_FLAGS, *extra, name="fusion")
+
+
+def cpm_at(sid: int, seq: int, t_ns: int, objects: list[tuple[float, float]] | None = None,
+           n_objects: int = 3) -> models.CPM:
+    """A valid CPM of station ``sid``; ``objects`` replaces the sample's objects (x, y)."""
+    c = samples.cpm(station_id=sid, seq=seq, t_ns=t_ns, n_objects=n_objects)
+    if objects is not None:
+        c.objects = [models.PerceivedObject(object_id=i, x=x, y=y) for i, (x, y) in enumerate(objects)]
+    return c
+
+
+@dataclass
+class HonestAgent:
+    """Station ``sid``: a liveliness token and one CPM every ``period_s``, stamped now."""
+
+    bus: Bus
+    scenario: str
+    sid: int
+    period_s: float = 0.05
+    sent: list[int] = field(default_factory=list)  # seqs
+
+    def __post_init__(self) -> None:
+        self._stop = threading.Event()
+        self._token = self.bus.declare_alive(self.scenario, "agent", self.sid)
+        self._th = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> "HonestAgent":
+        self._th.start()
+        return self
+
+    def _run(self) -> None:
+        seq = 0
+        key = keys.cpm(self.scenario, self.sid)
+        while not self._stop.wait(self.period_s):
+            seq += 1
+            self.bus.publish(key, cpm_at(self.sid, seq, time.time_ns()))
+            self.sent.append(seq)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._th.join(timeout=2)
+
+
+class Outputs:
+    """Everything cp-fusion publishes for region ``main``, decoded."""
+
+    def __init__(self, bus: Bus, scenario: str) -> None:
+        self.grids = bus.subscribe(keys.grid(scenario, "main"), maxsize=100000)
+        self.reports = bus.subscribe(keys.reliability(scenario, "main"), maxsize=100000)
+        self.grid_msgs: list[tuple[float, models.FusedGrid]] = []  # (monotonic at receipt, grid)
+        self.report_msgs: list[models.ReliabilityReport] = []
+
+    def poll(self) -> None:
+        for r in self.grids.drain():
+            if r.ok:
+                self.grid_msgs.append((time.monotonic(), r.msg))
+        self.report_msgs += [r.msg for r in self.reports.drain() if r.ok]
+
+    def wait_grids(self, n: int, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.poll()
+            if len(self.grid_msgs) >= n:
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"only {len(self.grid_msgs)} grids after {timeout} s")
+
+    def grids_between(self, t0: float, t1: float) -> list[models.FusedGrid]:
+        return [g for t, g in self.grid_msgs if t0 <= t <= t1]
+
+    def collect(self, seconds: float) -> tuple[float, float]:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            self.poll()
+            time.sleep(0.05)
+        return t0, time.monotonic()
+
+    def last_health(self) -> models.InputHealth:
+        self.poll()
+        assert self.report_msgs, "no reliability report"
+        return self.report_msgs[-1].inputs
+
+
+def max_gap_s(stamps: list[float]) -> float:
+    return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))

@@ -1,0 +1,167 @@
+"""Admission before state, against a real cp-fusion on a real router on loopback: invented
+stations, future stamps and strictness tricks are rejected with a counted reason, and fusion
+keeps publishing at its period whatever one message (or 1,100) says."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from conftest import console
+from cp_fusion_server.adapters import spec_of_grid
+from cp_schemas import codec, grids, keys, models
+from helpers.hostile import HonestAgent, Outputs, cpm_at, max_gap_s, start_fusion
+
+HOUR_NS = 3600 * 10**9
+
+
+def _wait_alive(out: Outputs, sid: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        out.poll()
+        if out.report_msgs and sid in out.report_msgs[-1].header.agents:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"station {sid} never fused")
+
+
+def test_1100_invented_stations_neither_stop_nor_slow_fusion(router, bus, procs):
+    """Why 1: one CPM each from 1,100 invented ids stopped every later step (RegionHeader.agents
+    overflowed); now stations without a liveliness token are rejected before any state."""
+    scen = "inv"
+    fusion = start_fusion(procs, console, router, scen)
+    out = Outputs(bus, scen)
+    agent = HonestAgent(bus, scen, 1).start()
+    try:
+        _wait_alive(out, 1)
+        now = time.time_ns()
+        for i in range(1100):
+            bus.publish(keys.cpm(scen, 10_000 + i), cpm_at(10_000 + i, 1, now))
+        t0, t1 = out.collect(3.0)
+    finally:
+        agent.stop()
+    after = out.grids_between(t0 + 0.5, t1)
+    assert fusion.poll() is None, procs.output(fusion)
+    assert len(after) >= 15, f"{len(after)} grids in 2.5 s at a 100 ms period"
+    assert max_gap_s([t for t, _ in out.grid_msgs if t0 <= t <= t1]) < 1.0
+    assert all(g.header.agents == [1] for g in after)
+    health = out.last_health()
+    assert health.rejected.get("no_liveliness:header.station_id") == 1100, health.rejected
+    assert not health.errors, health.errors
+    step_ms = [r.timings_ms.get("total", 0.0) for r in out.report_msgs[-10:]]
+    assert max(step_ms) < 50.0, step_ms  # no state was kept for them: the step stays small
+
+
+def test_stations_with_tokens_are_capped_and_never_break_the_report(router, bus, procs):
+    """Liveliness tokens are cheap too: beyond --max-stations, stations are rejected."""
+    scen = "cap"
+    fusion = start_fusion(procs, console, router, scen, "--max-stations", "20")
+    out = Outputs(bus, scen)
+    tokens = [bus.declare_alive(scen, "agent", 500 + i) for i in range(40)]
+    time.sleep(0.5)
+    now = time.time_ns()
+    for i in range(40):
+        bus.publish(keys.cpm(scen, 500 + i), cpm_at(500 + i, 1, now))
+    t0, t1 = out.collect(2.0)
+    assert fusion.poll() is None, procs.output(fusion)
+    assert len(out.grids_between(t0, t1)) >= 10
+    assert all(len(g.header.agents) <= 20 for g in out.grids_between(t0, t1))
+    health = out.last_health()
+    assert health.rejected.get("station_cap:header.station_id") == 20, health.rejected
+    for t in tokens:
+        t.undeclare()
+
+
+def test_one_future_stamped_cpm_pins_nothing(router, bus, procs):
+    """Why 2: one CPM on cpm/1 stamped now + 1 h became station 1's state, turned its real CPMs
+    into out_of_order and fused its phantom at p 0.9. Now it is rejected as future_stamp."""
+    scen = "pin"
+    fusion = start_fusion(procs, console, router, scen)
+    out = Outputs(bus, scen)
+    agent = HonestAgent(bus, scen, 1).start()
+    try:
+        _wait_alive(out, 1)
+        phantom = (-10.0, -10.0)
+        bus.publish(keys.cpm(scen, 1), cpm_at(1, 10**6, time.time_ns() + HOUR_NS, objects=[phantom]))
+        t0, t1 = out.collect(2.0)
+    finally:
+        agent.stop()
+    assert fusion.poll() is None, procs.output(fusion)
+    health = out.last_health()
+    assert health.rejected.get("future_stamp:header.generation_time_ns") == 1, health.rejected
+    assert health.out_of_order == 0
+    late = out.grids_between(t0 + 0.5, t1)
+    assert len(late) >= 10
+    # station 1's real CPMs keep being fused: each grid names a newer one
+    used = [g.header.inputs[0].seq for g in late if g.header.inputs]
+    assert len(used) == len(late) and used == sorted(used) and used[-1] > used[0] + 5
+    g = late[-1]
+    prob = grids.array_from_grid(g.grid, "occupancy")
+    r, c = spec_of_grid(g.grid).world_to_cell(*phantom)
+    assert prob[int(r), int(c)] < 0.5, "the phantom of the future-stamped CPM was fused"
+    ages = [a.age_ms for rep in out.report_msgs[-10:] for a in rep.agents]
+    assert ages and min(ages) > -500.0, ages  # never an age from the future beyond the skew limit
+
+
+def test_a_failed_step_still_publishes_its_health(bus):
+    """A step that raises (a bug: no message can cause it) is counted by type and a health-only
+    report goes out in its place. The failure is injected: no real part raises on demand."""
+    import logging
+
+    from cp_fusion_server.server import FusionServer, ServerConfig
+
+    scen = "health"
+    reports = bus.subscribe(keys.reliability(scen, "main"), maxsize=100)
+    server = FusionServer(ServerConfig(scenario=scen, grid_size=32), bus, logging.getLogger("t"))
+
+    def broken(*_a, **_k):
+        raise RuntimeError("injected")
+
+    server.core.step = broken  # type: ignore[method-assign]
+    time.sleep(0.5)
+    server.guarded(server.step)
+    r = reports.get(timeout=5)
+    assert r is not None and r.ok, r
+    assert r.msg.inputs.errors == {"step:RuntimeError": 1}
+    assert r.msg.agents == []
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b'"x": true', "wrong_type:originating_vehicle.x"),
+    (b'"x": "12.5"', "wrong_type:originating_vehicle.x"),
+    (b'"x": 12.5, "x": 99.0', "duplicate_key:x"),
+])
+def test_strict_json_rejects_coercions_and_duplicate_keys(payload, reason):
+    good = cpm_at(7, 1, 1_700_000_000_000_000_000).model_dump_json().encode()
+    assert b'"x":12.5' in good
+    bad = good.replace(b'"x":12.5', payload, 1)
+    with pytest.raises(codec.Rejected) as e:
+        codec.decode(models.CPM, bad)
+    assert e.value.label == reason
+
+
+def test_station_id_as_string_is_rejected():
+    good = cpm_at(7, 1, 1_700_000_000_000_000_000).model_dump_json().encode()
+    with pytest.raises(codec.Rejected) as e:
+        codec.decode(models.CPM, good.replace(b'"station_id":7', b'"station_id":"7"'))
+    assert e.value.label == "wrong_type:header.station_id"
+    assert codec.decode(models.CPM, good).header.station_id == 7  # integers for floats stay fine
+
+
+def test_real_vehicle_record_a_year_ahead_does_not_block_the_feed(router):
+    """Why 2, real vehicle: one record stamped + 1 year blocked the vehicle's feed until restart."""
+    from cp_agent.real import RealVehicleAdapter
+    from cp_schemas.bus import BusConfig
+
+    with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), 77, scenario="realpin",
+                            status_every=0) as car:
+        ego = {"x": 1.0, "y": 2.0, "yaw": 0.0, "speed": 0.0}
+        assert car.publish(ego, stamp=time.time_ns())
+        assert not car.publish(ego, stamp=time.time_ns() + 365 * 24 * HOUR_NS)
+        assert not car.publish(ego, stamp=time.time_ns() - 60 * 10**9)  # a minute old: not live
+        ok = [car.publish(ego, stamp=time.time_ns()) for _ in range(5) if time.sleep(0.01) is None]
+        assert all(ok), car.status()
+        assert car.intake.rejects == {"future_stamp": 1, "too_old": 1}
+    assert np.isfinite(car.intake.age_ms.p50_max()[0])
