@@ -5,9 +5,9 @@ A CPM is a claim by a station that may be faulty or hostile. Before the server s
 each failing with a counted reason:
 
 * the stamp lies in the window ``[now - max_age, now + max_future]`` of the server's run
-  clock. A CPM older than ``max_age`` would be left out of every step anyway (it is counted
-  as stale, not stored); one from the future would otherwise become the station's latest
-  and turn every real CPM after it into ``out_of_order`` (the station is pinned);
+  clock. A CPM older than ``max_age`` would be left out of every step anyway (``too_old``,
+  not stored); one from the future would otherwise become the station's latest and turn
+  every real CPM after it into ``out_of_order`` (the station is pinned: ``future_stamp``);
 * the station is admitted: it holds a live liveliness token (``cp/<s>/alive/agent/<id>``),
   or is on the explicit allow-list, or admission is open (``--admit any``: replays);
 * the station fits: at most ``max_stations`` stations have state at once (never more than
@@ -27,6 +27,7 @@ from cp_schemas import models
 STAMP_FIELD = "header.generation_time_ns"
 STATION_FIELD = "header.station_id"
 FUTURE = f"future_stamp:{STAMP_FIELD}"
+TOO_OLD = f"too_old:{STAMP_FIELD}"
 NO_TOKEN = f"no_liveliness:{STATION_FIELD}"
 NOT_ALLOWED = f"not_allowed:{STATION_FIELD}"
 CAPPED = f"station_cap:{STATION_FIELD}"
@@ -74,13 +75,13 @@ class Admission:
             raise ValueError(f"max_stations must be in 1..{models.MAX_AGENTS}")
 
     def stamp(self, generation_ns: int, now_ns: int) -> str | None:
-        """``'stale'``, a future-stamp label, or None when the stamp is in the window."""
+        """A rejection label (future or too old), or None when the stamp is in the window."""
         if not self.policy.check_stamps:
             return None
         if generation_ns > now_ns + self.policy.max_future_ns:
             return FUTURE
         if generation_ns < now_ns - self.policy.max_age_ns:
-            return "stale"
+            return TOO_OLD
         return None
 
     def station(self, sid: int, alive: set[int]) -> str | None:

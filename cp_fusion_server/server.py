@@ -5,12 +5,11 @@ Input handling (all counted in the report's ``inputs``, none fatal):
 
 * rejected: payloads that fail validation, by reason and field (``codec.Rejected``);
 * admission (``admission.py``), before anything is stored: stamps from the future
-  (``future_stamp``), stations without a liveliness token (``no_liveliness``) or off the
+  (``future_stamp``) or older than ``--max-age-ms`` (``too_old``), stations without a liveliness token (``no_liveliness``) or off the
   allow-list (``not_allowed``), stations beyond ``--max-stations`` (``station_cap``);
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
-* stale: a CPM older than ``--max-age-ms`` on arrival (not stored), or, at fusion time, the
-  freshest CPM of an agent is older than that: the agent is left out of that step (its
-  cells keep the prior) until a fresh CPM arrives;
+* stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
+  agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
 * gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten;
   evicted: an admitted station silent for ``--evict-after-s``: its state is forgotten;
 * errors: a step that failed (a bug, never a message) is counted by exception type and a
@@ -33,7 +32,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from cp_schemas import cli, keys, models
+from cp_schemas import cli, codec, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 
 from . import adapters
@@ -121,7 +120,10 @@ class FusionServer:
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.static_loaded = cfg.static_map == "none"
         s = cfg.scenario
-        self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000)
+        # bounded by items and bytes, fair between stations, oversize CPMs dropped uncopied
+        self.cpms = bus.subscribe(keys.all_of(s, "cpm"), maxsize=20000, max_bytes=64 * 2**20,
+                                  max_item_bytes=codec.MAX_PAYLOAD_BYTES[models.CPM])
+        self.intake_budget_s = min(0.25 * cfg.period_ms / 1000.0, 0.05)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
         self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
         self.presence = bus.watch_alive(s, role="agent")
@@ -187,7 +189,7 @@ class FusionServer:
                     break
         alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
         now = self.now_ns()
-        for r in self.cpms.drain():
+        for r in self.cpms.drain(budget_s=self.intake_budget_s):
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
@@ -203,11 +205,7 @@ class FusionServer:
             if key_sid != sid:
                 self.count_reject("station_id_mismatch:header.station_id")
                 continue
-            verdict = self.admission.stamp(cpm.header.generation_time_ns, now)
-            if verdict == "stale":
-                self.health.stale += 1
-                continue
-            verdict = verdict or self.admission.station(sid, alive)
+            verdict = self.admission.stamp(cpm.header.generation_time_ns, now) or self.admission.station(sid, alive)
             if verdict is not None:
                 self.count_reject(verdict)
                 continue
@@ -315,7 +313,7 @@ class FusionServer:
         refs = adapters.input_refs(used)
         grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs)
         unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band)
-        self._refresh_presence()
+        self._refresh_health()
         joint = out.joint_fov
         report = models.ReliabilityReport(
             header=adapters.region_header(self.cfg.region, now, self.seq, out.station_ids),
@@ -334,7 +332,13 @@ class FusionServer:
         self.steps += 1
         return report
 
-    def _refresh_presence(self) -> None:
+    def _refresh_health(self) -> None:
+        drops: dict[str, int] = {}
+        for inbox in (self.cpms, self.clock_in, self.truth_in, self.follow_in):
+            for cause, n in (inbox.drops() if inbox is not None else {}).items():
+                drops[cause] = drops.get(cause, 0) + n
+        self.health.dropped = drops
+        self.health.dropped_senders = dict(self.cpms.worst_senders(8))
         cap = models.MAX_AGENTS
         alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_alive = alive[:cap]
@@ -345,7 +349,7 @@ class FusionServer:
     def _publish_health(self, now: int) -> None:
         """A report with no grid behind it: a failed step still says so on the bus."""
         self.seq += 1
-        self._refresh_presence()
+        self._refresh_health()
         report = models.ReliabilityReport(header=adapters.region_header(self.cfg.region, now, self.seq, []),
                                           inputs=self.health.model_copy(deep=True), config_json=self.config_json)
         self.bus.publish(self.k_rel, report, large=True)
@@ -354,7 +358,8 @@ class FusionServer:
         ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
         rej = sum(self.health.rejected.values())
         return (f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
-                f"received={self.health.received} rejected={rej} stale={self.health.stale} "
+                f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
+                f"stale={self.health.stale} evicted={self.health.evicted} "
                 f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
                 f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
                 f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms")

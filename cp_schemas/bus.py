@@ -2,10 +2,15 @@
 
 Design rules this module enforces for every process:
 
-* Zenoh runs subscriber callbacks on its own threads. Our callbacks only copy the
-  payload and the receive time into a bounded queue; decoding, validation and all real
-  work happen in the consumer's thread when it calls ``Inbox.get``. A full queue drops the
-  sample and counts it (``Inbox.overflow``) rather than stalling Zenoh.
+* Zenoh's receive threads never run Python: a subscriber hands samples to a short
+  Rust-side FIFO (``FifoChannel``), and one pump thread per inbox moves them on, so a
+  process busy in Python (decoding a flood) cannot stall the link and starve its
+  keep-alives (a stalled link drops every liveliness token that came over it). The pump
+  only copies the payload and the receive time into a bounded queue (``queues.FairQueue``: items and bytes,
+  one FIFO per key served in turn); decoding, validation and all real work happen in the
+  consumer's thread when it calls ``Inbox.get``. A full queue drops the oldest sample of
+  the key holding the most bytes and counts it by cause (``Inbox.drops()``) rather than
+  stalling Zenoh.
 * Every message carries its own generation stamp (Zenoh timestamps are optional), and
   receivers stamp arrival with ``time.time_ns()`` so age = recv - generation is measurable
   on hosts whose clocks are synchronised (one host: always).
@@ -30,6 +35,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from . import codec, keys, models
+from .queues import FairQueue
 
 Mode = Literal["peer", "client", "router"]
 
@@ -128,31 +134,62 @@ class Received:
         return self.msg is not None
 
 
-class Inbox:
-    """A bounded queue fed by a Zenoh subscriber callback; decoding happens in ``get``."""
+PUMP_FIFO = 256
+"""Samples Zenoh may hold for one inbox before its receive thread waits (back-pressure on
+the link, not a loss); small, since it is bounded in count, not bytes."""
 
-    def __init__(self, maxsize: int = 10000, decode: bool = True) -> None:
-        self._q: queue.Queue[tuple[str, bytes, int]] = queue.Queue(maxsize=maxsize)
+DEFAULT_MAX_BYTES = 256 * 2**20
+"""Receive-queue byte bound of an inbox (besides its item bound)."""
+
+
+class Inbox:
+    """A bounded, per-key fair queue fed by a Zenoh subscriber callback; decoding happens
+    in ``get``. ``max_item_bytes``: larger samples are dropped before they are copied."""
+
+    def __init__(self, maxsize: int = 10000, decode: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
+                 max_item_bytes: int | None = None) -> None:
+        self._q: FairQueue[tuple[str, bytes, int]] = FairQueue(maxsize, max_bytes, max_item_bytes)
         self._decode = decode
-        self.overflow = 0
         self.received = 0
         self.rejects = codec.RejectCounter()
         self._sub: zenoh.Subscriber | None = None
 
-    def _callback(self, sample: zenoh.Sample) -> None:
-        # Runs on a Zenoh thread: copy and enqueue, nothing else.
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+    def _pump(self, sub: zenoh.Subscriber) -> None:
+        """Move samples from Zenoh's FIFO into our queue until the subscriber is undeclared."""
         try:
-            self._q.put_nowait(item)
-        except queue.Full:
-            self.overflow += 1
+            for sample in sub:
+                self._callback(sample)
+        except zenoh.ZError:
+            pass  # session closed under us
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        # Copy and enqueue, nothing else (never blocks: the FairQueue drops instead).
+        key = str(sample.key_expr)
+        n = len(sample.payload)
+        if n > self._q.max_item_bytes:
+            self._q.refuse(key)  # counted as too_large, nothing copied
+            return
+        self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns()), n)
+
+    @property
+    def overflow(self) -> int:
+        """Samples dropped before decoding (all causes)."""
+        return self._q.total_dropped
+
+    def drops(self) -> dict[str, int]:
+        """Samples dropped before decoding, by cause (see ``queues``)."""
+        return self._q.drops()
+
+    def worst_senders(self, n: int = 5) -> list[tuple[str, int]]:
+        """The keys that lost most samples to drops."""
+        return self._q.dropped_from.most_common(n)
 
     def get(self, timeout: float | None = None) -> Received | None:
         """Next sample (decoded unless ``decode=False``); None on timeout."""
-        try:
-            key, payload, recv_ns = self._q.get(timeout=timeout) if timeout != 0 else self._q.get_nowait()
-        except queue.Empty:
+        item = self._q.get(timeout)
+        if item is None:
             return None
+        key, payload, recv_ns = item
         self.received += 1
         r = Received(key, payload, recv_ns)
         if self._decode:
@@ -163,17 +200,22 @@ class Inbox:
                 self.rejects.add(rej, key)
         return r
 
-    def drain(self, max_items: int = 100000) -> list[Received]:
+    def drain(self, max_items: int = 100000, budget_s: float | None = None) -> list[Received]:
+        """What is queued, up to ``max_items`` or until ``budget_s`` of decoding has passed
+        (the rest stays queued, bounded: a flood cannot hold the caller here)."""
         out = []
+        deadline = None if budget_s is None else time.perf_counter() + budget_s
         for _ in range(max_items):
             r = self.get(timeout=0)
             if r is None:
                 break
             out.append(r)
+            if deadline is not None and time.perf_counter() > deadline:
+                break
         return out
 
     def qsize(self) -> int:
-        return self._q.qsize()
+        return len(self._q)
 
     def close(self) -> None:
         self._sub = _undeclare(self._sub)
@@ -265,9 +307,11 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True) -> Inbox:
-        inbox = Inbox(maxsize=maxsize, decode=decode)
-        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
+    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True,
+                  max_bytes: int = DEFAULT_MAX_BYTES, max_item_bytes: int | None = None) -> Inbox:
+        inbox = Inbox(maxsize=maxsize, decode=decode, max_bytes=max_bytes, max_item_bytes=max_item_bytes)
+        inbox._sub = self.session.declare_subscriber(keyexpr, zenoh.handlers.FifoChannel(PUMP_FIFO))
+        threading.Thread(target=inbox._pump, args=(inbox._sub,), name=f"inbox:{keyexpr}", daemon=True).start()
         self._closeables.append(inbox)
         return inbox
 

@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
             now = time.monotonic()
             if r is not None:
                 s = stats[r.key]
+                if len(stats) > MAX_KEYS:  # invented keys must not grow the table without bound
+                    stats.pop(next(iter(stats)))
                 s.count += 1
                 s.bytes += r.size
                 s.rate.tick(now)
@@ -70,10 +72,22 @@ def main(argv: list[str] | None = None) -> int:
                     s = stats[key]
                     print(f"{key:<34} {s.sender:>14} {s.count:>7} {s.rejected:>5} {str(s.last_seq):>8} "
                           f"{s.last_age_ms:>9.1f} {s.bytes / 1e3:>9.1f} {s.rate.rate(now):>8.1f}", file=out)
+                if inbox.overflow:
+                    print(f"dropped before decoding: {_drops(inbox)}", file=out)
                 out.flush()
         if inbox.overflow:
-            log.warning("dropped %d samples: the terminal could not keep up", inbox.overflow)
+            log.warning("dropped %d samples (%s): the terminal could not keep up", inbox.overflow, _drops(inbox))
     return 0
+
+
+MAX_KEYS = 4096
+
+
+def _drops(inbox) -> str:
+    """Drops by cause, and the keys that lost most (who floods)."""
+    causes = ", ".join(f"{k} {v}" for k, v in sorted(inbox.drops().items()))
+    worst = ", ".join(f"{k} {v}" for k, v in inbox.worst_senders(3))
+    return f"{causes}; most from {worst}"
 
 
 if __name__ == "__main__":

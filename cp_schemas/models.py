@@ -395,6 +395,8 @@ class InputHealth(Strict):
     dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped before decoding, by "
                                     "cause (receive queue full of items or bytes, oversize payload)")
     errors: dict[str, int] = Field(default_factory=dict, description="the server's own failures, by stage:type")
+    dropped_senders: dict[str, int] = Field(default_factory=dict, description="the keys that lost most "
+                                            "messages to drops (at most 8): who floods")
     agents_alive: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
 

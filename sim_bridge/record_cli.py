@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
                 on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
             )
         writer.end_metadata["dropped_queue_full"] = str(res.overflow)
+        for cause, n in sorted(res.drops.items()):
+            writer.end_metadata[f"dropped_{cause}"] = str(n)
         writer.close()
     except RecordingError as err:
         writer.abort()
@@ -107,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         if live is not None:
             live.close()
     s = writer.stats
-    log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped: queue full) in %.1f s into %s",
-             s.raw, s.visual, s.rejected, res.overflow, res.elapsed_s, ", ".join(s.files))
+    by_cause = ", ".join(f"{k} {v}" for k, v in sorted(res.drops.items())) or "none"
+    log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped before writing: %s) in %.1f s into %s",
+             s.raw, s.visual, s.rejected, res.overflow, by_cause, res.elapsed_s, ", ".join(s.files))
     return code
 
 

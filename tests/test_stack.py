@@ -232,7 +232,7 @@ def test_hostile_and_stale_input_is_counted_and_the_server_keeps_serving(run):
     assert sum(rejected.values()) >= 7, rejected
     assert rejected.get("wrong_version:header.protocol_version") == 1
     assert rejected.get("not_finite:originating_vehicle.x") == 1
-    # the 900 ms late agent is never fused, and the server says so
-    assert last.inputs.stale > 50
+    # the 900 ms late agent is never fused, and the server says so: its CPMs are too old on arrival
+    assert rejected.get("too_old:header.generation_time_ns", 0) > 50, rejected
     assert all(50 not in r.msg.header.agents for r in run["got"]["grid"])
     assert run["alive"]["fusion"]

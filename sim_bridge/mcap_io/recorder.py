@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 
 from cp_schemas.bus import Bus
 
@@ -23,6 +24,7 @@ log = logging.getLogger("cp-record")
 class RecordResult:
     received: int = 0
     overflow: int = 0
+    drops: dict[str, int] = field(default_factory=dict)  # by cause (see cp_schemas.queues)
     elapsed_s: float = 0.0
 
 
@@ -82,6 +84,7 @@ def record_loop(
                 res.received += 1
     finally:
         res.overflow = sum(i.overflow for i in inboxes)
+        res.drops = dict(sum((Counter(i.drops()) for i in inboxes), Counter()))
         res.elapsed_s = time.monotonic() - t0
         for inbox in inboxes:
             inbox.close()

@@ -52,10 +52,13 @@ class HonestAgent:
 
     def _run(self) -> None:
         seq = 0
+        import zenoh
         key = keys.cpm(self.scenario, self.sid)
+        pub = self.bus.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
         while not self._stop.wait(self.period_s):
             seq += 1
-            self.bus.publish(key, cpm_at(self.sid, seq, time.time_ns()))
+            pub.put(cpm_at(self.sid, seq, time.time_ns()).model_dump_json().encode())
             self.sent.append(seq)
 
     def stop(self) -> None:
@@ -96,6 +99,21 @@ class Outputs:
             self.poll()
             time.sleep(0.05)
         return t0, time.monotonic()
+
+    def settled_health(self, total=None, timeout: float = 20.0) -> models.InputHealth:
+        """The counters once fusion has worked off its queue: ``total(health)`` (default:
+        received + dropped) unchanged over 5 fresh reports in a row."""
+        total = total or (lambda h: h.received + sum(h.dropped.values()))
+        deadline = time.monotonic() + timeout
+        self.poll()
+        start = len(self.report_msgs)
+        while time.monotonic() < deadline:
+            self.poll()
+            tail = [total(r.inputs) for r in self.report_msgs[start:][-5:]]
+            if len(tail) == 5 and len(set(tail)) == 1:
+                return self.report_msgs[-1].inputs
+            time.sleep(0.1)
+        raise AssertionError("fusion's input counters never settled")
 
     def last_health(self) -> models.InputHealth:
         self.poll()

@@ -1,0 +1,88 @@
+"""Back-pressure with accounting, against a real cp-fusion on a real router: floods from another
+process (garbage, valid CPMs of invented stations, 1 MiB payloads) neither stop the grids nor
+starve an honest station, every message is either handled or counted as dropped by cause, and
+the honest station's liveliness survives the local overload (Why 3, a few seconds of it)."""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT, console
+from cp_schemas import keys
+from helpers.hostile import HonestAgent, Outputs, max_gap_s, start_fusion
+
+HERE = os.path.dirname(__file__)
+FLOOD_S = 2.0
+
+
+def _flood(procs, router: str, prefix: str, kind: str, *extra: str):
+    env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
+    return procs.start(sys.executable, "-m", "helpers.flood", router, prefix, kind, str(FLOOD_S), *extra,
+                       name=f"flood-{kind}", env=env)
+
+
+def _peak_rss_mb(pid: int) -> float:
+    status = open(f"/proc/{pid}/status").read()
+    return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
+
+
+def _sent(procs, p) -> int:
+    deadline = time.monotonic() + 60
+    while (m := re.search(r"sent (\d+)", procs.output(p))) is None:
+        assert p.poll() is None and time.monotonic() < deadline, procs.output(p)
+        time.sleep(0.05)
+    return int(m.group(1))
+
+
+# (kind, stations, rate/s (0: as fast as the machine goes), the rejection label each flood message gets)
+CASES = [("valid", 200, 10000, "no_liveliness:header.station_id"),
+         ("big", 1, 20, None),
+         ("invalid", 50, 0, "missing_field:header.generation_time_ns")]
+
+
+@pytest.mark.parametrize("kind, n_keys, rate, label", CASES, ids=["invented-10k", "10MiB-20", "garbage-max"])
+def test_flood_neither_stops_grids_nor_starves_an_honest_station(router, bus, procs, kind, n_keys, rate, label):
+    scen = f"flood{kind}{rate}"
+    fusion = start_fusion(procs, console, router, scen)
+    out = Outputs(bus, scen)
+    agent = HonestAgent(bus, scen, 1).start()
+    out.wait_grids(5)
+    prefix = f"cp/{scen}/cpm/" if n_keys > 1 else keys.cpm(scen, 9000)
+    flood = _flood(procs, router, prefix, kind, *(["--keys", str(n_keys)] if n_keys > 1 else []),
+                   "--rate", str(rate))
+    t0, t1 = out.collect(FLOOD_S + 1.0)
+    sent = _sent(procs, flood)
+
+    def counted(h) -> int:
+        return (h.rejected.get(label, 0) if label else 0) + sum(h.dropped.values())
+
+    health = out.settled_health(counted)  # fusion has worked off its queue
+    flood.terminate()
+    out.collect(1.0)
+    agent.stop()
+    assert all(1 in g.header.agents for _, g in out.grid_msgs[-5:])  # and fuses the honest station again
+    assert fusion.poll() is None, procs.output(fusion)
+    during = [(t, g) for t, g in out.grid_msgs if t0 <= t <= t1]
+    assert len(during) >= 0.5 * (t1 - t0) / 0.1, f"{len(during)} grids in {t1 - t0:.1f} s"
+    assert max_gap_s([t for t, _ in during]) < 1.0
+    assert 1 not in health.agents_gone and "gone (liveliness lost)" not in procs.output(fusion)
+    # every flood message is accounted for: rejected with its reason, or dropped by cause;
+    # and the honest station lost nothing to the drops (its fair share was never exceeded)
+    if kind == "valid":  # valid CPMs delayed past --max-age-ms are too_old (so may be honest ones)
+        late = health.rejected.get("too_old:header.generation_time_ns", 0)
+        assert counted(health) <= sent <= counted(health) + late, (late, sent, health)
+    else:
+        assert counted(health) == sent, (sent, health)
+    assert keys.cpm(scen, 1) not in health.dropped_senders, health.dropped_senders
+    if kind == "big":  # 10 MiB payloads are dropped before they are copied: memory stays flat
+        assert health.dropped == {"too_large": sent}, health.dropped
+        assert _peak_rss_mb(fusion.pid) < 400, _peak_rss_mb(fusion.pid)
+    assert not health.errors, health.errors
+    if rate:  # at a rate this machine's router keeps up with, the honest station is fused throughout
+        with_honest = [1 in g.header.agents for _, g in during]
+        assert sum(with_honest) >= 0.9 * len(during), f"station 1 in {sum(with_honest)}/{len(during)} grids"

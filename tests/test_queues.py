@@ -1,0 +1,77 @@
+"""The receive queue: bounded by items and bytes, fair between senders, every drop counted."""
+
+from __future__ import annotations
+
+import threading
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cp_schemas.queues import FULL_BYTES, FULL_ITEMS, TOO_LARGE, FairQueue
+
+
+def test_a_flooding_sender_loses_its_own_messages_not_the_others():
+    """A consumer slower than the flood: the flood is cut to fit, a sender within its fair
+    share (here one message in the queue at a time) loses nothing; beyond its share it would."""
+    q: FairQueue[tuple[str, int]] = FairQueue(max_items=100, max_bytes=10**9)
+    got = []
+    for i in range(10_000):
+        q.put("flood", ("flood", i), 10)
+        if i % 100 == 0:
+            q.put("honest", ("honest", i), 10)
+            got += [x for x in (q.get() for _ in range(5)) if x is not None]
+    while (item := q.get()) is not None:
+        got.append(item)
+    honest = [i for s, i in got if s == "honest"]
+    assert honest == list(range(0, 10_000, 100))  # every honest message, in order
+    assert q.total_dropped == 10_000 + 100 - len(got) and set(q.dropped) == {FULL_ITEMS}
+    assert q.dropped_from == {"flood": q.total_dropped}
+
+
+def test_round_robin_service_puts_an_honest_message_ahead_of_a_backlog():
+    q: FairQueue[str] = FairQueue(max_items=10_000, max_bytes=10**9)
+    for i in range(5000):
+        q.put("flood", "f", 1)
+    q.put("honest", "h", 1)
+    assert [q.get(), q.get()] == ["f", "h"]
+
+
+def test_bytes_bound_and_oversize_items():
+    q: FairQueue[int] = FairQueue(max_items=10**6, max_bytes=1000, max_item_bytes=600)
+    assert not q.put("a", 1, 601)
+    for i in range(20):
+        q.put("b", i, 100)
+    assert q.nbytes <= 1000 and len(q) == 10
+    assert q.drops() == {TOO_LARGE: 1, FULL_BYTES: 10}
+    assert [q.get() for _ in range(10)] == list(range(10, 20))  # the oldest went first
+
+
+def test_get_waits_for_a_put_from_another_thread():
+    q: FairQueue[str] = FairQueue()
+    threading.Timer(0.05, lambda: q.put("k", "x", 1)).start()
+    assert q.get(timeout=2.0) == "x"
+    assert q.get(timeout=0.01) is None
+
+
+OPS = st.lists(st.one_of(
+    st.tuples(st.just("put"), st.sampled_from("abcdefgh"), st.integers(0, 300)),
+    st.tuples(st.just("get"), st.just(""), st.just(0)),
+), max_size=400)
+
+
+@settings(max_examples=200, deadline=None)
+@given(ops=OPS, max_items=st.integers(1, 50), max_bytes=st.integers(1, 3000))
+def test_bounds_hold_and_every_message_is_accounted_for(ops, max_items, max_bytes):
+    q: FairQueue[int] = FairQueue(max_items=max_items, max_bytes=max_bytes, max_item_bytes=max_bytes)
+    put = got = 0
+    for op, sender, n in ops:
+        if op == "put":
+            q.put(sender, n, n)
+            put += 1
+        elif q.get() is not None:
+            got += 1
+        assert len(q) <= max_items and q.nbytes <= max_bytes
+        assert put == got + len(q) + q.total_dropped
+    while q.get() is not None:
+        got += 1
+    assert put == got + q.total_dropped and q.nbytes == 0
