@@ -125,11 +125,33 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
         router.wait(timeout=10)
 
 
+def strictness_cost(seconds: float = 1.0) -> dict[str, float]:
+    """Decode of one 30-object CPM: the codec (strict mode + duplicate-key scan) against a plain
+    lax ``model_validate_json`` of the same bytes, interleaved so both see the same load."""
+    payload = codec.encode(sample_cpm(1, 1))
+    t = {"codec": 0.0, "lax": 0.0}
+    n, t_end = 0, time.perf_counter() + seconds
+    while time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        for _ in range(100):
+            codec.decode(models.CPM, payload)
+        t1 = time.perf_counter()
+        for _ in range(100):
+            models.CPM.model_validate_json(payload)
+        t["codec"] += t1 - t0
+        t["lax"] += time.perf_counter() - t1
+        n += 100
+    return {"codec_us": t["codec"] / n * 1e6, "lax_us": t["lax"] / n * 1e6, "ratio": t["codec"] / t["lax"]}
+
+
 def run(args: argparse.Namespace) -> int:
     print("== cp-bench bus ==")
     c = codec_throughput(1.0 if args.quick else 3.0)
     print(f"codec: 30-object CPM ({c['bytes']:.0f} B JSON): encode+validate+decode "
           f"{c['msgs_per_s']:,.0f} msg/s per core ({c['us_per_msg']:.1f} us/msg)")
+    k = strictness_cost(0.5 if args.quick else 2.0)
+    print(f"decode only: strict + duplicate-key scan {k['codec_us']:.1f} us, lax pydantic {k['lax_us']:.1f} us "
+          f"(ratio {k['ratio']:.2f})")
     print(f"\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
     print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
           "agents sharing one session, the baseline that isolates per-session cost)")

@@ -1,7 +1,8 @@
 """cp-log: inspect MCAP logs.
 
     cp-log info run.mcap [--json]
-    cp-log validate run.mcap      every message against the JSON Schema stored with it
+    cp-log validate run.mcap      every message against the JSON Schema stored with it; exit 1 on
+                                  any invalid message or a damaged, truncated or non-MCAP file
     cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
 """
 
@@ -60,9 +61,9 @@ def _validate(paths: list[str]) -> int:
         for line in errors:
             if line:
                 print(f"  INVALID {line}")
-        state = "" if res.complete else f" (file incomplete: {res.error or 'no footer'})"
+        state = "" if res.complete else f" (file damaged or incomplete: {res.error or 'no footer'})"
         print(f"{path}: {checked} messages checked, {len(errors)} invalid{state}")
-        if errors:
+        if errors or not res.complete:
             code = max(code, 1)
     return code
 

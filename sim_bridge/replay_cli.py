@@ -79,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     if stats.truncated and stats.published == 0:
         log.error("nothing replayable in %s: %s", args.log, stats.truncated)
         return 1
+    if stats.truncated:  # what was readable went out, but the log is damaged: say so in the exit code
+        log.error("log %s is damaged (%s): replayed the %d messages before the damage; salvage the rest "
+                  "with cp-record --recover %s -o FIXED.mcap", args.log, stats.truncated, stats.published, args.log)
+        return 1
     return 0
 
 

@@ -20,7 +20,7 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from . import registry
+from . import registry, salvage
 
 
 @dataclass
@@ -56,7 +56,7 @@ def iter_records(path: str | os.PathLike, result: StreamResult | None = None) ->
     result = result if result is not None else StreamResult()
     result.file_bytes = os.path.getsize(path)
     with open(path, "rb") as f:
-        reader = StreamReader(f, record_size_limit=1 << 30)
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30)
         it = reader.records
         while True:
             try:
@@ -243,10 +243,22 @@ def format_info(li: LogInfo) -> str:
     return "\n".join(lines)
 
 
+def _own_model(schema: Schema) -> type | None:
+    """The wire model whose generated JSON Schema is exactly the stored one, if any: its
+    messages are checked by the codec (pydantic-core, linear time; the pure-Python
+    ``jsonschema`` took 25 s on one 14.6 MB GroundTruth), everything else by ``jsonschema``."""
+    model = registry.model_for_schema_name(schema.name)
+    if model is not None and bytes(schema.data) == registry.model_schema_bytes(model):
+        return model
+    return None
+
+
 def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[str], StreamResult]:
     """Validate every message against the JSON Schema stored with its channel (``jsonschema``
     encoding): returns (messages checked, error lines, how the stream ended)."""
     import jsonschema
+
+    from cp_schemas import codec
 
     validators: dict[int, object] = {}
     errors: list[str] = []
@@ -258,8 +270,15 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
         v = validators.get(lm.schema.id)
         if v is None:
             sch = json.loads(lm.schema.data)
-            v = validators[lm.schema.id] = jsonschema.validators.validator_for(sch)(sch)
+            v = validators[lm.schema.id] = _own_model(lm.schema) or jsonschema.validators.validator_for(sch)(sch)
         checked += 1
+        if isinstance(v, type):
+            try:
+                codec.decode(v, lm.message.data)
+            except codec.Rejected as rej:
+                errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {rej}"[:300]
+                              if len(errors) < max_errors else "")
+            continue
         try:
             doc = json.loads(lm.message.data)
         except ValueError as err:
@@ -292,20 +311,62 @@ class RecoverReport:
     file_bytes: int = 0
     complete: bool = False
     error: str = ""
+    salvage: salvage.SalvageResult = field(default_factory=salvage.SalvageResult)
 
     @property
     def lost_bytes(self) -> int:
         return max(0, self.file_bytes - self.good_bytes)
 
     def summary(self) -> str:
-        pct = 100.0 * self.lost_bytes / self.file_bytes if self.file_bytes else 0.0
         span = (self.last_ns - self.first_ns) / 1e9 if self.messages else 0.0
+        head = f"salvaged {self.messages} messages on {self.channels} channels ({span:.3f} s of log) into {self.dst}"
+        sv = self.salvage
+        if sv.indexed or sv.chunks_bad:
+            bad = f"; skipped at {', '.join(sv.bad[:3])}" if sv.bad else ""
+            if sv.indexed:
+                return (f"{head}; {sv.chunks_ok} chunks kept, {sv.chunks_bad} damaged chunks skipped "
+                        f"(through the summary's chunk index){bad}")
+            return (f"{head}; {sv.chunks_bad} damaged regions skipped, reading resumed at the next intact "
+                    f"chunk after each (no summary in the source){bad}")
+        pct = 100.0 * self.lost_bytes / self.file_bytes if self.file_bytes else 0.0
         state = "source was complete" if self.complete else f"source cut at byte {self.good_bytes}: {self.error or 'no footer'}"
-        return (
-            f"salvaged {self.messages} messages on {self.channels} channels ({span:.3f} s of log) "
-            f"into {self.dst}; lost {self.lost_bytes} of {self.file_bytes} bytes ({pct:.2f}%) "
-            f"at the end; {state}"
-        )
+        return f"{head}; lost {self.lost_bytes} of {self.file_bytes} bytes ({pct:.2f}%) at the end; {state}"
+
+    @property
+    def damaged(self) -> bool:
+        return not self.complete or self.salvage.chunks_bad > 0
+
+
+def _salvage_records(src: str | os.PathLike, res: StreamResult, sv: salvage.SalvageResult) -> Iterator[object]:
+    """Every intact record of ``src``: through the summary index when there is one, else by
+    stream, resyncing at the next intact chunk after each bad record."""
+    res.file_bytes = os.path.getsize(src)
+    indexed = salvage.indexed_records(src, sv)
+    if indexed is not None:
+        yield from indexed
+        res.complete, res.good_bytes = sv.chunks_bad == 0, res.file_bytes
+        res.error = "" if res.complete else f"{sv.chunks_bad} damaged chunk(s)"
+        return
+    yield from iter_records(src, res)
+    if res.complete or res.good_bytes == 0:
+        return
+    import mmap
+
+    with open(src, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        pos = res.good_bytes
+        while (nxt := salvage.resync(data, pos + 1)) is not None:
+            sv.skip(pos, ValueError(res.error))
+            f.seek(nxt)
+            reader = StreamReader(f, skip_magic=True, validate_crcs=True, record_size_limit=1 << 30)
+            sv.chunks_ok += 1  # at least the chunk resync found intact
+            try:
+                for rec in reader.records:
+                    yield rec
+                    if isinstance(rec, Footer):
+                        return
+            except Exception as err:  # noqa: BLE001 - the next bad record: look further on
+                res.error = f"{type(err).__name__}: {err}"
+            pos = nxt + max(reader._stream.count, 1)
 
 
 def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoverReport:
@@ -321,7 +382,7 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoverReport:
     with open(dst, "wb") as f:
         w = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
         w.start("", "cp-hybrid cp-record --recover")
-        for rec in iter_records(src, res):
+        for rec in _salvage_records(src, res, rep.salvage):
             if isinstance(rec, Schema):
                 if rec.id not in schema_map:
                     schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
