@@ -4,23 +4,31 @@ hands raw bytes to a handler; all checking happens in ``Intake``.
 
     stdin          one record per line; end of input ends the agent
     udp:PORT       one record per datagram (≤ 64 KiB), on --bind (default 127.0.0.1)
-    tcp:PORT       NDJSON stream, any number of clients one after another or at once
+    tcp:PORT       NDJSON stream, clients one after another or at once: at most
+                   ``max_clients`` at a time (more are closed at once, counted ``tcp_refused``),
+                   each closed after ``idle_s`` without data (``tcp_idle``); when the process
+                   is out of file descriptors (EMFILE) accepting pauses and resumes (``tcp_emfile``)
     zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import socket
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import BinaryIO
 
 MAX_LINE = 256 * 1024
 
 Handler = Callable[[bytes, str, str], None]
-"""handler(payload, where, kind) with kind 'record' (NDJSON record) or 'cpm' (wire CPM)."""
+"""handler(payload, where, kind) with kind 'record' (NDJSON record) or 'cpm' (wire CPM), or a
+rejection reason ('too_long', 'tcp_refused', 'tcp_idle', 'tcp_emfile') with a message as payload."""
+
+OUT_OF_RESOURCES = {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM}
 
 
 def real_key(scenario: str, station_id: int) -> str:
@@ -64,6 +72,9 @@ class _Reader:
         while not self._stop.is_set():
             try:
                 line = fh.readline(MAX_LINE + 1)
+            except TimeoutError:
+                self.handler(b"no data for too long: connection closed", where, "tcp_idle")
+                break
             except (OSError, ValueError):
                 break
             if not line:
@@ -132,8 +143,12 @@ class UdpReader(_Reader):
 class TcpReader(_Reader):
     kind = "tcp"
 
-    def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int) -> None:
+    def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int, *,
+                 max_clients: int = 16, idle_s: float = 30.0) -> None:
         super().__init__(handler, log)
+        self.max_clients = max_clients
+        self.idle_s = idle_s
+        self._clients = threading.BoundedSemaphore(max_clients)
         self.sock = socket.socket(socket.AF_INET6 if ":" in bind else socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((bind, port))
@@ -146,21 +161,42 @@ class TcpReader(_Reader):
         self._spawn(self._accept, name="real-tcp")
 
     def _accept(self) -> None:
+        """Accept until closed; never exits on a transient failure (out of descriptors:
+        back off and retry, the clients already connected go on)."""
         while not self._stop.is_set():
             try:
                 conn, peer = self.sock.accept()
             except socket.timeout:
                 continue
-            except OSError:
-                break
+            except OSError as err:
+                if self._stop.is_set() or err.errno == errno.EBADF:
+                    break
+                if err.errno in OUT_OF_RESOURCES:
+                    self.handler(f"accept failed: {err.strerror}; retrying".encode(), "tcp", "tcp_emfile")
+                    time.sleep(0.1)
+                continue  # ECONNABORTED and the like: that client only
+            if not self._clients.acquire(blocking=False):
+                conn.close()
+                self.handler(f"already {self.max_clients} clients: {peer[0]}:{peer[1]} closed".encode(), "tcp",
+                             "tcp_refused")
+                continue
             self.log.info("real input: tcp client %s:%d connected", peer[0], peer[1])
-            self._spawn(self._serve, conn, peer, name=f"real-tcp-{peer[1]}")
+            try:
+                self._spawn(self._serve, conn, peer, name=f"real-tcp-{peer[1]}")
+            except RuntimeError:  # no thread to be had: same as out of descriptors
+                self._clients.release()
+                conn.close()
+                self.handler(b"cannot start a thread for the client", "tcp", "tcp_emfile")
 
     def _serve(self, conn: socket.socket, peer) -> None:
-        with conn:
-            conn.settimeout(None)
-            with conn.makefile("rb") as fh:
-                self._lines(fh, f"tcp {peer[0]}:{peer[1]}")
+        try:
+            with conn:
+                conn.settimeout(self.idle_s if self.idle_s > 0 else None)
+                with conn.makefile("rb") as fh:
+                    self._lines(fh, f"tcp {peer[0]}:{peer[1]}")
+        finally:
+            self._clients.release()
+            self._threads = [t for t in self._threads if t.is_alive()]
         self.log.info("real input: tcp client %s:%d disconnected", peer[0], peer[1])
 
     def close(self) -> None:
@@ -192,14 +228,15 @@ class ZenohReader(_Reader):
 
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
-                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None):
+                bus=None, scenario: str = "roundabout", station_id: int = 0, stream: BinaryIO | None = None,
+                tcp_max_clients: int = 16, tcp_idle_s: float = 30.0):
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
     if kind == "udp":
         return UdpReader(handler, log, bind, port)
     if kind == "tcp":
-        return TcpReader(handler, log, bind, port)
+        return TcpReader(handler, log, bind, port, max_clients=tcp_max_clients, idle_s=tcp_idle_s)
     if bus is None:
         raise ValueError("--input zenoh needs the bus")
     return ZenohReader(handler, log, bus, real_key(scenario, station_id))

@@ -18,6 +18,8 @@ class RealSettings:
     stall_s: float = 2.0
     max_skew_ms: float = 200.0
     window: StampWindow = field(default_factory=StampWindow)
+    tcp_max_clients: int = 16
+    tcp_idle_s: float = 30.0
     sensors: list[models.SensorInfo] | None = None
 
 
@@ -34,6 +36,10 @@ def add_arguments(g: argparse._ArgumentGroup) -> None:
                    help="real: reject records stamped more than this ahead of this host's UTC clock")
     g.add_argument("--max-age-ms", type=float, default=5000.0,
                    help="real: reject records older than this on arrival (0: off, for recorded traces)")
+    g.add_argument("--tcp-max-clients", type=int, default=16,
+                   help="real: tcp input accepts at most this many clients at once (more are closed)")
+    g.add_argument("--tcp-idle-s", type=float, default=30.0,
+                   help="real: close a tcp client that sent nothing for this long (0: never)")
     g.add_argument("--gate-m", type=float, default=10.0,
                    help="real: GNSS plausibility gate, metres beyond speed*dt before a fix is rejected")
     g.add_argument("--gate-slack-mps", type=float, default=5.0, help="real: gate growth per second between fixes")
@@ -57,6 +63,9 @@ def from_args(args: argparse.Namespace) -> RealSettings:
         raise SystemExit("cp-agent: --stall-s and --max-skew-ms must be > 0")
     if args.max_future_ms < 0 or args.max_age_ms < 0:
         raise SystemExit("cp-agent: --max-future-ms and --max-age-ms must be >= 0")
+    if args.tcp_max_clients < 1 or args.tcp_idle_s < 0:
+        raise SystemExit("cp-agent: --tcp-max-clients must be >= 1 and --tcp-idle-s >= 0")
     return RealSettings(origin=origin, gate=gate, stall_s=args.stall_s, max_skew_ms=args.max_skew_ms,
                         window=StampWindow(args.max_future_ms, args.max_age_ms),
+                        tcp_max_clients=args.tcp_max_clients, tcp_idle_s=args.tcp_idle_s,
                         sensors=sensors)

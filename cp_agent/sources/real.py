@@ -51,7 +51,8 @@ class RealSource:
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
             self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
-                                      scenario=ctx.scenario, station_id=ctx.station_id)
+                                      scenario=ctx.scenario, station_id=ctx.station_id,
+                                      tcp_max_clients=s.tcp_max_clients, tcp_idle_s=s.tcp_idle_s)
         except OSError as e:
             raise SystemExit(f"cp-agent: cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader.start()
@@ -63,6 +64,9 @@ class RealSource:
             if kind == "too_long":
                 self.intake.touch()
                 self.intake.reject("too_long", "line longer than 256 KiB, skipped", where)
+                return
+            if kind not in ("record", "cpm"):  # a connection-level event (tcp_refused, tcp_idle, ...)
+                self.intake.reject(kind, payload.decode(errors="replace"), where)
                 return
             view = (self.intake.accept_cpm(payload, where) if kind == "cpm"
                     else self.intake.accept(payload, where))
