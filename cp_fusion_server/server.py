@@ -216,6 +216,7 @@ class FusionServer:
                 self.health.duplicates += 1
                 continue
             st.seen[seq] = cpm.header.generation_time_ns
+            self.health.accepted += 1
             while len(st.seen) > 256:
                 st.seen.popitem(last=False)
             if cpm.sensors:

@@ -387,6 +387,8 @@ class InputHealth(Strict):
     """What the server received and rejected since start (counts by reason)."""
 
     received: Annotated[int, Field(ge=0)] = 0
+    accepted: Annotated[int, Field(ge=0)] = Field(0, description="CPMs that passed validation and admission "
+                                                  "and were no duplicate")
     rejected: dict[str, int] = Field(default_factory=dict)
     stale: Annotated[int, Field(ge=0)] = 0
     duplicates: Annotated[int, Field(ge=0)] = 0

@@ -1,0 +1,56 @@
+"""Process-level fuzzing: 12,000 seeded hostile CPM payloads against a live cp-fusion on a real
+router, while an honest station publishes: no crash, no step error, every hostile message
+counted as rejected (or dropped, by cause), not one honest CPM lost, grids on time."""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+
+from conftest import ROOT, console
+from helpers.hostile import HonestAgent, Outputs, max_gap_s, start_fusion
+
+HERE = os.path.dirname(__file__)
+N_HOSTILE = 12_000
+SEED = int(os.environ.get("CP_FUZZ_SEED", "13"))
+
+
+def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, bus, procs):
+    scen = "fuzz"
+    fusion = start_fusion(procs, console, router, scen)
+    out = Outputs(bus, scen)
+    agent = HonestAgent(bus, scen, 1, period_s=0.05)  # its token now, its CPMs once fusion runs
+    out.wait_grids(5)
+    agent.start()
+    env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
+    fuzz = procs.start(sys.executable, "-m", "helpers.fuzz", router, scen, str(N_HOSTILE), str(SEED), name="fuzz",
+                       env=env)
+    t0 = time.monotonic()
+    deadline = t0 + 60
+    while (m := re.search(r"sent (\d+)", procs.output(fuzz))) is None:
+        assert fuzz.poll() is None and time.monotonic() < deadline, procs.output(fuzz)
+        out.poll()
+        time.sleep(0.05)
+    sent = int(m.group(1))
+    assert sent == N_HOSTILE
+
+    def hostile(h) -> int:
+        return sum(h.rejected.values()) + sum(h.dropped.values())
+
+    health = out.settled_health(hostile)
+    agent.stop()
+    t1 = time.monotonic()
+    time.sleep(0.3)
+    final = out.settled_health()
+    fuzz.terminate()
+    assert fusion.poll() is None, procs.output(fusion)
+    assert not final.errors, final.errors
+    assert hostile(final) == sent, (hostile(final), sent, final.rejected, final.dropped)
+    # not one honest CPM lost: each was accepted, none duplicated or reordered
+    assert final.accepted == len(agent.sent), (final.accepted, len(agent.sent), final)
+    assert final.duplicates == 0 and final.out_of_order == 0
+    stamps = [t for t, _ in out.grid_msgs if t0 <= t <= t1]
+    assert len(stamps) >= 0.5 * (t1 - t0) / 0.1 and max_gap_s(stamps) < 1.0
+    assert len(final.rejected) >= 10, final.rejected  # the fuzzer reached many different checks
