@@ -34,7 +34,7 @@ import json5
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import codec, keys, models
+from . import codec, keys, models, secure
 from .queues import FairQueue
 
 Mode = Literal["peer", "client", "router"]
@@ -53,6 +53,8 @@ class BusConfig(BaseModel):
     multicast: bool | None = Field(
         None, description="multicast scouting; default: on only when no endpoint is given"
     )
+    secure: Path | None = Field(None, description="directory with ca.pem, cert.pem, key.pem: TLS with "
+                                "mutual authentication (see cp_schemas.secure)")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
@@ -70,11 +72,15 @@ def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "pee
                    help="link lease in ms: a dead peer is noticed after about this long (default 1000)")
     g.add_argument("--no-multicast", dest="multicast", action="store_const", const=False, default=None,
                    help="disable multicast scouting (it is on only when no endpoint is given)")
+    g.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                   help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
+                        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...")
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     return BusConfig(mode=args.mode, connect=args.connect, listen=args.listen,
-                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast)
+                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast,
+                     secure=getattr(args, "secure", None))
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
@@ -92,6 +98,12 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     if cfg.listen:
         zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    elif cfg.mode == "peer" and cfg.config_file is None:
+        # a peer listens only when asked: by default on loopback (same-host peers find it by
+        # scouting), never on every interface of a test-track network
+        zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
+    if cfg.secure is not None:
+        secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen))
     multicast = cfg.multicast
     if multicast is None:
         multicast = not (cfg.connect or cfg.listen) and cfg.config_file is None
@@ -272,9 +284,12 @@ class PresenceWatch:
 class Bus:
     """A Zenoh session speaking our models. Use as a context manager."""
 
-    def __init__(self, cfg: BusConfig | None = None) -> None:
+    def __init__(self, cfg: BusConfig | None = None, access_control: dict | None = None) -> None:
         self.cfg = cfg or BusConfig()
-        self.session = zenoh.open(zenoh_config(self.cfg))
+        zc = zenoh_config(self.cfg)
+        if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
+            zc.insert_json5("access_control", json.dumps(access_control))
+        self.session = zenoh.open(zc)
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._closeables: list[object] = []
         self._lock = threading.Lock()

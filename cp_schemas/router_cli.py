@@ -4,23 +4,33 @@ from __future__ import annotations
 
 import time
 
-from . import cli
+from . import cli, secure
 from .bus import Bus, bus_config_from_args
 
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("cp-router", "Run a Zenoh router that agents, simulator, fusion and recorder "
-                   "connect to. Without --listen it listens on tcp/0.0.0.0:7447.", bus_mode="router")
+                   "connect to. Without --listen it listens on loopback only, tcp/127.0.0.1:7447 "
+                   "(tls/127.0.0.1:7447 with --secure): name the interface to serve a network.",
+                   bus_mode="router")
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between status lines (0: never)")
+    p.add_argument("--acl-agents", default=None, metavar="IDS",
+                   help="with --secure: access control for agents IDS (e.g. 1-6): agent-<id> may publish only "
+                        "its own cpm/view keys, fusion-<region> only its grids, recorder reads all")
+    p.add_argument("--acl-regions", default="main", metavar="NAMES", help="fusion regions for --acl-agents")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-router")
     if args.mode != "router":
         cli.fail(log, "cp-router only runs in --mode router")
     if not args.listen and args.config is None:
-        args.listen = ["tcp/0.0.0.0:7447"]
+        args.listen = ["tls/127.0.0.1:7447" if args.secure else "tcp/127.0.0.1:7447"]
+    if args.acl_agents and not args.secure:
+        cli.fail(log, "--acl-agents needs --secure (rules match certificate names)")
     stop = cli.stop_event()
     try:
-        bus = Bus(bus_config_from_args(args))
+        bus = Bus(bus_config_from_args(args), access_control=(
+            secure.acl(args.scenario, secure.parse_ids(args.acl_agents), args.acl_regions.split(","))
+            if args.acl_agents else None))
     except Exception as err:  # noqa: BLE001 - report why the router could not start
         cli.fail(log, f"could not start router on {args.listen}: {err}", 1)
     with bus:

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# make-certs.sh OUT NAME [NAME ...]: a certificate authority and one certificate per process for
+# a locked cp-hybrid bus (Zenoh TLS with mutual authentication + access control).
+#
+#   deploy/secure/make-certs.sh certs router fusion-main recorder sim agent-1 agent-2
+#
+# writes OUT/ca.pem and OUT/ca.key (keep ca.key offline), and for each NAME a directory
+# OUT/NAME/ with ca.pem, cert.pem, key.pem: the DIR to pass as `--secure OUT/NAME`. The
+# certificate's common name is NAME; the router's access-control rules match on it (agent-<id>
+# may publish only its own keys, fusion-<region> the grids, recorder reads everything).
+# Every certificate also names localhost, 127.0.0.1 and NAME as hosts, so it can serve a
+# listener (the router) under any of those. EC P-256 keys, valid 365 days (CP_CERT_DAYS).
+set -euo pipefail
+out="${1:?usage: make-certs.sh OUT NAME [NAME ...]}"; shift
+[[ $# -gt 0 ]] || { echo "make-certs.sh: name at least one process (router, agent-1, ...)" >&2; exit 2; }
+days="${CP_CERT_DAYS:-365}"
+mkdir -p "$out"
+if [[ ! -f "$out/ca.pem" ]]; then
+    openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days "$days" \
+        -subj "/CN=cp-hybrid CA" -keyout "$out/ca.key" -out "$out/ca.pem" 2>/dev/null
+    chmod 600 "$out/ca.key"
+fi
+for name in "$@"; do
+    [[ "$name" =~ ^[A-Za-z0-9_.-]+$ ]] || { echo "make-certs.sh: bad name '$name'" >&2; exit 2; }
+    d="$out/$name"; mkdir -p "$d"
+    ext="$(mktemp)"
+    printf 'subjectAltName=DNS:localhost,IP:127.0.0.1,DNS:%s\nextendedKeyUsage=serverAuth,clientAuth\n' "$name" > "$ext"
+    openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$name" \
+        -keyout "$d/key.pem" -out "$d/req.csr" 2>/dev/null
+    openssl x509 -req -in "$d/req.csr" -CA "$out/ca.pem" -CAkey "$out/ca.key" -CAcreateserial \
+        -days "$days" -extfile "$ext" -out "$d/cert.pem" 2>/dev/null
+    rm -f "$d/req.csr" "$ext"
+    cp "$out/ca.pem" "$d/ca.pem"
+    chmod 600 "$d/key.pem"
+    echo "$d"
+done
