@@ -19,6 +19,7 @@ from cp_fusion_server import adapters
 from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
 from cp_schemas import codec, models
 from helpers import samples
+from helpers.fuzz import paths
 from sim_bridge.mcap_io import reader
 from test_mcap_files import write_sample_log
 
@@ -62,22 +63,11 @@ def test_mutated_valid_payloads_decode_or_are_rejected(kind, data):
     _decodes_or_rejects(MODEL_FOR[kind], bytes(payload))
 
 
-def _paths(doc, prefix=()):
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            yield prefix + (k,)
-            yield from _paths(v, prefix + (k,))
-    elif isinstance(doc, list):
-        for i, v in enumerate(doc[:3]):
-            yield prefix + (i,)
-            yield from _paths(v, prefix + (i,))
-
-
 @FAST
 @given(kind=st.sampled_from(["cpm", "view", "reliability", "truth", "clock"]), data=st.data())
 def test_any_json_value_in_any_field_decodes_or_is_rejected(kind, data):
     doc = json.loads(codec.encode(samples.ALL[kind]()))
-    path = data.draw(st.sampled_from(list(_paths(doc))))
+    path = data.draw(st.sampled_from(list(paths(doc, per_list=3))))
     target = doc
     for p in path[:-1]:
         target = target[p]

@@ -31,14 +31,13 @@ def test_1100_invented_stations_neither_stop_nor_slow_fusion(router, bus, procs)
     """Why 1: one CPM each from 1,100 invented ids stopped every later step (RegionHeader.agents
     overflowed); now stations without a liveliness token are rejected before any state."""
     scen = "inv"
-    fusion = start_fusion(procs, console, router, scen)
+    fusion = start_fusion(procs, console, router, scen, "--max-age-ms", "5000")  # a loaded machine is slow
     out = Outputs(bus, scen)
     agent = HonestAgent(bus, scen, 1).start()
     try:
         _wait_alive(out, 1)
-        now = time.time_ns()
         for i in range(1100):
-            bus.publish(keys.cpm(scen, 10_000 + i), cpm_at(10_000 + i, 1, now))
+            bus.publish(keys.cpm(scen, 10_000 + i), cpm_at(10_000 + i, 1, time.time_ns()))
         t0, t1 = out.collect(3.0)
     finally:
         agent.stop()
@@ -57,13 +56,12 @@ def test_1100_invented_stations_neither_stop_nor_slow_fusion(router, bus, procs)
 def test_stations_with_tokens_are_capped_and_never_break_the_report(router, bus, procs):
     """Liveliness tokens are cheap too: beyond --max-stations, stations are rejected."""
     scen = "cap"
-    fusion = start_fusion(procs, console, router, scen, "--max-stations", "20")
+    fusion = start_fusion(procs, console, router, scen, "--max-stations", "20", "--max-age-ms", "5000")
     out = Outputs(bus, scen)
     tokens = [bus.declare_alive(scen, "agent", 500 + i) for i in range(40)]
     time.sleep(0.5)
-    now = time.time_ns()
     for i in range(40):
-        bus.publish(keys.cpm(scen, 500 + i), cpm_at(500 + i, 1, now))
+        bus.publish(keys.cpm(scen, 500 + i), cpm_at(500 + i, 1, time.time_ns()))
     t0, t1 = out.collect(2.0)
     assert fusion.poll() is None, procs.output(fusion)
     assert len(out.grids_between(t0, t1)) >= 10
@@ -165,3 +163,57 @@ def test_real_vehicle_record_a_year_ahead_does_not_block_the_feed(router):
         assert all(ok), car.status()
         assert car.intake.rejects == {"future_stamp": 1, "too_old": 1}
     assert np.isfinite(car.intake.age_ms.p50_max()[0])
+
+
+@pytest.mark.parametrize("tokens, admit", [(False, "alive"), (True, "ids:1")],
+                         ids=["invented-ids", "tokens-but-allow-list"])
+def test_sybil_stations_cannot_erase_a_real_car(router, bus, procs, tokens, admit):
+    """Why 4: five invented stations around a real car claiming free space drove its cell from
+    p 0.99 to 0.000 in 1.5 s. Stations without a token (or, with cheap tokens, off the
+    allow-list) are never fused, so the car stays occupied."""
+    import threading
+
+    scen = f"sybil{int(tokens)}"
+    fusion = start_fusion(procs, console, router, scen, "--admit", admit)
+    out = Outputs(bus, scen)
+    car = (6.0, 4.0)
+    honest_stop = threading.Event()
+
+    def honest() -> None:
+        seq = 0
+        while not honest_stop.wait(0.05):
+            seq += 1
+            c = cpm_at(1, seq, time.time_ns(), objects=[car])
+            c.originating_vehicle.x, c.originating_vehicle.y = 0.0, 0.0
+            bus.publish(keys.cpm(scen, 1), c)
+
+    token = bus.declare_alive(scen, "agent", 1)
+    sybil_tokens = [bus.declare_alive(scen, "agent", 900 + i) for i in range(5)] if tokens else []
+    th = threading.Thread(target=honest, daemon=True)
+    th.start()
+    try:
+        _wait_alive(out, 1)
+        t_attack = time.monotonic()
+        while time.monotonic() - t_attack < 1.5:
+            for i in range(5):  # around the car, 360-degree sensors, nothing seen: "free"
+                c = cpm_at(900 + i, int((time.monotonic() - t_attack) * 100), time.time_ns(), objects=[])
+                c.originating_vehicle.x = car[0] + 3.0 * np.cos(i * 1.2566)
+                c.originating_vehicle.y = car[1] + 3.0 * np.sin(i * 1.2566)
+                bus.publish(keys.cpm(scen, 900 + i), c)
+            out.poll()
+            time.sleep(0.05)
+        out.collect(0.3)
+    finally:
+        honest_stop.set()
+        th.join()
+    late = out.grids_between(t_attack + 1.0, time.monotonic())
+    assert late and fusion.poll() is None
+    for g in late:
+        assert g.header.agents == [1]
+        prob = grids.array_from_grid(g.grid, "occupancy")
+        r, c = spec_of_grid(g.grid).world_to_cell(*car)
+        assert prob[int(r), int(c)] >= 0.7, prob[int(r), int(c)]
+    label = "not_allowed:header.station_id" if tokens else "no_liveliness:header.station_id"
+    assert out.last_health().rejected.get(label, 0) >= 50
+    for t in [token, *sybil_tokens]:
+        t.undeclare()

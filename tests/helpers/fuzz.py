@@ -24,16 +24,16 @@ HOSTILE_VALUES = [None, True, False, "", "x" * 5000, "NaN", 1e309, -1e309, 2**64
                   [], {}, [[[[[]]]]], {"a": {"b": {"c": {}}}}, "1", "\u0000", 0.1, 7, -7]
 
 
-def _paths(doc, prefix=()):
-    """Every (path) to a value in a JSON document."""
+def paths(doc, prefix=(), per_list: int | None = None):
+    """Every path to a value in a JSON document (the first ``per_list`` items of each list)."""
     if isinstance(doc, dict):
         for k, v in doc.items():
             yield prefix + (k,)
-            yield from _paths(v, prefix + (k,))
+            yield from paths(v, prefix + (k,), per_list)
     elif isinstance(doc, list):
-        for i, v in enumerate(doc):
+        for i, v in enumerate(doc[:per_list]):
             yield prefix + (i,)
-            yield from _paths(v, prefix + (i,))
+            yield from paths(v, prefix + (i,), per_list)
 
 
 def _set(doc, path, value):
@@ -63,14 +63,14 @@ def mutate(rng: random.Random, base: bytes) -> bytes:
     if kind == 5:  # a duplicated key: valid JSON, two meanings
         return base.replace(b'"seq":', b'"seq":1,"seq":', 1)
     if kind == 6:  # an unknown field somewhere
-        path = rng.choice(list(_paths(doc)))
+        path = rng.choice(list(paths(doc)))
         target = doc
         for p in path[:-1]:
             target = target[p]
         if isinstance(target, dict):
             target["evil"] = 1
         return json.dumps(doc).encode()
-    path = rng.choice([p for p in _paths(doc) if p[-1] != "seq"])
+    path = rng.choice([p for p in paths(doc) if p[-1] != "seq"])
     _set(doc, path, rng.choice(HOSTILE_VALUES))
     raw = json.dumps(doc, allow_nan=True).encode()
     if kind == 8:
