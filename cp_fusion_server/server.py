@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cp_schemas import cli, codec, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.errors import ConfigurationError
 
 from . import adapters
 from .admission import Admission, AdmissionPolicy, parse_admit
@@ -165,15 +166,15 @@ class FusionServer:
         health report. Returns the step's result, or None."""
         try:
             self.intake()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self.count_error("intake", err)
         try:
             return step_fn()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self.count_error("step", err)
             try:
                 self._publish_health(self.now_ns())
-            except Exception as err2:  # noqa: BLE001
+            except Exception as err2:
                 self.count_error("health", err2)
             return None
 
@@ -418,7 +419,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     try:
         cx, cy = (float(v) for v in args.center.split(","))
     except ValueError:
-        raise SystemExit(f"cp-fusion: --center must be X,Y, got {args.center!r}") from None
+        raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
                  max_future_ms=args.max_future_ms, admit=args.admit, max_stations=args.max_stations,
@@ -434,6 +435,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     return ServerConfig(**flags)
 
 
+@cli.entry_point("cp-fusion")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

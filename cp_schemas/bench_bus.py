@@ -49,7 +49,8 @@ def codec_throughput(seconds: float = 2.0) -> dict[str, float]:
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int,
@@ -106,7 +107,8 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
             pub.wait(timeout=seconds + warmup_s + 120)
             time.sleep(0.3)
             got = inbox.drain(max_items=10_000_000)
-        lat, warm = [], []
+        lat: list[float] = []
+        warm: list[float] = []
         first_tick = int(round(warmup_s * hz))
         for r in got:
             m = codec.decode(models.CPM, r.payload)
@@ -152,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     k = strictness_cost(0.5 if args.quick else 2.0)
     print(f"decode only: strict + duplicate-key scan {k['codec_us']:.1f} us, lax pydantic {k['lax_us']:.1f} us "
           f"(ratio {k['ratio']:.2f})")
-    print(f"\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
+    print("\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
     print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
           "agents sharing one session, the baseline that isolates per-session cost)")
     print(f"(steady state, after {WARMUP_S:g} s of warm-up; the warm-up's own p50/p99 in the last columns)")

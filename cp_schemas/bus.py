@@ -28,7 +28,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import json5
 import zenoh
@@ -117,14 +117,13 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
-def _undeclare(sub: zenoh.Subscriber | None) -> None:
+def _undeclare(sub: zenoh.Subscriber[Any] | None) -> None:
     """Undeclare a subscriber if there is one (a closed session makes that a no-op)."""
     if sub is not None:
         try:
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
         except zenoh.ZError:
             pass
-    return None
 
 
 @dataclass(slots=True)
@@ -164,9 +163,9 @@ class Inbox:
         self._decode = decode
         self.received = 0
         self.rejects = codec.RejectCounter()
-        self._sub: zenoh.Subscriber | None = None
+        self._sub: zenoh.Subscriber[Any] | None = None
 
-    def _pump(self, sub: zenoh.Subscriber) -> None:
+    def _pump(self, sub: zenoh.Subscriber[Any]) -> None:
         """Move samples from Zenoh's FIFO into our queue until the subscriber is undeclared."""
         try:
             for sample in sub:
@@ -230,7 +229,8 @@ class Inbox:
         return len(self._q)
 
     def close(self) -> None:
-        self._sub = _undeclare(self._sub)
+        _undeclare(self._sub)
+        self._sub = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,7 +250,7 @@ class PresenceWatch:
         self._q: queue.Queue[PresenceEvent] = queue.Queue()
         self.alive: dict[str, PresenceEvent] = {}
         self._lock = threading.Lock()
-        self._sub: zenoh.Subscriber | None = None
+        self._sub: zenoh.Subscriber[Any] | None = None
 
     def _callback(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -278,20 +278,21 @@ class PresenceWatch:
             return {e.ident for e in self.alive.values() if role is None or e.role == role}
 
     def close(self) -> None:
-        self._sub = _undeclare(self._sub)
+        _undeclare(self._sub)
+        self._sub = None
 
 
 class Bus:
     """A Zenoh session speaking our models. Use as a context manager."""
 
-    def __init__(self, cfg: BusConfig | None = None, access_control: dict | None = None) -> None:
+    def __init__(self, cfg: BusConfig | None = None, access_control: dict[str, Any] | None = None) -> None:
         self.cfg = cfg or BusConfig()
         zc = zenoh_config(self.cfg)
         if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
             zc.insert_json5("access_control", json.dumps(access_control))
         self.session = zenoh.open(zc)
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
-        self._closeables: list[object] = []
+        self._closeables: list[Inbox | PresenceWatch | zenoh.LivelinessToken] = []
         self._lock = threading.Lock()
 
     # -- publishing ----------------------------------------------------------------
@@ -350,22 +351,22 @@ class Bus:
                 if isinstance(c, (Inbox, PresenceWatch)):
                     c.close()
                 else:
-                    c.undeclare()  # type: ignore[attr-defined]
-            except Exception:  # noqa: BLE001 - closing must not raise on a dying session
+                    c.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
+            except Exception:
                 pass
         self._closeables.clear()
         for pub in self._publishers.values():
             try:
-                pub.undeclare()
-            except Exception:  # noqa: BLE001
+                pub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
+            except Exception:
                 pass
         self._publishers.clear()
         try:
-            self.session.close()
-        except Exception:  # noqa: BLE001
+            self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub omits "-> None"
+        except Exception:
             pass
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:

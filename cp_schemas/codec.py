@@ -21,6 +21,7 @@ from typing import TypeVar
 from pydantic import ValidationError
 
 from . import keys, models
+from .errors import RejectedInput
 
 M = TypeVar("M", bound=models.Strict)
 
@@ -33,7 +34,7 @@ DEFAULT_MAX_PAYLOAD = 64 * 1024 * 1024
 """Grids and ground truth may be large; everything else is bounded well below."""
 
 
-class Rejected(Exception):
+class Rejected(RejectedInput):
     """A payload that is not a valid message. ``reason`` is a short stable label."""
 
     def __init__(self, reason: str, field: str = "", detail: str = "") -> None:
@@ -115,7 +116,7 @@ class _DuplicateKey(Exception):
     pass
 
 
-def _no_duplicates(pairs: list[tuple[str, object]]) -> dict:
+def _no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
     out = dict(pairs)
     if len(out) != len(pairs):
         seen: set[str] = set()

@@ -8,7 +8,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 from . import cli
-from .bus import Bus, RateMeter, bus_config_from_args
+from .bus import Bus, Inbox, RateMeter, bus_config_from_args
 from .meta import meta_of
 
 
@@ -23,6 +23,7 @@ class KeyStats:
     rate: RateMeter = field(default_factory=RateMeter)
 
 
+@cli.entry_point("cp-listen")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("cp-listen", "Print live traffic on the cp bus: one line per message, or a "
                    "per-key table with --table.", scenario=False)
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
 MAX_KEYS = 4096
 
 
-def _drops(inbox) -> str:
+def _drops(inbox: Inbox) -> str:
     """Drops by cause, and the keys that lost most (who floods)."""
     causes = ", ".join(f"{k} {v}" for k, v in sorted(inbox.drops().items()))
     worst = ", ".join(f"{k} {v}" for k, v in inbox.worst_senders(3))

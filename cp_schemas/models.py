@@ -17,7 +17,7 @@ from __future__ import annotations
 import base64
 import math
 from enum import IntEnum
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -40,7 +40,7 @@ YAW_RATE = 20.0  # rad/s
 ANGLE = 2.0 * math.pi + 1e-9
 
 
-def _finite(lo: float, hi: float, **kw) -> object:
+def _finite(lo: float, hi: float, **kw: Any) -> object:
     return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
 
 
@@ -205,7 +205,7 @@ class Time(Strict):
     nsec: Annotated[int, Field(ge=0, lt=1_000_000_000)]
 
     @classmethod
-    def from_ns(cls, ns: int) -> "Time":
+    def from_ns(cls, ns: int) -> Time:
         return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
     def to_ns(self) -> int:
@@ -284,7 +284,7 @@ class FoxgloveGrid(Strict):
     data: str = Field(description="base64 of row-major cell data")
 
     @model_validator(mode="after")
-    def _layout(self) -> "FoxgloveGrid":
+    def _layout(self) -> FoxgloveGrid:
         if self.row_stride < self.column_count * self.cell_stride:
             raise ValueError("row_stride smaller than column_count * cell_stride")
         for f in self.fields:

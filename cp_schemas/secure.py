@@ -20,13 +20,18 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from .errors import ConfigurationError
 
 FILES = ("ca.pem", "cert.pem", "key.pem")
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
                 "liveliness_query", "declare_liveliness_subscriber"]
 
 
-class SecureConfigError(ValueError):
+class SecureConfigError(ConfigurationError):
     """--secure DIR is missing a file, or endpoints are not TLS."""
 
 
@@ -52,18 +57,18 @@ def check_endpoints(endpoints: list[str]) -> None:
         raise SecureConfigError(f"with --secure every endpoint must be tls/HOST:PORT, not {', '.join(plain)}")
 
 
-def apply(zc, secure_dir: Path, endpoints: list[str]) -> None:
+def apply(zc: zenoh.Config, secure_dir: Path, endpoints: list[str]) -> None:
     """Insert the TLS settings into a ``zenoh.Config``; fail on non-TLS endpoints."""
     check_endpoints(endpoints)
     zc.insert_json5("transport/link/tls", json.dumps(tls_section(secure_dir)))
     zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
 
 
-def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict:
+def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict[str, Any]:
     return {"id": rid, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": key_exprs}
 
 
-def _identity(ident: str, send: list[str], receive: list[str], tokens: list[str], watch: list[str]) -> list[dict]:
+def _identity(ident: str, send: list[str], receive: list[str], tokens: list[str], watch: list[str]) -> list[dict[str, Any]]:
     """Rules for one identity: what it may put (ingress at the router) and receive (egress)."""
     return [
         _rule(f"{ident}/send", ["put", "delete"], ["ingress"], send),
@@ -78,12 +83,12 @@ def _identity(ident: str, send: list[str], receive: list[str], tokens: list[str]
     ]
 
 
-def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> dict:
+def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> dict[str, Any]:
     """The router's ``access_control`` section for one scenario's processes."""
     s = f"cp/{scenario}"
     regions = regions or ["main"]
     alive = f"{s}/alive/**"
-    who: dict[str, list[dict]] = {}
+    who: dict[str, list[dict[str, Any]]] = {}
     for a in agents:
         who[f"agent-{a}"] = _identity(f"agent-{a}", [f"{s}/cpm/{a}", f"{s}/view/{a}"],
                                       [f"{s}/view/{a}", f"{s}/clock", f"{s}/real/{a}"], [f"{s}/alive/agent/{a}"], [])

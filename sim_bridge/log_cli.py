@@ -2,7 +2,7 @@
 
     cp-log info run.mcap [--json]
     cp-log validate run.mcap      every message against the JSON Schema stored with it; exit 1 on
-                                  any invalid message or a damaged, truncated or non-MCAP file
+                                  an invalid message, 3 on a damaged, truncated or non-MCAP file
     cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
 """
 
@@ -12,9 +12,11 @@ import argparse
 import json
 import sys
 
+from cp_schemas.cli import entry_point
 from sim_bridge.mcap_io import reader
 
 
+@entry_point("cp-log")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="cp-log", description="Inspect cp-hybrid MCAP logs.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -63,8 +65,10 @@ def _validate(paths: list[str]) -> int:
                 print(f"  INVALID {line}")
         state = "" if res.complete else f" (file damaged or incomplete: {res.error or 'no footer'})"
         print(f"{path}: {checked} messages checked, {len(errors)} invalid{state}")
-        if errors or not res.complete:
+        if errors:
             code = max(code, 1)
+        if not res.complete:  # damaged, truncated or not an MCAP file at all
+            code = max(code, 3)
     return code
 
 

@@ -10,18 +10,18 @@ import math
 from pathlib import Path
 
 import numpy as np
+from helpers import samples
+from helpers.fuzz import paths
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_mcap_files import write_sample_log
 
 from cp_agent.real.intake import Intake
 from cp_agent.real.record import validate_record
 from cp_fusion_server import adapters
 from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
 from cp_schemas import codec, models
-from helpers import samples
-from helpers.fuzz import paths
 from sim_bridge.mcap_io import reader
-from test_mcap_files import write_sample_log
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 MODELS = list(samples.ALL.items())

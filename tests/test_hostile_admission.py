@@ -8,11 +8,11 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import console
+from helpers.hostile import HonestAgent, Outputs, cpm_at, max_gap_s, start_fusion
+
 from cp_fusion_server.adapters import spec_of_grid
 from cp_schemas import codec, grids, keys, models
-from helpers.hostile import HonestAgent, Outputs, cpm_at, max_gap_s, start_fusion
 
 HOUR_NS = 3600 * 10**9
 

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from test_mcap_files import write_sample_log
 
 from cp_schemas import codec, keys, models
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.writer import LogWriter
-from test_mcap_files import write_sample_log
 
 BIN = Path(sys.executable).parent
 
@@ -41,12 +41,12 @@ def _damaged(tmp_path: Path) -> dict[str, Path]:
 def test_cp_log_validate_and_cp_replay_exit_non_zero_on_damaged_files(tmp_path, router, name):
     path = _damaged(tmp_path)[name]
     v = subprocess.run([str(BIN / "cp-log"), "validate", str(path)], capture_output=True, text=True, timeout=60)
-    assert v.returncode == 1, v.stdout + v.stderr
+    assert v.returncode == 3, v.stdout + v.stderr  # 3: a damaged file (cp_schemas.errors)
     assert "damaged or incomplete" in v.stdout, v.stdout
     r = subprocess.run([str(BIN / "cp-replay"), str(path), "--as-fast-as-possible", "--startup-delay", "0",
                         "--linger", "0", "--mode", "client", "--connect", router],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 1, r.stdout + r.stderr
+    assert r.returncode == 3, r.stdout + r.stderr
     assert "damaged" in r.stderr or "nothing replayable" in r.stderr, r.stderr
 
 
@@ -92,7 +92,7 @@ def test_recover_skips_one_flipped_chunk_and_keeps_every_other_through_the_index
     sent = _log_with_small_chunks(src)
     flipped = _flip_inside_chunk_at(src, 0.3)
     v = subprocess.run([str(BIN / "cp-log"), "validate", str(flipped)], capture_output=True, text=True, timeout=60)
-    assert v.returncode == 1, v.stdout  # the flip is detected (chunk CRC), not passed as valid
+    assert v.returncode == 3, v.stdout  # the flip is detected (chunk CRC), not passed as valid
     fixed = tmp_path / "fixed.mcap"
     out = subprocess.run([str(BIN / "cp-record"), "--recover", str(flipped), "-o", str(fixed)],
                          capture_output=True, text=True, timeout=60)

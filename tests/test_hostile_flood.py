@@ -9,12 +9,13 @@ import os
 import re
 import sys
 import time
+from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, console
-from cp_schemas import keys
 from helpers.hostile import HonestAgent, Outputs, max_gap_s, start_fusion
+
+from cp_schemas import keys
 
 HERE = os.path.dirname(__file__)
 FLOOD_S = 2.0
@@ -27,7 +28,7 @@ def _flood(procs, router: str, prefix: str, kind: str, *extra: str):
 
 
 def _peak_rss_mb(pid: int) -> float:
-    status = open(f"/proc/{pid}/status").read()
+    status = Path(f"/proc/{pid}/status").read_text()
     return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 

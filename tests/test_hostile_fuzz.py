@@ -39,7 +39,7 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     def hostile(h) -> int:
         return sum(h.rejected.values()) + sum(h.dropped.values())
 
-    health = out.settled_health(hostile)
+    out.settled_health(hostile)
     agent.stop()
     t1 = time.monotonic()
     time.sleep(0.3)

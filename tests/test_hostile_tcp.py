@@ -11,9 +11,10 @@ import resource
 import socket
 import time
 
+from conftest import console, free_port
+
 from cp_agent.real.synth import local_track
 from cp_schemas import keys
-from conftest import console, free_port
 
 SCEN = "realtcp"
 

@@ -30,7 +30,7 @@ def test_a_flooding_sender_loses_its_own_messages_not_the_others():
 
 def test_round_robin_service_puts_an_honest_message_ahead_of_a_backlog():
     q: FairQueue[str] = FairQueue(max_items=10_000, max_bytes=10**9)
-    for i in range(5000):
+    for _ in range(5000):
         q.put("flood", "f", 1)
     q.put("honest", "h", 1)
     assert [q.get(), q.get()] == ["f", "h"]

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
 from conftest import ROOT, console, free_port, wait_port
+from helpers.hostile import cpm_at
+
 from cp_schemas import keys
 from cp_schemas.bus import Bus, BusConfig
-from helpers.hostile import cpm_at
 
 SCEN = "locked"
 NAMES = ["router", "recorder", "fusion-main", "agent-1", "agent-2"]

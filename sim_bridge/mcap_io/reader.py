@@ -11,16 +11,20 @@ from __future__ import annotations
 import json
 import os
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING
 
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import registry, salvage
+
+if TYPE_CHECKING:
+    from jsonschema.protocols import Validator
 
 
 @dataclass
@@ -223,7 +227,7 @@ def info(path: str | os.PathLike) -> LogInfo:
 
 def format_info(li: LogInfo) -> str:
     def t(ns: int) -> str:
-        utc = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
+        utc = datetime.fromtimestamp(ns / 1e9, tz=UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
         return f"{utc} ({ns / 1e9:.3f})"
 
     lines = [
@@ -260,7 +264,7 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
 
     from cp_schemas import codec
 
-    validators: dict[int, object] = {}
+    validators: dict[int, Validator | type] = {}
     errors: list[str] = []
     checked = 0
     res = StreamResult()
@@ -284,11 +288,11 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
         except ValueError as err:
             errors.append(f"{lm.topic} @ {lm.message.log_time}: not JSON: {err}")
             continue
-        err = next(iter(v.iter_errors(doc)), None)
-        if err is not None and len(errors) < max_errors:
-            where = "/".join(str(p) for p in err.absolute_path)
-            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {err.message[:160]}")
-        elif err is not None:
+        bad = next(iter(v.iter_errors(doc)), None)
+        if bad is not None and len(errors) < max_errors:
+            where = "/".join(str(p) for p in bad.absolute_path)
+            errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {where}: {bad.message[:160]}")
+        elif bad is not None:
             errors.append("")
     return checked, errors, res
 
@@ -364,7 +368,7 @@ def _salvage_records(src: str | os.PathLike, res: StreamResult, sv: salvage.Salv
                     yield rec
                     if isinstance(rec, Footer):
                         return
-            except Exception as err:  # noqa: BLE001 - the next bad record: look further on
+            except Exception as err:
                 res.error = f"{type(err).__name__}: {err}"
             pos = nxt + max(reader._stream.count, 1)
 

@@ -15,9 +15,13 @@ import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from mmap import mmap
+from typing import BinaryIO
 
 from mcap.records import Channel, Chunk, ChunkIndex, Footer, MetadataIndex, Schema
 from mcap.stream_reader import StreamReader
+
+Buffer = bytes | mmap
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_CHUNK = 0x02, 0x06
@@ -51,13 +55,13 @@ def _records(data: bytes) -> Iterator[object]:
             return
         except EOFError:
             return  # ran off the end of a slice: it held whole records only
-        except Exception as err:  # noqa: BLE001 - the mcap reader raises many kinds
+        except Exception as err:
             if type(err).__name__ == "EndOfFile" and reader._stream.count >= len(data):
                 return
             raise
 
 
-def footer_of(f) -> Footer | None:
+def footer_of(f: BinaryIO) -> Footer | None:
     """The file's footer if the file ends with one and the magic."""
     size = f.seek(0, os.SEEK_END)
     if size < len(MAGIC) * 2 + FOOTER_LEN:
@@ -75,28 +79,25 @@ def footer_of(f) -> Footer | None:
 def indexed_records(path: str | os.PathLike, result: SalvageResult) -> Iterator[object] | None:
     """Records through the summary index (schemas and channels first, then each chunk and
     metadata record on its own); None when the file has no readable summary."""
-    f = open(path, "rb")
-    footer = footer_of(f)
-    if footer is None or footer.summary_start == 0:
-        f.close()
-        return None
-    size = f.seek(0, os.SEEK_END)
-    f.seek(footer.summary_start)
-    summary = f.read(size - len(MAGIC) - FOOTER_LEN - footer.summary_start)
+    with open(path, "rb") as f:
+        footer = footer_of(f)
+        if footer is None or footer.summary_start == 0:
+            return None
+        size = f.seek(0, os.SEEK_END)
+        f.seek(footer.summary_start)
+        summary = f.read(size - len(MAGIC) - FOOTER_LEN - footer.summary_start)
     try:
         head = list(_records(summary))
-    except Exception:  # noqa: BLE001 - a damaged summary: fall back to streaming
-        f.close()
+    except Exception:  # a damaged summary: fall back to streaming
         return None
     if not any(isinstance(r, ChunkIndex) for r in head):
-        f.close()
         return None
     result.indexed = True
-    return _walk_index(f, head, result)
+    return _walk_index(path, head, result)
 
 
-def _walk_index(f, head: list[object], result: SalvageResult) -> Iterator[object]:
-    with f:
+def _walk_index(path: str | os.PathLike, head: list[object], result: SalvageResult) -> Iterator[object]:
+    with open(path, "rb") as f:
         for r in head:
             if isinstance(r, (Schema, Channel)):
                 yield r
@@ -106,14 +107,14 @@ def _walk_index(f, head: list[object], result: SalvageResult) -> Iterator[object
             f.seek(offset)
             try:
                 recs = list(_records(f.read(length)))
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 result.skip(offset, err)
                 continue
             result.chunks_ok += is_chunk
             yield from recs
 
 
-def _chunk_at(data: bytes, pos: int) -> bool:
+def _chunk_at(data: Buffer, pos: int) -> bool:
     """Does a whole chunk record with a good CRC start at ``data[pos]``?"""
     if data[pos] != OP_CHUNK or pos + 9 > len(data):
         return False
@@ -122,12 +123,12 @@ def _chunk_at(data: bytes, pos: int) -> bool:
         return False
     try:
         recs = list(_records(data[pos:pos + 9 + length]))
-    except Exception:  # noqa: BLE001
+    except Exception:
         return False
     return bool(recs)
 
 
-def resync(data: bytes, start: int) -> int | None:
+def resync(data: Buffer, start: int) -> int | None:
     """Offset of the next intact chunk at or after ``start`` (linear scan), or None."""
     pos = data.find(bytes([OP_CHUNK]), start)
     while pos != -1:

@@ -18,7 +18,6 @@ import zenoh
 
 from helpers import samples
 
-
 FIRST = 9000
 SENTINEL = 1_111_111_111_111_111_111
 

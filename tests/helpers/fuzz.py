@@ -17,7 +17,6 @@ import sys
 import time
 
 from cp_schemas import keys
-
 from helpers import samples
 
 HOSTILE_VALUES = [None, True, False, "", "x" * 5000, "NaN", 1e309, -1e309, 2**64, -(2**63) - 1, 1e6 + 1, -0.0,

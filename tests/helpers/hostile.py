@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 
 from cp_schemas import keys, models
 from cp_schemas.bus import Bus
-
 from helpers import samples
 
 FUSION_FLAGS = ["--grid-size", "100", "--resolution", "0.5", "--period-ms", "100", "--max-age-ms", "500",
@@ -46,7 +45,7 @@ class HonestAgent:
         self._token = self.bus.declare_alive(self.scenario, "agent", self.sid)
         self._th = threading.Thread(target=self._run, daemon=True)
 
-    def start(self) -> "HonestAgent":
+    def start(self) -> HonestAgent:
         self._th.start()
         return self
 
