@@ -27,7 +27,6 @@ EXCEPTIONS: dict[str, str] = {
     "sim_bridge/evaluate/runner.py:run_evaluation": "evaluation run; to be split by job",
     "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",
     "sim_bridge/world/sensors.py:observe": "virtual sensor model; to be split by stage",
-    "deploy/harness.py": "the container harness; to be split into scenarios as data and a runner",
 }
 
 
