@@ -55,6 +55,8 @@ class BusConfig(BaseModel):
     )
     secure: Path | None = Field(None, description="directory with ca.pem, cert.pem, key.pem: TLS with "
                                 "mutual authentication (see cp_schemas.secure)")
+    verify_names: bool = Field(True, description="with secure: the peer certificate must name the host "
+                               "connected to")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
@@ -103,7 +105,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         # scouting), never on every interface of a test-track network
         zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
     if cfg.secure is not None:
-        secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen))
+        secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen), cfg.verify_names)
     multicast = cfg.multicast
     if multicast is None:
         multicast = not (cfg.connect or cfg.listen) and cfg.config_file is None

@@ -43,10 +43,12 @@ def check_dir(secure_dir: Path) -> dict[str, str]:
     return {f: str((Path(secure_dir) / f).resolve()) for f in FILES}
 
 
-def tls_section(secure_dir: Path) -> dict[str, object]:
-    """``transport/link/tls`` for mutual authentication with the files of ``secure_dir``."""
+def tls_section(secure_dir: Path, verify_name: bool = True) -> dict[str, object]:
+    """``transport/link/tls`` for mutual authentication with the files of ``secure_dir``.
+    ``verify_name`` False accepts a peer certificate for another host name (still signed by
+    the CA, still mutual): for a probe that reaches a router by a container's address."""
     f = check_dir(secure_dir)
-    return {"root_ca_certificate": f["ca.pem"], "enable_mtls": True, "verify_name_on_connect": True,
+    return {"root_ca_certificate": f["ca.pem"], "enable_mtls": True, "verify_name_on_connect": verify_name,
             "listen_private_key": f["key.pem"], "listen_certificate": f["cert.pem"],
             "connect_private_key": f["key.pem"], "connect_certificate": f["cert.pem"]}
 
@@ -57,10 +59,10 @@ def check_endpoints(endpoints: list[str]) -> None:
         raise SecureConfigError(f"with --secure every endpoint must be tls/HOST:PORT, not {', '.join(plain)}")
 
 
-def apply(zc: zenoh.Config, secure_dir: Path, endpoints: list[str]) -> None:
+def apply(zc: zenoh.Config, secure_dir: Path, endpoints: list[str], verify_name: bool = True) -> None:
     """Insert the TLS settings into a ``zenoh.Config``; fail on non-TLS endpoints."""
     check_endpoints(endpoints)
-    zc.insert_json5("transport/link/tls", json.dumps(tls_section(secure_dir)))
+    zc.insert_json5("transport/link/tls", json.dumps(tls_section(secure_dir, verify_name)))
     zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
 
 

@@ -86,7 +86,7 @@ class Probe:
     """A client session on the host, connected to a router container by its private address.
     Collects fused grids, reliability reports and liveliness, with receive times."""
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, endpoint: str, secure: Path | None = None) -> None:
         try:
             from cp_schemas import keys
             from cp_schemas.bus import Bus, BusConfig
@@ -94,7 +94,9 @@ class Probe:
             raise Pending(f"host venv cannot import cp_schemas: {e}") from e
         self.keys = keys
         self.endpoint = endpoint
-        self.bus = Bus(BusConfig(mode="client", connect=[endpoint], multicast=False))
+        # with a locked bus: the recorder's identity, no host-name check (a container's address)
+        self.bus = Bus(BusConfig(mode="client", connect=[endpoint], multicast=False, secure=secure,
+                                 verify_names=secure is None))
         self.grids = self.bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000)
         self.reports = self.bus.subscribe(keys.all_of(SCENARIO, "reliability"), maxsize=100000)
         self.alive = self.bus.watch_alive(SCENARIO)
