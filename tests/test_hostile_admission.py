@@ -11,8 +11,8 @@ import pytest
 from conftest import console
 from helpers.hostile import HonestAgent, Outputs, cpm_at, max_gap_s, start_fusion
 
-from cp_fusion_server.adapters import spec_of_grid
 from cp_schemas import codec, grids, keys, models
+from cp_schemas.grids import spec_of_grid
 
 HOUR_NS = 3600 * 10**9
 
