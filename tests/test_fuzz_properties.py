@@ -87,23 +87,34 @@ def test_real_vehicle_records_are_parsed_or_rejected_and_the_intake_never_raises
     assert intake.accept_cpm(data) is None or intake.accepted >= 1
 
 
+def _good_log() -> tuple[bytes, int]:
+    """One small valid log (bytes, message count), made once: every example mutates the same file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "good.mcap"
+        write_sample_log(path, n=3)
+        return path.read_bytes(), sum(c.count for c in reader.info(path).channels.values())
+
+
+GOOD_LOG, GOOD_COUNT = _good_log()
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                   HealthCheck.function_scoped_fixture])
-@given(data=st.data())
-def test_file_readers_report_damage_and_never_raise(tmp_path_factory, data):
+@given(ops=st.lists(st.tuples(st.sampled_from(["flip", "cut", "garbage"]), st.floats(0.0, 1.0),
+                              st.integers(0, 7), st.binary(min_size=1, max_size=64)), min_size=1, max_size=4))
+def test_file_readers_report_damage_and_never_raise(tmp_path_factory, ops):
     tmp = tmp_path_factory.mktemp("mcapfuzz")
-    good = tmp / "good.mcap"
-    write_sample_log(good, n=3)
-    blob = bytearray(good.read_bytes())
-    for _ in range(data.draw(st.integers(1, 4))):
-        op = data.draw(st.sampled_from(["flip", "cut", "garbage"]))
-        i = data.draw(st.integers(0, max(len(blob) - 1, 0)))
+    blob = bytearray(GOOD_LOG)
+    for op, where, bit, junk in ops:
+        i = int(where * max(len(blob) - 1, 0))
         if op == "flip" and blob:
-            blob[i] ^= 1 << data.draw(st.integers(0, 7))
+            blob[i] ^= 1 << bit
         elif op == "cut":
             del blob[i:]
         else:
-            blob[i:i] = data.draw(st.binary(min_size=1, max_size=64))
+            blob[i:i] = junk
     bad = tmp / "bad.mcap"
     bad.write_bytes(bytes(blob))
     li = reader.info(bad)
@@ -112,7 +123,7 @@ def test_file_readers_report_damage_and_never_raise(tmp_path_factory, data):
     fixed = tmp / "fixed.mcap"
     rep = reader.recover(bad, fixed)
     assert reader.info(fixed).stream.complete  # whatever was salvaged is a proper file
-    assert rep.messages <= sum(c.count for c in reader.info(good).channels.values()) + 8
+    assert rep.messages <= GOOD_COUNT + 8
     assert li.stream.file_bytes == len(blob)
 
 
@@ -161,3 +172,14 @@ def test_the_shipped_trace_files_still_parse():
                 validate_record(line)
             except codec.Rejected as rej:
                 raise AssertionError(f"{f.name}: {rej}") from None
+
+
+def test_a_years_old_stamp_with_latency_compensation_does_not_break_the_step():
+    """Found by the property above: latency compensation moved a 13 m/s agent by 5 years of
+    driving (2^31 cells) and the FoV window overflowed int32 inside the step."""
+    core = FusionCore(FusionConfig(grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0), latency_compensation=True))
+    c = models.CPM(header=models.Header(station_id=1, generation_time_ns=0, seq=0),
+                   originating_vehicle=models.OriginatingVehicle(x=0.0, y=0.0, vx=13.0),
+                   sensors=[models.SensorInfo(fov_deg=360.0, range_m=10.0)])
+    out = core.step(165_191_048_076_754_928, [adapters.agent_input_from_cpm(c)])
+    assert abs(out.poses[0][0]) <= 13.0 * core.config.pf_max_gap_s + 1.0  # compensated at most the gap limit

@@ -466,8 +466,9 @@ def compute_views(
             lo_c.append(int(e_cols.min()))
             hi_c.append(int(e_cols.max()) + 1)
         if lo_r:
-            r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
-            c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+            # clipped into the grid both ways: a window wholly off the grid is empty, not huge
+            r0, r1 = min(max(0, int(min(lo_r))), spec.height), min(spec.height, int(max(hi_r)))
+            c0, c1 = min(max(0, int(min(lo_c))), spec.width), min(spec.width, int(max(hi_c)))
         else:
             r0 = r1 = c0 = c1 = 0
         r1, c1 = max(r1, r0), max(c1, c0)

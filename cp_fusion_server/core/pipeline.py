@@ -240,7 +240,9 @@ class FusionCore:
         if cfg.objects_follow_pose_correction and len(allobj):
             allobj = _rigid_move(allobj, reported[owner], poses[owner])
         if cfg.latency_compensation:
-            age = np.maximum(0.0, (t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9)
+            # never extrapolated beyond the filter's own gap limit: a stale stamp must not fling
+            # an agent kilometres (or 2^31 cells) away
+            age = np.clip((t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9, 0.0, cfg.pf_max_gap_s)
             if len(allobj):
                 allobj = compensate_objects(allobj, age[owner])
             for i, a in enumerate(agents):
