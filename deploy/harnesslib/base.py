@@ -11,11 +11,22 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
-if TYPE_CHECKING:  # annotations only: build and stack import this module
-    from .build import Harness
-    from .stack import Stack
+
+class StackLike(Protocol):
+    """What cleanup needs of a stack (harnesslib.stack.Stack)."""
+
+    def down(self) -> None: ...
+
+
+class HarnessLike(Protocol):
+    """What a stack needs of the harness (harnesslib.build.Harness), so stack need not import it."""
+
+    image: str
+    compose: list[str]
+    keep: bool
+    work: Path
 
 DEPLOY = Path(__file__).resolve().parent.parent
 
@@ -94,7 +105,7 @@ class Cleanup:
     """Everything this run created, removed again at exit, on failure and on signals."""
 
     def __init__(self) -> None:
-        self.stacks: list[Stack] = []
+        self.stacks: list[StackLike] = []
         self.done = False
 
     def sweep(self) -> None:
@@ -160,7 +171,7 @@ class Result:
 @dataclass
 class Scenario:
     name: str
-    fn: Callable[[Harness], str]
+    fn: Callable[[Any], str]  # called with the Harness
     needs: list[str]
     about: str
 

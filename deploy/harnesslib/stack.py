@@ -8,18 +8,14 @@ import subprocess
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from .base import AGENTS, CLEANUP, DEPLOY, RUN_ID, SCENARIO, Fail, Pending, log, read_mcap, run
-
-if TYPE_CHECKING:  # annotations only: build imports this module
-    from .build import Harness
+from .base import AGENTS, CLEANUP, DEPLOY, RUN_ID, SCENARIO, Fail, HarnessLike, Pending, log, read_mcap, run
 
 
 class Stack:
     """One compose project: compose.yaml (+ overrides) under a unique project name."""
 
-    def __init__(self, h: Harness, name: str, extra_files: Iterable[str] = (), env: dict | None = None) -> None:
+    def __init__(self, h: HarnessLike, name: str, extra_files: Iterable[str] = (), env: dict | None = None) -> None:
         self.h = h
         self.project = re.sub(r"[^a-z0-9_-]", "", f"cph{RUN_ID}-{name}".lower())
         self.files = ["compose.yaml", "compose.harness.yaml", *extra_files]
@@ -152,7 +148,7 @@ class Probe:
             pass
 
 
-def stop_recorder_and_read(h: Harness, stack: Stack, after_ns: int | None = None) -> dict[str, dict]:
+def stop_recorder_and_read(h: HarnessLike, stack: Stack, after_ns: int | None = None) -> dict[str, dict]:
     stack.compose("stop", "-t", "15", "recorder")
     dest = h.work / f"{stack.project}.mcap"
     stack.copy_out("recorder", "/data/run.mcap", dest)
