@@ -303,6 +303,9 @@ def scn_secure(h: Harness) -> str:
             raise Fail("the agent without a certificate joined the bus")
         if not (s.running("liar") and s.running("nocert")):
             raise Fail("an intruder container stopped (it must keep trying)\n" + s.dump_logs(["liar", "nocert"]))
+        sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
+        if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
+            raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
         s.compose("stop", "-t", "15", "recorder")
         dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
         topics = read_mcap(dest)
@@ -311,7 +314,7 @@ def scn_secure(h: Harness) -> str:
         if lies or honest == 0:
             raise Fail(f"cpm/1 in the recording: {honest} messages, {lies} of them the liar's")
         return (f"all six agents fused after {t_all:.1f} s over mTLS; station 7 (no certificate) never joined; "
-                f"the liar's CPMs on cpm/1: {lies} of {honest} recorded")
+                f"the liar sent {max(sent)} CPMs as station 1, {lies} of the {honest} recorded on cpm/1 are its")
     finally:
         probe.close()
 
