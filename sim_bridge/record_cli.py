@@ -44,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fsync", action="store_true", help="also fsync at every flush (survives power loss)")
     p.add_argument("--no-visuals", action="store_true", help="raw channels only (no foxglove.* channels)")
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between progress lines (0: never)")
+    p.add_argument("--queue-items", type=int, default=50_000,
+                   help="receive queue: at most this many messages wait for the writer (more: dropped, counted)")
+    p.add_argument("--queue-mb", type=float, default=256.0,
+                   help="receive queue: at most this many MB wait for the writer (more: dropped, counted)")
     p.add_argument("--foxglove-ws", metavar="[HOST:]PORT", default=None,
                    help="also serve the visual channels live to the Foxglove app over WebSocket "
                         "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765")
@@ -109,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             bus.declare_alive(args.scenario or cli.DEFAULT_SCENARIO, "recorder", str(bus.session.zid())[:16])
             res = record_loop(
                 bus, writer, keyexprs, stop=stop, duration_s=args.duration, status_every_s=args.status_every,
+                queue_size=max(1, args.queue_items), queue_bytes=max(1, int(args.queue_mb * 2**20)),
                 on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
             )
         writer.end_metadata["dropped_queue_full"] = str(res.overflow)

@@ -37,10 +37,13 @@ def record_loop(
     duration_s: float = 0.0,
     status_every_s: float = 10.0,
     queue_size: int = 50_000,
+    queue_bytes: int = 256 * 2**20,
     on_ready=None,
 ) -> RecordResult:
-    """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError."""
-    inboxes = [bus.subscribe(k, maxsize=queue_size, decode=False) for k in keyexprs]
+    """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError.
+    The receive queue holds at most ``queue_size`` messages and ``queue_bytes`` bytes (one
+    message larger than that is dropped as ``too_large``); every drop is counted by cause."""
+    inboxes = [bus.subscribe(k, maxsize=queue_size, max_bytes=queue_bytes, decode=False) for k in keyexprs]
     res = RecordResult()
     t0 = time.monotonic()
     last_status = t0
