@@ -10,6 +10,7 @@ import sys
 import time
 
 from conftest import ROOT, console
+
 from sim_bridge.mcap_io import reader
 
 HERE = os.path.dirname(__file__)
