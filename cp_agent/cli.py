@@ -13,7 +13,7 @@ import time
 from cp_schemas import cli, models
 from cp_schemas.bus import Bus, bus_config_from_args
 
-from . import sources
+from . import attacks, sources
 from .link import LinkConfig
 from .sender import CpmSender
 
@@ -38,8 +38,34 @@ def build_parser() -> argparse.ArgumentParser:
                         "complete view, so objects left out of a CPM are fused as free space")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
+    p.add_argument("--attack", default=None, metavar="NAME[:ARGS]",
+                   help="misbehave (for detection tests): " + ", ".join(attacks.DEFAULTS) + "; see cp_agent.attacks")
+    p.add_argument("--attack-seed", type=int, default=None, help="seed of the attack's draws (default: station id)")
     sources.add_all_arguments(p)
     return p
+
+
+class Senders:
+    """The agent's sender, and (a Sybil attack) one more per invented station, each with its
+    own key and liveliness token."""
+
+    def __init__(self, bus: Bus, args: argparse.Namespace, link_cfg: LinkConfig, log) -> None:
+        self.bus, self.args, self.link_cfg, self.log = bus, args, link_cfg, log
+        self.by_station: dict[int, CpmSender] = {}
+        self.main = self.get(args.station_id)
+
+    def get(self, station_id: int) -> CpmSender:
+        s = self.by_station.get(station_id)
+        if s is None:
+            s = self.by_station[station_id] = CpmSender(
+                self.bus, self.args.scenario, station_id, self.link_cfg,
+                station_type=models.StationType(self.args.station_type), etsi_rules=self.args.etsi_rules, log=self.log)
+            self.bus.declare_alive(self.args.scenario, "agent", station_id)
+        return s
+
+    def close(self) -> None:
+        for s in self.by_station.values():
+            s.close(flush=True)
 
 
 @cli.entry_point("cp-agent")
@@ -53,18 +79,22 @@ def main(argv: list[str] | None = None) -> int:
         cli.fail(log, f"invalid link settings: {err}")
     if not 0 <= args.station_id < 2**32:
         cli.fail(log, "--station-id must be in 0 .. 2^32-1")
+    try:
+        attack = attacks.parse(args.attack, args.station_id if args.attack_seed is None else args.attack_seed) \
+            if args.attack else None
+    except ValueError as err:
+        cli.fail(log, str(err))
     source_cls = sources.load(args.source[0])
     source = source_cls(args.source[1:], args)
     stop = cli.stop_event()
     with Bus(bus_config_from_args(args)) as bus:
-        sender = CpmSender(bus, args.scenario, args.station_id, link_cfg,
-                           station_type=models.StationType(args.station_type), etsi_rules=args.etsi_rules,
-                           log=log)
-        link = sender.link
-        bus.declare_alive(args.scenario, "agent", args.station_id)
+        senders = Senders(bus, args, link_cfg, log)
+        sender, link = senders.main, senders.main.link
         source.start(sources.SourceContext(bus, args.scenario, args.station_id, stop, log))
         log.info("publishing on %s from source %s: %.1f Hz, delay %.0f±%.0f ms, loss %.3f",
                  sender.key, source.name, link_cfg.rate_hz, link_cfg.delay_ms, link_cfg.jitter_ms, link_cfg.loss)
+        if attack:
+            log.warning("MISBEHAVING on purpose: attack %s %s (seeded)", attack.name, attack.params)
         t_start = last_status = time.monotonic()
         try:
             while not stop.is_set():
@@ -82,9 +112,10 @@ def main(argv: list[str] | None = None) -> int:
                 view = source.next_view(timeout=0.1)
                 if view is None:
                     continue
-                sender.offer(view)
+                for v in attack.apply(view) if attack else [view]:
+                    senders.get(v.station_id).offer(v)
         finally:
-            sender.close(flush=True)
+            senders.close()
             source.close()
             s = link.stats
             log.info("stopped: generated=%d sent=%d dropped=%d send_errors=%d",
