@@ -2,11 +2,8 @@
 
 Design rules this module enforces for every process:
 
-* Zenoh's receive threads never run Python: a subscriber hands samples to a short
-  Rust-side FIFO (``FifoChannel``), and one pump thread per inbox moves them on, so a
-  process busy in Python (decoding a flood) cannot stall the link and starve its
-  keep-alives (a stalled link drops every liveliness token that came over it). The pump
-  only copies the payload and the receive time into a bounded queue (``queues.FairQueue``: items and bytes,
+* Zenoh runs subscriber callbacks on its own threads. Our callbacks only copy the
+  payload and the receive time into a bounded queue (``queues.FairQueue``: items and bytes,
   one FIFO per key served in turn); decoding, validation and all real work happen in the
   consumer's thread when it calls ``Inbox.get``. A full queue drops the oldest sample of
   the key holding the most bytes and counts it by cause (``Inbox.drops()``) rather than
@@ -147,10 +144,6 @@ class Received:
         return self.msg is not None
 
 
-PUMP_FIFO = 256
-"""Samples Zenoh may hold for one inbox before its receive thread waits (back-pressure on
-the link, not a loss); small, since it is bounded in count, not bytes."""
-
 DEFAULT_MAX_BYTES = 256 * 2**20
 """Receive-queue byte bound of an inbox (besides its item bound)."""
 
@@ -167,16 +160,9 @@ class Inbox:
         self.rejects = codec.RejectCounter()
         self._sub: zenoh.Subscriber[Any] | None = None
 
-    def _pump(self, sub: zenoh.Subscriber[Any]) -> None:
-        """Move samples from Zenoh's FIFO into our queue until the subscriber is undeclared."""
-        try:
-            for sample in sub:
-                self._callback(sample)
-        except zenoh.ZError:
-            pass  # session closed under us
-
     def _callback(self, sample: zenoh.Sample) -> None:
-        # Copy and enqueue, nothing else (never blocks: the FairQueue drops instead).
+        # Runs on a Zenoh thread: copy and enqueue, nothing else (never blocks: the FairQueue
+        # drops instead, counted).
         key = str(sample.key_expr)
         n = len(sample.payload)
         if n > self._q.max_item_bytes:
@@ -328,8 +314,7 @@ class Bus:
     def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True,
                   max_bytes: int = DEFAULT_MAX_BYTES, max_item_bytes: int | None = None) -> Inbox:
         inbox = Inbox(maxsize=maxsize, decode=decode, max_bytes=max_bytes, max_item_bytes=max_item_bytes)
-        inbox._sub = self.session.declare_subscriber(keyexpr, zenoh.handlers.FifoChannel(PUMP_FIFO))
-        threading.Thread(target=inbox._pump, args=(inbox._sub,), name=f"inbox:{keyexpr}", daemon=True).start()
+        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
         self._closeables.append(inbox)
         return inbox
 

@@ -59,7 +59,11 @@ def test_stations_with_tokens_are_capped_and_never_break_the_report(router, bus,
     fusion = start_fusion(procs, console, router, scen, "--max-stations", "20", "--max-age-ms", "5000")
     out = Outputs(bus, scen)
     tokens = [bus.declare_alive(scen, "agent", 500 + i) for i in range(40)]
-    time.sleep(0.5)
+    deadline = time.monotonic() + 20  # fusion is up and has seen every token
+    while not (out.report_msgs and len(out.report_msgs[-1].inputs.agents_alive) == 40):
+        assert time.monotonic() < deadline, procs.output(fusion)[-2000:]
+        out.poll()
+        time.sleep(0.1)
     for i in range(40):
         bus.publish(keys.cpm(scen, 500 + i), cpm_at(500 + i, 1, time.time_ns()))
     t0, t1 = out.collect(2.0)

@@ -62,7 +62,8 @@ def test_flood_neither_stops_grids_nor_starves_an_honest_station(router, bus, pr
     def counted(h) -> int:
         return (h.rejected.get(label, 0) if label else 0) + sum(h.dropped.values())
 
-    health = out.settled_health(counted)  # fusion has worked off its queue
+    # fusion has worked off its queue: no rejection or drop of any cause for 5 reports
+    health = out.settled_health(lambda h: sum(h.rejected.values()) + sum(h.dropped.values()))
     flood.terminate()
     out.collect(1.0)
     agent.stop()
