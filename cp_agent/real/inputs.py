@@ -9,6 +9,7 @@ hands raw bytes to a handler; all checking happens in ``Intake``.
                    each closed after ``idle_s`` without data (``tcp_idle``); when the process
                    is out of file descriptors (EMFILE) accepting pauses and resumes (``tcp_emfile``)
     zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
+    ros2           ROS 2 topics (CDR) via rmw_zenoh or zenoh-bridge-ros2dds (``cp_agent.ros2.reader``)
 """
 
 from __future__ import annotations
@@ -20,7 +21,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
+
+if TYPE_CHECKING:
+    from cp_schemas.geodesy import Origin
+
+    from ..ros2.reader import Ros2Reader, Ros2Settings
 
 MAX_LINE = 256 * 1024
 
@@ -41,12 +47,12 @@ def parse_input(spec: str) -> tuple[str, int | None]:
     s = str(spec).strip().lower()
     if s in ("stdin", "-"):
         return "stdin", None
-    if s == "zenoh":
-        return "zenoh", None
+    if s in ("zenoh", "ros2"):
+        return s, None
     kind, _, port = s.partition(":")
     if kind in ("udp", "tcp") and port.isdigit() and 0 <= int(port) < 65536:
         return kind, int(port)
-    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh")
+    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2")
 
 
 class _Reader:
@@ -233,7 +239,9 @@ class ZenohReader(_Reader):
 
 def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
                 bus=None, scenario: str = "roundabout", station_id: int = 0,
-                stream: BinaryIO | None = None, tcp_max_clients: int = 16, tcp_idle_s: float = 30.0) -> _Reader:
+                stream: BinaryIO | None = None, ros2: Ros2Settings | None = None,
+                origin: Origin | None = None, tcp_max_clients: int = 16,
+                tcp_idle_s: float = 30.0) -> _Reader | Ros2Reader:
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
@@ -244,5 +252,10 @@ def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str =
         assert port is not None
         return TcpReader(handler, log, bind, port, max_clients=tcp_max_clients, idle_s=tcp_idle_s)
     if bus is None:
-        raise ValueError("--input zenoh needs the bus")
+        raise ValueError(f"--input {kind} needs the bus")
+    if kind == "ros2":
+        from ..ros2.reader import Ros2Reader
+        if ros2 is None:
+            raise ValueError("--input ros2 needs its settings (cp_agent.ros2.reader.from_args)")
+        return Ros2Reader(handler, log, bus, scenario, ros2, map_origin=origin)
     return ZenohReader(handler, log, bus, real_key(scenario, station_id))

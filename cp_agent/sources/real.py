@@ -19,19 +19,24 @@ from cp_schemas.errors import ConfigurationError, Unavailable
 from ..real import settings as real_settings
 from ..real.inputs import _Reader, make_reader, parse_input
 from ..real.intake import ClockWatch, Intake
+from ..ros2.reader import Ros2Reader
 from . import SourceContext
 
 
 class RealSource:
     name = "real"
 
-    add_arguments = staticmethod(real_settings.add_arguments)
+    @staticmethod
+    def add_arguments(g: argparse._ArgumentGroup) -> None:
+        from ..ros2 import reader as ros2_reader
+        real_settings.add_arguments(g)
+        ros2_reader.add_arguments(g)
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
             raise ConfigurationError("--source real takes no argument; choose the path with --input")
         if not args.input:
-            raise ConfigurationError("--source real needs --input stdin | udp:PORT | tcp:PORT | zenoh")
+            raise ConfigurationError("--source real needs --input stdin | udp:PORT | tcp:PORT | zenoh | ros2")
         try:
             parse_input(args.input)
         except ValueError as e:
@@ -39,10 +44,14 @@ class RealSource:
         self.spec = args.input
         self.bind = args.bind
         self.settings = real_settings.from_args(args)
+        self.ros2 = None
+        if parse_input(args.input)[0] == "ros2":
+            from ..ros2 import reader as ros2_reader
+            self.ros2 = ros2_reader.from_args(args)
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
         self._lock = threading.Lock()
-        self.reader: _Reader | None = None
+        self.reader: _Reader | Ros2Reader | None = None
         self._closing = threading.Event()
 
     def start(self, ctx: SourceContext) -> None:
@@ -51,13 +60,14 @@ class RealSource:
                              stall_s=s.stall_s, max_skew_ms=s.max_skew_ms, window=s.window,
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
-            self.reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
-                                      scenario=ctx.scenario, station_id=ctx.station_id,
-                                      tcp_max_clients=s.tcp_max_clients, tcp_idle_s=s.tcp_idle_s)
+            reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
+                                 scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
+                                 origin=s.origin, tcp_max_clients=s.tcp_max_clients, tcp_idle_s=s.tcp_idle_s)
         except OSError as e:
             raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
-        self.reader.start()
-        ctx.log.info("real vehicle input: %s, origin %s", self.reader.describe,
+        self.reader = reader
+        reader.start()
+        ctx.log.info("real vehicle input: %s, origin %s", reader.describe,
                      f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)")
 
     def _handle(self, payload: bytes, where: str, kind: str) -> None:
@@ -66,8 +76,10 @@ class RealSource:
                 self.intake.touch()
                 self.intake.reject("too_long", "line longer than 256 KiB, skipped", where)
                 return
-            if kind not in ("record", "cpm"):  # a connection-level event (tcp_refused, tcp_idle, ...)
-                self.intake.reject(kind, payload.decode(errors="replace"), where)
+            if kind not in ("record", "cpm"):  # a reader's own refusal (ros2 bad_cdr, tcp_refused, ...)
+                if not kind.startswith("tcp_"):  # connection events are no feed input: no touch
+                    self.intake.touch()
+                self.intake.reject(kind, payload.decode(errors="replace") or kind, where)
                 return
             view = (self.intake.accept_cpm(payload, where) if kind == "cpm"
                     else self.intake.accept(payload, where))
