@@ -16,6 +16,7 @@ import time
 
 import zenoh
 
+from cp_schemas import models
 from helpers import samples
 
 FIRST = 9000
@@ -25,7 +26,9 @@ SENTINEL = 1_111_111_111_111_111_111
 def payloads(kind: str, n_keys: int) -> list[bytes]:
     ids = range(FIRST, FIRST + n_keys)
     if kind == "invalid":
-        return [b'{"header":{"protocol_version":1,"station_id":' + str(i).encode() + b',"seq":"x"}}' for i in ids]
+        v = str(models.PROTOCOL_VERSION).encode()  # the right version: the next field is what is wrong
+        return [b'{"header":{"protocol_version":' + v + b',"station_id":' + str(i).encode() + b',"seq":"x"}}'
+                for i in ids]
     if kind == "valid":  # stamped SENTINEL: replaced by the time of sending (19 digits both)
         return [samples.cpm(station_id=i, n_objects=3, t_ns=SENTINEL).model_dump_json().encode() for i in ids]
     if kind == "big":
