@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="include objects by ETSI rules (new, moved >4 m, speed >0.5 m/s, heading >4 deg, 1 s). "
                         "For message-size and channel-load studies: cp-fusion reads every CPM as the agent's "
                         "complete view, so objects left out of a CPM are fused as free space")
+    p.add_argument("--zone-m", type=float, default=0.0,
+                   help="publish on the zone-routed key cp/<s>/cpm/<id>/z<ix>_<iy> of zones this many metres "
+                        "wide (region sharding; cp-fusion --zone-m must match); 0: the plain key")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
     p.add_argument("--attack", default=None, metavar="NAME[:ARGS]",
@@ -59,7 +62,8 @@ class Senders:
         if s is None:
             s = self.by_station[station_id] = CpmSender(
                 self.bus, self.args.scenario, station_id, self.link_cfg,
-                station_type=models.StationType(self.args.station_type), etsi_rules=self.args.etsi_rules, log=self.log)
+                station_type=models.StationType(self.args.station_type), etsi_rules=self.args.etsi_rules, log=self.log,
+                zone_m=self.args.zone_m)
             self.bus.declare_alive(self.args.scenario, "agent", station_id)
         return s
 
@@ -77,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
                               loss=args.loss, seed=args.station_id if args.seed is None else args.seed)
     except ValueError as err:
         cli.fail(log, f"invalid link settings: {err}")
+    if args.zone_m < 0:
+        cli.fail(log, "--zone-m must be >= 0")
     if not 0 <= args.station_id < 2**32:
         cli.fail(log, "--station-id must be in 0 .. 2^32-1")
     try:

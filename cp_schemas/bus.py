@@ -159,6 +159,7 @@ class Inbox:
         self.received = 0
         self.rejects = codec.RejectCounter()
         self._sub: zenoh.Subscriber[Any] | None = None
+        self._more: list[zenoh.Subscriber[Any]] = []  # further key expressions into the same queue
 
     def _callback(self, sample: zenoh.Sample) -> None:
         # Runs on a Zenoh thread: copy and enqueue, nothing else (never blocks: the FairQueue
@@ -219,6 +220,9 @@ class Inbox:
     def close(self) -> None:
         _undeclare(self._sub)
         self._sub = None
+        for sub in self._more:
+            _undeclare(sub)
+        self._more = []
 
 
 @dataclass(frozen=True, slots=True)
@@ -311,10 +315,14 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str, *, maxsize: int = 10000, decode: bool = True,
+    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True,
                   max_bytes: int = DEFAULT_MAX_BYTES, max_item_bytes: int | None = None) -> Inbox:
+        """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
+        of a region)."""
+        exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
         inbox = Inbox(maxsize=maxsize, decode=decode, max_bytes=max_bytes, max_item_bytes=max_item_bytes)
-        inbox._sub = self.session.declare_subscriber(keyexpr, inbox._callback)
+        inbox._sub = self.session.declare_subscriber(exprs[0], inbox._callback)
+        inbox._more = [self.session.declare_subscriber(k, inbox._callback) for k in exprs[1:]]
         self._closeables.append(inbox)
         return inbox
 

@@ -5,6 +5,9 @@
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
     cp-bench etsi [...]         ETSI UPER codec rate; bytes per CPM JSON vs UPER; share within 1398 B
+    cp-bench grids [...]        grid bytes on the wire and recording size: today's layout vs compact
+    cp-bench e2e [...]          N agents -> router -> 1/2/4 fusion shards: CPM age in grids, jitter, bytes, CPU, drops
+    cp-bench eval-memory [--quick]  cp-eval peak RSS and time: 3.4 km² generated map vs the roundabout
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
 Benchmarks are imported lazily so one with a missing part cannot break the others.
@@ -24,6 +27,9 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
     "etsi": ("sim_bridge.etsi_bench", "main", []),
+    "grids": ("sim_bridge.mcap_io.bench_grids", "main", []),
+    "e2e": ("cp_fusion_server.bench_e2e", "main", []),
+    "eval-memory": ("sim_bridge.evaluate.bench_memory", "main", []),
 }
 
 
