@@ -19,8 +19,10 @@ rejections in ``InputHealth.rejected``.
 
 from __future__ import annotations
 
+import argparse
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from cp_schemas import models
 
@@ -31,6 +33,37 @@ TOO_OLD = f"too_old:{STAMP_FIELD}"
 NO_TOKEN = f"no_liveliness:{STATION_FIELD}"
 NOT_ALLOWED = f"not_allowed:{STATION_FIELD}"
 CAPPED = f"station_cap:{STATION_FIELD}"
+
+
+def add_admission_arguments(p: argparse.ArgumentParser, d: Any) -> None:
+    """cp-fusion's admission flags (``d``: the ServerConfig defaults)."""
+    p.add_argument("--max-future-ms", type=float, default=d.max_future_ms,
+                   help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)")
+    p.add_argument("--admit", default=d.admit, metavar="alive|any|ids:1,2",
+                   help="which stations may have state: alive = those with a liveliness token (cp-agent "
+                        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)")
+    p.add_argument("--max-stations", type=int, default=d.max_stations,
+                   help="at most this many stations have state at once; more are rejected (station_cap)")
+    p.add_argument("--evict-after-s", type=float, default=d.evict_after_s,
+                   help="drop the state of a station silent for this long")
+
+
+def policy_for(cfg: Any) -> AdmissionPolicy:
+    """The policy of a ServerConfig. --follow redoes recorded steps: no clock window and no
+    liveliness (a replay has none). Raises ValueError on a bad --admit."""
+    mode, allow = parse_admit(cfg.admit)
+    return AdmissionPolicy(max_age_ns=int(cfg.max_age_ms * 1e6), max_future_ns=int(cfg.max_future_ms * 1e6),
+                           mode="any" if cfg.follow else mode, allow=allow, max_stations=cfg.max_stations,
+                           evict_after_s=cfg.evict_after_s, check_stamps=cfg.follow is None)
+
+
+def merged_drops(inboxes: list[Any]) -> dict[str, int]:
+    """Receive-queue drops by cause over several inboxes (None entries skipped)."""
+    drops: dict[str, int] = {}
+    for inbox in inboxes:
+        for cause, n in (inbox.drops() if inbox is not None else {}).items():
+            drops[cause] = drops.get(cause, 0) + n
+    return drops
 
 
 def parse_admit(spec: str) -> tuple[str, frozenset[int]]:

@@ -3,17 +3,13 @@ the fused grid, the uncertainty map and the reliability report for its region.
 
 Input handling (all counted in the report's ``inputs``, none fatal):
 
-* rejected: payloads that fail validation, by reason and field (``codec.Rejected``);
-* admission (``admission.py``), before anything is stored: stamps from the future
-  (``future_stamp``) or older than ``--max-age-ms`` (``too_old``), stations without a liveliness token (``no_liveliness``) or off the
-  allow-list (``not_allowed``), stations beyond ``--max-stations`` (``station_cap``);
+* rejected: payloads that fail validation, by reason and field (``codec.Rejected``), and
+  CPMs refused admission before anything is stored (``admission.py``: stamps, identities, cap);
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
 * stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
   agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
-* gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten;
-  evicted: an admitted station silent for ``--evict-after-s``: its state is forgotten;
-* errors: a step that failed (a bug, never a message) is counted by exception type and a
-  health-only report is published in its place, so the failure is visible on the bus.
+* gone / evicted: the agent's token dropped, or it fell silent: its state is forgotten;
+* errors: a failed step (a bug, never a message), by type; a health-only report goes out.
 
 The server's clock is the run's clock: the simulator's Clock messages when they are flowing
 (so lock-step runs faster than real time work), otherwise wall-clock UTC.
@@ -38,7 +34,7 @@ from cp_schemas.errors import ConfigurationError
 from cp_schemas.geometry import tiles
 
 from . import adapters
-from .admission import Admission, AdmissionPolicy, parse_admit
+from .admission import Admission, add_admission_arguments, merged_drops, policy_for
 from .core.bayes import SensorModel
 from .core.pipeline import FusionConfig, FusionCore
 
@@ -90,13 +86,6 @@ class ServerConfig(BaseModel):
             return adapters.grid_spec_for(self.center_x, self.center_y, self.grid_size, self.resolution)
         return tiles.tile_grid_spec(self.tile, self.overlap_m, self.resolution)
 
-    def admission_policy(self) -> AdmissionPolicy:
-        """--follow redoes recorded steps: no clock window and no liveliness (a replay has none)."""
-        mode, allow = parse_admit(self.admit)
-        return AdmissionPolicy(max_age_ns=int(self.max_age_ms * 1e6), max_future_ns=int(self.max_future_ms * 1e6),
-                               mode="any" if self.follow else mode, allow=allow, max_stations=self.max_stations,
-                               evict_after_s=self.evict_after_s, check_stamps=self.follow is None)
-
     def fusion_config(self) -> FusionConfig:
         return FusionConfig(
             grid=self.grid_spec(),
@@ -131,7 +120,7 @@ class FusionServer:
         self.core = FusionCore(cfg.fusion_config())
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
-        self.admission = Admission(cfg.admission_policy())
+        self.admission = Admission(policy_for(cfg))
         self.gone: set[int] = set()
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
@@ -353,11 +342,7 @@ class FusionServer:
         return report
 
     def _refresh_health(self) -> None:
-        drops: dict[str, int] = {}
-        for inbox in (self.cpms, self.clock_in, self.truth_in, self.follow_in):
-            for cause, n in (inbox.drops() if inbox is not None else {}).items():
-                drops[cause] = drops.get(cause, 0) + n
-        self.health.dropped = drops
+        self.health.dropped = merged_drops([self.cpms, self.clock_in, self.truth_in, self.follow_in])
         self.health.dropped_senders = dict(self.cpms.worst_senders(8))
         cap = models.MAX_AGENTS
         alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
@@ -402,15 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
-    p.add_argument("--max-future-ms", type=float, default=d.max_future_ms,
-                   help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)")
-    p.add_argument("--admit", default=d.admit, metavar="alive|any|ids:1,2",
-                   help="which stations may have state: alive = those with a liveliness token (cp-agent "
-                        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)")
-    p.add_argument("--max-stations", type=int, default=d.max_stations,
-                   help="at most this many stations have state at once; more are rejected (station_cap)")
-    p.add_argument("--evict-after-s", type=float, default=d.evict_after_s,
-                   help="drop the state of a station silent for this long")
+    add_admission_arguments(p, d)
     p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
                    help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
     p.add_argument("--static-map", choices=["none", "truth"], default=d.static_map,
@@ -474,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
-        cfg.admission_policy()
+        policy_for(cfg)
         cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")

@@ -92,14 +92,14 @@ def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> d
     alive = f"{s}/alive/**"
     who: dict[str, list[dict[str, Any]]] = {}
     for a in agents:
-        who[f"agent-{a}"] = _identity(f"agent-{a}", [f"{s}/cpm/{a}", f"{s}/view/{a}"],
+        who[f"agent-{a}"] = _identity(f"agent-{a}", [f"{s}/cpm/{a}", f"{s}/cpm/{a}/*", f"{s}/view/{a}"],
                                       [f"{s}/view/{a}", f"{s}/clock", f"{s}/real/{a}"], [f"{s}/alive/agent/{a}"], [])
     for r in regions:
         who[f"fusion-{r}"] = _identity(f"fusion-{r}", [f"{s}/grid/{r}", f"{s}/uncertainty/{r}", f"{s}/reliability/{r}"],
-                                       [f"{s}/cpm/*", f"{s}/clock", f"{s}/truth", f"{s}/grid/*"],
+                                       [f"{s}/cpm/**", f"{s}/clock", f"{s}/truth", f"{s}/grid/*"],
                                        [f"{s}/alive/fusion/{r}"], [alive])
     who["sim"] = _identity("sim", [f"{s}/truth", f"{s}/truthgrid", f"{s}/clock", f"{s}/view/*"],
-                           [f"{s}/cpm/*"], [f"{s}/alive/sim/*"], [alive])
+                           [f"{s}/cpm/**"], [f"{s}/alive/sim/*"], [alive])
     who["recorder"] = _identity("recorder", [], ["cp/**"], [f"{s}/alive/recorder/*"], [alive])
     rules = [r for rs in who.values() for r in rs if r["key_exprs"]]
     subjects = [{"id": ident, "cert_common_names": [ident]} for ident in who]

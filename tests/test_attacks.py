@@ -81,5 +81,9 @@ def test_cp_agent_mounts_a_sybil_attack_on_the_bus(bus, router, procs, tmp_path)
         if r is not None and r.ok:
             seen.add(r.msg.header.station_id)
     assert seen == {4, attacks.sybil_id(4, 0), attacks.sybil_id(4, 1)}, (seen, procs.output(p)[-2000:])
-    assert {str(attacks.sybil_id(4, 0)), str(attacks.sybil_id(4, 1))} <= watch.alive_idents("agent")
+    want = {str(attacks.sybil_id(4, 0)), str(attacks.sybil_id(4, 1))}
+    deadline = time.monotonic() + 5  # each invented station's token, declared with its first CPM
+    while not want <= watch.alive_idents("agent") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert want <= watch.alive_idents("agent")
     assert "MISBEHAVING on purpose: attack sybil" in procs.output(p)

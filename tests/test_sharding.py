@@ -105,6 +105,9 @@ def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
         deadline = time.monotonic() + 30
         while len(watch.alive_idents("fusion")) < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
+        for sid in [*placed, 9]:  # stations with a liveliness token, as cp-agent declares (fusion admits only those)
+            bus.declare_alive("shard", "agent", sid)
+        time.sleep(0.5)
         for seq in range(30):
             for sid, (x, y) in placed.items():
                 bus.publish(keys.cpm("shard", sid, keys.zone_of(x, y, ZONE)), _cpm(sid, x, y, seq))

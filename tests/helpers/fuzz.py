@@ -79,7 +79,7 @@ def mutate(rng: random.Random, base: bytes) -> bytes:
 
 def hostile_key(rng: random.Random, scenario: str) -> str:
     sid = rng.choice(["9001", "9002", "abc", "-1", "99999999999", "1.5", "0x10"])
-    return f"{keys.all_of(scenario, 'cpm')[:-1]}{sid}"
+    return f"{keys.ROOT}/{scenario}/cpm/{sid}"
 
 
 def main() -> int:
