@@ -24,8 +24,6 @@ EXCEPTIONS: dict[str, str] = {
     "cp_fusion_server/core/reliability.py:assess": "the reliability checks; to be split by check",
     "sim_bridge/evaluate/runner.py": "evaluation run; to be split by job",
     "sim_bridge/evaluate/runner.py:run_evaluation": "evaluation run; to be split by job",
-    "sim_bridge/sim_cli.py:run": "the simulation loop; to be split into world step and publishing",
-    "sim_bridge/world/sensors.py:observe": "virtual sensor model; to be split by stage",
 }
 
 
