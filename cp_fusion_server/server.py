@@ -3,11 +3,13 @@ the fused grid, the uncertainty map and the reliability report for its region.
 
 Input handling (all counted in the report's ``inputs``, none fatal):
 
-* rejected: payloads that fail validation, by reason and field (``codec.Rejected``);
+* rejected: payloads that fail validation, by reason and field (``codec.Rejected``), and
+  CPMs refused admission before anything is stored (``admission.py``: stamps, identities, cap);
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
 * stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
   agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
-* gone: the agent's liveliness token dropped (killed, cut off): its state is forgotten.
+* gone / evicted: the agent's token dropped, or it fell silent: its state is forgotten;
+* errors: a failed step (a bug, never a message), by type; a health-only report goes out.
 
 The server's clock is the run's clock: the simulator's Clock messages when they are flowing
 (so lock-step runs faster than real time work), otherwise wall-clock UTC.
@@ -26,12 +28,13 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from cp_schemas import cli, keys, models
+from cp_schemas import cli, codec, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import ConfigurationError
 from cp_schemas.geometry import tiles
 
 from . import adapters
+from .admission import Admission, add_admission_arguments, merged_drops, policy_for
 from .core.bayes import SensorModel
 from .core.coloc import CoopLocConfig
 from .core.evidence import EvidenceModel, SoftEvidence
@@ -60,6 +63,10 @@ class ServerConfig(BaseModel):
                           "(cp-agent --zone-m, same value) that meet the tile grown by overlap_m")
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
+    max_future_ms: float = Field(500.0, ge=0.0, description="CPMs stamped further ahead are rejected")
+    admit: str = Field("alive", description="alive (liveliness token) | any | ids:1,2,3")
+    max_stations: int = Field(256, ge=1, le=models.MAX_AGENTS, description="stations with state at once")
+    evict_after_s: float = Field(10.0, gt=0.0, description="a silent station's state is dropped after this")
     clock: Literal["auto", "wall", "sim"] = "auto"
     static_map: str = Field("none", description="none | truth | a SUMO .poly.xml or GeoJSON file of occluders")
     static_map_sha256: str | None = Field(None, description="--static-map FILE: the file's hash (checked on reproduce)")
@@ -132,12 +139,16 @@ class FusionServer:
         self.core = FusionCore(cfg.fusion_config(), static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid))
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
+        self.admission = Admission(policy_for(cfg))
         self.gone: set[int] = set()
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.static_loaded = cfg.static_map != "truth"
         s = cfg.scenario
-        self.cpms = bus.subscribe(tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m), maxsize=100000)
+        # bounded by items and bytes, fair between stations, oversize CPMs dropped uncopied
+        self.cpms = bus.subscribe(tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m), maxsize=20000,
+                                  max_bytes=64 * 2**20, max_item_bytes=codec.MAX_PAYLOAD_BYTES[models.CPM])
+        self.intake_budget_s = min(0.25 * cfg.period_ms / 1000.0, 0.05)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
         self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
         self.presence = bus.watch_alive(s, role="agent")
@@ -168,15 +179,27 @@ class FusionServer:
     def count_reject(self, label: str, n: int = 1) -> None:
         self.health.rejected[label] = self.health.rejected.get(label, 0) + n
 
+    def count_error(self, where: str, err: Exception) -> None:
+        label = f"{where}:{type(err).__name__}"
+        self.health.errors[label] = self.health.errors.get(label, 0) + 1
+        self.log.exception("%s failed; continuing", where)
+
     def guarded(self, step_fn):
-        """Intake, then ``step_fn()``; an exception is counted and logged, never fatal
-        (one bad step must not end the server). Returns the step's result, or None."""
+        """Intake, then ``step_fn()``; an exception in either is counted and logged, never
+        fatal (one bad step must not end the server), and a failed step still publishes a
+        health report. Returns the step's result, or None."""
         try:
             self.intake()
+        except Exception as err:
+            self.count_error("intake", err)
+        try:
             return step_fn()
         except Exception as err:
-            self.count_reject(f"fusion_error:{type(err).__name__}")
-            self.log.exception("fusion step failed; continuing")
+            self.count_error("step", err)
+            try:
+                self._publish_health(self.now_ns())
+            except Exception as err2:
+                self.count_error("health", err2)
             return None
 
     # -- intake --------------------------------------------------------------------
@@ -189,7 +212,9 @@ class FusionServer:
                 if isinstance(r.msg, models.GroundTruth):
                     self._load_static(r.msg)
                     break
-        for r in self.cpms.drain():
+        alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
+        now = self.now_ns()
+        for r in self.cpms.drain(budget_s=self.intake_budget_s):
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
@@ -205,6 +230,10 @@ class FusionServer:
             if key_sid != sid:
                 self.count_reject("station_id_mismatch:header.station_id")
                 continue
+            verdict = self.admission.stamp(cpm.header.generation_time_ns, now) or self.admission.station(sid, alive)
+            if verdict is not None:
+                self.count_reject(verdict)
+                continue
             st = self.agents.setdefault(sid, AgentState())
             self.gone.discard(sid)
             seq = cpm.header.seq
@@ -212,6 +241,7 @@ class FusionServer:
                 self.health.duplicates += 1
                 continue
             st.seen[seq] = cpm.header.generation_time_ns
+            self.health.accepted += 1
             while len(st.seen) > 256:
                 st.seen.popitem(last=False)
             if cpm.sensors:
@@ -236,9 +266,17 @@ class FusionServer:
                 self.log.info("agent %d joined", sid)
             else:
                 self.gone.add(sid)
-                self.agents.pop(sid, None)
-                self.core.forget(sid)
+                self._drop_station(sid)
                 self.log.warning("agent %d gone (liveliness lost)", sid)
+        for sid in self.admission.silent():
+            self._drop_station(sid)
+            self.health.evicted += 1
+
+    def _drop_station(self, sid: int) -> None:
+        """Forget everything held about one station (it left, or fell silent)."""
+        self.agents.pop(sid, None)
+        self.admission.forget(sid)
+        self.core.forget(sid)
 
     def _load_static(self, gt: models.GroundTruth) -> None:
         grid = adapters.static_map(self.core.spec, gt.occluders)
@@ -303,8 +341,7 @@ class FusionServer:
         tile = self.cfg.tile
         grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc, tile)
         unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc, tile)
-        self.health.agents_alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
-        self.health.agents_gone = sorted(self.gone)
+        self._refresh_health()
         joint = out.joint_fov
         report = models.ReliabilityReport(
             header=adapters.region_header(self.cfg.region, now, self.seq, out.station_ids),
@@ -323,11 +360,30 @@ class FusionServer:
         self.steps += 1
         return report
 
+    def _refresh_health(self) -> None:
+        self.health.dropped = merged_drops([self.cpms, self.clock_in, self.truth_in, self.follow_in])
+        self.health.dropped_senders = dict(self.cpms.worst_senders(8))
+        cap = models.MAX_AGENTS
+        alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
+        self.health.agents_alive = alive[:cap]
+        while len(self.gone) > cap:  # a token storm must not make the report unpublishable
+            self.gone.discard(min(self.gone))
+        self.health.agents_gone = sorted(self.gone)
+
+    def _publish_health(self, now: int) -> None:
+        """A report with no grid behind it: a failed step still says so on the bus."""
+        self.seq += 1
+        self._refresh_health()
+        report = models.ReliabilityReport(header=adapters.region_header(self.cfg.region, now, self.seq, []),
+                                          inputs=self.health.model_copy(deep=True), config_json=self.config_json)
+        self.bus.publish(self.k_rel, report, large=True)
+
     def status(self) -> str:
         ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
         rej = sum(self.health.rejected.values())
         return (f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
-                f"received={self.health.received} rejected={rej} stale={self.health.stale} "
+                f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
+                f"stale={self.health.stale} evicted={self.health.evicted} "
                 f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
                 f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
                 f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms")
@@ -350,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
+    add_admission_arguments(p, d)
     p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
                    help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
     p.add_argument("--static-map", default=d.static_map, metavar="none|truth|FILE",
@@ -411,6 +468,8 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
                  tile=tile, overlap_m=args.overlap_m, zone_m=args.zone_m,
                  resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
+                 max_future_ms=args.max_future_ms, admit=args.admit, max_stations=args.max_stations,
+                 evict_after_s=args.evict_after_s,
                  clock=args.clock, static_map=args.static_map, tracking=args.tracking,
                  latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
                  dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
@@ -442,6 +501,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        policy_for(cfg)
         cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
         file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid)  # a bad --static-map FILE fails here, in one line
     except ValueError as err:

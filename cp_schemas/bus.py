@@ -3,9 +3,11 @@
 Design rules this module enforces for every process:
 
 * Zenoh runs subscriber callbacks on its own threads. Our callbacks only copy the
-  payload and the receive time into a bounded queue; decoding, validation and all real
-  work happen in the consumer's thread when it calls ``Inbox.get``. A full queue drops the
-  sample and counts it (``Inbox.overflow``) rather than stalling Zenoh.
+  payload and the receive time into a bounded queue (``queues.FairQueue``: items and bytes,
+  one FIFO per key served in turn); decoding, validation and all real work happen in the
+  consumer's thread when it calls ``Inbox.get``. A full queue drops the oldest sample of
+  the key holding the most bytes and counts it by cause (``Inbox.drops()``) rather than
+  stalling Zenoh.
 * Every message carries its own generation stamp (Zenoh timestamps are optional), and
   receivers stamp arrival with ``time.time_ns()`` so age = recv - generation is measurable
   on hosts whose clocks are synchronised (one host: always).
@@ -23,13 +25,14 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import json5
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import codec, keys, models
+from . import codec, keys, models, secure
+from .queues import FairQueue
 
 Mode = Literal["peer", "client", "router"]
 
@@ -47,6 +50,10 @@ class BusConfig(BaseModel):
     multicast: bool | None = Field(
         None, description="multicast scouting; default: on only when no endpoint is given"
     )
+    secure: Path | None = Field(None, description="directory with ca.pem, cert.pem, key.pem: TLS with "
+                                "mutual authentication (see cp_schemas.secure)")
+    verify_names: bool = Field(True, description="with secure: the peer certificate must name the host "
+                               "connected to")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
@@ -64,11 +71,15 @@ def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "pee
                    help="link lease in ms: a dead peer is noticed after about this long (default 1000)")
     g.add_argument("--no-multicast", dest="multicast", action="store_const", const=False, default=None,
                    help="disable multicast scouting (it is on only when no endpoint is given)")
+    g.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                   help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
+                        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...")
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     return BusConfig(mode=args.mode, connect=args.connect, listen=args.listen,
-                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast)
+                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast,
+                     secure=getattr(args, "secure", None))
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
@@ -86,6 +97,12 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     if cfg.listen:
         zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    elif cfg.mode == "peer" and cfg.config_file is None:
+        # a peer listens only when asked: by default on loopback (same-host peers find it by
+        # scouting), never on every interface of a test-track network
+        zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
+    if cfg.secure is not None:
+        secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen), cfg.verify_names)
     multicast = cfg.multicast
     if multicast is None:
         multicast = not (cfg.connect or cfg.listen) and cfg.config_file is None
@@ -99,7 +116,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
-def _undeclare(sub: zenoh.Subscriber[None] | None) -> None:
+def _undeclare(sub: zenoh.Subscriber[Any] | None) -> None:
     """Undeclare a subscriber if there is one (a closed session makes that a no-op)."""
     if sub is not None:
         try:
@@ -127,32 +144,52 @@ class Received:
         return self.msg is not None
 
 
-class Inbox:
-    """A bounded queue fed by a Zenoh subscriber callback; decoding happens in ``get``."""
+DEFAULT_MAX_BYTES = 256 * 2**20
+"""Receive-queue byte bound of an inbox (besides its item bound)."""
 
-    def __init__(self, maxsize: int = 10000, decode: bool = True) -> None:
-        self._q: queue.Queue[tuple[str, bytes, int]] = queue.Queue(maxsize=maxsize)
+
+class Inbox:
+    """A bounded, per-key fair queue fed by a Zenoh subscriber callback; decoding happens
+    in ``get``. ``max_item_bytes``: larger samples are dropped before they are copied."""
+
+    def __init__(self, maxsize: int = 10000, decode: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
+                 max_item_bytes: int | None = None) -> None:
+        self._q: FairQueue[tuple[str, bytes, int]] = FairQueue(maxsize, max_bytes, max_item_bytes)
         self._decode = decode
-        self.overflow = 0
         self.received = 0
         self.rejects = codec.RejectCounter()
-        self._sub: zenoh.Subscriber[None] | None = None
-        self._more: list[zenoh.Subscriber[None]] = []  # further key expressions into the same queue
+        self._sub: zenoh.Subscriber[Any] | None = None
+        self._more: list[zenoh.Subscriber[Any]] = []  # further key expressions into the same queue
 
     def _callback(self, sample: zenoh.Sample) -> None:
-        # Runs on a Zenoh thread: copy and enqueue, nothing else.
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
-        try:
-            self._q.put_nowait(item)
-        except queue.Full:
-            self.overflow += 1
+        # Runs on a Zenoh thread: copy and enqueue, nothing else (never blocks: the FairQueue
+        # drops instead, counted).
+        key = str(sample.key_expr)
+        n = len(sample.payload)
+        if n > self._q.max_item_bytes:
+            self._q.refuse(key)  # counted as too_large, nothing copied
+            return
+        self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns()), n)
+
+    @property
+    def overflow(self) -> int:
+        """Samples dropped before decoding (all causes)."""
+        return self._q.total_dropped
+
+    def drops(self) -> dict[str, int]:
+        """Samples dropped before decoding, by cause (see ``queues``)."""
+        return self._q.drops()
+
+    def worst_senders(self, n: int = 5) -> list[tuple[str, int]]:
+        """The keys that lost most samples to drops."""
+        return self._q.dropped_from.most_common(n)
 
     def get(self, timeout: float | None = None) -> Received | None:
         """Next sample (decoded unless ``decode=False``); None on timeout."""
-        try:
-            key, payload, recv_ns = self._q.get(timeout=timeout) if timeout != 0 else self._q.get_nowait()
-        except queue.Empty:
+        item = self._q.get(timeout)
+        if item is None:
             return None
+        key, payload, recv_ns = item
         self.received += 1
         r = Received(key, payload, recv_ns)
         if self._decode:
@@ -163,17 +200,22 @@ class Inbox:
                 self.rejects.add(rej, key)
         return r
 
-    def drain(self, max_items: int = 100000) -> list[Received]:
+    def drain(self, max_items: int = 100000, budget_s: float | None = None) -> list[Received]:
+        """What is queued, up to ``max_items`` or until ``budget_s`` of decoding has passed
+        (the rest stays queued, bounded: a flood cannot hold the caller here)."""
         out = []
+        deadline = None if budget_s is None else time.perf_counter() + budget_s
         for _ in range(max_items):
             r = self.get(timeout=0)
             if r is None:
                 break
             out.append(r)
+            if deadline is not None and time.perf_counter() > deadline:
+                break
         return out
 
     def qsize(self) -> int:
-        return self._q.qsize()
+        return len(self._q)
 
     def close(self) -> None:
         _undeclare(self._sub)
@@ -200,7 +242,7 @@ class PresenceWatch:
         self._q: queue.Queue[PresenceEvent] = queue.Queue()
         self.alive: dict[str, PresenceEvent] = {}
         self._lock = threading.Lock()
-        self._sub: zenoh.Subscriber[None] | None = None
+        self._sub: zenoh.Subscriber[Any] | None = None
 
     def _callback(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -235,9 +277,12 @@ class PresenceWatch:
 class Bus:
     """A Zenoh session speaking our models. Use as a context manager."""
 
-    def __init__(self, cfg: BusConfig | None = None) -> None:
+    def __init__(self, cfg: BusConfig | None = None, access_control: dict[str, Any] | None = None) -> None:
         self.cfg = cfg or BusConfig()
-        self.session = zenoh.open(zenoh_config(self.cfg))
+        zc = zenoh_config(self.cfg)
+        if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
+            zc.insert_json5("access_control", json.dumps(access_control))
+        self.session = zenoh.open(zc)
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._closeables: list[Inbox | PresenceWatch | zenoh.LivelinessToken] = []
         self._lock = threading.Lock()
@@ -270,11 +315,12 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True) -> Inbox:
+    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True,
+                  max_bytes: int = DEFAULT_MAX_BYTES, max_item_bytes: int | None = None) -> Inbox:
         """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
         of a region)."""
         exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
-        inbox = Inbox(maxsize=maxsize, decode=decode)
+        inbox = Inbox(maxsize=maxsize, decode=decode, max_bytes=max_bytes, max_item_bytes=max_item_bytes)
         inbox._sub = self.session.declare_subscriber(exprs[0], inbox._callback)
         inbox._more = [self.session.declare_subscriber(k, inbox._callback) for k in exprs[1:]]
         self._closeables.append(inbox)

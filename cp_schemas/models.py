@@ -259,10 +259,18 @@ class InputHealth(Strict):
     """What the server received and rejected since start (counts by reason)."""
 
     received: Annotated[int, Field(ge=0)] = 0
+    accepted: Annotated[int, Field(ge=0)] = Field(0, description="CPMs that passed validation and admission "
+                                                  "and were no duplicate")
     rejected: dict[str, int] = Field(default_factory=dict)
     stale: Annotated[int, Field(ge=0)] = 0
     duplicates: Annotated[int, Field(ge=0)] = 0
     out_of_order: Annotated[int, Field(ge=0)] = 0
+    evicted: Annotated[int, Field(ge=0)] = Field(0, description="stations whose state was dropped for silence")
+    dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped before decoding, by "
+                                    "cause (receive queue full of items or bytes, oversize payload)")
+    errors: dict[str, int] = Field(default_factory=dict, description="the server's own failures, by stage:type")
+    dropped_senders: dict[str, int] = Field(default_factory=dict, description="the keys that lost most "
+                                            "messages to drops (at most 8): who floods")
     agents_alive: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
 

@@ -1,7 +1,8 @@
 """cp-log: inspect MCAP logs.
 
     cp-log info run.mcap [--json]
-    cp-log validate run.mcap      every message against the JSON Schema stored with it
+    cp-log validate run.mcap      every message against the JSON Schema stored with it; exit 1 on
+                                  an invalid message, 3 on a damaged, truncated or non-MCAP file
     cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
     cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
     cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step
@@ -95,10 +96,12 @@ def _validate(paths: list[str]) -> int:
         for line in errors:
             if line:
                 print(f"  INVALID {line}")
-        state = "" if res.complete else f" (file incomplete: {res.error or 'no footer'})"
+        state = "" if res.complete else f" (file damaged or incomplete: {res.error or 'no footer'})"
         print(f"{path}: {checked} messages checked, {len(errors)} invalid{state}")
         if errors:
             code = max(code, 1)
+        if not res.complete:  # damaged, truncated or not an MCAP file at all
+            code = max(code, 3)
     return code
 
 

@@ -76,6 +76,22 @@ class UplinkFromObu:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="etsi-uplink", daemon=True)
         self._warned: Counter = Counter()
+        self._tokens: OrderedDict[int, object] = OrderedDict()
+
+    def _present(self, station_id: int) -> None:
+        """The OBU station's liveliness token on the bus (the bridge speaks for it, as cp-agent
+        does for a virtual one): cp-fusion keeps state only for stations with a token. Capped
+        like the other per-station state; the least recently heard station's token goes."""
+        if station_id in self._tokens:
+            self._tokens.move_to_end(station_id)
+            return
+        self._tokens[station_id] = self.bus.declare_alive(self.scenario, "agent", station_id)
+        while len(self._tokens) > MAX_STATIONS:
+            _, token = self._tokens.popitem(last=False)
+            try:
+                token.undeclare()  # type: ignore[attr-defined]
+            except Exception:
+                pass
 
     def start(self) -> None:
         self._thread.start()
@@ -126,6 +142,7 @@ class UplinkFromObu:
         self._last_time[d.station_id] = d.reference_time
         self._seq[d.station_id] = seq + 1
         self.counts.dropped_objects.update(dropped)
+        self._present(cpm.header.station_id)
         self.bus.publish(keys.cpm(self.scenario, cpm.header.station_id), codec.encode(cpm))
         self.counts.published += 1
 

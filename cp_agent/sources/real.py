@@ -57,12 +57,12 @@ class RealSource:
     def start(self, ctx: SourceContext) -> None:
         s = self.settings
         self.intake = Intake(ctx.station_id, s.origin, ctx.log, gate=s.gate, sensors=s.sensors,
-                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms,
+                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms, window=s.window,
                              clock=ClockWatch(ctx.bus, ctx.scenario))
         try:
             reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
                                  scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
-                                 origin=s.origin)
+                                 origin=s.origin, tcp_max_clients=s.tcp_max_clients, tcp_idle_s=s.tcp_idle_s)
         except OSError as e:
             raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader = reader
@@ -76,8 +76,9 @@ class RealSource:
                 self.intake.touch()
                 self.intake.reject("too_long", "line longer than 256 KiB, skipped", where)
                 return
-            if kind not in ("record", "cpm"):  # a reader's own refusal (e.g. ros2 bad_cdr): detail in payload
-                self.intake.touch()
+            if kind not in ("record", "cpm"):  # a reader's own refusal (ros2 bad_cdr, tcp_refused, ...)
+                if not kind.startswith("tcp_"):  # connection events are no feed input: no touch
+                    self.intake.touch()
                 self.intake.reject(kind, payload.decode(errors="replace") or kind, where)
                 return
             view = (self.intake.accept_cpm(payload, where) if kind == "cpm"

@@ -410,8 +410,9 @@ def _dense_window(d: _DenseInputs, k: int, e_rows: np.ndarray, e_cols: np.ndarra
         lo_c.append(int(e_cols.min()))
         hi_c.append(int(e_cols.max()) + 1)
     if lo_r:
-        r0, r1 = max(0, int(min(lo_r))), min(spec.height, int(max(hi_r)))
-        c0, c1 = max(0, int(min(lo_c))), min(spec.width, int(max(hi_c)))
+        # clipped into the grid both ways: a window wholly off the grid is empty, not huge
+        r0, r1 = min(max(0, int(min(lo_r))), spec.height), min(spec.height, int(max(hi_r)))
+        c0, c1 = min(max(0, int(min(lo_c))), spec.width), min(spec.width, int(max(hi_c)))
     else:
         r0 = r1 = c0 = c1 = 0
     return r0, max(r1, r0), c0, max(c1, c0), ego_inside

@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 
 from cp_schemas.bus import Bus
 
@@ -23,6 +24,7 @@ log = logging.getLogger("cp-record")
 class RecordResult:
     received: int = 0
     overflow: int = 0
+    drops: dict[str, int] = field(default_factory=dict)  # by cause (see cp_schemas.queues)
     elapsed_s: float = 0.0
 
 
@@ -35,10 +37,13 @@ def record_loop(
     duration_s: float = 0.0,
     status_every_s: float = 10.0,
     queue_size: int = 50_000,
+    queue_bytes: int = 256 * 2**20,
     on_ready=None,
 ) -> RecordResult:
-    """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError."""
-    inboxes = [bus.subscribe(k, maxsize=queue_size, decode=False) for k in keyexprs]
+    """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError.
+    The receive queue holds at most ``queue_size`` messages and ``queue_bytes`` bytes (one
+    message larger than that is dropped as ``too_large``); every drop is counted by cause."""
+    inboxes = [bus.subscribe(k, maxsize=queue_size, max_bytes=queue_bytes, decode=False) for k in keyexprs]
     res = RecordResult()
     t0 = time.monotonic()
     last_status = t0
@@ -82,6 +87,7 @@ def record_loop(
                 res.received += 1
     finally:
         res.overflow = sum(i.overflow for i in inboxes)
+        res.drops = dict(sum((Counter(i.drops()) for i in inboxes), Counter()))
         res.elapsed_s = time.monotonic() - t0
         for inbox in inboxes:
             inbox.close()
