@@ -34,7 +34,7 @@ class ReproduceResult:
 
 def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main") -> ReproduceResult:
     """Redo every recorded step of ``region``; compare the recomputed occupancy with the log's."""
-    from .server import ServerConfig  # the server's own config type
+    from .config import ServerConfig
 
     cpms: dict[tuple[int, int, int], models.CPM] = {}
     sensors: dict[tuple[int, int, int], list[models.SensorInfo]] = {}

@@ -112,7 +112,8 @@ def test_a_failed_step_still_publishes_its_health(bus):
     report goes out in its place. The failure is injected: no real part raises on demand."""
     import logging
 
-    from cp_fusion_server.server import FusionServer, ServerConfig
+    from cp_fusion_server.config import ServerConfig
+    from cp_fusion_server.server import FusionServer
 
     scen = "health"
     reports = bus.subscribe(keys.reliability(scen, "main"), maxsize=100)

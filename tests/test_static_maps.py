@@ -9,7 +9,7 @@ from conftest import ROOT
 
 from cp_fusion_server.adapters import grid_spec_for
 from cp_fusion_server.options import file_static_map
-from cp_fusion_server.server import ServerConfig
+from cp_fusion_server.config import ServerConfig
 from cp_fusion_server.static_maps import file_sha256, read_polygons, static_map_from_file
 
 POLY = ROOT / "scenarios/roundabout/roundabout.poly.xml"

@@ -28,7 +28,7 @@ __all__ = ["evaluate_log"]
 
 def recorded_overrides(config_json: str) -> dict:
     """The recorded server's FusionConfig fields, all but its grid (the evaluation has its own)."""
-    from cp_fusion_server.server import ServerConfig
+    from cp_fusion_server.config import ServerConfig
 
     fc = ServerConfig.model_validate_json(config_json).fusion_config()
     return json.loads(fc.model_dump_json(exclude={"grid"}))

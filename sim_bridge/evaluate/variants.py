@@ -101,7 +101,7 @@ def variant_setup(variant: str) -> Variant:
 
 def live_overrides() -> dict:
     """The FusionConfig fields of a bare ``cp-fusion`` (all but its grid and seed)."""
-    from cp_fusion_server.server import ServerConfig
+    from cp_fusion_server.config import ServerConfig
 
     fc = ServerConfig().fusion_config()
     return {k: getattr(fc, k) for k in type(fc).model_fields if k not in ("grid", "seed")}
