@@ -34,8 +34,15 @@ import numpy as np
 from cp_schemas import models
 
 DEFAULTS: dict[str, tuple[float, ...]] = {
-    "constant": (0.0, 0.0), "offset": (4.0, 0.0), "random": (20.0,), "ghost": (10.0,), "erase": (1.0,),
-    "replay": (2.0,), "future": (3600.0,), "skew": (300.0,), "sybil": (5.0,),
+    "constant": (0.0, 0.0),
+    "offset": (4.0, 0.0),
+    "random": (20.0,),
+    "ghost": (10.0,),
+    "erase": (1.0,),
+    "replay": (2.0,),
+    "future": (3600.0,),
+    "skew": (300.0,),
+    "sybil": (5.0,),
 }
 SYBIL_BASE = 1_000_000
 
@@ -71,8 +78,14 @@ class Attack:
     def _ghost(self, view: models.AgentView) -> list[models.AgentView]:
         e, d = view.ego, self.params[0]
         gid = max((o.object_id for o in view.objects), default=0) + 1
-        ghost = models.PerceivedObject(object_id=min(gid, 65535), x=e.x + d * math.cos(e.yaw),
-                                       y=e.y + d * math.sin(e.yaw), yaw=e.yaw, vx=e.vx, vy=e.vy)
+        ghost = models.PerceivedObject(
+            object_id=min(gid, 65535),
+            x=e.x + d * math.cos(e.yaw),
+            y=e.y + d * math.sin(e.yaw),
+            yaw=e.yaw,
+            vx=e.vx,
+            vy=e.vy,
+        )
         objs = (view.objects + [ghost])[: models.MAX_OBJECTS]
         return [view.model_copy(update={"objects": objs})]
 
@@ -101,8 +114,16 @@ class Attack:
         for k in range(n):
             a = 2 * math.pi * k / n
             ego = view.ego.model_copy(update={"x": view.ego.x + 4.0 * math.cos(a), "y": view.ego.y + 4.0 * math.sin(a)})
-            out.append(view.model_copy(update={"station_id": sybil_id(view.station_id, k), "ego": ego, "objects": [],
-                                               "sensors": [models.SensorInfo(fov_deg=360.0, range_m=30.0)]}))
+            out.append(
+                view.model_copy(
+                    update={
+                        "station_id": sybil_id(view.station_id, k),
+                        "ego": ego,
+                        "objects": [],
+                        "sensors": [models.SensorInfo(fov_deg=360.0, range_m=30.0)],
+                    }
+                )
+            )
         return out
 
 

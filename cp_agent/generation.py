@@ -40,9 +40,13 @@ class EtsiInclusion:
             speed = math.hypot(o.vx, o.vy)
             prev = self._last.get(o.object_id)
             dyaw = abs((o.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi) if prev else 0.0
-            if (prev is None or t_ns - prev.t_ns >= self.max_gap_ns
-                    or math.hypot(o.x - prev.x, o.y - prev.y) > self.position_m
-                    or abs(speed - prev.speed) > self.speed_mps or dyaw > self.heading_rad):
+            if (
+                prev is None
+                or t_ns - prev.t_ns >= self.max_gap_ns
+                or math.hypot(o.x - prev.x, o.y - prev.y) > self.position_m
+                or abs(speed - prev.speed) > self.speed_mps
+                or dyaw > self.heading_rad
+            ):
                 chosen.append(o)
                 self._last[o.object_id] = _Sent(t_ns, o.x, o.y, speed, o.yaw)
         # forget objects not seen for a while, so the table stays bounded
@@ -63,14 +67,20 @@ class EtsiInclusion:
         return False
 
 
-def cpm_from_view(view: models.AgentView, *, seq: int, generation_time_ns: int,
-                  station_type: models.StationType = models.StationType.PASSENGER_CAR,
-                  objects: list[models.PerceivedObject] | None = None,
-                  include_sensors: bool = True) -> models.CPM:
+def cpm_from_view(
+    view: models.AgentView,
+    *,
+    seq: int,
+    generation_time_ns: int,
+    station_type: models.StationType = models.StationType.PASSENGER_CAR,
+    objects: list[models.PerceivedObject] | None = None,
+    include_sensors: bool = True,
+) -> models.CPM:
     """A CPM carrying ``view``'s ego state, sensors and (selected) objects."""
     return models.CPM(
-        header=models.Header(station_id=view.station_id, station_type=station_type,
-                             generation_time_ns=generation_time_ns, seq=seq),
+        header=models.Header(
+            station_id=view.station_id, station_type=station_type, generation_time_ns=generation_time_ns, seq=seq
+        ),
         source=view.source,
         originating_vehicle=view.ego,
         sensors=view.sensors if include_sensors else [],

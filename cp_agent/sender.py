@@ -16,9 +16,18 @@ from .link import LinkConfig, LinkShaper
 
 
 class CpmSender:
-    def __init__(self, bus: Bus, scenario: str, station_id: int, link_cfg: LinkConfig, *,
-                 station_type: models.StationType = models.StationType.PASSENGER_CAR,
-                 etsi_rules: bool = False, log: logging.Logger | None = None, zone_m: float = 0.0) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        scenario: str,
+        station_id: int,
+        link_cfg: LinkConfig,
+        *,
+        station_type: models.StationType = models.StationType.PASSENGER_CAR,
+        etsi_rules: bool = False,
+        log: logging.Logger | None = None,
+        zone_m: float = 0.0,
+    ) -> None:
         """``zone_m`` > 0: publish on the zone-routed key of the agent's position (region
         sharding: a region's server subscribes only to the zones near its tile)."""
         self.key = keys.cpm(scenario, station_id)
@@ -28,6 +37,7 @@ class CpmSender:
         self.log = log or logging.getLogger("cp-agent")
         self._publisher = bus.publisher(self.key)
         if zone_m > 0:
+
             def send_routed(item: Any) -> None:  # (key, payload): the key of the zone at generation
                 bus.publisher(item[0]).put(item[1])
 
@@ -47,13 +57,20 @@ class CpmSender:
         if nxt is not None and view.time_ns < nxt - 1_000_000:
             self.gated += 1
             return None
-        self._next_gen_ns = (view.time_ns if nxt is None or view.time_ns - nxt > self.period_ns
-                             else nxt) + self.period_ns
+        self._next_gen_ns = (
+            view.time_ns if nxt is None or view.time_ns - nxt > self.period_ns else nxt
+        ) + self.period_ns
         objs = self.inclusion.select(view.time_ns, view.objects) if self.inclusion else None
         with_sensors = self.inclusion.sensors_due(view.time_ns) if self.inclusion else True
         try:
-            cpm = cpm_from_view(view, seq=self.seq % 2**32, generation_time_ns=view.time_ns,
-                                station_type=self.station_type, objects=objs, include_sensors=with_sensors)
+            cpm = cpm_from_view(
+                view,
+                seq=self.seq % 2**32,
+                generation_time_ns=view.time_ns,
+                station_type=self.station_type,
+                objects=objs,
+                include_sensors=with_sensors,
+            )
         except ValueError as err:
             self.log.warning("view not publishable, skipped: %s", err)
             return None

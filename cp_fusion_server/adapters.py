@@ -32,12 +32,12 @@ def objects_array(objects: list[models.PerceivedObject]) -> np.ndarray:
     """(n, 8) [x, y, vx, vy, yaw, length, width, existence_conf], the core's object layout."""
     if not objects:
         return np.zeros((0, 8))
-    return np.array([[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence]
-                     for o in objects], dtype=np.float64)
+    return np.array(
+        [[o.x, o.y, o.vx, o.vy, o.yaw, o.length, o.width, o.existence_confidence] for o in objects], dtype=np.float64
+    )
 
 
-def agent_input(msg: models.CPM | models.AgentView,
-                last_sensors: list[models.SensorInfo] | None = None) -> AgentInput:
+def agent_input(msg: models.CPM | models.AgentView, last_sensors: list[models.SensorInfo] | None = None) -> AgentInput:
     """The core's view of one CPM or AgentView (live, replayed, recorded or simulated: the one
     conversion, so a message means the same thing everywhere).
 
@@ -51,53 +51,102 @@ def agent_input(msg: models.CPM | models.AgentView,
         ov, sid, t_ns = msg.ego, msg.station_id, msg.time_ns
     sens = msg.sensors or last_sensors or []
     return AgentInput(
-        station_id=int(sid), t_ns=int(t_ns),
-        x=ov.x, y=ov.y, yaw=ov.yaw, vx=ov.vx, vy=ov.vy, yaw_rate=ov.yaw_rate,
-        pos_std=max(ov.x_std, ov.y_std, MIN_POS_STD_M), yaw_std=max(ov.yaw_std, MIN_YAW_STD_RAD),
-        length=ov.length, width=ov.width,
+        station_id=int(sid),
+        t_ns=int(t_ns),
+        x=ov.x,
+        y=ov.y,
+        yaw=ov.yaw,
+        vx=ov.vx,
+        vy=ov.vy,
+        yaw_rate=ov.yaw_rate,
+        pos_std=max(ov.x_std, ov.y_std, MIN_POS_STD_M),
+        yaw_std=max(ov.yaw_std, MIN_YAW_STD_RAD),
+        length=ov.length,
+        width=ov.width,
         sensors=sensors_of(sens),
         objects=objects_array(msg.objects),
     )
 
 
-def region_header(region: str, t_ns: int, seq: int, agents: list[int],
-                  inputs: list[models.InputRef] | None = None,
-                  tile: tuple[float, float, float, float] | None = None) -> models.RegionHeader:
-    return models.RegionHeader(region=region, generation_time_ns=t_ns, seq=seq % 2**32, agents=agents,
-                               inputs=inputs or [], tile=list(tile or []))
+def region_header(
+    region: str,
+    t_ns: int,
+    seq: int,
+    agents: list[int],
+    inputs: list[models.InputRef] | None = None,
+    tile: tuple[float, float, float, float] | None = None,
+) -> models.RegionHeader:
+    return models.RegionHeader(
+        region=region,
+        generation_time_ns=t_ns,
+        seq=seq % 2**32,
+        agents=agents,
+        inputs=inputs or [],
+        tile=list(tile or []),
+    )
 
 
 def input_refs(cpms: list[models.CPM]) -> list[models.InputRef]:
-    return [models.InputRef(station_id=c.header.station_id, seq=c.header.seq,
-                            generation_time_ns=c.header.generation_time_ns) for c in cpms]
+    return [
+        models.InputRef(
+            station_id=c.header.station_id, seq=c.header.seq, generation_time_ns=c.header.generation_time_ns
+        )
+        for c in cpms
+    ]
 
 
-def fused_grid_msg(out: FusionOutput, region: str, seq: int, tracking: str,
-                   inputs: list[models.InputRef] | None = None,
-                   encoding: str = "float32", tile: tuple[float, float, float, float] | None = None) -> models.FusedGrid:
+def fused_grid_msg(
+    out: FusionOutput,
+    region: str,
+    seq: int,
+    tracking: str,
+    inputs: list[models.InputRef] | None = None,
+    encoding: str = "float32",
+    tile: tuple[float, float, float, float] | None = None,
+) -> models.FusedGrid:
     """``encoding``: a ``cp_schemas.grids.ENCODINGS`` name (``cp-fusion --grid-encoding``);
     ``tile``: the part of the grid the region owns (region sharding)."""
     s = out.spec
     quantization, compression = grids.ENCODINGS[encoding]
     return models.FusedGrid(
         header=region_header(region, out.t_ns, seq, out.station_ids, inputs, tile),
-        grid=grids.grid_from_array(out.probability.astype(np.float32), field="occupancy",
-                                   origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
-                                   stamp_ns=out.t_ns, quantization=quantization, compression=compression),
+        grid=grids.grid_from_array(
+            out.probability.astype(np.float32),
+            field="occupancy",
+            origin_x=s.origin_x,
+            origin_y=s.origin_y,
+            resolution=s.resolution,
+            stamp_ns=out.t_ns,
+            quantization=quantization,
+            compression=compression,
+        ),
         tracking=tracking,
     )
 
 
-def uncertainty_msg(out: FusionOutput, region: str, seq: int, band: float,
-                    encoding: str = "float32", tile: tuple[float, float, float, float] | None = None) -> models.UncertaintyMap:
+def uncertainty_msg(
+    out: FusionOutput,
+    region: str,
+    seq: int,
+    band: float,
+    encoding: str = "float32",
+    tile: tuple[float, float, float, float] | None = None,
+) -> models.UncertaintyMap:
     """The 0/1 uncertain mask; compressed when the fused grid's ``encoding`` is."""
     s = out.spec
     return models.UncertaintyMap(
         header=region_header(region, out.t_ns, seq, out.station_ids, tile=tile),
-        grid=grids.grid_from_array(out.uncertain.astype(np.uint8), field="uncertain",
-                                   origin_x=s.origin_x, origin_y=s.origin_y, resolution=s.resolution,
-                                   stamp_ns=out.t_ns, compression=grids.ENCODINGS[encoding][1]),
-        band=band, uncertain_fraction=float(out.uncertain_fraction),
+        grid=grids.grid_from_array(
+            out.uncertain.astype(np.uint8),
+            field="uncertain",
+            origin_x=s.origin_x,
+            origin_y=s.origin_y,
+            resolution=s.resolution,
+            stamp_ns=out.t_ns,
+            compression=grids.ENCODINGS[encoding][1],
+        ),
+        band=band,
+        uncertain_fraction=float(out.uncertain_fraction),
     )
 
 
@@ -131,5 +180,4 @@ def static_map(spec: GridSpec, occluders: list[models.Occluder]) -> np.ndarray:
 
 def grid_spec_for(center_x: float, center_y: float, size: int, resolution: float) -> GridSpec:
     half = size * resolution / 2.0
-    return GridSpec(origin_x=center_x - half, origin_y=center_y - half, resolution=resolution,
-                    width=size, height=size)
+    return GridSpec(origin_x=center_x - half, origin_y=center_y - half, resolution=resolution, width=size, height=size)

@@ -37,24 +37,43 @@ CAPPED = f"station_cap:{STATION_FIELD}"
 
 def add_admission_arguments(p: argparse.ArgumentParser, d: Any) -> None:
     """cp-fusion's admission flags (``d``: the ServerConfig defaults)."""
-    p.add_argument("--max-future-ms", type=float, default=d.max_future_ms,
-                   help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)")
-    p.add_argument("--admit", default=d.admit, metavar="alive|any|ids:1,2",
-                   help="which stations may have state: alive = those with a liveliness token (cp-agent "
-                        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)")
-    p.add_argument("--max-stations", type=int, default=d.max_stations,
-                   help="at most this many stations have state at once; more are rejected (station_cap)")
-    p.add_argument("--evict-after-s", type=float, default=d.evict_after_s,
-                   help="drop the state of a station silent for this long")
+    p.add_argument(
+        "--max-future-ms",
+        type=float,
+        default=d.max_future_ms,
+        help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)",
+    )
+    p.add_argument(
+        "--admit",
+        default=d.admit,
+        metavar="alive|any|ids:1,2",
+        help="which stations may have state: alive = those with a liveliness token (cp-agent "
+        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)",
+    )
+    p.add_argument(
+        "--max-stations",
+        type=int,
+        default=d.max_stations,
+        help="at most this many stations have state at once; more are rejected (station_cap)",
+    )
+    p.add_argument(
+        "--evict-after-s", type=float, default=d.evict_after_s, help="drop the state of a station silent for this long"
+    )
 
 
 def policy_for(cfg: Any) -> AdmissionPolicy:
     """The policy of a ServerConfig. --follow redoes recorded steps: no clock window and no
     liveliness (a replay has none). Raises ValueError on a bad --admit."""
     mode, allow = parse_admit(cfg.admit)
-    return AdmissionPolicy(max_age_ns=int(cfg.max_age_ms * 1e6), max_future_ns=int(cfg.max_future_ms * 1e6),
-                           mode="any" if cfg.follow else mode, allow=allow, max_stations=cfg.max_stations,
-                           evict_after_s=cfg.evict_after_s, check_stamps=cfg.follow is None)
+    return AdmissionPolicy(
+        max_age_ns=int(cfg.max_age_ms * 1e6),
+        max_future_ns=int(cfg.max_future_ms * 1e6),
+        mode="any" if cfg.follow else mode,
+        allow=allow,
+        max_stations=cfg.max_stations,
+        evict_after_s=cfg.evict_after_s,
+        check_stamps=cfg.follow is None,
+    )
 
 
 def merged_drops(inboxes: list[Any]) -> dict[str, int]:

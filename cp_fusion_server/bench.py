@@ -84,7 +84,15 @@ def synthetic_scene(
     yaw = rng.uniform(-math.pi, math.pi, n_world)
     speed = rng.uniform(0, 12, n_world)
     world = np.column_stack(
-        [xy, speed * np.cos(yaw), speed * np.sin(yaw), yaw, np.full(n_world, 4.5), np.full(n_world, 1.8), np.ones(n_world)]
+        [
+            xy,
+            speed * np.cos(yaw),
+            speed * np.sin(yaw),
+            yaw,
+            np.full(n_world, 4.5),
+            np.full(n_world, 1.8),
+            np.ones(n_world),
+        ]
     )
     agents = []
     for k in range(n_agents):
@@ -121,8 +129,20 @@ def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
         o[:, 1] += o[:, 3] * dt_s
         out.append(
             AgentInput(
-                a.station_id, a.t_ns + int(dt_s * 1e9), a.x + a.vx * dt_s, a.y + a.vy * dt_s, a.yaw, a.vx, a.vy,
-                a.yaw_rate, a.pos_std, a.yaw_std, a.length, a.width, a.sensors, o,
+                a.station_id,
+                a.t_ns + int(dt_s * 1e9),
+                a.x + a.vx * dt_s,
+                a.y + a.vy * dt_s,
+                a.yaw,
+                a.vx,
+                a.vy,
+                a.yaw_rate,
+                a.pos_std,
+                a.yaw_std,
+                a.length,
+                a.width,
+                a.sensors,
+                o,
             )
         )
     return out
@@ -211,7 +231,9 @@ def compare_reference(seed: int = 0) -> dict[str, float]:
     lab = view.full_labels(spec)
     # free space is comparable; the core also marks claimed (possibly hidden) footprints occupied
     union = (ref == VISIBLE_FREE) | (lab == VISIBLE_FREE)
-    agree = float(np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(int(np.count_nonzero(union)), 1))
+    agree = float(
+        np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(int(np.count_nonzero(union)), 1)
+    )
     return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "visible_agreement": agree}
 
 
@@ -225,8 +247,14 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grids", type=int, nargs="*", default=[250, 500, 1000])
     p.add_argument("--mode", choices=["reset", "predict"], default="reset")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, nargs="*", default=[], help="also time with these thread counts "
-                   "(core.parallel + numpy/BLAS/OpenCV), each in a child process, and print the speed-ups")
+    p.add_argument(
+        "--threads",
+        type=int,
+        nargs="*",
+        default=[],
+        help="also time with these thread counts "
+        "(core.parallel + numpy/BLAS/OpenCV), each in a child process, and print the speed-ups",
+    )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
 
@@ -237,11 +265,14 @@ def _run_fusion(args: argparse.Namespace) -> int:
     cv2.setNumThreads(threads)
     steps = args.steps or (3 if args.quick else 10)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), tracking={args.mode}, "
-          f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
-          f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs")
-    head = (f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS)
-            + f" {'total':>9} {'median':>9} {'cpu':>9}")
+    print(
+        f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), tracking={args.mode}, "
+        f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
+        f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs"
+    )
+    head = (
+        f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS) + f" {'total':>9} {'median':>9} {'cpu':>9}"
+    )
     print(head)
     print("-" * len(head))
     results = {}
@@ -251,8 +282,12 @@ def _run_fusion(args: argparse.Namespace) -> int:
                 continue
             r = time_fusion(k, n, steps, args.seed, args.mode)
             results[(k, n)] = r
-            print(f"{k:>6} {f'{n}x{n}':>9} " + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
-                  + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}", flush=True)
+            print(
+                f"{k:>6} {f'{n}x{n}':>9} "
+                + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
+                + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}",
+                flush=True,
+            )
     for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 50.0), ((100, 500), 100.0)):
         if (k, n) in results:
             ms = results[(k, n)]["total"] * 1e3
@@ -261,9 +296,11 @@ def _run_fusion(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
         return 0
     pairs = compare_pair_tables(args.seed)
-    print(f"agent-vs-agent table of check 2.2, 100 agents on 500² (dense): per-pair expansion (the previous way) "
-          f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
-          f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}")
+    print(
+        f"agent-vs-agent table of check 2.2, 100 agents on 500² (dense): per-pair expansion (the previous way) "
+        f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
+        f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}"
+    )
     ref = compare_reference(args.seed)
     print(
         f"reference (per-ray Bresenham, pure Python), 1 agent, 50 m, 30 objects: {ref['reference_s'] * 1e3:.1f} ms; "
@@ -279,8 +316,22 @@ def _run_threads(args: argparse.Namespace) -> int:
     totals: dict[int, dict] = {}
     for n in counts:
         with tempfile.NamedTemporaryFile(suffix=".json") as f:
-            argv = [sys.executable, "-m", "cp_fusion_server.bench", "fusion", "--json", f.name, "--mode", args.mode,
-                    "--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
+            argv = [
+                sys.executable,
+                "-m",
+                "cp_fusion_server.bench",
+                "fusion",
+                "--json",
+                f.name,
+                "--mode",
+                args.mode,
+                "--seed",
+                str(args.seed),
+                "--agents",
+                *map(str, args.agents),
+                "--grids",
+                *map(str, args.grids),
+            ]
             argv += ["--quick"] if args.quick else []
             argv += ["--steps", str(args.steps)] if args.steps else []
             env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
@@ -293,8 +344,10 @@ def _run_threads(args: argparse.Namespace) -> int:
         for case, r in totals[n].items():
             base = totals[1][case]
             k, g = case.split(",")
-            print(f"  {k:>4} agents on {g}²: {base['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
-                  f"(x{base['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)")
+            print(
+                f"  {k:>4} agents on {g}²: {base['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
+                f"(x{base['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)"
+            )
     return 0
 
 
@@ -322,8 +375,13 @@ def compare_pair_tables(seed: int = 0) -> dict:
         (mine,) = _cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
         t_core = min(t_core, time.perf_counter() - t0)
     pairs = int(n_f[cell[is_o]].sum())
-    return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "pairs": pairs,
-            "identical": bool(np.array_equal(ref, mine))}
+    return {
+        "reference_s": t_ref,
+        "core_s": t_core,
+        "speedup": t_ref / t_core,
+        "pairs": pairs,
+        "identical": bool(np.array_equal(ref, mine)),
+    }
 
 
 SUBCOMMANDS: dict[str, Subcommand] = {

@@ -42,6 +42,7 @@ import numpy as np
 
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
+from cp_schemas.errors import Unavailable
 from cp_schemas.geometry import tiles
 
 SCENARIO = "e2e"
@@ -60,20 +61,28 @@ def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict
     out = []
     for sid in ids:
         hx, hy = rng.uniform([xmin + 10, ymin + 10], [xmax - 10, ymax - 10])
-        cars = [models.PerceivedObject(object_id=k, x=float(np.clip(hx + dx, xmin, xmax)),
-                                       y=float(np.clip(hy + dy, ymin, ymax)), yaw=float(yaw))
-                for k, (dx, dy, yaw) in enumerate(rng.uniform([-40, -40, -3], [40, 40, 3], (PARKED_CARS, 3)))]
-        cpm = models.CPM(header=models.Header(station_id=sid, generation_time_ns=0, seq=0),
-                         originating_vehicle=models.OriginatingVehicle(x=hx, y=hy, x_std=0.2, y_std=0.2, yaw_std=0.02),
-                         sensors=[models.SensorInfo(fov_deg=360.0, range_m=SENSOR_RANGE_M)], objects=cars)
+        cars = [
+            models.PerceivedObject(
+                object_id=k,
+                x=float(np.clip(hx + dx, xmin, xmax)),
+                y=float(np.clip(hy + dy, ymin, ymax)),
+                yaw=float(yaw),
+            )
+            for k, (dx, dy, yaw) in enumerate(rng.uniform([-40, -40, -3], [40, 40, 3], (PARKED_CARS, 3)))
+        ]
+        cpm = models.CPM(
+            header=models.Header(station_id=sid, generation_time_ns=0, seq=0),
+            originating_vehicle=models.OriginatingVehicle(x=hx, y=hy, x_std=0.2, y_std=0.2, yaw_std=0.02),
+            sensors=[models.SensorInfo(fov_deg=360.0, range_m=SENSOR_RANGE_M)],
+            objects=cars,
+        )
         d = json.loads(codec.encode(cpm))
         d["_home"] = (hx, hy, rng.uniform(0, 2 * math.pi))
         out.append(d)
     return out
 
 
-def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, extent: tiles.Tile,
-               seed: int) -> None:
+def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, extent: tiles.Tile, seed: int) -> None:
     """n agents on one session, each at ``hz``, staggered, on the zone-routed key of their position;
     prints {sent, bytes, zones: {"ix_iy": count}} as JSON at the end."""
     import pydantic_core
@@ -94,8 +103,13 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
             hx, hy, phase = d["_home"]
             a = phase + speed / radius * k * period
             ov = d["originating_vehicle"]
-            ov.update(x=hx + radius * math.cos(a), y=hy + radius * math.sin(a), yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
-                      vx=-speed * math.sin(a), vy=speed * math.cos(a))
+            ov.update(
+                x=hx + radius * math.cos(a),
+                y=hy + radius * math.sin(a),
+                yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
+                vx=-speed * math.sin(a),
+                vy=speed * math.cos(a),
+            )
             d["header"].update(seq=k, generation_time_ns=time.time_ns())
             payload = pydantic_core.to_json({kk: v for kk, v in d.items() if kk != "_home"})
             zone = keys.zone_of(ov["x"], ov["y"], ZONE_M)
@@ -158,8 +172,17 @@ def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
     return tiles.split(extent, nx, ny)
 
 
-def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_m: float, resolution: float,
-             hz: float = 10.0, seed: int = 1, log_dir: Path | None = None) -> CaseResult:
+def run_case(
+    n_agents: int,
+    n_shards: int,
+    seconds: float,
+    warmup_s: float,
+    map_m: float,
+    resolution: float,
+    hz: float = 10.0,
+    seed: int = 1,
+    log_dir: Path | None = None,
+) -> CaseResult:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     bus_flags = ["--mode", "client", "--connect", endpoint, "--scenario", SCENARIO, "--log-level", "WARNING"]
@@ -179,9 +202,25 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
         total_s = warmup_s + seconds
         res.publish_s = total_s
         for k, tile in enumerate(shard_tiles(extent, n_shards)):
-            start(f"fusion{k}", str(BINDIR / "cp-fusion"), *bus_flags, "--region", f"shard{k}",
-                  "--tile", ",".join(f"{v:g}" for v in tile), "--overlap-m", f"{OVERLAP_M:g}", "--zone-m", f"{ZONE_M:g}",
-                  "--resolution", f"{resolution:g}", "--clock", "wall", "--status-every", "1000")
+            start(
+                f"fusion{k}",
+                str(BINDIR / "cp-fusion"),
+                *bus_flags,
+                "--region",
+                f"shard{k}",
+                "--tile",
+                ",".join(f"{v:g}" for v in tile),
+                "--overlap-m",
+                f"{OVERLAP_M:g}",
+                "--zone-m",
+                f"{ZONE_M:g}",
+                "--resolution",
+                f"{resolution:g}",
+                "--clock",
+                "wall",
+                "--status-every",
+                "1000",
+            )
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             grid_in = bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000, decode=False)
             unc_in = bus.subscribe(keys.all_of(SCENARIO, "uncertainty"), maxsize=100000, decode=False)
@@ -193,9 +232,21 @@ def run_case(n_agents: int, n_shards: int, seconds: float, warmup_s: float, map_
             half = (n_agents + 1) // 2
             for k, (first, n) in enumerate([(1, half), (1 + half, n_agents - half)]):
                 if n:
-                    start(f"agents{k}", sys.executable, "-m", "cp_fusion_server.bench_e2e", "--publisher", endpoint,
-                          str(first), str(n), str(hz), str(total_s), json.dumps(extent), str(seed),
-                          stdout=subprocess.PIPE)
+                    start(
+                        f"agents{k}",
+                        sys.executable,
+                        "-m",
+                        "cp_fusion_server.bench_e2e",
+                        "--publisher",
+                        endpoint,
+                        str(first),
+                        str(n),
+                        str(hz),
+                        str(total_s),
+                        json.dumps(extent),
+                        str(seed),
+                        stdout=subprocess.PIPE,
+                    )
             t_start = time.monotonic()
             time.sleep(1.2 + warmup_s)  # sessions open (1 s), then the warm-up
             cpu0 = {name: _cpu_s(p.pid) for name, p in procs.items()}
@@ -255,8 +306,11 @@ def _collect_grids(grid_in, res: CaseResult, until_ns: int, log_dir: Path) -> No
         res.out_bytes += len(r.payload)
         gens = [i.generation_time_ns for i in g.header.inputs]
         if gens:
-            res.grids.append(GridSeen(g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6,
-                                      (r.recv_ns - min(gens)) / 1e6, len(gens)))
+            res.grids.append(
+                GridSeen(
+                    g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6, (r.recv_ns - min(gens)) / 1e6, len(gens)
+                )
+            )
 
 
 def _collect_reports(res: CaseResult, until_ns: int) -> None:
@@ -300,7 +354,7 @@ def _wait_port(port: int) -> None:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.05)
-    raise SystemExit(f"cp-bench e2e: router did not listen on port {port}")
+    raise Unavailable(f"router did not listen on port {port}")
 
 
 # --- report -------------------------------------------------------------------------------------
@@ -324,15 +378,23 @@ def summarize(res: CaseResult) -> dict:
     delivered = sum(res.received.values())
     mean_cpm = res.cpm_bytes / res.sent if res.sent else 0.0
     return {
-        "agents": res.agents, "shards": res.shards, "grids": len(res.grids),
+        "agents": res.agents,
+        "shards": res.shards,
+        "grids": len(res.grids),
         "grid_hz_per_shard": len(res.grids) / res.seconds / res.shards if res.seconds else 0.0,
-        "newest_p50_ms": _pct(newest, 50), "newest_p99_ms": _pct(newest, 99),
-        "oldest_p50_ms": _pct(oldest, 50), "oldest_p99_ms": _pct(oldest, 99),
-        "jitter_p99_ms": j99, "jitter_max_ms": jmax,
+        "newest_p50_ms": _pct(newest, 50),
+        "newest_p99_ms": _pct(newest, 99),
+        "oldest_p50_ms": _pct(oldest, 50),
+        "oldest_p99_ms": _pct(oldest, 99),
+        "jitter_p99_ms": j99,
+        "jitter_max_ms": jmax,
         "cpm_kB_s": res.cpm_bytes / res.publish_s / 1e3 if res.publish_s else 0.0,
         "delivered_kB_s": mean_cpm * delivered / res.publish_s / 1e3 if res.publish_s else 0.0,
         "out_kB_s": res.out_bytes / res.seconds / 1e3 if res.seconds else 0.0,
-        "sent": res.sent, "received": dict(res.received), "rejected": dict(res.rejected), "stale": dict(res.stale),
+        "sent": res.sent,
+        "received": dict(res.received),
+        "rejected": dict(res.rejected),
+        "stale": dict(res.stale),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
     }
 
@@ -346,17 +408,23 @@ def print_row(s: dict, res: CaseResult) -> None:
     cpu = s["cpu"]
     fusion = [v for k, v in cpu.items() if k.startswith("fusion")]
     agents = [v for k, v in cpu.items() if k.startswith("agents")]
-    print(f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} | {s['newest_p50_ms']:.0f} | "
-          f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
-          f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
-          f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
-          f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
-          f"{sum(s['stale'].values())} |", flush=True)
+    print(
+        f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} | {s['newest_p50_ms']:.0f} | "
+        f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
+        f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
+        f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
+        f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
+        f"{sum(s['stale'].values())} |",
+        flush=True,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="cp-bench e2e", description=__doc__.split("\n\n")[1],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="cp-bench e2e",
+        description=__doc__.split("\n\n")[1],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--agents", type=int, nargs="+", default=[10, 100, 500])
     p.add_argument("--shards", type=int, nargs="+", default=[1, 2, 4], choices=[1, 2, 4])
     p.add_argument("--seconds", type=float, default=10.0, help="measured seconds per case")
@@ -365,12 +433,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=float, default=0.5, help="grid cell, metres")
     p.add_argument("--json", type=Path, default=None, help="also write every case's figures here")
     a = p.parse_args(argv)
-    print(f"== cp-bench e2e: {a.map_m:g} m map, {a.resolution:g} m cells, 10 Hz agents, tiles grown by "
-          f"{OVERLAP_M:g} m, zones of {ZONE_M:g} m, {a.seconds:g} s measured after {a.warmup:g} s; load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs ==")
-    print("| agents | shards | grids/s per shard | newest CPM age p50 ms | p99 ms | oldest CPM age p99 ms | "
-          "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
-          "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |")
+    print(
+        f"== cp-bench e2e: {a.map_m:g} m map, {a.resolution:g} m cells, 10 Hz agents, tiles grown by "
+        f"{OVERLAP_M:g} m, zones of {ZONE_M:g} m, {a.seconds:g} s measured after {a.warmup:g} s; load average "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs =="
+    )
+    print(
+        "| agents | shards | grids/s per shard | newest CPM age p50 ms | p99 ms | oldest CPM age p99 ms | "
+        "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
+        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |"
+    )
     print("|" + "---|" * 15)
     out = []
     for n in a.agents:
@@ -387,7 +459,14 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
-        _publisher(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6]),
-                   tuple(json.loads(sys.argv[7])), int(sys.argv[8]))
+        _publisher(
+            sys.argv[2],
+            int(sys.argv[3]),
+            int(sys.argv[4]),
+            float(sys.argv[5]),
+            float(sys.argv[6]),
+            tuple(json.loads(sys.argv[7])),
+            int(sys.argv[8]),
+        )
     else:
         raise SystemExit(main())

@@ -35,12 +35,24 @@ class ServerConfig(BaseModel):
     grid_size: int = Field(400, ge=8, le=4096)
     resolution: float = Field(0.5, gt=0.0, le=10.0)
     tile: tuple[float, float, float, float] | None = Field(
-        None, description="xmin, ymin, xmax, ymax: the part of the map this server owns (instead of "
-        "center/grid_size); its grid is the tile grown by overlap_m on every side")
-    overlap_m: float = Field(0.0, ge=0.0, le=1000.0, description="margin round the tile: at least the "
-                             "agents' sensor range, so cells in the tile see every agent that sees them")
-    zone_m: float = Field(0.0, ge=0.0, le=10000.0, description="with a tile: subscribe only to the CPM zones "
-                          "(cp-agent --zone-m, same value) that meet the tile grown by overlap_m")
+        None,
+        description="xmin, ymin, xmax, ymax: the part of the map this server owns (instead of "
+        "center/grid_size); its grid is the tile grown by overlap_m on every side",
+    )
+    overlap_m: float = Field(
+        0.0,
+        ge=0.0,
+        le=1000.0,
+        description="margin round the tile: at least the "
+        "agents' sensor range, so cells in the tile see every agent that sees them",
+    )
+    zone_m: float = Field(
+        0.0,
+        ge=0.0,
+        le=10000.0,
+        description="with a tile: subscribe only to the CPM zones "
+        "(cp-agent --zone-m, same value) that meet the tile grown by overlap_m",
+    )
     period_ms: float = Field(100.0, ge=5.0, le=10000.0)
     max_age_ms: float = Field(500.0, gt=0.0, description="CPMs older than this at fusion time are stale")
     max_future_ms: float = Field(500.0, ge=0.0, description="CPMs stamped further ahead are rejected")
@@ -51,8 +63,11 @@ class ServerConfig(BaseModel):
     static_map: str = Field("none", description="none | truth | a SUMO .poly.xml or GeoJSON file of occluders")
     static_map_sha256: str | None = Field(None, description="--static-map FILE: the file's hash (checked on reproduce)")
     tracking: Literal["reset", "predict"] = "reset"
-    latency_compensation: bool = Field(True, description="move objects and poses to fusion time (CPMs are "
-                                       "always older than it: link delay plus the period's phase)")
+    latency_compensation: bool = Field(
+        True,
+        description="move objects and poses to fusion time (CPMs are "
+        "always older than it: link delay plus the period's phase)",
+    )
     trust_weighting: bool = False
     dilation_m: float = Field(0.0, ge=0.0, le=5.0)
     uncertainty_band: float = Field(0.1, ge=0.0, le=0.5)
@@ -64,17 +79,23 @@ class ServerConfig(BaseModel):
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
-    evidence: EvidenceModel = Field(default_factory=SoftEvidence, description="step 3's evidence model "
-                                    "(a calibrated one carries its whole table and the table's hash)")
+    evidence: EvidenceModel = Field(
+        default_factory=SoftEvidence,
+        description="step 3's evidence model (a calibrated one carries its whole table and the table's hash)",
+    )
     registration: bool = False
     cooperative_localization: bool = False
     seed: int = 0
     grid_encoding: Literal["float32", "float32+zstd", "u8", "u8+zstd"] = Field(
-        "u8+zstd", description="fused grid on the wire: float32 or uint8 probability (|error| <= 1/508), "
-        "zstd-compressed or not (cp_schemas.grids)")
+        "u8+zstd",
+        description="fused grid on the wire: float32 or uint8 probability (|error| <= 1/508), "
+        "zstd-compressed or not (cp_schemas.grids)",
+    )
     duration_s: float = 0.0
-    follow: str | None = Field(None, description="step on another region's grids (replay): redo each "
-                               "recorded step with exactly the CPMs it names")
+    follow: str | None = Field(
+        None,
+        description="step on another region's grids (replay): redo each recorded step with exactly the CPMs it names",
+    )
 
     def grid_spec(self):
         if self.tile is None:

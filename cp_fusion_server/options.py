@@ -51,8 +51,11 @@ def evidence_from_args(args: argparse.Namespace) -> BinaryEvidence | SoftEvidenc
     if args.evidence == "calibrated":
         if args.evidence_table is None:
             raise ValueError("--evidence calibrated needs --evidence-table FILE (cp-eval --calibrate FILE makes one)")
-        return CalibratedEvidence(table=load_evidence_table(args.evidence_table), free=args.calibrated_free,
-                                  occupied_prior=args.occupied_prior == "on")
+        return CalibratedEvidence(
+            table=load_evidence_table(args.evidence_table),
+            free=args.calibrated_free,
+            occupied_prior=args.occupied_prior == "on",
+        )
     if args.evidence_table is not None:
         raise ValueError("--evidence-table is used by --evidence calibrated only")
     if args.evidence == "soft":

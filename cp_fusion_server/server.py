@@ -56,7 +56,10 @@ class FusionServer:
         self.cfg = cfg
         self.bus = bus
         self.log = log
-        self.core = FusionCore(cfg.fusion_config(), static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid))
+        self.core = FusionCore(
+            cfg.fusion_config(),
+            static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid),
+        )
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
         self.admission = Admission(policy_for(cfg))
@@ -66,8 +69,12 @@ class FusionServer:
         self.static_loaded = cfg.static_map != "truth"
         s = cfg.scenario
         # bounded by items and bytes, fair between stations, oversize CPMs dropped uncopied
-        self.cpms = bus.subscribe(tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m), maxsize=20000,
-                                  max_bytes=64 * 2**20, max_item_bytes=codec.MAX_PAYLOAD_BYTES[models.CPM])
+        self.cpms = bus.subscribe(
+            tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m),
+            maxsize=20000,
+            max_bytes=64 * 2**20,
+            max_item_bytes=codec.MAX_PAYLOAD_BYTES[models.CPM],
+        )
         self.intake_budget_s = min(0.25 * cfg.period_ms / 1000.0, 0.05)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
         self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
@@ -202,8 +209,9 @@ class FusionServer:
         grid = adapters.static_map(self.core.spec, gt.occluders)
         self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid)
         self.static_loaded = True
-        self.log.info("static occluder map from ground truth: %d polygons, %d cells", len(gt.occluders),
-                      int(grid.sum()))
+        self.log.info(
+            "static occluder map from ground truth: %d polygons, %d cells", len(gt.occluders), int(grid.sum())
+        )
 
     # -- one period ----------------------------------------------------------------
     def step(self) -> models.ReliabilityReport | None:
@@ -251,8 +259,9 @@ class FusionServer:
             done += 1
         return done
 
-    def _step_and_publish(self, now: int, inputs: list, used: list[models.CPM],
-                          ages: dict[int, float]) -> models.ReliabilityReport:
+    def _step_and_publish(
+        self, now: int, inputs: list, used: list[models.CPM], ages: dict[int, float]
+    ) -> models.ReliabilityReport:
         t0 = time.perf_counter()
         out = self.core.step(now, inputs)
         self.seq += 1
@@ -294,84 +303,167 @@ class FusionServer:
         """A report with no grid behind it: a failed step still says so on the bus."""
         self.seq += 1
         self._refresh_health()
-        report = models.ReliabilityReport(header=adapters.region_header(self.cfg.region, now, self.seq, []),
-                                          inputs=self.health.model_copy(deep=True), config_json=self.config_json)
+        report = models.ReliabilityReport(
+            header=adapters.region_header(self.cfg.region, now, self.seq, []),
+            inputs=self.health.model_copy(deep=True),
+            config_json=self.config_json,
+        )
         self.bus.publish(self.k_rel, report, large=True)
 
     def status(self) -> str:
         ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
         rej = sum(self.health.rejected.values())
-        return (f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
-                f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
-                f"stale={self.health.stale} evicted={self.health.evicted} "
-                f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
-                f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
-                f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms")
+        return (
+            f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
+            f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
+            f"stale={self.health.stale} evicted={self.health.evicted} "
+            f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
+            f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
+            f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms"
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = cli.parser("cp-fusion", "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) "
-                   "and publish the grid, the uncertainty map and the reliability report.")
+    p = cli.parser(
+        "cp-fusion",
+        "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) "
+        "and publish the grid, the uncertainty map and the reliability report.",
+    )
     d = ServerConfig()
     p.add_argument("--region", default=d.region, help="region name (several servers can split an area)")
-    p.add_argument("--center", default=f"{d.center_x:g},{d.center_y:g}", metavar="X,Y",
-                   help="centre of the region's square grid, map metres")
+    p.add_argument(
+        "--center",
+        default=f"{d.center_x:g},{d.center_y:g}",
+        metavar="X,Y",
+        help="centre of the region's square grid, map metres",
+    )
     p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
-    p.add_argument("--tile", default=None, metavar="XMIN,YMIN,XMAX,YMAX",
-                   help="own this rectangle of the map instead of --center/--grid-size (region sharding)")
-    p.add_argument("--overlap-m", type=float, default=d.overlap_m,
-                   help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)")
-    p.add_argument("--zone-m", type=float, default=d.zone_m,
-                   help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile")
+    p.add_argument(
+        "--tile",
+        default=None,
+        metavar="XMIN,YMIN,XMAX,YMAX",
+        help="own this rectangle of the map instead of --center/--grid-size (region sharding)",
+    )
+    p.add_argument(
+        "--overlap-m",
+        type=float,
+        default=d.overlap_m,
+        help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)",
+    )
+    p.add_argument(
+        "--zone-m",
+        type=float,
+        default=d.zone_m,
+        help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile",
+    )
     p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
     p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
     p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
     add_admission_arguments(p, d)
-    p.add_argument("--clock", choices=["auto", "wall", "sim"], default=d.clock,
-                   help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present")
-    p.add_argument("--static-map", default=d.static_map, metavar="none|truth|FILE",
-                   help="static occluder map: none, the occluder polygons of the simulator's ground truth, or a "
-                        "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config")
-    p.add_argument("--tracking", choices=["reset", "predict"], default=d.tracking,
-                   help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay")
-    p.add_argument("--latency-compensation", action=argparse.BooleanOptionalAction, default=d.latency_compensation,
-                   help="move objects and poses forward to fusion time by their age")
+    p.add_argument(
+        "--clock",
+        choices=["auto", "wall", "sim"],
+        default=d.clock,
+        help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present",
+    )
+    p.add_argument(
+        "--static-map",
+        default=d.static_map,
+        metavar="none|truth|FILE",
+        help="static occluder map: none, the occluder polygons of the simulator's ground truth, or a "
+        "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config",
+    )
+    p.add_argument(
+        "--tracking",
+        choices=["reset", "predict"],
+        default=d.tracking,
+        help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay",
+    )
+    p.add_argument(
+        "--latency-compensation",
+        action=argparse.BooleanOptionalAction,
+        default=d.latency_compensation,
+        help="move objects and poses forward to fusion time by their age",
+    )
     p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
     p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
     p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
-    p.add_argument("--cov-threshold-m", type=float, default=d.cov_threshold_m,
-                   help="localization 1-sigma above this is unreliable")
+    p.add_argument(
+        "--cov-threshold-m", type=float, default=d.cov_threshold_m, help="localization 1-sigma above this is unreliable"
+    )
     p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
     p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
-    p.add_argument("--motion-model", choices=["paper", "centre"], default=d.motion_model,
-                   help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
-                        "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)")
-    p.add_argument("--evidence", choices=["binary", "soft", "calibrated"], default=d.evidence.kind,
-                   help="evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
-                        "the agent's localization sigma), calibrated (measured likelihoods, needs --evidence-table)")
-    p.add_argument("--evidence-table", type=Path, default=None, metavar="FILE",
-                   help="calibrated evidence: the table cp-eval --calibrate wrote (its hash goes into the config)")
-    p.add_argument("--soft-sigma-scale", type=float, default=SoftEvidence().sigma_scale,
-                   help="soft evidence: multiplies the filter's sigma before blurring")
-    p.add_argument("--calibrated-free", choices=["pooled", "graded"], default="pooled",
-                   help="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims")
-    p.add_argument("--occupied-prior", choices=["on", "off"], default="on",
-                   help="calibrated evidence: add the table's measured occupancy prior inside the joint FoV")
-    p.add_argument("--registration", action="store_true",
-                   help="register each agent's view to the others' within its localization uncertainty")
-    p.add_argument("--cooperative-localization", action="store_true",
-                   help="fuse each agent's position with the other agents' detections of it")
+    p.add_argument(
+        "--motion-model",
+        choices=["paper", "centre"],
+        default=d.motion_model,
+        help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
+        "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)",
+    )
+    p.add_argument(
+        "--evidence",
+        choices=["binary", "soft", "calibrated"],
+        default=d.evidence.kind,
+        help="evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
+        "the agent's localization sigma), calibrated (measured likelihoods, needs --evidence-table)",
+    )
+    p.add_argument(
+        "--evidence-table",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="calibrated evidence: the table cp-eval --calibrate wrote (its hash goes into the config)",
+    )
+    p.add_argument(
+        "--soft-sigma-scale",
+        type=float,
+        default=SoftEvidence().sigma_scale,
+        help="soft evidence: multiplies the filter's sigma before blurring",
+    )
+    p.add_argument(
+        "--calibrated-free",
+        choices=["pooled", "graded"],
+        default="pooled",
+        help="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims",
+    )
+    p.add_argument(
+        "--occupied-prior",
+        choices=["on", "off"],
+        default="on",
+        help="calibrated evidence: add the table's measured occupancy prior inside the joint FoV",
+    )
+    p.add_argument(
+        "--registration",
+        action="store_true",
+        help="register each agent's view to the others' within its localization uncertainty",
+    )
+    p.add_argument(
+        "--cooperative-localization",
+        action="store_true",
+        help="fuse each agent's position with the other agents' detections of it",
+    )
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--grid-encoding", choices=["float32", "float32+zstd", "u8", "u8+zstd"],
-                   default=d.grid_encoding,
-                   help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
-                        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)")
+    p.add_argument(
+        "--grid-encoding",
+        choices=["float32", "float32+zstd", "u8", "u8+zstd"],
+        default=d.grid_encoding,
+        help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
+        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)",
+    )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
-    p.add_argument("--settings", type=Path, default=None,
-                   help="JSON file of ServerConfig fields (flags given explicitly still apply on top)")
-    p.add_argument("--follow", default=None, metavar="REGION",
-                   help="instead of a timer, step on REGION's grids as they arrive (from cp-replay of a "
-                        "log): each step redone with exactly the CPMs it names; publish under --region")
+    p.add_argument(
+        "--settings",
+        type=Path,
+        default=None,
+        help="JSON file of ServerConfig fields (flags given explicitly still apply on top)",
+    )
+    p.add_argument(
+        "--follow",
+        default=None,
+        metavar="REGION",
+        help="instead of a timer, step on REGION's grids as they arrive (from cp-replay of a "
+        "log): each step redone with exactly the CPMs it names; publish under --region",
+    )
     p.add_argument("--status-every", type=float, default=5.0)
     return p
 
@@ -385,18 +477,41 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     except ValueError:
         raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
     tile = tiles.parse_tile(args.tile) if args.tile else None
-    flags = dict(scenario=args.scenario, region=args.region, center_x=cx, center_y=cy, grid_size=args.grid_size,
-                 tile=tile, overlap_m=args.overlap_m, zone_m=args.zone_m,
-                 resolution=args.resolution, period_ms=args.period_ms, max_age_ms=args.max_age_ms,
-                 max_future_ms=args.max_future_ms, admit=args.admit, max_stations=args.max_stations,
-                 evict_after_s=args.evict_after_s,
-                 clock=args.clock, static_map=args.static_map, tracking=args.tracking,
-                 latency_compensation=args.latency_compensation, trust_weighting=args.trust_weighting,
-                 dilation_m=args.dilation_m, uncertainty_band=args.uncertainty_band,
-                 cov_threshold_m=args.cov_threshold_m, p_hit=args.p_hit, p_false_alarm=args.p_false_alarm,
-                 motion_model=args.motion_model, evidence=evidence_from_args(args),
-                 registration=args.registration, cooperative_localization=args.cooperative_localization,
-                 seed=args.seed, grid_encoding=args.grid_encoding, duration_s=args.duration, follow=args.follow)
+    flags = dict(
+        scenario=args.scenario,
+        region=args.region,
+        center_x=cx,
+        center_y=cy,
+        grid_size=args.grid_size,
+        tile=tile,
+        overlap_m=args.overlap_m,
+        zone_m=args.zone_m,
+        resolution=args.resolution,
+        period_ms=args.period_ms,
+        max_age_ms=args.max_age_ms,
+        max_future_ms=args.max_future_ms,
+        admit=args.admit,
+        max_stations=args.max_stations,
+        evict_after_s=args.evict_after_s,
+        clock=args.clock,
+        static_map=args.static_map,
+        tracking=args.tracking,
+        latency_compensation=args.latency_compensation,
+        trust_weighting=args.trust_weighting,
+        dilation_m=args.dilation_m,
+        uncertainty_band=args.uncertainty_band,
+        cov_threshold_m=args.cov_threshold_m,
+        p_hit=args.p_hit,
+        p_false_alarm=args.p_false_alarm,
+        motion_model=args.motion_model,
+        evidence=evidence_from_args(args),
+        registration=args.registration,
+        cooperative_localization=args.cooperative_localization,
+        seed=args.seed,
+        grid_encoding=args.grid_encoding,
+        duration_s=args.duration,
+        follow=args.follow,
+    )
     if flags["static_map"] not in ("none", "truth"):
         from .static_maps import file_sha256
 
@@ -423,7 +538,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
         policy_for(cfg)
         cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
-        file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid)  # a bad --static-map FILE fails here, in one line
+        file_static_map(
+            cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid
+        )  # a bad --static-map FILE fails here, in one line
     except ValueError as err:
         cli.fail(log, f"invalid settings: {err}")
     if cfg.follow is not None and cfg.follow == cfg.region:
@@ -432,9 +549,20 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(bus_config_from_args(args)) as bus:
         server = FusionServer(cfg, bus, log)
         spec = server.core.spec
-        log.info("region %s: %dx%d cells of %.2f m, x %.1f..%.1f y %.1f..%.1f, period %.0f ms, max age %.0f ms, "
-                 "tracking %s", cfg.region, spec.width, spec.height, spec.resolution, spec.extent[0],
-                 spec.extent[2], spec.extent[1], spec.extent[3], cfg.period_ms, cfg.max_age_ms, cfg.tracking)
+        log.info(
+            "region %s: %dx%d cells of %.2f m, x %.1f..%.1f y %.1f..%.1f, period %.0f ms, max age %.0f ms, tracking %s",
+            cfg.region,
+            spec.width,
+            spec.height,
+            spec.resolution,
+            spec.extent[0],
+            spec.extent[2],
+            spec.extent[1],
+            spec.extent[3],
+            cfg.period_ms,
+            cfg.max_age_ms,
+            cfg.tracking,
+        )
         period = cfg.period_ms / 1000.0
         t0 = time.monotonic()
         last_status = t0

@@ -29,8 +29,12 @@ def sample_cpm(station_id: int, seq: int, n_objects: int = 30) -> models.CPM:
     return models.CPM(
         header=models.Header(station_id=station_id, generation_time_ns=time.time_ns(), seq=seq),
         originating_vehicle=models.OriginatingVehicle(x=1.0, y=2.0, vx=8.0, yaw=0.1, x_std=0.3, y_std=0.3),
-        objects=[models.PerceivedObject(object_id=i, x=10.0 + i, y=-5.0 + 0.3 * i, vx=4.0, vy=-1.0, yaw=0.2,
-                                        existence_confidence=0.9) for i in range(n_objects)],
+        objects=[
+            models.PerceivedObject(
+                object_id=i, x=10.0 + i, y=-5.0 + 0.3 * i, vx=4.0, vy=-1.0, yaw=0.2, existence_confidence=0.9
+            )
+            for i in range(n_objects)
+        ],
     )
 
 
@@ -53,8 +57,7 @@ def _free_port() -> int:
         return port
 
 
-def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int,
-               n_sessions: int = 0) -> None:
+def _publisher(endpoint: str, n_agents: int, hz: float, seconds: float, n_objects: int, n_sessions: int = 0) -> None:
     """Runs in its own process: n_agents publishers, each putting at ``hz``, staggered, over
     ``n_sessions`` Zenoh sessions (0: one per agent, as separate agent processes would)."""
     n_sessions = n_sessions or n_agents
@@ -86,8 +89,14 @@ routes are still settling and the first second's p50 is ~60 ms (measured), which
 not the steady state the latency target is about."""
 
 
-def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int = 30,
-                 n_sessions: int = 0, warmup_s: float = WARMUP_S) -> dict[str, float]:
+def latency_case(
+    n_agents: int,
+    seconds: float,
+    hz: float = 10.0,
+    n_objects: int = 30,
+    n_sessions: int = 0,
+    warmup_s: float = WARMUP_S,
+) -> dict[str, float]:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     bindir = os.path.dirname(sys.executable)
@@ -101,9 +110,20 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
             time.sleep(0.05)
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             inbox = bus.subscribe("cp/bench/cpm/*", maxsize=1_000_000, decode=False)
-            pub = subprocess.Popen([sys.executable, "-m", "cp_schemas.bench_bus", "--publisher", endpoint,
-                                    str(n_agents), str(hz), str(seconds + warmup_s), str(n_objects),
-                                    str(n_sessions)])
+            pub = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "cp_schemas.bench_bus",
+                    "--publisher",
+                    endpoint,
+                    str(n_agents),
+                    str(hz),
+                    str(seconds + warmup_s),
+                    str(n_objects),
+                    str(n_sessions),
+                ]
+            )
             pub.wait(timeout=seconds + warmup_s + 120)
             time.sleep(0.3)
             got = inbox.drain(max_items=10_000_000)
@@ -115,13 +135,18 @@ def latency_case(n_agents: int, seconds: float, hz: float = 10.0, n_objects: int
             (lat if m.header.seq >= first_tick else warm).append((r.recv_ns - m.header.generation_time_ns) / 1e6)
         a = np.array(lat)
         expected = (int((seconds + warmup_s) * hz) - first_tick) * n_agents
-        return {"agents": n_agents, "received": len(a), "expected": expected,
-                "warmup_received": len(warm), "warmup_p50_ms": float(np.percentile(warm, 50)) if warm else math.nan,
-                "warmup_p99_ms": float(np.percentile(warm, 99)) if warm else math.nan,
-                "p50_ms": float(np.percentile(a, 50)) if len(a) else math.nan,
-                "p99_ms": float(np.percentile(a, 99)) if len(a) else math.nan,
-                "max_ms": float(a.max()) if len(a) else math.nan,
-                "overflow": inbox.overflow}
+        return {
+            "agents": n_agents,
+            "received": len(a),
+            "expected": expected,
+            "warmup_received": len(warm),
+            "warmup_p50_ms": float(np.percentile(warm, 50)) if warm else math.nan,
+            "warmup_p99_ms": float(np.percentile(warm, 99)) if warm else math.nan,
+            "p50_ms": float(np.percentile(a, 50)) if len(a) else math.nan,
+            "p99_ms": float(np.percentile(a, 99)) if len(a) else math.nan,
+            "max_ms": float(a.max()) if len(a) else math.nan,
+            "overflow": inbox.overflow,
+        }
     finally:
         router.terminate()
         router.wait(timeout=10)
@@ -149,23 +174,33 @@ def strictness_cost(seconds: float = 1.0) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     print("== cp-bench bus ==")
     c = codec_throughput(1.0 if args.quick else 3.0)
-    print(f"codec: 30-object CPM ({c['bytes']:.0f} B JSON): encode+validate+decode "
-          f"{c['msgs_per_s']:,.0f} msg/s per core ({c['us_per_msg']:.1f} us/msg)")
+    print(
+        f"codec: 30-object CPM ({c['bytes']:.0f} B JSON): encode+validate+decode "
+        f"{c['msgs_per_s']:,.0f} msg/s per core ({c['us_per_msg']:.1f} us/msg)"
+    )
     k = strictness_cost(0.5 if args.quick else 2.0)
-    print(f"decode only: strict + duplicate-key scan {k['codec_us']:.1f} us, lax pydantic {k['lax_us']:.1f} us "
-          f"(ratio {k['ratio']:.2f})")
+    print(
+        f"decode only: strict + duplicate-key scan {k['codec_us']:.1f} us, lax pydantic {k['lax_us']:.1f} us "
+        f"(ratio {k['ratio']:.2f})"
+    )
     print("\nend-to-end latency, agent put -> subscriber callback, via cp-router on loopback, 10 Hz, 30 objects")
-    print("(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
-          "agents sharing one session, the baseline that isolates per-session cost)")
+    print(
+        "(each agent its own Zenoh session, as separate processes would be; last row: the same 100 "
+        "agents sharing one session, the baseline that isolates per-session cost)"
+    )
     print(f"(steady state, after {WARMUP_S:g} s of warm-up; the warm-up's own p50/p99 in the last columns)")
-    print(f"{'agents':>7} {'sessions':>9} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}"
-          f" {'warm_p50':>9} {'warm_p99':>9}")
+    print(
+        f"{'agents':>7} {'sessions':>9} {'received':>9} {'expected':>9} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}"
+        f" {'warm_p50':>9} {'warm_p99':>9}"
+    )
     for n, sessions in ((1, 1), (10, 10), (100, 100), (100, 1)):
         seconds = (3.0 if args.quick else 10.0) if n == 1 else (2.0 if args.quick else 5.0)
         r = latency_case(n, seconds, n_sessions=sessions)
-        print(f"{r['agents']:>7} {sessions:>9} {r['received']:>9} {r['expected']:>9} {r['p50_ms']:>8.2f} "
-              f"{r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} {r['warmup_p50_ms']:>9.2f} {r['warmup_p99_ms']:>9.2f}",
-              flush=True)
+        print(
+            f"{r['agents']:>7} {sessions:>9} {r['received']:>9} {r['expected']:>9} {r['p50_ms']:>8.2f} "
+            f"{r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} {r['warmup_p50_ms']:>9.2f} {r['warmup_p99_ms']:>9.2f}",
+            flush=True,
+        )
     return 0
 
 
@@ -181,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
-        _publisher(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]),
-                   int(sys.argv[7]))
+        _publisher(
+            sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
+        )
     else:
         raise SystemExit(main())

@@ -47,39 +47,81 @@ class BusConfig(BaseModel):
     listen: list[str] = Field(default_factory=list)
     config_file: Path | None = Field(None, description="Zenoh JSON5 config; flags override it")
     lease_ms: int = Field(1000, ge=100, le=60000, description="link lease: how fast a dead peer is noticed")
-    multicast: bool | None = Field(
-        None, description="multicast scouting; default: on only when no endpoint is given"
+    multicast: bool | None = Field(None, description="multicast scouting; default: on only when no endpoint is given")
+    secure: Path | None = Field(
+        None,
+        description="directory with ca.pem, cert.pem, key.pem: TLS with mutual authentication (see cp_schemas.secure)",
     )
-    secure: Path | None = Field(None, description="directory with ca.pem, cert.pem, key.pem: TLS with "
-                                "mutual authentication (see cp_schemas.secure)")
-    verify_names: bool = Field(True, description="with secure: the peer certificate must name the host "
-                               "connected to")
+    verify_names: bool = Field(True, description="with secure: the peer certificate must name the host connected to")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
     """The common Zenoh flags, identical in every cp-* command."""
     g = parser.add_argument_group("bus (Zenoh)")
-    g.add_argument("--mode", choices=["peer", "client", "router"], default=default_mode,
-                   help=f"Zenoh session mode (default: {default_mode})")
-    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    g.add_argument("--config", "-c", type=Path, default=None, metavar="FILE",
-                   help="Zenoh JSON5 configuration file (flags above override it)")
-    g.add_argument("--lease-ms", type=int, default=1000,
-                   help="link lease in ms: a dead peer is noticed after about this long (default 1000)")
-    g.add_argument("--no-multicast", dest="multicast", action="store_const", const=False, default=None,
-                   help="disable multicast scouting (it is on only when no endpoint is given)")
-    g.add_argument("--secure", type=Path, default=None, metavar="DIR",
-                   help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
-                        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...")
+    g.add_argument(
+        "--mode",
+        choices=["peer", "client", "router"],
+        default=default_mode,
+        help=f"Zenoh session mode (default: {default_mode})",
+    )
+    g.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--config",
+        "-c",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="Zenoh JSON5 configuration file (flags above override it)",
+    )
+    g.add_argument(
+        "--lease-ms",
+        type=int,
+        default=1000,
+        help="link lease in ms: a dead peer is noticed after about this long (default 1000)",
+    )
+    g.add_argument(
+        "--no-multicast",
+        dest="multicast",
+        action="store_const",
+        const=False,
+        default=None,
+        help="disable multicast scouting (it is on only when no endpoint is given)",
+    )
+    g.add_argument(
+        "--secure",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
+        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...",
+    )
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
-    return BusConfig(mode=args.mode, connect=args.connect, listen=args.listen,
-                     config_file=args.config, lease_ms=args.lease_ms, multicast=args.multicast,
-                     secure=getattr(args, "secure", None))
+    return BusConfig(
+        mode=args.mode,
+        connect=args.connect,
+        listen=args.listen,
+        config_file=args.config,
+        lease_ms=args.lease_ms,
+        multicast=args.multicast,
+        secure=getattr(args, "secure", None),
+    )
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
@@ -111,8 +153,9 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     # Keep retrying a router that is down or restarting instead of giving up.
     zc.insert_json5("connect/timeout_ms", "-1" if cfg.mode == "client" else "0")
     zc.insert_json5("connect/exit_on_failure", "false")
-    zc.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000,
-                                                   "period_increase_factor": 2}))
+    zc.insert_json5(
+        "connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
+    )
     return zc
 
 
@@ -152,8 +195,13 @@ class Inbox:
     """A bounded, per-key fair queue fed by a Zenoh subscriber callback; decoding happens
     in ``get``. ``max_item_bytes``: larger samples are dropped before they are copied."""
 
-    def __init__(self, maxsize: int = 10000, decode: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
-                 max_item_bytes: int | None = None) -> None:
+    def __init__(
+        self,
+        maxsize: int = 10000,
+        decode: bool = True,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+        max_item_bytes: int | None = None,
+    ) -> None:
         self._q: FairQueue[tuple[str, bytes, int]] = FairQueue(maxsize, max_bytes, max_item_bytes)
         self._decode = decode
         self.received = 0
@@ -301,8 +349,11 @@ class Bus:
             pub = self._publishers.get(k)
             if pub is None:
                 pub = self.session.declare_publisher(
-                    key, encoding=zenoh.Encoding.APPLICATION_JSON, express=not large,
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+                    key,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    express=not large,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
                 self._publishers[k] = pub
             return pub
 
@@ -315,8 +366,15 @@ class Bus:
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
-    def subscribe(self, keyexpr: str | list[str], *, maxsize: int = 10000, decode: bool = True,
-                  max_bytes: int = DEFAULT_MAX_BYTES, max_item_bytes: int | None = None) -> Inbox:
+    def subscribe(
+        self,
+        keyexpr: str | list[str],
+        *,
+        maxsize: int = 10000,
+        decode: bool = True,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+        max_item_bytes: int | None = None,
+    ) -> Inbox:
         """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
         of a region)."""
         exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
@@ -335,7 +393,8 @@ class Bus:
     def watch_alive(self, scenario: str, role: str = "*") -> PresenceWatch:
         watch = PresenceWatch()
         watch._sub = self.session.liveliness().declare_subscriber(
-            keys.alive_all(scenario, role), watch._callback, history=True)
+            keys.alive_all(scenario, role), watch._callback, history=True
+        )
         self._closeables.append(watch)
         return watch
 

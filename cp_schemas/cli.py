@@ -20,16 +20,19 @@ if TYPE_CHECKING:  # the bus (and zenoh) is imported only when a command asks fo
 DEFAULT_SCENARIO = "roundabout"
 
 
-def parser(prog: str, description: str, *, bus_mode: Mode | None = "peer",
-           scenario: bool = True) -> argparse.ArgumentParser:
+def parser(
+    prog: str, description: str, *, bus_mode: Mode | None = "peer", scenario: bool = True
+) -> argparse.ArgumentParser:
     """An ArgumentParser with the flags every cp-* command shares."""
     from .bus import add_bus_arguments
 
-    p = argparse.ArgumentParser(prog=prog, description=description,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     if scenario:
-        p.add_argument("--scenario", default=DEFAULT_SCENARIO,
-                       help="scenario name: the key space cp/<scenario>/... of this run")
+        p.add_argument(
+            "--scenario", default=DEFAULT_SCENARIO, help="scenario name: the key space cp/<scenario>/... of this run"
+        )
     if bus_mode is not None:
         add_bus_arguments(p, default_mode=bus_mode)
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
@@ -37,8 +40,12 @@ def parser(prog: str, description: str, *, bus_mode: Mode | None = "peer",
 
 
 def setup_logging(level: str, name: str) -> logging.Logger:
-    logging.basicConfig(level=getattr(logging, level), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    logging.basicConfig(
+        level=getattr(logging, level),
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
     return logging.getLogger(name)
 
 

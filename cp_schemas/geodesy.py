@@ -83,6 +83,7 @@ class Origin:
     def parse(cls, text: str) -> Origin:
         """``LAT,LON[,ALT]`` in degrees (and metres)."""
         from cp_schemas.mapframe import origin_numbers
+
         return cls(*origin_numbers(text))
 
     def to_local(self, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike | None = None) -> tuple[Any, Any]:
@@ -107,8 +108,9 @@ class Origin:
         e = self._R @ v
         return float(e[0]), float(e[1])
 
-    def vectors_to_map(self, lat_deg: ArrayLike, lon_deg: ArrayLike, east: ArrayLike,
-                       north: ArrayLike) -> tuple[Any, Any]:
+    def vectors_to_map(
+        self, lat_deg: ArrayLike, lon_deg: ArrayLike, east: ArrayLike, north: ArrayLike
+    ) -> tuple[Any, Any]:
         """Vectorised ``rotate_from``: arrays of horizontal vectors at (lat, lon) -> map (x, y)."""
         lat, lon = np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float))
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)

@@ -77,8 +77,9 @@ class GridEncoding(Strict):
 
     quantization: Literal["none", "probability_u8"] = "none"
     compression: Literal["none", "zstd"] = "none"
-    raw_bytes: Annotated[int, Field(ge=0, le=MAX_GRID_CELLS * 8,
-                                    description="size of the cells after decompression (zstd only)")] = 0
+    raw_bytes: Annotated[
+        int, Field(ge=0, le=MAX_GRID_CELLS * 8, description="size of the cells after decompression (zstd only)")
+    ] = 0
 
 
 class FoxgloveGrid(Strict):
@@ -186,8 +187,9 @@ def grid_from_array(
         cell_stride=cell,
         fields=[PackedElementField(name=field, offset=0, type=ntype)],
         data=base64.b64encode(packed).decode("ascii"),
-        encoding=GridEncoding(quantization=quantization, compression=compression,
-                                     raw_bytes=len(raw) if compression == "zstd" else 0),
+        encoding=GridEncoding(
+            quantization=quantization, compression=compression, raw_bytes=len(raw) if compression == "zstd" else 0
+        ),
     )
 
 
@@ -214,8 +216,7 @@ def unpack_cells(grid: FoxgloveGrid, max_bytes: int) -> bytes:
         cells = packed
     if len(cells) % grid.row_stride != 0:
         raise ValueError(f"data length {len(cells)} is not a multiple of row_stride {grid.row_stride}")
-    if enc.quantization == "probability_u8" and (
-            len(grid.fields) != 1 or grid.fields[0].type != NumericType.UINT8):
+    if enc.quantization == "probability_u8" and (len(grid.fields) != 1 or grid.fields[0].type != NumericType.UINT8):
         raise ValueError("probability_u8 needs exactly one uint8 field")
     return cells
 
@@ -241,5 +242,10 @@ def array_from_grid(grid: FoxgloveGrid, field: str | None = None) -> np.ndarray:
 
 def spec_of_grid(grid: FoxgloveGrid) -> GridSpec:
     """The GridSpec a foxglove.Grid-layout message covers (its inverse is ``grid_from_array``)."""
-    return GridSpec(origin_x=grid.pose.position.x, origin_y=grid.pose.position.y,
-                    resolution=grid.cell_size.x, width=grid.column_count, height=grid.row_count)
+    return GridSpec(
+        origin_x=grid.pose.position.x,
+        origin_y=grid.pose.position.y,
+        resolution=grid.cell_size.x,
+        width=grid.column_count,
+        height=grid.row_count,
+    )

@@ -74,13 +74,15 @@ def problems(schema: dict[str, Any], path: str = "") -> list[str]:
     if "$ref" in repr(schema):
         return [f"{path or '/'}: $ref"]
     if schema.get("type") != "object" or not isinstance(schema.get("properties"), dict):
-        return [f"{path or '/'}: an object needs \"type\": \"object\" and \"properties\""]
+        return [f'{path or "/"}: an object needs "type": "object" and "properties"']
     out: list[str] = []
     for name, field in schema["properties"].items():
         where = f"{path}/{name}"
         if "oneOf" in field:
-            if not all(isinstance(a.get("const"), (int, float)) and not isinstance(a.get("const"), bool)
-                       for a in field["oneOf"]):
+            if not all(
+                isinstance(a.get("const"), (int, float)) and not isinstance(a.get("const"), bool)
+                for a in field["oneOf"]
+            ):
                 out.append(f"{where}: oneOf alternatives must be numeric consts")
             continue
         t = field.get("type")

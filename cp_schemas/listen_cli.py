@@ -25,11 +25,19 @@ class KeyStats:
 
 @cli.entry_point("cp-listen")
 def main(argv: list[str] | None = None) -> int:
-    p = cli.parser("cp-listen", "Print live traffic on the cp bus: one line per message, or a "
-                   "per-key table with --table.", scenario=False)
+    p = cli.parser(
+        "cp-listen",
+        "Print live traffic on the cp bus: one line per message, or a per-key table with --table.",
+        scenario=False,
+    )
     p.add_argument("keyexpr", nargs="?", default="cp/**", help="Zenoh key expression to listen to")
-    p.add_argument("--table", type=float, default=0.0, metavar="SECONDS",
-                   help="instead of one line per message, print a per-key table every SECONDS")
+    p.add_argument(
+        "--table",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="instead of one line per message, print a per-key table every SECONDS",
+    )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-listen")
@@ -63,16 +71,26 @@ def main(argv: list[str] | None = None) -> int:
                     s.last_age_ms = (r.recv_ns - m.generation_ns) / 1e6
                     if args.table <= 0:
                         seq = "-" if m.seq is None else str(m.seq)
-                        print(f"{r.key:<34} {m.sender:>14} {seq:>8} {s.last_age_ms:>9.1f} {r.size:>8} "
-                              f"{s.rate.rate(now):>8.1f}", file=out, flush=True)
+                        print(
+                            f"{r.key:<34} {m.sender:>14} {seq:>8} {s.last_age_ms:>9.1f} {r.size:>8} "
+                            f"{s.rate.rate(now):>8.1f}",
+                            file=out,
+                            flush=True,
+                        )
             if args.table > 0 and now - last_table >= args.table:
                 last_table = now
-                print(f"\n{'key':<34} {'sender':>14} {'count':>7} {'rej':>5} {'seq':>8} {'age_ms':>9} "
-                      f"{'kB':>9} {'rate_hz':>8}", file=out)
+                print(
+                    f"\n{'key':<34} {'sender':>14} {'count':>7} {'rej':>5} {'seq':>8} {'age_ms':>9} "
+                    f"{'kB':>9} {'rate_hz':>8}",
+                    file=out,
+                )
                 for key in sorted(stats):
                     s = stats[key]
-                    print(f"{key:<34} {s.sender:>14} {s.count:>7} {s.rejected:>5} {str(s.last_seq):>8} "
-                          f"{s.last_age_ms:>9.1f} {s.bytes / 1e3:>9.1f} {s.rate.rate(now):>8.1f}", file=out)
+                    print(
+                        f"{key:<34} {s.sender:>14} {s.count:>7} {s.rejected:>5} {str(s.last_seq):>8} "
+                        f"{s.last_age_ms:>9.1f} {s.bytes / 1e3:>9.1f} {s.rate.rate(now):>8.1f}",
+                        file=out,
+                    )
                 if inbox.overflow:
                     print(f"dropped before decoding: {_drops(inbox)}", file=out)
                 out.flush()

@@ -44,11 +44,14 @@ class MapFrame(models.Strict):
     convention: Literal["enu"] = Field("enu", description="x east, y north, yaw CCW from +x, metres")
     origin: GeoPoint = Field(description="WGS84 point of map (0, 0)")
     origin_source: Literal["cli", "scenario", "message"] = Field(
-        description="cli: --origin; scenario: the scenario's origin.json; message: forwarded")
+        description="cli: --origin; scenario: the scenario's origin.json; message: forwarded"
+    )
     utc_offset_ns: Annotated[int, Field(ge=0, lt=2**63)] = Field(
-        0, description="UTC ns = run-clock ns + this (0 when the run's stamps already are UTC)")
+        0, description="UTC ns = run-clock ns + this (0 when the run's stamps already are UTC)"
+    )
     classification: Literal["etsi-cdd"] = Field(
-        "etsi-cdd", description="ObjectClass numbers are ETSI TS 102 894-2 TrafficParticipantType/OtherSubClass")
+        "etsi-cdd", description="ObjectClass numbers are ETSI TS 102 894-2 TrafficParticipantType/OtherSubClass"
+    )
 
     @field_validator("protocol_version")
     @classmethod
@@ -80,14 +83,15 @@ def scenario_origin(sumocfg: Path) -> GeoPoint | None:
     try:
         return GeoPoint.model_validate(json.loads(p.read_text()))
     except (ValueError, OSError) as e:
-        raise ValueError(f"{p}: not a valid origin ({e}); want {{\"lat\": .., \"lon\": .., \"alt\": ..}}") from None
+        raise ValueError(f'{p}: not a valid origin ({e}); want {{"lat": .., "lon": .., "alt": ..}}') from None
 
 
 def resolve(scenario: str, sumocfg: Path | None, cli_origin: str | None, utc_offset_ns: int = 0) -> MapFrame | None:
     """The run's MapFrame: ``--origin`` first, then the scenario's origin.json; None if neither."""
     if cli_origin:
-        return MapFrame(scenario=scenario, origin=parse_origin(cli_origin), origin_source="cli",
-                        utc_offset_ns=utc_offset_ns)
+        return MapFrame(
+            scenario=scenario, origin=parse_origin(cli_origin), origin_source="cli", utc_offset_ns=utc_offset_ns
+        )
     point = scenario_origin(sumocfg) if sumocfg is not None else None
     if point is None:
         return None

@@ -189,9 +189,14 @@ class RegionHeader(Strict):
     seq: U32
     agents: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     inputs: list[InputRef] = Field(default_factory=list, max_length=MAX_AGENTS)
-    tile: list[Coord] = Field(default_factory=list, max_length=4, description=(
-        "xmin, ymin, xmax, ymax of the part of the grid this region owns (region sharding: the grid "
-        "is the tile grown by an overlap); empty: the whole grid"))
+    tile: list[Coord] = Field(
+        default_factory=list,
+        max_length=4,
+        description=(
+            "xmin, ymin, xmax, ymax of the part of the grid this region owns (region sharding: the grid "
+            "is the tile grown by an overlap); empty: the whole grid"
+        ),
+    )
 
     @field_validator("tile")
     @classmethod
@@ -259,18 +264,23 @@ class InputHealth(Strict):
     """What the server received and rejected since start (counts by reason)."""
 
     received: Annotated[int, Field(ge=0)] = 0
-    accepted: Annotated[int, Field(ge=0)] = Field(0, description="CPMs that passed validation and admission "
-                                                  "and were no duplicate")
+    accepted: Annotated[int, Field(ge=0)] = Field(
+        0, description="CPMs that passed validation and admission and were no duplicate"
+    )
     rejected: dict[str, int] = Field(default_factory=dict)
     stale: Annotated[int, Field(ge=0)] = 0
     duplicates: Annotated[int, Field(ge=0)] = 0
     out_of_order: Annotated[int, Field(ge=0)] = 0
     evicted: Annotated[int, Field(ge=0)] = Field(0, description="stations whose state was dropped for silence")
-    dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped before decoding, by "
-                                    "cause (receive queue full of items or bytes, oversize payload)")
+    dropped: dict[str, int] = Field(
+        default_factory=dict,
+        description="messages dropped before decoding, by "
+        "cause (receive queue full of items or bytes, oversize payload)",
+    )
     errors: dict[str, int] = Field(default_factory=dict, description="the server's own failures, by stage:type")
-    dropped_senders: dict[str, int] = Field(default_factory=dict, description="the keys that lost most "
-                                            "messages to drops (at most 8): who floods")
+    dropped_senders: dict[str, int] = Field(
+        default_factory=dict, description="the keys that lost most messages to drops (at most 8): who floods"
+    )
     agents_alive: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
 
@@ -283,7 +293,8 @@ class ReliabilityReport(Strict):
     inputs: InputHealth = Field(default_factory=InputHealth)
     timings_ms: dict[str, Annotated[float, _finite(0.0, 1e7)]] = Field(default_factory=dict)
     config_json: Annotated[str, Field(max_length=16384)] = Field(
-        "", description="the server's ServerConfig as JSON, so a log says how it was fused")
+        "", description="the server's ServerConfig as JSON, so a log says how it was fused"
+    )
 
 
 # --- ground truth and clock ----------------------------------------------------------

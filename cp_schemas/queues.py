@@ -33,8 +33,7 @@ FULL_BYTES = "queue_full_bytes"
 class FairQueue(Generic[T]):
     """Bounded multi-sender FIFO with round-robin service and drop-from-the-largest."""
 
-    def __init__(self, max_items: int = 10000, max_bytes: int = 256 * 2**20,
-                 max_item_bytes: int | None = None) -> None:
+    def __init__(self, max_items: int = 10000, max_bytes: int = 256 * 2**20, max_item_bytes: int | None = None) -> None:
         if max_items < 1 or max_bytes < 1:
             raise ValueError("max_items and max_bytes must be >= 1")
         self.max_items = max_items

@@ -11,14 +11,21 @@ from .errors import Unavailable
 
 @cli.entry_point("cp-router")
 def main(argv: list[str] | None = None) -> int:
-    p = cli.parser("cp-router", "Run a Zenoh router that agents, simulator, fusion and recorder "
-                   "connect to. Without --listen it listens on loopback only, tcp/127.0.0.1:7447 "
-                   "(tls/127.0.0.1:7447 with --secure): name the interface to serve a network.",
-                   bus_mode="router")
+    p = cli.parser(
+        "cp-router",
+        "Run a Zenoh router that agents, simulator, fusion and recorder "
+        "connect to. Without --listen it listens on loopback only, tcp/127.0.0.1:7447 "
+        "(tls/127.0.0.1:7447 with --secure): name the interface to serve a network.",
+        bus_mode="router",
+    )
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between status lines (0: never)")
-    p.add_argument("--acl-agents", default=None, metavar="IDS",
-                   help="with --secure: access control for agents IDS (e.g. 1-6): agent-<id> may publish only "
-                        "its own cpm/view keys, fusion-<region> only its grids, recorder reads all")
+    p.add_argument(
+        "--acl-agents",
+        default=None,
+        metavar="IDS",
+        help="with --secure: access control for agents IDS (e.g. 1-6): agent-<id> may publish only "
+        "its own cpm/view keys, fusion-<region> only its grids, recorder reads all",
+    )
     p.add_argument("--acl-regions", default="main", metavar="NAMES", help="fusion regions for --acl-agents")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-router")
@@ -30,9 +37,14 @@ def main(argv: list[str] | None = None) -> int:
         cli.fail(log, "--acl-agents needs --secure (rules match certificate names)")
     stop = cli.stop_event()
     try:
-        bus = Bus(bus_config_from_args(args), access_control=(
-            secure.acl(args.scenario, secure.parse_ids(args.acl_agents), args.acl_regions.split(","))
-            if args.acl_agents else None))
+        bus = Bus(
+            bus_config_from_args(args),
+            access_control=(
+                secure.acl(args.scenario, secure.parse_ids(args.acl_agents), args.acl_regions.split(","))
+                if args.acl_agents
+                else None
+            ),
+        )
     except Exception as err:
         raise Unavailable(f"could not start router on {args.listen}: {err}") from err
     with bus:
@@ -47,8 +59,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.status_every and time.monotonic() - last >= args.status_every:
                 last = time.monotonic()
                 info = bus.session.info
-                log.info("status: %d routers, %d peers, %d live processes",
-                         len(list(info.routers_zid())), len(list(info.peers_zid())), len(watch.alive))
+                log.info(
+                    "status: %d routers, %d peers, %d live processes",
+                    len(list(info.routers_zid())),
+                    len(list(info.peers_zid())),
+                    len(watch.alive),
+                )
     log.info("router stopped")
     return 0
 

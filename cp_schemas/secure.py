@@ -27,8 +27,17 @@ import zenoh
 from .errors import ConfigurationError
 
 FILES = ("ca.pem", "cert.pem", "key.pem")
-ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
-                "liveliness_query", "declare_liveliness_subscriber"]
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
 
 
 class SecureConfigError(ConfigurationError):
@@ -38,8 +47,9 @@ class SecureConfigError(ConfigurationError):
 def check_dir(secure_dir: Path) -> dict[str, str]:
     missing = [f for f in FILES if not (Path(secure_dir) / f).is_file()]
     if missing:
-        raise SecureConfigError(f"--secure {secure_dir}: missing {', '.join(missing)} (make them with "
-                                f"deploy/secure/make-certs.sh)")
+        raise SecureConfigError(
+            f"--secure {secure_dir}: missing {', '.join(missing)} (make them with deploy/secure/make-certs.sh)"
+        )
     return {f: str((Path(secure_dir) / f).resolve()) for f in FILES}
 
 
@@ -48,9 +58,15 @@ def tls_section(secure_dir: Path, verify_name: bool = True) -> dict[str, object]
     ``verify_name`` False accepts a peer certificate for another host name (still signed by
     the CA, still mutual): for a probe that reaches a router by a container's address."""
     f = check_dir(secure_dir)
-    return {"root_ca_certificate": f["ca.pem"], "enable_mtls": True, "verify_name_on_connect": verify_name,
-            "listen_private_key": f["key.pem"], "listen_certificate": f["cert.pem"],
-            "connect_private_key": f["key.pem"], "connect_certificate": f["cert.pem"]}
+    return {
+        "root_ca_certificate": f["ca.pem"],
+        "enable_mtls": True,
+        "verify_name_on_connect": verify_name,
+        "listen_private_key": f["key.pem"],
+        "listen_certificate": f["cert.pem"],
+        "connect_private_key": f["key.pem"],
+        "connect_certificate": f["cert.pem"],
+    }
 
 
 def check_endpoints(endpoints: list[str]) -> None:
@@ -70,7 +86,9 @@ def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str])
     return {"id": rid, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": key_exprs}
 
 
-def _identity(ident: str, send: list[str], receive: list[str], tokens: list[str], watch: list[str]) -> list[dict[str, Any]]:
+def _identity(
+    ident: str, send: list[str], receive: list[str], tokens: list[str], watch: list[str]
+) -> list[dict[str, Any]]:
     """Rules for one identity: what it may put (ingress at the router) and receive (egress)."""
     return [
         _rule(f"{ident}/send", ["put", "delete"], ["ingress"], send),
@@ -80,8 +98,12 @@ def _identity(ident: str, send: list[str], receive: list[str], tokens: list[str]
         _rule(f"{ident}/interest", ["declare_subscriber"], ["egress"], ["cp/**"]),
         _rule(f"{ident}/subscribe", ["declare_subscriber"], ["ingress"], receive),
         _rule(f"{ident}/token", ["liveliness_token"], ["ingress"], tokens),
-        _rule(f"{ident}/watch", ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token", "reply"],
-              ["ingress", "egress"], watch),
+        _rule(
+            f"{ident}/watch",
+            ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token", "reply"],
+            ["ingress", "egress"],
+            watch,
+        ),
     ]
 
 
@@ -92,19 +114,35 @@ def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> d
     alive = f"{s}/alive/**"
     who: dict[str, list[dict[str, Any]]] = {}
     for a in agents:
-        who[f"agent-{a}"] = _identity(f"agent-{a}", [f"{s}/cpm/{a}", f"{s}/cpm/{a}/*", f"{s}/view/{a}"],
-                                      [f"{s}/view/{a}", f"{s}/clock", f"{s}/real/{a}"], [f"{s}/alive/agent/{a}"], [])
+        who[f"agent-{a}"] = _identity(
+            f"agent-{a}",
+            [f"{s}/cpm/{a}", f"{s}/cpm/{a}/*", f"{s}/view/{a}"],
+            [f"{s}/view/{a}", f"{s}/clock", f"{s}/real/{a}"],
+            [f"{s}/alive/agent/{a}"],
+            [],
+        )
     for r in regions:
-        who[f"fusion-{r}"] = _identity(f"fusion-{r}", [f"{s}/grid/{r}", f"{s}/uncertainty/{r}", f"{s}/reliability/{r}"],
-                                       [f"{s}/cpm/**", f"{s}/clock", f"{s}/truth", f"{s}/grid/*"],
-                                       [f"{s}/alive/fusion/{r}"], [alive])
-    who["sim"] = _identity("sim", [f"{s}/truth", f"{s}/truthgrid", f"{s}/clock", f"{s}/view/*"],
-                           [f"{s}/cpm/**"], [f"{s}/alive/sim/*"], [alive])
+        who[f"fusion-{r}"] = _identity(
+            f"fusion-{r}",
+            [f"{s}/grid/{r}", f"{s}/uncertainty/{r}", f"{s}/reliability/{r}"],
+            [f"{s}/cpm/**", f"{s}/clock", f"{s}/truth", f"{s}/grid/*"],
+            [f"{s}/alive/fusion/{r}"],
+            [alive],
+        )
+    who["sim"] = _identity(
+        "sim",
+        [f"{s}/truth", f"{s}/truthgrid", f"{s}/clock", f"{s}/view/*"],
+        [f"{s}/cpm/**"],
+        [f"{s}/alive/sim/*"],
+        [alive],
+    )
     who["recorder"] = _identity("recorder", [], ["cp/**"], [f"{s}/alive/recorder/*"], [alive])
     rules = [r for rs in who.values() for r in rs if r["key_exprs"]]
     subjects = [{"id": ident, "cert_common_names": [ident]} for ident in who]
-    policies = [{"id": f"{ident}-policy", "subjects": [ident], "rules": [r["id"] for r in rs if r["key_exprs"]]}
-                for ident, rs in who.items()]
+    policies = [
+        {"id": f"{ident}-policy", "subjects": [ident], "rules": [r["id"] for r in rs if r["key_exprs"]]}
+        for ident, rs in who.items()
+    ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

@@ -66,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{sc.name:<16} {sc.about}  [needs: {', '.join(sc.needs) or '-'}]")
         return 0
     if args.cleanup:
-        for kind, rm in ((["ps", "-aq"], ["rm", "-f", "-v"]), (["network", "ls", "-q"], ["network", "rm"]),
-                         (["volume", "ls", "-q"], ["volume", "rm", "-f"])):
+        for kind, rm in (
+            (["ps", "-aq"], ["rm", "-f", "-v"]),
+            (["network", "ls", "-q"], ["network", "rm"]),
+            (["volume", "ls", "-q"], ["volume", "rm", "-f"]),
+        ):
             ids = run(["docker", *kind, "--filter", f"label={LABEL}"], check=False, quiet=True).stdout.split()
             ids += run(["docker", *kind, "--filter", f"label={LABEL}.run"], check=False, quiet=True).stdout.split()
             if ids:
@@ -85,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_signal(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt(f"signal {signum}")
+
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, on_signal)
 
@@ -94,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             if not args.keep:
                 CLEANUP.sweep()
             shutil.rmtree(h.work, ignore_errors=True)
+
     atexit.register(final_cleanup)
 
     results: list[Result] = []
@@ -113,8 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         final_cleanup()
     report(h, results)
     if args.json:
-        args.json.write_text(json.dumps({"image": h.image, "build": h.build_times,
-                                         "results": [r.__dict__ for r in results]}, indent=2))
+        args.json.write_text(
+            json.dumps({"image": h.image, "build": h.build_times, "results": [r.__dict__ for r in results]}, indent=2)
+        )
     if code:
         return code
     bad = [r for r in results if r.status == "FAIL" or (args.strict and r.status == "PENDING")]

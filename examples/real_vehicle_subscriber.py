@@ -43,8 +43,8 @@ def render(win: np.ndarray, wx: float, wy: float, res: float, x: float, y: float
             if abs(cx - x) < res * step / 2 + 1e-9 and abs(cy - y) < res * step / 2 + 1e-9:
                 row += "o"
                 continue
-            p = float(win[r:r + step, c:c + step].max())
-            row += "#" if p >= 0.7 else "." if p <= 0.3 and float(win[r:r + step, c:c + step].min()) <= 0.3 else " "
+            p = float(win[r : r + step, c : c + step].max())
+            row += "#" if p >= 0.7 else "." if p <= 0.3 and float(win[r : r + step, c : c + step].min()) <= 0.3 else " "
         lines.append(row)
     return "\n".join(lines)
 
@@ -65,7 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     stop = cli.stop_event()
     with Bus(bus_config_from_args(args)) as bus:
         grids = bus.subscribe(keys.grid(args.scenario, args.region), maxsize=10)
-        own = bus.subscribe(keys.cpm(args.scenario, args.station_id), maxsize=100) if args.station_id is not None else None
+        own = (
+            bus.subscribe(keys.cpm(args.scenario, args.station_id), maxsize=100)
+            if args.station_id is not None
+            else None
+        )
         log.info("waiting for grids on %s", keys.grid(args.scenario, args.region))
         n = 0
         while not stop.is_set() and (args.count == 0 or n < args.count):
@@ -86,16 +90,21 @@ def main(argv: list[str] | None = None) -> int:
             n += 1
             age_ms = (time.time_ns() - r.msg.header.generation_time_ns) / 1e6
             if win.size == 0:
-                print(f"grid seq={r.msg.header.seq}: vehicle at ({pos[0]:.1f}, {pos[1]:.1f}) is outside the grid",
-                      flush=True)
+                print(
+                    f"grid seq={r.msg.header.seq}: vehicle at ({pos[0]:.1f}, {pos[1]:.1f}) is outside the grid",
+                    flush=True,
+                )
                 continue
             k = np.unravel_index(int(np.argmax(win)), win.shape)
             res = g.cell_size.x
             hx, hy = wx + (k[1] + 0.5) * res, wy + (k[0] + 0.5) * res
-            print(f"grid seq={r.msg.header.seq} age={age_ms:.0f} ms agents={r.msg.header.agents} "
-                  f"vehicle=({pos[0]:.1f}, {pos[1]:.1f}) within {args.radius:g} m: "
-                  f"occupied={int((win >= 0.7).sum())} free={int((win <= 0.3).sum())} cells, "
-                  f"max p={float(win.max()):.2f} at ({hx:.1f}, {hy:.1f})", flush=True)
+            print(
+                f"grid seq={r.msg.header.seq} age={age_ms:.0f} ms agents={r.msg.header.agents} "
+                f"vehicle=({pos[0]:.1f}, {pos[1]:.1f}) within {args.radius:g} m: "
+                f"occupied={int((win >= 0.7).sum())} free={int((win <= 0.3).sum())} cells, "
+                f"max p={float(win.max()):.2f} at ({hx:.1f}, {hy:.1f})",
+                flush=True,
+            )
             if not args.no_map:
                 print(render(win, wx, wy, res, pos[0], pos[1], step=max(1, int(round(1.0 / res)))), flush=True)
     return 0

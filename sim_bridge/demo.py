@@ -44,8 +44,10 @@ class Tally:
     frames: list[dict] = field(default_factory=list)
     last_rel: models.ReliabilityReport | None = None
     # (grid, truth, uncertainty, reliability) of the last scored frame
-    shown: tuple[models.FusedGrid, models.GroundTruth, models.UncertaintyMap | None,
-                 models.ReliabilityReport | None] | None = None
+    shown: (
+        tuple[models.FusedGrid, models.GroundTruth, models.UncertaintyMap | None, models.ReliabilityReport | None]
+        | None
+    ) = None
     agents_seen: set[int] = field(default_factory=set)
 
 
@@ -65,35 +67,61 @@ def _free_port() -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = cli.parser("cp-demo", "Run the whole cp-hybrid stack locally on the roundabout and summarise it.",
-                   bus_mode=None)
+    p = cli.parser(
+        "cp-demo", "Run the whole cp-hybrid stack locally on the roundabout and summarise it.", bus_mode=None
+    )
     p.add_argument("--duration", type=float, default=40.0, help="simulated seconds (real time)")
     p.add_argument("--agents", type=int, default=6, help="connected agents (one cp-agent process each)")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default ./runs/demo-<time> under the current directory)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder (default ./runs/demo-<time> under the current directory)"
+    )
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--loc-noise", type=float, default=0.5, help="agents' localization noise sigma, metres")
-    p.add_argument("--sensor-range", type=float, default=30.0,
-                   help="virtual sensor range, metres (30: the evaluation protocol, docs/evaluation.md)")
+    p.add_argument(
+        "--sensor-range",
+        type=float,
+        default=30.0,
+        help="virtual sensor range, metres (30: the evaluation protocol, docs/evaluation.md)",
+    )
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--delay-ms", type=float, default=20.0)
     p.add_argument("--jitter-ms", type=float, default=5.0)
     p.add_argument("--loss", type=float, default=0.01)
-    p.add_argument("--fusion-args", default="", metavar="'FLAGS'",
-                   help="extra cp-fusion flags, e.g. '--latency-compensation --evidence binary' (default: none, "
-                        "cp-fusion's defaults, the evaluated configuration)")
+    p.add_argument(
+        "--fusion-args",
+        default="",
+        metavar="'FLAGS'",
+        help="extra cp-fusion flags, e.g. '--latency-compensation --evidence binary' (default: none, "
+        "cp-fusion's defaults, the evaluated configuration)",
+    )
     p.add_argument("--grid-size", type=int, default=400)
-    p.add_argument("--grid-encoding", choices=["float32", "float32+zstd", "u8", "u8+zstd"], default="u8+zstd",
-                   help="the fused grid's wire encoding (cp-fusion --grid-encoding)")
+    p.add_argument(
+        "--grid-encoding",
+        choices=["float32", "float32+zstd", "u8", "u8+zstd"],
+        default="u8+zstd",
+        help="the fused grid's wire encoding (cp-fusion --grid-encoding)",
+    )
     p.add_argument("--resolution", type=float, default=0.5)
-    p.add_argument("--listen", default=None, metavar="ENDPOINT",
-                   help="embedded router endpoint (default: a free tcp/127.0.0.1 port)")
+    p.add_argument(
+        "--listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="embedded router endpoint (default: a free tcp/127.0.0.1 port)",
+    )
     p.add_argument("--no-record", action="store_true", help="skip the MCAP recorder")
-    p.add_argument("--sumocfg", default=None, metavar="PATH|gen:NAME",
-                   help="any SUMO scenario instead of the roundabout (gen:NAME: a generated test map); its "
-                        "--agents connected vehicles are kept inside --region (count:N), SUMO settles 60 s first")
-    p.add_argument("--region", default="auto", metavar="auto|X0,Y0,X1,Y1",
-                   help="with --sumocfg: the region scored and fused (auto: where the routes are densest, one "
-                        "fusion grid wide)")
+    p.add_argument(
+        "--sumocfg",
+        default=None,
+        metavar="PATH|gen:NAME",
+        help="any SUMO scenario instead of the roundabout (gen:NAME: a generated test map); its "
+        "--agents connected vehicles are kept inside --region (count:N), SUMO settles 60 s first",
+    )
+    p.add_argument(
+        "--region",
+        default="auto",
+        metavar="auto|X0,Y0,X1,Y1",
+        help="with --sumocfg: the region scored and fused (auto: where the routes are densest, one fusion grid wide)",
+    )
     return p
 
 
@@ -105,7 +133,7 @@ class Scene:
     net: Path
     region: Region
     sim_flags: list[str]
-    settle_s: float = 0.0          # cp-sim steps this long before the run (stamps include it)
+    settle_s: float = 0.0  # cp-sim steps this long before the run (stamps include it)
 
 
 def scene_of(args: argparse.Namespace) -> Scene:
@@ -123,9 +151,16 @@ def scene_of(args: argparse.Namespace) -> Scene:
     want = parse_region(args.region)
     region = auto_region(cfg, net_file_of(cfg), side) if isinstance(want, tuple) or want == "net" else want
     x0, y0, x1, y1 = region.bbox()
-    flags = ["--sumocfg", str(cfg), "--connected", f"count:{args.agents}", "--settle", "60",
-             "--region", f"{x0:g},{y0:g},{x1:g},{y1:g}" if region.radius is None else
-             f"{region.cx:g},{region.cy:g},{region.radius:g}"]
+    flags = [
+        "--sumocfg",
+        str(cfg),
+        "--connected",
+        f"count:{args.agents}",
+        "--settle",
+        "60",
+        "--region",
+        f"{x0:g},{y0:g},{x1:g},{y1:g}" if region.radius is None else f"{region.cx:g},{region.cy:g},{region.radius:g}",
+    ]
     return Scene(cfg.stem, net_file_of(cfg), region, flags, settle_s=60.0)
 
 
@@ -149,8 +184,9 @@ class Demo:
     def start(self, name: str, *cmd: str) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         with open(self.out / "logs" / f"{name}.log", "wb") as log:  # the child keeps its own descriptor
-            self.procs[name] = subprocess.Popen([*cmd, "--connect", self.endpoint, "--mode", "client"],
-                                                stdout=log, stderr=subprocess.STDOUT, env=env)
+            self.procs[name] = subprocess.Popen(
+                [*cmd, "--connect", self.endpoint, "--mode", "client"], stdout=log, stderr=subprocess.STDOUT, env=env
+            )
 
     def sim_seconds(self, t_ns: int) -> float:
         """Simulated seconds since the start of the run (stamps may be UTC or sim time)."""
@@ -227,9 +263,11 @@ class Demo:
         frac = min(1.0, t_sim / a.duration) if a.duration else 0.0
         bar = "#" * int(frac * 30) + "." * (30 - int(frac * 30))
         f = self.tally.frames[-1] if self.tally.frames else {}
-        line = (f"[{bar}] {t_sim:5.1f}/{a.duration:.0f} s | agents {len(self.tally.agents_seen)} | "
-                f"CPMs {sum(self.tally.cpm.values())} | grids {self.tally.grids} | "
-                f"FoV {f.get('fov', float('nan')):.2f} occ.recall {f.get('occ_recall', float('nan')):.2f}")
+        line = (
+            f"[{bar}] {t_sim:5.1f}/{a.duration:.0f} s | agents {len(self.tally.agents_seen)} | "
+            f"CPMs {sum(self.tally.cpm.values())} | grids {self.tally.grids} | "
+            f"FoV {f.get('fov', float('nan')):.2f} occ.recall {f.get('occ_recall', float('nan')):.2f}"
+        )
         if sys.stderr.isatty():
             print("\r" + line, end="\n" if final else "", file=sys.stderr, flush=True)
         else:
@@ -253,20 +291,70 @@ class Demo:
             watch = bus.watch_alive(s)
             if not a.no_record:
                 self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
-            self.start("fusion", _bin("cp-fusion"), "--scenario", s, "--static-map", "truth",
-                       "--center", f"{cx:g},{cy:g}", "--grid-size", str(a.grid_size), "--resolution", str(a.resolution),
-                       "--seed", str(a.seed), "--grid-encoding", a.grid_encoding, *shlex.split(a.fusion_args))
+            self.start(
+                "fusion",
+                _bin("cp-fusion"),
+                "--scenario",
+                s,
+                "--static-map",
+                "truth",
+                "--center",
+                f"{cx:g},{cy:g}",
+                "--grid-size",
+                str(a.grid_size),
+                "--resolution",
+                str(a.resolution),
+                "--seed",
+                str(a.seed),
+                "--grid-encoding",
+                a.grid_encoding,
+                *shlex.split(a.fusion_args),
+            )
             for sid in range(1, a.agents + 1):
-                self.start(f"agent{sid}", _bin("cp-agent"), "--scenario", s, "--station-id", str(sid),
-                           "--source", "sim", "--rate-hz", str(a.rate_hz), "--delay-ms", str(a.delay_ms),
-                           "--jitter-ms", str(a.jitter_ms), "--loss", str(a.loss), "--seed", str(a.seed + sid))
+                self.start(
+                    f"agent{sid}",
+                    _bin("cp-agent"),
+                    "--scenario",
+                    s,
+                    "--station-id",
+                    str(sid),
+                    "--source",
+                    "sim",
+                    "--rate-hz",
+                    str(a.rate_hz),
+                    "--delay-ms",
+                    str(a.delay_ms),
+                    "--jitter-ms",
+                    str(a.jitter_ms),
+                    "--loss",
+                    str(a.loss),
+                    "--seed",
+                    str(a.seed + sid),
+                )
             # the simulator waits until every agent process is alive, then starts the clock
-            self.start("sim", _bin("cp-sim"), "--scenario", s, "--pace", "realtime", "--duration",
-                       str(a.duration), "--seed", str(a.seed), "--loc-noise", str(a.loc_noise),
-                       "--range", str(a.sensor_range),
-                       *self.scene.sim_flags, "--wait-agents", str(a.agents),
-                       "--truth-grid", f"{cx:g},{cy:g},{a.grid_size},{a.resolution}",
-                       "--wait-timeout", "60")
+            self.start(
+                "sim",
+                _bin("cp-sim"),
+                "--scenario",
+                s,
+                "--pace",
+                "realtime",
+                "--duration",
+                str(a.duration),
+                "--seed",
+                str(a.seed),
+                "--loc-noise",
+                str(a.loc_noise),
+                "--range",
+                str(a.sensor_range),
+                *self.scene.sim_flags,
+                "--wait-agents",
+                str(a.agents),
+                "--truth-grid",
+                f"{cx:g},{cy:g},{a.grid_size},{a.resolution}",
+                "--wait-timeout",
+                "60",
+            )
             t_wall0 = time.monotonic()
             last = 0.0
             sim_t = 0.0
@@ -279,8 +367,7 @@ class Demo:
                 if time.monotonic() - last >= 1.0:
                     last = time.monotonic()
                     self.progress(sim_t)
-                dead = [n for n, p in self.procs.items() if p.poll() not in (None, 0) or
-                        (n != "sim" and p.poll() == 0)]
+                dead = [n for n, p in self.procs.items() if p.poll() not in (None, 0) or (n != "sim" and p.poll() == 0)]
                 if dead:
                     failed = f"process(es) {', '.join(dead)} exited early; see {self.out / 'logs'}"
                     break
@@ -366,13 +453,19 @@ class Demo:
         print(f"run folder:         {s['out']}")
         print(f"agents seen:        {s['agents_seen']}  (CPMs per agent: {s['cpm_per_agent']})")
         print(f"messages:           {s['cpm_total']} CPMs, {s['grids']} fused grids")
-        print(f"rejected:           {sum(s['rejected_at_fusion'].values())} at fusion, "
-              f"{sum(s['rejected_at_observer'].values())} at observer; stale agent-steps {s['stale_at_fusion']}")
-        print(f"FoV coverage:       {s['fov_coverage']:.3f} of the {self.scene.name} region's road surface (mean over "
-              f"{s['scored_frames']} frames)")
+        print(
+            f"rejected:           {sum(s['rejected_at_fusion'].values())} at fusion, "
+            f"{sum(s['rejected_at_observer'].values())} at observer; stale agent-steps {s['stale_at_fusion']}"
+        )
+        print(
+            f"FoV coverage:       {s['fov_coverage']:.3f} of the {self.scene.name} region's road surface (mean over "
+            f"{s['scored_frames']} frames)"
+        )
         print(f"occupied:           recall {s['occ_recall']:.3f}  precision {s['occ_precision']:.3f}")
         print(f"unoccupied:         recall {s['unocc_recall']:.3f}  precision {s['unocc_precision']:.3f}")
-        print(f"uncertain cells:    {s['uncertain_fraction']:.3f} of the grid; fusion step {s['fusion_step_ms']:.1f} ms")
+        print(
+            f"uncertain cells:    {s['uncertain_fraction']:.3f} of the grid; fusion step {s['fusion_step_ms']:.1f} ms"
+        )
         if s.get("mcap"):
             print(f"recording:          {s['mcap']} ({s.get('mcap_messages', '?')} messages)")
 
@@ -403,23 +496,32 @@ class Demo:
         if unc_msg is not None:
             unc = grids.array_from_grid(unc_msg.grid, "uncertain")
             axes[2].imshow(unc, origin="lower", extent=ext, cmap="Reds", vmin=0, vmax=1)
-            axes[2].set_title(f"uncertainty map (|p-0.5| < {unc_msg.band:g}): "
-                              f"{unc_msg.uncertain_fraction:.2f} of the grid")
+            axes[2].set_title(
+                f"uncertainty map (|p-0.5| < {unc_msg.band:g}): {unc_msg.uncertain_fraction:.2f} of the grid"
+            )
         if gt is not None:
             for v in gt.vehicles:
                 if v.connected:
                     for ax in axes:
                         ax.plot(v.x, v.y, "o", ms=7, mfc="none", mec="tab:blue", mew=2)
-                        ax.annotate(str(v.station_id), (v.x, v.y), xytext=(5, 5), textcoords="offset points",
-                                    color="tab:blue", fontsize=9)
+                        ax.annotate(
+                            str(v.station_id),
+                            (v.x, v.y),
+                            xytext=(5, 5),
+                            textcoords="offset points",
+                            color="tab:blue",
+                            fontsize=9,
+                        )
         for ax in axes:
             ax.set_xlabel("x [m]")
             ax.set_ylabel("y [m]")
         f = self.tally.frames
         if f:
-            fig.suptitle(f"cp-demo: {len(self.tally.agents_seen)} agents, t = {self.sim_seconds(g.header.generation_time_ns):.1f} s; "
-                         f"FoV {f[-1]['fov']:.2f}, occupied recall {f[-1]['occ_recall']:.2f}, "
-                         f"precision {f[-1]['occ_precision']:.2f}")
+            fig.suptitle(
+                f"cp-demo: {len(self.tally.agents_seen)} agents, t = {self.sim_seconds(g.header.generation_time_ns):.1f} s; "
+                f"FoV {f[-1]['fov']:.2f}, occupied recall {f[-1]['occ_recall']:.2f}, "
+                f"precision {f[-1]['occ_precision']:.2f}"
+            )
         fig.tight_layout()
         png = self.out / "demo.png"
         fig.savefig(png, dpi=90)

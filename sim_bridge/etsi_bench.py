@@ -23,8 +23,9 @@ from .world.sensors import SensorScene, VirtualSensor
 from .world.sumo_world import SumoWorld, scenario_sumocfg
 
 
-def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "roundabout",
-                   connected: str = "type:connected") -> list[models.CPM]:
+def simulated_cpms(
+    seconds: float = 10.0, seed: int = 7, scenario: str = "roundabout", connected: str = "type:connected"
+) -> list[models.CPM]:
     """One CPM per connected vehicle per 0.1 s step from a real SUMO run (in this process)."""
     world = SumoWorld(scenario_sumocfg(scenario), seed=seed, connected=connected)
     sensors: dict[int, VirtualSensor] = {}
@@ -40,8 +41,14 @@ def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "rounda
                 view = wire.agent_view(s.observe(scene, int(i), world.occluders, world.time_ns))
                 seq = seqs.get(sid, 0)
                 seqs[sid] = seq + 1
-                out.append(models.CPM(header=models.Header(station_id=sid, generation_time_ns=view.time_ns, seq=seq),
-                                      originating_vehicle=view.ego, sensors=view.sensors, objects=view.objects))
+                out.append(
+                    models.CPM(
+                        header=models.Header(station_id=sid, generation_time_ns=view.time_ns, seq=seq),
+                        originating_vehicle=view.ego,
+                        sensors=view.sensors,
+                        objects=view.objects,
+                    )
+                )
     finally:
         world.close()
     return out
@@ -49,14 +56,26 @@ def simulated_cpms(seconds: float = 10.0, seed: int = 7, scenario: str = "rounda
 
 def synthetic_cpm(n_objects: int, seed: int = 0) -> models.CPM:
     rng = np.random.default_rng(seed)
-    objs = [models.PerceivedObject(object_id=i, x=float(rng.uniform(-60, 60)), y=float(rng.uniform(-60, 60)),
-                                   vx=float(rng.normal(0, 8)), vy=float(rng.normal(0, 8)),
-                                   yaw=float(rng.uniform(-math.pi, math.pi)), x_std=0.2, y_std=0.2,
-                                   existence_confidence=0.9) for i in range(n_objects)]
-    return models.CPM(header=models.Header(station_id=1, generation_time_ns=5_000_000_000, seq=0),
-                      originating_vehicle=models.OriginatingVehicle(x=3.0, y=-4.0, yaw=0.7, vx=8.0, x_std=0.3,
-                                                                    y_std=0.3),
-                      sensors=[models.SensorInfo(fov_deg=120.0, range_m=60.0)], objects=objs)
+    objs = [
+        models.PerceivedObject(
+            object_id=i,
+            x=float(rng.uniform(-60, 60)),
+            y=float(rng.uniform(-60, 60)),
+            vx=float(rng.normal(0, 8)),
+            vy=float(rng.normal(0, 8)),
+            yaw=float(rng.uniform(-math.pi, math.pi)),
+            x_std=0.2,
+            y_std=0.2,
+            existence_confidence=0.9,
+        )
+        for i in range(n_objects)
+    ]
+    return models.CPM(
+        header=models.Header(station_id=1, generation_time_ns=5_000_000_000, seq=0),
+        originating_vehicle=models.OriginatingVehicle(x=3.0, y=-4.0, yaw=0.7, vx=8.0, x_std=0.3, y_std=0.3),
+        sensors=[models.SensorInfo(fov_deg=120.0, range_m=60.0)],
+        objects=objs,
+    )
 
 
 def _rate(fn, min_s: float = 1.0) -> float:
@@ -87,33 +106,49 @@ def main(argv: list[str] | None = None) -> int:
     r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)))
     d = c.decode(uper)
     r_conv = _rate(lambda: c.to_cpm(d, seq=0))
-    objs = c.spec.compiled.decode("PerceivedObjectContainer", c.spec.compiled.encode(
-        "PerceivedObjectContainer", d.containers[5]))
-    r_asn1 = _rate(lambda: c.spec.compiled.decode("PerceivedObjectContainer", c.spec.compiled.encode(
-        "PerceivedObjectContainer", objs)))
+    objs = c.spec.compiled.decode(
+        "PerceivedObjectContainer", c.spec.compiled.encode("PerceivedObjectContainer", d.containers[5])
+    )
+    r_asn1 = _rate(
+        lambda: c.spec.compiled.decode(
+            "PerceivedObjectContainer", c.spec.compiled.encode("PerceivedObjectContainer", objs)
+        )
+    )
     print(f"codec, one core, CPM with {args.objects} objects (encode + decode + conversion):")
-    print(f"  UPER {r_uper:8.0f} CPM/s  ({len(uper)} B)   JSON {r_json:8.0f} CPM/s  ({len(js)} B)   "
-          f"UPER/JSON rate {r_uper / r_json:.2f}")
-    print(f"  of which: asn1tools encode+decode of the object container alone {r_asn1:8.0f}/s; "
-          f"ETSI values -> project CPM alone {r_conv:8.0f}/s")
+    print(
+        f"  UPER {r_uper:8.0f} CPM/s  ({len(uper)} B)   JSON {r_json:8.0f} CPM/s  ({len(js)} B)   "
+        f"UPER/JSON rate {r_uper / r_json:.2f}"
+    )
+    print(
+        f"  of which: asn1tools encode+decode of the object container alone {r_asn1:8.0f}/s; "
+        f"ETSI values -> project CPM alone {r_conv:8.0f}/s"
+    )
     cpms = simulated_cpms(args.seconds, seed=args.seed)
     sizes = np.array([(len(codec.encode(m)), len(c.encode(m)), len(m.objects)) for m in cpms])
     seg = [c.encode_segments(m) for m in cpms]
     n_seg = np.array([len(s[0]) for s in seg])
     deferred = sum(len(s[1]) for s in seg)
-    print(f"roundabout, {args.seconds:g} s, {len(cpms)} CPMs, objects per CPM mean {sizes[:, 2].mean():.1f} "
-          f"max {sizes[:, 2].max()}:")
+    print(
+        f"roundabout, {args.seconds:g} s, {len(cpms)} CPMs, objects per CPM mean {sizes[:, 2].mean():.1f} "
+        f"max {sizes[:, 2].max()}:"
+    )
     for name, col in (("JSON", 0), ("UPER", 1)):
         b = sizes[:, col]
-        print(f"  {name}: bytes per CPM mean {b.mean():7.0f}  p50 {np.median(b):7.0f}  max {b.max():7d}  "
-              f"within {MAX_SDU} B: {100.0 * (b <= MAX_SDU).mean():5.1f} %")
-    print(f"  UPER/JSON bytes {sizes[:, 1].sum() / sizes[:, 0].sum():.3f}; with segmentation: "
-          f"{100.0 * np.mean(n_seg >= 1):.1f} % sent, {int((n_seg > 1).sum())} CPMs segmented, "
-          f"{deferred} objects deferred")
+        print(
+            f"  {name}: bytes per CPM mean {b.mean():7.0f}  p50 {np.median(b):7.0f}  max {b.max():7d}  "
+            f"within {MAX_SDU} B: {100.0 * (b <= MAX_SDU).mean():5.1f} %"
+        )
+    print(
+        f"  UPER/JSON bytes {sizes[:, 1].sum() / sizes[:, 0].sum():.3f}; with segmentation: "
+        f"{100.0 * np.mean(n_seg >= 1):.1f} % sent, {int((n_seg > 1).sum())} CPMs segmented, "
+        f"{deferred} objects deferred"
+    )
     print("crowded CPMs (synthetic objects 60 m around the sender):")
     for n in (30, 49, 60, 120, 255):
         m = synthetic_cpm(n, seed=n)
         parts, left = c.encode_segments(m)
-        print(f"  {n:3d} objects: one message {len(c.encode(m)):5d} B -> {len(parts)} segment(s) "
-              f"max {max(len(x) for x in parts)} B, {len(left)} deferred")
+        print(
+            f"  {n:3d} objects: one message {len(c.encode(m)):5d} B -> {len(parts)} segment(s) "
+            f"max {max(len(x) for x in parts)} B, {len(left)} deferred"
+        )
     return 0

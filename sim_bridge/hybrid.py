@@ -16,6 +16,7 @@ moved on by its velocity to the simulation time the next step reaches (at most
 ``max_extrapolate_s``), so the mirror does not lag by the link's latency. A real vehicle
 whose CPMs stop for ``timeout_s`` (wall clock) is removed; it comes back with its next CPM.
 """
+
 from __future__ import annotations
 
 import logging
@@ -39,8 +40,9 @@ class _Real:
 class RealVehicleMirror:
     PREFIX = "real_"
 
-    def __init__(self, world, *, timeout_s: float = 2.0, max_extrapolate_s: float = 0.5,
-                 logger: logging.Logger | None = None) -> None:
+    def __init__(
+        self, world, *, timeout_s: float = 2.0, max_extrapolate_s: float = 0.5, logger: logging.Logger | None = None
+    ) -> None:
         self.world = world
         self.timeout_s = float(timeout_s)
         self.max_extrapolate_s = float(max_extrapolate_s)
@@ -96,8 +98,7 @@ class RealVehicleMirror:
                     self._vid.pop(sid, None)
                     self._incarnation[sid] = self._incarnation.get(sid, 0) + 1
                     self.removed += 1
-                    self.log.info("real vehicle %d: no CPM for %.1f s, mirror %s removed", sid,
-                                  now - r.recv_mono, vid)
+                    self.log.info("real vehicle %d: no CPM for %.1f s, mirror %s removed", sid, now - r.recv_mono, vid)
                 self.mirrored.discard(sid)
                 del self._latest[sid]
                 continue
@@ -106,8 +107,12 @@ class RealVehicleMirror:
             if not present:
                 clash = [v for v, s in w.stations.items() if s == sid and v != vid]
                 if clash:
-                    self.log.warning("real vehicle %d: station id also used by virtual vehicle %s; "
-                                     "give the real vehicle another --station-id", sid, clash[0])
+                    self.log.warning(
+                        "real vehicle %d: station id also used by virtual vehicle %s; "
+                        "give the real vehicle another --station-id",
+                        sid,
+                        clash[0],
+                    )
                 w.add_external(vid, x, y, yaw, length=e.length, width=e.width, speed=speed, connected=False)
                 w.set_station(vid, sid)  # ground truth carries the real station id
                 self.mirrored.add(sid)
@@ -131,8 +136,9 @@ class HybridMode:
     simulation clock on UTC (stamps = wall time at start + simulated time), the clock real
     vehicles stamp with."""
 
-    def __init__(self, bus, scenario: str, world, *, timeout_s: float = 2.0,
-                 logger: logging.Logger | None = None) -> None:
+    def __init__(
+        self, bus, scenario: str, world, *, timeout_s: float = 2.0, logger: logging.Logger | None = None
+    ) -> None:
         self.world = world
         self.inbox = bus.subscribe(keys.all_of(scenario, "cpm"), maxsize=20000)
         self.mirror = RealVehicleMirror(world, timeout_s=timeout_s, logger=logger)

@@ -1,11 +1,11 @@
 """cp-log: inspect MCAP logs.
 
-    cp-log info run.mcap [--json]
-    cp-log validate run.mcap      every message against the JSON Schema stored with it; exit 1 on
-                                  an invalid message, 3 on a damaged, truncated or non-MCAP file
-    cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
-    cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
-    cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step
+cp-log info run.mcap [--json]
+cp-log validate run.mcap      every message against the JSON Schema stored with it; exit 1 on
+                              an invalid message, 3 on a damaged, truncated or non-MCAP file
+cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
+cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
+cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step
 """
 
 from __future__ import annotations
@@ -27,19 +27,28 @@ def main(argv: list[str] | None = None) -> int:
     pi.add_argument("--json", action="store_true", help="machine-readable output")
     pv = sub.add_parser("validate", help="check every message against the JSON Schema stored in the log")
     pv.add_argument("logs", nargs="+", help="MCAP file(s)")
-    pr = sub.add_parser("reproduce", help="recompute every recorded fused grid from the log's CPMs with a "
-                        "fresh fusion core (same config and seed) and compare")
+    pr = sub.add_parser(
+        "reproduce",
+        help="recompute every recorded fused grid from the log's CPMs with a "
+        "fresh fusion core (same config and seed) and compare",
+    )
     pr.add_argument("log", help="MCAP file")
     pr.add_argument("--region", default="main")
-    pl = sub.add_parser("layout", help="write a Foxglove layout for a scenario's logs (Foxglove: Layouts -> "
-                        "Import from file)")
+    pl = sub.add_parser(
+        "layout", help="write a Foxglove layout for a scenario's logs (Foxglove: Layouts -> Import from file)"
+    )
     pl.add_argument("--scenario", default="roundabout", help="the key space cp/<scenario>/... of the log")
     pl.add_argument("--region", default="main", help="fusion region whose grids to show")
-    pl.add_argument("--float32", action="store_true", help="the log's fused grid is float32 (cp-fusion "
-                    "--grid-encoding float32): colour 0..1 instead of 0..254")
+    pl.add_argument(
+        "--float32",
+        action="store_true",
+        help="the log's fused grid is float32 (cp-fusion --grid-encoding float32): colour 0..1 instead of 0..254",
+    )
     pl.add_argument("-o", "--out", default="-", help="output file (default: stdout)")
-    ps = sub.add_parser("stitch", help="the tiles of a sharded run (cp-fusion --tile) as one grid per step, "
-                        "region 'stitched', in a new log")
+    ps = sub.add_parser(
+        "stitch",
+        help="the tiles of a sharded run (cp-fusion --tile) as one grid per step, region 'stitched', in a new log",
+    )
     ps.add_argument("log", help="MCAP file")
     ps.add_argument("-o", "--out", required=True, help="output MCAP file")
     args = p.parse_args(argv)
@@ -117,6 +126,8 @@ def _reproduce(path: str, region: str) -> int:
     except (OSError, ValueError) as err:
         print(f"cp-log: cannot reproduce {path}: {err}", file=sys.stderr)
         return 3
-    print(f"{path}: {res.grids} fused grids recomputed, {res.identical} identical, "
-          f"max |dp| = {res.max_abs_diff:.3g}, {res.missing_inputs} inputs missing from the log")
+    print(
+        f"{path}: {res.grids} fused grids recomputed, {res.identical} identical, "
+        f"max |dp| = {res.max_abs_diff:.3g}, {res.missing_inputs} inputs missing from the log"
+    )
     return 0 if res.ok else 1

@@ -31,8 +31,9 @@ class Proc:
     def __init__(self, argv: list[str], **kw) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.argv = argv
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                  cwd=str(ROOT), **kw)
+        self.p = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT), **kw
+        )
         self.err_lines: list[str] = []
         self.out_lines: list[str] = []
         self._cv = threading.Condition()
@@ -99,8 +100,11 @@ def module_argv(module: str, *args: str) -> list[str]:
 def start_router(port: int | None = None) -> tuple[Proc, str]:
     port = port or free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = Proc(module_argv("cp_schemas.router_cli", "--mode", "router", "--listen", endpoint,
-                            "--no-multicast", "--status-every", "0"))
+    proc = Proc(
+        module_argv(
+            "cp_schemas.router_cli", "--mode", "router", "--listen", endpoint, "--no-multicast", "--status-every", "0"
+        )
+    )
     if not proc.wait_for("listening", 20):
         proc.kill()
         raise RuntimeError(f"router did not start: {proc.stderr}")

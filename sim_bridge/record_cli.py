@@ -1,7 +1,7 @@
 """cp-record: record the bus into MCAP (raw + Foxglove channels), or salvage a damaged log.
 
-    cp-record --out run.mcap [--keys 'cp/**'] [--rotate-mb N | --rotate-s N] [--duration S]
-    cp-record --recover damaged.mcap -o fixed.mcap
+cp-record --out run.mcap [--keys 'cp/**'] [--rotate-mb N | --rotate-s N] [--duration S]
+cp-record --recover damaged.mcap -o fixed.mcap
 """
 
 from __future__ import annotations
@@ -29,28 +29,52 @@ def build_parser() -> argparse.ArgumentParser:
         "log opens in Foxglove or Lichtblick. With --recover, salvage a damaged log instead.",
         scenario=False,
     )
-    p.add_argument("--scenario", default=None,
-                   help="record only this scenario's key space cp/<scenario>/** (default: every cp/** key)")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="record only this scenario's key space cp/<scenario>/** (default: every cp/** key)",
+    )
     p.add_argument("--out", "-o", help="output MCAP file (with rotation: NAME_0000.mcap, NAME_0001.mcap, ...)")
-    p.add_argument("--keys", action="append", default=None, metavar="KEYEXPR",
-                   help="key expression to record (repeatable; default cp/**)")
+    p.add_argument(
+        "--keys",
+        action="append",
+        default=None,
+        metavar="KEYEXPR",
+        help="key expression to record (repeatable; default cp/**)",
+    )
     rot = p.add_mutually_exclusive_group()
     rot.add_argument("--rotate-mb", type=float, default=None, help="start a new file after N MB")
     rot.add_argument("--rotate-s", type=float, default=None, help="start a new file after N seconds")
     p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C/SIGTERM)")
-    p.add_argument("--flush-s", type=float, default=0.25,
-                   help="close the open chunk and flush at least this often: the most a SIGKILL loses")
+    p.add_argument(
+        "--flush-s",
+        type=float,
+        default=0.25,
+        help="close the open chunk and flush at least this often: the most a SIGKILL loses",
+    )
     p.add_argument("--chunk-kb", type=int, default=256, help="MCAP chunk size in KiB")
     p.add_argument("--fsync", action="store_true", help="also fsync at every flush (survives power loss)")
     p.add_argument("--no-visuals", action="store_true", help="raw channels only (no foxglove.* channels)")
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between progress lines (0: never)")
-    p.add_argument("--queue-items", type=int, default=50_000,
-                   help="receive queue: at most this many messages wait for the writer (more: dropped, counted)")
-    p.add_argument("--queue-mb", type=float, default=256.0,
-                   help="receive queue: at most this many MB wait for the writer (more: dropped, counted)")
-    p.add_argument("--foxglove-ws", metavar="[HOST:]PORT", default=None,
-                   help="also serve the visual channels live to the Foxglove app over WebSocket "
-                        "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765")
+    p.add_argument(
+        "--queue-items",
+        type=int,
+        default=50_000,
+        help="receive queue: at most this many messages wait for the writer (more: dropped, counted)",
+    )
+    p.add_argument(
+        "--queue-mb",
+        type=float,
+        default=256.0,
+        help="receive queue: at most this many MB wait for the writer (more: dropped, counted)",
+    )
+    p.add_argument(
+        "--foxglove-ws",
+        metavar="[HOST:]PORT",
+        default=None,
+        help="also serve the visual channels live to the Foxglove app over WebSocket "
+        "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765",
+    )
     p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
     return p
 
@@ -112,8 +136,14 @@ def main(argv: list[str] | None = None) -> int:
             # presence like every other process (under the default key space when recording all)
             bus.declare_alive(args.scenario or cli.DEFAULT_SCENARIO, "recorder", str(bus.session.zid())[:16])
             res = record_loop(
-                bus, writer, keyexprs, stop=stop, duration_s=args.duration, status_every_s=args.status_every,
-                queue_size=max(1, args.queue_items), queue_bytes=max(1, int(args.queue_mb * 2**20)),
+                bus,
+                writer,
+                keyexprs,
+                stop=stop,
+                duration_s=args.duration,
+                status_every_s=args.status_every,
+                queue_size=max(1, args.queue_items),
+                queue_bytes=max(1, int(args.queue_mb * 2**20)),
                 on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
             )
         writer.end_metadata["dropped_queue_full"] = str(res.overflow)
@@ -123,16 +153,25 @@ def main(argv: list[str] | None = None) -> int:
     except RecordingError as err:
         writer.abort()
         log.error("recording stopped: %s", err)
-        log.error("data written before the error is in %s (salvage with cp-record --recover)",
-                  ", ".join(writer.stats.files))
+        log.error(
+            "data written before the error is in %s (salvage with cp-record --recover)", ", ".join(writer.stats.files)
+        )
         return EXIT_IO
     finally:
         if live is not None:
             live.close()
     s = writer.stats
     by_cause = ", ".join(f"{k} {v}" for k, v in sorted(res.drops.items())) or "none"
-    log.info("recorded %d raw, %d visual, %d rejected messages (%d dropped before writing: %s) in %.1f s into %s",
-             s.raw, s.visual, s.rejected, res.overflow, by_cause, res.elapsed_s, ", ".join(s.files))
+    log.info(
+        "recorded %d raw, %d visual, %d rejected messages (%d dropped before writing: %s) in %.1f s into %s",
+        s.raw,
+        s.visual,
+        s.rejected,
+        res.overflow,
+        by_cause,
+        res.elapsed_s,
+        ", ".join(s.files),
+    )
     return 0
 
 

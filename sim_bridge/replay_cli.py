@@ -1,6 +1,6 @@
 """cp-replay: publish an MCAP log's raw channels onto the bus with original keys and timing.
 
-    cp-replay run.mcap [--speed 2.0 | --as-fast-as-possible] [--loop] [--keys ...] [--start S --end S]
+cp-replay run.mcap [--speed 2.0 | --as-fast-as-possible] [--loop] [--keys ...] [--start S --end S]
 """
 
 from __future__ import annotations
@@ -27,17 +27,30 @@ def main(argv: list[str] | None = None) -> int:
     sp.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     sp.add_argument("--as-fast-as-possible", action="store_true", help="no pacing at all")
     p.add_argument("--loop", action="store_true", help="replay again and again until Ctrl-C")
-    p.add_argument("--keys", action="append", default=None, metavar="KEYEXPR",
-                   help="only keys matching this key expression (repeatable; default all)")
+    p.add_argument(
+        "--keys",
+        action="append",
+        default=None,
+        metavar="KEYEXPR",
+        help="only keys matching this key expression (repeatable; default all)",
+    )
     p.add_argument("--start", type=float, default=None, help="start S seconds into the log")
     p.add_argument("--end", type=float, default=None, help="stop S seconds into the log")
-    p.add_argument("--startup-delay", type=float, default=1.0,
-                   help="seconds to wait after joining the bus before the first message (discovery)")
-    p.add_argument("--linger", type=float, default=0.5,
-                   help="seconds to keep the session open after the last message (delivery)")
-    p.add_argument("--drop-when-congested", action="store_true",
-                   help="publish small messages express with congestion control Drop, like live senders "
-                        "(default: Block, so the replay delivers every message)")
+    p.add_argument(
+        "--startup-delay",
+        type=float,
+        default=1.0,
+        help="seconds to wait after joining the bus before the first message (discovery)",
+    )
+    p.add_argument(
+        "--linger", type=float, default=0.5, help="seconds to keep the session open after the last message (delivery)"
+    )
+    p.add_argument(
+        "--drop-when-congested",
+        action="store_true",
+        help="publish small messages express with congestion control Drop, like live senders "
+        "(default: Block, so the replay delivers every message)",
+    )
     p.add_argument("--no-validate", action="store_true", help="do not validate payloads before sending")
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-replay")
@@ -55,8 +68,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.drop_when_congested:
             publish: Callable[[str, bytes], object] = bus.publish
         else:
+
             def publish_blocking(key: str, payload: bytes) -> None:
                 bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
+
             publish = publish_blocking
         log.info("replaying %s (speed %s)", args.log, "max" if args.as_fast_as_possible else args.speed)
         stats = replay(
@@ -76,15 +91,27 @@ def main(argv: list[str] | None = None) -> int:
     log.info(
         "published %d messages (%d malformed skipped, %d filtered) in %.2f s, %d loop(s); "
         "lateness p50 %.3f ms, p99 %.3f ms, max %.3f ms",
-        stats.published, stats.skipped_malformed, stats.filtered, stats.wall_s, stats.loops,
-        lat["p50"], lat["p99"], lat["max"],
+        stats.published,
+        stats.skipped_malformed,
+        stats.filtered,
+        stats.wall_s,
+        stats.loops,
+        lat["p50"],
+        lat["p99"],
+        lat["max"],
     )
     if stats.truncated and stats.published == 0:
         log.error("nothing replayable in %s: %s", args.log, stats.truncated)
         return 3
     if stats.truncated:  # what was readable went out, but the log is damaged: say so in the exit code
-        log.error("log %s is damaged (%s): replayed the %d messages before the damage; salvage the rest "
-                  "with cp-record --recover %s -o FIXED.mcap", args.log, stats.truncated, stats.published, args.log)
+        log.error(
+            "log %s is damaged (%s): replayed the %d messages before the damage; salvage the rest "
+            "with cp-record --recover %s -o FIXED.mcap",
+            args.log,
+            stats.truncated,
+            stats.published,
+            args.log,
+        )
         return 3
     return 0
 

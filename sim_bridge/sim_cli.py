@@ -9,6 +9,7 @@ virtual view per connected vehicle on the Zenoh bus.
 Keys (cp_schemas.keys): cp/<s>/clock (every step), cp/<s>/truth (every --truth-every steps),
 cp/<s>/view/<station_id> (every --view-every steps). Progress goes to stderr.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,30 +66,58 @@ def station_configs(base: SensorConfig, args: argparse.Namespace) -> dict[int, S
 
 def add_sensor_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("virtual sensors (all connected vehicles)")
-    g.add_argument("--sensor-config", type=Path, default=None, metavar="JSON",
-                   help="SensorConfig as JSON (flags below override its fields)")
+    g.add_argument(
+        "--sensor-config",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="SensorConfig as JSON (flags below override its fields)",
+    )
     g.add_argument("--fov", type=float, default=None, help="FoV angle in degrees (default 360)")
     g.add_argument("--range", dest="range_m", type=float, default=None, help="sensor range m (default 50)")
     g.add_argument("--mount-x", type=float, default=None)
     g.add_argument("--mount-yaw", type=float, default=None, help="sensor boresight vs heading, rad")
     g.add_argument("--p-detect", type=float, default=None, help="detection probability (default 0.95)")
-    g.add_argument("--min-visible", type=float, default=None,
-                   help="share of centre+corners that must be seen (default 0.4)")
+    g.add_argument(
+        "--min-visible", type=float, default=None, help="share of centre+corners that must be seen (default 0.4)"
+    )
     g.add_argument("--pos-noise", type=float, default=None, help="object position sigma m (default 0.2)")
     g.add_argument("--vel-noise", type=float, default=None, help="object velocity sigma m/s (default 0.3)")
     g.add_argument("--yaw-noise", type=float, default=None, help="object yaw sigma rad (default 0.05)")
     g.add_argument("--fp-rate", type=float, default=None, help="false positives per view (Poisson mean)")
-    g.add_argument("--loc-noise", type=float, default=None, metavar="SIGMA",
-                   help="ego localization sigma m (paper: 0, 0.5, 1, 1.5, 2)")
+    g.add_argument(
+        "--loc-noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="ego localization sigma m (paper: 0, 0.5, 1, 1.5, 2)",
+    )
     g.add_argument("--loc-bias", type=str, default=None, metavar="BX,BY", help="ego position bias m")
     g.add_argument("--loc-yaw-noise", type=float, default=None, help="ego yaw sigma rad")
-    g.add_argument("--loc-tau", type=float, default=None, metavar="S",
-                   help="ego position error correlation time s (0: white per step)")
-    g.add_argument("--station-loc-noise", type=_kv_float, action="append", default=[], metavar="N=SIGMA",
-                   help="per-station localization sigma (repeatable)")
-    g.add_argument("--station-config", type=_kv_json, action="append", default=[], metavar="N=JSON",
-                   help="per-station SensorConfig fields, inline JSON or a file, e.g. "
-                        "3='{\"fov_deg\": 120, \"loc_std\": 2}' (repeatable)")
+    g.add_argument(
+        "--loc-tau",
+        type=float,
+        default=None,
+        metavar="S",
+        help="ego position error correlation time s (0: white per step)",
+    )
+    g.add_argument(
+        "--station-loc-noise",
+        type=_kv_float,
+        action="append",
+        default=[],
+        metavar="N=SIGMA",
+        help="per-station localization sigma (repeatable)",
+    )
+    g.add_argument(
+        "--station-config",
+        type=_kv_json,
+        action="append",
+        default=[],
+        metavar="N=JSON",
+        help="per-station SensorConfig fields, inline JSON or a file, e.g. "
+        '3=\'{"fov_deg": 120, "loc_std": 2}\' (repeatable)',
+    )
     g.add_argument("--no-vehicle-occlusion", action="store_true")
     g.add_argument("--no-static-occlusion", action="store_true")
 
@@ -97,10 +126,21 @@ def sensor_config_from_args(args: argparse.Namespace) -> SensorConfig:
     base = {}
     if args.sensor_config is not None:
         base = json.loads(Path(args.sensor_config).read_text())
-    m = {"fov": "fov_deg", "range_m": "range_m", "mount_x": "mount_x", "mount_yaw": "mount_yaw",
-         "p_detect": "p_detect", "min_visible": "min_visible_fraction", "pos_noise": "pos_std",
-         "vel_noise": "vel_std", "yaw_noise": "yaw_std", "fp_rate": "fp_rate", "loc_noise": "loc_std",
-         "loc_yaw_noise": "loc_yaw_std", "loc_tau": "loc_tau_s"}
+    m = {
+        "fov": "fov_deg",
+        "range_m": "range_m",
+        "mount_x": "mount_x",
+        "mount_yaw": "mount_yaw",
+        "p_detect": "p_detect",
+        "min_visible": "min_visible_fraction",
+        "pos_noise": "pos_std",
+        "vel_noise": "vel_std",
+        "yaw_noise": "yaw_std",
+        "fp_rate": "fp_rate",
+        "loc_noise": "loc_std",
+        "loc_yaw_noise": "loc_yaw_std",
+        "loc_tau": "loc_tau_s",
+    }
     for a, f in m.items():
         v = getattr(args, a)
         if v is not None:
@@ -116,63 +156,123 @@ def sensor_config_from_args(args: argparse.Namespace) -> SensorConfig:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cp-sim", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="roundabout",
-                   help="key space name; also the shipped scenario unless --sumocfg is given")
+    p = argparse.ArgumentParser(
+        prog="cp-sim", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--scenario", default="roundabout", help="key space name; also the shipped scenario unless --sumocfg is given"
+    )
     p.add_argument("--sumocfg", type=Path, default=None, help="any SUMO config to run instead")
-    p.add_argument("--connected", default="type:connected",
-                   help="ids:a,b | type:NAME | count:N | none (default type:connected)")
+    p.add_argument(
+        "--connected", default="type:connected", help="ids:a,b | type:NAME | count:N | none (default type:connected)"
+    )
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--duration", type=float, default=120.0, help="simulated seconds (0: until SUMO ends)")
     p.add_argument("--step-length", type=float, default=0.1)
     p.add_argument("--pace", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--rt-factor", type=float, default=1.0, help="realtime: simulated s per wall s")
-    p.add_argument("--step-delay-ms", type=float, default=0.0,
-                   help="lockstep: pause after each step so slower consumers keep up")
+    p.add_argument(
+        "--step-delay-ms", type=float, default=0.0, help="lockstep: pause after each step so slower consumers keep up"
+    )
     p.add_argument("--view-every", type=int, default=1, help="publish views every N steps")
     p.add_argument("--truth-every", type=int, default=1, help="publish ground truth every N steps")
-    p.add_argument("--truth-grid-every", type=int, default=1,
-                   help="publish the ground-truth occupancy grid every N steps (0: never)")
-    p.add_argument("--truth-grid", default="0,0,400,0.5", metavar="CX,CY,N,RES",
-                   help="ground-truth grid: centre, cells per side, cell size (m)")
-    p.add_argument("--wait-agents", type=int, default=0,
-                   help="before stepping, wait until this many cp-agent processes are alive")
+    p.add_argument(
+        "--truth-grid-every",
+        type=int,
+        default=1,
+        help="publish the ground-truth occupancy grid every N steps (0: never)",
+    )
+    p.add_argument(
+        "--truth-grid",
+        default="0,0,400,0.5",
+        metavar="CX,CY,N,RES",
+        help="ground-truth grid: centre, cells per side, cell size (m)",
+    )
+    p.add_argument(
+        "--wait-agents", type=int, default=0, help="before stepping, wait until this many cp-agent processes are alive"
+    )
     p.add_argument("--wait-timeout", type=float, default=30.0)
-    p.add_argument("--sync-agents", action="store_true",
-                   help="lockstep barrier: after each view step, wait until every live cp-agent that got a "
-                        "view has published a CPM generated within --sync-period-ms of this step's time")
-    p.add_argument("--sync-period-ms", type=float, default=100.0,
-                   help="the agents' CPM period in simulated ms (default 100: 10 Hz)")
-    p.add_argument("--sync-timeout-ms", type=float, default=500.0,
-                   help="give up waiting for a silent agent after this long (wall ms)")
-    p.add_argument("--stamps", choices=["auto", "utc", "sim"], default="auto",
-                   help="clock of all stamps: UTC, or simulation time from 0; auto: UTC when pacing "
-                        "real time x1 (so ages are measurable against wall clocks), else sim")
-    p.add_argument("--hybrid", action="store_true",
-                   help="vehicle-in-the-loop: mirror real vehicles (source=REAL CPMs on cp/<s>/cpm/*) into SUMO "
-                        "and stamp clock, truth and views in UTC (use with --pace realtime)")
-    p.add_argument("--real-timeout", type=float, default=2.0,
-                   help="hybrid: remove a real vehicle's mirror after this many s without a CPM")
-    p.add_argument("--region", default=None, metavar="X0,Y0,X1,Y1|CX,CY,R|auto[:SIDE]",
-                   help="count:N keeps N connected vehicles inside this region (default: the whole network); "
-                        "a vehicle that leaves hands its station id to one inside")
-    p.add_argument("--settle", type=float, default=0.0, metavar="S",
-                   help="run SUMO this many simulated seconds (as fast as possible, nothing published) "
-                        "before the run: imported and generated scenarios start empty")
-    p.add_argument("--occluder-map", default=None, metavar="default|all|FILE",
-                   help="which polygon types block sight: the built-in map (buildings, walls; not land use, "
-                        "vegetation, water, parking, lines), all filled polygons, or a rules file "
-                        "(docs/evaluation.md, 'Occluders')")
-    p.add_argument("--occluder-types", default=None,
-                   help="comma list of SUMO polygon types that block sight (replaces --occluder-map)")
-    p.add_argument("--origin", default=None, metavar="LAT,LON[,ALT]",
-                   help="WGS84 point of the map frame's (0, 0), published retained on cp/<s>/map "
-                        "(default: origin.json beside the .sumocfg; none: no map frame, with a warning)")
+    p.add_argument(
+        "--sync-agents",
+        action="store_true",
+        help="lockstep barrier: after each view step, wait until every live cp-agent that got a "
+        "view has published a CPM generated within --sync-period-ms of this step's time",
+    )
+    p.add_argument(
+        "--sync-period-ms",
+        type=float,
+        default=100.0,
+        help="the agents' CPM period in simulated ms (default 100: 10 Hz)",
+    )
+    p.add_argument(
+        "--sync-timeout-ms",
+        type=float,
+        default=500.0,
+        help="give up waiting for a silent agent after this long (wall ms)",
+    )
+    p.add_argument(
+        "--stamps",
+        choices=["auto", "utc", "sim"],
+        default="auto",
+        help="clock of all stamps: UTC, or simulation time from 0; auto: UTC when pacing "
+        "real time x1 (so ages are measurable against wall clocks), else sim",
+    )
+    p.add_argument(
+        "--hybrid",
+        action="store_true",
+        help="vehicle-in-the-loop: mirror real vehicles (source=REAL CPMs on cp/<s>/cpm/*) into SUMO "
+        "and stamp clock, truth and views in UTC (use with --pace realtime)",
+    )
+    p.add_argument(
+        "--real-timeout",
+        type=float,
+        default=2.0,
+        help="hybrid: remove a real vehicle's mirror after this many s without a CPM",
+    )
+    p.add_argument(
+        "--region",
+        default=None,
+        metavar="X0,Y0,X1,Y1|CX,CY,R|auto[:SIDE]",
+        help="count:N keeps N connected vehicles inside this region (default: the whole network); "
+        "a vehicle that leaves hands its station id to one inside",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="run SUMO this many simulated seconds (as fast as possible, nothing published) "
+        "before the run: imported and generated scenarios start empty",
+    )
+    p.add_argument(
+        "--occluder-map",
+        default=None,
+        metavar="default|all|FILE",
+        help="which polygon types block sight: the built-in map (buildings, walls; not land use, "
+        "vegetation, water, parking, lines), all filled polygons, or a rules file "
+        "(docs/evaluation.md, 'Occluders')",
+    )
+    p.add_argument(
+        "--occluder-types",
+        default=None,
+        help="comma list of SUMO polygon types that block sight (replaces --occluder-map)",
+    )
+    p.add_argument(
+        "--origin",
+        default=None,
+        metavar="LAT,LON[,ALT]",
+        help="WGS84 point of the map frame's (0, 0), published retained on cp/<s>/map "
+        "(default: origin.json beside the .sumocfg; none: no map frame, with a warning)",
+    )
     p.add_argument("--progress-every", type=float, default=5.0, help="progress line every N wall s")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
-                   help="write a run summary (steps, rates, messages, stations) as JSON at the end")
+    p.add_argument(
+        "--summary-json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write a run summary (steps, rates, messages, stations) as JSON at the end",
+    )
     add_sensor_arguments(p)
     add_bus_arguments(p)
     return p
@@ -204,20 +304,33 @@ def run(args: argparse.Namespace) -> int:
         bus.declare_alive(args.scenario, "sim", "0")
         if args.wait_agents > 0 and not _wait_for_agents(bus, args, stop):
             return 130
-        world = SumoWorld(cfg_path, seed=args.seed, connected=args.connected,
-                          step_length=args.step_length, occluder_types=occl_types, occluder_map=occl_map,
-                          count_region=count_region, count_reuse_ids=True,
-                          occluder_box=keep_box(count_region, sensor_cfg.range_m))
+        world = SumoWorld(
+            cfg_path,
+            seed=args.seed,
+            connected=args.connected,
+            step_length=args.step_length,
+            occluder_types=occl_types,
+            occluder_map=occl_map,
+            count_region=count_region,
+            count_reuse_ids=True,
+            occluder_box=keep_box(count_region, sensor_cfg.range_m),
+        )
         if world.occluders.classification is not None:
             log.info("%s", world.occluders.classification.summary())
         if args.settle > 0:
             world.step(int(round(args.settle / args.step_length)))
             log.info("settled %.0f s: %d vehicles", args.settle, len(world.vehicles))
         run = _SimRun(bus, args, world, sensor_cfg, per_station, count_region, stop)
-        log.info("%s: %d occluders, connected=%s, seed=%d, pace=%s%s, %s steps",
-                 cfg_path, len(world.occluders), args.connected, args.seed, args.pace,
-                 f" x{args.rt_factor:g}" if args.pace == "realtime" else "",
-                 run.n_steps if run.n_steps is not None else "until end")
+        log.info(
+            "%s: %d occluders, connected=%s, seed=%d, pace=%s%s, %s steps",
+            cfg_path,
+            len(world.occluders),
+            args.connected,
+            args.seed,
+            args.pace,
+            f" x{args.rt_factor:g}" if args.pace == "realtime" else "",
+            run.n_steps if run.n_steps is not None else "until end",
+        )
         hybrid = _start_hybrid(bus, args, world)
         offset_ns = _stamp_offset_ns(args, world, hybrid)
         map_service = _start_map_frame(bus, args, cfg_path, offset_ns)
@@ -251,8 +364,11 @@ def _start_hybrid(bus: Bus, args: argparse.Namespace, world: SumoWorld):  # -> H
     if args.pace != "realtime":
         log.warning("--hybrid without --pace realtime: real vehicles will not keep pace")
     hybrid = HybridMode(bus, args.scenario, world, timeout_s=args.real_timeout)
-    log.info("hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
-             hybrid.time_offset_ns / 1e9, keys.all_of(args.scenario, "cpm"))
+    log.info(
+        "hybrid: stamps are UTC (offset %.3f s), real vehicles mirrored from %s",
+        hybrid.time_offset_ns / 1e9,
+        keys.all_of(args.scenario, "cpm"),
+    )
     return hybrid
 
 
@@ -272,8 +388,16 @@ def _stamp_offset_ns(args: argparse.Namespace, world: SumoWorld, hybrid) -> int:
 class _SimRun:
     """One cp-sim run after set-up: pacing, what each step publishes, progress and the summary."""
 
-    def __init__(self, bus: Bus, args: argparse.Namespace, world: SumoWorld, sensor_cfg: SensorConfig,
-                 per_station: dict[int, SensorConfig], count_region, stop: _Stop) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        args: argparse.Namespace,
+        world: SumoWorld,
+        sensor_cfg: SensorConfig,
+        per_station: dict[int, SensorConfig],
+        count_region,
+        stop: _Stop,
+    ) -> None:
         self.bus, self.args, self.world, self.stop = bus, args, world, stop
         self.sensor_cfg, self.per_station = sensor_cfg, per_station
         self.k0 = world.step_count  # the run's steps are counted (and paced) from here
@@ -309,8 +433,10 @@ class _SimRun:
             v = world.step()
             self._publish_step(v, offset_ns + world.time_ns, world.step_count)
             if world.step_count - self.k0 == int(round(10.0 / args.step_length)) and not world.stations:
-                log.warning("no connected vehicle after 10 s simulated: check --connected %s "
-                            "(ids:a,b | type:NAME | count:N)", args.connected)
+                log.warning(
+                    "no connected vehicle after 10 s simulated: check --connected %s (ids:a,b | type:NAME | count:N)",
+                    args.connected,
+                )
             if args.pace == "lockstep" and args.step_delay_ms > 0:
                 time.sleep(args.step_delay_ms / 1000.0)
             self._progress(v, hybrid)
@@ -326,12 +452,12 @@ class _SimRun:
 
     def _publish_step(self, v, t_ns: int, step: int) -> None:
         args, bus, sent = self.args, self.bus, self.sent
-        sent["bytes"] += bus.publish(self.k_clock, wire.clock(t_ns, step, args.step_length, args.pace,
-                                                              args.rt_factor))
+        sent["bytes"] += bus.publish(self.k_clock, wire.clock(t_ns, step, args.step_length, args.pace, args.rt_factor))
         sent["clock"] += 1
         if step % max(args.truth_every, 1) == 0:
-            sent["bytes"] += bus.publish(self.k_truth, wire.ground_truth(crop_rows(v, self.truth_box), t_ns, step,
-                                                                         self.occluders))
+            sent["bytes"] += bus.publish(
+                self.k_truth, wire.ground_truth(crop_rows(v, self.truth_box), t_ns, step, self.occluders)
+            )
             sent["truth"] += 1
         if args.truth_grid_every > 0 and step % args.truth_grid_every == 0:
             sent["bytes"] += bus.publish(self.k_tgrid, wire.truth_grid_msg(v, t_ns, step, self.tgrid_spec))
@@ -339,8 +465,15 @@ class _SimRun:
             self._publish_views(v, t_ns)
             if self.cpm_in is not None:
                 published = {int(x) for x in v["station_id"][v["connected"] & ~v["external"]]}
-                w, to = _sync(self.cpm_in, self.watch_all, published, self.latest_gen,
-                              t_ns - int(args.sync_period_ms * 1e6) + 1, args.sync_timeout_ms / 1e3, self.stop)
+                w, to = _sync(
+                    self.cpm_in,
+                    self.watch_all,
+                    published,
+                    self.latest_gen,
+                    t_ns - int(args.sync_period_ms * 1e6) + 1,
+                    args.sync_timeout_ms / 1e3,
+                    self.stop,
+                )
                 self.sync_waits += w
                 self.sync_timeouts += to
 
@@ -366,9 +499,17 @@ class _SimRun:
             return
         self.last_progress = now
         w = self.world
-        log.info("t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
-                 w.time_s, w.step_count, len(v), int(v["connected"].sum()),
-                 w.step_count / max(now - self.t0, 1e-9), self.sent["views"], self.sent["bytes"] / 1e6, self.max_lag)
+        log.info(
+            "t=%.1fs step=%d vehicles=%d connected=%d steps/s=%.0f views=%d MB=%.1f lag=%.3fs",
+            w.time_s,
+            w.step_count,
+            len(v),
+            int(v["connected"].sum()),
+            w.step_count / max(now - self.t0, 1e-9),
+            self.sent["views"],
+            self.sent["bytes"] / 1e6,
+            self.max_lag,
+        )
         if hybrid is not None:
             log.info("hybrid: %s", hybrid.status())
 
@@ -376,19 +517,36 @@ class _SimRun:
         """The closing line and, with --summary-json, the run's summary file."""
         args, world, sent = self.args, self.world, self.sent
         wall = time.monotonic() - self.t0
-        log.info("done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
-                 "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
-                 world.step_count, world.time_s, wall, world.step_count / max(wall, 1e-9),
-                 sent["clock"], sent["truth"], sent["views"], sent["bytes"] / 1e6, self.max_lag)
+        log.info(
+            "done: %d steps (%.1f s simulated) in %.1f s wall (%.0f steps/s); sent %d clock, "
+            "%d truth, %d views, %.1f MB; max realtime lag %.3f s",
+            world.step_count,
+            world.time_s,
+            wall,
+            world.step_count / max(wall, 1e-9),
+            sent["clock"],
+            sent["truth"],
+            sent["views"],
+            sent["bytes"] / 1e6,
+            self.max_lag,
+        )
         if self.cpm_in is not None:
             log.info("agent sync: %d waits, %d timeouts", self.sync_waits, self.sync_timeouts)
         if args.summary_json is None:
             return
         summary = {
-            "sumocfg": str(cfg_path), "scenario": args.scenario, "seed": args.seed,
-            "pace": args.pace, "rt_factor": args.rt_factor, "steps": world.step_count,
-            "sim_s": world.time_s, "wall_s": wall, "steps_per_s": world.step_count / max(wall, 1e-9),
-            "max_realtime_lag_s": self.max_lag, "sent": sent, "stations": world.stations,
+            "sumocfg": str(cfg_path),
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "pace": args.pace,
+            "rt_factor": args.rt_factor,
+            "steps": world.step_count,
+            "sim_s": world.time_s,
+            "wall_s": wall,
+            "steps_per_s": world.step_count / max(wall, 1e-9),
+            "max_realtime_lag_s": self.max_lag,
+            "sent": sent,
+            "stations": world.stations,
             "sync": {"waits": self.sync_waits, "timeouts": self.sync_timeouts} if self.cpm_in is not None else None,
             "occluders": len(world.occluders),
         }
@@ -397,20 +555,25 @@ class _SimRun:
 
 def _start_map_frame(bus, args: argparse.Namespace, cfg_path: Path, offset_ns: int):
     """Publish the scenario's geo-reference (cp/<s>/map), retained, for the whole run."""
-    frame = mapframe.resolve(args.scenario, cfg_path, args.origin,
-                             utc_offset_ns=0 if offset_ns else time.time_ns())
+    frame = mapframe.resolve(args.scenario, cfg_path, args.origin, utc_offset_ns=0 if offset_ns else time.time_ns())
     if frame is None:
-        log.warning("no WGS84 origin for %s: pass --origin LAT,LON[,ALT] or add %s beside it; "
-                    "without it no cp/%s/map is published and ETSI bridges cannot geo-reference CPMs",
-                    cfg_path, mapframe.ORIGIN_FILE, args.scenario)
+        log.warning(
+            "no WGS84 origin for %s: pass --origin LAT,LON[,ALT] or add %s beside it; "
+            "without it no cp/%s/map is published and ETSI bridges cannot geo-reference CPMs",
+            cfg_path,
+            mapframe.ORIGIN_FILE,
+            args.scenario,
+        )
         return None
-    log.info("map frame origin %s (%s) on %s", frame.origin.as_text(), frame.origin_source,
-             keys.map_frame(args.scenario))
+    log.info(
+        "map frame origin %s (%s) on %s", frame.origin.as_text(), frame.origin_source, keys.map_frame(args.scenario)
+    )
     return map_service.MapFrameService(bus, frame)
 
 
-def _sync(inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float,
-          stop: _Stop) -> tuple[int, int]:
+def _sync(
+    inbox, watch, published: set[int], latest: dict[int, int], need_ns: int, timeout_s: float, stop: _Stop
+) -> tuple[int, int]:
     """Wait until each live agent in ``published`` has a CPM generated at or after need_ns."""
     alive = {int(i) for i in watch.alive_idents("agent") if str(i).isdigit()}
     pending = {s for s in published & alive if latest.get(s, -1) < need_ns}
@@ -462,8 +625,12 @@ def _truth_grid_spec(text: str):
 @entry_point("cp-sim")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s cp-sim %(message)s", datefmt="%H:%M:%S")
+    logging.basicConfig(
+        level=logging.WARNING if args.quiet else logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s cp-sim %(message)s",
+        datefmt="%H:%M:%S",
+    )
     try:
         return run(args)
     except (FileNotFoundError, ValueError) as e:

@@ -43,8 +43,12 @@ def test_object_attacks_add_a_ghost_or_erase_what_is_seen():
 
 def test_time_attacks_replay_or_shift_stamps():
     a = attacks.parse("replay:2", 1)
-    views = [_view().model_copy(update={"time_ns": 10**18 + i * 10**8,
-                                        "ego": _view().ego.model_copy(update={"x": float(i)})}) for i in range(40)]
+    views = [
+        _view().model_copy(
+            update={"time_ns": 10**18 + i * 10**8, "ego": _view().ego.model_copy(update={"x": float(i)})}
+        )
+        for i in range(40)
+    ]
     out = [a.apply(v)[0] for v in views]
     assert out[-1].time_ns == views[-1].time_ns and out[-1].ego.x == 19.0  # 2 s old content, stamped now
     assert attacks.parse("future", 1).apply(_view())[0].time_ns == 10**18 + 3600 * 10**9
@@ -67,13 +71,31 @@ def test_cp_agent_mounts_a_sybil_attack_on_the_bus(bus, router, procs, tmp_path)
     scen = "attack"
     trace = tmp_path / "t.ndjson"
     now = time.time_ns()
-    trace.write_text("".join(samples.view(4).model_copy(update={"time_ns": now + i * 10**8}).model_dump_json() + "\n"
-                             for i in range(30)))
+    trace.write_text(
+        "".join(
+            samples.view(4).model_copy(update={"time_ns": now + i * 10**8}).model_dump_json() + "\n" for i in range(30)
+        )
+    )
     inbox = bus.subscribe(keys.all_of(scen, "cpm"), maxsize=1000)
     watch = bus.watch_alive(scen, role="agent")
     time.sleep(0.3)
-    p = procs.start(console("cp-agent"), "--scenario", scen, "--station-id", "4", "--source", "replay-file", str(trace),
-                    "--attack", "sybil:2", "--connect", router, "--mode", "client", name="sybil")
+    p = procs.start(
+        console("cp-agent"),
+        "--scenario",
+        scen,
+        "--station-id",
+        "4",
+        "--source",
+        "replay-file",
+        str(trace),
+        "--attack",
+        "sybil:2",
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        name="sybil",
+    )
     seen: set[int] = set()
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and len(seen) < 3:

@@ -42,8 +42,9 @@ def test_every_model_round_trips_between_processes(bus, router, procs):
 
 def test_bad_messages_are_counted_and_good_ones_still_arrive(bus, router, procs):
     inbox = bus.subscribe("cp/bad/**")
-    p = procs.start(sys.executable, "-m", "helpers.publish_samples", router, "bad", "--bad", "--repeat", "3",
-                    name="pub", env=ENV)
+    p = procs.start(
+        sys.executable, "-m", "helpers.publish_samples", router, "bad", "--bad", "--repeat", "3", name="pub", env=ENV
+    )
     # each repeat: one good message of every model, then 7 bad CPM payloads
     n_good = len(samples.ALL)
     got = _collect(inbox, 3 * (n_good + 7), 20)
@@ -52,16 +53,22 @@ def test_bad_messages_are_counted_and_good_ones_still_arrive(bus, router, procs)
     assert len(good) == 3 * n_good
     reasons = inbox.rejects.snapshot()
     assert reasons == {
-        "malformed_json": 3, "truncated_json": 3, "not_finite:originating_vehicle.x": 3, "too_long:objects": 3,
-        "wrong_version:header.protocol_version": 3, "unknown_field:evil": 3,
-        "out_of_range:originating_vehicle.vx": 3}, reasons
+        "malformed_json": 3,
+        "truncated_json": 3,
+        "not_finite:originating_vehicle.x": 3,
+        "too_long:objects": 3,
+        "wrong_version:header.protocol_version": 3,
+        "unknown_field:evil": 3,
+        "out_of_range:originating_vehicle.vx": 3,
+    }, reasons
 
 
 def test_listener_process_reports_rejections_and_keeps_receiving(router, procs):
     listener = procs.start(console("cp-listen"), "cp/lst/**", "--connect", router, name="listen")
     time.sleep(1.0)
-    pub = procs.start(sys.executable, "-m", "helpers.publish_samples", router, "lst", "--bad", "--repeat", "2",
-                      name="pub", env=ENV)
+    pub = procs.start(
+        sys.executable, "-m", "helpers.publish_samples", router, "lst", "--bad", "--repeat", "2", name="pub", env=ENV
+    )
     pub.wait(timeout=20)
     time.sleep(0.5)
     assert listener.poll() is None, "cp-listen died on bad input"
@@ -78,8 +85,19 @@ def test_agent_sigkill_is_noticed_within_two_seconds(bus, router, procs, tmp_pat
             v = samples.view(0).model_copy(update={"time_ns": i * 100_000_000})
             fh.write(v.model_dump_json() + "\n")
     watch = bus.watch_alive("kill", role="agent")
-    agent = procs.start(console("cp-agent"), "--scenario", "kill", "--station-id", "5", "--source", "replay-file",
-                        str(trace), "--connect", router, name="agent")
+    agent = procs.start(
+        console("cp-agent"),
+        "--scenario",
+        "kill",
+        "--station-id",
+        "5",
+        "--source",
+        "replay-file",
+        str(trace),
+        "--connect",
+        router,
+        name="agent",
+    )
     deadline = time.monotonic() + 15
     while "5" not in watch.alive_idents("agent") and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -118,9 +136,27 @@ def test_rate_delay_jitter_loss_are_what_a_subscriber_measures(bus, router, proc
     _trace(trace, hz=100, seconds=12)
     inbox = bus.subscribe(keys.cpm("link", 9), maxsize=100000)
     time.sleep(0.3)
-    agent = procs.start(console("cp-agent"), "--scenario", "link", "--station-id", "9", "--source", "replay-file",
-                        str(trace), "--rate-hz", "40", "--delay-ms", "80", "--jitter-ms", "20", "--loss", "0.1",
-                        "--connect", router, name="agent")
+    agent = procs.start(
+        console("cp-agent"),
+        "--scenario",
+        "link",
+        "--station-id",
+        "9",
+        "--source",
+        "replay-file",
+        str(trace),
+        "--rate-hz",
+        "40",
+        "--delay-ms",
+        "80",
+        "--jitter-ms",
+        "20",
+        "--loss",
+        "0.1",
+        "--connect",
+        router,
+        name="agent",
+    )
     got = []
     deadline = time.monotonic() + 30
     while agent.poll() is None and time.monotonic() < deadline:

@@ -24,8 +24,9 @@ def test_every_project_error_shares_the_root() -> None:
         (LiveViewUnavailable, errors.Unavailable),
     ]:
         assert issubclass(cls, category) and issubclass(cls, errors.CpError), cls
-    codes = {c.exit_code for c in (errors.ConfigurationError, errors.RejectedInput, errors.StorageError,
-                                   errors.Unavailable)}
+    codes = {
+        c.exit_code for c in (errors.ConfigurationError, errors.RejectedInput, errors.StorageError, errors.Unavailable)
+    }
     assert len(codes) == 4 and 0 not in codes
 
 
@@ -33,8 +34,11 @@ def test_every_project_error_shares_the_root() -> None:
     ("argv", "code", "text"),
     [
         (["cp-agent", "--station-id", "1", "--source", "bogus"], 2, "cp-agent: unknown source 'bogus'"),
-        (["cp-agent", "--station-id", "1", "--source", "replay-file", "/nonexistent.ndjson"], 2,
-         "cp-agent: trace file not found: /nonexistent.ndjson"),
+        (
+            ["cp-agent", "--station-id", "1", "--source", "replay-file", "/nonexistent.ndjson"],
+            2,
+            "cp-agent: trace file not found: /nonexistent.ndjson",
+        ),
         (["cp-fusion", "--center", "nowhere"], 2, "cp-fusion: --center must be X,Y"),
         (["cp-replay", "/nonexistent.mcap"], 3, "cp-replay: cannot read /nonexistent.mcap"),
     ],
@@ -53,8 +57,9 @@ def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
         t0 = 1_700_000_000_000_000_000
         for i in range(50):
             w.record(keys.cpm("s", 1 + i % 5), codec.encode(synth.cpm(1 + i % 5, i, t0 + i * 10**8)), t0 + i * 10**8)
-    p = subprocess.Popen([str(BIN / "cp-log"), "info", str(log), str(log), str(log)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        [str(BIN / "cp-log"), "info", str(log), str(log), str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     assert p.stdout is not None and p.stderr is not None
     p.stdout.close()  # nobody reads: the first write gets EPIPE
     err = p.stderr.read().decode()

@@ -53,4 +53,4 @@ def test_every_exception_is_still_needed() -> None:
 
 
 def test_the_exception_list_is_short() -> None:
-    assert len(EXCEPTIONS) <= 12
+    assert len(EXCEPTIONS) <= 4

@@ -38,16 +38,19 @@ def _cpm_json(**ov) -> dict:
     return d
 
 
-@pytest.mark.parametrize("override,reason,field", [
-    ({"originating_vehicle.x": float("nan")}, "not_finite", "originating_vehicle.x"),
-    ({"objects.1.vx": 500.0}, "out_of_range", "objects.1.vx"),
-    ({"objects.0.existence_confidence": 1.5}, "out_of_range", "objects.0.existence_confidence"),
-    ({"header.protocol_version": 1}, "wrong_version", "header.protocol_version"),
-    ({"header.station_id": -1}, "out_of_range", "header.station_id"),
-    ({"header.evil": 1}, "unknown_field", "header.evil"),
-    ({"sensors.0.fov_deg": 400}, "out_of_range", "sensors.0.fov_deg"),
-    ({"objects.0.measurement_age_ms": 5000}, "out_of_range", "objects.0.measurement_age_ms"),
-])
+@pytest.mark.parametrize(
+    "override,reason,field",
+    [
+        ({"originating_vehicle.x": float("nan")}, "not_finite", "originating_vehicle.x"),
+        ({"objects.1.vx": 500.0}, "out_of_range", "objects.1.vx"),
+        ({"objects.0.existence_confidence": 1.5}, "out_of_range", "objects.0.existence_confidence"),
+        ({"header.protocol_version": 1}, "wrong_version", "header.protocol_version"),
+        ({"header.station_id": -1}, "out_of_range", "header.station_id"),
+        ({"header.evil": 1}, "unknown_field", "header.evil"),
+        ({"sensors.0.fov_deg": 400}, "out_of_range", "sensors.0.fov_deg"),
+        ({"objects.0.measurement_age_ms": 5000}, "out_of_range", "objects.0.measurement_age_ms"),
+    ],
+)
 def test_bad_fields_are_rejected_with_reason_and_field(override, reason, field):
     payload = json.dumps(_cpm_json(**override), allow_nan=True).encode()
     with pytest.raises(codec.Rejected) as exc:

@@ -24,8 +24,18 @@ SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 
 def _agent(sid, x, y, objects=(), rng=20.0, t_ns=0, **kw):
     obj = np.array([[o[0], o[1], 0.0, 0.0, o[2] if len(o) > 2 else 0.0, 4.0, 2.0, 1.0] for o in objects]).reshape(-1, 8)
-    return AgentInput(station_id=sid, t_ns=t_ns, x=x, y=y, yaw=0.0, pos_std=0.05, yaw_std=0.005,
-                      sensors=[(2 * math.pi, rng, 0.0, 0.0, 0.0)], objects=obj, **kw)
+    return AgentInput(
+        station_id=sid,
+        t_ns=t_ns,
+        x=x,
+        y=y,
+        yaw=0.0,
+        pos_std=0.05,
+        yaw_std=0.005,
+        sensors=[(2 * math.pi, rng, 0.0, 0.0, 0.0)],
+        objects=obj,
+        **kw,
+    )
 
 
 def _core(**kw):
@@ -80,7 +90,9 @@ def test_fusion_is_order_invariant_bit_for_bit_with_mixed_sensor_models():
     for k in range(7):
         x, y = rng.uniform(-30, 30, 2)
         objs = np.column_stack([rng.uniform(-35, 35, (6, 2)), rng.uniform(-3, 3, 6), np.full(6, 4.0), np.full(6, 2.0)])
-        views.append(compute_view(SPEC, k, np.array([x, y, 0.0]), [Sensor(2 * math.pi, 25.0)], objs, ego_size=(4.0, 2.0)))
+        views.append(
+            compute_view(SPEC, k, np.array([x, y, 0.0]), [Sensor(2 * math.pi, 25.0)], objs, ego_size=(4.0, 2.0))
+        )
         models.append(SensorModel(p_m1_given_a1=0.7 + 0.04 * k, p_m1_given_a0=0.05 + 0.02 * (k % 3)))
     ref = fuse_logodds(SPEC, views, models)
     for _ in range(5):

@@ -18,9 +18,12 @@ def test_agents_outside_the_region_never_break_a_step(mode):
     spec = GridSpec.from_region(-50, -50, 50, 50, 0.5)
     for combo in itertools.combinations(POSITIONS, 3):
         core = FusionCore(FusionConfig(grid=spec, tracking_mode=mode))
-        agents = [AgentInput(station_id=i + 1, t_ns=0, x=x, y=y, yaw=0.0,
-                             objects=np.array([[x + 5, y, 0, 0, 0, 4.5, 1.8, 1.0]]))
-                  for i, (x, y) in enumerate(combo)]
+        agents = [
+            AgentInput(
+                station_id=i + 1, t_ns=0, x=x, y=y, yaw=0.0, objects=np.array([[x + 5, y, 0, 0, 0, 4.5, 1.8, 1.0]])
+            )
+            for i, (x, y) in enumerate(combo)
+        ]
         for k in range(2):
             out = core.step(k * 100_000_000, agents)
             assert out.probability.shape == spec.shape

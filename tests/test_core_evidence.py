@@ -1,4 +1,5 @@
 """Each fusion model option of FusionConfig, and the one message -> AgentInput converter."""
+
 from __future__ import annotations
 
 import math
@@ -23,9 +24,18 @@ def _cell(x: float, y: float) -> tuple[int, int]:
 
 
 def _agents(pos_std: float = 1.5, t_ns: int = 0, dx: float = 0.0) -> list[AgentInput]:
-    return [AgentInput(station_id=1, t_ns=t_ns, x=0.0, y=0.0, yaw=0.0, pos_std=pos_std, objects=CAR.copy()),
-            AgentInput(station_id=2, t_ns=t_ns, x=20.0 + dx, y=0.0, yaw=math.pi, pos_std=pos_std,
-                       objects=CAR.copy() + np.array([[dx, 0, 0, 0, 0, 0, 0, 0]]))]
+    return [
+        AgentInput(station_id=1, t_ns=t_ns, x=0.0, y=0.0, yaw=0.0, pos_std=pos_std, objects=CAR.copy()),
+        AgentInput(
+            station_id=2,
+            t_ns=t_ns,
+            x=20.0 + dx,
+            y=0.0,
+            yaw=math.pi,
+            pos_std=pos_std,
+            objects=CAR.copy() + np.array([[dx, 0, 0, 0, 0, 0, 0, 0]]),
+        ),
+    ]
 
 
 def _table(ratio_occ: float = 8.0) -> EvidenceTable:
@@ -109,8 +119,7 @@ def test_registration_moves_a_misplaced_view_onto_the_others_and_reports_it():
     agents = _agents(pos_std=2.0)
     agents[1].x += 2.0
     agents[1].objects[:, 0] += 2.0
-    agents.append(AgentInput(station_id=3, t_ns=0, x=10.0, y=15.0, yaw=-math.pi / 2, pos_std=0.1,
-                             objects=CAR.copy()))
+    agents.append(AgentInput(station_id=3, t_ns=0, x=10.0, y=15.0, yaw=-math.pi / 2, pos_std=0.1, objects=CAR.copy()))
     agents[0].pos_std = 0.1
     out = FusionCore(FusionConfig(grid=SPEC, registration=RegistrationConfig())).step(0, agents)
     assert out.shifts[1] == (0, 0) and out.shifts[3] == (0, 0)
@@ -121,8 +130,10 @@ def test_registration_moves_a_misplaced_view_onto_the_others_and_reports_it():
 
 
 def _cpm(**over) -> models.CPM:
-    base = dict(header=models.Header(station_id=7, seq=1, generation_time_ns=5),
-                originating_vehicle=models.OriginatingVehicle(x=1.0, y=2.0, x_std=0.0, y_std=0.0, yaw_std=0.0))
+    base = dict(
+        header=models.Header(station_id=7, seq=1, generation_time_ns=5),
+        originating_vehicle=models.OriginatingVehicle(x=1.0, y=2.0, x_std=0.0, y_std=0.0, yaw_std=0.0),
+    )
     return models.CPM(**{**base, **over})
 
 

@@ -89,10 +89,12 @@ def test_sector_sensor_with_mounting_sees_only_its_cone():
     s = Sensor(math.pi / 2, 20.0, mount_x=-2.0, mount_y=0.0, mount_yaw=math.pi)
     view = compute_view(spec, 1, np.array([0.1, 0.1, math.pi / 2]), [s], np.zeros((0, 5)))
     lab = view.full_labels(spec)
+
     # vehicle heading +y, so the camera looks toward −y from (0.1, −1.9)
     def at(x, y):
         r, c = spec.world_to_cell(x, y)
         return lab[int(r), int(c)]
+
     assert at(0.1, -10.0) == VISIBLE_FREE
     assert at(0.1, 10.0) == INVISIBLE
     assert at(10.0, -3.0) == INVISIBLE  # outside the ±45° cone
@@ -105,7 +107,9 @@ def test_static_occluder_casts_a_shadow_and_stays_invisible():
     static = np.zeros(spec.shape, dtype=bool)
     r, c = spec.world_to_cell(8.0, 0.0)
     static[int(r) - 10 : int(r) + 10, int(c) : int(c) + 2] = True  # a wall at x≈8, |y| < 5
-    view = compute_view(spec, 1, np.array([0.1, 0.1, 0.0]), [Sensor(2 * math.pi, 20.0)], np.zeros((0, 5)), static=static)
+    view = compute_view(
+        spec, 1, np.array([0.1, 0.1, 0.0]), [Sensor(2 * math.pi, 20.0)], np.zeros((0, 5)), static=static
+    )
     lab = view.full_labels(spec)
     assert np.all(lab[static] == INVISIBLE)
     rr, cc = spec.world_to_cell(12.0, 0.0)

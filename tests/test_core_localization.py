@@ -17,8 +17,16 @@ def _drive(bank, sid, steps, std, rng, dt=0.1, v=10.0, w=0.2, t0=0):
             x += v * dt * math.cos(th + w * dt / 2)
             y += v * dt * math.sin(th + w * dt / 2)
             th += w * dt
-        e = bank.update(sid, t0 + int(i * dt * 1e9), x + rng.normal(0, std), y + rng.normal(0, std),
-                        th + rng.normal(0, 0.01), v, w, (std, 0.01))
+        e = bank.update(
+            sid,
+            t0 + int(i * dt * 1e9),
+            x + rng.normal(0, std),
+            y + rng.normal(0, std),
+            th + rng.normal(0, 0.01),
+            v,
+            w,
+            (std, 0.01),
+        )
         truth.append((x, y, th))
         ests.append(e)
     return np.array(truth), ests
@@ -85,8 +93,9 @@ def test_many_agents_in_one_call_match_their_reports():
     ids = list(range(40))
     meas = np.column_stack([np.arange(40) * 10.0, np.zeros(40), np.zeros(40)])
     for step in range(5):
-        out = bank.update_many(ids, [step * 100_000_000] * 40, meas + [step * 1.0, 0, 0], [10.0] * 40,
-                               [0.0] * 40, [0.2] * 40, [0.02] * 40)
+        out = bank.update_many(
+            ids, [step * 100_000_000] * 40, meas + [step * 1.0, 0, 0], [10.0] * 40, [0.0] * 40, [0.2] * 40, [0.02] * 40
+        )
     xs = np.array([e.x for e in out])
     assert np.all(np.abs(xs - (meas[:, 0] + 4.0)) < 0.3)
 

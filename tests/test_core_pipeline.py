@@ -21,8 +21,19 @@ SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 
 def _agent(sid, x, y, objects=(), t_ns=0, vx=0.0, **kw):
     obj = np.array([list(o) for o in objects]).reshape(-1, 8)
-    return AgentInput(station_id=sid, t_ns=t_ns, x=x, y=y, yaw=0.0, vx=vx, pos_std=0.05, yaw_std=0.002,
-                      sensors=[(2 * math.pi, 25.0, 0.0, 0.0, 0.0)], objects=obj, **kw)
+    return AgentInput(
+        station_id=sid,
+        t_ns=t_ns,
+        x=x,
+        y=y,
+        yaw=0.0,
+        vx=vx,
+        pos_std=0.05,
+        yaw_std=0.002,
+        sensors=[(2 * math.pi, 25.0, 0.0, 0.0, 0.0)],
+        objects=obj,
+        **kw,
+    )
 
 
 def test_same_seed_same_output_and_labels_shape():
@@ -86,7 +97,9 @@ def test_latency_compensation_places_a_200ms_old_object_where_it_is_now():
     msg = _agent(1, -10.1, 0.1, [obj], t_ns=0)
     t_fuse = 200_000_000
     for comp, centre_x in ((False, 0.1), (True, 2.1)):
-        out = FusionCore(FusionConfig(grid=SPEC, latency_compensation=comp, ego_footprint_occupied=False)).step(t_fuse, [msg])
+        out = FusionCore(FusionConfig(grid=SPEC, latency_compensation=comp, ego_footprint_occupied=False)).step(
+            t_fuse, [msg]
+        )
         lab = out.views[0].full_labels(SPEC)
         ys, xs = np.nonzero(lab == VISIBLE_OCCUPIED)
         assert SPEC.cell_centre(0, xs)[0].mean() == pytest.approx(centre_x, abs=0.15)

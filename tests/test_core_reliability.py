@@ -13,8 +13,18 @@ GHOST = (0.1, 8.1)  # 4 m x 2 m box, edges 0.15 m from cell centres
 
 def _agent(sid, x, y, objects=(), rng=25.0, pos_std=0.05, **kw):
     obj = np.array([[o[0], o[1], 0.0, 0.0, 0.0, *(o[2:] or (4.0, 2.0)), 1.0] for o in objects]).reshape(-1, 8)
-    return AgentInput(station_id=sid, t_ns=0, x=x, y=y, yaw=0.0, pos_std=pos_std, yaw_std=0.002,
-                      sensors=[(2 * math.pi, rng, 0.0, 0.0, 0.0)], objects=obj, **kw)
+    return AgentInput(
+        station_id=sid,
+        t_ns=0,
+        x=x,
+        y=y,
+        yaw=0.0,
+        pos_std=pos_std,
+        yaw_std=0.002,
+        sensors=[(2 * math.pi, rng, 0.0, 0.0, 0.0)],
+        objects=obj,
+        **kw,
+    )
 
 
 def _core(static=None, **kw):
@@ -121,9 +131,14 @@ def _reference_2_2(spec, views):
         for j in range(k):
             against[i, j] = np.count_nonzero(conflict & ((occ[i] & free[j]) | (free[i] & occ[j])))
     seen = occ | free
-    return {"c22": (dis > 0).sum((1, 2)), "c11": (dis == 1).sum((1, 2)), "c1m": (dis >= 2).sum((1, 2)),
-            "outv": (seen & (dis > agree)).sum((1, 2)), "tied": (seen & (dis > 0) & (dis == agree)).sum((1, 2)),
-            "against": against}
+    return {
+        "c22": (dis > 0).sum((1, 2)),
+        "c11": (dis == 1).sum((1, 2)),
+        "c1m": (dis >= 2).sum((1, 2)),
+        "outv": (seen & (dis > agree)).sum((1, 2)),
+        "tied": (seen & (dis > 0) & (dis == agree)).sum((1, 2)),
+        "against": against,
+    }
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -150,7 +165,10 @@ def test_dense_checks_equal_the_pairwise_reference(threads, ratio, monkeypatch):
     assert ref["c22"].sum() > 1000 and (ref["c1m"] > 0).all()  # a dense scene, not a trivial one
     for i, r in enumerate(out.reports):
         assert (r.check22_cells, r.check22_one_vs_one, r.check22_one_vs_more) == (
-            ref["c22"][i], ref["c11"][i], ref["c1m"][i])
+            ref["c22"][i],
+            ref["c11"][i],
+            ref["c1m"][i],
+        )
         assert (r.outvoted_cells, r.tied_cells) == (ref["outv"][i], ref["tied"][i])
         assert r.check22_against == {ids[j]: int(n) for j, n in enumerate(ref["against"][i]) if n}
 
@@ -165,8 +183,9 @@ def test_threads_do_not_change_the_output():
         parallel.set_threads(threads)
         try:
             core = FusionCore(FusionConfig(grid=spec, seed=1))
-            outs.append([core.step(t * 100_000_000, synthetic_scene(spec, 9, seed=2, t_ns=t * 100_000_000))
-                         for t in range(2)])
+            outs.append(
+                [core.step(t * 100_000_000, synthetic_scene(spec, 9, seed=2, t_ns=t * 100_000_000)) for t in range(2)]
+            )
         finally:
             parallel.set_threads(None)
     for run in outs[1:]:

@@ -37,21 +37,54 @@ def _wait_for(procs, proc, text: str, timeout: float = 30.0) -> None:
 def _obu_cpm(t_ns: int, n_objects: int, ego_x: float = 0.0) -> models.CPM:
     """What a real vehicle's OBU would receive: ego near the origin, a car 12 m east of it."""
     objs = [models.PerceivedObject(object_id=1, x=ego_x + 12.0, y=0.0, length=4.5, width=1.8, x_std=0.1, y_std=0.1)]
-    objs += [models.PerceivedObject(object_id=10 + k, x=ego_x - 30.0 + (k % 10) * 3.0, y=-40.0 + (k // 10) * 3.0,
-                                    length=0.6, width=0.6, classification=models.ObjectClass.PEDESTRIAN)
-             for k in range(n_objects - 1)]
-    return models.CPM(header=models.Header(station_id=OBU_STATION, generation_time_ns=t_ns, seq=0),
-                      originating_vehicle=models.OriginatingVehicle(x=ego_x, y=0.0, x_std=0.05, y_std=0.05),
-                      sensors=[models.SensorInfo(fov_deg=360.0, range_m=50.0)], objects=objs)
+    objs += [
+        models.PerceivedObject(
+            object_id=10 + k,
+            x=ego_x - 30.0 + (k % 10) * 3.0,
+            y=-40.0 + (k // 10) * 3.0,
+            length=0.6,
+            width=0.6,
+            classification=models.ObjectClass.PEDESTRIAN,
+        )
+        for k in range(n_objects - 1)
+    ]
+    return models.CPM(
+        header=models.Header(station_id=OBU_STATION, generation_time_ns=t_ns, seq=0),
+        originating_vehicle=models.OriginatingVehicle(x=ego_x, y=0.0, x_std=0.05, y_std=0.05),
+        sensors=[models.SensorInfo(fov_deg=360.0, range_m=50.0)],
+        objects=objs,
+    )
 
 
 def test_uper_from_the_obu_reaches_the_fused_grid(router: str, procs, tmp_path: Path) -> None:
     port = free_port()
     common = ["--scenario", SCEN, "--connect", router, "--mode", "client"]
-    bridge = procs.start(console("cp-etsi-bridge"), *common, "--asn1-dir", str(asn1_dir()), "--origin", ORIGIN,
-                         "--obu-listen", str(port), "--status-every", "1", name="bridge")
-    procs.start(console("cp-fusion"), *common, "--grid-size", "200", "--resolution", "0.5", "--clock", "wall",
-                "--max-age-ms", "2000", name="fusion")
+    bridge = procs.start(
+        console("cp-etsi-bridge"),
+        *common,
+        "--asn1-dir",
+        str(asn1_dir()),
+        "--origin",
+        ORIGIN,
+        "--obu-listen",
+        str(port),
+        "--status-every",
+        "1",
+        name="bridge",
+    )
+    procs.start(
+        console("cp-fusion"),
+        *common,
+        "--grid-size",
+        "200",
+        "--resolution",
+        "0.5",
+        "--clock",
+        "wall",
+        "--max-age-ms",
+        "2000",
+        name="fusion",
+    )
     etsi = EtsiCodec(asn1.load(asn1_dir()), GeoContext(Origin.parse(ORIGIN), utc_offset_ns=0))
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
         grid_in = bus.subscribe(keys.grid(SCEN), maxsize=1000)
@@ -63,12 +96,14 @@ def test_uper_from_the_obu_reaches_the_fused_grid(router: str, procs, tmp_path: 
         grids_seen: list[models.FusedGrid] = []
         cpms: list[models.CPM] = []
         i = 0
+
         def fused() -> int:
             return len([g for g in grids_seen if OBU_STATION in g.header.agents])
 
         while time.monotonic() < deadline and (i < 12 or fused() < 5):
-            datagrams, deferred = etsi.encode_segments(_obu_cpm(time.time_ns(), 120 if i % 3 == 0 else 4,
-                                                                ego_x=0.1 * i))
+            datagrams, deferred = etsi.encode_segments(
+                _obu_cpm(time.time_ns(), 120 if i % 3 == 0 else 4, ego_x=0.1 * i)
+            )
             assert deferred == [] and all(len(d) <= 1398 for d in datagrams)
             sent_segmented += int(len(datagrams) > 1)
             for d in reversed(datagrams):  # segments may arrive in any order
@@ -100,7 +135,8 @@ def _independent_decoder(tmp_path: Path):
     files = []
     for p in sorted(asn1_dir().glob("*.asn")):
         text = p.read_text(encoding="latin-1").replace(
-            "TrafficParticipantType (unknown|passengerCar..tram|agricultural)", "TrafficParticipantType (0..14)")
+            "TrafficParticipantType (unknown|passengerCar..tram|agricultural)", "TrafficParticipantType (0..14)"
+        )
         (tmp_path / p.name).write_text(text, encoding="latin-1")
         files.append(str(tmp_path / p.name))
     return asn1tools.compile_files(files, "uper", encoding="latin-1")
@@ -110,10 +146,15 @@ def _crowd_trace(path: Path, station: int, n_objects: int, seconds: float) -> No
     with path.open("w") as fh:
         for k in range(int(seconds * 10)):
             t = k * 100_000_000
-            objs = [models.PerceivedObject(object_id=j, x=20.0 + (j % 15) * 2.5 + 0.5 * k, y=-20.0 + (j // 15) * 2.5,
-                                           vx=5.0, yaw=0.0) for j in range(n_objects)]
-            v = models.AgentView(station_id=station, time_ns=t, ego=models.OriginatingVehicle(x=0.5 * k, y=0.0, vx=5.0),
-                                 objects=objs)
+            objs = [
+                models.PerceivedObject(
+                    object_id=j, x=20.0 + (j % 15) * 2.5 + 0.5 * k, y=-20.0 + (j // 15) * 2.5, vx=5.0, yaw=0.0
+                )
+                for j in range(n_objects)
+            ]
+            v = models.AgentView(
+                station_id=station, time_ns=t, ego=models.OriginatingVehicle(x=0.5 * k, y=0.0, vx=5.0), objects=objs
+            )
             fh.write(v.model_dump_json() + "\n")
 
 
@@ -123,18 +164,41 @@ def test_virtual_agents_go_out_as_etsi_datagrams_within_1398_bytes(router: str, 
     obu.bind(("127.0.0.1", 0))
     obu.settimeout(0.2)
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
-        frame = mapframe.MapFrame(scenario=SCEN, origin=mapframe.parse_origin(ORIGIN), origin_source="cli",
-                                  utc_offset_ns=1_797_163_200 * 10**9)
+        frame = mapframe.MapFrame(
+            scenario=SCEN,
+            origin=mapframe.parse_origin(ORIGIN),
+            origin_source="cli",
+            utc_offset_ns=1_797_163_200 * 10**9,
+        )
         service = map_service.MapFrameService(bus, frame)  # the bridge finds the origin on cp/<s>/map
-        bridge = procs.start(console("cp-etsi-bridge"), *common, "--asn1-dir", str(asn1_dir()),
-                             "--obu-send", f"127.0.0.1:{obu.getsockname()[1]}", "--max-segments", "2",
-                             "--status-every", "1", name="bridge")
+        bridge = procs.start(
+            console("cp-etsi-bridge"),
+            *common,
+            "--asn1-dir",
+            str(asn1_dir()),
+            "--obu-send",
+            f"127.0.0.1:{obu.getsockname()[1]}",
+            "--max-segments",
+            "2",
+            "--status-every",
+            "1",
+            name="bridge",
+        )
         _wait_for(procs, bridge, "bridging obu")  # it has the origin from cp/<s>/map and listens
         for sid, n in ((1, 3), (2, 60), (3, 150)):
             trace = tmp_path / f"v{sid}.ndjson"
             _crowd_trace(trace, sid, n, 4.0)
-            procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "replay-file",
-                        str(trace), "--keep-stamps", name=f"agent{sid}")
+            procs.start(
+                console("cp-agent"),
+                *common,
+                "--station-id",
+                str(sid),
+                "--source",
+                "replay-file",
+                str(trace),
+                "--keep-stamps",
+                name=f"agent{sid}",
+            )
         datagrams: list[bytes] = []
         deadline = time.monotonic() + 25
         while time.monotonic() < deadline:

@@ -78,8 +78,7 @@ def _close_angle(a: float, b: float, tol: float) -> bool:
 
 def test_project_to_etsi_and_back_within_etsi_resolution(etsi) -> None:
     cpm = synthetic_cpm(30, seed=3)
-    back, dropped = etsi.to_cpm(etsi.decode(etsi.encode(cpm)), seq=cpm.header.seq,
-                                source=models.SourceKind.VIRTUAL)
+    back, dropped = etsi.to_cpm(etsi.decode(etsi.encode(cpm)), seq=cpm.header.seq, source=models.SourceKind.VIRTUAL)
     assert dropped == {} and len(back.objects) == 30
     assert back.header.generation_time_ns == cpm.header.generation_time_ns  # ms stamps are exact
     ov, ob = cpm.originating_vehicle, back.originating_vehicle
@@ -134,11 +133,16 @@ def test_timestamp_its_counts_leap_seconds() -> None:
         assert u.utc_ns(u.its_timestamp(t)) == t
 
 
-@pytest.mark.parametrize("payload,reason", [
-    (b"", "malformed_uper"), (b"\x00", "malformed_uper"), (b"\xff" * 40, "not_cpm_v2"),
-    (b"\x02\x0e" + b"\xff" * 40, "malformed_uper"),
-    (b"\x02\x02" + b"\x00" * 20, "not_cpm_v2"),
-])
+@pytest.mark.parametrize(
+    "payload,reason",
+    [
+        (b"", "malformed_uper"),
+        (b"\x00", "malformed_uper"),
+        (b"\xff" * 40, "not_cpm_v2"),
+        (b"\x02\x0e" + b"\xff" * 40, "malformed_uper"),
+        (b"\x02\x02" + b"\x00" * 20, "not_cpm_v2"),
+    ],
+)
 def test_hostile_datagrams_are_rejected_by_reason(etsi, payload: bytes, reason: str) -> None:
     with pytest.raises(EtsiRejected) as e:
         etsi.decode(payload)

@@ -1,4 +1,5 @@
 """Metric functions against hand-computed grids, and the AUC aggregation on known series."""
+
 import math
 
 import numpy as np
@@ -99,20 +100,20 @@ def test_calibrated_soft_evidence_mechanics():
     NB_Q = 10
     lab = np.ones((21, 21), np.uint8)
     lab[8:13, 6:15] = 2  # one perceived box
-    lab[0, :] = 0        # an invisible row
+    lab[0, :] = 0  # an invisible row
     hard = soft_bins(lab, 0.0, NB_Q)
     assert hard[0, 3] == -1 and hard[20, 20] == 0 and hard[10, 10] == 2 * NB_Q - 1  # q exactly 0 / 1
     b = soft_bins(lab, 2.0, NB_Q)
     assert b[0, 3] == -1
-    assert NB_Q <= b[8, 6] < b[10, 10] <= 2 * NB_Q - 1   # box corner less sure than its centre
-    assert 0 < b[7, 10] < NB_Q and b[20, 20] == 0          # free beside the box: q > 0; far: q = 0
+    assert NB_Q <= b[8, 6] < b[10, 10] <= 2 * NB_Q - 1  # box corner less sure than its centre
+    assert 0 < b[7, 10] < NB_Q and b[20, 20] == 0  # free beside the box: q > 0; far: q = 0
     # counts per bin: truth occupied / truth free
     n1 = np.zeros(2 * NB_Q, int)
     n0 = np.zeros(2 * NB_Q, int)
-    n1[NB_Q:] = 10 * np.arange(1, NB_Q + 1)       # occupied claims: surer toward box centres
+    n1[NB_Q:] = 10 * np.arange(1, NB_Q + 1)  # occupied claims: surer toward box centres
     n0[NB_Q:] = 10 * np.arange(NB_Q, 0, -1)
-    n1[0], n0[0] = 10, 900                        # free far from boxes
-    n1[3], n0[3] = 20, 10                         # free beside boxes: often a misplaced car
+    n1[0], n0[0] = 10, 900  # free far from boxes
+    n1[3], n0[3] = 20, 10  # free beside boxes: often a misplaced car
     t = log_ratio_table(n1, n0, NB_Q, pooled_free=False)
     assert t[2 * NB_Q - 1] > t[NB_Q + 5] > t[0] and t[3] > 0 and np.all(np.diff(t[NB_Q:]) > 0)
     tp = log_ratio_table(n1, n0, NB_Q, pooled_free=True)

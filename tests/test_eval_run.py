@@ -1,5 +1,6 @@
 """cp-eval end to end on real SUMO (short runs): results.json layout and the coverage trend,
 and the --mcap path on a real MCAP log written with the project's writer."""
+
 import json
 
 import numpy as np
@@ -34,8 +35,14 @@ def test_quick_evaluation(tmp_path):
     # cp3 partners: two others, reproducible rule recorded
     for ego, partners in res["params"]["cp3_partners"].items():
         assert len(partners) == 2 and int(ego) not in partners
-    for f in ("table.md", "metrics_vs_noise.png", "coverage_over_time.png",
-              "snapshot_ego.png", "snapshot_cp3.png", "snapshot_cp6.png"):
+    for f in (
+        "table.md",
+        "metrics_vs_noise.png",
+        "coverage_over_time.png",
+        "snapshot_ego.png",
+        "snapshot_cp3.png",
+        "snapshot_cp6.png",
+    ):
         assert (out / f).stat().st_size > 0, f
     # the table names the agents actually fused (six connected vehicles, present nearly all the run)
     n6 = res["agents_per_config"]["cp6"]
@@ -71,8 +78,20 @@ def test_mcap_log_evaluation(tmp_path):
                 lw.record(keys.cpm("roundabout", s), codec.encode(cpm), t + 20_000_000)
     w.close()
     out = tmp_path / "m"
-    rc = cli.main(["--mcap", str(log), "--scenario", "roundabout", "--out", str(out), "--no-progress",
-                   "--jobs", "2", "--no-plots"])
+    rc = cli.main(
+        [
+            "--mcap",
+            str(log),
+            "--scenario",
+            "roundabout",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--jobs",
+            "2",
+            "--no-plots",
+        ]
+    )
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     _check_table(res["table"], ["0.5"])

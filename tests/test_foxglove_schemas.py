@@ -42,18 +42,30 @@ def test_every_wire_model_has_a_foxglove_readable_schema():
 def test_the_check_rejects_what_the_parser_rejects():
     raw = models.GroundTruth.model_json_schema()  # pydantic as is: $ref, anyOf null, tuples
     assert problems(raw)
-    obj = {"type": "object", "properties": {
-        "a": {"anyOf": [{"type": "integer"}, {"type": "null"}]},
-        "b": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "c": {"type": "object", "additionalProperties": {"type": "integer"}},
-        "d": {"oneOf": [{"const": "x"}]},
-        "e": {"type": "integer", "enum": [1, 2]},
-    }}
+    obj = {
+        "type": "object",
+        "properties": {
+            "a": {"anyOf": [{"type": "integer"}, {"type": "null"}]},
+            "b": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+            "c": {"type": "object", "additionalProperties": {"type": "integer"}},
+            "d": {"oneOf": [{"const": "x"}]},
+            "e": {"type": "integer", "enum": [1, 2]},
+        },
+    }
     assert [p.split(":")[0] for p in problems(obj)] == ["/a", "/b[]", "/c", "/d"]
 
 
-@pytest.mark.parametrize("msg", [samples.cpm(), samples.view(), samples.fused_grid(), samples.uncertainty_map(),
-                                 samples.reliability_report(), samples.ground_truth()])
+@pytest.mark.parametrize(
+    "msg",
+    [
+        samples.cpm(),
+        samples.view(),
+        samples.fused_grid(),
+        samples.uncertainty_map(),
+        samples.reliability_report(),
+        samples.ground_truth(),
+    ],
+)
 def test_messages_validate_against_their_flattened_schema(msg):
     jsonschema.validate(json.loads(codec.encode(msg)), foxglove_schema(type(msg)))
 
@@ -61,9 +73,13 @@ def test_messages_validate_against_their_flattened_schema(msg):
 def test_occluder_pairs_and_unset_station_ids():
     """Points are {x, y} objects now; [x, y] pairs from older senders and logs still read.
     An unconnected vehicle leaves station_id out rather than sending null."""
-    old = {"protocol_version": models.PROTOCOL_VERSION, "time_ns": 1, "step": 0,
-           "vehicles": [{"vehicle_id": "v", "station_id": None, "x": 0, "y": 0, "yaw": 0, "length": 4, "width": 2}],
-           "occluders": [{"occluder_id": "b", "points": [[0, 0], [1, 0], [1, 1]]}]}
+    old = {
+        "protocol_version": models.PROTOCOL_VERSION,
+        "time_ns": 1,
+        "step": 0,
+        "vehicles": [{"vehicle_id": "v", "station_id": None, "x": 0, "y": 0, "yaw": 0, "length": 4, "width": 2}],
+        "occluders": [{"occluder_id": "b", "points": [[0, 0], [1, 0], [1, 1]]}],
+    }
     gt = codec.decode(models.GroundTruth, json.dumps(old).encode())
     assert gt.occluders[0].xy() == [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]
     out = json.loads(codec.encode(gt))

@@ -25,10 +25,11 @@ from sim_bridge.mcap_io import reader
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 MODELS = list(samples.ALL.items())
-JSON = st.recursive(st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True)
-                    | st.text(max_size=20), lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=5), c,
-                                                                                               max_size=4),
-                    max_leaves=10)
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True) | st.text(max_size=20),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=5), c, max_size=4),
+    max_leaves=10,
+)
 MODEL_FOR = {name: type(make()) for name, make in MODELS}
 
 
@@ -100,10 +101,21 @@ def _good_log() -> tuple[bytes, int]:
 GOOD_LOG, GOOD_COUNT = _good_log()
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                  HealthCheck.function_scoped_fixture])
-@given(ops=st.lists(st.tuples(st.sampled_from(["flip", "cut", "garbage"]), st.floats(0.0, 1.0),
-                              st.integers(0, 7), st.binary(min_size=1, max_size=64)), min_size=1, max_size=4))
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    ops=st.lists(
+        st.tuples(
+            st.sampled_from(["flip", "cut", "garbage"]),
+            st.floats(0.0, 1.0),
+            st.integers(0, 7),
+            st.binary(min_size=1, max_size=64),
+        ),
+        min_size=1,
+        max_size=4,
+    )
+)
 def test_file_readers_report_damage_and_never_raise(tmp_path_factory, ops):
     tmp = tmp_path_factory.mktemp("mcapfuzz")
     blob = bytearray(GOOD_LOG)
@@ -133,25 +145,57 @@ SMALL = st.floats(0.0, 100.0, allow_nan=False)
 
 @st.composite
 def extreme_cpm(draw, sid: int) -> models.CPM:
-    objects = [models.PerceivedObject(object_id=i, x=draw(COORD), y=draw(COORD), length=draw(SMALL), width=draw(SMALL),
-                                      yaw=draw(st.floats(-6.28, 6.28)), vx=draw(st.floats(-120, 120)),
-                                      existence_confidence=draw(st.floats(0, 1)))
-               for i in range(draw(st.integers(0, 6)))]
-    ov = models.OriginatingVehicle(x=draw(st.one_of(COORD, st.floats(-30, 30))), y=draw(st.floats(-30, 30)),
-                                   yaw=draw(st.floats(-6.28, 6.28)), vx=draw(st.floats(-120, 120)),
-                                   yaw_rate=draw(st.floats(-20, 20)), x_std=draw(st.floats(0, 1000)),
-                                   y_std=draw(st.floats(0, 1000)), yaw_std=draw(st.floats(0, 6.28)),
-                                   length=draw(SMALL), width=draw(SMALL))
-    sensors = [models.SensorInfo(fov_deg=draw(st.floats(0.001, 360)), range_m=draw(st.floats(0.001, 1000)),
-                                 mount_x=draw(st.floats(-50, 50)), mount_yaw=draw(st.floats(-6.28, 6.28)))
-               for _ in range(draw(st.integers(1, 3)))]
+    objects = [
+        models.PerceivedObject(
+            object_id=i,
+            x=draw(COORD),
+            y=draw(COORD),
+            length=draw(SMALL),
+            width=draw(SMALL),
+            yaw=draw(st.floats(-6.28, 6.28)),
+            vx=draw(st.floats(-120, 120)),
+            existence_confidence=draw(st.floats(0, 1)),
+        )
+        for i in range(draw(st.integers(0, 6)))
+    ]
+    ov = models.OriginatingVehicle(
+        x=draw(st.one_of(COORD, st.floats(-30, 30))),
+        y=draw(st.floats(-30, 30)),
+        yaw=draw(st.floats(-6.28, 6.28)),
+        vx=draw(st.floats(-120, 120)),
+        yaw_rate=draw(st.floats(-20, 20)),
+        x_std=draw(st.floats(0, 1000)),
+        y_std=draw(st.floats(0, 1000)),
+        yaw_std=draw(st.floats(0, 6.28)),
+        length=draw(SMALL),
+        width=draw(SMALL),
+    )
+    sensors = [
+        models.SensorInfo(
+            fov_deg=draw(st.floats(0.001, 360)),
+            range_m=draw(st.floats(0.001, 1000)),
+            mount_x=draw(st.floats(-50, 50)),
+            mount_yaw=draw(st.floats(-6.28, 6.28)),
+        )
+        for _ in range(draw(st.integers(1, 3)))
+    ]
     t = draw(st.integers(0, 2**62))
-    return models.CPM(header=models.Header(station_id=sid, generation_time_ns=t, seq=draw(st.integers(0, 2**32 - 1))),
-                      originating_vehicle=ov, sensors=sensors, objects=objects)
+    return models.CPM(
+        header=models.Header(station_id=sid, generation_time_ns=t, seq=draw(st.integers(0, 2**32 - 1))),
+        originating_vehicle=ov,
+        sensors=sensors,
+        objects=objects,
+    )
 
 
-CORE = FusionCore(FusionConfig(grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0), trust_weighting=True,
-                               tracking_mode="predict", latency_compensation=True))
+CORE = FusionCore(
+    FusionConfig(
+        grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0),
+        trust_weighting=True,
+        tracking_mode="predict",
+        latency_compensation=True,
+    )
+)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -178,8 +222,10 @@ def test_a_years_old_stamp_with_latency_compensation_does_not_break_the_step():
     """Found by the property above: latency compensation moved a 13 m/s agent by 5 years of
     driving (2^31 cells) and the FoV window overflowed int32 inside the step."""
     core = FusionCore(FusionConfig(grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0), latency_compensation=True))
-    c = models.CPM(header=models.Header(station_id=1, generation_time_ns=0, seq=0),
-                   originating_vehicle=models.OriginatingVehicle(x=0.0, y=0.0, vx=13.0),
-                   sensors=[models.SensorInfo(fov_deg=360.0, range_m=10.0)])
+    c = models.CPM(
+        header=models.Header(station_id=1, generation_time_ns=0, seq=0),
+        originating_vehicle=models.OriginatingVehicle(x=0.0, y=0.0, vx=13.0),
+        sensors=[models.SensorInfo(fov_deg=360.0, range_m=10.0)],
+    )
     out = core.step(165_191_048_076_754_928, [adapters.agent_input_from_cpm(c)])
     assert abs(out.poses[0][0]) <= 13.0 * core.config.pf_max_gap_s + 1.0  # compensated at most the gap limit

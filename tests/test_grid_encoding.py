@@ -18,8 +18,16 @@ T0 = 1_700_000_000_000_000_000
 
 def _grid(a: np.ndarray, encoding: str) -> models.FusedGrid:
     q, c = grids.ENCODINGS[encoding]
-    g = grids.grid_from_array(a, field="occupancy", origin_x=-100.0, origin_y=-100.0, resolution=0.2,
-                              stamp_ns=T0, quantization=q, compression=c)
+    g = grids.grid_from_array(
+        a,
+        field="occupancy",
+        origin_x=-100.0,
+        origin_y=-100.0,
+        resolution=0.2,
+        stamp_ns=T0,
+        quantization=q,
+        compression=c,
+    )
     return models.FusedGrid(header=models.RegionHeader(generation_time_ns=T0, seq=1), grid=g)
 
 
@@ -33,7 +41,7 @@ def _mostly_unknown(n: int = 1000, seed: int = 0) -> np.ndarray:
         disk = (xx - cx) ** 2 + (yy - cy) ** 2 < (0.15 * n) ** 2
         p[disk] = 0.05
     for x, y in rng.uniform(0, n - 20, size=(60, 2)).astype(int):
-        p[y:y + 9, x:x + 22] = 0.97
+        p[y : y + 9, x : x + 22] = 0.97
     return p
 
 
@@ -85,14 +93,17 @@ def _tampered(**grid_changes) -> bytes:
     return json.dumps(d).encode()
 
 
-@pytest.mark.parametrize("changes", [
-    {"data": base64.b64encode(b"\x28\xb5\x2f\xfd garbage").decode()},      # corrupt zstd frame
-    {"encoding.raw_bytes": 1601},                                          # size lies (short frame)
-    {"encoding.raw_bytes": 16 * 4096 * 4096},                              # decompression bomb bound
-    {"encoding.compression": "none"},                                      # compressed bytes as cells
-    {"encoding.quantization": "probability_float"},                        # unknown encoding name
-    {"fields": [{"name": "occupancy", "offset": 0, "type": 7}]},           # u8 needs a uint8 field
-])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"data": base64.b64encode(b"\x28\xb5\x2f\xfd garbage").decode()},  # corrupt zstd frame
+        {"encoding.raw_bytes": 1601},  # size lies (short frame)
+        {"encoding.raw_bytes": 16 * 4096 * 4096},  # decompression bomb bound
+        {"encoding.compression": "none"},  # compressed bytes as cells
+        {"encoding.quantization": "probability_float"},  # unknown encoding name
+        {"fields": [{"name": "occupancy", "offset": 0, "type": 7}]},  # u8 needs a uint8 field
+    ],
+)
 def test_bad_packing_is_rejected_by_the_codec_with_a_reason(changes):
     with pytest.raises(codec.Rejected) as err:
         codec.decode(models.FusedGrid, _tampered(**changes))
@@ -126,8 +137,10 @@ def test_recorder_keeps_each_grid_once_shows_it_in_foxglove_and_replays_the_wire
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        stored = [(ch.topic, ch.message_encoding, sch.name, sch.encoding, m.data)
-                  for sch, ch, m in make_reader(f).iter_messages()]
+        stored = [
+            (ch.topic, ch.message_encoding, sch.name, sch.encoding, m.data)
+            for sch, ch, m in make_reader(f).iter_messages()
+        ]
     raw = [s for s in stored if s[0] == "cp/s/grid/main"]
     viz = [s for s in stored if s[0] == "viz/s/grid/main"]
     assert len(raw) == len(viz) == 3

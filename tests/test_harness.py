@@ -21,20 +21,22 @@ DEPLOY = ROOT / "deploy"
 
 
 def _compose() -> list[str] | None:
-    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"],
-                                                 capture_output=True).returncode == 0:
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
         return ["docker", "compose"]
     if shutil.which("docker-compose"):
         return ["docker-compose"]
     return None
 
 
-@pytest.mark.parametrize("files", [
-    ["compose.yaml"],
-    ["compose.yaml", "compose.harness.yaml"],
-    ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml"],
-    ["compose.yaml", "compose.publish.yaml", "compose.vehicle.yaml"],
-])
+@pytest.mark.parametrize(
+    "files",
+    [
+        ["compose.yaml"],
+        ["compose.yaml", "compose.harness.yaml"],
+        ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml"],
+        ["compose.yaml", "compose.publish.yaml", "compose.vehicle.yaml"],
+    ],
+)
 def test_compose_files_resolve(files: list[str]) -> None:
     compose = _compose()
     if compose is None:
@@ -42,8 +44,13 @@ def test_compose_files_resolve(files: list[str]) -> None:
     cmd = [*compose, "-p", "cph-config-check"]
     for f in files:
         cmd += ["-f", str(DEPLOY / f)]
-    p = subprocess.run(cmd + ["config"], capture_output=True, text=True, cwd=DEPLOY,
-                       env={**os.environ, "CP_IMAGE": "cp-hybrid:check", "AGENT3_DELAY_MS": "80"})
+    p = subprocess.run(
+        cmd + ["config"],
+        capture_output=True,
+        text=True,
+        cwd=DEPLOY,
+        env={**os.environ, "CP_IMAGE": "cp-hybrid:check", "AGENT3_DELAY_MS": "80"},
+    )
     assert p.returncode == 0, p.stderr
     out = p.stdout
     for svc in ["router", "sim", "fusion", "recorder", *[f"agent{i}" for i in range(1, 7)]]:

@@ -131,11 +131,14 @@ def test_a_failed_step_still_publishes_its_health(bus):
     assert r.msg.agents == []
 
 
-@pytest.mark.parametrize("payload, reason", [
-    (b'"x": true', "wrong_type:originating_vehicle.x"),
-    (b'"x": "12.5"', "wrong_type:originating_vehicle.x"),
-    (b'"x": 12.5, "x": 99.0', "duplicate_key:x"),
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        (b'"x": true', "wrong_type:originating_vehicle.x"),
+        (b'"x": "12.5"', "wrong_type:originating_vehicle.x"),
+        (b'"x": 12.5, "x": 99.0', "duplicate_key:x"),
+    ],
+)
 def test_strict_json_rejects_coercions_and_duplicate_keys(payload, reason):
     good = cpm_at(7, 1, 1_700_000_000_000_000_000).model_dump_json().encode()
     assert b'"x":12.5' in good
@@ -158,8 +161,7 @@ def test_real_vehicle_record_a_year_ahead_does_not_block_the_feed(router):
     from cp_agent.real import RealVehicleAdapter
     from cp_schemas.bus import BusConfig
 
-    with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), 77, scenario="realpin",
-                            status_every=0) as car:
+    with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), 77, scenario="realpin", status_every=0) as car:
         ego = {"x": 1.0, "y": 2.0, "yaw": 0.0, "speed": 0.0}
         assert car.publish(ego, stamp=time.time_ns())
         assert not car.publish(ego, stamp=time.time_ns() + 365 * 24 * HOUR_NS)
@@ -170,8 +172,9 @@ def test_real_vehicle_record_a_year_ahead_does_not_block_the_feed(router):
     assert np.isfinite(car.intake.age_ms.p50_max()[0])
 
 
-@pytest.mark.parametrize("tokens, admit", [(False, "alive"), (True, "ids:1")],
-                         ids=["invented-ids", "tokens-but-allow-list"])
+@pytest.mark.parametrize(
+    "tokens, admit", [(False, "alive"), (True, "ids:1")], ids=["invented-ids", "tokens-but-allow-list"]
+)
 def test_sybil_stations_cannot_erase_a_real_car(router, bus, procs, tokens, admit):
     """Why 4: five invented stations around a real car claiming free space drove its cell from
     p 0.99 to 0.000 in 1.5 s. Stations without a token (or, with cheap tokens, off the

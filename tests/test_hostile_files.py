@@ -43,9 +43,24 @@ def test_cp_log_validate_and_cp_replay_exit_non_zero_on_damaged_files(tmp_path, 
     v = subprocess.run([str(BIN / "cp-log"), "validate", str(path)], capture_output=True, text=True, timeout=60)
     assert v.returncode == 3, v.stdout + v.stderr  # 3: a damaged file (cp_schemas.errors)
     assert "damaged or incomplete" in v.stdout, v.stdout
-    r = subprocess.run([str(BIN / "cp-replay"), str(path), "--as-fast-as-possible", "--startup-delay", "0",
-                        "--linger", "0", "--mode", "client", "--connect", router],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            str(BIN / "cp-replay"),
+            str(path),
+            "--as-fast-as-possible",
+            "--startup-delay",
+            "0",
+            "--linger",
+            "0",
+            "--mode",
+            "client",
+            "--connect",
+            router,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 3, r.stdout + r.stderr
     assert "damaged" in r.stderr or "nothing replayable" in r.stderr, r.stderr
 
@@ -56,10 +71,11 @@ def _log_with_small_chunks(path: Path, n: int = 300) -> list[tuple[str, bytes]]:
     with LogWriter(path, chunk_size=8 * 1024, visuals=False) as w:
         for i in range(n):
             t = t0 + i * 10_000_000
-            c = models.CPM(header=models.Header(station_id=1, generation_time_ns=t, seq=i),
-                           originating_vehicle=models.OriginatingVehicle(x=float(i), y=0.0),
-                           objects=[models.PerceivedObject(object_id=j, x=float(j), y=float(i % 50))
-                                    for j in range(20)])
+            c = models.CPM(
+                header=models.Header(station_id=1, generation_time_ns=t, seq=i),
+                originating_vehicle=models.OriginatingVehicle(x=float(i), y=0.0),
+                objects=[models.PerceivedObject(object_id=j, x=float(j), y=float(i % 50)) for j in range(20)],
+            )
             payload = codec.encode(c)
             w.record(keys.cpm("s", 1), payload, t)
             sent.append((keys.cpm("s", 1), payload))
@@ -94,8 +110,12 @@ def test_recover_skips_one_flipped_chunk_and_keeps_every_other_through_the_index
     v = subprocess.run([str(BIN / "cp-log"), "validate", str(flipped)], capture_output=True, text=True, timeout=60)
     assert v.returncode == 3, v.stdout  # the flip is detected (chunk CRC), not passed as valid
     fixed = tmp_path / "fixed.mcap"
-    out = subprocess.run([str(BIN / "cp-record"), "--recover", str(flipped), "-o", str(fixed)],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [str(BIN / "cp-record"), "--recover", str(flipped), "-o", str(fixed)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     assert "1 damaged chunks skipped (through the summary's chunk index)" in out.stdout, out.stdout
     got = _raw(fixed)

@@ -23,8 +23,9 @@ FLOOD_S = 2.0
 
 def _flood(procs, router: str, prefix: str, kind: str, *extra: str):
     env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
-    return procs.start(sys.executable, "-m", "helpers.flood", router, prefix, kind, str(FLOOD_S), *extra,
-                       name=f"flood-{kind}", env=env)
+    return procs.start(
+        sys.executable, "-m", "helpers.flood", router, prefix, kind, str(FLOOD_S), *extra, name=f"flood-{kind}", env=env
+    )
 
 
 def _peak_rss_mb(pid: int) -> float:
@@ -41,9 +42,11 @@ def _sent(procs, p) -> int:
 
 
 # (kind, stations, rate/s (0: as fast as the machine goes), the rejection label each flood message gets)
-CASES = [("valid", 200, 10000, "no_liveliness:header.station_id"),
-         ("big", 1, 20, None),
-         ("invalid", 50, 0, "missing_field:header.generation_time_ns")]
+CASES = [
+    ("valid", 200, 10000, "no_liveliness:header.station_id"),
+    ("big", 1, 20, None),
+    ("invalid", 50, 0, "missing_field:header.generation_time_ns"),
+]
 
 
 @pytest.mark.parametrize("kind, n_keys, rate, label", CASES, ids=["invented-10k", "10MiB-20", "garbage-max"])
@@ -54,8 +57,7 @@ def test_flood_neither_stops_grids_nor_starves_an_honest_station(router, bus, pr
     agent = HonestAgent(bus, scen, 1).start()
     out.wait_grids(5)
     prefix = f"cp/{scen}/cpm/" if n_keys > 1 else keys.cpm(scen, 9000)
-    flood = _flood(procs, router, prefix, kind, *(["--keys", str(n_keys)] if n_keys > 1 else []),
-                   "--rate", str(rate))
+    flood = _flood(procs, router, prefix, kind, *(["--keys", str(n_keys)] if n_keys > 1 else []), "--rate", str(rate))
     t0, t1 = out.collect(FLOOD_S + 1.0)
     sent = _sent(procs, flood)
 

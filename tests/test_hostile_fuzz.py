@@ -25,8 +25,9 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     out.wait_grids(5)
     agent.start()
     env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
-    fuzz = procs.start(sys.executable, "-m", "helpers.fuzz", router, scen, str(N_HOSTILE), str(SEED), name="fuzz",
-                       env=env)
+    fuzz = procs.start(
+        sys.executable, "-m", "helpers.fuzz", router, scen, str(N_HOSTILE), str(SEED), name="fuzz", env=env
+    )
     t0 = time.monotonic()
     deadline = t0 + 60
     while (m := re.search(r"sent (\d+)", procs.output(fuzz))) is None:

@@ -18,8 +18,23 @@ HERE = os.path.dirname(__file__)
 
 def test_every_flooded_message_is_recorded_or_counted_dropped(router, procs, tmp_path):
     out = tmp_path / "flood.mcap"
-    rec = procs.start(console("cp-record"), "--out", str(out), "--keys", "cp/recflood/**", "--connect", router,
-                      "--mode", "client", "--queue-mb", "4", "--no-visuals", "--status-every", "0", name="record")
+    rec = procs.start(
+        console("cp-record"),
+        "--out",
+        str(out),
+        "--keys",
+        "cp/recflood/**",
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        "--queue-mb",
+        "4",
+        "--no-visuals",
+        "--status-every",
+        "0",
+        name="record",
+    )
     deadline = time.monotonic() + 20
     while "recording" not in procs.output(rec):
         assert rec.poll() is None and time.monotonic() < deadline, procs.output(rec)
@@ -27,10 +42,34 @@ def test_every_flooded_message_is_recorded_or_counted_dropped(router, procs, tmp
     env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
     # 10 MiB payloads, over the recorder's 4 MB queue: each one is dropped uncopied (too_large),
     # and a stream of small ones beside them is recorded
-    big = procs.start(sys.executable, "-m", "helpers.flood", router, "cp/recflood/cpm/9000", "big", "2",
-                      "--rate", "20", name="big", env=env)
-    small = procs.start(sys.executable, "-m", "helpers.flood", router, "cp/recflood/cpm/", "invalid", "2",
-                        "--keys", "10", "--rate", "2000", name="small", env=env)
+    big = procs.start(
+        sys.executable,
+        "-m",
+        "helpers.flood",
+        router,
+        "cp/recflood/cpm/9000",
+        "big",
+        "2",
+        "--rate",
+        "20",
+        name="big",
+        env=env,
+    )
+    small = procs.start(
+        sys.executable,
+        "-m",
+        "helpers.flood",
+        router,
+        "cp/recflood/cpm/",
+        "invalid",
+        "2",
+        "--keys",
+        "10",
+        "--rate",
+        "2000",
+        name="small",
+        env=env,
+    )
     sent = {}
     for name, p in (("big", big), ("small", small)):
         deadline = time.monotonic() + 60

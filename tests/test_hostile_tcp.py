@@ -41,9 +41,25 @@ def _send_track(port: int, sid_track: list[dict]) -> None:
 
 
 def _agent(procs, router, sid: int, port: int, *extra: str):
-    p = procs.start(console("cp-agent"), "--scenario", SCEN, "--station-id", str(sid), "--source", "real",
-                    "--input", f"tcp:{port}", "--connect", router, "--mode", "client", "--status-every", "0.3",
-                    *extra, name=f"tcp{sid}")
+    p = procs.start(
+        console("cp-agent"),
+        "--scenario",
+        SCEN,
+        "--station-id",
+        str(sid),
+        "--source",
+        "real",
+        "--input",
+        f"tcp:{port}",
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        "--status-every",
+        "0.3",
+        *extra,
+        name=f"tcp{sid}",
+    )
     deadline = time.monotonic() + 20
     while "real vehicle input: tcp" not in procs.output(p):
         assert p.poll() is None and time.monotonic() < deadline, procs.output(p)
@@ -54,8 +70,7 @@ def _agent(procs, router, sid: int, port: int, *extra: str):
 def test_tcp_input_survives_running_out_of_descriptors_and_times_out_idle_clients(bus, router, procs):
     sid, port = 130, free_port()
     inbox = bus.subscribe(keys.cpm(SCEN, sid), maxsize=1000)
-    p = _agent(procs, router, sid, port, "--tcp-max-clients", "400", "--tcp-idle-s", "1.0",
-               "--max-future-ms", "5000")
+    p = _agent(procs, router, sid, port, "--tcp-max-clients", "400", "--tcp-idle-s", "1.0", "--max-future-ms", "5000")
     limit = len(os.listdir(f"/proc/{p.pid}/fd")) + 6  # like a low `ulimit -n`: room for 6 more sockets
     resource.prlimit(p.pid, resource.RLIMIT_NOFILE, (limit, limit))
     hogs = []

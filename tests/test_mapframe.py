@@ -22,8 +22,21 @@ def test_map_frame_is_retained_on_the_bus_and_recorded(router: str, procs, tmp_p
     log = tmp_path / "run.mcap"
     rec = procs.start(console("cp-record"), *common, "--out", str(log), name="rec")
     time.sleep(1.0)
-    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(CFG), "--pace", "realtime",
-                      "--duration", "4", "--connected", "none", "--truth-grid-every", "0", name="sim")
+    sim = procs.start(
+        console("cp-sim"),
+        *common,
+        "--sumocfg",
+        str(CFG),
+        "--pace",
+        "realtime",
+        "--duration",
+        "4",
+        "--connected",
+        "none",
+        "--truth-grid-every",
+        "0",
+        name="sim",
+    )
     late = None
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
         deadline = time.monotonic() + 30
@@ -63,5 +76,9 @@ def test_map_key_is_part_of_the_layout_and_versioned() -> None:
     frame = mapframe.MapFrame(scenario=SCEN, origin=mapframe.GeoPoint(lat=1, lon=2), origin_source="cli")
     assert codec.decode_for_key(k, codec.encode(frame)) == frame
     with pytest.raises(codec.Rejected):
-        codec.decode_for_key(k, codec.encode(frame).replace(
-            f'"protocol_version":{models.PROTOCOL_VERSION}'.encode(), b'"protocol_version":1'))
+        codec.decode_for_key(
+            k,
+            codec.encode(frame).replace(
+                f'"protocol_version":{models.PROTOCOL_VERSION}'.encode(), b'"protocol_version":1'
+            ),
+        )

@@ -20,16 +20,30 @@ SC = "mcaptest"
 
 
 def start_recorder(endpoint: str, out: Path, *extra: str) -> Proc:
-    rec = Proc([str(BIN / "cp-record"), "--out", str(out), "--keys", f"cp/{SC}/**", "--status-every", "0",
-                *bus_args(endpoint), *extra])
+    rec = Proc(
+        [
+            str(BIN / "cp-record"),
+            "--out",
+            str(out),
+            "--keys",
+            f"cp/{SC}/**",
+            "--status-every",
+            "0",
+            *bus_args(endpoint),
+            *extra,
+        ]
+    )
     assert rec.wait_for("recording", 20), rec.stderr
     time.sleep(1.5)  # let the subscription reach the router
     return rec
 
 
 def raw_messages(path: Path) -> list[tuple[str, bytes, int, int]]:
-    return [(lm.topic, bytes(lm.message.data), lm.message.log_time, lm.message.publish_time)
-            for lm in reader.iter_messages(path) if lm.kind == "raw"]
+    return [
+        (lm.topic, bytes(lm.message.data), lm.message.log_time, lm.message.publish_time)
+        for lm in reader.iter_messages(path)
+        if lm.kind == "raw"
+    ]
 
 
 def traffic(n_steps: int = 15) -> list[tuple[str, models.Strict]]:
@@ -156,8 +170,10 @@ def test_recorder_stops_with_error_when_disk_refuses_data(router: str, pub: Bus,
     """The file system refuses more data mid-run (a file size limit: EFBIG, the same path as a
     full disk's ENOSPC): cp-record stops with the file and the reason, exit code 3."""
     path = tmp_path / "full.mcap"
-    rec = Proc([str(BIN / "cp-record"), "--out", str(path), "--keys", f"cp/{SC}/**", "--status-every", "0",
-                *bus_args(router)], preexec_fn=_limit_file_size)
+    rec = Proc(
+        [str(BIN / "cp-record"), "--out", str(path), "--keys", f"cp/{SC}/**", "--status-every", "0", *bus_args(router)],
+        preexec_fn=_limit_file_size,
+    )
     assert rec.wait_for("recording", 20), rec.stderr
     time.sleep(1.5)
     t0 = time.time_ns()

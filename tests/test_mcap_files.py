@@ -149,8 +149,9 @@ def test_recover_truncated_file(tmp_path: Path) -> None:
     li = reader.info(cut)
     assert not li.stream.complete
     fixed = tmp_path / "fixed.mcap"
-    out = subprocess.run([str(BIN / "cp-record"), "--recover", str(cut), "-o", str(fixed)],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [str(BIN / "cp-record"), "--recover", str(cut), "-o", str(fixed)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     assert "salvaged" in out.stdout and "lost" in out.stdout
     fl = reader.info(fixed)
@@ -187,8 +188,12 @@ def test_unwritable_path_is_a_clear_error(tmp_path: Path) -> None:
     blocker.write_text("x")
     with pytest.raises(RecordingError, match="Not a directory"):
         LogWriter(blocker / "run.mcap")
-    out = subprocess.run([str(BIN / "cp-record"), "--out", str(blocker / "run.mcap"), "--duration", "1",
-                          "--no-multicast"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [str(BIN / "cp-record"), "--out", str(blocker / "run.mcap"), "--duration", "1", "--no-multicast"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 3
     assert "Not a directory" in out.stderr and "run.mcap" in out.stderr
 
@@ -196,8 +201,12 @@ def test_unwritable_path_is_a_clear_error(tmp_path: Path) -> None:
 def test_disk_full_at_start_is_a_clear_error() -> None:
     with pytest.raises(RecordingError, match="No space left on device"):
         LogWriter("/dev/full")
-    out = subprocess.run([str(BIN / "cp-record"), "--out", "/dev/full", "--duration", "1", "--no-multicast"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [str(BIN / "cp-record"), "--out", "/dev/full", "--duration", "1", "--no-multicast"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 3
     assert "No space left on device" in out.stderr
 
@@ -224,8 +233,9 @@ def test_write_failure_mid_run_stops_with_error(tmp_path: Path) -> None:
         "except RecordingError as e:\n"
         "    print('ERROR', e, file=sys.stderr); sys.exit(3)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         preexec_fn=_limit_file_size)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, preexec_fn=_limit_file_size
+    )
     assert out.returncode == 3, out.stderr
     assert "File too large" in out.stderr and str(path) in out.stderr
     fixed = tmp_path / "fixed.mcap"
@@ -239,8 +249,11 @@ def _replay_log(tmp_path: Path) -> Path:
         for i in range(20):
             t = T0 + i * 50_000_000  # 20 Hz, 1 s
             w.record(keys.cpm("s", 1), codec.encode(synth.cpm(1, i, t, n_objects=2)), t)
-            w.record(keys.clock("s"), codec.encode(models.Clock(time_ns=t, wall_time_ns=t, step=i,
-                                                                step_length_s=0.05)), t + 1)
+            w.record(
+                keys.clock("s"),
+                codec.encode(models.Clock(time_ns=t, wall_time_ns=t, step=i, step_length_s=0.05)),
+                t + 1,
+            )
     return path
 
 

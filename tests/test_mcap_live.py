@@ -35,9 +35,13 @@ def ws_connect(port: int, timeout: float = 10.0) -> socket.socket:
                 raise
             time.sleep(0.1)
     key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-               f"Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n\r\n").encode())
+    s.sendall(
+        (
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+            f"Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += s.recv(1)
@@ -73,8 +77,20 @@ def ws_frames(s: socket.socket, until: float):
 
 def test_live_view_advertises_visual_channels(router: str, tmp_path: Path) -> None:
     port = free_port()
-    rec = Proc([str(BIN / "cp-record"), "--out", str(tmp_path / "live.mcap"), "--keys", "cp/live/**",
-                "--status-every", "0", "--foxglove-ws", f"127.0.0.1:{port}", *bus_args(router)])
+    rec = Proc(
+        [
+            str(BIN / "cp-record"),
+            "--out",
+            str(tmp_path / "live.mcap"),
+            "--keys",
+            "cp/live/**",
+            "--status-every",
+            "0",
+            "--foxglove-ws",
+            f"127.0.0.1:{port}",
+            *bus_args(router),
+        ]
+    )
     try:
         assert rec.wait_for("recording", 20), rec.stderr
         assert f"Foxglove live view on ws://127.0.0.1:{port}" in rec.stderr

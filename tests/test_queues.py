@@ -53,10 +53,13 @@ def test_get_waits_for_a_put_from_another_thread():
     assert q.get(timeout=0.01) is None
 
 
-OPS = st.lists(st.one_of(
-    st.tuples(st.just("put"), st.sampled_from("abcdefgh"), st.integers(0, 300)),
-    st.tuples(st.just("get"), st.just(""), st.just(0)),
-), max_size=400)
+OPS = st.lists(
+    st.one_of(
+        st.tuples(st.just("put"), st.sampled_from("abcdefgh"), st.integers(0, 300)),
+        st.tuples(st.just("get"), st.just(""), st.just(0)),
+    ),
+    max_size=400,
+)
 
 
 @settings(max_examples=200, deadline=None)

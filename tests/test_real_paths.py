@@ -37,9 +37,25 @@ def _wait_log(procs, p, text: str, timeout: float = 15.0) -> None:
 
 
 def _agent(procs, router, station, *extra, name="agent"):
-    return procs.start(console("cp-agent"), "--scenario", SCEN, "--station-id", str(station), "--source", "real",
-                       "--origin", ORIGIN, "--connect", router, "--mode", "client", "--max-age-ms", "0", *extra,
-                       name=name)
+    return procs.start(
+        console("cp-agent"),
+        "--scenario",
+        SCEN,
+        "--station-id",
+        str(station),
+        "--source",
+        "real",
+        "--origin",
+        ORIGIN,
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        "--max-age-ms",
+        "0",
+        *extra,
+        name=name,
+    )
 
 
 def _normalised(cpm: models.CPM) -> str:
@@ -52,8 +68,10 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     inbox = bus.subscribe(keys.all_of(SCEN, "cpm"), maxsize=10000)
     watch = bus.watch_alive(SCEN, role="agent")
     time.sleep(0.3)
-    cmd_stdin = (f"(sleep 1.5; cat {TRACE}) | {console('cp-agent')} --scenario {SCEN} --station-id "
-                 f"{STATIONS['stdin']} --source real --input stdin --origin {ORIGIN} --connect {router} --mode client --max-age-ms 0")
+    cmd_stdin = (
+        f"(sleep 1.5; cat {TRACE}) | {console('cp-agent')} --scenario {SCEN} --station-id "
+        f"{STATIONS['stdin']} --source real --input stdin --origin {ORIGIN} --connect {router} --mode client --max-age-ms 0"
+    )
     p_stdin = procs.start("/bin/sh", "-c", cmd_stdin, name="stdin")
     udp_port, tcp_port = free_port(), free_port()
     p_udp = _agent(procs, router, STATIONS["udp"], "--input", f"udp:{udp_port}", name="udp")
@@ -69,8 +87,13 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     time.sleep(0.5)  # let the agents' subscriptions reach the router
 
     # Python API: plain dicts through publish(ego, objects, stamp, frame)
-    with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), STATIONS["api"], ORIGIN,
-                            scenario=SCEN, window=StampWindow(max_age_ms=0)) as api:  # a recorded trace
+    with RealVehicleAdapter(
+        BusConfig(mode="client", connect=[router]),
+        STATIONS["api"],
+        ORIGIN,
+        scenario=SCEN,
+        window=StampWindow(max_age_ms=0),
+    ) as api:  # a recorded trace
         time.sleep(0.5)
         assert "101" in watch.alive_idents("agent")
         for ln in lines:
@@ -100,8 +123,10 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     assert p_stdin.wait(timeout=10) == 0, procs.output(p_stdin)
     assert "source finished" in procs.output(p_stdin)
     counts = {k: len(got[s]) for k, s in STATIONS.items()}
-    assert all(c == n for c in counts.values()), (counts, {k: procs.output(p)[-2000:] for k, p in
-                                                          [("udp", p_udp), ("tcp", p_tcp), ("zenoh", p_zen)]})
+    assert all(c == n for c in counts.values()), (
+        counts,
+        {k: procs.output(p)[-2000:] for k, p in [("udp", p_udp), ("tcp", p_tcp), ("zenoh", p_zen)]},
+    )
     ref = [_normalised(c) for c in sorted(got[STATIONS["api"]], key=lambda c: c.header.seq)]
     for path, sid in STATIONS.items():
         mine = [_normalised(c) for c in sorted(got[sid], key=lambda c: c.header.seq)]
@@ -120,8 +145,20 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
     inbox = bus.subscribe(keys.cpm(SCEN, sid), maxsize=1000)
     port = free_port()
     # the synthetic track runs 3 s ahead of the moment it is sent: allow that much future
-    p = _agent(procs, router, sid, "--input", f"tcp:{port}", "--stall-s", "1.0", "--status-every", "0.5",
-               "--max-future-ms", "5000", name="faults")
+    p = _agent(
+        procs,
+        router,
+        sid,
+        "--input",
+        f"tcp:{port}",
+        "--stall-s",
+        "1.0",
+        "--status-every",
+        "0.5",
+        "--max-future-ms",
+        "5000",
+        name="faults",
+    )
     _wait_log(procs, p, "publishing on")
     time.sleep(0.5)
 
@@ -139,12 +176,12 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
     try:
         s.sendall(b"".join(rec_line(r) for r in recs[:10]))
         s.sendall(b"{this is not json\n")
-        s.sendall(bad("yaw", 250.0))                        # degrees given as radians
-        s.sendall(bad("speed", 50.0 * 3.6))                 # km/h given as m/s
+        s.sendall(bad("yaw", 250.0))  # degrees given as radians
+        s.sendall(bad("speed", 50.0 * 3.6))  # km/h given as m/s
         s.sendall(rec_line({**recs[10], "frame": "wgs84"}))  # local x/y under a wgs84 frame
-        s.sendall(rec_line(jump))                           # GNSS jump of 500 m
+        s.sendall(rec_line(jump))  # GNSS jump of 500 m
         s.sendall(b"".join(rec_line(r) for r in recs[10:20]))
-        time.sleep(2.0)                                     # stalled feed (--stall-s 1)
+        time.sleep(2.0)  # stalled feed (--stall-s 1)
         _wait_log(procs, p, "real feed stalled")
         s.sendall(b"".join(rec_line(r) for r in recs[20:30]))
         _wait_log(procs, p, "real feed resumed")
@@ -160,9 +197,18 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
         s.close()
     out = procs.output(p)
     assert [c.header.generation_time_ns for c in got] == [r["stamp"] for r in recs], out
-    for text in ["[malformed_json]", "[wrong_units]", "yaw 250.0 is beyond 2π: degrees?",
-                 "180.0 m/s is implausible (648 km/h): km/h?", "[wrong_frame]", "frame is 'wgs84' but ego has local",
-                 "[gnss_jump]", "jumped 500.0 m", "real feed stalled: no input for", "real feed resumed after"]:
+    for text in [
+        "[malformed_json]",
+        "[wrong_units]",
+        "yaw 250.0 is beyond 2π: degrees?",
+        "180.0 m/s is implausible (648 km/h): km/h?",
+        "[wrong_frame]",
+        "frame is 'wgs84' but ego has local",
+        "[gnss_jump]",
+        "jumped 500.0 m",
+        "real feed stalled: no input for",
+        "real feed resumed after",
+    ]:
         assert text in out, (text, out)
     status = [ln for ln in out.splitlines() if "generated=" in ln and "real in=" in ln][-1]
     assert "ok=30 rejected=5" in status and "gnss_jump: 1" in status and "malformed_json: 1" in status, status

@@ -59,9 +59,13 @@ def test_local_enu_agrees_with_an_independent_small_area_formula():
     assert o.to_local(lat, lon, h) == pytest.approx((1500.0, -1300.0), abs=1e-6)
 
 
-GOOD = {"v": 1, "stamp": "2026-12-13T12:00:00.123456789Z", "frame": "wgs84",
-        "ego": {"lat": 48.2655, "lon": 11.6708, "heading_deg": 90.0, "speed": 8.0},
-        "objects": [{"id": 3, "lat": 48.2657, "lon": 11.6709, "class": "car", "confidence": 0.8}]}
+GOOD = {
+    "v": 1,
+    "stamp": "2026-12-13T12:00:00.123456789Z",
+    "frame": "wgs84",
+    "ego": {"lat": 48.2655, "lon": 11.6708, "heading_deg": 90.0, "speed": 8.0},
+    "objects": [{"id": 3, "lat": 48.2657, "lon": 11.6709, "class": "car", "confidence": 0.8}],
+}
 
 
 def _with(path: str, value, base=GOOD) -> dict:
@@ -88,25 +92,28 @@ def test_good_record_and_stamp_forms():
     assert v.objects[0].classification == models.ObjectClass.VEHICLE
 
 
-@pytest.mark.parametrize("path,value,reason,words", [
-    ("ego.heading_deg", KeyError, "missing_field", "needs yaw"),
-    ("ego.yaw", 1.0, "ambiguous", "both yaw and heading_deg"),
-    ("ego.speed", 30.6 * 3.6, "wrong_units", "km/h"),
-    ("ego.lat", 4815.93, "wrong_units", "decimal degrees"),
-    ("ego.lon", 1167070000, "wrong_units", "decimal degrees"),
-    ("ego.x", 3.0, "wrong_frame", "frame is 'wgs84' but ego has local x"),
-    ("ego.yaw_rate", 20.0, "wrong_units", "deg/s"),
-    ("ego.length", 460.0, "wrong_units", "centimetres"),
-    ("stamp", 1_797_163_200, "wrong_units", "looks like seconds"),
-    ("stamp", 1_797_163_200_123, "wrong_units", "looks like milliseconds"),
-    ("stamp", 1797163200.5, "wrong_units", "float"),
-    ("stamp", "2026-12-13T12:00:00", "bad_stamp", "no time zone"),
-    ("v", 2, "wrong_version", "v=2"),
-    ("objects.0.confidence", 80, "wrong_units", "percent"),
-    ("objects.0.class", "spaceship", "bad_enum", "spaceship"),
-    ("objects.0.x", 1.0, "wrong_frame", "local x"),
-    ("surprise", 1, "unknown_field", ""),
-])
+@pytest.mark.parametrize(
+    "path,value,reason,words",
+    [
+        ("ego.heading_deg", KeyError, "missing_field", "needs yaw"),
+        ("ego.yaw", 1.0, "ambiguous", "both yaw and heading_deg"),
+        ("ego.speed", 30.6 * 3.6, "wrong_units", "km/h"),
+        ("ego.lat", 4815.93, "wrong_units", "decimal degrees"),
+        ("ego.lon", 1167070000, "wrong_units", "decimal degrees"),
+        ("ego.x", 3.0, "wrong_frame", "frame is 'wgs84' but ego has local x"),
+        ("ego.yaw_rate", 20.0, "wrong_units", "deg/s"),
+        ("ego.length", 460.0, "wrong_units", "centimetres"),
+        ("stamp", 1_797_163_200, "wrong_units", "looks like seconds"),
+        ("stamp", 1_797_163_200_123, "wrong_units", "looks like milliseconds"),
+        ("stamp", 1797163200.5, "wrong_units", "float"),
+        ("stamp", "2026-12-13T12:00:00", "bad_stamp", "no time zone"),
+        ("v", 2, "wrong_version", "v=2"),
+        ("objects.0.confidence", 80, "wrong_units", "percent"),
+        ("objects.0.class", "spaceship", "bad_enum", "spaceship"),
+        ("objects.0.x", 1.0, "wrong_frame", "local x"),
+        ("surprise", 1, "unknown_field", ""),
+    ],
+)
 def test_wrong_units_and_frames_are_rejected_with_a_clear_message(path, value, reason, words):
     with pytest.raises(codec.Rejected) as ei:
         validate_record(_with(path, value))
@@ -115,8 +122,12 @@ def test_wrong_units_and_frames_are_rejected_with_a_clear_message(path, value, r
 
 
 def test_yaw_in_degrees_in_the_local_frame():
-    rec = {"v": 1, "stamp": 1_797_163_200_000_000_000, "frame": "local",
-           "ego": {"x": 1.0, "y": 2.0, "yaw": 45.0, "speed": 3.0}}
+    rec = {
+        "v": 1,
+        "stamp": 1_797_163_200_000_000_000,
+        "frame": "local",
+        "ego": {"x": 1.0, "y": 2.0, "yaw": 45.0, "speed": 3.0},
+    }
     with pytest.raises(codec.Rejected, match="degrees"):
         validate_record(rec)
     rec["ego"] = {"x": 4.8e6, "y": 2.0, "yaw": 0.5}
@@ -128,8 +139,11 @@ def test_yaw_in_degrees_in_the_local_frame():
 
 
 def test_malformed_json():
-    for bad, reason in [(b"not json", "malformed_json"), (b'{"v":1,"stamp":', "truncated_json"),
-                        (b"[1,2]", "wrong_type")]:
+    for bad, reason in [
+        (b"not json", "malformed_json"),
+        (b'{"v":1,"stamp":', "truncated_json"),
+        (b"[1,2]", "wrong_type"),
+    ]:
         with pytest.raises(codec.Rejected) as ei:
             validate_record(bad)
         assert ei.value.reason == reason

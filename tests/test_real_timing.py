@@ -24,8 +24,12 @@ def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
         step = 0
         while not stop.is_set():
             now = time.time_ns()
-            bus.publish(keys.clock(scen), models.Clock(time_ns=now - sim_lag_ns[0], wall_time_ns=now, step=step,
-                                                       step_length_s=0.1, pace="realtime"))
+            bus.publish(
+                keys.clock(scen),
+                models.Clock(
+                    time_ns=now - sim_lag_ns[0], wall_time_ns=now, step=step, step_length_s=0.1, pace="realtime"
+                ),
+            )
             step += 1
             time.sleep(0.05)
 
@@ -34,8 +38,9 @@ def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
     log = logging.getLogger("test-real-skew")
     caplog.set_level(logging.INFO, logger="test-real-skew")
     try:
-        with RealVehicleAdapter(BusConfig(mode="client", connect=[router]), 120, scenario=scen, log=log,
-                                max_skew_ms=200.0) as car:
+        with RealVehicleAdapter(
+            BusConfig(mode="client", connect=[router]), 120, scenario=scen, log=log, max_skew_ms=200.0
+        ) as car:
             time.sleep(0.8)
             ego = {"x": 1.0, "y": 2.0, "yaw": 0.0, "speed": 0.0}
             for _ in range(10):  # stamps 30 ms old: in sync
@@ -64,9 +69,22 @@ def test_age_and_clock_skew_readout_and_warning(bus, router, caplog):
 
 def test_subscriber_example_prints_occupancy_near_the_vehicle(bus, router, procs):
     scen = "realgrid"
-    p = procs.start(sys.executable, str(ROOT / "examples" / "real_vehicle_subscriber.py"), "--scenario", scen,
-                    "--at=-40,-40", "--radius", "5", "--count", "2", "--mode", "client", "--connect", router,
-                    name="sub")
+    p = procs.start(
+        sys.executable,
+        str(ROOT / "examples" / "real_vehicle_subscriber.py"),
+        "--scenario",
+        scen,
+        "--at=-40,-40",
+        "--radius",
+        "5",
+        "--count",
+        "2",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        name="sub",
+    )
     deadline = time.monotonic() + 15
     while "waiting for grids" not in procs.output(p) and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -13,19 +13,45 @@ from cp_schemas import models
 from sim_bridge.mcap_io import reader
 
 
-def _record_live_run(procs, router: str, scenario: str, log, fusion_flags: list[str], link_flags: list[str],
-                     duration: float) -> None:
+def _record_live_run(
+    procs, router: str, scenario: str, log, fusion_flags: list[str], link_flags: list[str], duration: float
+) -> None:
     """cp-record + cp-fusion (seed 3, 200 cells, static map from truth) + three cp-agents + cp-sim."""
     common = ["--scenario", scenario, "--connect", router, "--mode", "client"]
     rec = procs.start(console("cp-record"), *common, "--out", str(log), name="record")
-    fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "200",
-                         "--seed", "3", *fusion_flags, name="fusion")
+    fusion = procs.start(
+        console("cp-fusion"),
+        *common,
+        "--static-map",
+        "truth",
+        "--grid-size",
+        "200",
+        "--seed",
+        "3",
+        *fusion_flags,
+        name="fusion",
+    )
     for sid in (1, 2, 3):
-        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", *link_flags,
-                    name=f"agent{sid}")
-    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
-                      "--pace", "realtime", "--duration", str(duration), "--connected", "ids:cv1,cv2,cv3",
-                      "--wait-agents", "3", "--loc-noise", "1.0", name="sim")
+        procs.start(
+            console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", *link_flags, name=f"agent{sid}"
+        )
+    sim = procs.start(
+        console("cp-sim"),
+        *common,
+        "--sumocfg",
+        str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+        "--pace",
+        "realtime",
+        "--duration",
+        str(duration),
+        "--connected",
+        "ids:cv1,cv2,cv3",
+        "--wait-agents",
+        "3",
+        "--loc-noise",
+        "1.0",
+        name="sim",
+    )
     assert sim.wait(timeout=90) == 0, procs.output(sim)
     time.sleep(1.0)
     for p in (fusion, rec):
@@ -35,8 +61,15 @@ def _record_live_run(procs, router: str, scenario: str, log, fusion_flags: list[
 
 def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, tmp_path):
     log = tmp_path / "run.mcap"
-    _record_live_run(procs, router, "repro", log, ["--resolution", "0.5", "--tracking", "predict"],
-                     ["--delay-ms", "60", "--jitter-ms", "30", "--loss", "0.1"], duration=10)
+    _record_live_run(
+        procs,
+        router,
+        "repro",
+        log,
+        ["--resolution", "0.5", "--tracking", "predict"],
+        ["--delay-ms", "60", "--jitter-ms", "30", "--loss", "0.1"],
+        duration=10,
+    )
     out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     n = int(out.stdout.split(": ")[1].split()[0])
@@ -87,11 +120,36 @@ def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grid
     procs.start(console("cp-record"), *common, "--out", str(log_a), name="record-a")
     procs.start(console("cp-fusion"), *common, *flags, name="fusion")
     for sid in (1, 2):
-        procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", "--jitter-ms", "40",
-                    "--delay-ms", "50", name=f"agent{sid}")
-    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
-                      "--pace", "realtime", "--duration", "8", "--connected", "ids:cv1,cv2", "--wait-agents", "2",
-                      "--loc-noise", "1.0", name="sim")
+        procs.start(
+            console("cp-agent"),
+            *common,
+            "--station-id",
+            str(sid),
+            "--source",
+            "sim",
+            "--jitter-ms",
+            "40",
+            "--delay-ms",
+            "50",
+            name=f"agent{sid}",
+        )
+    sim = procs.start(
+        console("cp-sim"),
+        *common,
+        "--sumocfg",
+        str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+        "--pace",
+        "realtime",
+        "--duration",
+        "8",
+        "--connected",
+        "ids:cv1,cv2",
+        "--wait-agents",
+        "2",
+        "--loc-noise",
+        "1.0",
+        name="sim",
+    )
     assert sim.wait(timeout=90) == 0
     time.sleep(1.0)
     for p in procs.procs[1:]:
@@ -99,13 +157,21 @@ def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grid
             p.terminate()
             p.wait(timeout=20)
     # a second bus key space would need key rewriting: reuse rep2, with the live processes gone
-    rec_b = procs.start(console("cp-record"), *common, "--out", str(log_b), "--keys", "cp/rep2/grid/again",
-                        name="record-b")
-    fresh = procs.start(console("cp-fusion"), *common, *flags, "--region", "again", "--follow", "main",
-                        name="fresh")
+    rec_b = procs.start(
+        console("cp-record"), *common, "--out", str(log_b), "--keys", "cp/rep2/grid/again", name="record-b"
+    )
+    fresh = procs.start(console("cp-fusion"), *common, *flags, "--region", "again", "--follow", "main", name="fresh")
     time.sleep(2.0)
-    replay = procs.start(console("cp-replay"), str(log_a), "--as-fast-as-possible", "--connect", router,
-                         "--mode", "client", name="replay")
+    replay = procs.start(
+        console("cp-replay"),
+        str(log_a),
+        "--as-fast-as-possible",
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        name="replay",
+    )
     assert replay.wait(timeout=120) == 0, procs.output(replay)
     time.sleep(3.0)
     for p in (fresh, rec_b):
@@ -124,16 +190,38 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     """cp-eval --calibrate writes a table (its own run: seed 11); cp-fusion runs with the centre motion
     model and calibrated evidence from it; cp-log reproduce recomputes every recorded grid exactly."""
     table = tmp_path / "table.json"
-    cal = subprocess.run([console("cp-eval"), "--calibrate", str(table), "--seed", "11", "--duration", "6",
-                          "--noise", "0,1", "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    cal = subprocess.run(
+        [
+            console("cp-eval"),
+            "--calibrate",
+            str(table),
+            "--seed",
+            "11",
+            "--duration",
+            "6",
+            "--noise",
+            "0,1",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert cal.returncode == 0 and table.exists(), cal.stderr
     stated = json.loads(table.read_text())
     assert stated["source"]["seed"] == 11 and stated["sigmas_m"] == [0.0, 1.0]
     assert "roundabout" in stated["source"]["map"]
     log = tmp_path / "run.mcap"
-    _record_live_run(procs, router, "repcal", log, ["--motion-model", "centre", "--evidence", "calibrated",
-                                                    "--evidence-table", str(table)],
-                     ["--delay-ms", "40", "--jitter-ms", "20"], duration=6)
+    _record_live_run(
+        procs,
+        router,
+        "repcal",
+        log,
+        ["--motion-model", "centre", "--evidence", "calibrated", "--evidence-table", str(table)],
+        ["--delay-ms", "40", "--jitter-ms", "20"],
+        duration=6,
+    )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/reliability/main"])]
     cfg = json.loads(reports[-1].config_json)
     assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
@@ -153,9 +241,29 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     res = reproduce(msgs)
     assert res.grids == n and res.identical < n
     # the live chain as published, and re-fused with the recorded configuration, are both scored
-    ev = subprocess.run([console("cp-eval"), "--mcap", str(log), "--scenario", "repcal", "--aoi-radius", "40",
-                         "--score", "both", "--no-plots", "--no-progress", "--warmup", "1", "--out", str(tmp_path / "ev")],
-                        capture_output=True, text=True, cwd=ROOT, timeout=300)
+    ev = subprocess.run(
+        [
+            console("cp-eval"),
+            "--mcap",
+            str(log),
+            "--scenario",
+            "repcal",
+            "--aoi-radius",
+            "40",
+            "--score",
+            "both",
+            "--no-plots",
+            "--no-progress",
+            "--warmup",
+            "1",
+            "--out",
+            str(tmp_path / "ev"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert ev.returncode == 0, ev.stderr
     got = json.loads((tmp_path / "ev" / "results.json").read_text())
     pub, ref = got["published"]["table"]["cp6"], got["table"]["cp6"]

@@ -29,22 +29,28 @@ def _header(t_ns: int, frame: str):
 
 
 def _pose(T, x: float, y: float, yaw: float):
-    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                                       orientation=T["geometry_msgs/msg/Quaternion"](
-                                           x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+    return T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+    )
 
 
 def odometry(t_ns: int, x: float, speed: float) -> bytes:
     T = types.typestore().types
     cov = [0.0] * 36
-    cov[0] = cov[7] = 0.05 ** 2
+    cov[0] = cov[7] = 0.05**2
     msg = T[types.ODOMETRY](
-        header=_header(t_ns, "map"), child_frame_id="base_link",
+        header=_header(t_ns, "map"),
+        child_frame_id="base_link",
         pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(T, x, 0.0, 0.0), covariance=np.array(cov)),
         twist=T["geometry_msgs/msg/TwistWithCovariance"](
-            twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=speed, y=0.0, z=0.0),
-                                               angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
-            covariance=np.zeros(36)))
+            twist=T["geometry_msgs/msg/Twist"](
+                linear=T["geometry_msgs/msg/Vector3"](x=speed, y=0.0, z=0.0),
+                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=np.zeros(36),
+        ),
+    )
     return types.encode(msg, types.ODOMETRY)
 
 
@@ -54,28 +60,62 @@ def detections(t_ns: int, ego_x: float) -> bytes:
     def det(frame: str, x: float, y: float, size: tuple[float, float], cls: str, ident: str):
         hyp = T["vision_msgs/msg/ObjectHypothesisWithPose"](
             hypothesis=T["vision_msgs/msg/ObjectHypothesis"](class_id=cls, score=0.9),
-            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(T, x, y, 0.0), covariance=np.zeros(36)))
-        box = T["vision_msgs/msg/BoundingBox3D"](center=_pose(T, x, y, 0.0),
-                                                 size=T["geometry_msgs/msg/Vector3"](x=size[0], y=size[1], z=1.5))
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(T, x, y, 0.0), covariance=np.zeros(36)),
+        )
+        box = T["vision_msgs/msg/BoundingBox3D"](
+            center=_pose(T, x, y, 0.0), size=T["geometry_msgs/msg/Vector3"](x=size[0], y=size[1], z=1.5)
+        )
         return T["vision_msgs/msg/Detection3D"](header=_header(t_ns, frame), results=[hyp], bbox=box, id=ident)
 
-    msg = T[types.DETECTIONS](header=_header(t_ns, "base_link"), detections=[
-        det("base_link", 12.0, 0.0, (4.5, 1.8), "car", "7"),            # 12 m ahead of the vehicle
-        det("map", ego_x - 10.0, 8.0, (0.6, 0.6), "pedestrian", "walker-1"),  # in the world frame
-    ])
+    msg = T[types.DETECTIONS](
+        header=_header(t_ns, "base_link"),
+        detections=[
+            det("base_link", 12.0, 0.0, (4.5, 1.8), "car", "7"),  # 12 m ahead of the vehicle
+            det("map", ego_x - 10.0, 8.0, (0.6, 0.6), "pedestrian", "walker-1"),  # in the world frame
+        ],
+    )
     return types.encode(msg, types.DETECTIONS)
 
 
-@pytest.mark.parametrize("style", [topics.KeyStyle("rmw_zenoh", domain=3), topics.KeyStyle("bridge", namespace="car1")],
-                         ids=["rmw_zenoh", "zenoh-bridge-ros2dds"])
+@pytest.mark.parametrize(
+    "style",
+    [topics.KeyStyle("rmw_zenoh", domain=3), topics.KeyStyle("bridge", namespace="car1")],
+    ids=["rmw_zenoh", "zenoh-bridge-ros2dds"],
+)
 def test_ros2_topics_in_occupancy_grid_out(router: str, procs, tmp_path: Path, style: topics.KeyStyle) -> None:
     common = ["--scenario", SCEN, "--connect", router, "--mode", "client"]
-    flags = (["--ros-keys", "rmw_zenoh", "--ros-domain", "3"] if style.flavour == "rmw_zenoh"
-             else ["--ros-keys", "bridge", "--ros-namespace", "car1"])
-    agent = procs.start(console("cp-agent"), *common, "--station-id", str(STATION), "--source", "real",
-                        "--input", "ros2", *flags, "--status-every", "1", name="agent")
-    procs.start(console("cp-fusion"), *common, "--grid-size", "200", "--resolution", "0.5", "--clock", "wall",
-                "--max-age-ms", "2000", name="fusion")
+    flags = (
+        ["--ros-keys", "rmw_zenoh", "--ros-domain", "3"]
+        if style.flavour == "rmw_zenoh"
+        else ["--ros-keys", "bridge", "--ros-namespace", "car1"]
+    )
+    agent = procs.start(
+        console("cp-agent"),
+        *common,
+        "--station-id",
+        str(STATION),
+        "--source",
+        "real",
+        "--input",
+        "ros2",
+        *flags,
+        "--status-every",
+        "1",
+        name="agent",
+    )
+    procs.start(
+        console("cp-fusion"),
+        *common,
+        "--grid-size",
+        "200",
+        "--resolution",
+        "0.5",
+        "--clock",
+        "wall",
+        "--max-age-ms",
+        "2000",
+        name="fusion",
+    )
     odom_key = style.publish_key("/odom", types.ODOMETRY)
     det_key = style.publish_key("/detections", types.DETECTIONS)
     if style.flavour == "rmw_zenoh":
@@ -84,8 +124,10 @@ def test_ros2_topics_in_occupancy_grid_out(router: str, procs, tmp_path: Path, s
         assert (odom_key, det_key) == ("car1/odom", "car1/detections")
     grids_back = []
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
-        occ_sub = bus.session.declare_subscriber(style.subscribe_key("/cp/fused_grid", types.OCCUPANCY_GRID),
-                                                 lambda s: grids_back.append((str(s.key_expr), s.payload.to_bytes())))
+        occ_sub = bus.session.declare_subscriber(
+            style.subscribe_key("/cp/fused_grid", types.OCCUPANCY_GRID),
+            lambda s: grids_back.append((str(s.key_expr), s.payload.to_bytes())),
+        )
         cpm_in = bus.subscribe(keys.cpm(SCEN, STATION), maxsize=1000)
         ready = time.monotonic() + 30
         while "real vehicle input: ros2" not in procs.output(agent) and time.monotonic() < ready:
@@ -146,7 +188,8 @@ def _ros_cpm_builder():
         cpm = models.CPM(
             header=models.Header(station_id=STATION, generation_time_ns=t_ns, seq=0),
             originating_vehicle=models.OriginatingVehicle(x=ego_x, y=0.0, x_std=0.05, y_std=0.05),
-            objects=[models.PerceivedObject(object_id=3, x=ego_x + 12.0, y=0.0, x_std=0.1, y_std=0.1)])
+            objects=[models.PerceivedObject(object_id=3, x=ego_x + 12.0, y=0.0, x_std=0.1, y_std=0.1)],
+        )
         value = spec.compiled.decode("CollectivePerceptionMessage", etsi.encode(cpm))
         for w in value["payload"]["cpmContainers"]:
             w["containerData"] = spec.compiled.decode(etsi_msgs.CONTAINERS[w["containerId"] - 1], w["containerData"])
@@ -159,18 +202,48 @@ def test_ros2_etsi_cpm_topic_to_grid(router: str, procs, tmp_path: Path) -> None
     ros_cpm, msgtype, asn1_path = _ros_cpm_builder()
     style = topics.KeyStyle("rmw_zenoh", domain=0)
     common = ["--scenario", SCEN, "--connect", router, "--mode", "client"]
-    agent = procs.start(console("cp-agent"), *common, "--station-id", str(STATION), "--source", "real",
-                        "--input", "ros2", "--ros-odom-topic", "", "--ros-objects-topic", "",
-                        "--ros-cpm-topic", "/etsi/cpm", "--asn1-dir", str(asn1_path),
-                        "--origin", "48.2656,11.6707,480", name="agent")
-    procs.start(console("cp-fusion"), *common, "--grid-size", "200", "--resolution", "0.5", "--clock", "wall",
-                "--max-age-ms", "2000", name="fusion")
+    agent = procs.start(
+        console("cp-agent"),
+        *common,
+        "--station-id",
+        str(STATION),
+        "--source",
+        "real",
+        "--input",
+        "ros2",
+        "--ros-odom-topic",
+        "",
+        "--ros-objects-topic",
+        "",
+        "--ros-cpm-topic",
+        "/etsi/cpm",
+        "--asn1-dir",
+        str(asn1_path),
+        "--origin",
+        "48.2656,11.6707,480",
+        name="agent",
+    )
+    procs.start(
+        console("cp-fusion"),
+        *common,
+        "--grid-size",
+        "200",
+        "--resolution",
+        "0.5",
+        "--clock",
+        "wall",
+        "--max-age-ms",
+        "2000",
+        name="fusion",
+    )
     cpm_key = style.publish_key("/etsi/cpm", msgtype)
     assert "etsi_its_cpm_ts_msgs::msg::dds_::CollectivePerceptionMessage_" in cpm_key
     grids_back = []
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
-        occ_sub = bus.session.declare_subscriber(style.subscribe_key("/cp/fused_grid", types.OCCUPANCY_GRID),
-                                                 lambda s: grids_back.append(s.payload.to_bytes()))
+        occ_sub = bus.session.declare_subscriber(
+            style.subscribe_key("/cp/fused_grid", types.OCCUPANCY_GRID),
+            lambda s: grids_back.append(s.payload.to_bytes()),
+        )
         cpm_in = bus.subscribe(keys.cpm(SCEN, STATION), maxsize=1000)
         ready = time.monotonic() + 30
         while "real vehicle input: ros2" not in procs.output(agent) and time.monotonic() < ready:

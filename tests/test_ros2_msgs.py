@@ -21,12 +21,18 @@ def test_generated_cpm_types_follow_the_etsi_its_messages_rules() -> None:
     assert defs[p + "msg/Latitude"] == "int32 value\n"
     assert defs[p + "msg/TimestampIts"] == "uint64 value\n"
     assert defs[p + "msg/ObjectClass"].splitlines()[:2] == [
-        "uint8 choice", p + "TrafficParticipantType vehicle_sub_class"]
+        "uint8 choice",
+        p + "TrafficParticipantType vehicle_sub_class",
+    ]
     po = defs[p + "msg/PerceivedObject"].splitlines()
-    assert po[:3] == [p + "Identifier2B object_id", "bool object_id_is_present",
-                      p + "DeltaTimeMilliSecondSigned measurement_delta_time"]
+    assert po[:3] == [
+        p + "Identifier2B object_id",
+        "bool object_id_is_present",
+        p + "DeltaTimeMilliSecondSigned measurement_delta_time",
+    ]
     assert defs[p + "msg/WrappedCpmContainer"].splitlines()[1:] == [
-        p + f"{c} container_data_{etsi_msgs.snake(c)}" for c in etsi_msgs.CONTAINERS]
+        p + f"{c} container_data_{etsi_msgs.snake(c)}" for c in etsi_msgs.CONTAINERS
+    ]
     assert defs[p + "msg/VruClusterProfiles"] == "uint8[] value\nuint8 bits_unused\n"
 
 
@@ -48,7 +54,8 @@ def test_key_names_of_rmw_zenoh_and_the_dds_bridge() -> None:
     z = topics.KeyStyle("rmw_zenoh", domain=7)
     assert z.subscribe_key("/robot/odom", types.ODOMETRY) == "7/robot/odom/nav_msgs::msg::dds_::Odometry_/*"
     assert z.publish_key("/map", types.OCCUPANCY_GRID) == (
-        "7/map/nav_msgs::msg::dds_::OccupancyGrid_/" + types.typestore().hash_rihs01(types.OCCUPANCY_GRID))
+        "7/map/nav_msgs::msg::dds_::OccupancyGrid_/" + types.typestore().hash_rihs01(types.OCCUPANCY_GRID)
+    )
     b = topics.KeyStyle("bridge")
     assert b.subscribe_key("/robot/odom", types.ODOMETRY) == "robot/odom"
     assert topics.KeyStyle("bridge", namespace="/fleet/").publish_key("/map", types.OCCUPANCY_GRID) == "fleet/map"

@@ -36,8 +36,18 @@ def _bus(certs: Path, name: str, endpoint: str) -> Bus:
 def test_only_certified_processes_connect_and_agents_publish_only_their_own_keys(certs, procs):
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
-    router = procs.start(console("cp-router"), "--scenario", SCEN, "--secure", str(certs / "router"), "--listen",
-                         endpoint, "--acl-agents", "1-2", name="router")
+    router = procs.start(
+        console("cp-router"),
+        "--scenario",
+        SCEN,
+        "--secure",
+        str(certs / "router"),
+        "--listen",
+        endpoint,
+        "--acl-agents",
+        "1-2",
+        name="router",
+    )
     wait_port(port)
     reader = _bus(certs, "recorder", endpoint)
     agent1 = _bus(certs, "agent-1", endpoint)
@@ -70,8 +80,18 @@ def test_only_certified_processes_connect_and_agents_publish_only_their_own_keys
 def test_a_process_without_a_certificate_is_refused(certs, procs):
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
-    procs.start(console("cp-router"), "--scenario", SCEN, "--secure", str(certs / "router"), "--listen", endpoint,
-                "--acl-agents", "1", name="router")
+    procs.start(
+        console("cp-router"),
+        "--scenario",
+        SCEN,
+        "--secure",
+        str(certs / "router"),
+        "--listen",
+        endpoint,
+        "--acl-agents",
+        "1",
+        name="router",
+    )
     wait_port(port)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -109,11 +129,32 @@ def test_a_locked_run_fuses_the_certified_agent(certs, procs):
 
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
-    procs.start(console("cp-router"), "--scenario", SCEN, "--secure", str(certs / "router"), "--listen", endpoint,
-                "--acl-agents", "1-2", name="router")
+    procs.start(
+        console("cp-router"),
+        "--scenario",
+        SCEN,
+        "--secure",
+        str(certs / "router"),
+        "--listen",
+        endpoint,
+        "--acl-agents",
+        "1-2",
+        name="router",
+    )
     wait_port(port)
-    fusion = procs.start(console("cp-fusion"), "--scenario", SCEN, "--mode", "client", "--connect", endpoint,
-                         "--secure", str(certs / "fusion-main"), *FUSION_FLAGS, name="fusion")
+    fusion = procs.start(
+        console("cp-fusion"),
+        "--scenario",
+        SCEN,
+        "--mode",
+        "client",
+        "--connect",
+        endpoint,
+        "--secure",
+        str(certs / "fusion-main"),
+        *FUSION_FLAGS,
+        name="fusion",
+    )
     reader = _bus(certs, "recorder", endpoint)
     agent = _bus(certs, "agent-1", endpoint)
     impostor = _bus(certs, "agent-2", endpoint)

@@ -21,8 +21,10 @@ RES = 0.2
 RANGE = 20.0
 OVERLAP = RANGE + 2.0  # the sensor range plus the localisation's slack
 ZONE = 10.0
-BUILDINGS = [models.Occluder(occluder_id=f"b{i}", points=[(x, y), (x + 6, y), (x + 6, y + 4), (x, y + 4)])
-             for i, (x, y) in enumerate([(20, 20), (58, 38), (61, 10), (95, 55), (30, 60)])]
+BUILDINGS = [
+    models.Occluder(occluder_id=f"b{i}", points=[(x, y), (x + 6, y), (x + 6, y + 4), (x, y + 4)])
+    for i, (x, y) in enumerate([(20, 20), (58, 38), (61, 10), (95, 55), (30, 60)])
+]
 
 
 def _scene(step: int) -> list:
@@ -71,7 +73,13 @@ def test_without_the_overlap_the_seams_differ():
     outs = []
     for t in tiles.split(MAP, 2, 2):
         core = _core(tiles.tile_grid_spec(t, 0.0, RES))
-        outs.append((core.spec, t, core.step(0, [a for a in _scene(0) if t[0] <= a.x < t[2] and t[1] <= a.y < t[3]]).probability))
+        outs.append(
+            (
+                core.spec,
+                t,
+                core.step(0, [a for a in _scene(0) if t[0] <= a.x < t[2] and t[1] <= a.y < t[3]]).probability,
+            )
+        )
     _, prob = tiles.stitch(outs)
     assert not np.array_equal(prob, ref.probability.astype(np.float32))
 
@@ -84,9 +92,11 @@ def test_tiles_must_share_the_lattice():
 
 
 def _cpm(sid: int, x: float, y: float, seq: int) -> models.CPM:
-    return models.CPM(header=models.Header(station_id=sid, generation_time_ns=time.time_ns(), seq=seq),
-                      originating_vehicle=models.OriginatingVehicle(x=x, y=y, x_std=0.2, y_std=0.2),
-                      sensors=[models.SensorInfo(range_m=RANGE)])
+    return models.CPM(
+        header=models.Header(station_id=sid, generation_time_ns=time.time_ns(), seq=seq),
+        originating_vehicle=models.OriginatingVehicle(x=x, y=y, x_std=0.2, y_std=0.2),
+        sensors=[models.SensorInfo(range_m=RANGE)],
+    )
 
 
 def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
@@ -95,9 +105,23 @@ def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
     common = ["--scenario", "shard", "--connect", router, "--mode", "client"]
     west, east = tiles.split(MAP, 2, 1)
     for name, t in (("west", west), ("east", east)):
-        procs.start(console("cp-fusion"), *common, "--region", name, "--tile", ",".join(f"{v:g}" for v in t),
-                    "--overlap-m", f"{OVERLAP:g}", "--zone-m", f"{ZONE:g}", "--resolution", "0.5",
-                    "--clock", "wall", name=name)
+        procs.start(
+            console("cp-fusion"),
+            *common,
+            "--region",
+            name,
+            "--tile",
+            ",".join(f"{v:g}" for v in t),
+            "--overlap-m",
+            f"{OVERLAP:g}",
+            "--zone-m",
+            f"{ZONE:g}",
+            "--resolution",
+            "0.5",
+            "--clock",
+            "wall",
+            name=name,
+        )
     placed = {1: (10.0, 40.0), 2: (55.0, 40.0), 3: (65.0, 40.0), 4: (110.0, 40.0)}  # 2, 3: near the seam at 60
     with Bus(BusConfig(mode="client", connect=[router])) as bus:
         grids = bus.subscribe(keys.all_of("shard", "grid"), maxsize=10000)
@@ -135,8 +159,9 @@ def test_cp_log_stitch_writes_the_single_servers_grid(tmp_path):
     with LogWriter(log) as w:
         for k, t in enumerate(tiles.split(MAP, 2, 2)):
             core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
-            msg = adapters.fused_grid_msg(core.step(0, _routed(_scene(0), t)), f"r{k}", 1, "reset",
-                                          encoding="float32+zstd", tile=t)
+            msg = adapters.fused_grid_msg(
+                core.step(0, _routed(_scene(0), t)), f"r{k}", 1, "reset", encoding="float32+zstd", tile=t
+            )
             w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
     out = tmp_path / "stitched.mcap"
     res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(out)], capture_output=True, text=True)

@@ -1,4 +1,5 @@
 """The simulation benchmark runs (tiny sizes) and reports sane figures."""
+
 from sim_bridge.world.bench import sim_benchmark
 
 

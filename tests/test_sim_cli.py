@@ -1,4 +1,5 @@
 """cp-sim end to end on a real Zenoh router: clock, ground truth and six views on the bus."""
+
 import time
 
 import pytest
@@ -24,10 +25,28 @@ def test_cp_sim_publishes_truth_clock_views(procs, router, bus, tmp_path):
     truth = bus.subscribe(keys.truth("simtest"))
     clock = bus.subscribe(keys.clock("simtest"))
     time.sleep(0.3)
-    p = procs.start(console("cp-sim"), "--scenario", "simtest", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
-                    "--mode", "client", "--connect", router, "--duration", "12", "--loc-noise", "1.0",
-                    "--step-delay-ms", "1", "--progress-every", "1", "--summary-json", str(tmp_path / "s.json"),
-                    name="sim")
+    p = procs.start(
+        console("cp-sim"),
+        "--scenario",
+        "simtest",
+        "--sumocfg",
+        "scenarios/roundabout/roundabout.sumocfg",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--duration",
+        "12",
+        "--loc-noise",
+        "1.0",
+        "--step-delay-ms",
+        "1",
+        "--progress-every",
+        "1",
+        "--summary-json",
+        str(tmp_path / "s.json"),
+        name="sim",
+    )
     got = collect(views, 40, stop=lambda: p.poll() is not None)
     assert p.wait(timeout=30) == 0, procs.output(p)
     got_t = truth.drain()
@@ -47,6 +66,7 @@ def test_cp_sim_publishes_truth_clock_views(procs, router, bus, tmp_path):
     assert steps == sorted(steps) and steps[-1] == 120
     assert "done: 120 steps" in procs.output(p)
     import json
+
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["steps"] == 120 and summary["stations"]["cv6"] == 6
     assert 0.9 * summary["sent"]["views"] <= len(got) <= summary["sent"]["views"]
@@ -55,9 +75,26 @@ def test_cp_sim_publishes_truth_clock_views(procs, router, bus, tmp_path):
 def test_cp_sim_realtime_pacing(procs, router, bus):
     clock = bus.subscribe(keys.clock("rt"))
     time.sleep(0.3)
-    p = procs.start(console("cp-sim"), "--scenario", "rt", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
-                    "--mode", "client", "--connect", router, "--duration", "6", "--pace", "realtime",
-                    "--rt-factor", "4", "--view-every", "5", name="simrt")
+    p = procs.start(
+        console("cp-sim"),
+        "--scenario",
+        "rt",
+        "--sumocfg",
+        "scenarios/roundabout/roundabout.sumocfg",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--duration",
+        "6",
+        "--pace",
+        "realtime",
+        "--rt-factor",
+        "4",
+        "--view-every",
+        "5",
+        name="simrt",
+    )
     assert p.wait(timeout=30) == 0, procs.output(p)
     msgs = [r.msg for r in clock.drain()]
     assert len(msgs) >= 55
@@ -72,20 +109,54 @@ def test_cp_sim_any_sumocfg_with_count(procs, router, bus, tmp_path):
     import subprocess
 
     import sumolib
+
     (tmp_path / "a.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="400" y="0"/></nodes>')
     (tmp_path / "a.edg.xml").write_text('<edges><edge id="e" from="a" to="b" numLanes="2" speed="14"/></edges>')
-    subprocess.run([sumolib.checkBinary("netconvert"), "-n", "a.nod.xml", "-e", "a.edg.xml", "-o", "a.net.xml",
-                    "--no-warnings", "true"], check=True, capture_output=True, cwd=tmp_path)
+    subprocess.run(
+        [
+            sumolib.checkBinary("netconvert"),
+            "-n",
+            "a.nod.xml",
+            "-e",
+            "a.edg.xml",
+            "-o",
+            "a.net.xml",
+            "--no-warnings",
+            "true",
+        ],
+        check=True,
+        capture_output=True,
+        cwd=tmp_path,
+    )
     (tmp_path / "a.rou.xml").write_text(
-        '<routes><flow id="f" from="e" to="e" begin="0" end="100" period="1" departLane="free"/></routes>')
+        '<routes><flow id="f" from="e" to="e" begin="0" end="100" period="1" departLane="free"/></routes>'
+    )
     (tmp_path / "a.sumocfg").write_text(
-        '<configuration><input><net-file value="a.net.xml"/><route-files value="a.rou.xml"/></input></configuration>')
+        '<configuration><input><net-file value="a.net.xml"/><route-files value="a.rou.xml"/></input></configuration>'
+    )
     views = bus.subscribe(keys.all_of("custom", "view"))
     truth = bus.subscribe(keys.truth("custom"))
     time.sleep(0.3)
-    p = procs.start(console("cp-sim"), "--scenario", "custom", "--sumocfg", str(tmp_path / "a.sumocfg"),
-                    "--connected", "count:3", "--seed", "2", "--mode", "client", "--connect", router,
-                    "--duration", "15", "--step-delay-ms", "1", name="simc")
+    p = procs.start(
+        console("cp-sim"),
+        "--scenario",
+        "custom",
+        "--sumocfg",
+        str(tmp_path / "a.sumocfg"),
+        "--connected",
+        "count:3",
+        "--seed",
+        "2",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--duration",
+        "15",
+        "--step-delay-ms",
+        "1",
+        name="simc",
+    )
     assert p.wait(timeout=30) == 0, procs.output(p)
     time.sleep(0.3)
     got = [r.msg for r in views.drain()]
@@ -98,34 +169,93 @@ def test_cp_sim_lockstep_sync_agents_keep_up(procs, router, bus):
     """--sync-agents: as fast as possible, yet every view step yields a CPM from each agent."""
     cpms = bus.subscribe(keys.all_of("sync", "cpm"))
     for sid in (1, 2):
-        procs.start(console("cp-agent"), "--scenario", "sync", "--mode", "client", "--connect", router,
-                    "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
+        procs.start(
+            console("cp-agent"),
+            "--scenario",
+            "sync",
+            "--mode",
+            "client",
+            "--connect",
+            router,
+            "--station-id",
+            str(sid),
+            "--source",
+            "sim",
+            name=f"agent{sid}",
+        )
     time.sleep(0.3)
-    p = procs.start(console("cp-sim"), "--scenario", "sync", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
-                    "--mode", "client", "--connect", router,
-                    "--duration", "10", "--wait-agents", "2", "--sync-agents", name="simsync")
+    p = procs.start(
+        console("cp-sim"),
+        "--scenario",
+        "sync",
+        "--sumocfg",
+        "scenarios/roundabout/roundabout.sumocfg",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--duration",
+        "10",
+        "--wait-agents",
+        "2",
+        "--sync-agents",
+        name="simsync",
+    )
     assert p.wait(timeout=60) == 0, procs.output(p)
     time.sleep(0.5)
     got = [r.msg for r in cpms.drain() if r.ok]
     gen = {sid: sorted({m.header.generation_time_ns for m in got if m.header.station_id == sid}) for sid in (1, 2)}
-    assert len(gen[1]) == 100          # cv1 from t=0.1 s: one CPM per 0.1 s step
-    assert len(gen[2]) >= 85           # cv2 departs at 1 s
+    assert len(gen[1]) == 100  # cv1 from t=0.1 s: one CPM per 0.1 s step
+    assert len(gen[2]) >= 85  # cv2 departs at 1 s
     assert "0 timeouts" in procs.output(p)
 
 
 def test_cp_sim_sync_survives_a_killed_agent(procs, router, bus):
     """An agent process killed mid-run: cp-sim notices it leave (liveliness) and goes on."""
     views = bus.subscribe(keys.view("killsync", 1))
-    agents = {sid: procs.start(console("cp-agent"), "--scenario", "killsync", "--mode", "client", "--connect",
-                               router, "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
-              for sid in (1, 2)}
-    p = procs.start(console("cp-sim"), "--scenario", "killsync", "--sumocfg", "scenarios/roundabout/roundabout.sumocfg",
-                    "--mode", "client", "--connect", router, "--duration", "30", "--wait-agents", "2", "--step-delay-ms", "5",
-                    "--sync-agents", "--sync-timeout-ms", "300", "--station-config", '2={"fov_deg": 90}',
-                    name="simkill")
+    agents = {
+        sid: procs.start(
+            console("cp-agent"),
+            "--scenario",
+            "killsync",
+            "--mode",
+            "client",
+            "--connect",
+            router,
+            "--station-id",
+            str(sid),
+            "--source",
+            "sim",
+            name=f"agent{sid}",
+        )
+        for sid in (1, 2)
+    }
+    p = procs.start(
+        console("cp-sim"),
+        "--scenario",
+        "killsync",
+        "--sumocfg",
+        "scenarios/roundabout/roundabout.sumocfg",
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--duration",
+        "30",
+        "--wait-agents",
+        "2",
+        "--step-delay-ms",
+        "5",
+        "--sync-agents",
+        "--sync-timeout-ms",
+        "300",
+        "--station-config",
+        '2={"fov_deg": 90}',
+        name="simkill",
+    )
     deadline = time.monotonic() + 30
     n = 0
-    while n < 50 and time.monotonic() < deadline:   # run a while in lock-step with both
+    while n < 50 and time.monotonic() < deadline:  # run a while in lock-step with both
         n += views.get(timeout=0.2) is not None
     assert n >= 50, procs.output(p)
     agents[1].kill()
@@ -133,5 +263,5 @@ def test_cp_sim_sync_survives_a_killed_agent(procs, router, bus):
     out = procs.output(p)
     assert "done: 300 steps" in out
     timeouts = int(out.split(" timeouts")[0].rsplit(" ", 1)[1])
-    assert timeouts <= 10, out    # a killed process is noticed at once (TCP close) or after the 1 s lease
+    assert timeouts <= 10, out  # a killed process is noticed at once (TCP close) or after the 1 s lease
     assert agents[2].poll() is None

@@ -1,4 +1,5 @@
 """SUMO angle / front-bumper conversions, against known poses and against a real SUMO run."""
+
 import math
 import subprocess
 import textwrap
@@ -17,10 +18,19 @@ from sim_bridge.world.conversions import (
 from sim_bridge.world.sumo_world import SumoWorld
 
 
-@pytest.mark.parametrize("angle,yaw", [
-    (0.0, math.pi / 2), (90.0, 0.0), (180.0, -math.pi / 2), (270.0, math.pi),
-    (45.0, math.pi / 4), (135.0, -math.pi / 4), (360.0, math.pi / 2), (-90.0, math.pi),
-])
+@pytest.mark.parametrize(
+    "angle,yaw",
+    [
+        (0.0, math.pi / 2),
+        (90.0, 0.0),
+        (180.0, -math.pi / 2),
+        (270.0, math.pi),
+        (45.0, math.pi / 4),
+        (135.0, -math.pi / 4),
+        (360.0, math.pi / 2),
+        (-90.0, math.pi),
+    ],
+)
 def test_angle_to_yaw_known(angle, yaw):
     assert sumo_angle_to_yaw(angle) == pytest.approx(yaw, abs=1e-12)
 
@@ -57,18 +67,36 @@ def straight(tmp_path_factory):
     d = tmp_path_factory.mktemp("straight")
     (d / "s.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="300" y="0"/></nodes>')
     (d / "s.edg.xml").write_text('<edges><edge id="e" from="a" to="b" numLanes="1" speed="10"/></edges>')
-    subprocess.run([sumolib.checkBinary("netconvert"), "-n", str(d / "s.nod.xml"), "-e", str(d / "s.edg.xml"),
-                    "-o", str(d / "s.net.xml"), "--offset.disable-normalization", "true", "--no-warnings", "true"],
-                   check=True, capture_output=True)
-    (d / "s.rou.xml").write_text(textwrap.dedent("""\
+    subprocess.run(
+        [
+            sumolib.checkBinary("netconvert"),
+            "-n",
+            str(d / "s.nod.xml"),
+            "-e",
+            str(d / "s.edg.xml"),
+            "-o",
+            str(d / "s.net.xml"),
+            "--offset.disable-normalization",
+            "true",
+            "--no-warnings",
+            "true",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (d / "s.rou.xml").write_text(
+        textwrap.dedent("""\
         <routes>
           <vType id="truck" length="12.0" width="2.5" accel="1" decel="4" sigma="0"/>
           <vType id="connected" length="4.0" width="1.8" sigma="0"/>
           <vehicle id="t1" type="truck" depart="0" departSpeed="5" departPos="20"><route edges="e"/></vehicle>
-        </routes>"""))
-    (d / "s.sumocfg").write_text(textwrap.dedent("""\
+        </routes>""")
+    )
+    (d / "s.sumocfg").write_text(
+        textwrap.dedent("""\
         <configuration><input><net-file value="s.net.xml"/><route-files value="s.rou.xml"/></input>
-        <time><step-length value="0.1"/></time></configuration>"""))
+        <time><step-length value="0.1"/></time></configuration>""")
+    )
     return d / "s.sumocfg"
 
 
@@ -112,5 +140,5 @@ def test_remove_external_vehicle_cleans_up(straight):
         w.step(2)
         assert w.vehicles[w.vehicles["id"] == "ext"]["station_id"][0] == 150
         w.remove_vehicle("ext")
-        w.step(2)   # no "vehicle not known" from a stale subscription
+        w.step(2)  # no "vehicle not known" from a stale subscription
         assert "ext" not in w.vehicles["id"].tolist() and "ext" not in w.stations

@@ -1,5 +1,6 @@
 """The shipped roundabout in real SUMO: loads, six connected vehicles appear and move,
 occluders are read and genuinely limit an ego-only view, runs are deterministic."""
+
 import numpy as np
 import pytest
 
@@ -93,7 +94,7 @@ def test_truth_grid_on_roundabout(roundabout):
     v = roundabout["frames"][-1]
     g = truth_grid(v, roundabout_grid_spec(0.5))
     inside = (np.abs(v["x"]) < 98) & (np.abs(v["y"]) < 98)
-    assert g.sum() > 20 * inside.sum()     # a car covers ~32 cells at 0.5 m
+    assert g.sum() > 20 * inside.sum()  # a car covers ~32 cells at 0.5 m
 
 
 def test_deterministic_under_seed():
@@ -137,6 +138,7 @@ def test_some_vehicle_hidden_from_one_agent_is_seen_by_another(roundabout):
 def test_truth_message_roundtrip(roundabout):
     from sim_bridge.world import wire
     from sim_bridge.world.truth import vehicles_from_truth
+
     v = roundabout["frames"][-1]
     msg = wire.ground_truth(v, 60_000_000_000, 600, wire.occluder_models(roundabout["occluders"]))
     back = vehicles_from_truth(msg)
@@ -147,6 +149,7 @@ def test_truth_message_roundtrip(roundabout):
 
 def test_occluders_from_files_match_libsumo(roundabout):
     from sim_bridge.world.occluders import occluders_from_sumocfg
+
     occ = occluders_from_sumocfg(CFG)
     live = roundabout["occluders"]
     assert occ.ids == live.ids

@@ -1,4 +1,5 @@
 """Virtual sensors on constructed arrays (no SUMO): occlusion, FoV, noise, determinism."""
+
 import math
 
 import numpy as np
@@ -14,11 +15,13 @@ BUILDING = np.array([[10.0, -5.0], [20.0, -5.0], [20.0, 5.0], [10.0, 5.0]])
 
 
 def scene():
-    return make_vehicles([
-        dict(id="A", x=0.0, y=0.0, yaw=0.0, station_id=1, connected=True),
-        dict(id="B", x=30.0, y=30.0, yaw=-math.pi / 2, station_id=2, connected=True),
-        dict(id="T", x=30.0, y=0.0, yaw=0.0, vx=5.0),
-    ])
+    return make_vehicles(
+        [
+            dict(id="A", x=0.0, y=0.0, yaw=0.0, station_id=1, connected=True),
+            dict(id="B", x=30.0, y=30.0, yaw=-math.pi / 2, station_id=2, connected=True),
+            dict(id="T", x=30.0, y=0.0, yaw=0.0, vx=5.0),
+        ]
+    )
 
 
 def noiseless(**kw):
@@ -47,16 +50,18 @@ def test_hidden_behind_building_seen_by_other():
 
 
 def test_occlusion_by_vehicle_and_partial_visibility():
-    v = make_vehicles([
-        dict(id="A", x=0.0, y=0.0, yaw=0.0),
-        dict(id="truck", x=10.0, y=0.0, yaw=math.pi / 2, length=12.0, width=2.5),  # a wall across
-        dict(id="T", x=25.0, y=0.0, yaw=0.0),
-        dict(id="U", x=25.0, y=16.0, yaw=0.0),  # partly behind the truck's end
-    ])
+    v = make_vehicles(
+        [
+            dict(id="A", x=0.0, y=0.0, yaw=0.0),
+            dict(id="truck", x=10.0, y=0.0, yaw=math.pi / 2, length=12.0, width=2.5),  # a wall across
+            dict(id="T", x=25.0, y=0.0, yaw=0.0),
+            dict(id="U", x=25.0, y=16.0, yaw=0.0),  # partly behind the truck's end
+        ]
+    )
     f = visible_fraction((0.0, 0.0), 0.0, 360.0, 50.0, v[1:], v[1:], np.zeros((0, 4)), np.arange(3))
-    assert f[0] == 1.0          # the truck itself
-    assert f[1] == 0.0          # fully hidden
-    assert 0.0 < f[2] < 1.0     # partially hidden
+    assert f[0] == 1.0  # the truck itself
+    assert f[1] == 0.0  # fully hidden
+    assert 0.0 < f[2] < 1.0  # partially hidden
     obs = VirtualSensor(1, noiseless(), seed=0).observe(v, 0, None)
     assert "T" not in ids_of(obs) and "truck" in ids_of(obs)
     no_occ = VirtualSensor(1, noiseless(vehicle_occlusion=False), seed=0).observe(v, 0, None)
@@ -64,12 +69,14 @@ def test_occlusion_by_vehicle_and_partial_visibility():
 
 
 def test_fov_and_range():
-    v = make_vehicles([
-        dict(id="A", x=0.0, y=0.0, yaw=0.0),
-        dict(id="ahead", x=20.0, y=0.0),
-        dict(id="behind", x=-20.0, y=0.0),
-        dict(id="far", x=80.0, y=10.0),
-    ])
+    v = make_vehicles(
+        [
+            dict(id="A", x=0.0, y=0.0, yaw=0.0),
+            dict(id="ahead", x=20.0, y=0.0),
+            dict(id="behind", x=-20.0, y=0.0),
+            dict(id="far", x=80.0, y=10.0),
+        ]
+    )
     front = VirtualSensor(1, noiseless(fov_deg=90.0, range_m=50.0), seed=0).observe(v, 0, None)
     assert ids_of(front) == {"ahead"}
     rear = VirtualSensor(1, noiseless(fov_deg=90.0, mount_yaw=math.pi), seed=0).observe(v, 0, None)
@@ -81,8 +88,9 @@ def test_fov_and_range():
 def test_noise_statistics_match_sigma():
     v = scene()
     for sigma in (0.5, 2.0):
-        cfg = SensorConfig(p_detect=1.0, pos_std=0.3, vel_std=0.5, yaw_std=0.1, loc_std=sigma,
-                           objects_follow_ego_error=False)
+        cfg = SensorConfig(
+            p_detect=1.0, pos_std=0.3, vel_std=0.5, yaw_std=0.1, loc_std=sigma, objects_follow_ego_error=False
+        )
         s = VirtualSensor(2, cfg, seed=7)
         egos, objs = [], []
         for _ in range(4000):
@@ -147,7 +155,7 @@ def test_truth_grid_rasterizes_footprints():
     v = make_vehicles([dict(id="a", x=0.0, y=0.0, yaw=0.0, length=4.0, width=2.0)])
     g = truth_grid(v, spec)
     assert g.shape == (40, 40) and g.dtype == np.uint8
-    assert int(g.sum()) == 32   # 4 m x 2 m at 0.5 m cells: cell centres inside the box
+    assert int(g.sum()) == 32  # 4 m x 2 m at 0.5 m cells: cell centres inside the box
     r, c = np.nonzero(g)
     xs, ys = spec.cell_centre(r, c)
     assert np.all(np.abs(xs) <= 2.0 + 0.25) and np.all(np.abs(ys) <= 1.0 + 0.25)
@@ -157,7 +165,10 @@ def test_truth_grid_rasterizes_footprints():
     assert (r2.max() - r2.min()) > (c2.max() - c2.min())
     # the same cell rule as the fusion core
     from cp_schemas.geometry.boxes import rasterize_boxes
-    assert np.array_equal(truth_grid(v, spec).astype(bool), rasterize_boxes(spec, np.array([[0.0, 0.0, math.pi / 2, 4.0, 2.0]])))
+
+    assert np.array_equal(
+        truth_grid(v, spec).astype(bool), rasterize_boxes(spec, np.array([[0.0, 0.0, math.pi / 2, 4.0, 2.0]]))
+    )
     og = occluder_grid([BUILDING - 12.0], spec)  # x -2..8, y -17..-7: rows 0..5 of this grid
     assert og[spec.world_to_cell(3.0, -8.0)] == 1 and og[spec.world_to_cell(-5.0, -8.0)] == 0
 
@@ -165,19 +176,33 @@ def test_truth_grid_rasterizes_footprints():
 def test_scene_kernel_matches_reference_kernel():
     """The per-step SensorScene path used by observe() equals the plain visible_fraction."""
     from sim_bridge.world.sensors import SensorScene, _visible_in_scene
+
     rng = np.random.default_rng(2)
     n = 40
-    v = make_vehicles([dict(id=f"v{i}", x=x, y=y, yaw=a) for i, (x, y, a) in
-                       enumerate(zip(rng.uniform(-40, 40, n), rng.uniform(-40, 40, n), rng.uniform(-3, 3, n)))])
+    v = make_vehicles(
+        [
+            dict(id=f"v{i}", x=x, y=y, yaw=a)
+            for i, (x, y, a) in enumerate(zip(rng.uniform(-40, 40, n), rng.uniform(-40, 40, n), rng.uniform(-3, 3, n)))
+        ]
+    )
     occ = Occluders([BUILDING, BUILDING * 0.5 - 20.0])
     scene = SensorScene(v)
     for ego in range(5):
         others = np.array([i for i in range(n) if i != ego])
         for fov in (360.0, 120.0):
-            ref = visible_fraction((v["x"][ego], v["y"][ego]), v["yaw"][ego], fov, 30.0, v[others], v[others],
-                                   occ.edges, np.arange(len(others)))
-            fast = _visible_in_scene(scene, v["x"][ego], v["y"][ego], v["yaw"][ego], fov, 30.0, others, others,
-                                     occ.edges)
+            ref = visible_fraction(
+                (v["x"][ego], v["y"][ego]),
+                v["yaw"][ego],
+                fov,
+                30.0,
+                v[others],
+                v[others],
+                occ.edges,
+                np.arange(len(others)),
+            )
+            fast = _visible_in_scene(
+                scene, v["x"][ego], v["y"][ego], v["yaw"][ego], fov, 30.0, others, others, occ.edges
+            )
             assert np.allclose(ref, fast)
 
 

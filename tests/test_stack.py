@@ -46,26 +46,70 @@ def run(tmp_path_factory):
     procs.start(console("cp-router"), "--listen", ep, name="router")
     wait_port(port)
     bus = Bus(BusConfig(mode="client", connect=[ep]))
-    inbox = {k: bus.subscribe(kx, maxsize=200000) for k, kx in {
-        "grid": keys.grid(SCEN), "truth": keys.truth(SCEN), "rel": keys.reliability(SCEN),
-        "tgrid": keys.truth_grid(SCEN),
-        "cpm": keys.all_of(SCEN, "cpm")}.items()}
+    inbox = {
+        k: bus.subscribe(kx, maxsize=200000)
+        for k, kx in {
+            "grid": keys.grid(SCEN),
+            "truth": keys.truth(SCEN),
+            "rel": keys.reliability(SCEN),
+            "tgrid": keys.truth_grid(SCEN),
+            "cpm": keys.all_of(SCEN, "cpm"),
+        }.items()
+    }
     common = ["--scenario", SCEN, "--connect", ep, "--mode", "client"]
-    fusion = procs.start(console("cp-fusion"), *common, "--static-map", "truth", "--grid-size", "320",
-                         "--resolution", "0.5", "--max-age-ms", "500", name="fusion")
-    agents = {sid: procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim",
-                               name=f"agent{sid}") for sid in range(1, 7)}
+    fusion = procs.start(
+        console("cp-fusion"),
+        *common,
+        "--static-map",
+        "truth",
+        "--grid-size",
+        "320",
+        "--resolution",
+        "0.5",
+        "--max-age-ms",
+        "500",
+        name="fusion",
+    )
+    agents = {
+        sid: procs.start(console("cp-agent"), *common, "--station-id", str(sid), "--source", "sim", name=f"agent{sid}")
+        for sid in range(1, 7)
+    }
     # a stale agent: its CPMs arrive 900 ms late, beyond the server's 500 ms age limit
     trace = tmp / "stale.ndjson"
     with trace.open("w") as fh:
         for i in range(400):
             fh.write(samples.view(50).model_copy(update={"time_ns": i * 100_000_000}).model_dump_json() + "\n")
-    stale = procs.start(console("cp-agent"), *common, "--station-id", "50", "--source", "replay-file", str(trace),
-                        "--delay-ms", "900", name="stale")
-    sim = procs.start(console("cp-sim"), *common, "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
-                      "--pace", "realtime", "--duration", str(DURATION),
-                      "--wait-agents", "7", "--wait-timeout", "60", "--seed", "7", "--loc-noise", "0",
-                      name="sim")
+    stale = procs.start(
+        console("cp-agent"),
+        *common,
+        "--station-id",
+        "50",
+        "--source",
+        "replay-file",
+        str(trace),
+        "--delay-ms",
+        "900",
+        name="stale",
+    )
+    sim = procs.start(
+        console("cp-sim"),
+        *common,
+        "--sumocfg",
+        str(ROOT / "scenarios/roundabout/roundabout.sumocfg"),
+        "--pace",
+        "realtime",
+        "--duration",
+        str(DURATION),
+        "--wait-agents",
+        "7",
+        "--wait-timeout",
+        "60",
+        "--seed",
+        "7",
+        "--loc-noise",
+        "0",
+        name="sim",
+    )
     got: dict[str, list] = {k: [] for k in inbox}
     hostile_sent = 0
     killed_at_wall = None
@@ -81,18 +125,29 @@ def run(tmp_path_factory):
                 agents[3].send_signal(signal.SIGTERM)
                 killed_at_wall = time.time_ns()
                 # and a hostile station sends garbage while the server runs
-                hp = procs.start(sys.executable, "-m", "helpers.publish_samples", ep, SCEN, "--only-bad",
-                                 name="hostile", env=env)
+                hp = procs.start(
+                    sys.executable, "-m", "helpers.publish_samples", ep, SCEN, "--only-bad", name="hostile", env=env
+                )
                 hp.wait(timeout=30)
                 hostile_sent = 7
         time.sleep(0.05)
     time.sleep(1.0)
     for k, ib in inbox.items():
         got[k] += [r for r in ib.drain() if r.ok]
-    alive = {"fusion": fusion.poll() is None, **{f"agent{s}": p.poll() is None for s, p in agents.items()},
-             "stale": stale.poll() is None}
-    result = dict(got=got, killed_at_ns=killed_at_wall, hostile_sent=hostile_sent, alive=alive,
-                  sim_rc=sim.returncode, fusion_log=lambda: procs.output(fusion), procs=procs)
+    alive = {
+        "fusion": fusion.poll() is None,
+        **{f"agent{s}": p.poll() is None for s, p in agents.items()},
+        "stale": stale.poll() is None,
+    }
+    result = dict(
+        got=got,
+        killed_at_ns=killed_at_wall,
+        hostile_sent=hostile_sent,
+        alive=alive,
+        sim_rc=sim.returncode,
+        fusion_log=lambda: procs.output(fusion),
+        procs=procs,
+    )
     yield result
     bus.close()
     procs.stop_all()
@@ -156,6 +211,7 @@ def test_fused_grid_matches_ground_truth_where_agents_see(run):
 
 def _blocked(a: np.ndarray, b: np.ndarray, polys: list[np.ndarray]) -> bool:
     """Does segment a-b cross any polygon edge?"""
+
     def cross(u, v):
         return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
@@ -190,11 +246,14 @@ def test_vehicle_hidden_from_one_agent_is_reported_by_another_and_fused(run):
             if v.connected:
                 continue
             vp = np.array([v.x, v.y])
-            seen_by = {sid for sid, c in per.items()
-                       if any(np.hypot(o.x - v.x, o.y - v.y) < 2.5 for o in c.objects)}
-            hidden_from = {sid for sid, c in per.items() if sid not in seen_by
-                           and np.hypot(c.originating_vehicle.x - v.x, c.originating_vehicle.y - v.y) < 45
-                           and _blocked(np.array([c.originating_vehicle.x, c.originating_vehicle.y]), vp, polys)}
+            seen_by = {sid for sid, c in per.items() if any(np.hypot(o.x - v.x, o.y - v.y) < 2.5 for o in c.objects)}
+            hidden_from = {
+                sid
+                for sid, c in per.items()
+                if sid not in seen_by
+                and np.hypot(c.originating_vehicle.x - v.x, c.originating_vehicle.y - v.y) < 45
+                and _blocked(np.array([c.originating_vehicle.x, c.originating_vehicle.y]), vp, polys)
+            }
             if not seen_by or not hidden_from:
                 continue
             # the first fused grid at or after this moment shows the vehicle occupied
@@ -205,7 +264,7 @@ def test_vehicle_hidden_from_one_agent_is_reported_by_another_and_fused(run):
             prob = grids.array_from_grid(g.grid, "occupancy")
             spec = _spec(g.grid, prob.shape[0])
             r, c_ = spec.world_to_cell(v.x, v.y)
-            win = prob[max(int(r) - 4, 0):int(r) + 5, max(int(c_) - 4, 0):int(c_) + 5]
+            win = prob[max(int(r) - 4, 0) : int(r) + 5, max(int(c_) - 4, 0) : int(c_) + 5]
             if win.size and win.max() > 0.5:
                 found += 1
     assert found >= 5, f"only {found} hidden-but-fused vehicle sightings"

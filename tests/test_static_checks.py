@@ -18,8 +18,8 @@ BIN = Path(sys.executable).parent
 
 @pytest.mark.parametrize(
     "argv",
-    [["ruff", "check", "."], ["mypy"]],
-    ids=["ruff-check", "mypy"],
+    [["ruff", "check", "."], ["ruff", "format", "--check", "."], ["mypy"]],
+    ids=["ruff-check", "ruff-format", "mypy"],
 )
 def test_static_check_passes(argv: list[str]) -> None:
     out = subprocess.run([str(BIN / argv[0]), *argv[1:]], cwd=ROOT, capture_output=True, text=True, timeout=600)

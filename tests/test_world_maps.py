@@ -1,5 +1,6 @@
 """Generated users'-style maps (SUMO's netgenerate + randomTrips + polyconvert-style polygons),
 the occluder type map, region clipping, --region auto and the count:N rule, on real SUMO."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,14 +31,21 @@ def test_generated_maps_look_like_osm_imports(maps):
         x0, y0, x1, y1 = _bounds(cfg)
         polys = polygons_from_files(additional_files(cfg))
         types = {p.type for p in polys}
-        assert {"building", "building.yes", "landuse.residential", "natural.wood", "natural.tree_row",
-                "amenity.parking", "barrier.wall"} <= types, (name, types)
+        assert {
+            "building",
+            "building.yes",
+            "landuse.residential",
+            "natural.wood",
+            "natural.tree_row",
+            "amenity.parking",
+            "barrier.wall",
+        } <= types, (name, types)
         wood = next(p for p in polys if p.type == "natural.wood")
         # the unfilled outline is far larger than the map
         assert not wood.filled and np.ptp(wood.shape[:, 0]) > 2 * (x1 - x0)
         assert all(not p.filled for p in polys if p.type == "natural.tree_row")
     x0, y0, x1, y1 = _bounds(maps["city"])
-    assert (x1 - x0) * (y1 - y0) >= 3e6          # several km²
+    assert (x1 - x0) * (y1 - y0) >= 3e6  # several km²
     assert sum(p.type.startswith("building") for p in polygons_from_files(additional_files(maps["city"]))) > 400
 
 
@@ -46,7 +54,7 @@ def test_default_type_map_buildings_and_walls_occlude_land_use_does_not(maps):
     c = occ.classification
     assert set(c.kept) == {"buildings", "walls"}
     assert c.ignored["landuse"] == 3 and c.ignored["natural"] >= 1 and c.ignored["parking"] == 1
-    assert c.ignored["lines"] >= 4            # tree rows and the unfilled forest outline
+    assert c.ignored["lines"] >= 4  # tree rows and the unfilled forest outline
     assert not c.unknown_types
     assert not any(i.startswith(("landuse", "natural", "residential", "amenity")) for i in occ.ids)
     line = c.summary()
@@ -54,7 +62,7 @@ def test_default_type_map_buildings_and_walls_occlude_land_use_does_not(maps):
     assert "3 landuse" in line and "lines" in line
     # the old behaviour, on request: every filled polygon blocks sight
     every = occluders_from_sumocfg(maps["city"], type_map=load_type_map("all"))
-    assert len(every) == len(occ) + 6     # + three land use, water, parking, park
+    assert len(every) == len(occ) + 6  # + three land use, water, parking, park
 
 
 def test_user_type_map_file(tmp_path, maps):
@@ -78,7 +86,7 @@ def test_polygons_larger_than_the_region_are_clipped():
     huge = np.array([[-5000.0, -5000.0], [5000.0, -5000.0], [5000.0, 5000.0], [-5000.0, 5000.0]])
     c = clip_polygon_to_box(huge, (0.0, 0.0, 100.0, 50.0))
     assert c[:, 0].min() == 0 and c[:, 0].max() == 100 and c[:, 1].max() == 50
-    tri = np.array([[50.0, -10.0], [60.0, 10.0], [40.0, 10.0]])      # crosses y = 0
+    tri = np.array([[50.0, -10.0], [60.0, 10.0], [40.0, 10.0]])  # crosses y = 0
     ct = clip_polygon_to_box(tri, (0.0, 0.0, 100.0, 50.0))
     assert (ct[:, 1] >= 0).all() and len(ct) == 4
     assert len(clip_polygon_to_box(huge + 20000.0, (0.0, 0.0, 1.0, 1.0))) == 0
@@ -99,7 +107,7 @@ def test_occluders_clipped_to_a_box_match_between_libsumo_and_sumolib(maps):
 
 def test_region_flag_and_memory_bound(maps):
     assert parse_region("auto") == ("auto", 200.0) and parse_region("auto:300") == ("auto", 300.0)
-    assert parse_region("1,2,3") .radius == 3 and parse_region("0,0,10,20").bbox() == (0, 0, 10, 20)
+    assert parse_region("1,2,3").radius == 3 and parse_region("0,0,10,20").bbox() == (0, 0, 10, 20)
     with pytest.raises(ConfigurationError, match="--region"):
         parse_region("0,0,-1,5")
     x0, y0, x1, y1 = _bounds(maps["city"])
@@ -125,12 +133,12 @@ def test_count_keeps_n_connected_in_the_region(maps):
             v = w.step()
             c = v["connected"]
             inside.append(int(np.count_nonzero(c & region.contains(v["x"], v["y"]))))
-            assert not (c & ~region.contains(v["x"], v["y"])).any()     # left: no longer connected
+            assert not (c & ~region.contains(v["x"], v["y"])).any()  # left: no longer connected
             for vid, sid in zip(v["id"][c], v["station_id"][c]):
                 assert owner.setdefault(int(sid), str(vid)) == str(vid)  # a station is one vehicle
             stations |= {int(s) for s in v["station_id"][c]}
     assert min(inside) == 4 and max(inside) == 4
-    assert len(stations) > 4          # replacements happened
+    assert len(stations) > 4  # replacements happened
 
 
 def test_demo_runs_on_a_generated_map(tmp_path):
@@ -141,8 +149,23 @@ def test_demo_runs_on_a_generated_map(tmp_path):
 
     from conftest import console
 
-    r = subprocess.run([console("cp-demo"), "--sumocfg", str(map_cfg("spider")), "--agents", "3", "--duration", "8",
-                        "--no-record", "--out", str(tmp_path)], capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [
+            console("cp-demo"),
+            "--sumocfg",
+            str(map_cfg("spider")),
+            "--agents",
+            "3",
+            "--duration",
+            "8",
+            "--no-record",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["agents_seen"] == 3 and s["grids"] > 20
@@ -160,8 +183,15 @@ def test_evaluation_world_holds_no_per_step_grid(maps):
 
     cfg = maps["city"]
     region = auto_region(cfg, net_file_of(cfg))
-    p = EvalParams(sumocfg=cfg, duration_s=2.0, region=region, connected="count:6", settle_s=30.0,
-                   sensor=SensorConfig(range_m=50.0), progress=False)
+    p = EvalParams(
+        sumocfg=cfg,
+        duration_s=2.0,
+        region=region,
+        connected="count:6",
+        settle_s=30.0,
+        sensor=SensorConfig(range_m=50.0),
+        progress=False,
+    )
     world = simulate(p)
     assert isinstance(world.truth, TruthFrames)
     for k in range(len(world.tables)):
@@ -171,4 +201,4 @@ def test_evaluation_world_holds_no_per_step_grid(maps):
     x0, y0, x1, y1 = keep_box(region, 50.0)
     for t in world.tables:
         assert ((t["x"] >= x0) & (t["x"] <= x1)).all() and ((t["y"] >= y0) & (t["y"] <= y1)).all()
-    assert 0 < len(world.occluders) < 200          # of 1116 on the whole map
+    assert 0 < len(world.occluders) < 200  # of 1116 on the whole map

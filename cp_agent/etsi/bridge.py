@@ -42,9 +42,11 @@ class Counts:
     def line(self) -> str:
         rej = dict(self.rejected)
         drop = dict(self.dropped_objects)
-        return (f"received={self.received} published={self.published} sent={self.sent} segmented={self.segmented} "
-                f"deferred_objects={self.deferred_objects} max_bytes={self.max_bytes} rejected={rej}"
-                + (f" dropped_objects={drop}" if drop else ""))
+        return (
+            f"received={self.received} published={self.published} sent={self.sent} segmented={self.segmented} "
+            f"deferred_objects={self.deferred_objects} max_bytes={self.max_bytes} rejected={rej}"
+            + (f" dropped_objects={drop}" if drop else "")
+        )
 
 
 class _Lru(OrderedDict):
@@ -61,8 +63,16 @@ class _Lru(OrderedDict):
 class UplinkFromObu:
     """UDP (UPER CPMs) -> bus. Runs its own receive thread."""
 
-    def __init__(self, bus, scenario: str, etsi: EtsiCodec, bind: str, port: int, log: logging.Logger,
-                 segment_timeout_s: float = 0.3) -> None:
+    def __init__(
+        self,
+        bus,
+        scenario: str,
+        etsi: EtsiCodec,
+        bind: str,
+        port: int,
+        log: logging.Logger,
+        segment_timeout_s: float = 0.3,
+    ) -> None:
         self.bus, self.scenario, self.etsi, self.log = bus, scenario, etsi, log
         self.counts = Counts()
         self.segment_timeout_s = segment_timeout_s
@@ -100,8 +110,13 @@ class UplinkFromObu:
         self.counts.rejected[reason] += 1
         self._warned[reason] += 1
         if self._warned[reason] <= 5:
-            self.log.warning("ETSI datagram rejected [%s] from %s: %s — %d so far, still running",
-                             reason, where, detail, self.counts.rejected[reason])
+            self.log.warning(
+                "ETSI datagram rejected [%s] from %s: %s — %d so far, still running",
+                reason,
+                where,
+                detail,
+                self.counts.rejected[reason],
+            )
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -129,8 +144,11 @@ class UplinkFromObu:
             d = joined
         last = self._last_time.get(d.station_id)
         if last is not None and d.reference_time <= last:
-            self._reject("out_of_order" if d.reference_time < last else "duplicate_time",
-                         f"station {d.station_id} reference time {d.reference_time} after {last}", where)
+            self._reject(
+                "out_of_order" if d.reference_time < last else "duplicate_time",
+                f"station {d.station_id} reference time {d.reference_time} after {last}",
+                where,
+            )
             return
         seq = self._seq.touch(d.station_id, 0)
         try:
@@ -173,8 +191,11 @@ class UplinkFromObu:
         for key, (started, parts) in list(self._parts.items()):
             if now - started > self.segment_timeout_s:
                 del self._parts[key]
-                self._reject("incomplete_segments", f"station {key[0]}: {len(parts)} segment(s) of a CPM, "
-                             "the rest never came", "-")
+                self._reject(
+                    "incomplete_segments",
+                    f"station {key[0]}: {len(parts)} segment(s) of a CPM, the rest never came",
+                    "-",
+                )
 
     def close(self) -> None:
         self._stop.set()
@@ -185,9 +206,18 @@ class UplinkFromObu:
 class DownlinkToObu:
     """Bus (virtual agents' CPMs) -> UPER datagrams to the OBU."""
 
-    def __init__(self, bus, scenario: str, etsi: EtsiCodec, address: tuple[str, int], log: logging.Logger, *,
-                 etsi_rules: bool = True, max_segments: int = MAX_SEGMENTS,
-                 stations: set[int] | None = None) -> None:
+    def __init__(
+        self,
+        bus,
+        scenario: str,
+        etsi: EtsiCodec,
+        address: tuple[str, int],
+        log: logging.Logger,
+        *,
+        etsi_rules: bool = True,
+        max_segments: int = MAX_SEGMENTS,
+        stations: set[int] | None = None,
+    ) -> None:
         self.etsi, self.address, self.log = etsi, address, log
         self.etsi_rules, self.max_segments, self.stations = etsi_rules, max_segments, stations
         self.counts = Counts()
@@ -227,14 +257,20 @@ class DownlinkToObu:
             if not inc.sensors_due(cpm.header.generation_time_ns):
                 cpm = cpm.model_copy(update={"sensors": []})
         try:
-            datagrams, deferred = self.etsi.encode_segments(cpm.model_copy(update={"objects": objects}),
-                                                            self.max_segments)
+            datagrams, deferred = self.etsi.encode_segments(
+                cpm.model_copy(update={"objects": objects}), self.max_segments
+            )
         except ValueError as e:
             reason = type(e).__name__.lower()
             self.counts.rejected[reason] += 1
             if self.counts.rejected[reason] <= 5:  # then only counted, in the status line
-                self.log.warning("CPM of station %d not sendable as ETSI [%s]: %s — %d so far, still running",
-                                 sid, reason, e, self.counts.rejected[reason])
+                self.log.warning(
+                    "CPM of station %d not sendable as ETSI [%s]: %s — %d so far, still running",
+                    sid,
+                    reason,
+                    e,
+                    self.counts.rejected[reason],
+                )
             return []
         if inc is not None:
             inc.defer(deferred)

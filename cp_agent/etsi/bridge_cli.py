@@ -25,22 +25,45 @@ from .bridge import DownlinkToObu, UplinkFromObu
 
 def build_parser():
     p = cli.parser("cp-etsi-bridge", __doc__.split("\n\n")[0])
-    p.add_argument("--asn1-dir", default=None,
-                   help=f"directory with ETSI's CPM ASN.1 (TS 103 324 V2.1.1 + CDD); default ${asn1.ENV}")
-    p.add_argument("--obu-listen", type=int, default=None, metavar="PORT",
-                   help="UDP port where the OBU delivers received UPER CPMs (one per datagram)")
+    p.add_argument(
+        "--asn1-dir",
+        default=None,
+        help=f"directory with ETSI's CPM ASN.1 (TS 103 324 V2.1.1 + CDD); default ${asn1.ENV}",
+    )
+    p.add_argument(
+        "--obu-listen",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="UDP port where the OBU delivers received UPER CPMs (one per datagram)",
+    )
     p.add_argument("--bind", default="127.0.0.1", help="address for --obu-listen (0.0.0.0 only on a trusted network)")
-    p.add_argument("--obu-send", default=None, metavar="HOST:PORT",
-                   help="send the virtual agents' CPMs as UPER datagrams to this address")
-    p.add_argument("--stations", default=None, metavar="ID,ID",
-                   help="--obu-send: only these station ids (default: every virtual agent)")
-    p.add_argument("--origin", default=None, metavar="LAT,LON[,ALT]",
-                   help="map origin (default: the retained cp/<s>/map message); stamps are then taken as UTC")
+    p.add_argument(
+        "--obu-send",
+        default=None,
+        metavar="HOST:PORT",
+        help="send the virtual agents' CPMs as UPER datagrams to this address",
+    )
+    p.add_argument(
+        "--stations",
+        default=None,
+        metavar="ID,ID",
+        help="--obu-send: only these station ids (default: every virtual agent)",
+    )
+    p.add_argument(
+        "--origin",
+        default=None,
+        metavar="LAT,LON[,ALT]",
+        help="map origin (default: the retained cp/<s>/map message); stamps are then taken as UTC",
+    )
     p.add_argument("--map-timeout", type=float, default=10.0, help="seconds to wait for cp/<s>/map")
     p.add_argument("--max-bytes", type=int, default=MAX_SDU, help="largest datagram sent (ETSI GN SDU: 1398)")
     p.add_argument("--max-segments", type=int, default=MAX_SEGMENTS, help="segments per CPM (ETSI: up to 8)")
-    p.add_argument("--no-etsi-rules", action="store_true",
-                   help="--obu-send: every object in every CPM (no inclusion rules; segmentation still applies)")
+    p.add_argument(
+        "--no-etsi-rules",
+        action="store_true",
+        help="--obu-send: every object in every CPM (no inclusion rules; segmentation still applies)",
+    )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
     return p
@@ -73,8 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         if frame is None:
             frame = map_service.fetch(bus, args.scenario, timeout_s=args.map_timeout)
             if frame is None:
-                raise Unavailable(f"no map origin: nothing on cp/{args.scenario}/map after {args.map_timeout:g} s "
-                                  "(start cp-sim, or pass --origin LAT,LON[,ALT])")
+                raise Unavailable(
+                    f"no map origin: nothing on cp/{args.scenario}/map after {args.map_timeout:g} s "
+                    "(start cp-sim, or pass --origin LAT,LON[,ALT])"
+                )
         etsi = EtsiCodec(spec, GeoContext.from_frame(frame), max_bytes=args.max_bytes)
         bus.declare_alive(args.scenario, "etsi-bridge", "0")
         parts: list[tuple[str, UplinkFromObu | DownlinkToObu]] = []
@@ -84,16 +109,33 @@ def main(argv: list[str] | None = None) -> int:
                 up = UplinkFromObu(bus, args.scenario, etsi, args.bind, args.obu_listen, log)
                 parts.append(("from OBU", up))
             if send_to is not None:
-                parts.append(("to OBU", DownlinkToObu(bus, args.scenario, etsi, send_to, log,
-                                                      etsi_rules=not args.no_etsi_rules,
-                                                      max_segments=args.max_segments, stations=stations)))
+                parts.append(
+                    (
+                        "to OBU",
+                        DownlinkToObu(
+                            bus,
+                            args.scenario,
+                            etsi,
+                            send_to,
+                            log,
+                            etsi_rules=not args.no_etsi_rules,
+                            max_segments=args.max_segments,
+                            stations=stations,
+                        ),
+                    )
+                )
         except OSError as e:
             raise Unavailable(f"cannot open the OBU socket: {e}") from None
         for _, part in parts:
             part.start()
-        log.info("bridging %s, origin %s (%s)%s%s", args.scenario, frame.origin.as_text(), frame.origin_source,
-                 f", from OBU on udp {args.bind}:{up.port}" if up is not None else "",
-                 f", to OBU at udp {args.obu_send} (<= {args.max_bytes} B)" if send_to else "")
+        log.info(
+            "bridging %s, origin %s (%s)%s%s",
+            args.scenario,
+            frame.origin.as_text(),
+            frame.origin_source,
+            f", from OBU on udp {args.bind}:{up.port}" if up is not None else "",
+            f", to OBU at udp {args.obu_send} (<= {args.max_bytes} B)" if send_to else "",
+        )
         t0 = last = time.monotonic()
         try:
             while not stop.wait(0.2):

@@ -9,5 +9,15 @@ from .geo import Origin
 from .intake import GateConfig, Intake
 from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, record_to_view, validate_record
 
-__all__ = ["RealVehicleAdapter", "Origin", "GateConfig", "Intake", "RECORD_VERSION", "EgoRecord",
-           "ObjectRecord", "RealRecord", "record_to_view", "validate_record"]
+__all__ = [
+    "RealVehicleAdapter",
+    "Origin",
+    "GateConfig",
+    "Intake",
+    "RECORD_VERSION",
+    "EgoRecord",
+    "ObjectRecord",
+    "RealRecord",
+    "record_to_view",
+    "validate_record",
+]

@@ -32,15 +32,29 @@ from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, local_r
 
 
 class RealVehicleAdapter:
-    def __init__(self, bus_or_config: Bus | BusConfig | None, station_id: int, origin: Origin | str | None = None,
-                 *, scenario: str = "roundabout", rate_hz: float = 10.0, delay_ms: float = 0.0,
-                 jitter_ms: float = 0.0, loss: float = 0.0, seed: int | None = None,
-                 link: LinkConfig | None = None, etsi_rules: bool = False,
-                 station_type: models.StationType = models.StationType.PASSENGER_CAR,
-                 gate: GateConfig | None = None, stall_s: float = 2.0, max_skew_ms: float = 200.0,
-                 sensors: list[models.SensorInfo] | None = None, status_every: float = 5.0,
-                 window: StampWindow | None = None,
-                 log: logging.Logger | None = None) -> None:
+    def __init__(
+        self,
+        bus_or_config: Bus | BusConfig | None,
+        station_id: int,
+        origin: Origin | str | None = None,
+        *,
+        scenario: str = "roundabout",
+        rate_hz: float = 10.0,
+        delay_ms: float = 0.0,
+        jitter_ms: float = 0.0,
+        loss: float = 0.0,
+        seed: int | None = None,
+        link: LinkConfig | None = None,
+        etsi_rules: bool = False,
+        station_type: models.StationType = models.StationType.PASSENGER_CAR,
+        gate: GateConfig | None = None,
+        stall_s: float = 2.0,
+        max_skew_ms: float = 200.0,
+        sensors: list[models.SensorInfo] | None = None,
+        status_every: float = 5.0,
+        window: StampWindow | None = None,
+        log: logging.Logger | None = None,
+    ) -> None:
         if not 0 <= int(station_id) < 2**32:
             raise ValueError("station_id must be in 0 .. 2^32-1")
         self.station_id = int(station_id)
@@ -51,26 +65,50 @@ class RealVehicleAdapter:
         self.origin = origin
         self._own_bus = not isinstance(bus_or_config, Bus)
         self.bus = bus_or_config if isinstance(bus_or_config, Bus) else Bus(bus_or_config)
-        cfg = link or LinkConfig(rate_hz=rate_hz, delay_ms=delay_ms, jitter_ms=jitter_ms, loss=loss,
-                                 seed=self.station_id if seed is None else seed)
-        self.sender = CpmSender(self.bus, scenario, self.station_id, cfg, station_type=station_type,
-                                etsi_rules=etsi_rules, log=self.log)
-        self.intake = Intake(self.station_id, origin, self.log, gate=gate, sensors=sensors, stall_s=stall_s,
-                             max_skew_ms=max_skew_ms, clock=ClockWatch(self.bus, scenario), window=window)
+        cfg = link or LinkConfig(
+            rate_hz=rate_hz,
+            delay_ms=delay_ms,
+            jitter_ms=jitter_ms,
+            loss=loss,
+            seed=self.station_id if seed is None else seed,
+        )
+        self.sender = CpmSender(
+            self.bus, scenario, self.station_id, cfg, station_type=station_type, etsi_rules=etsi_rules, log=self.log
+        )
+        self.intake = Intake(
+            self.station_id,
+            origin,
+            self.log,
+            gate=gate,
+            sensors=sensors,
+            stall_s=stall_s,
+            max_skew_ms=max_skew_ms,
+            clock=ClockWatch(self.bus, scenario),
+            window=window,
+        )
         self._lock = threading.Lock()
         self._token = self.bus.declare_alive(scenario, "agent", self.station_id)
         self._stop = threading.Event()
         self._status_every = status_every
         self._watch = threading.Thread(target=self._watchdog, name="real-watchdog", daemon=True)
         self._watch.start()
-        self.log.info("real vehicle %d publishing on %s (%.1f Hz), origin %s", self.station_id, self.sender.key,
-                      cfg.rate_hz, f"{origin.lat},{origin.lon}" if origin else "none (local frame only)")
+        self.log.info(
+            "real vehicle %d publishing on %s (%.1f Hz), origin %s",
+            self.station_id,
+            self.sender.key,
+            cfg.rate_hz,
+            f"{origin.lat},{origin.lon}" if origin else "none (local frame only)",
+        )
 
     # -- input -------------------------------------------------------------------------
-    def publish(self, ego: EgoRecord | models.OriginatingVehicle | dict[str, Any],
-                objects: Iterable[ObjectRecord | models.PerceivedObject | dict[str, Any]] = (),
-                stamp: int | str | None = None, frame: str | None = None,
-                sensors: list[models.SensorInfo] | None = None) -> bool:
+    def publish(
+        self,
+        ego: EgoRecord | models.OriginatingVehicle | dict[str, Any],
+        objects: Iterable[ObjectRecord | models.PerceivedObject | dict[str, Any]] = (),
+        stamp: int | str | None = None,
+        frame: str | None = None,
+        sensors: list[models.SensorInfo] | None = None,
+    ) -> bool:
         """One perception cycle. ``stamp``: UTC ns or ISO-8601 (default: now). ``frame``: 'wgs84' or
         'local' (default: wgs84 if ego has lat, else local). Returns True if accepted (it may
         still be skipped by the rate gate). Wire models (OriginatingVehicle, PerceivedObject)
@@ -85,9 +123,16 @@ class RealVehicleAdapter:
             rec["stamp"] = stamp
         else:
             e = ego.model_dump(exclude_none=True, by_alias=True) if isinstance(ego, EgoRecord) else dict(ego)
-            ol = [o.model_dump(exclude_none=True, by_alias=True) if isinstance(o, ObjectRecord) else
-                  (local_record_from_wire(models.OriginatingVehicle(x=0, y=0), [o], 0)["objects"][0]
-                   if isinstance(o, models.PerceivedObject) else dict(o)) for o in objs]
+            ol = [
+                o.model_dump(exclude_none=True, by_alias=True)
+                if isinstance(o, ObjectRecord)
+                else (
+                    local_record_from_wire(models.OriginatingVehicle(x=0, y=0), [o], 0)["objects"][0]
+                    if isinstance(o, models.PerceivedObject)
+                    else dict(o)
+                )
+                for o in objs
+            ]
             fr = frame or ("wgs84" if "lat" in e else "local")
             rec = {"v": RECORD_VERSION, "stamp": stamp, "frame": fr, "ego": e, "objects": ol}
         if sensors is not None:
@@ -116,8 +161,10 @@ class RealVehicleAdapter:
     # -- readout -----------------------------------------------------------------------
     def status(self) -> str:
         s = self.sender.stats
-        return (f"generated={s.submitted} sent={s.sent} dropped={s.dropped} in_flight={self.sender.pending()} "
-                f"| {self.intake.status()}")
+        return (
+            f"generated={s.submitted} sent={s.sent} dropped={s.dropped} in_flight={self.sender.pending()} "
+            f"| {self.intake.status()}"
+        )
 
     def _watchdog(self) -> None:
         last = time.monotonic()
@@ -139,8 +186,9 @@ class RealVehicleAdapter:
         if self._own_bus:
             self.bus.close()
         s = self.sender.stats
-        self.log.info("stopped: generated=%d sent=%d dropped=%d | %s", s.submitted, s.sent, s.dropped,
-                      self.intake.status())
+        self.log.info(
+            "stopped: generated=%d sent=%d dropped=%d | %s", s.submitted, s.sent, s.dropped, self.intake.status()
+        )
 
     def __enter__(self) -> RealVehicleAdapter:
         return self

@@ -40,6 +40,7 @@ OUT_OF_RESOURCES = {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM}
 def real_key(scenario: str, station_id: int) -> str:
     """Where a vehicle's own stack puts its CPMs for the adapter to check and forward."""
     from cp_schemas import keys
+
     return keys.real(scenario, station_id)
 
 
@@ -153,8 +154,16 @@ class UdpReader(_Reader):
 class TcpReader(_Reader):
     kind = "tcp"
 
-    def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int, *,
-                 max_clients: int = 16, idle_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        handler: Handler,
+        log: logging.Logger,
+        bind: str,
+        port: int,
+        *,
+        max_clients: int = 16,
+        idle_s: float = 30.0,
+    ) -> None:
         super().__init__(handler, log)
         self.max_clients = max_clients
         self.idle_s = idle_s
@@ -187,8 +196,9 @@ class TcpReader(_Reader):
                 continue  # ECONNABORTED and the like: that client only
             if not self._clients.acquire(blocking=False):
                 conn.close()
-                self.handler(f"already {self.max_clients} clients: {peer[0]}:{peer[1]} closed".encode(), "tcp",
-                             "tcp_refused")
+                self.handler(
+                    f"already {self.max_clients} clients: {peer[0]}:{peer[1]} closed".encode(), "tcp", "tcp_refused"
+                )
                 continue
             self.log.info("real input: tcp client %s:%d connected", peer[0], peer[1])
             try:
@@ -237,11 +247,21 @@ class ZenohReader(_Reader):
         self._inbox.close()
 
 
-def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str = "127.0.0.1",
-                bus=None, scenario: str = "roundabout", station_id: int = 0,
-                stream: BinaryIO | None = None, ros2: Ros2Settings | None = None,
-                origin: Origin | None = None, tcp_max_clients: int = 16,
-                tcp_idle_s: float = 30.0) -> _Reader | Ros2Reader:
+def make_reader(
+    spec: str,
+    handler: Handler,
+    log: logging.Logger,
+    *,
+    bind: str = "127.0.0.1",
+    bus=None,
+    scenario: str = "roundabout",
+    station_id: int = 0,
+    stream: BinaryIO | None = None,
+    ros2: Ros2Settings | None = None,
+    origin: Origin | None = None,
+    tcp_max_clients: int = 16,
+    tcp_idle_s: float = 30.0,
+) -> _Reader | Ros2Reader:
     kind, port = parse_input(spec)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
@@ -255,6 +275,7 @@ def make_reader(spec: str, handler: Handler, log: logging.Logger, *, bind: str =
         raise ValueError(f"--input {kind} needs the bus")
     if kind == "ros2":
         from ..ros2.reader import Ros2Reader
+
         if ros2 is None:
             raise ValueError("--input ros2 needs its settings (cp_agent.ros2.reader.from_args)")
         return Ros2Reader(handler, log, bus, scenario, ros2, map_origin=origin)

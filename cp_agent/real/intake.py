@@ -54,8 +54,10 @@ class StampWindow:
     def check(self, stamp_ns: int, now_ns: int) -> tuple[str, str] | None:
         ahead_ms = (stamp_ns - now_ns) / 1e6
         if ahead_ms > self.max_future_ms:
-            return "future_stamp", (f"stamp {ahead_ms:+.0f} ms ahead of this host's clock "
-                                    f"(limit +{self.max_future_ms:g} ms): check the vehicle's time sync")
+            return "future_stamp", (
+                f"stamp {ahead_ms:+.0f} ms ahead of this host's clock "
+                f"(limit +{self.max_future_ms:g} ms): check the vehicle's time sync"
+            )
         if self.max_age_ms > 0 and -ahead_ms > self.max_age_ms:
             return "too_old", f"stamp {-ahead_ms:.0f} ms old on arrival (limit {self.max_age_ms:g} ms)"
         return None
@@ -141,10 +143,19 @@ class ClockWatch:
 class Intake:
     """Raw input -> checked ``AgentView`` (or None, counted and logged)."""
 
-    def __init__(self, station_id: int, origin: Origin | None, log: logging.Logger, *,
-                 gate: GateConfig | None = None, sensors: list[models.SensorInfo] | None = None,
-                 stall_s: float = 2.0, max_skew_ms: float = 200.0, clock: ClockWatch | None = None,
-                 window: StampWindow | None = None) -> None:
+    def __init__(
+        self,
+        station_id: int,
+        origin: Origin | None,
+        log: logging.Logger,
+        *,
+        gate: GateConfig | None = None,
+        sensors: list[models.SensorInfo] | None = None,
+        stall_s: float = 2.0,
+        max_skew_ms: float = 200.0,
+        clock: ClockWatch | None = None,
+        window: StampWindow | None = None,
+    ) -> None:
         self.station_id = station_id
         self.origin = origin
         self.log = log
@@ -174,8 +185,14 @@ class Intake:
             n = self.rejects[reason]
         if n <= LOG_FIRST:
             more = " (further ones of this kind are only counted)" if n == LOG_FIRST else ""
-            self.log.warning("real input rejected [%s]%s: %s — %d so far, still running%s",
-                             reason, f" {where}" if where else "", message, n, more)
+            self.log.warning(
+                "real input rejected [%s]%s: %s — %d so far, still running%s",
+                reason,
+                f" {where}" if where else "",
+                message,
+                n,
+                more,
+            )
 
     def _rejected(self, rej: codec.Rejected, where: str) -> None:
         msg = rej.detail or rej.reason
@@ -204,8 +221,11 @@ class Intake:
                 self.stalls += 1
             stalled = self._stalled
         if new:
-            self.log.warning("real feed stalled: no input for %.1f s (limit %.1f s); still running, "
-                             "waiting for data", gap, self.stall_s)
+            self.log.warning(
+                "real feed stalled: no input for %.1f s (limit %.1f s); still running, waiting for data",
+                gap,
+                self.stall_s,
+            )
         return stalled
 
     # -- the checks ------------------------------------------------------------------------
@@ -236,13 +256,20 @@ class Intake:
             self._rejected(rej, where)
             return None
         if cpm.header.station_id != self.station_id:
-            self.reject("wrong_station", f"CPM from station {cpm.header.station_id} on the input of station "
-                                         f"{self.station_id}", where)
+            self.reject(
+                "wrong_station",
+                f"CPM from station {cpm.header.station_id} on the input of station {self.station_id}",
+                where,
+            )
             return None
-        view = models.AgentView(station_id=self.station_id, time_ns=cpm.header.generation_time_ns,
-                                source=models.SourceKind.REAL, ego=cpm.originating_vehicle,
-                                sensors=cpm.sensors or (self.sensors or [models.SensorInfo()]),
-                                objects=cpm.objects)
+        view = models.AgentView(
+            station_id=self.station_id,
+            time_ns=cpm.header.generation_time_ns,
+            source=models.SourceKind.REAL,
+            ego=cpm.originating_vehicle,
+            sensors=cpm.sensors or (self.sensors or [models.SensorInfo()]),
+            objects=cpm.objects,
+        )
         return self._checked(view, recv_ns, where)
 
     def _checked(self, view: models.AgentView, recv_ns: int, where: str) -> models.AgentView | None:
@@ -253,20 +280,31 @@ class Intake:
             return None
         if self._last_stamp is not None and t <= self._last_stamp:
             kind = "duplicate_stamp" if t == self._last_stamp else "out_of_order"
-            self.reject(kind, f"stamp {t} is not after the previous record's {self._last_stamp} "
-                              f"({(t - self._last_stamp) / 1e6:+.1f} ms)", where)
+            self.reject(
+                kind,
+                f"stamp {t} is not after the previous record's {self._last_stamp} "
+                f"({(t - self._last_stamp) / 1e6:+.1f} ms)",
+                where,
+            )
             return None
         e = view.ego
         verdict, d = self.gate.check(t, e.x, e.y, e.vx, e.vy)
         if verdict == "jump":
-            self.reject("gnss_jump", f"ego position jumped {d:.1f} m from where speed·dt puts it "
-                                     f"(gate {self.gate.cfg.gate_m:g} m + {self.gate.cfg.slack_mps:g} m/s·dt); "
-                                     f"re-accepted after {self.gate.cfg.reacquire} consistent fixes", where)
+            self.reject(
+                "gnss_jump",
+                f"ego position jumped {d:.1f} m from where speed·dt puts it "
+                f"(gate {self.gate.cfg.gate_m:g} m + {self.gate.cfg.slack_mps:g} m/s·dt); "
+                f"re-accepted after {self.gate.cfg.reacquire} consistent fixes",
+                where,
+            )
             return None
         if verdict == "reacquired":
             self.reacquired += 1
-            self.log.warning("real input: GNSS re-acquired at a new position after %d consistent fixes "
-                             "(%.1f m from the old track)", self.gate.cfg.reacquire, d)
+            self.log.warning(
+                "real input: GNSS re-acquired at a new position after %d consistent fixes (%.1f m from the old track)",
+                self.gate.cfg.reacquire,
+                d,
+            )
         self._last_stamp = t
         self.accepted += 1
         self.age_ms.add((recv_ns - t) / 1e6)
@@ -283,9 +321,13 @@ class Intake:
         self.skew_ms.add(skew)
         bad = abs(skew) > self.max_skew_ms
         if bad and not self._skew_bad:
-            self.log.warning("clock skew: the vehicle's stamps are %+.0f ms off the simulation clock "
-                             "(limit ±%.0f ms): check the vehicle's time sync (PTP/NTP/GNSS time) or "
-                             "that cp-sim runs with --pace realtime --hybrid", skew, self.max_skew_ms)
+            self.log.warning(
+                "clock skew: the vehicle's stamps are %+.0f ms off the simulation clock "
+                "(limit ±%.0f ms): check the vehicle's time sync (PTP/NTP/GNSS time) or "
+                "that cp-sim runs with --pace realtime --hybrid",
+                skew,
+                self.max_skew_ms,
+            )
         elif not bad and self._skew_bad:
             self.log.info("clock skew back within ±%.0f ms (%+.0f ms)", self.max_skew_ms, skew)
         self._skew_bad = bad

@@ -56,10 +56,23 @@ TWO_PI = 2.0 * math.pi + 1e-9
 
 C = models.ObjectClass
 CLASS_NAMES = {
-    "unknown": C.UNKNOWN, "vehicle": C.PASSENGER_CAR, "car": C.PASSENGER_CAR, "truck": C.HEAVY_TRUCK,
-    "bus": C.BUS, "van": C.LIGHT_TRUCK, "trailer": C.TRAILER, "tram": C.TRAM, "moped": C.MOPED,
-    "motorcycle": C.MOTORCYCLE, "person": C.PEDESTRIAN, "pedestrian": C.PEDESTRIAN, "cyclist": C.CYCLIST,
-    "bicycle": C.CYCLIST, "scooter": C.LIGHT_VRU_VEHICLE, "animal": C.ANIMAL, "other": C.OTHER_SINGLE_OBJECT,
+    "unknown": C.UNKNOWN,
+    "vehicle": C.PASSENGER_CAR,
+    "car": C.PASSENGER_CAR,
+    "truck": C.HEAVY_TRUCK,
+    "bus": C.BUS,
+    "van": C.LIGHT_TRUCK,
+    "trailer": C.TRAILER,
+    "tram": C.TRAM,
+    "moped": C.MOPED,
+    "motorcycle": C.MOTORCYCLE,
+    "person": C.PEDESTRIAN,
+    "pedestrian": C.PEDESTRIAN,
+    "cyclist": C.CYCLIST,
+    "bicycle": C.CYCLIST,
+    "scooter": C.LIGHT_VRU_VEHICLE,
+    "animal": C.ANIMAL,
+    "other": C.OTHER_SINGLE_OBJECT,
 }
 """Names a record may use for ``class``; numbers are ``ObjectClass`` (= ETSI's) numbers."""
 
@@ -95,33 +108,45 @@ class _Pose(_Strict):
     @classmethod
     def _lat(cls, v):
         if v is not None and not -90.0 <= v <= 90.0:
-            raise _err("wrong_units", f"lat {v} is outside [-90, 90]: lat/lon are decimal degrees "
-                                      "(not NMEA ddmm.mmmm, not 1e-7 integers, not metres)")
+            raise _err(
+                "wrong_units",
+                f"lat {v} is outside [-90, 90]: lat/lon are decimal degrees "
+                "(not NMEA ddmm.mmmm, not 1e-7 integers, not metres)",
+            )
         return v
 
     @field_validator("lon")
     @classmethod
     def _lon(cls, v):
         if v is not None and not -180.0 <= v <= 180.0:
-            raise _err("wrong_units", f"lon {v} is outside [-180, 180]: lat/lon are decimal degrees "
-                                      "(not NMEA dddmm.mmmm, not 1e-7 integers, not metres)")
+            raise _err(
+                "wrong_units",
+                f"lon {v} is outside [-180, 180]: lat/lon are decimal degrees "
+                "(not NMEA dddmm.mmmm, not 1e-7 integers, not metres)",
+            )
         return v
 
     @field_validator("x", "y")
     @classmethod
     def _xy(cls, v):
         if v is not None and abs(v) > MAX_LOCAL:
-            raise _err("wrong_units", f"local coordinate {v} m is more than {MAX_LOCAL:.0f} m from the origin: "
-                                      "a projected (UTM) or ECEF coordinate? local x/y are metres east/north "
-                                      "of --origin; send lat/lon with frame 'wgs84' instead")
+            raise _err(
+                "wrong_units",
+                f"local coordinate {v} m is more than {MAX_LOCAL:.0f} m from the origin: "
+                "a projected (UTM) or ECEF coordinate? local x/y are metres east/north "
+                "of --origin; send lat/lon with frame 'wgs84' instead",
+            )
         return v
 
     @field_validator("yaw")
     @classmethod
     def _yaw(cls, v):
         if v is not None and abs(v) > TWO_PI:
-            raise _err("wrong_units", f"yaw {v} is beyond 2π: degrees? yaw is radians CCW from east "
-                                      "(send a compass heading in degrees as heading_deg)")
+            raise _err(
+                "wrong_units",
+                f"yaw {v} is beyond 2π: degrees? yaw is radians CCW from east "
+                "(send a compass heading in degrees as heading_deg)",
+            )
         return v
 
     @field_validator("heading_deg")
@@ -135,8 +160,10 @@ class _Pose(_Strict):
     @classmethod
     def _speed(cls, v, info):
         if v is not None and abs(v) > MAX_SPEED:
-            raise _err("wrong_units", f"{info.field_name} {v} m/s is implausible ({v * 3.6:.0f} km/h): "
-                                      f"km/h? {info.field_name} is m/s")
+            raise _err(
+                "wrong_units",
+                f"{info.field_name} {v} m/s is implausible ({v * 3.6:.0f} km/h): km/h? {info.field_name} is m/s",
+            )
         return v
 
     @field_validator("length", "width")
@@ -144,7 +171,9 @@ class _Pose(_Strict):
     def _size(cls, v, info):
         lim = MAX_LENGTH if info.field_name == "length" else MAX_WIDTH
         if not 0.0 < v <= lim:
-            raise _err("wrong_units", f"{info.field_name} {v} m is not in (0, {lim:g}] m: centimetres? sizes are metres")
+            raise _err(
+                "wrong_units", f"{info.field_name} {v} m is not in (0, {lim:g}] m: centimetres? sizes are metres"
+            )
         return v
 
     @field_validator("x_std", "y_std")
@@ -157,14 +186,20 @@ class _Pose(_Strict):
         geo = {k for k in ("lat", "lon", "alt", "heading_deg") if getattr(self, k) is not None}
         if frame == "wgs84":
             if local:
-                raise _err("wrong_frame", f"frame is 'wgs84' but {what} has local {'/'.join(sorted(local))}: "
-                                          "send lat/lon, or declare frame 'local'")
+                raise _err(
+                    "wrong_frame",
+                    f"frame is 'wgs84' but {what} has local {'/'.join(sorted(local))}: "
+                    "send lat/lon, or declare frame 'local'",
+                )
             if self.lat is None or self.lon is None:
                 raise _err("missing_field", f"frame is 'wgs84': {what} needs lat and lon (decimal degrees)")
         else:
             if geo:
-                raise _err("wrong_frame", f"frame is 'local' but {what} has {'/'.join(sorted(geo))}: "
-                                          "send x/y/yaw in metres/radians, or declare frame 'wgs84'")
+                raise _err(
+                    "wrong_frame",
+                    f"frame is 'local' but {what} has {'/'.join(sorted(geo))}: "
+                    "send x/y/yaw in metres/radians, or declare frame 'wgs84'",
+                )
             if self.x is None or self.y is None:
                 raise _err("missing_field", f"frame is 'local': {what} needs x and y (metres)")
         if self.yaw is not None and self.heading_deg is not None:
@@ -224,7 +259,9 @@ class ObjectRecord(_Pose):
     @classmethod
     def _conf(cls, v):
         if not 0.0 <= v <= 1.0:
-            raise _err("wrong_units", f"confidence {v} is not in [0, 1]{': percent? send 0..1' if 1 < v <= 100 else ''}")
+            raise _err(
+                "wrong_units", f"confidence {v} is not in [0, 1]{': percent? send 0..1' if 1 < v <= 100 else ''}"
+            )
         return v
 
     @field_validator("class_")
@@ -234,8 +271,11 @@ class ObjectRecord(_Pose):
             try:
                 models.ObjectClass(v)
             except ValueError:
-                raise _err("bad_enum", f"class {v} is not an ObjectClass number "
-                                       f"({', '.join(f'{c.value}={c.name.lower()}' for c in models.ObjectClass)})") from None
+                raise _err(
+                    "bad_enum",
+                    f"class {v} is not an ObjectClass number "
+                    f"({', '.join(f'{c.value}={c.name.lower()}' for c in models.ObjectClass)})",
+                ) from None
         elif v.lower() not in CLASS_NAMES:
             raise _err("bad_enum", f"class {v!r} unknown; use one of {', '.join(CLASS_NAMES)}")
         return v
@@ -254,13 +294,23 @@ def parse_stamp(v: Any) -> int:
     if isinstance(v, bool):
         raise _err("wrong_type", "stamp must be integer ns or an ISO-8601 UTC string")
     if isinstance(v, float):
-        raise _err("wrong_units", f"stamp {v!r} is a float: send integer nanoseconds since the epoch "
-                                  "(float seconds lose precision) or an ISO-8601 UTC string")
+        raise _err(
+            "wrong_units",
+            f"stamp {v!r} is a float: send integer nanoseconds since the epoch "
+            "(float seconds lose precision) or an ISO-8601 UTC string",
+        )
     if isinstance(v, int):
         if v >= 10**18 and v < 4 * 10**18:
             return v
-        unit = "seconds" if abs(v) < 10**11 else "milliseconds" if abs(v) < 10**14 else \
-            "microseconds" if abs(v) < 10**17 else None
+        unit = (
+            "seconds"
+            if abs(v) < 10**11
+            else "milliseconds"
+            if abs(v) < 10**14
+            else "microseconds"
+            if abs(v) < 10**17
+            else None
+        )
         hint = f" looks like {unit} since the epoch" if unit else " is not a plausible time"
         raise _err("wrong_units", f"stamp {v}{hint}: stamp wants integer NANOseconds since the Unix epoch (UTC)")
     if isinstance(v, str):
@@ -335,8 +385,18 @@ def validate_record(data: bytes | str | dict | RealRecord) -> RealRecord:
         typ = e.get("type", "invalid")
         loc = ".".join(str(p) for p in e.get("loc", ()))
         msg = e.get("msg", "")
-        custom = {"wrong_units", "wrong_frame", "missing_field", "ambiguous", "bad_enum", "bad_stamp",
-                  "wrong_version", "wrong_type", "duplicate_id", "out_of_range"}
+        custom = {
+            "wrong_units",
+            "wrong_frame",
+            "missing_field",
+            "ambiguous",
+            "bad_enum",
+            "bad_stamp",
+            "wrong_version",
+            "wrong_type",
+            "duplicate_id",
+            "out_of_range",
+        }
         if typ in custom:
             reason = typ
         else:
@@ -358,13 +418,15 @@ def _raise(reason: str, loc: str, msg: str):
 
 # --- conversion to the map frame -----------------------------------------------------------------
 
+
 def _wrap(a: float) -> float:
     w = (a + math.pi) % (2.0 * math.pi) - math.pi
     return math.pi if w == -math.pi else w
 
 
-def _pose_to_local(p: _Pose, frame: str, origin: Origin | None, default_yaw: float | None = None
-                   ) -> tuple[float, float, float, float, float]:
+def _pose_to_local(
+    p: _Pose, frame: str, origin: Origin | None, default_yaw: float | None = None
+) -> tuple[float, float, float, float, float]:
     """(x, y, yaw, vx, vy) in the map frame (of a pose ``RealRecord`` has checked with ``_check_frame``)."""
     yaw: float | None
     vx: float | None
@@ -405,6 +467,7 @@ def _objects_wgs84(objs: list[ObjectRecord], origin: Origin | None) -> list[tupl
     if origin is None:
         raise codec.Rejected("no_origin", "", "record is in frame 'wgs84' but no --origin LAT,LON is configured")
     import numpy as np
+
     lat = np.array([o.lat for o in objs], float)
     lon = np.array([o.lon for o in objs], float)
     alt = np.array([origin.alt if o.alt is None else o.alt for o in objs], float)
@@ -436,36 +499,98 @@ def _objects_wgs84(objs: list[ObjectRecord], origin: Origin | None) -> list[tupl
     return out
 
 
-def record_to_view(rec: RealRecord, station_id: int, origin: Origin | None,
-                   sensors: list[models.SensorInfo] | None = None) -> models.AgentView:
+def record_to_view(
+    rec: RealRecord, station_id: int, origin: Origin | None, sensors: list[models.SensorInfo] | None = None
+) -> models.AgentView:
     """The record as an AgentView in the local map frame (source = REAL, time = the record stamp)."""
     e = rec.ego
     x, y, yaw, vx, vy = _pose_to_local(e, rec.frame, origin)
     xs = e.x_std if e.x_std is not None else (e.pos_std or 0.0)
     ys = e.y_std if e.y_std is not None else (e.pos_std or 0.0)
-    ego = models.OriginatingVehicle(x=x, y=y, vx=vx, vy=vy, yaw=yaw, yaw_rate=e.yaw_rate, x_std=xs, y_std=ys,
-                                    yaw_std=e.yaw_std, speed_std=e.speed_std, length=e.length, width=e.width)
+    ego = models.OriginatingVehicle(
+        x=x,
+        y=y,
+        vx=vx,
+        vy=vy,
+        yaw=yaw,
+        yaw_rate=e.yaw_rate,
+        x_std=xs,
+        y_std=ys,
+        yaw_std=e.yaw_std,
+        speed_std=e.speed_std,
+        length=e.length,
+        width=e.width,
+    )
     objs = []
-    poses = (_objects_wgs84(rec.objects, origin) if rec.frame == "wgs84" and len(rec.objects) > 4
-             else [_pose_to_local(o, rec.frame, origin) for o in rec.objects])
+    poses = (
+        _objects_wgs84(rec.objects, origin)
+        if rec.frame == "wgs84" and len(rec.objects) > 4
+        else [_pose_to_local(o, rec.frame, origin) for o in rec.objects]
+    )
     for o, (ox, oy, oyaw, ovx, ovy) in zip(rec.objects, poses):
-        objs.append(models.PerceivedObject(
-            object_id=o.id, x=ox, y=oy, vx=ovx, vy=ovy, yaw=oyaw, length=o.length, width=o.width,
-            x_std=o.x_std or 0.0, y_std=o.y_std or 0.0, existence_confidence=o.confidence,
-            classification=o.object_class, measurement_age_ms=o.age_ms))
+        objs.append(
+            models.PerceivedObject(
+                object_id=o.id,
+                x=ox,
+                y=oy,
+                vx=ovx,
+                vy=ovy,
+                yaw=oyaw,
+                length=o.length,
+                width=o.width,
+                x_std=o.x_std or 0.0,
+                y_std=o.y_std or 0.0,
+                existence_confidence=o.confidence,
+                classification=o.object_class,
+                measurement_age_ms=o.age_ms,
+            )
+        )
     sens = rec.sensors if rec.sensors is not None else (sensors if sensors is not None else [models.SensorInfo()])
-    return models.AgentView(station_id=station_id, time_ns=rec.stamp_ns, source=models.SourceKind.REAL,
-                            ego=ego, sensors=list(sens), objects=objs)
+    return models.AgentView(
+        station_id=station_id,
+        time_ns=rec.stamp_ns,
+        source=models.SourceKind.REAL,
+        ego=ego,
+        sensors=list(sens),
+        objects=objs,
+    )
 
 
-def local_record_from_wire(ego: models.OriginatingVehicle, objects: list[models.PerceivedObject],
-                           stamp_ns: int) -> dict:
+def local_record_from_wire(
+    ego: models.OriginatingVehicle, objects: list[models.PerceivedObject], stamp_ns: int
+) -> dict:
     """A local-frame record dict from wire-model ego/objects (for the Python API)."""
     e = ego.model_dump()
-    ed = {"x": e["x"], "y": e["y"], "yaw": e["yaw"], "vx": e["vx"], "vy": e["vy"], "yaw_rate": e["yaw_rate"],
-          "x_std": e["x_std"], "y_std": e["y_std"], "yaw_std": e["yaw_std"], "speed_std": e["speed_std"],
-          "length": e["length"], "width": e["width"]}
-    objs = [{"id": o.object_id, "x": o.x, "y": o.y, "yaw": o.yaw, "vx": o.vx, "vy": o.vy, "length": o.length,
-             "width": o.width, "x_std": o.x_std, "y_std": o.y_std, "confidence": o.existence_confidence,
-             "class": int(o.classification), "age_ms": o.measurement_age_ms} for o in objects]
+    ed = {
+        "x": e["x"],
+        "y": e["y"],
+        "yaw": e["yaw"],
+        "vx": e["vx"],
+        "vy": e["vy"],
+        "yaw_rate": e["yaw_rate"],
+        "x_std": e["x_std"],
+        "y_std": e["y_std"],
+        "yaw_std": e["yaw_std"],
+        "speed_std": e["speed_std"],
+        "length": e["length"],
+        "width": e["width"],
+    }
+    objs = [
+        {
+            "id": o.object_id,
+            "x": o.x,
+            "y": o.y,
+            "yaw": o.yaw,
+            "vx": o.vx,
+            "vy": o.vy,
+            "length": o.length,
+            "width": o.width,
+            "x_std": o.x_std,
+            "y_std": o.y_std,
+            "confidence": o.existence_confidence,
+            "class": int(o.classification),
+            "age_ms": o.measurement_age_ms,
+        }
+        for o in objects
+    ]
     return {"v": RECORD_VERSION, "stamp": int(stamp_ns), "frame": "local", "ego": ed, "objects": objs}

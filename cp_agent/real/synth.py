@@ -30,8 +30,14 @@ def iso(ns: int) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(s)) + f".{frac:09d}Z"
 
 
-def local_track(n: int = 30, hz: float = 10.0, t0_ns: int = T0_NS, radius: float = 22.0, speed: float = 8.0,
-                phase: float = -math.pi / 2) -> list[dict]:
+def local_track(
+    n: int = 30,
+    hz: float = 10.0,
+    t0_ns: int = T0_NS,
+    radius: float = 22.0,
+    speed: float = 8.0,
+    phase: float = -math.pi / 2,
+) -> list[dict]:
     om = speed / radius
     out = []
     for i in range(n):
@@ -39,20 +45,51 @@ def local_track(n: int = 30, hz: float = 10.0, t0_ns: int = T0_NS, radius: float
         th = phase + om * t
         yaw = th + math.pi / 2
         th1 = th + math.pi / 2
-        out.append({
-            "v": 1, "stamp": t0_ns + int(round(i * 1e9 / hz)), "frame": "local",
-            "ego": {"x": radius * math.cos(th), "y": radius * math.sin(th), "yaw": math.atan2(math.sin(yaw), math.cos(yaw)),
-                    "speed": speed, "yaw_rate": om, "pos_std": 0.05, "yaw_std": 0.01, "speed_std": 0.1,
-                    "length": 4.6, "width": 1.9},
-            "objects": [
-                {"id": 1, "x": radius * math.cos(th1), "y": radius * math.sin(th1),
-                 "yaw": math.atan2(math.cos(th1), -math.sin(th1)),
-                 "vx": -speed * math.sin(th1), "vy": speed * math.cos(th1), "length": 4.5, "width": 1.8,
-                 "x_std": 0.2, "y_std": 0.2, "confidence": 0.9, "class": "car"},
-                {"id": 2, "x": 30.0, "y": -30.0, "yaw": 0.0, "length": 0.6, "width": 0.6,
-                 "confidence": 0.7, "class": "pedestrian"},
-            ],
-        })
+        out.append(
+            {
+                "v": 1,
+                "stamp": t0_ns + int(round(i * 1e9 / hz)),
+                "frame": "local",
+                "ego": {
+                    "x": radius * math.cos(th),
+                    "y": radius * math.sin(th),
+                    "yaw": math.atan2(math.sin(yaw), math.cos(yaw)),
+                    "speed": speed,
+                    "yaw_rate": om,
+                    "pos_std": 0.05,
+                    "yaw_std": 0.01,
+                    "speed_std": 0.1,
+                    "length": 4.6,
+                    "width": 1.9,
+                },
+                "objects": [
+                    {
+                        "id": 1,
+                        "x": radius * math.cos(th1),
+                        "y": radius * math.sin(th1),
+                        "yaw": math.atan2(math.cos(th1), -math.sin(th1)),
+                        "vx": -speed * math.sin(th1),
+                        "vy": speed * math.cos(th1),
+                        "length": 4.5,
+                        "width": 1.8,
+                        "x_std": 0.2,
+                        "y_std": 0.2,
+                        "confidence": 0.9,
+                        "class": "car",
+                    },
+                    {
+                        "id": 2,
+                        "x": 30.0,
+                        "y": -30.0,
+                        "yaw": 0.0,
+                        "length": 0.6,
+                        "width": 0.6,
+                        "confidence": 0.7,
+                        "class": "pedestrian",
+                    },
+                ],
+            }
+        )
     return out
 
 

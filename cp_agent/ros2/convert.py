@@ -46,13 +46,23 @@ def ego_from_odometry(msg, with_twist: bool = True) -> dict:
     pose = msg.pose.pose
     yaw = yaw_of(pose.orientation)
     cov = msg.pose.covariance
-    ego = {"x": float(pose.position.x), "y": float(pose.position.y), "yaw": yaw,
-           "x_std": _std(cov, 0), "y_std": _std(cov, 7), "yaw_std": _std(cov, 35)}
+    ego = {
+        "x": float(pose.position.x),
+        "y": float(pose.position.y),
+        "yaw": yaw,
+        "x_std": _std(cov, 0),
+        "y_std": _std(cov, 7),
+        "yaw_std": _std(cov, 35),
+    }
     if with_twist:
         t = msg.twist.twist
         c, s = math.cos(yaw), math.sin(yaw)
-        ego.update(vx=c * t.linear.x - s * t.linear.y, vy=s * t.linear.x + c * t.linear.y,
-                   yaw_rate=float(t.angular.z), speed_std=_std(msg.twist.covariance, 0))
+        ego.update(
+            vx=c * t.linear.x - s * t.linear.y,
+            vy=s * t.linear.x + c * t.linear.y,
+            yaw_rate=float(t.angular.z),
+            speed_std=_std(msg.twist.covariance, 0),
+        )
     return ego
 
 
@@ -86,13 +96,26 @@ def objects_from_detections(msg, ego: dict, world_frame: str, body_frame: str) -
             cy, sy = math.cos(ego["yaw"]), math.sin(ego["yaw"])
             x, y, yaw = ego["x"] + cy * x - sy * y, ego["y"] + sy * x + cy * y, yaw + ego["yaw"]
         elif frame != world_frame:
-            raise RosRejected("unknown_frame", f"detection in frame {frame!r}: send it in {world_frame!r} or "
-                              f"{body_frame!r} (no TF here)")
+            raise RosRejected(
+                "unknown_frame",
+                f"detection in frame {frame!r}: send it in {world_frame!r} or {body_frame!r} (no TF here)",
+            )
         cls, score = _class(d.results)
         stds = [_std(r.pose.covariance, 0) for r in d.results] or [0.0]
-        out.append({"id": object_id(d.id, k), "x": x, "y": y, "yaw": math.atan2(math.sin(yaw), math.cos(yaw)),
-                    "length": max(0.1, float(d.bbox.size.x)), "width": max(0.1, float(d.bbox.size.y)),
-                    "x_std": max(stds), "y_std": max(stds), "confidence": score, "class": cls})
+        out.append(
+            {
+                "id": object_id(d.id, k),
+                "x": x,
+                "y": y,
+                "yaw": math.atan2(math.sin(yaw), math.cos(yaw)),
+                "length": max(0.1, float(d.bbox.size.x)),
+                "width": max(0.1, float(d.bbox.size.y)),
+                "x_std": max(stds),
+                "y_std": max(stds),
+                "confidence": score,
+                "class": cls,
+            }
+        )
     return out
 
 
@@ -107,14 +130,20 @@ def record(t_ns: int, ego: dict, objects: list[dict], ros_origin: Origin | None)
         out.update(lat=float(lat), lon=float(lon), heading_deg=(90.0 - math.degrees(item["yaw"])) % 360.0)
         return out
 
-    return {"v": RECORD_VERSION, "stamp": int(t_ns), "frame": "wgs84", "ego": geo(ego),
-            "objects": [geo(o) for o in objects]}
+    return {
+        "v": RECORD_VERSION,
+        "stamp": int(t_ns),
+        "frame": "wgs84",
+        "ego": geo(ego),
+        "objects": [geo(o) for o in objects],
+    }
 
 
 def occupancy_grid(msg: models.FusedGrid, frame_id: str, shift: tuple[float, float] = (0.0, 0.0)):
     """nav_msgs/OccupancyGrid of a fused grid: 0..100 = P(occupied) in percent, -1 = no information
     (exactly 0.5). Same row-major layout (row 0 at the origin, rows along +y)."""
     from . import types
+
     ts = types.typestore()
     T = ts.types
     p = grids.array_from_grid(msg.grid, "occupancy")
@@ -124,8 +153,15 @@ def occupancy_grid(msg: models.FusedGrid, frame_id: str, shift: tuple[float, flo
     pose = msg.grid.pose
     origin = T["geometry_msgs/msg/Pose"](
         position=T["geometry_msgs/msg/Point"](x=pose.position.x + shift[0], y=pose.position.y + shift[1], z=0.0),
-        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
-    info = T["nav_msgs/msg/MapMetaData"](map_load_time=stamp, resolution=float(msg.grid.cell_size.x),
-                                         width=msg.grid.column_count, height=msg.grid.row_count, origin=origin)
-    return T[types.OCCUPANCY_GRID](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id), info=info,
-                                   data=data)
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+    info = T["nav_msgs/msg/MapMetaData"](
+        map_load_time=stamp,
+        resolution=float(msg.grid.cell_size.x),
+        width=msg.grid.column_count,
+        height=msg.grid.row_count,
+        origin=origin,
+    )
+    return T[types.OCCUPANCY_GRID](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id), info=info, data=data
+    )

@@ -29,10 +29,24 @@ from typing import Any
 
 PACKAGE = "etsi_its_cpm_ts_msgs"
 ROOT_TYPE = "CollectivePerceptionMessage"
-CONTAINERS = ("OriginatingVehicleContainer", "OriginatingRsuContainer", "SensorInformationContainer",
-              "PerceptionRegionContainer", "PerceivedObjectContainer")  # containerId 1..5
-_BUILTIN = {"INTEGER", "BOOLEAN", "ENUMERATED", "BIT STRING", "OCTET STRING", "IA5String", "UTF8String",
-            "NumericString", "VisibleString"}
+CONTAINERS = (
+    "OriginatingVehicleContainer",
+    "OriginatingRsuContainer",
+    "SensorInformationContainer",
+    "PerceptionRegionContainer",
+    "PerceivedObjectContainer",
+)  # containerId 1..5
+_BUILTIN = {
+    "INTEGER",
+    "BOOLEAN",
+    "ENUMERATED",
+    "BIT STRING",
+    "OCTET STRING",
+    "IA5String",
+    "UTF8String",
+    "NumericString",
+    "VisibleString",
+}
 
 
 def snake(name: str) -> str:
@@ -124,6 +138,7 @@ class _Schema:
 @lru_cache(maxsize=4)
 def _schema(asn1_dir: Path) -> _Schema:
     from cp_schemas.etsi import asn1
+
     parsed = asn1.parse(Path(asn1_dir))
     asn1.patch_value_sets(parsed)  # the PER ranges (same layout: ROS carries the number)
     return _Schema(parsed)
@@ -158,6 +173,7 @@ def _qualify(line: str) -> str:
 def register(typestore, asn1_dir: Path) -> str:
     """Register the CPM types with a rosbags typestore; returns the CPM's type name."""
     from rosbags.typesys import get_types_from_msg
+
     defs = definitions(Path(asn1_dir))
     root = f"{PACKAGE}/msg/{ROOT_TYPE}"
     if root not in typestore.fielddefs:
@@ -198,8 +214,7 @@ def _value(schema: _Schema, name: str, msg):
             continue
         if m["type"].endswith(".&Type"):
             cid = out["containerId"]
-            out[m["name"]] = _value(schema, CONTAINERS[cid - 1],
-                                    getattr(msg, f"{fname}_{snake(CONTAINERS[cid - 1])}"))
+            out[m["name"]] = _value(schema, CONTAINERS[cid - 1], getattr(msg, f"{fname}_{snake(CONTAINERS[cid - 1])}"))
             continue
         out[m["name"]] = _member(schema, m, getattr(msg, fname))
     return out
@@ -231,6 +246,7 @@ class RosBuilder:
 
     def _zero(self, typ: str):
         import numpy as np
+
         if typ.endswith("[]"):
             return np.zeros(0, dtype=np.uint8) if typ == "uint8[]" else []
         if "/" in typ:
@@ -244,6 +260,7 @@ class RosBuilder:
     def build(self, name: str, value):
         """asn1tools value of type ``name`` -> rosbags object."""
         import numpy as np
+
         t = self.schema.types[name]
         kind = t["type"]
         obj = self.default(name)

@@ -41,38 +41,69 @@ class Ros2Settings:
 
 
 def add_arguments(g: argparse._ArgumentGroup) -> None:
-    g.add_argument("--ros-keys", choices=["rmw_zenoh", "bridge"], default="rmw_zenoh",
-                   help="ros2: key names of rmw_zenoh (<domain>/<topic>/<type>/<hash>) or zenoh-bridge-ros2dds "
-                        "([<namespace>/]<topic>)")
-    g.add_argument("--ros-domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
-                   help="ros2: ROS_DOMAIN_ID (rmw_zenoh keys)")
+    g.add_argument(
+        "--ros-keys",
+        choices=["rmw_zenoh", "bridge"],
+        default="rmw_zenoh",
+        help="ros2: key names of rmw_zenoh (<domain>/<topic>/<type>/<hash>) or zenoh-bridge-ros2dds "
+        "([<namespace>/]<topic>)",
+    )
+    g.add_argument(
+        "--ros-domain",
+        type=int,
+        default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+        help="ros2: ROS_DOMAIN_ID (rmw_zenoh keys)",
+    )
     g.add_argument("--ros-namespace", default="", help="ros2: the bridge's --namespace (bridge keys)")
     g.add_argument("--ros-odom-topic", default="/odom", help="ros2: nav_msgs/Odometry topic ('' for none)")
-    g.add_argument("--ros-pose-topic", default="",
-                   help="ros2: geometry_msgs/PoseWithCovarianceStamped topic, instead of odometry")
-    g.add_argument("--ros-objects-topic", default="/detections",
-                   help="ros2: vision_msgs/Detection3DArray topic ('' for none)")
-    g.add_argument("--ros-cpm-topic", default="",
-                   help="ros2: etsi_its_cpm_ts_msgs/CollectivePerceptionMessage topic of the vehicle's own CPMs "
-                        "('' for none; needs --asn1-dir and --origin)")
-    g.add_argument("--asn1-dir", default=None,
-                   help="ros2: ETSI CPM ASN.1 directory the CPM message types are made from (default $CP_ETSI_ASN1)")
-    g.add_argument("--ros-grid-topic", default="/cp/fused_grid",
-                   help="ros2: where the fused grid goes as nav_msgs/OccupancyGrid ('' for nowhere)")
+    g.add_argument(
+        "--ros-pose-topic", default="", help="ros2: geometry_msgs/PoseWithCovarianceStamped topic, instead of odometry"
+    )
+    g.add_argument(
+        "--ros-objects-topic", default="/detections", help="ros2: vision_msgs/Detection3DArray topic ('' for none)"
+    )
+    g.add_argument(
+        "--ros-cpm-topic",
+        default="",
+        help="ros2: etsi_its_cpm_ts_msgs/CollectivePerceptionMessage topic of the vehicle's own CPMs "
+        "('' for none; needs --asn1-dir and --origin)",
+    )
+    g.add_argument(
+        "--asn1-dir",
+        default=None,
+        help="ros2: ETSI CPM ASN.1 directory the CPM message types are made from (default $CP_ETSI_ASN1)",
+    )
+    g.add_argument(
+        "--ros-grid-topic",
+        default="/cp/fused_grid",
+        help="ros2: where the fused grid goes as nav_msgs/OccupancyGrid ('' for nowhere)",
+    )
     g.add_argument("--ros-world-frame", default="map", help="ros2: frame of odometry poses and world-frame boxes")
     g.add_argument("--ros-body-frame", default="base_link", help="ros2: the vehicle frame (boxes relative to ego)")
-    g.add_argument("--ros-origin", default=None, metavar="LAT,LON[,ALT]",
-                   help="ros2: WGS84 point of the ROS world frame's (0, 0) (default: it is the scenario's map frame)")
+    g.add_argument(
+        "--ros-origin",
+        default=None,
+        metavar="LAT,LON[,ALT]",
+        help="ros2: WGS84 point of the ROS world frame's (0, 0) (default: it is the scenario's map frame)",
+    )
 
 
 def from_args(args: argparse.Namespace) -> Ros2Settings:
     try:
         style = topics.KeyStyle(args.ros_keys, args.ros_domain, args.ros_namespace)
         origin = Origin.parse(args.ros_origin) if args.ros_origin else None
-        s = Ros2Settings(style, odom_topic=args.ros_odom_topic or "", pose_topic=args.ros_pose_topic or None,
-                         objects_topic=args.ros_objects_topic or None, grid_topic=args.ros_grid_topic or None,
-                         world_frame=args.ros_world_frame, body_frame=args.ros_body_frame, ros_origin=origin,
-                         cpm_topic=args.ros_cpm_topic or None, asn1_dir=args.asn1_dir)
+        s = Ros2Settings(
+            style,
+            odom_topic=args.ros_odom_topic or "",
+            pose_topic=args.ros_pose_topic or None,
+            objects_topic=args.ros_objects_topic or None,
+            grid_topic=args.ros_grid_topic or None,
+            world_frame=args.ros_world_frame,
+            body_frame=args.ros_body_frame,
+            ros_origin=origin,
+            cpm_topic=args.ros_cpm_topic or None,
+            asn1_dir=args.asn1_dir,
+        )
         for t in (s.pose_topic or s.odom_topic, s.objects_topic, s.grid_topic, s.cpm_topic):
             if t:
                 style.subscribe_key(t, types.ODOMETRY)  # validates the name
@@ -90,8 +121,9 @@ class Ros2Reader:
 
     kind = "ros2"
 
-    def __init__(self, handler, log: logging.Logger, bus, scenario: str, settings: Ros2Settings,
-                 map_origin: Origin | None = None) -> None:
+    def __init__(
+        self, handler, log: logging.Logger, bus, scenario: str, settings: Ros2Settings, map_origin: Origin | None = None
+    ) -> None:
         self.handler, self.log, self.bus, self.scenario, self.s = handler, log, bus, scenario, settings
         self.eof = False
         self._lock = threading.Lock()
@@ -112,14 +144,18 @@ class Ros2Reader:
         if settings.cpm_topic:
             self._etsi = _RosCpm(settings.asn1_dir, map_origin)
             self.cpm_key = settings.keys.subscribe_key(settings.cpm_topic, self._etsi.msgtype)
-        self.objects_key = (settings.keys.subscribe_key(settings.objects_topic, types.DETECTIONS)
-                            if settings.objects_topic else None)
-        self.grid_key = (settings.keys.publish_key(settings.grid_topic, types.OCCUPANCY_GRID)
-                         if settings.grid_topic else None)
-        self.describe = f"ros2 {settings.keys.flavour} ego {self.ego_key}" + (
-            f", cpm {self.cpm_key}" if self.cpm_key else "") + (
-            f", objects {self.objects_key}" if self.objects_key else "") + (
-            f", grid -> {self.grid_key}" if self.grid_key else "")
+        self.objects_key = (
+            settings.keys.subscribe_key(settings.objects_topic, types.DETECTIONS) if settings.objects_topic else None
+        )
+        self.grid_key = (
+            settings.keys.publish_key(settings.grid_topic, types.OCCUPANCY_GRID) if settings.grid_topic else None
+        )
+        self.describe = (
+            f"ros2 {settings.keys.flavour} ego {self.ego_key}"
+            + (f", cpm {self.cpm_key}" if self.cpm_key else "")
+            + (f", objects {self.objects_key}" if self.objects_key else "")
+            + (f", grid -> {self.grid_key}" if self.grid_key else "")
+        )
 
     def start(self) -> None:
         types.typestore()  # register types before the first sample arrives
@@ -164,6 +200,7 @@ class Ros2Reader:
             self.handler(str(e)[:200].encode(), where, getattr(e, "reason", "bad_etsi_cpm"))
             return
         from cp_schemas import codec
+
         self.handler(codec.encode(cpm), where, "cpm")
 
     def _on_objects(self, sample) -> None:
@@ -189,6 +226,7 @@ class Ros2Reader:
 
     def _on_grid(self, sample) -> None:
         from cp_schemas import codec, models
+
         try:
             fused = codec.decode(models.FusedGrid, sample.payload.to_bytes())
             occ = convert.occupancy_grid(fused, self.s.world_frame, self._shift)
@@ -198,8 +236,9 @@ class Ros2Reader:
             return
         kw = {}
         if self.s.keys.flavour == "rmw_zenoh":
-            kw["attachment"] = topics.rmw_zenoh_attachment(self._grid_seq, fused.header.generation_time_ns,
-                                                           b"cp-hybrid-grid")
+            kw["attachment"] = topics.rmw_zenoh_attachment(
+                self._grid_seq, fused.header.generation_time_ns, b"cp-hybrid-grid"
+            )
         self._grid_pub.put(payload, **kw)
         self._grid_seq += 1
         self.grids_sent += 1
@@ -222,6 +261,7 @@ class _RosCpm:
         from cp_schemas.etsi.convert import GeoContext
 
         from . import etsi_msgs
+
         spec = asn1.load(asn1_dir)  # Asn1Missing (Unavailable) names the flag and the variable
         if map_origin is None:
             raise ConfigurationError("--ros-cpm-topic needs --origin LAT,LON[,ALT]")
@@ -233,11 +273,13 @@ class _RosCpm:
     def convert(self, msg):
         from cp_schemas import models
         from cp_schemas.etsi.codec import DecodedCpm
+
         v = self._to_asn1(msg, self.dir)
         mgmt = v["payload"]["managementContainer"]
         containers = {w["containerId"]: w["containerData"] for w in v["payload"]["cpmContainers"]}
         seg = mgmt.get("segmentationInfo")
-        d = DecodedCpm(v["header"]["stationId"], mgmt, containers,
-                       (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None)
+        d = DecodedCpm(
+            v["header"]["stationId"], mgmt, containers, (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None
+        )
         cpm, _ = self.codec.to_cpm(d, seq=0, source=models.SourceKind.REAL)
         return cpm

@@ -18,11 +18,13 @@ DETECTIONS = "vision_msgs/msg/Detection3DArray"
 VISION_MSGS = {
     "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
     "vision_msgs/msg/ObjectHypothesisWithPose": (
-        "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n"),
+        "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n"
+    ),
     "vision_msgs/msg/BoundingBox3D": "geometry_msgs/Pose center\ngeometry_msgs/Vector3 size\n",
     "vision_msgs/msg/Detection3D": (
         "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
-        "vision_msgs/BoundingBox3D bbox\nstring id\n"),
+        "vision_msgs/BoundingBox3D bbox\nstring id\n"
+    ),
     "vision_msgs/msg/Detection3DArray": "std_msgs/Header header\nvision_msgs/Detection3D[] detections\n",
 }
 
@@ -31,6 +33,7 @@ VISION_MSGS = {
 def typestore():
     """ROS 2 Jazzy's interfaces plus vision_msgs (registered once)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
     ts = get_typestore(Stores.ROS2_JAZZY)
     add: dict = {}
     for name, text in VISION_MSGS.items():

@@ -29,6 +29,7 @@ class RealSource:
     @staticmethod
     def add_arguments(g: argparse._ArgumentGroup) -> None:
         from ..ros2 import reader as ros2_reader
+
         real_settings.add_arguments(g)
         ros2_reader.add_arguments(g)
 
@@ -47,6 +48,7 @@ class RealSource:
         self.ros2 = None
         if parse_input(args.input)[0] == "ros2":
             from ..ros2 import reader as ros2_reader
+
             self.ros2 = ros2_reader.from_args(args)
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
@@ -56,19 +58,40 @@ class RealSource:
 
     def start(self, ctx: SourceContext) -> None:
         s = self.settings
-        self.intake = Intake(ctx.station_id, s.origin, ctx.log, gate=s.gate, sensors=s.sensors,
-                             stall_s=s.stall_s, max_skew_ms=s.max_skew_ms, window=s.window,
-                             clock=ClockWatch(ctx.bus, ctx.scenario))
+        self.intake = Intake(
+            ctx.station_id,
+            s.origin,
+            ctx.log,
+            gate=s.gate,
+            sensors=s.sensors,
+            stall_s=s.stall_s,
+            max_skew_ms=s.max_skew_ms,
+            window=s.window,
+            clock=ClockWatch(ctx.bus, ctx.scenario),
+        )
         try:
-            reader = make_reader(self.spec, self._handle, ctx.log, bind=self.bind, bus=ctx.bus,
-                                 scenario=ctx.scenario, station_id=ctx.station_id, ros2=self.ros2,
-                                 origin=s.origin, tcp_max_clients=s.tcp_max_clients, tcp_idle_s=s.tcp_idle_s)
+            reader = make_reader(
+                self.spec,
+                self._handle,
+                ctx.log,
+                bind=self.bind,
+                bus=ctx.bus,
+                scenario=ctx.scenario,
+                station_id=ctx.station_id,
+                ros2=self.ros2,
+                origin=s.origin,
+                tcp_max_clients=s.tcp_max_clients,
+                tcp_idle_s=s.tcp_idle_s,
+            )
         except OSError as e:
             raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader = reader
         reader.start()
-        ctx.log.info("real vehicle input: %s, origin %s", reader.describe,
-                     f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)")
+        ctx.log.info(
+            "real vehicle input: %s, origin %s",
+            reader.describe,
+            f"{s.origin.lat},{s.origin.lon},{s.origin.alt}" if s.origin else "none (local frame only)",
+        )
 
     def _handle(self, payload: bytes, where: str, kind: str) -> None:
         with self._lock:  # one intake state (gate, stamp order) whatever thread the data came on
@@ -81,8 +104,7 @@ class RealSource:
                     self.intake.touch()
                 self.intake.reject(kind, payload.decode(errors="replace") or kind, where)
                 return
-            view = (self.intake.accept_cpm(payload, where) if kind == "cpm"
-                    else self.intake.accept(payload, where))
+            view = self.intake.accept_cpm(payload, where) if kind == "cpm" else self.intake.accept(payload, where)
         if view is None:
             return
         if self.reader is not None and self.reader.kind in ("stdin", "tcp"):

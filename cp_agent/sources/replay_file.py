@@ -24,8 +24,11 @@ class ReplayFileSource:
     @staticmethod
     def add_arguments(g: argparse._ArgumentGroup) -> None:
         g.add_argument("--loop", action="store_true", help="replay-file: start again at the end")
-        g.add_argument("--keep-stamps", action="store_true",
-                       help="replay-file: keep the trace's time stamps instead of re-stamping to now")
+        g.add_argument(
+            "--keep-stamps",
+            action="store_true",
+            help="replay-file: keep the trace's time stamps instead of re-stamping to now",
+        )
         g.add_argument("--speed", type=float, default=1.0, help="replay-file: playback speed factor")
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
@@ -63,8 +66,12 @@ class ReplayFileSource:
         self._t0_trace = self._views[0].time_ns
         self._t0_wall = time.time_ns()
         self._t0_mono = time.monotonic()
-        ctx.log.info("replaying %d views (%.1f s) from %s", len(self._views),
-                     (self._views[-1].time_ns - self._t0_trace) / 1e9, self.path)
+        ctx.log.info(
+            "replaying %d views (%.1f s) from %s",
+            len(self._views),
+            (self._views[-1].time_ns - self._t0_trace) / 1e9,
+            self.path,
+        )
 
     def next_view(self, timeout: float) -> models.AgentView | None:
         if self._i >= len(self._views):

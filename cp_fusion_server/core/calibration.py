@@ -41,5 +41,10 @@ class BinCounter:
 
     def table(self, source: dict[str, str | float | int | list[float]]) -> EvidenceTable:
         """The counts as an ``EvidenceTable`` stating ``source`` (map, seed, settings)."""
-        return EvidenceTable(q_bins=self.q_bins, sigmas_m=self.sigmas_m, n_occ=self.n_occ.tolist(),
-                             n_free=self.n_free.tolist(), source=source)
+        return EvidenceTable(
+            q_bins=self.q_bins,
+            sigmas_m=self.sigmas_m,
+            n_occ=self.n_occ.tolist(),
+            n_free=self.n_free.tolist(),
+            source=source,
+        )

@@ -33,8 +33,11 @@ class CoopLocConfig(BaseModel):
     passes: int = Field(2, ge=1, le=5)
 
 
-def _nearest_detections(agents: list[AgentInput], fx: np.ndarray, fy: np.ndarray,
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _nearest_detections(
+    agents: list[AgentInput],
+    fx: np.ndarray,
+    fy: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per (agent k, observer j): distance, x, y of j's detection nearest k's estimate (inf: none)."""
     n = len(agents)
     d = np.full((n, n), np.inf)

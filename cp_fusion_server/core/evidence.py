@@ -72,7 +72,8 @@ class EvidenceTable(BaseModel):
     n_occ: list[list[int]] = Field(description="per row, per bin: labelled cells truly occupied")
     n_free: list[list[int]] = Field(description="per row, per bin: labelled cells truly free")
     source: dict[str, str | float | int | list[float]] = Field(
-        default_factory=dict, description="how it was made: map, seed, duration, sensor, core settings")
+        default_factory=dict, description="how it was made: map, seed, duration, sensor, core settings"
+    )
     sha256: str = ""
 
     @model_validator(mode="after")
@@ -171,7 +172,8 @@ def log_ratio_table(n_occ: np.ndarray, n_free: np.ndarray, q_bins: int, pooled_f
 def calibrated_rows(ev: CalibratedEvidence) -> tuple[np.ndarray, np.ndarray]:
     """(R, 2·q_bins) log-ratio tables and (R,) occupancy prior log-odds, one row per noise level."""
     t = ev.table
-    tabs = np.array([log_ratio_table(np.array(o), np.array(f), t.q_bins, ev.free == "pooled")
-                     for o, f in zip(t.n_occ, t.n_free)])
+    tabs = np.array(
+        [log_ratio_table(np.array(o), np.array(f), t.q_bins, ev.free == "pooled") for o, f in zip(t.n_occ, t.n_free)]
+    )
     priors = np.array([math.log(max(sum(o), 1) / max(sum(f), 1)) for o, f in zip(t.n_occ, t.n_free)])
     return tabs, priors

@@ -196,11 +196,28 @@ def compute_views(
     mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in sn.geo])
     s_ok = (ego_hd[sn.agent] + mount_r + res <= np.array([g[2] for g in sn.geo]) * res) if n_s else np.zeros(0, bool)
     dense = _DenseInputs(
-        spec=spec, requests=requests, static=static, tables=sn.tables, s_geo=sn.geo, sr_a=sn.sr, sc_a=sn.sc, hit=hit,
-        off_s=sn.off, nb_s=sn.nb, c_rows=b.c_rows, c_cols=b.c_cols, ego_cells=b.c_ego, occupied=occupied,
-        cell_bounds=b.cell_bounds, s_bounds=np.searchsorted(sn.agent, np.arange(k_agents + 1)),
+        spec=spec,
+        requests=requests,
+        static=static,
+        tables=sn.tables,
+        s_geo=sn.geo,
+        sr_a=sn.sr,
+        sc_a=sn.sc,
+        hit=hit,
+        off_s=sn.off,
+        nb_s=sn.nb,
+        c_rows=b.c_rows,
+        c_cols=b.c_cols,
+        ego_cells=b.c_ego,
+        occupied=occupied,
+        cell_bounds=b.cell_bounds,
+        s_bounds=np.searchsorted(sn.agent, np.arange(k_agents + 1)),
         ego_ok=np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
-        obj_start=b.obj_start, n_obj=b.n_obj, obj_cells=b.cpb, obj_covered=obj_cov_all)  # ego boxes counted: never read
+        obj_start=b.obj_start,
+        n_obj=b.n_obj,
+        obj_cells=b.cpb,
+        obj_covered=obj_cov_all,
+    )  # ego boxes counted: never read
     return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
 
 
@@ -254,8 +271,20 @@ def _gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) ->
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
     ego_box = b_local < 0
-    return _Boxes(boxes, b_owner, b_marg, ego_box, obj_start, n_obj, c_rows, c_cols, c_box, cpb,
-                  cell_start[agent_box0], np.repeat(ego_box, cpb))
+    return _Boxes(
+        boxes,
+        b_owner,
+        b_marg,
+        ego_box,
+        obj_start,
+        n_obj,
+        c_rows,
+        c_cols,
+        c_box,
+        cpb,
+        cell_start[agent_box0],
+        np.repeat(ego_box, cpb),
+    )
 
 
 @dataclass
@@ -276,8 +305,9 @@ class _Sensors:
     cap: np.ndarray  # per bin: range in cells, -1 outside the sector, shortened by the static map
 
 
-def _gather_sensors(spec: GridSpec, requests: list[ViewRequest], static: np.ndarray | None,
-                    bin_scale: float) -> _Sensors:
+def _gather_sensors(
+    spec: GridSpec, requests: list[ViewRequest], static: np.ndarray | None, bin_scale: float
+) -> _Sensors:
     res = spec.resolution
     s_agent, s_geo, tables = [], [], []
     for k, q in enumerate(requests):
@@ -326,13 +356,14 @@ def _object_first_hits(sn: _Sensors, b: _Boxes, res: float, no_static: bool) -> 
         return hit, box_full
     p_s = np.repeat(np.arange(n_s), cnt)
     p_b = np.repeat(b.obj_start[sn.agent], cnt) + np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    pair_first_hits(hit, sn.bin_angle, sn.off[p_s], sn.nb[p_s], sn.sx[p_s], sn.sy[p_s], b.boxes[p_b],
-                     b.marg[p_b], res)
+    pair_first_hits(hit, sn.bin_angle, sn.off[p_s], sn.nb[p_s], sn.sx[p_s], sn.sy[p_s], b.boxes[p_b], b.marg[p_b], res)
     # boxes entirely inside an all-round sensor's range with no static map: fully covered
     if no_static:
         full_fov = np.array([g[0].fov >= 2 * math.pi - 1e-9 for g in sn.geo])[p_s]
         bb = b.boxes[p_b]
-        reach = np.hypot(bb[:, 0] - sn.sx[p_s], bb[:, 1] - sn.sy[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b.marg[p_b]
+        reach = (
+            np.hypot(bb[:, 0] - sn.sx[p_s], bb[:, 1] - sn.sy[p_s]) + np.hypot(bb[:, 3] / 2, bb[:, 4] / 2) + b.marg[p_b]
+        )
         ok = full_fov & (reach + res <= sn.range_m[p_s])
         box_full[p_b[ok]] = True
     return hit, box_full
@@ -455,7 +486,15 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
     labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
     labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
     o0, o1 = d.obj_start[k], d.obj_start[k] + d.n_obj[k]
-    return AgentView(station_id=q.station_id, r0=r0, c0=c0, labels=labels, occ_rows=occ_r, occ_cols=occ_c,
-                     ego_rows=e_rows, ego_cols=e_cols, obj_cells=d.obj_cells[o0:o1],
-                     obj_covered=d.obj_covered[o0:o1])
-
+    return AgentView(
+        station_id=q.station_id,
+        r0=r0,
+        c0=c0,
+        labels=labels,
+        occ_rows=occ_r,
+        occ_cols=occ_c,
+        ego_rows=e_rows,
+        ego_cols=e_cols,
+        obj_cells=d.obj_cells[o0:o1],
+        obj_covered=d.obj_covered[o0:o1],
+    )

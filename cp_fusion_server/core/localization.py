@@ -151,8 +151,11 @@ class ParticleFilterBank:
     def _normal(self, agent_ids: list[int], rows: np.ndarray) -> np.ndarray:
         """(len(rows), N, 3) standard normal noise, row r from agent agent_ids[r]'s generator."""
         n = self.params.n_particles
-        return np.stack([self._rng(agent_ids[int(r)]).standard_normal((n, 3)) for r in rows]) if len(rows) \
+        return (
+            np.stack([self._rng(agent_ids[int(r)]).standard_normal((n, 3)) for r in rows])
+            if len(rows)
             else np.zeros((0, n, 3))
+        )
 
     def particles(self, agent_id: int) -> np.ndarray:
         """Copy of the agent's particles (N, 3)."""
@@ -190,9 +193,9 @@ class ParticleFilterBank:
             std_xy, std_yaw = float(meas_std[0]), float(meas_std[1])
         else:
             std_xy, std_yaw = float(meas_std), 0.05
-        return self.update_many(
-            [agent_id], [t_ns], np.array([[x, y, yaw]]), [speed], [yaw_rate], [std_xy], [std_yaw]
-        )[0]
+        return self.update_many([agent_id], [t_ns], np.array([[x, y, yaw]]), [speed], [yaw_rate], [std_xy], [std_yaw])[
+            0
+        ]
 
     def update_many(
         self,
@@ -280,8 +283,16 @@ class ParticleFilterBank:
                     init[i] = True
         return dt, init, ignore
 
-    def _reinit(self, parts: np.ndarray, logw: np.ndarray, ii: np.ndarray, meas: np.ndarray, sxy: np.ndarray,
-                syaw: np.ndarray, agent_ids: list[int]) -> None:
+    def _reinit(
+        self,
+        parts: np.ndarray,
+        logw: np.ndarray,
+        ii: np.ndarray,
+        meas: np.ndarray,
+        sxy: np.ndarray,
+        syaw: np.ndarray,
+        agent_ids: list[int],
+    ) -> None:
         """Rows ``ii``: particles drawn afresh around the report, uniform weights (in place)."""
         noise = self._normal(agent_ids, ii)
         noise[:, :, :2] *= sxy[ii, None, None]
@@ -290,8 +301,9 @@ class ParticleFilterBank:
         parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
         logw[ii] = -math.log(self.params.n_particles)
 
-    def _weight_and_resample(self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray,
-                             agent_ids: list[int]) -> np.ndarray:
+    def _weight_and_resample(
+        self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray, agent_ids: list[int]
+    ) -> np.ndarray:
         """Normalised weights after the measurement update of rows ``upd``; rows whose effective
         sample size fell below N/2 are resampled (systematic, in place) to uniform weights."""
         n = self.params.n_particles

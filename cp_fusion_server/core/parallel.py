@@ -52,7 +52,7 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], min_items: int = 4) ->
     if n <= 1 or len(items) < min_items:
         return [fn(x) for x in items]
     size = -(-len(items) // n)  # contiguous chunks, one per thread: few hand-offs
-    chunks = [items[i:i + size] for i in range(0, len(items), size)]
+    chunks = [items[i : i + size] for i in range(0, len(items), size)]
     with ThreadPoolExecutor(max_workers=len(chunks), thread_name_prefix="cp-fusion") as pool:
         parts = list(pool.map(lambda chunk: [fn(x) for x in chunk], chunks))
     return [r for part in parts for r in part]

@@ -64,6 +64,7 @@ from .tracking import Tracker, velocity_cells
 
 __all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
 
+
 class FusionConfig(BaseModel):
     """Everything that decides the core's output (with the inputs)."""
 
@@ -81,18 +82,22 @@ class FusionConfig(BaseModel):
     latency_compensation: bool = False
     trust_weighting: bool = False
     trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m²) that divides trust by e")
-    ego_footprint_occupied: bool = Field(True, description="an agent's own footprint is occupied in its labels (check 2.1 needs it)")
+    ego_footprint_occupied: bool = Field(
+        True, description="an agent's own footprint is occupied in its labels (check 2.1 needs it)"
+    )
     objects_follow_pose_correction: bool = Field(
         True, description="move an agent's objects rigidly with its pose correction (reported -> estimated)"
     )
     min_existence_conf: float = Field(0.0, ge=0, le=1)
     wheelbase: float = Field(2.7, gt=0)
     motion_model: Literal["paper", "centre"] = Field(
-        "paper", description="particle filter kinematics: paper (lateral term) or centre (vehicle centre)")
+        "paper", description="particle filter kinematics: paper (lateral term) or centre (vehicle centre)"
+    )
     evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model")
     registration: RegistrationConfig | None = Field(None, description="register views to each other (None: off)")
     cooperative_localization: CoopLocConfig | None = Field(
-        None, description="fuse each report with the others' detections of it before localizing (None: off)")
+        None, description="fuse each report with the others' detections of it before localizing (None: off)"
+    )
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
@@ -268,10 +273,22 @@ class FusionCore:
         frac_in = float(np.count_nonzero(unc[sl] & joint[sl]) / n_joint) if n_joint else 1.0
         laps.lap("reliability")
         return FusionOutput(
-            t_ns=t_ns, spec=spec, probability=fused.probability, _logodds=lo, uncertain=unc,
-            uncertain_fraction=int(np.count_nonzero(unc)) / unc.size, uncertain_fraction_in_fov=frac_in,
-            joint_fov=joint, station_ids=[a.station_id for a in agents], poses=poses, covariances=covs,
-            views=views, reports=reports, timing=laps.done(), shifts=shifts, evidence_sigma_cells=ev_sigma,
+            t_ns=t_ns,
+            spec=spec,
+            probability=fused.probability,
+            _logodds=lo,
+            uncertain=unc,
+            uncertain_fraction=int(np.count_nonzero(unc)) / unc.size,
+            uncertain_fraction_in_fov=frac_in,
+            joint_fov=joint,
+            station_ids=[a.station_id for a in agents],
+            poses=poses,
+            covariances=covs,
+            views=views,
+            reports=reports,
+            timing=laps.done(),
+            shifts=shifts,
+            evidence_sigma_cells=ev_sigma,
         )
 
     def localize(self, agents: list[AgentInput]) -> tuple[np.ndarray, np.ndarray, list[float]]:
@@ -289,8 +306,12 @@ class FusionCore:
         covs = np.array([e.cov for e in ests]).reshape(-1, 3, 3)
         return poses, covs, [e.pos_sigma for e in ests]
 
-    def place_views(self, t_ns: int, agents: list[AgentInput], poses: np.ndarray,
-                    ) -> tuple[list[AgentView], np.ndarray]:
+    def place_views(
+        self,
+        t_ns: int,
+        agents: list[AgentInput],
+        poses: np.ndarray,
+    ) -> tuple[list[AgentView], np.ndarray]:
         """Step 2: every agent's labels at its estimated pose (poses compensated in place when
         latency compensation is on); returns the views and all objects as placed."""
         cfg = self.config
@@ -315,8 +336,13 @@ class FusionCore:
                 poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
         objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
         requests = [
-            ViewRequest(a.station_id, poses[i], a.sensor_list(), objs_used[i][:, [0, 1, 4, 5, 6]],
-                        (a.length, a.width) if cfg.ego_footprint_occupied else None)
+            ViewRequest(
+                a.station_id,
+                poses[i],
+                a.sensor_list(),
+                objs_used[i][:, [0, 1, 4, 5, 6]],
+                (a.length, a.width) if cfg.ego_footprint_occupied else None,
+            )
             for i, a in enumerate(agents)
         ]
         views = compute_views(self.spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
@@ -356,8 +382,17 @@ class FusionCore:
             return None
         return velocity_cells(self.spec, allobj, self.tracker.dt_s(t_ns), self.config.dilation_margin)
 
-    def fuse(self, views: list[AgentView], models: list[SensorModel], trust: list[float], sigma_cells: list[float],
-             reported_std: list[float], counts: LabelCounts, joint: np.ndarray, prior: np.ndarray | None) -> _Fused:
+    def fuse(
+        self,
+        views: list[AgentView],
+        models: list[SensorModel],
+        trust: list[float],
+        sigma_cells: list[float],
+        reported_std: list[float],
+        counts: LabelCounts,
+        joint: np.ndarray,
+        prior: np.ndarray | None,
+    ) -> _Fused:
         """Step 3 under the configured evidence model (prior: the tracker's, or None)."""
         cfg = self.config
         ev = cfg.evidence
@@ -376,7 +411,9 @@ class FusionCore:
                 continue
             if isinstance(ev, SoftEvidence):
                 m = models[i]
-                lo[v.window] += soft_evidence(v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0)
+                lo[v.window] += soft_evidence(
+                    v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0
+                )
             else:
                 lo[v.window] += self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
         if isinstance(ev, CalibratedEvidence) and ev.occupied_prior and views:
@@ -386,8 +423,9 @@ class FusionCore:
             lo += base_rate
         return _Fused(lo, logodds_to_prob(lo), None, base_rate)
 
-    def _calibrated_increment(self, labels: np.ndarray, sigma_cells: float, reported_std: float,
-                              trust: float) -> np.ndarray:
+    def _calibrated_increment(
+        self, labels: np.ndarray, sigma_cells: float, reported_std: float, trust: float
+    ) -> np.ndarray:
         """One view's calibrated increments: its noise row's ratio of each cell's bin, scaled
         by the agent's trust (the first-order effect of softening its likelihoods)."""
         ev = self.config.evidence

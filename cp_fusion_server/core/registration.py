@@ -55,8 +55,9 @@ def shift_view(v: AgentView, dr: int, dc: int, spec: GridSpec) -> AgentView:
     ok = (orow >= rr0) & (orow < rr0 + lab.shape[0]) & (ocol >= cc0) & (ocol < cc0 + lab.shape[1])
     erow, ecol = v.ego_rows + dr, v.ego_cols + dc
     eok = spec.inside(erow, ecol)
-    return replace(v, r0=rr0, c0=cc0, labels=lab, occ_rows=orow[ok], occ_cols=ocol[ok],
-                   ego_rows=erow[eok], ego_cols=ecol[eok])
+    return replace(
+        v, r0=rr0, c0=cc0, labels=lab, occ_rows=orow[ok], occ_cols=ocol[ok], ego_rows=erow[eok], ego_cols=ecol[eok]
+    )
 
 
 def _binary_evidence(v: AgentView, m: SensorModel) -> np.ndarray:
@@ -64,8 +65,9 @@ def _binary_evidence(v: AgentView, m: SensorModel) -> np.ndarray:
     return np.where(lab == VISIBLE_OCCUPIED, m.l_occ, np.where(lab == INVISIBLE, 0.0, m.l_free)).astype(np.float32)
 
 
-def best_shift(labels: np.ndarray, others: np.ndarray, s: int, min_gain: float,
-               free_weight: float = 0.5) -> tuple[int, int]:
+def best_shift(
+    labels: np.ndarray, others: np.ndarray, s: int, min_gain: float, free_weight: float = 0.5
+) -> tuple[int, int]:
     """Shift (dr, dc) in [-s, s]² maximising Σ O(x − d)·others(x) − w·Σ F(x − d)·max(others(x), 0)
     (``others``: the window padded by s). Free-on-free agreement is not rewarded (it would pull
     views toward more FoV overlap, not toward aligned objects). (0, 0) unless the best beats
@@ -83,8 +85,9 @@ def best_shift(labels: np.ndarray, others: np.ndarray, s: int, min_gain: float,
     return int(r) - s, int(c) - s
 
 
-def _padded_others(total: np.ndarray, cur: AgentView, base: AgentView, model: SensorModel, s: int,
-                   clip: float) -> np.ndarray:
+def _padded_others(
+    total: np.ndarray, cur: AgentView, base: AgentView, model: SensorModel, s: int, clip: float
+) -> np.ndarray:
     """The others' evidence (total minus this agent's current share) round ``base``'s window ± s."""
     spec_h, spec_w = total.shape
     others = total.copy()
@@ -100,8 +103,9 @@ def _padded_others(total: np.ndarray, cur: AgentView, base: AgentView, model: Se
     return pad
 
 
-def register_views(spec: GridSpec, views: list[AgentView], models: list[SensorModel], sigmas_m: list[float],
-                   cfg: RegistrationConfig) -> tuple[list[AgentView], list[tuple[int, int]]]:
+def register_views(
+    spec: GridSpec, views: list[AgentView], models: list[SensorModel], sigmas_m: list[float], cfg: RegistrationConfig
+) -> tuple[list[AgentView], list[tuple[int, int]]]:
     """Registered views and each agent's shift (rows, cols) from its filter's placement."""
     shifts = [(0, 0)] * len(views)
     if len(views) < 2:

@@ -125,8 +125,9 @@ CO_BLOCK_BYTES = 32 * 1024 * 1024
 """Memory bound of one block of the co-occurrence product (two float32 agents x cells blocks)."""
 
 
-def _cooccurrence(b_agent: np.ndarray, b_cell: np.ndarray, k: int, n_cells: int,
-                  *a_lists: tuple[np.ndarray, np.ndarray]) -> list[np.ndarray]:
+def _cooccurrence(
+    b_agent: np.ndarray, b_cell: np.ndarray, k: int, n_cells: int, *a_lists: tuple[np.ndarray, np.ndarray]
+) -> list[np.ndarray]:
     """For each (a_agent, a_cell) list: the K×K counts [i, j] = number of cells c with an entry
     (i, c) in that list and an entry (j, c) in the b list (each list holds a pair at most once).
 
@@ -161,8 +162,14 @@ disagreeing pairs: BLAS does ~200 multiply-adds in the time numpy expands one pa
 on the dense case of ``cp-bench fusion``)."""
 
 
-def disagreement_tables(f_agent: np.ndarray, f_cell: np.ndarray, n_f: np.ndarray, k: int, n_cells: int,
-                        *a_lists: tuple[np.ndarray, np.ndarray]) -> list[np.ndarray]:
+def disagreement_tables(
+    f_agent: np.ndarray,
+    f_cell: np.ndarray,
+    n_f: np.ndarray,
+    k: int,
+    n_cells: int,
+    *a_lists: tuple[np.ndarray, np.ndarray],
+) -> list[np.ndarray]:
     """For each (a_agent, a_cell) list, the K×K counts of cells where agent i has an entry in
     the list and agent j labels the cell free. Two exact ways, the cheaper one chosen: the
     matrix product (few agents, many shared cells: the dense case) or the expansion of every
@@ -176,8 +183,9 @@ def disagreement_tables(f_agent: np.ndarray, f_cell: np.ndarray, n_f: np.ndarray
     return [pairwise_table(a, c, f_sorted, f_start, n_f, k) for a, c in a_lists]
 
 
-def pairwise_table(a_agent: np.ndarray, a_cell: np.ndarray, f_sorted: np.ndarray, f_start: np.ndarray,
-                   n_f: np.ndarray, k: int) -> np.ndarray:
+def pairwise_table(
+    a_agent: np.ndarray, a_cell: np.ndarray, f_sorted: np.ndarray, f_start: np.ndarray, n_f: np.ndarray, k: int
+) -> np.ndarray:
     """K×K counts by expanding every (entry, agent labelling its cell free) pair as flat arrays
     (a join on the cell; ``f_sorted``: the free entries' agents sorted by cell, ``f_start``:
     where each cell's run begins). Cost: the number of pairs."""
@@ -224,8 +232,7 @@ def conflict_entries(views: list[AgentView], counts: LabelCounts) -> ConflictEnt
     r0s = np.array([v.r0 for v in views], dtype=np.int64)
     run_a = np.searchsorted(cr, r0s)
     run_b = np.searchsorted(cr, r0s + heights)
-    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])),
-                                   range(k))
+    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])), range(k))
     cell = np.concatenate([e[0] for e in entries])
     agent = np.repeat(np.arange(k), [len(e[0]) for e in entries])
     is_o = np.concatenate([e[1] for e in entries]) == VISIBLE_OCCUPIED
@@ -279,8 +286,9 @@ def assess(
     return reports
 
 
-def _self_contradiction_reports(views: list[AgentView], pos_sigmas: list[float],
-                                cov_threshold: float) -> list[ReliabilityReport]:
+def _self_contradiction_reports(
+    views: list[AgentView], pos_sigmas: list[float], cov_threshold: float
+) -> list[ReliabilityReport]:
     """One report per agent with check (a), for all agents at once: objects with cells, none
     of them covered by the agent's own sensors."""
     k = len(views)
@@ -308,8 +316,9 @@ def _self_contradiction_reports(views: list[AgentView], pos_sigmas: list[float],
     return reports
 
 
-def _contested_ego_cells(spec: GridSpec, views: list[AgentView], found: ConflictEntries,
-                         n_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _contested_ego_cells(
+    spec: GridSpec, views: list[AgentView], found: ConflictEntries, n_f: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Check 2.1's entries: (agent, conflict-cell index) of each agent's own footprint cells
     that it labels occupied and at least one other agent sees free, each cell once."""
     cr, cc, cell, agent, is_o = found

@@ -78,8 +78,12 @@ def _bilinear(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarra
     mx[:n] = cols
     my[:n] = rows
     out = cv2.remap(
-        np.ascontiguousarray(grid), mx.reshape(h, w), my.reshape(h, w), cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+        np.ascontiguousarray(grid),
+        mx.reshape(h, w),
+        my.reshape(h, w),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
     )
     return out.reshape(-1)[:n].astype(np.float64)
 
@@ -87,9 +91,7 @@ def _bilinear(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarra
 class Tracker:
     """Holds the previous posterior and produces each step's prior log-odds."""
 
-    def __init__(
-        self, spec: GridSpec, mode: TrackingMode = "reset", tau_s: float = 1.0, clamp: float = 8.0
-    ) -> None:
+    def __init__(self, spec: GridSpec, mode: TrackingMode = "reset", tau_s: float = 1.0, clamp: float = 8.0) -> None:
         if mode not in ("reset", "predict"):
             raise ValueError(f"unknown tracking mode {mode!r}")
         self.spec = spec

@@ -29,8 +29,14 @@ from typing import Any
 from ..errors import Unavailable
 
 ENV = "CP_ETSI_ASN1"
-MODULES = ("CPM-PDU-Descriptions", "CPM-OriginatingStationContainers", "CPM-SensorInformationContainer",
-           "CPM-PerceptionRegionContainer", "CPM-PerceivedObjectContainer", "ETSI-ITS-CDD")
+MODULES = (
+    "CPM-PDU-Descriptions",
+    "CPM-OriginatingStationContainers",
+    "CPM-SensorInformationContainer",
+    "CPM-PerceptionRegionContainer",
+    "CPM-PerceivedObjectContainer",
+    "ETSI-ITS-CDD",
+)
 
 
 class Asn1Missing(Unavailable):
@@ -41,8 +47,10 @@ def find_dir(asn1_dir: str | os.PathLike[str] | None = None) -> Path:
     """The ASN.1 directory: the argument, else ``$CP_ETSI_ASN1``; Asn1Missing if neither works."""
     raw = asn1_dir if asn1_dir not in (None, "") else os.environ.get(ENV)
     if not raw:
-        raise Asn1Missing(f"no ETSI ASN.1 directory: pass --asn1-dir DIR or set {ENV}=DIR (a copy of ETSI "
-                          "TS 103 324 V2.1.1 CPM modules + TS 102 894-2 CDD; the project does not ship them)")
+        raise Asn1Missing(
+            f"no ETSI ASN.1 directory: pass --asn1-dir DIR or set {ENV}=DIR (a copy of ETSI "
+            "TS 103 324 V2.1.1 CPM modules + TS 102 894-2 CDD; the project does not ship them)"
+        )
     d = Path(raw).expanduser()
     if not d.is_dir() or not sorted(d.glob("*.asn")):
         raise Asn1Missing(f"ETSI ASN.1 directory {d} has no .asn files")
@@ -71,8 +79,9 @@ def patch_value_sets(parsed: dict[str, Any]) -> list[ValueSet]:
                 if not isinstance(m, dict) or "restricted-to" not in m:
                     continue
                 rt = m["restricted-to"]
-                if not any(isinstance(x, str) or (isinstance(x, list) and any(isinstance(y, str) for y in x))
-                           for x in rt):
+                if not any(
+                    isinstance(x, str) or (isinstance(x, list) and any(isinstance(y, str) for y in x)) for x in rt
+                ):
                     continue
                 base = mod["types"].get(m["type"], {})
                 named = base.get("named-numbers", {})
@@ -106,6 +115,7 @@ class Spec:
 
 def parse(directory: Path) -> dict[str, Any]:
     import asn1tools
+
     files = sorted(str(p) for p in directory.glob("*.asn"))
     parsed: dict[str, Any] = asn1tools.parse_files(files, encoding="latin-1")
     missing = [m for m in MODULES if m not in parsed]
@@ -117,6 +127,7 @@ def parse(directory: Path) -> dict[str, Any]:
 @lru_cache(maxsize=4)
 def _compile(directory: Path, numeric_enums: bool) -> Spec:
     import asn1tools
+
     parsed = parse(directory)
     fixed = patch_value_sets(parsed)
     compiled = asn1tools.compile_dict(parsed, "uper", numeric_enums=numeric_enums)

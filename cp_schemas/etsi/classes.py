@@ -18,21 +18,34 @@ from typing import Any
 
 from ..models import ObjectClass as C
 
-VEHICLE_SUBCLASS = {C.UNKNOWN, C.PASSENGER_CAR, C.BUS, C.LIGHT_TRUCK, C.HEAVY_TRUCK, C.TRAILER,
-                    C.SPECIAL_VEHICLE, C.TRAM, C.AGRICULTURAL}
+VEHICLE_SUBCLASS = {
+    C.UNKNOWN,
+    C.PASSENGER_CAR,
+    C.BUS,
+    C.LIGHT_TRUCK,
+    C.HEAVY_TRUCK,
+    C.TRAILER,
+    C.SPECIAL_VEHICLE,
+    C.TRAM,
+    C.AGRICULTURAL,
+}
 
 # project class -> (vruSubClass alternative, sub-profile number)
 VRU_FORMS: dict[C, tuple[str, int]] = {
-    C.PEDESTRIAN: ("pedestrian", 0),            # VruSubProfilePedestrian unavailable
+    C.PEDESTRIAN: ("pedestrian", 0),  # VruSubProfilePedestrian unavailable
     C.CYCLIST: ("bicyclistAndLightVruVehicle", 1),  # bicyclist
     C.LIGHT_VRU_VEHICLE: ("bicyclistAndLightVruVehicle", 0),  # unavailable
-    C.MOPED: ("motorcyclist", 1),               # moped
-    C.MOTORCYCLE: ("motorcyclist", 2),          # motorcycle
-    C.ANIMAL: ("animal", 0),                    # VruSubProfileAnimal unavailable
+    C.MOPED: ("motorcyclist", 1),  # moped
+    C.MOTORCYCLE: ("motorcyclist", 2),  # motorcycle
+    C.ANIMAL: ("animal", 0),  # VruSubProfileAnimal unavailable
 }
 _VRU_BACK = {v: k for k, v in VRU_FORMS.items()}
-_VRU_PROFILE_DEFAULT = {"pedestrian": C.PEDESTRIAN, "bicyclistAndLightVruVehicle": C.CYCLIST,
-                        "motorcyclist": C.MOTORCYCLE, "animal": C.ANIMAL}
+_VRU_PROFILE_DEFAULT = {
+    "pedestrian": C.PEDESTRIAN,
+    "bicyclistAndLightVruVehicle": C.CYCLIST,
+    "motorcyclist": C.MOTORCYCLE,
+    "animal": C.ANIMAL,
+}
 OTHER_BASE = 256
 
 

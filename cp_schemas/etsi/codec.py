@@ -26,9 +26,13 @@ MAX_SEGMENTS = 8  # MessageSegmentationInfo: totalMsgNo is CardinalNumber3b (1..
 PROTOCOL_VERSION = 2  # ItsPduHeader.protocolVersion the CPM V2.1.1 header constraint fixes
 MESSAGE_ID_CPM = 14
 
-_TYPES = {cv.CONTAINER_VEHICLE: "OriginatingVehicleContainer", cv.CONTAINER_RSU: "OriginatingRsuContainer",
-          cv.CONTAINER_SENSORS: "SensorInformationContainer", cv.CONTAINER_REGIONS: "PerceptionRegionContainer",
-          cv.CONTAINER_OBJECTS: "PerceivedObjectContainer"}
+_TYPES = {
+    cv.CONTAINER_VEHICLE: "OriginatingVehicleContainer",
+    cv.CONTAINER_RSU: "OriginatingRsuContainer",
+    cv.CONTAINER_SENSORS: "SensorInformationContainer",
+    cv.CONTAINER_REGIONS: "PerceptionRegionContainer",
+    cv.CONTAINER_OBJECTS: "PerceivedObjectContainer",
+}
 
 
 class EtsiRejected(RejectedInput, ValueError):
@@ -66,19 +70,30 @@ class EtsiCodec:
         self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
 
     # -- encode ------------------------------------------------------------------------
-    def _message(self, cpm: models.CPM, ref: cv.Reference, containers: list[tuple[int, Any]],
-                 segment: tuple[int, int] | None) -> bytes:
+    def _message(
+        self, cpm: models.CPM, ref: cv.Reference, containers: list[tuple[int, Any]], segment: tuple[int, int] | None
+    ) -> bytes:
         mgmt = cv.management(cpm, self.ctx, ref)
         if segment is not None:
             mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
         # values are typed and in range by construction (units.q_*): asn1tools checks are skipped here;
         # every decoder checks constraints (the tests decode all we send with checks on)
-        wrapped = [{"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value, check_types=False)}
-                   for cid, value in containers]
-        data: bytes = self._c.encode("CollectivePerceptionMessage", {
-            "header": {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM,
-                       "stationId": cpm.header.station_id},
-            "payload": {"managementContainer": mgmt, "cpmContainers": wrapped}}, check_types=False)
+        wrapped = [
+            {"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value, check_types=False)}
+            for cid, value in containers
+        ]
+        data: bytes = self._c.encode(
+            "CollectivePerceptionMessage",
+            {
+                "header": {
+                    "protocolVersion": PROTOCOL_VERSION,
+                    "messageId": MESSAGE_ID_CPM,
+                    "stationId": cpm.header.station_id,
+                },
+                "payload": {"managementContainer": mgmt, "cpmContainers": wrapped},
+            },
+            check_types=False,
+        )
         return data
 
     def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, Any]:
@@ -96,8 +111,9 @@ class EtsiCodec:
         containers.append((cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs))))
         return self._message(cpm, ref, containers, None)
 
-    def encode_segments(self, cpm: models.CPM, max_segments: int = MAX_SEGMENTS
-                        ) -> tuple[list[bytes], list[models.PerceivedObject]]:
+    def encode_segments(
+        self, cpm: models.CPM, max_segments: int = MAX_SEGMENTS
+    ) -> tuple[list[bytes], list[models.PerceivedObject]]:
         """UPER datagrams, each <= ``max_bytes``, and the objects that did not fit (deferred).
 
         Objects go in the CPM's order (the caller orders them by inclusion priority); when one
@@ -119,15 +135,16 @@ class EtsiCodec:
         i = 0
         while i < len(objs) and len(groups) < max_segments:
             head = [station, *sensors] if not groups else [station]
-            base = len(self._message(cpm, ref, [*head, (cv.CONTAINER_OBJECTS, cv.object_container([], 0))],
-                                     (1, 1))) + 6  # + length determinants and padding
+            base = (
+                len(self._message(cpm, ref, [*head, (cv.CONTAINER_OBJECTS, cv.object_container([], 0))], (1, 1))) + 6
+            )  # + length determinants and padding
             take, used = 0, base
             while i + take < len(objs) and used + sizes[i + take] <= self.max_bytes:
                 used += sizes[i + take]
                 take += 1
             if take == 0:
                 break
-            groups.append(objs[i:i + take])
+            groups.append(objs[i : i + take])
             i += take
         out = []
         for k, g in enumerate(groups):
@@ -147,8 +164,11 @@ class EtsiCodec:
         if len(data) >= 6:  # ItsPduHeader: 8 + 8 + 32 bits, the same for every ITS message
             version, message_id = data[0], data[1]
             if message_id != MESSAGE_ID_CPM or version != PROTOCOL_VERSION:
-                raise EtsiRejected("not_cpm_v2", f"messageId {message_id}, protocolVersion {version} "
-                                                 f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})")
+                raise EtsiRejected(
+                    "not_cpm_v2",
+                    f"messageId {message_id}, protocolVersion {version} "
+                    f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})",
+                )
         try:
             msg = self._c.decode("CollectivePerceptionMessage", data, check_constraints=True)
             h = msg["header"]
@@ -164,13 +184,24 @@ class EtsiCodec:
         except Exception as e:
             raise EtsiRejected("malformed_uper", f"{type(e).__name__}: {str(e)[:200]}") from None
         seg = msg["payload"]["managementContainer"].get("segmentationInfo")
-        return DecodedCpm(h["stationId"], msg["payload"]["managementContainer"], containers,
-                          (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None)
+        return DecodedCpm(
+            h["stationId"],
+            msg["payload"]["managementContainer"],
+            containers,
+            (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None,
+        )
 
-    def to_cpm(self, d: DecodedCpm, *, seq: int, source: models.SourceKind = models.SourceKind.REAL,
-               extra_objects: list[cv.Value] | None = None) -> tuple[models.CPM, dict[str, int]]:
+    def to_cpm(
+        self,
+        d: DecodedCpm,
+        *,
+        seq: int,
+        source: models.SourceKind = models.SourceKind.REAL,
+        extra_objects: list[cv.Value] | None = None,
+    ) -> tuple[models.CPM, dict[str, int]]:
         """The project CPM for a decoded ETSI CPM, and the objects dropped by reason."""
         from . import units
+
         try:
             ref = cv.reference_back(self.ctx, d.management)
             t_ns = units.utc_ns(d.reference_time) - self.ctx.utc_offset_ns
@@ -182,16 +213,19 @@ class EtsiCodec:
         vx, vy, yaw_rate = self.motion.update(d.station_id, t_ns, ego["x"], ego["y"], ego["yaw"])
         raw = list((d.containers.get(cv.CONTAINER_OBJECTS) or {}).get("perceivedObjects", [])) + (extra_objects or [])
         objects, dropped = cv.objects_back(raw, self.ctx, ref, self._vehicle_set)
-        station_type = (models.StationType.ROAD_SIDE_UNIT if cv.CONTAINER_RSU in d.containers
-                        else models.StationType.PASSENGER_CAR)
+        station_type = (
+            models.StationType.ROAD_SIDE_UNIT if cv.CONTAINER_RSU in d.containers else models.StationType.PASSENGER_CAR
+        )
         try:
             cpm = models.CPM(
-                header=models.Header(station_id=d.station_id, station_type=station_type,
-                                     generation_time_ns=t_ns, seq=seq % 2**32),
+                header=models.Header(
+                    station_id=d.station_id, station_type=station_type, generation_time_ns=t_ns, seq=seq % 2**32
+                ),
                 source=source,
                 originating_vehicle=models.OriginatingVehicle(vx=vx, vy=vy, yaw_rate=yaw_rate, **ego),
                 sensors=cv.sensors_back(d.containers.get(cv.CONTAINER_SENSORS) or []),
-                objects=objects[:models.MAX_OBJECTS])
+                objects=objects[: models.MAX_OBJECTS],
+            )
         except ValueError as e:
             raise EtsiRejected("out_of_contract", str(e).splitlines()[0][:200]) from None
         return cpm, dropped

@@ -27,8 +27,17 @@ from . import units as u
 
 CONTAINER_VEHICLE, CONTAINER_RSU, CONTAINER_SENSORS, CONTAINER_REGIONS, CONTAINER_OBJECTS = 1, 2, 3, 4, 5
 SENSOR_TYPES = {"other": 0, "radar": 1, "lidar": 2, "camera": 3, "fusion": 12}
-_SENSOR_BACK = {0: "other", 1: "radar", 2: "lidar", 3: "camera", 4: "camera", 5: "camera", 9: "camera",
-                12: "fusion", 13: "fusion"}
+_SENSOR_BACK = {
+    0: "other",
+    1: "radar",
+    2: "lidar",
+    3: "camera",
+    4: "camera",
+    5: "camera",
+    9: "camera",
+    12: "fusion",
+    13: "fusion",
+}
 _UNAVAILABLE_ALT = 800001
 Value = dict[str, Any]
 """An asn1tools value of a SEQUENCE (CHOICE values are ``(alternative, value)`` tuples)."""
@@ -110,9 +119,11 @@ def _ellipse(ov: models.OriginatingVehicle) -> Value:
     a, b = (ov.x_std, ov.y_std) if major_x else (ov.y_std, ov.x_std)
     if a <= 0.0:
         return {"semiMajorConfidence": 4095, "semiMinorConfidence": 4095, "semiMajorOrientation": 3601}
-    return {"semiMajorConfidence": _AXIS.code(a),
-            "semiMinorConfidence": _AXIS.code(b if b > 0 else a),
-            "semiMajorOrientation": 900 if major_x else 0}
+    return {
+        "semiMajorConfidence": _AXIS.code(a),
+        "semiMinorConfidence": _AXIS.code(b if b > 0 else a),
+        "semiMajorOrientation": 900 if major_x else 0,
+    }
 
 
 def _ellipse_back(e: Value) -> tuple[float, float]:
@@ -129,7 +140,9 @@ def management(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> Value:
     return {
         "referenceTime": u.its_timestamp(cpm.header.generation_time_ns + ctx.utc_offset_ns),
         "referencePosition": {
-            "latitude": ref.lat7, "longitude": ref.lon7, "positionConfidenceEllipse": _ellipse(ov),
+            "latitude": ref.lat7,
+            "longitude": ref.lon7,
+            "positionConfidenceEllipse": _ellipse(ov),
             "altitude": {"altitudeValue": ref.alt_cm, "altitudeConfidence": 15},
         },
     }
@@ -145,18 +158,32 @@ def vehicle_container(cpm: models.CPM, ctx: GeoContext, ref: Reference) -> Value
 def sensor_container(sensors: list[models.SensorInfo]) -> list[Value]:
     out = []
     for s in sensors:
-        ref_point = {"xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensor mount_x"),
-                     "yCoordinate": u.q_int(s.mount_y, 0.01, -32767, 32766, "sensor mount_y")}
+        ref_point = {
+            "xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensor mount_x"),
+            "yCoordinate": u.q_int(s.mount_y, 0.01, -32767, 32766, "sensor mount_y"),
+        }
         rng = u.q_int(s.range_m, 0.1, 0, 4095, "sensor range_m")
         if s.fov_deg >= 360.0 - 0.05:
             shape = ("circular", {"shapeReferencePoint": ref_point, "radius": rng})
         else:
             half = math.radians(s.fov_deg) / 2.0
-            shape = ("radial", {"shapeReferencePoint": ref_point, "range": rng,
-                                "horizontalOpeningAngleStart": u.q_angle(s.mount_yaw - half),
-                                "horizontalOpeningAngleEnd": u.q_angle(s.mount_yaw + half)})
-        out.append({"sensorId": s.sensor_id, "sensorType": SENSOR_TYPES[s.sensor_type],
-                    "perceptionRegionShape": shape, "shadowingApplies": True})
+            shape = (
+                "radial",
+                {
+                    "shapeReferencePoint": ref_point,
+                    "range": rng,
+                    "horizontalOpeningAngleStart": u.q_angle(s.mount_yaw - half),
+                    "horizontalOpeningAngleEnd": u.q_angle(s.mount_yaw + half),
+                },
+            )
+        out.append(
+            {
+                "sensorId": s.sensor_id,
+                "sensorType": SENSOR_TYPES[s.sensor_type],
+                "perceptionRegionShape": shape,
+                "shadowingApplies": True,
+            }
+        )
     return out
 
 
@@ -173,19 +200,28 @@ def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, re
     yaw = (np.rint(np.degrees(np.arctan2(cn, ce)) * 10.0).astype(int)) % 3600
     out = []
     for k, o in enumerate(objects):
-        out.append({
-            "objectId": o.object_id,
-            "measurementDeltaTime": o.measurement_age_ms,
-            "position": {"xCoordinate": {"value": int(pos[0, k]), "confidence": _POS.code(o.x_std)},
-                         "yCoordinate": {"value": int(pos[1, k]), "confidence": _POS.code(o.y_std)}},
-            "velocity": ("cartesianVelocity", {"xVelocity": {"value": int(vel[0, k]), "confidence": 127},
-                                               "yVelocity": {"value": int(vel[1, k]), "confidence": 127}}),
-            "angles": {"zAngle": {"value": int(yaw[k]), "confidence": 127}},
-            "objectDimensionY": {"value": u.q_dimension(o.width), "confidence": 32},
-            "objectDimensionX": {"value": u.q_dimension(o.length), "confidence": 32},
-            "objectPerceptionQuality": int(round(o.existence_confidence * 15)),
-            "classification": [{"objectClass": classes.to_etsi(o.classification), "confidence": 101}],
-        })
+        out.append(
+            {
+                "objectId": o.object_id,
+                "measurementDeltaTime": o.measurement_age_ms,
+                "position": {
+                    "xCoordinate": {"value": int(pos[0, k]), "confidence": _POS.code(o.x_std)},
+                    "yCoordinate": {"value": int(pos[1, k]), "confidence": _POS.code(o.y_std)},
+                },
+                "velocity": (
+                    "cartesianVelocity",
+                    {
+                        "xVelocity": {"value": int(vel[0, k]), "confidence": 127},
+                        "yVelocity": {"value": int(vel[1, k]), "confidence": 127},
+                    },
+                ),
+                "angles": {"zAngle": {"value": int(yaw[k]), "confidence": 127}},
+                "objectDimensionY": {"value": u.q_dimension(o.width), "confidence": 32},
+                "objectDimensionX": {"value": u.q_dimension(o.length), "confidence": 32},
+                "objectPerceptionQuality": int(round(o.existence_confidence * 15)),
+                "classification": [{"objectClass": classes.to_etsi(o.classification), "confidence": 101}],
+            }
+        )
     return out
 
 
@@ -252,8 +288,12 @@ def sensors_back(items: list[Value]) -> list[models.SensorInfo]:
         if kind not in ("radial", "circular"):
             continue  # other shapes (polygons, ellipses) have no FoV/range form in the project
         rp = shape.get("shapeReferencePoint", {"xCoordinate": 0, "yCoordinate": 0})
-        common = dict(sensor_id=s["sensorId"], sensor_type=_SENSOR_BACK.get(s["sensorType"], "other"),
-                      mount_x=rp["xCoordinate"] / 100.0, mount_y=rp["yCoordinate"] / 100.0)
+        common = dict(
+            sensor_id=s["sensorId"],
+            sensor_type=_SENSOR_BACK.get(s["sensorType"], "other"),
+            mount_x=rp["xCoordinate"] / 100.0,
+            mount_y=rp["yCoordinate"] / 100.0,
+        )
         if kind == "circular":
             rng = shape["radius"] / 10.0
             if rng > 0:
@@ -264,8 +304,11 @@ def sensors_back(items: list[Value]) -> list[models.SensorInfo]:
         rng = shape["range"] / 10.0
         if rng > 0 and a0 < 3600 and a1 < 3600:
             yaw = math.radians(((a0 + width / 2.0) % 3600) / 10.0)
-            out.append(models.SensorInfo(fov_deg=width / 10.0, range_m=rng,
-                                         mount_yaw=yaw - 2 * math.pi if yaw > math.pi else yaw, **common))
+            out.append(
+                models.SensorInfo(
+                    fov_deg=width / 10.0, range_m=rng, mount_yaw=yaw - 2 * math.pi if yaw > math.pi else yaw, **common
+                )
+            )
     return out
 
 
@@ -284,15 +327,19 @@ def _velocity_local(p: Value) -> tuple[float, float]:
         ve, vn = vel["xVelocity"]["value"], vel["yVelocity"]["value"]
         if 16383 not in (ve, vn):
             return ve / 100.0, vn / 100.0
-    elif kind == "polarVelocity" and vel["velocityMagnitude"]["speedValue"] < 16382 \
-            and vel["velocityDirection"]["value"] < 3600:
+    elif (
+        kind == "polarVelocity"
+        and vel["velocityMagnitude"]["speedValue"] < 16382
+        and vel["velocityDirection"]["value"] < 3600
+    ):
         s, d = vel["velocityMagnitude"]["speedValue"] / 100.0, math.radians(vel["velocityDirection"]["value"] / 10.0)
         return s * math.cos(d), s * math.sin(d)
     return 0.0, 0.0
 
 
-def objects_back(raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
-                 ) -> tuple[list[models.PerceivedObject], dict[str, int]]:
+def objects_back(
+    raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
+) -> tuple[list[models.PerceivedObject], dict[str, int]]:
     """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
     dropped: dict[str, int] = {}
     keep = []
@@ -304,8 +351,17 @@ def objects_back(raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set:
         keep.append(p)
     if not keep:
         return [], dropped
-    a = np.array([(p["position"]["xCoordinate"]["value"] / 100.0, p["position"]["yCoordinate"]["value"] / 100.0,
-                   *_velocity_local(p), p.get("angles", {}).get("zAngle", {"value": 3601})["value"]) for p in keep])
+    a = np.array(
+        [
+            (
+                p["position"]["xCoordinate"]["value"] / 100.0,
+                p["position"]["yCoordinate"]["value"] / 100.0,
+                *_velocity_local(p),
+                p.get("angles", {}).get("zAngle", {"value": 3601})["value"],
+            )
+            for p in keep
+        ]
+    )
     x, y = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 0], a[:, 1])
     vx, vy = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 2], a[:, 3])
     known = a[:, 4] < 3600
@@ -317,15 +373,23 @@ def objects_back(raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set:
     for k, p in enumerate(keep):
         pos = p["position"]
         try:
-            out.append(models.PerceivedObject(
-                object_id=p.get("objectId", 0), x=ref.x + float(x[k]), y=ref.y + float(y[k]),
-                vx=float(vx[k]), vy=float(vy[k]), yaw=float(yaw[k]),
-                length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
-                width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
-                x_std=_POS.std(pos["xCoordinate"]["confidence"]),
-                y_std=_POS.std(pos["yCoordinate"]["confidence"]),
-                existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
-                classification=_class_back(p, vehicle_set), measurement_age_ms=p["measurementDeltaTime"]))
+            out.append(
+                models.PerceivedObject(
+                    object_id=p.get("objectId", 0),
+                    x=ref.x + float(x[k]),
+                    y=ref.y + float(y[k]),
+                    vx=float(vx[k]),
+                    vy=float(vy[k]),
+                    yaw=float(yaw[k]),
+                    length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
+                    width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
+                    x_std=_POS.std(pos["xCoordinate"]["confidence"]),
+                    y_std=_POS.std(pos["yCoordinate"]["confidence"]),
+                    existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
+                    classification=_class_back(p, vehicle_set),
+                    measurement_age_ms=p["measurementDeltaTime"],
+                )
+            )
         except ValueError as e:
             reason = "value_set" if "value set" in str(e) else "out_of_contract"
             dropped[reason] = dropped.get(reason, 0) + 1

@@ -32,8 +32,9 @@ def parse_tile(text: str) -> Tile:
 def _cells(value: float, resolution: float, what: str) -> int:
     n = round(value / resolution)
     if abs(n * resolution - value) > 1e-9 * max(1.0, abs(value)):
-        raise ValueError(f"{what} {value:g} m is not a whole number of {resolution:g} m cells "
-                         "(tiles must share one cell lattice)")
+        raise ValueError(
+            f"{what} {value:g} m is not a whole number of {resolution:g} m cells (tiles must share one cell lattice)"
+        )
     return n
 
 
@@ -42,16 +43,18 @@ def tile_grid_spec(tile: Tile, overlap_m: float, resolution: float) -> GridSpec:
     xmin, ymin, xmax, ymax = tile
     c0, r0 = _cells(xmin - overlap_m, resolution, "tile edge"), _cells(ymin - overlap_m, resolution, "tile edge")
     c1, r1 = _cells(xmax + overlap_m, resolution, "tile edge"), _cells(ymax + overlap_m, resolution, "tile edge")
-    return GridSpec(origin_x=c0 * resolution, origin_y=r0 * resolution, resolution=resolution,
-                    width=c1 - c0, height=r1 - r0)
+    return GridSpec(
+        origin_x=c0 * resolution, origin_y=r0 * resolution, resolution=resolution, width=c1 - c0, height=r1 - r0
+    )
 
 
 def split(extent: Tile, nx: int, ny: int) -> list[Tile]:
     """``extent`` cut into ``nx`` × ``ny`` equal tiles, row by row from (xmin, ymin)."""
     xmin, ymin, xmax, ymax = extent
     dx, dy = (xmax - xmin) / nx, (ymax - ymin) / ny
-    return [(xmin + i * dx, ymin + j * dy, xmin + (i + 1) * dx, ymin + (j + 1) * dy)
-            for j in range(ny) for i in range(nx)]
+    return [
+        (xmin + i * dx, ymin + j * dy, xmin + (i + 1) * dx, ymin + (j + 1) * dy) for j in range(ny) for i in range(nx)
+    ]
 
 
 def zones_near(tile: Tile, margin_m: float, zone_m: float) -> list[tuple[int, int]]:
@@ -69,7 +72,9 @@ def cpm_keyexprs(scenario: str, tile: Tile | None, overlap_m: float, zone_m: flo
     lost to a sharded server."""
     if tile is None or zone_m <= 0:
         return [keys.all_of(scenario, "cpm")]
-    return [keys.cpm_plain_all(scenario)] + [keys.cpms_in_zone(scenario, z) for z in zones_near(tile, overlap_m, zone_m)]
+    return [keys.cpm_plain_all(scenario)] + [
+        keys.cpms_in_zone(scenario, z) for z in zones_near(tile, overlap_m, zone_m)
+    ]
 
 
 def owned_cells(spec: GridSpec, tile: Tile) -> tuple[slice, slice]:
@@ -93,8 +98,16 @@ def stitch(parts: list[tuple[GridSpec, Tile | None, np.ndarray]]) -> tuple[GridS
     owned = [(spec, tile if tile is not None else spec.extent, a) for spec, tile, a in parts]
     if any(abs(spec.resolution - res) > 1e-12 for spec, _t, _a in owned):
         raise ValueError("grids of different resolutions cannot be stitched")
-    canvas_spec = tile_grid_spec((min(t[0] for _s, t, _a in owned), min(t[1] for _s, t, _a in owned),
-                                  max(t[2] for _s, t, _a in owned), max(t[3] for _s, t, _a in owned)), 0.0, res)
+    canvas_spec = tile_grid_spec(
+        (
+            min(t[0] for _s, t, _a in owned),
+            min(t[1] for _s, t, _a in owned),
+            max(t[2] for _s, t, _a in owned),
+            max(t[3] for _s, t, _a in owned),
+        ),
+        0.0,
+        res,
+    )
     canvas = np.full(canvas_spec.shape, np.nan, dtype=np.float32)
     for spec, tile, a in owned:
         rows, cols = owned_cells(spec, tile)

@@ -28,6 +28,7 @@ class HarnessLike(Protocol):
     keep: bool
     work: Path
 
+
 DEPLOY = Path(__file__).resolve().parent.parent
 
 
@@ -70,12 +71,18 @@ def log(msg: str) -> None:
     print(f"[harness {time.monotonic() - T0:7.1f}s] {msg}", file=sys.stderr, flush=True)
 
 
-def run(cmd: list[str], *, check: bool = True, timeout: float | None = 600, env: dict | None = None,
-        quiet: bool = False, cwd: Path | None = None) -> subprocess.CompletedProcess:
+def run(
+    cmd: list[str],
+    *,
+    check: bool = True,
+    timeout: float | None = 600,
+    env: dict | None = None,
+    quiet: bool = False,
+    cwd: Path | None = None,
+) -> subprocess.CompletedProcess:
     if not quiet:
         log("$ " + " ".join(cmd))
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd,
-                       env={**os.environ, **(env or {})})
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd, env={**os.environ, **(env or {})})
     if check and p.returncode != 0:
         raise Fail(f"command failed ({p.returncode}): {' '.join(cmd)}\n{p.stdout[-2000:]}{p.stderr[-3000:]}")
     return p
@@ -140,13 +147,21 @@ def read_mcap(path: Path, after_ns: int | None = None) -> dict[str, dict]:
     """Topic -> {count, first_ns, last_ns, schema, after} of a recorder file (after: messages
     logged after after_ns); Fail if unreadable."""
     from mcap.reader import make_reader
+
     topics: dict[str, dict] = {}
     try:
         with open(path, "rb") as f:
             for schema, channel, message in make_reader(f).iter_messages():
-                t = topics.setdefault(channel.topic, {"count": 0, "first_ns": message.log_time,
-                                                      "last_ns": message.log_time,
-                                                      "schema": schema.name if schema else "", "after": 0})
+                t = topics.setdefault(
+                    channel.topic,
+                    {
+                        "count": 0,
+                        "first_ns": message.log_time,
+                        "last_ns": message.log_time,
+                        "schema": schema.name if schema else "",
+                        "after": 0,
+                    },
+                )
                 t["count"] += 1
                 if after_ns is not None and message.log_time > after_ns:
                     t["after"] += 1
@@ -163,7 +178,7 @@ def median(xs: list[float]) -> float:
 @dataclass
 class Result:
     name: str
-    status: str          # PASS FAIL PENDING SKIP
+    status: str  # PASS FAIL PENDING SKIP
     seconds: float
     detail: str = ""
 
@@ -174,4 +189,3 @@ class Scenario:
     fn: Callable[[Any], str]  # called with the Harness
     needs: list[str]
     about: str
-

@@ -69,7 +69,7 @@ class Harness:
         self.compose = compose_base()
         self.image = ""
         self.build_times: list[tuple[str, float, str]] = []
-        self.ready: dict[str, str] = {}   # entry point -> "" if importable else why not
+        self.ready: dict[str, str] = {}  # entry point -> "" if importable else why not
         self.work = Path(tempfile.mkdtemp(prefix=f"cph-{RUN_ID}-", dir=str(CACHE)))
 
     # -- build ---------------------------------------------------------------------------------
@@ -96,9 +96,14 @@ class Harness:
         if not wh or not pw:
             raise Fail("wheelhouse or project wheel missing after build-base")
         h = hashlib.sha256()
-        for part in ((DEPLOY / "Dockerfile").read_bytes(), base.encode(),
-                     (CACHE / "wheelhouse.stamp").read_bytes(), "\n".join(p.name for p in wh).encode(),
-                     (CACHE / "project-wheel" / ".source-hash").read_bytes(), self.scenarios_hash().encode()):
+        for part in (
+            (DEPLOY / "Dockerfile").read_bytes(),
+            base.encode(),
+            (CACHE / "wheelhouse.stamp").read_bytes(),
+            "\n".join(p.name for p in wh).encode(),
+            (CACHE / "project-wheel" / ".source-hash").read_bytes(),
+            self.scenarios_hash().encode(),
+        ):
             h.update(part)
         tag = f"cp-hybrid:h-{h.hexdigest()[:12]}"
         if not self.args.rebuild and run(["docker", "image", "inspect", tag], check=False, quiet=True).returncode == 0:
@@ -115,7 +120,7 @@ class Harness:
         shutil.copy2(DEPLOY / "Dockerfile", ctx / "deploy" / "Dockerfile")
         shutil.copytree(DEPLOY / "no-wheelhouse", ctx / "deploy" / "no-wheelhouse")
         ign = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
-        shutil.copy2(ROOT / "pyproject.toml", ctx / "pyproject.toml")   # the dependency list
+        shutil.copy2(ROOT / "pyproject.toml", ctx / "pyproject.toml")  # the dependency list
         (ctx / "README.md").write_text("installed from the project wheel\n")
         # The project arrives as its wheel: the source COPY steps get empty folders that never
         # change, so only the wheel's COPY and RUN are redone when the sources change.
@@ -125,17 +130,40 @@ class Harness:
             shutil.copytree(ROOT / "scenarios", ctx / "scenarios", ignore=ign)
         else:
             (ctx / "scenarios").mkdir()
-        wheel_id = hashlib.sha256((CACHE / "wheelhouse.stamp").read_bytes()
-                                  + "\n".join(p.name for p in wh).encode()).hexdigest()[:16]
+        wheel_id = hashlib.sha256(
+            (CACHE / "wheelhouse.stamp").read_bytes() + "\n".join(p.name for p in wh).encode()
+        ).hexdigest()[:16]
         # A port that stays the same for the same wheelhouse keeps the URL build arg, and so the
         # dependency layer's cache key, stable between runs.
         with WheelServer(CACHE / "wheelhouse", 20000 + int(wheel_id[:8], 16) % 20000) as url:
             log(f"docker build -> {tag} (base {base}, wheels {url})")
-            p = run(["docker", "build", "--network", "host", "--label", f"{LABEL}=1",
-                     "-t", tag, "-t", "cp-hybrid:harness", "-f", str(ctx / "deploy" / "Dockerfile"),
-                     "--build-arg", f"BASE_IMAGE={base}", "--build-arg", f"WHEELHOUSE_URL={url}",
-                     "--build-arg", f"WHEELHOUSE_ID={wheel_id}", "--build-arg", "PROJECT_WHEEL=project-wheel",
-                     str(ctx)], check=False, timeout=1800)
+            p = run(
+                [
+                    "docker",
+                    "build",
+                    "--network",
+                    "host",
+                    "--label",
+                    f"{LABEL}=1",
+                    "-t",
+                    tag,
+                    "-t",
+                    "cp-hybrid:harness",
+                    "-f",
+                    str(ctx / "deploy" / "Dockerfile"),
+                    "--build-arg",
+                    f"BASE_IMAGE={base}",
+                    "--build-arg",
+                    f"WHEELHOUSE_URL={url}",
+                    "--build-arg",
+                    f"WHEELHOUSE_ID={wheel_id}",
+                    "--build-arg",
+                    "PROJECT_WHEEL=project-wheel",
+                    str(ctx),
+                ],
+                check=False,
+                timeout=1800,
+            )
         (CACHE / "image-build.log").write_text(p.stdout + p.stderr)
         shutil.rmtree(ctx, ignore_errors=True)
         if p.returncode != 0:
@@ -146,11 +174,21 @@ class Harness:
     @staticmethod
     def prune_images(keep: str, n_keep: int = 2) -> None:
         """Old harness images (cp-hybrid:h-*) beyond the newest few go; layers they share stay."""
-        r = run(["docker", "images", "--filter", f"label={LABEL}=1", "--format", "{{.Repository}}:{{.Tag}}\t{{.CreatedAt}}"],
-                check=False, quiet=True)
+        r = run(
+            [
+                "docker",
+                "images",
+                "--filter",
+                f"label={LABEL}=1",
+                "--format",
+                "{{.Repository}}:{{.Tag}}\t{{.CreatedAt}}",
+            ],
+            check=False,
+            quiet=True,
+        )
         tags = [line.split("\t") for line in r.stdout.splitlines() if line.startswith("cp-hybrid:h-")]
         tags.sort(key=lambda x: x[1], reverse=True)
-        old = [t for t, _ in tags if t != keep][n_keep - 1:]
+        old = [t for t, _ in tags if t != keep][n_keep - 1 :]
         if old:
             run(["docker", "rmi", *old], check=False, quiet=True)
         run(["docker", "image", "prune", "-f", "--filter", f"label={LABEL}=1"], check=False, quiet=True)
@@ -165,8 +203,24 @@ class Harness:
 
     def docker_run(self, *cmd: str, extra: Iterable[str] = (), timeout: float = 300) -> subprocess.CompletedProcess:
         """A throwaway container of the image, labelled with this run (swept at exit)."""
-        return run(["docker", "run", "--rm", "--label", f"{LABEL}=1", "--label", RUN_LABEL,
-                    "--network", "none", *extra, self.image, *cmd], check=False, timeout=timeout)
+        return run(
+            [
+                "docker",
+                "run",
+                "--rm",
+                "--label",
+                f"{LABEL}=1",
+                "--label",
+                RUN_LABEL,
+                "--network",
+                "none",
+                *extra,
+                self.image,
+                *cmd,
+            ],
+            check=False,
+            timeout=timeout,
+        )
 
     def probe_entry_points(self) -> dict[str, str]:
         """Which console scripts can start in the image (module importable, main present)."""
@@ -178,7 +232,8 @@ class Harness:
             "    if not eps: out[name] = 'no such console script'; continue\n"
             "    try: eps[0].load(); out[name] = ''\n"
             "    except Exception as e: out[name] = f'{type(e).__name__}: {e}'\n"
-            "print(json.dumps(out))\n")
+            "print(json.dumps(out))\n"
+        )
         p = self.docker_run("python", "-c", code)
         try:
             return json.loads(p.stdout.strip().splitlines()[-1])
@@ -221,17 +276,28 @@ class Harness:
         p = Probe(f"tcp/{stack.ip(service, net)}:7447")
         return p
 
-    def wait_grids(self, stack: Stack, probe: Probe, agents: set[int], timeout: float, since: float | None = None,
-                   services: Iterable[str] = ()) -> float:
+    def wait_grids(
+        self,
+        stack: Stack,
+        probe: Probe,
+        agents: set[int],
+        timeout: float,
+        since: float | None = None,
+        services: Iterable[str] = (),
+    ) -> float:
         """Wait until a fused grid whose header lists (at least) these agents arrives."""
         t = time.monotonic() if since is None else since
         try:
-            _, dt = wait_for(f"a fused grid from agents {sorted(agents)}",
-                             lambda: any(agents <= set(a) for a in probe.grids_since(t)), timeout)
+            _, dt = wait_for(
+                f"a fused grid from agents {sorted(agents)}",
+                lambda: any(agents <= set(a) for a in probe.grids_since(t)),
+                timeout,
+            )
         except Fail as e:
             seen = sorted({x for a in probe.grids_since(t) for x in a})
-            raise Fail(f"{e} (grids seen: {len(probe.grids_since(t))}, agents in them: {seen})\n"
-                       + stack.dump_logs(services or ["fusion", "sim", "agent1"])) from e
+            raise Fail(
+                f"{e} (grids seen: {len(probe.grids_since(t))}, agents in them: {seen})\n"
+                + stack.dump_logs(services or ["fusion", "sim", "agent1"])
+            ) from e
         # Seconds from t to the first such grid (by its receive time, not by when we polled).
         return next((x - t for x, a in probe.grid_log if x >= t and agents <= set(a)), dt)
-

@@ -15,17 +15,27 @@ from .stack import ALL, Probe, stop_recorder_and_read, topic_count
 def scn_image_smoke(h: Harness) -> str:
     """The image starts, every entry point answers --help, the native pieces load."""
     checks = {
-        "imports": ["python", "-c", "import libsumo, zenoh, cv2, numpy, mcap, pydantic, sumolib, json5; "
-                    "print('libsumo', libsumo.__file__ is not None, 'zenoh', zenoh.__version__ if hasattr(zenoh,'__version__') else '?')"],
+        "imports": [
+            "python",
+            "-c",
+            "import libsumo, zenoh, cv2, numpy, mcap, pydantic, sumolib, json5; "
+            "print('libsumo', libsumo.__file__ is not None, 'zenoh', zenoh.__version__ if hasattr(zenoh,'__version__') else '?')",
+        ],
         "sumo --version": ["sumo", "--version"],
         "tc (iproute2)": ["tc", "-V"],
         "project": ["python", "-c", "import cp_schemas, cp_agent, cp_fusion_server, sim_bridge"],
-        "scenario files": ["sh", "-c", f"test -d /opt/cp-hybrid/scenarios/{SCENARIO} && ls /opt/cp-hybrid/scenarios/{SCENARIO}"],
+        "scenario files": [
+            "sh",
+            "-c",
+            f"test -d /opt/cp-hybrid/scenarios/{SCENARIO} && ls /opt/cp-hybrid/scenarios/{SCENARIO}",
+        ],
     }
     bad, ok = [], []
     for name, cmd in checks.items():
         p = h.docker_run(*cmd)
-        (ok if p.returncode == 0 else bad).append(name if p.returncode == 0 else f"{name}: {(p.stderr or p.stdout).strip()[-300:]}")
+        (ok if p.returncode == 0 else bad).append(
+            name if p.returncode == 0 else f"{name}: {(p.stderr or p.stdout).strip()[-300:]}"
+        )
     pending = []
     for ep in ENTRY_POINTS:
         if h.ready.get(ep) != "":
@@ -70,16 +80,19 @@ def scn_e2e(h: Harness) -> str:
         missing = [i for i in AGENTS if topic_count(topics, "cpm", i) == 0]
         if missing or topic_count(topics, "grid") == 0:
             raise Fail(f"recording lacks cpm from {missing} or grids; topics: {sorted(topics)[:20]}")
-        return (f"first grid {t_first:.1f} s, all six {t_all:.1f} s; coverage ego-only {median(ego):.3f} -> "
-                f"fused {median(full):.3f}; mcap {sum(t['count'] for t in topics.values())} msgs, "
-                f"{topic_count(topics, 'grid')} grids")
+        return (
+            f"first grid {t_first:.1f} s, all six {t_all:.1f} s; coverage ego-only {median(ego):.3f} -> "
+            f"fused {median(full):.3f}; mcap {sum(t['count'] for t in topics.values())} msgs, "
+            f"{topic_count(topics, 'grid')} grids"
+        )
     finally:
         probe.close()
 
 
 def netem_available(h: Harness) -> bool:
-    p = h.docker_run("tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms",
-                     extra=["--cap-add", "NET_ADMIN"])
+    p = h.docker_run(
+        "tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms", extra=["--cap-add", "NET_ADMIN"]
+    )
     return p.returncode == 0
 
 
@@ -103,6 +116,7 @@ def scn_netem_delay(h: Harness) -> str:
 
         stale0 = max((r.inputs.stale for r in probe.reports_since(0)), default=0)
         before = ages(probe.collect(10))
+
         def set_delay(ms: float) -> None:
             if use_netem:
                 s.exec("agent1", "tc", "qdisc", "replace", "dev", "eth0", "root", "netem", "delay", f"{ms:.0f}ms")
@@ -118,8 +132,10 @@ def scn_netem_delay(h: Harness) -> str:
         rise = after[1] - before[1]
         others = [after[i] - before[i] for i in AGENTS[1:] if i in before and i in after]
         how = "tc netem" if use_netem else "delay forwarder (no sch_netem in this kernel)"
-        detail = (f"{how}: agent1 age {before[1]:.0f} -> {after[1]:.0f} ms (+{rise:.0f}), others "
-                  f"{median(others):+.0f} ms; stale count {stale0} -> {stale1}")
+        detail = (
+            f"{how}: agent1 age {before[1]:.0f} -> {after[1]:.0f} ms (+{rise:.0f}), others "
+            f"{median(others):+.0f} ms; stale count {stale0} -> {stale1}"
+        )
         if not (added - 60 <= rise <= added + 80):
             raise Fail(f"agent1's age rose by {rise:.0f} ms, expected {added:.0f} ms ± 60/80; {detail}")
         if others and abs(median(others)) > 50:
@@ -140,11 +156,15 @@ def scn_netem_delay(h: Harness) -> str:
         set_delay(0)
         t = time.monotonic()
         _, dt_back = wait_for("agent1 back in the fused inputs", lambda: any(1 in a for a in probe.grids_since(t)), 15)
-        detail += (f"; at +{max_age + 300:.0f} ms (> max age {max_age:.0f}) agent1 in {with1}/{len(grids)} "
-                   f"grids (others in {others_in}), stale count {stale2}; back {dt_back:.1f} s after the delay went")
+        detail += (
+            f"; at +{max_age + 300:.0f} ms (> max age {max_age:.0f}) agent1 in {with1}/{len(grids)} "
+            f"grids (others in {others_in}), stale count {stale2}; back {dt_back:.1f} s after the delay went"
+        )
         if with1 > 0.2 * len(grids):
-            detail += (f"\n  agent1 in grid (1) or not (.) over time: {pattern}\n  agent1 age_ms in reports: "
-                       f"{[round(x) for x in ages1][:60]}")
+            detail += (
+                f"\n  agent1 in grid (1) or not (.) over time: {pattern}\n  agent1 age_ms in reports: "
+                f"{[round(x) for x in ages1][:60]}"
+            )
         if not grids or with1 > 0.2 * len(grids) or stale2 <= stale1:
             raise Fail(f"stale CPMs of agent1 were not left out as documented: {detail}")
         return detail
@@ -157,17 +177,18 @@ def scn_agent_loss(h: Harness) -> str:
     s = h.stack("loss")
     s.up(*ALL)
     probe = h.probe(s)
-    bound = 5.0   # stated bound: lease 1 s + a fusion step or two
+    bound = 5.0  # stated bound: lease 1 s + a fusion step or two
 
     def gone(station: int, t: float):
-        return any(station in r.inputs.agents_gone and station not in r.inputs.agents_alive
-                   for r in probe.reports_since(t))
+        return any(
+            station in r.inputs.agents_gone and station not in r.inputs.agents_alive for r in probe.reports_since(t)
+        )
 
     def back(station: int, t: float):
         """Fused again (in a grid's header) and reported alive again, both after t."""
-        return (any(station in set(a) for a in probe.grids_since(t))
-                and any(station in r.inputs.agents_alive and station not in r.inputs.agents_gone
-                        for r in probe.reports_since(t)))
+        return any(station in set(a) for a in probe.grids_since(t)) and any(
+            station in r.inputs.agents_alive and station not in r.inputs.agents_gone for r in probe.reports_since(t)
+        )
 
     try:
         h.wait_grids(s, probe, set(AGENTS), timeout=150)
@@ -223,16 +244,22 @@ def scn_router_restart(h: Harness) -> str:
         topics = stop_recorder_and_read(h, s, after_ns=t_up_wall_ns)
         grids_after = sum(tt["after"] for n, tt in topics.items() if re.search(r"/grid/", n))
         if not grids_after:
-            summary = {n: (tt["count"], tt["after"], round((tt["last_ns"] - t_up_wall_ns) / 1e9, 1))
-                       for n, tt in sorted(topics.items())[:12]}
-            raise Fail("the recording holds no grid after the restart (the recorder did not get data "
-                       f"again?); topic: (count, after restart, last - restart s) {summary}\n"
-                       + s.dump_logs(["recorder", "router"]))
+            summary = {
+                n: (tt["count"], tt["after"], round((tt["last_ns"] - t_up_wall_ns) / 1e9, 1))
+                for n, tt in sorted(topics.items())[:12]
+            }
+            raise Fail(
+                "the recording holds no grid after the restart (the recorder did not get data "
+                f"again?); topic: (count, after restart, last - restart s) {summary}\n"
+                + s.dump_logs(["recorder", "router"])
+            )
         if not gap < bound:
             raise Fail(f"grids stopped for {gap:.1f} s (bound {bound:.0f} s)")
-        return (f"router restart took {t_up - t_down:.1f} s; grids back {dt_any:.1f} s after it was up, "
-                f"from all six agents {dt_all:.1f} s; longest grid gap {gap:.1f} s (bound {bound:.0f} s); "
-                f"recording readable, {topic_count(topics, 'grid')} grids, {grids_after} after the restart")
+        return (
+            f"router restart took {t_up - t_down:.1f} s; grids back {dt_any:.1f} s after it was up, "
+            f"from all six agents {dt_all:.1f} s; longest grid gap {gap:.1f} s (bound {bound:.0f} s); "
+            f"recording readable, {topic_count(topics, 'grid')} grids, {grids_after} after the restart"
+        )
     finally:
         probe.close()
 
@@ -253,8 +280,10 @@ def scn_two_routers(h: Harness) -> str:
         missing = [i for i in AGENTS if topic_count(topics, "cpm", i) == 0]
         if missing:
             raise Fail(f"recorder behind B lacks cpm from agents {missing}")
-        return (f"grids with all six agents behind B after {dt:.1f} s, and back behind A after {dt_a:.1f} s more; "
-                f"recorder behind B saw every agent")
+        return (
+            f"grids with all six agents behind B after {dt:.1f} s, and back behind A after {dt_a:.1f} s more; "
+            f"recorder behind B saw every agent"
+        )
     finally:
         probe_a.close()
         probe_b.close()
@@ -273,8 +302,10 @@ def _secure_files(h: Harness) -> Path:
     for key in certs.glob("*/key.pem"):
         key.chmod(0o644)  # the containers' user must read them (the directory is a throwaway)
     ego = models.OriginatingVehicle(x=LIAR_X, y=0.0)
-    lines = [models.AgentView(station_id=1, time_ns=time.time_ns() + i * 100_000_000, ego=ego).model_dump_json()
-             for i in range(100)]
+    lines = [
+        models.AgentView(station_id=1, time_ns=time.time_ns() + i * 100_000_000, ego=ego).model_dump_json()
+        for i in range(100)
+    ]
     (certs / "liar.ndjson").write_text("\n".join(lines) + "\n")
     return certs
 
@@ -283,8 +314,11 @@ def _liar_fused(path: Path) -> int:
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        return sum(1 for _s, ch, m in make_reader(f).iter_messages()
-                   if ch.topic == f"cp/{SCENARIO}/cpm/1" and f'"x":{LIAR_X}'.encode() in m.data)
+        return sum(
+            1
+            for _s, ch, m in make_reader(f).iter_messages()
+            if ch.topic == f"cp/{SCENARIO}/cpm/1" and f'"x":{LIAR_X}'.encode() in m.data
+        )
 
 
 def scn_secure(h: Harness) -> str:
@@ -313,21 +347,37 @@ def scn_secure(h: Harness) -> str:
         lies = _liar_fused(dest)
         if lies or honest == 0:
             raise Fail(f"cpm/1 in the recording: {honest} messages, {lies} of them the liar's")
-        return (f"all six agents fused after {t_all:.1f} s over mTLS; station 7 (no certificate) never joined; "
-                f"the liar sent {max(sent)} CPMs as station 1, {lies} of the {honest} recorded on cpm/1 are its")
+        return (
+            f"all six agents fused after {t_all:.1f} s over mTLS; station 7 (no certificate) never joined; "
+            f"the liar sent {max(sent)} CPMs as station 1, {lies} of the {honest} recorded on cpm/1 are its"
+        )
     finally:
         probe.close()
 
 
 SCENARIOS: list[Scenario] = [
-    Scenario("image-smoke", scn_image_smoke, [], "image starts; libsumo/zenoh/cv2/numpy/mcap/pydantic, sumo, tc; --help"),
+    Scenario(
+        "image-smoke", scn_image_smoke, [], "image starts; libsumo/zenoh/cv2/numpy/mcap/pydantic, sumo, tc; --help"
+    ),
     Scenario("e2e", scn_e2e, ENTRY_POINTS, "fused grids from every agent, coverage above ego-only, MCAP"),
-    Scenario("netem-delay", scn_netem_delay, ["cp-router", "cp-sim", "cp-agent", "cp-fusion"],
-             "+200 ms on agent1: CPM age at fusion rises by that"),
+    Scenario(
+        "netem-delay",
+        scn_netem_delay,
+        ["cp-router", "cp-sim", "cp-agent", "cp-fusion"],
+        "+200 ms on agent1: CPM age at fusion rises by that",
+    ),
     Scenario("agent-loss", scn_agent_loss, ENTRY_POINTS, "kill one agent, cut another off; noticed, rejoin"),
-    Scenario("router-restart", scn_router_restart, ENTRY_POINTS, "router restarted: clients reconnect, grids resume, MCAP readable"),
+    Scenario(
+        "router-restart",
+        scn_router_restart,
+        ENTRY_POINTS,
+        "router restarted: clients reconnect, grids resume, MCAP readable",
+    ),
     Scenario("two-routers", scn_two_routers, ENTRY_POINTS, "agents behind A, fusion behind B, grids flow"),
-    Scenario("secure", scn_secure, ENTRY_POINTS,
-             "mTLS + access control: honest run fused; no certificate refused; publishing on another's key refused"),
+    Scenario(
+        "secure",
+        scn_secure,
+        ENTRY_POINTS,
+        "mTLS + access control: honest run fused; no certificate refused; publishing on another's key refused",
+    ),
 ]
-

@@ -19,8 +19,7 @@ class Stack:
         self.h = h
         self.project = re.sub(r"[^a-z0-9_-]", "", f"cph{RUN_ID}-{name}".lower())
         self.files = ["compose.yaml", "compose.harness.yaml", *extra_files]
-        self.env = {"CP_IMAGE": h.image, "CP_SCENARIO": SCENARIO,
-                    "COMPOSE_PROJECT_NAME": self.project, **(env or {})}
+        self.env = {"CP_IMAGE": h.image, "CP_SCENARIO": SCENARIO, "COMPOSE_PROJECT_NAME": self.project, **(env or {})}
         self.up_done = False
         CLEANUP.stacks.append(self)
 
@@ -91,13 +90,14 @@ class Probe:
         self.keys = keys
         self.endpoint = endpoint
         # with a locked bus: the recorder's identity, no host-name check (a container's address)
-        self.bus = Bus(BusConfig(mode="client", connect=[endpoint], multicast=False, secure=secure,
-                                 verify_names=secure is None))
+        self.bus = Bus(
+            BusConfig(mode="client", connect=[endpoint], multicast=False, secure=secure, verify_names=secure is None)
+        )
         self.grids = self.bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000)
         self.reports = self.bus.subscribe(keys.all_of(SCENARIO, "reliability"), maxsize=100000)
         self.alive = self.bus.watch_alive(SCENARIO)
-        self.grid_log: list[tuple[float, list[int]]] = []      # (monotonic, header.agents)
-        self.report_log: list[tuple[float, object]] = []       # (monotonic, ReliabilityReport)
+        self.grid_log: list[tuple[float, list[int]]] = []  # (monotonic, header.agents)
+        self.report_log: list[tuple[float, object]] = []  # (monotonic, ReliabilityReport)
         self.presence: list[tuple[float, str, str, bool]] = []  # (monotonic, role, ident, alive)
 
     def pump(self) -> None:
@@ -161,4 +161,3 @@ def topic_count(topics: dict[str, dict], kind: str, ident: object | None = None)
 
 
 ALL = ["router", "sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS]]
-

@@ -9,6 +9,7 @@ in order; the reverse direction is forwarded at once unless --both. Write a numb
 the control file to change the delay (polled every 100 ms); `0` turns it off. Standard library
 only, so it runs in any image with Python 3.
 """
+
 from __future__ import annotations
 
 import argparse

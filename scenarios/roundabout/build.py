@@ -17,6 +17,7 @@ Geometry (network metres, ENU, centre of the roundabout at the origin):
   * corner buildings (chamfered squares 10..90 m from the axes) that block the view across
     the corners, and a central island (radius 14 m) that blocks the view across the ring.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,10 +28,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 NAME = "roundabout"
 
-R = 22.0            # ring radius (lane centre line), m
-ARM = 100.0         # arm length beyond the ring, m
-OUT = R + ARM       # arm end distance from the centre
-ISLAND_R = 14.0     # central island (occluder) radius, m
+R = 22.0  # ring radius (lane centre line), m
+ARM = 100.0  # arm length beyond the ring, m
+OUT = R + ARM  # arm end distance from the centre
+ISLAND_R = 14.0  # central island (occluder) radius, m
 RING_SPEED = 8.33
 ARM_SPEED = 13.89
 
@@ -85,12 +86,15 @@ def edges_xml() -> str:
         ring_ids.append(eid)
         lines.append(
             f'    <edge id="{eid}" from="r{a}" to="r{b}" numLanes="1" speed="{RING_SPEED}" '
-            f'priority="3" shape="{_shape(pts)}"/>')
+            f'priority="3" shape="{_shape(pts)}"/>'
+        )
     for name in ARMS:
-        lines.append(f'    <edge id="{name}_in" from="{name}_o" to="r{name}" numLanes="1" '
-                     f'speed="{ARM_SPEED}" priority="2"/>')
-        lines.append(f'    <edge id="{name}_out" from="r{name}" to="{name}_o" numLanes="1" '
-                     f'speed="{ARM_SPEED}" priority="2"/>')
+        lines.append(
+            f'    <edge id="{name}_in" from="{name}_o" to="r{name}" numLanes="1" speed="{ARM_SPEED}" priority="2"/>'
+        )
+        lines.append(
+            f'    <edge id="{name}_out" from="r{name}" to="{name}_o" numLanes="1" speed="{ARM_SPEED}" priority="2"/>'
+        )
     for a, b in zip(CCW, CCW[1:] + CCW[:1]):
         # outer connectors via the corner node, both directions
         c = f"c{a}{b}"
@@ -137,8 +141,10 @@ def poly_xml() -> str:
     colors = {"building": "0.6,0.4,0.3", "island": "0.2,0.6,0.2"}
     for pid, ptype, pts in buildings():
         closed = pts + [pts[0]]
-        lines.append(f'    <poly id="{pid}" type="{ptype}" color="{colors[ptype]}" fill="1" '
-                     f'layer="-1" shape="{_shape(closed)}"/>')
+        lines.append(
+            f'    <poly id="{pid}" type="{ptype}" color="{colors[ptype]}" fill="1" '
+            f'layer="-1" shape="{_shape(closed)}"/>'
+        )
     lines.append("</additional>")
     return "\n".join(lines) + "\n"
 
@@ -168,12 +174,18 @@ def cv_loop(entry: str, exit_: str) -> list[str]:
 
 def routes_xml() -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
-    lines.append('    <vType id="car" vClass="passenger" length="4.5" width="1.8" accel="2.6" '
-                 'decel="4.5" sigma="0.5" speedDev="0.1" color="0.7,0.7,0.7"/>')
-    lines.append('    <vType id="van" vClass="passenger" length="6.0" width="2.1" accel="2.0" '
-                 'decel="4.5" sigma="0.5" speedDev="0.1" color="0.5,0.5,0.8"/>')
-    lines.append('    <vType id="connected" vClass="passenger" length="4.6" width="1.85" accel="2.6" '
-                 'decel="4.5" sigma="0.3" speedDev="0.05" color="1,0.2,0.2"/>')
+    lines.append(
+        '    <vType id="car" vClass="passenger" length="4.5" width="1.8" accel="2.6" '
+        'decel="4.5" sigma="0.5" speedDev="0.1" color="0.7,0.7,0.7"/>'
+    )
+    lines.append(
+        '    <vType id="van" vClass="passenger" length="6.0" width="2.1" accel="2.0" '
+        'decel="4.5" sigma="0.5" speedDev="0.1" color="0.5,0.5,0.8"/>'
+    )
+    lines.append(
+        '    <vType id="connected" vClass="passenger" length="4.6" width="1.85" accel="2.6" '
+        'decel="4.5" sigma="0.3" speedDev="0.05" color="1,0.2,0.2"/>'
+    )
     lines.append('    <vTypeDistribution id="background" vTypes="car van" probabilities="0.85 0.15"/>')
     for entry in ARMS:
         for exit_ in ARMS:
@@ -193,13 +205,17 @@ def routes_xml() -> str:
             # a right turn from arm X leaves at the next CCW arm... in right-hand traffic the
             # first exit (k=1) is the right turn
             vph = 360.0 * split[k]
-            lines.append(f'    <flow id="f_{entry}{exit_}" type="background" route="bg_{entry}{exit_}" '
-                         f'begin="0" end="3600" period="exp({vph / 3600.0:.5f})" '
-                         f'departLane="best" departSpeed="max"/>')
+            lines.append(
+                f'    <flow id="f_{entry}{exit_}" type="background" route="bg_{entry}{exit_}" '
+                f'begin="0" end="3600" period="exp({vph / 3600.0:.5f})" '
+                f'departLane="best" departSpeed="max"/>'
+            )
     # departures must be sorted: the flows (begin 0) first, then the connected vehicles (0..8 s)
     for cid, _entry, _exit, depart in CONNECTED:
-        lines.append(f'    <vehicle id="{cid}" type="connected" route="loop_{cid}" depart="{depart:.1f}" '
-                     f'departLane="best" departSpeed="max"/>')
+        lines.append(
+            f'    <vehicle id="{cid}" type="connected" route="loop_{cid}" depart="{depart:.1f}" '
+            f'departLane="best" departSpeed="max"/>'
+        )
     lines.append("</routes>")
     return "\n".join(lines) + "\n"
 
@@ -234,6 +250,7 @@ def sumocfg_xml() -> str:
 
 def netconvert_binary() -> str:
     import sumolib
+
     return sumolib.checkBinary("netconvert")
 
 
@@ -247,15 +264,25 @@ def main() -> int:
     }
     for fname, text in files.items():
         (HERE / fname).write_text(text)
-    cmd = [netconvert_binary(),
-           "--node-files", str(HERE / f"{NAME}.nod.xml"),
-           "--edge-files", str(HERE / f"{NAME}.edg.xml"),
-           "--output-file", str(HERE / f"{NAME}.net.xml"),
-           "--no-turnarounds.except-deadend", "true",
-           "--junctions.corner-detail", "5",
-           "--output.street-names", "false",
-           "--offset.disable-normalization", "true",
-           "--no-warnings", "true"]
+    cmd = [
+        netconvert_binary(),
+        "--node-files",
+        str(HERE / f"{NAME}.nod.xml"),
+        "--edge-files",
+        str(HERE / f"{NAME}.edg.xml"),
+        "--output-file",
+        str(HERE / f"{NAME}.net.xml"),
+        "--no-turnarounds.except-deadend",
+        "true",
+        "--junctions.corner-detail",
+        "5",
+        "--output.street-names",
+        "false",
+        "--offset.disable-normalization",
+        "true",
+        "--no-warnings",
+        "true",
+    ]
     subprocess.run(cmd, check=True)
     # drop netconvert's absolute paths / timestamps so regeneration is byte-stable
     net = HERE / f"{NAME}.net.xml"

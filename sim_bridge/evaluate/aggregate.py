@@ -1,5 +1,6 @@
 """Aggregation: each (variant, noise, ego, configuration) evaluation's frames -> time-normalised
 AUCs, and the tables that average them over egos (with the per-ego spread)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,13 @@ def _nanspread(xs) -> float:
     return float(a.std()) if len(a) > 1 else 0.0 if len(a) == 1 else float("nan")
 
 
-def aggregate(evals: list[tuple], results: dict[tuple, np.ndarray], scored_frames: dict[int, np.ndarray],
-              times: np.ndarray, frame_s: float) -> list[dict]:
+def aggregate(
+    evals: list[tuple],
+    results: dict[tuple, np.ndarray],
+    scored_frames: dict[int, np.ndarray],
+    times: np.ndarray,
+    frame_s: float,
+) -> list[dict]:
     """One dict per evaluation: its AUC of every score over the ego's scored frames."""
     per_eval = []
     for v, n, e, c, mem in evals:
@@ -38,9 +44,19 @@ def aggregate(evals: list[tuple], results: dict[tuple, np.ndarray], scored_frame
             for name in SCORES:
                 series[name].append(fm.get(name, float("nan")))
         agg = {name: auc(times[sel], np.array(vals)) for name, vals in series.items()}
-        per_eval.append({"variant": v, "noise": n, "ego": e, "config": c, "members": list(mem),
-                         "presence_s": float(sel.sum() * frame_s), "frames": int(sel.sum()), **agg,
-                         "_series": {"t": times[sel].tolist(), "fov": series["fov"]}})
+        per_eval.append(
+            {
+                "variant": v,
+                "noise": n,
+                "ego": e,
+                "config": c,
+                "members": list(mem),
+                "presence_s": float(sel.sum() * frame_s),
+                "frames": int(sel.sum()),
+                **agg,
+                "_series": {"t": times[sel].tolist(), "fov": series["fov"]},
+            }
+        )
     return per_eval
 
 

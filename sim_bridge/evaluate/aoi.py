@@ -9,6 +9,7 @@ buildings), for any other network its whole boundary unless ``--aoi-radius`` is 
 Static occluders (buildings, island) are removed from it. Cell rule: a cell is in the AOI when
 its centre is (cv2 fixed-point rasterization, the same pixel convention as ``truth.py``).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,8 +29,9 @@ _SHIFT = 4
 class Region:
     """A disc (cx, cy, radius) or, with radius None, a rectangle (xmin, ymin, xmax, ymax)."""
 
-    def __init__(self, cx: float, cy: float, radius: float | None = None,
-                 rect: tuple[float, float, float, float] | None = None) -> None:
+    def __init__(
+        self, cx: float, cy: float, radius: float | None = None, rect: tuple[float, float, float, float] | None = None
+    ) -> None:
         self.cx, self.cy, self.radius, self.rect = float(cx), float(cy), radius, rect
 
     def bbox(self) -> tuple[float, float, float, float]:
@@ -43,7 +45,7 @@ class Region:
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         if self.radius is not None:
-            return (x - self.cx) ** 2 + (y - self.cy) ** 2 <= self.radius ** 2
+            return (x - self.cx) ** 2 + (y - self.cy) ** 2 <= self.radius**2
         x0, y0, x1, y1 = self.bbox()
         return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
 

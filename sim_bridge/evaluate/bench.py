@@ -4,6 +4,7 @@ The same simulation, sensing and task list are fused twice (``--jobs 1``, then `
 the figure is the wall-time ratio of the fusion phase and of the whole evaluation (both
 include the workers' start-up and the transfer of the run state to them).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,10 +28,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="worker processes of the parallel run")
     p.add_argument("--seed", type=int, default=42)
     a = p.parse_args(argv)
-    params = EvalParams(sumocfg=scenario_sumocfg(a.scenario), seed=a.seed, duration_s=a.duration,
-                        noises=tuple(float(x) for x in a.noise.split(",")), region=Region(0.0, 0.0, 60.0),
-                        sensor=SensorConfig(range_m=30.0), sensor_model=(0.904, 0.0056), progress=False,
-                        snapshot=False)
+    params = EvalParams(
+        sumocfg=scenario_sumocfg(a.scenario),
+        seed=a.seed,
+        duration_s=a.duration,
+        noises=tuple(float(x) for x in a.noise.split(",")),
+        region=Region(0.0, 0.0, 60.0),
+        sensor=SensorConfig(range_m=30.0),
+        sensor_model=(0.904, 0.0056),
+        progress=False,
+        snapshot=False,
+    )
     world = simulate(params)
     out = {}
     for jobs in (1, a.jobs):
@@ -39,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         out[jobs] = (time.monotonic() - t0, res["timing_s"]["fuse"], res["fusion_runs"], res["table"])
         print(f"jobs {jobs}: {out[jobs][2]} fusion runs, fusion {out[jobs][1]:.1f} s, evaluation {out[jobs][0]:.1f} s")
     same = json.dumps(out[1][3], sort_keys=True) == json.dumps(out[a.jobs][3], sort_keys=True)
-    print(f"speed-up with {a.jobs} jobs: fusion {out[1][1] / out[a.jobs][1]:.2f}x, evaluation "
-          f"{out[1][0] / out[a.jobs][0]:.2f}x; tables identical: {same}")
+    print(
+        f"speed-up with {a.jobs} jobs: fusion {out[1][1] / out[a.jobs][1]:.2f}x, evaluation "
+        f"{out[1][0] / out[a.jobs][0]:.2f}x; tables identical: {same}"
+    )
     return 0 if same else 1

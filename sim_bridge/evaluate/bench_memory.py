@@ -12,6 +12,7 @@ disc; this row is checked against the goals), and with cp-eval's defaults for ot
 RSS, wall time, time per simulated second, and that time as a ratio to the roundabout's in
 the same command. Goals: peak <= 2 GB, ratio <= 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,8 +39,16 @@ def _net_area_km2(sumocfg: str) -> float:
 
 
 def _one(name: str, flags: list[str], out: Path) -> dict:
-    cmd = [sys.executable, "-m", "sim_bridge.evaluate.cli", *flags, "--out", str(out / name),
-           "--no-plots", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sim_bridge.evaluate.cli",
+        *flags,
+        "--out",
+        str(out / name),
+        "--no-plots",
+        "--no-progress",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"{name}: cp-eval exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
@@ -48,9 +57,20 @@ def _one(name: str, flags: list[str], out: Path) -> dict:
     wall = float(res["timing_s"]["total_with_outputs"])
     cpu = float(res["timing_s"]["cpu"])
     ours = cpu - float(res["timing_s"]["cpu_sumo_step"])
-    return {"cpu_s": cpu, "cpu_per_sim_s": cpu / sim_s, "ours_per_sim_s": ours / sim_s,"name": name, "sumocfg": res["params"]["sumocfg"], "area_km2": _net_area_km2(res["params"]["sumocfg"]),
-            "region": res["params"]["region"], "peak_rss_mb": float(res["peak_rss_mb"]), "wall_s": wall,
-            "sim_s": sim_s, "s_per_sim_s": wall / sim_s, "agents": res.get("agents_per_config", {})}
+    return {
+        "cpu_s": cpu,
+        "cpu_per_sim_s": cpu / sim_s,
+        "ours_per_sim_s": ours / sim_s,
+        "name": name,
+        "sumocfg": res["params"]["sumocfg"],
+        "area_km2": _net_area_km2(res["params"]["sumocfg"]),
+        "region": res["params"]["region"],
+        "peak_rss_mb": float(res["peak_rss_mb"]),
+        "wall_s": wall,
+        "sim_s": sim_s,
+        "s_per_sim_s": wall / sim_s,
+        "agents": res.get("agents_per_config", {}),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,26 +81,37 @@ def main(argv: list[str] | None = None) -> int:
     common: list[str] = ["--quick"] + (["--duration", "12", "--noise", "0"] if args.quick else [])
     out = args.out or Path(tempfile.mkdtemp(prefix="cp-bench-evalmem-"))
     city_flags = common + ["--sumocfg", "gen:city", "--connected", "count:6"]
-    rows = [_one("roundabout", common, out),
-            _one("city", city_flags + ["--range", "30", "--region", "auto:120"], out),
-            _one("city-defaults", city_flags, out)]
+    rows = [
+        _one("roundabout", common, out),
+        _one("city", city_flags + ["--range", "30", "--region", "auto:120"], out),
+        _one("city-defaults", city_flags, out),
+    ]
     base = rows[0]["cpu_per_sim_s"]
     ours0 = rows[0]["ours_per_sim_s"]
-    print("scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "
-          "| time ratio | ratio without SUMO's own step")
+    print(
+        "scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "
+        "| time ratio | ratio without SUMO's own step"
+    )
     print("---|---:|---|---:|---:|---:|---:|---:|---:|---:")
     for r in rows:
         reg = r["region"]
-        rtxt = f"disc r={reg['radius']:g} m" if reg["radius"] else "{:.0f} x {:.0f} m".format(
-            reg["rect"][2] - reg["rect"][0], reg["rect"][3] - reg["rect"][1])
-        print(f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | "
-              f"{r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['cpu_per_sim_s']:.2f} | "
-              f"{r['cpu_per_sim_s'] / base:.2f} | {r['ours_per_sim_s'] / ours0:.2f}")
+        rtxt = (
+            f"disc r={reg['radius']:g} m"
+            if reg["radius"]
+            else "{:.0f} x {:.0f} m".format(reg["rect"][2] - reg["rect"][0], reg["rect"][3] - reg["rect"][1])
+        )
+        print(
+            f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | "
+            f"{r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['cpu_per_sim_s']:.2f} | "
+            f"{r['cpu_per_sim_s'] / base:.2f} | {r['ours_per_sim_s'] / ours0:.2f}"
+        )
     city = rows[1]
     ok_mem = max(r["peak_rss_mb"] for r in rows[1:]) <= GOAL_RSS_MB
     ok_time = city["cpu_per_sim_s"] / base <= GOAL_TIME_RATIO
-    print(f"goals: peak <= {GOAL_RSS_MB:.0f} MB: {'met' if ok_mem else 'MISSED'}; time <= {GOAL_TIME_RATIO:g}x the "
-          f"roundabout per simulated second (city, like for like): {'met' if ok_time else 'MISSED'}")
+    print(
+        f"goals: peak <= {GOAL_RSS_MB:.0f} MB: {'met' if ok_mem else 'MISSED'}; time <= {GOAL_TIME_RATIO:g}x the "
+        f"roundabout per simulated second (city, like for like): {'met' if ok_time else 'MISSED'}"
+    )
     return 0
 
 

@@ -15,40 +15,56 @@ Each check returns one line per problem that names the cause and the flag that f
   scored frame;
 * ``empty_cell``: a table cell with no data.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-__all__ = ["EXIT_DEGENERATE", "fail_line", "describe_world", "world_problems", "check_aoi", "cpu_seconds",
-           "peak_rss_mb", "check_calibration", "check_count", "check_results",
-           "agents_per_config", "COUNT_MIN_SHARE"]
+__all__ = [
+    "EXIT_DEGENERATE",
+    "fail_line",
+    "describe_world",
+    "world_problems",
+    "check_aoi",
+    "cpu_seconds",
+    "peak_rss_mb",
+    "check_calibration",
+    "check_count",
+    "check_results",
+    "agents_per_config",
+    "COUNT_MIN_SHARE",
+]
 
-EXIT_DEGENERATE = 1       # cp_schemas.errors: "the command ran and found a failure"
-GOAL_RSS_MB = 2048.0      # the memory goal of an evaluation on a several-km² network
-COUNT_MIN_SHARE = 0.9     # count:N must hold in this share of the scored frames
+EXIT_DEGENERATE = 1  # cp_schemas.errors: "the command ran and found a failure"
+GOAL_RSS_MB = 2048.0  # the memory goal of an evaluation on a several-km² network
+COUNT_MIN_SHARE = 0.9  # count:N must hold in this share of the scored frames
 ALLOW = "--allow-degenerate"
 
 
 def check_calibration(cal: dict) -> list[str]:
     """The automatic sensor-model calibration must have labelled cells of both kinds."""
-    n = np.asarray(cal["cells"])      # [truth][label_occ]
+    n = np.asarray(cal["cells"])  # [truth][label_occ]
     occ, free = int(n[1].sum()), int(n[0].sum())
     if occ and free:
         return []
     what = "occupied" if not occ else "free"
-    return [f"calibration: no labelled {what} cells in the region over {cal['duration_s']:g} s (labelled: "
-            f"{occ} occupied, {free} free); agents see no part of the area of interest: pass --region "
-            f"where they drive (--region auto), check --occluder-map, or use --sensor-model paper"]
+    return [
+        f"calibration: no labelled {what} cells in the region over {cal['duration_s']:g} s (labelled: "
+        f"{occ} occupied, {free} free); agents see no part of the area of interest: pass --region "
+        f"where they drive (--region auto), check --occluder-map, or use --sensor-model paper"
+    ]
 
 
 def check_aoi(world) -> list[str]:
     """The area of interest must hold some drivable, unoccluded cell."""
     if int(world.aoi.sum()) > 0:
         return []
-    return ["empty_aoi: the region holds no drivable cell that is not an occluder (region "
-            f"{world.region.to_dict()}): pass --region auto or one on the roads, and check --occluder-map"]
+    return [
+        "empty_aoi: the region holds no drivable cell that is not an occluder (region "
+        f"{world.region.to_dict()}): pass --region auto or one on the roads, and check --occluder-map"
+    ]
 
 
 def describe_world(world) -> str:
@@ -59,8 +75,11 @@ def describe_world(world) -> str:
     c = world.occluders.classification
     line = c.summary() if c is not None else f"occluders: {len(world.occluders)} from the log"
     print(f"cp-eval: {line}", file=sys.stderr)
-    print(f"cp-eval: region {world.region.to_dict()}, {int(world.aoi.sum())} AOI cells, "
-          f"{len(world.stations)} connected vehicles over the run", file=sys.stderr)
+    print(
+        f"cp-eval: region {world.region.to_dict()}, {int(world.aoi.sum())} AOI cells, "
+        f"{len(world.stations)} connected vehicles over the run",
+        file=sys.stderr,
+    )
     return line
 
 
@@ -90,9 +109,11 @@ def check_count(world, p, steps: list[int], scored: np.ndarray) -> list[str]:
     if share >= COUNT_MIN_SHARE:
         return []
     most = int(n_in.max())
-    return [f"count: --connected count:{spec.count} asked, but only {most} connected vehicle"
-            f"{'s exist' if most != 1 else ' exists'} in the region at most (median {int(np.median(n_in))}, {spec.count} in {share:.0%} of the scored "
-            f"time): use --connected count:{int(np.median(n_in)) or 1}, a busier --region, or a longer --settle"]
+    return [
+        f"count: --connected count:{spec.count} asked, but only {most} connected vehicle"
+        f"{'s exist' if most != 1 else ' exists'} in the region at most (median {int(np.median(n_in))}, {spec.count} in {share:.0%} of the scored "
+        f"time): use --connected count:{int(np.median(n_in)) or 1}, a busier --region, or a longer --settle"
+    ]
 
 
 def agents_per_config(res: dict, world, p) -> dict[str, float]:
@@ -128,22 +149,28 @@ def check_results(res: dict) -> list[str]:
     rows = [r for r in res["per_evaluation"] if r["variant"] == next(iter(res["variants"]))]
     for r in rows:
         if r["config"] == "ego" and r["frames"] > 0 and (r["fov"] is None or r["fov"] == 0.0):
-            lines.append(f"zero_fov: ego {r['ego']} sees no cell of the area of interest in any of its "
-                         f"{r['frames']} frames (noise {r['noise']:g} m): its sight is blocked or it drives outside "
-                         "the road surface; check --occluder-map and --region")
+            lines.append(
+                f"zero_fov: ego {r['ego']} sees no cell of the area of interest in any of its "
+                f"{r['frames']} frames (noise {r['noise']:g} m): its sight is blocked or it drives outside "
+                "the road surface; check --occluder-map and --region"
+            )
     for r in rows:
         if r["frames"] > 0 and r.get("unknown") is not None and r["unknown"] >= 1.0 - 1e-9:
-            lines.append(f"all_unknown: {r['config']} with ego {r['ego']} (noise {r['noise']:g} m) left every "
-                         "cell at p = 0.5 in every frame: check --sensor-model and --occluder-map")
+            lines.append(
+                f"all_unknown: {r['config']} with ego {r['ego']} (noise {r['noise']:g} m) left every "
+                "cell at p = 0.5 in every frame: check --sensor-model and --occluder-map"
+            )
             break
     for v, d in res["variants"].items():
         for cfg, by_noise in d["table"].items():
             for n, cell in by_noise.items():
                 empty = [m for m, x in cell.items() if x is None or (isinstance(x, float) and not math.isfinite(x))]
                 if empty:
-                    lines.append(f"empty_cell: {v} / {cfg} / {n} m has no data for {', '.join(empty)} (no ego "
-                                 "in the region after the warm-up): pass --region auto, a longer --duration or "
-                                 "a shorter --warmup")
+                    lines.append(
+                        f"empty_cell: {v} / {cfg} / {n} m has no data for {', '.join(empty)} (no ego "
+                        "in the region after the warm-up): pass --region auto, a longer --duration or "
+                        "a shorter --warmup"
+                    )
     return lines
 
 

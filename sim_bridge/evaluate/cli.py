@@ -15,6 +15,7 @@ naming the cause, after writing what was computed; --allow-degenerate goes on.
 Runs the live server's fusion core in-process (libsumo lock-step, no bus), so it takes no bus
 arguments. Writes OUT/results.json, OUT/table.md, PNG plots and one snapshot per configuration.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,16 +37,30 @@ from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evalu
 
 # the paper's Table I (beyond-line-of-sight.tex, §IV), noise 0 / 1 / 2 m
 PAPER_TABLE = {
-    "ego": {"0": (0.236, 0.817, 0.939, 0.996, 0.989), "1": (0.236, 0.782, 0.814, 0.982, 0.986),
-            "2": (0.235, 0.723, 0.742, 0.980, 0.984)},
-    "cp3": {"0": (0.643, 0.917, 0.831, 0.988, 0.995), "1": (0.643, 0.859, 0.754, 0.983, 0.993),
-            "2": (0.642, 0.802, 0.678, 0.978, 0.988)},
-    "cp6": {"0": (0.856, 0.938, 0.875, 0.992, 0.996), "1": (0.856, 0.874, 0.785, 0.987, 0.993),
-            "2": (0.855, 0.808, 0.702, 0.981, 0.990)},
+    "ego": {
+        "0": (0.236, 0.817, 0.939, 0.996, 0.989),
+        "1": (0.236, 0.782, 0.814, 0.982, 0.986),
+        "2": (0.235, 0.723, 0.742, 0.980, 0.984),
+    },
+    "cp3": {
+        "0": (0.643, 0.917, 0.831, 0.988, 0.995),
+        "1": (0.643, 0.859, 0.754, 0.983, 0.993),
+        "2": (0.642, 0.802, 0.678, 0.978, 0.988),
+    },
+    "cp6": {
+        "0": (0.856, 0.938, 0.875, 0.992, 0.996),
+        "1": (0.856, 0.874, 0.785, 0.987, 0.993),
+        "2": (0.855, 0.808, 0.702, 0.981, 0.990),
+    },
 }
 NAMES = {"ego": "Ego only (1)", "cp3": "CP (3 agents)", "cp6": "CP (6 agents)"}
-HEAD = {"fov": "FoV", "occ_recall": "Occ. Recall", "occ_precision": "Occ. Precision",
-        "unocc_recall": "Unocc. Recall", "unocc_precision": "Unocc. Precision"}
+HEAD = {
+    "fov": "FoV",
+    "occ_recall": "Occ. Recall",
+    "occ_precision": "Occ. Precision",
+    "unocc_recall": "Unocc. Recall",
+    "unocc_precision": "Unocc. Precision",
+}
 
 # the shipped roundabout's evaluation setup (docs/evaluation.md explains each choice)
 ROUNDABOUT_REGION = Region(0.0, 0.0, 60.0)
@@ -57,12 +72,21 @@ def _floats(s: str) -> tuple[float, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cp-eval", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = argparse.ArgumentParser(
+        prog="cp-eval",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--sumocfg", type=Path, action="append", default=None,
-                     help="any SUMO config (default: the --scenario's); gen:NAME for a generated test map "
-                          "(python -m sim_bridge.world.mapgen --list); repeat for several scenarios")
+    src.add_argument(
+        "--sumocfg",
+        type=Path,
+        action="append",
+        default=None,
+        help="any SUMO config (default: the --scenario's); gen:NAME for a generated test map "
+        "(python -m sim_bridge.world.mapgen --list); repeat for several scenarios",
+    )
     src.add_argument("--mcap", type=Path, default=None, help="evaluate a recorded log (truth + CPMs)")
     p.add_argument("--scenario", default="roundabout", help="shipped scenario (default roundabout)")
     p.add_argument("--noise", type=_floats, default=(0.0, 0.5, 1.0, 1.5, 2.0), help="localization σ list, m")
@@ -72,44 +96,93 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="parallel fusion runs (processes)")
     p.add_argument("--out", type=Path, default=Path("eval-out"))
     p.add_argument("--quick", action="store_true", help="CI: noise 0 and 2 m, 30 s, all configurations")
-    p.add_argument("--extensions", default="", help=f"comma list of extra variants: {', '.join(v for v in VARIANTS if v != 'baseline')}")
+    p.add_argument(
+        "--extensions",
+        default="",
+        help=f"comma list of extra variants: {', '.join(v for v in VARIANTS if v != 'baseline')}",
+    )
     p.add_argument("--study", action="store_true", help="the extension study: " + ", ".join(STUDY))
-    p.add_argument("--fusion-hz", type=float, default=10.0,
-                   help="fusion rate (default 10 Hz: the live cp-fusion server's 100 ms period)")
+    p.add_argument(
+        "--fusion-hz",
+        type=float,
+        default=10.0,
+        help="fusion rate (default 10 Hz: the live cp-fusion server's 100 ms period)",
+    )
     p.add_argument("--warmup", type=float, default=5.0, help="seconds fused but not scored at the start")
     p.add_argument("--resolution", type=float, default=0.5, help="grid cell size, m")
-    p.add_argument("--range", dest="range_m", type=float, default=None,
-                   help=f"sensor range m (default {DEFAULT_RANGE_M:g} for the roundabout, 50 otherwise)")
+    p.add_argument(
+        "--range",
+        dest="range_m",
+        type=float,
+        default=None,
+        help=f"sensor range m (default {DEFAULT_RANGE_M:g} for the roundabout, 50 otherwise)",
+    )
     p.add_argument("--fov", type=float, default=360.0, help="sensor opening angle, degrees")
     p.add_argument("--aoi-radius", type=float, default=None, help="region: disc radius m (roundabout: 60)")
     p.add_argument("--aoi-centre", type=_floats, default=None, help="region centre X,Y (default: net centre)")
     p.add_argument("--connected", default="type:connected", help="ids:a,b | type:NAME | count:N")
-    p.add_argument("--sensor-model", default="auto",
-                   help="forward sensor model: auto (calibrated on a separate seed, noise 0) | paper "
-                        "(the core default 0.9/0.1) | P11,P10")
-    p.add_argument("--region", default=None, metavar="auto[:SIDE]|X0,Y0,X1,Y1|CX,CY,R|net",
-                   help="evaluated region (default: the roundabout's 60 m disc; auto elsewhere: a 200 m square "
-                        "where the routes are densest); truth and grids cover only the region")
-    p.add_argument("--occluder-map", default=None, metavar="default|all|FILE",
-                   help="which polygon types block sight (default: buildings and walls; docs/evaluation.md)")
-    p.add_argument("--settle", type=float, default=None,
-                   help="simulated s SUMO runs before the recorded run (default 0 for the roundabout, 60 otherwise: "
-                        "generated and imported scenarios start empty)")
-    p.add_argument("--allow-degenerate", action="store_true",
-                   help="go on (exit 0) when a check finds a degenerate outcome (see below)")
-    p.add_argument("--calibrate", type=Path, default=None, metavar="OUT.json",
-                   help="instead of scoring: measure the calibrated evidence model's table on this run (the "
-                        "--scenario/--sumocfg map, --seed, --duration, one row per --noise) and write it to "
-                        "OUT.json, for cp-fusion --evidence calibrated --evidence-table OUT.json")
-    p.add_argument("--motion-model", choices=["paper", "centre"], default="centre",
-                   help="--calibrate: the particle filter kinematics the table is for (as cp-fusion's flag)")
-    p.add_argument("--evidence-table", type=Path, default=None, metavar="FILE",
-                   help="calibrated variants use this table (made on another map or seed) instead of "
-                        "calibrating on seed + 1000 of the evaluated map")
-    p.add_argument("--score", choices=["published", "refused", "both"], default="both",
-                   help="--mcap: score the grids the server published (against the recorded truth grids), "
-                        "re-fuse the recorded CPMs in-process with the recorded server config, or both "
-                        "(and their difference)")
+    p.add_argument(
+        "--sensor-model",
+        default="auto",
+        help="forward sensor model: auto (calibrated on a separate seed, noise 0) | paper "
+        "(the core default 0.9/0.1) | P11,P10",
+    )
+    p.add_argument(
+        "--region",
+        default=None,
+        metavar="auto[:SIDE]|X0,Y0,X1,Y1|CX,CY,R|net",
+        help="evaluated region (default: the roundabout's 60 m disc; auto elsewhere: a 200 m square "
+        "where the routes are densest); truth and grids cover only the region",
+    )
+    p.add_argument(
+        "--occluder-map",
+        default=None,
+        metavar="default|all|FILE",
+        help="which polygon types block sight (default: buildings and walls; docs/evaluation.md)",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=None,
+        help="simulated s SUMO runs before the recorded run (default 0 for the roundabout, 60 otherwise: "
+        "generated and imported scenarios start empty)",
+    )
+    p.add_argument(
+        "--allow-degenerate",
+        action="store_true",
+        help="go on (exit 0) when a check finds a degenerate outcome (see below)",
+    )
+    p.add_argument(
+        "--calibrate",
+        type=Path,
+        default=None,
+        metavar="OUT.json",
+        help="instead of scoring: measure the calibrated evidence model's table on this run (the "
+        "--scenario/--sumocfg map, --seed, --duration, one row per --noise) and write it to "
+        "OUT.json, for cp-fusion --evidence calibrated --evidence-table OUT.json",
+    )
+    p.add_argument(
+        "--motion-model",
+        choices=["paper", "centre"],
+        default="centre",
+        help="--calibrate: the particle filter kinematics the table is for (as cp-fusion's flag)",
+    )
+    p.add_argument(
+        "--evidence-table",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="calibrated variants use this table (made on another map or seed) instead of "
+        "calibrating on seed + 1000 of the evaluated map",
+    )
+    p.add_argument(
+        "--score",
+        choices=["published", "refused", "both"],
+        default="both",
+        help="--mcap: score the grids the server published (against the recorded truth grids), "
+        "re-fuse the recorded CPMs in-process with the recorded server config, or both "
+        "(and their difference)",
+    )
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -144,13 +217,18 @@ def _f(x) -> str:
 
 def own_footprint_table(table: dict, noises: list[str]) -> str:
     """Occupied recall / precision with and without the fused agents' own footprints (mean ± per-ego std)."""
-    lines = ["| Configuration | noise | occ. R | occ. P | occ. R excl. own | occ. P excl. own |", "|---|---|---:|---:|---:|---:|"]
+    lines = [
+        "| Configuration | noise | occ. R | occ. P | occ. R excl. own | occ. P excl. own |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
     for cfg in table:
         for n in noises:
             c = table[cfg].get(n, {})
             sp = c.get("spread", {})
-            cells = [f"{_f(c.get(m))} ± {_f(sp.get(m))}" for m in ("occ_recall", "occ_precision", "occ_recall_xown",
-                                                                     "occ_precision_xown")]
+            cells = [
+                f"{_f(c.get(m))} ± {_f(sp.get(m))}"
+                for m in ("occ_recall", "occ_precision", "occ_recall_xown", "occ_precision_xown")
+            ]
             lines.append(f"| {NAMES.get(cfg, cfg)} | {n} m | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -158,19 +236,31 @@ def own_footprint_table(table: dict, noises: list[str]) -> str:
 def comparison_table(table: dict) -> str:
     """Ours beside the paper at 0 / 1 / 2 m (rows: configuration × source)."""
     noises = [n for n in ("0", "1", "2") if all(n in table[c] for c in table)]
-    lines = ["| Configuration | source | " + " | ".join(f"{HEAD[m]} {n} m" for m in METRICS for n in noises) + " |",
-             "|---|---|" + "|".join("---:" for _ in METRICS for _ in noises) + "|"]
+    lines = [
+        "| Configuration | source | " + " | ".join(f"{HEAD[m]} {n} m" for m in METRICS for n in noises) + " |",
+        "|---|---|" + "|".join("---:" for _ in METRICS for _ in noises) + "|",
+    ]
     for cfg in table:
-        lines.append(f"| {NAMES.get(cfg, cfg)} | ours | " + " | ".join(_f(table[cfg][n][m]) for m in METRICS for n in noises) + " |")
+        lines.append(
+            f"| {NAMES.get(cfg, cfg)} | ours | "
+            + " | ".join(_f(table[cfg][n][m]) for m in METRICS for n in noises)
+            + " |"
+        )
         if cfg in PAPER_TABLE:
-            lines.append("| | paper | " + " | ".join(f"{PAPER_TABLE[cfg][n][i]:.3f}" for i, _ in enumerate(METRICS) for n in noises) + " |")
+            lines.append(
+                "| | paper | "
+                + " | ".join(f"{PAPER_TABLE[cfg][n][i]:.3f}" for i, _ in enumerate(METRICS) for n in noises)
+                + " |"
+            )
     return "\n".join(lines) + "\n"
 
 
 def extension_table(res: dict, noise: str = "2") -> str:
     """Every variant's six-agent (and ego) scores at one noise level, against the baseline."""
-    lines = [f"| variant (σ = {noise} m) | config | " + " | ".join(HEAD[m] for m in METRICS) + " |",
-             "|---|---|" + "|".join("---:" for _ in METRICS) + "|"]
+    lines = [
+        f"| variant (σ = {noise} m) | config | " + " | ".join(HEAD[m] for m in METRICS) + " |",
+        "|---|---|" + "|".join("---:" for _ in METRICS) + "|",
+    ]
     for v, d in res["variants"].items():
         for cfg in d["table"]:
             cell = d["table"][cfg].get(noise)
@@ -246,11 +336,24 @@ def _params(args: argparse.Namespace) -> EvalParams:
 
     region = resolve_region(args, sumocfg, ROUNDABOUT_REGION if roundabout else None, rng, args.resolution)
     settle = args.settle if args.settle is not None else (0.0 if roundabout else 60.0)
-    return EvalParams(sumocfg=sumocfg, seed=args.seed, duration_s=duration, noises=tuple(noises),
-                      configs=configs, variants=tuple(variants), fusion_every=fusion_every,
-                      warmup_s=min(args.warmup, duration / 4), resolution=args.resolution, region=region,
-                      sensor=sensor, connected=args.connected, jobs=max(1, args.jobs),
-                      progress=not args.no_progress, occluder_map=args.occluder_map, settle_s=settle)
+    return EvalParams(
+        sumocfg=sumocfg,
+        seed=args.seed,
+        duration_s=duration,
+        noises=tuple(noises),
+        configs=configs,
+        variants=tuple(variants),
+        fusion_every=fusion_every,
+        warmup_s=min(args.warmup, duration / 4),
+        resolution=args.resolution,
+        region=region,
+        sensor=sensor,
+        connected=args.connected,
+        jobs=max(1, args.jobs),
+        progress=not args.no_progress,
+        occluder_map=args.occluder_map,
+        settle_s=settle,
+    )
 
 
 def _world(args: argparse.Namespace, params: EvalParams) -> tuple:
@@ -334,8 +437,9 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     return 0
 
 
-def _write_outputs(args: argparse.Namespace, argv: list[str] | None, res: dict, params: EvalParams,
-                   occ_line: str, t0: float) -> None:
+def _write_outputs(
+    args: argparse.Namespace, argv: list[str] | None, res: dict, params: EvalParams, occ_line: str, t0: float
+) -> None:
     """OUT/table.md, the plots and OUT/results.json; the table and the peak memory printed."""
     from sim_bridge.world.sumo_world import SumoWorld
 
@@ -346,19 +450,31 @@ def _write_outputs(args: argparse.Namespace, argv: list[str] | None, res: dict, 
     variants = list(params.variants)
     noise_keys = [f"{n:g}" for n in params.noises]
     cmd = "cp-eval " + " ".join(sys.argv[1:] if argv is None else argv)
-    md = [f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
-          f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
-          f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
-          f"{res['params']['sensor_model']}.\n",
-          format_table(res["table"], noise_keys, "## AUC metrics, averaged over egos (paper Table I layout)",
-                       res["agents_per_config"]),
-          f"{occ_line}.\n" if occ_line else ""]
+    md = [
+        f"# cp-eval results\n\nCommand: `{cmd}`  \nWall time: {time.monotonic() - t0:.1f} s, "
+        f"{res['evaluations']} evaluations ({res['fusion_runs']} distinct fusion runs), seed {params.seed}, "
+        f"{params.duration_s:g} s simulated, jobs {params.jobs}, sensor model "
+        f"{res['params']['sensor_model']}.\n",
+        format_table(
+            res["table"],
+            noise_keys,
+            "## AUC metrics, averaged over egos (paper Table I layout)",
+            res["agents_per_config"],
+        ),
+        f"{occ_line}.\n" if occ_line else "",
+    ]
     if res["table"]:
         md.append(own_footprint_table(res["table"], noise_keys))
     if "published" in res and "table" in res["published"]:
         pub = res["published"]["table"]
-        md.append(format_table(pub, noise_keys, f"## Published grids of the live chain ({res['published']['grids']} "
-                               f"grids, {res['published']['scored_frames']} frames scored)"))
+        md.append(
+            format_table(
+                pub,
+                noise_keys,
+                f"## Published grids of the live chain ({res['published']['grids']} "
+                f"grids, {res['published']['scored_frames']} frames scored)",
+            )
+        )
         md.append(own_footprint_table(pub, noise_keys))
         if "difference" in res:
             md.append(format_table(res["difference"], noise_keys, "## Published − re-fused (cp6)"))
@@ -367,8 +483,7 @@ def _write_outputs(args: argparse.Namespace, argv: list[str] | None, res: dict, 
     for v in variants[1:]:
         md.append(format_table(res["variants"][v]["table"], noise_keys, f"## {v}: {VARIANTS[v]}"))
     if len(variants) > 1:
-        md.append("## Extensions against the baseline at the highest noise\n\n"
-                  + extension_table(res, noise_keys[-1]))
+        md.append("## Extensions against the baseline at the highest noise\n\n" + extension_table(res, noise_keys[-1]))
     (out / "table.md").write_text("\n".join(md))
     files = []
     if not args.no_plots and res["table"]:
@@ -385,8 +500,10 @@ def _write_outputs(args: argparse.Namespace, argv: list[str] | None, res: dict, 
     public = {k: v for k, v in res.items() if not k.startswith("_")}
     (out / "results.json").write_text(json.dumps(_clean(public), indent=1, default=_json_default))
     print((out / "table.md").read_text())
-    print(f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
-          file=sys.stderr)
+    print(
+        f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
+        file=sys.stderr,
+    )
     print(f"cp-eval: peak RSS {res['peak_rss_mb']:.0f} MB (goal <= {checks.GOAL_RSS_MB:.0f} MB)", file=sys.stderr)
 
 
@@ -410,14 +527,18 @@ def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
 
     t0 = time.monotonic()
     world = simulate(params)
-    cfg = FusionConfig(**{"grid": world.spec, "seed": params.seed, **base_overrides(params), "motion_model": motion_model})
+    cfg = FusionConfig(
+        **{"grid": world.spec, "seed": params.seed, **base_overrides(params), "motion_model": motion_model}
+    )
     table = calibrate_evidence(world, params, cfg, params.noises, calibration_source(params, cfg))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(table.model_dump_json(indent=1))
     cells = sum(map(sum, table.n_occ)) + sum(map(sum, table.n_free))
-    print(f"cp-eval: wrote {out}: {len(table.sigmas_m)} noise rows x {2 * table.q_bins} bins, {cells} labelled cells, "
-          f"map {params.sumocfg}, seed {params.seed}, sha256 {table.sha256[:16]} ({time.monotonic() - t0:.1f} s)",
-          file=sys.stderr)
+    print(
+        f"cp-eval: wrote {out}: {len(table.sigmas_m)} noise rows x {2 * table.q_bins} bins, {cells} labelled cells, "
+        f"map {params.sumocfg}, seed {params.seed}, sha256 {table.sha256[:16]} ({time.monotonic() - t0:.1f} s)",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -1,5 +1,6 @@
 """Fusion runs: one ``FusionCore`` over a whole run for one (variant, noise, agent set), scored
 per frame; spread over ``--jobs`` forkserver worker processes."""
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -19,7 +20,6 @@ from .world import EvalParams, World, fusion_steps
 __all__ = ["RunState", "fuse_run", "imap_runs", "COUNT_KEYS"]
 
 
-
 @dataclass
 class RunState:
     """What every fusion run of one evaluation reads (passed explicitly; a worker process
@@ -27,8 +27,8 @@ class RunState:
 
     world: World
     params: EvalParams
-    views: dict[tuple[float, bool], list[dict]]   # (noise, misbehave) -> per step {station: AgentInput}
-    tables: dict[str, EvidenceTable]               # calibration key -> table
+    views: dict[tuple[float, bool], list[dict]]  # (noise, misbehave) -> per step {station: AgentInput}
+    tables: dict[str, EvidenceTable]  # calibration key -> table
 
 
 def fuse_run(state: RunState, task: tuple) -> tuple:
@@ -51,8 +51,11 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
             continue
         # agents off the fusion grid (AOI box + sensor range) cannot see any AOI cell: the
         # fusion region ignores them (as a regional live server would)
-        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]
-                  and gx0 <= views[src][s].x < gx1 and gy0 <= views[src][s].y < gy1]
+        agents = [
+            views[src][s]
+            for s in mem
+            if s in views[src] and world.present[s][k] and gx0 <= views[src][s].x < gx1 and gy0 <= views[src][s].y < gy1
+        ]
         if not agents:
             continue
         out = core.step((k + 1) * step_ns, agents)
@@ -72,8 +75,7 @@ def own_footprints(world: World, k: int, stations: list[int]) -> np.ndarray:
     return truth_grid(sel, world.spec)[world.crop].astype(bool)
 
 
-def confusion_row(prob: np.ndarray, truth: np.ndarray, seen: np.ndarray, aoi: np.ndarray,
-                  own: np.ndarray) -> list[int]:
+def confusion_row(prob: np.ndarray, truth: np.ndarray, seen: np.ndarray, aoi: np.ndarray, own: np.ndarray) -> list[int]:
     """``COUNT_KEYS`` counts with the agents' own footprints, then without them."""
     with_own = confusion(prob, truth, seen, aoi)
     without = confusion(prob, truth, seen, aoi & ~own)
@@ -82,9 +84,16 @@ def confusion_row(prob: np.ndarray, truth: np.ndarray, seen: np.ndarray, aoi: np
 
 def snapshot(world: World, k: int, prob: np.ndarray, seen: np.ndarray, out) -> dict:
     unc = np.abs(prob.astype(np.float32) - 0.5)
-    return {"prob": prob.copy(), "truth": world.truth[k].copy(), "seen": seen.copy(), "aoi": world.aoi.copy(),
-            "uncertainty": (1.0 - 2.0 * unc), "t_s": (k + 1) * world.step_s,
-            "poses": out.poses.copy(), "stations": list(out.station_ids)}
+    return {
+        "prob": prob.copy(),
+        "truth": world.truth[k].copy(),
+        "seen": seen.copy(),
+        "aoi": world.aoi.copy(),
+        "uncertainty": (1.0 - 2.0 * unc),
+        "t_s": (k + 1) * world.step_s,
+        "poses": out.poses.copy(),
+        "stations": list(out.station_ids),
+    }
 
 
 _WORKER_STATE: RunState | None = None  # set once in each worker process by its initializer

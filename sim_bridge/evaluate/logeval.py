@@ -8,6 +8,7 @@
 
 Both are scored for each ego's time of presence; ``difference`` = published − refused (cp6).
 """
+
 from __future__ import annotations
 
 import json
@@ -70,8 +71,12 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
     evals = [("published", float(n), e, "cp6", mem) for e in egos]
     per_eval = aggregate(evals, {("published", float(n), mem): counts}, scored, times, world.step_s)
     pub = tables_by_variant(per_eval, ["published"], ["cp6"], [n])["published"]
-    res["published"] = {"table": pub, "grids": len(fused), "scored_frames": int((counts[:, 0] >= 0).sum()),
-                        "per_evaluation": [{k: v for k, v in r.items() if k != "_series"} for r in per_eval]}
+    res["published"] = {
+        "table": pub,
+        "grids": len(fused),
+        "scored_frames": int((counts[:, 0] >= 0).sum()),
+        "per_evaluation": [{k: v for k, v in r.items() if k != "_series"} for r in per_eval],
+    }
     if "cp6" in res.get("table", {}):
         key = f"{n:g}"
         ref = res["table"]["cp6"][key]
@@ -80,7 +85,20 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
 
 
 def _empty(params: EvalParams, world) -> dict:
-    return {"table": {}, "variants": {}, "evaluations": 0, "fusion_runs": 0, "per_evaluation": [],
-            "params": {"seed": params.seed, "sensor_model": "as recorded", "region": world.region.to_dict(),
-                       "aoi_cells": int(world.aoi.sum()), "stations": world.stations},
-            "timing_s": {}, "_series": [], "_snapshots": {}}
+    return {
+        "table": {},
+        "variants": {},
+        "evaluations": 0,
+        "fusion_runs": 0,
+        "per_evaluation": [],
+        "params": {
+            "seed": params.seed,
+            "sensor_model": "as recorded",
+            "region": world.region.to_dict(),
+            "aoi_cells": int(world.aoi.sum()),
+            "stations": world.stations,
+        },
+        "timing_s": {},
+        "_series": [],
+        "_snapshots": {},
+    }

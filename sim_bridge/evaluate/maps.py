@@ -7,6 +7,7 @@
 * ``run_many``: ``--sumocfg A --sumocfg B``: one cp-eval per scenario (each in OUT/<name>/), then
   one summary table (OUT/summary.md) of the six-agent, ego and cp3 scores at every scenario.
 """
+
 from __future__ import annotations
 
 import json
@@ -58,9 +59,13 @@ def resolve_region(args, sumocfg: Path | None, default_region, range_m: float, r
             region = Region((x0 + x1) / 2, (y0 + y1) / 2, None, (x0, y0, x1, y1))
         elif isinstance(want, tuple):
             spec = parse_connected(args.connected)
-            region = auto_region(sumocfg, net_file_of(sumocfg), want[1],
-                                 vtype=spec.vtype if spec.kind == "type" else None,
-                                 ids=spec.ids if spec.kind == "ids" else ())
+            region = auto_region(
+                sumocfg,
+                net_file_of(sumocfg),
+                want[1],
+                vtype=spec.vtype if spec.kind == "type" else None,
+                ids=spec.ids if spec.kind == "ids" else (),
+            )
         else:
             region = want
     if region is not None:
@@ -72,8 +77,10 @@ def summary_table(results: dict[str, dict], head: dict[str, str]) -> str:
     """One row per (scenario, configuration) at the lowest noise level; ``head``: metric -> column."""
     from .metrics import METRICS
 
-    lines = ["| scenario | configuration | agents | " + " | ".join(head[m] for m in METRICS) + " | status |",
-             "|---|---|---:|" + "---:|" * len(METRICS) + "---|"]
+    lines = [
+        "| scenario | configuration | agents | " + " | ".join(head[m] for m in METRICS) + " | status |",
+        "|---|---|---:|" + "---:|" * len(METRICS) + "---|",
+    ]
     for name, res in results.items():
         if "table" not in res:
             why = res["problems"][0] if res.get("problems") else res.get("error", "failed")
@@ -94,7 +101,7 @@ def run_many(argv: list[str], sumocfgs: list[Path], out: Path, eval_main, head: 
     """``eval_main`` (cp-eval's main) once per scenario with the same flags, then
     OUT/summary.md (columns named by ``head``); returns the worst exit code."""
     rest, skip = [], False
-    for a in argv:                       # drop every --sumocfg X and --out X
+    for a in argv:  # drop every --sumocfg X and --out X
         if skip:
             skip = False
             continue
@@ -114,7 +121,9 @@ def run_many(argv: list[str], sumocfgs: list[Path], out: Path, eval_main, head: 
         f = sub / "results.json"
         results[name] = json.loads(f.read_text()) if f.is_file() else {"error": f"exit {c}"}
     out.mkdir(parents=True, exist_ok=True)
-    md = "# cp-eval summary\n\nLowest noise level; agents = mean agents fused per scored frame.\n\n" + summary_table(results, head)
+    md = "# cp-eval summary\n\nLowest noise level; agents = mean agents fused per scored frame.\n\n" + summary_table(
+        results, head
+    )
     (out / "summary.md").write_text(md)
     print(md)
     return code

@@ -10,6 +10,7 @@ left behind is read up to its last good record) and ``cp_schemas.codec.decode_fo
   the log's own delays, drops and localization noise are what gets evaluated;
 * the noise level is the log's: its key in results.json is the median reported position std.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,8 +33,23 @@ def _table(gt: models.GroundTruth, uids: dict[str, int]) -> np.ndarray:
     for i, v in enumerate(gt.vehicles):
         uid = uids.setdefault(v.vehicle_id, len(uids) + 1)
         sid = int(v.station_id) if (v.connected and v.station_id is not None) else 0
-        a[i] = (v.vehicle_id[:64], uid, sid, v.x, v.y, v.yaw, v.vx, v.vy, math.hypot(v.vx, v.vy), 0.0,
-                v.length, v.width, sid > 0, v.real, "")
+        a[i] = (
+            v.vehicle_id[:64],
+            uid,
+            sid,
+            v.x,
+            v.y,
+            v.yaw,
+            v.vx,
+            v.vy,
+            math.hypot(v.vx, v.vy),
+            0.0,
+            v.length,
+            v.width,
+            sid > 0,
+            v.real,
+            "",
+        )
     return a
 
 
@@ -97,6 +113,12 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
     occluders = Occluders([np.array(o.xy(), dtype=float) for o in occl], [o.occluder_id for o in occl])
     stds = [a.pos_std for lst in cpms.values() for _, a in lst]
     noise = float(np.median(stds)) if stds else 0.0
-    info = {"log": str(path), "complete": res.complete, "error": res.error, "truth_frames": len(truths),
-            "cpms": sum(len(v) for v in cpms.values()), "stations": sorted(cpms)}
+    info = {
+        "log": str(path),
+        "complete": res.complete,
+        "error": res.error,
+        "truth_frames": len(truths),
+        "cpms": sum(len(v) for v in cpms.values()),
+        "stations": sorted(cpms),
+    }
     return tables, views, occluders, step_s, noise, info

@@ -16,11 +16,21 @@ Definitions, per frame, for one configuration (a set of fused agents):
   unocc_recall = |free ∩ ¬T| / |¬T|, unocc_precision = |free ∩ ¬T| / |free|.
   A score whose denominator is empty in a frame is NaN for that frame (skipped by ``auc``).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["METRICS", "OWN_EXCLUDED", "COUNT_KEYS", "frame_metrics", "auc", "confusion", "metrics_from_counts", "row_metrics"]
+__all__ = [
+    "METRICS",
+    "OWN_EXCLUDED",
+    "COUNT_KEYS",
+    "frame_metrics",
+    "auc",
+    "confusion",
+    "metrics_from_counts",
+    "row_metrics",
+]
 
 METRICS = ("fov", "occ_recall", "occ_precision", "unocc_recall", "unocc_precision")
 #: the same scores with the fused agents' own footprints left out of the scored cells

@@ -1,4 +1,5 @@
 """PNG plots of an evaluation (matplotlib, Agg backend: no display needed)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,8 +15,13 @@ from .metrics import METRICS
 __all__ = ["plot_metrics_vs_noise", "plot_coverage_over_time", "plot_snapshot", "write_all"]
 
 LABELS = {"ego": "Ego only", "cp3": "CP (3 agents)", "cp6": "CP (6 agents)"}
-TITLES = {"fov": "FoV coverage", "occ_recall": "Occ. recall", "occ_precision": "Occ. precision",
-          "unocc_recall": "Unocc. recall", "unocc_precision": "Unocc. precision"}
+TITLES = {
+    "fov": "FoV coverage",
+    "occ_recall": "Occ. recall",
+    "occ_precision": "Occ. precision",
+    "unocc_recall": "Unocc. recall",
+    "unocc_precision": "Unocc. precision",
+}
 
 
 def plot_metrics_vs_noise(table: dict, path: Path, title: str = "") -> None:
@@ -59,7 +65,13 @@ def plot_snapshot(snap: dict, path: Path, config: str, extent: tuple[float, floa
     axes[0].imshow(gt, cmap="gray_r", vmin=0, vmax=1, **kw)
     axes[0].set_title("ground truth (black occupied, white AOI free)")
     axes[1].imshow(snap["prob"], cmap="gray_r", vmin=0, vmax=1, **kw)
-    axes[1].contour(np.asarray(aoi, float), levels=[0.5], colors="tab:blue", linewidths=0.4, **{k: kw[k] for k in ("origin", "extent")})
+    axes[1].contour(
+        np.asarray(aoi, float),
+        levels=[0.5],
+        colors="tab:blue",
+        linewidths=0.4,
+        **{k: kw[k] for k in ("origin", "extent")},
+    )
     axes[1].set_title("fused P(occupied) (grey = 0.5)")
     im = axes[2].imshow(snap["uncertainty"], cmap="magma", vmin=0, vmax=1, **kw)
     axes[2].set_title("uncertainty 1 − 2|p − 0.5|")

@@ -13,6 +13,7 @@ as *seen* when its published probability is not exactly 0.5 (an unobserved cell 
 prior 0.5 exactly; a seen cell whose evidence cancels exactly is unseen here, it is *unknown*
 in-process: both are excluded from the four scores).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,8 +31,11 @@ from .world import World, fusion_steps
 __all__ = ["published_counts", "read_published", "recorded_config"]
 
 
-def read_published(path: str | Path, scenario: str, region: str = "main",
-                   ) -> tuple[list[models.FusedGrid], dict[int, tuple[int, np.ndarray, GridSpec]]]:
+def read_published(
+    path: str | Path,
+    scenario: str,
+    region: str = "main",
+) -> tuple[list[models.FusedGrid], dict[int, tuple[int, np.ndarray, GridSpec]]]:
     """(the region's FusedGrids in time order, truth step -> TruthGrid array) from a log."""
     fused: list[models.FusedGrid] = []
     truth: dict[int, tuple[int, np.ndarray, GridSpec]] = {}
@@ -61,11 +65,15 @@ def _crop_in(spec: GridSpec, world: World) -> tuple[slice, slice]:
     """The world's AOI crop as slices of a grid of ``spec`` (same resolution, aligned cells)."""
     w = world.spec
     if abs(spec.resolution - w.resolution) > 1e-9:
-        raise ValueError(f"published grid resolution {spec.resolution} m differs from the evaluation's {w.resolution} m")
+        raise ValueError(
+            f"published grid resolution {spec.resolution} m differs from the evaluation's {w.resolution} m"
+        )
     dc = (w.origin_x - spec.origin_x) / w.resolution
     dr = (w.origin_y - spec.origin_y) / w.resolution
     if abs(dc - round(dc)) > 1e-6 or abs(dr - round(dr)) > 1e-6:
-        raise ValueError("published grid cells are not aligned with the evaluation grid (origin off by a fraction of a cell)")
+        raise ValueError(
+            "published grid cells are not aligned with the evaluation grid (origin off by a fraction of a cell)"
+        )
     r, c = world.crop
     rows = slice(r.start + round(dr), r.stop + round(dr))
     cols = slice(c.start + round(dc), c.stop + round(dc))
@@ -74,8 +82,13 @@ def _crop_in(spec: GridSpec, world: World) -> tuple[slice, slice]:
     return rows, cols
 
 
-def published_counts(world: World, params, fused: list[models.FusedGrid], truth: dict[int, tuple[int, np.ndarray, GridSpec]],
-                     step_ns: int) -> np.ndarray:
+def published_counts(
+    world: World,
+    params,
+    fused: list[models.FusedGrid],
+    truth: dict[int, tuple[int, np.ndarray, GridSpec]],
+    step_ns: int,
+) -> np.ndarray:
     """Per fusion step of ``world`` (one per truth frame): ``confusion_row`` of the published grid
     nearest that step, or −1 where none is within half a step."""
     steps = fusion_steps(params, len(world.tables))

@@ -21,6 +21,7 @@ worker pool), ``aggregate`` (per-evaluation AUCs and tables); this module drives
 Parallel over fusion runs with ``multiprocessing`` forkserver workers, each handed the run
 state (world, views, evidence tables) once when it starts.
 """
+
 from __future__ import annotations
 
 import math
@@ -46,9 +47,28 @@ from .world import (
     simulate,
 )
 
-__all__ = ["EvalParams", "World", "simulate", "build_world", "run_evaluation", "VARIANTS", "STUDY", "CONFIGS",
-           "Progress", "calibrate_sensor_model", "sense", "fuse_run", "fusion_config", "base_overrides",
-           "COUNT_KEYS", "RunState", "members", "cp3_partners", "misbehaving_station", "fusion_steps"]
+__all__ = [
+    "EvalParams",
+    "World",
+    "simulate",
+    "build_world",
+    "run_evaluation",
+    "VARIANTS",
+    "STUDY",
+    "CONFIGS",
+    "Progress",
+    "calibrate_sensor_model",
+    "sense",
+    "fuse_run",
+    "fusion_config",
+    "base_overrides",
+    "COUNT_KEYS",
+    "RunState",
+    "members",
+    "cp3_partners",
+    "misbehaving_station",
+    "fusion_steps",
+]
 
 
 class Progress:
@@ -71,8 +91,11 @@ class Progress:
         frac = self.n / self.total
         eta = el / frac - el if frac > 0 else float("nan")
         bar = "#" * int(self.width * frac) + "." * (self.width - int(self.width * frac))
-        sys.stderr.write(f"\r{self.label} [{bar}] {self.n}/{self.total} {el:5.0f}s"
-                         + (f" eta {eta:4.0f}s" if math.isfinite(eta) else "") + " ")
+        sys.stderr.write(
+            f"\r{self.label} [{bar}] {self.n}/{self.total} {el:5.0f}s"
+            + (f" eta {eta:4.0f}s" if math.isfinite(eta) else "")
+            + " "
+        )
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -183,13 +206,22 @@ def run_params(p: EvalParams, state: RunState, egos: list[int]) -> dict:
     """Every parameter of the run, as results.json states them."""
     world = state.world
     return {
-        "sumocfg": str(p.sumocfg), "seed": p.seed, "duration_s": p.duration_s, "noises": list(p.noises),
-        "configs": list(p.configs), "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
+        "sumocfg": str(p.sumocfg),
+        "seed": p.seed,
+        "duration_s": p.duration_s,
+        "noises": list(p.noises),
+        "configs": list(p.configs),
+        "fusion_hz": 1.0 / (p.fusion_every * p.step_length),
         "sensor_model": list(p.sensor_model) if p.sensor_model else "core default (0.9, 0.1)",
-        "warmup_s": p.warmup_s, "resolution_m": p.resolution, "region": world.region.to_dict(),
-        "aoi_cells": int(world.aoi.sum()), "sensor": p.sensor.model_dump(),
-        "stations": world.stations, "egos": egos,
+        "warmup_s": p.warmup_s,
+        "resolution_m": p.resolution,
+        "region": world.region.to_dict(),
+        "aoi_cells": int(world.aoi.sum()),
+        "sensor": p.sensor.model_dump(),
+        "stations": world.stations,
+        "egos": egos,
         "cp3_partners": {str(e): cp3_partners(world, e) for e in egos},
-        "misbehaving_station": misbehaving_station(world), "misbehave_bias_m": list(p.misbehave_bias),
+        "misbehaving_station": misbehaving_station(world),
+        "misbehave_bias_m": list(p.misbehave_bias),
         "evidence_tables": {key: t.model_dump(mode="json") for key, t in state.tables.items()},
     }

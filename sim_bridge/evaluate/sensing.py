@@ -1,4 +1,5 @@
 """Sensing: every connected agent's report at every step, through the wire model."""
+
 from __future__ import annotations
 
 import numpy as np

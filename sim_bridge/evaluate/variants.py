@@ -1,5 +1,6 @@
 """Variant names -> ``FusionConfig``: every evaluated variant is a live ``cp-fusion`` option
 (plus, for the latency and misbehaviour studies, how the offline inputs are made)."""
+
 from __future__ import annotations
 
 import json
@@ -44,9 +45,23 @@ VARIANTS = {
 }
 
 
-STUDY = ("predict", "delay100", "delay100+comp", "delay200", "delay200+comp", "delay300", "delay300+comp",
-         "misbehave", "misbehave+trust", "locaware", "register", "coloc", "pfmatch", "pfmatch+locaware",
-         "pfmatch+calocc+prior")
+STUDY = (
+    "predict",
+    "delay100",
+    "delay100+comp",
+    "delay200",
+    "delay200+comp",
+    "delay300",
+    "delay300+comp",
+    "misbehave",
+    "misbehave+trust",
+    "locaware",
+    "register",
+    "coloc",
+    "pfmatch",
+    "pfmatch+locaware",
+    "pfmatch+calocc+prior",
+)
 
 
 @dataclass(frozen=True)
@@ -76,13 +91,20 @@ _COLOC = {"cooperative_localization": CoopLocConfig()}
 def variant_setup(variant: str) -> Variant:
     """The variant's meaning; every one is a ``FusionConfig`` (a live ``cp-fusion`` option)."""
     fixed = {
-        "baseline": Variant(), "predict": Variant({"tracking_mode": "predict"}),
-        "misbehave": Variant(misbehave=True), "misbehave+trust": Variant({"trust_weighting": True}, misbehave=True),
-        "locaware": Variant(_SOFT), "register": Variant(_REG), "coloc": Variant(_COLOC),
-        "coloc+locaware": Variant({**_COLOC, **_SOFT}), "predict+locaware": Variant({"tracking_mode": "predict", **_SOFT}),
-        "pfmatch": Variant(_CENTRE), "pfmatch+locaware": Variant({**_CENTRE, **_SOFT}),
+        "baseline": Variant(),
+        "predict": Variant({"tracking_mode": "predict"}),
+        "misbehave": Variant(misbehave=True),
+        "misbehave+trust": Variant({"trust_weighting": True}, misbehave=True),
+        "locaware": Variant(_SOFT),
+        "register": Variant(_REG),
+        "coloc": Variant(_COLOC),
+        "coloc+locaware": Variant({**_COLOC, **_SOFT}),
+        "predict+locaware": Variant({"tracking_mode": "predict", **_SOFT}),
+        "pfmatch": Variant(_CENTRE),
+        "pfmatch+locaware": Variant({**_CENTRE, **_SOFT}),
         "pfmatch+coloc+locaware": Variant({**_CENTRE, **_COLOC, **_SOFT}),
-        "pfmatch+register": Variant({**_CENTRE, **_REG}), "pfmatch+register+locaware": Variant({**_CENTRE, **_REG, **_SOFT}),
+        "pfmatch+register": Variant({**_CENTRE, **_REG}),
+        "pfmatch+register+locaware": Variant({**_CENTRE, **_REG, **_SOFT}),
         "calsoft": Variant(calibrated={"free": "graded", "occupied_prior": False}),
         "pfmatch+calsoft": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": False}),
         "pfmatch+calsoft+prior": Variant(_CENTRE, calibrated={"free": "graded", "occupied_prior": True}),
@@ -120,8 +142,10 @@ def calibration_key(variant: str) -> str | None:
     v = variant_setup(variant)
     if v.calibrated is None:
         return None
-    return json.dumps({k: (val.model_dump() if hasattr(val, "model_dump") else val)
-                       for k, val in sorted(v.overrides.items())}, sort_keys=True)
+    return json.dumps(
+        {k: (val.model_dump() if hasattr(val, "model_dump") else val) for k, val in sorted(v.overrides.items())},
+        sort_keys=True,
+    )
 
 
 def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, EvidenceTable]) -> FusionConfig:

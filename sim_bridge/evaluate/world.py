@@ -1,5 +1,6 @@
 """The world of one evaluation: the SUMO run, the fusion grid, the area of interest, truth,
 presence, and the rules that pick each configuration's agents (ego / cp3 / cp6)."""
+
 from __future__ import annotations
 
 import math
@@ -15,8 +16,17 @@ from sim_bridge.world.truth import TruthFrames, occluder_grid
 
 from .aoi import Region, net_file_of, region_mask, road_surface
 
-__all__ = ["CONFIGS", "EvalParams", "World", "simulate", "build_world", "fusion_steps", "cp3_partners", "members",
-           "misbehaving_station"]
+__all__ = [
+    "CONFIGS",
+    "EvalParams",
+    "World",
+    "simulate",
+    "build_world",
+    "fusion_steps",
+    "cp3_partners",
+    "members",
+    "misbehaving_station",
+]
 
 CONFIGS = ("ego", "cp3", "cp6")
 
@@ -30,16 +40,16 @@ class EvalParams:
     configs: tuple[str, ...] = CONFIGS
     variants: tuple[str, ...] = ("baseline",)
     step_length: float = 0.1
-    fusion_every: int = 1          # fuse every SUMO step: 10 Hz, the live server's 100 ms period
-    warmup_s: float = 5.0          # frames before this are fused (filters settle) but not scored
+    fusion_every: int = 1  # fuse every SUMO step: 10 Hz, the live server's 100 ms period
+    warmup_s: float = 5.0  # frames before this are fused (filters settle) but not scored
     resolution: float = 0.5
-    region: Region | None = None   # None: the whole network
+    region: Region | None = None  # None: the whole network
     sensor: SensorConfig = field(default_factory=SensorConfig)
     connected: str = "type:connected"
     misbehave_bias: tuple[float, float] = (4.0, 0.0)
     sensor_model: tuple[float, float] | None = None  # (P(M=1|A=1), P(M=1|A=0)); None: core default
     occluder_map: str | None = None  # occluder type map: None/default | all | a rules file
-    settle_s: float = 0.0            # SUMO runs this long before the first recorded step
+    settle_s: float = 0.0  # SUMO runs this long before the first recorded step
     fusion_overrides: dict | None = None  # FusionConfig fields shared by every variant (e.g. a recorded server's)
     evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
     jobs: int = 1
@@ -55,15 +65,15 @@ class World:
     tables: list[np.ndarray]
     occluders: Occluders
     stations: list[int]
-    spec: GridSpec                    # full fusion GridSpec (AOI bbox + sensor range)
-    crop: tuple[slice, slice]         # the AOI bbox inside it
-    aoi: np.ndarray                   # bool, crop shape
-    static: np.ndarray                # bool, full grid
+    spec: GridSpec  # full fusion GridSpec (AOI bbox + sensor range)
+    crop: tuple[slice, slice]  # the AOI bbox inside it
+    aoi: np.ndarray  # bool, crop shape
+    static: np.ndarray  # bool, full grid
     region: Region
-    truth: TruthFrames | dict = field(default_factory=dict)   # step -> bool crop, on demand
+    truth: TruthFrames | dict = field(default_factory=dict)  # step -> bool crop, on demand
     present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
     in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
-    pos: dict[int, np.ndarray] = field(default_factory=dict)       # station -> (steps, 2), NaN absent
+    pos: dict[int, np.ndarray] = field(default_factory=dict)  # station -> (steps, 2), NaN absent
 
 
 def simulate(p: EvalParams) -> World:
@@ -74,8 +84,15 @@ def simulate(p: EvalParams) -> World:
 
     n_steps = int(round(p.duration_s / p.step_length))
     box = keep_box(p.region, p.sensor.range_m)
-    w = SumoWorld(p.sumocfg, seed=p.seed, connected=p.connected, step_length=p.step_length,
-                  occluder_map=load_type_map(p.occluder_map), occluder_box=box, count_region=p.region)
+    w = SumoWorld(
+        p.sumocfg,
+        seed=p.seed,
+        connected=p.connected,
+        step_length=p.step_length,
+        occluder_map=load_type_map(p.occluder_map),
+        occluder_box=box,
+        count_region=p.region,
+    )
     try:
         w.step(int(round(p.settle_s / p.step_length)))
         tables = [crop_rows(w.step(), box) for _ in range(n_steps)]
@@ -100,7 +117,9 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
     else:
         xs = np.concatenate([t["x"] for t in tables if len(t)] or [np.zeros(1)])
         ys = np.concatenate([t["y"] for t in tables if len(t)] or [np.zeros(1)])
-        region = Region(0, 0, None, (float(xs.min()) - 5, float(ys.min()) - 5, float(xs.max()) + 5, float(ys.max()) + 5))
+        region = Region(
+            0, 0, None, (float(xs.min()) - 5, float(ys.min()) - 5, float(xs.max()) + 5, float(ys.max()) + 5)
+        )
     bx0, by0, bx1, by1 = region.bbox()
     pad = p.sensor.range_m
     spec = GridSpec.from_region(bx0 - pad, by0 - pad, bx1 + pad, by1 + pad, p.resolution)
@@ -122,8 +141,9 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
                 pos[k] = (t["x"][i[0]], t["y"][i[0]])
         world.pos[s] = pos
         world.present[s] = np.isfinite(pos[:, 0])
-        world.in_region[s] = world.present[s] & region.contains(np.nan_to_num(pos[:, 0], nan=1e9),
-                                                                 np.nan_to_num(pos[:, 1], nan=1e9))
+        world.in_region[s] = world.present[s] & region.contains(
+            np.nan_to_num(pos[:, 0], nan=1e9), np.nan_to_num(pos[:, 1], nan=1e9)
+        )
     # computed per frame when asked for: a dense grid per step is never held (issue: 19 GB)
     world.truth = TruthFrames(tables, spec, crop)
     return world

@@ -89,8 +89,20 @@ def bench_live(traffic, tmp: Path, endpoint: str) -> dict:
     from sim_bridge.processes import Proc, bus_args
 
     out = tmp / "live.mcap"
-    rec = Proc([sys.executable, "-m", "sim_bridge.record_cli", "--out", str(out), "--keys", f"cp/{SCENARIO}/**",
-                "--status-every", "0", *bus_args(endpoint)])
+    rec = Proc(
+        [
+            sys.executable,
+            "-m",
+            "sim_bridge.record_cli",
+            "--out",
+            str(out),
+            "--keys",
+            f"cp/{SCENARIO}/**",
+            "--status-every",
+            "0",
+            *bus_args(endpoint),
+        ]
+    )
     if not rec.wait_for("recording", 30):
         raise RuntimeError(rec.stderr)
     time.sleep(1.5)
@@ -108,8 +120,15 @@ def bench_live(traffic, tmp: Path, endpoint: str) -> dict:
         if c.kind == "raw":
             lost_by_kind[c.topic.split("/")[2]] -= c.count
     dropped_queue = li.metadata.get("cp_hybrid.recording.end", {}).get("dropped_queue_full", "?")
-    return {"sent": len(traffic), "recorded": got, "lost_by_kind": lost_by_kind, "recorder_queue_drops": dropped_queue, "loss_pct": 100.0 * (len(traffic) - got) / len(traffic),
-            "publisher_p99_late_ms": st, "recorder_exit": rec.p.returncode}
+    return {
+        "sent": len(traffic),
+        "recorded": got,
+        "lost_by_kind": lost_by_kind,
+        "recorder_queue_drops": dropped_queue,
+        "loss_pct": 100.0 * (len(traffic) - got) / len(traffic),
+        "publisher_p99_late_ms": st,
+        "recorder_exit": rec.p.returncode,
+    }
 
 
 def replay_list(traffic, publish) -> float:
@@ -138,12 +157,24 @@ def bench_replay(path: Path, endpoint: str, speed: float) -> dict:
         time.sleep(0.5)
         st = replay(str(path), lambda k, p: bus.publish(k, p, large=True), speed=speed)
     lat = st.lateness_ms()
-    return {"speed": speed, "published": st.published, "wall_s": st.wall_s,
-            "log_span_s": st.log_span_s, "lateness_ms": lat}
+    return {
+        "speed": speed,
+        "published": st.published,
+        "wall_s": st.wall_s,
+        "log_span_s": st.log_span_s,
+        "lateness_ms": lat,
+    }
 
 
-def run(agents: int = 100, hz: float = 10.0, objects: int = 30, grid_size: int = 200, seconds: float = 10.0,
-        live: bool = False, speeds=(1.0,)) -> dict:
+def run(
+    agents: int = 100,
+    hz: float = 10.0,
+    objects: int = 30,
+    grid_size: int = 200,
+    seconds: float = 10.0,
+    live: bool = False,
+    speeds=(1.0,),
+) -> dict:
     from sim_bridge.processes import start_router
 
     with tempfile.TemporaryDirectory() as d:
@@ -156,11 +187,14 @@ def run(agents: int = 100, hz: float = 10.0, objects: int = 30, grid_size: int =
         grid_bytes = [len(p) for k, p, _ in traffic if "/grid/" in k]
         result: dict[str, Any] = {
             "config": {"agents": agents, "hz": hz, "objects": objects, "grid_size": grid_size, "seconds": seconds},
-            "traffic": {"messages": len(traffic), "cpm_bytes_avg": sum(cpm_bytes) / len(cpm_bytes),
-                        "grid_bytes": grid_bytes[0] if grid_bytes else 0,
-                        "offered_msgs_per_s": len(traffic) / seconds,
-                        "offered_MB_per_s": sum(len(p) for _, p, _ in traffic) / 1e6 / seconds,
-                        "generation_s": gen_s},
+            "traffic": {
+                "messages": len(traffic),
+                "cpm_bytes_avg": sum(cpm_bytes) / len(cpm_bytes),
+                "grid_bytes": grid_bytes[0] if grid_bytes else 0,
+                "offered_msgs_per_s": len(traffic) / seconds,
+                "offered_MB_per_s": sum(len(p) for _, p, _ in traffic) / 1e6 / seconds,
+                "generation_s": gen_s,
+            },
         }
         log_path = tmp / "bench.mcap"
         result["writer"] = bench_writer(traffic, log_path)
@@ -187,13 +221,17 @@ def format_result(r: dict) -> str:
     ]
     for rp in r.get("replay", []):
         lat = rp["lateness_ms"]
-        lines.append(f"replay x{rp['speed']:g}: {rp['published']} msgs over {rp['wall_s']:.2f} s (log span "
-                     f"{rp['log_span_s']:.2f} s); lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-                     f"max {lat['max']:.3f} ms")
+        lines.append(
+            f"replay x{rp['speed']:g}: {rp['published']} msgs over {rp['wall_s']:.2f} s (log span "
+            f"{rp['log_span_s']:.2f} s); lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+            f"max {lat['max']:.3f} ms"
+        )
     if "live" in r:
         lv = r["live"]
-        lines.append(f"live:    sent {lv['sent']}, recorded {lv['recorded']} ({lv['loss_pct']:.2f}% lost) through a "
-                     f"loopback router into cp-record; lost by kind {lv['lost_by_kind']}")
+        lines.append(
+            f"live:    sent {lv['sent']}, recorded {lv['recorded']} ({lv['loss_pct']:.2f}% lost) through a "
+            f"loopback router into cp-record; lost by kind {lv['lost_by_kind']}"
+        )
     return "\n".join(lines)
 
 
@@ -222,8 +260,11 @@ def register(subparsers) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_bridge.mcap_io.bench", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m sim_bridge.mcap_io.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_arguments(p)
     return run_from_args(p.parse_args(argv))
 

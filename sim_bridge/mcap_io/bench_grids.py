@@ -31,6 +31,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from cp_schemas import codec, grids, models
+from cp_schemas.errors import ConfigurationError, Unavailable
 
 from . import reader, registry, visuals
 from .writer import LogWriter
@@ -38,14 +39,21 @@ from .writer import LogWriter
 GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
 
 
-def _regrid(msg, quantization: str, compression: str, legacy: bool) -> bytes:
+def _regrid(msg, quantization: grids.Quantization, compression: grids.Compression, legacy: bool) -> bytes:
     """``msg`` with its grid re-encoded; ``legacy``: exactly the first release's bytes."""
     g = msg.grid
     values = grids.array_from_grid(g)
-    new = grids.grid_from_array(values, field=g.fields[0].name, origin_x=g.pose.position.x,
-                                origin_y=g.pose.position.y, resolution=g.cell_size.x,
-                                stamp_ns=g.timestamp.to_ns(), frame_id=g.frame_id,
-                                quantization=quantization, compression=compression)  # type: ignore[arg-type]
+    new = grids.grid_from_array(
+        values,
+        field=g.fields[0].name,
+        origin_x=g.pose.position.x,
+        origin_y=g.pose.position.y,
+        resolution=g.cell_size.x,
+        stamp_ns=g.timestamp.to_ns(),
+        frame_id=g.frame_id,
+        quantization=quantization,
+        compression=compression,
+    )
     out = msg.model_copy(update={"grid": new})
     if legacy:
         return out.model_dump_json(exclude={"grid": {"encoding"}}).encode()
@@ -60,8 +68,13 @@ def write_as_first_release(w: LogWriter, key: str, payload: bytes, log_time: int
     assert isinstance(msg, GRID_MODELS)
     publish = registry.stamp_ns(msg)
     w.write_raw(key, payload, log_time, publish, type(msg))
-    w.write_visual(registry.viz_topics(key)["grid"], visuals.GRID,
-                   msg.grid.model_dump(mode="json", exclude={"encoding"}), log_time, publish)
+    w.write_visual(
+        registry.viz_topics(key)["grid"],
+        visuals.GRID,
+        msg.grid.model_dump(mode="json", exclude={"encoding"}),
+        log_time,
+        publish,
+    )
 
 
 def transcode(src: Path, today: Path, compact: Path) -> dict[str, dict[str, list[int]]]:
@@ -85,13 +98,14 @@ def transcode(src: Path, today: Path, compact: Path) -> dict[str, dict[str, list
                 w_compact.record(lm.topic, payload, lm.message.log_time)
                 continue
             msg = codec.decode(model, payload)
+            quantization: grids.Quantization = "none"
             if isinstance(msg, models.FusedGrid):
                 if msg.grid.encoding.quantization != "none" or msg.grid.fields[0].type != models.NumericType.FLOAT32:
-                    raise SystemExit(f"cp-bench grids: {src} holds quantised fused grids; record the run with "
-                                     "cp-fusion --grid-encoding float32 so both layouts are exact")
+                    raise ConfigurationError(
+                        f"{src} holds quantised fused grids; record the run with "
+                        "cp-fusion --grid-encoding float32 so both layouts are exact"
+                    )
                 quantization = "probability_u8"
-            else:
-                quantization = "none"
             old = _regrid(msg, "none", "none", legacy=True)
             new = _regrid(msg, quantization, "zstd", legacy=False)
             kind = model.__name__
@@ -103,13 +117,25 @@ def transcode(src: Path, today: Path, compact: Path) -> dict[str, dict[str, list
 
 
 def run_demo(out: Path, duration: float, grid_size: int, resolution: float) -> Path:
-    cmd = [str(Path(sys.executable).parent / "cp-demo"), "--duration", str(duration), "--grid-size",
-           str(grid_size), "--resolution", str(resolution), "--grid-encoding", "float32", "--out", str(out),
-           "--log-level", "WARNING"]
+    cmd = [
+        str(Path(sys.executable).parent / "cp-demo"),
+        "--duration",
+        str(duration),
+        "--grid-size",
+        str(grid_size),
+        "--resolution",
+        str(resolution),
+        "--grid-encoding",
+        "float32",
+        "--out",
+        str(out),
+        "--log-level",
+        "WARNING",
+    ]
     print("running: cp-demo " + " ".join(cmd[1:]), flush=True)
     res = subprocess.run(cmd, stdout=subprocess.DEVNULL)
     if res.returncode != 0:
-        raise SystemExit(f"cp-bench grids: cp-demo failed (exit {res.returncode}); logs in {out / 'logs'}")
+        raise Unavailable(f"cp-demo failed (exit {res.returncode}); logs in {out / 'logs'}")
     return out / "run.mcap"
 
 
@@ -123,18 +149,26 @@ def report(sizes: dict[str, dict[str, list[int]]], today: Path, compact: Path) -
     print("|---|---|---|---|---|---|---|")
     for kind, s in sorted(sizes.items()):
         t, c = statistics.mean(s["today"]), statistics.mean(s["compact"])
-        print(f"| {kind} | {len(s['today'])} | {_kb(t)} | {_kb(max(s['today']))} | {_kb(c)} | "
-              f"{_kb(max(s['compact']))} | {100 * c / t:.2f} % |")
+        print(
+            f"| {kind} | {len(s['today'])} | {_kb(t)} | {_kb(max(s['today']))} | {_kb(c)} | "
+            f"{_kb(max(s['compact']))} | {100 * c / t:.2f} % |"
+        )
     st, sc = os.path.getsize(today), os.path.getsize(compact)
-    print(f"\nrecording: today {st / 1e6:,.2f} MB, compact {sc / 1e6:,.2f} MB: compact / today = "
-          f"{100 * sc / st:.1f} %")
+    print(f"\nrecording: today {st / 1e6:,.2f} MB, compact {sc / 1e6:,.2f} MB: compact / today = {100 * sc / st:.1f} %")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="cp-bench grids", description=__doc__.split("\n\n")[2],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--mcap", type=Path, default=None, help="use this log (cp-fusion --grid-encoding float32) "
-                   "instead of running a demo")
+    p = argparse.ArgumentParser(
+        prog="cp-bench grids",
+        description=__doc__.split("\n\n")[2],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        help="use this log (cp-fusion --grid-encoding float32) instead of running a demo",
+    )
     p.add_argument("--duration", type=float, default=20.0, help="demo length, simulated seconds")
     p.add_argument("--grid-size", type=int, default=1000, help="demo grid cells per side")
     p.add_argument("--resolution", type=float, default=0.2, help="demo cell size, metres")
@@ -147,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         today, compact = work / "today.mcap", work / "compact.mcap"
         sizes = transcode(src, today, compact)
         if not sizes.get("FusedGrid"):
-            raise SystemExit(f"cp-bench grids: {src} holds no fused grid")
+            raise ConfigurationError(f"{src} holds no fused grid")
         report(sizes, today, compact)
     return 0
 

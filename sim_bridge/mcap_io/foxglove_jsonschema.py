@@ -35,14 +35,21 @@ _SCALARS: dict[int, dict[str, object]] = {
     _F.TYPE_SINT64: {"type": "integer"},
 }
 
-_TIME = {"type": "object", "title": "time",
-         "properties": {"sec": {"type": "integer", "minimum": 0},
-                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-         "required": ["sec", "nsec"]}
-_DURATION = {"type": "object", "title": "duration",
-             "properties": {"sec": {"type": "integer"},
-                            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-             "required": ["sec", "nsec"]}
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+    "required": ["sec", "nsec"],
+}
+_DURATION = {
+    "type": "object",
+    "title": "duration",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+    "required": ["sec", "nsec"],
+}
 
 
 def _descriptor_set(type_name: str) -> descriptor_pb2.FileDescriptorSet:
@@ -90,8 +97,10 @@ def json_schema(type_name: str) -> dict:
             item = message(fld.type_name)
         elif fld.type == _F.TYPE_ENUM:
             e = enums[fld.type_name]
-            item = {"title": fld.type_name.lstrip("."),
-                    "oneOf": [{"title": v.name, "const": v.number} for v in e.value]}
+            item = {
+                "title": fld.type_name.lstrip("."),
+                "oneOf": [{"title": v.name, "const": v.number} for v in e.value],
+            }
         else:
             item = dict(_SCALARS[fld.type])
         if fld.label == _F.LABEL_REPEATED:

@@ -59,22 +59,28 @@ def visual_bytes(grid: models.FoxgloveGrid) -> bytes:
     import foxglove.messages as fm
 
     nt = fm.PackedElementFieldNumericType
-    kinds = {models.NumericType.UINT8: nt.Uint8, models.NumericType.INT8: nt.Int8,
-             models.NumericType.UINT16: nt.Uint16, models.NumericType.INT16: nt.Int16,
-             models.NumericType.UINT32: nt.Uint32, models.NumericType.INT32: nt.Int32,
-             models.NumericType.FLOAT32: nt.Float32, models.NumericType.FLOAT64: nt.Float64}
+    kinds = {
+        models.NumericType.UINT8: nt.Uint8,
+        models.NumericType.INT8: nt.Int8,
+        models.NumericType.UINT16: nt.Uint16,
+        models.NumericType.INT16: nt.Int16,
+        models.NumericType.UINT32: nt.Uint32,
+        models.NumericType.INT32: nt.Int32,
+        models.NumericType.FLOAT32: nt.Float32,
+        models.NumericType.FLOAT64: nt.Float64,
+    }
     p, q = grid.pose.position, grid.pose.orientation
     return fm.Grid(
         timestamp=fm.Timestamp(sec=grid.timestamp.sec, nsec=grid.timestamp.nsec),
         frame_id=grid.frame_id,
-        pose=fm.Pose(position=fm.Vector3(x=p.x, y=p.y, z=p.z),
-                     orientation=fm.Quaternion(x=q.x, y=q.y, z=q.z, w=q.w)),
+        pose=fm.Pose(position=fm.Vector3(x=p.x, y=p.y, z=p.z), orientation=fm.Quaternion(x=q.x, y=q.y, z=q.z, w=q.w)),
         column_count=grid.column_count,
         cell_size=fm.Vector2(x=grid.cell_size.x, y=grid.cell_size.y),
         row_stride=grid.row_stride,
         cell_stride=grid.cell_stride,
-        fields=[fm.PackedElementField(name=f.name, offset=f.offset, type=kinds.get(f.type, nt.Unknown))
-                for f in grid.fields],
+        fields=[
+            fm.PackedElementField(name=f.name, offset=f.offset, type=kinds.get(f.type, nt.Unknown)) for f in grid.fields
+        ],
         data=grid.raw(),
     ).encode()
 
@@ -99,7 +105,7 @@ def split(payload: bytes, grid: models.FoxgloveGrid) -> bytes | None:
     at = payload.find(b'"data":"' + b64 + b'"')
     if at < 0 or payload.count(b64) != 1:
         return None
-    envelope = payload[:at] + _EMPTY_DATA + payload[at + len(b64) + 9:]
+    envelope = payload[:at] + _EMPTY_DATA + payload[at + len(b64) + 9 :]
     if envelope.count(_EMPTY_DATA) != 1 or refill(envelope, grid.raw()) != payload:
         return None
     return envelope

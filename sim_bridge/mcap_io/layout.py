@@ -18,8 +18,14 @@ OCCUPANCY_U8_MAX = 254.0
 
 
 def _grid(max_value: float) -> fl.BaseRendererGridTopicSettings:
-    return fl.BaseRendererGridTopicSettings(visible=True, color_mode="gradient", gradient=("#ffffffff", "#000000ff"),
-                                            min_value=0.0, max_value=max_value, frame_locked=True)
+    return fl.BaseRendererGridTopicSettings(
+        visible=True,
+        color_mode="gradient",
+        gradient=("#ffffffff", "#000000ff"),
+        min_value=0.0,
+        max_value=max_value,
+        frame_locked=True,
+    )
 
 
 def _scene() -> fl.BaseRendererSceneUpdateTopicSettings:
@@ -27,27 +33,47 @@ def _scene() -> fl.BaseRendererSceneUpdateTopicSettings:
 
 
 def _panel(title: str, topics: dict) -> fl.ThreeDeePanel:
-    return fl.ThreeDeePanel(title=title, config=fl.ThreeDeeConfig(
-        follow_tf="map", camera_state=fl.ThreeDeeCameraState(perspective=False, distance=220.0, phi=0.0,
-                                                            target_offset=(0.0, 0.0, 0.0), theta_offset=0.0),
-        topics=topics))
+    return fl.ThreeDeePanel(
+        title=title,
+        config=fl.ThreeDeeConfig(
+            follow_tf="map",
+            camera_state=fl.ThreeDeeCameraState(
+                perspective=False, distance=220.0, phi=0.0, target_offset=(0.0, 0.0, 0.0), theta_offset=0.0
+            ),
+            topics=topics,
+        ),
+    )
 
 
 def cp_layout(scenario: str = "roundabout", region: str = "main", float32_grid: bool = False) -> fl.Layout:
     """The layout for one scenario's log; ``float32_grid`` for ``--grid-encoding float32``."""
     viz = f"viz/{scenario}"
     occupancy_max = 1.0 if float32_grid else OCCUPANCY_U8_MAX
-    fused = _panel(f"fused occupancy ({region})", {
-        f"{viz}/grid/{region}": _grid(occupancy_max), f"{viz}/agents": _scene(), f"{viz}/truth": _scene()})
-    uncertain = _panel(f"uncertain cells ({region})", {
-        f"{viz}/uncertainty/{region}": _grid(1.0), f"{viz}/agents": _scene()})
+    fused = _panel(
+        f"fused occupancy ({region})",
+        {f"{viz}/grid/{region}": _grid(occupancy_max), f"{viz}/agents": _scene(), f"{viz}/truth": _scene()},
+    )
+    uncertain = _panel(
+        f"uncertain cells ({region})", {f"{viz}/uncertainty/{region}": _grid(1.0), f"{viz}/agents": _scene()}
+    )
     truth = _panel("ground truth", {f"{viz}/truthgrid": _grid(1.0), f"{viz}/truth": _scene()})
     report = f"cp/{scenario}/reliability/{region}"
-    plot = fl.PlotPanel(title="fusion health", config=fl.PlotConfig(paths=[
-        fl.PlotSeries(value=f'"{report}".uncertain_fraction', label="uncertain fraction"),
-        fl.PlotSeries(value=f'"{report}".fov_coverage', label="FoV coverage"),
-    ]))
-    views = fl.SplitContainer(direction="row", items=[fl.SplitItem(content=fused), fl.SplitItem(content=uncertain),
-                                                      fl.SplitItem(content=truth)])
-    return fl.Layout(content=fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(proportion=3, content=views), fl.SplitItem(proportion=1, content=plot)]))
+    plot = fl.PlotPanel(
+        title="fusion health",
+        config=fl.PlotConfig(
+            paths=[
+                fl.PlotSeries(value=f'"{report}".uncertain_fraction', label="uncertain fraction"),
+                fl.PlotSeries(value=f'"{report}".fov_coverage', label="FoV coverage"),
+            ]
+        ),
+    )
+    views = fl.SplitContainer(
+        direction="row",
+        items=[fl.SplitItem(content=fused), fl.SplitItem(content=uncertain), fl.SplitItem(content=truth)],
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="column",
+            items=[fl.SplitItem(proportion=3, content=views), fl.SplitItem(proportion=1, content=plot)],
+        )
+    )

@@ -101,8 +101,13 @@ def iter_messages(path: str | os.PathLike, result: StreamResult | None = None) -
             elif grid_store.META_CELLS_TOPIC in ch.metadata:
                 data = joiner.raw(ch.metadata[grid_store.META_CELLS_TOPIC], rec.data)
                 if data is not rec.data:
-                    rec = Message(channel_id=rec.channel_id, sequence=rec.sequence, log_time=rec.log_time,
-                                  publish_time=rec.publish_time, data=data)
+                    rec = Message(
+                        channel_id=rec.channel_id,
+                        sequence=rec.sequence,
+                        log_time=rec.log_time,
+                        publish_time=rec.publish_time,
+                        data=data,
+                    )
             yield LogMessage(ch.topic, ch, schemas.get(ch.schema_id), rec)
 
 
@@ -125,7 +130,9 @@ def iter_models(path: str | os.PathLike, keys: list[str] | None = None, result: 
             ok = hit[lm.topic] = any(p.intersects(zenoh.KeyExpr(lm.topic)) for p in patterns)
         if not ok:
             continue
-        model = (registry.model_for_schema_name(lm.schema.name) if lm.schema else None) or registry.model_for_key(lm.topic)
+        model = (registry.model_for_schema_name(lm.schema.name) if lm.schema else None) or registry.model_for_key(
+            lm.topic
+        )
         if model is None:
             continue
         try:
@@ -186,7 +193,8 @@ class LogInfo:
             "rejected": self.rejected,
             "rejected_by_reason": dict(self.rejected_by_reason),
             "channels": [
-                {**vars(c), "rate_hz": c.rate_hz} for c in sorted(self.channels.values(), key=lambda c: (c.kind, c.topic))
+                {**vars(c), "rate_hz": c.rate_hz}
+                for c in sorted(self.channels.values(), key=lambda c: (c.kind, c.topic))
             ],
             "metadata": self.metadata,
         }
@@ -291,8 +299,11 @@ def validate(path: str | os.PathLike, max_errors: int = 20) -> tuple[int, list[s
             try:
                 codec.decode(v, lm.message.data)
             except codec.Rejected as rej:
-                errors.append(f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {rej}"[:300]
-                              if len(errors) < max_errors else "")
+                errors.append(
+                    f"{lm.topic} @ {lm.message.log_time}: {lm.schema.name} {rej}"[:300]
+                    if len(errors) < max_errors
+                    else ""
+                )
             continue
         try:
             doc = json.loads(lm.message.data)
@@ -339,12 +350,20 @@ class RecoverReport:
         if sv.indexed or sv.chunks_bad:
             bad = f"; skipped at {', '.join(sv.bad[:3])}" if sv.bad else ""
             if sv.indexed:
-                return (f"{head}; {sv.chunks_ok} chunks kept, {sv.chunks_bad} damaged chunks skipped "
-                        f"(through the summary's chunk index){bad}")
-            return (f"{head}; {sv.chunks_bad} damaged regions skipped, reading resumed at the next intact "
-                    f"chunk after each (no summary in the source){bad}")
+                return (
+                    f"{head}; {sv.chunks_ok} chunks kept, {sv.chunks_bad} damaged chunks skipped "
+                    f"(through the summary's chunk index){bad}"
+                )
+            return (
+                f"{head}; {sv.chunks_bad} damaged regions skipped, reading resumed at the next intact "
+                f"chunk after each (no summary in the source){bad}"
+            )
         pct = 100.0 * self.lost_bytes / self.file_bytes if self.file_bytes else 0.0
-        state = "source was complete" if self.complete else f"source cut at byte {self.good_bytes}: {self.error or 'no footer'}"
+        state = (
+            "source was complete"
+            if self.complete
+            else f"source cut at byte {self.good_bytes}: {self.error or 'no footer'}"
+        )
         return f"{head}; lost {self.lost_bytes} of {self.file_bytes} bytes ({pct:.2f}%) at the end; {state}"
 
     @property
@@ -411,7 +430,9 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoverReport:
                     ch = pending_channels.pop(rec.channel_id, None)
                     if ch is None:
                         continue
-                    cid = w.register_channel(ch.topic, ch.message_encoding, schema_map.get(ch.schema_id, 0), ch.metadata)
+                    cid = w.register_channel(
+                        ch.topic, ch.message_encoding, schema_map.get(ch.schema_id, 0), ch.metadata
+                    )
                     chan_map[rec.channel_id] = cid
                     rep.channels += 1
                 w.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
@@ -428,7 +449,12 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoverReport:
                 rep.attachments += 1
         w.add_metadata(
             "cp_hybrid.recovered",
-            {"source": str(src), "good_bytes": str(res.good_bytes), "file_bytes": str(res.file_bytes), "error": res.error},
+            {
+                "source": str(src),
+                "good_bytes": str(res.good_bytes),
+                "file_bytes": str(res.file_bytes),
+                "error": res.error,
+            },
         )
         w.finish()
     rep.good_bytes, rep.file_bytes, rep.complete, rep.error = res.good_bytes, res.file_bytes, res.complete, res.error

@@ -78,7 +78,10 @@ def record_loop(
                 ov = sum(i.overflow for i in inboxes)
                 log.info(
                     "recorded %d messages (%d rejected, %d dropped by full queue) into %s",
-                    writer.stats.raw + writer.stats.rejected, writer.stats.rejected, ov, writer.current_path,
+                    writer.stats.raw + writer.stats.rejected,
+                    writer.stats.rejected,
+                    ov,
+                    writer.current_path,
                 )
         # Drain what already arrived before closing.
         for inbox in inboxes:

@@ -55,7 +55,8 @@ class RejectedMessage(BaseModel):
 
 
 MODELS_BY_NAME: dict[str, type[models.Strict]] = {
-    m.__name__: m for m in (*models.WIRE_MODELS, *keys.KIND_MODEL.values())}
+    m.__name__: m for m in (*models.WIRE_MODELS, *keys.KIND_MODEL.values())
+}
 
 
 @cache

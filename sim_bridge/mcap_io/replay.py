@@ -158,8 +158,9 @@ def _read_ahead(it: Iterator[ReplayItem], q: queue.Queue, stop: threading.Event)
         q.put(err)
 
 
-def _valid_items(items: Iterator[ReplayItem], validate: bool, stats: ReplayStats,
-                 warn: Callable[[str], None] | None = None) -> Iterator[ReplayItem]:
+def _valid_items(
+    items: Iterator[ReplayItem], validate: bool, stats: ReplayStats, warn: Callable[[str], None] | None = None
+) -> Iterator[ReplayItem]:
     warn = warn or log.warning
     for item in items:
         if validate and item.model is not None:
@@ -206,8 +207,9 @@ def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, st
     thread); this process only receives batches in the slack before each deadline."""
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_reader_process, args=(path, keys, start_s, end_s, validate, child),
-                       daemon=True, name="cp-replay-reader")
+    proc = ctx.Process(
+        target=_reader_process, args=(path, keys, start_s, end_s, validate, child), daemon=True, name="cp-replay-reader"
+    )
     proc.start()
     child.close()
     buf: deque = deque()
@@ -295,11 +297,13 @@ def replay(
     while not stop.is_set() and (loop or n_loop < loops):
         n_loop += 1
         if reader == "process" and not as_fast_as_possible:
-            first, last = _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, stop,
-                                              stats, keep_lateness)
+            first, last = _paced_from_process(
+                path, publish, speed, keys, start_s, end_s, validate, stop, stats, keep_lateness
+            )
         else:
-            it = _valid_items(iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats),
-                              validate, stats)
+            it = _valid_items(
+                iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats), validate, stats
+            )
             if as_fast_as_possible:
                 first, last = _publish_unpaced(it, publish, stop, stats)
             else:
@@ -312,8 +316,9 @@ def replay(
     return stats
 
 
-def _publish_unpaced(it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], stop: threading.Event,
-                     stats: ReplayStats) -> tuple[int | None, int]:
+def _publish_unpaced(
+    it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], stop: threading.Event, stats: ReplayStats
+) -> tuple[int | None, int]:
     """Everything as fast as the bus takes it; returns the first and last log times."""
     first: int | None = None
     last = 0
@@ -327,8 +332,14 @@ def _publish_unpaced(it: Iterator[ReplayItem], publish: Callable[[str, bytes], o
     return first, last
 
 
-def _paced_by_thread(it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], speed: float,
-                     stop: threading.Event, stats: ReplayStats, keep_lateness: bool) -> tuple[int | None, int]:
+def _paced_by_thread(
+    it: Iterator[ReplayItem],
+    publish: Callable[[str, bytes], object],
+    speed: float,
+    stop: threading.Event,
+    stats: ReplayStats,
+    keep_lateness: bool,
+) -> tuple[int | None, int]:
     """Original timing, with a reader thread in this process.
 
     The reader thread reads, decompresses and validates ahead into a bounded queue; this thread

@@ -68,7 +68,7 @@ def footer_of(f: BinaryIO) -> Footer | None:
         return None
     f.seek(size - len(MAGIC) - FOOTER_LEN)
     tail = f.read(FOOTER_LEN + len(MAGIC))
-    if tail[-len(MAGIC):] != MAGIC or tail[0] != OP_FOOTER:
+    if tail[-len(MAGIC) :] != MAGIC or tail[0] != OP_FOOTER:
         return None
     length, start, offset_start, crc = struct.unpack("<QQQI", tail[1:FOOTER_LEN])
     if length != FOOTER_LEN - 9 or start >= size:
@@ -122,7 +122,7 @@ def _chunk_at(data: Buffer, pos: int) -> bool:
     if not 40 <= length <= len(data) - pos - 9:
         return False
     try:
-        recs = list(_records(data[pos:pos + 9 + length]))
+        recs = list(_records(data[pos : pos + 9 + length]))
     except Exception:
         return False
     return bool(recs)

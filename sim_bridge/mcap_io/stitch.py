@@ -39,12 +39,24 @@ def stitch_log(src: str | os.PathLike, dst: str | os.PathLike, encoding: str = "
             q, c = grids.ENCODINGS[encoding]
             agents = sorted({a for *_x, m in parts for a in m.header.agents})
             out = models.FusedGrid(
-                header=models.RegionHeader(region=REGION, generation_time_ns=msg.header.generation_time_ns,
-                                           seq=written % 2**32, agents=agents[: models.MAX_AGENTS]),
-                grid=grids.grid_from_array(canvas, field="occupancy", origin_x=spec.origin_x,
-                                           origin_y=spec.origin_y, resolution=spec.resolution,
-                                           stamp_ns=msg.header.generation_time_ns, quantization=q, compression=c),
-                tracking=msg.tracking)
+                header=models.RegionHeader(
+                    region=REGION,
+                    generation_time_ns=msg.header.generation_time_ns,
+                    seq=written % 2**32,
+                    agents=agents[: models.MAX_AGENTS],
+                ),
+                grid=grids.grid_from_array(
+                    canvas,
+                    field="occupancy",
+                    origin_x=spec.origin_x,
+                    origin_y=spec.origin_y,
+                    resolution=spec.resolution,
+                    stamp_ns=msg.header.generation_time_ns,
+                    quantization=q,
+                    compression=c,
+                ),
+                tracking=msg.tracking,
+            )
             w.record(keys.grid(scenario, REGION), codec.encode(out), log_time)
             written += 1
     return written

@@ -24,6 +24,7 @@ SCENE_UPDATE = "foxglove.SceneUpdate"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 FRAME_TRANSFORMS = "foxglove.FrameTransforms"
 
+
 @cache
 def schema_bytes(name: str) -> bytes:
     """The JSON Schema for a Foxglove well-known type, as stored in MCAP."""
@@ -170,4 +171,6 @@ def frame_transform(stamp_ns: int, parent: str, child: str, x: float, y: float, 
 def cpm_frame_transform(cpm: Any) -> dict:
     """map -> agent/<station_id> at the agent's reported ego pose."""
     ov = cpm.originating_vehicle
-    return frame_transform(cpm.header.generation_time_ns, MAP_FRAME, f"agent/{cpm.header.station_id}", ov.x, ov.y, ov.yaw)
+    return frame_transform(
+        cpm.header.generation_time_ns, MAP_FRAME, f"agent/{cpm.header.station_id}", ov.x, ov.y, ov.yaw
+    )

@@ -158,7 +158,12 @@ class LogWriter:
 
     def _maybe_rotate(self) -> None:
         assert self._file is not None  # called only while a file is open
-        if self.rotate_bytes and self._file.tell() >= self.rotate_bytes or self.rotate_s and time.monotonic() - self._opened_mono >= self.rotate_s:
+        if (
+            self.rotate_bytes
+            and self._file.tell() >= self.rotate_bytes
+            or self.rotate_s
+            and time.monotonic() - self._opened_mono >= self.rotate_s
+        ):
             pass
         else:
             return
@@ -193,8 +198,16 @@ class LogWriter:
         self._io("write", self._writer.add_message, cid, log_time, data, publish_time)
         self.stats.messages += 1
 
-    def write_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int, model,
-                  stored: bytes | None = None, cells_topic: str = "") -> None:
+    def write_raw(
+        self,
+        key: str,
+        payload: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        model,
+        stored: bytes | None = None,
+        cells_topic: str = "",
+    ) -> None:
         """``stored``: what to write instead of ``payload`` (a grid's envelope, see
         ``grid_store``); ``cells_topic``: the visual topic holding that grid's cells."""
         meta = {"cp.kind": registry.KIND_RAW, "cp.model": model.__name__}
@@ -210,14 +223,22 @@ class LogWriter:
         channel, the rest on the raw channel (``grid_store``)."""
         topic = registry.viz_topics(key)["grid"]
         data = grid_store.visual_bytes(msg.grid)
-        cid = self._channel_id(topic, visuals.GRID, grid_store.schema_bytes, {"cp.kind": registry.KIND_VISUAL},
-                               protobuf=True)
+        cid = self._channel_id(
+            topic, visuals.GRID, grid_store.schema_bytes, {"cp.kind": registry.KIND_VISUAL}, protobuf=True
+        )
         self._add(cid, log_time_ns, data, publish_time_ns)
         self.stats.visual += 1
         if self.visual_sink is not None:
             self.visual_sink(topic, visuals.GRID, data, log_time_ns, grid_store.PROTOBUF)
-        self.write_raw(key, payload, log_time_ns, publish_time_ns, type(msg),
-                       stored=grid_store.split(payload, msg.grid), cells_topic=topic)
+        self.write_raw(
+            key,
+            payload,
+            log_time_ns,
+            publish_time_ns,
+            type(msg),
+            stored=grid_store.split(payload, msg.grid),
+            cells_topic=topic,
+        )
 
     def write_visual(self, topic: str, schema_name: str, obj: dict, log_time_ns: int, publish_time_ns: int) -> None:
         cid = self._channel_id(

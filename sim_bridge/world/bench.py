@@ -18,6 +18,7 @@ to reach the size (and kept topped up as vehicles leave). Per size:
 * ``+wire``: plus building and JSON-encoding the GroundTruth and every AgentView (what cp-sim
   does per step, minus the Zenoh put).
 """
+
 from __future__ import annotations
 
 import os
@@ -48,8 +49,7 @@ def _populate(world: SumoWorld, n_connected: int, max_wait_steps: int = 3000) ->
     extra = max(n_connected - len(world.stations), 0)
     for k in range(extra):
         b, j = starts[k % len(starts)]
-        world.insert_vehicle(f"bench{k}", b[j:] + b[:j], repeat=20, connected=True,
-                             depart_pos="random_free")
+        world.insert_vehicle(f"bench{k}", b[j:] + b[:j], repeat=20, connected=True, depart_pos="random_free")
     for _ in range(max_wait_steps):
         v = world.step()
         if int(v["connected"].sum()) >= n_connected:
@@ -68,8 +68,14 @@ def _top_up(world: SumoWorld, n_connected: int) -> None:
         world.vehicles = world._read()
 
 
-def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
-                  sensor: SensorConfig | None = None, sumocfg=None, verbose: bool = True) -> list[dict]:
+def sim_benchmark(
+    sizes=(6, 25, 100),
+    steps: int = 300,
+    seed: int = 1,
+    sensor: SensorConfig | None = None,
+    sumocfg=None,
+    verbose: bool = True,
+) -> list[dict]:
     """Measure steps/s for each number of connected vehicles; returns one dict per size."""
     from cp_schemas import codec
 
@@ -113,8 +119,12 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
                 _top_up(w, n)
                 n_obj.append(float(np.mean([o.n_objects for o in obs])) if obs else 0.0)
             row = {
-                "connected": n, "connected_reached": reached, "connected_mean": float(np.mean(n_conn)), "vehicles": float(np.mean(n_veh)),
-                "objects_per_view": float(np.mean(n_obj)), "steps": steps,
+                "connected": n,
+                "connected_reached": reached,
+                "connected_mean": float(np.mean(n_conn)),
+                "vehicles": float(np.mean(n_veh)),
+                "objects_per_view": float(np.mean(n_obj)),
+                "steps": steps,
                 "sumo_steps_per_s": steps / t_sumo,
                 "sensor_steps_per_s": steps / (t_sumo + t_sens),
                 "wire_steps_per_s": steps / (t_sumo + t_sens + t_wire),
@@ -130,14 +140,18 @@ def sim_benchmark(sizes=(6, 25, 100), steps: int = 300, seed: int = 1,
 
 
 def print_table(rows) -> None:
-    print("connected | vehicles | objects/view | sumo steps/s | +sensors steps/s | +wire steps/s "
-          "| sensor ms/agent | kB/step")
+    print(
+        "connected | vehicles | objects/view | sumo steps/s | +sensors steps/s | +wire steps/s "
+        "| sensor ms/agent | kB/step"
+    )
     print("---|---|---|---|---|---|---|---")
     for r in rows:
         n = f"{r['connected']} (mean {r['connected_mean']:.1f})"
-        print(f"{n} | {r['vehicles']:.0f} | {r['objects_per_view']:.1f} | {r['sumo_steps_per_s']:.0f} | "
-              f"{r['sensor_steps_per_s']:.0f} | {r['wire_steps_per_s']:.0f} | "
-              f"{r['sensor_ms_per_agent']:.3f} | {r['bytes_per_step'] / 1e3:.1f}")
+        print(
+            f"{n} | {r['vehicles']:.0f} | {r['objects_per_view']:.1f} | {r['sumo_steps_per_s']:.0f} | "
+            f"{r['sensor_steps_per_s']:.0f} | {r['wire_steps_per_s']:.0f} | "
+            f"{r['sensor_ms_per_agent']:.3f} | {r['bytes_per_step'] / 1e3:.1f}"
+        )
 
 
 def configure(p: argparse.ArgumentParser) -> None:

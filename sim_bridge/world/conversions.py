@@ -4,6 +4,7 @@ SUMO reports `vehicle.getAngle` as a compass heading in degrees (0 = north, cloc
 `vehicle.getPosition` as the centre of the FRONT BUMPER. The map frame is ENU metres with yaw in
 radians counter-clockwise from +x, positions are footprint centres.
 """
+
 from __future__ import annotations
 
 import numpy as np

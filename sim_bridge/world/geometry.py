@@ -1,4 +1,5 @@
 """Whole-array 2-D geometry kernels used by the virtual sensors and ground truth."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,7 +17,7 @@ def footprint_corners(x, y, yaw, length, width) -> np.ndarray:
     hw = 0.5 * np.atleast_1d(np.asarray(width, dtype=float))
     c, s = np.cos(yaw), np.sin(yaw)
     # local corner offsets (forward, left)
-    fwd = np.stack([hl, -hl, -hl, hl], axis=-1)      # (n, 4)
+    fwd = np.stack([hl, -hl, -hl, hl], axis=-1)  # (n, 4)
     left = np.stack([hw, hw, -hw, -hw], axis=-1)
     cx = x[:, None] + fwd * c[:, None] - left * s[:, None]
     cy = y[:, None] + fwd * s[:, None] + left * c[:, None]
@@ -45,9 +46,15 @@ def boxes_edges(corners: np.ndarray) -> np.ndarray:
     return np.concatenate([corners, nxt], axis=-1)
 
 
-def segments_blocked(origin, targets: np.ndarray, edges: np.ndarray,
-                     ignore: np.ndarray | None = None, eps: float = 1e-6,
-                     ray_owner: np.ndarray | None = None, edge_owner: np.ndarray | None = None) -> np.ndarray:
+def segments_blocked(
+    origin,
+    targets: np.ndarray,
+    edges: np.ndarray,
+    ignore: np.ndarray | None = None,
+    eps: float = 1e-6,
+    ray_owner: np.ndarray | None = None,
+    edge_owner: np.ndarray | None = None,
+) -> np.ndarray:
     """For rays origin -> targets[m], is any edge crossed strictly between the two ends?
 
     origin: (2,); targets: (M, 2); edges: (E, 4) [x0, y0, x1, y1]. Edges not to test for a
@@ -60,21 +67,21 @@ def segments_blocked(origin, targets: np.ndarray, edges: np.ndarray,
     if M == 0 or E == 0:
         return np.zeros(M, dtype=bool)
     ox, oy = float(origin[0]), float(origin[1])
-    dx = (targets[:, 0] - ox)[:, None]            # (M, 1) ray direction
+    dx = (targets[:, 0] - ox)[:, None]  # (M, 1) ray direction
     dy = (targets[:, 1] - oy)[:, None]
-    ex = edges[:, 2] - edges[:, 0]                # (E,) edge direction
+    ex = edges[:, 2] - edges[:, 0]  # (E,) edge direction
     ey = edges[:, 3] - edges[:, 1]
-    wx = edges[:, 0] - ox                         # (E,) origin -> edge start
+    wx = edges[:, 0] - ox  # (E,) origin -> edge start
     wy = edges[:, 1] - oy
-    den = dx * ey - dy * ex                       # (M, E)
-    tn = wx * ey - wy * ex                        # (E,): t * den, independent of the ray
-    un = wx * dy - wy * dx                        # (M, E): u * den
+    den = dx * ey - dy * ex  # (M, E)
+    tn = wx * ey - wy * ex  # (E,): t * den, independent of the ray
+    un = wx * dy - wy * dx  # (M, E): u * den
     # t = tn/den in (eps, 1-eps) and u = un/den in [0, 1], without dividing: scale by sign(den)
     sg = np.sign(den)
     ad = den * sg
     tns = tn * sg
     un *= sg
-    hit = (tns > eps * ad)
+    hit = tns > eps * ad
     hit &= tns < (1.0 - eps) * ad
     hit &= un >= 0.0
     hit &= un <= ad

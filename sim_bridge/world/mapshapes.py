@@ -16,6 +16,7 @@ Placement is a seeded random draw on the distance-to-road raster: a building's c
 be further from every lane than its half diagonal plus a margin, and from every other
 building.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,14 +29,13 @@ from cp_schemas.geometry.grid import GridSpec
 __all__ = ["write_shapes", "BUILDING_TYPES"]
 
 BUILDING_TYPES = ("building", "building.yes", "building.house", "building.apartments")
-_RES = 1.0          # m per cell of the placement raster
-_MARGIN = 3.0       # m between a building and the nearest lane edge
+_RES = 1.0  # m per cell of the placement raster
+_MARGIN = 3.0  # m between a building and the nearest lane edge
 
 
 def _poly(pid: str, ptype: str, pts, fill: bool, color: str, layer: int) -> str:
     shape = " ".join(f"{x:.2f},{y:.2f}" for x, y in pts)
-    return (f'    <poly id="{pid}" type="{ptype}" color="{color}" fill="{int(fill)}" layer="{layer}" '
-            f'shape="{shape}"/>')
+    return f'    <poly id="{pid}" type="{ptype}" color="{color}" fill="{int(fill)}" layer="{layer}" shape="{shape}"/>'
 
 
 def _rect(cx: float, cy: float, w: float, h: float, a: float = 0.0) -> np.ndarray:
@@ -120,20 +120,39 @@ def write_shapes(net_file: Path, out: Path, seed: int = 7, buildings_per_km2: fl
     # a forest outline far larger than the map, drawn unfilled
     add("natural.wood", _rect(cx, cy, 3 * w + 2000, 3 * h + 2000, 0.2), False, "0.55,0.77,0.42", -4)
     # water, parking and a park in free space
-    for t, color, size in (("natural.water", "0.71,0.82,0.82", 18.0), ("amenity.parking", "0.8,0.8,0.8", 14.0),
-                           ("leisure.park", "0.81,0.96,0.79", 24.0)):
+    for t, color, size in (
+        ("natural.water", "0.71,0.82,0.82", 18.0),
+        ("amenity.parking", "0.8,0.8,0.8", 14.0),
+        ("leisure.park", "0.81,0.96,0.79", 24.0),
+    ):
         ok = np.argwhere(dist > size)
         if len(ok):
             r, c = ok[int(rng.integers(len(ok)))]
-            add(t, _rect(spec.origin_x + (c + .5) * _RES, spec.origin_y + (r + .5) * _RES, size, size),
-                True, color, -2)
-    for pts in _tree_rows(rng, net, max(3, int(6 * area_km2 ** 0.5))):
+            add(
+                t,
+                _rect(spec.origin_x + (c + 0.5) * _RES, spec.origin_y + (r + 0.5) * _RES, size, size),
+                True,
+                color,
+                -2,
+            )
+    for pts in _tree_rows(rng, net, max(3, int(6 * area_km2**0.5))):
         add("natural.tree_row", pts, False, "0.3,0.6,0.3", 0)
     # walls: thin filled strips beside a few buildings
     free = np.argwhere(dist > 5.0)
-    for _ in range(max(2, int(4 * area_km2 ** 0.5))):
+    for _ in range(max(2, int(4 * area_km2**0.5))):
         r, c = free[int(rng.integers(len(free)))]
-        add("barrier.wall", _rect(spec.origin_x + (c + .5) * _RES, spec.origin_y + (r + .5) * _RES, 6.0, 0.4,
-                                  float(rng.uniform(0, np.pi))), True, "0.5,0.5,0.5", 0)
+        add(
+            "barrier.wall",
+            _rect(
+                spec.origin_x + (c + 0.5) * _RES,
+                spec.origin_y + (r + 0.5) * _RES,
+                6.0,
+                0.4,
+                float(rng.uniform(0, np.pi)),
+            ),
+            True,
+            "0.5,0.5,0.5",
+            0,
+        )
     out.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + "\n".join(lines) + "\n</additional>\n")
     return counts

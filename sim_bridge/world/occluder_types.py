@@ -16,6 +16,7 @@ tree row or a boundary is not a solid area. Types no rule names are ignored and 
 is the built-in map; ``--occluder-map FILE`` replaces it (``--occluder-map all`` makes every
 filled polygon occlude, as older releases did).
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -26,8 +27,16 @@ import numpy as np
 
 from cp_schemas.errors import ConfigurationError
 
-__all__ = ["Rule", "OccluderTypeMap", "PolygonShape", "Classification", "DEFAULT_RULES", "classify",
-           "load_type_map", "clip_polygon_to_box"]
+__all__ = [
+    "Rule",
+    "OccluderTypeMap",
+    "PolygonShape",
+    "Classification",
+    "DEFAULT_RULES",
+    "classify",
+    "load_type_map",
+    "clip_polygon_to_box",
+]
 
 DEFAULT_RULES = """\
 # built-in occluder map (sim_bridge/world/occluder_types.py); see docs/evaluation.md
@@ -95,7 +104,9 @@ class OccluderTypeMap:
                 continue
             parts = line.split()
             if len(parts) not in (2, 3) or parts[1] not in ("occlude", "ignore"):
-                raise ConfigurationError(f"{source}:{n}: expected 'PATTERN occlude|ignore [CATEGORY]', got {raw.strip()!r}")
+                raise ConfigurationError(
+                    f"{source}:{n}: expected 'PATTERN occlude|ignore [CATEGORY]', got {raw.strip()!r}"
+                )
             cat = parts[2] if len(parts) == 3 else parts[0].split(".")[0].rstrip("*") or "other"
             rules.append(Rule(parts[0].lower(), parts[1] == "occlude", cat))
         return cls(tuple(rules), source=source)
@@ -141,6 +152,7 @@ class Classification:
 
     def summary(self) -> str:
         """``occluders: 412 buildings; ignored: 37 landuse, 9 natural, 3 lines``."""
+
         def fmt(d: dict[str, int]) -> str:
             return ", ".join(f"{n} {k}" for k, n in sorted(d.items(), key=lambda kv: (-kv[1], kv[0]))) or "none"
 
@@ -153,12 +165,18 @@ class Classification:
         return s
 
     def to_dict(self) -> dict:
-        return {"occluding": self.kept, "ignored": self.ignored, "unknown_types": self.unknown_types,
-                "clipped": self.clipped, "outside_region": self.outside}
+        return {
+            "occluding": self.kept,
+            "ignored": self.ignored,
+            "unknown_types": self.unknown_types,
+            "clipped": self.clipped,
+            "outside_region": self.outside,
+        }
 
 
-def classify(polygons, type_map: OccluderTypeMap | None = None,
-             box: tuple[float, float, float, float] | None = None) -> Classification:
+def classify(
+    polygons, type_map: OccluderTypeMap | None = None, box: tuple[float, float, float, float] | None = None
+) -> Classification:
     """Sort polygons into occluders and ignored ones; with ``box`` (x0, y0, x1, y1), clip
     occluders to it and drop those entirely outside (a polygon larger than the region is
     never rasterised whole)."""
@@ -213,7 +231,7 @@ def clip_polygon_to_box(poly: np.ndarray, box: tuple[float, float, float, float]
         t = np.where(np.abs(d) > 1e-12, (bound - p[:, axis]) / np.where(np.abs(d) > 1e-12, d, 1.0), 0.0)
         cross = p + t[:, None] * (q - p)
         pts = []
-        for i in range(len(p)):   # per vertex of one polygon (a few dozen): not a grid hot path
+        for i in range(len(p)):  # per vertex of one polygon (a few dozen): not a grid hot path
             if a_in[i]:
                 pts.append(p[i])
                 if not b_in[i]:

@@ -10,6 +10,7 @@ grid. ``--region`` takes
 * ``X0,Y0,X1,Y1``: a rectangle; ``CX,CY,R``: a disc;
 * ``net``: the whole network (refused above ``MAX_REGION_CELLS``, with the fix in the message).
 """
+
 from __future__ import annotations
 
 import math
@@ -20,12 +21,21 @@ import numpy as np
 
 from cp_schemas.errors import ConfigurationError
 
-__all__ = ["keep_box", "crop_rows", "RegionTooLarge", "parse_region", "auto_region", "route_edge_weights", "check_region_cells",
-           "MAX_REGION_CELLS", "AUTO_SIDE_M"]
+__all__ = [
+    "keep_box",
+    "crop_rows",
+    "RegionTooLarge",
+    "parse_region",
+    "auto_region",
+    "route_edge_weights",
+    "check_region_cells",
+    "MAX_REGION_CELLS",
+    "AUTO_SIDE_M",
+]
 
-MAX_REGION_CELLS = 4_000_000      # 1 km x 1 km at 0.5 m: about 16 MB per float32 grid
+MAX_REGION_CELLS = 4_000_000  # 1 km x 1 km at 0.5 m: about 16 MB per float32 grid
 AUTO_SIDE_M = 200.0
-_BIN = 10.0                        # m, traffic-density raster
+_BIN = 10.0  # m, traffic-density raster
 
 
 class RegionTooLarge(ConfigurationError):
@@ -63,7 +73,8 @@ def check_region_cells(bbox, resolution: float, pad: float) -> int:
         raise RegionTooLarge(
             f"region {x1 - x0:.0f} x {y1 - y0:.0f} m is {cells / 1e6:.1f} M cells at {resolution:g} m "
             f"(bound {MAX_REGION_CELLS / 1e6:.0f} M): pass --region auto, a smaller --region X0,Y0,X1,Y1, "
-            "or a coarser --resolution")
+            "or a coarser --resolution"
+        )
     return cells
 
 
@@ -72,7 +83,9 @@ def _route_files(sumocfg: Path) -> list[Path]:
     el = root.find("./input/route-files")
     if el is None:
         return []
-    return [(sumocfg.parent / f.strip()).resolve() for f in el.get("value", "").replace(";", ",").split(",") if f.strip()]
+    return [
+        (sumocfg.parent / f.strip()).resolve() for f in el.get("value", "").replace(";", ",").split(",") if f.strip()
+    ]
 
 
 def route_edge_weights(sumocfg: str | Path, vtype: str | None = None, ids: tuple[str, ...] = ()) -> dict[str, float]:
@@ -103,8 +116,13 @@ def route_edge_weights(sumocfg: str | Path, vtype: str | None = None, ids: tuple
     return weights
 
 
-def auto_region(sumocfg: str | Path, net_file: str | Path, side: float = AUTO_SIDE_M,
-                vtype: str | None = None, ids: tuple[str, ...] = ()):
+def auto_region(
+    sumocfg: str | Path,
+    net_file: str | Path,
+    side: float = AUTO_SIDE_M,
+    vtype: str | None = None,
+    ids: tuple[str, ...] = (),
+):
     """A ``side`` x ``side`` square centred where most routed vehicle-metres lie."""
     import sumolib
 
@@ -112,7 +130,7 @@ def auto_region(sumocfg: str | Path, net_file: str | Path, side: float = AUTO_SI
 
     weights = route_edge_weights(sumocfg, vtype, ids)
     if not weights and (vtype is not None or ids):
-        weights = route_edge_weights(sumocfg)      # no such vehicles in the files: all traffic
+        weights = route_edge_weights(sumocfg)  # no such vehicles in the files: all traffic
     if not weights:
         raise ConfigurationError(f"--region auto: no routes in {sumocfg}'s route files; pass --region X0,Y0,X1,Y1")
     net = sumolib.net.readNet(str(net_file))
@@ -125,8 +143,9 @@ def auto_region(sumocfg: str | Path, net_file: str | Path, side: float = AUTO_SI
         shape = np.asarray(net.getEdge(eid).getShape(), dtype=float)
         seg = np.diff(shape, axis=0)
         n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / (_BIN / 2)).astype(int))
-        pts = np.concatenate([shape[i] + np.linspace(0, 1, k, endpoint=False)[:, None] * seg[i]
-                              for i, k in enumerate(n)] + [shape[-1:]])
+        pts = np.concatenate(
+            [shape[i] + np.linspace(0, 1, k, endpoint=False)[:, None] * seg[i] for i, k in enumerate(n)] + [shape[-1:]]
+        )
         c = np.clip(((pts[:, 0] - x0) / _BIN).astype(int), 0, nx - 1)
         r = np.clip(((pts[:, 1] - y0) / _BIN).astype(int), 0, ny - 1)
         np.add.at(dens, (r, c), w)
@@ -138,8 +157,12 @@ def auto_region(sumocfg: str | Path, net_file: str | Path, side: float = AUTO_SI
     h0 = k // 2
     rr = np.arange(ny) + k - h0
     cc = np.arange(nx) + k - h0
-    win = (ii[rr[:, None] + k, cc[None, :] + k] - ii[rr[:, None], cc[None, :] + k]
-           - ii[rr[:, None] + k, cc[None, :]] + ii[rr[:, None], cc[None, :]])
+    win = (
+        ii[rr[:, None] + k, cc[None, :] + k]
+        - ii[rr[:, None], cc[None, :] + k]
+        - ii[rr[:, None] + k, cc[None, :]]
+        + ii[rr[:, None], cc[None, :]]
+    )
     r, c = np.unravel_index(int(np.argmax(win)), win.shape)
     cx, cy = float(x0 + (c + 0.5) * _BIN), float(y0 + (r + 0.5) * _BIN)
     h = side / 2.0

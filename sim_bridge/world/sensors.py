@@ -19,6 +19,7 @@ Per agent and step:
 Every agent has its own ``np.random.Generator`` seeded from (seed, station_id), so adding or
 removing an agent does not change the draws of another.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -34,8 +35,16 @@ if TYPE_CHECKING:
 from .geometry import boxes_edges, footprint_corners, polygon_edges, segments_blocked
 from .state import FP_ID_BASE, FP_ID_SPAN
 
-__all__ = ["SensorConfig", "Occluders", "SensorScene", "AgentObservation", "VirtualSensor",
-           "visible_fraction", "OBJECT_COLUMNS", "EGO_COLUMNS"]
+__all__ = [
+    "SensorConfig",
+    "Occluders",
+    "SensorScene",
+    "AgentObservation",
+    "VirtualSensor",
+    "visible_fraction",
+    "OBJECT_COLUMNS",
+    "EGO_COLUMNS",
+]
 
 OBJECT_COLUMNS = ("x", "y", "vx", "vy", "yaw", "length", "width", "existence_conf")
 EGO_COLUMNS = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "length", "width", "pos_std")
@@ -53,8 +62,9 @@ class SensorConfig(BaseModel):
     mount_y: float = Field(0.0, description="sensor position, vehicle frame, left of centre (m)")
     mount_yaw: float = Field(0.0, description="sensor boresight relative to the heading (rad)")
     p_detect: float = Field(0.95, ge=0.0, le=1.0, description="detection probability when visible")
-    min_visible_fraction: float = Field(0.4, ge=0.0, le=1.0,
-                                        description="share of sample points (centre+corners) that must be seen")
+    min_visible_fraction: float = Field(
+        0.4, ge=0.0, le=1.0, description="share of sample points (centre+corners) that must be seen"
+    )
     vehicle_occlusion: bool = True
     static_occlusion: bool = True
     pos_std: float = Field(0.2, ge=0.0, description="object position noise sigma (m)")
@@ -64,14 +74,17 @@ class SensorConfig(BaseModel):
     fp_rate: float = Field(0.0, ge=0.0, description="mean false positives per step (Poisson)")
     fp_conf: tuple[float, float] = (0.3, 0.7)
     loc_std: float = Field(0.0, ge=0.0, description="ego position noise sigma (m): paper 0, 0.5, 1, 1.5, 2")
-    loc_tau_s: float = Field(0.0, ge=0.0, description="ego position error correlation time (s): 0 = white "
-                             "per step; > 0 = first-order Gauss-Markov (GNSS-like drift), same sigma")
+    loc_tau_s: float = Field(
+        0.0,
+        ge=0.0,
+        description="ego position error correlation time (s): 0 = white "
+        "per step; > 0 = first-order Gauss-Markov (GNSS-like drift), same sigma",
+    )
     loc_bias_x: float = 0.0
     loc_bias_y: float = 0.0
     loc_yaw_std: float = Field(0.0, ge=0.0, description="ego yaw noise sigma (rad)")
     speed_std: float = Field(0.0, ge=0.0, description="ego velocity noise sigma (m/s)")
-    objects_follow_ego_error: bool = Field(
-        True, description="place objects through the agent's believed (noisy) pose")
+    objects_follow_ego_error: bool = Field(True, description="place objects through the agent's believed (noisy) pose")
 
 
 class Occluders:
@@ -110,8 +123,7 @@ def _signed_area(p: np.ndarray) -> float:
 def _front_facing(edges: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Edges of CCW outlines whose outer side faces the sensor. A sight line that crosses a
     closed outline enters through such an edge, so the others need no test (exact)."""
-    return ((edges[:, 2] - edges[:, 0]) * (sy - edges[:, 1])
-            - (edges[:, 3] - edges[:, 1]) * (sx - edges[:, 0])) < 0.0
+    return ((edges[:, 2] - edges[:, 0]) * (sy - edges[:, 1]) - (edges[:, 3] - edges[:, 1]) * (sx - edges[:, 0])) < 0.0
 
 
 def _sample_points(v: np.ndarray) -> np.ndarray:
@@ -121,9 +133,16 @@ def _sample_points(v: np.ndarray) -> np.ndarray:
     return np.concatenate([centre, corners], axis=1)
 
 
-def visible_fraction(sensor_xy, heading: float, fov_deg: float, range_m: float,
-                     targets: np.ndarray, occluding: np.ndarray, static_edges: np.ndarray,
-                     target_rows_in_occluding: np.ndarray | None = None) -> np.ndarray:
+def visible_fraction(
+    sensor_xy,
+    heading: float,
+    fov_deg: float,
+    range_m: float,
+    targets: np.ndarray,
+    occluding: np.ndarray,
+    static_edges: np.ndarray,
+    target_rows_in_occluding: np.ndarray | None = None,
+) -> np.ndarray:
     """Share of each target's sample points (centre + corners) seen from the sensor.
 
     targets / occluding: vehicle tables (structured arrays). ``target_rows_in_occluding[i]``
@@ -133,7 +152,7 @@ def visible_fraction(sensor_xy, heading: float, fov_deg: float, range_m: float,
     if k == 0:
         return np.zeros(0)
     sx, sy = float(sensor_xy[0]), float(sensor_xy[1])
-    pts = _sample_points(targets)                               # (k, 5, 2)
+    pts = _sample_points(targets)  # (k, 5, 2)
     rel = pts - np.array([sx, sy])
     dist = np.hypot(rel[..., 0], rel[..., 1])
     ok = dist <= range_m
@@ -141,26 +160,26 @@ def visible_fraction(sensor_xy, heading: float, fov_deg: float, range_m: float,
         bearing = np.arctan2(rel[..., 1], rel[..., 0])
         ok &= np.abs(wrap_angle(bearing - heading)) <= np.radians(fov_deg) / 2.0
     flat = pts.reshape(-1, 2)
-    owner_ray = np.repeat(np.arange(k), pts.shape[1])           # (M,)
+    owner_ray = np.repeat(np.arange(k), pts.shape[1])  # (M,)
     veh_edges = np.zeros((0, 4))
     owner_edge = np.zeros(0, dtype=np.int64)
     if len(occluding):
-        corners = footprint_corners(occluding["x"], occluding["y"], occluding["yaw"],
-                                    occluding["length"], occluding["width"])
+        corners = footprint_corners(
+            occluding["x"], occluding["y"], occluding["yaw"], occluding["length"], occluding["width"]
+        )
         veh_edges = boxes_edges(corners).reshape(-1, 4)
         owner_edge = np.repeat(np.arange(len(occluding)), 4)
     edges = np.concatenate([static_edges.reshape(-1, 4), veh_edges], axis=0)
     ignore = None
     if len(veh_edges) and target_rows_in_occluding is not None:
-        own = np.asarray(target_rows_in_occluding)[owner_ray]   # (M,)
-        ign_v = own[:, None] == owner_edge[None, :]             # (M, Ev)
+        own = np.asarray(target_rows_in_occluding)[owner_ray]  # (M,)
+        ign_v = own[:, None] == owner_edge[None, :]  # (M, Ev)
         ignore = np.concatenate([np.zeros((len(flat), len(static_edges)), dtype=bool), ign_v], axis=1)
     cand = ok.reshape(-1)
     blocked = np.zeros(len(flat), dtype=bool)
     if cand.any() and len(edges):
         idx = np.flatnonzero(cand)
-        blocked[idx] = segments_blocked((sx, sy), flat[idx], edges,
-                                        None if ignore is None else ignore[idx])
+        blocked[idx] = segments_blocked((sx, sy), flat[idx], edges, None if ignore is None else ignore[idx])
     seen = cand & ~blocked
     return seen.reshape(k, -1).mean(axis=1)
 
@@ -182,19 +201,28 @@ class SensorScene:
         self.half_diag = 0.5 * np.hypot(self.length, self.width)
         corners = footprint_corners(self.x, self.y, self.yaw, self.length, self.width)  # (n, 4, 2)
         self.points = np.concatenate([np.stack([self.x, self.y], axis=-1)[:, None, :], corners], axis=1)
-        self.edges = boxes_edges(corners)                                                  # (n, 4, 4)
+        self.edges = boxes_edges(corners)  # (n, 4, 4)
 
     def __len__(self) -> int:
         return len(self.x)
 
 
-def _visible_in_scene(scene: SensorScene, sx: float, sy: float, heading: float, fov_deg: float,
-                      range_m: float, cand: np.ndarray, occ: np.ndarray, static_edges: np.ndarray) -> np.ndarray:
+def _visible_in_scene(
+    scene: SensorScene,
+    sx: float,
+    sy: float,
+    heading: float,
+    fov_deg: float,
+    range_m: float,
+    cand: np.ndarray,
+    occ: np.ndarray,
+    static_edges: np.ndarray,
+) -> np.ndarray:
     """visible_fraction on a SensorScene: targets ``cand`` (rows), occluding vehicles ``occ``."""
     k = len(cand)
     if k == 0:
         return np.zeros(0)
-    pts = scene.points[cand]                                     # (k, 5, 2)
+    pts = scene.points[cand]  # (k, 5, 2)
     rel = pts - np.array([sx, sy])
     ok = np.einsum("kpi,kpi->kp", rel, rel) <= range_m * range_m
     if fov_deg < 360.0:
@@ -218,8 +246,8 @@ def _visible_in_scene(scene: SensorScene, sx: float, sy: float, heading: float, 
         # the target's own outline is not an occluder: rows of cand inside occ
         pos = np.searchsorted(occ, cand)
         pos_c = np.minimum(pos, len(occ) - 1)
-        own = np.where(occ[pos_c] == cand, pos_c, -2)           # (k,)
-        ray_owner = np.repeat(own, P)[idx]                       # (M,)
+        own = np.where(occ[pos_c] == cand, pos_c, -2)  # (k,)
+        ray_owner = np.repeat(own, P)[idx]  # (M,)
         edge_owner = np.concatenate([np.full(len(edges) - len(veh_edges), -1), owner_edge])
     blocked = segments_blocked((sx, sy), flat[idx], edges, ray_owner=ray_owner, edge_owner=edge_owner)
     seen = cflat.copy()
@@ -234,12 +262,12 @@ class AgentObservation:
     station_id: int
     vehicle_id: str
     time_ns: int
-    ego: np.ndarray                 # (9,) EGO_COLUMNS (reported, i.e. noisy)
-    ego_std: dict                   # x_std, y_std, yaw_std, speed_std
+    ego: np.ndarray  # (9,) EGO_COLUMNS (reported, i.e. noisy)
+    ego_std: dict  # x_std, y_std, yaw_std, speed_std
     sensor: SensorConfig
-    objects: np.ndarray             # (n, 8) OBJECT_COLUMNS
-    object_ids: np.ndarray          # (n,) int64
-    truth_ids: list = field(default_factory=list)   # SUMO id per object, '' for false positives
+    objects: np.ndarray  # (n, 8) OBJECT_COLUMNS
+    object_ids: np.ndarray  # (n,) int64
+    truth_ids: list = field(default_factory=list)  # SUMO id per object, '' for false positives
     visible: np.ndarray = field(default_factory=lambda: np.zeros(0))  # visible fraction per object
     ego_true: np.ndarray = field(default_factory=lambda: np.zeros(9))
 
@@ -250,7 +278,6 @@ class AgentObservation:
     @property
     def n_false_positives(self) -> int:
         return int(sum(1 for t in self.truth_ids if t == ""))
-
 
 
 @dataclass(frozen=True)
@@ -274,7 +301,7 @@ class VirtualSensor:
         self.config = config or SensorConfig()
         self.rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, self.station_id])
         self._fp_counter = 0
-        self._loc_err: np.ndarray | None = None   # Gauss-Markov state (unit variance)
+        self._loc_err: np.ndarray | None = None  # Gauss-Markov state (unit variance)
         self._loc_t: int | None = None
 
     # ------------------------------------------------------------------------------
@@ -285,8 +312,7 @@ class VirtualSensor:
         sy = float(ego_row["y"]) + c.mount_x * np.sin(yaw) + c.mount_y * np.cos(yaw)
         return sx, sy, float(wrap_angle(yaw + c.mount_yaw))
 
-    def observe(self, vehicles, ego_index: int, occluders: Occluders | None,
-                time_ns: int = 0) -> AgentObservation:
+    def observe(self, vehicles, ego_index: int, occluders: Occluders | None, time_ns: int = 0) -> AgentObservation:
         """Observe the world from row ``ego_index``. ``vehicles`` is the vehicle table or a
         ``SensorScene`` built from it (build one per step when many agents observe).
 
@@ -319,8 +345,7 @@ class VirtualSensor:
             vehicle_id=str(ego["id"]),
             time_ns=int(time_ns),
             ego=report.reported,
-            ego_std={"x_std": c.loc_std, "y_std": c.loc_std, "yaw_std": c.loc_yaw_std,
-                     "speed_std": c.speed_std},
+            ego_std={"x_std": c.loc_std, "y_std": c.loc_std, "yaw_std": c.loc_yaw_std, "speed_std": c.speed_std},
             sensor=c,
             objects=objs,
             object_ids=ids,
@@ -329,8 +354,9 @@ class VirtualSensor:
             ego_true=report.true,
         )
 
-    def _detect(self, scene: SensorScene, ego_index: int, occluders: Occluders | None, sx: float, sy: float,
-                heading: float) -> tuple[np.ndarray, np.ndarray]:
+    def _detect(
+        self, scene: SensorScene, ego_index: int, occluders: Occluders | None, sx: float, sy: float, heading: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Rows detected this step and their visible fractions: in range, visible enough, and
         passing the detection draw."""
         c = self.config
@@ -366,14 +392,28 @@ class VirtualSensor:
         eyaw = float(wrap_angle(eyaw_true + dyaw))
         evx = float(ego["vx"]) + c.speed_std * nz[3]
         evy = float(ego["vy"]) + c.speed_std * nz[4]
-        reported = np.array([ex, ey, eyaw, evx, evy, float(ego["yaw_rate"]), float(ego["length"]),
-                             float(ego["width"]), c.loc_std], dtype=float)
-        true = np.array([ex_true, ey_true, eyaw_true, float(ego["vx"]), float(ego["vy"]),
-                         float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), 0.0])
+        reported = np.array(
+            [ex, ey, eyaw, evx, evy, float(ego["yaw_rate"]), float(ego["length"]), float(ego["width"]), c.loc_std],
+            dtype=float,
+        )
+        true = np.array(
+            [
+                ex_true,
+                ey_true,
+                eyaw_true,
+                float(ego["vx"]),
+                float(ego["vy"]),
+                float(ego["yaw_rate"]),
+                float(ego["length"]),
+                float(ego["width"]),
+                0.0,
+            ]
+        )
         return _EgoReport(reported, true, ex, ey, dyaw, ex_true, ey_true)
 
-    def _true_positives(self, scene: SensorScene, det_idx: np.ndarray, vis: np.ndarray,
-                        report: _EgoReport) -> np.ndarray:
+    def _true_positives(
+        self, scene: SensorScene, det_idx: np.ndarray, vis: np.ndarray, report: _EgoReport
+    ) -> np.ndarray:
         """``(n, 8)`` reported objects of the detected rows: measurement noise, and the ego's
         own pose error carried over when objects are reported relative to the ego."""
         c = self.config

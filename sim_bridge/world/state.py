@@ -3,32 +3,35 @@
 A numpy structured array, one row per vehicle, map frame (ENU m, yaw rad CCW from +x),
 reference point = footprint centre.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 ID_LEN = 64
 
-VEHICLE_DTYPE = np.dtype([
-    ("id", f"U{ID_LEN}"),     # SUMO vehicle id
-    ("uid", np.int64),        # stable integer id (object id on the wire), 1..TRUE_ID_MAX
-    ("station_id", np.int64),  # >0 for connected vehicles, 0 otherwise
-    ("x", np.float64),
-    ("y", np.float64),
-    ("yaw", np.float64),
-    ("vx", np.float64),
-    ("vy", np.float64),
-    ("speed", np.float64),
-    ("yaw_rate", np.float64),
-    ("length", np.float64),
-    ("width", np.float64),
-    ("connected", np.bool_),
-    ("external", np.bool_),   # moved from outside (hybrid mode: a real vehicle's mirror)
-    ("vtype", f"U{ID_LEN}"),
-])
+VEHICLE_DTYPE = np.dtype(
+    [
+        ("id", f"U{ID_LEN}"),  # SUMO vehicle id
+        ("uid", np.int64),  # stable integer id (object id on the wire), 1..TRUE_ID_MAX
+        ("station_id", np.int64),  # >0 for connected vehicles, 0 otherwise
+        ("x", np.float64),
+        ("y", np.float64),
+        ("yaw", np.float64),
+        ("vx", np.float64),
+        ("vy", np.float64),
+        ("speed", np.float64),
+        ("yaw_rate", np.float64),
+        ("length", np.float64),
+        ("width", np.float64),
+        ("connected", np.bool_),
+        ("external", np.bool_),  # moved from outside (hybrid mode: a real vehicle's mirror)
+        ("vtype", f"U{ID_LEN}"),
+    ]
+)
 
-TRUE_ID_MAX = 59999      # object ids of real vehicles: 1..59999 (wire allows 0..65535)
-FP_ID_BASE = 60000       # false positives: 60000..65535
+TRUE_ID_MAX = 59999  # object ids of real vehicles: 1..59999 (wire allows 0..65535)
+FP_ID_BASE = 60000  # false positives: 60000..65535
 FP_ID_SPAN = 65536 - FP_ID_BASE
 
 

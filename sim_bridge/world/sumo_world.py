@@ -7,6 +7,7 @@
 
 libsumo allows one simulation per process: a second SumoWorld closes the first.
 """
+
 from __future__ import annotations
 
 import os
@@ -35,8 +36,9 @@ def scenario_sumocfg(name: str) -> Path:
     if not p.is_file():
         cands = sorted((SCENARIOS / name).glob("*.sumocfg")) if (SCENARIOS / name).is_dir() else []
         if not cands:
-            raise FileNotFoundError(f"no shipped scenario {name!r} (looked for {p}; set CP_SCENARIOS_DIR "
-                                    "or pass --sumocfg)")
+            raise FileNotFoundError(
+                f"no shipped scenario {name!r} (looked for {p}; set CP_SCENARIOS_DIR or pass --sumocfg)"
+            )
         p = cands[0]
     return p
 
@@ -85,11 +87,19 @@ class SumoWorld:
     #: (benchmarks split a run's cost into SUMO's and ours)
     sumo_cpu_s: float = 0.0
 
-    def __init__(self, sumocfg: str | os.PathLike, seed: int = 42, connected="type:connected",
-                 step_length: float = 0.1, occluder_types: tuple[str, ...] | None = None,
-                 occluder_map=None, occluder_box: tuple[float, float, float, float] | None = None,
-                 extra_args: list[str] | None = None, count_region=None,
-                 count_reuse_ids: bool = False) -> None:
+    def __init__(
+        self,
+        sumocfg: str | os.PathLike,
+        seed: int = 42,
+        connected="type:connected",
+        step_length: float = 0.1,
+        occluder_types: tuple[str, ...] | None = None,
+        occluder_map=None,
+        occluder_box: tuple[float, float, float, float] | None = None,
+        extra_args: list[str] | None = None,
+        count_region=None,
+        count_reuse_ids: bool = False,
+    ) -> None:
         """``connected="count:N"`` keeps N connected vehicles inside ``count_region`` (anything
         with ``contains(x, y)``; None: the whole network): a connected vehicle that leaves the
         region (or arrives) stops being connected and a vehicle inside takes its place, with a
@@ -98,6 +108,7 @@ class SumoWorld:
         global _ACTIVE
         import libsumo
         from libsumo import constants as tc
+
         self.traci = libsumo
         self.tc = tc
         self.sumocfg = Path(sumocfg).resolve()
@@ -110,23 +121,35 @@ class SumoWorld:
         self._rng = np.random.default_rng([self.seed & 0xFFFFFFFF, 0xC0])
         if _ACTIVE is not None:
             _ACTIVE.close()
-        cmd = ["sumo", "-c", str(self.sumocfg), "--seed", str(self.seed),
-               "--step-length", f"{self.step_length:g}", "--no-warnings", "true",
-               "--no-step-log", "true", "--duration-log.disable", "true"]
+        cmd = [
+            "sumo",
+            "-c",
+            str(self.sumocfg),
+            "--seed",
+            str(self.seed),
+            "--step-length",
+            f"{self.step_length:g}",
+            "--no-warnings",
+            "true",
+            "--no-step-log",
+            "true",
+            "--duration-log.disable",
+            "true",
+        ]
         cmd += list(extra_args or [])
         libsumo.start(cmd)
         _ACTIVE = self
         self._open = True
         self.step_count = 0
         self._vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED)
-        self._static: dict[str, tuple[float, float, str]] = {}   # id -> length, width, vtype
+        self._static: dict[str, tuple[float, float, str]] = {}  # id -> length, width, vtype
         self._uid: dict[str, int] = {}
         self._next_uid = 1
-        self._station: dict[str, int] = {}                       # connected vehicle -> station id
+        self._station: dict[str, int] = {}  # connected vehicle -> station id
         self._next_station = 1
         self._prev_yaw: dict[str, float] = {}
         self._external: set[str] = set()
-        self._retired: set[str] = set()        # count:N vehicles that were connected once
+        self._retired: set[str] = set()  # count:N vehicles that were connected once
         self._count_region = count_region
         self._count_reuse = bool(count_reuse_ids)
         self.arrived: list[str] = []
@@ -148,8 +171,12 @@ class SumoWorld:
         if types is not None:
             type_map = OccluderTypeMap.only_types(types)
         p = self.traci.polygon
-        polys = [PolygonShape(pid, p.getType(pid), np.asarray(p.getShape(pid), dtype=float).reshape(-1, 2),
-                              bool(p.getFilled(pid))) for pid in p.getIDList()]
+        polys = [
+            PolygonShape(
+                pid, p.getType(pid), np.asarray(p.getShape(pid), dtype=float).reshape(-1, 2), bool(p.getFilled(pid))
+            )
+            for pid in p.getIDList()
+        ]
         return occluders_of(polys, type_map, box)
 
     # -- time --------------------------------------------------------------------------
@@ -288,8 +315,16 @@ class SumoWorld:
             self._next_station += 1
         return self._station[vid]
 
-    def insert_vehicle(self, vid: str, route_edges, vtype: str | None = None, connected: bool = True,
-                       depart: str = "now", repeat: int = 0, depart_pos: str = "base") -> None:
+    def insert_vehicle(
+        self,
+        vid: str,
+        route_edges,
+        vtype: str | None = None,
+        connected: bool = True,
+        depart: str = "now",
+        repeat: int = 0,
+        depart_pos: str = "base",
+    ) -> None:
         """Insert an extra vehicle on a route given as edge ids (benchmarks, scripted runs)."""
         v, r = self.traci.vehicle, self.traci.route
         rid = f"cp_route_{vid}"
@@ -302,8 +337,17 @@ class SumoWorld:
             self.add_connected(vid)
 
     # -- hybrid mode: externally driven vehicles ---------------------------------------
-    def add_external(self, vid: str, x: float, y: float, yaw: float, length: float = 4.5,
-                     width: float = 1.8, speed: float = 0.0, connected: bool = True) -> None:
+    def add_external(
+        self,
+        vid: str,
+        x: float,
+        y: float,
+        yaw: float,
+        length: float = 4.5,
+        width: float = 1.8,
+        speed: float = 0.0,
+        connected: bool = True,
+    ) -> None:
         """Add a vehicle whose pose comes from outside (a real vehicle's mirror). It is placed
         at the centre pose (x, y, yaw) at once and then moved with ``move_external``."""
         tr = self.traci

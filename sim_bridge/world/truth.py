@@ -4,6 +4,7 @@ GridSpec comes from the wire contract (cp_schemas/geometry/grid.py), the one def
 the grid layout: array ``[row, col]``, row 0 at origin_y growing +y, cell (r, c) centre at
 (origin_x + (c + .5) res, origin_y + (r + .5) res).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,12 +13,24 @@ from cp_schemas.geometry.boxes import rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 from cp_schemas.geometry.polygons import rasterize_polygons
 
-__all__ = ["GridSpec", "TruthFrames", "truth_grid", "vehicle_boxes", "vehicles_from_truth", "occluder_grid", "roundabout_grid_spec"]
+__all__ = [
+    "GridSpec",
+    "TruthFrames",
+    "truth_grid",
+    "vehicle_boxes",
+    "vehicles_from_truth",
+    "occluder_grid",
+    "roundabout_grid_spec",
+]
+
 
 def vehicle_boxes(vehicles: np.ndarray) -> np.ndarray:
     """(n, 5) boxes [x, y, yaw, length, width] of a vehicle table (the fusion core's layout)."""
-    return np.stack([vehicles["x"], vehicles["y"], vehicles["yaw"], vehicles["length"],
-                     vehicles["width"]], axis=-1).astype(float).reshape(-1, 5)
+    return (
+        np.stack([vehicles["x"], vehicles["y"], vehicles["yaw"], vehicles["length"], vehicles["width"]], axis=-1)
+        .astype(float)
+        .reshape(-1, 5)
+    )
 
 
 def truth_grid(vehicles: np.ndarray, spec: GridSpec, margin: float = 0.0) -> np.ndarray:
@@ -49,11 +62,24 @@ def vehicles_from_truth(gt) -> np.ndarray:
     ``truth_grid(vehicles_from_truth(msg), spec)`` is the ground-truth occupancy grid)."""
     from .state import make_vehicles
 
-    return make_vehicles([
-        dict(id=v.vehicle_id, station_id=v.station_id or 0, x=v.x, y=v.y, yaw=v.yaw, vx=v.vx, vy=v.vy,
-             length=v.length, width=v.width, connected=v.connected, external=v.real)
-        for v in gt.vehicles
-    ])
+    return make_vehicles(
+        [
+            dict(
+                id=v.vehicle_id,
+                station_id=v.station_id or 0,
+                x=v.x,
+                y=v.y,
+                yaw=v.yaw,
+                vx=v.vx,
+                vy=v.vy,
+                length=v.length,
+                width=v.width,
+                connected=v.connected,
+                external=v.real,
+            )
+            for v in gt.vehicles
+        ]
+    )
 
 
 class TruthFrames:

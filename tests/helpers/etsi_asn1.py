@@ -17,5 +17,7 @@ def asn1_dir() -> Path:
     for d in ([Path(env)] if env else []) + CANDIDATES:
         if d.is_dir() and any(d.glob("*.asn")):
             return d
-    pytest.skip("ETSI CPM ASN.1 not found: set CP_ETSI_ASN1 or put TS 103 324 V2.1.1 + CDD .asn files in "
-                f"{CANDIDATES[0]} (the project does not ship ETSI's files)")
+    pytest.skip(
+        "ETSI CPM ASN.1 not found: set CP_ETSI_ASN1 or put TS 103 324 V2.1.1 + CDD .asn files in "
+        f"{CANDIDATES[0]} (the project does not ship ETSI's files)"
+    )

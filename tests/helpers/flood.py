@@ -27,8 +27,9 @@ def payloads(kind: str, n_keys: int) -> list[bytes]:
     ids = range(FIRST, FIRST + n_keys)
     if kind == "invalid":
         v = str(models.PROTOCOL_VERSION).encode()  # the right version: the next field is what is wrong
-        return [b'{"header":{"protocol_version":' + v + b',"station_id":' + str(i).encode() + b',"seq":"x"}}'
-                for i in ids]
+        return [
+            b'{"header":{"protocol_version":' + v + b',"station_id":' + str(i).encode() + b',"seq":"x"}}' for i in ids
+        ]
     if kind == "valid":  # stamped SENTINEL: replaced by the time of sending (19 digits both)
         return [samples.cpm(station_id=i, n_objects=3, t_ns=SENTINEL).model_dump_json().encode() for i in ids]
     if kind == "big":
@@ -47,8 +48,10 @@ def main() -> int:
     conf.insert_json5("scouting/multicast/enabled", "false")
     body = payloads(kind, n_keys)
     with zenoh.open(conf) as session:
-        pubs = [session.declare_publisher(f"{prefix}{FIRST + i}" if "--keys" in sys.argv else prefix,
-                                          congestion_control=cc) for i in range(n_keys)]
+        pubs = [
+            session.declare_publisher(f"{prefix}{FIRST + i}" if "--keys" in sys.argv else prefix, congestion_control=cc)
+            for i in range(n_keys)
+        ]
         time.sleep(0.5)
         sent = 0
         t_start = time.monotonic()

@@ -19,8 +19,29 @@ import time
 from cp_schemas import keys
 from helpers import samples
 
-HOSTILE_VALUES = [None, True, False, "", "x" * 5000, "NaN", 1e309, -1e309, 2**64, -(2**63) - 1, 1e6 + 1, -0.0,
-                  [], {}, [[[[[]]]]], {"a": {"b": {"c": {}}}}, "1", "\u0000", 0.1, 7, -7]
+HOSTILE_VALUES = [
+    None,
+    True,
+    False,
+    "",
+    "x" * 5000,
+    "NaN",
+    1e309,
+    -1e309,
+    2**64,
+    -(2**63) - 1,
+    1e6 + 1,
+    -0.0,
+    [],
+    {},
+    [[[[[]]]]],
+    {"a": {"b": {"c": {}}}},
+    "1",
+    "\u0000",
+    0.1,
+    7,
+    -7,
+]
 
 
 def paths(doc, prefix=(), per_list: int | None = None):

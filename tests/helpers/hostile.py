@@ -11,18 +11,39 @@ from cp_schemas import keys, models
 from cp_schemas.bus import Bus
 from helpers import samples
 
-FUSION_FLAGS = ["--grid-size", "100", "--resolution", "0.5", "--period-ms", "100", "--max-age-ms", "500",
-                "--status-every", "1"]
+FUSION_FLAGS = [
+    "--grid-size",
+    "100",
+    "--resolution",
+    "0.5",
+    "--period-ms",
+    "100",
+    "--max-age-ms",
+    "500",
+    "--status-every",
+    "1",
+]
 
 
 def start_fusion(procs, console, router: str, scenario: str, *extra: str):
     """A real cp-fusion process on the router (wall clock: no simulator)."""
-    return procs.start(console("cp-fusion"), "--scenario", scenario, "--connect", router, "--mode", "client",
-                       *FUSION_FLAGS, *extra, name="fusion")
+    return procs.start(
+        console("cp-fusion"),
+        "--scenario",
+        scenario,
+        "--connect",
+        router,
+        "--mode",
+        "client",
+        *FUSION_FLAGS,
+        *extra,
+        name="fusion",
+    )
 
 
-def cpm_at(sid: int, seq: int, t_ns: int, objects: list[tuple[float, float]] | None = None,
-           n_objects: int = 3) -> models.CPM:
+def cpm_at(
+    sid: int, seq: int, t_ns: int, objects: list[tuple[float, float]] | None = None, n_objects: int = 3
+) -> models.CPM:
     """A valid CPM of station ``sid``; ``objects`` replaces the sample's objects (x, y)."""
     c = samples.cpm(station_id=sid, seq=seq, t_ns=t_ns, n_objects=n_objects)
     if objects is not None:
@@ -52,9 +73,14 @@ class HonestAgent:
     def _run(self) -> None:
         seq = 0
         import zenoh
+
         key = keys.cpm(self.scenario, self.sid)
-        pub = self.bus.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+        pub = self.bus.session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            express=True,
+        )
         while not self._stop.wait(self.period_s):
             seq += 1
             pub.put(cpm_at(self.sid, seq, time.time_ns()).model_dump_json().encode())

@@ -1,5 +1,6 @@
 """The generated test maps (sim_bridge.world.mapgen), built once per test process into a
 temporary folder removed at exit, shared by every test module that asks."""
+
 from __future__ import annotations
 
 import atexit

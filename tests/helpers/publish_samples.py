@@ -16,8 +16,7 @@ _V = b'"protocol_version":%d' % models.PROTOCOL_VERSION  # bad for another reaso
 BAD = [
     b"\x00\xffgarbage\x10",
     b'{"header": {' + _V + b', "station_id": 7',
-    b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
-    b'"originating_vehicle":{"x":NaN,"y":0}}',
+    b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},"originating_vehicle":{"x":NaN,"y":0}}',
     None,  # huge list, built below
     b'{"header":{"protocol_version":99,"station_id":7,"generation_time_ns":1,"seq":1},'
     b'"originating_vehicle":{"x":0,"y":0}}',
@@ -30,8 +29,10 @@ BAD = [
 
 def huge_list() -> bytes:
     obj = b'{"object_id":1,"x":0,"y":0}'
-    return (b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
-            b'"originating_vehicle":{"x":0,"y":0},"objects":[' + b",".join([obj] * 1000) + b"]}")
+    return (
+        b'{"header":{' + _V + b',"station_id":7,"generation_time_ns":1,"seq":1},'
+        b'"originating_vehicle":{"x":0,"y":0},"objects":[' + b",".join([obj] * 1000) + b"]}"
+    )
 
 
 def key_for(kind: str, scenario: str) -> str:
