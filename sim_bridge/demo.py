@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -32,23 +32,11 @@ from cp_schemas import cli, grids, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 
+from . import demo_report
+from .demo_report import Tally
+
 if TYPE_CHECKING:
     from sim_bridge.evaluate.aoi import Region
-
-
-@dataclass
-class Tally:
-    cpm: collections.Counter = field(default_factory=collections.Counter)
-    rejected: collections.Counter = field(default_factory=collections.Counter)
-    grids: int = 0
-    frames: list[dict] = field(default_factory=list)
-    last_rel: models.ReliabilityReport | None = None
-    # (grid, truth, uncertainty, reliability) of the last scored frame
-    shown: (
-        tuple[models.FusedGrid, models.GroundTruth, models.UncertaintyMap | None, models.ReliabilityReport | None]
-        | None
-    ) = None
-    agents_seen: set[int] = field(default_factory=set)
 
 
 def _bin(name: str) -> str:
@@ -274,118 +262,139 @@ class Demo:
             print(line, file=sys.stderr, flush=True)
 
     def run(self) -> int:
-        a = self.args
-        log = self.log
-        log.info("output folder %s; embedded router on %s", self.out, self.endpoint)
+        self.log.info("output folder %s; embedded router on %s", self.out, self.endpoint)
         with Bus(BusConfig(mode="router", listen=[self.endpoint])) as bus:
-            s = self.scene.name
-            cx, cy = self.scene.region.cx, self.scene.region.cy
-            inboxes = {
-                "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
-                "truth": bus.subscribe(keys.truth(s), maxsize=1000),
-                "clock": bus.subscribe(keys.clock(s), maxsize=1000),
-                "grid": bus.subscribe(keys.grid(s, "main"), maxsize=1000),
-                "unc": bus.subscribe(keys.uncertainty(s, "main"), maxsize=1000),
-                "rel": bus.subscribe(keys.reliability(s, "main"), maxsize=1000),
-            }
-            watch = bus.watch_alive(s)
-            if not a.no_record:
-                self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
-            self.start(
-                "fusion",
-                _bin("cp-fusion"),
-                "--scenario",
-                s,
-                "--static-map",
-                "truth",
-                "--center",
-                f"{cx:g},{cy:g}",
-                "--grid-size",
-                str(a.grid_size),
-                "--resolution",
-                str(a.resolution),
-                "--seed",
-                str(a.seed),
-                "--grid-encoding",
-                a.grid_encoding,
-                *shlex.split(a.fusion_args),
-            )
-            for sid in range(1, a.agents + 1):
-                self.start(
-                    f"agent{sid}",
-                    _bin("cp-agent"),
-                    "--scenario",
-                    s,
-                    "--station-id",
-                    str(sid),
-                    "--source",
-                    "sim",
-                    "--rate-hz",
-                    str(a.rate_hz),
-                    "--delay-ms",
-                    str(a.delay_ms),
-                    "--jitter-ms",
-                    str(a.jitter_ms),
-                    "--loss",
-                    str(a.loss),
-                    "--seed",
-                    str(a.seed + sid),
-                )
-            # the simulator waits until every agent process is alive, then starts the clock
-            self.start(
-                "sim",
-                _bin("cp-sim"),
-                "--scenario",
-                s,
-                "--pace",
-                "realtime",
-                "--duration",
-                str(a.duration),
-                "--seed",
-                str(a.seed),
-                "--loc-noise",
-                str(a.loc_noise),
-                "--range",
-                str(a.sensor_range),
-                *self.scene.sim_flags,
-                "--wait-agents",
-                str(a.agents),
-                "--truth-grid",
-                f"{cx:g},{cy:g},{a.grid_size},{a.resolution}",
-                "--wait-timeout",
-                "60",
-            )
-            t_wall0 = time.monotonic()
-            last = 0.0
-            sim_t = 0.0
-            failed = None
-            while True:
-                time.sleep(0.1)
-                self.intake(inboxes)
-                if self.truth:
-                    sim_t = self.sim_seconds(self.truth[-1].time_ns)
-                if time.monotonic() - last >= 1.0:
-                    last = time.monotonic()
-                    self.progress(sim_t)
-                dead = [n for n, p in self.procs.items() if p.poll() not in (None, 0) or (n != "sim" and p.poll() == 0)]
-                if dead:
-                    failed = f"process(es) {', '.join(dead)} exited early; see {self.out / 'logs'}"
-                    break
-                if self.procs["sim"].poll() == 0:
-                    break
-                if time.monotonic() - t_wall0 > a.duration + 120:
-                    failed = "the simulation did not finish in time"
-                    break
+            inboxes = self._subscribe(bus)
+            watch = bus.watch_alive(self.scene.name)
+            self._start_processes()
+            failed, sim_t = self._follow(inboxes)
             time.sleep(0.5)
             self.intake(inboxes)
             self.progress(sim_t, final=True)
             alive_at_end = sorted(watch.alive_idents("agent"))
             self.stop_all()
-        summary = self.summary(alive_at_end, failed)
+        return self._report(alive_at_end, failed)
+
+    def _subscribe(self, bus: Bus) -> dict:
+        s = self.scene.name
+        return {
+            "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
+            "truth": bus.subscribe(keys.truth(s), maxsize=1000),
+            "clock": bus.subscribe(keys.clock(s), maxsize=1000),
+            "grid": bus.subscribe(keys.grid(s, "main"), maxsize=1000),
+            "unc": bus.subscribe(keys.uncertainty(s, "main"), maxsize=1000),
+            "rel": bus.subscribe(keys.reliability(s, "main"), maxsize=1000),
+        }
+
+    def _start_processes(self) -> None:
+        """cp-record, cp-fusion, one cp-agent per station, then cp-sim, which waits for the agents."""
+        a = self.args
+        s = self.scene.name
+        cx, cy = self.scene.region.cx, self.scene.region.cy
+        if not a.no_record:
+            self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
+        self.start(
+            "fusion",
+            _bin("cp-fusion"),
+            "--scenario",
+            s,
+            "--static-map",
+            "truth",
+            "--center",
+            f"{cx:g},{cy:g}",
+            "--grid-size",
+            str(a.grid_size),
+            "--resolution",
+            str(a.resolution),
+            "--seed",
+            str(a.seed),
+            "--grid-encoding",
+            a.grid_encoding,
+            *shlex.split(a.fusion_args),
+        )
+        for sid in range(1, a.agents + 1):
+            self.start(
+                f"agent{sid}",
+                _bin("cp-agent"),
+                "--scenario",
+                s,
+                "--station-id",
+                str(sid),
+                "--source",
+                "sim",
+                "--rate-hz",
+                str(a.rate_hz),
+                "--delay-ms",
+                str(a.delay_ms),
+                "--jitter-ms",
+                str(a.jitter_ms),
+                "--loss",
+                str(a.loss),
+                "--seed",
+                str(a.seed + sid),
+            )
+        # the simulator waits until every agent process is alive, then starts the clock
+        self.start(
+            "sim",
+            _bin("cp-sim"),
+            "--scenario",
+            s,
+            "--pace",
+            "realtime",
+            "--duration",
+            str(a.duration),
+            "--seed",
+            str(a.seed),
+            "--loc-noise",
+            str(a.loc_noise),
+            "--range",
+            str(a.sensor_range),
+            *self.scene.sim_flags,
+            "--wait-agents",
+            str(a.agents),
+            "--truth-grid",
+            f"{cx:g},{cy:g},{a.grid_size},{a.resolution}",
+            "--wait-timeout",
+            "60",
+        )
+
+    def _follow(self, inboxes: dict) -> tuple[str | None, float]:
+        """Take in the bus and show progress until cp-sim ends; (why it failed or None, sim seconds)."""
+        a = self.args
+        t_wall0 = time.monotonic()
+        last = 0.0
+        sim_t = 0.0
+        failed = None
+        while True:
+            time.sleep(0.1)
+            self.intake(inboxes)
+            if self.truth:
+                sim_t = self.sim_seconds(self.truth[-1].time_ns)
+            if time.monotonic() - last >= 1.0:
+                last = time.monotonic()
+                self.progress(sim_t)
+            dead = [n for n, p in self.procs.items() if p.poll() not in (None, 0) or (n != "sim" and p.poll() == 0)]
+            if dead:
+                failed = f"process(es) {', '.join(dead)} exited early; see {self.out / 'logs'}"
+                break
+            if self.procs["sim"].poll() == 0:
+                break
+            if time.monotonic() - t_wall0 > a.duration + 120:
+                failed = "the simulation did not finish in time"
+                break
+        return failed, sim_t
+
+    def _report(self, alive_at_end: list[str], failed: str | None) -> int:
+        """summary.json, the printed summary and the picture; 1 when the run failed or is incomplete."""
+        a = self.args
+        log = self.log
+        summary = demo_report.summary(self.tally, self.out, a, alive_at_end, failed)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
-        self.print_summary(summary)
+        demo_report.print_summary(summary, self.scene.name)
         if self.tally.shown is not None:
-            png = self.picture()
+            png = demo_report.picture(
+                self.tally, self.out, self.sim_seconds(self.tally.shown[0].header.generation_time_ns)
+            )
             print(f"picture:  {png}")
         if failed:
             log.error("%s", failed)
@@ -406,127 +415,6 @@ class Demo:
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
-
-    def summary(self, alive_at_end: list[str], failed: str | None) -> dict:
-        frames = self.tally.frames
-
-        def mean(k: str) -> float:
-            v = np.array([f[k] for f in frames], dtype=float)
-            v = v[np.isfinite(v)]
-            return float(v.mean()) if len(v) else float("nan")
-
-        rel = self.tally.shown[3] if self.tally.shown else self.tally.last_rel
-        final = self.tally.last_rel
-        out = {
-            "ok": failed is None,
-            "out": str(self.out),
-            "duration_s": self.args.duration,
-            "agents_seen": len(self.tally.agents_seen),
-            "cpm_per_agent": dict(sorted(self.tally.cpm.items())),
-            "cpm_total": sum(self.tally.cpm.values()),
-            "rejected_at_observer": dict(self.tally.rejected),
-            "rejected_at_fusion": dict(final.inputs.rejected) if final else {},
-            "stale_at_fusion": final.inputs.stale if final else 0,
-            "grids": self.tally.grids,
-            "scored_frames": len(frames),
-            "fov_coverage": mean("fov"),
-            "occ_recall": mean("occ_recall"),
-            "occ_precision": mean("occ_precision"),
-            "unocc_recall": mean("unocc_recall"),
-            "unocc_precision": mean("unocc_precision"),
-            "uncertain_fraction": rel.uncertain_fraction if rel else float("nan"),
-            "fusion_step_ms": rel.timings_ms.get("total", float("nan")) * 1.0 if rel else float("nan"),
-            "reliability_flags": {a.station_id: a.summary for a in rel.agents} if rel else {},
-            "mcap": None if self.args.no_record else str(self.out / "run.mcap"),
-        }
-        if not self.args.no_record and (self.out / "run.mcap").exists():
-            try:
-                from sim_bridge.mcap_io import reader
-
-                out["mcap_messages"] = reader.info(self.out / "run.mcap").messages
-            except Exception as err:
-                out["mcap_error"] = str(err)
-        return out
-
-    def print_summary(self, s: dict) -> None:
-        print("\n== cp-demo summary ==")
-        print(f"run folder:         {s['out']}")
-        print(f"agents seen:        {s['agents_seen']}  (CPMs per agent: {s['cpm_per_agent']})")
-        print(f"messages:           {s['cpm_total']} CPMs, {s['grids']} fused grids")
-        print(
-            f"rejected:           {sum(s['rejected_at_fusion'].values())} at fusion, "
-            f"{sum(s['rejected_at_observer'].values())} at observer; stale agent-steps {s['stale_at_fusion']}"
-        )
-        print(
-            f"FoV coverage:       {s['fov_coverage']:.3f} of the {self.scene.name} region's road surface (mean over "
-            f"{s['scored_frames']} frames)"
-        )
-        print(f"occupied:           recall {s['occ_recall']:.3f}  precision {s['occ_precision']:.3f}")
-        print(f"unoccupied:         recall {s['unocc_recall']:.3f}  precision {s['unocc_precision']:.3f}")
-        print(
-            f"uncertain cells:    {s['uncertain_fraction']:.3f} of the grid; fusion step {s['fusion_step_ms']:.1f} ms"
-        )
-        if s.get("mcap"):
-            print(f"recording:          {s['mcap']} ({s.get('mcap_messages', '?')} messages)")
-
-    def picture(self) -> Path:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        from cp_fusion_server.adapters import static_map
-        from cp_schemas.grids import spec_of_grid
-        from sim_bridge.world.truth import truth_grid, vehicles_from_truth
-
-        assert self.tally.shown is not None  # run() draws only when a frame was scored
-        g, gt, unc_msg, _ = self.tally.shown
-        prob = grids.array_from_grid(g.grid, "occupancy")
-        spec = spec_of_grid(g.grid)
-        ext = (spec.extent[0], spec.extent[2], spec.extent[1], spec.extent[3])
-        fig, axes = plt.subplots(1, 3, figsize=(18, 6.4))
-        img = np.full(spec.shape + (3,), 1.0)
-        if gt is not None:
-            img[static_map(spec, gt.occluders)] = (0.75, 0.75, 0.75)
-            img[truth_grid(vehicles_from_truth(gt), spec).astype(bool)] = (0.0, 0.0, 0.0)
-        axes[0].imshow(img, origin="lower", extent=ext)
-        axes[0].set_title("ground truth (vehicles black, buildings grey)")
-        axes[1].imshow(1.0 - prob, origin="lower", extent=ext, cmap="gray", vmin=0, vmax=1)
-        axes[1].set_title("fused occupancy grid (dark = occupied, grey = unknown)")
-        if unc_msg is not None:
-            unc = grids.array_from_grid(unc_msg.grid, "uncertain")
-            axes[2].imshow(unc, origin="lower", extent=ext, cmap="Reds", vmin=0, vmax=1)
-            axes[2].set_title(
-                f"uncertainty map (|p-0.5| < {unc_msg.band:g}): {unc_msg.uncertain_fraction:.2f} of the grid"
-            )
-        if gt is not None:
-            for v in gt.vehicles:
-                if v.connected:
-                    for ax in axes:
-                        ax.plot(v.x, v.y, "o", ms=7, mfc="none", mec="tab:blue", mew=2)
-                        ax.annotate(
-                            str(v.station_id),
-                            (v.x, v.y),
-                            xytext=(5, 5),
-                            textcoords="offset points",
-                            color="tab:blue",
-                            fontsize=9,
-                        )
-        for ax in axes:
-            ax.set_xlabel("x [m]")
-            ax.set_ylabel("y [m]")
-        f = self.tally.frames
-        if f:
-            fig.suptitle(
-                f"cp-demo: {len(self.tally.agents_seen)} agents, t = {self.sim_seconds(g.header.generation_time_ns):.1f} s; "
-                f"FoV {f[-1]['fov']:.2f}, occupied recall {f[-1]['occ_recall']:.2f}, "
-                f"precision {f[-1]['occ_precision']:.2f}"
-            )
-        fig.tight_layout()
-        png = self.out / "demo.png"
-        fig.savefig(png, dpi=90)
-        plt.close(fig)
-        return png
 
 
 @cli.entry_point("cp-demo")
