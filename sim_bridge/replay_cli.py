@@ -5,17 +5,19 @@ cp-replay run.mcap [--speed 2.0 | --as-fast-as-possible] [--loop] [--keys ...] [
 
 from __future__ import annotations
 
+import argparse
+import logging
+import threading
 import time
 from collections.abc import Callable
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
-from sim_bridge.mcap_io.replay import replay
+from sim_bridge.mcap_io.replay import ReplayStats, replay
 
 
-@cli.entry_point("cp-replay")
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = cli.parser(
         "cp-replay",
         "Replay a recorded MCAP log onto the bus: the raw channels (not the viz/ ones), with the "
@@ -52,27 +54,28 @@ def main(argv: list[str] | None = None) -> int:
         "(default: Block, so the replay delivers every message)",
     )
     p.add_argument("--no-validate", action="store_true", help="do not validate payloads before sending")
-    args = p.parse_args(argv)
-    log = cli.setup_logging(args.log_level, "cp-replay")
-    if args.speed <= 0:
-        cli.fail(log, "--speed must be > 0")
-    stop = cli.stop_event()
-    try:
-        open(args.log, "rb").close()
-    except OSError as err:
-        raise StorageError(f"cannot read {args.log}: {err.strerror or err}") from err
+    return p
+
+
+def _publisher(bus: Bus, drop_when_congested: bool) -> Callable[[str, bytes], object]:
+    """Express with congestion control Drop (like live senders), or Block so nothing is lost."""
+    if drop_when_congested:
+        return bus.publish
+
+    def publish_blocking(key: str, payload: bytes) -> None:
+        bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
+
+    return publish_blocking
+
+
+def _replay_onto_bus(args: argparse.Namespace, log: logging.Logger, stop: threading.Event) -> ReplayStats | None:
+    """Join the bus, wait for discovery, replay the log and linger for delivery; None when
+    stopped before the first message."""
     with Bus(bus_config_from_args(args)) as bus:
         bus.declare_alive(args.scenario, "replay", str(bus.session.zid())[:16])
         if stop.wait(args.startup_delay):
-            return 0
-        if args.drop_when_congested:
-            publish: Callable[[str, bytes], object] = bus.publish
-        else:
-
-            def publish_blocking(key: str, payload: bytes) -> None:
-                bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
-
-            publish = publish_blocking
+            return None
+        publish = _publisher(bus, args.drop_when_congested)
         log.info("replaying %s (speed %s)", args.log, "max" if args.as_fast_as_possible else args.speed)
         stats = replay(
             args.log,
@@ -87,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
             stop=stop,
         )
         time.sleep(args.linger)
+    return stats
+
+
+def _report(stats: ReplayStats, path: str, log: logging.Logger) -> int:
+    """Log the replay's figures; exit code 3 when the log was damaged (even if part of it went out)."""
     lat = stats.lateness_ms()
     log.info(
         "published %d messages (%d malformed skipped, %d filtered) in %.2f s, %d loop(s); "
@@ -101,19 +109,36 @@ def main(argv: list[str] | None = None) -> int:
         lat["max"],
     )
     if stats.truncated and stats.published == 0:
-        log.error("nothing replayable in %s: %s", args.log, stats.truncated)
+        log.error("nothing replayable in %s: %s", path, stats.truncated)
         return 3
     if stats.truncated:  # what was readable went out, but the log is damaged: say so in the exit code
         log.error(
             "log %s is damaged (%s): replayed the %d messages before the damage; salvage the rest "
             "with cp-record --recover %s -o FIXED.mcap",
-            args.log,
+            path,
             stats.truncated,
             stats.published,
-            args.log,
+            path,
         )
         return 3
     return 0
+
+
+@cli.entry_point("cp-replay")
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = cli.setup_logging(args.log_level, "cp-replay")
+    if args.speed <= 0:
+        cli.fail(log, "--speed must be > 0")
+    stop = cli.stop_event()
+    try:
+        open(args.log, "rb").close()
+    except OSError as err:
+        raise StorageError(f"cannot read {args.log}: {err.strerror or err}") from err
+    stats = _replay_onto_bus(args, log, stop)
+    if stats is None:
+        return 0
+    return _report(stats, args.log, log)
 
 
 if __name__ == "__main__":
