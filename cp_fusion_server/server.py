@@ -17,26 +17,22 @@ The server's clock is the run's clock: the simulator's Clock messages when they 
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from cp_schemas import cli, codec, keys, models
 from cp_schemas.bus import Bus, bus_config_from_args
-from cp_schemas.errors import ConfigurationError
 from cp_schemas.geometry import tiles
 
 from . import adapters
-from .admission import Admission, add_admission_arguments, merged_drops, policy_for
+from .admission import Admission, merged_drops, policy_for
 from .config import ServerConfig
-from .core.evidence import SoftEvidence
 from .core.pipeline import FusionCore
-from .options import EVIDENCE_FLAGS, evidence_from_args, file_static_map
+from .options import file_static_map
+from .server_args import build_parser, config_from_args
 
 
 @dataclass
@@ -321,210 +317,6 @@ class FusionServer:
             f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
             f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms"
         )
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = cli.parser(
-        "cp-fusion",
-        "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) "
-        "and publish the grid, the uncertainty map and the reliability report.",
-    )
-    d = ServerConfig()
-    p.add_argument("--region", default=d.region, help="region name (several servers can split an area)")
-    p.add_argument(
-        "--center",
-        default=f"{d.center_x:g},{d.center_y:g}",
-        metavar="X,Y",
-        help="centre of the region's square grid, map metres",
-    )
-    p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
-    p.add_argument(
-        "--tile",
-        default=None,
-        metavar="XMIN,YMIN,XMAX,YMAX",
-        help="own this rectangle of the map instead of --center/--grid-size (region sharding)",
-    )
-    p.add_argument(
-        "--overlap-m",
-        type=float,
-        default=d.overlap_m,
-        help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)",
-    )
-    p.add_argument(
-        "--zone-m",
-        type=float,
-        default=d.zone_m,
-        help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile",
-    )
-    p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
-    p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
-    p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
-    add_admission_arguments(p, d)
-    p.add_argument(
-        "--clock",
-        choices=["auto", "wall", "sim"],
-        default=d.clock,
-        help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present",
-    )
-    p.add_argument(
-        "--static-map",
-        default=d.static_map,
-        metavar="none|truth|FILE",
-        help="static occluder map: none, the occluder polygons of the simulator's ground truth, or a "
-        "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config",
-    )
-    p.add_argument(
-        "--tracking",
-        choices=["reset", "predict"],
-        default=d.tracking,
-        help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay",
-    )
-    p.add_argument(
-        "--latency-compensation",
-        action=argparse.BooleanOptionalAction,
-        default=d.latency_compensation,
-        help="move objects and poses forward to fusion time by their age",
-    )
-    p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
-    p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
-    p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
-    p.add_argument(
-        "--cov-threshold-m", type=float, default=d.cov_threshold_m, help="localization 1-sigma above this is unreliable"
-    )
-    p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
-    p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
-    p.add_argument(
-        "--motion-model",
-        choices=["paper", "centre"],
-        default=d.motion_model,
-        help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
-        "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)",
-    )
-    p.add_argument(
-        "--evidence",
-        choices=["binary", "soft", "calibrated"],
-        default=d.evidence.kind,
-        help="evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
-        "the agent's localization sigma), calibrated (measured likelihoods, needs --evidence-table)",
-    )
-    p.add_argument(
-        "--evidence-table",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="calibrated evidence: the table cp-eval --calibrate wrote (its hash goes into the config)",
-    )
-    p.add_argument(
-        "--soft-sigma-scale",
-        type=float,
-        default=SoftEvidence().sigma_scale,
-        help="soft evidence: multiplies the filter's sigma before blurring",
-    )
-    p.add_argument(
-        "--calibrated-free",
-        choices=["pooled", "graded"],
-        default="pooled",
-        help="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims",
-    )
-    p.add_argument(
-        "--occupied-prior",
-        choices=["on", "off"],
-        default="on",
-        help="calibrated evidence: add the table's measured occupancy prior inside the joint FoV",
-    )
-    p.add_argument(
-        "--registration",
-        action="store_true",
-        help="register each agent's view to the others' within its localization uncertainty",
-    )
-    p.add_argument(
-        "--cooperative-localization",
-        action="store_true",
-        help="fuse each agent's position with the other agents' detections of it",
-    )
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument(
-        "--grid-encoding",
-        choices=["float32", "float32+zstd", "u8", "u8+zstd"],
-        default=d.grid_encoding,
-        help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
-        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)",
-    )
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
-    p.add_argument(
-        "--settings",
-        type=Path,
-        default=None,
-        help="JSON file of ServerConfig fields (flags given explicitly still apply on top)",
-    )
-    p.add_argument(
-        "--follow",
-        default=None,
-        metavar="REGION",
-        help="instead of a timer, step on REGION's grids as they arrive (from cp-replay of a "
-        "log): each step redone with exactly the CPMs it names; publish under --region",
-    )
-    p.add_argument("--status-every", type=float, default=5.0)
-    return p
-
-
-def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> ServerConfig:
-    base = {}
-    if args.settings is not None:
-        base = json.loads(Path(args.settings).read_text())
-    try:
-        cx, cy = (float(v) for v in args.center.split(","))
-    except ValueError:
-        raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
-    tile = tiles.parse_tile(args.tile) if args.tile else None
-    flags = dict(
-        scenario=args.scenario,
-        region=args.region,
-        center_x=cx,
-        center_y=cy,
-        grid_size=args.grid_size,
-        tile=tile,
-        overlap_m=args.overlap_m,
-        zone_m=args.zone_m,
-        resolution=args.resolution,
-        period_ms=args.period_ms,
-        max_age_ms=args.max_age_ms,
-        max_future_ms=args.max_future_ms,
-        admit=args.admit,
-        max_stations=args.max_stations,
-        evict_after_s=args.evict_after_s,
-        clock=args.clock,
-        static_map=args.static_map,
-        tracking=args.tracking,
-        latency_compensation=args.latency_compensation,
-        trust_weighting=args.trust_weighting,
-        dilation_m=args.dilation_m,
-        uncertainty_band=args.uncertainty_band,
-        cov_threshold_m=args.cov_threshold_m,
-        p_hit=args.p_hit,
-        p_false_alarm=args.p_false_alarm,
-        motion_model=args.motion_model,
-        evidence=evidence_from_args(args),
-        registration=args.registration,
-        cooperative_localization=args.cooperative_localization,
-        seed=args.seed,
-        grid_encoding=args.grid_encoding,
-        duration_s=args.duration,
-        follow=args.follow,
-    )
-    if flags["static_map"] not in ("none", "truth"):
-        from .static_maps import file_sha256
-
-        try:
-            flags["static_map_sha256"] = file_sha256(flags["static_map"])
-        except OSError as err:
-            raise ValueError(f"--static-map {flags['static_map']}: {err.strerror}") from None
-    if base:
-        given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
-        if given & EVIDENCE_FLAGS:
-            given.add("evidence")
-        flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}
-    return ServerConfig(**flags)
 
 
 @cli.entry_point("cp-fusion")
