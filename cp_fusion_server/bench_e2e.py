@@ -45,81 +45,10 @@ from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 from cp_schemas.geometry import tiles
 
-SCENARIO = "e2e"
-SENSOR_RANGE_M = 50.0
+from .bench_e2e_agents import SCENARIO, SENSOR_RANGE_M, ZONE_M
+
 OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
-ZONE_M = 50.0
-PARKED_CARS = 10
 BINDIR = Path(sys.executable).parent
-
-
-# --- virtual agents (a publisher process) ------------------------------------------------------
-def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict]:
-    """Each agent: home on the map, 10 parked cars within 40 m of it, as CPM dicts to restamp."""
-    rng = np.random.default_rng(seed)
-    xmin, ymin, xmax, ymax = extent
-    out = []
-    for sid in ids:
-        hx, hy = rng.uniform([xmin + 10, ymin + 10], [xmax - 10, ymax - 10])
-        cars = [
-            models.PerceivedObject(
-                object_id=k,
-                x=float(np.clip(hx + dx, xmin, xmax)),
-                y=float(np.clip(hy + dy, ymin, ymax)),
-                yaw=float(yaw),
-            )
-            for k, (dx, dy, yaw) in enumerate(rng.uniform([-40, -40, -3], [40, 40, 3], (PARKED_CARS, 3)))
-        ]
-        cpm = models.CPM(
-            header=models.Header(station_id=sid, generation_time_ns=0, seq=0),
-            originating_vehicle=models.OriginatingVehicle(x=hx, y=hy, x_std=0.2, y_std=0.2, yaw_std=0.02),
-            sensors=[models.SensorInfo(fov_deg=360.0, range_m=SENSOR_RANGE_M)],
-            objects=cars,
-        )
-        d = json.loads(codec.encode(cpm))
-        d["_home"] = (hx, hy, rng.uniform(0, 2 * math.pi))
-        out.append(d)
-    return out
-
-
-def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, extent: tiles.Tile, seed: int) -> None:
-    """n agents on one session, each at ``hz``, staggered, on the zone-routed key of their position;
-    prints {sent, bytes, zones: {"ix_iy": count}} as JSON at the end."""
-    import pydantic_core
-
-    bus = Bus(BusConfig(mode="client", connect=[endpoint]))
-    ids = list(range(first_id, first_id + n))
-    agents = _agent_templates(ids, extent, seed + first_id)
-    zones: dict[str, int] = {}
-    time.sleep(1.0)
-    period, radius, speed = 1.0 / hz, 10.0, 8.0
-    t0 = time.monotonic() + 0.2
-    sent = nbytes = 0
-    for k in range(int(seconds * hz)):
-        for i, d in enumerate(agents):
-            due = t0 + k * period + i * period / n
-            if (wait := due - time.monotonic()) > 0:
-                time.sleep(wait)
-            hx, hy, phase = d["_home"]
-            a = phase + speed / radius * k * period
-            ov = d["originating_vehicle"]
-            ov.update(
-                x=hx + radius * math.cos(a),
-                y=hy + radius * math.sin(a),
-                yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
-                vx=-speed * math.sin(a),
-                vy=speed * math.cos(a),
-            )
-            d["header"].update(seq=k, generation_time_ns=time.time_ns())
-            payload = pydantic_core.to_json({kk: v for kk, v in d.items() if kk != "_home"})
-            zone = keys.zone_of(ov["x"], ov["y"], ZONE_M)
-            bus.publisher(keys.cpm(SCENARIO, ids[i], zone)).put(payload)
-            zones[keys.zone_chunk(zone)] = zones.get(keys.zone_chunk(zone), 0) + 1
-            sent += 1
-            nbytes += len(payload)
-    time.sleep(0.5)
-    print(json.dumps({"sent": sent, "bytes": nbytes, "zones": zones}), flush=True)
-    bus.close()
 
 
 # --- one case ---------------------------------------------------------------------------------
@@ -172,6 +101,102 @@ def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
     return tiles.split(extent, nx, ny)
 
 
+@dataclass
+class _Processes:
+    """The child processes of one case, each with its stderr in ``log_dir/<name>.log``."""
+
+    log_dir: Path
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self, name: str, *cmd: str, stdout: int = subprocess.DEVNULL) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "w") as err:  # the child keeps its own copy of the fd
+            self.procs[name] = subprocess.Popen(list(cmd), stdout=stdout, stderr=err, text=True)
+        return self.procs[name]
+
+    def stop_all(self) -> None:
+        """Terminate in reverse start order (publishers first, the router last); kill stragglers."""
+        for p in reversed(list(self.procs.values())):
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _start_shards(
+    procs: _Processes, bus_flags: list[str], extent: tiles.Tile, n_shards: int, resolution: float
+) -> None:
+    """One ``cp-fusion`` per tile, on wall-clock time, subscribed to the zones near its tile."""
+    for k, tile in enumerate(shard_tiles(extent, n_shards)):
+        procs.start(
+            f"fusion{k}",
+            str(BINDIR / "cp-fusion"),
+            *bus_flags,
+            "--region",
+            f"shard{k}",
+            "--tile",
+            ",".join(f"{v:g}" for v in tile),
+            "--overlap-m",
+            f"{OVERLAP_M:g}",
+            "--zone-m",
+            f"{ZONE_M:g}",
+            "--resolution",
+            f"{resolution:g}",
+            "--clock",
+            "wall",
+            "--status-every",
+            "1000",
+        )
+
+
+def _start_publishers(
+    procs: _Processes, endpoint: str, n_agents: int, hz: float, total_s: float, extent: tiles.Tile, seed: int
+) -> None:
+    """The agents, split over two publisher processes (one Zenoh session each)."""
+    half = (n_agents + 1) // 2
+    for k, (first, n) in enumerate([(1, half), (1 + half, n_agents - half)]):
+        if n:
+            procs.start(
+                f"agents{k}",
+                sys.executable,
+                "-m",
+                "cp_fusion_server.bench_e2e_agents",
+                endpoint,
+                str(first),
+                str(n),
+                str(hz),
+                str(total_s),
+                json.dumps(extent),
+                str(seed),
+                stdout=subprocess.PIPE,
+            )
+
+
+def _measure(procs: _Processes, res: CaseResult, inboxes: list, warmup_s: float, total_s: float) -> int:
+    """Wait out the sessions' opening and the warm-up, discard what arrived in it, then measure
+    until the publishers are done: CPU per process over the window. Returns the window's end (UTC ns)."""
+    t_start = time.monotonic()
+    time.sleep(1.2 + warmup_s)  # sessions open (1 s), then the warm-up
+    cpu0 = {name: _cpu_s(p.pid) for name, p in procs.procs.items()}
+    t_measure, wall_measure = time.monotonic(), time.time_ns()
+    for inbox in inboxes:
+        inbox.drain(max_items=10_000_000)
+    time.sleep(max(0.0, t_start + 1.2 + total_s - time.monotonic()))
+    dt = time.monotonic() - t_measure
+    res.cpu = {name: 100.0 * (_cpu_s(p.pid) - cpu0[name]) / dt for name, p in procs.procs.items()}
+    res.seconds = dt
+    return wall_measure + int(dt * 1e9)
+
+
+def _count_expected(res: CaseResult, extent: tiles.Tile, n_shards: int) -> None:
+    """Per shard, the CPMs sent on the zone keys it subscribes to."""
+    for k, tile in enumerate(shard_tiles(extent, n_shards)):
+        near = {keys.zone_chunk(z) for z in tiles.zones_near(tile, OVERLAP_M, ZONE_M)}
+        res.expected[f"shard{k}"] = sum(c for z, c in res.zones.items() if z in near)
+
+
 def run_case(
     n_agents: int,
     n_shards: int,
@@ -187,40 +212,14 @@ def run_case(
     endpoint = f"tcp/127.0.0.1:{port}"
     bus_flags = ["--mode", "client", "--connect", endpoint, "--scenario", SCENARIO, "--log-level", "WARNING"]
     extent = (0.0, 0.0, map_m, map_m)
-    log_dir = log_dir or Path(tempfile.mkdtemp(prefix="cp-bench-e2e-"))
-    procs: dict[str, subprocess.Popen] = {}
-
-    def start(name: str, *cmd: str, stdout: int = subprocess.DEVNULL) -> subprocess.Popen:
-        with open(log_dir / f"{name}.log", "w") as err:  # the child keeps its own copy of the fd
-            procs[name] = subprocess.Popen(list(cmd), stdout=stdout, stderr=err, text=True)
-        return procs[name]
-
+    procs = _Processes(log_dir or Path(tempfile.mkdtemp(prefix="cp-bench-e2e-")))
     res = CaseResult(n_agents, n_shards)
     try:
-        start("router", str(BINDIR / "cp-router"), "--listen", endpoint, "--log-level", "WARNING")
+        procs.start("router", str(BINDIR / "cp-router"), "--listen", endpoint, "--log-level", "WARNING")
         _wait_port(port)
         total_s = warmup_s + seconds
         res.publish_s = total_s
-        for k, tile in enumerate(shard_tiles(extent, n_shards)):
-            start(
-                f"fusion{k}",
-                str(BINDIR / "cp-fusion"),
-                *bus_flags,
-                "--region",
-                f"shard{k}",
-                "--tile",
-                ",".join(f"{v:g}" for v in tile),
-                "--overlap-m",
-                f"{OVERLAP_M:g}",
-                "--zone-m",
-                f"{ZONE_M:g}",
-                "--resolution",
-                f"{resolution:g}",
-                "--clock",
-                "wall",
-                "--status-every",
-                "1000",
-            )
+        _start_shards(procs, bus_flags, extent, n_shards, resolution)
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             grid_in = bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000, decode=False)
             unc_in = bus.subscribe(keys.all_of(SCENARIO, "uncertainty"), maxsize=100000, decode=False)
@@ -229,53 +228,16 @@ def run_case(
             deadline = time.monotonic() + 60
             while len(watch.alive_idents("fusion")) < n_shards and time.monotonic() < deadline:
                 time.sleep(0.1)
-            half = (n_agents + 1) // 2
-            for k, (first, n) in enumerate([(1, half), (1 + half, n_agents - half)]):
-                if n:
-                    start(
-                        f"agents{k}",
-                        sys.executable,
-                        "-m",
-                        "cp_fusion_server.bench_e2e",
-                        "--publisher",
-                        endpoint,
-                        str(first),
-                        str(n),
-                        str(hz),
-                        str(total_s),
-                        json.dumps(extent),
-                        str(seed),
-                        stdout=subprocess.PIPE,
-                    )
-            t_start = time.monotonic()
-            time.sleep(1.2 + warmup_s)  # sessions open (1 s), then the warm-up
-            cpu0 = {name: _cpu_s(p.pid) for name, p in procs.items()}
-            t_measure, wall_measure = time.monotonic(), time.time_ns()
-            grid_in.drain(max_items=10_000_000)
-            unc_in.drain(max_items=10_000_000)
-            rel_in.drain(max_items=10_000_000)
-            time.sleep(max(0.0, t_start + 1.2 + total_s - time.monotonic()))
-            dt = time.monotonic() - t_measure
-            res.cpu = {name: 100.0 * (_cpu_s(p.pid) - cpu0[name]) / dt for name, p in procs.items()}
-            res.seconds = dt
-            _collect_publishers(procs, res)
-            for k, tile in enumerate(shard_tiles(extent, n_shards)):
-                near = {keys.zone_chunk(z) for z in tiles.zones_near(tile, OVERLAP_M, ZONE_M)}
-                res.expected[f"shard{k}"] = sum(c for z, c in res.zones.items() if z in near)
+            _start_publishers(procs, endpoint, n_agents, hz, total_s, extent, seed)
+            until_ns = _measure(procs, res, [grid_in, unc_in, rel_in], warmup_s, total_s)
+            _collect_publishers(procs.procs, res)
+            _count_expected(res, extent, n_shards)
             _settle(rel_in, res, n_shards)
-            until_ns = wall_measure + int(dt * 1e9)
-            _collect_grids(grid_in, res, until_ns, log_dir)
+            _collect_grids(grid_in, res, until_ns, procs.log_dir)
             res.out_bytes += sum(len(r.payload) for r in unc_in.drain(max_items=10_000_000) if r.recv_ns < until_ns)
             _collect_reports(res, until_ns)
     finally:
-        for p in reversed(list(procs.values())):
-            if p.poll() is None:
-                p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        procs.stop_all()
     return res
 
 
@@ -458,15 +420,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
-        _publisher(
-            sys.argv[2],
-            int(sys.argv[3]),
-            int(sys.argv[4]),
-            float(sys.argv[5]),
-            float(sys.argv[6]),
-            tuple(json.loads(sys.argv[7])),
-            int(sys.argv[8]),
-        )
-    else:
-        raise SystemExit(main())
+    raise SystemExit(main())
