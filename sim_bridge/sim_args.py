@@ -134,6 +134,7 @@ def sensor_config_from_args(args: argparse.Namespace) -> SensorConfig:
         base["vehicle_occlusion"] = False
     if args.no_static_occlusion:
         base["static_occlusion"] = False
+    return SensorConfig(**base)
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:

@@ -164,7 +164,7 @@ def test_gnss_gate_rejects_a_500_m_jump_and_reacquires_after_n_consistent_fixes(
 
 
 def test_vectorised_object_conversion_equals_the_per_object_one():
-    from cp_agent.real.record import _objects_wgs84, _pose_to_local
+    from cp_agent.real.convert import _objects_wgs84, _pose_to_local
 
     base = json.loads(_lines("real_trace.ndjson")[0])
     o = base["objects"][0]

@@ -5,9 +5,10 @@ the process (stdin, UDP, TCP, Zenoh inputs).
 """
 
 from .adapter import RealVehicleAdapter
+from .convert import record_to_view
 from .geo import Origin
 from .intake import GateConfig, Intake
-from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, record_to_view, validate_record
+from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, validate_record
 
 __all__ = [
     "RealVehicleAdapter",

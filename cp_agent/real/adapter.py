@@ -26,9 +26,10 @@ from cp_schemas.bus import Bus, BusConfig
 
 from ..link import LinkConfig
 from ..sender import CpmSender
+from .convert import local_record_from_wire
 from .geo import Origin
 from .intake import ClockWatch, GateConfig, Intake, StampWindow
-from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord, local_record_from_wire
+from .record import RECORD_VERSION, EgoRecord, ObjectRecord, RealRecord
 
 
 class RealVehicleAdapter:

@@ -19,8 +19,9 @@ import numpy as np
 
 from cp_schemas import codec, keys, models
 
+from .convert import record_to_view
 from .geo import Origin
-from .record import record_to_view, validate_record
+from .record import validate_record
 
 LOG_FIRST = 5
 """Each rejection reason is logged this many times; after that it is only counted."""
