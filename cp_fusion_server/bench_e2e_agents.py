@@ -60,6 +60,8 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
 
     bus = Bus(BusConfig(mode="client", connect=[endpoint]))
     ids = list(range(first_id, first_id + n))
+    for sid in ids:  # cp-fusion admits only stations with a liveliness token, like a live agent's
+        bus.declare_alive(SCENARIO, "agent", sid)
     agents = _agent_templates(ids, extent, seed + first_id)
     zones: dict[str, int] = {}
     time.sleep(1.0)

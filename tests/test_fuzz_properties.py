@@ -201,7 +201,7 @@ CORE = FusionCore(
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cpms=st.lists(st.integers(1, 4).flatmap(extreme_cpm), min_size=1, max_size=3), t=st.integers(0, 2**62))
 def test_the_core_steps_on_any_valid_cpm_however_extreme(cpms, t):
-    out = CORE.step(t, [adapters.agent_input_from_cpm(c) for c in cpms])
+    out = CORE.step(t, [adapters.agent_input(c) for c in cpms])
     assert out.probability.shape == (48, 48) and np.isfinite(out.probability).all()
     assert 0.0 <= out.uncertain_fraction <= 1.0 and not math.isnan(out.uncertain_fraction)
     for r in out.reports:
@@ -227,5 +227,5 @@ def test_a_years_old_stamp_with_latency_compensation_does_not_break_the_step():
         originating_vehicle=models.OriginatingVehicle(x=0.0, y=0.0, vx=13.0),
         sensors=[models.SensorInfo(fov_deg=360.0, range_m=10.0)],
     )
-    out = core.step(165_191_048_076_754_928, [adapters.agent_input_from_cpm(c)])
+    out = core.step(165_191_048_076_754_928, [adapters.agent_input(c)])
     assert abs(out.poses[0][0]) <= 13.0 * core.config.pf_max_gap_s + 1.0  # compensated at most the gap limit
