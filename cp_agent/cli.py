@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import time
 
-from cp_schemas import cli, models
+from cp_schemas import attacks, cli, models
 from cp_schemas.bus import Bus, bus_config_from_args
 
-from . import attacks, sources
+from . import sources
 from .link import LinkConfig
 from .sender import CpmSender
 
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--attack",
         default=None,
         metavar="NAME[:ARGS]",
-        help="misbehave (for detection tests): " + ", ".join(attacks.DEFAULTS) + "; see cp_agent.attacks",
+        help="misbehave (for detection tests): " + ", ".join(attacks.DEFAULTS) + "; see cp_schemas.attacks",
     )
     p.add_argument("--attack-seed", type=int, default=None, help="seed of the attack's draws (default: station id)")
     sources.add_all_arguments(p)

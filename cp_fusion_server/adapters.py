@@ -169,6 +169,8 @@ def agent_reliability(r: CoreReport, age_ms: float = 0.0) -> models.AgentReliabi
         disagreement_one_vs_more=int(r.check22_one_vs_more),
         against=[models.Conflict(other=k, cells=v) for k, v in sorted(against.items())],
         trust=float(np.clip(r.trust_weight, 0.0, 1.0)),
+        excluded=bool(r.excluded),
+        screen_flags=list(r.screen_flags),
         summary=r.describe()[:4096],
     )
 

@@ -19,6 +19,7 @@ from .core.coloc import CoopLocConfig
 from .core.evidence import EvidenceModel, SoftEvidence
 from .core.pipeline import FusionConfig
 from .core.registration import RegistrationConfig
+from .core.screening import ScreeningConfig
 
 __all__ = ["ServerConfig"]
 
@@ -69,6 +70,9 @@ class ServerConfig(BaseModel):
         "always older than it: link delay plus the period's phase)",
     )
     trust_weighting: bool = False
+    screening: ScreeningConfig | None = Field(
+        None, description="misbehaviour screening settings (None: off); a detected liar's evidence is removed"
+    )
     dilation_m: float = Field(0.0, ge=0.0, le=5.0)
     uncertainty_band: float = Field(0.1, ge=0.0, le=0.5)
     cov_threshold_m: float = Field(0.5, gt=0.0)
@@ -112,6 +116,7 @@ class ServerConfig(BaseModel):
             cov_threshold=self.cov_threshold_m,
             latency_compensation=self.latency_compensation,
             trust_weighting=self.trust_weighting,
+            screening=self.screening,
             motion_model=self.motion_model,
             evidence=self.evidence,
             registration=RegistrationConfig() if self.registration else None,

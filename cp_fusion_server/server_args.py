@@ -17,6 +17,7 @@ from cp_schemas.geometry import tiles
 from .admission import add_admission_arguments
 from .config import ServerConfig
 from .core.evidence import SoftEvidence
+from .core.screening import ScreeningConfig
 from .options import EVIDENCE_FLAGS, evidence_from_args
 
 
@@ -81,6 +82,13 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         help="move objects and poses forward to fusion time by their age",
     )
     p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
+    p.add_argument(
+        "--screening",
+        action="store_true",
+        help="misbehaviour screening: flag agents inconsistent with the others (stamp, position, phantom, "
+        "denial, self-contradiction) and remove a detected liar's evidence from the grid (trust, second design; "
+        "not with --trust-weighting)",
+    )
     p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
     p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
     p.add_argument(
@@ -222,6 +230,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         tracking=args.tracking,
         latency_compensation=args.latency_compensation,
         trust_weighting=args.trust_weighting,
+        screening=ScreeningConfig() if args.screening else None,
         dilation_m=args.dilation_m,
         uncertainty_band=args.uncertainty_band,
         cov_threshold_m=args.cov_threshold_m,

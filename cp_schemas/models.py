@@ -257,6 +257,10 @@ class AgentReliability(Strict):
     disagreement_one_vs_more: Annotated[int, Field(ge=0)] = 0
     against: list[Conflict] = Field(default_factory=list, max_length=MAX_AGENTS)
     trust: Prob = 1.0
+    excluded: bool = Field(False, description="screening removed this agent's evidence from the fused grid")
+    screen_flags: list[Annotated[str, Field(max_length=32)]] = Field(
+        default_factory=list, max_length=8, description="screening's causes this step (stamp, position, ...)"
+    )
     summary: Annotated[str, Field(max_length=4096)] = ""
 
 

@@ -10,8 +10,7 @@ import pytest
 from conftest import console
 from helpers import samples
 
-from cp_agent import attacks
-from cp_schemas import keys, models
+from cp_schemas import attacks, keys, models
 
 
 def _view() -> models.AgentView:

@@ -18,9 +18,10 @@ import math
 
 import numpy as np
 
+from .localization import wrap_angle
 from .reliability import ReliabilityReport
 
-__all__ = ["compensate_objects", "compensate_pose", "trust_weight"]
+__all__ = ["compensate_objects", "compensate_pose", "rigid_move", "trust_weight"]
 
 
 def compensate_objects(objects: np.ndarray, age_s: float | np.ndarray) -> np.ndarray:
@@ -44,3 +45,20 @@ def trust_weight(report: ReliabilityReport, scale_cells: float = 50.0) -> float:
     bad = report.outvoted_cells + 0.5 * report.tied_cells + report.self_contradiction_cells
     w_cons = math.exp(-bad / max(scale_cells, 1e-9))
     return float(min(1.0, max(0.0, w_loc * w_cons)))
+
+
+def rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
+    """Apply each object's agent pose correction (reported -> estimated), velocities too.
+
+    ``reported`` and ``estimated`` are (n, 3) poses, one row per object (its agent's)."""
+    dyaw = wrap_angle(estimated[:, 2] - reported[:, 2])
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    o = obj.copy()
+    dx = obj[:, 0] - reported[:, 0]
+    dy = obj[:, 1] - reported[:, 1]
+    o[:, 0] = estimated[:, 0] + c * dx - s * dy
+    o[:, 1] = estimated[:, 1] + s * dx + c * dy
+    o[:, 2] = c * obj[:, 2] - s * obj[:, 3]
+    o[:, 3] = s * obj[:, 2] + c * obj[:, 3]
+    o[:, 4] = obj[:, 4] + dyaw
+    return o

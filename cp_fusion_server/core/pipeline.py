@@ -30,7 +30,7 @@ from functools import partial
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cp_schemas.geometry.grid import GridSpec
 
@@ -54,12 +54,13 @@ from .evidence import (
     soft_bins,
     soft_evidence,
 )
-from .extensions import compensate_objects, compensate_pose, trust_weight
+from .extensions import compensate_objects, compensate_pose, rigid_move, trust_weight
 from .fov import AgentView, ViewRequest, compute_views
 from .inputs import OBJECT_COLUMNS, AgentInput
-from .localization import ParticleFilterBank, PFParams, wrap_angle
+from .localization import ParticleFilterBank, PFParams
 from .registration import RegistrationConfig, register_views
 from .reliability import ReliabilityReport, assess
+from .screening import Screener, ScreeningConfig
 from .tracking import Tracker, velocity_cells
 
 __all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
@@ -98,12 +99,21 @@ class FusionConfig(BaseModel):
     cooperative_localization: CoopLocConfig | None = Field(
         None, description="fuse each report with the others' detections of it before localizing (None: off)"
     )
+    screening: ScreeningConfig | None = Field(
+        None, description="misbehaviour screening: detected liars' evidence removed (None: off)"
+    )
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
     pf_max_gap_s: float = Field(2.0, gt=0)
     bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
     seed: int = 0
+
+    @model_validator(mode="after")
+    def _one_trust(self) -> FusionConfig:
+        if self.trust_weighting and self.screening is not None:
+            raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
+        return self
 
 
 @dataclass
@@ -223,10 +233,13 @@ class FusionCore:
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
         ev = config.evidence
         self._calibrated = calibrated_rows(ev) if isinstance(ev, CalibratedEvidence) else None
+        self.screener = Screener(config.screening) if config.screening is not None else None
 
     def forget(self, station_id: int) -> None:
-        """Drop an agent's filter (the server calls this when an agent leaves for good)."""
+        """Drop an agent's filter and suspicion (the server calls this when an agent leaves for good)."""
         self.bank.forget(station_id)
+        if self.screener is not None:
+            self.screener.forget(station_id)
 
     def reset(self) -> None:
         """Forget every agent and the tracked grid (same state as a new core, same seed)."""
@@ -255,15 +268,21 @@ class FusionCore:
             shifts = {a.station_id: d for a, d in zip(agents, sh)}
         laps.lap("fov")
         counts = count_labels(spec, views)
-        joint = self.joint_fov(counts)
         laps.lap("fuse")
         reports = assess(spec, views, sigmas, counts, cfg.cov_threshold)
         trust = self.trust(reports)
+        keep = self.screen(t_ns, agents, views, counts, reports)
+        fv, fm, fsig, fstd = views, models, sigmas, reported_std
+        if keep is not None:  # screening removed the detected liars' evidence
+            fv, fm = [views[i] for i in keep], [models[i] for i in keep]
+            fsig, fstd = [sigmas[i] for i in keep], [reported_std[i] for i in keep]
+            counts = count_labels(spec, fv)
+        joint = self.joint_fov(counts)
         laps.lap("reliability")
         prior = self.tracker.prior(t_ns, self._velocity(t_ns, allobj))
         laps.lap("track")
-        ev_sigma = self.evidence_sigma_cells(sigmas)
-        fused = self.fuse(views, models, trust, ev_sigma, reported_std, counts, joint, prior)
+        ev_sigma = self.evidence_sigma_cells(fsig)
+        fused = self.fuse(fv, fm, trust if keep is None else [1.0] * len(fv), ev_sigma, fstd, counts, joint, prior)
         laps.lap("fuse")
         lo = self.remember(t_ns, fused)
         laps.lap("track")
@@ -290,6 +309,24 @@ class FusionCore:
             shifts=shifts,
             evidence_sigma_cells=ev_sigma,
         )
+
+    def screen(
+        self,
+        t_ns: int,
+        agents: list[AgentInput],
+        views: list[AgentView],
+        counts: LabelCounts,
+        reports: list[ReliabilityReport],
+    ) -> list[int] | None:
+        """Misbehaviour screening (if on): verdicts and trust into the reports; the indices of
+        the agents whose evidence is fused, or None when it is all of them."""
+        if self.screener is None:
+            return None
+        leads = [a.t_ns - t_ns for a in agents]
+        sc = self.screener.screen(views, counts, leads, [len(r.self_contradicting_objects) for r in reports])
+        for r, fl, ex, tr in zip(reports, sc.flags, sc.excluded, sc.trust):
+            r.screen_flags, r.excluded, r.trust_weight = fl, ex, tr
+        return sc.kept if any(sc.excluded) else None
 
     def localize(self, agents: list[AgentInput]) -> tuple[np.ndarray, np.ndarray, list[float]]:
         """Step 1: (K×3 estimated poses, K×3×3 covariances, K position 1σ in m)."""
@@ -325,7 +362,7 @@ class FusionCore:
         owner = np.repeat(np.arange(len(agents)), n_per)
         reported = np.array([[a.x, a.y, a.yaw] for a in agents]).reshape(-1, 3)
         if cfg.objects_follow_pose_correction and len(allobj):
-            allobj = _rigid_move(allobj, reported[owner], poses[owner])
+            allobj = rigid_move(allobj, reported[owner], poses[owner])
         if cfg.latency_compensation:
             # never extrapolated beyond the filter's own gap limit: a stale stamp must not fling
             # an agent kilometres (or 2^31 cells) away
@@ -449,20 +486,3 @@ class FusionCore:
         if callable(fused.logodds):
             fused.logodds = fused.logodds()
         return fused.logodds
-
-
-def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
-    """Apply each object's agent pose correction (reported -> estimated), velocities too.
-
-    ``reported`` and ``estimated`` are (n, 3) poses, one row per object (its agent's)."""
-    dyaw = wrap_angle(estimated[:, 2] - reported[:, 2])
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    o = obj.copy()
-    dx = obj[:, 0] - reported[:, 0]
-    dy = obj[:, 1] - reported[:, 1]
-    o[:, 0] = estimated[:, 0] + c * dx - s * dy
-    o[:, 1] = estimated[:, 1] + s * dx + c * dy
-    o[:, 2] = c * obj[:, 2] - s * obj[:, 3]
-    o[:, 3] = s * obj[:, 2] + c * obj[:, 3]
-    o[:, 4] = obj[:, 4] + dyaw
-    return o

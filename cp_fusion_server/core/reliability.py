@@ -63,6 +63,8 @@ class ReliabilityReport:
     outvoted_cells: int = 0
     tied_cells: int = 0
     trust_weight: float = 1.0
+    screen_flags: list[str] = field(default_factory=list)  # misbehaviour screening's causes this step
+    excluded: bool = False  # screening removed this agent's evidence from the fused grid
 
     @property
     def localization_ok(self) -> bool:
@@ -111,6 +113,11 @@ class ReliabilityReport:
                 f"  check 2.2: {self.check22_cells} conflicting cells in overlapping FoVs "
                 f"({self.check22_one_vs_one} one-vs-one, {self.check22_one_vs_more} one-vs-more, "
                 f"outvoted on {self.outvoted_cells}); against " + _fmt_against(self.check22_against)
+            )
+        if self.screen_flags or self.excluded:
+            lines.append(
+                f"  screening: {', '.join(self.screen_flags) or 'no flag this step'}"
+                + ("; EXCLUDED: its evidence is removed from the grid" if self.excluded else "")
             )
         if self.trust_weight < 1.0:
             lines.append(f"  trust weight {self.trust_weight:.3f}")

@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_arguments(p)
     _add_fusion_arguments(p)
     _add_mode_arguments(p)
+    from .attack_eval import add_attack_arguments
+
+    add_attack_arguments(p)
     return p
 
 
@@ -310,6 +313,10 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     out: Path = args.out
     if args.calibrate is not None:
         return write_calibration(params, args.calibrate, args.motion_model)
+    if args.attacks:
+        from .attack_eval import run_attacks
+
+        return run_attacks(args, argv, params)
     if args.evidence_table is not None:
         from cp_fusion_server.options import load_evidence_table
 

@@ -97,11 +97,12 @@ def snapshot(world: World, k: int, prob: np.ndarray, seen: np.ndarray, out) -> d
 
 
 _WORKER_STATE: RunState | None = None  # set once in each worker process by its initializer
+_WORKER_FN = None  # the run function of the pool (fuse_run, or another mode's)
 
 
-def _init_worker(state: RunState) -> None:
+def _init_worker(state, fn=None) -> None:
     """Worker start: one thread for OpenCV/BLAS (the pool is the parallelism), the run state."""
-    global _WORKER_STATE
+    global _WORKER_STATE, _WORKER_FN
     try:
         import cv2
 
@@ -109,23 +110,26 @@ def _init_worker(state: RunState) -> None:
     except ImportError:
         pass
     _WORKER_STATE = state
+    _WORKER_FN = fn or fuse_run
 
 
-def _worker_fuse(task: tuple) -> tuple:
-    assert _WORKER_STATE is not None
-    return fuse_run(_WORKER_STATE, task)
+def _worker_fuse(task: tuple):
+    assert _WORKER_STATE is not None and _WORKER_FN is not None
+    return _WORKER_FN(_WORKER_STATE, task)
 
 
-def imap_runs(state: RunState, items: list, jobs: int):
+def imap_runs(state, items: list, jobs: int, fn=None):
     """``fuse_run`` over ``items``, unordered: in ``jobs`` forkserver workers (fresh processes,
     so threads this process runs — BLAS, OpenCV, Zenoh — cannot deadlock them, unlike fork),
-    each receiving the run state once; in this process for one job."""
+    each receiving the run state once; in this process for one job. ``fn(state, task)`` is the
+    run (default ``fuse_run``; a module-level function, so a worker can import it)."""
+    fn = fn or fuse_run
     if jobs > 1 and len(items) > 1:
         ctx = mp.get_context("forkserver")
         env = {k: os.environ.get(k) for k in _THREAD_ENV}
         os.environ.update(dict.fromkeys(_THREAD_ENV, "1"))  # the workers' BLAS: one thread each
         try:
-            with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state,)) as pool:
+            with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state, fn)) as pool:
                 yield from pool.imap_unordered(_worker_fuse, items)
         finally:
             for k, v in env.items():
@@ -139,7 +143,7 @@ def imap_runs(state: RunState, items: list, jobs: int):
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # one job, one core (as each worker): --jobs N means N cores
     try:
-        yield from (fuse_run(state, t) for t in items)
+        yield from (fn(state, t) for t in items)
     finally:
         cv2.setNumThreads(threads)
 

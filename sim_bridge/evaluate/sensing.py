@@ -10,11 +10,17 @@ from sim_bridge.world.wire import agent_view
 
 from .world import EvalParams, World, misbehaving_station
 
-__all__ = ["sense"]
+__all__ = ["sense", "sense_views"]
 
 
 def sense(world: World, p: EvalParams, noise: float, misbehave: bool = False) -> list[dict]:
     """Every connected agent's report at every step: list (step) of {station: AgentInput}."""
+    # through the wire model, as a live agent sends it
+    return [{s: agent_input(v) for s, v in fr.items()} for fr in sense_views(world, p, noise, misbehave)]
+
+
+def sense_views(world: World, p: EvalParams, noise: float, misbehave: bool = False) -> list[dict]:
+    """Every connected agent's wire view at every step: list (step) of {station: AgentView}."""
     base = p.sensor.model_copy(update={"loc_std": float(noise)})
     bad = misbehaving_station(world) if misbehave else None
     sensors = {}
@@ -33,6 +39,6 @@ def sense(world: World, p: EvalParams, noise: float, misbehave: bool = False) ->
             for i in idx:
                 s = int(t["station_id"][i])
                 obs = sensors[s].observe(scene, int(i), world.occluders, time_ns=(k + 1) * step_ns)
-                fr[s] = agent_input(agent_view(obs))  # through the wire model, as a live agent sends it
+                fr[s] = agent_view(obs)
         out.append(fr)
     return out

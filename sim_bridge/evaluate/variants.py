@@ -10,6 +10,7 @@ from cp_fusion_server.core import FusionConfig, SensorModel
 from cp_fusion_server.core.coloc import CoopLocConfig
 from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
+from cp_fusion_server.core.screening import ScreeningConfig
 
 from .world import EvalParams, World
 
@@ -42,6 +43,8 @@ VARIANTS = {
     "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
     "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
     "live": "the shipped cp-fusion default configuration (ServerConfig's defaults), sensor model included",
+    "live+screening": "the shipped default + misbehaviour screening (cp-fusion --screening)",
+    "live+trust": "the shipped default + trust weighting (cp-fusion --trust-weighting)",
 }
 
 
@@ -115,6 +118,10 @@ def variant_setup(variant: str) -> Variant:
         return fixed[variant]
     if variant == "live":
         return Variant(live_overrides())
+    if variant == "live+screening":
+        return Variant({**live_overrides(), "screening": ScreeningConfig()})
+    if variant == "live+trust":
+        return Variant({**live_overrides(), "trust_weighting": True})
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
         comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
         return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))

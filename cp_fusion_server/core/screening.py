@@ -1,0 +1,283 @@
+"""Misbehaviour screening: whose evidence is removed from the fused grid (trust, second design).
+
+Trust weighting (``extensions.trust_weight``) softened every agent by its conflict count, and
+conflicts are symmetric: a liar and the honest agents it contradicts lose trust alike, and with
+no attack at all localization noise drags every agent down. Screening instead decides, per
+agent and step, whether its claims are physically consistent with the *other* agents', and
+removes a detected liar's labels from the counts and the fusion (not softened).
+
+Each agent i is *flagged*, against the agents currently kept, for:
+
+* ``stamp``: its stamp is ahead of fusion time by more than ``stamp_lead_ms`` (a clock set
+  forward; a future stamp beyond the server's admission window never gets this far);
+* ``self_contradiction``: check (a) found an object none of whose cells its own sensors cover
+  (a false position far from what it sees);
+* ``position``: at least ``position_fraction`` of its own footprint (and ``min_cells`` cells)
+  is *free-only* for the others: some see it free, none occupied. It says it is where the
+  others see nothing (a false position, a replayed view, an invented station);
+* ``phantom``: its occupied claims besides its own footprint that are free-only for the others
+  form a blob: at least ``blob_cells`` cells survive a 3x3 erosion (an object, not the sliver
+  localization noise leaves on a box outline);
+* ``denial``: the same for its free claims where others see occupied and none free (an erased
+  object, free space cast from a false origin).
+
+Liars contradict honest agents too (an erasing agent sees an honest car's footprint free), so
+the decision is greedy: the flagged kept agents with the highest score (contradicted cells x
+mean number of witnesses; ``stamp`` and ``self_contradiction`` first) are set aside and the
+others' flags recomputed without them, until no kept agent is flagged. Agents tied at the top
+score are set aside together: one witness against one claimant decides nothing (a ghost seen
+by exactly one other agent is not resolved either way). The final flags are those against
+the final kept set; cost: window-sized array passes per agent and pass, no per-cell loop.
+
+Per station a suspicion s persists between steps (like the particle filters, reproducible
+from the log): s <- decay*s + [flagged]. An agent is excluded while s >= exclude_at (with the
+defaults: flagged in two consecutive steps, or in three of four); its trust is 0 then, else
+1 - s / (2*exclude_at), so an honest agent with no flag has trust 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .bayes import LabelCounts
+from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+
+__all__ = ["ScreeningConfig", "Screener", "Screening", "CAUSES"]
+
+CAUSES = ("stamp", "self_contradiction", "position", "phantom", "denial")
+_KERNEL = np.ones((3, 3), dtype=np.uint8)
+_SELF_EVIDENT = 1e9  # score of stamp / self-contradiction flags: set aside before any other
+
+
+class ScreeningConfig(BaseModel):
+    """Settings of misbehaviour screening (``FusionConfig.screening``; None: off)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    stamp_lead_ms: float = Field(150.0, ge=0.0, description="a stamp further ahead of fusion time is a lie")
+    position_fraction: float = Field(0.5, gt=0.0, le=1.0, description="share of the footprint free-only for others")
+    min_cells: int = Field(4, ge=1, description="position: at least this many free-only footprint cells")
+    blob_cells: int = Field(3, ge=1, description="phantom / denial: cells left after a 3x3 erosion")
+    denial_weight: float = Field(
+        0.5, gt=0.0, le=1.0, description="denial cells count this much in the ordering (honest sensors miss objects)"
+    )
+    min_witnesses: int = Field(1, ge=1, description="other agents that must contradict a cell for it to count")
+    self_contradiction: bool = Field(True, description="check (a) flags (objects its own sensors cannot cover)")
+    decay: float = Field(0.7, ge=0.0, lt=1.0, description="suspicion carried to the next step")
+    exclude_at: float = Field(1.5, gt=0.0, description="suspicion at which the agent's evidence is removed")
+    max_passes: int = Field(64, ge=1, description="greedy passes per step (each sets aside >= 1 agent)")
+
+
+@dataclass
+class Screening:
+    """One step's verdicts, in the views' order."""
+
+    flags: list[list[str]]
+    excluded: list[bool]
+    trust: list[float]
+    suspicion: list[float]
+
+    @property
+    def kept(self) -> list[int]:
+        return [i for i, e in enumerate(self.excluded) if not e]
+
+
+@dataclass
+class _Local:
+    """One agent's labels as int16 planes in its slice of the counts window."""
+
+    sl: tuple[slice, slice]
+    occ: np.ndarray
+    free: np.ndarray
+    ego: np.ndarray  # bool, own footprint cells inside the window
+    n_ego: int
+
+
+def _locals(views: list[AgentView], counts: LabelCounts) -> list[_Local]:
+    out = []
+    for v in views:
+        h, w = v.labels.shape
+        sl = (slice(v.r0 - counts.r0, v.r0 - counts.r0 + h), slice(v.c0 - counts.c0, v.c0 - counts.c0 + w))
+        ego = np.zeros((h, w), dtype=bool)
+        er, ec = v.ego_rows.astype(np.int64) - v.r0, v.ego_cols.astype(np.int64) - v.c0
+        ok = (er >= 0) & (er < h) & (ec >= 0) & (ec < w)
+        ego[er[ok], ec[ok]] = True
+        occ = (v.labels == VISIBLE_OCCUPIED).astype(np.int16)
+        free = (v.labels == VISIBLE_FREE).astype(np.int16)
+        out.append(_Local(sl, occ, free, ego, int(np.count_nonzero(ego))))
+    return out
+
+
+def _blob(mask: np.ndarray) -> int:
+    """Cells of ``mask`` whose 3x3 neighbourhood is all in ``mask``."""
+    if not mask.any():
+        return 0
+    return int(np.count_nonzero(cv2.erode(mask.view(np.uint8), _KERNEL)))
+
+
+@dataclass
+class _Verdict:
+    causes: list[str] = field(default_factory=list)
+    score: float = 0.0
+    single: bool = False  # every contradicted cell has exactly one witness (a one-to-one dispute)
+    mask: np.ndarray | None = None  # the contradicted cells (its window), when single
+
+
+def _judge(cfg: ScreeningConfig, loc: _Local, occ_k: np.ndarray, free_k: np.ndarray, kept: bool) -> _Verdict:
+    """Flags of one agent against the kept agents' counts (itself left out)."""
+    o = occ_k[loc.sl]
+    f = free_k[loc.sl]
+    if kept:
+        o = o - loc.occ
+        f = f - loc.free
+    free_only = (f >= cfg.min_witnesses) & (o == 0)
+    occ_only = (o >= cfg.min_witnesses) & (f == 0)
+    out = _Verdict()
+    hits: list[tuple[np.ndarray, np.ndarray, float]] = []
+    if loc.n_ego:
+        pos = free_only & loc.ego
+        n_pos = int(np.count_nonzero(pos))
+        if n_pos >= cfg.min_cells and n_pos >= cfg.position_fraction * loc.n_ego:
+            out.causes.append("position")
+            hits.append((pos, f, 1.0))
+    for name, mask, witnesses, weight in (
+        ("phantom", (loc.occ > 0) & ~loc.ego & free_only, f, 1.0),
+        ("denial", (loc.free > 0) & occ_only, o, cfg.denial_weight),
+    ):
+        if _blob(mask) >= cfg.blob_cells:
+            out.causes.append(name)
+            hits.append((mask, witnesses, weight))
+    if hits:
+        out.score = sum(wt * float(w[m].sum()) for m, w, wt in hits)  # contradicted cells x witnesses
+        out.single = all(int(w[m].max()) == 1 for m, w, _ in hits)
+        if out.single:
+            out.mask = np.logical_or.reduce([m for m, _, _ in hits])
+    return out
+
+
+def _overlap(a: tuple[slice, slice], b: tuple[slice, slice]) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+    """The common part of two windows, as slices local to each (None: disjoint)."""
+    r0, r1 = max(a[0].start, b[0].start), min(a[0].stop, b[0].stop)
+    c0, c1 = max(a[1].start, b[1].start), min(a[1].stop, b[1].stop)
+    if r1 <= r0 or c1 <= c0:
+        return None
+    return (
+        (slice(r0 - a[0].start, r1 - a[0].start), slice(c0 - a[1].start, c1 - a[1].start)),
+        (slice(r0 - b[0].start, r1 - b[0].start), slice(c0 - b[1].start, c1 - b[1].start)),
+    )
+
+
+def _accusers(i: int, mask: np.ndarray, locs: list[_Local], kept: np.ndarray) -> list[int]:
+    """The kept agents labelling one of ``mask``'s cells opposite to agent ``i``."""
+    out = []
+    for j in np.flatnonzero(kept).tolist():
+        ov = _overlap(locs[i].sl, locs[j].sl) if j != i else None
+        if ov is None:
+            continue
+        a, b = ov
+        m = mask[a]
+        li, lj = locs[i], locs[j]
+        if np.any(m & (((li.occ[a] > 0) & (lj.free[b] > 0)) | ((li.free[a] > 0) & (lj.occ[b] > 0)))):
+            out.append(j)
+    return out
+
+
+def _losers(
+    top: list[int],
+    evident: list[list[str]],
+    verdicts: list[_Verdict],
+    prev: list[float],
+    locs: list[_Local],
+    kept: np.ndarray,
+) -> list[int]:
+    """Whom a pass sets aside among the top-scored candidates. A one-to-one dispute (every
+    contradicted cell has one witness) goes against the side with the strictly higher
+    suspicion from earlier steps; with none higher, both sides are set aside, unresolved."""
+    if any(evident[i] for i in top) or not all(verdicts[i].single for i in top):
+        return top
+    if len(top) > 1:
+        worst = max(prev[i] for i in top)
+        loser = [i for i in top if prev[i] == worst]
+        return loser if len(loser) == 1 else top
+    i = top[0]
+    mask = verdicts[i].mask
+    acc = _accusers(i, mask, locs, kept) if mask is not None else []
+    if not acc or prev[i] > max(prev[j] for j in acc):
+        return [i]
+    return [i] + acc
+
+
+class Screener:
+    """Per-station suspicion between steps, and the per-step screening."""
+
+    def __init__(self, cfg: ScreeningConfig) -> None:
+        self.cfg = cfg
+        self.suspicion: dict[int, float] = {}
+
+    def forget(self, station_id: int) -> None:
+        self.suspicion.pop(station_id, None)
+
+    def screen(
+        self, views: list[AgentView], counts: LabelCounts, lead_ns: list[int], self_contradicting: list[int]
+    ) -> Screening:
+        """Flag, set aside greedily, update suspicion: the step's verdicts (see module doc)."""
+        cfg = self.cfg
+        k = len(views)
+        evident = [
+            (["stamp"] if lead > cfg.stamp_lead_ms * 1e6 else [])
+            + (["self_contradiction"] if cfg.self_contradiction and n > 0 else [])
+            for lead, n in zip(lead_ns, self_contradicting)
+        ]
+        prev = [self.suspicion.get(v.station_id, 0.0) for v in views]
+        verdicts = [_Verdict() for _ in range(k)]
+        # agents excluded after the last step witness against no one (their evidence is out)
+        kept = np.array([s < cfg.exclude_at for s in prev], dtype=bool)
+        if k and counts.n_occ.size:
+            locs = _locals(views, counts)
+            occ_k = counts.n_occ.astype(np.int16)
+            free_k = counts.n_free.astype(np.int16)
+            for j in np.flatnonzero(~kept).tolist():
+                occ_k[locs[j].sl] -= locs[j].occ
+                free_k[locs[j].sl] -= locs[j].free
+            todo = list(range(k))
+            for _ in range(cfg.max_passes):
+                for i in todo:
+                    verdicts[i] = _judge(cfg, locs[i], occ_k, free_k, bool(kept[i]))
+                # an agent found lying before is the likelier culprit: scores grow with suspicion
+                scores = [
+                    _SELF_EVIDENT if evident[i] else verdicts[i].score * (1.0 + prev[i]) if verdicts[i].causes else -1.0
+                    for i in range(k)
+                ]
+                cand = [i for i in range(k) if kept[i] and scores[i] >= 0]
+                if not cand:
+                    break
+                best = max(scores[i] for i in cand)
+                out = _losers([i for i in cand if scores[i] == best], evident, verdicts, prev, locs, kept)
+                for j in out:
+                    kept[j] = False
+                    occ_k[locs[j].sl] -= locs[j].occ
+                    free_k[locs[j].sl] -= locs[j].free
+                todo = [i for i in range(k) if any(_meets(locs[i].sl, locs[j].sl) for j in out)]
+        return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)])
+
+    def _update(self, views: list[AgentView], flags: list[list[str]]) -> Screening:
+        cfg = self.cfg
+        sus, excl, trust = [], [], []
+        for v, fl in zip(views, flags):
+            s = cfg.decay * self.suspicion.get(v.station_id, 0.0) + (1.0 if fl else 0.0)
+            self.suspicion[v.station_id] = s
+            sus.append(s)
+            excl.append(s >= cfg.exclude_at)
+            # one flagged step (s <= 1: honest agents have them, e.g. a detection missed that two
+            # others make) leaves trust at 1; repeated flags lower it toward 1/2; excluded: 0
+            t = 1.0 - 0.5 * float(np.clip((s - 1.0) / max(cfg.exclude_at - 1.0, 1e-9), 0.0, 1.0))
+            trust.append(0.0 if s >= cfg.exclude_at else t)
+        return Screening(flags, excl, trust, sus)
+
+
+def _meets(a: tuple[slice, slice], b: tuple[slice, slice]) -> bool:
+    return all(x.start < y.stop and y.start < x.stop for x, y in zip(a, b))
