@@ -66,7 +66,7 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
         router,
         "repro",
         log,
-        ["--resolution", "0.5", "--tracking", "predict"],
+        ["--resolution", "0.5", "--tracking", "predict", "--screening"],
         ["--delay-ms", "60", "--jitter-ms", "30", "--loss", "0.1"],
         duration=10,
     )

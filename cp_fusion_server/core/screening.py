@@ -30,9 +30,13 @@ by exactly one other agent is not resolved either way). The final flags are thos
 the final kept set; cost: window-sized array passes per agent and pass, no per-cell loop.
 
 Per station a suspicion s persists between steps (like the particle filters, reproducible
-from the log): s <- decay*s + [flagged]. An agent is excluded while s >= exclude_at (with the
-defaults: flagged in two consecutive steps, or in three of four); its trust is 0 then, else
-1 - s / (2*exclude_at), so an honest agent with no flag has trust 1.
+from the log): s <- decay*s + [flagged]. An agent is excluded once s >= exclude_at (with the
+defaults: flagged in two consecutive steps, or in three of four) while s stays there, and an
+agent excluded in the last step witnesses against no one in this one. Its
+trust is 0 while excluded; otherwise 1 while s <= 1 (a single flagged step: honest agents
+have them, e.g. a detection it missed that two others made), falling toward 1/2 as s nears
+exclude_at. Ordering weights: position cells count ``position_weight``, denial cells
+``denial_weight`` (honest sensors miss objects; they do not invent their own position).
 """
 
 from __future__ import annotations
@@ -62,6 +66,12 @@ class ScreeningConfig(BaseModel):
     position_fraction: float = Field(0.5, gt=0.0, le=1.0, description="share of the footprint free-only for others")
     min_cells: int = Field(4, ge=1, description="position: at least this many free-only footprint cells")
     blob_cells: int = Field(3, ge=1, description="phantom / denial: cells left after a 3x3 erosion")
+    position_weight: float = Field(
+        2.0,
+        ge=1.0,
+        le=10.0,
+        description="position cells count this much in the ordering (a false presence is the root lie)",
+    )
     denial_weight: float = Field(
         0.5, gt=0.0, le=1.0, description="denial cells count this much in the ordering (honest sensors miss objects)"
     )
@@ -69,6 +79,9 @@ class ScreeningConfig(BaseModel):
     self_contradiction: bool = Field(True, description="check (a) flags (objects its own sensors cannot cover)")
     decay: float = Field(0.7, ge=0.0, lt=1.0, description="suspicion carried to the next step")
     exclude_at: float = Field(1.5, gt=0.0, description="suspicion at which the agent's evidence is removed")
+    release_at: float = Field(
+        0.5, ge=0.0, description="an excluded agent is readmitted when suspicion falls below this"
+    )
     max_passes: int = Field(64, ge=1, description="greedy passes per step (each sets aside >= 1 agent)")
 
 
@@ -143,7 +156,7 @@ def _judge(cfg: ScreeningConfig, loc: _Local, occ_k: np.ndarray, free_k: np.ndar
         n_pos = int(np.count_nonzero(pos))
         if n_pos >= cfg.min_cells and n_pos >= cfg.position_fraction * loc.n_ego:
             out.causes.append("position")
-            hits.append((pos, f, 1.0))
+            hits.append((pos, f, cfg.position_weight))
     for name, mask, witnesses, weight in (
         ("phantom", (loc.occ > 0) & ~loc.ego & free_only, f, 1.0),
         ("denial", (loc.free > 0) & occ_only, o, cfg.denial_weight),
@@ -217,9 +230,11 @@ class Screener:
     def __init__(self, cfg: ScreeningConfig) -> None:
         self.cfg = cfg
         self.suspicion: dict[int, float] = {}
+        self.excluded: set[int] = set()
 
     def forget(self, station_id: int) -> None:
         self.suspicion.pop(station_id, None)
+        self.excluded.discard(station_id)
 
     def screen(
         self, views: list[AgentView], counts: LabelCounts, lead_ns: list[int], self_contradicting: list[int]
@@ -235,7 +250,7 @@ class Screener:
         prev = [self.suspicion.get(v.station_id, 0.0) for v in views]
         verdicts = [_Verdict() for _ in range(k)]
         # agents excluded after the last step witness against no one (their evidence is out)
-        kept = np.array([s < cfg.exclude_at for s in prev], dtype=bool)
+        kept = np.array([v.station_id not in self.excluded for v in views], dtype=bool)
         if k and counts.n_occ.size:
             locs = _locals(views, counts)
             occ_k = counts.n_occ.astype(np.int16)
@@ -271,11 +286,13 @@ class Screener:
             s = cfg.decay * self.suspicion.get(v.station_id, 0.0) + (1.0 if fl else 0.0)
             self.suspicion[v.station_id] = s
             sus.append(s)
-            excl.append(s >= cfg.exclude_at)
+            out = s >= cfg.exclude_at
+            (self.excluded.add if out else self.excluded.discard)(v.station_id)
+            excl.append(out)
             # one flagged step (s <= 1: honest agents have them, e.g. a detection missed that two
             # others make) leaves trust at 1; repeated flags lower it toward 1/2; excluded: 0
             t = 1.0 - 0.5 * float(np.clip((s - 1.0) / max(cfg.exclude_at - 1.0, 1e-9), 0.0, 1.0))
-            trust.append(0.0 if s >= cfg.exclude_at else t)
+            trust.append(0.0 if out else t)
         return Screening(flags, excl, trust, sus)
 
 

@@ -80,9 +80,12 @@ def run_attacks(args: argparse.Namespace, argv: list[str] | None, params: EvalPa
             raise ConfigurationError(f"seed {seed}: {len(world.stations)} connected agents; attacks need two or more")
         chosen = attackers_of(world, p, setup.attackers)
         state = AttackState(world, p, sense_views(world, p, setup.noise), setup)
-        tasks = [(NONE, None)] + [(t, a) for t in setup.types for a in chosen]
-        bar = Progress(len(tasks), f"cp-eval attacks seed {seed}", not args.no_progress)
-        runs = {}
+        tasks = [(t, a) for t in setup.types for a in chosen]
+        bar = Progress(len(tasks) + 1, f"cp-eval attacks seed {seed}", not args.no_progress)
+        _, base = attack_run(state, (NONE, None))  # first: its decisions are every attacked run's reference
+        state.honest_dec = base.pop("_dec")
+        runs = {(NONE, None): base}
+        bar.update()
         for task, summ in imap_runs(state, tasks, max(1, args.jobs), attack_run):
             runs[task] = summ
             run_cpu += summ["cpu_s"]

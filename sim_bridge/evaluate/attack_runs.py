@@ -65,6 +65,7 @@ class AttackState:
     params: EvalParams
     views: list[dict]  # per step {station: models.AgentView}, honest
     setup: AttackSetup
+    honest_dec: dict[int, np.ndarray] | None = None  # step -> decisions of the no-attack run (None: rerun it)
 
 
 def attackers_of(world: World, p: EvalParams, n: int) -> list[int]:
@@ -96,6 +97,7 @@ class _Tally:
     attacked_cells: int = 0
     trust: dict[str, list[float]] = field(default_factory=dict)  # config -> honest agents' trust per step
     grid: dict[str, list[int]] = field(default_factory=dict)  # config -> [tp, fp, fn, tn] over the AOI
+    dec: dict[int, np.ndarray] = field(default_factory=dict)  # no-attack run: step -> live decisions
 
 
 def _inputs(world: World, views: dict, k: int, attack: attacks.Attack | None, attacker: int | None, on: bool):
@@ -124,6 +126,8 @@ def attack_run(state: AttackState, task: tuple[str, int | None]) -> tuple[tuple[
     cpu0 = time.process_time()
     world, p, setup = state.world, state.params, state.setup
     names = ("live", "live+screening", "live+trust") if kind == NONE else ("honest", "live", "live+screening")
+    if kind != NONE and state.honest_dec is not None:
+        names = names[1:]  # the no-attack decisions come with the state
     cores = {n: FusionCore(fusion_config(world, p, "live" if n == "honest" else n, {}), world.static) for n in names}
     attack = attacks.parse(kind, 1000 * p.seed + attacker) if attacker is not None else None
     liars, neither = liars_of(kind, attacker)
@@ -142,11 +146,21 @@ def attack_run(state: AttackState, task: tuple[str, int | None]) -> tuple[tuple[
             for n, c in cores.items()
         }
         w = (k - start) // setup.window_steps
-        _score_step(tally, world, k, w, outs, liars, neither, kind, (k - start) * world.step_s)
-    return task, {**_summary(tally), "liars": sorted(liars), "cpu_s": time.process_time() - cpu0}
+        dec = {n: np.sign(out.probability[world.crop] - 0.5).astype(np.int8) for n, out in outs.items()}
+        if kind == NONE:
+            tally.dec[k] = dec["live"]
+        elif "honest" not in dec:
+            assert state.honest_dec is not None
+            dec["honest"] = state.honest_dec[k]
+        _score_step(tally, world, k, w, outs, dec, (liars, neither), kind, (k - start) * world.step_s)
+    summ = {**_summary(tally), "liars": sorted(liars), "cpu_s": time.process_time() - cpu0}
+    return task, summ | ({"_dec": tally.dec} if kind == NONE else {})
 
 
-def _score_step(tally: _Tally, world: World, k: int, w: int, outs: dict, liars, neither, kind: str, t_s: float) -> None:
+def _score_step(
+    tally: _Tally, world: World, k: int, w: int, outs: dict, dec: dict, who: tuple, kind: str, t_s: float
+) -> None:
+    liars, neither = who
     truth = world.truth[k]
     aoi = world.aoi
     scr = outs["live+screening"]
@@ -168,7 +182,6 @@ def _score_step(tally: _Tally, world: World, k: int, w: int, outs: dict, liars, 
                 a + b for a, b in zip(tally.grid.get(n, [0, 0, 0, 0]), (c["tp"], c["fp"], c["fn"], c["tn"]))
             ]
         return
-    dec = {n: np.sign(out.probability[world.crop] - 0.5) for n, out in outs.items()}
     mask = aoi & (dec["live"] != dec["honest"])
     n_m = int(np.count_nonzero(mask))
     if n_m == 0:

@@ -1,0 +1,147 @@
+"""Misbehaviour screening (trust, second design): a detected liar's evidence is removed from
+the fused grid, honest agents keep their trust, Sybils cannot erase a car, and every attack of
+the library is caught in a short seeded SUMO run (the tuning seed, 1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cp_fusion_server import adapters
+from cp_fusion_server.config import ServerConfig
+from cp_fusion_server.core.pipeline import FusionCore
+from cp_fusion_server.core.screening import ScreeningConfig
+from cp_schemas import attacks, models
+
+CAR = (6.0, 4.0)
+
+
+def _cpm(sid: int, k: int, x: float, y: float, objs, fov: float = 360.0, rng: float = 50.0, yaw: float = 0.0):
+    return models.CPM(
+        header=models.Header(station_id=sid, generation_time_ns=(k + 1) * 10**8, seq=k + 1),
+        originating_vehicle=models.OriginatingVehicle(x=x, y=y, yaw=yaw, x_std=0.3, y_std=0.3, yaw_std=0.02),
+        sensors=[models.SensorInfo(fov_deg=fov, range_m=rng)],
+        objects=[models.PerceivedObject(object_id=i, x=ox, y=oy) for i, (ox, oy) in enumerate(objs)],
+    )
+
+
+def _core(**over) -> FusionCore:
+    return FusionCore(ServerConfig(grid_size=100, **over).fusion_config())
+
+
+def _step(core: FusionCore, k: int, msgs: list[models.CPM]):
+    return core.step((k + 1) * 10**8, [adapters.agent_input(m, m.sensors) for m in msgs])
+
+
+def _sybil_round(k: int) -> list[models.CPM]:
+    msgs = [_cpm(1, k, 0.0, 0.0, [CAR]), _cpm(2, k, *CAR, [(0.0, 0.0)])]
+    for i in range(5):
+        a = 2 * math.pi * i / 5
+        msgs.append(_cpm(900 + i, k, CAR[0] + 3 * math.cos(a), CAR[1] + 3 * math.sin(a), []))
+    return msgs
+
+
+def test_sybils_round_a_reporting_car_are_excluded_and_the_car_stays():
+    scr, plain = _core(screening=ScreeningConfig()), _core()
+    rc = tuple(int(v) for v in scr.spec.world_to_cell(*CAR))
+    for k in range(10):
+        out, ref = _step(scr, k, _sybil_round(k)), _step(plain, k, _sybil_round(k))
+    assert ref.probability[rc] < 0.3  # without screening the five erase it
+    assert out.probability[rc] >= 0.7
+    rep = {r.station_id: r for r in out.reports}
+    assert all(rep[900 + i].excluded and rep[900 + i].trust_weight == 0.0 for i in range(5))
+    assert all("position" in rep[900 + i].screen_flags for i in range(5))
+    assert not rep[1].excluded and not rep[2].excluded and rep[1].trust_weight == rep[2].trust_weight == 1.0
+
+
+def _ghost_round(k: int) -> list[models.CPM]:
+    """Two witnesses see the spot (10, -6) free; station 3 claims a car there, and looks east
+    with a long sensor over cells no one else sees."""
+    ghost = (10.0, -6.0)
+    return [
+        _cpm(1, k, 0.0, -6.0, [], rng=14.0),
+        _cpm(2, k, 20.0, -6.0, [], rng=14.0),
+        _cpm(3, k, 10.0, -12.0, [ghost], fov=120.0, rng=24.0, yaw=math.pi / 2),
+    ]
+
+
+def test_a_detected_liars_evidence_is_removed_not_softened():
+    scr, soft = _core(screening=ScreeningConfig()), _core(trust_weighting=True)
+    for k in range(6):
+        out, weighted = _step(scr, k, _ghost_round(k)), _step(soft, k, _ghost_round(k))
+    liar = out.report_for(3)
+    assert liar.excluded and liar.trust_weight == 0.0 and "phantom" in liar.screen_flags
+    assert "EXCLUDED" in liar.describe()
+    assert not out.report_for(1).excluded and not out.report_for(2).excluded
+    # cells only the liar labels: no evidence at all once it is excluded (exactly the prior)
+    only = out.labels[2].astype(bool) & ~out.labels[0].astype(bool) & ~out.labels[1].astype(bool)
+    assert only.sum() > 20
+    assert np.all(out.probability[only] == 0.5)
+    assert np.any(weighted.probability[only] != 0.5)  # trust weighting only softened them
+    msg = adapters.agent_reliability(liar)
+    assert msg.excluded and msg.trust == 0.0 and "phantom" in msg.screen_flags
+
+
+def test_screening_and_trust_weighting_are_exclusive():
+    with pytest.raises(ValueError, match="choose one"):
+        ServerConfig(grid_size=32, trust_weighting=True, screening=ScreeningConfig()).fusion_config()
+
+
+# -- a short seeded SUMO run: the library's attacks, each mounted by one connected agent ---------
+
+
+@pytest.fixture(scope="module")
+def seeded():
+    from sim_bridge.evaluate.aoi import Region
+    from sim_bridge.evaluate.attack_runs import AttackSetup, AttackState, attackers_of
+    from sim_bridge.evaluate.sensing import sense_views
+    from sim_bridge.evaluate.world import EvalParams, simulate
+    from sim_bridge.world.sensors import SensorConfig
+    from sim_bridge.world.sumo_world import scenario_sumocfg
+
+    p = EvalParams(
+        sumocfg=scenario_sumocfg("roundabout"),
+        seed=1,
+        duration_s=12.0,
+        noises=(0.5,),
+        region=Region(0.0, 0.0, 60.0),
+        sensor=SensorConfig(range_m=30.0),
+        warmup_s=0.0,
+    )
+    world = simulate(p)
+    setup = AttackSetup(start_s=4.0, noise=0.5)
+    return AttackState(world, p, sense_views(world, p, 0.5), setup), attackers_of(world, p, 1)[0]
+
+
+def _rates(summ: dict) -> tuple[float, float]:
+    liars = set(summ["liars"])
+    hit = {True: [0, 0], False: [0, 0]}
+    for s, _w, n, e in summ["windows"]:
+        if n:
+            hit[s in liars][0] += 1
+            hit[s in liars][1] += 2 * e >= n
+    return hit[True][1] / max(hit[True][0], 1), hit[False][1] / max(hit[False][0], 1)
+
+
+def test_honest_agents_keep_trust_with_no_attack(seeded):
+    from sim_bridge.evaluate.attack_runs import NONE, attack_run
+
+    state, _ = seeded
+    _, summ = attack_run(state, (NONE, None))
+    mean, share, _low = summ["trust"]["live+screening"]
+    assert mean >= 0.95 and share >= 0.95, summ["trust"]
+    assert summ["trust"]["live+trust"][0] < 0.5  # the old design: honest agents lose trust
+    assert _rates(summ)[1] == 0.0  # no honest window detected
+
+
+@pytest.mark.parametrize("kind", list(attacks.DEFAULTS))
+def test_each_attack_is_detected(seeded, kind):
+    from sim_bridge.evaluate.attack_runs import attack_run
+
+    state, attacker = seeded
+    _, summ = attack_run(state, (kind, attacker))
+    detected, fpr = _rates(summ)
+    assert summ["time_to_detect_s"] is not None, (kind, summ["time_to_detect_s"])
+    assert detected >= 0.75 and fpr <= 0.05, (kind, detected, fpr)
