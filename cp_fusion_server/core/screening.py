@@ -78,10 +78,7 @@ class ScreeningConfig(BaseModel):
     min_witnesses: int = Field(1, ge=1, description="other agents that must contradict a cell for it to count")
     self_contradiction: bool = Field(True, description="check (a) flags (objects its own sensors cannot cover)")
     decay: float = Field(0.7, ge=0.0, lt=1.0, description="suspicion carried to the next step")
-    exclude_at: float = Field(1.5, gt=0.0, description="suspicion at which the agent's evidence is removed")
-    release_at: float = Field(
-        0.5, ge=0.0, description="an excluded agent is readmitted when suspicion falls below this"
-    )
+    exclude_at: float = Field(2.0, gt=0.0, description="suspicion at which the agent's evidence is removed")
     max_passes: int = Field(64, ge=1, description="greedy passes per step (each sets aside >= 1 agent)")
 
 

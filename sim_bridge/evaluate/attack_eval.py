@@ -43,10 +43,10 @@ def add_attack_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--attack-types", default=",".join(attacks.DEFAULTS), help="comma list of attack types")
     g.add_argument("--attack-seeds", default="11,12,13", help="scored seeds (tune on 1, never on these)")
-    g.add_argument("--attackers", type=int, default=3, help="attackers per type and seed (one per run)")
+    g.add_argument("--attackers", type=int, default=2, help="attackers per type and seed (one per run)")
     g.add_argument("--attack-noise", type=float, default=0.5, help="localization sigma of every agent, m")
     g.add_argument("--attack-start", type=float, default=10.0, help="simulated s at which the attacker turns")
-    g.add_argument("--attack-duration", type=float, default=40.0, help="simulated s per seed (--quick: 20)")
+    g.add_argument("--attack-duration", type=float, default=30.0, help="simulated s per seed (--quick: 20)")
 
 
 def _setup(args: argparse.Namespace) -> tuple[AttackSetup, tuple[int, ...], float]:

@@ -51,7 +51,7 @@ class AttackSetup:
     """What an attack evaluation runs: attack types, attackers per type, start, σ."""
 
     types: tuple[str, ...] = tuple(attacks.DEFAULTS)
-    attackers: int = 3
+    attackers: int = 2
     start_s: float = 10.0
     noise: float = 0.5
     window_steps: int = WINDOW_STEPS
