@@ -57,7 +57,8 @@ class Attack:
     _past: deque[models.AgentView] = field(default_factory=lambda: deque(maxlen=10_000))
 
     def apply(self, view: models.AgentView) -> list[models.AgentView]:
-        return getattr(self, f"_{self.name}")(view)
+        out: list[models.AgentView] = getattr(self, f"_{self.name}")(view)
+        return out
 
     def _ego(self, view: models.AgentView, x: float, y: float) -> list[models.AgentView]:
         x = float(np.clip(x, -models.COORD, models.COORD))

@@ -111,6 +111,10 @@ def _locals(views: list[AgentView], counts: LabelCounts) -> list[_Local]:
     out = []
     for v in views:
         h, w = v.labels.shape
+        if h == 0 or w == 0:  # a sensor window off the grid: no labels, and r0/c0 may lie off it
+            z = np.zeros((0, 0), dtype=np.int16)
+            out.append(_Local((slice(0, 0), slice(0, 0)), z, z, z.astype(bool), 0))
+            continue
         sl = (slice(v.r0 - counts.r0, v.r0 - counts.r0 + h), slice(v.c0 - counts.c0, v.c0 - counts.c0 + w))
         ego = np.zeros((h, w), dtype=bool)
         er, ec = v.ego_rows.astype(np.int64) - v.r0, v.ego_cols.astype(np.int64) - v.c0

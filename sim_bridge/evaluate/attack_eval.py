@@ -143,7 +143,9 @@ def aggregate_seed(runs: dict, setup: AttackSetup, chosen: list[int], stations: 
     }
     for kind in setup.types:
         tot = np.zeros(6, dtype=np.int64)  # liar n, d, eff n, eff d, honest n, honest d
-        ttd, dmg, cells = [], {}, 0
+        ttd: list[float | None] = []
+        dmg: dict[str, list[int]] = {}
+        cells = 0
         for a in chosen:
             summ = runs[(kind, a)]
             liars, neither = liars_of(kind, a)

@@ -125,7 +125,9 @@ def attack_run(state: AttackState, task: tuple[str, int | None]) -> tuple[tuple[
     kind, attacker = task
     cpu0 = time.process_time()
     world, p, setup = state.world, state.params, state.setup
-    names = ("live", "live+screening", "live+trust") if kind == NONE else ("honest", "live", "live+screening")
+    names: tuple[str, ...] = (
+        ("live", "live+screening", "live+trust") if kind == NONE else ("honest", "live", "live+screening")
+    )
     if kind != NONE and state.honest_dec is not None:
         names = names[1:]  # the no-attack decisions come with the state
     cores = {n: FusionCore(fusion_config(world, p, "live" if n == "honest" else n, {}), world.static) for n in names}
