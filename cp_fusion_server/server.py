@@ -82,6 +82,7 @@ class FusionServer:
         self.step_ms: list[float] = []
         self.steps = 0
         self.config_json = cfg.model_dump_json()
+        self.reports_sent = 0
         # --follow: recorded grids (from a replay) to recompute, and the CPMs they name
         self.follow_in = bus.subscribe(keys.grid(s, cfg.follow), maxsize=100000) if cfg.follow else None
         self.pending: list[tuple[models.FusedGrid, float]] = []
@@ -275,7 +276,7 @@ class FusionServer:
             fov_coverage=float(joint.mean()) if joint.size else 0.0,
             inputs=self.health.model_copy(deep=True),
             timings_ms={k: v * 1e3 for k, v in out.timing.items()},
-            config_json=self.config_json,
+            config_json=self._config_due(),
         )
         self.bus.publish(self.k_grid, grid, large=True)
         self.bus.publish(self.k_unc, unc, large=True)
@@ -284,6 +285,13 @@ class FusionServer:
         del self.step_ms[:-100]
         self.steps += 1
         return report
+
+    def _config_due(self) -> str:
+        """The configuration for the next report: in the first and every ``CONFIG_EVERY``-th
+        (a log cut anywhere holds it within seconds), not in each of the 10 per second."""
+        due = self.reports_sent % models.CONFIG_EVERY == 0
+        self.reports_sent += 1
+        return self.config_json if due else ""
 
     def _refresh_health(self) -> None:
         self.health.dropped = merged_drops([self.cpms, self.clock_in, self.truth_in, self.follow_in])
@@ -302,7 +310,7 @@ class FusionServer:
         report = models.ReliabilityReport(
             header=adapters.region_header(self.cfg.region, now, self.seq, []),
             inputs=self.health.model_copy(deep=True),
-            config_json=self.config_json,
+            config_json=self._config_due(),
         )
         self.bus.publish(self.k_rel, report, large=True)
 

@@ -285,6 +285,10 @@ class InputHealth(Strict):
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
 
 
+CONFIG_EVERY = 50
+"""A server's reports between two that carry its configuration (the first one does): 5 s at 10 Hz."""
+
+
 class ReliabilityReport(Strict):
     header: RegionHeader
     agents: list[AgentReliability] = Field(default_factory=list, max_length=MAX_AGENTS)
@@ -293,7 +297,9 @@ class ReliabilityReport(Strict):
     inputs: InputHealth = Field(default_factory=InputHealth)
     timings_ms: dict[str, Annotated[float, _finite(0.0, 1e7)]] = Field(default_factory=dict)
     config_json: Annotated[str, Field(max_length=16384)] = Field(
-        "", description="the server's ServerConfig as JSON, so a log says how it was fused"
+        "",
+        description="the server's ServerConfig as JSON, so a log says how it was fused: in the server's "
+        f"first report and every {CONFIG_EVERY}th after it, empty in the others",
     )
 
 

@@ -16,7 +16,7 @@ from cp_schemas.errors import StorageError
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
 from sim_bridge.mcap_io.recorder import record_loop
-from sim_bridge.mcap_io.writer import LogWriter, RecordingError
+from sim_bridge.mcap_io.writer import CHUNK_BYTES, ZSTD_LEVEL, LogWriter, RecordingError
 
 EXIT_IO = StorageError.exit_code
 
@@ -52,7 +52,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.25,
         help="close the open chunk and flush at least this often: the most a SIGKILL loses",
     )
-    p.add_argument("--chunk-kb", type=int, default=256, help="MCAP chunk size in KiB")
+    p.add_argument(
+        "--chunk-kb",
+        type=int,
+        default=CHUNK_BYTES // 1024,
+        help="MCAP chunk size bound in KiB (chunks normally close every --flush-s, before this)",
+    )
+    p.add_argument(
+        "--zstd-level",
+        type=int,
+        default=ZSTD_LEVEL,
+        help="zstd level of the MCAP chunks (1..22; higher: smaller files, more CPU)",
+    )
     p.add_argument("--fsync", action="store_true", help="also fsync at every flush (survives power loss)")
     p.add_argument("--no-visuals", action="store_true", help="raw channels only (no foxglove.* channels)")
     p.add_argument("--status-every", type=float, default=10.0, help="seconds between progress lines (0: never)")
@@ -98,6 +109,7 @@ def _open_writer(args: argparse.Namespace, keyexprs: list[str]) -> LogWriter:
             rotate_s=args.rotate_s,
             chunk_size=args.chunk_kb * 1024,
             flush_interval_s=args.flush_s,
+            zstd_level=args.zstd_level,
             visuals=not args.no_visuals,
             fsync=args.fsync,
             metadata={"tool": "cp-record", "keys": ",".join(keyexprs), "argv": " ".join(sys.argv[1:])[:1000]},
@@ -127,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         return _recover(args, log)
     if not args.out:
         cli.fail(log, "--out FILE.mcap is required")
+    if not 1 <= args.zstd_level <= 22:
+        cli.fail(log, f"--zstd-level {args.zstd_level} is not in 1..22")
     keyexprs = args.keys or [f"cp/{args.scenario}/**" if args.scenario else "cp/**"]
     stop = cli.stop_event()
     writer = _open_writer(args, keyexprs)

@@ -175,3 +175,61 @@ def test_a_grid_the_writer_cannot_rebuild_is_stored_whole(tmp_path: Path):
     assert got == [payload]
     msg = codec.decode(models.FusedGrid, got[0])
     assert np.abs(grids.array_from_grid(msg.grid) - a).max() <= grids.PROBABILITY_U8_BOUND + 1e-7
+
+
+def _run_log(path: Path, steps: int = 120) -> None:
+    """A small run in the layout cp-fusion now publishes: float32 fused grids, reports with
+    the configuration in the first and every CONFIG_EVERY-th."""
+    with LogWriter(path) as w:
+        for i in range(steps):
+            t = T0 + i * 100_000_000
+            fused = _grid(_mostly_unknown(200, seed=i // 10), "float32")
+            fused = fused.model_copy(update={"header": models.RegionHeader(generation_time_ns=t, seq=i + 1)})
+            w.record(keys.grid("s"), codec.encode(fused), t)
+            cfg = json.dumps({"region": "main", "seed": 0, "pad": "x" * 3000}) if i % models.CONFIG_EVERY == 0 else ""
+            rep = models.ReliabilityReport(header=models.RegionHeader(generation_time_ns=t, seq=i + 1), config_json=cfg)
+            w.record(keys.reliability("s"), codec.encode(rep), t + 1)
+
+
+def test_chunks_are_compressed_at_the_writers_zstd_level(tmp_path: Path):
+    """Same messages, level 3 (the mcap package's fixed default) vs the writer's level: the
+    level reaches the chunks (a smaller file), and both read back the same messages."""
+    from sim_bridge.mcap_io import writer
+
+    files = {}
+    for level in (3, writer.ZSTD_LEVEL):
+        path = tmp_path / f"l{level}.mcap"
+        with LogWriter(path, zstd_level=level, flush_interval_s=float("inf")) as w:
+            for i in range(30):
+                g = _grid(_mostly_unknown(300, seed=i), "u8+zstd")
+                w.record(keys.grid("s"), codec.encode(g), T0 + i)
+        files[level] = path
+    assert files[writer.ZSTD_LEVEL].stat().st_size < 0.95 * files[3].stat().st_size
+    read = {lv: [bytes(lm.message.data) for lm in reader.iter_messages(p)] for lv, p in files.items()}
+    assert read[3] == read[writer.ZSTD_LEVEL] and len(read[3]) == 60
+    with pytest.raises(ValueError):
+        LogWriter(tmp_path / "bad.mcap", zstd_level=30)
+
+
+def test_cp_bench_grids_compares_the_same_run_in_both_layouts(tmp_path: Path):
+    """today: the first release's layout (float32 grids twice, the configuration in every
+    report, its writer settings); compact: as now. Same messages, same grids, same reports."""
+    from sim_bridge.mcap_io import bench_grids
+
+    src = tmp_path / "run.mcap"
+    _run_log(src)
+    today, compact, now = tmp_path / "today.mcap", tmp_path / "compact.mcap", tmp_path / "now.mcap"
+    sizes = bench_grids.transcode(src, today, compact, now)
+    assert len(sizes["FusedGrid"]["today"]) == len(sizes["FusedGrid"]["compact"]) == 120
+    for path, with_config in ((today, 120), (compact, 3), (now, 120)):
+        ms = [m for _k, m, _l, _p in reader.iter_models(path)]
+        reps = [m for m in ms if isinstance(m, models.ReliabilityReport)]
+        fused = [m for m in ms if isinstance(m, models.FusedGrid)]
+        assert len(reps) == len(fused) == 120
+        assert sum(bool(r.config_json) for r in reps) == with_config
+        assert len({r.config_json for r in reps if r.config_json}) == 1
+        cells = [grids.array_from_grid(g.grid) for g in fused]
+        ref = [_mostly_unknown(200, seed=i // 10) for i in range(120)]
+        bound = 0.0 if path != compact else grids.PROBABILITY_U8_BOUND + 1e-7
+        assert all(np.abs(a - r).max() <= bound for a, r in zip(cells, ref))
+    assert compact.stat().st_size < now.stat().st_size < today.stat().st_size

@@ -223,7 +223,7 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
         duration=6,
     )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/reliability/main"])]
-    cfg = json.loads(reports[-1].config_json)
+    cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
     assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
     assert cfg["evidence"]["table"]["sha256"] == stated["sha256"]
     out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)

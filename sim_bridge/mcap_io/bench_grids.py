@@ -4,25 +4,31 @@
 
 One demo run (``cp-demo``: SUMO roundabout, 6 agents, ``--grid-encoding float32`` so the log
 holds the exact float32 fusion output), or a given log of such a run, is written twice with
-the recorder's writer (``LogWriter``, zstd chunks):
+the recorder's writer (``LogWriter``), its chunks closed every 0.25 s of log time as in a
+live recording:
 
-* **today**: every grid as the first release put it on the wire -- foxglove.Grid with
-  float32 occupancy, uint8 uncertainty and truth masks, uncompressed base64, no ``encoding``
-  -- and stored as the first release stored it: the raw message, plus a JSON foxglove.Grid
-  copy on the visual channel;
-* **compact**: the same grids as ``cp-fusion`` and ``cp-sim`` now send them by default --
-  occupancy ``probability_u8`` + zstd, masks zstd (``cp_schemas.grids``) -- stored once
-  (``grid_store``: cells in a protobuf foxglove.Grid, the rest on the raw channel).
+* **today**: as the first release recorded it. Every grid as the first release put it on the
+  wire -- foxglove.Grid with float32 occupancy, uint8 uncertainty and truth masks,
+  uncompressed base64, no ``encoding`` -- stored twice: the raw message, plus a JSON
+  foxglove.Grid copy on the visual channel; every reliability report with the server's
+  configuration in it; 256 KiB chunks at zstd level 3 (``writer.FIRST_RELEASE``);
+* **compact**: as ``cp-fusion``, ``cp-sim`` and ``cp-record`` now do it by default -- occupancy
+  ``probability_u8`` + zstd, masks zstd (``cp_schemas.grids``), stored once (``grid_store``:
+  cells in a protobuf foxglove.Grid, the rest on the raw channel); the configuration in
+  every 50th report; chunks closed by time at zstd level 9 (``writer.LogWriter``'s defaults).
 
-Both are exact functions of the same float32 grids, so they describe the same run. Printed:
-bytes per message on the wire (mean, max) per grid kind and their ratio, and both file sizes
-and their ratio. The other messages (CPMs, ground truth, reports) are written unchanged.
+Both are exact functions of the same float32 grids and reports, so they describe the same
+run. Printed: bytes per message on the wire (mean, max) per grid kind and their ratio, both
+file sizes and their ratio, and (``--breakdown``) what each channel costs in each file. The
+other messages (CPMs, ground truth, views, clock) are written unchanged into both.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -34,9 +40,11 @@ from cp_schemas import codec, grids, models
 from cp_schemas.errors import ConfigurationError, Unavailable
 
 from . import reader, registry, visuals
-from .writer import LogWriter
+from .writer import CHUNK_BYTES, FIRST_RELEASE, ZSTD_LEVEL, LogWriter, chunk_zstd_level
 
 GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
+FLUSH_S = 0.25  # cp-record's default --flush-s: chunks close at least this often
+NEVER = float("inf")  # no wall-clock flushes while transcoding: only FLUSH_S of log time
 
 
 def _regrid(msg, quantization: grids.Quantization, compression: grids.Compression, legacy: bool) -> bytes:
@@ -60,7 +68,21 @@ def _regrid(msg, quantization: grids.Quantization, compression: grids.Compressio
     return codec.encode(out)
 
 
-def write_as_first_release(w: LogWriter, key: str, payload: bytes, log_time: int) -> None:
+class _Both:
+    """Today's layout into two writers (the first release's settings, and the current ones)."""
+
+    def __init__(self, *writers: LogWriter) -> None:
+        self.writers = writers
+
+    def __getattr__(self, name: str):
+        def each(*args, **kwargs) -> None:
+            for w in self.writers:
+                getattr(w, name)(*args, **kwargs)
+
+        return each
+
+
+def write_as_first_release(w: LogWriter | _Both, key: str, payload: bytes, log_time: int) -> None:
     """A plain grid message as the first release's recorder wrote it: raw + JSON foxglove.Grid."""
     model = registry.model_for_key(key)
     assert model in GRID_MODELS, key
@@ -77,37 +99,67 @@ def write_as_first_release(w: LogWriter, key: str, payload: bytes, log_time: int
     )
 
 
-def transcode(src: Path, today: Path, compact: Path) -> dict[str, dict[str, list[int]]]:
-    """Write ``src``'s raw messages into ``today`` and ``compact``; per grid kind, the payload
-    sizes of each: {kind: {"today": [...], "compact": [...]}}."""
+def _reports(payload: bytes, model, seen: dict[str, tuple[str, int]]) -> tuple[bytes, bytes]:
+    """A reliability report as the first release sent it (the server's configuration in each)
+    and as the server sends it now (in the first and every ``CONFIG_EVERY``-th of a region);
+    ``seen``: per region, the latest configuration and the reports so far. Others: unchanged."""
+    if model is not models.ReliabilityReport:
+        return payload, payload
+    msg = codec.decode(model, payload)
+    assert isinstance(msg, models.ReliabilityReport)
+    config, n = seen.get(msg.header.region, ("", 0))
+    config = msg.config_json or config
+    seen[msg.header.region] = (config, n + 1)
+    now = config if n % models.CONFIG_EVERY == 0 else ""
+
+    def spelt(cfg: str) -> bytes:
+        return payload if cfg == msg.config_json else codec.encode(msg.model_copy(update={"config_json": cfg}))
+
+    return spelt(config), spelt(now)
+
+
+def _grids(msg, src: Path) -> tuple[bytes, bytes]:
+    """A grid message in today's layout and in the compact one."""
+    quantization: grids.Quantization = "none"
+    if isinstance(msg, models.FusedGrid):
+        if msg.grid.encoding.quantization != "none" or msg.grid.fields[0].type != models.NumericType.FLOAT32:
+            raise ConfigurationError(
+                f"{src} holds quantised fused grids; record the run with "
+                "cp-fusion --grid-encoding float32 so both layouts are exact"
+            )
+        quantization = "probability_u8"
+    return _regrid(msg, "none", "none", legacy=True), _regrid(msg, quantization, "zstd", legacy=False)
+
+
+def transcode(src: Path, today: Path, compact: Path, today_now: Path) -> dict[str, dict[str, list[int]]]:
+    """Write ``src``'s raw messages into ``today`` and ``compact`` (and ``today_now``: today's
+    layout with the current writer settings); per grid kind, the payload sizes of each:
+    {kind: {"today": [...], "compact": [...]}}."""
     sizes: dict[str, dict[str, list[int]]] = defaultdict(lambda: {"today": [], "compact": []})
     flushed_at = 0
-    with LogWriter(today) as w_today, LogWriter(compact) as w_compact:
+    seen: dict[str, tuple[str, int]] = {}
+    with (
+        LogWriter(today, flush_interval_s=NEVER, **FIRST_RELEASE) as w_first,  # type: ignore[arg-type]
+        LogWriter(today_now, flush_interval_s=NEVER) as w_now,
+        LogWriter(compact, flush_interval_s=NEVER) as w_compact,
+    ):
+        w_today = _Both(w_first, w_now)
         for lm in reader.iter_messages(src):
             if lm.kind != registry.KIND_RAW:
                 continue
-            if lm.message.log_time - flushed_at >= w_today.flush_interval_s * 1e9:
-                # chunks close as in a live recording: at least every flush interval of log time
-                flushed_at = lm.message.log_time
+            if lm.message.log_time - flushed_at >= FLUSH_S * 1e9:
+                flushed_at = lm.message.log_time  # chunks close as in a live recording
                 w_today.flush()
                 w_compact.flush()
             payload = bytes(lm.message.data)
             model = registry.model_for_key(lm.topic)
             if model not in GRID_MODELS:
-                w_today.record(lm.topic, payload, lm.message.log_time)
-                w_compact.record(lm.topic, payload, lm.message.log_time)
+                old, new = _reports(payload, model, seen)
+                w_today.record(lm.topic, old, lm.message.log_time)
+                w_compact.record(lm.topic, new, lm.message.log_time)
                 continue
             msg = codec.decode(model, payload)
-            quantization: grids.Quantization = "none"
-            if isinstance(msg, models.FusedGrid):
-                if msg.grid.encoding.quantization != "none" or msg.grid.fields[0].type != models.NumericType.FLOAT32:
-                    raise ConfigurationError(
-                        f"{src} holds quantised fused grids; record the run with "
-                        "cp-fusion --grid-encoding float32 so both layouts are exact"
-                    )
-                quantization = "probability_u8"
-            old = _regrid(msg, "none", "none", legacy=True)
-            new = _regrid(msg, quantization, "zstd", legacy=False)
+            old, new = _grids(msg, src)
             kind = model.__name__
             sizes[kind]["today"].append(len(old))
             sizes[kind]["compact"].append(len(new))
@@ -143,7 +195,7 @@ def _kb(n: float) -> str:
     return f"{n / 1000:,.1f} kB"
 
 
-def report(sizes: dict[str, dict[str, list[int]]], today: Path, compact: Path) -> None:
+def report(sizes: dict[str, dict[str, list[int]]], today: Path, compact: Path, today_now: Path) -> None:
     print("\nbytes per message on the wire (payload), today's layout vs compact:")
     print("| message | count | today mean | today max | compact mean | compact max | compact / today |")
     print("|---|---|---|---|---|---|---|")
@@ -155,6 +207,58 @@ def report(sizes: dict[str, dict[str, list[int]]], today: Path, compact: Path) -
         )
     st, sc = os.path.getsize(today), os.path.getsize(compact)
     print(f"\nrecording: today {st / 1e6:,.2f} MB, compact {sc / 1e6:,.2f} MB: compact / today = {100 * sc / st:.1f} %")
+    sn = os.path.getsize(today_now)
+    print(
+        f"(today's layout with the current writer settings: {sn / 1e6:,.2f} MB; "
+        f"compact / that = {100 * sc / sn:.1f} %: the layout's share of the saving)"
+    )
+
+
+def _group(topic: str) -> str:
+    return re.sub(r"/(cpm|view)/\d+.*$", r"/\1/*", topic)
+
+
+def breakdown(path: Path, chunk_size: int, level: int) -> dict[str, tuple[int, int]]:
+    """Per channel (the CPM and view channels of all stations together): its messages, and the
+    bytes of a log holding that channel alone, written as ``path`` was (same chunk size and
+    zstd level, chunks closed every ``FLUSH_S`` of log time)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    by: dict[str, list] = defaultdict(list)
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            by[_group(channel.topic)].append((schema, channel, message))
+    out: dict[str, tuple[int, int]] = {}
+    for group, msgs in by.items():
+        buf = io.BytesIO()
+        with chunk_zstd_level(level):
+            w = Writer(buf, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            w.start("", "")
+            ids: dict[int, int] = {}
+            flushed_at = msgs[0][2].log_time
+            for schema, channel, m in msgs:
+                if m.log_time - flushed_at >= FLUSH_S * 1e9:
+                    flushed_at = m.log_time
+                    w.flush()
+                if channel.id not in ids:
+                    sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                    ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid, channel.metadata)
+                w.add_message(ids[channel.id], m.log_time, m.data, m.publish_time)
+            w.finish()
+        out[group] = (len(msgs), len(buf.getvalue()))
+    return out
+
+
+def report_breakdown(today: Path, compact: Path) -> None:
+    t = breakdown(today, FIRST_RELEASE["chunk_size"], FIRST_RELEASE["zstd_level"])
+    c = breakdown(compact, CHUNK_BYTES, ZSTD_LEVEL)
+    print("\nwhere the bytes go: each channel written alone, as in its file")
+    print("| channel | today msgs | today | compact msgs | compact |")
+    print("|---|---|---|---|---|")
+    for g in sorted(set(t) | set(c), key=lambda g: -max(t.get(g, (0, 0))[1], c.get(g, (0, 0))[1])):
+        (nt, bt), (nc, bc) = t.get(g, (0, 0)), c.get(g, (0, 0))
+        print(f"| {g} | {nt} | {_kb(bt)} | {nc} | {_kb(bc)} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,16 +277,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grid-size", type=int, default=1000, help="demo grid cells per side")
     p.add_argument("--resolution", type=float, default=0.2, help="demo cell size, metres")
     p.add_argument("--keep", type=Path, default=None, help="keep the two recordings in this folder")
+    p.add_argument("--breakdown", action="store_true", help="also print what each channel costs in each file")
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="cp-bench-grids-") as tmp:
         work = a.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         src = a.mcap or run_demo(work / "demo", a.duration, a.grid_size, a.resolution)
-        today, compact = work / "today.mcap", work / "compact.mcap"
-        sizes = transcode(src, today, compact)
+        today, compact, today_now = work / "today.mcap", work / "compact.mcap", work / "today-now.mcap"
+        sizes = transcode(src, today, compact, today_now)
         if not sizes.get("FusedGrid"):
             raise ConfigurationError(f"{src} holds no fused grid")
-        report(sizes, today, compact)
+        report(sizes, today, compact, today_now)
+        if a.breakdown:
+            report_breakdown(today, compact)
     return 0
 
 

@@ -1,11 +1,17 @@
 """Crash-safe MCAP writer for bus traffic.
 
 Crash safety: the mcap ``Writer`` keeps its open chunk in memory, and the summary and
-indexes are written only by ``finish()``. We use small zstd chunks (256 KiB by default)
-and finish the open chunk and flush the file to the OS at least every
-``flush_interval_s`` (0.25 s by default), so a SIGKILL loses at most that much data; the
-rest is complete records that ``recover()`` (see ``reader.py``) turns back into an indexed
-file. ``fsync=True`` additionally survives power loss, at a cost.
+indexes are written only by ``finish()``. We finish the open chunk and flush the file to the
+OS at least every ``flush_interval_s`` (0.25 s by default), so a SIGKILL loses at most that
+much data; the rest is complete records that ``recover()`` (see ``reader.py``) turns back
+into an indexed file. ``fsync=True`` additionally survives power loss, at a cost.
+
+Size: chunks close by time (the flush interval), not by size -- the size bound
+(``CHUNK_BYTES``, 16 MiB) is far above what a flush interval holds -- so one chunk holds
+every message of its quarter second and zstd finds what consecutive messages repeat (grid
+cells, occluders, report fields); they are compressed at zstd level ``ZSTD_LEVEL`` (9), not
+zstd's default 3. Together that is 0.67x the file of 256 KiB chunks at level 3
+(``cp-bench grids``), for about 5 % of a core at 10 Hz of 1000² grids.
 
 Every I/O failure (disk full, unwritable path, removed directory) is raised as
 ``RecordingError`` with the path and the OS reason: the caller stops with a clear message
@@ -17,14 +23,18 @@ from __future__ import annotations
 import base64
 import json
 import os
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import mcap.writer
 import pydantic_core
+import zstandard
 from mcap.writer import CompressionType, Writer
 
 from cp_schemas import codec
@@ -35,6 +45,51 @@ from . import grid_store, registry, visuals
 PROFILE = ""
 LIBRARY = "cp-hybrid sim_bridge.mcap_io"
 MAX_REJECTED_PAYLOAD = 256 * 1024
+CHUNK_BYTES = 16 * 1024 * 1024
+ZSTD_LEVEL = 9
+FIRST_RELEASE = {"chunk_size": 256 * 1024, "zstd_level": 3}
+"""The writer settings of the first release (the baseline ``cp-bench grids`` compares with)."""
+
+
+class _ChunkZstd:
+    """Stands in for the ``zstandard`` module inside ``mcap.writer``, whose Writer compresses
+    each chunk with ``zstandard.compress(data)`` -- zstd's default level, with no option for
+    another. The level is the calling thread's ``LogWriter``'s (set around each call into
+    its Writer); any other mcap Writer keeps the default."""
+
+    def __init__(self) -> None:
+        self.local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        return zstandard.compress(data, getattr(self.local, "level", 3))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(zstandard, name)
+
+
+def _install_chunk_zstd() -> _ChunkZstd:
+    current: Any = getattr(mcap.writer, "zstandard", None)
+    if isinstance(current, _ChunkZstd):  # this module imported again
+        return current
+    if current is not zstandard:
+        raise ImportError("mcap.writer no longer compresses chunks with the zstandard module: update _ChunkZstd")
+    proxy = _ChunkZstd()
+    mcap.writer.zstandard = proxy  # type: ignore[assignment]
+    return proxy
+
+
+_CHUNK_ZSTD = _install_chunk_zstd()
+
+
+@contextmanager
+def chunk_zstd_level(level: int) -> Iterator[None]:
+    """Chunks that mcap Writers close in this thread meanwhile are compressed at ``level``."""
+    before = getattr(_CHUNK_ZSTD.local, "level", 3)
+    _CHUNK_ZSTD.local.level = level
+    try:
+        yield
+    finally:
+        _CHUNK_ZSTD.local.level = before
 
 
 class RecordingError(StorageError, RuntimeError):
@@ -71,9 +126,10 @@ class LogWriter:
         *,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
-        chunk_size: int = 256 * 1024,
+        chunk_size: int = CHUNK_BYTES,
         flush_interval_s: float = 0.25,
         compression: CompressionType = CompressionType.ZSTD,
+        zstd_level: int = ZSTD_LEVEL,
         visuals: bool = True,
         fsync: bool = False,
         metadata: dict[str, str] | None = None,
@@ -84,6 +140,9 @@ class LogWriter:
         self.chunk_size = chunk_size
         self.flush_interval_s = flush_interval_s
         self.compression = compression
+        if not 1 <= zstd_level <= 22:
+            raise ValueError(f"zstd level {zstd_level} is not in 1..22")
+        self.zstd_level = zstd_level
         self.visuals = visuals
         self.fsync = fsync
         self.metadata = dict(metadata or {})
@@ -112,7 +171,8 @@ class LogWriter:
 
     def _io(self, what: str, fn, *args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            with chunk_zstd_level(self.zstd_level):  # a chunk may close in any call into the Writer
+                return fn(*args, **kwargs)
         except OSError as err:
             self._failed = True
             reason = err.strerror or str(err)
