@@ -8,6 +8,7 @@
 #   core  router, fusion, recorder           (the "server side")
 # Per-agent network behaviour, all from the environment (or a .env file beside this one):
 #   AGENTn_RATE_HZ (10)  AGENTn_DELAY_MS (0)  AGENTn_JITTER_MS (0)  AGENTn_LOSS (0, a fraction)
+#   CP_AGENT_ARGS: more cp-agent flags for every agent (e.g. --zone-m 10, see compose.sharded.yaml)
 # The recorder writes /data/run.mcap into the volume "recordings" (or CP_DATA=/host/dir).
 # Works with Compose v2 (`docker compose`) and v1.29 (`docker-compose`).
 
@@ -51,22 +52,22 @@ services:
 
   agent1:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 1 --source sim --mode client --connect ${AGENT1_CONNECT:-tcp/router:7447} --rate-hz ${AGENT1_RATE_HZ:-10} --delay-ms ${AGENT1_DELAY_MS:-0} --jitter-ms ${AGENT1_JITTER_MS:-0} --loss ${AGENT1_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 1 --source sim --mode client --connect ${AGENT1_CONNECT:-tcp/router:7447} --rate-hz ${AGENT1_RATE_HZ:-10} --delay-ms ${AGENT1_DELAY_MS:-0} --jitter-ms ${AGENT1_JITTER_MS:-0} --loss ${AGENT1_LOSS:-0} ${CP_AGENT_ARGS:-}
   agent2:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 2 --source sim --mode client --connect ${AGENT2_CONNECT:-tcp/router:7447} --rate-hz ${AGENT2_RATE_HZ:-10} --delay-ms ${AGENT2_DELAY_MS:-0} --jitter-ms ${AGENT2_JITTER_MS:-0} --loss ${AGENT2_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 2 --source sim --mode client --connect ${AGENT2_CONNECT:-tcp/router:7447} --rate-hz ${AGENT2_RATE_HZ:-10} --delay-ms ${AGENT2_DELAY_MS:-0} --jitter-ms ${AGENT2_JITTER_MS:-0} --loss ${AGENT2_LOSS:-0} ${CP_AGENT_ARGS:-}
   agent3:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 3 --source sim --mode client --connect ${AGENT3_CONNECT:-tcp/router:7447} --rate-hz ${AGENT3_RATE_HZ:-10} --delay-ms ${AGENT3_DELAY_MS:-0} --jitter-ms ${AGENT3_JITTER_MS:-0} --loss ${AGENT3_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 3 --source sim --mode client --connect ${AGENT3_CONNECT:-tcp/router:7447} --rate-hz ${AGENT3_RATE_HZ:-10} --delay-ms ${AGENT3_DELAY_MS:-0} --jitter-ms ${AGENT3_JITTER_MS:-0} --loss ${AGENT3_LOSS:-0} ${CP_AGENT_ARGS:-}
   agent4:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 4 --source sim --mode client --connect ${AGENT4_CONNECT:-tcp/router:7447} --rate-hz ${AGENT4_RATE_HZ:-10} --delay-ms ${AGENT4_DELAY_MS:-0} --jitter-ms ${AGENT4_JITTER_MS:-0} --loss ${AGENT4_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 4 --source sim --mode client --connect ${AGENT4_CONNECT:-tcp/router:7447} --rate-hz ${AGENT4_RATE_HZ:-10} --delay-ms ${AGENT4_DELAY_MS:-0} --jitter-ms ${AGENT4_JITTER_MS:-0} --loss ${AGENT4_LOSS:-0} ${CP_AGENT_ARGS:-}
   agent5:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 5 --source sim --mode client --connect ${AGENT5_CONNECT:-tcp/router:7447} --rate-hz ${AGENT5_RATE_HZ:-10} --delay-ms ${AGENT5_DELAY_MS:-0} --jitter-ms ${AGENT5_JITTER_MS:-0} --loss ${AGENT5_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 5 --source sim --mode client --connect ${AGENT5_CONNECT:-tcp/router:7447} --rate-hz ${AGENT5_RATE_HZ:-10} --delay-ms ${AGENT5_DELAY_MS:-0} --jitter-ms ${AGENT5_JITTER_MS:-0} --loss ${AGENT5_LOSS:-0} ${CP_AGENT_ARGS:-}
   agent6:
     <<: *agent
-    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 6 --source sim --mode client --connect ${AGENT6_CONNECT:-tcp/router:7447} --rate-hz ${AGENT6_RATE_HZ:-10} --delay-ms ${AGENT6_DELAY_MS:-0} --jitter-ms ${AGENT6_JITTER_MS:-0} --loss ${AGENT6_LOSS:-0}
+    command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 6 --source sim --mode client --connect ${AGENT6_CONNECT:-tcp/router:7447} --rate-hz ${AGENT6_RATE_HZ:-10} --delay-ms ${AGENT6_DELAY_MS:-0} --jitter-ms ${AGENT6_JITTER_MS:-0} --loss ${AGENT6_LOSS:-0} ${CP_AGENT_ARGS:-}
 
   fusion:
     <<: *cp

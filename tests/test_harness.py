@@ -34,6 +34,7 @@ def _compose() -> list[str] | None:
         ["compose.yaml"],
         ["compose.yaml", "compose.harness.yaml"],
         ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml"],
+        ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml", "compose.sharded.yaml"],
         ["compose.yaml", "compose.publish.yaml", "compose.vehicle.yaml"],
     ],
 )
@@ -58,6 +59,8 @@ def test_compose_files_resolve(files: list[str]) -> None:
     assert "--station-id 3" in out and "--delay-ms 80" in out
     if "compose.two-routers.yaml" in files:
         assert "tcp/router-b:7447" in out
+    if "compose.sharded.yaml" in files:
+        assert "--tile=-100,-100,0,100" in out and "--tile=0,-100,100,100" in out and "--follow main" in out
 
 
 def test_router_configs_load() -> None:
@@ -71,7 +74,7 @@ def test_harness_lists_scenarios() -> None:
     assert p.returncode == 0, p.stderr
     names = [line.split()[0] for line in p.stdout.splitlines() if line.strip()]
     assert names[:1] == ["image-smoke"]
-    assert {"e2e", "netem-delay", "agent-loss", "router-restart", "two-routers"} <= set(names)
+    assert {"e2e", "netem-delay", "agent-loss", "router-restart", "two-routers", "sharded"} <= set(names)
 
 
 @pytest.mark.harness

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .base import AGENTS, DEPLOY, ENTRY_POINTS, SCENARIO, Fail, Scenario, median, read_mcap, run, wait_for
 from .build import Harness
+from .sharded import scn_sharded
 from .stack import ALL, Probe, stop_recorder_and_read, topic_count
 
 
@@ -374,6 +375,12 @@ SCENARIOS: list[Scenario] = [
         "router restarted: clients reconnect, grids resume, MCAP readable",
     ),
     Scenario("two-routers", scn_two_routers, ENTRY_POINTS, "agents behind A, fusion behind B, grids flow"),
+    Scenario(
+        "sharded",
+        scn_sharded,
+        ENTRY_POINTS,
+        "two fusion shards behind two routers: each hears only the zones near its tile; stitched = one server",
+    ),
     Scenario(
         "secure",
         scn_secure,

@@ -1,0 +1,140 @@
+"""The `sharded` scenario: two fusion shards behind two meshed routers (compose.sharded.yaml).
+
+Agents 1-3 behind router A, 4-6 behind router B, all on zone-routed CPM keys; fusion-west
+(behind A) and fusion-east (behind B) own the two halves of the map and follow the steps of
+one server over the whole map (fusion, behind B). From the recorder's log: both shards
+publish; every CPM a shard fused came through a zone near its tile, and the CPMs the single
+server fused that a shard left out all came from zones away from it; the two tiles stitched
+together are set beside the single server's grid, step for step, cell for cell.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from .base import AGENTS, SCENARIO, Fail
+from .build import Harness
+from .stack import stop_recorder_and_read
+
+TILES = {"west": (-100.0, -100.0, 0.0, 100.0), "east": (0.0, -100.0, 100.0, 100.0)}
+OVERLAP_M = 55.0  # compose.sharded.yaml's --overlap-m: cp-sim's 50 m sensor range + slack
+ZONE_M = 10.0
+MIN_AGREEMENT = 0.99  # of the cells on the map, stitched tiles == the single server's (see _compare)
+ENV = {
+    "CP_AGENT_ARGS": f"--zone-m {ZONE_M:g}",
+    **{f"AGENT{i}_CONNECT": "tcp/router-b:7447" for i in AGENTS[3:]},
+}
+
+
+def _read(path: Path) -> tuple[dict, dict, float]:
+    """From the log: CPM zone by (station, seq, stamp); per region, its grids by fusion time;
+    the largest sensor range any CPM states."""
+    from cp_schemas import keys, models
+    from sim_bridge.mcap_io import reader
+
+    zone: dict[tuple[int, int, int], tuple[int, int] | None] = {}
+    grids: dict[str, dict[int, object]] = defaultdict(dict)
+    reach = 0.0
+    for key, m, _lt, _pt in reader.iter_models(path, [f"cp/{SCENARIO}/cpm/**", f"cp/{SCENARIO}/grid/*"]):
+        if isinstance(m, models.CPM):
+            zone[(m.header.station_id, m.header.seq, m.header.generation_time_ns)] = keys.parse(key).zone
+            reach = max([reach, *(s.range_m for s in m.sensors)])
+        elif isinstance(m, models.FusedGrid):
+            grids[m.header.region][m.header.generation_time_ns] = m
+    return zone, grids, reach
+
+
+def _routing(zone: dict, grids: dict) -> tuple[dict[str, str], list[str]]:
+    """Per shard, what it fused and left out against the single server; the violations."""
+    from cp_schemas.geometry import tiles
+
+    out, bad = {}, []
+    for region, tile in TILES.items():
+        near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
+        used = left = 0
+        for t, g in grids[region].items():
+            refs = {(i.station_id, i.seq, i.generation_time_ns) for i in g.header.inputs}
+            far = [r for r in refs if zone.get(r) not in near]
+            if far:
+                bad.append(f"{region} fused {len(far)} CPMs from zones away from its tile, e.g. {far[0]}")
+            main = grids["main"].get(t)
+            if main is None:
+                continue
+            named = {(i.station_id, i.seq, i.generation_time_ns) for i in main.header.inputs}
+            missed = [r for r in named - refs if zone.get(r) in near]
+            if missed:
+                bad.append(f"{region} left out {len(missed)} CPMs from zones near its tile at {t}")
+            used += len(refs)
+            left += len(named - refs)
+        if not left:
+            bad.append(f"{region} heard every CPM the single server fused: nothing was routed away")
+        out[region] = f"{len(grids[region])} grids, {used} CPMs fused, {left} of the single server's left out (far)"
+    return out, bad
+
+
+def _compare(grids: dict) -> tuple[int, int, float]:
+    """Steps all three fused, with agents in them: (steps, steps equal bit for bit, fraction
+    of equal cells).
+
+    Not every step can be equal bit for bit: a shard starts an agent's particle filter when
+    the agent first comes near its tile, the single server when it first hears it at all, so
+    the two filters' estimates (and the cells they place) differ for a while after an agent
+    crosses into a shard's reach."""
+    import numpy as np
+
+    from cp_schemas import grids as g
+    from cp_schemas.geometry import tiles
+
+    steps = equal = 0
+    same = cells = 0
+    for t, main in grids["main"].items():
+        parts = [grids[r].get(t) for r in TILES]
+        if any(p is None for p in parts) or not main.header.agents:
+            continue
+        spec, canvas = tiles.stitch(
+            [
+                (g.spec_of_grid(p.grid), TILES[r], g.stored_array(p.grid).astype(np.float32))
+                for r, p in zip(TILES, parts)
+            ]
+        )
+        ref = g.stored_array(main.grid).astype(np.float32)
+        if spec != g.spec_of_grid(main.grid):
+            raise Fail(f"the stitched tiles cover {spec.extent}, the single server {g.spec_of_grid(main.grid).extent}")
+        hit = int(np.count_nonzero(canvas == ref))
+        steps, equal = steps + 1, equal + (hit == ref.size)
+        same, cells = same + hit, cells + ref.size
+    return steps, equal, same / cells if cells else 0.0
+
+
+def scn_sharded(h: Harness) -> str:
+    """Two shards behind two routers: each hears only the zones near its tile; stitched, they
+    give the single server's grid."""
+    s = h.stack("sharded", extra_files=["compose.two-routers.yaml", "compose.sharded.yaml"], env=ENV)
+    s.up("router", "router-b", "sim", "fusion", "fusion-west", "fusion-east", "recorder")
+    probe = h.probe(s, "router-b", "core")
+    try:
+        h.wait_grids(s, probe, set(), timeout=90, services=["fusion", "fusion-west", "fusion-east"])
+        s.up(*[f"agent{i}" for i in AGENTS])
+        dt = h.wait_grids(s, probe, set(AGENTS), timeout=150, services=["fusion", "fusion-west", "agent4"])
+        probe.collect(15)
+    finally:
+        probe.close()
+    stop_recorder_and_read(h, s)
+    zone, grids, reach = _read(h.work / f"{s.project}.mcap")
+    if reach > OVERLAP_M:
+        raise Fail(f"the agents' sensors reach {reach:g} m, beyond the shards' overlap {OVERLAP_M:g} m")
+    lacking = [r for r in ("main", *TILES) if not grids.get(r)]
+    if lacking:
+        raise Fail(f"no fused grids from {lacking} in the recording\n" + s.dump_logs(["fusion-west", "fusion-east"]))
+    routing, bad = _routing(zone, grids)
+    if any(z is None for z in zone.values()):
+        bad.append("some CPMs came on plain keys, not zone-routed ones")
+    steps, equal, agree = _compare(grids)
+    detail = (
+        f"all six agents fused after {dt:.1f} s; west: {routing['west']}; east: {routing['east']}; "
+        f"stitched vs single server over {steps} steps: {equal} equal bit for bit, {100 * agree:.3f} % of cells equal"
+    )
+    if bad or steps < 20 or agree < MIN_AGREEMENT:
+        raise Fail(f"{detail}; {'; '.join(bad[:5]) or 'too few steps or too little agreement'}")
+    return detail
