@@ -6,7 +6,8 @@
 #   router A, 4-6 to router B (AGENTn_CONNECT);
 # - fusion-west owns the west half of the map [-100, 0] x [-100, 100] and runs behind router A,
 #   fusion-east the east half [0, 100] x [-100, 100] behind router B; each subscribes only to the
-#   zones within --overlap-m of its tile (>= the sensor range: cp-sim's default 50 m, plus slack);
+#   zones within --overlap-m of its tile (CP_SHARD_OVERLAP_M, default 55: >= the sensor range,
+#   cp-sim's default 50 m, plus slack; the harness runs cp-sim --range 30 with 32);
 # - fusion (behind B) is one server over the whole map, cp-fusion's default 400 x 0.5 m grid
 #   centred on 0: the reference. The shards follow its steps (--follow main: same fusion times,
 #   the CPMs each of its grids names that the shard hears), so their tiles stitched together

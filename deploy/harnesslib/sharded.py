@@ -2,27 +2,36 @@
 
 Agents 1-3 behind router A, 4-6 behind router B, all on zone-routed CPM keys; fusion-west
 (behind A) and fusion-east (behind B) own the two halves of the map and follow the steps of
-one server over the whole map (fusion, behind B). From the recorder's log: both shards
-publish; every CPM a shard fused came through a zone near its tile, and the CPMs the single
-server fused that a shard left out all came from zones away from it; the two tiles stitched
-together are set beside the single server's grid, step for step, cell for cell.
+one server over the whole map (fusion, behind B). The host adds two marker stations deep in
+one tile each. From the recorder's log: both shards publish; every CPM a shard fused came
+through a zone near its tile, and the CPMs the single server fused that a shard left out all
+came from zones away from it; each marker is fused by its tile's shard and the single server,
+never by the other shard; the two tiles stitched together are set beside the single server's
+grid, step for step, cell for cell.
 """
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from pathlib import Path
 
 from .base import AGENTS, SCENARIO, Fail
 from .build import Harness
-from .stack import stop_recorder_and_read
+from .stack import Probe, stop_recorder_and_read
 
 TILES = {"west": (-100.0, -100.0, 0.0, 100.0), "east": (0.0, -100.0, 100.0, 100.0)}
-OVERLAP_M = 55.0  # compose.sharded.yaml's --overlap-m: cp-sim's 50 m sensor range + slack
+RANGE_M = 30.0  # cp-sim --range: the agents' sensor range (checked against the recorded CPMs)
+OVERLAP_M = 32.0  # the shards' --overlap-m: the sensor range + the localisation's slack
 ZONE_M = 10.0
 MIN_AGREEMENT = 0.99  # of the cells on the map, stitched tiles == the single server's (see _compare)
+MIN_EXACT_STEPS = 0.5  # of the steps, stitched tiles == the single server's bit for bit
+MARKERS = {90: (90.0, -90.0, "east"), 91: (-90.0, 90.0, "west")}
+"""Stations the host adds on zone keys, deep in one tile: only that tile's shard may fuse them."""
 ENV = {
     "CP_AGENT_ARGS": f"--zone-m {ZONE_M:g}",
+    "CP_SIM_ARGS": f"--range {RANGE_M:g}",
+    "CP_SHARD_OVERLAP_M": f"{OVERLAP_M:g}",
     **{f"AGENT{i}_CONNECT": "tcp/router-b:7447" for i in AGENTS[3:]},
 }
 
@@ -43,6 +52,36 @@ def _read(path: Path) -> tuple[dict, dict, float]:
         elif isinstance(m, models.FusedGrid):
             grids[m.header.region][m.header.generation_time_ns] = m
     return zone, grids, reach
+
+
+def _publish_markers(probe: Probe, seconds: float) -> None:
+    """The marker stations' CPMs at 10 Hz from the host (behind router B), with liveliness."""
+    from cp_schemas import keys, models
+
+    for sid in MARKERS:
+        probe.bus.declare_alive(SCENARIO, "agent", sid)
+    time.sleep(0.5)
+    for seq in range(int(seconds * 10)):
+        for sid, (x, y, _owner) in MARKERS.items():
+            cpm = models.CPM(
+                header=models.Header(station_id=sid, generation_time_ns=time.time_ns(), seq=seq),
+                originating_vehicle=models.OriginatingVehicle(x=x, y=y, x_std=0.2, y_std=0.2),
+                sensors=[models.SensorInfo(range_m=RANGE_M)],
+            )
+            probe.bus.publish(keys.cpm(SCENARIO, sid, keys.zone_of(x, y, ZONE_M)), cpm)
+        probe.pump()
+        time.sleep(0.1)
+
+
+def _markers(grids: dict) -> list[str]:
+    """Each marker fused by the single server and its tile's shard, never by the other shard."""
+    bad = []
+    for sid, (_x, _y, owner) in MARKERS.items():
+        for region in ("main", *TILES):
+            fused = any(sid in g.header.agents for g in grids[region].values())
+            if fused != (region in ("main", owner)):
+                bad.append(f"station {sid} (in the {owner} tile) {'fused' if fused else 'not fused'} by {region}")
+    return bad
 
 
 def _routing(zone: dict, grids: dict) -> tuple[dict[str, str], list[str]]:
@@ -67,8 +106,6 @@ def _routing(zone: dict, grids: dict) -> tuple[dict[str, str], list[str]]:
                 bad.append(f"{region} left out {len(missed)} CPMs from zones near its tile at {t}")
             used += len(refs)
             left += len(named - refs)
-        if not left:
-            bad.append(f"{region} heard every CPM the single server fused: nothing was routed away")
         out[region] = f"{len(grids[region])} grids, {used} CPMs fused, {left} of the single server's left out (far)"
     return out, bad
 
@@ -117,7 +154,8 @@ def scn_sharded(h: Harness) -> str:
         h.wait_grids(s, probe, set(), timeout=90, services=["fusion", "fusion-west", "fusion-east"])
         s.up(*[f"agent{i}" for i in AGENTS])
         dt = h.wait_grids(s, probe, set(AGENTS), timeout=150, services=["fusion", "fusion-west", "agent4"])
-        probe.collect(15)
+        _publish_markers(probe, 12)
+        probe.collect(3)
     finally:
         probe.close()
     stop_recorder_and_read(h, s)
@@ -128,13 +166,15 @@ def scn_sharded(h: Harness) -> str:
     if lacking:
         raise Fail(f"no fused grids from {lacking} in the recording\n" + s.dump_logs(["fusion-west", "fusion-east"]))
     routing, bad = _routing(zone, grids)
+    bad += _markers(grids)
     if any(z is None for z in zone.values()):
         bad.append("some CPMs came on plain keys, not zone-routed ones")
     steps, equal, agree = _compare(grids)
     detail = (
         f"all six agents fused after {dt:.1f} s; west: {routing['west']}; east: {routing['east']}; "
+        "the host's marker stations only in their own tile's shard; "
         f"stitched vs single server over {steps} steps: {equal} equal bit for bit, {100 * agree:.3f} % of cells equal"
     )
-    if bad or steps < 20 or agree < MIN_AGREEMENT:
+    if bad or steps < 20 or agree < MIN_AGREEMENT or equal < MIN_EXACT_STEPS * steps:
         raise Fail(f"{detail}; {'; '.join(bad[:5]) or 'too few steps or too little agreement'}")
     return detail

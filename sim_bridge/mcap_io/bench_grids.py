@@ -33,6 +33,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -250,6 +251,27 @@ def breakdown(path: Path, chunk_size: int, level: int) -> dict[str, tuple[int, i
     return out
 
 
+def writer_cpu(compact: Path, out: Path) -> None:
+    """The recorder's writer CPU for this run's compact messages: chunks at zstd level 3 (the
+    first release) and at the writer's level, process time beside the log's duration."""
+    msgs = [(lm.topic, bytes(lm.message.data), lm.message.log_time) for lm in reader.iter_messages(compact)]
+    msgs = [m for m in msgs if registry.model_for_key(m[0]) is not None]
+    span = (msgs[-1][2] - msgs[0][2]) / 1e9
+    for level in (FIRST_RELEASE["zstd_level"], ZSTD_LEVEL):
+        t0, flushed_at = time.process_time(), msgs[0][2]
+        with LogWriter(out, flush_interval_s=NEVER, zstd_level=level) as w:
+            for key, payload, log_time in msgs:
+                if log_time - flushed_at >= FLUSH_S * 1e9:
+                    flushed_at = log_time
+                    w.flush()
+                w.record(key, payload, log_time)
+        cpu = time.process_time() - t0
+        print(
+            f"writer at zstd level {level}: {cpu:.2f} s CPU for {span:.1f} s of log ({100 * cpu / span:.1f} % of a core), "
+            f"{os.path.getsize(out) / 1e6:.2f} MB"
+        )
+
+
 def report_breakdown(today: Path, compact: Path) -> None:
     t = breakdown(today, FIRST_RELEASE["chunk_size"], FIRST_RELEASE["zstd_level"])
     c = breakdown(compact, CHUNK_BYTES, ZSTD_LEVEL)
@@ -290,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         report(sizes, today, compact, today_now)
         if a.breakdown:
             report_breakdown(today, compact)
+            writer_cpu(compact, work / "cpu.mcap")
     return 0
 
 

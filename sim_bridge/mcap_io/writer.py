@@ -10,8 +10,8 @@ Size: chunks close by time (the flush interval), not by size -- the size bound
 (``CHUNK_BYTES``, 16 MiB) is far above what a flush interval holds -- so one chunk holds
 every message of its quarter second and zstd finds what consecutive messages repeat (grid
 cells, occluders, report fields); they are compressed at zstd level ``ZSTD_LEVEL`` (9), not
-zstd's default 3. Together that is 0.67x the file of 256 KiB chunks at level 3
-(``cp-bench grids``), for about 5 % of a core at 10 Hz of 1000² grids.
+zstd's default 3: a quarter smaller file for the demo run than level 3 for 1-2 % of a core
+more (``cp-bench grids --breakdown``, docs/benchmarks.md).
 
 Every I/O failure (disk full, unwritable path, removed directory) is raised as
 ``RecordingError`` with the path and the OS reason: the caller stops with a clear message
