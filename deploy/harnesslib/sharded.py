@@ -3,7 +3,8 @@
 Agents 1-3 behind router A, 4-6 behind router B, all on zone-routed CPM keys; fusion-west
 (behind A) and fusion-east (behind B) own the two halves of the map and follow the steps of
 one server over the whole map (fusion, behind B). The host adds two marker stations deep in
-one tile each. From the recorder's log: both shards publish; every CPM a shard fused came
+one tile each. From the grids the host receives behind B and the CPMs in the recorder's log
+(their keys name their zones): both shards publish; every CPM a shard fused came
 through a zone near its tile, and the CPMs the single server fused that a shard left out all
 came from zones away from it; each marker is fused by its tile's shard and the single server,
 never by the other shard; the two tiles stitched together are set beside the single server's
@@ -36,22 +37,32 @@ ENV = {
 }
 
 
-def _read(path: Path) -> tuple[dict, dict, float]:
-    """From the log: CPM zone by (station, seq, stamp); per region, its grids by fusion time;
-    the largest sensor range any CPM states."""
-    from cp_schemas import keys, models
-    from sim_bridge.mcap_io import reader
+def _cpm_zones(path: Path) -> tuple[dict, float]:
+    """From the recorder's log: each CPM's zone (None: a plain key) by (station, seq, stamp),
+    and the largest sensor range any CPM states."""
+    from mcap.reader import make_reader
+
+    from cp_schemas import codec, keys, models
 
     zone: dict[tuple[int, int, int], tuple[int, int] | None] = {}
-    grids: dict[str, dict[int, object]] = defaultdict(dict)
     reach = 0.0
-    for key, m, _lt, _pt in reader.iter_models(path, [f"cp/{SCENARIO}/cpm/**", f"cp/{SCENARIO}/grid/*"]):
-        if isinstance(m, models.CPM):
-            zone[(m.header.station_id, m.header.seq, m.header.generation_time_ns)] = keys.parse(key).zone
+    prefix = f"cp/{SCENARIO}/cpm/"
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            if not channel.topic.startswith(prefix):
+                continue
+            m = codec.decode(models.CPM, message.data)
+            zone[(m.header.station_id, m.header.seq, m.header.generation_time_ns)] = keys.parse(channel.topic).zone
             reach = max([reach, *(s.range_m for s in m.sensors)])
-        elif isinstance(m, models.FusedGrid):
-            grids[m.header.region][m.header.generation_time_ns] = m
-    return zone, grids, reach
+    return zone, reach
+
+
+def _by_region(msgs: list) -> dict[str, dict[int, object]]:
+    """The fused grids the host received, per region, by fusion time."""
+    grids: dict[str, dict[int, object]] = defaultdict(dict)
+    for m in msgs:
+        grids[m.header.region][m.header.generation_time_ns] = m
+    return grids
 
 
 def _publish_markers(probe: Probe, seconds: float) -> None:
@@ -150,6 +161,7 @@ def scn_sharded(h: Harness) -> str:
     s = h.stack("sharded", extra_files=["compose.two-routers.yaml", "compose.sharded.yaml"], env=ENV)
     s.up("router", "router-b", "sim", "fusion", "fusion-west", "fusion-east", "recorder")
     probe = h.probe(s, "router-b", "core")
+    probe.grid_msgs = []  # behind B: west's grids reach it over the A-B link
     try:
         h.wait_grids(s, probe, set(), timeout=90, services=["fusion", "fusion-west", "fusion-east"])
         s.up(*[f"agent{i}" for i in AGENTS])
@@ -159,12 +171,13 @@ def scn_sharded(h: Harness) -> str:
     finally:
         probe.close()
     stop_recorder_and_read(h, s)
-    zone, grids, reach = _read(h.work / f"{s.project}.mcap")
+    zone, reach = _cpm_zones(h.work / f"{s.project}.mcap")
+    grids = _by_region(probe.grid_msgs)
     if reach > OVERLAP_M:
         raise Fail(f"the agents' sensors reach {reach:g} m, beyond the shards' overlap {OVERLAP_M:g} m")
     lacking = [r for r in ("main", *TILES) if not grids.get(r)]
     if lacking:
-        raise Fail(f"no fused grids from {lacking} in the recording\n" + s.dump_logs(["fusion-west", "fusion-east"]))
+        raise Fail(f"no fused grids from {lacking} reached the host\n" + s.dump_logs(["fusion-west", "fusion-east"]))
     routing, bad = _routing(zone, grids)
     bad += _markers(grids)
     if any(z is None for z in zone.values()):

@@ -97,6 +97,7 @@ class Probe:
         self.reports = self.bus.subscribe(keys.all_of(SCENARIO, "reliability"), maxsize=100000)
         self.alive = self.bus.watch_alive(SCENARIO)
         self.grid_log: list[tuple[float, list[int]]] = []  # (monotonic, header.agents)
+        self.grid_msgs: list | None = None  # set to a list to keep every fused grid message too
         self.report_log: list[tuple[float, object]] = []  # (monotonic, ReliabilityReport)
         self.presence: list[tuple[float, str, str, bool]] = []  # (monotonic, role, ident, alive)
 
@@ -111,6 +112,8 @@ class Probe:
         for r in self.grids.drain():
             if r.msg is not None:
                 self.grid_log.append((when(r), list(r.msg.header.agents)))
+                if self.grid_msgs is not None:
+                    self.grid_msgs.append(r.msg)
         for r in self.reports.drain():
             if r.msg is not None:
                 self.report_log.append((when(r), r.msg))
