@@ -26,7 +26,6 @@ RANGE_M = 30.0  # cp-sim --range: the agents' sensor range (checked against the 
 OVERLAP_M = 32.0  # the shards' --overlap-m: the sensor range + the localisation's slack
 ZONE_M = 10.0
 MIN_AGREEMENT = 0.99  # of the cells on the map, stitched tiles == the single server's (see _compare)
-MIN_EXACT_STEPS = 0.5  # of the steps, stitched tiles == the single server's bit for bit
 MARKERS = {90: (90.0, -90.0, "east"), 91: (-90.0, 90.0, "west")}
 """Stations the host adds on zone keys, deep in one tile: only that tile's shard may fuse them."""
 ENV = {
@@ -37,14 +36,15 @@ ENV = {
 }
 
 
-def _cpm_zones(path: Path) -> tuple[dict, float]:
-    """From the recorder's log: each CPM's zone (None: a plain key) by (station, seq, stamp),
-    and the largest sensor range any CPM states."""
+def _cpm_zones(path: Path) -> tuple[dict, dict, float]:
+    """From the recorder's log, by (station, seq, stamp): each CPM's zone (None: a plain key)
+    and reported position; and the largest sensor range any CPM states."""
     from mcap.reader import make_reader
 
     from cp_schemas import codec, keys, models
 
     zone: dict[tuple[int, int, int], tuple[int, int] | None] = {}
+    where: dict[tuple[int, int, int], tuple[float, float]] = {}
     reach = 0.0
     prefix = f"cp/{SCENARIO}/cpm/"
     with open(path, "rb") as f:
@@ -52,9 +52,11 @@ def _cpm_zones(path: Path) -> tuple[dict, float]:
             if not channel.topic.startswith(prefix):
                 continue
             m = codec.decode(models.CPM, message.data)
-            zone[(m.header.station_id, m.header.seq, m.header.generation_time_ns)] = keys.parse(channel.topic).zone
+            ref = (m.header.station_id, m.header.seq, m.header.generation_time_ns)
+            zone[ref] = keys.parse(channel.topic).zone
+            where[ref] = (m.originating_vehicle.x, m.originating_vehicle.y)
             reach = max([reach, *(s.range_m for s in m.sensors)])
-    return zone, reach
+    return zone, where, reach
 
 
 def _by_region(msgs: list) -> dict[str, dict[int, object]]:
@@ -121,21 +123,33 @@ def _routing(zone: dict, grids: dict) -> tuple[dict[str, str], list[str]]:
     return out, bad
 
 
-def _compare(grids: dict) -> tuple[int, int, float]:
-    """Steps all three fused, with agents in them: (steps, steps equal bit for bit, fraction
-    of equal cells).
+def _late(grids: dict) -> dict[str, set[int]]:
+    """Per shard, the agents whose particle filter it started after the single server did (it
+    heard them first later, when they came near its tile): their estimates, and the cells their
+    views fill, may differ from the single server's from then on."""
+    first: dict[str, dict[int, int]] = {}
+    for region, by_t in grids.items():
+        first[region] = {}
+        for t in sorted(by_t):
+            for sid in by_t[t].header.agents:
+                first[region].setdefault(sid, t)
+    return {r: {sid for sid, t in first[r].items() if t > first["main"].get(sid, t)} for r in TILES}
 
-    Not every step can be equal bit for bit: a shard starts an agent's particle filter when
-    the agent first comes near its tile, the single server when it first hears it at all, so
-    the two filters' estimates (and the cells they place) differ for a while after an agent
-    crosses into a shard's reach."""
+
+def _compare(grids: dict, where: dict) -> tuple[int, int, float, int]:
+    """Steps all three fused, with agents in them: (steps, steps equal bit for bit, fraction
+    of equal cells, cells that differ away from every late-started agent's reach).
+
+    A shard fuses a cell as the single server does when it holds the same agents with the same
+    filters; where they differ, the cause must be an agent the shard started later (``_late``),
+    so every differing cell must lie within reach of such an agent's reported position."""
     import numpy as np
 
     from cp_schemas import grids as g
     from cp_schemas.geometry import tiles
 
-    steps = equal = 0
-    same = cells = 0
+    late = _late(grids)
+    steps = equal = same = cells = unexplained = 0
     for t, main in grids["main"].items():
         parts = [grids[r].get(t) for r in TILES]
         if any(p is None for p in parts) or not main.header.agents:
@@ -149,10 +163,23 @@ def _compare(grids: dict) -> tuple[int, int, float]:
         ref = g.stored_array(main.grid).astype(np.float32)
         if spec != g.spec_of_grid(main.grid):
             raise Fail(f"the stitched tiles cover {spec.extent}, the single server {g.spec_of_grid(main.grid).extent}")
-        hit = int(np.count_nonzero(canvas == ref))
-        steps, equal = steps + 1, equal + (hit == ref.size)
-        same, cells = same + hit, cells + ref.size
-    return steps, equal, same / cells if cells else 0.0
+        differ = canvas != ref
+        steps, equal = steps + 1, equal + (not differ.any())
+        same, cells = same + int(np.count_nonzero(~differ)), cells + ref.size
+        if differ.any():
+            rows, cols = np.nonzero(differ)
+            x = spec.origin_x + (cols + 0.5) * spec.resolution
+            y = spec.origin_y + (rows + 0.5) * spec.resolution
+            near = np.zeros(x.shape, dtype=bool)
+            owner = np.where(x < TILES["west"][2], "west", "east")
+            for i in main.header.inputs:
+                xy = where.get((i.station_id, i.seq, i.generation_time_ns))
+                for region in TILES:
+                    if xy is not None and i.station_id in late[region]:
+                        d2 = (x - xy[0]) ** 2 + (y - xy[1]) ** 2
+                        near |= (owner == region) & (d2 <= OVERLAP_M**2)
+            unexplained += int(np.count_nonzero(~near))
+    return steps, equal, same / cells if cells else 0.0, unexplained
 
 
 def scn_sharded(h: Harness) -> str:
@@ -171,7 +198,7 @@ def scn_sharded(h: Harness) -> str:
     finally:
         probe.close()
     stop_recorder_and_read(h, s)
-    zone, reach = _cpm_zones(h.work / f"{s.project}.mcap")
+    zone, where, reach = _cpm_zones(h.work / f"{s.project}.mcap")
     grids = _by_region(probe.grid_msgs)
     if reach > OVERLAP_M:
         raise Fail(f"the agents' sensors reach {reach:g} m, beyond the shards' overlap {OVERLAP_M:g} m")
@@ -182,12 +209,17 @@ def scn_sharded(h: Harness) -> str:
     bad += _markers(grids)
     if any(z is None for z in zone.values()):
         bad.append("some CPMs came on plain keys, not zone-routed ones")
-    steps, equal, agree = _compare(grids)
+    steps, equal, agree, unexplained = _compare(grids, where)
+    late = _late(grids)
     detail = (
         f"all six agents fused after {dt:.1f} s; west: {routing['west']}; east: {routing['east']}; "
         "the host's marker stations only in their own tile's shard; "
-        f"stitched vs single server over {steps} steps: {equal} equal bit for bit, {100 * agree:.3f} % of cells equal"
+        f"stitched vs single server over {steps} steps: {equal} equal bit for bit, {100 * agree:.3f} % of cells "
+        f"equal, {unexplained} differing cells away from the agents a shard started late "
+        f"(west {sorted(late['west'])}, east {sorted(late['east'])})"
     )
-    if bad or steps < 20 or agree < MIN_AGREEMENT or equal < MIN_EXACT_STEPS * steps:
+    if unexplained:
+        bad.append(f"{unexplained} cells differ from the single server's away from any late-started agent")
+    if bad or steps < 20 or agree < MIN_AGREEMENT or not equal:
         raise Fail(f"{detail}; {'; '.join(bad[:5]) or 'too few steps or too little agreement'}")
     return detail
