@@ -8,7 +8,8 @@ one tile each. From the grids the host receives behind B and the CPMs in the rec
 through a zone near its tile, and the CPMs the single server fused that a shard left out all
 came from zones away from it; each marker is fused by its tile's shard and the single server,
 never by the other shard; the two tiles stitched together are set beside the single server's
-grid, step for step, cell for cell.
+grid, step for step, and every cell where they differ must lie within reach of an agent whose
+particle filter the shard started later than the single server (``_compare``).
 """
 
 from __future__ import annotations
