@@ -25,8 +25,9 @@ VALUE_SET = "TrafficParticipantType (unknown|passengerCar..tram|agricultural)"
 
 
 def second_decoder(tmp_path) -> EtsiCodec:
-    """asn1tools compiled again, from a text-patched copy of the modules, with named enums:
-    shares no compiled state and none of ``cp_schemas.etsi.asn1``'s patching with the encoder."""
+    """asn1tools compiled again, from a text-patched copy of the modules, with named enums, and
+    read by asn1tools itself (``fast=False``): shares no compiled state, none of
+    ``cp_schemas.etsi.asn1``'s patching and none of the generated fast codec with the encoder."""
     files = []
     for p in sorted(asn1_dir().glob("*.asn")):
         text = p.read_text(encoding="latin-1")
@@ -38,7 +39,7 @@ def second_decoder(tmp_path) -> EtsiCodec:
     compiled = asn1tools.compile_files(files, "uper", encoding="latin-1", numeric_enums=False)
     value_sets = (asn1.ValueSet("ObjectClass.vehicleSubClass", frozenset({0, *range(5, 12), 14}), (0, 14)),)
     spec = asn1.Spec(compiled, tmp_path, value_sets)
-    return EtsiCodec(spec, CTX)
+    return EtsiCodec(spec, CTX, fast=False)
 
 
 def _with(mgmt: dict, altitude: dict) -> dict:
@@ -96,3 +97,7 @@ def test_uper_cpms_fuse_to_the_json_grid_within_the_resolution_bound(run_cpms, t
         assert diff.mean() < 0.005, f"t={t_ns}: {diff.mean():.2%} of cells differ"
         steps += 1
     assert steps == len(by_time)
+    # the encoder wrote and read every CPM with the generated codec; the decoder used asn1tools only
+    assert encoder.stats.fast_encoded == encoder.stats.fast_decoded == len(run_cpms)
+    assert not encoder.stats.asn1tools_encoded and not encoder.stats.asn1tools_decoded
+    assert decoder.stats.fast_decoded == 0 and sum(decoder.stats.asn1tools_decoded.values()) == len(run_cpms)

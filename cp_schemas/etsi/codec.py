@@ -8,17 +8,25 @@
 
 Containers are open types (``WrappedCpmContainer``): each is encoded to UPER on its own and
 the octets go into the wrapper (asn1tools' representation of an open type), and back.
+
+The bits are written and read by ``cp_schemas.etsi.fastuper`` (straight-line code generated
+from the same compiled ASN.1, byte-identical to asn1tools); a message with a shape outside
+that fast path (extension additions, ...) goes through asn1tools and is counted in
+``EtsiCodec.stats`` by reason. ``fast=False`` uses asn1tools for everything.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 from .. import models
 from ..errors import RejectedInput
 from . import convert as cv
 from .asn1 import Spec
+from .fastuper import FastUper, Slow
 
 MAX_SDU = 1398
 """GeoNetworking's maximum SDU (Vanetza ``itsGnMaxSduSize``): a CPM larger cannot be sent."""
@@ -33,6 +41,35 @@ _TYPES = {
     cv.CONTAINER_REGIONS: "PerceptionRegionContainer",
     cv.CONTAINER_OBJECTS: "PerceivedObjectContainer",
 }
+
+
+_FAST_TYPES = ("CollectivePerceptionMessage", *_TYPES.values(), "PerceivedObject")
+
+
+@lru_cache(maxsize=4)
+def fast_uper(spec: Spec) -> FastUper:
+    """The generated codec for a compiled specification (once per specification)."""
+    return FastUper(spec.compiled, _FAST_TYPES)
+
+
+@dataclass
+class CodecStats:
+    """How many CPMs the fast codec handled, and which went through asn1tools, by reason."""
+
+    fast_encoded: int = 0
+    fast_decoded: int = 0
+    asn1tools_encoded: Counter = field(default_factory=Counter)
+    asn1tools_decoded: Counter = field(default_factory=Counter)
+
+    def line(self) -> str:
+        return (
+            f"fast_encoded={self.fast_encoded} fast_decoded={self.fast_decoded} "
+            f"asn1tools_encoded={dict(self.asn1tools_encoded)} asn1tools_decoded={dict(self.asn1tools_decoded)}"
+        )
+
+
+def _reason(e: Exception) -> str:
+    return e.reason if isinstance(e, Slow) else f"fast decoder: {type(e).__name__}"
 
 
 class EtsiRejected(RejectedInput, ValueError):
@@ -64,10 +101,30 @@ class EtsiCodec:
     ctx: cv.GeoContext
     max_bytes: int = MAX_SDU
     motion: cv.EgoMotion = field(default_factory=cv.EgoMotion)
+    fast: bool = True
+    stats: CodecStats = field(default_factory=CodecStats)
 
     def __post_init__(self) -> None:
         self._c = self.spec.compiled
+        self._fast = fast_uper(self.spec) if self.fast else None
         self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
+
+    # -- bits: the fast codec, asn1tools where it declines (the reason is returned) ------------
+    def _enc(self, name: str, value: Any) -> tuple[bytes, str | None]:
+        if self._fast is None:
+            return self._c.encode(name, value, check_types=False), "fast codec off"
+        try:
+            return self._fast.encode(name, value), None
+        except Exception as e:  # Slow, or a value asn1tools is to judge (its result or error is the answer)
+            return self._c.encode(name, value, check_types=False), _reason(e)
+
+    def _dec(self, name: str, data: bytes) -> tuple[Any, str | None]:
+        if self._fast is None:
+            return self._c.decode(name, data, check_constraints=True), "fast codec off"
+        try:
+            return self._fast.decode(name, data), None
+        except Exception as e:  # Slow, or bits the fast decoder finds invalid: asn1tools decides
+            return self._c.decode(name, data, check_constraints=True), _reason(e)
 
     # -- encode ------------------------------------------------------------------------
     def _message(
@@ -78,11 +135,12 @@ class EtsiCodec:
             mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
         # values are typed and in range by construction (units.q_*): asn1tools checks are skipped here;
         # every decoder checks constraints (the tests decode all we send with checks on)
-        wrapped = [
-            {"containerId": cid, "containerData": self._c.encode(_TYPES[cid], value, check_types=False)}
-            for cid, value in containers
-        ]
-        data: bytes = self._c.encode(
+        wrapped, slow = [], None
+        for cid, value in containers:
+            inner, why = self._enc(_TYPES[cid], value)
+            wrapped.append({"containerId": cid, "containerData": inner})
+            slow = slow or why
+        data, why = self._enc(
             "CollectivePerceptionMessage",
             {
                 "header": {
@@ -92,9 +150,13 @@ class EtsiCodec:
                 },
                 "payload": {"managementContainer": mgmt, "cpmContainers": wrapped},
             },
-            check_types=False,
         )
-        return data
+        slow = slow or why
+        if slow is None:
+            self.stats.fast_encoded += 1
+        else:
+            self.stats.asn1tools_encoded[slow] += 1
+        return bytes(data)
 
     def _station_container(self, cpm: models.CPM, ref: cv.Reference) -> tuple[int, Any]:
         if cpm.header.station_type == models.StationType.ROAD_SIDE_UNIT:
@@ -130,7 +192,7 @@ class EtsiCodec:
         whole = self._message(cpm, ref, [station, *sensors, all_objects], None)
         if len(whole) <= self.max_bytes:
             return [whole], []
-        sizes = [len(self._c.encode("PerceivedObject", o)) for o in objs]
+        sizes = [len(self._enc("PerceivedObject", o)[0]) for o in objs]
         groups: list[list[cv.Value]] = []
         i = 0
         while i < len(objs) and len(groups) < max_segments:
@@ -170,7 +232,7 @@ class EtsiCodec:
                     f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})",
                 )
         try:
-            msg = self._c.decode("CollectivePerceptionMessage", data, check_constraints=True)
+            msg, slow = self._dec("CollectivePerceptionMessage", data)
             h = msg["header"]
             containers: dict[int, Any] = {}
             for w in msg["payload"]["cpmContainers"]:
@@ -178,11 +240,16 @@ class EtsiCodec:
                 if cid in containers:
                     raise EtsiRejected("duplicate_container", f"container {cid} twice")
                 if cid in _TYPES:
-                    containers[cid] = self._c.decode(_TYPES[cid], w["containerData"], check_constraints=True)
+                    containers[cid], why = self._dec(_TYPES[cid], w["containerData"])
+                    slow = slow or why
         except EtsiRejected:
             raise
         except Exception as e:
             raise EtsiRejected("malformed_uper", f"{type(e).__name__}: {str(e)[:200]}") from None
+        if slow is None:
+            self.stats.fast_decoded += 1
+        else:
+            self.stats.asn1tools_decoded[slow] += 1
         seg = msg["payload"]["managementContainer"].get("segmentationInfo")
         return DecodedCpm(
             h["stationId"],
