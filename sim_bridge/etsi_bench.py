@@ -2,16 +2,19 @@
 
     cp-bench etsi [--seconds 20] [--objects 30] [--asn1-dir DIR]
 
-Prints (1) UPER encode+decode rate per CPM with N objects on one core (and JSON's, measured in
-the same command, as the baseline ratio), (2) bytes per CPM, JSON vs UPER, over the shipped
-scenario's CPMs, (3) the share of those CPMs within the 1398-byte GeoNetworking SDU, as one
-message and with ETSI segmentation.
+Prints (1) UPER encode+decode rate per CPM with N objects on one core, for the generated fast
+codec and for asn1tools in the same command (their ratio), each for the bits alone (ETSI values
+<-> bytes) and with the conversion both ways (project CPM -> bytes -> project CPM), beside the
+JSON path's rate; rates are per second of process CPU time, wall-clock rates in brackets;
+(2) bytes per CPM, JSON vs UPER, over the shipped scenario's CPMs, (3) the share of those CPMs
+within the 1398-byte GeoNetworking SDU, as one message and with ETSI segmentation.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
@@ -78,12 +81,46 @@ def synthetic_cpm(n_objects: int, seed: int = 0) -> models.CPM:
     )
 
 
-def _rate(fn, min_s: float = 1.0) -> float:
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < min_s:
+def _rate(fn, min_s: float) -> tuple[float, float]:
+    """Calls per second of process CPU time, and per second of wall time."""
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
+    while time.process_time() - c0 < min_s:
         fn()
         n += 1
-    return n / (time.perf_counter() - t0)
+    return n / (time.process_time() - c0), n / (time.perf_counter() - t0)
+
+
+def _rates(etsi, cpm: models.CPM, min_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(bits only: ETSI values -> bytes -> ETSI values, with conversion: CPM -> bytes -> CPM)."""
+    d = etsi.decode(etsi.encode(cpm))
+    items = sorted(d.containers.items())
+    bits = _rate(lambda: etsi.decode(etsi.pack(d.station_id, d.management, items)), min_s)
+    full = _rate(lambda: etsi.to_cpm(etsi.decode(etsi.encode(cpm)), seq=0), min_s)
+    return bits, full
+
+
+def _fmt(r: tuple[float, float]) -> str:
+    return f"{r[0]:7.0f}/s ({r[1]:6.0f}/s wall)"
+
+
+def print_rates(spec, ctx, n_objects: int, min_s: float) -> None:
+    from cp_schemas.etsi.codec import EtsiCodec
+
+    fast, slow = EtsiCodec(spec, ctx), EtsiCodec(spec, ctx, fast=False)
+    cpm = synthetic_cpm(n_objects)
+    uper, js = fast.encode(cpm), codec.encode(cpm)
+    assert uper == slow.encode(cpm), "fast codec and asn1tools disagree"  # never print a rate for wrong bytes
+    f_bits, f_full = _rates(fast, cpm, min_s)
+    a_bits, a_full = _rates(slow, cpm, min_s)
+    r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)), min_s)
+    print(f"codec, one core, CPM with {n_objects} objects ({len(uper)} B UPER, {len(js)} B JSON), per CPU second:")
+    print("                     encode+decode (bits only)     + conversion both ways (CPM -> bytes -> CPM)")
+    print(f"  UPER fast codec    {_fmt(f_bits)}        {_fmt(f_full)}")
+    print(f"  UPER asn1tools     {_fmt(a_bits)}        {_fmt(a_full)}")
+    print(f"  fast / asn1tools   {f_bits[0] / a_bits[0]:7.2f}x                      {f_full[0] / a_full[0]:7.2f}x")
+    print(f"  JSON (pydantic)                                    {_fmt(r_json)}")
+    print(f"  UPER fast / JSON   {f_full[0] / r_json[0]:7.2f} (with conversion)")
+    print(f"  fast codec: {fast.stats.line()}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,34 +132,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="cp-bench etsi", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of the shipped scenario")
     p.add_argument("--objects", type=int, default=30, help="objects per CPM for the rate figure")
+    p.add_argument("--rate-seconds", type=float, default=2.0, help="CPU seconds per rate figure")
     p.add_argument("--asn1-dir", default=None, help=f"ETSI ASN.1 directory (default ${asn1.ENV})")
     p.add_argument("--seed", type=int, default=7)
     args = p.parse_args(argv)
     spec = asn1.load(args.asn1_dir)  # Asn1Missing: one line and exit 4 from cp-bench
-    c = EtsiCodec(spec, GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9))
-    cpm = synthetic_cpm(args.objects)
-    uper, js = c.encode(cpm), codec.encode(cpm)
-    r_uper = _rate(lambda: c.to_cpm(c.decode(c.encode(cpm)), seq=0))
-    r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)))
-    d = c.decode(uper)
-    r_conv = _rate(lambda: c.to_cpm(d, seq=0))
-    objs = c.spec.compiled.decode(
-        "PerceivedObjectContainer", c.spec.compiled.encode("PerceivedObjectContainer", d.containers[5])
-    )
-    r_asn1 = _rate(
-        lambda: c.spec.compiled.decode(
-            "PerceivedObjectContainer", c.spec.compiled.encode("PerceivedObjectContainer", objs)
-        )
-    )
-    print(f"codec, one core, CPM with {args.objects} objects (encode + decode + conversion):")
-    print(
-        f"  UPER {r_uper:8.0f} CPM/s  ({len(uper)} B)   JSON {r_json:8.0f} CPM/s  ({len(js)} B)   "
-        f"UPER/JSON rate {r_uper / r_json:.2f}"
-    )
-    print(
-        f"  of which: asn1tools encode+decode of the object container alone {r_asn1:8.0f}/s; "
-        f"ETSI values -> project CPM alone {r_conv:8.0f}/s"
-    )
+    ctx = GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9)
+    print_rates(spec, ctx, args.objects, args.rate_seconds)
+    c = EtsiCodec(spec, ctx)
     cpms = simulated_cpms(args.seconds, seed=args.seed)
     sizes = np.array([(len(codec.encode(m)), len(c.encode(m)), len(m.objects)) for m in cpms])
     seg = [c.encode_segments(m) for m in cpms]
@@ -151,4 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             f"  {n:3d} objects: one message {len(c.encode(m)):5d} B -> {len(parts)} segment(s) "
             f"max {max(len(x) for x in parts)} B, {len(left)} deferred"
         )
+    print(f"fast codec over these CPMs: {c.stats.line()}")
+    load = os.getloadavg()
+    print(f"process CPU {time.process_time():.1f} s; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0

@@ -129,6 +129,10 @@ def test_uper_from_the_obu_reaches_the_fused_grid(router: str, procs, tmp_path: 
     time.sleep(1.5)
     out = procs.output(bridge)
     assert "rejected [malformed_uper]" in out and re.search(r"rejected=\{'malformed_uper': \d+", out)
+    # every good datagram read by the generated codec; hostile ones rejected, not counted as decoded
+    assert re.search(
+        r"UPER codec: fast_encoded=0 fast_decoded=[1-9]\d* asn1tools_encoded=\{\} asn1tools_decoded=\{\}", out
+    )
 
 
 def _independent_decoder(tmp_path: Path):

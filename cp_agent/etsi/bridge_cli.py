@@ -64,6 +64,13 @@ def build_parser():
         action="store_true",
         help="--obu-send: every object in every CPM (no inclusion rules; segmentation still applies)",
     )
+    p.add_argument(
+        "--uper-codec",
+        choices=("fast", "asn1tools"),
+        default="fast",
+        help="fast: code generated from the ASN.1 (byte-identical; shapes outside it go through asn1tools, "
+        "counted on the status line); asn1tools: asn1tools for every CPM",
+    )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
     return p
@@ -100,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"no map origin: nothing on cp/{args.scenario}/map after {args.map_timeout:g} s "
                     "(start cp-sim, or pass --origin LAT,LON[,ALT])"
                 )
-        etsi = EtsiCodec(spec, GeoContext.from_frame(frame), max_bytes=args.max_bytes)
+        etsi = EtsiCodec(spec, GeoContext.from_frame(frame), max_bytes=args.max_bytes, fast=args.uper_codec == "fast")
         bus.declare_alive(args.scenario, "etsi-bridge", "0")
         parts: list[tuple[str, UplinkFromObu | DownlinkToObu]] = []
         up: UplinkFromObu | None = None
@@ -146,10 +153,12 @@ def main(argv: list[str] | None = None) -> int:
                     last = now
                     for name, part in parts:
                         log.info("%s: %s", name, part.counts.line())
+                    log.info("UPER codec: %s", etsi.stats.line())
         finally:
             for name, part in parts:
                 part.close()
                 log.info("stopped, %s: %s", name, part.counts.line())
+            log.info("stopped, UPER codec: %s", etsi.stats.line())
     return 0
 
 

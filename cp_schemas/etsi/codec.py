@@ -133,6 +133,10 @@ class EtsiCodec:
         mgmt = cv.management(cpm, self.ctx, ref)
         if segment is not None:
             mgmt["segmentationInfo"] = {"thisMsgNo": segment[0], "totalMsgNo": segment[1]}
+        return self.pack(cpm.header.station_id, mgmt, containers)
+
+    def pack(self, station_id: int, management: cv.Value, containers: list[tuple[int, Any]]) -> bytes:
+        """The UPER CPM for ETSI values (the inverse of ``decode``): header, management, containers."""
         # values are typed and in range by construction (units.q_*): asn1tools checks are skipped here;
         # every decoder checks constraints (the tests decode all we send with checks on)
         wrapped, slow = [], None
@@ -140,16 +144,10 @@ class EtsiCodec:
             inner, why = self._enc(_TYPES[cid], value)
             wrapped.append({"containerId": cid, "containerData": inner})
             slow = slow or why
+        header = {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM, "stationId": station_id}
         data, why = self._enc(
             "CollectivePerceptionMessage",
-            {
-                "header": {
-                    "protocolVersion": PROTOCOL_VERSION,
-                    "messageId": MESSAGE_ID_CPM,
-                    "stationId": cpm.header.station_id,
-                },
-                "payload": {"managementContainer": mgmt, "cpmContainers": wrapped},
-            },
+            {"header": header, "payload": {"managementContainer": management, "cpmContainers": wrapped}},
         )
         slow = slow or why
         if slow is None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import TypeAdapter
 
 from .. import models
 from ..geodesy import Origin
@@ -187,42 +188,72 @@ def sensor_container(sensors: list[models.SensorInfo]) -> list[Value]:
     return out
 
 
+_FORMS = {c: classes.to_etsi(c) for c in models.ObjectClass}
+
+
+def _codes(std: np.ndarray, c: Confidence) -> np.ndarray:
+    """``Confidence.code`` for an array of stds (the same arithmetic, element by element)."""
+    v = np.ceil(u.Z95 * std / c.unit - 1e-9)
+    v = np.where(v <= c.hi_valid, np.maximum(1.0, v), c.out_of_range)
+    return np.where(std <= 0.0, c.unavailable, v).astype(int)
+
+
+def _dimension_codes(m: np.ndarray) -> np.ndarray:
+    """``units.q_dimension`` for an array (round half to even, as Python's ``round``)."""
+    v = np.rint(m * 10.0)
+    return np.where(v >= 255, 255, np.maximum(1.0, v)).astype(int)
+
+
 def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[Value]:
-    """ETSI ``PerceivedObject`` values for map-frame objects (geometry for all at once)."""
+    """ETSI ``PerceivedObject`` values for map-frame objects (every number for all at once)."""
     if not objects:
         return []
-    a = np.array([(o.x - ref.x, o.y - ref.y, o.vx, o.vy, o.yaw) for o in objects], dtype=float)
-    e, n = ctx.origin.vectors_from_map(ref.lat, ref.lon, a[:, 0], a[:, 1])
-    ve, vn = ctx.origin.vectors_from_map(ref.lat, ref.lon, a[:, 2], a[:, 3])
-    ce, cn = ctx.origin.vectors_from_map(ref.lat, ref.lon, np.cos(a[:, 4]), np.sin(a[:, 4]))
-    pos = np.clip(np.rint(np.stack([e, n]) * 100.0), -131072, 131071).astype(int)
-    vel = np.clip(np.rint(np.stack([ve, vn]) * 100.0), -16383, 16382).astype(int)
-    yaw = (np.rint(np.degrees(np.arctan2(cn, ce)) * 10.0).astype(int)) % 3600
-    out = []
-    for k, o in enumerate(objects):
-        out.append(
-            {
-                "objectId": o.object_id,
-                "measurementDeltaTime": o.measurement_age_ms,
-                "position": {
-                    "xCoordinate": {"value": int(pos[0, k]), "confidence": _POS.code(o.x_std)},
-                    "yCoordinate": {"value": int(pos[1, k]), "confidence": _POS.code(o.y_std)},
-                },
-                "velocity": (
-                    "cartesianVelocity",
-                    {
-                        "xVelocity": {"value": int(vel[0, k]), "confidence": 127},
-                        "yVelocity": {"value": int(vel[1, k]), "confidence": 127},
-                    },
-                ),
-                "angles": {"zAngle": {"value": int(yaw[k]), "confidence": 127}},
-                "objectDimensionY": {"value": u.q_dimension(o.width), "confidence": 32},
-                "objectDimensionX": {"value": u.q_dimension(o.length), "confidence": 32},
-                "objectPerceptionQuality": int(round(o.existence_confidence * 15)),
-                "classification": [{"objectClass": classes.to_etsi(o.classification), "confidence": 101}],
-            }
-        )
-    return out
+    k = len(objects)
+    a = np.array(
+        [(o.x - ref.x, o.y - ref.y, o.vx, o.vy, o.yaw, o.x_std, o.y_std, o.length, o.width) for o in objects],
+        dtype=float,
+    )
+    east, north = ctx.origin.vectors_from_map(
+        ref.lat,
+        ref.lon,
+        np.concatenate([a[:, 0], a[:, 2], np.cos(a[:, 4])]),
+        np.concatenate([a[:, 1], a[:, 3], np.sin(a[:, 4])]),
+    )
+    pos = np.clip(np.rint(np.stack([east[:k], north[:k]]) * 100.0), -131072, 131071).astype(int)
+    vel = np.clip(np.rint(np.stack([east[k : 2 * k], north[k : 2 * k]]) * 100.0), -16383, 16382).astype(int)
+    yaw = (np.rint(np.degrees(np.arctan2(north[2 * k :], east[2 * k :])) * 10.0).astype(int)) % 3600
+    quality = np.rint(np.array([o.existence_confidence for o in objects]) * 15).astype(int)
+    rows = zip(
+        objects,
+        pos[0].tolist(),
+        _codes(a[:, 5], _POS).tolist(),
+        pos[1].tolist(),
+        _codes(a[:, 6], _POS).tolist(),
+        vel[0].tolist(),
+        vel[1].tolist(),
+        yaw.tolist(),
+        _dimension_codes(a[:, 8]).tolist(),
+        _dimension_codes(a[:, 7]).tolist(),
+        quality.tolist(),
+        strict=True,
+    )
+    return [
+        {
+            "objectId": o.object_id,
+            "measurementDeltaTime": o.measurement_age_ms,
+            "position": {"xCoordinate": {"value": x, "confidence": xc}, "yCoordinate": {"value": y, "confidence": yc}},
+            "velocity": (
+                "cartesianVelocity",
+                {"xVelocity": {"value": ve, "confidence": 127}, "yVelocity": {"value": vn, "confidence": 127}},
+            ),
+            "angles": {"zAngle": {"value": z, "confidence": 127}},
+            "objectDimensionY": {"value": w, "confidence": 32},
+            "objectDimensionX": {"value": ln, "confidence": 32},
+            "objectPerceptionQuality": q,
+            "classification": [{"objectClass": _FORMS[o.classification], "confidence": 101}],
+        }
+        for o, x, xc, y, yc, ve, vn, z, w, ln, q in rows
+    ]
 
 
 def object_container(objects: list[Value], total: int) -> Value:
@@ -314,7 +345,8 @@ def sensors_back(items: list[Value]) -> list[models.SensorInfo]:
 
 def _class_back(p: Value, vehicle_set: frozenset[int] | None) -> models.ObjectClass:
     """The most confident classification entry the table knows (101 = unavailable ranks last)."""
-    for entry in sorted(p.get("classification", []), key=lambda c: -(c["confidence"] % 101)):
+    entries = p.get("classification", [])
+    for entry in entries if len(entries) < 2 else sorted(entries, key=lambda c: -(c["confidence"] % 101)):
         got = classes.from_etsi(entry["objectClass"], vehicle_set)
         if got is not None:
             return got
@@ -337,60 +369,102 @@ def _velocity_local(p: Value) -> tuple[float, float]:
     return 0.0, 0.0
 
 
+_NO_DIMENSION = {"value": 256}
+_NO_ANGLE = {"zAngle": {"value": 3601}}
+_OBJECTS = TypeAdapter(list[models.PerceivedObject])
+
+
+def _stds(codes: np.ndarray, c: Confidence) -> np.ndarray:
+    """``Confidence.std`` for an array of codes (the same arithmetic, element by element)."""
+    return np.where(
+        codes == c.unavailable,
+        0.0,
+        np.where(codes == c.out_of_range, c.out_of_range * c.unit / u.Z95, codes * c.unit / u.Z95),
+    )
+
+
 def objects_back(
     raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
 ) -> tuple[list[models.PerceivedObject], dict[str, int]]:
     """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
     dropped: dict[str, int] = {}
-    keep = []
+    keep, rows = [], []
     for p in raw:
         pos = p["position"]
-        if {pos["xCoordinate"]["value"], pos["yCoordinate"]["value"]} & {-131072, 131071}:
+        xc, yc = pos["xCoordinate"], pos["yCoordinate"]
+        if xc["value"] in (-131072, 131071) or yc["value"] in (-131072, 131071):
             dropped["position_out_of_range"] = dropped.get("position_out_of_range", 0) + 1
             continue
         keep.append(p)
+        rows.append(
+            (
+                xc["value"] / 100.0,
+                yc["value"] / 100.0,
+                *_velocity_local(p),
+                p.get("angles", _NO_ANGLE)["zAngle"]["value"],
+                xc["confidence"],
+                yc["confidence"],
+                p.get("objectDimensionX", _NO_DIMENSION)["value"],
+                p.get("objectDimensionY", _NO_DIMENSION)["value"],
+                p.get("objectPerceptionQuality", 15) / 15.0,
+            )
+        )
     if not keep:
         return [], dropped
-    a = np.array(
-        [
-            (
-                p["position"]["xCoordinate"]["value"] / 100.0,
-                p["position"]["yCoordinate"]["value"] / 100.0,
-                *_velocity_local(p),
-                p.get("angles", {}).get("zAngle", {"value": 3601})["value"],
-            )
-            for p in keep
-        ]
-    )
-    x, y = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 0], a[:, 1])
-    vx, vy = ctx.origin.vectors_to_map(ref.lat, ref.lon, a[:, 2], a[:, 3])
+    k, a = len(rows), np.array(rows, dtype=float)
     known = a[:, 4] < 3600
     zl = np.radians(np.where(known, a[:, 4], 0.0) / 10.0)
-    cx, cy = ctx.origin.vectors_to_map(ref.lat, ref.lon, np.cos(zl), np.sin(zl))
-    yaw = np.where(known, np.arctan2(cy, cx), 0.0)
+    mx, my = ctx.origin.vectors_to_map(
+        ref.lat, ref.lon, np.concatenate([a[:, 0], a[:, 2], np.cos(zl)]), np.concatenate([a[:, 1], a[:, 3], np.sin(zl)])
+    )
     default = models.PerceivedObject.model_fields
-    out = []
-    for k, p in enumerate(keep):
-        pos = p["position"]
+    cols = zip(
+        keep,
+        (ref.x + mx[:k]).tolist(),
+        (ref.y + my[:k]).tolist(),
+        mx[k : 2 * k].tolist(),
+        my[k : 2 * k].tolist(),
+        np.where(known, np.arctan2(my[2 * k :], mx[2 * k :]), 0.0).tolist(),
+        np.where(a[:, 7] == 256, default["length"].default, a[:, 7] / 10.0).tolist(),
+        np.where(a[:, 8] == 256, default["width"].default, a[:, 8] / 10.0).tolist(),
+        _stds(a[:, 5], _POS).tolist(),
+        _stds(a[:, 6], _POS).tolist(),
+        a[:, 9].tolist(),
+        strict=True,
+    )
+    items = []
+    for p, x, y, vx, vy, yaw, length, width, sx, sy, q in cols:
         try:
-            out.append(
-                models.PerceivedObject(
-                    object_id=p.get("objectId", 0),
-                    x=ref.x + float(x[k]),
-                    y=ref.y + float(y[k]),
-                    vx=float(vx[k]),
-                    vy=float(vy[k]),
-                    yaw=float(yaw[k]),
-                    length=u.v_dimension(p.get("objectDimensionX", {"value": 256})["value"], default["length"].default),
-                    width=u.v_dimension(p.get("objectDimensionY", {"value": 256})["value"], default["width"].default),
-                    x_std=_POS.std(pos["xCoordinate"]["confidence"]),
-                    y_std=_POS.std(pos["yCoordinate"]["confidence"]),
-                    existence_confidence=p.get("objectPerceptionQuality", 15) / 15.0,
-                    classification=_class_back(p, vehicle_set),
-                    measurement_age_ms=p["measurementDeltaTime"],
-                )
-            )
+            cls = _class_back(p, vehicle_set)
         except ValueError as e:
             reason = "value_set" if "value set" in str(e) else "out_of_contract"
             dropped[reason] = dropped.get(reason, 0) + 1
+            continue
+        items.append(
+            dict(
+                object_id=p.get("objectId", 0),
+                x=x,
+                y=y,
+                vx=vx,
+                vy=vy,
+                yaw=yaw,
+                length=length,
+                width=width,
+                x_std=sx,
+                y_std=sy,
+                existence_confidence=q,
+                classification=cls,
+                measurement_age_ms=p["measurementDeltaTime"],
+            )
+        )
+    try:
+        return _OBJECTS.validate_python(items), dropped  # all at once; one by one only if some are bad
+    except ValueError:
+        pass
+    out = []
+    for item in items:
+        try:
+            out.append(models.PerceivedObject(**item))
+        except ValueError:
+            dropped["out_of_contract"] = dropped.get("out_of_contract", 0) + 1
     return out, dropped

@@ -531,7 +531,7 @@ class FastUper:
             self.names[name] = f"t{i}"
         self.source = "\n".join(parts)
         scope: dict[str, Any] = {"Slow": Slow, "Bad": Bad, **consts}
-        exec(compile(self.source, "<cp_schemas.etsi.fastuper generated>", "exec"), scope)  # noqa: S102
+        exec(compile(self.source, "<cp_schemas.etsi.fastuper generated>", "exec"), scope)
         self._enc = {n: scope[f"encode_{f}"] for n, f in self.names.items()}
         self._dec = {n: scope[f"decode_{f}"] for n, f in self.names.items()}
 
