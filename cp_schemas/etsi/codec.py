@@ -58,8 +58,8 @@ class CodecStats:
 
     fast_encoded: int = 0
     fast_decoded: int = 0
-    asn1tools_encoded: Counter = field(default_factory=Counter)
-    asn1tools_decoded: Counter = field(default_factory=Counter)
+    asn1tools_encoded: Counter[str] = field(default_factory=Counter)
+    asn1tools_decoded: Counter[str] = field(default_factory=Counter)
 
     def line(self) -> str:
         return (

@@ -383,12 +383,11 @@ def _stds(codes: np.ndarray, c: Confidence) -> np.ndarray:
     )
 
 
-def objects_back(
-    raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
-) -> tuple[list[models.PerceivedObject], dict[str, int]]:
-    """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
+def _gather(raw: list[Value]) -> tuple[list[Value], list[tuple[float, ...]], dict[str, int]]:
+    """The objects that have a position, the numbers ``objects_back`` converts, and the dropped."""
     dropped: dict[str, int] = {}
-    keep, rows = [], []
+    keep: list[Value] = []
+    rows: list[tuple[float, ...]] = []
     for p in raw:
         pos = p["position"]
         xc, yc = pos["xCoordinate"], pos["yCoordinate"]
@@ -409,6 +408,14 @@ def objects_back(
                 p.get("objectPerceptionQuality", 15) / 15.0,
             )
         )
+    return keep, rows, dropped
+
+
+def objects_back(
+    raw: list[Value], ctx: GeoContext, ref: Reference, vehicle_set: frozenset[int] | None
+) -> tuple[list[models.PerceivedObject], dict[str, int]]:
+    """Project objects for ETSI ``PerceivedObject`` values, and the ones dropped by reason."""
+    keep, rows, dropped = _gather(raw)
     if not keep:
         return [], dropped
     k, a = len(rows), np.array(rows, dtype=float)
