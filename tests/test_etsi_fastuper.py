@@ -173,3 +173,22 @@ def test_generated_codec_comes_from_the_compiled_tree_not_constants(tmp_path) ->
         v = {"a": 5, "b": True}
         assert fast.encode("S", v) == compiled.encode("S", v)
         assert fast.decode("S", compiled.encode("S", v)) == v
+
+
+def test_a_type_the_generator_cannot_take_goes_whole_to_asn1tools(tmp_path) -> None:
+    compiled = asn1tools.compile_string(
+        "T DEFINITIONS AUTOMATIC TAGS ::= BEGIN S ::= SEQUENCE { a INTEGER (0..7) } U ::= SEQUENCE { b BOOLEAN } END",
+        "uper",
+    )
+
+    class Sequence:  # looks like a SEQUENCE to the generator, has none of its attributes
+        name = "U"
+
+    compiled.types["U"]._type = Sequence()
+    fast = FastUper(compiled, ["S", "U"])
+    assert fast.encode("S", {"a": 5}) == compiled.encode("S", {"a": 5})  # the other type is unaffected
+    assert set(fast.unavailable) == {"U"} and "AttributeError" in fast.unavailable["U"]
+    with pytest.raises(Slow, match="no fast code for U"):
+        fast.encode("U", {"b": True})
+    with pytest.raises(Slow, match="no fast code for U"):
+        fast.decode("U", b"\x80")

@@ -74,21 +74,35 @@ class FastUper:
     """
 
     def __init__(self, compiled: Any, type_names: list[str] | tuple[str, ...]) -> None:
-        consts: dict[str, Any] = {}
-        parts = []
-        self.names = {}
+        self._enc: dict[str, Any] = {}
+        self._dec: dict[str, Any] = {}
+        self.unavailable: dict[str, str] = {}  # type name -> why no code could be generated
+        sources = []
         for i, name in enumerate(type_names):
-            parts.append(_source(f"t{i}", compiled.types[name]._type, consts))
-            self.names[name] = f"t{i}"
-        self.source = "\n".join(parts)
-        scope: dict[str, Any] = {"Slow": Slow, "Bad": Bad, **consts}
-        exec(compile(self.source, "<cp_schemas.etsi.fastuper generated>", "exec"), scope)
-        self._enc = {n: scope[f"encode_{f}"] for n, f in self.names.items()}
-        self._dec = {n: scope[f"decode_{f}"] for n, f in self.names.items()}
+            consts: dict[str, Any] = {}
+            try:  # one type per compile: a construct the generator or Python's compiler cannot take
+                text = _source(f"t{i}", compiled.types[name]._type, consts)  # costs that type alone
+                scope: dict[str, Any] = {"Slow": Slow, "Bad": Bad, **consts}
+                exec(compile(text, f"<cp_schemas.etsi.fastuper generated: {name}>", "exec"), scope)
+            except Exception as e:
+                self.unavailable[name] = f"no fast code for {name}: {type(e).__name__}: {str(e)[:80]}"
+                continue
+            sources.append(text)
+            self._enc[name], self._dec[name] = scope[f"encode_t{i}"], scope[f"decode_t{i}"]
+        self.source = "\n".join(sources)
+
+    def _missing(self, name: str) -> Slow:
+        return Slow(self.unavailable.get(name, f"no fast code for {name}"))
 
     def encode(self, name: str, value: Any) -> bytes:
-        out: bytes = self._enc[name](value)
+        fn = self._enc.get(name)
+        if fn is None:
+            raise self._missing(name)
+        out: bytes = fn(value)
         return out
 
     def decode(self, name: str, data: bytes) -> Any:
-        return self._dec[name](data)
+        fn = self._dec.get(name)
+        if fn is None:
+            raise self._missing(name)
+        return fn(data)
