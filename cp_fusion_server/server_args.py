@@ -209,6 +209,8 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
     except ValueError:
         raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
     tile = tiles.parse_tile(args.tile) if args.tile else None
+    if args.screening and args.trust_weighting:
+        raise ConfigurationError("--screening and --trust-weighting are two trust designs: choose one")
     flags = dict(
         scenario=args.scenario,
         region=args.region,

@@ -85,8 +85,14 @@ def test_a_detected_liars_evidence_is_removed_not_softened():
 
 
 def test_screening_and_trust_weighting_are_exclusive():
+    import subprocess
+
+    from conftest import console
+
     with pytest.raises(ValueError, match="choose one"):
         ServerConfig(grid_size=32, trust_weighting=True, screening=ScreeningConfig()).fusion_config()
+    out = subprocess.run([console("cp-fusion"), "--screening", "--trust-weighting"], capture_output=True, text=True)
+    assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and "choose one" in out.stderr, out.stderr
 
 
 # -- a short seeded SUMO run: the library's attacks, each mounted by one connected agent ---------
