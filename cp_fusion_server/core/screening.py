@@ -31,7 +31,7 @@ the final kept set; cost: window-sized array passes per agent and pass, no per-c
 
 Per station a suspicion s persists between steps (like the particle filters, reproducible
 from the log): s <- decay*s + [flagged]. An agent is excluded once s >= exclude_at (with the
-defaults: flagged in two consecutive steps, or in three of four) while s stays there, and an
+defaults: flagged in three consecutive steps, or in four of five) while s stays there, and an
 agent excluded in the last step witnesses against no one in this one. Its
 trust is 0 while excluded; otherwise 1 while s <= 1 (a single flagged step: honest agents
 have them, e.g. a detection it missed that two others made), falling toward 1/2 as s nears
