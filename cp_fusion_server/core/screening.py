@@ -23,10 +23,11 @@ Each agent i is *flagged*, against the agents currently kept, for:
 
 Liars contradict honest agents too (an erasing agent sees an honest car's footprint free), so
 the decision is greedy: the flagged kept agents with the highest score (contradicted cells x
-mean number of witnesses; ``stamp`` and ``self_contradiction`` first) are set aside and the
-others' flags recomputed without them, until no kept agent is flagged. Agents tied at the top
-score are set aside together: one witness against one claimant decides nothing (a ghost seen
-by exactly one other agent is not resolved either way). The final flags are those against
+witnesses, times 1 + the agent's earlier suspicion; ``stamp`` and ``self_contradiction`` first)
+are set aside and the others' flags recomputed without them, until no kept agent is flagged.
+A one-to-one dispute (every contradicted cell has a single witness) goes against the side with
+the strictly higher earlier suspicion; with none higher both sides are set aside, unresolved:
+one witness against one claimant decides nothing. The final flags are those against
 the final kept set; cost: window-sized array passes per agent and pass, no per-cell loop.
 
 Per station a suspicion s persists between steps (like the particle filters, reproducible
