@@ -112,7 +112,12 @@ class LabelCounts:
     def occ_flat(self) -> np.ndarray:
         """Flat window indices of the cells some agent labels occupied (computed once)."""
         if getattr(self, "_occ_flat", None) is None:
-            self._occ_flat = np.flatnonzero(self.n_occ)
+            if self.fast and self.n_occ.size:  # OpenCV's scan (row-major, as flatnonzero) is ~2x faster
+                pts = cv2.findNonZero(self.n_occ)
+                pts = np.zeros((0, 2), np.int32) if pts is None else pts.reshape(-1, 2)
+                self._occ_flat = pts[:, 1].astype(np.intp) * self.n_occ.shape[1] + pts[:, 0]
+            else:
+                self._occ_flat = np.flatnonzero(self.n_occ)
         return self._occ_flat
 
     def lookup(self, table: np.ndarray) -> np.ndarray:

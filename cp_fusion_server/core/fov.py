@@ -267,7 +267,7 @@ def _gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) ->
     c_rows, c_cols, c_box = box_cells(spec, boxes, b_marg)
     # cells come grouped by box and boxes by agent: per-box / per-agent ranges of the cell
     # arrays replace per-cell gathers (sequential repeats are much cheaper than gathers)
-    cpb = np.bincount(c_box, minlength=len(boxes)) if len(boxes) else np.zeros(0, np.int64)
+    cpb = np.diff(np.searchsorted(c_box, np.arange(len(boxes) + 1)))  # c_box is ascending
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
     ego_box = b_local < 0
@@ -389,8 +389,10 @@ def _object_coverage(sn: _Sensors, b: _Boxes, box_full: np.ndarray, k_agents: in
         dist = np.hypot(dc, dr).astype(np.float32)
         bins = (np.floor((np.arctan2(dr, dc) + math.pi) / (2 * math.pi) * sn.nb[q_s]).astype(np.int64)) % sn.nb[q_s]
         cov_q = dist <= sn.cap[sn.off[q_s] + bins].astype(np.float32)
-        part_cells = np.unique(q_cell[cov_q])
-        covered[part_cells] = True
+        part = np.zeros(len(b.c_rows), dtype=bool)  # a cell covered by any of its owner's sensors
+        part[q_cell[cov_q]] = True
+        covered |= part
+        part_cells = np.flatnonzero(part)
     occupied = covered | b.c_ego
     obj_cov_all = np.where(box_full, b.cpb, 0)
     if len(part_cells):

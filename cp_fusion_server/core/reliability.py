@@ -206,15 +206,20 @@ def _agent_entries(v: AgentView, cr: np.ndarray, cc: np.ndarray, a: int, b: int)
         return np.zeros(0, np.int64), np.zeros(0, np.uint8)
     w = v.labels.shape[1]
     lc = cc[a:b] - v.c0
-    ok = np.less(lc.view(np.uint64), w)  # 0 <= lc < w in one compare
-    lin = (cr[a:b] - v.r0) * w + lc
-    idx = np.flatnonzero(ok)
-    lv = v.labels.reshape(-1)[lin[idx]]
+    idx = np.flatnonzero(np.less(lc.view(np.uint64), w))  # 0 <= lc < w in one compare
+    lv = v.labels.reshape(-1)[(cr[a:b][idx] - v.r0) * w + lc[idx]]
     seen = lv.nonzero()[0]
     return idx[seen] + a, lv[seen]
 
 
 ConflictEntries = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _runs(views: list[AgentView], cr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each agent's window as a contiguous run ``[a, b)`` of the row-sorted conflict cells."""
+    heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
+    r0s = np.array([v.r0 for v in views], dtype=np.int64)
+    return np.searchsorted(cr, r0s), np.searchsorted(cr, r0s + heights)
 
 
 def conflict_entries(views: list[AgentView], counts: LabelCounts) -> ConflictEntries | None:
@@ -227,16 +232,64 @@ def conflict_entries(views: list[AgentView], counts: LabelCounts) -> ConflictEnt
     cr, cc = counts.conflict_cells()
     if len(cr) == 0:
         return None
-    # each agent's window is a contiguous run of the sorted conflict cells: searchsorted
-    heights = np.array([v.labels.shape[0] for v in views], dtype=np.int64)
-    r0s = np.array([v.r0 for v in views], dtype=np.int64)
-    run_a = np.searchsorted(cr, r0s)
-    run_b = np.searchsorted(cr, r0s + heights)
+    run_a, run_b = _runs(views, cr)
     entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])), range(k))
     cell = np.concatenate([e[0] for e in entries])
     agent = np.repeat(np.arange(k), [len(e[0]) for e in entries])
     is_o = np.concatenate([e[1] for e in entries]) == VISIBLE_OCCUPIED
     return cr, cc, cell, agent, is_o
+
+
+@dataclass
+class _Conflicts:
+    """The conflict cells (row-major sorted, with their label counts) and what each entry's
+    vote class is: ``klass[cell + n_c * is_occupied]`` (see ``assess``)."""
+
+    cr: np.ndarray
+    cc: np.ndarray
+    lin: np.ndarray  # cr * width + cc, sorted
+    n_o: np.ndarray
+    n_f: np.ndarray
+    klass: np.ndarray  # (2 n_c,) uint8
+
+
+def _conflicts(spec: GridSpec, counts: LabelCounts) -> _Conflicts:
+    cr, cc = counts.conflict_cells()
+    w = counts.n_occ.shape[1]
+    at = (cr - counts.r0) * w + (cc - counts.c0)
+    n_o = counts.n_occ.reshape(-1)[at].astype(np.int64)
+    n_f = counts.n_free.reshape(-1)[at].astype(np.int64)
+    # an entry's class = (others disagreeing: 0 / 1 / more) x (vote: lost / tied / won); a free
+    # label has n_o disagreeing and n_f agreeing (itself included), an occupied one the reverse
+    dis = np.concatenate([n_o, n_f])
+    agree = np.concatenate([n_f, n_o])
+    klass = (np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1).astype(np.uint8)
+    return _Conflicts(cr, cc, cr * spec.width + cc, n_o, n_f, klass)
+
+
+@dataclass
+class _AgentVotes:
+    occ: np.ndarray  # conflict-cell indices the agent labels occupied
+    free: np.ndarray  # ... labels free
+    classes: np.ndarray  # (9,) entries per vote class
+    ego: np.ndarray  # conflict-cell indices of its own footprint (labelled occupied), each once
+
+
+def _agent_votes(v: AgentView, cf: _Conflicts, a: int, b: int, width: int) -> _AgentVotes:
+    """One agent's entries on the conflict cells, its vote classes and its contested ego cells."""
+    idx, lv = _agent_entries(v, cf.cr, cf.cc, a, b)
+    is_o = lv == VISIBLE_OCCUPIED
+    n_c = len(cf.cr)
+    classes = np.bincount(cf.klass[idx + n_c * is_o], minlength=9)
+    ego = np.zeros(0, np.int64)
+    if len(v.ego_rows):
+        ego_lin = v.ego_rows.astype(np.int64) * width + v.ego_cols
+        pos = np.minimum(np.searchsorted(cf.lin, ego_lin), n_c - 1)
+        hit = cf.lin[pos] == ego_lin
+        mine = pos[hit][v.labels_at(v.ego_rows[hit], v.ego_cols[hit]) == VISIBLE_OCCUPIED]
+        mine.sort()
+        ego = mine[np.concatenate([[True], mine[1:] != mine[:-1]])] if len(mine) else mine  # overlapping boxes: once
+    return _AgentVotes(idx[is_o], idx[~is_o], classes, ego)
 
 
 def assess(
@@ -246,24 +299,30 @@ def assess(
     counts: LabelCounts,
     cov_threshold: float,
 ) -> list[ReliabilityReport]:
-    """Run checks (a)–(d) for all agents; returns one report per view, in the views' order."""
+    """Run checks (a)–(d) for all agents; returns one report per view, in the views' order.
+
+    Per agent (on threads): its labels at the conflict cells in its window, each entry's vote
+    class by one look-up (the per-cell label counts come from ``counts``), its contested ego
+    cells; then the agent-vs-agent tables over the occupied / free entries."""
     reports = _self_contradiction_reports(views, pos_sigmas, cov_threshold)
-    found = conflict_entries(views, counts)
-    if found is None:
-        return reports
     k = len(views)
-    cr, cc, cell, agent, is_o = found
-    n_c = len(cr)
-    n_o = np.bincount(cell[is_o], minlength=n_c)
-    n_f = np.bincount(cell[~is_o], minlength=n_c)
-    dis = np.where(is_o, n_f[cell], n_o[cell])  # others disagreeing with the entry's agent
-    agree = np.where(is_o, n_o[cell], n_f[cell])  # agents agreeing, itself included
-    # one pass: each entry's class = (disagreeing: 0 / 1 / more) x (vote: lost / tied / won)
-    klass = np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1
-    per = np.bincount(agent * 9 + klass, minlength=9 * k).reshape(k, 3, 3)  # [agent, dis, vote]
+    if k < 2 or counts.n_occ.size == 0:
+        return reports
+    cf = _conflicts(spec, counts)
+    n_c = len(cf.cr)
+    if n_c == 0:
+        return reports
+    run_a, run_b = _runs(views, cf.cr)
+    votes = parallel.map_ordered(
+        lambda i: _agent_votes(views[i], cf, int(run_a[i]), int(run_b[i]), spec.width), range(k)
+    )
+    per = np.stack([vt.classes for vt in votes]).reshape(k, 3, 3)  # [agent, dis, vote]
     c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
-    ego_a, pos = _contested_ego_cells(spec, views, found, n_f)
-    m, against21 = disagreement_tables(agent[~is_o], cell[~is_o], n_f, k, n_c, (agent[is_o], cell[is_o]), (ego_a, pos))
+    o_agent, o_cell = _stacked([vt.occ for vt in votes])
+    f_agent, f_cell = _stacked([vt.free for vt in votes])
+    ego_a, pos = _stacked([vt.ego for vt in votes])
+    (m,) = disagreement_tables(f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell))
+    against21 = _ego_table(f_agent, f_cell, ego_a, pos, k, n_c)
     for i, rep in enumerate(reports):
         rep.check22_cells = int(c11[i] + c1m[i])
         rep.check22_one_vs_one = int(c11[i])
@@ -271,19 +330,38 @@ def assess(
         rep.outvoted_cells = int(per[i, :, 0].sum())
         rep.tied_cells = int(per[i, 1:, 1].sum())
     c21 = np.bincount(ego_a, minlength=k)
-    c21_11 = np.bincount(ego_a[n_f[pos] == 1], minlength=k)
-    c21_1m = np.bincount(ego_a[n_f[pos] >= 2], minlength=k)
+    c21_11 = np.bincount(ego_a[cf.n_f[pos] == 1], minlength=k)
+    c21_1m = np.bincount(ego_a[cf.n_f[pos] >= 2], minlength=k)
     for i, rep in enumerate(reports):
         rep.check21_cells = int(c21[i])
         rep.check21_one_vs_one = int(c21_11[i])
         rep.check21_one_vs_more = int(c21_1m[i])
-    ids = [v.station_id for v in views]
+    ids = np.array([v.station_id for v in views])
     for table, attr in ((m + m.T, "check22_against"), (against21, "check21_against")):  # m + m.T: symmetric
-        ii, jj = np.nonzero(table)
-        vals = table[ii, jj]
-        for i, j, val in zip(ii.tolist(), jj.tolist(), vals.tolist()):
-            getattr(reports[i], attr)[ids[j]] = val
+        for i in np.flatnonzero(table.any(axis=1)).tolist():
+            jj = np.flatnonzero(table[i])
+            getattr(reports[i], attr).update(zip(ids[jj].tolist(), table[i, jj].tolist()))
     return reports
+
+
+def _stacked(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(agent index, value) of per-agent arrays, agent-major."""
+    return np.repeat(np.arange(len(parts)), [len(p) for p in parts]), np.concatenate(parts)
+
+
+def _ego_table(
+    f_agent: np.ndarray, f_cell: np.ndarray, ego_a: np.ndarray, pos: np.ndarray, k: int, n_c: int
+) -> np.ndarray:
+    """Check 2.1's K×K table: contested ego cells of agent i that agent j labels free. Few
+    cells: the pairs are expanded over the free entries on those cells only."""
+    if len(pos) == 0:
+        return np.zeros((k, k), dtype=np.int64)
+    mark = np.zeros(n_c, dtype=bool)
+    mark[pos] = True
+    sel = np.flatnonzero(mark[f_cell])
+    order = np.argsort(f_cell[sel], kind="stable")
+    n_f = np.bincount(f_cell[sel], minlength=n_c)
+    return pairwise_table(ego_a, pos, f_agent[sel][order], np.concatenate([[0], np.cumsum(n_f)]), n_f, k)
 
 
 def _self_contradiction_reports(
@@ -314,31 +392,3 @@ def _self_contradiction_reports(
             )
         )
     return reports
-
-
-def _contested_ego_cells(
-    spec: GridSpec, views: list[AgentView], found: ConflictEntries, n_f: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Check 2.1's entries: (agent, conflict-cell index) of each agent's own footprint cells
-    that it labels occupied and at least one other agent sees free, each cell once."""
-    cr, cc, cell, agent, is_o = found
-    n_c = len(cr)
-    k = len(views)
-    lin = cr * spec.width + cc  # sorted
-    ego_a = np.repeat(np.arange(k), [len(v.ego_rows) for v in views])
-    ego_lin = np.concatenate([v.ego_rows for v in views]).astype(np.int64) * spec.width + np.concatenate(
-        [v.ego_cols for v in views]
-    )
-    pos = np.searchsorted(lin, ego_lin)
-    valid = pos < n_c
-    ego_a, pos = ego_a[valid], pos[valid]
-    hit = lin[pos] == ego_lin[valid]
-    ego_a, pos = ego_a[hit], pos[hit]
-    if len(pos):  # an ego cell listed twice (overlapping boxes) counts once
-        uniq = np.unique(ego_a * n_c + pos)
-        ego_a, pos = uniq // n_c, uniq % n_c
-    keys = agent * n_c + cell  # sorted: agent-major, cells ascending within an agent
-    kpos = np.searchsorted(keys, ego_a * n_c + pos)
-    kpos = np.minimum(kpos, len(keys) - 1)
-    keep = (keys[kpos] == ego_a * n_c + pos) & is_o[kpos] & (n_f[pos] > 0)
-    return ego_a[keep], pos[keep]
