@@ -148,6 +148,26 @@ def test_strict_json_rejects_coercions_and_duplicate_keys(payload, reason):
     assert e.value.label == reason
 
 
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        (b'{"a": 1, "a": 2}', "a"),
+        (b'{"a": [{"c": 1}, {"c": 2, "c": 3}]}', "c"),
+        (b'{"a:": "x:y", "a:": "z"}', "a:"),  # colons in keys and values
+        (b'{"a": "::", "a": "\\u003a\\u003a\\u003a"}', "a"),  # escapes that write colons back
+        (None, None),
+    ],
+)
+def test_duplicate_keys_are_found_whatever_the_strings_hold(text, key):
+    """The colon-count shortcut never clears a repeated key; clean texts pass either way."""
+    if text is None:
+        codec.reject_duplicate_keys(b'{"a": "x:\\u003a", "b": {"a": [1, {"c": ":"}]}}')
+        return
+    with pytest.raises(codec.Rejected) as e:
+        codec.reject_duplicate_keys(text)
+    assert e.value.label == f"duplicate_key:{key}"
+
+
 def test_station_id_as_string_is_rejected():
     good = cpm_at(7, 1, 1_700_000_000_000_000_000).model_dump_json().encode()
     with pytest.raises(codec.Rejected) as e:

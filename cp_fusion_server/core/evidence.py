@@ -30,13 +30,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from functools import lru_cache
 from typing import Annotated, Literal
 
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .fov import INVISIBLE, VISIBLE_OCCUPIED
+from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED
 
 __all__ = [
     "TABLE_FORMAT",
@@ -140,10 +141,36 @@ def occupied_blur(labels: np.ndarray, sigma_cells: float) -> np.ndarray:
     return out
 
 
+def _soft_increment(q: np.ndarray, p11: float, p10: float) -> np.ndarray:
+    """The mixture log-likelihood ratio of occupancy weights ``q`` (float64)."""
+    out: np.ndarray = np.log((q * p11 + (1.0 - q) * (1.0 - p11)) / (q * p10 + (1.0 - q) * (1.0 - p10)))
+    return out
+
+
+@lru_cache(maxsize=64)
+def _unblurred_table(p11: float, p10: float) -> np.ndarray:
+    """256-entry label -> increment table when nothing is blurred (q is 0 or 1): the same
+    float64 expression, evaluated on q = 0 and 1 (in a vector as long as a SIMD pass, so the
+    values are those an element of a whole window gets)."""
+    q = np.repeat(np.array([0.0, 1.0]), 64)
+    ev = _soft_increment(q, p11, p10)
+    table = np.zeros(256, dtype=np.float64)
+    table[VISIBLE_FREE] = ev[0]
+    table[VISIBLE_OCCUPIED] = ev[-1]
+    table.setflags(write=False)
+    return table
+
+
 def soft_evidence(labels: np.ndarray, sigma_cells: float, p11: float, p10: float) -> np.ndarray:
-    """``soft`` increments (float64, the window's shape) of one agent's labels."""
+    """``soft`` increments (float64, the window's shape) of one agent's labels.
+
+    Below ``MIN_SIGMA_CELLS`` nothing is blurred, so every cell takes one of three values: one
+    ``cv2.LUT`` pass (bit-identical to the expression per cell, ~100x faster)."""
+    if sigma_cells <= MIN_SIGMA_CELLS and labels.dtype == np.uint8 and labels.size:
+        lut: np.ndarray = cv2.LUT(np.ascontiguousarray(labels), _unblurred_table(float(p11), float(p10)))
+        return lut
     q = occupied_blur(labels, sigma_cells).astype(np.float64)
-    ev: np.ndarray = np.log((q * p11 + (1.0 - q) * (1.0 - p11)) / (q * p10 + (1.0 - q) * (1.0 - p10)))
+    ev = _soft_increment(q, p11, p10)
     ev[labels == INVISIBLE] = 0.0
     return ev
 
