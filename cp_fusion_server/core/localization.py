@@ -37,9 +37,25 @@ import numpy as np
 __all__ = ["PFParams", "PoseEstimate", "ParticleFilterBank", "systematic_resample_rows", "wrap_angle"]
 
 
+_TWO_PI = 2 * np.pi
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angle(s) wrapped to [-π, π)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    """Angle(s) wrapped to [-π, π): ``(a + π) % 2π − π``, bit for bit.
+
+    numpy's float ``%`` is a per-element ``fmod`` plus a sign fix (no SIMD). For t = a + π in
+    [−2π, 4π) — every angle the filters produce — the same result takes a few vector passes:
+    t is its own remainder on [0, 2π), t − 2π is exact on [2π, 4π) (Sterbenz), and on [−2π, 0)
+    numpy itself returns the rounded t + 2π; an array reaching outside (or with a NaN) goes
+    through ``%``."""
+    t = np.asarray(a) + np.pi
+    if t.ndim == 0 or t.dtype != np.float64 or not (t.min() >= -_TWO_PI and t.max() < 2 * _TWO_PI):  # NaN: False
+        return t % _TWO_PI - np.pi
+    r = t.copy()
+    np.add(t, _TWO_PI, out=r, where=t < 0.0)
+    np.subtract(t, _TWO_PI, out=r, where=t >= _TWO_PI)
+    r -= np.pi
+    return r
 
 
 def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator | np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Literal
 
+import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -411,11 +412,10 @@ class FusionCore:
                 continue
             if isinstance(ev, SoftEvidence):
                 m = models[i]
-                lo[v.window] += soft_evidence(
-                    v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0
-                )
+                inc = soft_evidence(v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0)
             else:
-                lo[v.window] += self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
+                inc = self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
+            _accumulate(lo[v.window], inc)
         if isinstance(ev, CalibratedEvidence) and ev.occupied_prior and views:
             assert self._calibrated is not None
             rows = [ev.table.row_for(s) for s in reported_std]
@@ -449,6 +449,15 @@ class FusionCore:
         if callable(fused.logodds):
             fused.logodds = fused.logodds()
         return fused.logodds
+
+
+def _accumulate(dst: np.ndarray, inc: np.ndarray) -> None:
+    """``dst += inc`` in place: OpenCV's add on float64 (the same IEEE sums, ~3x faster than
+    numpy's on a window of a larger grid)."""
+    if dst.dtype == inc.dtype == np.float64 and dst.shape == inc.shape:
+        cv2.add(dst, inc, dst=dst)
+    else:
+        dst += inc
 
 
 def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
