@@ -46,7 +46,7 @@ from cp_schemas.geometry.boxes import box_cells, rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
-from .rays import PolarTable, pair_first_hits, polar_table, static_first_hit, wrap_angle
+from .rays import PolarTable, pair_first_hits, polar_table, quantize_hits, static_first_hit, wrap_angle
 
 INVISIBLE: int = 0
 VISIBLE_FREE: int = 1
@@ -203,7 +203,11 @@ def compute_views(
         s_geo=sn.geo,
         sr_a=sn.sr,
         sc_a=sn.sc,
-        hit=hit,
+        hit_q=quantize_hits(
+            hit,
+            np.repeat(np.array([2.0 * t.radius for t in sn.tables]), sn.nb),
+            np.repeat(np.array([t.q_scale for t in sn.tables]), sn.nb),
+        ),
         off_s=sn.off,
         nb_s=sn.nb,
         c_rows=b.c_rows,
@@ -411,7 +415,7 @@ class _DenseInputs:
     s_geo: list[tuple[Sensor, float, int, int, int]]
     sr_a: np.ndarray
     sc_a: np.ndarray
-    hit: np.ndarray
+    hit_q: np.ndarray  # per bin: first-hit thresholds for the tables' dist_q (uint16)
     off_s: np.ndarray
     nb_s: np.ndarray
     c_rows: np.ndarray
@@ -468,7 +472,7 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
             continue
         tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
         tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
-        h_q = t.quantize_hits(d.hit[d.off_s[i] : d.off_s[i] + d.nb_s[i]])
+        h_q = d.hit_q[d.off_s[i] : d.off_s[i] + d.nb_s[i]]
         v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
         if d.static is not None:
             v &= ~d.static[wr0:wr1, wc0:wc1]

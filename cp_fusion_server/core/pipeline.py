@@ -421,6 +421,10 @@ class FusionCore:
             rows = [ev.table.row_for(s) for s in reported_std]
             base_rate = np.where(joint, float(np.mean(self._calibrated[1][rows])), 0.0)
             lo += base_rate
+        if prior is None and base_rate is None and counts.n_occ.size:
+            # every view lies in the counts' window; outside it the log-odds are 0
+            prob, unc = _window_outputs(lo, counts.window, cfg.uncertainty_band)
+            return _Fused(lo, prob, unc, None)
         return _Fused(lo, logodds_to_prob(lo), None, base_rate)
 
     def _calibrated_increment(
@@ -449,6 +453,17 @@ class FusionCore:
         if callable(fused.logodds):
             fused.logodds = fused.logodds()
         return fused.logodds
+
+
+def _window_outputs(lo: np.ndarray, sl: tuple[slice, slice], band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Probability and uncertain mask of a log-odds grid that is 0 outside the window ``sl``:
+    computed on the window, the rest filled with the values of 0 (the same functions)."""
+    zero = np.zeros(64)
+    prob = np.full(lo.shape, logodds_to_prob(zero)[0], dtype=np.float32)
+    unc = np.full(lo.shape, uncertain_mask(zero, band)[0], dtype=bool)
+    prob[sl] = logodds_to_prob(lo[sl])
+    unc[sl] = uncertain_mask(lo[sl], band)
+    return prob, unc
 
 
 def _accumulate(dst: np.ndarray, inc: np.ndarray) -> None:

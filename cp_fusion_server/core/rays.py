@@ -15,7 +15,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-__all__ = ["PolarTable", "polar_table", "wrap_angle", "pair_first_hits", "static_first_hit"]
+__all__ = ["PolarTable", "polar_table", "quantize_hits", "wrap_angle", "pair_first_hits", "static_first_hit"]
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,15 @@ class PolarTable:
     def quantize_hits(self, hit: np.ndarray) -> np.ndarray:
         """Per-bin first-hit distances (cells; negative = bin hidden) as uint16 thresholds for
         ``dist_q``: a cell is visible when ``dist_q <= threshold`` (exact to 1/q_scale cell)."""
-        q = np.floor(np.minimum(hit, 2.0 * self.radius) * self.q_scale) + 1.0
-        return np.where(hit < 0, 0.0, np.clip(q, 0.0, 65535.0)).astype(np.uint16)
+        return quantize_hits(hit, 2.0 * self.radius, self.q_scale)
+
+
+def quantize_hits(hit: np.ndarray, two_r: np.ndarray | float, q_scale: np.ndarray | float) -> np.ndarray:
+    """``PolarTable.quantize_hits`` of several sensors' bins at once (``two_r``, ``q_scale``:
+    each bin's table's 2R and scale)."""
+    q = np.floor(np.minimum(hit, two_r) * q_scale) + 1.0
+    out: np.ndarray = np.where(hit < 0, 0.0, np.clip(q, 0.0, 65535.0)).astype(np.uint16)
+    return out
 
 
 @lru_cache(maxsize=16)
