@@ -301,6 +301,9 @@ def _run_fusion(args: argparse.Namespace) -> int:
         f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
         f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}"
     )
+    from .bench_kernels import kernel_rows, print_rows
+
+    print_rows(kernel_rows(synthetic_scene, args.seed))
     ref = compare_reference(args.seed)
     print(
         f"reference (per-ray Bresenham, pure Python), 1 agent, 50 m, 30 objects: {ref['reference_s'] * 1e3:.1f} ms; "

@@ -23,6 +23,7 @@ SCENARIO = "e2e"
 SENSOR_RANGE_M = 50.0
 ZONE_M = 50.0
 PARKED_CARS = 10
+BURST_S = 0.002
 
 
 def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict]:
@@ -66,14 +67,18 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
     zones: dict[str, int] = {}
     time.sleep(1.0)
     period, radius, speed = 1.0 / hz, 10.0, 8.0
+    homes = [d.pop("_home") for d in agents]
     t0 = time.monotonic() + 0.2
     sent = nbytes = 0
     for k in range(int(seconds * hz)):
         for i, d in enumerate(agents):
+            # staggered over the period; agents due within BURST_S go out together (one wake-up
+            # instead of one per agent: 250 agents at 10 Hz would wake this process every 0.4 ms);
+            # the stamp is taken when each is sent, so the ages are not biased
             due = t0 + k * period + i * period / n
-            if (wait := due - time.monotonic()) > 0:
+            if (wait := due - time.monotonic()) > BURST_S:
                 time.sleep(wait)
-            hx, hy, phase = d["_home"]
+            hx, hy, phase = homes[i]
             a = phase + speed / radius * k * period
             ov = d["originating_vehicle"]
             ov.update(
@@ -84,7 +89,7 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
                 vy=speed * math.cos(a),
             )
             d["header"].update(seq=k, generation_time_ns=time.time_ns())
-            payload = pydantic_core.to_json({kk: v for kk, v in d.items() if kk != "_home"})
+            payload = pydantic_core.to_json(d)
             zone = keys.zone_of(ov["x"], ov["y"], ZONE_M)
             bus.publisher(keys.cpm(SCENARIO, ids[i], zone)).put(payload)
             zones[keys.zone_chunk(zone)] = zones.get(keys.zone_chunk(zone), 0) + 1

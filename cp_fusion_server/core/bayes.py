@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cp_schemas.geometry.grid import GridSpec
 
+from . import parallel
 from .fov import AgentView
 
 __all__ = [
@@ -113,9 +114,9 @@ class LabelCounts:
         """Flat window indices of the cells some agent labels occupied (computed once)."""
         if getattr(self, "_occ_flat", None) is None:
             if self.fast and self.n_occ.size:  # OpenCV's scan (row-major, as flatnonzero) is ~2x faster
-                pts = cv2.findNonZero(self.n_occ)
-                pts = np.zeros((0, 2), np.int32) if pts is None else pts.reshape(-1, 2)
-                self._occ_flat = pts[:, 1].astype(np.intp) * self.n_occ.shape[1] + pts[:, 0]
+                found = cv2.findNonZero(self.n_occ)
+                pts = np.zeros((0, 2), np.int32) if found is None else np.asarray(found).reshape(-1, 2)
+                self._occ_flat: np.ndarray = pts[:, 1].astype(np.intp) * self.n_occ.shape[1] + pts[:, 0]
             else:
                 self._occ_flat = np.flatnonzero(self.n_occ)
         return self._occ_flat
@@ -178,15 +179,26 @@ def count_labels(spec: GridSpec, views: list[AgentView], full: bool = False) -> 
     dtype = np.uint8 if small else np.uint16
     n_vis = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
     n_occ = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
+
+    def count_band(band: tuple[int, int]) -> None:
+        # the visible counts of rows b0..b1 of the window (bands on threads: disjoint rows)
+        b0, b1 = band
+        for v in views:
+            h, w = v.labels.shape
+            lo, hi = max(v.r0 - r0, b0), min(v.r0 - r0 + h, b1)
+            if hi <= lo or w == 0:
+                continue
+            lab = v.labels[lo - (v.r0 - r0) : hi - (v.r0 - r0)]
+            sl = (slice(lo, hi), slice(v.c0 - c0, v.c0 - c0 + w))
+            if small:
+                cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=lab)
+            else:
+                n_vis[sl] += lab > 0
+
+    n_bands = max(1, min(parallel.threads(), (r1 - r0) // 64))
+    edges = np.linspace(0, r1 - r0, n_bands + 1).astype(int).tolist()
+    parallel.map_ordered(count_band, list(zip(edges[:-1], edges[1:])), 2)
     for v in views:
-        h, w = v.labels.shape
-        if h == 0 or w == 0:
-            continue
-        sl = (slice(v.r0 - r0, v.r0 - r0 + h), slice(v.c0 - c0, v.c0 - c0 + w))
-        if small:
-            cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=v.labels)
-        else:
-            n_vis[sl] += v.labels > 0
         # flat 1-D fancy index: about 3x faster than a 2-D (rows, cols) one
         lin = (v.occ_rows - r0).astype(np.intp) * n_occ.shape[1] + (v.occ_cols - c0)
         n_occ.reshape(-1)[lin] += 1

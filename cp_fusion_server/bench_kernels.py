@@ -1,0 +1,127 @@
+"""``cp-bench fusion``'s kernel table: each of the core's rewritten hot kernels against the way
+it was computed before, on the data of a benchmark step, with the check that both give the
+same bits.
+
+Each row: the previous way (kept here as the reference), the current one, the ratio of their
+minimum times over a few repeats, and whether the outputs are identical (byte for byte).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from cp_schemas import codec
+
+from .core import FusionConfig, FusionCore, GridSpec
+from .core.bayes import LabelCounts, count_labels
+from .core.evidence import _soft_increment, soft_evidence
+from .core.fov import INVISIBLE
+from .core.localization import wrap_angle
+from .core.pipeline import _accumulate
+
+
+def _best(fn: Callable[[], object], repeats: int) -> float:
+    t = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t = min(t, time.perf_counter() - t0)
+    return t
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    return a == b
+
+
+def _row(name: str, before: Callable[[], object], after: Callable[[], object], repeats: int = 5) -> dict:
+    same = _same(before(), after())
+    t0, t1 = _best(before, repeats), _best(after, repeats)
+    return {"kernel": name, "before_s": t0, "after_s": t1, "ratio": t0 / t1 if t1 else math.inf, "identical": same}
+
+
+def _soft_before(labels: np.ndarray) -> np.ndarray:
+    ev = _soft_increment((labels == 2).astype(np.float32).astype(np.float64), 0.9, 0.1)
+    ev[labels == INVISIBLE] = 0.0
+    return ev
+
+
+def _accumulate_all(views: list, shape: tuple[int, int], numpy_add: bool) -> np.ndarray:
+    lo = np.zeros(shape)
+    for v in views:
+        inc = soft_evidence(v.labels, 0.0, 0.9, 0.1)
+        if numpy_add:
+            lo[v.window] += inc
+        else:
+            _accumulate(lo[v.window], inc)
+    return lo
+
+
+def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
+    """The rows, on one step of 100 agents on 1000² (and its agents' particles and CPMs)."""
+    from .bench_e2e_agents import _agent_templates
+
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=1000, height=1000)
+    core = FusionCore(FusionConfig(grid=spec, seed=seed))
+    out = core.step(0, scene(spec, 100, seed=seed))
+    views = out.views
+    counts = count_labels(spec, views)
+    angles = np.random.default_rng(seed).uniform(-4.0, 4.0, (300, 256))  # a filter bank's yaw residuals
+    cpm = _agent_templates([1], (0.0, 0.0, 400.0, 400.0), seed)[0]
+    cpm.pop("_home")
+    payload = json.dumps(cpm, separators=(",", ":")).encode()
+    labels = max((v.labels for v in views), key=lambda a: a.size)
+    return [
+        _row(
+            "wrap_angle, 300 x 256 particles",
+            lambda: (angles + np.pi) % (2 * np.pi) - np.pi,
+            lambda: wrap_angle(angles),
+        ),
+        _row(
+            "soft increments, one 501² window",
+            lambda: _soft_before(labels),
+            lambda: soft_evidence(labels, 0.0, 0.9, 0.1),
+        ),
+        _row(
+            "soft sum of 100 windows on 1000²",
+            lambda: _accumulate_all(views, spec.shape, True),
+            lambda: _accumulate_all(views, spec.shape, False),
+            3,
+        ),
+        _row("occupied cells of the counts", lambda: np.flatnonzero(counts.n_occ), lambda: _occ_flat(counts)),
+        _row(
+            "duplicate-key check, 2.6 kB CPM (x100)",
+            lambda: _repeat(_exact_duplicates, payload),
+            lambda: _repeat(codec.reject_duplicate_keys, payload),
+        ),
+    ]
+
+
+def _occ_flat(counts: LabelCounts) -> np.ndarray:
+    counts._occ_flat = None  # type: ignore[assignment]  # recomputed: the cache would time nothing
+    return counts.occ_flat
+
+
+def _repeat(check: Callable[[bytes], None], payload: bytes, n: int = 100) -> bool:
+    for _ in range(n):
+        check(payload)
+    return True
+
+
+def _exact_duplicates(payload: bytes) -> None:
+    json.loads(payload, object_pairs_hook=codec._no_duplicates)
+
+
+def print_rows(rows: list[dict]) -> None:
+    print("kernels (previous way -> now, minimum of repeats, same bits?):")
+    for r in rows:
+        print(
+            f"  {r['kernel']:<40} {r['before_s'] * 1e3:9.3f} -> {r['after_s'] * 1e3:8.3f} ms  "
+            f"x{r['ratio']:.1f}  identical: {r['identical']}"
+        )
