@@ -272,24 +272,36 @@ class _AgentVotes:
     occ: np.ndarray  # conflict-cell indices the agent labels occupied
     free: np.ndarray  # ... labels free
     classes: np.ndarray  # (9,) entries per vote class
-    ego: np.ndarray  # conflict-cell indices of its own footprint (labelled occupied), each once
 
 
-def _agent_votes(v: AgentView, cf: _Conflicts, a: int, b: int, width: int) -> _AgentVotes:
-    """One agent's entries on the conflict cells, its vote classes and its contested ego cells."""
+def _agent_votes(v: AgentView, cf: _Conflicts, a: int, b: int) -> _AgentVotes:
+    """One agent's entries on the conflict cells and its vote classes."""
     idx, lv = _agent_entries(v, cf.cr, cf.cc, a, b)
     is_o = lv == VISIBLE_OCCUPIED
-    n_c = len(cf.cr)
-    classes = np.bincount(cf.klass[idx + n_c * is_o], minlength=9)
-    ego = np.zeros(0, np.int64)
-    if len(v.ego_rows):
-        ego_lin = v.ego_rows.astype(np.int64) * width + v.ego_cols
-        pos = np.minimum(np.searchsorted(cf.lin, ego_lin), n_c - 1)
-        hit = cf.lin[pos] == ego_lin
-        mine = pos[hit][v.labels_at(v.ego_rows[hit], v.ego_cols[hit]) == VISIBLE_OCCUPIED]
-        mine.sort()
-        ego = mine[np.concatenate([[True], mine[1:] != mine[:-1]])] if len(mine) else mine  # overlapping boxes: once
-    return _AgentVotes(idx[is_o], idx[~is_o], classes, ego)
+    classes = np.bincount(cf.klass[idx + len(cf.cr) * is_o], minlength=9)
+    return _AgentVotes(idx[is_o], idx[~is_o], classes)
+
+
+def _contested_ego(
+    views: list[AgentView], cf: _Conflicts, o_agent: np.ndarray, o_cell: np.ndarray, width: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check 2.1's entries, all agents at once: (agent, conflict-cell index) of each agent's own
+    footprint cells that are conflict cells it labels occupied (among its occupied entries,
+    which are sorted agent-major), each once."""
+    n_c, k = len(cf.cr), len(views)
+    ego_a = np.repeat(np.arange(k), [len(v.ego_rows) for v in views])
+    if len(ego_a) == 0 or len(o_agent) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ego_lin = np.concatenate([v.ego_rows for v in views]).astype(np.int64) * width + np.concatenate(
+        [v.ego_cols for v in views]
+    )
+    pos = np.minimum(np.searchsorted(cf.lin, ego_lin), n_c - 1)
+    hit = cf.lin[pos] == ego_lin
+    q = ego_a[hit] * n_c + pos[hit]
+    keys = o_agent * n_c + o_cell  # ascending
+    at = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
+    uniq = np.unique(q[keys[at] == q])  # an ego cell listed twice (overlapping boxes) counts once
+    return uniq // n_c, uniq % n_c
 
 
 def assess(
@@ -313,14 +325,12 @@ def assess(
     if n_c == 0:
         return reports
     run_a, run_b = _runs(views, cf.cr)
-    votes = parallel.map_ordered(
-        lambda i: _agent_votes(views[i], cf, int(run_a[i]), int(run_b[i]), spec.width), range(k)
-    )
+    votes = parallel.map_ordered(lambda i: _agent_votes(views[i], cf, int(run_a[i]), int(run_b[i])), range(k))
     per = np.stack([vt.classes for vt in votes]).reshape(k, 3, 3)  # [agent, dis, vote]
     c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
     o_agent, o_cell = _stacked([vt.occ for vt in votes])
     f_agent, f_cell = _stacked([vt.free for vt in votes])
-    ego_a, pos = _stacked([vt.ego for vt in votes])
+    ego_a, pos = _contested_ego(views, cf, o_agent, o_cell, spec.width)
     (m,) = disagreement_tables(f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell))
     against21 = _ego_table(f_agent, f_cell, ego_a, pos, k, n_c)
     for i, rep in enumerate(reports):
