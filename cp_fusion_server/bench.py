@@ -6,10 +6,12 @@ run)``; ``configure(parser)`` adds its arguments, ``run(args)`` returns the exit
 ``cp-bench fusion [--quick] [--threads 1 2]``: time per fusion step of the core, split by step
 (localize, fov, fuse, track, reliability), for agents × grid sizes at 0.2 m cells, on synthetic
 scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors), with 1 thread
-and, with ``--threads``, each other count (each in a child process whose numpy/BLAS/OpenCV
-threads match), and the speed-up; then two straightforward references on small cases: per-ray
-Bresenham in pure Python for the FoV, and the previous per-pair expansion for the reliability
-checks' agent-vs-agent tables (dense case).
+and, with ``--threads``, each other count (each in a child process whose numpy/BLAS threads
+match; OpenCV's own threads stay off, the core splits its work itself), and the speed-up; with
+``--baseline GITREF`` the same cases with the core of that revision, and the ratios; then the
+kernel table (``bench_kernels``: each rewritten kernel against its previous way, same bits) and
+two straightforward references on small cases: per-ray Bresenham in pure Python for the FoV,
+and the previous per-pair expansion for the reliability checks' agent-vs-agent tables (dense case).
 """
 
 from __future__ import annotations
@@ -255,14 +257,21 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         help="also time with these thread counts "
         "(core.parallel + numpy/BLAS/OpenCV), each in a child process, and print the speed-ups",
     )
+    p.add_argument(
+        "--baseline",
+        default=None,
+        metavar="GITREF",
+        help="also time every case with the core of this git revision (e.g. main), in child processes "
+        "alternating with this code's, and print the ratios",
+    )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
 
 def _run_fusion(args: argparse.Namespace) -> int:
-    if args.threads:
+    if args.threads or args.baseline:
         return _run_threads(args)
     threads = int(os.environ["CP_FUSION_THREADS"])
-    cv2.setNumThreads(threads)
+    cv2.setNumThreads(1)  # the core splits its own work over threads (core.parallel): no nested pools
     steps = args.steps or (3 if args.quick else 10)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -313,43 +322,67 @@ def _run_fusion(args: argparse.Namespace) -> int:
     return 0
 
 
+def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> dict:
+    """The cases timed in a child process with ``threads`` threads (numpy/BLAS/OpenCV fixed at
+    its start), with this code or the tree at ``code``."""
+    with tempfile.NamedTemporaryFile(suffix=".json") as f:
+        argv = [sys.executable, "-m", "cp_fusion_server.bench", "fusion", "--json", f.name, "--mode", args.mode]
+        argv += ["--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
+        argv += ["--quick"] if args.quick else []
+        argv += ["--steps", str(args.steps)] if args.steps else []
+        env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+        env["CP_FUSION_THREADS"] = str(threads)
+        if code is not None:
+            env["PYTHONPATH"] = str(code)
+            print(f"(baseline: the core of {args.baseline} from {code})", flush=True)
+        subprocess.run(argv, env=env, check=True)
+        print()
+        out: dict = json.loads(Path(f.name).read_text())
+        return out
+
+
+def _baseline_tree(ref: str, into: Path) -> Path:
+    """``cp_fusion_server`` and ``cp_schemas`` of git revision ``ref`` of this checkout."""
+    repo = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(
+        ["git", "-C", str(repo), "archive", ref, "cp_fusion_server", "cp_schemas"], capture_output=True, check=False
+    )
+    if archive.returncode:
+        raise SystemExit(f"cp-bench fusion: --baseline {ref}: {archive.stderr.decode().strip()}")
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into
+
+
 def _run_threads(args: argparse.Namespace) -> int:
-    """Each thread count in a child process (numpy/BLAS/OpenCV threads fixed at its start)."""
+    """Each thread count in a child process; with ``--baseline``, each also with the baseline
+    core (alternating, so both see the same machine load), and the ratios."""
     counts = sorted({1, *args.threads})
     totals: dict[int, dict] = {}
-    for n in counts:
-        with tempfile.NamedTemporaryFile(suffix=".json") as f:
-            argv = [
-                sys.executable,
-                "-m",
-                "cp_fusion_server.bench",
-                "fusion",
-                "--json",
-                f.name,
-                "--mode",
-                args.mode,
-                "--seed",
-                str(args.seed),
-                "--agents",
-                *map(str, args.agents),
-                "--grids",
-                *map(str, args.grids),
-            ]
-            argv += ["--quick"] if args.quick else []
-            argv += ["--steps", str(args.steps)] if args.steps else []
-            env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-            env["CP_FUSION_THREADS"] = str(n)
-            subprocess.run(argv, env=env, check=True)
-            totals[n] = json.loads(Path(f.name).read_text())
-        print()
+    base: dict[int, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="cp-bench-baseline-") as tmp:
+        tree = _baseline_tree(args.baseline, Path(tmp)) if args.baseline else None
+        for n in counts:
+            totals[n] = _child(args, n)
+            if tree is not None:
+                base[n] = _child(args, n, tree)
     for n in counts[1:]:
         print(f"speed-up with {n} threads over 1 (total, minimum over the steps; cpu = process CPU time):")
         for case, r in totals[n].items():
-            base = totals[1][case]
+            one = totals[1][case]
             k, g = case.split(",")
             print(
-                f"  {k:>4} agents on {g}²: {base['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
-                f"(x{base['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)"
+                f"  {k:>4} agents on {g}²: {one['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
+                f"(x{one['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)"
+            )
+    for n in base:
+        print(f"this core against {args.baseline}, {n} thread(s) (total and cpu, minimum over the steps):")
+        for case, r in totals[n].items():
+            b = base[n][case]
+            k, g = case.split(",")
+            print(
+                f"  {k:>4} agents on {g}²: {b['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
+                f"(x{b['total'] / r['total']:.2f}); cpu {b['cpu'] * 1e3:.1f} -> {r['cpu'] * 1e3:.1f} ms "
+                f"(x{b['cpu'] / r['cpu']:.2f})"
             )
     return 0
 
