@@ -384,6 +384,9 @@ def _run_threads(args: argparse.Namespace) -> int:
                 f"(x{b['total'] / r['total']:.2f}); cpu {b['cpu'] * 1e3:.1f} -> {r['cpu'] * 1e3:.1f} ms "
                 f"(x{b['cpu'] / r['cpu']:.2f})"
             )
+    from .bench_kernels import kernel_rows, print_rows
+
+    print_rows(kernel_rows(synthetic_scene, args.seed))
     return 0
 
 

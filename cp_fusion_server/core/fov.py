@@ -46,7 +46,7 @@ from cp_schemas.geometry.boxes import rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
-from .fov_geometry import gather_boxes, gather_sensors, object_coverage, object_first_hits
+from .fov_geometry import Sensor, ViewRequest, gather_boxes, gather_sensors, object_coverage, object_first_hits
 from .rays import PolarTable, polar_table, quantize_hits
 
 INVISIBLE: int = 0
@@ -65,18 +65,6 @@ __all__ = [
     "rasterize_boxes",
     "polar_table",
 ]
-
-
-@dataclass(frozen=True)
-class Sensor:
-    """One sensor of an agent: angular FoV (rad, 2π = all round), range (m), mounting pose
-    in the vehicle frame (x forward, y left, yaw CCW)."""
-
-    fov: float = 2 * math.pi
-    range: float = 50.0
-    mount_x: float = 0.0
-    mount_y: float = 0.0
-    mount_yaw: float = 0.0
 
 
 @dataclass
@@ -124,18 +112,6 @@ class AgentView:
         out = np.zeros(len(rows), dtype=np.uint8)
         out[ok] = self.labels[lr[ok], lc[ok]]
         return out
-
-
-@dataclass
-class ViewRequest:
-    """Inputs of one agent for ``compute_views``: its estimated pose (x, y, yaw), its sensors,
-    its perceived boxes (n, 5) = [x, y, yaw, length, width] and its size (None: no footprint)."""
-
-    station_id: int
-    pose: np.ndarray
-    sensors: list[Sensor]
-    objects: np.ndarray
-    ego_size: tuple[float, float] | None = None
 
 
 def compute_view(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,8 +19,29 @@ from cp_schemas.geometry.grid import GridSpec
 
 from .rays import PolarTable, pair_first_hits, polar_table, static_first_hit, wrap_angle
 
-if TYPE_CHECKING:
-    from .fov import Sensor, ViewRequest
+
+@dataclass(frozen=True)
+class Sensor:
+    """One sensor of an agent: angular FoV (rad, 2π = all round), range (m), mounting pose
+    in the vehicle frame (x forward, y left, yaw CCW)."""
+
+    fov: float = 2 * math.pi
+    range: float = 50.0
+    mount_x: float = 0.0
+    mount_y: float = 0.0
+    mount_yaw: float = 0.0
+
+
+@dataclass
+class ViewRequest:
+    """Inputs of one agent for ``compute_views``: its estimated pose (x, y, yaw), its sensors,
+    its perceived boxes (n, 5) = [x, y, yaw, length, width] and its size (None: no footprint)."""
+
+    station_id: int
+    pose: np.ndarray
+    sensors: list[Sensor]
+    objects: np.ndarray
+    ego_size: tuple[float, float] | None = None
 
 
 def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float]:
