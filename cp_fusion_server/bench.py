@@ -262,7 +262,7 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="GITREF",
         help="also time every case with the core of this git revision (e.g. main), in child processes "
-        "alternating with this code's, and print the ratios",
+        "run as this, baseline, baseline, this (each side's minima), and print the ratios",
     )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
@@ -353,9 +353,14 @@ def _baseline_tree(ref: str, into: Path) -> Path:
     return into
 
 
+def _min_of(a: dict, b: dict) -> dict:
+    """Per case and figure, the smaller of two runs' (the less disturbed)."""
+    return {case: {k: min(v, b[case][k]) for k, v in r.items()} for case, r in a.items()}
+
+
 def _run_threads(args: argparse.Namespace) -> int:
     """Each thread count in a child process; with ``--baseline``, each also with the baseline
-    core (alternating, so both see the same machine load), and the ratios."""
+    core (runs in the order new, old, old, new, each side's minima kept), and the ratios."""
     counts = sorted({1, *args.threads})
     totals: dict[int, dict] = {}
     base: dict[int, dict] = {}
@@ -363,8 +368,9 @@ def _run_threads(args: argparse.Namespace) -> int:
         tree = _baseline_tree(args.baseline, Path(tmp)) if args.baseline else None
         for n in counts:
             totals[n] = _child(args, n)
-            if tree is not None:
-                base[n] = _child(args, n, tree)
+            if tree is not None:  # A B B A: both sides see the load drift alike; each keeps its minima
+                base[n] = _min_of(_child(args, n, tree), _child(args, n, tree))
+                totals[n] = _min_of(totals[n], _child(args, n))
     for n in counts[1:]:
         print(f"speed-up with {n} threads over 1 (total, minimum over the steps; cpu = process CPU time):")
         for case, r in totals[n].items():
