@@ -1,7 +1,10 @@
 """Threads for the core's per-agent work.
 
 numpy and OpenCV release the GIL inside their kernels (gathers, compares, masked adds), so
-the per-agent dense work of a fusion step runs on several cores from threads of one process.
+the per-agent work of a fusion step runs on several cores from threads of one process: the
+FoV (one contiguous chunk of agents per thread, geometry and windows), the label counts (one
+band of rows per thread) and the reliability checks' per-agent entries. OpenCV's own pool is
+best off (``cv2.setNumThreads(1)``) when these threads run: nested pools oversubscribe.
 Results do not depend on the number of threads: every task writes only its own output, and
 outputs are gathered in input order.
 
