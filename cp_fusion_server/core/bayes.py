@@ -134,7 +134,15 @@ class LabelCounts:
             return direct
         is_bool = table.dtype == bool
         row0 = np.ascontiguousarray(table[0].view(np.uint8) if is_bool else table[0])
-        out = cv2.LUT(self.n_free, row0)
+        out = np.zeros(self.n_free.shape, dtype=row0.dtype)
+        h = out.shape[0]
+        n = min(parallel.threads(), out.size // 2**18, h)  # bands of rows on threads (0: empty)
+        edges = np.linspace(0, h, max(n, 1) + 1).astype(int).tolist() if out.size else []
+        parallel.map_ordered(
+            lambda b: cv2.LUT(self.n_free[b[0] : b[1]], row0, dst=out[b[0] : b[1]]),
+            list(zip(edges[:-1], edges[1:])),
+            2,
+        )
         idx = self.occ_flat
         if len(idx):
             flat = out.reshape(-1)
