@@ -338,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.follow is not None and cfg.follow == cfg.region:
         cli.fail(log, "--follow must name another region than --region (it would follow itself)")
     stop = cli.stop_event()
+    import cv2
+
+    cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
     with Bus(bus_config_from_args(args)) as bus:
         server = FusionServer(cfg, bus, log)
         spec = server.core.spec
