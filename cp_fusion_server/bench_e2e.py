@@ -8,6 +8,8 @@ publisher processes with one Zenoh session each; ``S`` ``cp-fusion`` processes, 
 one tile of the map (``--tile``, 2 = halves, 4 = quadrants, grown by the 50 m sensor range + 2 m);
 this process observes the grids. After a warm-up (reported apart) it measures:
 
+* **grids per second per shard** that name at least one CPM, and (in brackets) those that name
+  none (every agent stale or not yet admitted: no age to give);
 * **age of the newest CPM in each published grid**: the grid's receive time here minus the
   newest ``generation_time_ns`` among the CPMs it names (``header.inputs``), p50/p99 over
   every grid of every shard; and the same for the **oldest** CPM a grid used;
@@ -91,6 +93,7 @@ class CaseResult:
     seconds: float = 0.0
     publish_s: float = 0.0
     bad_grids: int = 0
+    empty_grids: int = 0
     zones: dict[str, int] = field(default_factory=dict)
     expected: dict[str, int] = field(default_factory=dict)
     reports: list = field(default_factory=list)
@@ -267,7 +270,9 @@ def _collect_grids(grid_in, res: CaseResult, until_ns: int, log_dir: Path) -> No
             continue
         res.out_bytes += len(r.payload)
         gens = [i.generation_time_ns for i in g.header.inputs]
-        if gens:
+        if not gens:  # every agent stale or not yet admitted: a grid, but no age to give
+            res.empty_grids += 1
+        else:
             res.grids.append(
                 GridSeen(
                     g.header.region, r.recv_ns, (r.recv_ns - max(gens)) / 1e6, (r.recv_ns - min(gens)) / 1e6, len(gens)
@@ -344,6 +349,7 @@ def summarize(res: CaseResult) -> dict:
         "shards": res.shards,
         "grids": len(res.grids),
         "grid_hz_per_shard": len(res.grids) / res.seconds / res.shards if res.seconds else 0.0,
+        "empty_grid_hz_per_shard": res.empty_grids / res.seconds / res.shards if res.seconds else 0.0,
         "newest_p50_ms": _pct(newest, 50),
         "newest_p99_ms": _pct(newest, 99),
         "oldest_p50_ms": _pct(oldest, 50),
@@ -371,7 +377,8 @@ def print_row(s: dict, res: CaseResult) -> None:
     fusion = [v for k, v in cpu.items() if k.startswith("fusion")]
     agents = [v for k, v in cpu.items() if k.startswith("agents")]
     print(
-        f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} | {s['newest_p50_ms']:.0f} | "
+        f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} ({s['empty_grid_hz_per_shard']:.1f}) | "
+        f"{s['newest_p50_ms']:.0f} | "
         f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
         f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
         f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
@@ -401,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs =="
     )
     print(
-        "| agents | shards | grids/s per shard | newest CPM age p50 ms | p99 ms | oldest CPM age p99 ms | "
+        "| agents | shards | grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
+        "oldest CPM age p99 ms | "
         "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
         "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |"
     )
