@@ -126,7 +126,12 @@ class FusionServer:
             return None
 
     # -- intake --------------------------------------------------------------------
-    def intake(self) -> None:
+    def backlog(self) -> bool:
+        """CPMs are waiting in the inbox."""
+        return self.cpms.qsize() > 0
+
+    def intake(self, budget_s: float | None = None) -> None:
+        """Take in what arrived: decoding CPMs for at most ``budget_s`` (default: the intake budget)."""
         for r in self.clock_in.drain():
             if isinstance(r.msg, models.Clock):
                 self.sim_clock = (r.msg, time.monotonic())
@@ -137,7 +142,7 @@ class FusionServer:
                     break
         alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
         now = self.now_ns()
-        for r in self.cpms.drain(budget_s=self.intake_budget_s):
+        for r in self.cpms.drain(budget_s=self.intake_budget_s if budget_s is None else budget_s):
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
@@ -375,8 +380,9 @@ def main(argv: list[str] | None = None) -> int:
             k += 1
             deadline = t0 + k * period
             while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():
-                time.sleep(min(wait, 0.02))
-                server.intake()
+                if not server.backlog():  # with CPMs waiting, decode them now: sleeping lets them go stale
+                    time.sleep(min(wait, 0.02))
+                server.intake(min(server.intake_budget_s, max(deadline - time.monotonic(), 0.001)))
             if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
                 break
             if deadline < time.monotonic() - period:
