@@ -335,7 +335,8 @@ def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> 
         if code is not None:
             env["PYTHONPATH"] = str(code)
             print(f"(baseline: the core of {args.baseline} from {code})", flush=True)
-        subprocess.run(argv, env=env, check=True)
+        # in the tree's directory: ``-m`` puts the working directory first on sys.path
+        subprocess.run(argv, env=env, check=True, cwd=code)
         print()
         out: dict = json.loads(Path(f.name).read_text())
         return out
