@@ -127,7 +127,12 @@ class FusionServer:
             return None
 
     # -- intake --------------------------------------------------------------------
-    def intake(self) -> None:
+    def backlog(self) -> bool:
+        """CPMs are waiting in the inbox."""
+        return self.cpms.qsize() > 0
+
+    def intake(self, budget_s: float | None = None) -> None:
+        """Take in what arrived: decoding CPMs for at most ``budget_s`` (default: the intake budget)."""
         for r in self.clock_in.drain():
             if isinstance(r.msg, models.Clock):
                 self.sim_clock = (r.msg, time.monotonic())
@@ -138,7 +143,7 @@ class FusionServer:
                     break
         alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
         now = self.now_ns()
-        for r in self.cpms.drain(budget_s=self.intake_budget_s):
+        for r in self.cpms.drain(budget_s=self.intake_budget_s if budget_s is None else budget_s):
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
@@ -346,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.follow is not None and cfg.follow == cfg.region:
         cli.fail(log, "--follow must name another region than --region (it would follow itself)")
     stop = cli.stop_event()
+    import cv2
+
+    cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
     with Bus(bus_config_from_args(args)) as bus:
         server = FusionServer(cfg, bus, log)
         spec = server.core.spec
@@ -380,8 +388,9 @@ def main(argv: list[str] | None = None) -> int:
             k += 1
             deadline = t0 + k * period
             while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():
-                time.sleep(min(wait, 0.02))
-                server.intake()
+                if not server.backlog():  # with CPMs waiting, decode them now: sleeping lets them go stale
+                    time.sleep(min(wait, 0.02))
+                server.intake(min(server.intake_budget_s, max(deadline - time.monotonic(), 0.001)))
             if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
                 break
             if deadline < time.monotonic() - period:

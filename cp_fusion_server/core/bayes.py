@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from cp_schemas.geometry.grid import GridSpec
 
+from . import parallel
 from .fov import AgentView
 
 __all__ = [
@@ -112,7 +113,12 @@ class LabelCounts:
     def occ_flat(self) -> np.ndarray:
         """Flat window indices of the cells some agent labels occupied (computed once)."""
         if getattr(self, "_occ_flat", None) is None:
-            self._occ_flat = np.flatnonzero(self.n_occ)
+            if self.fast and self.n_occ.size:  # OpenCV's scan (row-major, as flatnonzero) is ~2x faster
+                found = cv2.findNonZero(self.n_occ)
+                pts = np.zeros((0, 2), np.int32) if found is None else np.asarray(found).reshape(-1, 2)
+                self._occ_flat: np.ndarray = pts[:, 1].astype(np.intp) * self.n_occ.shape[1] + pts[:, 0]
+            else:
+                self._occ_flat = np.flatnonzero(self.n_occ)
         return self._occ_flat
 
     def lookup(self, table: np.ndarray) -> np.ndarray:
@@ -128,7 +134,15 @@ class LabelCounts:
             return direct
         is_bool = table.dtype == bool
         row0 = np.ascontiguousarray(table[0].view(np.uint8) if is_bool else table[0])
-        out = cv2.LUT(self.n_free, row0)
+        out = np.zeros(self.n_free.shape, dtype=row0.dtype)
+        h = out.shape[0]
+        n = min(parallel.threads(), out.size // 2**18, h)  # bands of rows on threads (0: empty)
+        edges = np.linspace(0, h, max(n, 1) + 1).astype(int).tolist() if out.size else []
+        parallel.map_ordered(
+            lambda b: cv2.LUT(self.n_free[b[0] : b[1]], row0, dst=out[b[0] : b[1]]),
+            list(zip(edges[:-1], edges[1:])),
+            2,
+        )
         idx = self.occ_flat
         if len(idx):
             flat = out.reshape(-1)
@@ -173,15 +187,26 @@ def count_labels(spec: GridSpec, views: list[AgentView], full: bool = False) -> 
     dtype = np.uint8 if small else np.uint16
     n_vis = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
     n_occ = np.zeros((r1 - r0, c1 - c0), dtype=dtype)
+
+    def count_band(band: tuple[int, int]) -> None:
+        # the visible counts of rows b0..b1 of the window (bands on threads: disjoint rows)
+        b0, b1 = band
+        for v in views:
+            h, w = v.labels.shape
+            lo, hi = max(v.r0 - r0, b0), min(v.r0 - r0 + h, b1)
+            if hi <= lo or w == 0:
+                continue
+            lab = v.labels[lo - (v.r0 - r0) : hi - (v.r0 - r0)]
+            sl = (slice(lo, hi), slice(v.c0 - c0, v.c0 - c0 + w))
+            if small:
+                cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=lab)
+            else:
+                n_vis[sl] += lab > 0
+
+    n_bands = max(1, min(parallel.threads(), (r1 - r0) // 64))
+    edges = np.linspace(0, r1 - r0, n_bands + 1).astype(int).tolist()
+    parallel.map_ordered(count_band, list(zip(edges[:-1], edges[1:])), 2)
     for v in views:
-        h, w = v.labels.shape
-        if h == 0 or w == 0:
-            continue
-        sl = (slice(v.r0 - r0, v.r0 - r0 + h), slice(v.c0 - c0, v.c0 - c0 + w))
-        if small:
-            cv2.add(n_vis[sl], 1, dst=n_vis[sl], mask=v.labels)
-        else:
-            n_vis[sl] += v.labels > 0
         # flat 1-D fancy index: about 3x faster than a 2-D (rows, cols) one
         lin = (v.occ_rows - r0).astype(np.intp) * n_occ.shape[1] + (v.occ_cols - c0)
         n_occ.reshape(-1)[lin] += 1
