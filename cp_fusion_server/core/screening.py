@@ -50,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .bayes import LabelCounts
 from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+from .reliability import ReliabilityReport
 
 __all__ = ["ScreeningConfig", "Screener", "Screening", "CAUSES"]
 
@@ -280,6 +281,22 @@ class Screener:
                     free_k[locs[j].sl] -= locs[j].free
                 todo = [i for i in range(k) if any(_meets(locs[i].sl, locs[j].sl) for j in out)]
         return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)])
+
+    def apply(
+        self,
+        t_ns: int,
+        stamps_ns: list[int],
+        views: list[AgentView],
+        counts: LabelCounts,
+        reports: list[ReliabilityReport],
+    ) -> list[int] | None:
+        """The pipeline's call: screen, write verdicts and trust into the reports; the indices
+        of the agents whose evidence is fused, or None when it is all of them."""
+        leads = [s - t_ns for s in stamps_ns]
+        sc = self.screen(views, counts, leads, [len(r.self_contradicting_objects) for r in reports])
+        for r, fl, ex, tr in zip(reports, sc.flags, sc.excluded, sc.trust):
+            r.screen_flags, r.excluded, r.trust_weight = fl, ex, tr
+        return sc.kept if any(sc.excluded) else None
 
     def _update(self, views: list[AgentView], flags: list[list[str]]) -> Screening:
         cfg = self.cfg
