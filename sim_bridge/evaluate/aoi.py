@@ -68,7 +68,22 @@ def _px(spec: GridSpec, pts: np.ndarray) -> np.ndarray:
 
 
 def road_surface(net_file: str | Path, spec: GridSpec, vclass: str = "passenger") -> np.ndarray:
-    """Bool grid of the drivable surface (lanes allowing ``vclass`` + junction shapes)."""
+    """Bool grid of the drivable surface (lanes allowing ``vclass`` + junction shapes). An
+    evaluation asks twice for one grid (its run and its calibration run): the last few are
+    kept, keyed by the net file's path and modification time (a copy is returned)."""
+    path = Path(net_file).resolve()
+    key = (str(path), path.stat().st_mtime_ns, spec, vclass)
+    if key not in _SURFACES:
+        if len(_SURFACES) >= 4:
+            _SURFACES.pop(next(iter(_SURFACES)))
+        _SURFACES[key] = _road_surface(path, spec, vclass)
+    return _SURFACES[key].copy()
+
+
+_SURFACES: dict[tuple, np.ndarray] = {}
+
+
+def _road_surface(net_file: Path, spec: GridSpec, vclass: str) -> np.ndarray:
     import sumolib
 
     net = sumolib.net.readNet(str(net_file), withInternal=True)

@@ -399,7 +399,9 @@ def _write_outputs(
         files = write_all(res, out, (x0, y0, x1, y1))
     res["timing_s"]["total_with_outputs"] = time.monotonic() - t0
     res["peak_rss_mb"] = checks.peak_rss_mb()
-    res["timing_s"]["cpu"] = checks.cpu_seconds()
+    # with --jobs N the fusion runs' workers: their own peaks, and at most all at once
+    res["peak_rss_total_mb"] = res["peak_rss_mb"] + sum(res.get("peak_rss_workers_mb", []))
+    res["timing_s"]["cpu"] = checks.cpu_seconds() + res["timing_s"].get("cpu_workers", 0.0)
     res["timing_s"]["cpu_sumo_step"] = SumoWorld.sumo_cpu_s
     res["command"] = cmd
     res["files"] = [str(f.name) for f in files] + ["table.md", "results.json"]
@@ -410,7 +412,11 @@ def _write_outputs(
         f"cp-eval: wrote {out}/results.json, table.md and {len(files)} plots in {time.monotonic() - t0:.1f} s",
         file=sys.stderr,
     )
-    print(f"cp-eval: peak RSS {res['peak_rss_mb']:.0f} MB (goal <= {checks.GOAL_RSS_MB:.0f} MB)", file=sys.stderr)
+    print(
+        f"cp-eval: peak RSS {res['peak_rss_mb']:.0f} MB, with the fusion workers at most {res['peak_rss_total_mb']:.0f} MB "
+        f"(goal <= {checks.GOAL_RSS_MB:.0f} MB); CPU {res['timing_s']['cpu']:.1f} s",
+        file=sys.stderr,
+    )
 
 
 def _partial(out: Path, partial: dict, problems: list[str]) -> int:

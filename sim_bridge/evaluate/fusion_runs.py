@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from cp_fusion_server.core import FusionCore
 from cp_fusion_server.core.evidence import EvidenceTable
-from sim_bridge.world.truth import truth_grid
-
-from .metrics import COUNT_KEYS, confusion
+from .metrics import COUNT_KEYS
 from .variants import fusion_config, variant_setup
 from .world import EvalParams, World, fusion_steps
 
@@ -29,11 +28,16 @@ class RunState:
     params: EvalParams
     views: dict[tuple[float, bool], list[dict]]  # (noise, misbehave) -> per step {station: AgentInput}
     tables: dict[str, EvidenceTable]  # calibration key -> table
+    #: (variant, noise, members) -> bool per fusion step: the frames some evaluation of the run
+    #: scores. A run is fused up to its last such frame (later frames cannot change a score) and
+    #: only these frames are counted; a run not named here is fused and counted at every frame.
+    frames: dict[tuple, np.ndarray] = field(default_factory=dict)
 
 
 def fuse_run(state: RunState, task: tuple) -> tuple:
     """One fusion run: (variant, noise, members, snapshot_step|None) -> per-frame counts
-    (``COUNT_KEYS`` with the fused agents' own footprints, then the same without them)."""
+    (``COUNT_KEYS`` with the fused agents' own footprints, then the same without them; −1 in
+    frames not counted), the snapshot, and how many frames were fused."""
     variant, noise, mem, snap_step = task
     world, p = state.world, state.params
     v = variant_setup(variant)
@@ -41,11 +45,16 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
     core = FusionCore(fusion_config(world, p, variant, state.tables), static_occluders=world.static)
     delay = int(round(v.delay_ms / 1000.0 / world.step_s))
     steps = fusion_steps(p, len(world.tables))
+    need = state.frames.get((variant, float(noise), mem))
+    if need is None:
+        need = np.ones(len(steps), dtype=bool)
+    last = max(int(np.flatnonzero(need)[-1]) if need.any() else -1, steps.index(snap_step) if snap_step in steps else -1)
     gx0, gy0, gx1, gy1 = world.spec.extent
     counts = np.full((len(steps), 2 * len(COUNT_KEYS)), -1, dtype=np.int64)
     snap = None
+    fused = 0
     step_ns = int(round(world.step_s * 1e9))
-    for j, k in enumerate(steps):
+    for j, k in enumerate(steps[: last + 1]):
         src = k - delay
         if src < 0:
             continue
@@ -59,27 +68,45 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
         if not agents:
             continue
         out = core.step((k + 1) * step_ns, agents)
+        fused += 1
         prob = out.probability[world.crop]
         seen = out.joint_fov[world.crop]
-        own = own_footprints(world, k, out.station_ids)
-        counts[j] = confusion_row(prob, world.truth[k], seen, world.aoi, own)
+        if need[j]:
+            own = world.truth.footprints(k, out.station_ids)
+            counts[j] = confusion_row(prob, seen, world.aoi, world.truth.occupied(k), own)
         if snap_step is not None and k == snap_step:
             snap = snapshot(world, k, prob, seen, out)
-    return task, counts, snap
+    return task, counts, snap, fused
 
 
-def own_footprints(world: World, k: int, stations: list[int]) -> np.ndarray:
-    """The true footprints of the fused agents at step ``k`` (bool, the AOI crop)."""
-    t = world.tables[k]
-    sel = t[np.isin(t["station_id"], stations) & t["connected"]]
-    return truth_grid(sel, world.spec)[world.crop].astype(bool)
-
-
-def confusion_row(prob: np.ndarray, truth: np.ndarray, seen: np.ndarray, aoi: np.ndarray, own: np.ndarray) -> list[int]:
-    """``COUNT_KEYS`` counts with the agents' own footprints, then without them."""
-    with_own = confusion(prob, truth, seen, aoi)
-    without = confusion(prob, truth, seen, aoi & ~own)
-    return [with_own[k] for k in COUNT_KEYS] + [without[k] for k in COUNT_KEYS]
+def confusion_row(prob: np.ndarray, seen: np.ndarray, aoi: np.ndarray, truth: np.ndarray, own: np.ndarray) -> list[int]:
+    """``COUNT_KEYS`` counts with the agents' own footprints, then without them: exactly
+    ``metrics.confusion`` over ``aoi`` and over ``aoi`` minus ``own``. ``truth`` and ``own``
+    are flat indices (sorted, unique) into the grid of occupied and own-footprint cells; the
+    counts on those few cells are taken by index, the rest by difference."""
+    prob = np.asarray(prob)
+    if not (prob.shape == np.shape(seen) == aoi.shape):
+        raise ValueError("prob, seen and aoi must have one shape")
+    region = np.asarray(seen, dtype=bool) & aoi
+    occ = (prob > 0.5) & region
+    free = (prob < 0.5) & region
+    unk = (prob == 0.5) & region
+    n_occ, n_free = int(np.count_nonzero(occ)), int(np.count_nonzero(free))
+    tp = int(np.count_nonzero(occ.flat[truth]))
+    fn = int(np.count_nonzero(free.flat[truth]))
+    with_own = [int(np.count_nonzero(aoi)), int(np.count_nonzero(region)), int(np.count_nonzero(unk))]
+    with_own += [tp, n_occ - tp, fn, n_free - fn]
+    occ_o, free_o, t_o = occ.flat[own], free.flat[own], np.isin(own, truth, assume_unique=True)
+    drop = [
+        np.count_nonzero(aoi.flat[own]),
+        np.count_nonzero(region.flat[own]),
+        np.count_nonzero(unk.flat[own]),
+        np.count_nonzero(occ_o & t_o),
+        np.count_nonzero(occ_o & ~t_o),
+        np.count_nonzero(free_o & t_o),
+        np.count_nonzero(free_o & ~t_o),
+    ]
+    return with_own + [a - int(b) for a, b in zip(with_own, drop)]
 
 
 def snapshot(world: World, k: int, prob: np.ndarray, seen: np.ndarray, out) -> dict:
@@ -113,20 +140,32 @@ def _init_worker(state: RunState) -> None:
 
 def _worker_fuse(task: tuple) -> tuple:
     assert _WORKER_STATE is not None
-    return fuse_run(_WORKER_STATE, task)
+    return fuse_run(_WORKER_STATE, task), _usage()
 
 
-def imap_runs(state: RunState, items: list, jobs: int):
+def _usage() -> tuple[int, float, float]:
+    """This process: (pid, CPU s since it started, peak RSS MB)."""
+    import resource
+
+    return os.getpid(), time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def imap_runs(state: RunState, items: list, jobs: int, usage: dict[int, tuple[float, float]] | None = None):
     """``fuse_run`` over ``items``, unordered: in ``jobs`` forkserver workers (fresh processes,
     so threads this process runs — BLAS, OpenCV, Zenoh — cannot deadlock them, unlike fork),
-    each receiving the run state once; in this process for one job."""
+    each receiving the run state once; in this process for one job. ``usage`` receives each
+    worker's pid -> (CPU s, peak RSS MB) as of its last run: a forkserver worker is no child
+    this process waits for, so ``getrusage(RUSAGE_CHILDREN)`` never counts it."""
     if jobs > 1 and len(items) > 1:
         ctx = mp.get_context("forkserver")
         env = {k: os.environ.get(k) for k in _THREAD_ENV}
         os.environ.update(dict.fromkeys(_THREAD_ENV, "1"))  # the workers' BLAS: one thread each
         try:
             with ctx.Pool(min(jobs, len(items)), initializer=_init_worker, initargs=(state,)) as pool:
-                yield from pool.imap_unordered(_worker_fuse, items)
+                for result, (pid, cpu, rss) in pool.imap_unordered(_worker_fuse, items):
+                    if usage is not None:
+                        usage[pid] = max(usage.get(pid, (0.0, 0.0)), (cpu, rss))
+                    yield result
         finally:
             for k, v in env.items():
                 if v is None:

@@ -24,7 +24,7 @@ from cp_schemas import grids, models
 from cp_schemas.geometry.grid import GridSpec
 from sim_bridge.mcap_io.reader import iter_models
 
-from .fusion_runs import confusion_row, own_footprints
+from .fusion_runs import confusion_row
 from .metrics import COUNT_KEYS
 from .world import World, fusion_steps
 
@@ -108,6 +108,7 @@ def published_counts(
         _, tgrid, tspec = truth[steps_sorted[k]]
         trows, tcols = _crop_in(tspec, world)
         seen = prob != 0.5
-        own = own_footprints(world, k, list(g.header.agents))
-        counts[index[k]] = confusion_row(prob, tgrid[trows, tcols], seen, world.aoi, own)
+        own = world.truth.footprints(k, list(g.header.agents))
+        truth_cells = np.flatnonzero(tgrid[trows, tcols])
+        counts[index[k]] = confusion_row(prob, seen, world.aoi, truth_cells, own)
     return counts

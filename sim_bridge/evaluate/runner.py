@@ -110,20 +110,26 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     state, egos, timing = prepare(p, world, views)
     world = state.world
     evals, task_list, snap_cfg = plan_runs(world, p, egos)
+    steps = fusion_steps(p, len(world.tables))
+    times = np.array([(k + 1) * world.step_s for k in steps])
+    scored = {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
+    if p.scored_frames_only:
+        state.frames = scored_frames_per_run(evals, scored, len(steps))
     results: dict[tuple, np.ndarray] = {}
     snaps: dict[str, dict] = {}
+    usage: dict[int, tuple[float, float]] = {}
+    fused = 0
     bar = Progress(len(task_list), "cp-eval fusion runs", p.progress)
     t2 = time.monotonic()
-    for task, counts, snap in imap_runs(state, task_list, p.jobs):
+    for task, counts, snap, n in imap_runs(state, task_list, p.jobs, usage):
         results[(task[0], task[1], task[2])] = counts
+        fused += n
         if snap is not None:
             snaps[snap_cfg[task]] = snap
         bar.update()
     bar.close()
     timing["fuse"] = time.monotonic() - t2
-    steps = fusion_steps(p, len(world.tables))
-    times = np.array([(k + 1) * world.step_s for k in steps])
-    scored = {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
+    timing["cpu_workers"] = sum(cpu for cpu, _ in usage.values())
     per_eval = aggregate(evals, results, scored, times, p.fusion_every * world.step_s)
     by_variant = tables_by_variant(per_eval, p.variants, p.configs, p.noises)
     timing["total"] = time.monotonic() - t0
@@ -131,6 +137,8 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
         "evaluations": sum(1 for r in per_eval if r["variant"] == p.variants[0]),
         "evaluations_total": len(per_eval),
         "fusion_runs": len(task_list),
+        "fused_frames": fused,
+        "peak_rss_workers_mb": [rss for _, rss in usage.values()],
         "table": by_variant[p.variants[0]],
         "variants": {v: {"description": VARIANTS[v], "table": by_variant[v]} for v in p.variants},
         "per_evaluation": [{k: val for k, val in r.items() if k != "_series"} for r in per_eval],
@@ -140,6 +148,15 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     res["_series"] = [r for r in per_eval if r["variant"] == p.variants[0]]
     res["_snapshots"] = snaps
     return res
+
+
+def scored_frames_per_run(evals: list[tuple], scored: dict[int, np.ndarray], n: int) -> dict[tuple, np.ndarray]:
+    """(variant, noise, members) -> the fusion frames any evaluation of that run scores."""
+    out: dict[tuple, np.ndarray] = {}
+    for v, noise, e, _c, mem in evals:
+        key = (v, noise, mem)
+        out[key] = out.get(key, np.zeros(n, dtype=bool)) | scored[e]
+    return out
 
 
 def prepare(p: EvalParams, world: World | None, views: list[dict] | None) -> tuple[RunState, list[int], dict]:

@@ -53,6 +53,7 @@ class EvalParams:
     fusion_overrides: dict | None = None  # FusionConfig fields shared by every variant (e.g. a recorded server's)
     evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
     jobs: int = 1
+    scored_frames_only: bool = True  # fuse each run up to its last scored frame, count only scored frames
     snapshot: bool = True
     progress: bool = True
 
@@ -92,6 +93,7 @@ def simulate(p: EvalParams) -> World:
         occluder_map=load_type_map(p.occluder_map),
         occluder_box=box,
         count_region=p.region,
+        read_box=box,
     )
     try:
         w.step(int(round(p.settle_s / p.step_length)))

@@ -99,12 +99,16 @@ class SumoWorld:
         extra_args: list[str] | None = None,
         count_region=None,
         count_reuse_ids: bool = False,
+        read_box: tuple[float, float, float, float] | None = None,
     ) -> None:
         """``connected="count:N"`` keeps N connected vehicles inside ``count_region`` (anything
         with ``contains(x, y)``; None: the whole network): a connected vehicle that leaves the
         region (or arrives) stops being connected and a vehicle inside takes its place, with a
         new station id (``count_reuse_ids``: the station id it frees, so N long-lived agent
-        processes with ids 1..N keep serving, as cp-sim does); a vehicle is connected at most once."""
+        processes with ids 1..N keep serving, as cp-sim does); a vehicle is connected at most once.
+        ``read_box`` (x0, y0, x1, y1): the table holds only the vehicles whose centre lies in it
+        (as ``region.crop_rows`` would cut it; all are still simulated and tracked), and must
+        contain the count region's box."""
         global _ACTIVE
         import libsumo
         from libsumo import constants as tc
@@ -150,7 +154,13 @@ class SumoWorld:
         self._prev_yaw: dict[str, float] = {}
         self._external: set[str] = set()
         self._retired: set[str] = set()  # count:N vehicles that were connected once
+        self._unsubscribed: set[str] = set()  # departed, subscribed at the next read
         self._count_region = count_region
+        self._read_box = read_box
+        if read_box is not None and count_region is not None and hasattr(count_region, "bbox"):
+            rx0, ry0, rx1, ry1 = count_region.bbox()
+            if rx0 < read_box[0] or ry0 < read_box[1] or rx1 > read_box[2] or ry1 > read_box[3]:
+                raise ValueError("read_box must contain the count region")
         self._count_reuse = bool(count_reuse_ids)
         self.arrived: list[str] = []
         if self.connected_spec.kind == "ids":
@@ -200,14 +210,26 @@ class SumoWorld:
             self._uid[vid] = u
         return u
 
-    def _subscribe_new(self, ids) -> None:
+    def _subscribe_new(self, ids, now: bool = True) -> None:
+        """Departed vehicles: their static data, uid and (``now``, else at the next read)
+        their subscription."""
         v = self.traci.vehicle
         new = [vid for vid in ids if vid not in self._static]
         for vid in new:
-            v.subscribe(vid, self._vars)
             self._static[vid] = (v.getLength(vid), v.getWidth(vid), v.getTypeID(vid))
             self._uid_for(vid)
+        self._unsubscribed.update(new)
+        if now:
+            self._subscribe_pending()
         self._choose_connected(new)
+
+    def _subscribe_pending(self) -> None:
+        """Subscribe the vehicles departed since the last read that are still running (results
+        come at once and in id order, so when a subscription is made changes nothing)."""
+        for vid in self._unsubscribed:
+            if vid in self._static:
+                self.traci.vehicle.subscribe(vid, self._vars)
+        self._unsubscribed.clear()
 
     def _choose_connected(self, new) -> None:
         spec = self.connected_spec
@@ -227,7 +249,14 @@ class SumoWorld:
     def _keep_count(self) -> None:
         """The count:N rule on the current table (see ``__init__``)."""
         v = self.vehicles
-        if self.connected_spec.kind != "count" or len(v) == 0:
+        if self.connected_spec.kind != "count":
+            return
+        if self._read_box is not None:  # running, connected, not read: outside the box, so the region
+            rows = set(v["id"].tolist())
+            for vid in [i for i in self._station if i in self._static and i not in rows and i not in self._external]:
+                self._station.pop(vid)
+                self._retired.add(vid)
+        if len(v) == 0:
             return
         region = self._count_region
         inside = region.contains(v["x"], v["y"]) if region is not None else np.ones(len(v), dtype=bool)
@@ -246,12 +275,13 @@ class SumoWorld:
     def step(self, n: int = 1) -> np.ndarray:
         """Advance n steps; returns (and keeps in ``self.vehicles``) the vehicle table."""
         sim = self.traci.simulation
-        for _ in range(n):
+        for i in range(n):
             t = time.process_time()
             sim.step()
             SumoWorld.sumo_cpu_s += time.process_time() - t
             self.step_count += 1
-            self._subscribe_new(sim.getDepartedIDList())
+            # subscriptions cost SUMO work every step: made once before the read, not per step
+            self._subscribe_new(sim.getDepartedIDList(), now=False)
             arrived = sim.getArrivedIDList()
             self.arrived = list(arrived)
             for vid in arrived:
@@ -261,6 +291,7 @@ class SumoWorld:
                 self._uid.pop(vid, None)
                 self._prev_yaw.pop(vid, None)
                 self._external.discard(vid)
+        self._subscribe_pending()
         self.vehicles = self._read()
         self._keep_count()
         return self.vehicles
@@ -275,17 +306,22 @@ class SumoWorld:
             return a
         pos = np.array([res[i][tc.VAR_POSITION] for i in ids], dtype=float).reshape(n, 2)
         ang = np.array([res[i][tc.VAR_ANGLE] for i in ids], dtype=float)
-        spd = np.array([res[i][tc.VAR_SPEED] for i in ids], dtype=float)
         st = [self._static[i] for i in ids]
         length = np.array([s[0] for s in st], dtype=float)
-        width = np.array([s[1] for s in st], dtype=float)
         yaw = sumo_angle_to_yaw(ang)
         cx, cy = front_to_centre(pos[:, 0], pos[:, 1], yaw, length)
         prev = np.array([self._prev_yaw.get(i, np.nan) for i in ids])
+        self._prev_yaw.update(zip(ids, yaw.tolist()))  # every vehicle's: a yaw rate needs the last step's
+        if self._read_box is not None:  # the rest only for the rows kept
+            x0, y0, x1, y1 = self._read_box
+            keep = np.flatnonzero((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1))
+            ids, st = [ids[j] for j in keep], [st[j] for j in keep]
+            yaw, prev, length, cx, cy = yaw[keep], prev[keep], length[keep], cx[keep], cy[keep]
+            a = np.zeros(len(ids), dtype=VEHICLE_DTYPE)
+        spd = np.array([res[i][tc.VAR_SPEED] for i in ids], dtype=float)
+        width = np.array([s[1] for s in st], dtype=float)
         yr = wrap_angle(yaw - prev) / self.step_length
         yr = np.where(np.isfinite(yr), yr, 0.0)
-        for i, y in zip(ids, yaw):
-            self._prev_yaw[i] = float(y)
         a["id"] = ids
         a["uid"] = [self._uid[i] for i in ids]
         a["station_id"] = [self._station.get(i, 0) for i in ids]

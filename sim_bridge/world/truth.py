@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cp_schemas.geometry.boxes import rasterize_boxes
+from cp_schemas.geometry.boxes import box_cells, rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 from cp_schemas.geometry.polygons import rasterize_polygons
 
@@ -85,11 +85,15 @@ def vehicles_from_truth(gt) -> np.ndarray:
 class TruthFrames:
     """Ground truth per step, rasterized when asked for (``frames[k]``: bool grid of the crop
     of ``spec``) and cached for the last few steps only: memory stays one grid, whatever the
-    run's length or the network's size."""
+    run's length or the network's size. ``occupied(k)`` and ``footprints(k, stations)`` give
+    the same cells as flat indices into the crop (sorted, unique), cached per step: a few
+    thousand integers per step, what evaluation counts with."""
 
     def __init__(self, tables: list[np.ndarray], spec: GridSpec, crop: tuple[slice, slice], keep: int = 4) -> None:
         self.tables, self.spec, self.crop, self.keep = tables, spec, crop, keep
+        self.shape = (crop[0].stop - crop[0].start, crop[1].stop - crop[1].start)
         self._cache: dict[int, np.ndarray] = {}
+        self._cells: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __len__(self) -> int:
         return len(self.tables)
@@ -100,8 +104,33 @@ class TruthFrames:
     def __getitem__(self, k: int) -> np.ndarray:
         g = self._cache.get(k)
         if g is None:
-            g = truth_grid(self.tables[k], self.spec)[self.crop].astype(bool)
+            g = np.zeros(self.shape, dtype=bool)
+            g.flat[self.occupied(k)] = True
             if len(self._cache) >= self.keep:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[k] = g
         return g
+
+    def _cells_of(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(every footprint cell of step ``k`` in the crop, per vehicle: flat index, table row;
+        the union: sorted unique flat indices)."""
+        c = self._cells.get(k)
+        if c is None:
+            rows, cols, box = box_cells(self.spec, vehicle_boxes(self.tables[k]))
+            (r0, r1), (c0, c1) = (self.crop[0].start, self.crop[0].stop), (self.crop[1].start, self.crop[1].stop)
+            inside = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
+            flat = (rows[inside] - r0).astype(np.int64) * (c1 - c0) + (cols[inside] - c0)
+            c = (flat, box[inside], np.unique(flat))
+            self._cells[k] = c
+        return c
+
+    def occupied(self, k: int) -> np.ndarray:
+        """Flat crop indices (sorted, unique) of the cells any vehicle footprint covers at step ``k``."""
+        return self._cells_of(k)[2]
+
+    def footprints(self, k: int, stations) -> np.ndarray:
+        """Flat crop indices (sorted, unique) of the footprints of connected ``stations`` at step ``k``."""
+        flat, box, _ = self._cells_of(k)
+        t = self.tables[k]
+        rows = np.flatnonzero(np.isin(t["station_id"], np.asarray(list(stations), dtype=np.int64)) & t["connected"])
+        return np.unique(flat[np.isin(box, rows)])
