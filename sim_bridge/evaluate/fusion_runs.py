@@ -12,6 +12,7 @@ import numpy as np
 
 from cp_fusion_server.core import FusionCore
 from cp_fusion_server.core.evidence import EvidenceTable
+
 from .metrics import COUNT_KEYS
 from .variants import fusion_config, variant_setup
 from .world import EvalParams, World, fusion_steps
@@ -48,7 +49,9 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
     need = state.frames.get((variant, float(noise), mem))
     if need is None:
         need = np.ones(len(steps), dtype=bool)
-    last = max(int(np.flatnonzero(need)[-1]) if need.any() else -1, steps.index(snap_step) if snap_step in steps else -1)
+    last = max(
+        int(np.flatnonzero(need)[-1]) if need.any() else -1, steps.index(snap_step) if snap_step in steps else -1
+    )
     gx0, gy0, gx1, gy1 = world.spec.extent
     counts = np.full((len(steps), 2 * len(COUNT_KEYS)), -1, dtype=np.int64)
     snap = None

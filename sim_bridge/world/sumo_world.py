@@ -275,7 +275,7 @@ class SumoWorld:
     def step(self, n: int = 1) -> np.ndarray:
         """Advance n steps; returns (and keeps in ``self.vehicles``) the vehicle table."""
         sim = self.traci.simulation
-        for i in range(n):
+        for _ in range(n):
             t = time.process_time()
             sim.step()
             SumoWorld.sumo_cpu_s += time.process_time() - t
