@@ -26,9 +26,13 @@ def to_pixels(spec: GridSpec, pts: np.ndarray, shift: int = _SHIFT) -> np.ndarra
 
 
 def rasterize_polygons(spec: GridSpec, polygons: Iterable[np.ndarray]) -> np.ndarray:
-    """uint8 grid (height, width): 1 inside any polygon (each an (n, 2) array, n >= 3)."""
+    """uint8 grid (height, width): 1 inside any polygon (each an (n, 2) array, n >= 3).
+
+    Each polygon is filled on its own: one ``cv2.fillPoly`` call over several polygons fills
+    by edge parity across all of them, so where two overlap (buildings sharing a wall, a
+    building inside a larger outline) the overlap is left empty."""
     grid = np.zeros(spec.shape, dtype=np.uint8)
-    polys = [to_pixels(spec, np.asarray(p, dtype=float)) for p in polygons if len(p) >= 3]
-    if polys:
-        cv2.fillPoly(grid, polys, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    for p in polygons:
+        if len(p) >= 3:
+            cv2.fillPoly(grid, [to_pixels(spec, np.asarray(p, dtype=float))], 1, lineType=cv2.LINE_8, shift=_SHIFT)
     return grid
