@@ -4,7 +4,10 @@
     cp-bench eval-memory --quick    # 12 s simulated, noise 0 only
 
 Each evaluation runs as its own ``cp-eval`` process (so each peak RSS is its own, read by the
-child from ``getrusage`` and written to its results.json), with the same flags. The city runs
+child from ``getrusage`` and written to its results.json), with the same flags. CPU time is
+user + system of cp-eval and of its fusion workers (``--jobs 2``: forkserver processes that
+report their own CPU time and peak RSS); "with workers" adds the workers' peaks to cp-eval's,
+an upper bound of what was resident at once, and is what the memory goal is checked on. The city runs
 twice with ``--connected count:6``: like for like with the roundabout (the same 30 m sensor
 range and a region of the same size, ``--region auto:120`` against the roundabout's 120 m
 disc; this row is checked against the goals), and with cp-eval's defaults for other maps
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -66,6 +70,8 @@ def _one(name: str, flags: list[str], out: Path) -> dict:
         "area_km2": _net_area_km2(res["params"]["sumocfg"]),
         "region": res["params"]["region"],
         "peak_rss_mb": float(res["peak_rss_mb"]),
+        "peak_rss_total_mb": float(res["peak_rss_total_mb"]),
+        "fused_frames": int(res["fused_frames"]),
         "wall_s": wall,
         "sim_s": sim_s,
         "s_per_sim_s": wall / sim_s,
@@ -81,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     common: list[str] = ["--quick"] + (["--duration", "12", "--noise", "0"] if args.quick else [])
     out = args.out or Path(tempfile.mkdtemp(prefix="cp-bench-evalmem-"))
     city_flags = common + ["--sumocfg", "gen:city", "--connected", "count:6"]
+    load0 = os.getloadavg()
     rows = [
         _one("roundabout", common, out),
         _one("city", city_flags + ["--range", "30", "--region", "auto:120"], out),
@@ -89,10 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     base = rows[0]["cpu_per_sim_s"]
     ours0 = rows[0]["ours_per_sim_s"]
     print(
-        "scenario | network km² | region | agents (cp6) | peak RSS MB | wall s | CPU s | CPU s per simulated s "
-        "| time ratio | ratio without SUMO's own step"
+        "scenario | network km² | region | agents (cp6) | fused frames | peak RSS MB (with workers) | wall s | CPU s "
+        "| CPU s per simulated s | time ratio | ratio without SUMO's own step"
     )
-    print("---|---:|---|---:|---:|---:|---:|---:|---:|---:")
+    print("---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:")
     for r in rows:
         reg = r["region"]
         rtxt = (
@@ -101,16 +108,20 @@ def main(argv: list[str] | None = None) -> int:
             else "{:.0f} x {:.0f} m".format(reg["rect"][2] - reg["rect"][0], reg["rect"][3] - reg["rect"][1])
         )
         print(
-            f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | "
-            f"{r['peak_rss_mb']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['cpu_per_sim_s']:.2f} | "
+            f"{r['name']} | {r['area_km2']:.2f} | {rtxt} | {r['agents'].get('cp6', 0):.1f} | {r['fused_frames']} | "
+            f"{r['peak_rss_mb']:.0f} ({r['peak_rss_total_mb']:.0f}) | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+            f"{r['cpu_per_sim_s']:.2f} | "
             f"{r['cpu_per_sim_s'] / base:.2f} | {r['ours_per_sim_s'] / ours0:.2f}"
         )
     city = rows[1]
-    ok_mem = max(r["peak_rss_mb"] for r in rows[1:]) <= GOAL_RSS_MB
-    ok_time = city["cpu_per_sim_s"] / base <= GOAL_TIME_RATIO
+    ok_mem = max(r["peak_rss_total_mb"] for r in rows[1:]) <= GOAL_RSS_MB
+    ratio = city["cpu_per_sim_s"] / base
+    ok_time = ratio <= GOAL_TIME_RATIO
+    load1 = os.getloadavg()
+    print("load average (1/5/15 min) at start {:.2f} {:.2f} {:.2f}, at end {:.2f} {:.2f} {:.2f}".format(*load0, *load1))
     print(
         f"goals: peak <= {GOAL_RSS_MB:.0f} MB: {'met' if ok_mem else 'MISSED'}; time <= {GOAL_TIME_RATIO:g}x the "
-        f"roundabout per simulated second (city, like for like): {'met' if ok_time else 'MISSED'}"
+        f"roundabout per simulated second (city, like for like: {ratio:.2f}x): {'met' if ok_time else 'MISSED'}"
     )
     return 0
 
