@@ -71,7 +71,8 @@ class World:
     aoi: np.ndarray  # bool, crop shape
     static: np.ndarray  # bool, full grid
     region: Region
-    truth: TruthFrames | dict = field(default_factory=dict)  # step -> bool crop, on demand
+    # step -> bool crop, on demand (computed per frame: a dense grid per step is never held; issue: 19 GB)
+    truth: TruthFrames
     present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
     in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
     pos: dict[int, np.ndarray] = field(default_factory=dict)  # station -> (steps, 2), NaN absent
@@ -134,7 +135,8 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
     surface = road_surface(net, spec) if net is not None else np.ones(spec.shape, dtype=bool)
     aoi = surface & region_mask(spec, region) & ~static
     stations = sorted({int(s) for t in tables for s in t["station_id"][t["connected"]]})
-    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region)
+    truth = TruthFrames(tables, spec, crop)
+    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region, truth)
     for s in stations:
         pos = np.full((n_steps, 2), np.nan)
         for k, t in enumerate(tables):
@@ -146,8 +148,6 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
         world.in_region[s] = world.present[s] & region.contains(
             np.nan_to_num(pos[:, 0], nan=1e9), np.nan_to_num(pos[:, 1], nan=1e9)
         )
-    # computed per frame when asked for: a dense grid per step is never held (issue: 19 GB)
-    world.truth = TruthFrames(tables, spec, crop)
     return world
 
 

@@ -106,9 +106,8 @@ class SumoWorld:
         region (or arrives) stops being connected and a vehicle inside takes its place, with a
         new station id (``count_reuse_ids``: the station id it frees, so N long-lived agent
         processes with ids 1..N keep serving, as cp-sim does); a vehicle is connected at most once.
-        ``read_box`` (x0, y0, x1, y1): the table holds only the vehicles whose centre lies in it
-        (as ``region.crop_rows`` would cut it; all are still simulated and tracked), and must
-        contain the count region's box."""
+        ``read_box`` (x0, y0, x1, y1, containing the count region): the table holds only the vehicles
+        whose centre lies in it, as ``region.crop_rows`` cuts it (all are still simulated and tracked)."""
         global _ACTIVE
         import libsumo
         from libsumo import constants as tc
@@ -156,11 +155,7 @@ class SumoWorld:
         self._retired: set[str] = set()  # count:N vehicles that were connected once
         self._unsubscribed: set[str] = set()  # departed, subscribed at the next read
         self._count_region = count_region
-        self._read_box = read_box
-        if read_box is not None and count_region is not None and hasattr(count_region, "bbox"):
-            rx0, ry0, rx1, ry1 = count_region.bbox()
-            if rx0 < read_box[0] or ry0 < read_box[1] or rx1 > read_box[2] or ry1 > read_box[3]:
-                raise ValueError("read_box must contain the count region")
+        self._read_box = _checked_read_box(read_box, count_region)
         self._count_reuse = bool(count_reuse_ids)
         self.arrived: list[str] = []
         if self.connected_spec.kind == "ids":
@@ -453,3 +448,12 @@ class SumoWorld:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _checked_read_box(read_box, count_region):
+    """``read_box``, or ValueError when it does not contain the count region's box."""
+    if read_box is not None and count_region is not None and hasattr(count_region, "bbox"):
+        rx0, ry0, rx1, ry1 = count_region.bbox()
+        if rx0 < read_box[0] or ry0 < read_box[1] or rx1 > read_box[2] or ry1 > read_box[3]:
+            raise ValueError("read_box must contain the count region")
+    return read_box
