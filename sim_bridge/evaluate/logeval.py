@@ -15,14 +15,12 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from .aggregate import SCORES, aggregate, tables_by_variant
 from .aoi import net_file_of
 from .mcap_source import read_log
 from .published import published_counts, read_published, recorded_config
 from .runner import run_evaluation
-from .world import EvalParams, build_world, fusion_steps, members
+from .world import EvalParams, build_world, members, scored_frames
 
 __all__ = ["evaluate_log"]
 
@@ -64,9 +62,7 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
     counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)))
     n = params.noises[0]
     egos = [s for s in world.stations if world.in_region[s].any()]
-    steps = fusion_steps(params, len(world.tables))
-    times = np.array([(k + 1) * world.step_s for k in steps])
-    scored = {e: np.array([world.in_region[e][k] for k in steps]) & (times >= params.warmup_s) for e in egos}
+    _, times, scored = scored_frames(world, params, egos)
     mem = members(world, egos[0], "cp6") if egos else ()
     evals = [("published", float(n), e, "cp6", mem) for e in egos]
     per_eval = aggregate(evals, {("published", float(n), mem): counts}, scored, times, world.step_s)

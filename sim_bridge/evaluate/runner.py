@@ -44,6 +44,7 @@ from .world import (
     fusion_steps,
     members,
     misbehaving_station,
+    scored_frames,
     simulate,
 )
 
@@ -110,9 +111,7 @@ def run_evaluation(p: EvalParams, world: World | None = None, views: list[dict] 
     state, egos, timing = prepare(p, world, views)
     world = state.world
     evals, task_list, snap_cfg = plan_runs(world, p, egos)
-    steps = fusion_steps(p, len(world.tables))
-    times = np.array([(k + 1) * world.step_s for k in steps])
-    scored = {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
+    steps, times, scored = scored_frames(world, p, egos)
     if p.scored_frames_only:
         state.frames = scored_frames_per_run(evals, scored, len(steps))
     results: dict[tuple, np.ndarray] = {}

@@ -23,6 +23,7 @@ __all__ = [
     "simulate",
     "build_world",
     "fusion_steps",
+    "scored_frames",
     "cp3_partners",
     "members",
     "misbehaving_station",
@@ -153,6 +154,13 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
 
 def fusion_steps(p: EvalParams, n_steps: int) -> list[int]:
     return list(range(p.fusion_every - 1, n_steps, p.fusion_every))
+
+
+def scored_frames(world: World, p: EvalParams, egos: list[int]) -> tuple[list[int], np.ndarray, dict[int, np.ndarray]]:
+    """(fusion steps, their times s, per ego: bool per step, scored = ego in the region after the warm-up)."""
+    steps = fusion_steps(p, len(world.tables))
+    times = np.array([(k + 1) * world.step_s for k in steps])
+    return steps, times, {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
 
 
 def cp3_partners(world: World, ego: int, n: int = 2) -> list[int]:
