@@ -202,3 +202,46 @@ def test_evaluation_world_holds_no_per_step_grid(maps):
     for t in world.tables:
         assert ((t["x"] >= x0) & (t["x"] <= x1)).all() and ((t["y"] >= y0) & (t["y"] <= y1)).all()
     assert 0 < len(world.occluders) < 200  # of 1116 on the whole map
+
+
+def _tables_with_a_parked_car(cfg, region, box, read_box):
+    """300 steps of ``cfg`` (count:4 in ``region``) with one car parked off the road inside
+    ``box`` for 10 s, its tables cut to ``box``."""
+    from sim_bridge.world.region import crop_rows
+    from sim_bridge.world.sumo_world import SumoWorld
+
+    with SumoWorld(cfg, seed=3, connected="count:4", count_region=region, read_box=read_box) as w:
+        tr = w.traci
+        w.step(100)
+        x0, y0, x1, y1 = region.bbox()
+        edge = next(
+            e
+            for e in sorted(tr.edge.getIDList())
+            if not e.startswith(":")
+            and x0 < np.mean([p[0] for p in tr.lane.getShape(f"{e}_0")]) < x1
+            and y0 < np.mean([p[1] for p in tr.lane.getShape(f"{e}_0")]) < y1
+        )
+        tr.route.add("park_route", [edge])
+        tr.vehicle.add("parker", "park_route", depart="now")
+        tr.vehicle.setStop("parker", edge, pos=tr.lane.getLength(f"{edge}_0") * 0.8, duration=10.0, flags=1)
+        return [crop_rows(w.step(), box) for _ in range(300)]
+
+
+def test_reading_only_the_box_gives_the_same_tables(maps):
+    """SumoWorld(read_box=...) (SUMO asked only for the vehicles near the box, and one by one
+    for those off the lanes) gives exactly the rows, values and count:N choices of reading
+    every vehicle and cutting to the box, a car parked off the road inside included."""
+    from sim_bridge.world.region import keep_box
+
+    cfg = maps["grid"]
+    region = auto_region(cfg, net_file_of(cfg), 150.0)
+    box = keep_box(region, 30.0)
+    every = _tables_with_a_parked_car(cfg, region, box, None)
+    near = _tables_with_a_parked_car(cfg, region, box, box)
+    parked = [t for t in every if "parker" in t["id"].tolist()]
+    assert len(parked) > 100 and any(t["speed"][t["id"] == "parker"][0] == 0.0 for t in parked)
+    assert len(every) == len(near) and sum(map(len, every)) > 1000
+    for a, b in zip(every, near):
+        assert a.dtype == b.dtype and len(a) == len(b)
+        for f in a.dtype.names:
+            assert np.array_equal(a[f], b[f]), f

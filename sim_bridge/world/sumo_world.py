@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .box_reader import BoxReader
 from .conversions import centre_to_front, front_to_centre, sumo_angle_to_yaw, wrap_angle, yaw_to_sumo_angle
 from .sensors import Occluders
 from .state import TRUE_ID_MAX, VEHICLE_DTYPE
@@ -156,6 +157,7 @@ class SumoWorld:
         self._unsubscribed: set[str] = set()  # departed, subscribed at the next read
         self._count_region = count_region
         self._read_box = _checked_read_box(read_box, count_region)
+        self._box_reader = BoxReader(libsumo, read_box, self._vars) if read_box is not None else None
         self._count_reuse = bool(count_reuse_ids)
         self.arrived: list[str] = []
         if self.connected_spec.kind == "ids":
@@ -221,9 +223,10 @@ class SumoWorld:
     def _subscribe_pending(self) -> None:
         """Subscribe the vehicles departed since the last read that are still running (results
         come at once and in id order, so when a subscription is made changes nothing)."""
-        for vid in self._unsubscribed:
-            if vid in self._static:
-                self.traci.vehicle.subscribe(vid, self._vars)
+        if self._box_reader is None:  # else the box reader finds them
+            for vid in self._unsubscribed:
+                if vid in self._static:
+                    self.traci.vehicle.subscribe(vid, self._vars)
         self._unsubscribed.clear()
 
     def _choose_connected(self, new) -> None:
@@ -279,7 +282,11 @@ class SumoWorld:
             self._subscribe_new(sim.getDepartedIDList(), now=False)
             arrived = sim.getArrivedIDList()
             self.arrived = list(arrived)
+            if self._box_reader is not None:
+                self._box_reader.track()
             for vid in arrived:
+                if self._box_reader is not None:
+                    self._box_reader.forget(vid)
                 if self.connected_spec.kind == "count" and self._station.pop(vid, None) is not None:
                     self._retired.add(vid)
                 self._static.pop(vid, None)
@@ -293,7 +300,7 @@ class SumoWorld:
 
     def _read(self) -> np.ndarray:
         tc = self.tc
-        res = self.traci.vehicle.getAllSubscriptionResults()
+        res = self._box_reader.results() if self._box_reader else self.traci.vehicle.getAllSubscriptionResults()
         ids = [vid for vid in res if vid in self._static]
         n = len(ids)
         a = np.zeros(n, dtype=VEHICLE_DTYPE)
@@ -306,7 +313,10 @@ class SumoWorld:
         yaw = sumo_angle_to_yaw(ang)
         cx, cy = front_to_centre(pos[:, 0], pos[:, 1], yaw, length)
         prev = np.array([self._prev_yaw.get(i, np.nan) for i in ids])
-        self._prev_yaw.update(zip(ids, yaw.tolist()))  # every vehicle's: a yaw rate needs the last step's
+        if self._box_reader is not None:  # the vehicles read: any in the box next step is among them
+            self._prev_yaw = dict(zip(ids, yaw.tolist()))
+        else:  # every vehicle's: a yaw rate needs the last step's heading
+            self._prev_yaw.update(zip(ids, yaw.tolist()))
         if self._read_box is not None:  # the rest only for the rows kept
             x0, y0, x1, y1 = self._read_box
             keep = np.flatnonzero((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1))
