@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Literal
 
+import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -411,16 +412,19 @@ class FusionCore:
                 continue
             if isinstance(ev, SoftEvidence):
                 m = models[i]
-                lo[v.window] += soft_evidence(
-                    v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0
-                )
+                inc = soft_evidence(v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0)
             else:
-                lo[v.window] += self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
+                inc = self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
+            _accumulate(lo[v.window], inc)
         if isinstance(ev, CalibratedEvidence) and ev.occupied_prior and views:
             assert self._calibrated is not None
             rows = [ev.table.row_for(s) for s in reported_std]
             base_rate = np.where(joint, float(np.mean(self._calibrated[1][rows])), 0.0)
             lo += base_rate
+        if prior is None and base_rate is None and counts.n_occ.size:
+            # every view lies in the counts' window; outside it the log-odds are 0
+            prob, unc = _window_outputs(lo, counts.window, cfg.uncertainty_band)
+            return _Fused(lo, prob, unc, None)
         return _Fused(lo, logodds_to_prob(lo), None, base_rate)
 
     def _calibrated_increment(
@@ -449,6 +453,26 @@ class FusionCore:
         if callable(fused.logodds):
             fused.logodds = fused.logodds()
         return fused.logodds
+
+
+def _window_outputs(lo: np.ndarray, sl: tuple[slice, slice], band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Probability and uncertain mask of a log-odds grid that is 0 outside the window ``sl``:
+    computed on the window, the rest filled with the values of 0 (the same functions)."""
+    zero = np.zeros(64)
+    prob = np.full(lo.shape, logodds_to_prob(zero)[0], dtype=np.float32)
+    unc = np.full(lo.shape, uncertain_mask(zero, band)[0], dtype=bool)
+    prob[sl] = logodds_to_prob(lo[sl])
+    unc[sl] = uncertain_mask(lo[sl], band)
+    return prob, unc
+
+
+def _accumulate(dst: np.ndarray, inc: np.ndarray) -> None:
+    """``dst += inc`` in place: OpenCV's add on float64 (the same IEEE sums, ~3x faster than
+    numpy's on a window of a larger grid)."""
+    if dst.dtype == inc.dtype == np.float64 and dst.shape == inc.shape:
+        cv2.add(dst, inc, dst=dst)
+    else:
+        dst += inc
 
 
 def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
