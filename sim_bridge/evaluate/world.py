@@ -23,6 +23,7 @@ __all__ = [
     "simulate",
     "build_world",
     "fusion_steps",
+    "scored_frames",
     "cp3_partners",
     "members",
     "misbehaving_station",
@@ -53,6 +54,7 @@ class EvalParams:
     fusion_overrides: dict | None = None  # FusionConfig fields shared by every variant (e.g. a recorded server's)
     evidence_table: EvidenceTable | None = None  # calibrated variants: this table, not a calibration run
     jobs: int = 1
+    scored_frames_only: bool = True  # fuse each run up to its last scored frame, count only scored frames
     snapshot: bool = True
     progress: bool = True
 
@@ -70,7 +72,8 @@ class World:
     aoi: np.ndarray  # bool, crop shape
     static: np.ndarray  # bool, full grid
     region: Region
-    truth: TruthFrames | dict = field(default_factory=dict)  # step -> bool crop, on demand
+    # step -> bool crop, on demand (computed per frame: a dense grid per step is never held; issue: 19 GB)
+    truth: TruthFrames
     present: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step (sim)
     in_region: dict[int, np.ndarray] = field(default_factory=dict)  # station -> bool per step
     pos: dict[int, np.ndarray] = field(default_factory=dict)  # station -> (steps, 2), NaN absent
@@ -92,6 +95,7 @@ def simulate(p: EvalParams) -> World:
         occluder_map=load_type_map(p.occluder_map),
         occluder_box=box,
         count_region=p.region,
+        read_box=box,
     )
     try:
         w.step(int(round(p.settle_s / p.step_length)))
@@ -132,7 +136,8 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
     surface = road_surface(net, spec) if net is not None else np.ones(spec.shape, dtype=bool)
     aoi = surface & region_mask(spec, region) & ~static
     stations = sorted({int(s) for t in tables for s in t["station_id"][t["connected"]]})
-    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region)
+    truth = TruthFrames(tables, spec, crop)
+    world = World(p.step_length, tables, occluders, stations, spec, crop, aoi[crop], static, region, truth)
     for s in stations:
         pos = np.full((n_steps, 2), np.nan)
         for k, t in enumerate(tables):
@@ -144,13 +149,18 @@ def build_world(p: EvalParams, tables: list[np.ndarray], occluders: Occluders, n
         world.in_region[s] = world.present[s] & region.contains(
             np.nan_to_num(pos[:, 0], nan=1e9), np.nan_to_num(pos[:, 1], nan=1e9)
         )
-    # computed per frame when asked for: a dense grid per step is never held (issue: 19 GB)
-    world.truth = TruthFrames(tables, spec, crop)
     return world
 
 
 def fusion_steps(p: EvalParams, n_steps: int) -> list[int]:
     return list(range(p.fusion_every - 1, n_steps, p.fusion_every))
+
+
+def scored_frames(world: World, p: EvalParams, egos: list[int]) -> tuple[list[int], np.ndarray, dict[int, np.ndarray]]:
+    """(fusion steps, their times s, per ego: bool per step, scored = ego in the region after the warm-up)."""
+    steps = fusion_steps(p, len(world.tables))
+    times = np.array([(k + 1) * world.step_s for k in steps])
+    return steps, times, {e: np.array([world.in_region[e][k] for k in steps]) & (times >= p.warmup_s) for e in egos}
 
 
 def cp3_partners(world: World, ego: int, n: int = 2) -> list[int]:
