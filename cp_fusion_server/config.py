@@ -16,6 +16,7 @@ from cp_schemas.geometry import tiles
 from . import adapters
 from .core.bayes import SensorModel
 from .core.coloc import CoopLocConfig
+from .core.consensus import ConsensusConfig
 from .core.evidence import EvidenceModel, SoftEvidence
 from .core.pipeline import FusionConfig
 from .core.registration import RegistrationConfig
@@ -79,12 +80,16 @@ class ServerConfig(BaseModel):
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
+    particles: int = Field(256, ge=8, le=65536, description="particles per agent's filter")
     evidence: EvidenceModel = Field(
         default_factory=SoftEvidence,
         description="step 3's evidence model (a calibrated one carries its whole table and the table's hash)",
     )
     registration: bool = False
     cooperative_localization: bool = False
+    object_consensus: Literal["off", "boxes", "agents"] = Field(
+        "off", description="cross-agent box consensus (core.consensus): off, boxes, or boxes and agents"
+    )
     seed: int = 0
     grid_encoding: Literal["float32", "float32+zstd", "u8", "u8+zstd"] = Field(
         "u8+zstd",
@@ -113,8 +118,12 @@ class ServerConfig(BaseModel):
             latency_compensation=self.latency_compensation,
             trust_weighting=self.trust_weighting,
             motion_model=self.motion_model,
+            n_particles=self.particles,
             evidence=self.evidence,
             registration=RegistrationConfig() if self.registration else None,
             cooperative_localization=CoopLocConfig() if self.cooperative_localization else None,
+            object_consensus=None
+            if self.object_consensus == "off"
+            else ConsensusConfig(move_agents=self.object_consensus == "agents"),
             seed=self.seed,
         )

@@ -95,6 +95,12 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
         "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)",
     )
+    p.add_argument(
+        "--particles",
+        type=int,
+        default=d.particles,
+        help=f"particles per agent's filter (default: {d.particles})",
+    )
 
 
 def add_evidence_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
@@ -144,6 +150,14 @@ def add_localization_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> N
         "--cooperative-localization",
         action="store_true",
         help="fuse each agent's position with the other agents' detections of it",
+    )
+    p.add_argument(
+        "--object-consensus",
+        choices=["off", "boxes", "agents"],
+        default=d.object_consensus,
+        help="boxes: several agents' boxes of one vehicle (mutual nearest, within 2 m) move to their "
+        "inverse-variance weighted centre; agents: an agent joined by the others' boxes of it moves there "
+        f"first (default: {d.object_consensus})",
     )
 
 
@@ -228,9 +242,11 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         p_hit=args.p_hit,
         p_false_alarm=args.p_false_alarm,
         motion_model=args.motion_model,
+        particles=args.particles,
         evidence=evidence_from_args(args),
         registration=args.registration,
         cooperative_localization=args.cooperative_localization,
+        object_consensus=args.object_consensus,
         seed=args.seed,
         grid_encoding=args.grid_encoding,
         duration_s=args.duration,

@@ -274,3 +274,34 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     assert got["params"]["mcap"]["server_config"]["evidence"]["kind"] == "calibrated"
     assert got["difference"]["cp6"][key]["fov"] == pub[key]["fov"] - ref[key]["fov"]
     assert "Published grids of the live chain" in (tmp_path / "ev" / "table.md").read_text()
+
+
+def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for_bit(router, procs, tmp_path):
+    """cp-fusion --object-consensus agents --particles 512 as a process: recorded in every report's
+    config, and cp-log reproduce recomputes every grid exactly; with the consensus off, other grids."""
+    log = tmp_path / "run.mcap"
+    _record_live_run(
+        procs,
+        router,
+        "repcons",
+        log,
+        ["--object-consensus", "agents", "--particles", "512"],
+        ["--delay-ms", "40", "--jitter-ms", "20"],
+        duration=8,
+    )
+    reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcons/reliability/main"])]
+    cfg = json.loads(reports[-1].config_json)
+    assert cfg["object_consensus"] == "agents" and cfg["particles"] == 512
+    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = int(out.stdout.split(": ")[1].split()[0])
+    assert n > 35 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+    msgs = []
+    for k, m, _lt, _pt in reader.iter_models(log):
+        if isinstance(m, models.ReliabilityReport) and m.config_json:
+            c = json.loads(m.config_json)
+            c["object_consensus"] = "off"
+            m = m.model_copy(update={"config_json": json.dumps(c)})
+        msgs.append((k, m))
+    res = reproduce(msgs)
+    assert res.grids == n and res.identical < n

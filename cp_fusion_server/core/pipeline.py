@@ -7,6 +7,7 @@
    on the ``motion_model`` (``paper`` or ``centre``);
 2. fov: each agent's labels at its estimated pose, its objects moved rigidly with the pose
    correction (the paper: "measurements and observations are placed accordingly");
+   (optional, ``object_consensus``) several agents' boxes of one vehicle moved to one centre;
    (optional, ``registration``) each view translated to agree with the others';
 3. fuse: label counts, then log-odds fusion under the ``evidence`` model (``binary``, the
    paper's; ``soft``; ``calibrated``) with per-agent sensor models;
@@ -45,6 +46,7 @@ from .bayes import (
     uncertain_mask,
 )
 from .coloc import CoopLocConfig, cooperative_fix
+from .consensus import ConsensusConfig, consensus_positions
 from .evidence import (
     BinaryEvidence,
     CalibratedEvidence,
@@ -97,6 +99,9 @@ class FusionConfig(BaseModel):
     registration: RegistrationConfig | None = Field(None, description="register views to each other (None: off)")
     cooperative_localization: CoopLocConfig | None = Field(
         None, description="fuse each report with the others' detections of it before localizing (None: off)"
+    )
+    object_consensus: ConsensusConfig | None = Field(
+        None, description="move several agents' boxes of one vehicle to their weighted centre (None: off)"
     )
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
@@ -246,7 +251,7 @@ class FusionCore:
             agents = cooperative_fix(agents, cfg.cooperative_localization)
         poses, covs, sigmas = self.localize(agents)
         laps.lap("localize")
-        views, allobj = self.place_views(t_ns, agents, poses)
+        views, allobj = self.place_views(t_ns, agents, poses, sigmas)
         models = [self.model_for(a.station_id) for a in agents]
         shifts: dict[int, tuple[int, int]] = {}
         if cfg.registration is not None:
@@ -311,9 +316,12 @@ class FusionCore:
         t_ns: int,
         agents: list[AgentInput],
         poses: np.ndarray,
+        sigmas: list[float] | None = None,
     ) -> tuple[list[AgentView], np.ndarray]:
         """Step 2: every agent's labels at its estimated pose (poses compensated in place when
-        latency compensation is on); returns the views and all objects as placed."""
+        latency compensation is on; boxes moved to their cross-agent consensus when
+        ``object_consensus`` is on, ``sigmas`` the filters' 1σ); returns the views and all
+        objects as placed."""
         cfg = self.config
         # all agents' objects in one array (one vectorised pass for the pose correction and the
         # latency compensation), then split back per agent
@@ -334,6 +342,11 @@ class FusionCore:
                 allobj = compensate_objects(allobj, age[owner])
             for i, a in enumerate(agents):
                 poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
+        if cfg.object_consensus is not None and len(allobj):
+            sig = np.asarray(sigmas if sigmas is not None else [a.pos_std for a in agents], dtype=np.float64)
+            allobj, poses[:, :2], sig = consensus_positions(allobj, owner, poses[:, :2], sig, cfg.object_consensus)
+            if sigmas is not None:  # an agent moved to its group's centre is as sure as the group
+                sigmas[:] = sig.tolist()
         objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
         requests = [
             ViewRequest(

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from cp_fusion_server.core import FusionConfig, SensorModel
 from cp_fusion_server.core.coloc import CoopLocConfig
+from cp_fusion_server.core.consensus import ConsensusConfig
 from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
 
@@ -42,6 +43,11 @@ VARIANTS = {
     "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
     "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
     "live": "the shipped cp-fusion default configuration (ServerConfig's defaults), sensor model included",
+    "live+consensus": "the shipped default + cross-agent box consensus (--object-consensus boxes)",
+    "live+consensus+move": "the shipped default + box consensus moving the agents too (--object-consensus agents)",
+    "live+pf1024": "the shipped default with 1024 particles per agent (--particles 1024)",
+    "live+consensus+pf1024": "box consensus and 1024 particles per agent",
+    "live+consensus+move+pf1024": "box consensus moving the agents too, and 1024 particles per agent",
 }
 
 
@@ -115,10 +121,23 @@ def variant_setup(variant: str) -> Variant:
         return fixed[variant]
     if variant == "live":
         return Variant(live_overrides())
+    if variant.startswith("live+") and variant in VARIANTS:
+        return Variant({**live_overrides(), **_live_options(variant.split("+")[1:])})
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
         comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
         return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
     raise ValueError(f"unknown variant {variant!r}: {', '.join(VARIANTS)}")
+
+
+def _live_options(tokens: list[str]) -> dict:
+    """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN)."""
+    over: dict = {}
+    if "consensus" in tokens:
+        over["object_consensus"] = ConsensusConfig(move_agents="move" in tokens)
+    for t in tokens:
+        if t.startswith("pf"):
+            over["n_particles"] = int(t[2:])
+    return over
 
 
 def live_overrides() -> dict:

@@ -1,0 +1,123 @@
+"""Optional stage in step 2: one consistent box per vehicle seen by several agents.
+
+Each agent places the vehicles it perceives through its own estimated pose, so every agent's
+copy of the same car carries that agent's residual localization error, and the copies of
+several agents land apart: each copy is an occupied claim, and the misplaced rims survive the
+fusion (one occupied label outweighs two free ones). The errors of different agents are
+independent, so their inverse-variance weighted mean is a better estimate than any copy.
+
+The stage groups the placed boxes of *different* agents that are mutual nearest neighbours
+within ``gate_m`` (for agents a, b: a's box i and b's box j when j is b's box nearest i and i
+is a's box nearest j), takes connected groups (an agent's own estimated centre is a member
+too, ``with_self``: the others' boxes of a connected vehicle join its own estimate), and moves
+every box of a group to the group's weighted centre (weight 1 / (σ_owner² + σ_obj²), σ_owner
+the owner's filter 1σ; an agent's own centre 1 / σ²). A group holding two boxes of one agent
+(a chain through neighbours) is left as it was. Headings and sizes stay each agent's own.
+Whole-array numpy: one pairwise distance matrix, one pass per agent for its nearest boxes,
+label propagation for the groups.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["ConsensusConfig", "consensus_positions"]
+
+MIN_STD_M = 0.05
+
+
+class ConsensusConfig(BaseModel):
+    """Settings of the cross-agent box consensus (``FusionConfig.object_consensus``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    gate_m: float = Field(2.0, gt=0, le=10.0, description="max distance between two agents' boxes of one vehicle")
+    object_std_m: float = Field(0.2, ge=0, description="std of a perceived object's position relative to its observer")
+    with_self: bool = Field(True, description="an agent's own estimated centre joins the others' boxes of it")
+    move_agents: bool = Field(
+        False, description="an agent joined by the others' boxes of it moves to their centre first (with_self)"
+    )
+
+
+def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> np.ndarray:
+    """N×N bool: i and j are of different owners, within the gate, each the other's nearest of its owner."""
+    n = len(px)
+    d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+    d[owner[:, None] == owner[None, :]] = np.inf
+    nearest = np.zeros((n, n), dtype=bool)  # nearest[i, j]: j is owner(j)'s point nearest i
+    for o in np.unique(owner):
+        cols = np.flatnonzero(owner == o)
+        best = cols[np.argmin(d[:, cols], axis=1)]
+        nearest[np.arange(n), best] = True
+    return nearest & nearest.T & (d <= gate)
+
+
+def _groups(links: np.ndarray) -> np.ndarray:
+    """Connected-component label of each point (the smallest index in its component)."""
+    n = len(links)
+    lab = np.arange(n)
+    while True:
+        nxt = np.minimum(lab, np.where(links, lab[None, :], n).min(axis=1, initial=n))
+        nxt = nxt[nxt]  # pointer jumping
+        if np.array_equal(nxt, lab):
+            return lab
+        lab = nxt
+
+
+def _group_centres(px, py, po, w, gate):
+    """(label, ok, cx, cy, sw) of the mutual-nearest groups of the points."""
+    lab = _groups(_mutual_links(px, py, po, gate))
+    n_pts = len(px)
+    size = np.bincount(lab, minlength=n_pts)
+    pairs = np.unique(np.stack([lab, po]), axis=1)
+    distinct = np.bincount(pairs[0], minlength=n_pts)  # distinct owners per group
+    ok = (size >= 2) & (size == distinct)  # ≥ 2 members, never two of one agent
+    sw = np.bincount(lab, weights=w, minlength=n_pts)
+    cx = np.bincount(lab, weights=w * px, minlength=n_pts) / np.maximum(sw, 1e-300)
+    cy = np.bincount(lab, weights=w * py, minlength=n_pts) / np.maximum(sw, 1e-300)
+    return lab, ok, cx, cy, sw
+
+
+def consensus_positions(
+    objects: np.ndarray,
+    owner: np.ndarray,
+    self_xy: np.ndarray,
+    sigmas_m: np.ndarray,
+    cfg: ConsensusConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(objects, self_xy, sigmas) after the consensus (copies).
+
+    ``objects`` (n, 8): each group's x, y replaced by its weighted centre; ``owner``: (n,)
+    index of each object's agent; ``self_xy``: (K, 2) the agents' estimated centres;
+    ``sigmas_m``: (K,) their filters' position 1σ. With ``move_agents`` an agent whose centre
+    is in a group first moves (its centre and all its boxes) to the group's centre, its σ to
+    the group's, and the boxes are grouped again."""
+    out = np.array(objects, dtype=np.float64).reshape(-1, 8)
+    sxy = np.array(self_xy, dtype=np.float64).reshape(-1, 2)
+    k = len(sxy)
+    s2 = np.maximum(np.asarray(sigmas_m, dtype=np.float64), MIN_STD_M) ** 2
+    if len(out) == 0 or k < 2:
+        return out, sxy, np.sqrt(s2)
+    own = np.asarray(owner, dtype=np.int64)
+    n = len(out)
+    for last in (not cfg.move_agents, True):
+        w = 1.0 / (s2[own] + cfg.object_std_m**2)
+        px, py, po = out[:, 0], out[:, 1], own
+        if cfg.with_self:
+            px, py = np.concatenate([px, sxy[:, 0]]), np.concatenate([py, sxy[:, 1]])
+            po, w = np.concatenate([po, np.arange(k)]), np.concatenate([w, 1.0 / s2])
+        lab, ok, cx, cy, sw = _group_centres(px, py, po, w, cfg.gate_m)
+        if last:
+            g = lab[:n]
+            move = ok[g]
+            out[move, 0] = cx[g[move]]
+            out[move, 1] = cy[g[move]]
+            return out, sxy, np.sqrt(s2)
+        gs = lab[n:]
+        fix = ok[gs]
+        d = np.where(fix[:, None], np.stack([cx[gs], cy[gs]], axis=1) - sxy, 0.0)
+        sxy = sxy + d
+        out[:, :2] += d[own]
+        s2 = np.where(fix, np.minimum(s2, 1.0 / sw[gs]), s2)
+    raise AssertionError("unreachable")
