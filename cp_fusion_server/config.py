@@ -61,6 +61,11 @@ class ServerConfig(BaseModel):
     max_stations: int = Field(256, ge=1, le=models.MAX_AGENTS, description="stations with state at once")
     evict_after_s: float = Field(10.0, gt=0.0, description="a silent station's state is dropped after this")
     clock: Literal["auto", "wall", "sim"] = "auto"
+    fusion_stamp: Literal["now", "sim-step"] = Field(
+        "now",
+        description="a grid's time: now (the run clock at the step) or sim-step (the simulator's "
+        "latest step while its clock flows: the grid describes a state the simulation had)",
+    )
     static_map: str = Field("none", description="none | truth | a SUMO .poly.xml or GeoJSON file of occluders")
     static_map_sha256: str | None = Field(None, description="--static-map FILE: the file's hash (checked on reproduce)")
     tracking: Literal["reset", "predict"] = "reset"
@@ -75,12 +80,13 @@ class ServerConfig(BaseModel):
     cov_threshold_m: float = Field(0.5, gt=0.0)
     # the defaults are the evaluated live configuration (docs/evaluation.md, "The shipped default"):
     # the sensor model measured on a calibration run (roundabout, seed 1042, 30 m sensors), the
-    # centre motion model (the wire's reference point is the vehicle centre), soft evidence and
-    # latency compensation
+    # centre motion model (the wire's reference point is the vehicle centre), 1024 particles, soft
+    # evidence, cross-agent box consensus moving the agents too, and latency compensation (all chosen
+    # on the tuning seed 1)
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
-    particles: int = Field(256, ge=8, le=65536, description="particles per agent's filter")
+    particles: int = Field(1024, ge=8, le=65536, description="particles per agent's filter")
     evidence: EvidenceModel = Field(
         default_factory=SoftEvidence,
         description="step 3's evidence model (a calibrated one carries its whole table and the table's hash)",
@@ -88,7 +94,7 @@ class ServerConfig(BaseModel):
     registration: bool = False
     cooperative_localization: bool = False
     object_consensus: Literal["off", "boxes", "agents"] = Field(
-        "off", description="cross-agent box consensus (core.consensus): off, boxes, or boxes and agents"
+        "agents", description="cross-agent box consensus (core.consensus): off, boxes, or boxes and agents"
     )
     seed: int = 0
     grid_encoding: Literal["float32", "float32+zstd", "u8", "u8+zstd"] = Field(

@@ -62,6 +62,7 @@ class FusionServer:
         self.gone: set[int] = set()
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
+        self.last_stamp_ns: int | None = None  # --fusion-stamp sim-step: the last grid's step
         self.static_loaded = cfg.static_map != "truth"
         s = cfg.scenario
         # bounded by items and bytes, fair between stations, oversize CPMs dropped uncopied
@@ -98,6 +99,18 @@ class FusionServer:
                 ahead = since * clk.rt_factor if clk.pace == "realtime" else 0.0
                 return clk.time_ns + int(ahead * 1e9)
         return time.time_ns()
+
+    def stamp_ns(self) -> int | None:
+        """A step's fusion time: ``now_ns``, or with ``--fusion-stamp sim-step`` the simulator's
+        latest step while its clock flows (None: no step since the last grid's)."""
+        if self.cfg.fusion_stamp == "sim-step" and self.cfg.clock != "wall" and self.sim_clock is not None:
+            clk, at = self.sim_clock
+            if self.cfg.clock == "sim" or time.monotonic() - at < 1.0:
+                if clk.time_ns == self.last_stamp_ns:
+                    return None
+                self.last_stamp_ns = clk.time_ns
+                return int(clk.time_ns)
+        return self.now_ns()
 
     def count_reject(self, label: str, n: int = 1) -> None:
         self.health.rejected[label] = self.health.rejected.get(label, 0) + n
@@ -214,7 +227,10 @@ class FusionServer:
         if not self.static_loaded:
             return None  # --static-map truth: no step before the map is known (a core made
             # without it and then replaced would make the run irreproducible from its log)
-        now = self.now_ns()
+        stamp = self.stamp_ns()
+        if stamp is None:
+            return None
+        now = stamp
         max_age_ns = int(self.cfg.max_age_ms * 1e6)
         inputs, used, ages = [], [], {}
         stale_now = 0

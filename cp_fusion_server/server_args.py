@@ -62,6 +62,14 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present",
     )
     p.add_argument(
+        "--fusion-stamp",
+        choices=["now", "sim-step"],
+        default=d.fusion_stamp,
+        help="each grid's time: now (the run clock) or sim-step (the simulator's latest step while "
+        "its clock flows; CPMs are compensated to it; a period without a new step publishes "
+        "nothing)",
+    )
+    p.add_argument(
         "--static-map",
         default=d.static_map,
         metavar="none|truth|FILE",
@@ -99,7 +107,7 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         "--particles",
         type=int,
         default=d.particles,
-        help=f"particles per agent's filter (default: {d.particles})",
+        help="particles per agent's filter",
     )
 
 
@@ -157,7 +165,7 @@ def add_localization_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> N
         default=d.object_consensus,
         help="boxes: several agents' boxes of one vehicle (mutual nearest, within 2 m) move to their "
         "inverse-variance weighted centre; agents: an agent joined by the others' boxes of it moves there "
-        f"first (default: {d.object_consensus})",
+        "first",
     )
 
 
@@ -232,6 +240,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         max_stations=args.max_stations,
         evict_after_s=args.evict_after_s,
         clock=args.clock,
+        fusion_stamp=args.fusion_stamp,
         static_map=args.static_map,
         tracking=args.tracking,
         latency_compensation=args.latency_compensation,

@@ -277,21 +277,28 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
 
 
 def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for_bit(router, procs, tmp_path):
-    """cp-fusion --object-consensus agents --particles 512 as a process: recorded in every report's
-    config, and cp-log reproduce recomputes every grid exactly; with the consensus off, other grids."""
+    """cp-fusion --object-consensus agents --particles 512 --fusion-stamp sim-step as a process:
+    recorded in every report's config, every grid stamped at a simulator step (once) while the
+    simulator runs, and cp-log
+    reproduce recomputes every grid exactly; with the consensus off, other grids."""
     log = tmp_path / "run.mcap"
     _record_live_run(
         procs,
         router,
         "repcons",
         log,
-        ["--object-consensus", "agents", "--particles", "512"],
+        ["--object-consensus", "agents", "--particles", "512", "--fusion-stamp", "sim-step"],
         ["--delay-ms", "40", "--jitter-ms", "20"],
         duration=8,
     )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcons/reliability/main"])]
     cfg = json.loads(reports[-1].config_json)
-    assert cfg["object_consensus"] == "agents" and cfg["particles"] == 512
+    assert cfg["object_consensus"] == "agents" and cfg["particles"] == 512 and cfg["fusion_stamp"] == "sim-step"
+    msgs = [m for _k, m, _l, _p in reader.iter_models(log)]
+    steps = {m.time_ns for m in msgs if isinstance(m, models.Clock)}
+    stamps = [m.header.generation_time_ns for m in msgs if isinstance(m, models.FusedGrid)]
+    flowing = [t for t in stamps if t <= max(steps)]  # once the simulator stops, its clock goes stale
+    assert len(flowing) > 35 and set(flowing) <= steps and len(set(flowing)) == len(flowing)
     out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     n = int(out.stdout.split(": ")[1].split()[0])

@@ -50,7 +50,8 @@ def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
         cols = np.flatnonzero(owner == o)
         best = cols[np.argmin(d[:, cols], axis=1)]
         nearest[np.arange(n), best] = True
-    return nearest & nearest.T & (d <= gate)
+    links: np.ndarray = nearest & nearest.T & (d <= gate)
+    return links
 
 
 def _groups(links: np.ndarray) -> np.ndarray:
@@ -65,7 +66,9 @@ def _groups(links: np.ndarray) -> np.ndarray:
         lab = nxt
 
 
-def _group_centres(px, py, po, w, gate):
+def _group_centres(
+    px: np.ndarray, py: np.ndarray, po: np.ndarray, w: np.ndarray, gate: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(label, ok, cx, cy, sw) of the mutual-nearest groups of the points."""
     lab = _groups(_mutual_links(px, py, po, gate))
     n_pts = len(px)

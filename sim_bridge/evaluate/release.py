@@ -61,7 +61,7 @@ def _live(a: argparse.Namespace, seed: int, noise: float) -> dict:
         if not (a.reuse and (d / "run.mcap").exists()):
             demo = [_console("cp-demo"), "--duration", f"{a.duration:g}", "--seed", str(seed)]
             demo += ["--loc-noise", f"{noise:g}", "--out", str(d)]
-            _run(demo + (["--fusion-args", a.fusion_args] if a.fusion_args else []), d / "demo.log")
+            _run(demo + ([f"--fusion-args={a.fusion_args}"] if a.fusion_args else []), d / "demo.log")
         ev = [_console("cp-eval"), "--mcap", str(d / "run.mcap"), "--scenario", "roundabout", "--score", "both"]
         _run(ev + ["--configs", "cp6", "--no-plots", "--no-progress", "--out", str(d / "eval")], d / "eval.log")
     r = json.loads(res_file.read_text())
@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extensions", default="", help="more in-process variants beside live and baseline (cp6 rows)")
     p.add_argument("--fusion-args", default="", help="extra cp-fusion flags for the live runs (default: none)")
     p.add_argument("--no-live", action="store_true", help="the in-process evaluation only (no cp-demo runs)")
+    p.add_argument("--no-inprocess", action="store_true", help="the live chain only (no in-process runs)")
     p.add_argument("--reuse", action="store_true", help="keep recordings and results already in OUT")
     p.add_argument("--out", type=Path, default=Path("runs/release"))
     return p
@@ -153,12 +154,14 @@ def main(argv: list[str] | None = None) -> int:
     t0, cpu0 = time.monotonic(), _cpu()
     cells: dict[int, dict] = {}
     for s in seeds:
-        cells[s] = _inprocess(a, s)
+        cells[s] = {} if a.no_inprocess else _inprocess(a, s)
         for n in [] if a.no_live else noises:
             print(f"cp-bench release: live chain, seed {s}, σ {n:g} m ...", file=sys.stderr, flush=True)
             cells[s].setdefault(f"{round(n, 2):g}", {}).update(_live(a, s, n))
     labels = [x for x in SOURCES if not (a.no_live and x[0] in ("published", "refused"))]
     labels += [(v, f"in-process cp6, {v}") for v in a.variants if v != "live"]
+    if a.no_inprocess:
+        labels = labels[:2]
     md = _tables(cells, seeds, labels)
     wall, cpu = time.monotonic() - t0, _cpu() - cpu0
     load = os.getloadavg()

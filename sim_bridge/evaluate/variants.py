@@ -48,6 +48,7 @@ VARIANTS = {
     "live+pf1024": "the shipped default with 1024 particles per agent (--particles 1024)",
     "live+consensus+pf1024": "box consensus and 1024 particles per agent",
     "live+consensus+move+pf1024": "box consensus moving the agents too, and 1024 particles per agent",
+    "live-consensus-pf256": "the previous default: the shipped one without box consensus, 256 particles",
 }
 
 
@@ -121,6 +122,8 @@ def variant_setup(variant: str) -> Variant:
         return fixed[variant]
     if variant == "live":
         return Variant(live_overrides())
+    if variant == "live-consensus-pf256":
+        return Variant({**live_overrides(), "object_consensus": None, "n_particles": 256})
     if variant.startswith("live+") and variant in VARIANTS:
         return Variant({**live_overrides(), **_live_options(variant.split("+")[1:])})
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
