@@ -62,7 +62,7 @@ class ServerConfig(BaseModel):
     evict_after_s: float = Field(10.0, gt=0.0, description="a silent station's state is dropped after this")
     clock: Literal["auto", "wall", "sim"] = "auto"
     fusion_stamp: Literal["now", "sim-step"] = Field(
-        "now",
+        "sim-step",
         description="a grid's time: now (the run clock at the step) or sim-step (the simulator's "
         "latest step while its clock flows: the grid describes a state the simulation had)",
     )
@@ -81,8 +81,8 @@ class ServerConfig(BaseModel):
     # the defaults are the evaluated live configuration (docs/evaluation.md, "The shipped default"):
     # the sensor model measured on a calibration run (roundabout, seed 1042, 30 m sensors), the
     # centre motion model (the wire's reference point is the vehicle centre), 1024 particles, soft
-    # evidence, cross-agent box consensus moving the agents too, and latency compensation (all chosen
-    # on the tuning seed 1)
+    # evidence, cross-agent box consensus moving the agents too, latency compensation, and grids
+    # stamped at the simulator's steps while its clock flows (all chosen on the tuning seed 1)
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
