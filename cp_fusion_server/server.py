@@ -83,6 +83,7 @@ class FusionServer:
         self.step_ms: list[float] = []
         self.steps = 0
         self.config_json = cfg.model_dump_json()
+        self.reports_sent = 0
         # --follow: recorded grids (from a replay) to recompute, and the CPMs they name
         self.follow_in = bus.subscribe(keys.grid(s, cfg.follow), maxsize=100000) if cfg.follow else None
         self.pending: list[tuple[models.FusedGrid, float]] = []
@@ -139,7 +140,12 @@ class FusionServer:
             return None
 
     # -- intake --------------------------------------------------------------------
-    def intake(self) -> None:
+    def backlog(self) -> bool:
+        """CPMs are waiting in the inbox."""
+        return self.cpms.qsize() > 0
+
+    def intake(self, budget_s: float | None = None) -> None:
+        """Take in what arrived: decoding CPMs for at most ``budget_s`` (default: the intake budget)."""
         for r in self.clock_in.drain():
             if isinstance(r.msg, models.Clock):
                 self.sim_clock = (r.msg, time.monotonic())
@@ -150,7 +156,7 @@ class FusionServer:
                     break
         alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
         now = self.now_ns()
-        for r in self.cpms.drain(budget_s=self.intake_budget_s):
+        for r in self.cpms.drain(budget_s=self.intake_budget_s if budget_s is None else budget_s):
             self.health.received += 1
             if r.msg is None:
                 assert r.rejected is not None
@@ -291,7 +297,7 @@ class FusionServer:
             fov_coverage=float(joint.mean()) if joint.size else 0.0,
             inputs=self.health.model_copy(deep=True),
             timings_ms={k: v * 1e3 for k, v in out.timing.items()},
-            config_json=self.config_json,
+            config_json=self._config_due(),
         )
         self.bus.publish(self.k_grid, grid, large=True)
         self.bus.publish(self.k_unc, unc, large=True)
@@ -300,6 +306,13 @@ class FusionServer:
         del self.step_ms[:-100]
         self.steps += 1
         return report
+
+    def _config_due(self) -> str:
+        """The configuration for the next report: in the first and every ``CONFIG_EVERY``-th
+        (a log cut anywhere holds it within seconds), not in each of the 10 per second."""
+        due = self.reports_sent % models.CONFIG_EVERY == 0
+        self.reports_sent += 1
+        return self.config_json if due else ""
 
     def _refresh_health(self) -> None:
         self.health.dropped = merged_drops([self.cpms, self.clock_in, self.truth_in, self.follow_in])
@@ -318,7 +331,7 @@ class FusionServer:
         report = models.ReliabilityReport(
             header=adapters.region_header(self.cfg.region, now, self.seq, []),
             inputs=self.health.model_copy(deep=True),
-            config_json=self.config_json,
+            config_json=self._config_due(),
         )
         self.bus.publish(self.k_rel, report, large=True)
 
@@ -354,6 +367,9 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.follow is not None and cfg.follow == cfg.region:
         cli.fail(log, "--follow must name another region than --region (it would follow itself)")
     stop = cli.stop_event()
+    import cv2
+
+    cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
     with Bus(bus_config_from_args(args)) as bus:
         server = FusionServer(cfg, bus, log)
         spec = server.core.spec
@@ -388,8 +404,9 @@ def main(argv: list[str] | None = None) -> int:
             k += 1
             deadline = t0 + k * period
             while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():
-                time.sleep(min(wait, 0.02))
-                server.intake()
+                if not server.backlog():  # with CPMs waiting, decode them now: sleeping lets them go stale
+                    time.sleep(min(wait, 0.02))
+                server.intake(min(server.intake_budget_s, max(deadline - time.monotonic(), 0.001)))
             if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
                 break
             if deadline < time.monotonic() - period:
