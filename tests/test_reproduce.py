@@ -292,7 +292,7 @@ def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for
         duration=8,
     )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcons/reliability/main"])]
-    cfg = json.loads(reports[-1].config_json)
+    cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
     assert cfg["object_consensus"] == "agents" and cfg["particles"] == 512 and cfg["fusion_stamp"] == "sim-step"
     msgs = [m for _k, m, _l, _p in reader.iter_models(log)]
     steps = {m.time_ns for m in msgs if isinstance(m, models.Clock)}

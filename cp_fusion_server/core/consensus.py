@@ -86,7 +86,7 @@ def consensus_positions(
     objects: np.ndarray,
     owner: np.ndarray,
     self_xy: np.ndarray,
-    sigmas_m: np.ndarray,
+    sigmas_m: np.ndarray | list[float],
     cfg: ConsensusConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(objects, self_xy, sigmas) after the consensus (copies).

@@ -101,9 +101,7 @@ class FusionConfig(BaseModel):
     cooperative_localization: CoopLocConfig | None = Field(
         None, description="fuse each report with the others' detections of it before localizing (None: off)"
     )
-    object_consensus: ConsensusConfig | None = Field(
-        None, description="move several agents' boxes of one vehicle to their weighted centre (None: off)"
-    )
+    object_consensus: ConsensusConfig | None = Field(None, description="cross-agent box consensus (None: off)")
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
@@ -317,12 +315,11 @@ class FusionCore:
         t_ns: int,
         agents: list[AgentInput],
         poses: np.ndarray,
-        sigmas: list[float] | None = None,
+        sigmas: list[float],
     ) -> tuple[list[AgentView], np.ndarray]:
-        """Step 2: every agent's labels at its estimated pose (poses compensated in place when
-        latency compensation is on; boxes moved to their cross-agent consensus when
-        ``object_consensus`` is on, ``sigmas`` the filters' 1σ); returns the views and all
-        objects as placed."""
+        """Step 2: every agent's labels at its estimated pose (poses compensated in place when latency
+        compensation is on; boxes, poses and ``sigmas`` moved by ``object_consensus``); returns the
+        views and all objects as placed."""
         cfg = self.config
         # all agents' objects in one array (one vectorised pass for the pose correction and the
         # latency compensation), then split back per agent
@@ -344,10 +341,8 @@ class FusionCore:
             for i, a in enumerate(agents):
                 poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
         if cfg.object_consensus is not None and len(allobj):
-            sig = np.asarray(sigmas if sigmas is not None else [a.pos_std for a in agents], dtype=np.float64)
-            allobj, poses[:, :2], sig = consensus_positions(allobj, owner, poses[:, :2], sig, cfg.object_consensus)
-            if sigmas is not None:  # an agent moved to its group's centre is as sure as the group
-                sigmas[:] = sig.tolist()
+            allobj, poses[:, :2], sig = consensus_positions(allobj, owner, poses[:, :2], sigmas, cfg.object_consensus)
+            sigmas[:] = sig.tolist()  # an agent moved to its group's centre is as sure as the group
         objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
         requests = [
             ViewRequest(
