@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     md = _tables(cells, seeds, labels)
     wall, cpu = time.monotonic() - t0, _cpu() - cpu0
     load = os.getloadavg()
-    md += f"\n{wall:.0f} s wall, {cpu:.0f} s CPU (this process and its children), load average {load[0]:.2f}\n"
+    md += f"\n{wall:.0f} s wall, {cpu:.0f} s CPU (this process and the children it waited for), load average {load[0]:.2f}\n"
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "release.md").write_text(md)
     print(md)
