@@ -94,7 +94,8 @@ def _rates(etsi, cpm: models.CPM, min_s: float) -> tuple[tuple[float, float], tu
     """(bits only: ETSI values -> bytes -> ETSI values, with conversion: CPM -> bytes -> CPM)."""
     d = etsi.decode(etsi.encode(cpm))
     items = sorted(d.containers.items())
-    bits = _rate(lambda: etsi.decode(etsi.pack(d.station_id, d.management, items)), min_s)
+    # bits only: the objects as asn1tools value dicts both ways (``.containers`` decodes them)
+    bits = _rate(lambda: etsi.decode(etsi.pack(d.station_id, d.management, items)).containers, min_s)
     full = _rate(lambda: etsi.to_cpm(etsi.decode(etsi.encode(cpm)), seq=0), min_s)
     return bits, full
 

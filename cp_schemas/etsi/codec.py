@@ -19,13 +19,14 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Any
 
 from .. import models
 from ..errors import RejectedInput
 from . import convert as cv
 from .asn1 import Spec
+from .columns import Layout, NoLayout, objects_from_columns
 from .fastuper import FastUper, Slow
 
 MAX_SDU = 1398
@@ -52,19 +53,37 @@ def fast_uper(spec: Spec) -> FastUper:
     return FastUper(spec.compiled, _FAST_TYPES)
 
 
+@lru_cache(maxsize=4)
+def column_layout(spec: Spec) -> Layout | None:
+    """The object container's column layout for a compiled specification (None: not available)."""
+    try:
+        return Layout.build(spec.compiled, spec.values_allowed("ObjectClass.vehicleSubClass"))
+    except (NoLayout, KeyError, AttributeError, StopIteration, ValueError):
+        return None
+
+
 @dataclass
 class CodecStats:
-    """How many CPMs the fast codec handled, and which went through asn1tools, by reason."""
+    """How many CPMs the fast codec handled, and which went through asn1tools, by reason.
+
+    ``columns_*``: object containers written/read as columns (``cp_schemas.etsi.columns``);
+    ``dicts_decoded``: those read through the generic value dicts instead (another shape).
+    """
 
     fast_encoded: int = 0
     fast_decoded: int = 0
+    columns_encoded: int = 0
+    columns_decoded: int = 0
+    dicts_decoded: int = 0
     asn1tools_encoded: Counter[str] = field(default_factory=Counter)
     asn1tools_decoded: Counter[str] = field(default_factory=Counter)
 
     def line(self) -> str:
         return (
             f"fast_encoded={self.fast_encoded} fast_decoded={self.fast_decoded} "
-            f"asn1tools_encoded={dict(self.asn1tools_encoded)} asn1tools_decoded={dict(self.asn1tools_decoded)}"
+            f"asn1tools_encoded={dict(self.asn1tools_encoded)} asn1tools_decoded={dict(self.asn1tools_decoded)} "
+            f"object containers: columns_encoded={self.columns_encoded} columns_decoded={self.columns_decoded} "
+            f"dicts_decoded={self.dicts_decoded}"
         )
 
 
@@ -81,14 +100,50 @@ class EtsiRejected(RejectedInput, ValueError):
         self.detail = detail
 
 
-@dataclass
 class DecodedCpm:
-    """One decoded ETSI CPM (or segment): station, management and its containers by id."""
+    """One decoded ETSI CPM (or segment): station, management and its containers by id.
 
-    station_id: int
-    management: cv.Value
-    containers: dict[int, Any]  # containerId -> decoded container value
-    segment: tuple[int, int] | None = None  # (thisMsgNo, totalMsgNo)
+    ``columns``: the perceived objects as columns when the object container was read that way;
+    its value dict (``containers[5]``) is then decoded only if someone asks for it.
+    """
+
+    def __init__(
+        self,
+        station_id: int,
+        management: cv.Value,
+        containers: dict[int, Any],  # containerId -> decoded container value
+        segment: tuple[int, int] | None = None,  # (thisMsgNo, totalMsgNo)
+        columns: tuple[dict[str, Any], list[int]] | None = None,
+        lazy: Any = None,  # () -> containers[5], when ``columns`` stands in for it
+    ) -> None:
+        self.station_id, self.management, self.segment, self.columns = station_id, management, segment, columns
+        self._containers, self._lazy = containers, lazy
+
+    @property
+    def containers(self) -> dict[int, Any]:
+        if self._lazy is not None:
+            self._containers[cv.CONTAINER_OBJECTS], self._lazy = self._lazy(), None
+        return self._containers
+
+    def __eq__(self, other: object) -> bool:  # the decoded values (objects as value dicts)
+        if not isinstance(other, DecodedCpm):
+            return NotImplemented
+        mine = (self.station_id, self.management, self.containers, self.segment)
+        return mine == (other.station_id, other.management, other.containers, other.segment)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return (
+            f"DecodedCpm(station_id={self.station_id}, segment={self.segment}, containers={sorted(self._containers)})"
+        )
+
+    def get(self, cid: int) -> Any:
+        """A container other than the objects' (never decodes the lazy one)."""
+        return self._containers.get(cid) if cid != cv.CONTAINER_OBJECTS else self.containers.get(cid)
+
+    def has(self, cid: int) -> bool:
+        return cid in self._containers or (cid == cv.CONTAINER_OBJECTS and self._lazy is not None)
 
     @property
     def reference_time(self) -> int:
@@ -108,6 +163,7 @@ class EtsiCodec:
         self._c = self.spec.compiled
         self._fast = fast_uper(self.spec) if self.fast else None
         self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
+        self._layout = column_layout(self.spec) if self.fast else None
 
     # -- bits: the fast codec, asn1tools where it declines (the reason is returned) ------------
     def _enc(self, name: str, value: Any) -> tuple[bytes, str | None]:
@@ -141,7 +197,7 @@ class EtsiCodec:
         # every decoder checks constraints (the tests decode all we send with checks on)
         wrapped, slow = [], None
         for cid, value in containers:
-            inner, why = self._enc(_TYPES[cid], value)
+            inner, why = (value, None) if isinstance(value, bytes) else self._enc(_TYPES[cid], value)
             wrapped.append({"containerId": cid, "containerData": inner})
             slow = slow or why
         header = {"protocolVersion": PROTOCOL_VERSION, "messageId": MESSAGE_ID_CPM, "stationId": station_id}
@@ -164,12 +220,22 @@ class EtsiCodec:
     def encode(self, cpm: models.CPM) -> bytes:
         """One UPER CPM with every object (may exceed ``max_bytes``: see ``encode_segments``)."""
         ref = cv.reference_of(self.ctx, cpm.originating_vehicle.x, cpm.originating_vehicle.y)
-        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
         containers = [self._station_container(cpm, ref)]
         if cpm.sensors:
             containers.append((cv.CONTAINER_SENSORS, cv.sensor_container(cpm.sensors)))
-        containers.append((cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs))))
+        containers.append((cv.CONTAINER_OBJECTS, self._objects(cpm, ref)))
         return self._message(cpm, ref, containers, None)
+
+    def _objects(self, cpm: models.CPM, ref: cv.Reference) -> bytes | cv.Value:
+        """The object container: UPER bytes from columns, or the value dict where they decline."""
+        if self._layout is not None:
+            cols, kinds = cv.object_columns(cpm.objects, self.ctx, ref)
+            data = self._layout.encode(cols, kinds, len(kinds))
+            if data is not None:
+                self.stats.columns_encoded += 1
+                return data
+        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
+        return cv.object_container(objs, len(objs))
 
     def encode_segments(
         self, cpm: models.CPM, max_segments: int = MAX_SEGMENTS
@@ -183,13 +249,12 @@ class EtsiCodec:
         sensor information container).
         """
         ref = cv.reference_of(self.ctx, cpm.originating_vehicle.x, cpm.originating_vehicle.y)
-        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
         station = self._station_container(cpm, ref)
         sensors = [(cv.CONTAINER_SENSORS, cv.sensor_container(cpm.sensors))] if cpm.sensors else []
-        all_objects = (cv.CONTAINER_OBJECTS, cv.object_container(objs, len(objs)))
-        whole = self._message(cpm, ref, [station, *sensors, all_objects], None)
+        whole = self._message(cpm, ref, [station, *sensors, (cv.CONTAINER_OBJECTS, self._objects(cpm, ref))], None)
         if len(whole) <= self.max_bytes:
             return [whole], []
+        objs = cv.perceived_objects(cpm.objects, self.ctx, ref)
         sizes = [len(self._enc("PerceivedObject", o)[0]) for o in objs]
         groups: list[list[cv.Value]] = []
         i = 0
@@ -229,14 +294,21 @@ class EtsiCodec:
                     f"messageId {message_id}, protocolVersion {version} "
                     f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})",
                 )
+        columns, lazy = None, None
         try:
             msg, slow = self._dec("CollectivePerceptionMessage", data)
             h = msg["header"]
             containers: dict[int, Any] = {}
             for w in msg["payload"]["cpmContainers"]:
                 cid = w["containerId"]
-                if cid in containers:
+                if cid in containers or (cid == cv.CONTAINER_OBJECTS and lazy is not None):
                     raise EtsiRejected("duplicate_container", f"container {cid} twice")
+                if cid == cv.CONTAINER_OBJECTS and self._layout is not None:
+                    columns = self._layout.decode(w["containerData"])
+                    if columns is not None:
+                        lazy = partial(self._lazy_objects, w["containerData"])
+                        continue
+                    self.stats.dicts_decoded += 1
                 if cid in _TYPES:
                     containers[cid], why = self._dec(_TYPES[cid], w["containerData"])
                     slow = slow or why
@@ -248,13 +320,20 @@ class EtsiCodec:
             self.stats.fast_decoded += 1
         else:
             self.stats.asn1tools_decoded[slow] += 1
+        if columns is not None:
+            self.stats.columns_decoded += 1
         seg = msg["payload"]["managementContainer"].get("segmentationInfo")
         return DecodedCpm(
             h["stationId"],
             msg["payload"]["managementContainer"],
             containers,
             (seg["thisMsgNo"], seg["totalMsgNo"]) if seg else None,
+            columns,
+            lazy,
         )
+
+    def _lazy_objects(self, data: bytes) -> Any:
+        return self._dec(_TYPES[cv.CONTAINER_OBJECTS], data)[0]
 
     def to_cpm(
         self,
@@ -274,12 +353,15 @@ class EtsiCodec:
             raise EtsiRejected(e.reason, str(e)) from None
         if t_ns < 0:
             raise EtsiRejected("before_run", f"reference time {d.reference_time} is before the run's clock starts")
-        ego = cv.ego_back(self.ctx, d.management, d.containers.get(cv.CONTAINER_VEHICLE), ref)
+        ego = cv.ego_back(self.ctx, d.management, d.get(cv.CONTAINER_VEHICLE), ref)
         vx, vy, yaw_rate = self.motion.update(d.station_id, t_ns, ego["x"], ego["y"], ego["yaw"])
-        raw = list((d.containers.get(cv.CONTAINER_OBJECTS) or {}).get("perceivedObjects", [])) + (extra_objects or [])
-        objects, dropped = cv.objects_back(raw, self.ctx, ref, self._vehicle_set)
+        if d.columns is not None and not extra_objects:
+            objects, dropped = objects_from_columns(*d.columns, self.ctx, ref)
+        else:
+            raw = list((d.containers.get(cv.CONTAINER_OBJECTS) or {}).get("perceivedObjects", []))
+            objects, dropped = cv.objects_back(raw + (extra_objects or []), self.ctx, ref, self._vehicle_set)
         station_type = (
-            models.StationType.ROAD_SIDE_UNIT if cv.CONTAINER_RSU in d.containers else models.StationType.PASSENGER_CAR
+            models.StationType.ROAD_SIDE_UNIT if d.has(cv.CONTAINER_RSU) else models.StationType.PASSENGER_CAR
         )
         try:
             cpm = models.CPM(
@@ -288,7 +370,7 @@ class EtsiCodec:
                 ),
                 source=source,
                 originating_vehicle=models.OriginatingVehicle(vx=vx, vy=vy, yaw_rate=yaw_rate, **ego),
-                sensors=cv.sensors_back(d.containers.get(cv.CONTAINER_SENSORS) or []),
+                sensors=cv.sensors_back(d.get(cv.CONTAINER_SENSORS) or []),
                 objects=objects[: models.MAX_OBJECTS],
             )
         except ValueError as e:

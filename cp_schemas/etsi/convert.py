@@ -14,7 +14,7 @@ and yaw rate are then estimated from consecutive reference positions (``EgoMotio
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from ..geodesy import Origin
 from ..mapframe import MapFrame
 from . import classes
 from . import units as u
+from .motion import EgoMotion as EgoMotion
 
 CONTAINER_VEHICLE, CONTAINER_RSU, CONTAINER_SENSORS, CONTAINER_REGIONS, CONTAINER_OBJECTS = 1, 2, 3, 4, 5
 SENSOR_TYPES = {"other": 0, "radar": 1, "lidar": 2, "camera": 3, "fusion": 12}
@@ -204,15 +205,15 @@ def _dimension_codes(m: np.ndarray) -> np.ndarray:
     return np.where(v >= 255, 255, np.maximum(1.0, v)).astype(int)
 
 
-def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[Value]:
-    """ETSI ``PerceivedObject`` values for map-frame objects (every number for all at once)."""
-    if not objects:
-        return []
+def object_columns(
+    objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference
+) -> tuple[dict[str, np.ndarray], list[int]]:
+    """ETSI integer columns (``columns.FIELDS``) and classes of map-frame objects, all at once."""
     k = len(objects)
     a = np.array(
         [(o.x - ref.x, o.y - ref.y, o.vx, o.vy, o.yaw, o.x_std, o.y_std, o.length, o.width) for o in objects],
         dtype=float,
-    )
+    ).reshape(k, 9)
     east, north = ctx.origin.vectors_from_map(
         ref.lat,
         ref.lon,
@@ -221,26 +222,43 @@ def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, re
     )
     pos = np.clip(np.rint(np.stack([east[:k], north[:k]]) * 100.0), -131072, 131071).astype(int)
     vel = np.clip(np.rint(np.stack([east[k : 2 * k], north[k : 2 * k]]) * 100.0), -16383, 16382).astype(int)
-    yaw = (np.rint(np.degrees(np.arctan2(north[2 * k :], east[2 * k :])) * 10.0).astype(int)) % 3600
-    quality = np.rint(np.array([o.existence_confidence for o in objects]) * 15).astype(int)
+    same = np.full(k, 127)
+    cols = {
+        "object_id": np.array([o.object_id for o in objects], dtype=int),
+        "mdt": np.array([o.measurement_age_ms for o in objects], dtype=int),
+        "px": pos[0],
+        "pxc": _codes(a[:, 5], _POS),
+        "py": pos[1],
+        "pyc": _codes(a[:, 6], _POS),
+        "ve": vel[0],
+        "vec": same,
+        "vn": vel[1],
+        "vnc": same,
+        "z": (np.rint(np.degrees(np.arctan2(north[2 * k :], east[2 * k :])) * 10.0).astype(int)) % 3600,
+        "zc": same,
+        "w": _dimension_codes(a[:, 8]),
+        "wc": np.full(k, 32),
+        "ln": _dimension_codes(a[:, 7]),
+        "lnc": np.full(k, 32),
+        "q": np.rint(np.array([o.existence_confidence for o in objects], dtype=float) * 15).astype(int),
+    }
+    return cols, [int(o.classification) for o in objects]
+
+
+def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, ref: Reference) -> list[Value]:
+    """ETSI ``PerceivedObject`` values (asn1tools dicts) for map-frame objects."""
+    if not objects:
+        return []
+    cols, kinds = object_columns(objects, ctx, ref)
+    c = {name: v.tolist() for name, v in cols.items()}
     rows = zip(
-        objects,
-        pos[0].tolist(),
-        _codes(a[:, 5], _POS).tolist(),
-        pos[1].tolist(),
-        _codes(a[:, 6], _POS).tolist(),
-        vel[0].tolist(),
-        vel[1].tolist(),
-        yaw.tolist(),
-        _dimension_codes(a[:, 8]).tolist(),
-        _dimension_codes(a[:, 7]).tolist(),
-        quality.tolist(),
-        strict=True,
-    )
+        c["object_id"], c["mdt"], c["px"], c["pxc"], c["py"], c["pyc"], c["ve"], c["vn"], c["z"], c["w"], c["ln"],
+        c["q"], kinds, strict=True,
+    )  # fmt: skip
     return [
         {
-            "objectId": o.object_id,
-            "measurementDeltaTime": o.measurement_age_ms,
+            "objectId": oid,
+            "measurementDeltaTime": mdt,
             "position": {"xCoordinate": {"value": x, "confidence": xc}, "yCoordinate": {"value": y, "confidence": yc}},
             "velocity": (
                 "cartesianVelocity",
@@ -250,9 +268,9 @@ def perceived_objects(objects: list[models.PerceivedObject], ctx: GeoContext, re
             "objectDimensionY": {"value": w, "confidence": 32},
             "objectDimensionX": {"value": ln, "confidence": 32},
             "objectPerceptionQuality": q,
-            "classification": [{"objectClass": _FORMS[o.classification], "confidence": 101}],
+            "classification": [{"objectClass": _FORMS[kind], "confidence": 101}],
         }
-        for o, x, xc, y, yc, ve, vn, z, w, ln, q in rows
+        for oid, mdt, x, xc, y, yc, ve, vn, z, w, ln, q, kind in rows
     ]
 
 
@@ -261,29 +279,6 @@ def object_container(objects: list[Value], total: int) -> Value:
 
 
 # --- ETSI -> project ------------------------------------------------------------------------
-
-
-@dataclass
-class EgoMotion:
-    """Ego velocity and yaw rate from consecutive reference positions (ETSI's CPM has none)."""
-
-    max_gap_ns: int = 1_500_000_000
-    _last: dict[int, tuple[int, float, float, float]] = field(default_factory=dict)
-
-    def update(self, station: int, t_ns: int, x: float, y: float, yaw: float) -> tuple[float, float, float]:
-        prev = self._last.get(station)
-        self._last[station] = (t_ns, x, y, yaw)
-        if len(self._last) > 4096:
-            self._last.pop(next(iter(self._last)))
-        if prev is None or not 0 < t_ns - prev[0] <= self.max_gap_ns:
-            return 0.0, 0.0, 0.0
-        dt = (t_ns - prev[0]) / 1e9
-        dyaw = (yaw - prev[3] + math.pi) % (2 * math.pi) - math.pi
-        lim = models.SPEED
-        vx, vy = (x - prev[1]) / dt, (y - prev[2]) / dt
-        if math.hypot(vx, vy) > lim:
-            return 0.0, 0.0, 0.0
-        return vx, vy, max(-models.YAW_RATE, min(models.YAW_RATE, dyaw / dt))
 
 
 class Dropped(ValueError):
@@ -418,51 +413,63 @@ def objects_back(
     keep, rows, dropped = _gather(raw)
     if not keep:
         return [], dropped
-    k, a = len(rows), np.array(rows, dtype=float)
+    kinds: list[models.ObjectClass | str] = []
+    for p in keep:
+        try:
+            kinds.append(_class_back(p, vehicle_set))
+        except ValueError as e:
+            kinds.append("value_set" if "value set" in str(e) else "out_of_contract")
+    ids = [p.get("objectId", 0) for p in keep]
+    return _build(np.array(rows, dtype=float), ids, [p["measurementDeltaTime"] for p in keep], kinds, ctx, ref, dropped)
+
+
+def _build(
+    a: np.ndarray,
+    ids: list[int],
+    mdts: list[int],
+    kinds: list[models.ObjectClass | str],
+    ctx: GeoContext,
+    ref: Reference,
+    dropped: dict[str, int],
+) -> tuple[list[models.PerceivedObject], dict[str, int]]:
+    """Map-frame objects for ``_gather``'s number rows (a class, or the reason it has none)."""
+    k = len(a)
     known = a[:, 4] < 3600
     zl = np.radians(np.where(known, a[:, 4], 0.0) / 10.0)
-    mx, my = ctx.origin.vectors_to_map(
-        ref.lat, ref.lon, np.concatenate([a[:, 0], a[:, 2], np.cos(zl)]), np.concatenate([a[:, 1], a[:, 3], np.sin(zl)])
-    )
+    # the local east/north -> map rotation at the reference position (linear: one 2x2 matrix)
+    (m00, m01), (m10, m11) = ctx.origin.vectors_to_map(ref.lat, ref.lon, (1.0, 0.0), (0.0, 1.0))
+    e, n = np.stack([a[:, 0], a[:, 2], np.cos(zl)]), np.stack([a[:, 1], a[:, 3], np.sin(zl)])
+    mx, my = m00 * e + m01 * n, m10 * e + m11 * n
+    num = np.empty((k, 10))
+    num[:, 0], num[:, 1], num[:, 2], num[:, 3] = ref.x + mx[0], ref.y + my[0], mx[1], my[1]
+    num[:, 4] = np.where(known, np.arctan2(my[2], mx[2]), 0.0)
     default = models.PerceivedObject.model_fields
-    cols = zip(
-        keep,
-        (ref.x + mx[:k]).tolist(),
-        (ref.y + my[:k]).tolist(),
-        mx[k : 2 * k].tolist(),
-        my[k : 2 * k].tolist(),
-        np.where(known, np.arctan2(my[2 * k :], mx[2 * k :]), 0.0).tolist(),
-        np.where(a[:, 7] == 256, default["length"].default, a[:, 7] / 10.0).tolist(),
-        np.where(a[:, 8] == 256, default["width"].default, a[:, 8] / 10.0).tolist(),
-        _stds(a[:, 5], _POS).tolist(),
-        _stds(a[:, 6], _POS).tolist(),
-        a[:, 9].tolist(),
-        strict=True,
-    )
+    num[:, 5] = np.where(a[:, 7] == 256, default["length"].default, a[:, 7] / 10.0)
+    num[:, 6] = np.where(a[:, 8] == 256, default["width"].default, a[:, 8] / 10.0)
+    num[:, 7:9] = _stds(a[:, 5:7], _POS)
+    num[:, 9] = a[:, 9]
     items = []
-    for p, x, y, vx, vy, yaw, length, width, sx, sy, q in cols:
-        try:
-            cls = _class_back(p, vehicle_set)
-        except ValueError as e:
-            reason = "value_set" if "value set" in str(e) else "out_of_contract"
-            dropped[reason] = dropped.get(reason, 0) + 1
+    rows = zip(ids, mdts, kinds, num.tolist(), strict=True)
+    for oid, mdt, cls, (x, y, vx, vy, yaw, length, width, sx, sy, q) in rows:
+        if isinstance(cls, str):
+            dropped[cls] = dropped.get(cls, 0) + 1
             continue
         items.append(
-            dict(
-                object_id=p.get("objectId", 0),
-                x=x,
-                y=y,
-                vx=vx,
-                vy=vy,
-                yaw=yaw,
-                length=length,
-                width=width,
-                x_std=sx,
-                y_std=sy,
-                existence_confidence=q,
-                classification=cls,
-                measurement_age_ms=p["measurementDeltaTime"],
-            )
+            {
+                "object_id": oid,
+                "x": x,
+                "y": y,
+                "vx": vx,
+                "vy": vy,
+                "yaw": yaw,
+                "length": length,
+                "width": width,
+                "x_std": sx,
+                "y_std": sy,
+                "existence_confidence": q,
+                "classification": cls,
+                "measurement_age_ms": mdt,
+            }
         )
     try:
         return _OBJECTS.validate_python(items), dropped  # all at once; one by one only if some are bad
