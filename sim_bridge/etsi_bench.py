@@ -4,8 +4,9 @@
 
 Prints (1) UPER encode+decode rate per CPM with N objects on one core, for the generated fast
 codec and for asn1tools in the same command (their ratio), each for the bits alone (ETSI values
-<-> bytes) and with the conversion both ways (project CPM -> bytes -> project CPM), beside the
-JSON path's rate; rates are per second of process CPU time, wall-clock rates in brackets;
+<-> bytes) and with the conversion both ways (project CPM -> bytes -> project CPM; for the fast
+codec with the objects as columns and, for comparison, as value dicts), beside the JSON path's
+rate; rates are per second of process CPU time, wall-clock rates in brackets;
 (2) bytes per CPM, JSON vs UPER, over the shipped scenario's CPMs, (3) the share of those CPMs
 within the 1398-byte GeoNetworking SDU, as one message and with ETSI segmentation.
 """
@@ -94,8 +95,7 @@ def _rates(etsi, cpm: models.CPM, min_s: float) -> tuple[tuple[float, float], tu
     """(bits only: ETSI values -> bytes -> ETSI values, with conversion: CPM -> bytes -> CPM)."""
     d = etsi.decode(etsi.encode(cpm))
     items = sorted(d.containers.items())
-    # bits only: the objects as asn1tools value dicts both ways (``.containers`` decodes them)
-    bits = _rate(lambda: etsi.decode(etsi.pack(d.station_id, d.management, items)).containers, min_s)
+    bits = _rate(lambda: etsi.decode(etsi.pack(d.station_id, d.management, items)), min_s)
     full = _rate(lambda: etsi.to_cpm(etsi.decode(etsi.encode(cpm)), seq=0), min_s)
     return bits, full
 
@@ -107,18 +107,23 @@ def _fmt(r: tuple[float, float]) -> str:
 def print_rates(spec, ctx, n_objects: int, min_s: float) -> None:
     from cp_schemas.etsi.codec import EtsiCodec
 
-    fast, slow = EtsiCodec(spec, ctx), EtsiCodec(spec, ctx, fast=False)
+    fast, dicts, slow = EtsiCodec(spec, ctx), EtsiCodec(spec, ctx, columns=False), EtsiCodec(spec, ctx, fast=False)
     cpm = synthetic_cpm(n_objects)
     uper, js = fast.encode(cpm), codec.encode(cpm)
-    assert uper == slow.encode(cpm), "fast codec and asn1tools disagree"  # never print a rate for wrong bytes
-    f_bits, f_full = _rates(fast, cpm, min_s)
+    # never print a rate for wrong bytes or objects
+    assert uper == slow.encode(cpm) == dicts.encode(cpm), "fast codec, value dicts and asn1tools disagree"
+    assert fast.to_cpm(fast.decode(uper), seq=0) == slow.to_cpm(slow.decode(uper), seq=0), "decodes disagree"
+    f_bits, d_full = _rates(dicts, cpm, min_s)  # bits only: ETSI value dicts <-> bytes, no columns
+    f_full = _rates(fast, cpm, min_s)[1]
     a_bits, a_full = _rates(slow, cpm, min_s)
     r_json = _rate(lambda: codec.decode(models.CPM, codec.encode(cpm)), min_s)
     print(f"codec, one core, CPM with {n_objects} objects ({len(uper)} B UPER, {len(js)} B JSON), per CPU second:")
     print("                     encode+decode (bits only)     + conversion both ways (CPM -> bytes -> CPM)")
-    print(f"  UPER fast codec    {_fmt(f_bits)}        {_fmt(f_full)}")
+    print(f"  UPER fast codec    {_fmt(f_bits)}        {_fmt(f_full)}  objects as columns")
+    print(f"                                                   {_fmt(d_full)}  objects as value dicts")
     print(f"  UPER asn1tools     {_fmt(a_bits)}        {_fmt(a_full)}")
     print(f"  fast / asn1tools   {f_bits[0] / a_bits[0]:7.2f}x                      {f_full[0] / a_full[0]:7.2f}x")
+    print(f"  columns / dicts                                    {f_full[0] / d_full[0]:7.2f}x")
     print(f"  JSON (pydantic)                                    {_fmt(r_json)}")
     print(f"  UPER fast / JSON   {f_full[0] / r_json[0]:7.2f} (with conversion)")
     print(f"  fast codec: {fast.stats.line()}")

@@ -143,3 +143,20 @@ def test_other_shapes_go_through_the_value_dicts(spec) -> None:
     cpm, dropped = etsi.to_cpm(back, seq=0)
     assert len(cpm.objects) == 3 and dropped == {}
     assert cpm.objects[0].vx == pytest.approx(0.0, abs=1e-4) and cpm.objects[0].vy == pytest.approx(5.0, abs=1e-4)
+
+
+def test_rotation_matrices_equal_the_ecef_rotation() -> None:
+    """The 2x2 matrices the conversions use are ``Origin.vectors_from_map`` / ``vectors_to_map``."""
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-2000, 2000, 200), rng.uniform(-2000, 2000, 200)
+    for lat, lon, px, py in [(48.2656, 11.6707, 3.0, -4.0), (-33.9, 151.2, 900.0, -1200.0), (64.1, -21.9, -50.0, 7.0)]:
+        ctx = cv.GeoContext(Origin(lat, lon, 30.0))
+        ref = cv.reference_of(ctx, px, py)
+        (f00, f01), (f10, f11) = cv._from_map_matrix(ctx, ref)
+        east, north = ctx.origin.vectors_from_map(ref.lat, ref.lon, x, y)
+        assert np.abs(f00 * x + f01 * y - east).max() < 1e-12 and np.abs(f10 * x + f11 * y - north).max() < 1e-12
+        (m00, m01), (m10, m11) = cv._to_map_matrix(ctx, ref)
+        mx, my = ctx.origin.vectors_to_map(ref.lat, ref.lon, x, y)
+        assert np.abs(m00 * x + m01 * y - mx).max() < 1e-12 and np.abs(m10 * x + m11 * y - my).max() < 1e-12

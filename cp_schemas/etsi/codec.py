@@ -12,7 +12,9 @@ the octets go into the wrapper (asn1tools' representation of an open type), and 
 The bits are written and read by ``cp_schemas.etsi.fastuper`` (straight-line code generated
 from the same compiled ASN.1, byte-identical to asn1tools); a message with a shape outside
 that fast path (extension additions, ...) goes through asn1tools and is counted in
-``EtsiCodec.stats`` by reason. ``fast=False`` uses asn1tools for everything.
+``EtsiCodec.stats`` by reason. ``fast=False`` uses asn1tools for everything. The perceived object container is written and
+read as numpy columns where its shape allows (``cp_schemas.etsi.columns``; ``columns=False``:
+always as value dicts).
 """
 
 from __future__ import annotations
@@ -158,12 +160,13 @@ class EtsiCodec:
     motion: cv.EgoMotion = field(default_factory=cv.EgoMotion)
     fast: bool = True
     stats: CodecStats = field(default_factory=CodecStats)
+    columns: bool = True  # object containers as columns (``cp_schemas.etsi.columns``) where they fit
 
     def __post_init__(self) -> None:
         self._c = self.spec.compiled
         self._fast = fast_uper(self.spec) if self.fast else None
         self._vehicle_set = self.spec.values_allowed("ObjectClass.vehicleSubClass")
-        self._layout = column_layout(self.spec) if self.fast else None
+        self._layout = column_layout(self.spec) if self.fast and self.columns else None
 
     # -- bits: the fast codec, asn1tools where it declines (the reason is returned) ------------
     def _enc(self, name: str, value: Any) -> tuple[bytes, str | None]:

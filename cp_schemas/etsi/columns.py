@@ -184,6 +184,33 @@ class Bits:
         self.const_at = np.flatnonzero(self.is_const)
         self.const_bits = self.const[self.is_const]
 
+        # the same run as one Python int: constant bits under a mask, and each field's shift
+        self.mask = int("".join("1" if c else "0" for c in self.is_const) or "0", 2)
+        self.const_int = int("".join(str(b) for b in const) or "0", 2)
+        ends = np.cumsum([it.width if isinstance(it, Slot) else it[1] for it in items])
+        self.shifts = [self.width - int(e) for e, it in zip(ends, items, strict=True) if isinstance(it, Slot)]
+
+    def one(self, values: dict[str, int]) -> int | None:
+        """The run for one row of scalar values; None if a value is outside its field's range."""
+        acc = self.const_int
+        for sl, sh in zip(self.slots, self.shifts, strict=True):
+            v = values[sl.name]
+            if not sl.lo <= v <= sl.hi:
+                return None
+            acc |= v - sl.lo << sh
+        return acc
+
+    def one_back(self, run: int) -> dict[str, int] | None:
+        """``one`` backwards; None if a constant bit or a range is violated."""
+        if run & self.mask != self.const_int:
+            return None
+        out = {}
+        for sl, sh in zip(self.slots, self.shifts, strict=True):
+            out[sl.name] = v = (run >> sh & (1 << sl.width) - 1) + sl.lo
+            if v > sl.hi:
+                return None
+        return out
+
     def bits(self, cols: dict[str, np.ndarray]) -> np.ndarray | None:
         """(rows x width) bits for these columns; None if a value is outside its field's range."""
         v = np.array([cols[n] for n in self.names], dtype=np.int64) - self.lo
@@ -255,11 +282,11 @@ class Layout:
     def encode(self, cols: dict[str, np.ndarray], kinds: list[int], total: int) -> bytes | None:
         """UPER bytes of a ``PerceivedObjectContainer`` with these object columns; None: declined."""
         k = len(kinds)
-        head = self.head.bits({"n": np.array([min(255, total)]), "count": np.array([k])})
+        head = self.head.one({"n": min(255, total), "count": k})
         rows = [self._row.get(c, -1) for c in kinds]
         if head is None or -1 in rows:
             return None
-        parts = [head[0]]
+        parts = [np.array(_bits_of(head, self.head.width), dtype=np.uint8)]
         if k:
             b = self.obj.bits(cols)
             if b is None:
@@ -274,18 +301,48 @@ class Layout:
         s = bin(int.from_bytes(data, "big") | 1 << 8 * len(data))[3:]
         bits = np.frombuffer(s.encode("ascii"), dtype=np.uint8) - 48
         hw, ow = self.head.width, self.obj.width
-        if len(s) < hw:
-            return None
-        head = self.head.values(bits[None, :hw])
+        head = self.head.one_back(int(s[:hw], 2)) if len(s) >= hw else None
         if head is None:
             return None
-        k, p = int(head["count"][0]), hw
+        k = head["count"]
+        if not k:
+            return {"n": np.array([head["n"]]), **{n: np.zeros(0, dtype=np.int64) for n in self.obj.names}}, []
+        found = self._uniform(s, bits, k) or self._one_by_one(s, k)
+        if found is None:
+            return None
+        starts, kinds = found
+        cols = self.obj.values(bits[starts[:, None] + np.arange(ow)])
+        if cols is None:
+            return None
+        cols["n"] = np.array([head["n"]])
+        return cols, kinds
+
+    def _uniform(self, s: str, bits: np.ndarray, k: int) -> tuple[np.ndarray, list[int]] | None:
+        """Object starts and classes if every classification has the same width (all at once).
+
+        Sound because the classification code is prefix-free: where every object's tail at the
+        stride of one width is a codeword of that width, reading them one by one finds the same.
+        """
+        hw, ow = self.head.width, self.obj.width
+        for tw, table in self._back.items():
+            if hw + k * (ow + tw) > len(s):
+                continue
+            starts = hw + np.arange(k) * (ow + tw)
+            tails = bits[(starts + ow)[:, None] + np.arange(tw)] @ (2.0 ** np.arange(tw - 1, -1, -1))
+            kinds = [table.get(v) for v in tails.astype(np.int64).tolist()]
+            if None not in kinds:
+                return starts, kinds  # type: ignore[return-value]
+        return None
+
+    def _one_by_one(self, s: str, k: int) -> tuple[np.ndarray, list[int]] | None:
+        """Object starts and classes, reading each classification to find the next object."""
+        p = self.head.width
         starts: list[int] = []
         kinds: list[int] = []
         back = list(self._back.items())
         for _ in range(k):
             starts.append(p)
-            p += ow
+            p += self.obj.width
             for tw, table in back:
                 c = table.get(int(s[p : p + tw] or "0", 2)) if p + tw <= len(s) else None
                 if c is not None:
@@ -294,13 +351,7 @@ class Layout:
                     break
             else:
                 return None
-        if not k:
-            return {"n": head["n"], **{n: np.zeros(0, dtype=np.int64) for n in self.obj.names}}, []
-        cols = self.obj.values(bits[np.array(starts)[:, None] + np.arange(ow)])
-        if cols is None:
-            return None
-        cols["n"] = head["n"]
-        return cols, kinds
+        return np.array(starts), kinds
 
 
 def objects_from_columns(

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import TypeAdapter
 
 from .. import models
-from ..geodesy import Origin
+from ..geodesy import Origin, enu_basis
 from ..mapframe import MapFrame
 from . import classes
 from . import units as u
@@ -214,12 +214,9 @@ def object_columns(
         [(o.x - ref.x, o.y - ref.y, o.vx, o.vy, o.yaw, o.x_std, o.y_std, o.length, o.width) for o in objects],
         dtype=float,
     ).reshape(k, 9)
-    east, north = ctx.origin.vectors_from_map(
-        ref.lat,
-        ref.lon,
-        np.concatenate([a[:, 0], a[:, 2], np.cos(a[:, 4])]),
-        np.concatenate([a[:, 1], a[:, 3], np.sin(a[:, 4])]),
-    )
+    (f00, f01), (f10, f11) = _from_map_matrix(ctx, ref)
+    x, y = np.concatenate([a[:, 0], a[:, 2], np.cos(a[:, 4])]), np.concatenate([a[:, 1], a[:, 3], np.sin(a[:, 4])])
+    east, north = f00 * x + f01 * y, f10 * x + f11 * y
     pos = np.clip(np.rint(np.stack([east[:k], north[:k]]) * 100.0), -131072, 131071).astype(int)
     vel = np.clip(np.rint(np.stack([east[k : 2 * k], north[k : 2 * k]]) * 100.0), -16383, 16382).astype(int)
     same = np.full(k, 127)
@@ -423,6 +420,18 @@ def objects_back(
     return _build(np.array(rows, dtype=float), ids, [p["measurementDeltaTime"] for p in keep], kinds, ctx, ref, dropped)
 
 
+def _from_map_matrix(ctx: GeoContext, ref: Reference) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``Origin.vectors_from_map`` at the reference position as a 2x2 matrix (it is linear)."""
+    f = ctx.origin._R[:2] @ enu_basis(ref.lat, ref.lon)[:2].T  # rows: map x, y in local east/north
+    return (float(f[0, 0]), float(f[1, 0])), (float(f[0, 1]), float(f[1, 1]))
+
+
+def _to_map_matrix(ctx: GeoContext, ref: Reference) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``Origin.vectors_to_map`` at the reference position as a 2x2 matrix (it is linear)."""
+    b = enu_basis(ref.lat, ref.lon)[:2] @ ctx.origin._R.T  # rows: local east, north in the map frame
+    return (float(b[0, 0]), float(b[1, 0])), (float(b[0, 1]), float(b[1, 1]))
+
+
 def _build(
     a: np.ndarray,
     ids: list[int],
@@ -437,7 +446,7 @@ def _build(
     known = a[:, 4] < 3600
     zl = np.radians(np.where(known, a[:, 4], 0.0) / 10.0)
     # the local east/north -> map rotation at the reference position (linear: one 2x2 matrix)
-    (m00, m01), (m10, m11) = ctx.origin.vectors_to_map(ref.lat, ref.lon, (1.0, 0.0), (0.0, 1.0))
+    (m00, m01), (m10, m11) = _to_map_matrix(ctx, ref)
     e, n = np.stack([a[:, 0], a[:, 2], np.cos(zl)]), np.stack([a[:, 1], a[:, 3], np.sin(zl)])
     mx, my = m00 * e + m01 * n, m10 * e + m11 * n
     num = np.empty((k, 10))
