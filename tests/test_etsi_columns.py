@@ -72,6 +72,14 @@ def test_decode_gives_the_value_dict_paths_objects(spec) -> None:
     assert cols.stats.columns_decoded == 3 and cols.stats.dicts_decoded == 0
 
 
+def _flipped(data: bytes, rng: random.Random, n: int, first_bit: int) -> bytes:
+    b = bytearray(data)
+    for _ in range(n):
+        i = rng.randrange(first_bit, len(b) * 8)
+        b[i // 8] ^= 0x80 >> (i % 8)
+    return bytes(b)
+
+
 def _generic(spec, data: bytes):
     try:
         return spec.compiled.decode("PerceivedObjectContainer", data, check_constraints=True)
@@ -92,11 +100,8 @@ def test_mutated_containers_decode_equal_or_decline(spec) -> None:
     rng = random.Random(5)
     taken = declined = rejected_by_both = 0
     for trial in range(1500):
-        b = bytearray(good)
-        for _ in range(1 + trial % 3):
-            i = rng.randrange(len(b) * 8)
-            b[i // 8] ^= 0x80 >> (i % 8)
-        data = bytes(b[: rng.randrange(1, len(b) + 1)] if trial % 10 == 0 else b)
+        b = _flipped(good, rng, 1 + trial % 3, 0)
+        data = b[: rng.randrange(1, len(b) + 1)] if trial % 10 == 0 else b
         got, want = layout.decode(data), _generic(spec, data)
         if got is None:
             declined += 1
@@ -121,11 +126,7 @@ def test_hostile_datagrams_get_the_dict_paths_verdict(spec) -> None:
             return e.reason
 
     for trial in range(400):
-        b = bytearray(good)
-        for _ in range(1 + trial % 4):
-            i = rng.randrange(48, len(b) * 8)  # keep the ITS PDU header so the containers are reached
-            b[i // 8] ^= 0x80 >> (i % 8)
-        data = bytes(b)
+        data = _flipped(good, rng, 1 + trial % 4, 48)  # keep the ITS PDU header so the containers are reached
         assert verdict(cols, data) == verdict(dicts, data), data.hex()
     assert cols.stats.columns_decoded > 50 and cols.stats.dicts_decoded > 20
 
