@@ -150,11 +150,24 @@ def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
     return out
 
 
-def time_fusion(n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: str = "reset") -> dict[str, float]:
+def bench_config(spec: GridSpec, seed: int, mode: str, config: str = "core") -> FusionConfig:
+    """The timed configuration: ``core`` is ``FusionConfig``'s defaults (the paper's method: binary
+    evidence, 256 particles), ``live`` what a bare ``cp-fusion`` runs (``ServerConfig``'s defaults:
+    soft evidence, centre motion, its particle count, box consensus, latency compensation) on ``spec``."""
+    if config == "core":
+        return FusionConfig(grid=spec, seed=seed, tracking_mode=mode)
+    from .config import ServerConfig
+
+    return ServerConfig().fusion_config().model_copy(update={"grid": spec, "seed": seed, "tracking_mode": mode})
+
+
+def time_fusion(
+    n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: str = "reset", config: str = "core"
+) -> dict[str, float]:
     """Seconds per step for each timing key: the minimum over ``steps`` steps after one warm-up
     step (the least-disturbed run: on a shared machine the median measures the neighbours)."""
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
-    core = FusionCore(FusionConfig(grid=spec, seed=seed, tracking_mode=mode))
+    core = FusionCore(bench_config(spec, seed, mode, config))
     agents = synthetic_scene(spec, n_agents, seed=seed)
     samples: dict[str, list[float]] = {k: [] for k in STEPS + ("total", "cpu")}
     t = 0
@@ -248,6 +261,13 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--agents", type=int, nargs="*", default=[1, 6, 25, 100])
     p.add_argument("--grids", type=int, nargs="*", default=[250, 500, 1000])
     p.add_argument("--mode", choices=["reset", "predict"], default="reset")
+    p.add_argument(
+        "--config",
+        choices=["core", "live"],
+        default="core",
+        help="core: FusionConfig's defaults (the paper's method, binary evidence, 256 particles); "
+        "live: what a bare cp-fusion runs (ServerConfig's defaults)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--threads",
@@ -275,7 +295,8 @@ def _run_fusion(args: argparse.Namespace) -> int:
     steps = args.steps or (3 if args.quick else 10)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
-        f"cp-bench fusion: 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), tracking={args.mode}, "
+        f"cp-bench fusion: {args.config} config, 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), "
+        f"tracking={args.mode}, "
         f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
         f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs"
     )
@@ -289,7 +310,7 @@ def _run_fusion(args: argparse.Namespace) -> int:
         for k in args.agents:
             if args.quick and k >= 100 and n >= 1000:
                 continue
-            r = time_fusion(k, n, steps, args.seed, args.mode)
+            r = time_fusion(k, n, steps, args.seed, args.mode, args.config)
             results[(k, n)] = r
             print(
                 f"{k:>6} {f'{n}x{n}':>9} "
@@ -330,6 +351,7 @@ def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> 
         argv += ["--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
         argv += ["--quick"] if args.quick else []
         argv += ["--steps", str(args.steps)] if args.steps else []
+        argv += ["--config", args.config] if args.config != "core" else []  # older revisions know only core
         env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
         env["CP_FUSION_THREADS"] = str(threads)
         if code is not None:
