@@ -63,6 +63,14 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present",
     )
     p.add_argument(
+        "--fusion-stamp",
+        choices=["now", "sim-step"],
+        default=d.fusion_stamp,
+        help="each grid's time: now (the run clock) or sim-step (the simulator's latest step while "
+        "its clock flows; CPMs are compensated to it; a period without a new step publishes "
+        "nothing)",
+    )
+    p.add_argument(
         "--static-map",
         default=d.static_map,
         metavar="none|truth|FILE",
@@ -102,6 +110,12 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         default=d.motion_model,
         help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
         "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)",
+    )
+    p.add_argument(
+        "--particles",
+        type=int,
+        default=d.particles,
+        help="particles per agent's filter",
     )
 
 
@@ -152,6 +166,14 @@ def add_localization_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> N
         "--cooperative-localization",
         action="store_true",
         help="fuse each agent's position with the other agents' detections of it",
+    )
+    p.add_argument(
+        "--object-consensus",
+        choices=["off", "boxes", "agents"],
+        default=d.object_consensus,
+        help="boxes: several agents' boxes of one vehicle (mutual nearest, within 2 m) move to their "
+        "inverse-variance weighted centre; agents: an agent joined by the others' boxes of it moves there "
+        "first",
     )
 
 
@@ -228,6 +250,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         max_stations=args.max_stations,
         evict_after_s=args.evict_after_s,
         clock=args.clock,
+        fusion_stamp=args.fusion_stamp,
         static_map=args.static_map,
         tracking=args.tracking,
         latency_compensation=args.latency_compensation,
@@ -239,9 +262,11 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         p_hit=args.p_hit,
         p_false_alarm=args.p_false_alarm,
         motion_model=args.motion_model,
+        particles=args.particles,
         evidence=evidence_from_args(args),
         registration=args.registration,
         cooperative_localization=args.cooperative_localization,
+        object_consensus=args.object_consensus,
         seed=args.seed,
         grid_encoding=args.grid_encoding,
         duration_s=args.duration,

@@ -90,7 +90,7 @@ def test_screening_and_trust_weighting_are_exclusive():
     from conftest import console
 
     with pytest.raises(ValueError, match="choose one"):
-        ServerConfig(grid_size=32, trust_weighting=True, screening=ScreeningConfig()).fusion_config()
+        FusionCore(ServerConfig(grid_size=32, trust_weighting=True, screening=ScreeningConfig()).fusion_config())
     out = subprocess.run([console("cp-fusion"), "--screening", "--trust-weighting"], capture_output=True, text=True)
     assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and "choose one" in out.stderr, out.stderr
 

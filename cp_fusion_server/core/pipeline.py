@@ -7,6 +7,7 @@
    on the ``motion_model`` (``paper`` or ``centre``);
 2. fov: each agent's labels at its estimated pose, its objects moved rigidly with the pose
    correction (the paper: "measurements and observations are placed accordingly");
+   (optional, ``object_consensus``) several agents' boxes of one vehicle moved to one centre;
    (optional, ``registration``) each view translated to agree with the others';
 3. fuse: label counts, then log-odds fusion under the ``evidence`` model (``binary``, the
    paper's; ``soft``; ``calibrated``) with per-agent sensor models;
@@ -31,7 +32,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from cp_schemas.geometry.grid import GridSpec
 
@@ -46,6 +47,7 @@ from .bayes import (
     uncertain_mask,
 )
 from .coloc import CoopLocConfig, cooperative_fix
+from .consensus import ConsensusConfig, consensus_positions
 from .evidence import (
     BinaryEvidence,
     CalibratedEvidence,
@@ -100,21 +102,14 @@ class FusionConfig(BaseModel):
     cooperative_localization: CoopLocConfig | None = Field(
         None, description="fuse each report with the others' detections of it before localizing (None: off)"
     )
-    screening: ScreeningConfig | None = Field(
-        None, description="misbehaviour screening: detected liars' evidence removed (None: off)"
-    )
+    object_consensus: ConsensusConfig | None = Field(None, description="cross-agent box consensus (None: off)")
+    screening: ScreeningConfig | None = Field(None, description="misbehaviour screening (None: off)")
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
     pf_max_gap_s: float = Field(2.0, gt=0)
     bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
     seed: int = 0
-
-    @model_validator(mode="after")
-    def _one_trust(self) -> FusionConfig:
-        if self.trust_weighting and self.screening is not None:
-            raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
-        return self
 
 
 @dataclass
@@ -207,6 +202,8 @@ class FusionCore:
     """Stateful fusion core (particle filters and tracker persist between steps)."""
 
     def __init__(self, config: FusionConfig, static_occluders: np.ndarray | None = None) -> None:
+        if config.trust_weighting and config.screening is not None:
+            raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
         self.config = config
         self.spec = config.grid
         if static_occluders is not None:
@@ -260,7 +257,7 @@ class FusionCore:
             agents = cooperative_fix(agents, cfg.cooperative_localization)
         poses, covs, sigmas = self.localize(agents)
         laps.lap("localize")
-        views, allobj = self.place_views(t_ns, agents, poses)
+        views, allobj = self.place_views(t_ns, agents, poses, sigmas)
         models = [self.model_for(a.station_id) for a in agents]
         shifts: dict[int, tuple[int, int]] = {}
         if cfg.registration is not None:
@@ -335,9 +332,11 @@ class FusionCore:
         t_ns: int,
         agents: list[AgentInput],
         poses: np.ndarray,
+        sigmas: list[float],
     ) -> tuple[list[AgentView], np.ndarray]:
-        """Step 2: every agent's labels at its estimated pose (poses compensated in place when
-        latency compensation is on); returns the views and all objects as placed."""
+        """Step 2: every agent's labels at its estimated pose (poses compensated in place when latency
+        compensation is on; boxes, poses and ``sigmas`` moved by ``object_consensus``); returns the
+        views and all objects as placed."""
         cfg = self.config
         # all agents' objects in one array (one vectorised pass for the pose correction and the
         # latency compensation), then split back per agent
@@ -358,6 +357,9 @@ class FusionCore:
                 allobj = compensate_objects(allobj, age[owner])
             for i, a in enumerate(agents):
                 poses[i] = compensate_pose(poses[i], a.vx, a.vy, a.yaw_rate, float(age[i]))
+        if cfg.object_consensus is not None and len(allobj):
+            allobj, poses[:, :2], sig = consensus_positions(allobj, owner, poses[:, :2], sigmas, cfg.object_consensus)
+            sigmas[:] = sig.tolist()  # an agent moved to its group's centre is as sure as the group
         objs_used = np.split(allobj, np.cumsum(n_per)[:-1]) if len(agents) else []
         requests = [
             ViewRequest(

@@ -86,7 +86,7 @@ def run_attacks(args: argparse.Namespace, argv: list[str] | None, params: EvalPa
         state.honest_dec = base.pop("_dec")
         runs = {(NONE, None): base}
         bar.update()
-        for task, summ in imap_runs(state, tasks, max(1, args.jobs), attack_run):
+        for task, summ in imap_runs(state, tasks, max(1, args.jobs), fn=attack_run):
             runs[task] = summ
             run_cpu += summ["cpu_s"]
             bar.update()
