@@ -90,6 +90,7 @@ class CaseResult:
     received: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
     stale: dict[str, int] = field(default_factory=dict)
+    superseded: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     publish_s: float = 0.0
     bad_grids: int = 0
@@ -281,14 +282,16 @@ def _collect_grids(grid_in, res: CaseResult, until_ns: int, log_dir: Path) -> No
 
 
 def _collect_reports(res: CaseResult, until_ns: int) -> None:
-    """Report bytes in the window, and the stale agent-steps each shard counted in it."""
-    stale_span: dict[str, list[int]] = {}
+    """Report bytes in the window, and the stale agent-steps and superseded CPMs each shard
+    counted in it."""
+    span: dict[str, list[tuple[int, int]]] = {}
     for r in res.reports:
         rep = codec.decode(models.ReliabilityReport, r.payload)
         if r.recv_ns < until_ns:
             res.out_bytes += len(r.payload)
-            stale_span.setdefault(rep.header.region, []).append(rep.inputs.stale)
-    res.stale = {reg: max(v) - min(v) for reg, v in stale_span.items()}
+            span.setdefault(rep.header.region, []).append((rep.inputs.stale, rep.inputs.superseded))
+    res.stale = {reg: max(s for s, _ in v) - min(s for s, _ in v) for reg, v in span.items()}
+    res.superseded = {reg: max(n for _, n in v) - min(n for _, n in v) for reg, v in span.items()}
 
 
 def _settle(rel_in, res: CaseResult, n_shards: int, timeout_s: float = 30.0) -> None:
@@ -363,6 +366,7 @@ def summarize(res: CaseResult) -> dict:
         "received": dict(res.received),
         "rejected": dict(res.rejected),
         "stale": dict(res.stale),
+        "superseded": dict(res.superseded),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
     }
 
@@ -383,7 +387,7 @@ def print_row(s: dict, res: CaseResult) -> None:
         f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
         f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
         f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
-        f"{sum(s['stale'].values())} |",
+        f"{sum(s['stale'].values())} | {sum(s['superseded'].values())} |",
         flush=True,
     )
 
@@ -411,9 +415,9 @@ def main(argv: list[str] | None = None) -> int:
         "| agents | shards | grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
         "oldest CPM age p99 ms | "
         "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
-        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps |"
+        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps | CPMs superseded |"
     )
-    print("|" + "---|" * 15)
+    print("|" + "---|" * 16)
     out = []
     for n in a.agents:
         for s in a.shards:

@@ -6,6 +6,10 @@ Input handling (all counted in the report's ``inputs``, none fatal):
 * rejected: payloads that fail validation, by reason and field (``codec.Rejected``), and
   CPMs refused admission before anything is stored (``admission.py``: stamps, identities, cap);
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
+* superseded: several CPMs of one station waited at once; the newest was taken (a step fuses
+  only each station's newest) and the older ones were counted without being decoded. A CPM
+  whose header stamp is already older than ``--max-age-ms`` is refused (``too_old``) before
+  full validation;
 * stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
   agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
 * gone / evicted: the agent's token dropped, or it fell silent: its state is forgotten;
@@ -24,11 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cp_schemas import cli, codec, keys, models
-from cp_schemas.bus import Bus, bus_config_from_args
+from cp_schemas.bus import Bus, Received, bus_config_from_args
 from cp_schemas.geometry import tiles
 
 from . import adapters
-from .admission import Admission, merged_drops, policy_for
+from .admission import TOO_OLD, Admission, merged_drops, policy_for
 from .config import ServerConfig
 from .core.pipeline import FusionCore
 from .options import file_static_map
@@ -143,48 +147,14 @@ class FusionServer:
                     break
         alive = {int(i) for i in self.presence.alive_idents("agent") if i.isdigit()}
         now = self.now_ns()
-        for r in self.cpms.drain(budget_s=self.intake_budget_s if budget_s is None else budget_s):
-            self.health.received += 1
-            if r.msg is None:
-                assert r.rejected is not None
-                self.count_reject(r.rejected.label)
-                continue
-            cpm = r.msg
-            assert isinstance(cpm, models.CPM)
-            sid = cpm.header.station_id
-            try:
-                key_sid = keys.parse(r.key).station_id
-            except keys.KeyError_:
-                key_sid = None
-            if key_sid != sid:
-                self.count_reject("station_id_mismatch:header.station_id")
-                continue
-            verdict = self.admission.stamp(cpm.header.generation_time_ns, now) or self.admission.station(sid, alive)
-            if verdict is not None:
-                self.count_reject(verdict)
-                continue
-            st = self.agents.setdefault(sid, AgentState())
-            self.gone.discard(sid)
-            seq = cpm.header.seq
-            if seq in st.seen and st.seen[seq] == cpm.header.generation_time_ns:
-                self.health.duplicates += 1
-                continue
-            st.seen[seq] = cpm.header.generation_time_ns
-            self.health.accepted += 1
-            while len(st.seen) > 256:
-                st.seen.popitem(last=False)
-            if cpm.sensors:
-                st.sensors = cpm.sensors
-            if self.follow_in is not None:
-                self.by_ref[(sid, seq, cpm.header.generation_time_ns)] = (cpm, st.sensors)
-                while len(self.by_ref) > 100000:
-                    self.by_ref.popitem(last=False)
-            st.ages_ms.append((self.now_ns() - cpm.header.generation_time_ns) / 1e6)
-            del st.ages_ms[:-200]
-            if st.latest is not None and cpm.header.generation_time_ns <= st.latest.header.generation_time_ns:
-                self.health.out_of_order += 1
-                continue
-            st.latest = cpm
+        budget = self.intake_budget_s if budget_s is None else budget_s
+        if self.follow_in is not None:  # --follow needs every CPM a recorded grid names: all, in order
+            for r in self.cpms.drain(budget_s=budget):
+                self.health.received += 1
+                self._take(r, alive, now)
+        else:
+            for batch in self.cpms.batches(budget):
+                self._take_newest(batch, alive, now)
         while (ev := self.presence.get(timeout=0)) is not None:
             try:
                 sid = int(ev.ident)
@@ -200,6 +170,67 @@ class FusionServer:
         for sid in self.admission.silent():
             self._drop_station(sid)
             self.health.evicted += 1
+
+    def _take_newest(self, batch: list[Received], alive: set[int], now: int) -> None:
+        """One station key's waiting CPMs (oldest first): the newest that becomes the station's
+        latest is kept; the older ones it supersedes are counted, not decoded (a step fuses only
+        each station's newest). Those that fail before it are counted as always."""
+        self.health.received += len(batch)
+        for i in range(len(batch) - 1, -1, -1):
+            if self._take(batch[i], alive, now):
+                self.health.superseded += i
+                return
+
+    def _take(self, r: Received, alive: set[int], now: int) -> bool:
+        """Validate and admit one CPM (decoding it here unless done); True when it became its
+        station's latest. Every refusal is counted by reason."""
+        if r.msg is None and r.rejected is None:
+            hint = codec.stamp_hint(r.payload)  # a too-old stamp is refused before full validation
+            if hint is not None and self.admission.stamp(hint, now) == TOO_OLD:
+                self.count_reject(TOO_OLD)
+                return False
+            self.cpms.decode(r)
+        if r.msg is None:
+            assert r.rejected is not None
+            self.count_reject(r.rejected.label)
+            return False
+        cpm = r.msg
+        assert isinstance(cpm, models.CPM)
+        sid = cpm.header.station_id
+        try:
+            key_sid = keys.parse(r.key).station_id
+        except keys.KeyError_:
+            key_sid = None
+        if key_sid != sid:
+            self.count_reject("station_id_mismatch:header.station_id")
+            return False
+        verdict = self.admission.stamp(cpm.header.generation_time_ns, now) or self.admission.station(sid, alive)
+        if verdict is not None:
+            self.count_reject(verdict)
+            return False
+        st = self.agents.setdefault(sid, AgentState())
+        self.gone.discard(sid)
+        seq = cpm.header.seq
+        if seq in st.seen and st.seen[seq] == cpm.header.generation_time_ns:
+            self.health.duplicates += 1
+            return False
+        st.seen[seq] = cpm.header.generation_time_ns
+        self.health.accepted += 1
+        while len(st.seen) > 256:
+            st.seen.popitem(last=False)
+        if cpm.sensors:
+            st.sensors = cpm.sensors
+        if self.follow_in is not None:
+            self.by_ref[(sid, seq, cpm.header.generation_time_ns)] = (cpm, st.sensors)
+            while len(self.by_ref) > 100000:
+                self.by_ref.popitem(last=False)
+        st.ages_ms.append((self.now_ns() - cpm.header.generation_time_ns) / 1e6)
+        del st.ages_ms[:-200]
+        if st.latest is not None and cpm.header.generation_time_ns <= st.latest.header.generation_time_ns:
+            self.health.out_of_order += 1
+            return False
+        st.latest = cpm
+        return True
 
     def _drop_station(self, sid: int) -> None:
         """Forget everything held about one station (it left, or fell silent)."""
@@ -326,7 +357,7 @@ class FusionServer:
             f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
             f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
             f"stale={self.health.stale} evicted={self.health.evicted} "
-            f"dup={self.health.duplicates} ooo={self.health.out_of_order} "
+            f"dup={self.health.duplicates} ooo={self.health.out_of_order} superseded={self.health.superseded} "
             f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
             f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms"
         )

@@ -23,6 +23,7 @@ import json
 import queue
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -241,12 +242,29 @@ class Inbox:
         self.received += 1
         r = Received(key, payload, recv_ns)
         if self._decode:
-            try:
-                r.msg = codec.decode_for_key(key, payload)
-            except codec.Rejected as rej:
-                r.rejected = rej
-                self.rejects.add(rej, key)
+            self.decode(r)
         return r
+
+    def decode(self, r: Received) -> Received:
+        """Decode and validate ``r`` in place (``msg``, or ``rejected``, counted)."""
+        try:
+            r.msg = codec.decode_for_key(r.key, r.payload)
+        except codec.Rejected as rej:
+            r.rejected = rej
+            self.rejects.add(rej, r.key)
+        return r
+
+    def batches(self, budget_s: float | None = None) -> Iterator[list[Received]]:
+        """Each key's queued samples at once (oldest first, not decoded: see ``decode``), one
+        key after another, until the queue is empty or ``budget_s`` has passed since the
+        first (the time the caller spends between batches counts)."""
+        deadline = None if budget_s is None else time.perf_counter() + budget_s
+        while (got := self._q.get_sender()) is not None:
+            batch = [Received(k, payload, recv_ns) for k, payload, recv_ns in got[1]]
+            self.received += len(batch)
+            yield batch
+            if deadline is not None and time.perf_counter() > deadline:
+                return
 
     def drain(self, max_items: int = 100000, budget_s: float | None = None) -> list[Received]:
         """What is queued, up to ``max_items`` or until ``budget_s`` of decoding has passed

@@ -13,6 +13,7 @@ rejected too (``duplicate_key``): two receivers must never read one message diff
 from __future__ import annotations
 
 import json
+import re
 import threading
 from collections import Counter
 from dataclasses import dataclass
@@ -159,6 +160,18 @@ def reject_duplicate_keys(data: bytes) -> None:
         raise Rejected("duplicate_key", str(dup.args[0])[:64]) from None
     except (ValueError, RecursionError) as err:  # valid for pydantic, not for json: still refuse
         raise Rejected("malformed_json", "", str(err)[:200]) from None
+
+
+_STAMP_HINT = re.compile(rb'^\{"header":\{[^{}]{0,200}?"generation_time_ns":(\d{1,20})[,}]')
+
+
+def stamp_hint(payload: bytes) -> int | None:
+    """The generation stamp of a message as our encoder writes it (``{"header":{...
+    "generation_time_ns":N``), read without parsing the rest; None when the payload does not
+    start that way. A hint only: a payload it reads may still be invalid, so it may only
+    serve to refuse a message early (the message is refused either way), never to accept one."""
+    m = _STAMP_HINT.match(payload, 0, 256)
+    return int(m.group(1)) if m else None
 
 
 def decode_for_key(key: str, payload: bytes | bytearray | memoryview) -> models.Strict:

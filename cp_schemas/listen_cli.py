@@ -7,7 +7,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-from . import cli
+from . import cli, models
 from .bus import Bus, Inbox, RateMeter, bus_config_from_args
 from .meta import meta_of
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                         seq = "-" if m.seq is None else str(m.seq)
                         print(
                             f"{r.key:<34} {m.sender:>14} {seq:>8} {s.last_age_ms:>9.1f} {r.size:>8} "
-                            f"{s.rate.rate(now):>8.1f}",
+                            f"{s.rate.rate(now):>8.1f}{_inputs(r.msg)}",
                             file=out,
                             flush=True,
                         )
@@ -100,6 +100,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 MAX_KEYS = 4096
+
+
+def _inputs(msg: object) -> str:
+    """A fusion report's input counts (what it fused, superseded, left stale, refused)."""
+    if not isinstance(msg, models.ReliabilityReport):
+        return ""
+    h = msg.inputs
+    return (
+        f"  accepted={h.accepted} superseded={h.superseded} stale={h.stale} "
+        f"rejected={sum(h.rejected.values())} dropped={sum(h.dropped.values())}"
+    )
 
 
 def _drops(inbox: Inbox) -> str:

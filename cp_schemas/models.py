@@ -271,6 +271,11 @@ class InputHealth(Strict):
     stale: Annotated[int, Field(ge=0)] = 0
     duplicates: Annotated[int, Field(ge=0)] = 0
     out_of_order: Annotated[int, Field(ge=0)] = 0
+    superseded: Annotated[int, Field(ge=0)] = Field(
+        0,
+        description="CPMs left undecoded because a newer CPM of the same station, waiting with "
+        "them, was taken instead (a step fuses only each station's newest)",
+    )
     evicted: Annotated[int, Field(ge=0)] = Field(0, description="stations whose state was dropped for silence")
     dropped: dict[str, int] = Field(
         default_factory=dict,

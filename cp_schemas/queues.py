@@ -5,7 +5,9 @@ a burst, a slow disk). ``FairQueue`` sits between the callback and the consumer:
 
 * it is bounded by items **and** bytes (10 MB payloads must not take a process to GBs);
 * each sender (a key: ``cp/<s>/cpm/7``) has its own FIFO and the consumer takes one message
-  from each sender in turn, so a flooding sender cannot delay the others' messages;
+  from each sender in turn, so a flooding sender cannot delay the others' messages
+  (``get_sender`` takes all of one sender's queue at once, for a consumer that keeps only
+  each sender's newest);
 * when full, it drops the oldest message of the sender holding the most bytes: the flooder
   pays for its flood, a sender at its normal rate keeps every message;
 * every drop is counted by cause (``too_large``, ``queue_full_items``, ``queue_full_bytes``)
@@ -121,6 +123,21 @@ class FairQueue(Generic[T]):
             self._senders.move_to_end(sender)
             self._account_removed(sender, n)
             return item
+
+    def get_sender(self) -> tuple[str, list[T]] | None:
+        """Everything one sender has queued (oldest first), the senders taken in turn; None
+        when empty. Never waits. For a consumer that wants each sender's newest message."""
+        with self._cond:
+            if not self._senders:
+                return None
+            sender, q = next(iter(self._senders.items()))
+            items = [item for item, _ in q]
+            self._items -= len(q)
+            self._total_bytes -= self._bytes.pop(sender)
+            del self._senders[sender]
+            if self._largest == sender:
+                self._largest = max(self._bytes, key=self._bytes.__getitem__) if self._bytes else None
+            return sender, items
 
     def __len__(self) -> int:
         return self._items

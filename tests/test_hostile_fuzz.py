@@ -1,6 +1,8 @@
 """Process-level fuzzing: 12,000 seeded hostile CPM payloads against a live cp-fusion on a real
 router, while an honest station publishes: no crash, no step error, every hostile message
-counted as rejected (or dropped, by cause), not one honest CPM lost, grids on time."""
+counted as rejected (or dropped, by cause), not one honest CPM lost, grids on time. An honest CPM
+counts as not lost when it was accepted, or superseded: it waited beside a newer CPM of its
+station that the server took instead (a step fuses only each station's newest)."""
 
 from __future__ import annotations
 
@@ -49,9 +51,14 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     assert fusion.poll() is None, procs.output(fusion)
     assert not final.errors, final.errors
     assert hostile(final) == sent, (hostile(final), sent, final.rejected, final.dropped)
-    # not one honest CPM lost: each was accepted, none duplicated or reordered
-    assert final.accepted == len(agent.sent), (final.accepted, len(agent.sent), final)
+    # not one honest CPM lost: each was accepted or superseded, none duplicated or reordered;
+    # only the honest station is ever accepted, so every superseded CPM is one of its own, and
+    # superseded is not lost only if the fused state used a newer CPM of that station: the last
+    # one sent (newer than every other) is named as fused by a grid
+    assert final.accepted + final.superseded == len(agent.sent), (final.accepted, len(agent.sent), final)
     assert final.duplicates == 0 and final.out_of_order == 0
+    fused = {i.seq for _, g in out.grid_msgs for i in g.header.inputs if i.station_id == 1}
+    assert agent.sent[-1] in fused, (agent.sent[-1], max(fused, default=None))
     stamps = [t for t, _ in out.grid_msgs if t0 <= t <= t1]
     assert len(stamps) >= 0.5 * (t1 - t0) / 0.1 and max_gap_s(stamps) < 1.0
     assert len(final.rejected) >= 10, final.rejected  # the fuzzer reached many different checks

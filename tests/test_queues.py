@@ -78,3 +78,16 @@ def test_bounds_hold_and_every_message_is_accounted_for(ops, max_items, max_byte
     while q.get() is not None:
         got += 1
     assert put == got + q.total_dropped and q.nbytes == 0
+
+
+def test_get_sender_takes_one_senders_whole_queue_in_turn():
+    q: FairQueue[int] = FairQueue(max_items=100, max_bytes=10**9)
+    for i in range(3):
+        q.put("a", i, 10)
+    q.put("b", 9, 5)
+    assert q.get_sender() == ("a", [0, 1, 2])
+    assert len(q) == 1 and q.nbytes == 5
+    q.put("a", 3, 10)
+    assert q.get_sender() == ("b", [9])
+    assert q.get_sender() == ("a", [3])
+    assert q.get_sender() is None and len(q) == 0 and q.nbytes == 0
