@@ -8,8 +8,8 @@ Input handling (all counted in the report's ``inputs``, none fatal):
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
 * superseded: several CPMs of one station waited at once; the newest was taken (a step fuses
   only each station's newest) and the older ones were counted without being decoded. A CPM
-  whose header stamp is already older than ``--max-age-ms`` is refused (``too_old``) before
-  full validation;
+  on the key of a station the server holds whose header stamp is already older than
+  ``--max-age-ms`` is refused (``too_old``) before full validation;
 * stale: at fusion time, the freshest CPM of an agent is older than ``--max-age-ms``: the
   agent is left out of that step (its cells keep the prior) until a fresh CPM arrives;
 * gone / evicted: the agent's token dropped, or it fell silent: its state is forgotten;
@@ -185,8 +185,7 @@ class FusionServer:
         """Validate and admit one CPM (decoding it here unless done); True when it became its
         station's latest. Every refusal is counted by reason."""
         if r.msg is None and r.rejected is None:
-            hint = codec.stamp_hint(r.payload)  # a too-old stamp is refused before full validation
-            if hint is not None and self.admission.stamp(hint, now) == TOO_OLD:
+            if self._too_old_hint(r, now):
                 self.count_reject(TOO_OLD)
                 return False
             self.cpms.decode(r)
@@ -231,6 +230,19 @@ class FusionServer:
             return False
         st.latest = cpm
         return True
+
+    def _too_old_hint(self, r: Received, now: int) -> bool:
+        """A CPM on the key of a station the server holds whose header stamp (read cheaply,
+        ``codec.stamp_hint``) is already too old: refused before full validation. On any other
+        key a CPM is validated first, so hostile input is counted by what is wrong with it."""
+        hint = codec.stamp_hint(r.payload)
+        if hint is None:
+            return False
+        try:
+            sid = keys.parse(r.key).station_id
+        except keys.KeyError_:
+            return False
+        return sid in self.agents and self.admission.stamp(hint, now) == TOO_OLD
 
     def _drop_station(self, sid: int) -> None:
         """Forget everything held about one station (it left, or fell silent)."""

@@ -1,6 +1,6 @@
 """The fusion server's intake when it is behind: of one station's waiting CPMs the step fuses the
 newest, the older ones are counted as superseded (not decoded), input that fails is still
-counted by reason, and a too-old stamp is refused before full validation. A real server object
+counted by reason, and a too-old stamp on a held station's key is refused before full validation. A real server object
 on a real Zenoh session; its loop is driven by hand so the backlog is certain."""
 
 from __future__ import annotations
@@ -28,25 +28,31 @@ def test_a_backlog_of_one_station_yields_its_newest_cpm_and_a_superseded_count(b
     grids = bus.subscribe(keys.grid(scen, "main"), maxsize=10)
     server = FusionServer(ServerConfig(scenario=scen, grid_size=32, admit="any"), bus, logging.getLogger("t"))
     now = time.time_ns()
+    bus.publish(keys.cpm(scen, 8), cpm_at(8, 1, now), large=False)  # station 8 is held from here on
+    _wait_queued(server, 1)
+    server.intake(budget_s=5.0)
     key = keys.cpm(scen, 7)
     n = 20
     for seq in range(1, n + 1):  # 20 CPMs of station 7, 1 ms apart, all inside the age window
         bus.publish(key, cpm_at(7, seq, now - (n - seq) * 10**6), large=False)
     bus.publish(key, b'{"header": 7}', large=False)  # arrives last, fails validation: counted
-    old = cpm_at(8, 1, now - 10 * 10**9)  # 10 s old: refused from its stamp
+    old = codec.encode(cpm_at(8, 2, now - 10 * 10**9))[:-1]  # 10 s old, truncated: refused from its stamp
     bus.publish(keys.cpm(scen, 8), old, large=False)
-    _wait_queued(server, n + 2)
+    # old and invalid on the key of a station not held: validated first, counted for what is wrong
+    bad = b'{"header":{"protocol_version":99,"station_id":9,"generation_time_ns":1,"seq":1},"originating_vehicle":{}}'
+    bus.publish(keys.cpm(scen, 9), bad, large=False)
+    _wait_queued(server, n + 3)
     server.intake(budget_s=5.0)
     server.step()
     h = server.health
-    assert h.received == n + 2
-    assert h.superseded == n - 1 and h.accepted == 1, h
-    assert h.rejected == {"wrong_type:header": 1, TOO_OLD: 1}, h.rejected
+    assert h.received == 1 + n + 3
+    assert h.superseded == n - 1 and h.accepted == 2, h
+    assert h.rejected == {"wrong_type:header": 1, TOO_OLD: 1, "wrong_version:header.protocol_version": 1}, h.rejected
     assert h.duplicates == 0 and h.out_of_order == 0 and h.stale == 0
     r = grids.get(timeout=5)
     assert r is not None and isinstance(r.msg, models.FusedGrid), r
     named = [(i.station_id, i.seq) for i in r.msg.header.inputs]
-    assert named == [(7, n)], named  # the grid names the newest CPM, the one it fused
+    assert named == [(7, n), (8, 1)], named  # the grid names station 7's newest CPM, the one it fused
 
 
 def test_a_cheap_stamp_hint_reads_what_our_encoder_writes_and_nothing_else():
