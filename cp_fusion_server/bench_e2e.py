@@ -91,6 +91,7 @@ class CaseResult:
     rejected: dict[str, int] = field(default_factory=dict)
     stale: dict[str, int] = field(default_factory=dict)
     superseded: dict[str, int] = field(default_factory=dict)
+    step_ms: list[float] = field(default_factory=list)
     seconds: float = 0.0
     publish_s: float = 0.0
     bad_grids: int = 0
@@ -290,6 +291,8 @@ def _collect_reports(res: CaseResult, until_ns: int) -> None:
         if r.recv_ns < until_ns:
             res.out_bytes += len(r.payload)
             span.setdefault(rep.header.region, []).append((rep.inputs.stale, rep.inputs.superseded))
+            if "total" in rep.timings_ms:
+                res.step_ms.append(rep.timings_ms["total"])
     res.stale = {reg: max(s for s, _ in v) - min(s for s, _ in v) for reg, v in span.items()}
     res.superseded = {reg: max(n for _, n in v) - min(n for _, n in v) for reg, v in span.items()}
 
@@ -367,6 +370,8 @@ def summarize(res: CaseResult) -> dict:
         "rejected": dict(res.rejected),
         "stale": dict(res.stale),
         "superseded": dict(res.superseded),
+        "core_step_p50_ms": _pct(res.step_ms, 50),
+        "core_step_p99_ms": _pct(res.step_ms, 99),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
     }
 
@@ -387,7 +392,8 @@ def print_row(s: dict, res: CaseResult) -> None:
         f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
         f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
         f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
-        f"{sum(s['stale'].values())} | {sum(s['superseded'].values())} |",
+        f"{sum(s['stale'].values())} | {sum(s['superseded'].values())} | "
+        f"{s['core_step_p50_ms']:.0f}/{s['core_step_p99_ms']:.0f} |",
         flush=True,
     )
 
@@ -415,9 +421,10 @@ def main(argv: list[str] | None = None) -> int:
         "| agents | shards | grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
         "oldest CPM age p99 ms | "
         "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
-        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps | CPMs superseded |"
+        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps | CPMs superseded | "
+        "core step p50/p99 ms |"
     )
-    print("|" + "---|" * 16)
+    print("|" + "---|" * 17)
     out = []
     for n in a.agents:
         for s in a.shards:
