@@ -83,3 +83,36 @@ def test_the_core_fuses_one_box_where_agents_disagree_and_the_option_is_recorded
     assert fc.object_consensus == ConsensusConfig(move_agents=True) and fc.n_particles == 512
     back = ServerConfig.model_validate_json(cfg.model_dump_json())
     assert back.fusion_config() == fc
+
+
+def _dense_links(px, py, owner, gate):
+    """The all-pairs definition (the first form of the stage): N×N distances, nearest per owner."""
+    n = len(px)
+    d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+    d[owner[:, None] == owner[None, :]] = np.inf
+    nearest = np.zeros((n, n), dtype=bool)
+    for o in np.unique(owner):
+        cols = np.flatnonzero(owner == o)
+        nearest[np.arange(n), cols[np.argmin(d[:, cols], axis=1)]] = True
+    links = nearest & nearest.T & (d <= gate)
+    return {(int(a), int(b)) for a, b in zip(*np.nonzero(links)) if a < b}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_near_pair_links_equal_the_all_pairs_definition_ties_included(seed):
+    from cp_fusion_server.core.consensus import _groups, _mutual_links
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    # half on a 0.5 m lattice (exact distance ties), half continuous; 12 owners; gate 2 m
+    px = np.concatenate([rng.integers(0, 40, n // 2) * 0.5, rng.uniform(-5, 25, n // 2)])
+    py = np.concatenate([rng.integers(0, 40, n // 2) * 0.5, rng.uniform(-5, 25, n // 2)])
+    owner = rng.integers(0, 12, n)
+    a, b = _mutual_links(px, py, owner, 2.0)
+    assert {(int(x), int(y)) for x, y in zip(a, b)} == _dense_links(px, py, owner, 2.0)
+    assert len(a) > 20
+    lab = _groups((a, b), n)
+    # every link joins one component, labelled by its smallest index
+    assert np.all(lab[a] == lab[b])
+    for g in np.unique(lab):
+        assert g == np.flatnonzero(lab == g).min()

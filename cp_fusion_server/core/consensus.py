@@ -13,8 +13,8 @@ too, ``with_self``: the others' boxes of a connected vehicle join its own estima
 every box of a group to the group's weighted centre (weight 1 / (σ_owner² + σ_obj²), σ_owner
 the owner's filter 1σ; an agent's own centre 1 / σ²). A group holding two boxes of one agent
 (a chain through neighbours) is left as it was. Headings and sizes stay each agent's own.
-Whole-array numpy: one pairwise distance matrix, one pass per agent for its nearest boxes,
-label propagation for the groups.
+Whole-array numpy: near pairs from a hash of gate-sized cells, the nearest box per (box,
+agent) by one sort, label propagation over the links for the groups.
 """
 
 from __future__ import annotations
@@ -40,26 +40,65 @@ class ConsensusConfig(BaseModel):
     )
 
 
-def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> np.ndarray:
-    """N×N bool: i and j are of different owners, within the gate, each the other's nearest of its owner."""
+def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of every ordered pair i != j of points at most ``gate`` apart (any owner).
+
+    Cells of side ``gate`` hash the points; only the 3×3 neighbouring cells are compared, so
+    the cost follows the number of near pairs, not N² (thousands of boxes in a dense scene)."""
     n = len(px)
-    d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
-    d[owner[:, None] == owner[None, :]] = np.inf
-    nearest = np.zeros((n, n), dtype=bool)  # nearest[i, j]: j is owner(j)'s point nearest i
-    for o in np.unique(owner):
-        cols = np.flatnonzero(owner == o)
-        best = cols[np.argmin(d[:, cols], axis=1)]
-        nearest[np.arange(n), best] = True
-    links: np.ndarray = nearest & nearest.T & (d <= gate)
-    return links
+    cx = np.floor(px / gate).astype(np.int64)
+    cy = np.floor(py / gate).astype(np.int64)
+    span = int(cy.max() - cy.min()) + 3
+    key = (cx - cx.min() + 1) * span + (cy - cy.min() + 1)
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    ii, jj = [], []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            want = key + dx * span + dy
+            lo = np.searchsorted(skey, want, side="left")
+            hi = np.searchsorted(skey, want, side="right")
+            cnt = hi - lo
+            i = np.repeat(np.arange(n), cnt)
+            start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+            jj.append(order[start + np.arange(len(i))])
+            ii.append(i)
+    i, j = np.concatenate(ii), np.concatenate(jj)
+    d = np.hypot(px[i] - px[j], py[i] - py[j])
+    keep = (i != j) & (d <= gate)
+    return i[keep], j[keep]
 
 
-def _groups(links: np.ndarray) -> np.ndarray:
-    """Connected-component label of each point (the smallest index in its component)."""
-    n = len(links)
+def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Edges (i, j), i < j: different owners, within the gate, each the other's nearest of its owner.
+
+    The nearest point of owner o to i, if it lies within the gate, is among i's near pairs, so
+    looking only at those gives the links of the all-pairs definition exactly (ties: the lower
+    index, as ``argmin`` over an owner's points in index order)."""
+    i, j = _pairs_within(px, py, gate)
+    diff = owner[i] != owner[j]
+    i, j = i[diff], j[diff]
+    d = np.hypot(px[i] - px[j], py[i] - py[j])
+    order = np.lexsort((j, d, owner[j], i))  # per (i, owner of j): nearest first, then lower j
+    i, j = i[order], j[order]
+    first = np.ones(len(i), dtype=bool)
+    first[1:] = (i[1:] != i[:-1]) | (owner[j[1:]] != owner[j[:-1]])
+    ni, nj = i[first], j[first]  # nj is owner(nj)'s point nearest ni
+    n = len(px)
+    code = ni * n + nj
+    mutual = np.isin(nj * n + ni, code)
+    keep = mutual & (ni < nj)
+    return ni[keep], nj[keep]
+
+
+def _groups(edges: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray:
+    """Connected-component label of each of ``n`` points (the smallest index in its component)."""
+    a, b = edges
     lab = np.arange(n)
     while True:
-        nxt = np.minimum(lab, np.where(links, lab[None, :], n).min(axis=1, initial=n))
+        nxt = lab.copy()
+        np.minimum.at(nxt, a, lab[b])
+        np.minimum.at(nxt, b, lab[a])
         nxt = nxt[nxt]  # pointer jumping
         if np.array_equal(nxt, lab):
             return lab
@@ -70,8 +109,8 @@ def _group_centres(
     px: np.ndarray, py: np.ndarray, po: np.ndarray, w: np.ndarray, gate: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(label, ok, cx, cy, sw) of the mutual-nearest groups of the points."""
-    lab = _groups(_mutual_links(px, py, po, gate))
     n_pts = len(px)
+    lab = _groups(_mutual_links(px, py, po, gate), n_pts)
     size = np.bincount(lab, minlength=n_pts)
     pairs = np.unique(np.stack([lab, po]), axis=1)
     distinct = np.bincount(pairs[0], minlength=n_pts)  # distinct owners per group
