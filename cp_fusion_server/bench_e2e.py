@@ -92,6 +92,7 @@ class CaseResult:
     stale: dict[str, int] = field(default_factory=dict)
     superseded: dict[str, int] = field(default_factory=dict)
     step_ms: list[float] = field(default_factory=list)
+    queue_dropped: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     publish_s: float = 0.0
     bad_grids: int = 0
@@ -312,6 +313,7 @@ def _settle(rel_in, res: CaseResult, n_shards: int, timeout_s: float = 30.0) -> 
                 res.received[reg] = rep.inputs.received
                 grew = True
             res.rejected[reg] = sum(rep.inputs.rejected.values())
+            res.queue_dropped[reg] = sum(rep.inputs.dropped.values())
         if grew:
             last_change = time.monotonic()
         done = len(res.received) == n_shards and all(res.received.get(k, 0) >= v for k, v in res.expected.items())
@@ -370,6 +372,7 @@ def summarize(res: CaseResult) -> dict:
         "rejected": dict(res.rejected),
         "stale": dict(res.stale),
         "superseded": dict(res.superseded),
+        "queue_dropped": dict(res.queue_dropped),
         "core_step_p50_ms": _pct(res.step_ms, 50),
         "core_step_p99_ms": _pct(res.step_ms, 99),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
@@ -391,7 +394,8 @@ def print_row(s: dict, res: CaseResult) -> None:
         f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
         f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
         f"{cpu.get('router', math.nan):.0f} | {'/'.join(f'{v:.0f}' for v in agents)} | "
-        f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} | "
+        f"{'/'.join(f'{v:.0f}' for v in fusion)} | {sum(dropped(res).values())} "
+        f"({sum(s['queue_dropped'].values())}) | "
         f"{sum(s['stale'].values())} | {sum(s['superseded'].values())} | "
         f"{s['core_step_p50_ms']:.0f}/{s['core_step_p99_ms']:.0f} |",
         flush=True,
@@ -421,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         "| agents | shards | grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
         "oldest CPM age p99 ms | "
         "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
-        "CPU % publishers | CPU % shards | CPMs dropped | stale agent-steps | CPMs superseded | "
+        "CPU % publishers | CPU % shards | CPMs dropped (counted by the shards' inbox) | stale agent-steps | CPMs superseded | "
         "core step p50/p99 ms |"
     )
     print("|" + "---|" * 17)
