@@ -274,6 +274,27 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     assert got["params"]["mcap"]["server_config"]["evidence"]["kind"] == "calibrated"
     assert got["difference"]["cp6"][key]["fov"] == pub[key]["fov"] - ref[key]["fov"]
     assert "Published grids of the live chain" in (tmp_path / "ev" / "table.md").read_text()
+    # a log missing its first truth grid (a recorder that joined a step late) scores the same:
+    # tables and truth grids are matched by simulator step, not by their position in the log
+    from cp_schemas import codec
+    from sim_bridge.mcap_io.writer import LogWriter
+
+    first = min(m.step for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/truthgrid"]))
+    late = tmp_path / "late.mcap"
+    with LogWriter(late, visuals=False) as lw:
+        for k, m, lt, _pt in reader.iter_models(log):
+            if not (isinstance(m, models.TruthGrid) and m.step == first):
+                lw.record(k, codec.encode(m), lt)
+    ev_late = subprocess.run(
+        [*ev.args[:2], str(late), *ev.args[3:-1], str(tmp_path / "ev-late")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert ev_late.returncode == 0, ev_late.stderr
+    got_late = json.loads((tmp_path / "ev-late" / "results.json").read_text())
+    assert got_late["published"]["table"] == got["published"]["table"]
 
 
 def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for_bit(router, procs, tmp_path):

@@ -36,6 +36,7 @@ def recorded_overrides(config_json: str) -> dict:
 def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float, mode: str) -> dict:
     """Results of ``mode`` (published | refused | both) on one recorded run."""
     tables, views, occluders, step_s, noise, log_info = read_log(log)
+    table_steps = log_info.pop("truth_steps")
     params.step_length = step_s
     params.fusion_every = 1 if mode != "refused" else max(1, int(round(1.0 / (fusion_hz * step_s))))
     params.noises = (round(noise, 2),)
@@ -59,7 +60,7 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
         print(f"cp-eval: {err}; scoring the re-fusion only", file=sys.stderr)
         res["published"] = {"missing": str(err)}
         return res
-    counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)))
+    counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)), table_steps)
     n = params.noises[0]
     egos = [s for s in world.stations if world.in_region[s].any()]
     _, times, scored = scored_frames(world, params, egos)

@@ -120,5 +120,6 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
         "truth_frames": len(truths),
         "cpms": sum(len(v) for v in cpms.values()),
         "stations": sorted(cpms),
+        "truth_steps": [int(g.step) for g in truths],  # the simulator step of each table, in order
     }
     return tables, views, occluders, step_s, noise, info

@@ -88,24 +88,32 @@ def published_counts(
     fused: list[models.FusedGrid],
     truth: dict[int, tuple[int, np.ndarray, GridSpec]],
     step_ns: int,
+    table_steps: list[int],
 ) -> np.ndarray:
-    """Per fusion step of ``world`` (one per truth frame): ``confusion_row`` of the published grid
-    nearest that step, or −1 where none is within half a step."""
+    """Per fusion step of ``world`` (one per ground-truth table): ``confusion_row`` of the published
+    grid nearest that step's truth grid, or −1 where none is within half a step.
+
+    Tables and truth grids are matched by their simulator step number (``table_steps[k]`` is the
+    step of ``world.tables[k]``), never by position: a log may hold truth grids only every N
+    steps (``cp-sim --truth-grid-every``) or miss some of either."""
     steps = fusion_steps(params, len(world.tables))
     counts = np.full((len(steps), 2 * len(COUNT_KEYS)), -1, dtype=np.int64)
     index = {k: j for j, k in enumerate(steps)}
-    t_of = {k: truth[s][0] for k, s in enumerate(sorted(truth))}
-    steps_sorted = sorted(truth)
-    times = np.array([t_of[k] for k in range(len(steps_sorted))], dtype=np.int64)
+    table_of = {s: k for k, s in enumerate(table_steps)}
+    steps_sorted = [s for s in sorted(truth) if s in table_of]
+    times = np.array([truth[s][0] for s in steps_sorted], dtype=np.int64)
     for g in fused:
+        if not len(times):
+            break
         t = g.header.generation_time_ns
-        k = int(np.argmin(np.abs(times - t)))
-        if abs(int(times[k]) - t) > step_ns // 2 or k not in index:
+        m = int(np.argmin(np.abs(times - t)))
+        k = table_of[steps_sorted[m]]
+        if abs(int(times[m]) - t) > step_ns // 2 or k not in index:
             continue
         spec = grids.spec_of_grid(g.grid)
         rows, cols = _crop_in(spec, world)
         prob = grids.array_from_grid(g.grid, "occupancy")[rows, cols]
-        _, tgrid, tspec = truth[steps_sorted[k]]
+        _, tgrid, tspec = truth[steps_sorted[m]]
         trows, tcols = _crop_in(tspec, world)
         seen = prob != 0.5
         own = world.truth.footprints(k, list(g.header.agents))
