@@ -59,6 +59,25 @@ def _record_live_run(
         p.wait(timeout=20)
 
 
+def _reproduced_bit_for_bit(log, more_than: int) -> int:
+    """``cp-log reproduce LOG`` as a process: every grid identical, no input missing; the count."""
+    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = int(out.stdout.split(": ")[1].split()[0])
+    assert n > more_than and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+    return n
+
+
+def _reproduce_with(log, **changes):
+    """Reproduce the log with ``changes`` applied to the configuration its reports carry."""
+    msgs = []
+    for k, m, _lt, _pt in reader.iter_models(log):
+        if isinstance(m, models.ReliabilityReport) and m.config_json:
+            m = m.model_copy(update={"config_json": json.dumps(json.loads(m.config_json) | changes)})
+        msgs.append((k, m))
+    return reproduce(msgs)
+
+
 def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, tmp_path):
     log = tmp_path / "run.mcap"
     _record_live_run(
@@ -226,19 +245,9 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
     assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
     assert cfg["evidence"]["table"]["sha256"] == stated["sha256"]
-    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    n = int(out.stdout.split(": ")[1].split()[0])
-    assert n > 25 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+    n = _reproduced_bit_for_bit(log, more_than=25)
     # the models matter: the same inputs under the paper's binary evidence give other grids
-    msgs = []
-    for k, m, _lt, _pt in reader.iter_models(log):
-        if isinstance(m, models.ReliabilityReport) and m.config_json:
-            c = json.loads(m.config_json)
-            c["evidence"] = {"kind": "binary"}
-            m = m.model_copy(update={"config_json": json.dumps(c)})
-        msgs.append((k, m))
-    res = reproduce(msgs)
+    res = _reproduce_with(log, evidence={"kind": "binary"})
     assert res.grids == n and res.identical < n
     # the live chain as published, and re-fused with the recorded configuration, are both scored
     ev = subprocess.run(
@@ -320,16 +329,6 @@ def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for
     stamps = [m.header.generation_time_ns for m in msgs if isinstance(m, models.FusedGrid)]
     flowing = [t for t in stamps if t <= max(steps)]  # once the simulator stops, its clock goes stale
     assert len(flowing) > 35 and set(flowing) <= steps and len(set(flowing)) == len(flowing)
-    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    n = int(out.stdout.split(": ")[1].split()[0])
-    assert n > 35 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
-    msgs = []
-    for k, m, _lt, _pt in reader.iter_models(log):
-        if isinstance(m, models.ReliabilityReport) and m.config_json:
-            c = json.loads(m.config_json)
-            c["object_consensus"] = "off"
-            m = m.model_copy(update={"config_json": json.dumps(c)})
-        msgs.append((k, m))
-    res = reproduce(msgs)
+    n = _reproduced_bit_for_bit(log, more_than=35)
+    res = _reproduce_with(log, object_consensus="off")
     assert res.grids == n and res.identical < n
