@@ -57,12 +57,13 @@ from .evidence import (
     soft_bins,
     soft_evidence,
 )
-from .extensions import compensate_objects, compensate_pose, trust_weight
+from .extensions import compensate_objects, compensate_pose, rigid_move, trust_weight
 from .fov import AgentView, ViewRequest, compute_views
 from .inputs import OBJECT_COLUMNS, AgentInput
-from .localization import ParticleFilterBank, PFParams, wrap_angle
+from .localization import ParticleFilterBank, PFParams
 from .registration import RegistrationConfig, register_views
 from .reliability import ReliabilityReport, assess
+from .screening import Screener, ScreeningConfig
 from .tracking import Tracker, velocity_cells
 
 __all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
@@ -102,6 +103,7 @@ class FusionConfig(BaseModel):
         None, description="fuse each report with the others' detections of it before localizing (None: off)"
     )
     object_consensus: ConsensusConfig | None = Field(None, description="cross-agent box consensus (None: off)")
+    screening: ScreeningConfig | None = Field(None, description="misbehaviour screening (None: off)")
     n_particles: int = Field(256, ge=8)
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
@@ -200,6 +202,8 @@ class FusionCore:
     """Stateful fusion core (particle filters and tracker persist between steps)."""
 
     def __init__(self, config: FusionConfig, static_occluders: np.ndarray | None = None) -> None:
+        if config.trust_weighting and config.screening is not None:
+            raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
         self.config = config
         self.spec = config.grid
         if static_occluders is not None:
@@ -227,10 +231,13 @@ class FusionCore:
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
         ev = config.evidence
         self._calibrated = calibrated_rows(ev) if isinstance(ev, CalibratedEvidence) else None
+        self.screener = Screener(config.screening) if config.screening is not None else None
 
     def forget(self, station_id: int) -> None:
-        """Drop an agent's filter (the server calls this when an agent leaves for good)."""
+        """Drop an agent's filter and suspicion (the server calls this when an agent leaves for good)."""
         self.bank.forget(station_id)
+        if self.screener is not None:
+            self.screener.forget(station_id)
 
     def reset(self) -> None:
         """Forget every agent and the tracked grid (same state as a new core, same seed)."""
@@ -259,15 +266,25 @@ class FusionCore:
             shifts = {a.station_id: d for a, d in zip(agents, sh)}
         laps.lap("fov")
         counts = count_labels(spec, views)
-        joint = self.joint_fov(counts)
         laps.lap("fuse")
         reports = assess(spec, views, sigmas, counts, cfg.cov_threshold)
         trust = self.trust(reports)
+        keep = (
+            None
+            if self.screener is None
+            else self.screener.apply(t_ns, [a.t_ns for a in agents], views, counts, reports)
+        )
+        fv, fm, fsig, fstd = views, models, sigmas, reported_std
+        if keep is not None:  # screening removed the detected liars' evidence
+            fv, fm = [views[i] for i in keep], [models[i] for i in keep]
+            fsig, fstd = [sigmas[i] for i in keep], [reported_std[i] for i in keep]
+            counts = count_labels(spec, fv)
+        joint = self.joint_fov(counts)
         laps.lap("reliability")
         prior = self.tracker.prior(t_ns, self._velocity(t_ns, allobj))
         laps.lap("track")
-        ev_sigma = self.evidence_sigma_cells(sigmas)
-        fused = self.fuse(views, models, trust, ev_sigma, reported_std, counts, joint, prior)
+        ev_sigma = self.evidence_sigma_cells(fsig)
+        fused = self.fuse(fv, fm, trust if keep is None else [1.0] * len(fv), ev_sigma, fstd, counts, joint, prior)
         laps.lap("fuse")
         lo = self.remember(t_ns, fused)
         laps.lap("track")
@@ -331,7 +348,7 @@ class FusionCore:
         owner = np.repeat(np.arange(len(agents)), n_per)
         reported = np.array([[a.x, a.y, a.yaw] for a in agents]).reshape(-1, 3)
         if cfg.objects_follow_pose_correction and len(allobj):
-            allobj = _rigid_move(allobj, reported[owner], poses[owner])
+            allobj = rigid_move(allobj, reported[owner], poses[owner])
         if cfg.latency_compensation:
             # never extrapolated beyond the filter's own gap limit: a stale stamp must not fling
             # an agent kilometres (or 2^31 cells) away
@@ -481,20 +498,3 @@ def _accumulate(dst: np.ndarray, inc: np.ndarray) -> None:
         cv2.add(dst, inc, dst=dst)
     else:
         dst += inc
-
-
-def _rigid_move(obj: np.ndarray, reported: np.ndarray, estimated: np.ndarray) -> np.ndarray:
-    """Apply each object's agent pose correction (reported -> estimated), velocities too.
-
-    ``reported`` and ``estimated`` are (n, 3) poses, one row per object (its agent's)."""
-    dyaw = wrap_angle(estimated[:, 2] - reported[:, 2])
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    o = obj.copy()
-    dx = obj[:, 0] - reported[:, 0]
-    dy = obj[:, 1] - reported[:, 1]
-    o[:, 0] = estimated[:, 0] + c * dx - s * dy
-    o[:, 1] = estimated[:, 1] + s * dx + c * dy
-    o[:, 2] = c * obj[:, 2] - s * obj[:, 3]
-    o[:, 3] = s * obj[:, 2] + c * obj[:, 3]
-    o[:, 4] = obj[:, 4] + dyaw
-    return o

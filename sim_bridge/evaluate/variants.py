@@ -11,6 +11,7 @@ from cp_fusion_server.core.coloc import CoopLocConfig
 from cp_fusion_server.core.consensus import ConsensusConfig
 from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
+from cp_fusion_server.core.screening import ScreeningConfig
 
 from .world import EvalParams, World
 
@@ -49,6 +50,8 @@ VARIANTS = {
     "live+consensus+pf1024": "box consensus and 1024 particles per agent",
     "live+consensus+move+pf1024": "box consensus moving the agents too, and 1024 particles per agent",
     "live-consensus-pf256": "the previous default: the shipped one without box consensus, 256 particles",
+    "live+screening": "the shipped default + misbehaviour screening (cp-fusion --screening)",
+    "live+trust": "the shipped default + trust weighting (cp-fusion --trust-weighting)",
 }
 
 
@@ -133,13 +136,17 @@ def variant_setup(variant: str) -> Variant:
 
 
 def _live_options(tokens: list[str]) -> dict:
-    """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN)."""
+    """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN, screening, trust)."""
     over: dict = {}
     if "consensus" in tokens:
         over["object_consensus"] = ConsensusConfig(move_agents="move" in tokens)
     for t in tokens:
         if t.startswith("pf"):
             over["n_particles"] = int(t[2:])
+    if "screening" in tokens:
+        over["screening"] = ScreeningConfig()
+    if "trust" in tokens:
+        over["trust_weighting"] = True
     return over
 
 
