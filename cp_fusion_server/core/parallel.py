@@ -12,8 +12,12 @@ The threads live only during a call (joined before it returns): a process that f
 afterwards (cp-eval) has no idle pool threads whose locks a child could inherit. Starting two
 threads costs ~0.1 ms, nothing next to a fusion step.
 
-``CP_FUSION_THREADS`` (environment, read at each call) or ``set_threads(n)`` sets how many;
-the default is the number of CPUs this process may run on. ``1`` runs everything inline.
+``CP_FUSION_THREADS`` (environment, read at each call) or ``set_threads(n)`` sets how many.
+The default is ``1`` (everything inline): on the 2-core reference machine, idle, two threads
+made every ``cp-bench fusion`` case slower (6 agents on 500²: 5.3 → 10.0 ms; 100 agents on
+1000²: 90.8 → 124.3 ms; docs/benchmarks.md), the hand-offs and the GIL between the kernels
+costing more than the second core gives. ``cp-bench fusion --threads N`` measures it on
+another machine before setting it.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ def threads() -> int:
         if n < 1:
             raise ValueError(f"CP_FUSION_THREADS must be >= 1, got {env!r}")
         return n
-    return max(1, len(os.sched_getaffinity(0)))
+    return 1
 
 
 def set_threads(n: int | None) -> None:
