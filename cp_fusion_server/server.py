@@ -32,7 +32,7 @@ from cp_schemas.bus import Bus, Received, bus_config_from_args
 from cp_schemas.geometry import tiles
 
 from . import adapters
-from .admission import TOO_OLD, Admission, merged_drops, policy_for
+from .admission import FUTURE, TOO_OLD, Admission, merged_drops, policy_for
 from .config import ServerConfig
 from .core.pipeline import FusionCore
 from .options import file_static_map
@@ -191,8 +191,19 @@ class FusionServer:
         self.health.received += len(batch)
         for i in range(len(batch) - 1, -1, -1):
             if self._take(batch[i], alive, now):
-                self.health.superseded += i
+                self._count_superseded(batch[:i], now)
                 return
+
+    def _count_superseded(self, older: list[Received], now: int) -> None:
+        """Count the CPMs a newer one of their station replaced. One stamped in the future
+        (read cheaply, ``codec.stamp_hint``) is refused as such, not counted as superseded: a
+        future stamp is an attack on the station's state, and users must see it by its name."""
+        for r in older:
+            hint = r.msg.header.generation_time_ns if isinstance(r.msg, models.CPM) else codec.stamp_hint(r.payload)
+            if hint is not None and self.admission.stamp(hint, now) == FUTURE:
+                self.count_reject(FUTURE)
+            else:
+                self.health.superseded += 1
 
     def _take(self, r: Received, alive: set[int], now: int) -> bool:
         """Validate and admit one CPM (decoding it here unless done); True when it became its

@@ -10,7 +10,7 @@ import time
 
 from helpers.hostile import cpm_at
 
-from cp_fusion_server.admission import TOO_OLD
+from cp_fusion_server.admission import FUTURE, TOO_OLD
 from cp_fusion_server.config import ServerConfig
 from cp_fusion_server.server import FusionServer
 from cp_schemas import codec, keys, models
@@ -53,6 +53,24 @@ def test_a_backlog_of_one_station_yields_its_newest_cpm_and_a_superseded_count(b
     assert r is not None and isinstance(r.msg, models.FusedGrid), r
     named = [(i.station_id, i.seq) for i in r.msg.header.inputs]
     assert named == [(7, n), (8, 1)], named  # the grid names station 7's newest CPM, the one it fused
+
+
+def test_a_future_stamped_cpm_in_a_backlog_is_refused_by_name_not_counted_as_superseded(bus):
+    """A CPM stamped an hour ahead, queued before an honest one of its station, is not fused
+    (the honest one is newer by arrival) and is counted as a future stamp: users see the attack."""
+    scen = "backlogfuture"
+    server = FusionServer(ServerConfig(scenario=scen, grid_size=32, admit="any"), bus, logging.getLogger("t"))
+    now = time.time_ns()
+    key = keys.cpm(scen, 5)
+    bus.publish(key, cpm_at(5, 1, now - 2 * 10**6), large=False)
+    bus.publish(key, cpm_at(5, 2, now + 3600 * 10**9), large=False)  # future-stamped, on station 5's key
+    bus.publish(key, cpm_at(5, 3, now), large=False)
+    _wait_queued(server, 3)
+    server.intake(budget_s=5.0)
+    h = server.health
+    assert h.received == 3 and h.accepted == 1 and h.superseded == 1, h
+    assert h.rejected == {FUTURE: 1}, h.rejected
+    assert server.agents[5].latest is not None and server.agents[5].latest.header.seq == 3
 
 
 def test_a_cheap_stamp_hint_reads_what_our_encoder_writes_and_nothing_else():
