@@ -162,7 +162,9 @@ def test_replay_skips_malformed_message(router: str, tmp_path: Path) -> None:
 def _limit_file_size() -> None:
     import resource
 
-    resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+    # room for a few chunks of the test's grids (a quarter second of them is ~1 MB compressed:
+    # chunks close by time), then the file system refuses more
+    resource.setrlimit(resource.RLIMIT_FSIZE, (3_000_000, 3_000_000))
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of being killed
 
 
