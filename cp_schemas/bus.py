@@ -189,6 +189,9 @@ class Received:
 
 
 DEFAULT_MAX_BYTES = 256 * 2**20
+# ``Inbox.batches``: at most this many of one key's queued samples per turn (3 s of a 10 Hz
+# station): a flood on one key is worked through in slices, the other keys served in between
+BATCH_PER_TURN = 32
 """Receive-queue byte bound of an inbox (besides its item bound)."""
 
 
@@ -259,7 +262,7 @@ class Inbox:
         key after another, until the queue is empty or ``budget_s`` has passed since the
         first (the time the caller spends between batches counts)."""
         deadline = None if budget_s is None else time.perf_counter() + budget_s
-        while (got := self._q.get_sender()) is not None:
+        while (got := self._q.get_sender(max_items=BATCH_PER_TURN)) is not None:
             batch = [Received(k, payload, recv_ns) for k, payload, recv_ns in got[1]]
             self.received += len(batch)
             yield batch

@@ -124,13 +124,24 @@ class FairQueue(Generic[T]):
             self._account_removed(sender, n)
             return item
 
-    def get_sender(self) -> tuple[str, list[T]] | None:
-        """Everything one sender has queued (oldest first), the senders taken in turn; None
-        when empty. Never waits. For a consumer that wants each sender's newest message."""
+    def get_sender(self, max_items: int | None = None) -> tuple[str, list[T]] | None:
+        """What one sender has queued (oldest first; at most ``max_items`` of it per turn), the
+        senders taken in turn; None when empty. Never waits. For a consumer that wants each
+        sender's newest message. The cap keeps one sender's backlog of thousands (a flood on
+        one key) from being handed over, and worked through, in a single turn while the other
+        senders wait: the rest of it stays queued and the sender goes to the back."""
         with self._cond:
             if not self._senders:
                 return None
             sender, q = next(iter(self._senders.items()))
+            if max_items is not None and len(q) > max_items:
+                part = []
+                for _ in range(max_items):
+                    item, n = q.popleft()
+                    self._account_removed(sender, n)
+                    part.append(item)
+                self._senders.move_to_end(sender)
+                return sender, part
             items = [item for item, _ in q]
             self._items -= len(q)
             self._total_bytes -= self._bytes.pop(sender)

@@ -91,3 +91,15 @@ def test_get_sender_takes_one_senders_whole_queue_in_turn():
     assert q.get_sender() == ("b", [9])
     assert q.get_sender() == ("a", [3])
     assert q.get_sender() is None and len(q) == 0 and q.nbytes == 0
+
+
+def test_get_sender_hands_a_flooding_senders_backlog_out_in_slices_between_the_others():
+    q: FairQueue[int] = FairQueue(max_items=10_000, max_bytes=10**9)
+    for i in range(70):
+        q.put("flood", i, 10)
+    q.put("honest", 99, 5)
+    assert q.get_sender(max_items=32) == ("flood", list(range(32)))
+    assert q.get_sender(max_items=32) == ("honest", [99])  # served before the rest of the flood
+    assert q.get_sender(max_items=32) == ("flood", list(range(32, 64)))
+    assert q.get_sender(max_items=32) == ("flood", list(range(64, 70)))
+    assert q.get_sender(max_items=32) is None and len(q) == 0 and q.nbytes == 0
