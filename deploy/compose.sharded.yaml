@@ -27,10 +27,10 @@ x-shard: &shard
 services:
   fusion-west:
     <<: *shard
-    command: cp-fusion --scenario ${CP_SCENARIO:-roundabout} --region west --tile=-100,-100,0,100 --overlap-m ${CP_SHARD_OVERLAP_M:-55} --zone-m 10 --resolution 0.5 --follow main --mode client --connect tcp/router-a:7447
+    command: cp-fusion --scenario ${CP_SCENARIO:-roundabout} --region west --tile=-100,-100,0,100 --overlap-m ${CP_SHARD_OVERLAP_M:-55} --zone-m 10 --resolution 0.5 --follow main ${CP_FUSION_ARGS:-} --mode client --connect tcp/router-a:7447
     depends_on: [router]
 
   fusion-east:
     <<: *shard
-    command: cp-fusion --scenario ${CP_SCENARIO:-roundabout} --region east --tile=0,-100,100,100 --overlap-m ${CP_SHARD_OVERLAP_M:-55} --zone-m 10 --resolution 0.5 --follow main --mode client --connect tcp/router-b:7447
+    command: cp-fusion --scenario ${CP_SCENARIO:-roundabout} --region east --tile=0,-100,100,100 --overlap-m ${CP_SHARD_OVERLAP_M:-55} --zone-m 10 --resolution 0.5 --follow main ${CP_FUSION_ARGS:-} --mode client --connect tcp/router-b:7447
     depends_on: [router-b]

@@ -33,6 +33,10 @@ ENV = {
     "CP_AGENT_ARGS": f"--zone-m {ZONE_M:g}",
     "CP_SIM_ARGS": f"--range {RANGE_M:g}",
     "CP_SHARD_OVERLAP_M": f"{OVERLAP_M:g}",
+    # the shards and the single server alike: the cross-agent box consensus moves an agent by
+    # other agents' boxes of it, also by agents outside a shard's zones, so tiles are exact at the
+    # seams only for the tile-local models (docs/scale-out.md); this scenario checks exactness
+    "CP_FUSION_ARGS": "--object-consensus off",
     **{f"AGENT{i}_CONNECT": "tcp/router-b:7447" for i in AGENTS[3:]},
 }
 
