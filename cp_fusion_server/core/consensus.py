@@ -40,8 +40,8 @@ class ConsensusConfig(BaseModel):
     )
 
 
-def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
-    """(i, j) of every ordered pair i != j of points at most ``gate`` apart (any owner).
+def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, distance) of every ordered pair i != j of points at most ``gate`` apart (any owner).
 
     Cells of side ``gate`` hash the points; only the 3×3 neighbouring cells are compared, so
     the cost follows the number of near pairs, not N² (thousands of boxes in a dense scene)."""
@@ -66,7 +66,7 @@ def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarr
     i, j = np.concatenate(ii), np.concatenate(jj)
     d = np.hypot(px[i] - px[j], py[i] - py[j])
     keep = (i != j) & (d <= gate)
-    return i[keep], j[keep]
+    return i[keep], j[keep], d[keep]
 
 
 def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,10 +75,9 @@ def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
     The nearest point of owner o to i, if it lies within the gate, is among i's near pairs, so
     looking only at those gives the links of the all-pairs definition exactly (ties: the lower
     index, as ``argmin`` over an owner's points in index order)."""
-    i, j = _pairs_within(px, py, gate)
+    i, j, d = _pairs_within(px, py, gate)
     diff = owner[i] != owner[j]
-    i, j = i[diff], j[diff]
-    d = np.hypot(px[i] - px[j], py[i] - py[j])
+    i, j, d = i[diff], j[diff], d[diff]
     order = np.lexsort((j, d, owner[j], i))  # per (i, owner of j): nearest first, then lower j
     i, j = i[order], j[order]
     first = np.ones(len(i), dtype=bool)
