@@ -102,9 +102,9 @@ def published_counts(
     table_of = {s: k for k, s in enumerate(table_steps)}
     steps_sorted = [s for s in sorted(truth) if s in table_of]
     times = np.array([truth[s][0] for s in steps_sorted], dtype=np.int64)
+    if not len(times):  # no truth grid of any ground-truth step: nothing is scored
+        return counts
     for g in fused:
-        if not len(times):
-            break
         t = g.header.generation_time_ns
         m = int(np.argmin(np.abs(times - t)))
         k = table_of[steps_sorted[m]]
