@@ -131,43 +131,54 @@ def _trace(path: Path, hz: float, seconds: float) -> None:
             fh.write(v.model_dump_json() + "\n")
 
 
-def test_rate_delay_jitter_loss_are_what_a_subscriber_measures(bus, router, procs, tmp_path):
-    trace = tmp_path / "trace.ndjson"
-    _trace(trace, hz=100, seconds=12)
-    inbox = bus.subscribe(keys.cpm("link", 9), maxsize=100000)
-    time.sleep(0.3)
-    agent = procs.start(
+def _link_agent(procs, router, trace: Path, station: int, *link: str):
+    return procs.start(
         console("cp-agent"),
         "--scenario",
         "link",
         "--station-id",
-        "9",
+        str(station),
         "--source",
         "replay-file",
         str(trace),
         "--rate-hz",
         "40",
-        "--delay-ms",
-        "80",
-        "--jitter-ms",
-        "20",
-        "--loss",
-        "0.1",
+        *link,
         "--connect",
         router,
-        name="agent",
+        name=f"agent{station}",
     )
+
+
+def _ages_ms(got: list) -> np.ndarray:
+    gen = np.array([r.msg.header.generation_time_ns for r in got], dtype=np.int64)
+    return (np.array([r.recv_ns for r in got]) - gen) / 1e6
+
+
+def test_rate_delay_jitter_loss_are_what_a_subscriber_measures(bus, router, procs, tmp_path):
+    """The shaped agent's ages are compared with an unshaped agent's, run at the same time on
+    the same machine: what the link adds is the difference, whatever the machine's own
+    scheduling latency is that minute (a loaded CI machine added ~30 ms to both)."""
+    trace = tmp_path / "trace.ndjson"
+    _trace(trace, hz=100, seconds=12)
+    inbox = bus.subscribe(keys.cpm("link", 9), maxsize=100000)
+    base_inbox = bus.subscribe(keys.cpm("link", 8), maxsize=100000)
+    time.sleep(0.3)
+    link = ("--delay-ms", "80", "--jitter-ms", "20", "--loss", "0.1")
+    agent = _link_agent(procs, router, trace, 9, *link)
+    base = _link_agent(procs, router, trace, 8)
     got = []
     deadline = time.monotonic() + 30
-    while agent.poll() is None and time.monotonic() < deadline:
+    while (agent.poll() is None or base.poll() is None) and time.monotonic() < deadline:
         r = inbox.get(timeout=0.2)
         if r is not None:
             got.append(r)
     got += inbox.drain()
+    base_got = base_inbox.drain()
     assert agent.returncode == 0, procs.output(agent)
+    assert base.returncode == 0, procs.output(base)
     seqs = np.array([r.msg.header.seq for r in got])
     gen = np.array([r.msg.header.generation_time_ns for r in got], dtype=np.int64)
-    ages_ms = (np.array([r.recv_ns for r in got]) - gen) / 1e6
     generated = seqs.max() + 1
     assert generated > 400  # 12 s at 40 Hz, minus start-up
     # rate: generation stamps are 25 ms apart on the source clock
@@ -176,7 +187,13 @@ def test_rate_delay_jitter_loss_are_what_a_subscriber_measures(bus, router, proc
     loss = 1 - len(set(seqs.tolist())) / generated
     assert 0.05 < loss < 0.16, loss
     assert len(seqs) == len(set(seqs.tolist())), "duplicates"
-    assert abs(np.mean(ages_ms) - 80) < 6, np.mean(ages_ms)
-    assert 14 < np.std(ages_ms) < 26, np.std(ages_ms)
+    # the unshaped agent loses nothing
+    base_seqs = [r.msg.header.seq for r in base_got]
+    assert len(set(base_seqs)) == max(base_seqs) + 1
+    ages, base_ages = _ages_ms(got), _ages_ms(base_got)
+    added = np.mean(ages) - np.mean(base_ages)
+    assert abs(added - 80) < 8, (np.mean(ages), np.mean(base_ages))
+    jitter = np.sqrt(max(0.0, np.var(ages) - np.var(base_ages)))
+    assert 13 < jitter < 27, (np.std(ages), np.std(base_ages))
     # jitter of 20 ms at 25 ms spacing reorders some messages: detectable by seq
     assert np.sum(np.diff(seqs) < 0) > 0
