@@ -84,13 +84,18 @@ class ServerConfig(BaseModel):
     cov_threshold_m: float = Field(0.5, gt=0.0)
     # the defaults are the evaluated live configuration (docs/evaluation.md, "The shipped default"):
     # the sensor model measured on a calibration run (roundabout, seed 1042, 30 m sensors), the
-    # centre motion model (the wire's reference point is the vehicle centre), 1024 particles, soft
+    # centre motion model (the wire's reference point is the vehicle centre), 1024 particles with
+    # the optimal heading proposal and 0.15 m/√s process noise, soft
     # evidence, cross-agent box consensus moving the agents too, latency compensation, and grids
     # stamped at the simulator's steps while its clock flows (all chosen on the tuning seed 1)
     p_hit: float = Field(0.904, gt=0.5, lt=1.0, description="P(M=1 | A=1)")
     p_false_alarm: float = Field(0.0056, gt=0.0, lt=0.5, description="P(M=1 | A=0)")
     motion_model: Literal["paper", "centre"] = Field("centre", description="particle filter kinematics")
     particles: int = Field(1024, ge=8, le=65536, description="particles per agent's filter")
+    pf_process_std: float = Field(0.15, ge=0.0, le=10.0, description="particle filter position process noise, m per √s")
+    pf_yaw_proposal: Literal["prior", "optimal"] = Field(
+        "optimal", description="particle headings: prior (bootstrap) or optimal (drawn given the reported heading)"
+    )
     evidence: EvidenceModel = Field(
         default_factory=SoftEvidence,
         description="step 3's evidence model (a calibrated one carries its whole table and the table's hash)",
@@ -130,6 +135,8 @@ class ServerConfig(BaseModel):
             screening=self.screening,
             motion_model=self.motion_model,
             n_particles=self.particles,
+            pf_proc_std_xy=self.pf_process_std,
+            pf_yaw_proposal=self.pf_yaw_proposal,
             evidence=self.evidence,
             registration=RegistrationConfig() if self.registration else None,
             cooperative_localization=CoopLocConfig() if self.cooperative_localization else None,

@@ -117,6 +117,20 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         default=d.particles,
         help="particles per agent's filter",
     )
+    p.add_argument(
+        "--pf-process-std",
+        type=float,
+        default=d.pf_process_std,
+        help="particle filter position process noise, m per sqrt(s) (what the motion model misses)",
+    )
+    p.add_argument(
+        "--pf-yaw-proposal",
+        choices=["prior", "optimal"],
+        default=d.pf_yaw_proposal,
+        help="particle headings: prior (the motion's noise alone, the bootstrap filter) or optimal "
+        "(drawn given the reported heading: a heading reported far sharper than the process noise "
+        "otherwise leaves few particles with weight and the positions stop averaging)",
+    )
 
 
 def add_evidence_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
@@ -263,6 +277,8 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         p_false_alarm=args.p_false_alarm,
         motion_model=args.motion_model,
         particles=args.particles,
+        pf_process_std=args.pf_process_std,
+        pf_yaw_proposal=args.pf_yaw_proposal,
         evidence=evidence_from_args(args),
         registration=args.registration,
         cooperative_localization=args.cooperative_localization,

@@ -9,6 +9,7 @@
     cp-bench grids [...]        grid bytes on the wire and recording size: today's layout vs compact
     cp-bench e2e [...]          N agents -> router -> 1/2/4 fusion shards: CPM age in grids, jitter, bytes, CPU, drops
     cp-bench eval-memory [--quick]  cp-eval peak RSS and time: 3.4 km² generated map vs the roundabout
+    cp-bench localization [...]  motion model residual and the fused agents' pose error by age (tuning seed)
     cp-bench release [...]      the release tables of docs/evaluation.md: live chain + in-process, seeds 11-13
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
@@ -34,6 +35,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     "e2e": ("cp_fusion_server.bench_e2e", "main", []),
     "eval-memory": ("sim_bridge.evaluate.bench_memory", "main", []),
     "release": ("sim_bridge.evaluate.release", "main", []),
+    "localization": ("sim_bridge.evaluate.bench_localization", "main", []),
 }
 
 

@@ -108,3 +108,33 @@ def test_systematic_resampling_is_safe_when_weights_sum_below_one():
     assert idx.shape == (3, 1000) and idx.min() >= 0 and idx.max() <= 999
     # a dominant particle receives about its share
     assert abs(np.count_nonzero(idx[1] == 999) / 1000 - 0.5 / w[1].sum()) < 0.01
+
+
+def _sharp_heading_errors(proposal: str, runs: int = 100, steps: int = 60) -> tuple[float, float]:
+    """Position rms error of ``runs`` cars reporting a 2 m position and a 0.001 rad heading at
+    10 Hz (steps 20..), and the rms of the plain running mean of the reports (the ideal)."""
+    rng = np.random.default_rng(0)
+    params = PFParams(n_particles=1024, proc_std_xy=0.2, motion_model="centre", yaw_proposal=proposal)
+    bank = ParticleFilterBank(params, rng=1)
+    ids = list(range(runs))
+    err, ideal, acc = [], [], np.zeros((runs, 2))
+    for t in range(steps):
+        truth = np.stack([np.full(runs, 1.0 * t), np.zeros(runs), np.zeros(runs)], axis=1)
+        meas = truth.copy()
+        meas[:, :2] += 2.0 * rng.standard_normal((runs, 2))
+        est = bank.update_many(ids, [t * 10**8] * runs, meas, [10.0] * runs, [0.0] * runs, [2.0] * runs, [0.001] * runs)
+        acc += meas[:, :2] - truth[:, :2]
+        if t >= 20:
+            err.append(np.hypot(*(np.array([[e.x, e.y] for e in est]) - truth[:, :2]).T))
+            ideal.append(np.hypot(*(acc / (t + 1)).T))
+    return float(np.sqrt(np.mean(np.square(err)))), float(np.sqrt(np.mean(np.square(ideal))))
+
+
+def test_optimal_heading_proposal_keeps_averaging_positions_when_the_heading_is_sharp():
+    """A heading reported far sharper than the heading process noise (0.001 rad against
+    0.016 rad per step) leaves the bootstrap filter few particles with weight each step, so its
+    position no longer averages the reports; drawing headings given the report does."""
+    optimal, ideal = _sharp_heading_errors("optimal")
+    prior, _ = _sharp_heading_errors("prior")
+    assert optimal < 1.15 * ideal, (optimal, ideal)
+    assert prior > 1.1 * optimal, (prior, optimal)

@@ -14,7 +14,11 @@ heading (exact for straight motion; second order in ω·dt otherwise).
 
 Additive Gaussian process noise (scaled by √dt) keeps the particle cloud from degenerating;
 the measurement is the agent's self-reported x, y, θ with Gaussian noise (angle difference
-wrapped). Only the agent's own reports enter, as in the paper.
+wrapped). Only the agent's own reports enter, as in the paper. Headings: ``yaw_proposal=
+"prior"`` (the bootstrap filter, the default) adds the heading noise in the prediction;
+``"optimal"`` draws each particle's heading from its Gaussian posterior given the reported
+heading and weighs the report against the predicted heading with both variances, which keeps
+the filter averaging positions when headings are reported far sharper than the process noise.
 
 Everything is vectorised over particles *and* over the agents updated in one call: the bank
 keeps all particles in one ``(capacity, N, 3)`` pool. Systematic resampling is vectorised with
@@ -93,6 +97,7 @@ class PFParams:
     min_std_xy: float = 0.02  # floor on the measurement σ (avoids a zero-width likelihood)
     min_std_yaw: float = 0.002
     motion_model: str = "paper"  # "paper": reference point on the axis (lateral term); "centre"
+    yaw_proposal: str = "prior"  # "prior": headings from the motion alone (bootstrap); "optimal": given the report
 
 
 @dataclass(frozen=True)
@@ -244,15 +249,20 @@ class ParticleFilterBank:
         logw = self._logw[sel]
         # predict (agents with dt > 0)
         move = (~init) & (~ignore) & (dt > 0)
-        if move.any():
-            self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids)
+        yaw_noise = self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids) if move.any() else None
+        # optimal: a moved row's headings are still the motion's prediction; the report is
+        # weighed against it with the process and the report's variance together
+        q2 = np.where(move, p.proc_std_yaw**2 * dt, 0.0) if yaw_noise is not None else np.zeros(k)
         # lost track: report far from every particle -> re-init
-        z2 = _mahalanobis2(parts, meas, sxy, syaw)
+        z2 = _mahalanobis2(parts, meas, sxy, np.sqrt(syaw**2 + q2))
         lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
         init |= lost
         if init.any():
+            q2 = np.where(init, 0.0, q2)
             self._reinit(parts, logw, np.flatnonzero(init), meas, sxy, syaw, agent_ids)
-            z2 = _mahalanobis2(parts, meas, sxy, syaw)
+            z2 = _mahalanobis2(parts, meas, sxy, np.sqrt(syaw**2 + q2))
+        if yaw_noise is not None:
+            _draw_headings(parts, move & ~init, yaw_noise, meas[:, 2], syaw**2, q2)
         upd = ~ignore
         w = self._weight_and_resample(parts, logw, z2, upd, agent_ids)
         mean_xy, mean_yaw, cov, sig = _weighted_estimate(parts, w)
@@ -360,8 +370,10 @@ class ParticleFilterBank:
         speed: np.ndarray,
         yaw_rate: np.ndarray,
         agent_ids: list[int],
-    ) -> None:
-        """Kinematic prediction (in place) of the rows in ``move``."""
+    ) -> np.ndarray | None:
+        """Kinematic prediction (in place) of the rows in ``move``. With the optimal yaw proposal
+        the headings get no noise here: the returned (k, N) standard normals are drawn from
+        the posterior given the report instead (``_draw_headings``); else None."""
         p = self.params
         mi = slice(None) if move.all() else np.flatnonzero(move)
         v = speed[mi]
@@ -374,7 +386,31 @@ class ParticleFilterBank:
         sq = np.sqrt(h)[:, None]
         parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
         parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq
+        if p.yaw_proposal == "optimal":
+            parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None])
+            full = np.zeros(parts.shape[:2])
+            full[mi] = noise[:, :, 2]
+            return full
         parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None] + noise[:, :, 2] * p.proc_std_yaw * sq)
+        return None
+
+
+def _draw_headings(
+    parts: np.ndarray, rows: np.ndarray, noise: np.ndarray, z_yaw: np.ndarray, r2: np.ndarray, q2: np.ndarray
+) -> None:
+    """The optimal proposal for the heading (in place, rows ``rows``): given the predicted
+    heading θ̂ (process variance q²) and the report z (variance r²), θ ~ N(θ̂ + q²/(q²+r²)·(z − θ̂),
+    q²r²/(q²+r²)). A report far sharper than the process noise (a 0.001 rad heading against
+    0.016 rad of noise per step) would otherwise leave a handful of particles with weight, so
+    the position would be resampled at random every step instead of averaging the reports."""
+    ri = np.flatnonzero(rows)
+    if not len(ri):
+        return
+    q, r = q2[ri, None], r2[ri, None]
+    gain = q / (q + r)
+    th = parts[ri, :, 2]
+    mu = th + gain * wrap_angle(z_yaw[ri, None] - th)
+    parts[ri, :, 2] = wrap_angle(mu + noise[ri] * np.sqrt(q * r / (q + r)))
 
 
 def _mahalanobis2(parts: np.ndarray, meas: np.ndarray, sxy: np.ndarray, syaw: np.ndarray) -> np.ndarray:

@@ -15,10 +15,8 @@
 5. reliability: checks (a)–(d) on the views that are fused, trust weights (if on),
    uncertain-cell map of the final posterior.
 
-Every option is a field of ``FusionConfig``; no caller edits the output afterwards.
-
-The live server and the offline evaluation both call exactly this; with the same config (seed)
-and inputs the output is identical.
+Every option is a field of ``FusionConfig``; no caller edits the output afterwards. The live
+server and the offline evaluation both call exactly this: same config (seed) and inputs, same output.
 """
 
 from __future__ import annotations
@@ -108,6 +106,7 @@ class FusionConfig(BaseModel):
     pf_proc_std_xy: float = Field(0.3, ge=0)
     pf_proc_std_yaw: float = Field(0.05, ge=0)
     pf_max_gap_s: float = Field(2.0, gt=0)
+    pf_yaw_proposal: Literal["prior", "optimal"] = Field("prior", description="headings: bootstrap or given the report")
     bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
     seed: int = 0
 
@@ -225,6 +224,7 @@ class FusionCore:
                 proc_std_yaw=config.pf_proc_std_yaw,
                 max_gap_s=config.pf_max_gap_s,
                 motion_model=config.motion_model,
+                yaw_proposal=config.pf_yaw_proposal,
             ),
             rng,
         )

@@ -136,7 +136,8 @@ def agents_per_config(res: dict, world, p) -> dict[str, float]:
 
 
 def _on_grid(world, station: int) -> np.ndarray:
-    """Per step: the station is present and on the fusion grid (what fuse_run fuses)."""
+    """Per step: the station is present and on the fusion grid (fuse_run fuses every present
+    member, but only these can label a cell of the grid)."""
     gx0, gy0, gx1, gy1 = world.spec.extent
     x = np.nan_to_num(world.pos[station][:, 0], nan=np.inf)
     y = np.nan_to_num(world.pos[station][:, 1], nan=np.inf)

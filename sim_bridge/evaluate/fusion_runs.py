@@ -52,7 +52,6 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
     last = max(
         int(np.flatnonzero(need)[-1]) if need.any() else -1, steps.index(snap_step) if snap_step in steps else -1
     )
-    gx0, gy0, gx1, gy1 = world.spec.extent
     counts = np.full((len(steps), 2 * len(COUNT_KEYS)), -1, dtype=np.int64)
     snap = None
     fused = 0
@@ -61,13 +60,11 @@ def fuse_run(state: RunState, task: tuple) -> tuple:
         src = k - delay
         if src < 0:
             continue
-        # agents off the fusion grid (AOI box + sensor range) cannot see any AOI cell: the
-        # fusion region ignores them (as a regional live server would)
-        agents = [
-            views[src][s]
-            for s in mem
-            if s in views[src] and world.present[s][k] and gx0 <= views[src][s].x < gx1 and gy0 <= views[src][s].y < gy1
-        ]
+        # every member present in the simulation is fused, wherever it is, as a live cp-fusion
+        # fuses every station it holds: an agent off the grid labels no cell, but its filter
+        # follows every report (gating on the reported position kept only the reports that
+        # fell inside, which biased a newly arriving agent's filter inward by up to a σ)
+        agents = [views[src][s] for s in mem if s in views[src] and world.present[s][k]]
         if not agents:
             continue
         out = core.step((k + 1) * step_ns, agents)

@@ -49,7 +49,12 @@ VARIANTS = {
     "live+pf1024": "the shipped default with 1024 particles per agent (--particles 1024)",
     "live+consensus+pf1024": "box consensus and 1024 particles per agent",
     "live+consensus+move+pf1024": "box consensus moving the agents too, and 1024 particles per agent",
-    "live-consensus-pf256": "the previous default: the shipped one without box consensus, 256 particles",
+    "live-consensus-pf256": "an earlier default: the shipped one without box consensus, 256 particles",
+    "live+prioryaw+q0.3": "the previous default's filter: bootstrap headings, 0.3 m/√s process noise",
+    "live+q0.3": "the shipped default with 0.3 m/√s process noise (--pf-process-std 0.3)",
+    "live+q0.2": "the shipped default with 0.2 m/√s process noise (--pf-process-std 0.2)",
+    "live+q0.1": "the shipped default with 0.1 m/√s process noise (--pf-process-std 0.1)",
+    "live+prioryaw": "the shipped default with bootstrap headings (--pf-yaw-proposal prior)",
     "live+screening": "the shipped default + misbehaviour screening (cp-fusion --screening)",
     "live+trust": "the shipped default + trust weighting (cp-fusion --trust-weighting)",
 }
@@ -126,7 +131,8 @@ def variant_setup(variant: str) -> Variant:
     if variant == "live":
         return Variant(live_overrides())
     if variant == "live-consensus-pf256":
-        return Variant({**live_overrides(), "object_consensus": None, "n_particles": 256})
+        earlier = {"object_consensus": None, "n_particles": 256, "pf_yaw_proposal": "prior", "pf_proc_std_xy": 0.3}
+        return Variant({**live_overrides(), **earlier})
     if variant.startswith("live+") and variant in VARIANTS:
         return Variant({**live_overrides(), **_live_options(variant.split("+")[1:])})
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
@@ -136,7 +142,8 @@ def variant_setup(variant: str) -> Variant:
 
 
 def _live_options(tokens: list[str]) -> dict:
-    """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN, screening, trust)."""
+    """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN, screening,
+    trust, prioryaw, qSTD)."""
     over: dict = {}
     if "consensus" in tokens:
         over["object_consensus"] = ConsensusConfig(move_agents="move" in tokens)
@@ -147,6 +154,11 @@ def _live_options(tokens: list[str]) -> dict:
         over["screening"] = ScreeningConfig()
     if "trust" in tokens:
         over["trust_weighting"] = True
+    if "prioryaw" in tokens:
+        over["pf_yaw_proposal"] = "prior"
+    for t in tokens:
+        if t.startswith("q"):
+            over["pf_proc_std_xy"] = float(t[1:])
     return over
 
 
