@@ -15,10 +15,7 @@ MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 500
 
 # "path" or "path:function" -> why it is still longer than the limit
-EXCEPTIONS: dict[str, str] = {
-    "cp_fusion_server/core/rays.py:pair_first_hits": "one vectorised slab intersection over every (box, bin) pair; "
-    "its steps share a dozen flat index arrays that a split would have to pass around",
-}
+EXCEPTIONS: dict[str, str] = {}
 
 
 def _oversized() -> dict[str, int]:

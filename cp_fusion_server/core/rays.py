@@ -90,10 +90,67 @@ def pair_first_hits(
     Pair arrays: sensor bin offset ``off`` and bin count ``nb``, sensor position ``sx, sy``
     (metres), box ``b`` (p, 5) and its dilation ``margin``. Only the bins inside each box's
     angular span are intersected (flattened (pair, bin) triples, slab method), so the cost
-    grows with the boxes' angular size, not with the number of bins.
+    grows with the boxes' angular size, not with the number of bins. Per-pair values reach the
+    triples by ``np.repeat`` (sequential), not by gathers.
     """
     if len(b) == 0:
         return
+    sp = _pair_spans(nb, sx, sy, b, margin)
+    count = sp.count
+    total = int(count.sum())
+    if total == 0:
+        return
+    j = np.arange(total) - np.repeat(np.cumsum(count) - count, count)  # position inside the pair's span
+    # the bins of a span that wraps past the last bin continue at the first: each pair is cut
+    # into two runs of consecutive flat bins (the second often empty), so flat = base + j
+    first_w = sp.first % nb
+    n1 = np.minimum(count, nb - first_w)
+    base = np.stack([off + first_w, off - n1], axis=1).reshape(-1)
+    flat = np.repeat(base, np.stack([n1, count - n1], axis=1).reshape(-1)) + j
+    # ray direction in the box frame without per-triple trigonometry: the angle is
+    # φ0 + j·bw (φ0 per pair), so cos/sin follow from the angle-addition formulas with
+    # cos(j·bw), sin(j·bw) (per triple, one multiply-add each). Float32: distances of a few
+    # hundred cells need no more.
+    f32 = np.float32
+    phi0 = -math.pi + (sp.first + 0.5) * sp.bw - b[:, 2]
+    jb = (j * np.repeat(sp.bw, count)).astype(f32)
+    cj, sj = np.cos(jb), np.sin(jb)
+    c0, s0 = np.repeat(np.cos(phi0).astype(f32), count), np.repeat(np.sin(phi0).astype(f32), count)
+    ddx = c0 * cj - s0 * sj
+    ddy = s0 * cj + c0 * sj
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_x = f32(1.0) / ddx
+        inv_y = f32(1.0) / ddy
+        # slab method, symmetric form: entry/exit along x at a ∓ e, with a = −o·inv, e = h·|inv|
+        ax = np.repeat(-sp.ox.astype(f32), count) * inv_x
+        ay = np.repeat(-sp.oy.astype(f32), count) * inv_y
+        ex = np.repeat(sp.hl.astype(f32), count) * np.abs(inv_x)
+        ey = np.repeat(sp.hw.astype(f32), count) * np.abs(inv_y)
+        tmin = np.maximum(ax - ex, ay - ey)
+        tmax = np.minimum(ax + ex, ay + ey)
+    # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
+    # which is right unless the sensor lies inside that slab; bins are ~0.6 mrad wide and
+    # centred off-axis, so exact parallels do not survive rounding in practice
+    ok = (tmax >= tmin) & (tmax >= 0)
+    d = np.where(ok, np.maximum(tmin, f32(0.0)), f32(np.inf)) / f32(res)
+    np.minimum.at(hit, flat, d.astype(np.float64))
+
+
+@dataclass
+class _Spans:
+    """Per (sensor, box) pair: the box in the sensor's frame and the bins its angular span
+    covers (``first`` unwrapped, ``count`` bins; 0 for a box round the sensor)."""
+
+    ox: np.ndarray
+    oy: np.ndarray
+    hl: np.ndarray
+    hw: np.ndarray
+    bw: np.ndarray
+    first: np.ndarray
+    count: np.ndarray
+
+
+def _pair_spans(nb: np.ndarray, sx: np.ndarray, sy: np.ndarray, b: np.ndarray, margin: np.ndarray) -> _Spans:
     hl = b[:, 3] / 2 + margin
     hw = b[:, 4] / 2 + margin
     dx = b[:, 0] - sx
@@ -121,43 +178,7 @@ def pair_first_hits(
     last = np.floor((centre + hi_a + math.pi) / bw).astype(np.int64)
     count = np.minimum(last - first + 1, nb)
     count[inside] = 0
-    total = int(count.sum())
-    if total == 0:
-        return
-    idx = np.repeat(np.arange(len(b)), count)
-    starts = np.cumsum(count) - count
-    j = np.arange(total) - starts[idx]  # position inside the pair's span
-    bins = first[idx] + j
-    nbi = nb[idx]
-    bins = np.where(bins < 0, bins + nbi, np.where(bins >= nbi, bins - nbi, bins))
-    flat = off[idx] + bins
-    # ray direction in the box frame without per-triple trigonometry: the angle is
-    # φ0 + j·bw (φ0 per pair), so cos/sin follow from the angle-addition formulas with
-    # cos(j·bw), sin(j·bw) (per triple, one multiply-add each). Float32: distances of a few
-    # hundred cells need no more.
-    f32 = np.float32
-    phi0 = -math.pi + (first + 0.5) * bw - b[:, 2]
-    jb = (j * bw[idx]).astype(f32)
-    cj, sj = np.cos(jb), np.sin(jb)
-    c0, s0 = np.cos(phi0).astype(f32)[idx], np.sin(phi0).astype(f32)[idx]
-    ddx = c0 * cj - s0 * sj
-    ddy = s0 * cj + c0 * sj
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_x = f32(1.0) / ddx
-        inv_y = f32(1.0) / ddy
-        # slab method, symmetric form: entry/exit along x at a ∓ e, with a = −o·inv, e = h·|inv|
-        ax = -ox.astype(f32)[idx] * inv_x
-        ay = -oy.astype(f32)[idx] * inv_y
-        ex = hl.astype(f32)[idx] * np.abs(inv_x)
-        ey = hw.astype(f32)[idx] * np.abs(inv_y)
-        tmin = np.maximum(ax - ex, ay - ey)
-        tmax = np.minimum(ax + ex, ay + ey)
-    # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
-    # which is right unless the sensor lies inside that slab; bins are ~0.6 mrad wide and
-    # centred off-axis, so exact parallels do not survive rounding in practice
-    ok = (tmax >= tmin) & (tmax >= 0)
-    d = np.where(ok, np.maximum(tmin, f32(0.0)), f32(np.inf)) / f32(res)
-    np.minimum.at(hit, flat, d.astype(np.float64))
+    return _Spans(ox, oy, hl, hw, bw, first, count)
 
 
 def static_first_hit(table: PolarTable, crop: np.ndarray) -> np.ndarray:
