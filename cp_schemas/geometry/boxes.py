@@ -56,10 +56,11 @@ def box_spans(
     total = int(n_rows.sum())
     if total == 0:
         return e, e, e, e
+    # per-box values reach the (box, row) pairs by np.repeat (sequential, ~3x cheaper than a gather)
     idx = np.repeat(np.arange(len(b)), n_rows)
-    rows = np.arange(total) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows) + r0[idx]
-    dy = spec.origin_y + (rows + 0.5) * res - b[idx, 1]
-    ci, si, hli, hwi = c[idx], s[idx], hl[idx], hw[idx]
+    rows = np.arange(total) - np.repeat(np.cumsum(n_rows) - n_rows - r0, n_rows)
+    dy = spec.origin_y + (rows + 0.5) * res - np.repeat(b[:, 1], n_rows)
+    ci, si, hli, hwi = (np.repeat(a, n_rows) for a in (c, s, hl, hw))
     lo = np.full(total, -np.inf)
     hi = np.full(total, np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -75,7 +76,7 @@ def box_spans(
         b2 = (dy * ci + hwi) / si
         lo = np.where(nz, np.maximum(lo, np.minimum(b1, b2)), np.where(np.abs(dy * ci) <= hwi, lo, np.inf))
         hi = np.where(nz, np.minimum(hi, np.maximum(b1, b2)), hi)
-    x = b[idx, 0]
+    x = np.repeat(b[:, 0], n_rows)
     c_first = np.ceil((x + lo - spec.origin_x) / res - 0.5)
     c_last = np.floor((x + hi - spec.origin_x) / res - 0.5)
     if clip:
