@@ -176,12 +176,15 @@ def disagreement_tables(
     k: int,
     n_cells: int,
     *a_lists: tuple[np.ndarray, np.ndarray],
+    pairs: int | None = None,
 ) -> list[np.ndarray]:
     """For each (a_agent, a_cell) list, the K×K counts of cells where agent i has an entry in
     the list and agent j labels the cell free. Two exact ways, the cheaper one chosen: the
     matrix product (few agents, many shared cells: the dense case) or the expansion of every
-    pair (many agents that mostly do not overlap: a large map)."""
-    pairs = sum(int(n_f[c].sum()) for _a, c in a_lists)
+    pair (many agents that mostly do not overlap: a large map). ``pairs`` (the number of
+    pairs, counted here when not given) only chooses the way: both give the same tables."""
+    if pairs is None:
+        pairs = sum(int(n_f[c].sum()) for _a, c in a_lists)
     if k * k * n_cells <= DENSE_PRODUCT_RATIO * pairs:
         return _cooccurrence(f_agent, f_cell, k, n_cells, *a_lists)
     order = np.argsort(f_cell, kind="stable")
@@ -338,7 +341,9 @@ def assess(
     o_agent, o_cell = _stacked([vt.occ for vt in votes])
     f_agent, f_cell = _stacked([vt.free for vt in votes])
     ego_a, pos = _contested_ego(views, cf, o_agent, o_cell, spec.width)
-    (m,) = disagreement_tables(f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell))
+    # the occupied entries on a cell are the agents labelling it occupied (its count): the pairs
+    # are counted per cell, not per entry
+    (m,) = disagreement_tables(f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell), pairs=int(cf.n_o @ cf.n_f))
     against21 = _ego_table(f_agent, f_cell, ego_a, pos, k, n_c)
     for i, rep in enumerate(reports):
         rep.check22_cells = int(c11[i] + c1m[i])
