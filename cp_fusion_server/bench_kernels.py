@@ -1,6 +1,6 @@
 """``cp-bench fusion``'s kernel table: each of the core's rewritten hot kernels against the way
-it was computed before, on the data of a benchmark step, with the check that both give the
-same bits.
+it was computed before (kept here and in ``bench_kernels_prev``), on the data of a benchmark
+step, with the check that both give the same bits.
 
 Each row: the previous way (kept here as the reference), the current one, the ratio of their
 minimum times over a few repeats, and whether the outputs are identical (byte for byte).
@@ -12,17 +12,22 @@ import json
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
 from cp_schemas import codec
+from cp_schemas.geometry.boxes import box_spans
 
+from .bench_kernels_prev import box_spans_gather, first_hit_inputs, pair_first_hits_gather
 from .core import FusionConfig, FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
 from .core.evidence import _soft_increment, soft_evidence
 from .core.fov import INVISIBLE
+from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.pipeline import _accumulate
+from .core.rays import pair_first_hits
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -77,7 +82,7 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     cpm.pop("_home")
     payload = json.dumps(cpm, separators=(",", ":")).encode()
     labels = max((v.labels for v in views), key=lambda a: a.size)
-    return [
+    return _geometry_rows(scene, seed) + [
         _row(
             "wrap_angle, 300 x 256 particles",
             lambda: (angles + np.pi) % (2 * np.pi) - np.pi,
@@ -101,6 +106,52 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
             lambda: _repeat(codec.reject_duplicate_keys, payload),
         ),
     ]
+
+
+def _requests(spec: GridSpec, agents: list) -> list[ViewRequest]:
+    """The agents' view requests as the core builds them (reported poses, one sensor each)."""
+    return [
+        ViewRequest(
+            a.station_id,
+            np.array([a.x, a.y, a.yaw]),
+            a.sensor_list(),
+            a.objects[:, [0, 1, 4, 5, 6]],
+            (a.length, a.width),
+        )
+        for a in agents
+    ]
+
+
+def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
+    """The FoV's batched geometry, on one step of 100 agents on 500² (dense: the boxes are near,
+    their angular spans wide) and on 1000²."""
+    rows = []
+    for n in (500, 1000):
+        spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n, height=n)
+        requests = _requests(spec, scene(spec, 100, seed=seed))
+        cap, args = first_hit_inputs(spec, requests)
+        rows.append(
+            _row(
+                f"first hits on boxes, 100 agents on {n}²",
+                partial(_lowered, pair_first_hits_gather, cap, args),
+                partial(_lowered, pair_first_hits, cap, args),
+            )
+        )
+    b = gather_boxes(spec, requests, 0.0)
+    rows.append(
+        _row(
+            f"box row spans, {len(b.boxes)} boxes on 1000²",
+            lambda: box_spans_gather(spec, b.boxes, 0.0),
+            lambda: np.concatenate(box_spans(spec, b.boxes, 0.0)),
+        )
+    )
+    return rows
+
+
+def _lowered(fn: Callable[..., None], cap: np.ndarray, args: tuple) -> np.ndarray:
+    hit = cap.copy()
+    fn(hit, *args)
+    return hit
 
 
 def _occ_flat(counts: LabelCounts) -> np.ndarray:
