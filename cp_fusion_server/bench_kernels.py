@@ -28,6 +28,7 @@ from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.pipeline import _accumulate
 from .core.rays import pair_first_hits
+from .core.reliability import sorted_unique
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -82,7 +83,9 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     cpm.pop("_home")
     payload = json.dumps(cpm, separators=(",", ":")).encode()
     labels = max((v.labels for v in views), key=lambda a: a.size)
+    ego = np.random.default_rng(seed).permutation(np.repeat(np.arange(20_000) * 37, 2)[:20_000])
     return _geometry_rows(scene, seed) + [
+        _row("distinct contested ego cells (20 000)", lambda: np.unique(ego), lambda: sorted_unique(ego)),
         _row(
             "wrap_angle, 300 x 256 particles",
             lambda: (angles + np.pi) % (2 * np.pi) - np.pi,

@@ -310,8 +310,16 @@ def _contested_ego(
     q = ego_a[hit] * n_c + pos[hit]
     keys = o_agent * n_c + o_cell  # ascending
     at = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
-    uniq = np.unique(q[keys[at] == q])  # an ego cell listed twice (overlapping boxes) counts once
+    uniq = sorted_unique(q[keys[at] == q])  # an ego cell listed twice (overlapping boxes) counts once
     return uniq // n_c, uniq % n_c
+
+
+def sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D integer array (sorted distinct values, same dtype) by one sort and
+    a neighbour compare: numpy 2's ``np.unique`` hashes first and sorts after, ~20x slower on
+    the 20 000 contested ego cells of the dense case."""
+    s = np.sort(a)
+    return s[np.concatenate([[True], s[1:] != s[:-1]])] if len(s) else s
 
 
 def assess(
