@@ -28,7 +28,7 @@ from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.pipeline import _accumulate
 from .core.rays import pair_first_hits
-from .core.reliability import sorted_unique
+from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -83,8 +83,17 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     cpm.pop("_home")
     payload = json.dumps(cpm, separators=(",", ":")).encode()
     labels = max((v.labels for v in views), key=lambda a: a.size)
+    found = conflict_entries(views, counts)
+    assert found is not None, "the 1000² step has conflict cells"
+    _cr, _cc, cell, agent, is_o = found
+    f_agent, f_cell = agent[~is_o], cell[~is_o]
     ego = np.random.default_rng(seed).permutation(np.repeat(np.arange(20_000) * 37, 2)[:20_000])
     return _geometry_rows(scene, seed) + [
+        _row(
+            f"free entries by cell ({len(f_cell):,})",
+            lambda: f_agent[np.argsort(f_cell, kind="stable")],
+            lambda: agents_by_cell(f_agent, f_cell, len(views)),
+        ),
         _row("distinct contested ego cells (20 000)", lambda: np.unique(ego), lambda: sorted_unique(ego)),
         _row(
             "wrap_angle, 300 x 256 particles",
