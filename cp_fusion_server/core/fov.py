@@ -46,7 +46,16 @@ from cp_schemas.geometry.boxes import rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
-from .fov_geometry import Sensor, ViewRequest, gather_boxes, gather_sensors, object_coverage, object_first_hits
+from .fov_geometry import (
+    Sensor,
+    ViewRequest,
+    _Boxes,
+    _Sensors,
+    gather_boxes,
+    gather_sensors,
+    object_coverage,
+    object_first_hits,
+)
 from .rays import PolarTable, polar_table, quantize_hits
 
 INVISIBLE: int = 0
@@ -183,6 +192,8 @@ def _views_of(
     ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
     mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in sn.geo])
     s_ok = (ego_hd[sn.agent] + mount_r + res <= np.array([g[2] for g in sn.geo]) * res) if n_s else np.zeros(0, bool)
+    s_bounds = np.searchsorted(sn.agent, np.arange(k_agents + 1))
+    ego_ok = np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
     dense = _DenseInputs(
         spec=spec,
         requests=requests,
@@ -198,13 +209,8 @@ def _views_of(
         ),
         off_s=sn.off,
         nb_s=sn.nb,
-        c_rows=b.c_rows,
-        c_cols=b.c_cols,
-        ego_cells=b.c_ego,
-        occupied=occupied,
-        cell_bounds=b.cell_bounds,
-        s_bounds=np.searchsorted(sn.agent, np.arange(k_agents + 1)),
-        ego_ok=np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
+        win=_windows(spec, requests, sn, b, occupied, ego_ok),
+        s_bounds=s_bounds,
         obj_start=b.obj_start,
         n_obj=b.n_obj,
         obj_cells=b.cpb,
@@ -229,50 +235,83 @@ class _DenseInputs:
     hit_q: np.ndarray  # per bin: first-hit thresholds for the tables' dist_q (uint16)
     off_s: np.ndarray
     nb_s: np.ndarray
-    c_rows: np.ndarray
-    c_cols: np.ndarray
-    ego_cells: np.ndarray
-    occupied: np.ndarray
-    cell_bounds: np.ndarray
+    win: _Windows
     s_bounds: np.ndarray
-    ego_ok: np.ndarray
     obj_start: np.ndarray
     n_obj: np.ndarray
     obj_cells: np.ndarray
     obj_covered: np.ndarray
 
 
-def _dense_window(d: _DenseInputs, k: int, e_rows: np.ndarray, e_cols: np.ndarray) -> tuple[int, int, int, int, bool]:
-    """Agent ``k``'s label window (r0, r1, c0, c1): its sensors' windows, and its footprint
-    when a sensor's range is shorter than the car; and whether the footprint lies inside."""
-    spec, q = d.spec, d.requests[k]
-    sens = range(d.s_bounds[k], d.s_bounds[k + 1])
-    lo_r = [d.sr_a[i] - d.s_geo[i][2] for i in sens]
-    hi_r = [d.sr_a[i] + d.s_geo[i][2] + 1 for i in sens]
-    lo_c = [d.sc_a[i] - d.s_geo[i][2] for i in sens]
-    hi_c = [d.sc_a[i] + d.s_geo[i][2] + 1 for i in sens]
-    ego_inside = q.ego_size is None or bool(d.ego_ok[k])
-    if len(e_rows) and not ego_inside:
-        lo_r.append(int(e_rows.min()))
-        hi_r.append(int(e_rows.max()) + 1)
-        lo_c.append(int(e_cols.min()))
-        hi_c.append(int(e_cols.max()) + 1)
-    if lo_r:
-        # clipped into the grid both ways: a window wholly off the grid is empty, not huge
-        r0, r1 = min(max(0, int(min(lo_r))), spec.height), min(spec.height, int(max(hi_r)))
-        c0, c1 = min(max(0, int(min(lo_c))), spec.width), min(spec.width, int(max(hi_c)))
-    else:
-        r0 = r1 = c0 = c1 = 0
-    return r0, max(r1, r0), c0, max(c1, c0), ego_inside
+@dataclass
+class _Windows:
+    """Every agent's label window and its cells in it, computed for all agents at once:
+    ``bounds[k]`` = (r0, r1, c0, c1); its footprint cells ``e_rows[e_at[k]:e_at[k + 1]]``; its
+    occupied cells inside the window ``occ_rows[o_at[k]:o_at[k + 1]]`` and their flat indices
+    in the window ``occ_lin``."""
+
+    bounds: list[tuple[int, int, int, int]]
+    ego_inside: list[bool]
+    e_rows: np.ndarray
+    e_cols: np.ndarray
+    e_at: list[int]
+    occ_rows: np.ndarray
+    occ_cols: np.ndarray
+    occ_lin: np.ndarray
+    o_at: list[int]
+
+
+def _windows(
+    spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxes, occupied: np.ndarray, ego_ok: np.ndarray
+) -> _Windows:
+    """Each agent's window: its sensors' windows, and its footprint when a sensor's range is
+    shorter than the car (``ego_ok``: a sensor's window holds it); clipped into the grid both
+    ways (a window wholly off the grid is empty, not huge)."""
+    k = len(requests)
+    big = np.iinfo(np.int64).max // 4
+    lo_r, hi_r, lo_c, hi_c = (np.full(k, v, dtype=np.int64) for v in (big, -big, big, -big))
+    if len(sn.geo):
+        rad = np.array([g[2] for g in sn.geo], dtype=np.int64)
+        s_at = np.searchsorted(sn.agent, np.arange(k + 1))
+        has = np.flatnonzero(np.diff(s_at))
+        lo_r[has] = np.minimum.reduceat(sn.sr - rad, s_at[has])
+        hi_r[has] = np.maximum.reduceat(sn.sr + rad + 1, s_at[has])
+        lo_c[has] = np.minimum.reduceat(sn.sc - rad, s_at[has])
+        hi_c[has] = np.maximum.reduceat(sn.sc + rad + 1, s_at[has])
+    inside = np.array([q.ego_size is None for q in requests], dtype=bool) | ego_ok
+    ego_idx = np.flatnonzero(b.c_ego)
+    e_rows, e_cols = b.c_rows[ego_idx], b.c_cols[ego_idx]
+    e_at = np.searchsorted(ego_idx, b.cell_bounds)
+    outside = np.flatnonzero(~inside)
+    for i in outside[e_at[outside + 1] > e_at[outside]].tolist():  # footprint beyond the sensors' windows
+        er, ec = e_rows[e_at[i] : e_at[i + 1]], e_cols[e_at[i] : e_at[i + 1]]
+        lo_r[i], hi_r[i] = min(lo_r[i], int(er.min())), max(hi_r[i], int(er.max()) + 1)
+        lo_c[i], hi_c[i] = min(lo_c[i], int(ec.min())), max(hi_c[i], int(ec.max()) + 1)
+    some = lo_r < big
+    r0 = np.where(some, np.minimum(np.maximum(lo_r, 0), spec.height), 0)
+    c0 = np.where(some, np.minimum(np.maximum(lo_c, 0), spec.width), 0)
+    r1 = np.maximum(np.where(some, np.minimum(hi_r, spec.height), 0), r0)
+    c1 = np.maximum(np.where(some, np.minimum(hi_c, spec.width), 0), c0)
+    sel = occupied.copy()
+    for i in outside.tolist():  # an agent's claims outside its window are not labelled
+        cs = slice(b.cell_bounds[i], b.cell_bounds[i + 1])
+        rr, cc = b.c_rows[cs], b.c_cols[cs]
+        sel[cs] &= (rr >= r0[i]) & (rr < r1[i]) & (cc >= c0[i]) & (cc < c1[i])
+    occ_idx = np.flatnonzero(sel)
+    o_at = np.searchsorted(occ_idx, b.cell_bounds)
+    n_occ = np.diff(o_at)
+    occ_rows, occ_cols = b.c_rows[occ_idx], b.c_cols[occ_idx]
+    occ_lin = (occ_rows - np.repeat(r0, n_occ)).astype(np.intp) * np.repeat(c1 - c0, n_occ) + (
+        occ_cols - np.repeat(c0, n_occ)
+    )
+    bounds = list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
+    return _Windows(bounds, inside.tolist(), e_rows, e_cols, e_at.tolist(), occ_rows, occ_cols, occ_lin, o_at.tolist())
 
 
 def _dense_view(d: _DenseInputs, k: int) -> AgentView:
     """One agent's labels: per sensor one gather of the first-hit distances and one compare."""
-    spec, q = d.spec, d.requests[k]
-    ca, cb = d.cell_bounds[k], d.cell_bounds[k + 1]
-    e_sel = d.ego_cells[ca:cb]
-    e_rows, e_cols = d.c_rows[ca:cb][e_sel], d.c_cols[ca:cb][e_sel]
-    r0, r1, c0, c1, ego_inside = _dense_window(d, k, e_rows, e_cols)
+    spec, q, wn = d.spec, d.requests[k], d.win
+    r0, r1, c0, c1 = wn.bounds[k]
     labels = None
     for i in range(d.s_bounds[k], d.s_bounds[k + 1]):
         t = d.tables[i]
@@ -295,23 +334,20 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
             labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
     if labels is None:
         labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-    occ = d.occupied[ca:cb]
-    occ_r, occ_c = d.c_rows[ca:cb][occ], d.c_cols[ca:cb][occ]
-    if not ego_inside:
-        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
-        occ_r, occ_c = occ_r[inw], occ_c[inw]
     labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
-    labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
+    oa, ob = wn.o_at[k], wn.o_at[k + 1]
+    labels.reshape(-1)[wn.occ_lin[oa:ob]] = VISIBLE_OCCUPIED
+    ea, eb = wn.e_at[k], wn.e_at[k + 1]
     o0, o1 = d.obj_start[k], d.obj_start[k] + d.n_obj[k]
     return AgentView(
         station_id=q.station_id,
         r0=r0,
         c0=c0,
         labels=labels,
-        occ_rows=occ_r,
-        occ_cols=occ_c,
-        ego_rows=e_rows,
-        ego_cols=e_cols,
+        occ_rows=wn.occ_rows[oa:ob],
+        occ_cols=wn.occ_cols[oa:ob],
+        ego_rows=wn.e_rows[ea:eb],
+        ego_cols=wn.e_cols[ea:eb],
         obj_cells=d.obj_cells[o0:o1],
         obj_covered=d.obj_covered[o0:o1],
     )
