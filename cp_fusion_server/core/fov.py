@@ -209,7 +209,11 @@ def _views_of(
         ),
         off_s=sn.off,
         nb_s=sn.nb,
-        win=_windows(spec, requests, sn, b, occupied, ego_ok),
+        win=_windows(spec, requests, sn, b, ego_ok),
+        c_rows=b.c_rows,
+        c_cols=b.c_cols,
+        occupied=occupied,
+        cell_bounds=b.cell_bounds,
         s_bounds=s_bounds,
         obj_start=b.obj_start,
         n_obj=b.n_obj,
@@ -236,6 +240,10 @@ class _DenseInputs:
     off_s: np.ndarray
     nb_s: np.ndarray
     win: _Windows
+    c_rows: np.ndarray
+    c_cols: np.ndarray
+    occupied: np.ndarray
+    cell_bounds: np.ndarray
     s_bounds: np.ndarray
     obj_start: np.ndarray
     n_obj: np.ndarray
@@ -245,25 +253,18 @@ class _DenseInputs:
 
 @dataclass
 class _Windows:
-    """Every agent's label window and its cells in it, computed for all agents at once:
-    ``bounds[k]`` = (r0, r1, c0, c1); its footprint cells ``e_rows[e_at[k]:e_at[k + 1]]``; its
-    occupied cells inside the window ``occ_rows[o_at[k]:o_at[k + 1]]`` and their flat indices
-    in the window ``occ_lin``."""
+    """Every agent's label window, computed for all agents at once: ``bounds[k]`` = (r0, r1,
+    c0, c1), whether its footprint lies inside its sensors' windows, and its footprint cells
+    ``e_rows[e_at[k]:e_at[k + 1]]``."""
 
     bounds: list[tuple[int, int, int, int]]
     ego_inside: list[bool]
     e_rows: np.ndarray
     e_cols: np.ndarray
     e_at: list[int]
-    occ_rows: np.ndarray
-    occ_cols: np.ndarray
-    occ_lin: np.ndarray
-    o_at: list[int]
 
 
-def _windows(
-    spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxes, occupied: np.ndarray, ego_ok: np.ndarray
-) -> _Windows:
+def _windows(spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxes, ego_ok: np.ndarray) -> _Windows:
     """Each agent's window: its sensors' windows, and its footprint when a sensor's range is
     shorter than the car (``ego_ok``: a sensor's window holds it); clipped into the grid both
     ways (a window wholly off the grid is empty, not huge)."""
@@ -292,20 +293,8 @@ def _windows(
     c0 = np.where(some, np.minimum(np.maximum(lo_c, 0), spec.width), 0)
     r1 = np.maximum(np.where(some, np.minimum(hi_r, spec.height), 0), r0)
     c1 = np.maximum(np.where(some, np.minimum(hi_c, spec.width), 0), c0)
-    sel = occupied.copy()
-    for i in outside.tolist():  # an agent's claims outside its window are not labelled
-        cs = slice(b.cell_bounds[i], b.cell_bounds[i + 1])
-        rr, cc = b.c_rows[cs], b.c_cols[cs]
-        sel[cs] &= (rr >= r0[i]) & (rr < r1[i]) & (cc >= c0[i]) & (cc < c1[i])
-    occ_idx = np.flatnonzero(sel)
-    o_at = np.searchsorted(occ_idx, b.cell_bounds)
-    n_occ = np.diff(o_at)
-    occ_rows, occ_cols = b.c_rows[occ_idx], b.c_cols[occ_idx]
-    occ_lin = (occ_rows - np.repeat(r0, n_occ)).astype(np.intp) * np.repeat(c1 - c0, n_occ) + (
-        occ_cols - np.repeat(c0, n_occ)
-    )
     bounds = list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
-    return _Windows(bounds, inside.tolist(), e_rows, e_cols, e_at.tolist(), occ_rows, occ_cols, occ_lin, o_at.tolist())
+    return _Windows(bounds, inside.tolist(), e_rows, e_cols, e_at.tolist())
 
 
 def _dense_view(d: _DenseInputs, k: int) -> AgentView:
@@ -334,9 +323,14 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
             labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
     if labels is None:
         labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    ca, cb = d.cell_bounds[k], d.cell_bounds[k + 1]
+    occ = d.occupied[ca:cb]
+    occ_r, occ_c = d.c_rows[ca:cb][occ], d.c_cols[ca:cb][occ]
+    if not wn.ego_inside[k]:  # its claims outside its window are not labelled
+        inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
+        occ_r, occ_c = occ_r[inw], occ_c[inw]
     labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
-    oa, ob = wn.o_at[k], wn.o_at[k + 1]
-    labels.reshape(-1)[wn.occ_lin[oa:ob]] = VISIBLE_OCCUPIED
+    labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
     ea, eb = wn.e_at[k], wn.e_at[k + 1]
     o0, o1 = d.obj_start[k], d.obj_start[k] + d.n_obj[k]
     return AgentView(
@@ -344,8 +338,8 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
         r0=r0,
         c0=c0,
         labels=labels,
-        occ_rows=wn.occ_rows[oa:ob],
-        occ_cols=wn.occ_cols[oa:ob],
+        occ_rows=occ_r,
+        occ_cols=occ_c,
         ego_rows=wn.e_rows[ea:eb],
         ego_cols=wn.e_cols[ea:eb],
         obj_cells=d.obj_cells[o0:o1],
