@@ -248,21 +248,12 @@ def conflict_entries(views: list[AgentView], counts: LabelCounts) -> ConflictEnt
     cr, cc = counts.conflict_cells()
     if len(cr) == 0:
         return None
-    cell, agent, is_o = _entries(views, cr, cc)
-    return cr, cc, cell, agent, is_o
-
-
-def _entries(views: list[AgentView], cr: np.ndarray, cc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every agent's entries on the conflict cells ``cr, cc``, agent-major and by cell within
-    an agent: (cell index, agent index, is_occupied). Each agent's on the ``core.parallel``
-    threads, gathered in agent order."""
     run_a, run_b = _runs(views, cr)
-    parts = parallel.map_ordered(
-        lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])), range(len(views))
-    )
-    cell = np.concatenate([e[0] for e in parts])
-    agent = np.repeat(np.arange(len(views)), [len(e[0]) for e in parts])
-    return cell, agent, np.concatenate([e[1] for e in parts]) == VISIBLE_OCCUPIED
+    entries = parallel.map_ordered(lambda i: _agent_entries(views[i], cr, cc, int(run_a[i]), int(run_b[i])), range(k))
+    cell = np.concatenate([e[0] for e in entries])
+    agent = np.repeat(np.arange(k), [len(e[0]) for e in entries])
+    is_o = np.concatenate([e[1] for e in entries]) == VISIBLE_OCCUPIED
+    return cr, cc, cell, agent, is_o
 
 
 @dataclass
@@ -290,6 +281,21 @@ def _conflicts(spec: GridSpec, counts: LabelCounts) -> _Conflicts:
     agree = np.concatenate([n_f, n_o])
     klass = (np.minimum(dis, 2) * 3 + np.sign(agree - dis) + 1).astype(np.uint8)
     return _Conflicts(cr, cc, cr * spec.width + cc, n_o, n_f, klass)
+
+
+@dataclass
+class _AgentVotes:
+    occ: np.ndarray  # conflict-cell indices the agent labels occupied
+    free: np.ndarray  # ... labels free
+    classes: np.ndarray  # (9,) entries per vote class
+
+
+def _agent_votes(v: AgentView, cf: _Conflicts, a: int, b: int) -> _AgentVotes:
+    """One agent's entries on the conflict cells and its vote classes."""
+    idx, lv = _agent_entries(v, cf.cr, cf.cc, a, b)
+    is_o = lv == VISIBLE_OCCUPIED
+    classes = np.bincount(cf.klass[idx + len(cf.cr) * is_o], minlength=9)
+    return _AgentVotes(idx[is_o], idx[~is_o], classes)
 
 
 def _contested_ego(
@@ -331,10 +337,9 @@ def assess(
 ) -> list[ReliabilityReport]:
     """Run checks (a)–(d) for all agents; returns one report per view, in the views' order.
 
-    Per agent (on threads): its labels at the conflict cells in its window; then for all
-    agents at once each entry's vote class by one look-up (the per-cell label counts come from
-    ``counts``), the contested ego cells and the agent-vs-agent tables over the occupied / free
-    entries."""
+    Per agent (on threads): its labels at the conflict cells in its window, each entry's vote
+    class by one look-up (the per-cell label counts come from ``counts``), its contested ego
+    cells; then the agent-vs-agent tables over the occupied / free entries."""
     reports = _self_contradiction_reports(views, pos_sigmas, cov_threshold)
     k = len(views)
     if k < 2 or counts.n_occ.size == 0:
@@ -343,12 +348,12 @@ def assess(
     n_c = len(cf.cr)
     if n_c == 0:
         return reports
-    cell, agent, is_o = _entries(views, cf.cr, cf.cc)
-    # each entry's vote class by one look-up, counted per agent by one bincount
-    per = np.bincount(agent * 9 + cf.klass[cell + n_c * is_o], minlength=9 * k).reshape(k, 3, 3)  # [agent, dis, vote]
+    run_a, run_b = _runs(views, cf.cr)
+    votes = parallel.map_ordered(lambda i: _agent_votes(views[i], cf, int(run_a[i]), int(run_b[i])), range(k))
+    per = np.stack([vt.classes for vt in votes]).reshape(k, 3, 3)  # [agent, dis, vote]
     c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
-    o_agent, o_cell = agent[is_o], cell[is_o]
-    f_agent, f_cell = agent[~is_o], cell[~is_o]
+    o_agent, o_cell = _stacked([vt.occ for vt in votes])
+    f_agent, f_cell = _stacked([vt.free for vt in votes])
     ego_a, pos = _contested_ego(views, cf, o_agent, o_cell, spec.width)
     # the occupied entries on a cell are the agents labelling it occupied (its count): the pairs
     # are counted per cell, not per entry
@@ -373,6 +378,11 @@ def assess(
             jj = np.flatnonzero(table[i])
             getattr(reports[i], attr).update(zip(ids[jj].tolist(), table[i, jj].tolist()))
     return reports
+
+
+def _stacked(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(agent index, value) of per-agent arrays, agent-major."""
+    return np.repeat(np.arange(len(parts)), [len(p) for p in parts]), np.concatenate(parts)
 
 
 def _ego_table(
