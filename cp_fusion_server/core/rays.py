@@ -97,35 +97,66 @@ def pair_first_hits(
         return
     sp = _pair_spans(nb, sx, sy, b, margin)
     count = sp.count
-    total = int(count.sum())
-    if total == 0:
+    cum = np.cumsum(count)
+    if len(cum) == 0 or cum[-1] == 0:
         return
-    j = np.arange(total) - np.repeat(np.cumsum(count) - count, count)  # position inside the pair's span
     # the bins of a span that wraps past the last bin continue at the first: each pair is cut
     # into two runs of consecutive flat bins (the second often empty), so flat = base + j
     first_w = sp.first % nb
     n1 = np.minimum(count, nb - first_w)
-    base = np.stack([off + first_w, off - n1], axis=1).reshape(-1)
-    flat = np.repeat(base, np.stack([n1, count - n1], axis=1).reshape(-1)) + j
     # ray direction in the box frame without per-triple trigonometry: the angle is
     # φ0 + j·bw (φ0 per pair), so cos/sin follow from the angle-addition formulas with
     # cos(j·bw), sin(j·bw) (per triple, one multiply-add each). Float32: distances of a few
     # hundred cells need no more.
     f32 = np.float32
     phi0 = -math.pi + (sp.first + 0.5) * sp.bw - b[:, 2]
-    jb = (j * np.repeat(sp.bw, count)).astype(f32)
+    per_pair = (
+        np.stack([off + first_w, off - n1], axis=1),
+        np.stack([n1, count - n1], axis=1),
+        sp.bw,
+        np.cos(phi0).astype(f32),
+        np.sin(phi0).astype(f32),
+        -sp.ox.astype(f32),
+        -sp.oy.astype(f32),
+        sp.hl.astype(f32),
+        sp.hw.astype(f32),
+    )
+    # in chunks of about TRIPLE_CHUNK triples (whole pairs), so that the per-triple temporaries
+    # stay in the cache; the minimum over the chunks is the minimum over all
+    edges = np.searchsorted(cum, np.arange(TRIPLE_CHUNK, int(cum[-1]), TRIPLE_CHUNK), side="right")
+    lo = 0
+    for hi in [*np.unique(edges).tolist(), len(b)]:
+        if hi > lo:
+            _triple_hits(hit, count[lo:hi], [x[lo:hi] for x in per_pair], res)
+        lo = max(lo, hi)
+
+
+TRIPLE_CHUNK = 32768
+"""Triples per chunk of ``pair_first_hits`` (float32 temporaries of 128 kB: in the L2 cache)."""
+
+
+def _triple_hits(hit: np.ndarray, count: np.ndarray, per_pair: list[np.ndarray], res: float) -> None:
+    """``pair_first_hits`` for one chunk of pairs (their per-pair values, see there)."""
+    base, runs, bw, c0p, s0p, nox, noy, hl, hw = per_pair
+    total = int(count.sum())
+    if total == 0:
+        return
+    j = np.arange(total) - np.repeat(np.cumsum(count) - count, count)  # position inside the pair's span
+    flat = np.repeat(base.reshape(-1), runs.reshape(-1)) + j
+    f32 = np.float32
+    jb = (j * np.repeat(bw, count)).astype(f32)
     cj, sj = np.cos(jb), np.sin(jb)
-    c0, s0 = np.repeat(np.cos(phi0).astype(f32), count), np.repeat(np.sin(phi0).astype(f32), count)
+    c0, s0 = np.repeat(c0p, count), np.repeat(s0p, count)
     ddx = c0 * cj - s0 * sj
     ddy = s0 * cj + c0 * sj
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_x = f32(1.0) / ddx
         inv_y = f32(1.0) / ddy
         # slab method, symmetric form: entry/exit along x at a ∓ e, with a = −o·inv, e = h·|inv|
-        ax = np.repeat(-sp.ox.astype(f32), count) * inv_x
-        ay = np.repeat(-sp.oy.astype(f32), count) * inv_y
-        ex = np.repeat(sp.hl.astype(f32), count) * np.abs(inv_x)
-        ey = np.repeat(sp.hw.astype(f32), count) * np.abs(inv_y)
+        ax = np.repeat(nox, count) * inv_x
+        ay = np.repeat(noy, count) * inv_y
+        ex = np.repeat(hl, count) * np.abs(inv_x)
+        ey = np.repeat(hw, count) * np.abs(inv_y)
         tmin = np.maximum(ax - ex, ay - ey)
         tmax = np.minimum(ax + ex, ay + ey)
     # a ray parallel to a slab gives ±inf or nan (0·inf): nan compares False, i.e. a miss,
