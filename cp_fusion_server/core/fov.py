@@ -297,6 +297,24 @@ def _windows(spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxe
     return _Windows(bounds, inside.tolist(), e_rows, e_cols, e_at.tolist())
 
 
+BAND_CELLS = 65536
+"""Cells per band of ``_visible`` (its index and gather temporaries, ~0.6 MB, stay in the L2
+cache: ~20 % faster than one pass over a 501² window, measured alternating)."""
+
+
+def _visible(dist_q: np.ndarray, bin_q: np.ndarray, h_q: np.ndarray) -> np.ndarray:
+    """``dist_q <= h_q[bin_q]`` (bool), one band of rows at a time into a reused buffer."""
+    height, width = dist_q.shape
+    out = np.empty((height, width), dtype=bool)
+    rows = max(1, BAND_CELLS // max(width, 1))
+    buf = np.empty((min(rows, height), width), dtype=np.uint16)
+    for r in range(0, height, rows):
+        e = min(r + rows, height)
+        h_q.take(bin_q[r:e], mode="wrap", out=buf[: e - r])
+        np.less_equal(dist_q[r:e], buf[: e - r], out=out[r:e])
+    return out
+
+
 def _dense_view(d: _DenseInputs, k: int) -> AgentView:
     """One agent's labels: per sensor one gather of the first-hit distances and one compare."""
     spec, q, wn = d.spec, d.requests[k], d.win
@@ -312,7 +330,7 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
         tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
         tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
         h_q = d.hit_q[d.off_s[i] : d.off_s[i] + d.nb_s[i]]
-        v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
+        v = _visible(t.dist_q[tsl], t.bin_q[tsl], h_q)
         if d.static is not None:
             v &= ~d.static[wr0:wr1, wc0:wc1]
         if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
