@@ -23,11 +23,11 @@ from .bench_kernels_prev import box_spans_gather, first_hit_inputs, pair_first_h
 from .core import FusionConfig, FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
 from .core.evidence import _soft_increment, soft_evidence
-from .core.fov import INVISIBLE
+from .core.fov import INVISIBLE, _visible
 from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.pipeline import _accumulate
-from .core.rays import pair_first_hits
+from .core.rays import pair_first_hits, polar_table
 from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
 
 
@@ -41,6 +41,8 @@ def _best(fn: Callable[[], object], repeats: int) -> float:
 
 
 def _same(a: object, b: object) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
         return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
     return a == b
@@ -149,6 +151,16 @@ def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
                 partial(_lowered, pair_first_hits, cap, args),
             )
         )
+    table = polar_table(int(math.ceil(50.0 / spec.resolution)))
+    h_q = table.quantize_hits(_lowered(pair_first_hits, cap, args)).reshape(-1, table.n_bins)
+    rows.append(
+        _row(
+            f"visible cells of {len(h_q)} windows of {table.dist_q.shape[0]}²",
+            lambda: [table.dist_q <= h.take(table.bin_q, mode="wrap") for h in h_q],
+            lambda: [_visible(table.dist_q, table.bin_q, h) for h in h_q],
+            3,
+        )
+    )
     b = gather_boxes(spec, requests, 0.0)
     rows.append(
         _row(
