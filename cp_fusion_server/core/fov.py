@@ -202,11 +202,7 @@ def _views_of(
         s_geo=sn.geo,
         sr_a=sn.sr,
         sc_a=sn.sc,
-        hit_q=quantize_hits(
-            hit,
-            np.repeat(np.array([2.0 * t.radius for t in sn.tables]), sn.nb),
-            np.repeat(np.array([t.q_scale for t in sn.tables]), sn.nb),
-        ),
+        hit_q=_quantized(hit, sn),
         off_s=sn.off,
         nb_s=sn.nb,
         win=_windows(spec, requests, sn, b, ego_ok),
@@ -223,6 +219,19 @@ def _views_of(
     if inline:
         return [_dense_view(dense, k) for k in range(k_agents)]
     return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
+
+
+def _quantized(hit: np.ndarray, sn: _Sensors) -> np.ndarray:
+    """Every sensor's per-bin thresholds (``quantize_hits``); with one table for all sensors
+    (one range: the usual case) its scalars instead of per-bin copies (the same values)."""
+    if len({id(t) for t in sn.tables}) == 1:
+        t = sn.tables[0]
+        return quantize_hits(hit, 2.0 * t.radius, t.q_scale)
+    return quantize_hits(
+        hit,
+        np.repeat(np.array([2.0 * t.radius for t in sn.tables]), sn.nb),
+        np.repeat(np.array([t.q_scale for t in sn.tables]), sn.nb),
+    )
 
 
 @dataclass
