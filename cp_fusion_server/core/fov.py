@@ -14,8 +14,9 @@ Method (whole-array, cost proportional to the sensor range, not to the grid):
   object's angular span; a static occluder grid is sampled in polar form with ``cv2.remap`` and
   reduced with ``argmax`` along range. Range and the sensor's angular sector cap the same array.
 * A cell is visible when its distance is not beyond the first hit of its bin: one gather and
-  one compare over the window. This is the polar-warp + running-max idea with the max reduced
-  to its first index, which removes the warp back.
+  one compare over the window (in bands of rows that stay in the cache). This is the
+  polar-warp + running-max idea with the max reduced to its first index, which removes the
+  warp back.
 * The whole footprint of every perceived object counts as occupied for the perceiving agent,
   as long as the footprint cell is *covered* by a sensor (within range and sector and not
   behind a static occluder; other objects do not hide it: the agent claims it). Claimed cells
