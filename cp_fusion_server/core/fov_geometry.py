@@ -74,36 +74,29 @@ class _Boxes:
 
 def gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> _Boxes:
     k_agents = len(requests)
-    blocks, owner, local, marg = [], [], [], []
-    obj_start = np.zeros(k_agents, dtype=np.int64)
-    n_obj = np.zeros(k_agents, dtype=np.int64)
-    pos = 0
-    for k, q in enumerate(requests):
-        obj = np.asarray(q.objects, dtype=np.float64).reshape(-1, 5)
-        obj_start[k], n_obj[k] = pos, len(obj)
-        blocks.append(obj)
-        owner.append(np.full(len(obj), k))
-        local.append(np.arange(len(obj)))
-        marg.append(np.full(len(obj), float(margin)))
-        pos += len(obj)
-        if q.ego_size is not None:
-            p = q.pose
-            blocks.append(np.array([[p[0], p[1], p[2], q.ego_size[0], q.ego_size[1]]], dtype=np.float64))
-            owner.append(np.array([k]))
-            local.append(np.array([-1]))
-            marg.append(np.zeros(1))
-            pos += 1
-    boxes = np.concatenate(blocks) if blocks else np.zeros((0, 5))
-    b_owner = np.concatenate(owner).astype(np.int64) if owner else np.zeros(0, np.int64)
-    b_local = np.concatenate(local).astype(np.int64) if local else np.zeros(0, np.int64)
-    b_marg = np.concatenate(marg) if marg else np.zeros(0)
+    # each agent's objects, then its own footprint (if it has one), agent after agent
+    objs = [np.asarray(q.objects, dtype=np.float64).reshape(-1, 5) for q in requests]
+    n_obj = np.array([len(o) for o in objs], dtype=np.int64)
+    has_ego = np.array([q.ego_size is not None for q in requests], dtype=bool)
+    per = n_obj + has_ego
+    obj_start = np.cumsum(per) - per
+    ego_box = np.zeros(int(per.sum()), dtype=bool)
+    ego_box[(obj_start + n_obj)[has_ego]] = True
+    boxes = np.empty((len(ego_box), 5), dtype=np.float64)
+    if objs:
+        boxes[~ego_box] = np.concatenate(objs)
+    boxes[ego_box] = np.array(
+        [[q.pose[0], q.pose[1], q.pose[2], q.ego_size[0], q.ego_size[1]] for q in requests if q.ego_size is not None],
+        dtype=np.float64,
+    ).reshape(-1, 5)
+    b_owner = np.repeat(np.arange(k_agents, dtype=np.int64), per)
+    b_marg = np.where(ego_box, 0.0, float(margin))
     c_rows, c_cols, c_box = box_cells(spec, boxes, b_marg)
     # cells come grouped by box and boxes by agent: per-box / per-agent ranges of the cell
     # arrays replace per-cell gathers (sequential repeats are much cheaper than gathers)
     cpb = np.diff(np.searchsorted(c_box, np.arange(len(boxes) + 1)))  # c_box is ascending
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
-    ego_box = b_local < 0
     return _Boxes(
         boxes,
         b_owner,
