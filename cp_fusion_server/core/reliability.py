@@ -133,7 +133,12 @@ CO_BLOCK_BYTES = 32 * 1024 * 1024
 
 
 def _cooccurrence(
-    b_agent: np.ndarray, b_cell: np.ndarray, k: int, n_cells: int, *a_lists: tuple[np.ndarray, np.ndarray]
+    b_agent: np.ndarray,
+    b_cell: np.ndarray,
+    k: int,
+    n_cells: int,
+    *a_lists: tuple[np.ndarray, np.ndarray],
+    a_keys: list[np.ndarray] | None = None,
 ) -> list[np.ndarray]:
     """For each (a_agent, a_cell) list: the K×K counts [i, j] = number of cells c with an entry
     (i, c) in that list and an entry (j, c) in the b list (each list holds a pair at most once).
@@ -142,24 +147,28 @@ def _cooccurrence(
     multiply-adds (vectorised, on every core), where expanding the pairs cell by cell cost
     one numpy element per disagreeing pair, which grows with the square of the agents per
     cell in a dense scene. Exact: float32 sums of 0/1 are exact below 2^24 cells. Done in
-    blocks of cells so memory stays under ``CO_BLOCK_BYTES``."""
+    blocks of cells so memory stays under ``CO_BLOCK_BYTES``. ``a_keys``: each a list's
+    ``agent · n_cells + cell``, when the caller has them (one block: they are its indices)."""
     outs = [np.zeros((k, k), dtype=np.float64) for _ in a_lists]
     if k == 0 or len(b_agent) == 0:
         return [o.astype(np.int64) for o in outs]
     block = max(1024, CO_BLOCK_BYTES // (8 * k))
 
-    def indicator(ag: np.ndarray, ce: np.ndarray, c0: int, w: int) -> np.ndarray:
-        sel = (ce >= c0) & (ce < c0 + w) if n_cells > block else slice(None)
+    def indicator(ag: np.ndarray, ce: np.ndarray, c0: int, w: int, keys: np.ndarray | None = None) -> np.ndarray:
         m = np.zeros((k, w), dtype=np.float32)
+        if n_cells <= block:  # one block: c0 = 0, w = n_cells
+            m.reshape(-1)[ag * w + ce if keys is None else keys] = 1.0
+            return m
+        sel = (ce >= c0) & (ce < c0 + w)
         m.reshape(-1)[ag[sel] * w + (ce[sel] - c0)] = 1.0
         return m
 
     for c0 in range(0, n_cells, block):
         w = min(block, n_cells - c0)
         b_t = indicator(b_agent, b_cell, c0, w).T
-        for out, (ag, ce) in zip(outs, a_lists):
+        for i, (out, (ag, ce)) in enumerate(zip(outs, a_lists)):
             if len(ag):
-                out += indicator(ag, ce, c0, w) @ b_t
+                out += indicator(ag, ce, c0, w, None if a_keys is None else a_keys[i]) @ b_t
     return [np.rint(o).astype(np.int64) for o in outs]
 
 
@@ -177,18 +186,21 @@ def disagreement_tables(
     n_cells: int,
     *a_lists: tuple[np.ndarray, np.ndarray],
     pairs: int | None = None,
+    a_keys: list[np.ndarray] | None = None,
 ) -> list[np.ndarray]:
     """For each (a_agent, a_cell) list, the K×K counts of cells where agent i has an entry in
     the list and agent j labels the cell free. Two exact ways, the cheaper one chosen: the
     matrix product (few agents, many shared cells: the dense case) or the expansion of every
     pair (many agents that mostly do not overlap: a large map). ``pairs`` (the number of
-    pairs, counted here when not given) only chooses the way: both give the same tables."""
+    pairs, counted here when not given) only chooses the way: both give the same tables;
+    ``a_keys`` (each list's agent · n_cells + cell) spares the product recomputing them."""
     if pairs is None:
         pairs = sum(int(n_f[c].sum()) for _a, c in a_lists)
     if k * k * n_cells <= DENSE_PRODUCT_RATIO * pairs:
-        return _cooccurrence(f_agent, f_cell, k, n_cells, *a_lists)
+        return _cooccurrence(f_agent, f_cell, k, n_cells, *a_lists, a_keys=a_keys)
     f_start = np.concatenate([[0], np.cumsum(n_f)])
-    return [pairwise_table(a, c, agents_by_cell(f_agent, f_cell, k), f_start, n_f, k) for a, c in a_lists]
+    f_sorted = agents_by_cell(f_agent, f_cell, k)
+    return [pairwise_table(a, c, f_sorted, f_start, n_f, k) for a, c in a_lists]
 
 
 def agents_by_cell(agent: np.ndarray, cell: np.ndarray, k: int) -> np.ndarray:
@@ -299,11 +311,11 @@ def _agent_votes(v: AgentView, cf: _Conflicts, a: int, b: int) -> _AgentVotes:
 
 
 def _contested_ego(
-    views: list[AgentView], cf: _Conflicts, o_agent: np.ndarray, o_cell: np.ndarray, width: int
+    views: list[AgentView], cf: _Conflicts, o_agent: np.ndarray, keys: np.ndarray, width: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Check 2.1's entries, all agents at once: (agent, conflict-cell index) of each agent's own
     footprint cells that are conflict cells it labels occupied (among its occupied entries,
-    which are sorted agent-major), each once."""
+    ``keys`` = agent · n_c + cell, ascending), each once."""
     n_c, k = len(cf.cr), len(views)
     ego_a = np.repeat(np.arange(k), [len(v.ego_rows) for v in views])
     if len(ego_a) == 0 or len(o_agent) == 0:
@@ -314,7 +326,6 @@ def _contested_ego(
     pos = np.minimum(np.searchsorted(cf.lin, ego_lin), n_c - 1)
     hit = cf.lin[pos] == ego_lin
     q = ego_a[hit] * n_c + pos[hit]
-    keys = o_agent * n_c + o_cell  # ascending
     at = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
     uniq = sorted_unique(q[keys[at] == q])  # an ego cell listed twice (overlapping boxes) counts once
     return uniq // n_c, uniq % n_c
@@ -354,10 +365,13 @@ def assess(
     c11, c1m = per[:, 1].sum(axis=1), per[:, 2].sum(axis=1)
     o_agent, o_cell = _stacked([vt.occ for vt in votes])
     f_agent, f_cell = _stacked([vt.free for vt in votes])
-    ego_a, pos = _contested_ego(views, cf, o_agent, o_cell, spec.width)
+    o_keys = o_agent * n_c + o_cell  # ascending (agent-major, cells ascending in each)
+    ego_a, pos = _contested_ego(views, cf, o_agent, o_keys, spec.width)
     # the occupied entries on a cell are the agents labelling it occupied (its count): the pairs
     # are counted per cell, not per entry
-    (m,) = disagreement_tables(f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell), pairs=int(cf.n_o @ cf.n_f))
+    (m,) = disagreement_tables(
+        f_agent, f_cell, cf.n_f, k, n_c, (o_agent, o_cell), pairs=int(cf.n_o @ cf.n_f), a_keys=[o_keys]
+    )
     against21 = _ego_table(f_agent, f_cell, ego_a, pos, k, n_c)
     for i, rep in enumerate(reports):
         rep.check22_cells = int(c11[i] + c1m[i])
