@@ -1,6 +1,6 @@
 """``cp-bench fusion``'s kernel table: each of the core's rewritten hot kernels against the way
-it was computed before, on the data of a benchmark step, with the check that both give the
-same bits.
+it was computed before (kept here and in ``bench_kernels_prev``), on the data of a benchmark
+step, with the check that both give the same bits.
 
 Each row: the previous way (kept here as the reference), the current one, the ratio of their
 minimum times over a few repeats, and whether the outputs are identical (byte for byte).
@@ -12,17 +12,23 @@ import json
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
 from cp_schemas import codec
+from cp_schemas.geometry.boxes import box_spans
 
+from .bench_kernels_prev import box_spans_gather, first_hit_inputs, pair_first_hits_gather
 from .core import FusionConfig, FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
 from .core.evidence import _soft_increment, soft_evidence
-from .core.fov import INVISIBLE
+from .core.fov import INVISIBLE, _visible
+from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.pipeline import _accumulate
+from .core.rays import pair_first_hits, polar_table
+from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -35,6 +41,8 @@ def _best(fn: Callable[[], object], repeats: int) -> float:
 
 
 def _same(a: object, b: object) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
         return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
     return a == b
@@ -77,7 +85,18 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     cpm.pop("_home")
     payload = json.dumps(cpm, separators=(",", ":")).encode()
     labels = max((v.labels for v in views), key=lambda a: a.size)
-    return [
+    found = conflict_entries(views, counts)
+    assert found is not None, "the 1000² step has conflict cells"
+    _cr, _cc, cell, agent, is_o = found
+    f_agent, f_cell = agent[~is_o], cell[~is_o]
+    ego = np.random.default_rng(seed).permutation(np.repeat(np.arange(20_000) * 37, 2)[:20_000])
+    return _geometry_rows(scene, seed) + [
+        _row(
+            f"free entries by cell ({len(f_cell):,})",
+            lambda: f_agent[np.argsort(f_cell, kind="stable")],
+            lambda: agents_by_cell(f_agent, f_cell, len(views)),
+        ),
+        _row("distinct contested ego cells (20 000)", lambda: np.unique(ego), lambda: sorted_unique(ego)),
         _row(
             "wrap_angle, 300 x 256 particles",
             lambda: (angles + np.pi) % (2 * np.pi) - np.pi,
@@ -101,6 +120,62 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
             lambda: _repeat(codec.reject_duplicate_keys, payload),
         ),
     ]
+
+
+def _requests(spec: GridSpec, agents: list) -> list[ViewRequest]:
+    """The agents' view requests as the core builds them (reported poses, one sensor each)."""
+    return [
+        ViewRequest(
+            a.station_id,
+            np.array([a.x, a.y, a.yaw]),
+            a.sensor_list(),
+            a.objects[:, [0, 1, 4, 5, 6]],
+            (a.length, a.width),
+        )
+        for a in agents
+    ]
+
+
+def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
+    """The FoV's batched geometry, on one step of 100 agents on 500² (dense: the boxes are near,
+    their angular spans wide) and on 1000²."""
+    rows = []
+    for n in (500, 1000):
+        spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n, height=n)
+        requests = _requests(spec, scene(spec, 100, seed=seed))
+        cap, args = first_hit_inputs(spec, requests)
+        rows.append(
+            _row(
+                f"first hits on boxes, 100 agents on {n}²",
+                partial(_lowered, pair_first_hits_gather, cap, args),
+                partial(_lowered, pair_first_hits, cap, args),
+            )
+        )
+    table = polar_table(int(math.ceil(50.0 / spec.resolution)))
+    h_q = table.quantize_hits(_lowered(pair_first_hits, cap, args)).reshape(-1, table.n_bins)
+    rows.append(
+        _row(
+            f"visible cells of {len(h_q)} windows of {table.dist_q.shape[0]}²",
+            lambda: [table.dist_q <= h.take(table.bin_q, mode="wrap") for h in h_q],
+            lambda: [_visible(table.dist_q, table.bin_q, h) for h in h_q],
+            3,
+        )
+    )
+    b = gather_boxes(spec, requests, 0.0)
+    rows.append(
+        _row(
+            f"box row spans, {len(b.boxes)} boxes on 1000²",
+            lambda: box_spans_gather(spec, b.boxes, 0.0),
+            lambda: np.concatenate(box_spans(spec, b.boxes, 0.0)),
+        )
+    )
+    return rows
+
+
+def _lowered(fn: Callable[..., None], cap: np.ndarray, args: tuple) -> np.ndarray:
+    hit = cap.copy()
+    fn(hit, *args)
+    return hit
 
 
 def _occ_flat(counts: LabelCounts) -> np.ndarray:

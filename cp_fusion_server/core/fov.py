@@ -14,8 +14,9 @@ Method (whole-array, cost proportional to the sensor range, not to the grid):
   object's angular span; a static occluder grid is sampled in polar form with ``cv2.remap`` and
   reduced with ``argmax`` along range. Range and the sensor's angular sector cap the same array.
 * A cell is visible when its distance is not beyond the first hit of its bin: one gather and
-  one compare over the window. This is the polar-warp + running-max idea with the max reduced
-  to its first index, which removes the warp back.
+  one compare over the window (in bands of rows that stay in the cache). This is the
+  polar-warp + running-max idea with the max reduced to its first index, which removes the
+  warp back.
 * The whole footprint of every perceived object counts as occupied for the perceiving agent,
   as long as the footprint cell is *covered* by a sensor (within range and sector and not
   behind a static occluder; other objects do not hide it: the agent claims it). Claimed cells
@@ -46,7 +47,16 @@ from cp_schemas.geometry.boxes import rasterize_boxes
 from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
-from .fov_geometry import Sensor, ViewRequest, gather_boxes, gather_sensors, object_coverage, object_first_hits
+from .fov_geometry import (
+    Sensor,
+    ViewRequest,
+    _Boxes,
+    _Sensors,
+    gather_boxes,
+    gather_sensors,
+    object_coverage,
+    object_first_hits,
+)
 from .rays import PolarTable, polar_table, quantize_hits
 
 INVISIBLE: int = 0
@@ -183,6 +193,8 @@ def _views_of(
     ego_hd = np.array([math.hypot(q.ego_size[0] / 2, q.ego_size[1] / 2) if q.ego_size else 0.0 for q in requests])
     mount_r = np.array([math.hypot(g[0].mount_x, g[0].mount_y) for g in sn.geo])
     s_ok = (ego_hd[sn.agent] + mount_r + res <= np.array([g[2] for g in sn.geo]) * res) if n_s else np.zeros(0, bool)
+    s_bounds = np.searchsorted(sn.agent, np.arange(k_agents + 1))
+    ego_ok = np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool)
     dense = _DenseInputs(
         spec=spec,
         requests=requests,
@@ -191,20 +203,15 @@ def _views_of(
         s_geo=sn.geo,
         sr_a=sn.sr,
         sc_a=sn.sc,
-        hit_q=quantize_hits(
-            hit,
-            np.repeat(np.array([2.0 * t.radius for t in sn.tables]), sn.nb),
-            np.repeat(np.array([t.q_scale for t in sn.tables]), sn.nb),
-        ),
+        hit_q=_quantized(hit, sn),
         off_s=sn.off,
         nb_s=sn.nb,
+        win=_windows(spec, requests, sn, b, ego_ok),
         c_rows=b.c_rows,
         c_cols=b.c_cols,
-        ego_cells=b.c_ego,
         occupied=occupied,
         cell_bounds=b.cell_bounds,
-        s_bounds=np.searchsorted(sn.agent, np.arange(k_agents + 1)),
-        ego_ok=np.bincount(sn.agent, weights=s_ok, minlength=k_agents) > 0 if n_s else np.zeros(k_agents, bool),
+        s_bounds=s_bounds,
         obj_start=b.obj_start,
         n_obj=b.n_obj,
         obj_cells=b.cpb,
@@ -213,6 +220,19 @@ def _views_of(
     if inline:
         return [_dense_view(dense, k) for k in range(k_agents)]
     return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
+
+
+def _quantized(hit: np.ndarray, sn: _Sensors) -> np.ndarray:
+    """Every sensor's per-bin thresholds (``quantize_hits``); with one table for all sensors
+    (one range: the usual case) its scalars instead of per-bin copies (the same values)."""
+    if len({id(t) for t in sn.tables}) == 1:
+        t = sn.tables[0]
+        return quantize_hits(hit, 2.0 * t.radius, t.q_scale)
+    return quantize_hits(
+        hit,
+        np.repeat(np.array([2.0 * t.radius for t in sn.tables]), sn.nb),
+        np.repeat(np.array([t.q_scale for t in sn.tables]), sn.nb),
+    )
 
 
 @dataclass
@@ -229,50 +249,86 @@ class _DenseInputs:
     hit_q: np.ndarray  # per bin: first-hit thresholds for the tables' dist_q (uint16)
     off_s: np.ndarray
     nb_s: np.ndarray
+    win: _Windows
     c_rows: np.ndarray
     c_cols: np.ndarray
-    ego_cells: np.ndarray
     occupied: np.ndarray
     cell_bounds: np.ndarray
     s_bounds: np.ndarray
-    ego_ok: np.ndarray
     obj_start: np.ndarray
     n_obj: np.ndarray
     obj_cells: np.ndarray
     obj_covered: np.ndarray
 
 
-def _dense_window(d: _DenseInputs, k: int, e_rows: np.ndarray, e_cols: np.ndarray) -> tuple[int, int, int, int, bool]:
-    """Agent ``k``'s label window (r0, r1, c0, c1): its sensors' windows, and its footprint
-    when a sensor's range is shorter than the car; and whether the footprint lies inside."""
-    spec, q = d.spec, d.requests[k]
-    sens = range(d.s_bounds[k], d.s_bounds[k + 1])
-    lo_r = [d.sr_a[i] - d.s_geo[i][2] for i in sens]
-    hi_r = [d.sr_a[i] + d.s_geo[i][2] + 1 for i in sens]
-    lo_c = [d.sc_a[i] - d.s_geo[i][2] for i in sens]
-    hi_c = [d.sc_a[i] + d.s_geo[i][2] + 1 for i in sens]
-    ego_inside = q.ego_size is None or bool(d.ego_ok[k])
-    if len(e_rows) and not ego_inside:
-        lo_r.append(int(e_rows.min()))
-        hi_r.append(int(e_rows.max()) + 1)
-        lo_c.append(int(e_cols.min()))
-        hi_c.append(int(e_cols.max()) + 1)
-    if lo_r:
-        # clipped into the grid both ways: a window wholly off the grid is empty, not huge
-        r0, r1 = min(max(0, int(min(lo_r))), spec.height), min(spec.height, int(max(hi_r)))
-        c0, c1 = min(max(0, int(min(lo_c))), spec.width), min(spec.width, int(max(hi_c)))
-    else:
-        r0 = r1 = c0 = c1 = 0
-    return r0, max(r1, r0), c0, max(c1, c0), ego_inside
+@dataclass
+class _Windows:
+    """Every agent's label window, computed for all agents at once: ``bounds[k]`` = (r0, r1,
+    c0, c1), whether its footprint lies inside its sensors' windows, and its footprint cells
+    ``e_rows[e_at[k]:e_at[k + 1]]``."""
+
+    bounds: list[tuple[int, int, int, int]]
+    ego_inside: list[bool]
+    e_rows: np.ndarray
+    e_cols: np.ndarray
+    e_at: list[int]
+
+
+def _windows(spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxes, ego_ok: np.ndarray) -> _Windows:
+    """Each agent's window: its sensors' windows, and its footprint when a sensor's range is
+    shorter than the car (``ego_ok``: a sensor's window holds it); clipped into the grid both
+    ways (a window wholly off the grid is empty, not huge)."""
+    k = len(requests)
+    big = np.iinfo(np.int64).max // 4
+    lo_r, hi_r, lo_c, hi_c = (np.full(k, v, dtype=np.int64) for v in (big, -big, big, -big))
+    if len(sn.geo):
+        rad = np.array([g[2] for g in sn.geo], dtype=np.int64)
+        s_at = np.searchsorted(sn.agent, np.arange(k + 1))
+        has = np.flatnonzero(np.diff(s_at))
+        lo_r[has] = np.minimum.reduceat(sn.sr - rad, s_at[has])
+        hi_r[has] = np.maximum.reduceat(sn.sr + rad + 1, s_at[has])
+        lo_c[has] = np.minimum.reduceat(sn.sc - rad, s_at[has])
+        hi_c[has] = np.maximum.reduceat(sn.sc + rad + 1, s_at[has])
+    inside = np.array([q.ego_size is None for q in requests], dtype=bool) | ego_ok
+    ego_idx = np.flatnonzero(b.c_ego)
+    e_rows, e_cols = b.c_rows[ego_idx], b.c_cols[ego_idx]
+    e_at = np.searchsorted(ego_idx, b.cell_bounds)
+    outside = np.flatnonzero(~inside)
+    for i in outside[e_at[outside + 1] > e_at[outside]].tolist():  # footprint beyond the sensors' windows
+        er, ec = e_rows[e_at[i] : e_at[i + 1]], e_cols[e_at[i] : e_at[i + 1]]
+        lo_r[i], hi_r[i] = min(lo_r[i], int(er.min())), max(hi_r[i], int(er.max()) + 1)
+        lo_c[i], hi_c[i] = min(lo_c[i], int(ec.min())), max(hi_c[i], int(ec.max()) + 1)
+    some = lo_r < big
+    r0 = np.where(some, np.minimum(np.maximum(lo_r, 0), spec.height), 0)
+    c0 = np.where(some, np.minimum(np.maximum(lo_c, 0), spec.width), 0)
+    r1 = np.maximum(np.where(some, np.minimum(hi_r, spec.height), 0), r0)
+    c1 = np.maximum(np.where(some, np.minimum(hi_c, spec.width), 0), c0)
+    bounds = list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
+    return _Windows(bounds, inside.tolist(), e_rows, e_cols, e_at.tolist())
+
+
+BAND_CELLS = 65536
+"""Cells per band of ``_visible`` (its index and gather temporaries, ~0.6 MB, stay in the L2
+cache: ~20 % faster than one pass over a 501² window, measured alternating)."""
+
+
+def _visible(dist_q: np.ndarray, bin_q: np.ndarray, h_q: np.ndarray) -> np.ndarray:
+    """``dist_q <= h_q[bin_q]`` (bool), one band of rows at a time into a reused buffer."""
+    height, width = dist_q.shape
+    out = np.empty((height, width), dtype=bool)
+    rows = max(1, BAND_CELLS // max(width, 1))
+    buf = np.empty((min(rows, height), width), dtype=np.uint16)
+    for r in range(0, height, rows):
+        e = min(r + rows, height)
+        h_q.take(bin_q[r:e], mode="wrap", out=buf[: e - r])
+        np.less_equal(dist_q[r:e], buf[: e - r], out=out[r:e])
+    return out
 
 
 def _dense_view(d: _DenseInputs, k: int) -> AgentView:
     """One agent's labels: per sensor one gather of the first-hit distances and one compare."""
-    spec, q = d.spec, d.requests[k]
-    ca, cb = d.cell_bounds[k], d.cell_bounds[k + 1]
-    e_sel = d.ego_cells[ca:cb]
-    e_rows, e_cols = d.c_rows[ca:cb][e_sel], d.c_cols[ca:cb][e_sel]
-    r0, r1, c0, c1, ego_inside = _dense_window(d, k, e_rows, e_cols)
+    spec, q, wn = d.spec, d.requests[k], d.win
+    r0, r1, c0, c1 = wn.bounds[k]
     labels = None
     for i in range(d.s_bounds[k], d.s_bounds[k + 1]):
         t = d.tables[i]
@@ -284,7 +340,7 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
         tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
         tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
         h_q = d.hit_q[d.off_s[i] : d.off_s[i] + d.nb_s[i]]
-        v = t.dist_q[tsl] <= h_q.take(t.bin_q[tsl], mode="wrap")
+        v = _visible(t.dist_q[tsl], t.bin_q[tsl], h_q)
         if d.static is not None:
             v &= ~d.static[wr0:wr1, wc0:wc1]
         if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):
@@ -295,13 +351,15 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
             labels[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] |= v.view(np.uint8)
     if labels is None:
         labels = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    ca, cb = d.cell_bounds[k], d.cell_bounds[k + 1]
     occ = d.occupied[ca:cb]
     occ_r, occ_c = d.c_rows[ca:cb][occ], d.c_cols[ca:cb][occ]
-    if not ego_inside:
+    if not wn.ego_inside[k]:  # its claims outside its window are not labelled
         inw = (occ_r >= r0) & (occ_r < r1) & (occ_c >= c0) & (occ_c < c1)
         occ_r, occ_c = occ_r[inw], occ_c[inw]
     labels = np.ascontiguousarray(labels)  # (already is) reshape(-1) below must be a view
     labels.reshape(-1)[(occ_r - r0).astype(np.intp) * labels.shape[1] + (occ_c - c0)] = VISIBLE_OCCUPIED
+    ea, eb = wn.e_at[k], wn.e_at[k + 1]
     o0, o1 = d.obj_start[k], d.obj_start[k] + d.n_obj[k]
     return AgentView(
         station_id=q.station_id,
@@ -310,8 +368,8 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
         labels=labels,
         occ_rows=occ_r,
         occ_cols=occ_c,
-        ego_rows=e_rows,
-        ego_cols=e_cols,
+        ego_rows=wn.e_rows[ea:eb],
+        ego_cols=wn.e_cols[ea:eb],
         obj_cells=d.obj_cells[o0:o1],
         obj_covered=d.obj_covered[o0:o1],
     )
