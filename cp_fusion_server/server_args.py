@@ -94,8 +94,15 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         "--screening",
         action="store_true",
         help="misbehaviour screening: flag agents inconsistent with the others (stamp, position, phantom, "
-        "denial, self-contradiction) and remove a detected liar's evidence from the grid (trust, second design; "
-        "not with --trust-weighting)",
+        "denial, self-contradiction) or with their own past (jump, appear, vanish) and remove a detected liar's "
+        "evidence from the grid (trust, second design; not with --trust-weighting)",
+    )
+    p.add_argument(
+        "--screening-hold-max-s",
+        type=float,
+        default=0.0,
+        help="--screening: a station whose own stream broke physics is held out until another agent vouches "
+        "for it, or at most this long (0: until vouched for)",
     )
     p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
     p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
@@ -255,7 +262,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         tracking=args.tracking,
         latency_compensation=args.latency_compensation,
         trust_weighting=args.trust_weighting,
-        screening=ScreeningConfig() if args.screening else None,
+        screening=ScreeningConfig(hold_max_s=args.screening_hold_max_s) if args.screening else None,
         dilation_m=args.dilation_m,
         uncertainty_band=args.uncertainty_band,
         cov_threshold_m=args.cov_threshold_m,

@@ -231,7 +231,7 @@ class FusionCore:
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
         ev = config.evidence
         self._calibrated = calibrated_rows(ev) if isinstance(ev, CalibratedEvidence) else None
-        self.screener = Screener(config.screening) if config.screening is not None else None
+        self.screener = Screener(config.screening, self.spec) if config.screening is not None else None
 
     def forget(self, station_id: int) -> None:
         """Drop an agent's filter and suspicion (the server calls this when an agent leaves for good)."""
@@ -269,11 +269,7 @@ class FusionCore:
         laps.lap("fuse")
         reports = assess(spec, views, sigmas, counts, cfg.cov_threshold)
         trust = self.trust(reports)
-        keep = (
-            None
-            if self.screener is None
-            else self.screener.apply(t_ns, [a.t_ns for a in agents], views, counts, reports)
-        )
+        keep = None if self.screener is None else self.screener.apply(t_ns, agents, views, counts, reports)
         fv, fm, fsig, fstd = views, models, sigmas, reported_std
         if keep is not None:  # screening removed the detected liars' evidence
             fv, fm = [views[i] for i in keep], [models[i] for i in keep]

@@ -12,6 +12,9 @@ Each agent i is *flagged*, against the agents currently kept, for:
   forward; a future stamp beyond the server's admission window never gets this far);
 * ``self_contradiction``: check (a) found an object none of whose cells its own sensors cover
   (a false position far from what it sees);
+* ``jump``, ``appear``, ``vanish`` (``continuity``): its own stream broke physics (its position
+  jumped; an object appeared out of, or vanished into, space its own sensors saw free). These
+  need no witness; they hold the station out until other agents vouch for what broke;
 * ``position``: at least ``position_fraction`` of its own footprint (and ``min_cells`` cells)
   is *free-only* for the others: some see it free, none occupied. It says it is where the
   others see nothing (a false position, a replayed view, an invented station);
@@ -23,7 +26,8 @@ Each agent i is *flagged*, against the agents currently kept, for:
 
 Liars contradict honest agents too (an erasing agent sees an honest car's footprint free), so
 the decision is greedy: the flagged kept agents with the highest score (contradicted cells x
-witnesses, times 1 + the agent's earlier suspicion; ``stamp`` and ``self_contradiction`` first)
+witnesses, times 1 + the agent's earlier suspicion; ``stamp``, ``self_contradiction`` and the
+continuity breaks first)
 are set aside and the others' flags recomputed without them, until no kept agent is flagged.
 A one-to-one dispute (every contradicted cell has a single witness) goes against the side with
 the strictly higher earlier suspicion; with none higher both sides are set aside, unresolved:
@@ -32,7 +36,8 @@ the final kept set; cost: window-sized array passes per agent and pass, no per-c
 
 Per station a suspicion s persists between steps (like the particle filters, reproducible
 from the log): s <- decay*s + [flagged]. An agent is excluded once s >= exclude_at (with the
-defaults: flagged in three consecutive steps, or in four of five) while s stays there, and an
+defaults: flagged in three consecutive steps, or in four of five) while s stays there, or while
+a continuity hold lasts (its flags then end with ``held``), and an
 agent excluded in the last step witnesses against no one in this one. Its
 trust is 0 while excluded; otherwise 1 while s <= 1 (a single flagged step: honest agents
 have them, e.g. a detection it missed that two others made), falling toward 1/2 as s nears
@@ -48,13 +53,17 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cp_schemas.geometry.grid import GridSpec
+
 from .bayes import LabelCounts
+from .continuity import CONTINUITY_CAUSES, Continuity, ContinuityParams
 from .fov import VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView
+from .inputs import AgentInput
 from .reliability import ReliabilityReport
 
 __all__ = ["ScreeningConfig", "Screener", "Screening", "CAUSES"]
 
-CAUSES = ("stamp", "self_contradiction", "position", "phantom", "denial")
+CAUSES = ("stamp", "self_contradiction", *CONTINUITY_CAUSES, "position", "phantom", "denial", "held")
 _KERNEL = np.ones((3, 3), dtype=np.uint8)
 _SELF_EVIDENT = 1e9  # score of stamp / self-contradiction flags: set aside before any other
 
@@ -82,6 +91,19 @@ class ScreeningConfig(BaseModel):
     decay: float = Field(0.7, ge=0.0, lt=1.0, description="suspicion carried to the next step")
     exclude_at: float = Field(2.0, gt=0.0, description="suspicion at which the agent's evidence is removed")
     max_passes: int = Field(64, ge=1, description="greedy passes per step (each sets aside >= 1 agent)")
+    jump_m: float = Field(2.0, ge=0.0, description="continuity: a dead-reckoned jump of its own position (0: off)")
+    track_steps: int = Field(
+        5, ge=2, le=50, description="continuity: reports on each side of a jump / before an object"
+    )
+    confirm_steps: int = Field(
+        4, ge=1, le=50, description="continuity: reports an appeared / vanished object must last"
+    )
+    match_m: float = Field(2.5, gt=0.0, description="continuity: one object in two reports, dead-reckoned, within this")
+    free_cells: int = Field(1, ge=0, le=5, description="continuity: half-width of the block that must be seen free")
+    object_continuity: bool = Field(True, description="continuity: the appear / vanish checks")
+    hold: bool = Field(True, description="a continuity break holds the station out until another agent vouches for it")
+    vouch_m: float = Field(1.5, gt=0.0, description="hold: another agent's box this close to a claim vouches for it")
+    hold_max_s: float = Field(0.0, ge=0.0, description="a hold ends after this long even if no one vouched (0: never)")
 
 
 @dataclass
@@ -230,25 +252,47 @@ def _losers(
 class Screener:
     """Per-station suspicion between steps, and the per-step screening."""
 
-    def __init__(self, cfg: ScreeningConfig) -> None:
+    def __init__(self, cfg: ScreeningConfig, spec: GridSpec) -> None:
         self.cfg = cfg
         self.suspicion: dict[int, float] = {}
         self.excluded: set[int] = set()
+        self.continuity = Continuity(
+            ContinuityParams(
+                cfg.jump_m,
+                cfg.track_steps,
+                cfg.confirm_steps,
+                cfg.match_m,
+                cfg.free_cells,
+                cfg.object_continuity,
+                vouch_m=cfg.vouch_m,
+                hold_max_s=cfg.hold_max_s,
+            ),
+            spec,
+        )
 
     def forget(self, station_id: int) -> None:
         self.suspicion.pop(station_id, None)
         self.excluded.discard(station_id)
+        self.continuity.forget(station_id)
 
     def screen(
-        self, views: list[AgentView], counts: LabelCounts, lead_ns: list[int], self_contradicting: list[int]
+        self,
+        t_ns: int,
+        agents: list[AgentInput],
+        views: list[AgentView],
+        counts: LabelCounts,
+        self_contradicting: list[int],
     ) -> Screening:
         """Flag, set aside greedily, update suspicion: the step's verdicts (see module doc)."""
         cfg = self.cfg
         k = len(views)
+        broken, held = self.continuity.check(t_ns, agents, views, [v.station_id not in self.excluded for v in views])
+        held = [h and cfg.hold for h in held]
         evident = [
-            (["stamp"] if lead > cfg.stamp_lead_ms * 1e6 else [])
+            (["stamp"] if a.t_ns - t_ns > cfg.stamp_lead_ms * 1e6 else [])
             + (["self_contradiction"] if cfg.self_contradiction and n > 0 else [])
-            for lead, n in zip(lead_ns, self_contradicting)
+            + b
+            for a, n, b in zip(agents, self_contradicting, broken)
         ]
         prev = [self.suspicion.get(v.station_id, 0.0) for v in views]
         verdicts = [_Verdict() for _ in range(k)]
@@ -280,32 +324,33 @@ class Screener:
                     occ_k[locs[j].sl] -= locs[j].occ
                     free_k[locs[j].sl] -= locs[j].free
                 todo = [i for i in range(k) if any(_meets(locs[i].sl, locs[j].sl) for j in out)]
-        return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)])
+        return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)], held)
 
     def apply(
         self,
         t_ns: int,
-        stamps_ns: list[int],
+        agents: list[AgentInput],
         views: list[AgentView],
         counts: LabelCounts,
         reports: list[ReliabilityReport],
     ) -> list[int] | None:
         """The pipeline's call: screen, write verdicts and trust into the reports; the indices
         of the agents whose evidence is fused, or None when it is all of them."""
-        leads = [s - t_ns for s in stamps_ns]
-        sc = self.screen(views, counts, leads, [len(r.self_contradicting_objects) for r in reports])
+        sc = self.screen(t_ns, agents, views, counts, [len(r.self_contradicting_objects) for r in reports])
         for r, fl, ex, tr in zip(reports, sc.flags, sc.excluded, sc.trust):
             r.screen_flags, r.excluded, r.trust_weight = fl, ex, tr
         return sc.kept if any(sc.excluded) else None
 
-    def _update(self, views: list[AgentView], flags: list[list[str]]) -> Screening:
+    def _update(self, views: list[AgentView], flags: list[list[str]], held: list[bool]) -> Screening:
         cfg = self.cfg
         sus, excl, trust = [], [], []
-        for v, fl in zip(views, flags):
+        for v, fl, hd in zip(views, flags, held):
             s = cfg.decay * self.suspicion.get(v.station_id, 0.0) + (1.0 if fl else 0.0)
             self.suspicion[v.station_id] = s
             sus.append(s)
-            out = s >= cfg.exclude_at
+            out = s >= cfg.exclude_at or hd
+            if hd:
+                fl.append("held")  # reported; the suspicion above counted the flags before it
             (self.excluded.add if out else self.excluded.discard)(v.station_id)
             excl.append(out)
             # one flagged step (s <= 1: honest agents have them, e.g. a detection missed that two
