@@ -259,7 +259,9 @@ class AgentReliability(Strict):
     trust: Prob = 1.0
     excluded: bool = Field(False, description="screening removed this agent's evidence from the fused grid")
     screen_flags: list[Annotated[str, Field(max_length=32)]] = Field(
-        default_factory=list, max_length=16, description="screening's causes this step (stamp, jump, position, ..., held)"
+        default_factory=list,
+        max_length=16,
+        description="screening's causes this step (stamp, jump, position, ..., held)",
     )
     summary: Annotated[str, Field(max_length=4096)] = ""
 

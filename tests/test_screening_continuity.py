@@ -135,3 +135,19 @@ def test_hold_max_s_bounds_a_hold_no_one_can_vouch_for():
     assert all(s[3].excluded for s in held[16:])
     assert bounded[20][3].excluded and not bounded[-1][3].excluded
     assert not any("held" in s[3].screen_flags for s in bounded[27:])
+
+
+def test_a_car_passing_the_ghost_does_not_carry_the_hold_away():
+    """The followed ghost jitters by 0.9 m; a real car passes 0.3 m from its mean place and
+    leaves the range: which box is the ghost is not guessed, so the hold stays on it."""
+
+    def objs(k: int):
+        out = [(10.0, 0.9 * (-1) ** k, 0.0)] if k >= 12 else []
+        x = -26.0 + 1.0 * k  # 10 m/s, in from beyond the range, out again past it
+        if abs(x) <= 19.5:
+            out.append((x, 0.3, 10.0))
+        return out
+
+    steps = _run(_core(), _standing(60, objs))
+    assert [k for k, s in enumerate(steps) if "appear" in s[3].screen_flags] == [16]
+    assert all("held" in s[3].screen_flags for s in steps[17:])

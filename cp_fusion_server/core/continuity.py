@@ -121,6 +121,23 @@ def _near(xy: np.ndarray, boxes: np.ndarray, gate: float) -> np.ndarray:
     return np.asarray((((xy[:, None, :2] - boxes[None, :, :2]) ** 2).sum(axis=2)).min(axis=1) <= gate * gate)
 
 
+def _step(tracks: np.ndarray, misses: np.ndarray, t_s: float, e: _Entry, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Objects followed from time ``t_s`` into report ``e``: each becomes every object ``e``
+    reports within ``gate`` of where it has moved (several, when objects pass close: no
+    identities, so no guess which one it is), or, with none, its dead-reckoned place with one
+    more miss. Tracks on one reported object merge."""
+    at = tracks.copy()
+    at[:, :2] += at[:, 2:4] * (e.t_s - t_s)
+    if len(e.objs) == 0 or len(at) == 0:
+        return at, misses + 1
+    near = ((at[:, None, :2] - e.objs[None, :, :2]) ** 2).sum(axis=2) <= gate * gate
+    hit = near.any(axis=1)
+    seen = near.any(axis=0)
+    return np.concatenate([e.objs[seen], at[~hit]]), np.concatenate(
+        [np.zeros(int(seen.sum()), dtype=np.int64), misses[~hit] + 1]
+    )
+
+
 def _narrow(cand: np.ndarray, tests: list[Callable[[], np.ndarray]]) -> np.ndarray:
     """``cand`` and each test in turn, stopping once no candidate is left (the tests are lazy)."""
     for test in tests:
@@ -201,17 +218,9 @@ class Continuity:
         return True
 
     def _follow(self, hd: _Hold, e: _Entry, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The held station's appeared objects moved on to its report ``e`` (matched to what it
-        reports, else dead-reckoned); kept while it still reports them and no one else does."""
-        g = self.p.match_m
-        at = hd.ghosts.copy()
-        at[:, :2] += at[:, 2:4] * (e.t_s - hd.t_s)
-        hit = np.zeros(len(at), dtype=bool)
-        if len(e.objs):
-            d2 = ((at[:, None, :2] - e.objs[None, :, :2]) ** 2).sum(axis=2)
-            hit = d2.min(axis=1) <= g * g
-            at[hit] = e.objs[d2.argmin(axis=1)[hit]]
-        misses = np.where(hit, 0, hd.misses + 1)
+        """The held station's appeared objects moved on to its report ``e``; kept while it still
+        reports them and no one else does."""
+        at, misses = _step(hd.ghosts, hd.misses, hd.t_s, e, self.p.match_m)
         stay = (misses <= self.p.confirm_steps) & ~_near(at, others, self.p.vouch_m)  # gone, or others see it too
         return at[stay], misses[stay]
 
@@ -247,8 +256,10 @@ class Continuity:
         )
         if new.any():
             out.append("appear")
-            ghosts = mid.objs[new].copy()
-            ghosts[:, :2] += ghosts[:, 2:4] * (h[-1].t_s - mid.t_s)
+            ghosts, misses, t = mid.objs[new], np.zeros(int(new.sum()), dtype=np.int64), mid.t_s
+            for e in after:  # report by report: a turning car's object drifts off a longer dead reckoning
+                ghosts, misses = _step(ghosts, misses, t, e, g)
+                t = e.t_s
         last, later = before[-1], [mid, *after]
         gone = _narrow(
             np.ones(len(last.objs), dtype=bool),
