@@ -31,7 +31,7 @@ The vouching boxes are those of the agents not excluded after the last step.
 A station's history restarts after a gap longer than ``max_gap_s`` (or a stamp going back), so
 a station coming back, or a stamp attack's jump in time, is not read as a jump in space.
 Cost per agent and step: a few array operations on its <= 2 track_steps reports and <= 30
-objects; the block tests index the stored label windows directly (no loop over cells).
+objects; the block tests index the stored (bit-packed) free cells directly (no loop over cells).
 """
 
 from __future__ import annotations
@@ -73,7 +73,8 @@ class _Entry:
     objs: np.ndarray  # (n, 4) x, y, vx, vy as reported (map frame)
     r0: int
     c0: int
-    labels: np.ndarray  # its view's label window (not copied: views are built fresh every step)
+    free: np.ndarray  # its view's VISIBLE_FREE cells, bit-packed along rows (1/8 of the labels' bytes)
+    width: int  # columns of its label window
 
 
 def _matched(a: _Entry, b: _Entry, gate: float) -> np.ndarray:
@@ -94,12 +95,13 @@ def _free(spec: GridSpec, src: _Entry, at: _Entry, h: int) -> np.ndarray:
     d = np.arange(-h, h + 1)
     rr = (r - at.r0)[:, None, None] + d[None, :, None]
     cc = (c - at.c0)[:, None, None] + d[None, None, :]
-    hh, ww = at.labels.shape
-    inside = (rr >= 0) & (rr < hh) & (cc >= 0) & (cc < ww)
-    lab = at.labels[np.clip(rr, 0, max(hh - 1, 0)), np.clip(cc, 0, max(ww - 1, 0))] if at.labels.size else None
-    if lab is None:
+    hh, ww = at.free.shape[0], at.width
+    if hh == 0 or ww == 0:
         return np.zeros(len(src.objs), dtype=bool)
-    return np.asarray(((lab == VISIBLE_FREE) & inside).all(axis=(1, 2)))
+    inside = (rr >= 0) & (rr < hh) & (cc >= 0) & (cc < ww)
+    rr, cc = np.clip(rr, 0, hh - 1), np.clip(cc, 0, ww - 1)
+    bit = (at.free[rr, cc >> 3] >> (7 - (cc & 7))) & 1
+    return np.asarray(((bit == 1) & inside).all(axis=(1, 2)))
 
 
 @dataclass
@@ -171,7 +173,8 @@ class Continuity:
         out, fresh = [], []
         for a, v in zip(agents, views):
             objs = np.asarray(a.objects, dtype=np.float64).reshape(-1, 8)[:, :4]
-            e = _Entry(a.t_ns * 1e-9, np.array([a.x, a.y, a.vx, a.vy]), objs, v.r0, v.c0, v.labels)
+            free = np.packbits(v.labels == VISIBLE_FREE, axis=1)
+            e = _Entry(a.t_ns * 1e-9, np.array([a.x, a.y, a.vx, a.vy]), objs, v.r0, v.c0, free, v.labels.shape[1])
             h = self.hist.get(a.station_id)
             if h is None or not (0.0 < e.t_s - h[-1].t_s <= p.max_gap_s):
                 h = self.hist[a.station_id] = deque(maxlen=keep)
