@@ -65,7 +65,7 @@ __all__ = ["ScreeningConfig", "Screener", "Screening", "CAUSES"]
 
 CAUSES = ("stamp", "self_contradiction", *CONTINUITY_CAUSES, "position", "phantom", "denial", "held")
 _KERNEL = np.ones((3, 3), dtype=np.uint8)
-_SELF_EVIDENT = 1e9  # score of stamp / self-contradiction flags: set aside before any other
+_SELF_EVIDENT = 1e9  # score of stamp / self-contradiction / continuity flags: set aside before any other
 
 
 class ScreeningConfig(BaseModel):
