@@ -111,6 +111,10 @@ def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
     )
     p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
     p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
+
+
+def add_filter_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
+    """Step 1's particle filters: kinematics, particles, process noise, heading proposal."""
     p.add_argument(
         "--motion-model",
         choices=["paper", "centre"],
@@ -235,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_region_arguments(p, d)
     add_admission_arguments(p, d)
     add_fusion_arguments(p, d)
+    add_filter_arguments(p, d)
     add_evidence_arguments(p, d)
     add_localization_arguments(p, d)
     add_run_arguments(p, d)
