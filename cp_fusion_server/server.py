@@ -47,6 +47,7 @@ class AgentState:
     sensors: list[models.SensorInfo] = field(default_factory=list)
     seen: OrderedDict = field(default_factory=OrderedDict)  # recent seqs, bounded
     ages_ms: list[float] = field(default_factory=list)
+    key: str = ""  # the key its CPMs arrive on (served first by the intake)
 
 
 class FusionServer:
@@ -166,6 +167,7 @@ class FusionServer:
                 self.health.received += 1
                 self._take(r, alive, now)
         else:
+            self.cpms.prefer({st.key for st in self.agents.values() if st.key})
             for batch in self.cpms.batches(budget):
                 self._take_newest(batch, alive, now)
         while (ev := self.presence.get(timeout=0)) is not None:
@@ -232,6 +234,7 @@ class FusionServer:
             self.count_reject(verdict)
             return False
         st = self.agents.setdefault(sid, AgentState())
+        st.key = r.key
         self.gone.discard(sid)
         seq = cpm.header.seq
         if seq in st.seen and st.seen[seq] == cpm.header.generation_time_ns:

@@ -223,6 +223,11 @@ class Inbox:
             return
         self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns()), n)
 
+    def prefer(self, keys: set[str]) -> None:
+        """Serve samples on these keys first (``FairQueue.prefer``): e.g. the stations a server
+        already holds, so a flood on thousands of other keys cannot age their next CPM out."""
+        self._q.prefer(keys)
+
     @property
     def overflow(self) -> int:
         """Samples dropped before decoding (all causes)."""

@@ -30,6 +30,8 @@ T = TypeVar("T")
 TOO_LARGE = "too_large"
 FULL_ITEMS = "queue_full_items"
 FULL_BYTES = "queue_full_bytes"
+#: with preferred senders waiting, every PLAIN_EVERY-th turn still goes to the sender first in line
+PLAIN_EVERY = 4
 
 
 class FairQueue(Generic[T]):
@@ -49,6 +51,12 @@ class FairQueue(Generic[T]):
         self._cond = threading.Condition(threading.Lock())
         self.dropped: Counter[str] = Counter()
         self.dropped_from: Counter[str] = Counter()
+        # preferred senders (e.g. the stations a server already holds) with items queued, served
+        # before the others except every PLAIN_EVERY-th turn: thousands of keys flooding at once
+        # cannot keep a known sender's next message waiting behind all of them
+        self._preferred: frozenset[str] = frozenset()
+        self._ready_preferred: OrderedDict[str, None] = OrderedDict()
+        self._turn = 0
 
     # -- producer side (Zenoh threads) -------------------------------------------------
     def put(self, sender: str, item: T, nbytes: int) -> bool:
@@ -62,6 +70,8 @@ class FairQueue(Generic[T]):
             if q is None:
                 q = self._senders[sender] = deque()
                 self._bytes[sender] = 0
+                if sender in self._preferred:
+                    self._ready_preferred[sender] = None
             q.append((item, nbytes))
             self._bytes[sender] += nbytes
             self._items += 1
@@ -101,10 +111,29 @@ class FairQueue(Generic[T]):
         if not self._senders[sender]:
             del self._senders[sender]
             del self._bytes[sender]
+            self._ready_preferred.pop(sender, None)
             if self._largest == sender:
                 self._largest = max(self._bytes, key=self._bytes.__getitem__) if self._bytes else None
 
     # -- consumer side -------------------------------------------------------------------
+    def prefer(self, senders: set[str] | frozenset[str]) -> None:
+        """Serve these senders first (all but every ``PLAIN_EVERY``-th turn, so the others still
+        move); replaces the previous set."""
+        with self._cond:
+            self._preferred = frozenset(senders)
+            self._ready_preferred = OrderedDict((k, None) for k in self._senders if k in self._preferred)
+
+    def _next_sender(self) -> tuple[str, deque[tuple[T, int]]]:
+        """The sender whose turn it is (the queue is not empty); it goes to the back."""
+        self._turn += 1
+        if self._ready_preferred and (self._turn % PLAIN_EVERY or len(self._ready_preferred) == len(self._senders)):
+            sender = next(iter(self._ready_preferred))
+            self._ready_preferred.move_to_end(sender)
+        else:
+            sender = next(iter(self._senders))
+        self._senders.move_to_end(sender)
+        return sender, self._senders[sender]
+
     def get(self, timeout: float | None = 0) -> T | None:
         """The next item, one sender after another; None if empty after ``timeout`` s
         (0: do not wait, None: wait forever)."""
@@ -118,9 +147,8 @@ class FairQueue(Generic[T]):
                     self._cond.wait(left)
             if not self._senders:
                 return None
-            sender, q = next(iter(self._senders.items()))
+            sender, q = self._next_sender()
             item, n = q.popleft()
-            self._senders.move_to_end(sender)
             self._account_removed(sender, n)
             return item
 
@@ -133,19 +161,19 @@ class FairQueue(Generic[T]):
         with self._cond:
             if not self._senders:
                 return None
-            sender, q = next(iter(self._senders.items()))
+            sender, q = self._next_sender()
             if max_items is not None and len(q) > max_items:
                 part = []
                 for _ in range(max_items):
                     item, n = q.popleft()
                     self._account_removed(sender, n)
                     part.append(item)
-                self._senders.move_to_end(sender)
                 return sender, part
             items = [item for item, _ in q]
             self._items -= len(q)
             self._total_bytes -= self._bytes.pop(sender)
             del self._senders[sender]
+            self._ready_preferred.pop(sender, None)
             if self._largest == sender:
                 self._largest = max(self._bytes, key=self._bytes.__getitem__) if self._bytes else None
             return sender, items

@@ -25,6 +25,7 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     out = Outputs(bus, scen)
     agent = HonestAgent(bus, scen, 1, period_s=0.05)  # its token now, its CPMs once fusion runs
     out.wait_grids(5)
+    out.wait_alive(1)  # and once fusion holds its token: a CPM before it would be refused, rightly
     agent.start()
     env = {"PYTHONPATH": f"{HERE}{os.pathsep}{ROOT}"}
     fuzz = procs.start(

@@ -103,3 +103,31 @@ def test_get_sender_hands_a_flooding_senders_backlog_out_in_slices_between_the_o
     assert q.get_sender(max_items=32) == ("flood", list(range(32, 64)))
     assert q.get_sender(max_items=32) == ("flood", list(range(64, 70)))
     assert q.get_sender(max_items=32) is None and len(q) == 0 and q.nbytes == 0
+
+
+def test_a_preferred_sender_is_not_kept_behind_thousands_of_other_keys():
+    """A flood spread over thousands of keys (one message each) fills the line; a known
+    sender's next message still comes out within PLAIN_EVERY turns, and the other keys keep
+    moving (one turn in PLAIN_EVERY) while preferred senders have messages waiting."""
+    from cp_schemas.queues import PLAIN_EVERY
+
+    q: FairQueue[str] = FairQueue(max_items=100_000, max_bytes=10**9)
+    q.prefer({"cpm/1", "cpm/2"})
+    for i in range(3000):
+        q.put(f"junk/{i}", "j", 1)
+    order = []
+    for step in range(40):
+        q.put("cpm/1", f"h{step}", 1)  # the known sender sends again after every turn
+        got = q.get_sender(max_items=32)
+        assert got is not None
+        order.append(got[0])
+    firsts = [i for i, k in enumerate(order) if k == "cpm/1"]
+    assert firsts[0] < PLAIN_EVERY and all(b - a <= PLAIN_EVERY for a, b in zip(firsts, firsts[1:]))
+    junk = [k for k in order if k.startswith("junk/")]
+    assert len(junk) >= 40 // PLAIN_EVERY - 1 and junk == [f"junk/{i}" for i in range(len(junk))]
+    # unpreferred again: the line is plain round robin (the junk keys queued first go first)
+    q.prefer(set())
+    assert q.get_sender()[0] == f"junk/{len(junk)}"
+    while (got := q.get_sender()) is not None:
+        assert got[0] != "cpm/2"
+    assert len(q) == 0 and q.nbytes == 0

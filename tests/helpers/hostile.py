@@ -115,6 +115,17 @@ class Outputs:
             time.sleep(0.05)
         raise AssertionError(f"only {len(self.grid_msgs)} grids after {timeout} s")
 
+    def wait_alive(self, sid: int, timeout: float = 20.0) -> None:
+        """Until fusion's reports list ``sid`` among the stations with a liveliness token (a CPM
+        sent before the token reached fusion would be refused, rightly)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.poll()
+            if self.report_msgs and sid in self.report_msgs[-1].inputs.agents_alive:
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"fusion never saw station {sid}'s liveliness token")
+
     def grids_between(self, t0: float, t1: float) -> list[models.FusedGrid]:
         return [g for t, g in self.grid_msgs if t0 <= t <= t1]
 
