@@ -119,9 +119,12 @@ class FairQueue(Generic[T]):
     def prefer(self, senders: set[str] | frozenset[str]) -> None:
         """Serve these senders first (all but every ``PLAIN_EVERY``-th turn, so the others still
         move); replaces the previous set."""
+        preferred = frozenset(senders)
         with self._cond:
-            self._preferred = frozenset(senders)
-            self._ready_preferred = OrderedDict((k, None) for k in self._senders if k in self._preferred)
+            if preferred == self._preferred:
+                return  # the usual call (every intake, same stations): no scan of the senders
+            self._preferred = preferred
+            self._ready_preferred = OrderedDict((k, None) for k in self._senders if k in preferred)
 
     def _next_sender(self) -> tuple[str, deque[tuple[T, int]]]:
         """The sender whose turn it is (the queue is not empty); it goes to the back."""
