@@ -18,13 +18,7 @@ HOUR_NS = 3600 * 10**9
 
 
 def _wait_alive(out: Outputs, sid: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        out.poll()
-        if out.report_msgs and sid in out.report_msgs[-1].header.agents:
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"station {sid} never fused")
+    out.wait_report(lambda r: sid in r.header.agents, f"station {sid} never fused", timeout)
 
 
 def test_1100_invented_stations_neither_stop_nor_slow_fusion(router, bus, procs):

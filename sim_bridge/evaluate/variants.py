@@ -150,15 +150,14 @@ def _live_options(tokens: list[str]) -> dict:
     for t in tokens:
         if t.startswith("pf"):
             over["n_particles"] = int(t[2:])
+        if t.startswith("q"):
+            over["pf_proc_std_xy"] = float(t[1:])
     if "screening" in tokens:
         over["screening"] = ScreeningConfig()
     if "trust" in tokens:
         over["trust_weighting"] = True
     if "prioryaw" in tokens:
         over["pf_yaw_proposal"] = "prior"
-    for t in tokens:
-        if t.startswith("q"):
-            over["pf_proc_std_xy"] = float(t[1:])
     return over
 
 

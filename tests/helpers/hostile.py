@@ -115,16 +115,22 @@ class Outputs:
             time.sleep(0.05)
         raise AssertionError(f"only {len(self.grid_msgs)} grids after {timeout} s")
 
-    def wait_alive(self, sid: int, timeout: float = 20.0) -> None:
-        """Until fusion's reports list ``sid`` among the stations with a liveliness token (a CPM
-        sent before the token reached fusion would be refused, rightly)."""
+    def wait_report(self, ok, failure: str, timeout: float = 20.0) -> None:
+        """Until ``ok(report)`` holds for fusion's latest reliability report."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             self.poll()
-            if self.report_msgs and sid in self.report_msgs[-1].inputs.agents_alive:
+            if self.report_msgs and ok(self.report_msgs[-1]):
                 return
             time.sleep(0.05)
-        raise AssertionError(f"fusion never saw station {sid}'s liveliness token")
+        raise AssertionError(failure)
+
+    def wait_alive(self, sid: int, timeout: float = 20.0) -> None:
+        """Until fusion's reports list ``sid`` among the stations with a liveliness token (a CPM
+        sent before the token reached fusion would be refused, rightly)."""
+        self.wait_report(
+            lambda r: sid in r.inputs.agents_alive, f"fusion never saw station {sid}'s liveliness token", timeout
+        )
 
     def grids_between(self, t0: float, t1: float) -> list[models.FusedGrid]:
         return [g for t, g in self.grid_msgs if t0 <= t <= t1]
