@@ -29,9 +29,7 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -51,6 +49,7 @@ from cp_fusion_server.core import (  # noqa: E402
     compute_view,
     rasterize_boxes,
 )
+from cp_fusion_server.view_workers import ViewWorkers  # noqa: E402
 
 STEPS = ("localize", "fov", "fuse", "track", "reliability")
 
@@ -162,19 +161,26 @@ def bench_config(spec: GridSpec, seed: int, mode: str, config: str = "core") -> 
 
 
 def time_fusion(
-    n_agents: int, n_cells: int, steps: int, seed: int = 0, mode: str = "reset", config: str = "core"
+    n_agents: int,
+    n_cells: int,
+    steps: int,
+    seed: int = 0,
+    mode: str = "reset",
+    config: str = "core",
+    workers: ViewWorkers | None = None,
 ) -> dict[str, float]:
     """Seconds per step for each timing key: the minimum over ``steps`` steps after one warm-up
-    step (the least-disturbed run: on a shared machine the median measures the neighbours)."""
+    step (the least-disturbed run: on a shared machine the median measures the neighbours);
+    ``cpu``: this process's and the view workers' CPU time."""
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
-    core = FusionCore(bench_config(spec, seed, mode, config))
+    core = FusionCore(bench_config(spec, seed, mode, config), views_fn=workers)
     agents = synthetic_scene(spec, n_agents, seed=seed)
     samples: dict[str, list[float]] = {k: [] for k in STEPS + ("total", "cpu")}
     t = 0
     for i in range(steps + 1):
-        c0 = time.process_time()
+        c0 = time.process_time() + (workers.cpu_s() if workers else 0.0)
         out = core.step(agents[0].t_ns if agents else t, agents)
-        cpu = time.process_time() - c0
+        cpu = time.process_time() + (workers.cpu_s() if workers else 0.0) - c0
         if i:
             for k in STEPS + ("total",):
                 samples[k].append(out.timing[k])
@@ -284,44 +290,83 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         help="also time every case with the core of this git revision (e.g. main), in child processes "
         "run as this, baseline, baseline, this (each side's minima), and print the ratios",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        nargs="+",
+        default=[0],
+        metavar="N",
+        help="time every case with N view-worker processes (cp-fusion --workers N; 0: none), for "
+        "each N given, in the order given then reversed, each side's minima kept, and print the "
+        "speed-ups over the first",
+    )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
+
+
+def _fusion_table(args: argparse.Namespace, steps: int, n_workers: int) -> dict[tuple[int, int], dict[str, float]]:
+    """Every case timed with ``n_workers`` view workers (started once for the table), printed."""
+    head = (
+        f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS) + f" {'total':>9} {'median':>9} {'cpu':>9}"
+    )
+    if len(args.workers) > 1:
+        print(f"{n_workers} view worker(s):")
+    print(head)
+    print("-" * len(head))
+    workers = ViewWorkers(n_workers) if n_workers else None
+    results = {}
+    try:
+        for n in args.grids:
+            for k in args.agents:
+                if args.quick and k >= 100 and n >= 1000:
+                    continue
+                r = time_fusion(k, n, steps, args.seed, args.mode, args.config, workers)
+                results[(k, n)] = r
+                print(
+                    f"{k:>6} {f'{n}x{n}':>9} "
+                    + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
+                    + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}",
+                    flush=True,
+                )
+    finally:
+        if workers is not None:
+            workers.close()
+    return results
 
 
 def _run_fusion(args: argparse.Namespace) -> int:
     if args.threads or args.baseline:
-        return _run_threads(args)
+        from .bench_children import run_threads
+        from .bench_kernels import kernel_rows, print_rows
+
+        run_threads(args)
+        print_rows(kernel_rows(synthetic_scene, args.seed))
+        return 0
     threads = int(os.environ["CP_FUSION_THREADS"])
     cv2.setNumThreads(1)  # the core splits its own work over threads (core.parallel): no nested pools
     steps = args.steps or (3 if args.quick else 10)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
         f"cp-bench fusion: {args.config} config, 0.2 m cells, 50 m range, <=30 objects/agent, {threads} thread(s), "
-        f"tracking={args.mode}, "
+        f"view workers {' then '.join(map(str, args.workers))}, tracking={args.mode}, "
         f"{steps} steps per case (ms; per-step columns and total: minimum over the steps, median: of the "
-        f"total, cpu: process CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs"
+        f"total, cpu: process and view workers' CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs"
     )
-    head = (
-        f"{'agents':>6} {'grid':>9} " + " ".join(f"{k:>11}" for k in STEPS) + f" {'total':>9} {'median':>9} {'cpu':>9}"
-    )
-    print(head)
-    print("-" * len(head))
-    results = {}
-    for n in args.grids:
-        for k in args.agents:
-            if args.quick and k >= 100 and n >= 1000:
-                continue
-            r = time_fusion(k, n, steps, args.seed, args.mode, args.config)
-            results[(k, n)] = r
+    order = list(dict.fromkeys(args.workers))
+    runs = [(n, _fusion_table(args, steps, n)) for n in order + (order[::-1] if len(order) > 1 else [])]
+    best: dict[int, dict] = {}
+    for n, res in runs:  # A B B A: both see the load drift alike; each keeps its minima
+        best[n] = {c: {k: min(v, best[n][c][k]) for k, v in r.items()} for c, r in res.items()} if n in best else res
+    for n in order[1:]:
+        print(f"speed-up with {n} view worker(s) over {order[0]} (total, minimum of both runs; cpu: all processes):")
+        for (k, g), r in best[n].items():
+            one = best[order[0]][(k, g)]
             print(
-                f"{k:>6} {f'{n}x{n}':>9} "
-                + " ".join(f"{r[s] * 1e3:>11.2f}" for s in STEPS)
-                + f" {r['total'] * 1e3:>9.2f} {r['total_median'] * 1e3:>9.2f} {r['cpu'] * 1e3:>9.2f}",
-                flush=True,
+                f"  {k:>4} agents on {g}²: {one['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
+                f"(x{one['total'] / r['total']:.2f}; cpu {one['cpu'] * 1e3:.1f} -> {r['cpu'] * 1e3:.1f} ms)"
             )
-    for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 50.0), ((100, 500), 100.0)):
-        if (k, n) in results:
-            ms = results[(k, n)]["total"] * 1e3
-            print(f"target {k} agents on {n}²: {ms:.2f} ms (<= {limit:.0f} ms) {'MET' if ms <= limit else 'MISSED'}")
+    for n in order:
+        _print_targets(best[n], f" with {n} view worker(s)" if len(order) > 1 else "")
+    results = best[order[-1]]
     if args.json:
         Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
         return 0
@@ -343,80 +388,12 @@ def _run_fusion(args: argparse.Namespace) -> int:
     return 0
 
 
-def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> dict:
-    """The cases timed in a child process with ``threads`` threads (numpy/BLAS/OpenCV fixed at
-    its start), with this code or the tree at ``code``."""
-    with tempfile.NamedTemporaryFile(suffix=".json") as f:
-        argv = [sys.executable, "-m", "cp_fusion_server.bench", "fusion", "--json", f.name, "--mode", args.mode]
-        argv += ["--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
-        argv += ["--quick"] if args.quick else []
-        argv += ["--steps", str(args.steps)] if args.steps else []
-        argv += ["--config", args.config] if args.config != "core" else []  # older revisions know only core
-        env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-        env["CP_FUSION_THREADS"] = str(threads)
-        if code is not None:
-            env["PYTHONPATH"] = str(code)
-            print(f"(baseline: the core of {args.baseline} from {code})", flush=True)
-        # in the tree's directory: ``-m`` puts the working directory first on sys.path
-        subprocess.run(argv, env=env, check=True, cwd=code)
-        print()
-        out: dict = json.loads(Path(f.name).read_text())
-        return out
-
-
-def _baseline_tree(ref: str, into: Path) -> Path:
-    """``cp_fusion_server`` and ``cp_schemas`` of git revision ``ref`` of this checkout."""
-    repo = Path(__file__).resolve().parents[1]
-    archive = subprocess.run(
-        ["git", "-C", str(repo), "archive", ref, "cp_fusion_server", "cp_schemas"], capture_output=True, check=False
-    )
-    if archive.returncode:
-        raise SystemExit(f"cp-bench fusion: --baseline {ref}: {archive.stderr.decode().strip()}")
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
-    return into
-
-
-def _min_of(a: dict, b: dict) -> dict:
-    """Per case and figure, the smaller of two runs' (the less disturbed)."""
-    return {case: {k: min(v, b[case][k]) for k, v in r.items()} for case, r in a.items()}
-
-
-def _run_threads(args: argparse.Namespace) -> int:
-    """Each thread count in a child process; with ``--baseline``, each also with the baseline
-    core (runs in the order new, old, old, new, each side's minima kept), and the ratios."""
-    counts = sorted({1, *args.threads})
-    totals: dict[int, dict] = {}
-    base: dict[int, dict] = {}
-    with tempfile.TemporaryDirectory(prefix="cp-bench-baseline-") as tmp:
-        tree = _baseline_tree(args.baseline, Path(tmp)) if args.baseline else None
-        for n in counts:
-            totals[n] = _child(args, n)
-            if tree is not None:  # A B B A: both sides see the load drift alike; each keeps its minima
-                base[n] = _min_of(_child(args, n, tree), _child(args, n, tree))
-                totals[n] = _min_of(totals[n], _child(args, n))
-    for n in counts[1:]:
-        print(f"speed-up with {n} threads over 1 (total, minimum over the steps; cpu = process CPU time):")
-        for case, r in totals[n].items():
-            one = totals[1][case]
-            k, g = case.split(",")
-            print(
-                f"  {k:>4} agents on {g}²: {one['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
-                f"(x{one['total'] / r['total']:.2f}; cpu {r['cpu'] * 1e3:.1f} ms)"
-            )
-    for n in base:
-        print(f"this core against {args.baseline}, {n} thread(s) (total and cpu, minimum over the steps):")
-        for case, r in totals[n].items():
-            b = base[n][case]
-            k, g = case.split(",")
-            print(
-                f"  {k:>4} agents on {g}²: {b['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
-                f"(x{b['total'] / r['total']:.2f}); cpu {b['cpu'] * 1e3:.1f} -> {r['cpu'] * 1e3:.1f} ms "
-                f"(x{b['cpu'] / r['cpu']:.2f})"
-            )
-    from .bench_kernels import kernel_rows, print_rows
-
-    print_rows(kernel_rows(synthetic_scene, args.seed))
-    return 0
+def _print_targets(results: dict[tuple[int, int], dict[str, float]], label: str) -> None:
+    for (k, n), limit in (((6, 500), 10.0), ((100, 1000), 50.0), ((100, 500), 100.0)):
+        if (k, n) in results:
+            ms = results[(k, n)]["total"] * 1e3
+            verdict = "MET" if ms <= limit else "MISSED"
+            print(f"target {k} agents on {n}²{label}: {ms:.2f} ms (<= {limit:.0f} ms) {verdict}")
 
 
 def compare_pair_tables(seed: int = 0) -> dict:

@@ -22,11 +22,11 @@ from cp_schemas.geometry.boxes import box_spans
 from .bench_kernels_prev import box_spans_gather, first_hit_inputs, pair_first_hits_gather
 from .core import FusionConfig, FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
+from .core.bayes import accumulate as _accumulate
 from .core.evidence import _soft_increment, soft_evidence
 from .core.fov import INVISIBLE, _visible
 from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
-from .core.pipeline import _accumulate
 from .core.rays import pair_first_hits, polar_table
 from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
 

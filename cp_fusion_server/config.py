@@ -111,6 +111,13 @@ class ServerConfig(BaseModel):
         description="fused grid on the wire: float32 or uint8 probability (|error| <= 1/508), "
         "zstd-compressed or not (cp_schemas.grids)",
     )
+    workers: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description="worker processes that compute a share of the agents' fields of view each step "
+        "(cp_fusion_server.view_workers; 0: all in this process); the grids are the same either way",
+    )
     duration_s: float = 0.0
     follow: str | None = Field(
         None,

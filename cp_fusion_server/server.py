@@ -37,6 +37,7 @@ from .config import ServerConfig
 from .core.pipeline import FusionCore
 from .options import file_static_map
 from .server_args import build_parser, config_from_args
+from .view_workers import ViewWorkers
 
 
 @dataclass
@@ -57,9 +58,11 @@ class FusionServer:
         self.cfg = cfg
         self.bus = bus
         self.log = log
+        self.view_workers = ViewWorkers(cfg.workers) if cfg.workers else None
         self.core = FusionCore(
             cfg.fusion_config(),
             static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid),
+            views_fn=self.view_workers,
         )
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
@@ -279,7 +282,7 @@ class FusionServer:
 
     def _load_static(self, gt: models.GroundTruth) -> None:
         grid = adapters.static_map(self.core.spec, gt.occluders)
-        self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid)
+        self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid, views_fn=self.view_workers)
         self.static_loaded = True
         self.log.info(
             "static occluder map from ground truth: %d polygons, %d cells", len(gt.occluders), int(grid.sum())
@@ -402,6 +405,7 @@ class FusionServer:
             f"dup={self.health.duplicates} ooo={self.health.out_of_order} superseded={self.health.superseded} "
             f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
             f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms"
+            + (self.view_workers.describe() if self.view_workers is not None else "")
         )
 
 
@@ -473,6 +477,8 @@ def main(argv: list[str] | None = None) -> int:
                 last_status = time.monotonic()
                 log.info("%s", server.status())
         log.info("stopped: %s", server.status())
+        if server.view_workers is not None:
+            server.view_workers.close()
     return 0
 
 

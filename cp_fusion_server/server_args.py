@@ -212,6 +212,15 @@ def add_run_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
         "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=d.workers,
+        metavar="N",
+        help="N worker processes compute a share of the agents' fields of view each step, on other "
+        "cores (0: all in this process; the grids are the same either way; cp-bench fusion --workers "
+        "measures the gain)",
+    )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument(
         "--settings",
@@ -297,6 +306,7 @@ def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> Server
         object_consensus=args.object_consensus,
         seed=args.seed,
         grid_encoding=args.grid_encoding,
+        workers=args.workers,
         duration_s=args.duration,
         follow=args.follow,
     )

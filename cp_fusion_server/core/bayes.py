@@ -325,3 +325,23 @@ def uncertain_mask(logodds: np.ndarray, band: float) -> np.ndarray:
     lim = float(prob_to_logodds(0.5 + band))
     inside: np.ndarray = np.abs(logodds) < lim
     return inside
+
+
+def window_outputs(lo: np.ndarray, sl: tuple[slice, slice], band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Probability and uncertain mask of a log-odds grid that is 0 outside the window ``sl``:
+    computed on the window, the rest filled with the values of 0 (the same functions)."""
+    zero = np.zeros(64)
+    prob = np.full(lo.shape, logodds_to_prob(zero)[0], dtype=np.float32)
+    unc = np.full(lo.shape, uncertain_mask(zero, band)[0], dtype=bool)
+    prob[sl] = logodds_to_prob(lo[sl])
+    unc[sl] = uncertain_mask(lo[sl], band)
+    return prob, unc
+
+
+def accumulate(dst: np.ndarray, inc: np.ndarray) -> None:
+    """``dst += inc`` in place: OpenCV's add on float64 (the same IEEE sums, ~3x faster than
+    numpy's on a window of a larger grid)."""
+    if dst.dtype == inc.dtype == np.float64 and dst.shape == inc.shape:
+        cv2.add(dst, inc, dst=dst)
+    else:
+        dst += inc

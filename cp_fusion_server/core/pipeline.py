@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Literal
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -37,12 +36,14 @@ from cp_schemas.geometry.grid import GridSpec
 from .bayes import (
     LabelCounts,
     SensorModel,
+    accumulate,
     count_labels,
     fuse_logodds,
     fused_from_counts,
     logodds_from_counts,
     logodds_to_prob,
     uncertain_mask,
+    window_outputs,
 )
 from .coloc import CoopLocConfig, cooperative_fix
 from .consensus import ConsensusConfig, consensus_positions
@@ -200,7 +201,13 @@ class _Fused:
 class FusionCore:
     """Stateful fusion core (particle filters and tracker persist between steps)."""
 
-    def __init__(self, config: FusionConfig, static_occluders: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        config: FusionConfig,
+        static_occluders: np.ndarray | None = None,
+        views_fn: Callable[..., list[AgentView]] | None = None,
+    ) -> None:
+        """``views_fn``: a drop-in for ``compute_views`` (same views), e.g. ``ViewWorkers``."""
         if config.trust_weighting and config.screening is not None:
             raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
         self.config = config
@@ -210,6 +217,7 @@ class FusionCore:
             if static_occluders.shape != self.spec.shape:
                 raise ValueError("static occluder grid must match the grid shape")
         self.static = static_occluders
+        self._views_fn = views_fn or compute_views
         self._fresh_state()
 
     def _fresh_state(self) -> None:
@@ -367,7 +375,7 @@ class FusionCore:
             )
             for i, a in enumerate(agents)
         ]
-        views = compute_views(self.spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
+        views = self._views_fn(self.spec, requests, cfg.dilation_margin, self.static, cfg.bin_scale)
         return views, allobj
 
     def joint_fov(self, counts: LabelCounts) -> np.ndarray:
@@ -436,7 +444,7 @@ class FusionCore:
                 inc = soft_evidence(v.labels, ev.sigma_scale * sigma_cells[i], m.p_m1_given_a1, m.p_m1_given_a0)
             else:
                 inc = self._calibrated_increment(v.labels, sigma_cells[i], reported_std[i], trust[i])
-            _accumulate(lo[v.window], inc)
+            accumulate(lo[v.window], inc)
         if isinstance(ev, CalibratedEvidence) and ev.occupied_prior and views:
             assert self._calibrated is not None
             rows = [ev.table.row_for(s) for s in reported_std]
@@ -444,7 +452,7 @@ class FusionCore:
             lo += base_rate
         if prior is None and base_rate is None and counts.n_occ.size:
             # every view lies in the counts' window; outside it the log-odds are 0
-            prob, unc = _window_outputs(lo, counts.window, cfg.uncertainty_band)
+            prob, unc = window_outputs(lo, counts.window, cfg.uncertainty_band)
             return _Fused(lo, prob, unc, None)
         return _Fused(lo, logodds_to_prob(lo), None, base_rate)
 
@@ -474,23 +482,3 @@ class FusionCore:
         if callable(fused.logodds):
             fused.logodds = fused.logodds()
         return fused.logodds
-
-
-def _window_outputs(lo: np.ndarray, sl: tuple[slice, slice], band: float) -> tuple[np.ndarray, np.ndarray]:
-    """Probability and uncertain mask of a log-odds grid that is 0 outside the window ``sl``:
-    computed on the window, the rest filled with the values of 0 (the same functions)."""
-    zero = np.zeros(64)
-    prob = np.full(lo.shape, logodds_to_prob(zero)[0], dtype=np.float32)
-    unc = np.full(lo.shape, uncertain_mask(zero, band)[0], dtype=bool)
-    prob[sl] = logodds_to_prob(lo[sl])
-    unc[sl] = uncertain_mask(lo[sl], band)
-    return prob, unc
-
-
-def _accumulate(dst: np.ndarray, inc: np.ndarray) -> None:
-    """``dst += inc`` in place: OpenCV's add on float64 (the same IEEE sums, ~3x faster than
-    numpy's on a window of a larger grid)."""
-    if dst.dtype == inc.dtype == np.float64 and dst.shape == inc.shape:
-        cv2.add(dst, inc, dst=dst)
-    else:
-        dst += inc
