@@ -50,6 +50,7 @@ from cp_schemas.geometry import tiles
 from .bench_e2e_agents import SCENARIO, SENSOR_RANGE_M, ZONE_M
 
 OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
+SATURATED = 90.0  # % of the machine's CPUs: a case above it is bounded by the CPU
 BINDIR = Path(sys.executable).parent
 
 
@@ -61,12 +62,18 @@ def _free_port() -> int:
 
 
 def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process (and its threads)."""
+    """User + system CPU seconds of a process (and its threads) and of its running children
+    (a shard's view workers)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return math.nan
+    try:
+        children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except (OSError, ValueError):
+        children = []
+    return own + sum(c for c in map(_cpu_s, children) if not math.isnan(c))
 
 
 @dataclass
@@ -100,6 +107,7 @@ class CaseResult:
     zones: dict[str, int] = field(default_factory=dict)
     expected: dict[str, int] = field(default_factory=dict)
     reports: list = field(default_factory=list)
+    workers: int = 0
 
 
 def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
@@ -132,9 +140,10 @@ class _Processes:
 
 
 def _start_shards(
-    procs: _Processes, bus_flags: list[str], extent: tiles.Tile, n_shards: int, resolution: float
+    procs: _Processes, bus_flags: list[str], extent: tiles.Tile, n_shards: int, resolution: float, workers: int
 ) -> None:
-    """One ``cp-fusion`` per tile, on wall-clock time, subscribed to the zones near its tile."""
+    """One ``cp-fusion`` per tile, on wall-clock time, subscribed to the zones near its tile,
+    each with ``workers`` view workers."""
     for k, tile in enumerate(shard_tiles(extent, n_shards)):
         procs.start(
             f"fusion{k}",
@@ -154,6 +163,8 @@ def _start_shards(
             "wall",
             "--status-every",
             "1000",
+            "--workers",
+            str(workers),
         )
 
 
@@ -213,19 +224,20 @@ def run_case(
     hz: float = 10.0,
     seed: int = 1,
     log_dir: Path | None = None,
+    workers: int = 0,
 ) -> CaseResult:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     bus_flags = ["--mode", "client", "--connect", endpoint, "--scenario", SCENARIO, "--log-level", "WARNING"]
     extent = (0.0, 0.0, map_m, map_m)
     procs = _Processes(log_dir or Path(tempfile.mkdtemp(prefix="cp-bench-e2e-")))
-    res = CaseResult(n_agents, n_shards)
+    res = CaseResult(n_agents, n_shards, workers=workers)
     try:
         procs.start("router", str(BINDIR / "cp-router"), "--listen", endpoint, "--log-level", "WARNING")
         _wait_port(port)
         total_s = warmup_s + seconds
         res.publish_s = total_s
-        _start_shards(procs, bus_flags, extent, n_shards, resolution)
+        _start_shards(procs, bus_flags, extent, n_shards, resolution, workers)
         with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
             grid_in = bus.subscribe(keys.all_of(SCENARIO, "grid"), maxsize=100000, decode=False)
             unc_in = bus.subscribe(keys.all_of(SCENARIO, "uncertainty"), maxsize=100000, decode=False)
@@ -376,6 +388,8 @@ def summarize(res: CaseResult) -> dict:
         "core_step_p50_ms": _pct(res.step_ms, 50),
         "core_step_p99_ms": _pct(res.step_ms, 99),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
+        "machine_cpu_pct": sum(res.cpu.values()) / (os.cpu_count() or 1),
+        "workers": res.workers,
     }
 
 
@@ -388,8 +402,10 @@ def print_row(s: dict, res: CaseResult) -> None:
     cpu = s["cpu"]
     fusion = [v for k, v in cpu.items() if k.startswith("fusion")]
     agents = [v for k, v in cpu.items() if k.startswith("agents")]
+    machine = s["machine_cpu_pct"]
     print(
-        f"| {s['agents']} | {s['shards']} | {s['grid_hz_per_shard']:.1f} ({s['empty_grid_hz_per_shard']:.1f}) | "
+        f"| {s['agents']} | {s['shards']} | {s['workers']} | {machine:.0f}{' (saturated)' if machine >= SATURATED else ''} | "
+        f"{s['grid_hz_per_shard']:.1f} ({s['empty_grid_hz_per_shard']:.1f}) | "
         f"{s['newest_p50_ms']:.0f} | "
         f"{s['newest_p99_ms']:.0f} | {s['oldest_p99_ms']:.0f} | {s['jitter_p99_ms']:.0f} | "
         f"{s['cpm_kB_s']:,.0f} | {s['delivered_kB_s']:,.0f} | {s['out_kB_s']:,.0f} | "
@@ -414,6 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring")
     p.add_argument("--map-m", type=float, default=400.0, help="side of the square map, metres")
     p.add_argument("--resolution", type=float, default=0.5, help="grid cell, metres")
+    p.add_argument(
+        "--workers", type=int, nargs="+", default=[0], help="view workers per shard (cp-fusion --workers), each"
+    )
     p.add_argument("--json", type=Path, default=None, help="also write every case's figures here")
     a = p.parse_args(argv)
     print(
@@ -422,21 +441,29 @@ def main(argv: list[str] | None = None) -> int:
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs =="
     )
     print(
-        "| agents | shards | grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
+        "| agents | shards | view workers per shard | CPU % of the machine (all processes) | "
+        "grids/s per shard (and without any CPM) | newest CPM age p50 ms | p99 ms | "
         "oldest CPM age p99 ms | "
         "jitter p99 ms | CPM kB/s sent | CPM kB/s delivered | grids+reports kB/s | CPU % router | "
         "CPU % publishers | CPU % shards | CPMs dropped (counted by the shards' inbox) | stale agent-steps | CPMs superseded | "
         "core step p50/p99 ms |"
     )
-    print("|" + "---|" * 17)
+    print("|" + "---|" * 19)
     out = []
     for n in a.agents:
         for s in a.shards:
-            res = run_case(n, s, a.seconds, a.warmup, a.map_m, a.resolution)
-            summary = summarize(res)
-            summary["dropped"] = dropped(res)
-            out.append(summary)
-            print_row(summary, res)
+            for w in a.workers:
+                res = run_case(n, s, a.seconds, a.warmup, a.map_m, a.resolution, workers=w)
+                summary = summarize(res)
+                summary["dropped"] = dropped(res)
+                out.append(summary)
+                print_row(summary, res)
+    if any(s["machine_cpu_pct"] >= SATURATED for s in out):
+        print(
+            f"saturated: the processes of the case used >= {SATURATED:.0f} % of the machine's {os.cpu_count()} "
+            "CPUs, so its shards stepped as fast as the CPU let them, not at 10 Hz: its ages measure the "
+            "machine, not the middleware (fewer agents per shard, or more cores)"
+        )
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))
     return 0

@@ -19,10 +19,11 @@ import numpy as np
 from cp_schemas import codec
 from cp_schemas.geometry.boxes import box_spans
 
-from .bench_kernels_prev import box_spans_gather, first_hit_inputs, pair_first_hits_gather
+from .bench_kernels_prev import box_spans_gather, first_hit_inputs, mutual_links_lexsort, pair_first_hits_gather
 from .core import FusionConfig, FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
 from .core.bayes import accumulate as _accumulate
+from .core.consensus import _mutual_links
 from .core.evidence import _soft_increment, soft_evidence
 from .core.fov import INVISIBLE, _visible
 from .core.fov_geometry import ViewRequest, gather_boxes
@@ -167,6 +168,17 @@ def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
             f"box row spans, {len(b.boxes)} boxes on 1000²",
             lambda: box_spans_gather(spec, b.boxes, 0.0),
             lambda: np.concatenate(box_spans(spec, b.boxes, 0.0)),
+        )
+    )
+    dense = scene(GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500), 100, seed=seed)
+    px = np.concatenate([a.objects[:, 0] for a in dense] + [np.array([a.x for a in dense])])
+    py = np.concatenate([a.objects[:, 1] for a in dense] + [np.array([a.y for a in dense])])
+    po = np.concatenate([np.full(len(a.objects), i) for i, a in enumerate(dense)] + [np.arange(len(dense))])
+    rows.append(
+        _row(
+            f"box consensus links, {len(px):,} boxes on 500²",
+            lambda: mutual_links_lexsort(px, py, po, 2.0),
+            lambda: _mutual_links(px, py, po, 2.0),
         )
     )
     return rows

@@ -6,6 +6,8 @@ the kernel table (``bench_kernels``) times the current ones against and checks b
   (now: ``np.repeat`` of the per-pair values, a wrapping span cut into two runs of flat bins).
 * ``box_spans_gather``: the rows of each box with its per-box values gathered by the row's box
   index (now: ``np.repeat``).
+* ``mutual_links_lexsort``: the box consensus's mutual-nearest links by a four-key lexsort of
+  the near pairs and ``np.isin`` (now: one sort of a combined key, segment minima, a table).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from cp_schemas.geometry.grid import GridSpec
 
+from .core.consensus import _pairs_within
 from .core.fov_geometry import ViewRequest, gather_boxes, gather_sensors
 from .core.rays import _pair_spans
 
@@ -114,3 +117,22 @@ def box_spans_gather(spec: GridSpec, boxes: np.ndarray, margin: float = 0.0) -> 
     c_last = np.minimum(np.floor((x + hi - spec.origin_x) / res - 0.5), spec.width - 1)
     ok = c_last >= c_first
     return np.concatenate([idx[ok], rows[ok], c_first[ok].astype(np.int64), c_last[ok].astype(np.int64)])
+
+
+def mutual_links_lexsort(
+    px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``consensus._mutual_links`` as it was: per (i, owner of j) the nearest j by a lexsort."""
+    i, j, d = _pairs_within(px, py, gate)
+    diff = owner[i] != owner[j]
+    i, j, d = i[diff], j[diff], d[diff]
+    order = np.lexsort((j, d, owner[j], i))  # per (i, owner of j): nearest first, then lower j
+    i, j = i[order], j[order]
+    first = np.ones(len(i), dtype=bool)
+    first[1:] = (i[1:] != i[:-1]) | (owner[j[1:]] != owner[j[:-1]])
+    ni, nj = i[first], j[first]  # nj is owner(nj)'s point nearest ni
+    n = len(px)
+    code = ni * n + nj
+    mutual = np.isin(nj * n + ni, code)
+    keep = mutual & (ni < nj)
+    return ni[keep], nj[keep]

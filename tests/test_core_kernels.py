@@ -100,3 +100,25 @@ def test_sorted_unique_and_agents_by_cell_match_numpy() -> None:
     agent = np.repeat(np.arange(k), [len(c) for c in cells])  # agent-major, cells ascending in each
     cell = np.concatenate(cells)
     assert np.array_equal(agents_by_cell(agent, cell, k), agent[np.argsort(cell, kind="stable")])
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("table", [True, False], ids=["table", "search"])
+def test_consensus_links_match_the_lexsort_way(seed: int, table: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mutual-nearest links of the box consensus, with its dense table and with the binary
+    search it falls back to on big scenes, are the previous way's, ties included."""
+    from cp_fusion_server.bench_kernels_prev import mutual_links_lexsort
+    from cp_fusion_server.core import consensus
+
+    monkeypatch.setattr(consensus, "DENSE_TABLE_ENTRIES", 1 << 22 if table else 0)
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(50, 600))
+    step = [0.5, 0.25, 0.0][seed % 3]  # lattices make exact distance ties
+    px, py = rng.uniform(0, 25, n), rng.uniform(0, 25, n)
+    if step:
+        px, py = np.round(px / step) * step, np.round(py / step) * step
+    owner = rng.integers(0, int(rng.integers(2, 30)), n)
+    want = mutual_links_lexsort(px, py, owner, 2.0)
+    got = consensus._mutual_links(px, py, owner, 2.0)
+    assert len(want[0]) > 5
+    assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))
