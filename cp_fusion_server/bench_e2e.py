@@ -47,9 +47,9 @@ from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 from cp_schemas.geometry import tiles
 
-from .bench_e2e_agents import SCENARIO, SENSOR_RANGE_M, ZONE_M
+from .bench_e2e_agents import SCENARIO, ZONE_M
+from .bench_e2e_capacity import OVERLAP_M, shard_tiles, step_cost
 
-OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
 SATURATED = 90.0  # % of the machine's CPUs: a case above it is bounded by the CPU
 BINDIR = Path(sys.executable).parent
 
@@ -108,11 +108,7 @@ class CaseResult:
     expected: dict[str, int] = field(default_factory=dict)
     reports: list = field(default_factory=list)
     workers: int = 0
-
-
-def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
-    nx, ny = {1: (1, 1), 2: (2, 1), 4: (2, 2)}.get(shards, (shards, 1))
-    return tiles.split(extent, nx, ny)
+    stations: dict[str, set[int]] = field(default_factory=dict)  # per shard, the stations it fused
 
 
 @dataclass
@@ -304,6 +300,7 @@ def _collect_reports(res: CaseResult, until_ns: int) -> None:
         if r.recv_ns < until_ns:
             res.out_bytes += len(r.payload)
             span.setdefault(rep.header.region, []).append((rep.inputs.stale, rep.inputs.superseded))
+            res.stations.setdefault(rep.header.region, set()).update(rep.header.agents)
             if "total" in rep.timings_ms:
                 res.step_ms.append(rep.timings_ms["total"])
     res.stale = {reg: max(s for s, _ in v) - min(s for s, _ in v) for reg, v in span.items()}
@@ -388,6 +385,7 @@ def summarize(res: CaseResult) -> dict:
         "core_step_p50_ms": _pct(res.step_ms, 50),
         "core_step_p99_ms": _pct(res.step_ms, 99),
         "cpu": {k: round(v, 1) for k, v in res.cpu.items()},
+        "stations": {reg: sorted(ids) for reg, ids in sorted(res.stations.items())},
         "machine_cpu_pct": sum(res.cpu.values()) / (os.cpu_count() or 1),
         "workers": res.workers,
     }
@@ -416,6 +414,23 @@ def print_row(s: dict, res: CaseResult) -> None:
         f"{s['core_step_p50_ms']:.0f}/{s['core_step_p99_ms']:.0f} |",
         flush=True,
     )
+
+
+def _print_capacity(a: argparse.Namespace, out: list[dict]) -> None:
+    """Per agents × shards: shard 0's intake and step alone on a core (``bench_e2e_capacity``),
+    and the cores every shard at that cost would need at 10 Hz."""
+    for n, shards in dict.fromkeys((s["agents"], s["shards"]) for s in out):
+        c = step_cost(n, shards, a.map_m, a.resolution)
+        print(
+            f"capacity, {n} agents / {shards} shard(s): shard 0 is sent {c['probe_agents']} agents; alone on one core "
+            f"its intake and fusion step take {c['probe_step_cpu_ms']:.0f} ms of CPU per 100 ms period, so "
+            f"{shards} such shard(s) need {shards * c['probe_cores_per_shard']:.1f} cores at 10 Hz "
+            f"(this machine: {os.cpu_count()}, shared with the router and the agents)",
+            flush=True,
+        )
+        for s in out:
+            if (s["agents"], s["shards"]) == (n, shards):
+                s.update(c)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -458,6 +473,7 @@ def main(argv: list[str] | None = None) -> int:
                 summary["dropped"] = dropped(res)
                 out.append(summary)
                 print_row(summary, res)
+    _print_capacity(a, out)
     if any(s["machine_cpu_pct"] >= SATURATED for s in out):
         print(
             f"saturated: the processes of the case used >= {SATURATED:.0f} % of the machine's {os.cpu_count()} "

@@ -1,0 +1,86 @@
+"""What a ``cp-bench e2e`` case asks of the CPU, measured without the case's contention.
+
+In a saturated case every process waits for the CPU, so the shards' measured CPU per agent is
+inflated and the ages measure the machine. This probe rebuilds each shard's work exactly as the
+case sends it (the same agents, parked cars and zone routing, ``bench_e2e_agents``), and runs one
+shard's intake and fusion step in this process, alone: CPU milliseconds per step for the agents
+the shard is sent, hence the cores the shards need to fuse every CPM at the agents' rate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pydantic_core
+
+from cp_schemas import codec, keys, models
+from cp_schemas.geometry import tiles
+
+from . import adapters
+from .bench_e2e_agents import SENSOR_RANGE_M, ZONE_M, _agent_templates
+from .config import ServerConfig
+from .core import FusionCore
+
+OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
+
+
+def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
+    """The tiles of ``shards`` servers: halves (2) or quadrants (4) of the map."""
+    nx, ny = {1: (1, 1), 2: (2, 1), 4: (2, 2)}.get(shards, (shards, 1))
+    return tiles.split(extent, nx, ny)
+
+
+def shard_agents(n_agents: int, tile: tiles.Tile, extent: tiles.Tile, seed: int) -> list[dict]:
+    """The CPM templates (first positions) of the agents whose zone the shard of ``tile`` hears,
+    as the case's two publisher processes make them."""
+    half = (n_agents + 1) // 2
+    near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
+    out = []
+    for first, n in ((1, half), (1 + half, n_agents - half)):
+        for d in _agent_templates(list(range(first, first + n)), extent, seed + first) if n else []:
+            hx, hy, phase = d["_home"]
+            x, y = hx + 10.0 * math.cos(phase), hy + 10.0 * math.sin(phase)
+            if keys.zone_of(x, y, ZONE_M) in near:
+                out.append(d)
+    return out
+
+
+def step_cost(
+    n_agents: int, n_shards: int, map_m: float, resolution: float, seed: int = 1, hz: float = 10.0, steps: int = 6
+) -> dict[str, float]:
+    """Shard 0's CPU per period, alone on a core: decoding its agents' CPMs and one fusion step
+    (``cp-fusion``'s defaults on its tile), the median over ``steps`` periods after two warm-ups."""
+    extent = (0.0, 0.0, map_m, map_m)
+    tile = shard_tiles(extent, n_shards)[0]
+    cfg = ServerConfig(scenario="e2e", tile=tile, overlap_m=OVERLAP_M, zone_m=ZONE_M, resolution=resolution)
+    core = FusionCore(cfg.fusion_config())
+    agents = shard_agents(n_agents, tile, extent, seed)
+    homes = [d.pop("_home") for d in agents]
+    cpu = []
+    for k in range(steps + 2):
+        now = time.time_ns()
+        payloads = []
+        for d, (hx, hy, phase) in zip(agents, homes):
+            a = phase + 0.8 * k / hz  # 8 m/s on a 10 m circle, as the publishers move them
+            d["originating_vehicle"].update(
+                x=hx + 10 * math.cos(a),
+                y=hy + 10 * math.sin(a),
+                yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
+                vx=-8 * math.sin(a),
+                vy=8 * math.cos(a),
+            )
+            d["header"].update(seq=k, generation_time_ns=now)
+            payloads.append(pydantic_core.to_json(d))
+        c0 = time.process_time()
+        cpms = [codec.decode(models.CPM, p) for p in payloads]
+        core.step(now, [adapters.agent_input(c, c.sensors) for c in cpms])
+        if k >= 2:
+            cpu.append(time.process_time() - c0)
+    ms = 1e3 * float(np.median(cpu))
+    return {
+        "probe_agents": len(agents),
+        "probe_step_cpu_ms": ms,
+        "probe_cores_per_shard": ms * hz / 1e3,
+    }
