@@ -171,12 +171,10 @@ class ParticleFilterBank:
 
     def _normal(self, agent_ids: list[int], rows: np.ndarray) -> np.ndarray:
         """(len(rows), N, 3) standard normal noise, row r from agent agent_ids[r]'s generator."""
-        n = self.params.n_particles
-        return (
-            np.stack([self._rng(agent_ids[int(r)]).standard_normal((n, 3)) for r in rows])
-            if len(rows)
-            else np.zeros((0, n, 3))
-        )
+        out = np.empty((len(rows), self.params.n_particles, 3))
+        for k, r in enumerate(rows):  # drawn into place: the same draws as a stack of arrays, one copy fewer
+            self._rng(agent_ids[int(r)]).standard_normal(out=out[k])
+        return out
 
     def particles(self, agent_id: int) -> np.ndarray:
         """Copy of the agent's particles (N, 3)."""
