@@ -190,6 +190,41 @@ def time_fusion(
     return {k: min(v) for k, v in samples.items()} | {"total_median": statistics.median(samples["total"])}
 
 
+def paired_steps(
+    n_agents: int, n_cells: int, steps: int, seed: int, mode: str, config: str, workers: tuple[int, int]
+) -> dict[str, float]:
+    """Two cores, with ``workers[0]`` and ``workers[1]`` view workers, stepping in turn (which
+    goes first alternates) on the same inputs: both see the machine's drift alike, so the median
+    of the per-pair ratios holds on a shared machine where separate runs differ by 30 %. The
+    first two pairs (warm-up, the workers' start) are left out."""
+    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
+    pools = [ViewWorkers(w) if w else None for w in workers]
+    cores = [FusionCore(bench_config(spec, seed, mode, config), views_fn=p) for p in pools]
+    agents = synthetic_scene(spec, n_agents, seed=seed)
+    times: list[list[float]] = [[], []]
+    try:
+        for i in range(steps + 2):
+            for c in (0, 1) if i % 2 else (1, 0):
+                out = cores[c].step(agents[0].t_ns if agents else 0, agents)
+                if i >= 2:
+                    times[c].append(out.timing["total"])
+            agents = _advance(agents, 0.1)
+    finally:
+        for p in pools:
+            if p is not None:
+                p.close()
+    ratios = [a / b for a, b in zip(*times)]
+    return {
+        "a_median": statistics.median(times[0]),
+        "a_min": min(times[0]),
+        "b_median": statistics.median(times[1]),
+        "b_min": min(times[1]),
+        "ratio_median": statistics.median(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
+    }
+
+
 # ---------------------------------------------------------------------------------------------
 # reference: per-ray Bresenham in pure Python
 # ---------------------------------------------------------------------------------------------
@@ -296,9 +331,8 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         nargs="+",
         default=[0],
         metavar="N",
-        help="time every case with N view-worker processes (cp-fusion --workers N; 0: none), for "
-        "each N given, in the order given then reversed, each side's minima kept, and print the "
-        "speed-ups over the first",
+        help="time every case with N view-worker processes (cp-fusion --workers N; 0: none) for "
+        "each N given, then the speed-up of each over the first with the two stepping in turn",
     )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
@@ -352,20 +386,22 @@ def _run_fusion(args: argparse.Namespace) -> int:
         f"total, cpu: process and view workers' CPU time, minimum); load average {load:.2f} on {os.cpu_count()} CPUs"
     )
     order = list(dict.fromkeys(args.workers))
-    runs = [(n, _fusion_table(args, steps, n)) for n in order + (order[::-1] if len(order) > 1 else [])]
-    best: dict[int, dict] = {}
-    for n, res in runs:  # A B B A: both see the load drift alike; each keeps its minima
-        best[n] = {c: {k: min(v, best[n][c][k]) for k, v in r.items()} for c, r in res.items()} if n in best else res
-    for n in order[1:]:
-        print(f"speed-up with {n} view worker(s) over {order[0]} (total, minimum of both runs; cpu: all processes):")
-        for (k, g), r in best[n].items():
-            one = best[order[0]][(k, g)]
-            print(
-                f"  {k:>4} agents on {g}²: {one['total'] * 1e3:7.2f} -> {r['total'] * 1e3:7.2f} ms "
-                f"(x{one['total'] / r['total']:.2f}; cpu {one['cpu'] * 1e3:.1f} -> {r['cpu'] * 1e3:.1f} ms)"
-            )
+    best = {n: _fusion_table(args, steps, n) for n in order}
     for n in order:
         _print_targets(best[n], f" with {n} view worker(s)" if len(order) > 1 else "")
+    for n in order[1:]:
+        print(
+            f"speed-up with {n} view worker(s) over {order[0]}, paired: the two cores step in turn on the same "
+            f"inputs, {max(steps, 6) * 2} steps each (wall ms, median and minimum; the ratio: median over the pairs)"
+        )
+        for k, g in best[n]:
+            p = paired_steps(k, g, max(steps, 6) * 2, args.seed, args.mode, args.config, (order[0], n))
+            print(
+                f"  {k:>4} agents on {g}²: {p['a_median'] * 1e3:7.2f} ({p['a_min'] * 1e3:.2f}) -> "
+                f"{p['b_median'] * 1e3:7.2f} ({p['b_min'] * 1e3:.2f}) ms, x{p['ratio_median']:.2f} "
+                f"(pairs x{p['ratio_min']:.2f}..x{p['ratio_max']:.2f})",
+                flush=True,
+            )
     results = best[order[-1]]
     if args.json:
         Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
