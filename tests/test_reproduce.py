@@ -7,6 +7,7 @@ import subprocess
 import time
 
 from conftest import ROOT, console
+from helpers.reproduce import reproduced_bit_for_bit
 
 from cp_fusion_server.reproduce import reproduce
 from cp_schemas import models
@@ -57,15 +58,6 @@ def _record_live_run(
     for p in (fusion, rec):
         p.terminate()
         p.wait(timeout=20)
-
-
-def _reproduced_bit_for_bit(log, more_than: int) -> int:
-    """``cp-log reproduce LOG`` as a process: every grid identical, no input missing; the count."""
-    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    n = int(out.stdout.split(": ")[1].split()[0])
-    assert n > more_than and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
-    return n
 
 
 def _reproduce_with(log, **changes):
@@ -205,7 +197,7 @@ def test_replayed_log_through_a_fresh_fusion_server_reproduces_the_recorded_grid
         np.testing.assert_array_equal(grids.array_from_grid(gb.grid), grids.array_from_grid(ga.grid))
 
 
-def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bit_for_bit(router, procs, tmp_path):
+def test_live_server_with_centre_motion_and_calibrated_evidence_isreproduced_bit_for_bit(router, procs, tmp_path):
     """cp-eval --calibrate writes a table (its own run: seed 11); cp-fusion runs with the centre motion
     model and calibrated evidence from it; cp-log reproduce recomputes every recorded grid exactly."""
     table = tmp_path / "table.json"
@@ -245,7 +237,7 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
     assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
     assert cfg["evidence"]["table"]["sha256"] == stated["sha256"]
-    n = _reproduced_bit_for_bit(log, more_than=25)
+    n = reproduced_bit_for_bit(log, more_than=25)
     # the models matter: the same inputs under the paper's binary evidence give other grids
     res = _reproduce_with(log, evidence={"kind": "binary"})
     assert res.grids == n and res.identical < n
@@ -306,7 +298,7 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_is_reproduced_bi
     assert got_late["published"]["table"] == got["published"]["table"]
 
 
-def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for_bit(router, procs, tmp_path):
+def test_live_server_with_box_consensus_and_more_particles_isreproduced_bit_for_bit(router, procs, tmp_path):
     """cp-fusion --object-consensus agents --particles 512 --fusion-stamp sim-step as a process:
     recorded in every report's config, every grid stamped at a simulator step (once) while the
     simulator runs, and cp-log
@@ -329,6 +321,6 @@ def test_live_server_with_box_consensus_and_more_particles_is_reproduced_bit_for
     stamps = [m.header.generation_time_ns for m in msgs if isinstance(m, models.FusedGrid)]
     flowing = [t for t in stamps if t <= max(steps)]  # once the simulator stops, its clock goes stale
     assert len(flowing) > 35 and set(flowing) <= steps and len(set(flowing)) == len(flowing)
-    n = _reproduced_bit_for_bit(log, more_than=35)
+    n = reproduced_bit_for_bit(log, more_than=35)
     res = _reproduce_with(log, object_consensus="off")
     assert res.grids == n and res.identical < n

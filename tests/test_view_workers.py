@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 from conftest import ROOT, console, free_port, wait_port
+from helpers.reproduce import reproduced_bit_for_bit
 
 from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.config import ServerConfig
@@ -157,7 +158,4 @@ def test_live_server_with_workers_is_reproduced_bit_for_bit_by_one_process(procs
     assert "ViewWorkerError" not in log_text and "step failed" not in log_text, log_text[-2000:]
     split = [int(w.split("=")[1]) for w in log_text.split() if w.startswith("split_steps=")]
     assert split and split[-1] > 20, log_text[-2000:]  # the workers took part in the steps
-    out = subprocess.run([console("cp-log"), "reproduce", str(log)], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr
-    n = int(out.stdout.split(": ")[1].split()[0])
-    assert n > 20 and f"{n} identical" in out.stdout and "0 inputs missing" in out.stdout
+    reproduced_bit_for_bit(log, more_than=20)
