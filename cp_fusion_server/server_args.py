@@ -217,9 +217,9 @@ def add_run_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
         type=int,
         default=d.workers,
         metavar="N",
-        help="N worker processes compute a share of the agents' fields of view each step, on other "
-        "cores (0: all in this process; the grids are the same either way; cp-bench fusion --workers "
-        "measures the gain)",
+        help="N worker processes compute a share of the agents' fields of view in each step of 8 or "
+        "more agents, on other cores (0: all in this process; the grids are the same either way; "
+        "cp-bench fusion --workers 0 N measures the gain)",
     )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
     p.add_argument(
