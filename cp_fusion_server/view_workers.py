@@ -86,8 +86,8 @@ def layout(views: Sequence[AgentView]) -> tuple[Layout, list[tuple[int, np.ndarr
 
 class Arena:
     """A worker's shared-memory file, mapped once and written again whenever it is handed back
-    (a fresh file every step would pay every page's first touch on both sides: 7 ms per side
-    for 12 MB on the reference machine)."""
+    (a fresh file every step would pay every page's first touch on both sides: 7 ms in the
+    worker and 5 ms here for 12 MB on the reference machine)."""
 
     def __init__(self, size: int) -> None:
         self.size = size
@@ -123,8 +123,9 @@ def read_views(reply: Reply, mm: mmap.mmap, on_release) -> list[AgentView]:
 
 def keep_freed_memory(mmap_below: int = 64 * 2**20, trim_above: int = 512 * 2**20) -> bool:
     """Let glibc keep freed memory for the next step instead of giving it back to the OS: a
-    chunk's windows (MBs) are freed once packed and allocated again at the next step, each
-    time paying every page's first touch with glibc's defaults. True when set (glibc only)."""
+    chunk's windows (MBs) are freed once packed and allocated again at the next step, and with
+    glibc's defaults a block above its mmap threshold goes back to the OS when freed, so the
+    next step pays its pages' first touch again. True when set (glibc only)."""
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
