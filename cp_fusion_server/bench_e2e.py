@@ -47,8 +47,9 @@ from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 from cp_schemas.geometry import tiles
 
-from .bench_e2e_agents import SCENARIO, ZONE_M
+from .bench_e2e_agents import SCENARIO, ZONE_M, publisher_split
 from .bench_e2e_capacity import OVERLAP_M, shard_tiles, step_cost
+from .view_workers import process_cpu_s
 
 SATURATED = 90.0  # % of the machine's CPUs: a case above it is bounded by the CPU
 BINDIR = Path(sys.executable).parent
@@ -64,11 +65,9 @@ def _free_port() -> int:
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process (and its threads) and of its running children
     (a shard's view workers)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return math.nan
+    own = process_cpu_s(pid)
+    if math.isnan(own):
+        return own
     try:
         children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except (OSError, ValueError):
@@ -168,8 +167,7 @@ def _start_publishers(
     procs: _Processes, endpoint: str, n_agents: int, hz: float, total_s: float, extent: tiles.Tile, seed: int
 ) -> None:
     """The agents, split over two publisher processes (one Zenoh session each)."""
-    half = (n_agents + 1) // 2
-    for k, (first, n) in enumerate([(1, half), (1 + half, n_agents - half)]):
+    for k, (first, n) in enumerate(publisher_split(n_agents)):
         if n:
             procs.start(
                 f"agents{k}",

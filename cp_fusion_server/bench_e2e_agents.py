@@ -24,6 +24,29 @@ SENSOR_RANGE_M = 50.0
 ZONE_M = 50.0
 PARKED_CARS = 10
 BURST_S = 0.002
+RADIUS_M, SPEED_MPS = 10.0, 8.0  # each agent circles its home
+
+
+def publisher_split(n_agents: int) -> list[tuple[int, int]]:
+    """(first station id, count) of each of the two publisher processes of ``n_agents``."""
+    half = (n_agents + 1) // 2
+    return [(1, half), (1 + half, n_agents - half)]
+
+
+def move_on_circle(cpm: dict, home: tuple[float, float, float], t_s: float) -> dict:
+    """Set the CPM dict's originating vehicle to its place on the circle round ``home`` (x, y,
+    phase) after ``t_s`` seconds; returns the vehicle's dict."""
+    hx, hy, phase = home
+    a = phase + SPEED_MPS / RADIUS_M * t_s
+    ov: dict = cpm["originating_vehicle"]
+    ov.update(
+        x=hx + RADIUS_M * math.cos(a),
+        y=hy + RADIUS_M * math.sin(a),
+        yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
+        vx=-SPEED_MPS * math.sin(a),
+        vy=SPEED_MPS * math.cos(a),
+    )
+    return ov
 
 
 def _agent_templates(ids: list[int], extent: tiles.Tile, seed: int) -> list[dict]:
@@ -66,7 +89,7 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
     agents = _agent_templates(ids, extent, seed + first_id)
     zones: dict[str, int] = {}
     time.sleep(1.0)
-    period, radius, speed = 1.0 / hz, 10.0, 8.0
+    period = 1.0 / hz
     homes = [d.pop("_home") for d in agents]
     t0 = time.monotonic() + 0.2
     sent = nbytes = 0
@@ -78,16 +101,7 @@ def _publisher(endpoint: str, first_id: int, n: int, hz: float, seconds: float, 
             due = t0 + k * period + i * period / n
             if (wait := due - time.monotonic()) > BURST_S:
                 time.sleep(wait)
-            hx, hy, phase = homes[i]
-            a = phase + speed / radius * k * period
-            ov = d["originating_vehicle"]
-            ov.update(
-                x=hx + radius * math.cos(a),
-                y=hy + radius * math.sin(a),
-                yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
-                vx=-speed * math.sin(a),
-                vy=speed * math.cos(a),
-            )
+            ov = move_on_circle(d, homes[i], k * period)
             d["header"].update(seq=k, generation_time_ns=time.time_ns())
             payload = pydantic_core.to_json(d)
             zone = keys.zone_of(ov["x"], ov["y"], ZONE_M)

@@ -9,7 +9,6 @@ the shard is sent, hence the cores the shards need to fuse every CPM at the agen
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -19,7 +18,7 @@ from cp_schemas import codec, keys, models
 from cp_schemas.geometry import tiles
 
 from . import adapters
-from .bench_e2e_agents import SENSOR_RANGE_M, ZONE_M, _agent_templates
+from .bench_e2e_agents import SENSOR_RANGE_M, ZONE_M, _agent_templates, move_on_circle, publisher_split
 from .config import ServerConfig
 from .core import FusionCore
 
@@ -35,14 +34,12 @@ def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
 def shard_agents(n_agents: int, tile: tiles.Tile, extent: tiles.Tile, seed: int) -> list[dict]:
     """The CPM templates (first positions) of the agents whose zone the shard of ``tile`` hears,
     as the case's two publisher processes make them."""
-    half = (n_agents + 1) // 2
     near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
     out = []
-    for first, n in ((1, half), (1 + half, n_agents - half)):
+    for first, n in publisher_split(n_agents):
         for d in _agent_templates(list(range(first, first + n)), extent, seed + first) if n else []:
-            hx, hy, phase = d["_home"]
-            x, y = hx + 10.0 * math.cos(phase), hy + 10.0 * math.sin(phase)
-            if keys.zone_of(x, y, ZONE_M) in near:
+            ov = move_on_circle(d, d["_home"], 0.0)
+            if keys.zone_of(ov["x"], ov["y"], ZONE_M) in near:
                 out.append(d)
     return out
 
@@ -62,15 +59,8 @@ def step_cost(
     for k in range(steps + 2):
         now = time.time_ns()
         payloads = []
-        for d, (hx, hy, phase) in zip(agents, homes):
-            a = phase + 0.8 * k / hz  # 8 m/s on a 10 m circle, as the publishers move them
-            d["originating_vehicle"].update(
-                x=hx + 10 * math.cos(a),
-                y=hy + 10 * math.sin(a),
-                yaw=math.remainder(a + math.pi / 2, 2 * math.pi),
-                vx=-8 * math.sin(a),
-                vy=8 * math.cos(a),
-            )
+        for d, home in zip(agents, homes):
+            move_on_circle(d, home, k / hz)  # as the publishers move them
             d["header"].update(seq=k, generation_time_ns=now)
             payloads.append(pydantic_core.to_json(d))
         c0 = time.process_time()

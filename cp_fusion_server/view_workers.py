@@ -134,6 +134,17 @@ def keep_freed_memory(mmap_below: int = 64 * 2**20, trim_above: int = 512 * 2**2
         return False
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of one process and its threads (Linux ``/proc``; NaN elsewhere
+    or when it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _arena_for(arenas: dict[int, Arena], free: list[int], nbytes: int) -> tuple[int, bool]:
     """A handed-back arena that holds ``nbytes`` (the smallest), else a new one: (id, new)."""
     fits = sorted((arenas[i].size, i) for i in free if i in arenas and arenas[i].size >= nbytes)
@@ -245,15 +256,7 @@ class ViewWorkers:
 
     def cpu_s(self) -> float:
         """The workers' CPU time (user + system, seconds; Linux ``/proc``, else NaN)."""
-        total = 0.0
-        for w in self._workers:
-            try:
-                with open(f"/proc/{w.proc.pid}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-                total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-            except (OSError, IndexError, ValueError):
-                return float("nan")
-        return total
+        return sum(process_cpu_s(w.proc.pid) for w in self._workers if w.proc.pid is not None)
 
     def __call__(
         self,

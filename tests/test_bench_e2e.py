@@ -10,7 +10,14 @@ import subprocess
 import numpy as np
 from conftest import ROOT, console
 
-from cp_fusion_server.bench_e2e_agents import ZONE_M, _agent_templates
+from cp_fusion_server.bench_e2e_agents import (
+    RADIUS_M,
+    SPEED_MPS,
+    ZONE_M,
+    _agent_templates,
+    move_on_circle,
+    publisher_split,
+)
 from cp_fusion_server.bench_e2e_capacity import OVERLAP_M, shard_agents, shard_tiles
 from cp_schemas import keys
 from cp_schemas.geometry import tiles
@@ -52,15 +59,14 @@ def test_small_case_runs_and_the_capacity_probe_is_sent_what_shard0_fuses(tmp_pa
     # while its circle took it into a zone the shard hears (the probe places agents at the start)
     assert probe <= fused
     near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
-    homes = {d["header"]["station_id"]: d["_home"] for d in _all_agents(24, extent)}
+    agents = {
+        d["header"]["station_id"]: d
+        for first, n in publisher_split(24)
+        for d in _agent_templates(list(range(first, first + n)), extent, 1 + first)
+    }
     for sid in fused - probe:
-        hx, hy, _ = homes[sid]
-        ring = [(hx + 10 * math.cos(a), hy + 10 * math.sin(a)) for a in np.linspace(0, 2 * math.pi, 64)]
-        assert any(keys.zone_of(x, y, ZONE_M) in near for x, y in ring), sid
-
-
-def _all_agents(n: int, extent) -> list[dict]:
-    half = (n + 1) // 2
-    return _agent_templates(list(range(1, 1 + half)), extent, 2) + _agent_templates(
-        list(range(1 + half, 1 + n)), extent, 2 + half
-    )
+        d = agents[sid]
+        ring = [
+            dict(move_on_circle(d, d["_home"], t)) for t in np.linspace(0.0, 2 * math.pi * RADIUS_M / SPEED_MPS, 64)
+        ]
+        assert any(keys.zone_of(ov["x"], ov["y"], ZONE_M) in near for ov in ring), sid
