@@ -423,7 +423,8 @@ def _print_capacity(a: argparse.Namespace, out: list[dict]) -> None:
             f"capacity, {n} agents / {shards} shard(s): shard 0 is sent {c['probe_agents']} agents; alone on one core "
             f"its intake and fusion step take {c['probe_step_cpu_ms']:.0f} ms of CPU per 100 ms period, so "
             f"{shards} such shard(s) need {shards * c['probe_cores_per_shard']:.1f} cores at 10 Hz "
-            f"(this machine: {os.cpu_count()}, shared with the router and the agents)",
+            f"(this machine: {os.cpu_count()}, shared with the router and the agents); wall ms of its period: "
+            + ", ".join(f"{k} {c[f'probe_{k}_ms']:.0f}" for k in ("intake", "localize", "fov", "fuse", "reliability")),
             flush=True,
         )
         for s in out:

@@ -22,6 +22,7 @@ from .bench_e2e_agents import SENSOR_RANGE_M, ZONE_M, _agent_templates, move_on_
 from .config import ServerConfig
 from .core import FusionCore
 
+STAGES = ("localize", "fov", "fuse", "reliability")  # the core's timing keys that cost (track is ~0)
 OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
 
 
@@ -55,7 +56,7 @@ def step_cost(
     core = FusionCore(cfg.fusion_config())
     agents = shard_agents(n_agents, tile, extent, seed)
     homes = [d.pop("_home") for d in agents]
-    cpu = []
+    cpu, stages = [], []
     for k in range(steps + 2):
         now = time.time_ns()
         payloads = []
@@ -64,13 +65,16 @@ def step_cost(
             d["header"].update(seq=k, generation_time_ns=now)
             payloads.append(pydantic_core.to_json(d))
         c0 = time.process_time()
+        t_decode = time.perf_counter()
         cpms = [codec.decode(models.CPM, p) for p in payloads]
-        core.step(now, [adapters.agent_input(c, c.sensors) for c in cpms])
+        t_decode = time.perf_counter() - t_decode
+        out = core.step(now, [adapters.agent_input(c, c.sensors) for c in cpms])
         if k >= 2:
             cpu.append(time.process_time() - c0)
+            stages.append({"intake": t_decode} | {s: out.timing[s] for s in STAGES})
     ms = 1e3 * float(np.median(cpu))
     return {
         "probe_agents": len(agents),
         "probe_step_cpu_ms": ms,
         "probe_cores_per_shard": ms * hz / 1e3,
-    }
+    } | {f"probe_{s}_ms": 1e3 * float(np.median([t[s] for t in stages])) for s in ("intake",) + STAGES}
