@@ -22,10 +22,32 @@ def _lines(name: str) -> list[str]:
     return [ln for ln in (DATA / name).read_text().splitlines() if ln.strip()]
 
 
+def _leaves(x: object, path: str = "") -> dict[str, object]:
+    """Every scalar of a JSON value by its path, so two traces compare leaf by leaf."""
+    if isinstance(x, dict):
+        return {k: v for key, val in x.items() for k, v in _leaves(val, f"{path}.{key}").items()}
+    if isinstance(x, list):
+        return {k: v for i, val in enumerate(x) for k, v in _leaves(val, f"{path}[{i}]").items()}
+    return {path: x}
+
+
+def _same_trace(shipped: list, generated: list) -> None:
+    """Equal keys, strings and integers; floats equal to 1e-12 relative. The WGS84 trace goes
+    through trigonometry whose last bit differs between numpy builds and CPUs (75.4156754383582
+    against 75.41567543835819 degrees): that is not a change of the trace."""
+    a, b = _leaves(shipped), _leaves(json.loads(json.dumps(generated)))
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], float) or isinstance(b[k], float):
+            assert a[k] == pytest.approx(b[k], rel=1e-12, abs=1e-12), k
+        else:
+            assert a[k] == b[k], k
+
+
 def test_shipped_traces_match_the_generator():
     recs = local_track()
-    assert [json.loads(x) for x in _lines("real_trace_local.ndjson")] == json.loads(json.dumps(recs))
-    assert [json.loads(x) for x in _lines("real_trace.ndjson")] == json.loads(json.dumps(to_wgs84(recs)))
+    _same_trace([json.loads(x) for x in _lines("real_trace_local.ndjson")], recs)
+    _same_trace([json.loads(x) for x in _lines("real_trace.ndjson")], to_wgs84(recs))
 
 
 def test_wgs84_trace_converts_within_centimetres_of_the_known_local_track():

@@ -98,17 +98,12 @@ def netem_available(h: Harness) -> bool:
 
 
 def scn_netem_delay(h: Harness) -> str:
-    """+200 ms on agent1's link: its CPM age at the fusion server rises by that much.
-
-    The fusion stamps its grids with the run clock at the step (``--fusion-stamp now``), so an
-    age measures the link. Under the default (``sim-step``) an age is a whole number of
-    simulator steps: +200 ms reads +200 or +300 ms by the phase of the fusion's timer against
-    the simulator's, which says nothing about the link."""
+    """+200 ms on agent1's link: its CPM age at the fusion server rises by that much. Grids carry
+    the run clock (--fusion-stamp now): under sim-step an age is whole simulator steps, +200 or
+    +300 ms by the phase of the fusion's timer against the simulator's."""
     added = 200.0
     use_netem = netem_available(h)
-    env = {"CP_FUSION_ARGS": "--fusion-stamp now"}
-    if not use_netem:
-        env["AGENT1_CONNECT"] = "tcp/link1:7447"
+    env = {"CP_FUSION_ARGS": "--fusion-stamp now", **({} if use_netem else {"AGENT1_CONNECT": "tcp/link1:7447"})}
     s = h.stack("delay", env=env)
     s.up("router", *(["link1"] if not use_netem else []), "sim", "fusion", *[f"agent{i}" for i in AGENTS])
     probe = h.probe(s)
