@@ -21,7 +21,11 @@ SEED = int(os.environ.get("CP_FUZZ_SEED", "13"))
 
 def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, bus, procs):
     scen = "fuzz"
-    fusion = start_fusion(procs, console, router, scen)
+    # The flood shares one router link and two cores with the honest station: on a loaded
+    # machine an honest CPM can reach the intake over 500 ms late and be rejected, rightly, as
+    # too_old (stale data; test_intake tests the stamp window, as test_hostile_flood notes).
+    # Here every honest CPM must survive the hostile ones, so the age window is wide.
+    fusion = start_fusion(procs, console, router, scen, "--max-age-ms", "5000")
     out = Outputs(bus, scen)
     agent = HonestAgent(bus, scen, 1, period_s=0.05)  # its token now, its CPMs once fusion runs
     out.wait_grids(5)
@@ -51,7 +55,7 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     fuzz.terminate()
     assert fusion.poll() is None, procs.output(fusion)
     assert not final.errors, final.errors
-    assert hostile(final) == sent, (hostile(final), sent, final.rejected, final.dropped)
+    assert hostile(final) == sent, f"{hostile(final)} of {sent}: rejected {final.rejected}, dropped {final.dropped}"
     # not one honest CPM lost: each was accepted or superseded, none duplicated or reordered;
     # only the honest station is ever accepted, so every superseded CPM is one of its own, and
     # superseded is not lost only if the fused state used a newer CPM of that station: the last
