@@ -273,18 +273,22 @@ class ViewWorkers:
             return compute_views(spec, requests, margin, static, bin_scale)
         chunks = self._split(requests)
         self.split_calls += 1
-        busy = self._workers[: len(chunks) - 1]
-        for w, chunk in zip(busy, chunks[1:]):
-            self._send(w, static, ("views", spec, chunk, margin, bin_scale, sorted(w.free)))
-        t0 = time.perf_counter()
         failed: Exception | None = None
+        sent = []  # (index, worker) of every chunk sent: each reply is read below, even on failure
+        for k, (w, chunk) in enumerate(zip(self._workers, chunks[1:])):
+            try:
+                self._send(w, static, ("views", spec, chunk, margin, bin_scale, sorted(w.free)))
+                sent.append((k, w))
+            except ViewWorkerError as err:
+                failed = failed or err
+        t0 = time.perf_counter()
         try:
-            mine = compute_views(spec, chunks[0], margin, static, bin_scale)
+            mine = [] if failed else compute_views(spec, chunks[0], margin, static, bin_scale)
         except Exception as err:  # the workers' replies are still read below
             failed, mine = err, []
         t_mine = time.perf_counter() - t0
         parts, t_workers = [mine], []
-        for k, w in enumerate(busy):  # every reply is read, so none is left for the next step
+        for k, w in sent:  # every reply is read, so none is left for the next step
             try:
                 views, t_busy = self._receive(k, w)
                 parts.append(views)

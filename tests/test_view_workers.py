@@ -108,6 +108,21 @@ def test_a_killed_worker_fails_one_step_loudly_and_is_replaced(workers):
     _assert_same(workers(SPEC, requests, 0.0, static, 1.0), want)
 
 
+def test_a_worker_lost_before_its_chunk_is_sent_leaves_no_reply_of_the_others_behind(workers):
+    """Worker 1 is dead when the step sends it its chunk: worker 0 was sent its own, so its
+    reply must be read in that step, or the next step would take it for the answer to other
+    requests."""
+    requests, static = _requests(9)
+    _assert_same(workers(SPEC, requests, 0.0, static, 1.0), compute_views(SPEC, requests, 0.0, static, 1.0))
+    victim = workers._workers[1].proc
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.join(5)
+    with pytest.raises(ViewWorkerError, match="lost"):
+        workers(SPEC, requests, 0.0, static, 1.0)
+    other, static2 = _requests(10)
+    _assert_same(workers(SPEC, other, 0.0, static2, 1.0), compute_views(SPEC, other, 0.0, static2, 1.0))
+
+
 def test_a_request_that_fails_in_a_worker_names_the_error_and_leaves_no_reply_behind(workers):
     requests, static = _requests(8)
     last = requests[-1]  # the last request is always in a worker's chunk (this process's comes first)
