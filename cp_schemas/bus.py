@@ -18,146 +18,40 @@ Design rules this module enforces for every process:
 
 from __future__ import annotations
 
-import argparse
 import json
 import queue
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-import json5
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field
 
-from . import codec, keys, models, secure
+from . import codec, keys, models
+from .bus_config import (  # re-exported: the bus flags are part of the bus's interface
+    BusConfig,
+    Mode,
+    add_bus_arguments,
+    bus_config_from_args,
+    configured_endpoints,
+    route_zenoh_logs,
+    zenoh_config,
+)
 from .queues import FairQueue
 
-Mode = Literal["peer", "client", "router"]
-
-
-class BusConfig(BaseModel):
-    """How a process joins the bus. Same for every entry point."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    mode: Mode = "peer"
-    connect: list[str] = Field(default_factory=list)
-    listen: list[str] = Field(default_factory=list)
-    config_file: Path | None = Field(None, description="Zenoh JSON5 config; flags override it")
-    lease_ms: int = Field(1000, ge=100, le=60000, description="link lease: how fast a dead peer is noticed")
-    multicast: bool | None = Field(None, description="multicast scouting; default: on only when no endpoint is given")
-    secure: Path | None = Field(
-        None,
-        description="directory with ca.pem, cert.pem, key.pem: TLS with mutual authentication (see cp_schemas.secure)",
-    )
-    verify_names: bool = Field(True, description="with secure: the peer certificate must name the host connected to")
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
-    """The common Zenoh flags, identical in every cp-* command."""
-    g = parser.add_argument_group("bus (Zenoh)")
-    g.add_argument(
-        "--mode",
-        choices=["peer", "client", "router"],
-        default=default_mode,
-        help=f"Zenoh session mode (default: {default_mode})",
-    )
-    g.add_argument(
-        "--connect",
-        "-e",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--listen",
-        "-l",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--config",
-        "-c",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="Zenoh JSON5 configuration file (flags above override it)",
-    )
-    g.add_argument(
-        "--lease-ms",
-        type=int,
-        default=1000,
-        help="link lease in ms: a dead peer is noticed after about this long (default 1000)",
-    )
-    g.add_argument(
-        "--no-multicast",
-        dest="multicast",
-        action="store_const",
-        const=False,
-        default=None,
-        help="disable multicast scouting (it is on only when no endpoint is given)",
-    )
-    g.add_argument(
-        "--secure",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
-        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...",
-    )
-
-
-def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
-    return BusConfig(
-        mode=args.mode,
-        connect=args.connect,
-        listen=args.listen,
-        config_file=args.config,
-        lease_ms=args.lease_ms,
-        multicast=args.multicast,
-        secure=getattr(args, "secure", None),
-    )
-
-
-def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    """Build a zenoh.Config: the JSON5 file first, then our flags on top."""
-    if cfg.config_file is not None:
-        path = Path(cfg.config_file)
-        if not path.is_file():
-            raise FileNotFoundError(f"Zenoh config file not found: {path}")
-        json5.loads(path.read_text())  # fail early with a clear JSON5 error
-        zc = zenoh.Config.from_file(str(path))
-    else:
-        zc = zenoh.Config()
-    zc.insert_json5("mode", json.dumps(cfg.mode))
-    if cfg.connect:
-        zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
-    if cfg.listen:
-        zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
-    elif cfg.mode == "peer" and cfg.config_file is None:
-        # a peer listens only when asked: by default on loopback (same-host peers find it by
-        # scouting), never on every interface of a test-track network
-        zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
-    if cfg.secure is not None:
-        secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen), cfg.verify_names)
-    multicast = cfg.multicast
-    if multicast is None:
-        multicast = not (cfg.connect or cfg.listen) and cfg.config_file is None
-    zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
-    zc.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
-    # Keep retrying a router that is down or restarting instead of giving up.
-    zc.insert_json5("connect/timeout_ms", "-1" if cfg.mode == "client" else "0")
-    zc.insert_json5("connect/exit_on_failure", "false")
-    zc.insert_json5(
-        "connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
-    )
-    return zc
+__all__ = [
+    "Bus",
+    "BusConfig",
+    "Inbox",
+    "Mode",
+    "PresenceWatch",
+    "RateMeter",
+    "Received",
+    "add_bus_arguments",
+    "bus_config_from_args",
+    "zenoh_config",
+]
 
 
 def _undeclare(sub: zenoh.Subscriber[Any] | None) -> None:
@@ -354,8 +248,10 @@ class Bus:
     def __init__(self, cfg: BusConfig | None = None, access_control: dict[str, Any] | None = None) -> None:
         self.cfg = cfg or BusConfig()
         zc = zenoh_config(self.cfg)
+        self.connect_endpoints = configured_endpoints(zc, "connect")
         if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
             zc.insert_json5("access_control", json.dumps(access_control))
+        route_zenoh_logs()
         self.session = zenoh.open(zc)
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._closeables: list[Inbox | PresenceWatch | zenoh.LivelinessToken] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 
 from . import cli, secure
@@ -58,15 +59,23 @@ def main(argv: list[str] | None = None) -> int:
                 log.info("%s %s/%s", "join" if ev.alive else "gone", ev.role, ev.ident)
             if args.status_every and time.monotonic() - last >= args.status_every:
                 last = time.monotonic()
-                info = bus.session.info
-                log.info(
-                    "status: %d routers, %d peers, %d live processes",
-                    len(list(info.routers_zid())),
-                    len(list(info.peers_zid())),
-                    len(watch.alive),
-                )
+                log_status(log, bus, len(watch.alive))
     log.info("router stopped")
     return 0
+
+
+def log_status(log: logging.Logger, bus: Bus, live: int) -> None:
+    """One status line; a warning while none of the routers this one connects to is linked, so
+    a mesh that never formed (a wrong address, a firewall) is loud, not a quiet "0 routers"."""
+    info = bus.session.info
+    routers, peers = len(list(info.routers_zid())), len(list(info.peers_zid()))
+    log.info("status: %d routers, %d peers, %d live processes", routers, peers, live)
+    if bus.connect_endpoints and routers + peers == 0:
+        log.warning(
+            "not linked to %s: still retrying; check the address and that the router there is up "
+            "(RUST_LOG=zenoh=debug shows each attempt)",
+            ", ".join(bus.connect_endpoints),
+        )
 
 
 if __name__ == "__main__":

@@ -87,3 +87,15 @@ def test_harness_all_scenarios(tmp_path: Path) -> None:
     res = json.loads(out.read_text())
     failed = [r for r in res["results"] if r["status"] == "FAIL"]
     assert p.returncode == 0 and not failed, failed
+
+
+def test_failure_dumps_keep_a_routers_events_and_drop_its_repeated_status_lines() -> None:
+    sys.path.insert(0, str(DEPLOY))
+    from harnesslib.stack import quiet_status
+
+    log = ["r | 10:00 cp-router INFO join router/a"] + [
+        f"r | 10:{i:02} cp-router INFO status: 0 routers" for i in range(40)
+    ]
+    log += ["r | 10:41 cp-router WARNING not linked to tcp/router-a:7447"]
+    out = quiet_status("\n".join(log), 15).splitlines()
+    assert out == ["(39 older status lines left out)", log[0], log[-2], log[-1]]

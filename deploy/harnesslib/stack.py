@@ -73,8 +73,21 @@ class Stack:
             return
         self.compose("down", "-v", "--remove-orphans", "-t", "5", check=False, timeout=180)
 
-    def dump_logs(self, services: Iterable[str]) -> str:
-        return "\n".join(f"--- {s} ---\n{self.logs(s, 15)}" for s in services)
+    def dump_logs(self, services: Iterable[str], lines: int = 15) -> str:
+        """The last lines of each service's log for a failure message. A router's periodic
+        status lines are left out but the newest, so they do not push out its join, gone and
+        warning lines."""
+        return "\n".join(f"--- {s} ---\n{quiet_status(self.logs(s, 300), lines)}" for s in services)
+
+
+def quiet_status(log_text: str, lines: int) -> str:
+    """The last `lines` lines of a log with every " status: " line dropped but the newest."""
+    rows = log_text.splitlines()
+    status = [i for i, row in enumerate(rows) if " status: " in row]
+    kept = [row for i, row in enumerate(rows) if " status: " not in row or i == status[-1]]
+    dropped = len(status) - 1 if status else 0
+    note = [f"({dropped} older status lines left out)"] if dropped else []
+    return "\n".join(note + kept[-lines:])
 
 
 class Probe:
