@@ -34,7 +34,7 @@ from .bus_config import (  # re-exported: the bus flags are part of the bus's in
     Mode,
     add_bus_arguments,
     bus_config_from_args,
-    configured_endpoints,
+    connect_endpoints,
     route_zenoh_logs,
     zenoh_config,
 )
@@ -248,7 +248,7 @@ class Bus:
     def __init__(self, cfg: BusConfig | None = None, access_control: dict[str, Any] | None = None) -> None:
         self.cfg = cfg or BusConfig()
         zc = zenoh_config(self.cfg)
-        self.connect_endpoints = configured_endpoints(zc, "connect")
+        self.connect_endpoints = connect_endpoints(zc)
         if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
             zc.insert_json5("access_control", json.dumps(access_control))
         route_zenoh_logs()

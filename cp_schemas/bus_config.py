@@ -163,10 +163,10 @@ def _lookup(doc: dict[str, Any], key: str) -> object:
     return node
 
 
-def configured_endpoints(zc: zenoh.Config, section: Literal["connect", "listen"]) -> list[str]:
-    """The endpoints a Zenoh config names under `connect` or `listen`: a list, or a map from
-    mode to list (Zenoh allows both), flattened."""
-    value = json.loads(zc.get_json(f"{section}/endpoints"))
+def connect_endpoints(zc: zenoh.Config) -> list[str]:
+    """The endpoints a Zenoh config connects to: a list, or a map from mode to list (Zenoh
+    allows both), flattened."""
+    value = json.loads(zc.get_json("connect/endpoints"))
     if isinstance(value, dict):
         return [e for per_mode in value.values() for e in per_mode]
     return list(value)
