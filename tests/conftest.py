@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -60,6 +61,19 @@ class Procs:
     @staticmethod
     def output(p: subprocess.Popen) -> str:
         return Path(p.log_path).read_text(errors="replace")  # type: ignore[attr-defined]
+
+    def wait_output(self, p: subprocess.Popen, want: str | Callable[[str], bool], timeout: float = 15.0) -> str:
+        """Until the process's output holds ``want`` (a text, or a test of the whole output);
+        fails if the process ends first or the time runs out. Returns the output."""
+        holds = want if callable(want) else lambda out: want in out
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            out = self.output(p)
+            if holds(out):
+                return out
+            assert p.poll() is None, f"the process ended before its output held {want!r}:\n{out[-3000:]}"
+            time.sleep(0.05)
+        raise AssertionError(f"{want!r} not in the output after {timeout} s:\n{self.output(p)[-3000:]}")
 
     def stop_all(self) -> None:
         for p in self.procs:

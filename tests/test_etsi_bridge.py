@@ -27,10 +27,7 @@ OBU_STATION = 900
 
 def _wait_for(procs, proc, text: str, timeout: float = 30.0) -> None:
     """Until the process has logged ``text`` (it is ready), so no early datagram is lost."""
-    deadline = time.monotonic() + timeout
-    while text not in procs.output(proc) and time.monotonic() < deadline:
-        assert proc.poll() is None, procs.output(proc)
-        time.sleep(0.1)
+    procs.wait_output(proc, text, timeout)
     time.sleep(0.3)
 
 

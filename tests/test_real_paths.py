@@ -26,16 +26,6 @@ SCEN = "realpaths"
 STATIONS = {"api": 101, "stdin": 102, "udp": 103, "tcp": 104, "zenoh": 105}
 
 
-def _wait_log(procs, p, text: str, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if text in procs.output(p):
-            return
-        assert p.poll() is None, procs.output(p)
-        time.sleep(0.05)
-    raise AssertionError(f"{text!r} not in log:\n{procs.output(p)}")
-
-
 def _agent(procs, router, station, *extra, name="agent"):
     return procs.start(
         console("cp-agent"),
@@ -78,7 +68,7 @@ def test_one_trace_through_every_input_path_gives_identical_cpms(bus, router, pr
     p_tcp = _agent(procs, router, STATIONS["tcp"], "--input", f"tcp:{tcp_port}", name="tcp")
     p_zen = _agent(procs, router, STATIONS["zenoh"], "--input", "zenoh", name="zenoh")
     for p in (p_udp, p_tcp, p_zen):
-        _wait_log(procs, p, "publishing on")
+        procs.wait_output(p, "publishing on")
     deadline = time.monotonic() + 10
     while len(watch.alive_idents("agent")) < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -159,7 +149,7 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
         "5000",
         name="faults",
     )
-    _wait_log(procs, p, "publishing on")
+    procs.wait_output(p, "publishing on")
     time.sleep(0.5)
 
     def rec_line(r: dict) -> bytes:
@@ -182,9 +172,9 @@ def test_bad_input_jump_and_stall_are_reported_and_the_adapter_keeps_publishing(
         s.sendall(rec_line(jump))  # GNSS jump of 500 m
         s.sendall(b"".join(rec_line(r) for r in recs[10:20]))
         time.sleep(2.0)  # stalled feed (--stall-s 1)
-        _wait_log(procs, p, "real feed stalled")
+        procs.wait_output(p, "real feed stalled")
         s.sendall(b"".join(rec_line(r) for r in recs[20:30]))
-        _wait_log(procs, p, "real feed resumed")
+        procs.wait_output(p, "real feed resumed")
         got = []
         deadline = time.monotonic() + 10
         while len(got) < 30 and time.monotonic() < deadline:

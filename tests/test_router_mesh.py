@@ -14,16 +14,6 @@ from cp_schemas.bus import Bus, BusConfig
 WARNING = "not linked to"
 
 
-def _wait_output(procs, p, predicate, timeout: float, what: str) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        out = procs.output(p)
-        if predicate(out):
-            return out
-        time.sleep(0.1)
-    raise AssertionError(f"router B: no {what} after {timeout} s:\n{procs.output(p)[-3000:]}")
-
-
 def _crosses(pub: Bus, inbox, key: str, timeout: float = 15.0) -> bool:
     """Publish behind A until one sample arrives behind B (the mesh may still be forming)."""
     deadline = time.monotonic() + timeout
@@ -49,10 +39,10 @@ def test_router_b_warns_while_router_a_is_away_and_relinks_after_a_restart(procs
         name="router-b",
     )
     wait_port(port_b)
-    _wait_output(procs, b, lambda out: f"{WARNING} {a_ep}" in out, 10, "warning that A is not linked")
+    procs.wait_output(b, f"{WARNING} {a_ep}", 10)
 
     a = _start_a(procs, port_a)
-    _wait_output(procs, b, lambda out: "status: 1 routers" in out, 15, "link to A")
+    procs.wait_output(b, "status: 1 routers", 15)
     sub = Bus(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port_b}"]))
     pub = Bus(BusConfig(mode="client", connect=[a_ep]))
     try:
@@ -64,7 +54,7 @@ def test_router_b_warns_while_router_a_is_away_and_relinks_after_a_restart(procs
 
         a.terminate()
         a.wait(timeout=10)
-        _wait_output(procs, b, lambda out: out.count(WARNING) > warnings_when_linked, 10, "warning after A stopped")
+        procs.wait_output(b, lambda out: out.count(WARNING) > warnings_when_linked, 10)
         _start_a(procs, port_a)
         assert _crosses(pub, inbox, "cp/mesh/y", timeout=30), "B did not relink after A restarted"
     finally:
@@ -92,7 +82,7 @@ def test_a_peer_started_before_its_router_links_when_the_router_comes_up(procs):
 
 
 def test_a_config_files_own_link_settings_are_kept_and_ours_fill_the_rest(tmp_path):
-    """A deployment's JSON5 file wins over our defaults: router-b.json5's retry settings reach
+    """A deployment's JSON5 file wins over our defaults: its own timeout and retry settings reach
     Zenoh as written; where a file is silent, the defaults keep retrying (never timeout 0)."""
     from cp_schemas.bus import zenoh_config
 
