@@ -6,11 +6,12 @@ import argparse
 import functools
 import logging
 import os
+import re
 import signal
 import sys
 import threading
 from collections.abc import Callable
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from .errors import ConfigurationError, CpError
 
@@ -20,15 +21,24 @@ if TYPE_CHECKING:  # the bus (and zenoh) is imported only when a command asks fo
 DEFAULT_SCENARIO = "roundabout"
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a value that starts like a negative number is a value, not an unknown
+    option: ``--tile -100,-100,0,100``, ``--center -50,20``, ``--origin -33.9,18.4`` work as
+    written (plain argparse takes only ``-5`` or ``-5.5`` for a number and stops at the comma:
+    "expected one argument"). None of our commands has an option that looks like a number."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+
 def parser(
     prog: str, description: str, *, bus_mode: Mode | None = "peer", scenario: bool = True
 ) -> argparse.ArgumentParser:
     """An ArgumentParser with the flags every cp-* command shares."""
     from .bus import add_bus_arguments
 
-    p = argparse.ArgumentParser(
-        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
+    p = ArgumentParser(prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     if scenario:
         p.add_argument(
             "--scenario", default=DEFAULT_SCENARIO, help="scenario name: the key space cp/<scenario>/... of this run"

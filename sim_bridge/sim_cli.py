@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from cp_schemas import keys, map_service, mapframe
+from cp_schemas import cli, keys, map_service, mapframe
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
 from cp_schemas.cli import entry_point
 from cp_schemas.errors import ConfigurationError
@@ -45,7 +45,7 @@ log = logging.getLogger("cp-sim")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog="cp-sim", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
     add_run_arguments(p)
