@@ -5,22 +5,22 @@ cp-log validate run.mcap      every message against the JSON Schema stored with 
                               an invalid message, 3 on a damaged, truncated or non-MCAP file
 cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
 cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
-cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step
+cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step (steps
+                              missing a tile dropped, counted)
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
-from cp_schemas.cli import entry_point
+from cp_schemas.cli import ArgumentParser, entry_point
 from sim_bridge.mcap_io import reader
 
 
 @entry_point("cp-log")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="cp-log", description="Inspect cp-hybrid MCAP logs.")
+    p = ArgumentParser(prog="cp-log", description="Inspect cp-hybrid MCAP logs.")
     sub = p.add_subparsers(dest="cmd", required=True)
     pi = sub.add_parser("info", help="channels, counts, rates, time span, rejected messages")
     pi.add_argument("logs", nargs="+", help="MCAP file(s)")
@@ -47,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("-o", "--out", default="-", help="output file (default: stdout)")
     ps = sub.add_parser(
         "stitch",
-        help="the tiles of a sharded run (cp-fusion --tile) as one grid per step, region 'stitched', in a new log",
+        help="the tiles of a sharded run (cp-fusion --tile) as one grid per step, region 'stitched', in a new "
+        "log: each step from the tiles stamped with that step only; a step missing a tile is dropped and counted",
     )
     ps.add_argument("log", help="MCAP file")
     ps.add_argument("-o", "--out", required=True, help="output MCAP file")
@@ -56,12 +57,12 @@ def main(argv: list[str] | None = None) -> int:
         from sim_bridge.mcap_io.stitch import stitch_log
 
         try:
-            n = stitch_log(args.log, args.out)
+            report = stitch_log(args.log, args.out)
         except (OSError, ValueError) as err:
             print(f"cp-log: cannot stitch {args.log}: {err}", file=sys.stderr)
             return 3
-        print(f"{args.out}: {n} stitched grids")
-        return 0 if n else 1
+        print("\n".join([f"{args.out}: {report.lines()[0]}", *report.lines()[1:]]))
+        return 0 if report.written else 1
     if args.cmd == "layout":
         from sim_bridge.mcap_io.layout import cp_layout
 

@@ -146,31 +146,75 @@ def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
     assert heard["west"] == {1, 2, 3, 9} and heard["east"] == {2, 3, 4, 9}, heard
 
 
-def test_cp_log_stitch_writes_the_single_servers_grid(tmp_path):
-    """Shards' grids in a log -> cp-log stitch -> one grid per step equal to one server's."""
+def test_cp_log_stitch_writes_one_grid_per_step_from_that_steps_tiles_only(tmp_path):
+    """Two shards and an unsharded server in one log, the shards' grids of different steps
+    interleaved as a live log has them (west runs a step ahead of east), east missing the last
+    step and repeating one: cp-log stitch writes exactly one grid per step with both tiles,
+    each equal to the single server's grid of that same step, drops the step without east's
+    tile and says so, and leaves the unsharded region out."""
     import subprocess
 
+    from cp_schemas import grids
     from sim_bridge.mcap_io import reader
     from sim_bridge.mcap_io.writer import LogWriter
 
+    steps = 4
     whole = GridSpec.from_region(*MAP, RES)
-    ref = _core(whole).step(0, _scene(0))
+    single = _core(whole)
+    west, east = tiles.split(MAP, 2, 1)
+    shards = {r: (_core(tiles.tile_grid_spec(t, OVERLAP, RES)), t) for r, t in (("west", west), ("east", east))}
+    out: dict[tuple[str, int], bytes] = {}
+    ref = {}
+    for step in range(steps):
+        t_ns = (step + 1) * 100_000_000
+        agents = _scene(step)
+        whole_out = single.step(t_ns, agents)
+        ref[t_ns] = whole_out.probability
+        out[("main", t_ns)] = codec.encode(adapters.fused_grid_msg(whole_out, "main", step, "reset"))
+        for r, (core, t) in shards.items():
+            msg = adapters.fused_grid_msg(
+                core.step(t_ns, _routed(agents, t)), r, step, "reset", encoding="u8+zstd", tile=t
+            )
+            out[(r, t_ns)] = codec.encode(msg)
+    stamps = sorted(ref)
+    order = [("main", stamps[0]), ("west", stamps[0]), ("west", stamps[1]), ("east", stamps[0])]
+    order += [("main", stamps[1]), ("west", stamps[2]), ("east", stamps[1]), ("east", stamps[1])]  # east repeats
+    order += [("west", stamps[3]), ("east", stamps[2]), ("main", stamps[2])]  # no east grid of the last step
     log = tmp_path / "shards.mcap"
     with LogWriter(log) as w:
-        for k, t in enumerate(tiles.split(MAP, 2, 2)):
-            core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
-            msg = adapters.fused_grid_msg(
-                core.step(0, _routed(_scene(0), t)), f"r{k}", 1, "reset", encoding="float32+zstd", tile=t
-            )
-            w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
-    out = tmp_path / "stitched.mcap"
-    res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(out)], capture_output=True, text=True)
+        for k, (region, t_ns) in enumerate(order):
+            w.record(keys.grid("shard", region), out[(region, t_ns)], 1000 + k)
+    dst = tmp_path / "stitched.mcap"
+    res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(dst)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    stitched = [m for _k, m, _l, _p in reader.iter_models(out) if isinstance(m, models.FusedGrid)]
-    assert len(stitched) == 4
-    from cp_schemas import grids
+    assert "3 stitched grids, one per step with every tile (shard: east+west)" in res.stdout, res.stdout
+    assert "1 steps dropped: a tile missing (steps missed per region: east 1)" in res.stdout, res.stdout
+    assert "1 repeated grids of a step" in res.stdout and "no tile: region main" in res.stdout, res.stdout
+    stitched = [m for _k, m, _l, _p in reader.iter_models(dst) if isinstance(m, models.FusedGrid)]
+    assert [m.header.generation_time_ns for m in stitched] == stamps[:3]
+    for m in stitched:
+        assert m.header.region == "stitched" and grids.spec_of_grid(m.grid) == whole
+        q = grids.quantize(ref[m.header.generation_time_ns], "probability_u8")
+        assert np.array_equal(grids.stored_array(m.grid), q)  # that step's single-server grid, every cell
+    assert not np.array_equal(ref[stamps[0]], ref[stamps[1]])  # steps differ: a mix would be caught
 
-    last = grids.array_from_grid(stitched[-1].grid)
-    assert last.shape == whole.shape
-    assert np.abs(last - ref.probability).max() <= grids.PROBABILITY_U8_BOUND + 1e-7
-    assert np.array_equal(grids.stored_array(stitched[-1].grid), grids.quantize(ref.probability, "probability_u8"))
+
+def test_cp_log_stitch_says_why_when_no_step_has_every_tile(tmp_path):
+    """Shards stamping grids with their own clock (--fusion-stamp now) share no step: nothing
+    is stitched, exit 1, and the output names the flag."""
+    import subprocess
+
+    from sim_bridge.mcap_io.writer import LogWriter
+
+    log = tmp_path / "now.mcap"
+    with LogWriter(log) as w:
+        for k, t in enumerate(tiles.split(MAP, 2, 1)):
+            core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
+            msg = adapters.fused_grid_msg(core.step(1000 + k, _routed(_scene(0), t)), f"r{k}", 1, "reset", tile=t)
+            w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
+    res = subprocess.run(
+        [console("cp-log"), "stitch", str(log), "-o", str(tmp_path / "out.mcap")], capture_output=True, text=True
+    )
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "0 stitched grids" in res.stdout and "2 steps dropped" in res.stdout, res.stdout
+    assert "--fusion-stamp sim-step" in res.stdout, res.stdout
