@@ -25,9 +25,20 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         metavar="IDS",
         help="with --secure: access control for agents IDS (e.g. 1-6): agent-<id> may publish only "
-        "its own cpm/view keys, fusion-<region> only its grids, recorder reads all",
+        "its own cpm/view keys, fusion-<region> only its grids, sim the truth, clock, views and map "
+        "frame, etsi-bridge its OBU stations' CPMs (--acl-bridge), replay any key, recorder and listen "
+        "read all",
     )
-    p.add_argument("--acl-regions", default="main", metavar="NAMES", help="fusion regions for --acl-agents")
+    p.add_argument(
+        "--acl-regions", default="main", metavar="NAMES", help="fusion regions for --acl-agents (e.g. west,east)"
+    )
+    p.add_argument(
+        "--acl-bridge",
+        default="",
+        metavar="IDS",
+        help="with --acl-agents: the OBU stations cp-etsi-bridge (certificate etsi-bridge) may publish "
+        "CPMs for (e.g. 900-905); without it the bridge only receives (its downlink) and reads the map frame",
+    )
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-router")
     if args.mode != "router":
@@ -36,16 +47,24 @@ def main(argv: list[str] | None = None) -> int:
         args.listen = ["tls/127.0.0.1:7447" if args.secure else "tcp/127.0.0.1:7447"]
     if args.acl_agents and not args.secure:
         cli.fail(log, "--acl-agents needs --secure (rules match certificate names)")
+    try:
+        rules = (
+            secure.acl(
+                args.scenario,
+                secure.parse_ids(args.acl_agents),
+                args.acl_regions.split(","),
+                secure.parse_ids(args.acl_bridge),
+            )
+            if args.acl_agents
+            else None
+        )
+    except ValueError:
+        cli.fail(
+            log, f"--acl-agents/--acl-bridge want station ids like 1,2,5-8, got {args.acl_agents!r}/{args.acl_bridge!r}"
+        )
     stop = cli.stop_event()
     try:
-        bus = Bus(
-            bus_config_from_args(args),
-            access_control=(
-                secure.acl(args.scenario, secure.parse_ids(args.acl_agents), args.acl_regions.split(","))
-                if args.acl_agents
-                else None
-            ),
-        )
+        bus = Bus(bus_config_from_args(args), access_control=rules)
     except Exception as err:
         raise Unavailable(f"could not start router on {args.listen}: {err}") from err
     with bus:

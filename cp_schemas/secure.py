@@ -12,8 +12,16 @@ certificate common name:
 * ``agent-<id>``: may publish only ``cpm/<id>`` and ``view/<id>`` and its own liveliness token,
   and receive its own view, real-vehicle input and the clock;
 * ``fusion-<region>``: may publish only that region's grid, uncertainty map and report;
-* ``sim``: ground truth, truth grid, clock, views; ``recorder``: reads everything, publishes
-  nothing but its token. ``cp-router --secure DIR --acl-agents 1,2,3`` installs it.
+* ``sim``: ground truth, truth grid, clock, views and the map frame (``map``, which it also
+  serves to late joiners' queries);
+* ``etsi-bridge``: the CPMs (and liveliness) of the OBU stations it speaks for
+  (``--acl-bridge IDS``) and its own token; it receives every CPM (the downlink), the clock and
+  the map frame, and may query it;
+* ``replay``: publishes every key of the scenario (a log holds everyone's messages: keep that
+  certificate for test benches) and its token;
+* ``recorder`` and ``listen``: read everything, publish nothing but their tokens.
+
+``cp-router --secure DIR --acl-agents 1,2,3`` installs it.
 """
 
 from __future__ import annotations
@@ -87,10 +95,21 @@ def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str])
 
 
 def _identity(
-    ident: str, send: list[str], receive: list[str], tokens: list[str], watch: list[str]
+    ident: str,
+    send: list[str],
+    receive: list[str],
+    tokens: list[str],
+    watch: list[str],
+    serve: tuple[str, ...] = (),
+    ask: tuple[str, ...] = (),
 ) -> list[dict[str, Any]]:
-    """Rules for one identity: what it may put (ingress at the router) and receive (egress)."""
+    """Rules for one identity: what it may put (ingress at the router) and receive (egress);
+    ``serve``: keys it answers queries on (a queryable); ``ask``: keys it may query."""
     return [
+        _rule(f"{ident}/serve", ["declare_queryable", "reply"], ["ingress"], list(serve)),
+        _rule(f"{ident}/serve-queries", ["query"], ["egress"], list(serve)),
+        _rule(f"{ident}/ask", ["query"], ["ingress"], list(ask)),
+        _rule(f"{ident}/answers", ["reply", "declare_queryable"], ["egress"], list(ask)),
         _rule(f"{ident}/send", ["put", "delete"], ["ingress"], send),
         _rule(f"{ident}/receive", ["put", "delete"], ["egress"], receive),
         # that someone subscribes is no secret, and a publisher must learn of subscribers whose
@@ -107,11 +126,14 @@ def _identity(
     ]
 
 
-def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> dict[str, Any]:
-    """The router's ``access_control`` section for one scenario's processes."""
+def acl(
+    scenario: str, agents: list[int], regions: list[str] | None = None, bridge_stations: list[int] | None = None
+) -> dict[str, Any]:
+    """The router's ``access_control`` section for one scenario's processes (module doc)."""
     s = f"cp/{scenario}"
     regions = regions or ["main"]
     alive = f"{s}/alive/**"
+    frame = f"{s}/map"
     who: dict[str, list[dict[str, Any]]] = {}
     for a in agents:
         who[f"agent-{a}"] = _identity(
@@ -131,12 +153,24 @@ def acl(scenario: str, agents: list[int], regions: list[str] | None = None) -> d
         )
     who["sim"] = _identity(
         "sim",
-        [f"{s}/truth", f"{s}/truthgrid", f"{s}/clock", f"{s}/view/*"],
+        [f"{s}/truth", f"{s}/truthgrid", f"{s}/clock", f"{s}/view/*", frame],
         [f"{s}/cpm/**"],
         [f"{s}/alive/sim/*"],
         [alive],
+        serve=(frame,),
     )
-    who["recorder"] = _identity("recorder", [], ["cp/**"], [f"{s}/alive/recorder/*"], [alive])
+    obu = bridge_stations or []
+    who["etsi-bridge"] = _identity(
+        "etsi-bridge",
+        [k for i in obu for k in (f"{s}/cpm/{i}", f"{s}/cpm/{i}/*")],
+        [f"{s}/cpm/**", f"{s}/clock", frame],
+        [f"{s}/alive/etsi-bridge/*", *(f"{s}/alive/agent/{i}" for i in obu)],
+        [alive],
+        ask=(frame,),
+    )
+    who["replay"] = _identity("replay", [f"{s}/**"], [], [f"{s}/alive/replay/*"], [alive])
+    for reader in ("recorder", "listen"):
+        who[reader] = _identity(reader, [], ["cp/**"], [f"{s}/alive/{reader}/*"], [alive], ask=(frame,))
     rules = [r for rs in who.values() for r in rs if r["key_exprs"]]
     subjects = [{"id": ident, "cert_common_names": [ident]} for ident in who]
     policies = [

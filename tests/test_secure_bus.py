@@ -19,7 +19,7 @@ from cp_schemas import keys
 from cp_schemas.bus import Bus, BusConfig
 
 SCEN = "locked"
-NAMES = ["router", "recorder", "fusion-main", "agent-1", "agent-2"]
+NAMES = ["router", "recorder", "fusion-main", "agent-1", "agent-2", "sim", "etsi-bridge", "replay", "listen"]
 
 
 @pytest.fixture(scope="module")
@@ -177,3 +177,94 @@ def test_a_locked_run_fuses_the_certified_agent(certs, procs):
         for b in (reader, agent, impostor):
             b.close()
     assert len(fused) >= 5, procs.output(fusion)[-3000:]
+
+
+def _locked_router(procs, certs: Path, *acl: str) -> str:
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    procs.start(
+        console("cp-router"),
+        *("--scenario", SCEN, "--secure", str(certs / "router"), "--listen", endpoint, *acl),
+        name="router",
+    )
+    wait_port(port)
+    return endpoint
+
+
+def test_a_locked_recording_holds_the_map_frame_and_the_bridged_obu(certs, procs, tmp_path):
+    """cp-sim's map frame (published and served to queries), the ETSI bridge (it fetches the
+    frame from cp-sim through the router, then puts its OBU station's CPMs) and cp-record, each
+    with its own certificate on a locked router: the recording holds the map frame and the OBU's
+    CPMs; the bridge's try at an agent's key is dropped. cp-replay (certificate replay) puts the
+    log back on the locked bus and a cp-listen identity hears it."""
+    import socket
+
+    from helpers.etsi_asn1 import asn1_dir
+    from test_etsi_bridge import _obu_cpm
+
+    from cp_schemas.etsi import asn1
+    from cp_schemas.etsi.codec import EtsiCodec
+    from cp_schemas.etsi.convert import GeoContext
+    from cp_schemas.geodesy import Origin
+    from sim_bridge.mcap_io import reader
+
+    endpoint = _locked_router(procs, certs, "--acl-agents", "1", "--acl-bridge", "900")
+    common = ["--scenario", SCEN, "--mode", "client", "--connect", endpoint]
+    log = tmp_path / "locked.mcap"
+    rec = procs.start(console("cp-record"), *common, "--secure", str(certs / "recorder"), "--out", str(log), name="rec")
+    procs.wait_output(rec, "recording", timeout=60)
+    sim = procs.start(
+        console("cp-sim"),
+        *common,
+        *("--secure", str(certs / "sim"), "--sumocfg", str(ROOT / "scenarios/roundabout/roundabout.sumocfg")),
+        *("--pace", "realtime", "--duration", "6", "--connected", "none", "--truth-grid-every", "0"),
+        name="sim",
+    )
+    udp_port = free_port()
+    bridge = procs.start(
+        console("cp-etsi-bridge"),
+        *common,
+        *("--secure", str(certs / "etsi-bridge"), "--asn1-dir", str(asn1_dir()), "--map-timeout", "60"),
+        *("--obu-listen", str(udp_port)),
+        name="bridge",
+    )
+    out = procs.wait_output(bridge, "bridging", timeout=90)  # the frame came through the locked router
+    assert "(scenario)" in out, out  # cp-sim's origin, from the scenario, not a flag
+    etsi = EtsiCodec(asn1.load(asn1_dir()), GeoContext(Origin.parse("48.2656,11.6707,480"), utc_offset_ns=0))
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    time.sleep(0.5)
+    for i in range(10):
+        for station in (900, 1):  # its own OBU station, and agent 1's id: that one the router drops
+            cpm = _obu_cpm(time.time_ns(), 4, ego_x=0.1 * i)
+            cpm = cpm.model_copy(update={"header": cpm.header.model_copy(update={"station_id": station})})
+            for d in etsi.encode_segments(cpm)[0]:
+                udp.sendto(d, ("127.0.0.1", udp_port))
+        time.sleep(0.1)
+    assert sim.wait(timeout=120) == 0, procs.output(sim)[-3000:]
+    rec.terminate()
+    assert rec.wait(timeout=30) == 0, procs.output(rec)[-3000:]
+    by_key: dict[str, int] = {}
+    for k, _m, _l, _p in reader.iter_models(log):
+        by_key[k] = by_key.get(k, 0) + 1
+    assert by_key.get(keys.map_frame(SCEN), 0) >= 2, by_key  # re-published every second, recorded
+    assert by_key.get(keys.cpm(SCEN, 900)) == 10, (by_key, procs.output(bridge)[-2000:])
+    assert keys.cpm(SCEN, 1) not in by_key, by_key
+    assert keys.clock(SCEN) in by_key and keys.truth(SCEN) in by_key, by_key
+
+    listen = _bus(certs, "listen", endpoint)
+    try:
+        heard = listen.subscribe(f"cp/{SCEN}/**", maxsize=100000)
+        time.sleep(1.0)
+        replay = procs.start(
+            console("cp-replay"),
+            *common,
+            *("--secure", str(certs / "replay"), "--as-fast-as-possible", str(log)),
+            name="replay",
+        )
+        assert replay.wait(timeout=120) == 0, procs.output(replay)[-3000:]
+        time.sleep(1.0)
+        got = [r.key for r in heard.drain() if r.ok]
+    finally:
+        listen.close()
+    assert got.count(keys.map_frame(SCEN)) == by_key[keys.map_frame(SCEN)], got[:20]
+    assert got.count(keys.cpm(SCEN, 900)) == 10

@@ -2,12 +2,21 @@
 # make-certs.sh OUT NAME [NAME ...]: a certificate authority and one certificate per process for
 # a locked cp-hybrid bus (Zenoh TLS with mutual authentication + access control).
 #
-#   deploy/secure/make-certs.sh certs router fusion-main recorder sim agent-1 agent-2
+#   deploy/secure/make-certs.sh certs router sim fusion-main recorder listen agent-1 agent-2
 #
 # writes OUT/ca.pem and OUT/ca.key (keep ca.key offline), and for each NAME a directory
 # OUT/NAME/ with ca.pem, cert.pem, key.pem: the DIR to pass as `--secure OUT/NAME`. The
-# certificate's common name is NAME; the router's access-control rules match on it (agent-<id>
-# may publish only its own keys, fusion-<region> the grids, recorder reads everything).
+# certificate's common name is NAME; the router's access-control rules (cp-router --acl-agents,
+# cp_schemas/secure.py) match on it, and know these identities:
+#   router                the router itself
+#   sim                   cp-sim: truth, truth grid, clock, views, the map frame (cp/<s>/map)
+#   agent-<id>            cp-agent --station-id <id>: only its own cpm/view keys
+#   fusion-<region>       cp-fusion --region <region> (cp-router --acl-regions): that region's grids
+#   etsi-bridge           cp-etsi-bridge: the OBU stations' CPMs (cp-router --acl-bridge IDS), reads
+#                         every CPM and the map frame
+#   recorder, listen      cp-record, cp-listen: read everything, publish nothing
+#   replay                cp-replay: publishes every key of the scenario (keep it for test benches)
+# Any other NAME gets a certificate but no rule: a locked router denies it everything (warned).
 # Every certificate also names localhost, 127.0.0.1 and NAME as hosts, so it can serve a
 # listener (the router) under any of those. EC P-256 keys, valid 365 days (CP_CERT_DAYS).
 set -euo pipefail
@@ -22,6 +31,8 @@ if [[ ! -f "$out/ca.pem" ]]; then
 fi
 for name in "$@"; do
     [[ "$name" =~ ^[A-Za-z0-9_.-]+$ ]] || { echo "make-certs.sh: bad name '$name'" >&2; exit 2; }
+    [[ "$name" =~ ^(router|sim|etsi-bridge|recorder|listen|replay|agent-[0-9]+|fusion-[A-Za-z0-9_.-]+)$ ]] ||
+        echo "make-certs.sh: warning: '$name' is no identity of the access-control rules (see the header): a locked router denies it everything" >&2
     d="$out/$name"; mkdir -p "$d"
     ext="$(mktemp)"
     printf 'subjectAltName=DNS:localhost,IP:127.0.0.1,DNS:%s\nextendedKeyUsage=serverAuth,clientAuth\n' "$name" > "$ext"
