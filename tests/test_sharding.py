@@ -66,6 +66,40 @@ def test_union_of_tiles_equals_the_single_server_bit_for_bit(layout):
         assert 0.05 < float(np.mean(ref.probability != 0.5)) < 0.95  # a scene with evidence and gaps
 
 
+def test_an_agent_a_shard_started_late_differs_only_within_its_reach():
+    """docs/scale-out.md, condition 2: a shard that first hears an agent at a later step than the
+    single server (the agent came near its tile) starts that agent's particle filter then; from
+    then on the union differs from the single server's grid, though both fuse the same CPMs, and
+    only in the cells within that agent's reach. The other tile stays exact."""
+    whole = GridSpec.from_region(*MAP, RES)
+    single = _core(whole)
+    west, east = tiles.split(MAP, 2, 1)
+    shards = [(_core(tiles.tile_grid_spec(t, OVERLAP, RES)), t) for t in (west, east)]
+    deep = [a for a in _scene(0) if a.x > east[0] + OVERLAP + ZONE]  # only the east shard hears it
+    late = deep[0].station_id
+    differing = 0
+    for step in range(4):
+        t_ns = step * 100_000_000
+        agents = _scene(step)
+        ref = single.step(t_ns, agents).probability.astype(np.float32)
+        outs = []
+        for core, t in shards:
+            heard = [a for a in _routed(agents, t) if step >= 2 or a.station_id != late]
+            outs.append((core.spec, t, core.step(t_ns, heard).probability))
+        _, prob = tiles.stitch(outs)
+        if step < 2:
+            continue  # the east shard has not heard the agent yet: its inputs differ (condition 1)
+        differ = prob != ref
+        rows, cols = np.nonzero(differ)
+        x = whole.origin_x + (cols + 0.5) * RES
+        y = whole.origin_y + (rows + 0.5) * RES
+        a = next(a for a in agents if a.station_id == late)
+        assert np.all(np.hypot(x - a.x, y - a.y) <= OVERLAP), "a cell differs away from the late agent"
+        assert np.all(x >= east[0])  # the west tile, which never heard the agent, is exact
+        differing += int(differ.sum())
+    assert differing > 0  # same CPMs, yet not bit for bit: the filter started later
+
+
 def test_without_the_overlap_the_seams_differ():
     """The check above can fail: tiles not grown by the sensor range miss agents across the seam."""
     whole = GridSpec.from_region(*MAP, RES)
