@@ -66,6 +66,40 @@ def test_union_of_tiles_equals_the_single_server_bit_for_bit(layout):
         assert 0.05 < float(np.mean(ref.probability != 0.5)) < 0.95  # a scene with evidence and gaps
 
 
+def test_an_agent_a_shard_started_late_differs_only_within_its_reach():
+    """docs/scale-out.md, condition 2: a shard that first hears an agent at a later step than the
+    single server (the agent came near its tile) starts that agent's particle filter then; from
+    then on the union differs from the single server's grid, though both fuse the same CPMs, and
+    only in the cells within that agent's reach. The other tile stays exact."""
+    whole = GridSpec.from_region(*MAP, RES)
+    single = _core(whole)
+    west, east = tiles.split(MAP, 2, 1)
+    shards = [(_core(tiles.tile_grid_spec(t, OVERLAP, RES)), t) for t in (west, east)]
+    deep = [a for a in _scene(0) if a.x > east[0] + OVERLAP + ZONE]  # only the east shard hears it
+    late = deep[0].station_id
+    differing = 0
+    for step in range(4):
+        t_ns = step * 100_000_000
+        agents = _scene(step)
+        ref = single.step(t_ns, agents).probability.astype(np.float32)
+        outs = []
+        for core, t in shards:
+            heard = [a for a in _routed(agents, t) if step >= 2 or a.station_id != late]
+            outs.append((core.spec, t, core.step(t_ns, heard).probability))
+        _, prob = tiles.stitch(outs)
+        if step < 2:
+            continue  # the east shard has not heard the agent yet: its inputs differ (condition 1)
+        differ = prob != ref
+        rows, cols = np.nonzero(differ)
+        x = whole.origin_x + (cols + 0.5) * RES
+        y = whole.origin_y + (rows + 0.5) * RES
+        a = next(a for a in agents if a.station_id == late)
+        assert np.all(np.hypot(x - a.x, y - a.y) <= OVERLAP), "a cell differs away from the late agent"
+        assert np.all(x >= east[0])  # the west tile, which never heard the agent, is exact
+        differing += int(differ.sum())
+    assert differing > 0  # same CPMs, yet not bit for bit: the filter started later
+
+
 def test_without_the_overlap_the_seams_differ():
     """The check above can fail: tiles not grown by the sensor range miss agents across the seam."""
     whole = GridSpec.from_region(*MAP, RES)
@@ -146,31 +180,75 @@ def test_sharded_servers_hear_only_the_agents_near_their_tile(router, procs):
     assert heard["west"] == {1, 2, 3, 9} and heard["east"] == {2, 3, 4, 9}, heard
 
 
-def test_cp_log_stitch_writes_the_single_servers_grid(tmp_path):
-    """Shards' grids in a log -> cp-log stitch -> one grid per step equal to one server's."""
+def test_cp_log_stitch_writes_one_grid_per_step_from_that_steps_tiles_only(tmp_path):
+    """Two shards and an unsharded server in one log, the shards' grids of different steps
+    interleaved as a live log has them (west runs a step ahead of east), east missing the last
+    step and repeating one: cp-log stitch writes exactly one grid per step with both tiles,
+    each equal to the single server's grid of that same step, drops the step without east's
+    tile and says so, and leaves the unsharded region out."""
     import subprocess
 
+    from cp_schemas import grids
     from sim_bridge.mcap_io import reader
     from sim_bridge.mcap_io.writer import LogWriter
 
+    steps = 4
     whole = GridSpec.from_region(*MAP, RES)
-    ref = _core(whole).step(0, _scene(0))
+    single = _core(whole)
+    west, east = tiles.split(MAP, 2, 1)
+    shards = {r: (_core(tiles.tile_grid_spec(t, OVERLAP, RES)), t) for r, t in (("west", west), ("east", east))}
+    out: dict[tuple[str, int], bytes] = {}
+    ref = {}
+    for step in range(steps):
+        t_ns = (step + 1) * 100_000_000
+        agents = _scene(step)
+        whole_out = single.step(t_ns, agents)
+        ref[t_ns] = whole_out.probability
+        out[("main", t_ns)] = codec.encode(adapters.fused_grid_msg(whole_out, "main", step, "reset"))
+        for r, (core, t) in shards.items():
+            msg = adapters.fused_grid_msg(
+                core.step(t_ns, _routed(agents, t)), r, step, "reset", encoding="u8+zstd", tile=t
+            )
+            out[(r, t_ns)] = codec.encode(msg)
+    stamps = sorted(ref)
+    order = [("main", stamps[0]), ("west", stamps[0]), ("west", stamps[1]), ("east", stamps[0])]
+    order += [("main", stamps[1]), ("west", stamps[2]), ("east", stamps[1]), ("east", stamps[1])]  # east repeats
+    order += [("west", stamps[3]), ("east", stamps[2]), ("main", stamps[2])]  # no east grid of the last step
     log = tmp_path / "shards.mcap"
     with LogWriter(log) as w:
-        for k, t in enumerate(tiles.split(MAP, 2, 2)):
-            core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
-            msg = adapters.fused_grid_msg(
-                core.step(0, _routed(_scene(0), t)), f"r{k}", 1, "reset", encoding="float32+zstd", tile=t
-            )
-            w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
-    out = tmp_path / "stitched.mcap"
-    res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(out)], capture_output=True, text=True)
+        for k, (region, t_ns) in enumerate(order):
+            w.record(keys.grid("shard", region), out[(region, t_ns)], 1000 + k)
+    dst = tmp_path / "stitched.mcap"
+    res = subprocess.run([console("cp-log"), "stitch", str(log), "-o", str(dst)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    stitched = [m for _k, m, _l, _p in reader.iter_models(out) if isinstance(m, models.FusedGrid)]
-    assert len(stitched) == 4
-    from cp_schemas import grids
+    assert "3 stitched grids, one per step with every tile (shard: east+west)" in res.stdout, res.stdout
+    assert "1 steps dropped: a tile missing (steps missed per region: east 1)" in res.stdout, res.stdout
+    assert "1 repeated grids of a step" in res.stdout and "no tile: region main" in res.stdout, res.stdout
+    stitched = [m for _k, m, _l, _p in reader.iter_models(dst) if isinstance(m, models.FusedGrid)]
+    assert [m.header.generation_time_ns for m in stitched] == stamps[:3]
+    for m in stitched:
+        assert m.header.region == "stitched" and grids.spec_of_grid(m.grid) == whole
+        q = grids.quantize(ref[m.header.generation_time_ns], "probability_u8")
+        assert np.array_equal(grids.stored_array(m.grid), q)  # that step's single-server grid, every cell
+    assert not np.array_equal(ref[stamps[0]], ref[stamps[1]])  # steps differ: a mix would be caught
 
-    last = grids.array_from_grid(stitched[-1].grid)
-    assert last.shape == whole.shape
-    assert np.abs(last - ref.probability).max() <= grids.PROBABILITY_U8_BOUND + 1e-7
-    assert np.array_equal(grids.stored_array(stitched[-1].grid), grids.quantize(ref.probability, "probability_u8"))
+
+def test_cp_log_stitch_says_why_when_no_step_has_every_tile(tmp_path):
+    """Shards stamping grids with their own clock (--fusion-stamp now) share no step: nothing
+    is stitched, exit 1, and the output names the flag."""
+    import subprocess
+
+    from sim_bridge.mcap_io.writer import LogWriter
+
+    log = tmp_path / "now.mcap"
+    with LogWriter(log) as w:
+        for k, t in enumerate(tiles.split(MAP, 2, 1)):
+            core = _core(tiles.tile_grid_spec(t, OVERLAP, RES))
+            msg = adapters.fused_grid_msg(core.step(1000 + k, _routed(_scene(0), t)), f"r{k}", 1, "reset", tile=t)
+            w.record(keys.grid("shard", f"r{k}"), codec.encode(msg), 1000 + k)
+    res = subprocess.run(
+        [console("cp-log"), "stitch", str(log), "-o", str(tmp_path / "out.mcap")], capture_output=True, text=True
+    )
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "0 stitched grids" in res.stdout and "2 steps dropped" in res.stdout, res.stdout
+    assert "--fusion-stamp sim-step" in res.stdout, res.stdout
