@@ -10,6 +10,7 @@ hands raw bytes to a handler; all checking happens in ``Intake``.
                    is out of file descriptors (EMFILE) accepting pauses and resumes (``tcp_emfile``)
     zenoh          CPMs on cp/<scenario>/real/<station_id> (``real_key``), validated and forwarded
     ros2           ROS 2 topics (CDR) via rmw_zenoh or zenoh-bridge-ros2dds (``cp_agent.ros2.reader``)
+    rosbag2:PATH   a recorded ROS 2 drive, sqlite3 or MCAP storage (``cp_agent.real.rosbag``)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ if TYPE_CHECKING:
     from cp_schemas.geodesy import Origin
 
     from ..ros2.reader import Ros2Reader, Ros2Settings
+    from .rosbag import BagReader, BagSettings
 
 MAX_LINE = 256 * 1024
 
@@ -46,6 +48,8 @@ def real_key(scenario: str, station_id: int) -> str:
 
 def parse_input(spec: str) -> tuple[str, int | None]:
     s = str(spec).strip().lower()
+    if s.startswith("rosbag2:") and len(s) > len("rosbag2:"):
+        return "rosbag2", None  # the path keeps its case: cp_agent.real.rosbag reads it from the spec
     if s in ("stdin", "-"):
         return "stdin", None
     if s in ("zenoh", "ros2"):
@@ -53,7 +57,7 @@ def parse_input(spec: str) -> tuple[str, int | None]:
     kind, _, port = s.partition(":")
     if kind in ("udp", "tcp") and port.isdigit() and 0 <= int(port) < 65536:
         return kind, int(port)
-    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2")
+    raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2 | rosbag2:PATH")
 
 
 class _Reader:
@@ -261,8 +265,15 @@ def make_reader(
     origin: Origin | None = None,
     tcp_max_clients: int = 16,
     tcp_idle_s: float = 30.0,
-) -> _Reader | Ros2Reader:
+    rosbag: BagSettings | None = None,
+) -> _Reader | Ros2Reader | BagReader:
     kind, port = parse_input(spec)
+    if kind == "rosbag2":
+        from .rosbag import BagReader
+
+        if rosbag is None:
+            raise ValueError("--input rosbag2 needs its settings (cp_agent.real.rosbag.from_args)")
+        return BagReader(handler, log, rosbag)
     if kind == "stdin":
         return StdinReader(handler, log, stream)
     if kind == "udp":

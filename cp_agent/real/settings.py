@@ -29,7 +29,8 @@ def add_arguments(g: argparse._ArgumentGroup) -> None:
         "--input",
         default=None,
         metavar="PATH",
-        help="real: stdin | udp:PORT | tcp:PORT | zenoh (CPMs on cp/<s>/real/<station-id>) | ros2 (see --ros-*)",
+        help="real: stdin | udp:PORT | tcp:PORT | zenoh (CPMs on cp/<s>/real/<station-id>) | ros2 (see --ros-*) "
+        "| rosbag2:PATH (a recorded ROS 2 drive, sqlite3 or MCAP; see --ros-*, --bag-stamps)",
     )
     g.add_argument(
         "--origin",

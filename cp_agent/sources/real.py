@@ -18,7 +18,8 @@ from cp_schemas.errors import ConfigurationError, Unavailable
 
 from ..real import settings as real_settings
 from ..real.inputs import _Reader, make_reader, parse_input
-from ..real.intake import ClockWatch, Intake
+from ..real.intake import ClockWatch, Intake, StampWindow
+from ..real.rosbag import BagReader
 from ..ros2.reader import Ros2Reader
 from . import SourceContext
 
@@ -28,16 +29,20 @@ class RealSource:
 
     @staticmethod
     def add_arguments(g: argparse._ArgumentGroup) -> None:
+        from ..real import rosbag
         from ..ros2 import reader as ros2_reader
 
         real_settings.add_arguments(g)
         ros2_reader.add_arguments(g)
+        rosbag.add_arguments(g)
 
     def __init__(self, source_args: list[str], args: argparse.Namespace) -> None:
         if source_args:
             raise ConfigurationError("--source real takes no argument; choose the path with --input")
         if not args.input:
-            raise ConfigurationError("--source real needs --input stdin | udp:PORT | tcp:PORT | zenoh | ros2")
+            raise ConfigurationError(
+                "--source real needs --input stdin | udp:PORT | tcp:PORT | zenoh | ros2 | rosbag2:PATH"
+            )
         try:
             parse_input(args.input)
         except ValueError as e:
@@ -50,10 +55,17 @@ class RealSource:
             from ..ros2 import reader as ros2_reader
 
             self.ros2 = ros2_reader.from_args(args)
+        self.rosbag = None
+        if parse_input(args.input)[0] == "rosbag2":
+            from ..real import rosbag
+
+            self.rosbag = rosbag.from_args(args)  # opens the bag and checks its topics now
+            if self.rosbag.stamps == "recorded" and self.settings.window.max_age_ms > 0:
+                self.settings.window = StampWindow(self.settings.window.max_future_ms, 0.0)  # past stamps by design
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
         self._lock = threading.Lock()
-        self.reader: _Reader | Ros2Reader | None = None
+        self.reader: _Reader | Ros2Reader | BagReader | None = None
         self._closing = threading.Event()
 
     def start(self, ctx: SourceContext) -> None:
@@ -79,6 +91,7 @@ class RealSource:
                 scenario=ctx.scenario,
                 station_id=ctx.station_id,
                 ros2=self.ros2,
+                rosbag=self.rosbag,
                 origin=s.origin,
                 tcp_max_clients=s.tcp_max_clients,
                 tcp_idle_s=s.tcp_idle_s,
@@ -107,8 +120,8 @@ class RealSource:
             view = self.intake.accept_cpm(payload, where) if kind == "cpm" else self.intake.accept(payload, where)
         if view is None:
             return
-        if self.reader is not None and self.reader.kind in ("stdin", "tcp"):
-            # streams: back-pressure (the pipe or socket waits), nothing is dropped
+        if self.reader is not None and self.reader.kind in ("stdin", "tcp", "rosbag2"):
+            # streams and files: back-pressure (the pipe, socket or bag waits), nothing is dropped
             while not self._closing.is_set():
                 try:
                     self._q.put(view, timeout=0.2)
