@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -170,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
         "Record one vehicle of a running cp-sim as a rosbag2 (Odometry on /odom, vision_msgs "
         "Detection3DArray on /detections) for cp-agent --source real --input rosbag2:PATH.",
     )
-    p.add_argument("--out", type=Path, required=True, help="the bag directory to create (must not exist)")
+    p.add_argument("--out", type=Path, required=True, help="the bag directory to create")
+    p.add_argument("--force", action="store_true", help="replace --out if it is a rosbag2 already")
     p.add_argument("--station-id", type=int, default=1, help="the connected vehicle whose drive is recorded")
     p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, simulated seconds")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="rosbag2 storage plugin")
@@ -185,7 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = cli.setup_logging(args.log_level, "make_bag")
     if args.out.exists():
-        raise ConfigurationError(f"--out {args.out} exists already: give a new directory")
+        if not (args.force and (args.out / "metadata.yaml").is_file()):
+            raise ConfigurationError(
+                f"--out {args.out} exists already: give a new directory"
+                + ("" if args.force else ", or --force to replace a bag")
+            )
+        shutil.rmtree(args.out)
     if args.seconds <= 0 or args.timeout <= 0:
         raise ConfigurationError("--seconds and --timeout must be > 0")
     with Bus(bus_config_from_args(args)) as bus:
