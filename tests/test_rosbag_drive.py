@@ -361,3 +361,16 @@ def test_a_recorded_drive_is_fused_as_a_real_vehicle(router: str, procs, tmp_pat
             assert _occupied_near(g, x, y, 2.0) > 0.6, (g.header.seq, x, y)
             checked += 1
     assert checked >= 10, (checked, len(fused))
+
+
+def test_damage_met_mid_bag_ends_the_feed_counted(tmp_path: Path) -> None:
+    bag = tmp_path / "damaged"
+    make_bag.write_bag(bag, _views(), "mcap")
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 2000] = b"\xff" * 2000  # the chunk's records; the summary at the end still reads
+    mcap.write_bytes(bytes(data))
+    got = _read(_settings(bag))
+    assert [(k, w) for k, w, _ in got] == [("bad_bag", f"rosbag2 {bag}")]
+    assert got[0][2].startswith(b"bag unreadable after 0 messages: ")
