@@ -12,6 +12,8 @@ each failing with a counted reason:
   or is on the explicit allow-list, or admission is open (``--admit any``: replays);
 * the station fits: at most ``max_stations`` stations have state at once (never more than
   a ``RegionHeader`` can list), and a station silent for ``evict_after_s`` loses its state.
+  A held station whose CPMs still arrive, only too old (a flood or a slow link delays them),
+  is not silent (``heard``): the delay must not make the server forget it.
 
 Labels follow the codec's ``reason:field`` style, so they sit beside the validation
 rejections in ``InputHealth.rejected``.
@@ -147,6 +149,11 @@ class Admission:
             return CAPPED
         self.last_heard[sid] = time.monotonic()
         return None
+
+    def heard(self, sid: int) -> None:
+        """A CPM of admitted station ``sid`` arrived that was refused as too old: it is not silent."""
+        if sid in self.last_heard:
+            self.last_heard[sid] = time.monotonic()
 
     def forget(self, sid: int) -> None:
         self.last_heard.pop(sid, None)

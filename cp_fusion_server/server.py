@@ -5,6 +5,8 @@ Input handling (all counted in the report's ``inputs``, none fatal):
 
 * rejected: payloads that fail validation, by reason and field (``codec.Rejected``), and
   CPMs refused admission before anything is stored (``admission.py``: stamps, identities, cap);
+  those on a held station's key also in ``rejected_held``, as the queue's drops of such keys are
+  in ``dropped_held``: a flood's losses and an admitted station's are told apart, each exactly;
 * duplicates: a (station, seq) already seen; out_of_order: older than the freshest held;
 * superseded: several CPMs of one station waited at once; the newest was taken (a step fuses
   only each station's newest) and the older ones were counted without being decoded. A CPM
@@ -68,6 +70,7 @@ class FusionServer:
         self.health = models.InputHealth()
         self.admission = Admission(policy_for(cfg))
         self.gone: set[int] = set()
+        self.held_keys: frozenset[str] = frozenset()  # the keys of the stations held (served first)
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.last_stamp_ns: int | None = None  # --fusion-stamp sim-step: the last grid's step
@@ -121,8 +124,12 @@ class FusionServer:
                 return int(clk.time_ns)
         return self.now_ns()
 
-    def count_reject(self, label: str, n: int = 1) -> None:
+    def count_reject(self, label: str, n: int = 1, key: str | None = None) -> None:
+        """Count ``n`` rejections; ``key``: the key they came on (a held station's: also in
+        ``rejected_held``)."""
         self.health.rejected[label] = self.health.rejected.get(label, 0) + n
+        if key is not None and key in self.held_keys:
+            self.health.rejected_held[label] = self.health.rejected_held.get(label, 0) + n
 
     def count_error(self, where: str, err: Exception) -> None:
         label = f"{where}:{type(err).__name__}"
@@ -170,7 +177,8 @@ class FusionServer:
                 self.health.received += 1
                 self._take(r, alive, now)
         else:
-            self.cpms.prefer({st.key for st in self.agents.values() if st.key})
+            self.held_keys = frozenset(st.key for st in self.agents.values() if st.key)
+            self.cpms.prefer(self.held_keys)
             for batch in self.cpms.batches(budget):
                 self._take_newest(batch, alive, now)
         while (ev := self.presence.get(timeout=0)) is not None:
@@ -206,7 +214,7 @@ class FusionServer:
         for r in older:
             hint = r.msg.header.generation_time_ns if isinstance(r.msg, models.CPM) else codec.stamp_hint(r.payload)
             if hint is not None and self.admission.stamp(hint, now) == FUTURE:
-                self.count_reject(FUTURE)
+                self.count_reject(FUTURE, key=r.key)
             else:
                 self.health.superseded += 1
 
@@ -214,13 +222,14 @@ class FusionServer:
         """Validate and admit one CPM (decoding it here unless done); True when it became its
         station's latest. Every refusal is counted by reason."""
         if r.msg is None and r.rejected is None:
-            if self._too_old_hint(r, now):
-                self.count_reject(TOO_OLD)
+            if (held := self._too_old_hint(r, now)) is not None:
+                self.count_reject(TOO_OLD, key=r.key)
+                self.admission.heard(held)  # late, not silent: a flood delaying it must not evict it
                 return False
             self.cpms.decode(r)
         if r.msg is None:
             assert r.rejected is not None
-            self.count_reject(r.rejected.label)
+            self.count_reject(r.rejected.label, key=r.key)
             return False
         cpm = r.msg
         assert isinstance(cpm, models.CPM)
@@ -230,11 +239,13 @@ class FusionServer:
         except keys.KeyError_:
             key_sid = None
         if key_sid != sid:
-            self.count_reject("station_id_mismatch:header.station_id")
+            self.count_reject("station_id_mismatch:header.station_id", key=r.key)
             return False
         verdict = self.admission.stamp(cpm.header.generation_time_ns, now) or self.admission.station(sid, alive)
         if verdict is not None:
-            self.count_reject(verdict)
+            self.count_reject(verdict, key=r.key)
+            if verdict == TOO_OLD and sid in self.agents:
+                self.admission.heard(sid)
             return False
         st = self.agents.setdefault(sid, AgentState())
         st.key = r.key
@@ -261,18 +272,20 @@ class FusionServer:
         st.latest = cpm
         return True
 
-    def _too_old_hint(self, r: Received, now: int) -> bool:
-        """A CPM on the key of a station the server holds whose header stamp (read cheaply,
-        ``codec.stamp_hint``) is already too old: refused before full validation. On any other
-        key a CPM is validated first, so hostile input is counted by what is wrong with it."""
+    def _too_old_hint(self, r: Received, now: int) -> int | None:
+        """The station, when ``r`` is a CPM on the key of a station the server holds whose header
+        stamp (read cheaply, ``codec.stamp_hint``) is already too old: refused before full
+        validation. On any other key a CPM is validated first, so hostile input is counted by
+        what is wrong with it. (Who may put on a held station's key could send it fresh CPMs as
+        well: that such a CPM keeps the station from eviction grants nothing more.)"""
         hint = codec.stamp_hint(r.payload)
         if hint is None:
-            return False
+            return None
         try:
             sid = keys.parse(r.key).station_id
         except keys.KeyError_:
-            return False
-        return sid in self.agents and self.admission.stamp(hint, now) == TOO_OLD
+            return None
+        return sid if sid in self.agents and self.admission.stamp(hint, now) == TOO_OLD else None
 
     def _drop_station(self, sid: int) -> None:
         """Forget everything held about one station (it left, or fell silent)."""
@@ -376,7 +389,8 @@ class FusionServer:
 
     def _refresh_health(self) -> None:
         self.health.dropped = merged_drops([self.cpms, self.clock_in, self.truth_in, self.follow_in])
-        self.health.dropped_senders = dict(self.cpms.worst_senders(8))
+        self.health.dropped_held, held_senders = self.cpms.preferred_drops()
+        self.health.dropped_senders = dict(self.cpms.worst_senders(8)) | held_senders
         cap = models.MAX_AGENTS
         alive = sorted(int(i) for i in self.presence.alive_idents("agent") if i.isdigit())
         self.health.agents_alive = alive[:cap]

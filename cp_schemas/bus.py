@@ -117,7 +117,7 @@ class Inbox:
             return
         self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns()), n)
 
-    def prefer(self, keys: set[str]) -> None:
+    def prefer(self, keys: set[str] | frozenset[str]) -> None:
         """Serve samples on these keys first (``FairQueue.prefer``): e.g. the stations a server
         already holds, so a flood on thousands of other keys cannot age their next CPM out."""
         self._q.prefer(keys)
@@ -130,6 +130,11 @@ class Inbox:
     def drops(self) -> dict[str, int]:
         """Samples dropped before decoding, by cause (see ``queues``)."""
         return self._q.drops()
+
+    def preferred_drops(self) -> tuple[dict[str, int], dict[str, int]]:
+        """Of the drops, those of preferred keys (``prefer``): by cause, and by key (the keys
+        preferred now); see ``FairQueue.preferred_drops``."""
+        return self._q.preferred_drops()
 
     def worst_senders(self, n: int = 5) -> list[tuple[str, int]]:
         """The keys that lost most samples to drops."""

@@ -290,7 +290,19 @@ class InputHealth(Strict):
     )
     errors: dict[str, int] = Field(default_factory=dict, description="the server's own failures, by stage:type")
     dropped_senders: dict[str, int] = Field(
-        default_factory=dict, description="the keys that lost most messages to drops (at most 8): who floods"
+        default_factory=dict,
+        description="the keys that lost most messages to drops (at most 8: who floods), and every "
+        "key of a held station that lost any",
+    )
+    rejected_held: dict[str, int] = Field(
+        default_factory=dict,
+        description="of rejected, those on the keys of stations the server held state for (an "
+        "admitted station's own CPMs, e.g. delayed past --max-age-ms); the rest came on other keys",
+    )
+    dropped_held: dict[str, int] = Field(
+        default_factory=dict,
+        description="of dropped, the CPMs on the keys of stations the server held state for, by "
+        "cause; the rest were on other keys (a flood's own losses)",
     )
     agents_alive: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)
     agents_gone: list[U32] = Field(default_factory=list, max_length=MAX_AGENTS)

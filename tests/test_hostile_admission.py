@@ -101,6 +101,38 @@ def test_one_future_stamped_cpm_pins_nothing(router, bus, procs):
     assert ages and min(ages) > -500.0, ages  # never an age from the future beyond the skew limit
 
 
+def test_a_station_whose_cpms_arrive_too_old_is_late_not_silent(router, bus, procs):
+    """A flood upstream delayed an honest station's CPMs past --max-age-ms for over 10 s on a
+    loaded machine: each was refused as too_old, none counted as a sign of life, and the server
+    evicted the station as silent (forgetting its state while its CPMs kept coming). Too-old
+    CPMs on a held station's key now keep it; real silence still evicts it."""
+    scen = "late"
+    fusion = start_fusion(procs, console, router, scen, "--evict-after-s", "2")
+    out = Outputs(bus, scen)
+    token = bus.declare_alive(scen, "agent", 7)
+    seq = 0
+    while not (out.report_msgs and 7 in out.report_msgs[-1].header.agents):  # fused once: held
+        seq += 1
+        bus.publish(keys.cpm(scen, 7), cpm_at(7, seq, time.time_ns()))
+        out.collect(0.05)
+        assert seq < 400, procs.output(fusion)[-2000:]
+    base = out.last_health()
+    n_late = 80  # 4 s of CPMs, each stamped 2 s before it is sent (--max-age-ms 500)
+    for _ in range(n_late):
+        seq += 1
+        bus.publish(keys.cpm(scen, 7), cpm_at(7, seq, time.time_ns() - 2 * 10**9))
+        out.collect(0.05)
+    too_old = "too_old:header.generation_time_ns"
+    out.wait_report(
+        lambda r: r.inputs.rejected_held.get(too_old, 0) - base.rejected_held.get(too_old, 0) == n_late,
+        f"not every late CPM was counted as the held station's too_old: {out.last_health()}",
+    )
+    assert out.last_health().evicted == 0, out.last_health()
+    # silent now (its token stays): evicted after --evict-after-s
+    out.wait_report(lambda r: r.inputs.evicted == 1, f"the silent station was never evicted: {out.last_health()}")
+    assert fusion.poll() is None and token is not None
+
+
 def test_a_failed_step_still_publishes_its_health(bus):
     """A step that raises (a bug: no message can cause it) is counted by type and a health-only
     report goes out in its place. The failure is injected: no real part raises on demand."""
