@@ -111,3 +111,25 @@ def bus(router: str):
     b = Bus(BusConfig(mode="client", connect=[router]))
     yield b
     b.close()
+
+
+def _skip_reason(report: pytest.TestReport) -> str:
+    longrepr = report.longrepr
+    reason = longrepr[2] if isinstance(longrepr, tuple) else str(longrepr)
+    return reason.removeprefix("Skipped: ")
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    """One line per group of skipped tests, with its reason and how to run them: a reason
+    ``GROUP: what is missing; the fix`` (e.g. helpers/etsi_asn1.py's) is printed as
+    ``39 GROUP tests skipped: what is missing; the fix``; other reasons as they are."""
+    groups: dict[str, int] = {}
+    for report in terminalreporter.stats.get("skipped", []):
+        reason = _skip_reason(report)
+        groups[reason] = groups.get(reason, 0) + 1
+    for reason, n in sorted(groups.items(), key=lambda kv: -kv[1]):
+        group, sep, rest = reason.partition(": ")
+        named = bool(sep) and group.isalnum() and group.isupper()
+        tests = "test" if n == 1 else "tests"
+        line = f"{n} {group} {tests} skipped: {rest}" if named else f"{n} {tests} skipped: {reason}"
+        terminalreporter.write_line(line, yellow=True)
