@@ -9,7 +9,7 @@ each failing with a counted reason:
   not stored); one from the future would otherwise become the station's latest and turn
   every real CPM after it into ``out_of_order`` (the station is pinned: ``future_stamp``);
 * the station is admitted: it holds a live liveliness token (``cp/<s>/alive/agent/<id>``),
-  or is on the explicit allow-list, or admission is open (``--admit any``: replays);
+  or is on the explicit allow-list, or admission is open (``--admission.admit any``: replays);
 * the station fits: at most ``max_stations`` stations have state at once (never more than
   a ``RegionHeader`` can list), and a station silent for ``evict_after_s`` loses its state.
 
@@ -19,7 +19,6 @@ rejections in ``InputHealth.rejected``.
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,44 +34,20 @@ NOT_ALLOWED = f"not_allowed:{STATION_FIELD}"
 CAPPED = f"station_cap:{STATION_FIELD}"
 
 
-def add_admission_arguments(p: argparse.ArgumentParser, d: Any) -> None:
-    """cp-fusion's admission flags (``d``: the ServerConfig defaults)."""
-    p.add_argument(
-        "--max-future-ms",
-        type=float,
-        default=d.max_future_ms,
-        help="CPMs stamped more than this ahead of the run clock are rejected (future_stamp)",
-    )
-    p.add_argument(
-        "--admit",
-        default=d.admit,
-        metavar="alive|any|ids:1,2",
-        help="which stations may have state: alive = those with a liveliness token (cp-agent "
-        "declares one), ids:LIST = an allow-list, any = all (e.g. CPMs from cp-replay)",
-    )
-    p.add_argument(
-        "--max-stations",
-        type=int,
-        default=d.max_stations,
-        help="at most this many stations have state at once; more are rejected (station_cap)",
-    )
-    p.add_argument(
-        "--evict-after-s", type=float, default=d.evict_after_s, help="drop the state of a station silent for this long"
-    )
-
-
 def policy_for(cfg: Any) -> AdmissionPolicy:
-    """The policy of a ServerConfig. --follow redoes recorded steps: no clock window and no
-    liveliness (a replay has none). Raises ValueError on a bad --admit."""
-    mode, allow = parse_admit(cfg.admit)
+    """The policy of a ServerConfig's ``admission`` section. ``run.follow`` redoes recorded
+    steps: no clock window and no liveliness (a replay has none). Raises ValueError on a bad
+    ``admission.admit``."""
+    a, follow = cfg.admission, cfg.run.follow
+    mode, allow = parse_admit(a.admit)
     return AdmissionPolicy(
-        max_age_ns=int(cfg.max_age_ms * 1e6),
-        max_future_ns=int(cfg.max_future_ms * 1e6),
-        mode="any" if cfg.follow else mode,
+        max_age_ns=int(a.max_age_ms * 1e6),
+        max_future_ns=int(a.max_future_ms * 1e6),
+        mode="any" if follow else mode,
         allow=allow,
-        max_stations=cfg.max_stations,
-        evict_after_s=cfg.evict_after_s,
-        check_stamps=cfg.follow is None,
+        max_stations=a.max_stations,
+        evict_after_s=a.evict_after_s,
+        check_stamps=follow is None,
     )
 
 
@@ -95,10 +70,10 @@ def parse_admit(spec: str) -> tuple[str, frozenset[int]]:
         try:
             ids = frozenset(int(v) for v in rest.split(",") if v.strip())
         except ValueError:
-            raise ValueError(f"--admit {spec!r}: ids must be integers, e.g. ids:1,2,3") from None
+            raise ValueError(f"admission.admit {spec!r}: ids must be integers, e.g. ids:1,2,3") from None
         if ids and all(0 <= i < 2**32 for i in ids):
             return "ids", ids
-    raise ValueError(f"--admit {spec!r}: use alive | any | ids:1,2,3")
+    raise ValueError(f"admission.admit {spec!r}: use alive | any | ids:1,2,3")
 
 
 @dataclass

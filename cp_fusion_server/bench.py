@@ -49,6 +49,7 @@ from cp_fusion_server.core import (  # noqa: E402
     compute_view,
     rasterize_boxes,
 )
+from cp_fusion_server.presets import paper_config  # noqa: E402
 from cp_fusion_server.view_workers import ViewWorkers  # noqa: E402
 
 STEPS = ("localize", "fov", "fuse", "track", "reliability")
@@ -150,11 +151,11 @@ def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
 
 
 def bench_config(spec: GridSpec, seed: int, mode: str, config: str = "core") -> FusionConfig:
-    """The timed configuration: ``core`` is ``FusionConfig``'s defaults (the paper's method: binary
-    evidence, 256 particles), ``live`` what a bare ``cp-fusion`` runs (``ServerConfig``'s defaults:
+    """The timed configuration: ``core`` is the paper preset (the paper's method: binary
+    evidence, 256 particles), ``live`` what a bare ``cp-fusion`` runs (``FusionConfig``'s defaults:
     soft evidence, centre motion, its particle count, box consensus, latency compensation) on ``spec``."""
     if config == "core":
-        return FusionConfig(grid=spec, seed=seed, tracking_mode=mode)
+        return paper_config(spec, seed=seed, tracking_mode=mode)
     from .config import ServerConfig
 
     return ServerConfig().fusion_config().model_copy(update={"grid": spec, "seed": seed, "tracking_mode": mode})
@@ -306,7 +307,7 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         "--config",
         choices=["core", "live"],
         default="core",
-        help="core: FusionConfig's defaults (the paper's method, binary evidence, 256 particles); "
+        help="core: the paper preset (the paper's method, binary evidence, 256 particles); "
         "live: what a bare cp-fusion runs (ServerConfig's defaults)",
     )
     p.add_argument("--seed", type=int, default=0)
@@ -439,7 +440,7 @@ def compare_pair_tables(seed: int = 0) -> dict:
     from .core.reliability import _cooccurrence, conflict_entries, pairwise_table
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
-    out = FusionCore(FusionConfig(grid=spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
+    out = FusionCore(paper_config(spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
     found = conflict_entries(out.views, count_labels(spec, out.views))
     assert found is not None, "the dense scene has conflict cells"
     cr, _cc, cell, agent, is_o = found

@@ -52,7 +52,8 @@ def step_cost(
     (``cp-fusion``'s defaults on its tile), the median over ``steps`` periods after two warm-ups."""
     extent = (0.0, 0.0, map_m, map_m)
     tile = shard_tiles(extent, n_shards)[0]
-    cfg = ServerConfig(scenario="e2e", tile=tile, overlap_m=OVERLAP_M, zone_m=ZONE_M, resolution=resolution)
+    region = {"tile": tile, "overlap_m": OVERLAP_M, "zone_m": ZONE_M, "resolution": resolution}
+    cfg = ServerConfig.model_validate({"scenario": "e2e", "region": region})
     core = FusionCore(cfg.fusion_config())
     agents = shard_agents(n_agents, tile, extent, seed)
     homes = [d.pop("_home") for d in agents]

@@ -20,7 +20,7 @@ from cp_schemas import codec
 from cp_schemas.geometry.boxes import box_spans
 
 from .bench_kernels_prev import box_spans_gather, first_hit_inputs, mutual_links_lexsort, pair_first_hits_gather
-from .core import FusionConfig, FusionCore, GridSpec
+from .core import FusionCore, GridSpec
 from .core.bayes import LabelCounts, count_labels
 from .core.bayes import accumulate as _accumulate
 from .core.consensus import _mutual_links
@@ -30,6 +30,7 @@ from .core.fov_geometry import ViewRequest, gather_boxes
 from .core.localization import wrap_angle
 from .core.rays import pair_first_hits, polar_table
 from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
+from .presets import paper_config
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -77,7 +78,7 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     from .bench_e2e_agents import _agent_templates
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=1000, height=1000)
-    core = FusionCore(FusionConfig(grid=spec, seed=seed))
+    core = FusionCore(paper_config(spec, seed=seed))
     out = core.step(0, scene(spec, 100, seed=seed))
     views = out.views
     counts = count_labels(spec, views)

@@ -1,4 +1,4 @@
-"""cp-fusion's model options that read files: the evidence table and the static map file.
+"""cp-fusion's settings that name files: the evidence table and the static map file.
 
 Kept out of the server module: both are checked before the server starts (one-line errors) and
 again by ``cp-log reproduce``, which must refuse a file that no longer matches the recorded hash.
@@ -6,20 +6,19 @@ again by ``cp-log reproduce``, which must refuse a file that no longer matches t
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
 from cp_schemas.geometry.grid import GridSpec
 
-from .core.evidence import BinaryEvidence, CalibratedEvidence, EvidenceTable, SoftEvidence
+from .core.evidence import EvidenceTable
 
-__all__ = ["EVIDENCE_FLAGS", "load_evidence_table", "evidence_from_args", "file_static_map"]
+__all__ = ["load_evidence_table", "file_static_map"]
 
 
 def file_static_map(static_map: str, sha256: str | None, spec: GridSpec) -> np.ndarray | None:
-    """The occluder grid of ``--static-map FILE`` (None for none / truth); the file must be the
+    """The occluder grid of ``region.static_map FILE`` (None for none / truth); the file must be the
     one the configuration names by hash (a changed file would make a run irreproducible)."""
     if static_map in ("none", "truth"):
         return None
@@ -28,13 +27,10 @@ def file_static_map(static_map: str, sha256: str | None, spec: GridSpec) -> np.n
     try:
         digest = file_sha256(static_map)
     except OSError as err:
-        raise ValueError(f"--static-map {static_map}: {err.strerror}") from None
+        raise ValueError(f"region.static_map {static_map}: {err.strerror}") from None
     if sha256 is not None and digest != sha256:
-        raise ValueError(f"--static-map {static_map}: the file changed since the run (hash mismatch)")
+        raise ValueError(f"region.static_map {static_map}: the file changed since the run (hash mismatch)")
     return static_map_from_file(spec, static_map)
-
-
-EVIDENCE_FLAGS = {"evidence", "evidence_table", "soft_sigma_scale", "calibrated_free", "occupied_prior"}
 
 
 def load_evidence_table(path: Path) -> EvidenceTable:
@@ -45,19 +41,3 @@ def load_evidence_table(path: Path) -> EvidenceTable:
         raise ValueError(f"--evidence-table {path}: {err.strerror}") from None
     except ValueError as err:
         raise ValueError(f"--evidence-table {path}: not an evidence table ({str(err).splitlines()[0]})") from None
-
-
-def evidence_from_args(args: argparse.Namespace) -> BinaryEvidence | SoftEvidence | CalibratedEvidence:
-    if args.evidence == "calibrated":
-        if args.evidence_table is None:
-            raise ValueError("--evidence calibrated needs --evidence-table FILE (cp-eval --calibrate FILE makes one)")
-        return CalibratedEvidence(
-            table=load_evidence_table(args.evidence_table),
-            free=args.calibrated_free,
-            occupied_prior=args.occupied_prior == "on",
-        )
-    if args.evidence_table is not None:
-        raise ValueError("--evidence-table is used by --evidence calibrated only")
-    if args.evidence == "soft":
-        return SoftEvidence(sigma_scale=args.soft_sigma_scale)
-    return BinaryEvidence()

@@ -61,12 +61,13 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
     res.config = config.model_dump()
     from .options import file_static_map
 
-    static = file_static_map(config.static_map, config.static_map_sha256, config.fusion_config().grid)
-    if config.static_map == "truth":
+    fusion = config.fusion_config()
+    static = file_static_map(config.region.static_map, config.region.static_map_sha256, fusion.grid)
+    if config.region.static_map == "truth":
         if first_truth is None:
             raise ValueError("the server used the ground truth's occluders, but the log holds no ground truth")
-        static = adapters.static_map(config.fusion_config().grid, first_truth.occluders)
-    core = FusionCore(config.fusion_config(), static_occluders=static)
+        static = adapters.static_map(fusion.grid, first_truth.occluders)
+    core = FusionCore(fusion, static_occluders=static)
     for g in sorted(recorded, key=lambda g: g.header.seq):
         inputs = []
         for ref in g.header.inputs:

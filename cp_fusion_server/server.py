@@ -21,14 +21,15 @@ The server's clock is the run's clock: the simulator's Clock messages when they 
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cp_schemas import cli, codec, keys, models
-from cp_schemas.bus import Bus, Received, bus_config_from_args
+from cp_schemas import cli, codec, config_tree, keys, models
+from cp_schemas.bus import Bus, Received
 from cp_schemas.geometry import tiles
 
 from . import adapters
@@ -36,7 +37,7 @@ from .admission import FUTURE, TOO_OLD, Admission, merged_drops, policy_for
 from .config import ServerConfig
 from .core.pipeline import FusionCore
 from .options import file_static_map
-from .server_args import build_parser, config_from_args
+from .server_args import build_parser, config_from_args, old_flags_to_paths
 from .view_workers import ViewWorkers
 
 
@@ -54,16 +55,16 @@ class AgentState:
 class FusionServer:
     """The I/O shell around ``FusionCore``: intake, clock, periodic step, publishing."""
 
-    def __init__(self, cfg: ServerConfig, bus: Bus, log) -> None:
+    def __init__(self, cfg: ServerConfig, bus: Bus, log, static: np.ndarray | None = None) -> None:
+        """``static``: the occluder grid of ``region.static_map FILE`` when the caller has read it."""
         self.cfg = cfg
         self.bus = bus
         self.log = log
-        self.view_workers = ViewWorkers(cfg.workers) if cfg.workers else None
-        self.core = FusionCore(
-            cfg.fusion_config(),
-            static_occluders=file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid),
-            views_fn=self.view_workers,
-        )
+        self.fusion_config = cfg.fusion_config()
+        if static is None:
+            static = file_static_map(cfg.region.static_map, cfg.region.static_map_sha256, self.fusion_config.grid)
+        self.view_workers = ViewWorkers(cfg.run.workers) if cfg.run.workers else None
+        self.core = FusionCore(self.fusion_config, static_occluders=static, views_fn=self.view_workers)
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
         self.admission = Admission(policy_for(cfg))
@@ -71,29 +72,29 @@ class FusionServer:
         self.seq = 0
         self.sim_clock: tuple[models.Clock, float] | None = None  # (last tick, monotonic at receipt)
         self.last_stamp_ns: int | None = None  # --fusion-stamp sim-step: the last grid's step
-        self.static_loaded = cfg.static_map != "truth"
+        self.static_loaded = cfg.region.static_map != "truth"
         s = cfg.scenario
         # bounded by items and bytes, fair between stations, oversize CPMs dropped uncopied
         self.cpms = bus.subscribe(
-            tiles.cpm_keyexprs(s, cfg.tile, cfg.overlap_m, cfg.zone_m),
+            tiles.cpm_keyexprs(s, cfg.region.tile, cfg.region.overlap_m, cfg.region.zone_m),
             maxsize=20000,
             max_bytes=64 * 2**20,
             max_item_bytes=codec.MAX_PAYLOAD_BYTES[models.CPM],
         )
-        self.intake_budget_s = min(0.25 * cfg.period_ms / 1000.0, 0.05)
+        self.intake_budget_s = min(0.25 * cfg.output.period_ms / 1000.0, 0.05)
         self.clock_in = bus.subscribe(keys.clock(s), maxsize=100)
-        self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.static_map == "truth" else None
+        self.truth_in = bus.subscribe(keys.truth(s), maxsize=4) if cfg.region.static_map == "truth" else None
         self.presence = bus.watch_alive(s, role="agent")
-        self.k_grid = keys.grid(s, cfg.region)
-        self.k_unc = keys.uncertainty(s, cfg.region)
-        self.k_rel = keys.reliability(s, cfg.region)
-        bus.declare_alive(s, "fusion", cfg.region)
+        self.k_grid = keys.grid(s, cfg.region.name)
+        self.k_unc = keys.uncertainty(s, cfg.region.name)
+        self.k_rel = keys.reliability(s, cfg.region.name)
+        bus.declare_alive(s, "fusion", cfg.region.name)
         self.step_ms: list[float] = []
         self.steps = 0
-        self.config_json = cfg.model_dump_json()
+        self.config_json = cfg.recorded_json()
         self.reports_sent = 0
         # --follow: recorded grids (from a replay) to recompute, and the CPMs they name
-        self.follow_in = bus.subscribe(keys.grid(s, cfg.follow), maxsize=100000) if cfg.follow else None
+        self.follow_in = bus.subscribe(keys.grid(s, cfg.run.follow), maxsize=100000) if cfg.run.follow else None
         self.pending: list[tuple[models.FusedGrid, float]] = []
         self.by_ref: OrderedDict = OrderedDict()
 
@@ -101,10 +102,10 @@ class FusionServer:
     def now_ns(self) -> int:
         """Fusion time: the simulator's clock (advanced by its real-time factor since the
         last tick) when it is flowing or when ``--clock sim``; otherwise UTC."""
-        if self.cfg.clock != "wall" and self.sim_clock is not None:
+        if self.cfg.output.clock != "wall" and self.sim_clock is not None:
             clk, at = self.sim_clock
             since = time.monotonic() - at
-            if self.cfg.clock == "sim" or since < 1.0:
+            if self.cfg.output.clock == "sim" or since < 1.0:
                 ahead = since * clk.rt_factor if clk.pace == "realtime" else 0.0
                 return clk.time_ns + int(ahead * 1e9)
         return time.time_ns()
@@ -112,9 +113,9 @@ class FusionServer:
     def stamp_ns(self) -> int | None:
         """A step's fusion time: ``now_ns``, or with ``--fusion-stamp sim-step`` the simulator's
         latest step while its clock flows (None: no step since the last grid's)."""
-        if self.cfg.fusion_stamp == "sim-step" and self.cfg.clock != "wall" and self.sim_clock is not None:
+        if self.cfg.output.stamp == "sim-step" and self.cfg.output.clock != "wall" and self.sim_clock is not None:
             clk, at = self.sim_clock
-            if self.cfg.clock == "sim" or time.monotonic() - at < 1.0:
+            if self.cfg.output.clock == "sim" or time.monotonic() - at < 1.0:
                 if clk.time_ns == self.last_stamp_ns:
                     return None
                 self.last_stamp_ns = clk.time_ns
@@ -282,7 +283,7 @@ class FusionServer:
 
     def _load_static(self, gt: models.GroundTruth) -> None:
         grid = adapters.static_map(self.core.spec, gt.occluders)
-        self.core = FusionCore(self.cfg.fusion_config(), static_occluders=grid, views_fn=self.view_workers)
+        self.core = FusionCore(self.fusion_config, static_occluders=grid, views_fn=self.view_workers)
         self.static_loaded = True
         self.log.info(
             "static occluder map from ground truth: %d polygons, %d cells", len(gt.occluders), int(grid.sum())
@@ -297,7 +298,7 @@ class FusionServer:
         if stamp is None:
             return None
         now = stamp
-        max_age_ns = int(self.cfg.max_age_ms * 1e6)
+        max_age_ns = int(self.cfg.admission.max_age_ms * 1e6)
         inputs, used, ages = [], [], {}
         stale_now = 0
         for sid in sorted(self.agents):
@@ -344,14 +345,16 @@ class FusionServer:
         out = self.core.step(now, inputs)
         self.seq += 1
         refs = adapters.input_refs(used)
-        enc = self.cfg.grid_encoding
-        tile = self.cfg.tile
-        grid = adapters.fused_grid_msg(out, self.cfg.region, self.seq, self.cfg.tracking, refs, enc, tile)
-        unc = adapters.uncertainty_msg(out, self.cfg.region, self.seq, self.cfg.uncertainty_band, enc, tile)
+        enc = self.cfg.output.grid_encoding
+        tile = self.cfg.region.tile
+        grid = adapters.fused_grid_msg(
+            out, self.cfg.region.name, self.seq, self.cfg.fusion.tracking_mode, refs, enc, tile
+        )
+        unc = adapters.uncertainty_msg(out, self.cfg.region.name, self.seq, self.cfg.fusion.uncertainty_band, enc, tile)
         self._refresh_health()
         joint = out.joint_fov
         report = models.ReliabilityReport(
-            header=adapters.region_header(self.cfg.region, now, self.seq, out.station_ids),
+            header=adapters.region_header(self.cfg.region.name, now, self.seq, out.station_ids),
             agents=[adapters.agent_reliability(r, ages.get(r.station_id, 0.0)) for r in out.reports],
             uncertain_fraction=float(out.uncertain_fraction),
             fov_coverage=float(joint.mean()) if joint.size else 0.0,
@@ -389,7 +392,7 @@ class FusionServer:
         self.seq += 1
         self._refresh_health()
         report = models.ReliabilityReport(
-            header=adapters.region_header(self.cfg.region, now, self.seq, []),
+            header=adapters.region_header(self.cfg.region.name, now, self.seq, []),
             inputs=self.health.model_copy(deep=True),
             config_json=self._config_due(),
         )
@@ -411,32 +414,31 @@ class FusionServer:
 
 @cli.entry_point("cp-fusion")
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    log = cli.setup_logging(args.log_level, f"cp-fusion[{args.region}]")
-    import sys
-
+    args = build_parser().parse_args(old_flags_to_paths(sys.argv[1:] if argv is None else list(argv)))
+    log = cli.setup_logging(args.log_level, "cp-fusion")
     try:
-        cfg = config_from_args(args, argv if argv is not None else sys.argv[1:])
+        cfg = config_from_args(args)
+        if args.print_config:
+            print(config_tree.dump(cfg))
+            return 0
         policy_for(cfg)
-        cfg.grid_spec()  # a tile off the cell lattice is a settings error, not a crash
-        file_static_map(
-            cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid
-        )  # a bad --static-map FILE fails here, in one line
-    except ValueError as err:
+        fusion = cfg.fusion_config()  # a tile off the cell lattice is a settings error, not a crash
+        static = file_static_map(cfg.region.static_map, cfg.region.static_map_sha256, fusion.grid)
+    except ValueError as err:  # a bad region.static_map FILE or admission.admit fails here, in one line
         cli.fail(log, f"invalid settings: {err}")
-    if cfg.follow is not None and cfg.follow == cfg.region:
-        cli.fail(log, "--follow must name another region than --region (it would follow itself)")
+    log = cli.setup_logging(args.log_level, f"cp-fusion[{cfg.region.name}]")
+    if cfg.run.follow is not None and cfg.run.follow == cfg.region.name:
+        cli.fail(log, "run.follow must name another region than region.name (it would follow itself)")
     stop = cli.stop_event()
     import cv2
 
     cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
-    with Bus(bus_config_from_args(args)) as bus:
-        server = FusionServer(cfg, bus, log)
+    with Bus(cfg.bus) as bus:
+        server = FusionServer(cfg, bus, log, static)
         spec = server.core.spec
         log.info(
             "region %s: %dx%d cells of %.2f m, x %.1f..%.1f y %.1f..%.1f, period %.0f ms, max age %.0f ms, tracking %s",
-            cfg.region,
+            cfg.region.name,
             spec.width,
             spec.height,
             spec.resolution,
@@ -444,36 +446,36 @@ def main(argv: list[str] | None = None) -> int:
             spec.extent[2],
             spec.extent[1],
             spec.extent[3],
-            cfg.period_ms,
-            cfg.max_age_ms,
-            cfg.tracking,
+            cfg.output.period_ms,
+            cfg.admission.max_age_ms,
+            cfg.fusion.tracking_mode,
         )
-        period = cfg.period_ms / 1000.0
+        period = cfg.output.period_ms / 1000.0
         t0 = time.monotonic()
         last_status = t0
         k = 0
-        while not stop.is_set() and cfg.follow is not None:
+        while not stop.is_set() and cfg.run.follow is not None:
             stepped = server.guarded(server.step_follow)
             if not stepped:
                 time.sleep(0.005)
-            if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
+            if cfg.run.duration_s and time.monotonic() - t0 >= cfg.run.duration_s:
                 break
-            if time.monotonic() - last_status >= args.status_every:
+            if time.monotonic() - last_status >= cfg.run.status_every_s:
                 last_status = time.monotonic()
                 log.info("%s", server.status())
-        while not stop.is_set() and cfg.follow is None:
+        while not stop.is_set() and cfg.run.follow is None:
             k += 1
             deadline = t0 + k * period
             while (wait := deadline - time.monotonic()) > 0 and not stop.is_set():
                 if not server.backlog():  # with CPMs waiting, decode them now: sleeping lets them go stale
                     time.sleep(min(wait, 0.02))
                 server.intake(min(server.intake_budget_s, max(deadline - time.monotonic(), 0.001)))
-            if cfg.duration_s and time.monotonic() - t0 >= cfg.duration_s:
+            if cfg.run.duration_s and time.monotonic() - t0 >= cfg.run.duration_s:
                 break
             if deadline < time.monotonic() - period:
                 k = int((time.monotonic() - t0) / period)  # overrun: skip missed periods, don't burst
             server.guarded(server.step)
-            if time.monotonic() - last_status >= args.status_every:
+            if time.monotonic() - last_status >= cfg.run.status_every_s:
                 last_status = time.monotonic()
                 log.info("%s", server.status())
         log.info("stopped: %s", server.status())

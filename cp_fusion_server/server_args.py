@@ -1,325 +1,159 @@
-"""cp-fusion's command line: the flags, in groups, and the ``ServerConfig`` they make.
+"""cp-fusion's command line, derived from the configuration tree (``config.ServerConfig``).
 
-The flags' defaults are the ``ServerConfig`` defaults, so the CLI and ``--settings`` files
-agree on what an unset option means.
+Every setting's flag is its path in the tree (``--fusion.particles.count``), its help the
+field's description, its default the model's; ``--preset NAME``, ``--config FILE`` (TOML or
+JSON) and ``--set PATH=VALUE`` give settings by the same paths. The tree is built once here,
+every file it names read once.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+from typing import Any
 
-from cp_schemas import cli
+from cp_schemas import cli, config_tree
 from cp_schemas.errors import ConfigurationError
-from cp_schemas.geometry import tiles
 
-from .admission import add_admission_arguments
-from .config import ServerConfig
-from .core.evidence import SoftEvidence
-from .core.screening import ScreeningConfig
-from .options import EVIDENCE_FLAGS, evidence_from_args
+from . import presets
+from .config import SECTIONS, ServerConfig
 
 
-def add_region_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """The region the server owns (its grid, or its tile of the map) and its timing."""
-    p.add_argument("--region", default=d.region, help="region name (several servers can split an area)")
+def add_tree_arguments(
+    p: argparse.ArgumentParser, sections: tuple[str, ...] = SECTIONS, print_config: bool = True
+) -> None:
+    """``--preset``, ``--config``, ``--set``, ``--print-config`` and the sections' flags (cp-eval
+    and cp-demo take cp-fusion's sections by the same flags)."""
     p.add_argument(
-        "--center",
-        default=f"{d.center_x:g},{d.center_y:g}",
-        metavar="X,Y",
-        help="centre of the region's square grid, map metres",
-    )
-    p.add_argument("--grid-size", type=int, default=d.grid_size, help="cells per side (N of the N x N grid)")
-    p.add_argument(
-        "--tile",
+        "--preset",
         default=None,
-        metavar="XMIN,YMIN,XMAX,YMAX",
-        help="own this rectangle of the map instead of --center/--grid-size (region sharding)",
+        metavar="NAME|FILE",
+        help=f"a named partial tree under --config and the flags: {', '.join(presets.names())} (paper: the "
+        "paper's method, cp-eval's baseline), or a .toml/.json file",
     )
-    p.add_argument(
-        "--overlap-m",
-        type=float,
-        default=d.overlap_m,
-        help="grow the tile's grid by this margin (>= the agents' sensor range: exact seams)",
-    )
-    p.add_argument(
-        "--zone-m",
-        type=float,
-        default=d.zone_m,
-        help="with --tile: subscribe only to the zones (cp-agent --zone-m) near the tile",
-    )
-    p.add_argument("--resolution", type=float, default=d.resolution, help="cell size, metres")
-    p.add_argument("--period-ms", type=float, default=d.period_ms, help="fusion period")
-    p.add_argument("--max-age-ms", type=float, default=d.max_age_ms, help="CPMs older than this are stale")
-
-
-def add_fusion_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """The run clock, the static map and the fusion and sensor-model parameters (paper §III)."""
-    p.add_argument(
-        "--clock",
-        choices=["auto", "wall", "sim"],
-        default=d.clock,
-        help="run clock: the simulator's Clock messages (sim), UTC (wall), or sim when present",
-    )
-    p.add_argument(
-        "--fusion-stamp",
-        choices=["now", "sim-step"],
-        default=d.fusion_stamp,
-        help="each grid's time: now (the run clock) or sim-step (the simulator's latest step while "
-        "its clock flows; CPMs are compensated to it; a period without a new step publishes "
-        "nothing)",
-    )
-    p.add_argument(
-        "--static-map",
-        default=d.static_map,
-        metavar="none|truth|FILE",
-        help="static occluder map: none, the occluder polygons of the simulator's ground truth, or a "
-        "file of polygons in map metres (SUMO .poly.xml or GeoJSON); its hash goes into the config",
-    )
-    p.add_argument(
-        "--tracking",
-        choices=["reset", "predict"],
-        default=d.tracking,
-        help="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay",
-    )
-    p.add_argument(
-        "--latency-compensation",
-        action=argparse.BooleanOptionalAction,
-        default=d.latency_compensation,
-        help="move objects and poses forward to fusion time by their age",
-    )
-    p.add_argument("--trust-weighting", action="store_true", help="soften contradicting agents' evidence")
-    p.add_argument(
-        "--screening",
-        action="store_true",
-        help="misbehaviour screening: flag agents inconsistent with the others (stamp, position, phantom, "
-        "denial, self-contradiction) or with their own past (jump, appear, vanish) and remove a detected liar's "
-        "evidence from the grid (trust, second design; not with --trust-weighting)",
-    )
-    p.add_argument(
-        "--screening-hold-max-s",
-        type=float,
-        default=0.0,
-        help="--screening: a station whose own stream broke physics is held out until another agent vouches "
-        "for it, or at most this long (0: until vouched for)",
-    )
-    p.add_argument("--dilation-m", type=float, default=d.dilation_m, help="dilate perceived boxes by this margin")
-    p.add_argument("--uncertainty-band", type=float, default=d.uncertainty_band, help="|p-0.5| < band is uncertain")
-    p.add_argument(
-        "--cov-threshold-m", type=float, default=d.cov_threshold_m, help="localization 1-sigma above this is unreliable"
-    )
-    p.add_argument("--p-hit", type=float, default=d.p_hit, help="sensor model P(M=1|A=1)")
-    p.add_argument("--p-false-alarm", type=float, default=d.p_false_alarm, help="sensor model P(M=1|A=0)")
-
-
-def add_filter_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """Step 1's particle filters: kinematics, particles, process noise, heading proposal."""
-    p.add_argument(
-        "--motion-model",
-        choices=["paper", "centre"],
-        default=d.motion_model,
-        help="particle filter kinematics: paper (reference point on the axis, lateral term) or "
-        "centre (vehicle centre moving along its heading, as SUMO and GNSS/INS report)",
-    )
-    p.add_argument(
-        "--particles",
-        type=int,
-        default=d.particles,
-        help="particles per agent's filter",
-    )
-    p.add_argument(
-        "--pf-process-std",
-        type=float,
-        default=d.pf_process_std,
-        help="particle filter position process noise, m per sqrt(s) (what the motion model misses)",
-    )
-    p.add_argument(
-        "--pf-yaw-proposal",
-        choices=["prior", "optimal"],
-        default=d.pf_yaw_proposal,
-        help="particle headings: prior (the motion's noise alone, the bootstrap filter) or optimal "
-        "(drawn given the reported heading: a heading reported far sharper than the process noise "
-        "otherwise leaves few particles with weight and the positions stop averaging)",
-    )
-
-
-def add_evidence_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """How a CPM becomes evidence on the grid: binary, soft or calibrated."""
-    p.add_argument(
-        "--evidence",
-        choices=["binary", "soft", "calibrated"],
-        default=d.evidence.kind,
-        help="evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
-        "the agent's localization sigma), calibrated (measured likelihoods, needs --evidence-table)",
-    )
-    p.add_argument(
-        "--evidence-table",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="calibrated evidence: the table cp-eval --calibrate wrote (its hash goes into the config)",
-    )
-    p.add_argument(
-        "--soft-sigma-scale",
-        type=float,
-        default=SoftEvidence().sigma_scale,
-        help="soft evidence: multiplies the filter's sigma before blurring",
-    )
-    p.add_argument(
-        "--calibrated-free",
-        choices=["pooled", "graded"],
-        default="pooled",
-        help="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims",
-    )
-    p.add_argument(
-        "--occupied-prior",
-        choices=["on", "off"],
-        default="on",
-        help="calibrated evidence: add the table's measured occupancy prior inside the joint FoV",
-    )
-
-
-def add_localization_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """Corrections of the agents' poses from the other agents' views."""
-    p.add_argument(
-        "--registration",
-        action="store_true",
-        help="register each agent's view to the others' within its localization uncertainty",
-    )
-    p.add_argument(
-        "--cooperative-localization",
-        action="store_true",
-        help="fuse each agent's position with the other agents' detections of it",
-    )
-    p.add_argument(
-        "--object-consensus",
-        choices=["off", "boxes", "agents"],
-        default=d.object_consensus,
-        help="boxes: several agents' boxes of one vehicle (mutual nearest, within 2 m) move to their "
-        "inverse-variance weighted centre; agents: an agent joined by the others' boxes of it moves there "
-        "first",
-    )
-
-
-def add_run_arguments(p: argparse.ArgumentParser, d: ServerConfig) -> None:
-    """Seed, wire encoding, duration, settings file, --follow and status logging."""
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument(
-        "--grid-encoding",
-        choices=["float32", "float32+zstd", "u8", "u8+zstd"],
-        default=d.grid_encoding,
-        help="fused grid on the wire: float32, or uint8 probability q/254 (|error| <= 1/508); "
-        "+zstd compresses it (a mostly unknown 1000x1000 grid is a few kB)",
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=d.workers,
-        metavar="N",
-        help="N worker processes compute a share of the agents' fields of view in each step of 8 or "
-        "more agents, on other cores (0: all in this process; the grids are the same either way; "
-        "cp-bench fusion --workers 0 N measures the gain)",
-    )
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run on)")
-    p.add_argument(
-        "--settings",
-        type=Path,
-        default=None,
-        help="JSON file of ServerConfig fields (flags given explicitly still apply on top)",
-    )
-    p.add_argument(
-        "--follow",
-        default=None,
-        metavar="REGION",
-        help="instead of a timer, step on REGION's grids as they arrive (from cp-replay of a "
-        "log): each step redone with exactly the CPMs it names; publish under --region",
-    )
-    p.add_argument("--status-every", type=float, default=5.0)
+    config_tree.add_file_arguments(p)
+    if print_config:
+        p.add_argument(
+            "--print-config", action="store_true", help="print the effective configuration tree as JSON and exit"
+        )
+    flags = config_tree.TreeFlags(ServerConfig, sections)
+    flags.add_to(p)
+    p.set_defaults(tree_flags=flags)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = cli.parser(
         "cp-fusion",
-        "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) "
-        "and publish the grid, the uncertainty map and the reliability report.",
+        "Fuse the agents' CPMs into a probabilistic occupancy grid (paper §III) and publish the grid, the "
+        "uncertainty map and the reliability report. Every setting is a path in one configuration tree "
+        "(sections bus, region, admission, fusion, output, run): a flag --SECTION.KEY, a line of --config FILE "
+        "or --set SECTION.KEY=VALUE; --print-config shows the tree.",
+        bus_mode=None,
     )
-    d = ServerConfig()
-    add_region_arguments(p, d)
-    add_admission_arguments(p, d)
-    add_fusion_arguments(p, d)
-    add_filter_arguments(p, d)
-    add_evidence_arguments(p, d)
-    add_localization_arguments(p, d)
-    add_run_arguments(p, d)
+    add_tree_arguments(p)
+    p.set_defaults(scenario=None)  # unset: the --config file's, or the default
     return p
 
 
-def config_from_args(args: argparse.Namespace, argv: list[str] | None) -> ServerConfig:
-    """The flags as a ``ServerConfig``; with ``--settings``, the file's fields apply unless a flag
-    is given explicitly in ``argv`` (any evidence flag replaces the file's whole evidence model)."""
-    base = {}
-    if args.settings is not None:
-        base = json.loads(Path(args.settings).read_text())
-    try:
-        cx, cy = (float(v) for v in args.center.split(","))
-    except ValueError:
-        raise ConfigurationError(f"--center must be X,Y, got {args.center!r}") from None
-    tile = tiles.parse_tile(args.tile) if args.tile else None
-    if args.screening and args.trust_weighting:
-        raise ConfigurationError("--screening and --trust-weighting are two trust designs: choose one")
-    flags = dict(
-        scenario=args.scenario,
-        region=args.region,
-        center_x=cx,
-        center_y=cy,
-        grid_size=args.grid_size,
-        tile=tile,
-        overlap_m=args.overlap_m,
-        zone_m=args.zone_m,
-        resolution=args.resolution,
-        period_ms=args.period_ms,
-        max_age_ms=args.max_age_ms,
-        max_future_ms=args.max_future_ms,
-        admit=args.admit,
-        max_stations=args.max_stations,
-        evict_after_s=args.evict_after_s,
-        clock=args.clock,
-        fusion_stamp=args.fusion_stamp,
-        static_map=args.static_map,
-        tracking=args.tracking,
-        latency_compensation=args.latency_compensation,
-        trust_weighting=args.trust_weighting,
-        screening=ScreeningConfig(hold_max_s=args.screening_hold_max_s) if args.screening else None,
-        dilation_m=args.dilation_m,
-        uncertainty_band=args.uncertainty_band,
-        cov_threshold_m=args.cov_threshold_m,
-        p_hit=args.p_hit,
-        p_false_alarm=args.p_false_alarm,
-        motion_model=args.motion_model,
-        particles=args.particles,
-        pf_process_std=args.pf_process_std,
-        pf_yaw_proposal=args.pf_yaw_proposal,
-        evidence=evidence_from_args(args),
-        registration=args.registration,
-        cooperative_localization=args.cooperative_localization,
-        object_consensus=args.object_consensus,
-        seed=args.seed,
-        grid_encoding=args.grid_encoding,
-        workers=args.workers,
-        duration_s=args.duration,
-        follow=args.follow,
-    )
-    if flags["static_map"] not in ("none", "truth"):
+def tree_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The merged partial tree of the preset, the --config file, the flags and --set (in that order)."""
+    layers = [presets.load(args.preset) if args.preset else {}]
+    layers.append(config_tree.load_file(Path(args.config)) if args.config is not None else {})
+    layers.append(args.tree_flags.overrides(args))
+    layers.append(config_tree.parse_sets(args.settings))
+    if args.scenario is not None:
+        layers.append({"scenario": args.scenario})
+    return config_tree.merge(*layers)
+
+
+def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """The effective ``ServerConfig`` of the command line (the static map file hashed here)."""
+    tree = tree_from_args(args)
+    region = tree.get("region", {})
+    static = region.get("static_map", "none") if isinstance(region, dict) else "none"
+    if static not in ("none", "truth") and "static_map_sha256" not in region:
         from .static_maps import file_sha256
 
         try:
-            flags["static_map_sha256"] = file_sha256(flags["static_map"])
+            tree = config_tree.merge(tree, {"region": {"static_map_sha256": file_sha256(static)}})
         except OSError as err:
-            raise ValueError(f"--static-map {flags['static_map']}: {err.strerror}") from None
-    if base:
-        given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in (argv or []) if a.startswith("--")}
-        if given & EVIDENCE_FLAGS:
-            given.add("evidence")
-        flags = {**base, **{k: v for k, v in flags.items() if k in given or k not in base}}
-    return ServerConfig(**flags)
+            raise ConfigurationError(f"region.static_map {static}: {err.strerror}") from None
+    cfg = config_tree.build(ServerConfig, tree)
+    if cfg.fusion.screening is not None and cfg.fusion.trust_weighting:
+        raise ConfigurationError("fusion.screening and fusion.trust_weighting are two trust designs: choose one")
+    return cfg
+
+
+# The flags of the flat command line before the tree, kept so existing scripts run: each is
+# rewritten to its path before parsing (same value). New scripts use the paths; --help lists
+# only those.
+_OLD_FLAGS = {
+    "--region": "--region.name",
+    "--center": "--region.center",
+    "--grid-size": "--region.grid-size",
+    "--resolution": "--region.resolution",
+    "--tile": "--region.tile",
+    "--overlap-m": "--region.overlap-m",
+    "--zone-m": "--region.zone-m",
+    "--static-map": "--region.static-map",
+    "--max-age-ms": "--admission.max-age-ms",
+    "--max-future-ms": "--admission.max-future-ms",
+    "--admit": "--admission.admit",
+    "--max-stations": "--admission.max-stations",
+    "--evict-after-s": "--admission.evict-after-s",
+    "--period-ms": "--output.period-ms",
+    "--clock": "--output.clock",
+    "--fusion-stamp": "--output.stamp",
+    "--grid-encoding": "--output.grid-encoding",
+    "--tracking": "--fusion.tracking-mode",
+    "--latency-compensation": "--fusion.latency-compensation",
+    "--no-latency-compensation": "--no-fusion.latency-compensation",
+    "--trust-weighting": "--fusion.trust-weighting",
+    "--screening": "--fusion.screening",
+    "--screening-hold-max-s": "--fusion.screening.hold-max-s",
+    "--dilation-m": "--fusion.dilation-margin",
+    "--uncertainty-band": "--fusion.uncertainty-band",
+    "--cov-threshold-m": "--fusion.cov-threshold",
+    "--p-hit": "--fusion.sensor-model.p-m1-given-a1",
+    "--p-false-alarm": "--fusion.sensor-model.p-m1-given-a0",
+    "--motion-model": "--fusion.particles.motion-model",
+    "--particles": "--fusion.particles.count",
+    "--pf-process-std": "--fusion.particles.process-std-xy",
+    "--pf-yaw-proposal": "--fusion.particles.yaw-proposal",
+    "--evidence": "--fusion.evidence.kind",
+    "--evidence-table": "--fusion.evidence.table",
+    "--soft-sigma-scale": "--fusion.evidence.sigma-scale",
+    "--calibrated-free": "--fusion.evidence.free",
+    "--registration": "--fusion.registration",
+    "--cooperative-localization": "--fusion.cooperative-localization",
+    "--seed": "--fusion.seed",
+    "--workers": "--run.workers",
+    "--duration": "--run.duration-s",
+    "--follow": "--run.follow",
+    "--status-every": "--run.status-every-s",
+}
+_OLD_CHOICES = {  # old flags whose value became a switch
+    ("--object-consensus", "off"): ["--no-fusion.object-consensus"],
+    ("--object-consensus", "boxes"): ["--fusion.object-consensus", "--no-fusion.object-consensus.move-agents"],
+    ("--object-consensus", "agents"): ["--fusion.object-consensus", "--fusion.object-consensus.move-agents"],
+    ("--occupied-prior", "on"): ["--fusion.evidence.occupied-prior"],
+    ("--occupied-prior", "off"): ["--no-fusion.evidence.occupied-prior"],
+}
+
+
+def old_flags_to_paths(argv: list[str]) -> list[str]:
+    """``--grid-size 200`` -> ``--region.grid-size 200`` (see ``_OLD_FLAGS``)."""
+    out: list[str] = []
+    items = iter(argv)
+    for token in items:
+        flag, eq, value = token.partition("=")
+        if flag in ("--object-consensus", "--occupied-prior"):
+            value = value if eq else next(items, "")
+            if (flag, value) not in _OLD_CHOICES:
+                raise ConfigurationError(f"{flag} {value!r}: see --help for its path in the tree")
+            out += _OLD_CHOICES[(flag, value)]
+        elif flag == "--settings":
+            raise ConfigurationError("--settings is gone: --config FILE takes the tree (cp-fusion --print-config)")
+        else:
+            out.append(_OLD_FLAGS[flag] + eq + value if flag in _OLD_FLAGS else token)
+    return out

@@ -1,5 +1,5 @@
 """How a process joins the bus: the typed bus flags every entry point shares (BusConfig,
-``--mode/--connect/--listen/--config/--secure/...``) and the Zenoh config built from them.
+``--bus.mode/--bus.connect/...``, short ``--mode/--connect/--listen``) and the Zenoh config built from them.
 
 One place decides how links behave for every process: our defaults fill only what a
 deployment's JSON5 file leaves unset, and connect endpoints are retried, never tried once.
@@ -17,104 +17,96 @@ import json5
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import secure
+from . import config_tree, secure
+from .errors import ConfigurationError
 
 Mode = Literal["peer", "client", "router"]
 
 
 class BusConfig(BaseModel):
-    """How a process joins the bus. Same for every entry point."""
+    """How a process joins the Zenoh bus (the same section in every command)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    mode: Mode = "peer"
-    connect: list[str] = Field(default_factory=list)
-    listen: list[str] = Field(default_factory=list)
-    config_file: Path | None = Field(None, description="Zenoh JSON5 config; flags override it")
-    lease_ms: int = Field(1000, ge=100, le=60000, description="link lease: how fast a dead peer is noticed")
-    multicast: bool | None = Field(None, description="multicast scouting; default: on only when no endpoint is given")
+    mode: Mode = Field("peer", description="Zenoh session mode", json_schema_extra={"cli_aliases": ["--mode"]})
+    connect: list[str] = Field(
+        default_factory=list,
+        description="endpoint to connect to, e.g. tcp/127.0.0.1:7447",
+        json_schema_extra={"cli_aliases": ["--connect", "-e"], "cli_metavar": "ENDPOINT"},
+    )
+    listen: list[str] = Field(
+        default_factory=list,
+        description="endpoint to listen on, e.g. tcp/0.0.0.0:7447",
+        json_schema_extra={"cli_aliases": ["--listen", "-l"], "cli_metavar": "ENDPOINT"},
+    )
+    zenoh_config: Path | None = Field(
+        None,
+        description="Zenoh JSON5 configuration file (the settings above override it)",
+        json_schema_extra={"cli_metavar": "ZENOH.json5"},
+    )
+    lease_ms: int = Field(
+        1000,
+        ge=100,
+        le=60000,
+        description="link lease in ms: a dead peer is noticed after about this long",
+        json_schema_extra={"cli_aliases": ["--lease-ms"]},
+    )
+    multicast: bool | None = Field(
+        None,
+        description="multicast scouting (unset: on only when no endpoint is given)",
+        json_schema_extra={"cli_aliases": ["--no-multicast"]},
+    )
     secure: Path | None = Field(
         None,
-        description="directory with ca.pem, cert.pem, key.pem: TLS with mutual authentication (see cp_schemas.secure)",
+        description="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, DIR/key.pem "
+        "(deploy/secure/make-certs.sh makes them); endpoints must be tls/...",
+        json_schema_extra={"cli_aliases": ["--secure"], "cli_metavar": "DIR"},
     )
     verify_names: bool = Field(True, description="with secure: the peer certificate must name the host connected to")
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer") -> None:
-    """The common Zenoh flags, identical in every cp-* command."""
-    g = parser.add_argument_group("bus (Zenoh)")
-    g.add_argument(
-        "--mode",
-        choices=["peer", "client", "router"],
-        default=default_mode,
-        help=f"Zenoh session mode (default: {default_mode})",
-    )
-    g.add_argument(
-        "--connect",
-        "-e",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--listen",
-        "-l",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--config",
-        "-c",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="Zenoh JSON5 configuration file (flags above override it)",
-    )
-    g.add_argument(
-        "--lease-ms",
-        type=int,
-        default=1000,
-        help="link lease in ms: a dead peer is noticed after about this long (default 1000)",
-    )
-    g.add_argument(
-        "--no-multicast",
-        dest="multicast",
-        action="store_const",
-        const=False,
-        default=None,
-        help="disable multicast scouting (it is on only when no endpoint is given)",
-    )
-    g.add_argument(
-        "--secure",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="lock the bus: TLS with mutual authentication using DIR/ca.pem, DIR/cert.pem, "
-        "DIR/key.pem (deploy/secure/make-certs.sh makes them); endpoints must be tls/...",
-    )
+class _WithBus(BaseModel):
+    """The tree of a command that only joins the bus: its ``bus`` section (other sections of a
+    shared ``--config`` file are another command's)."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    bus: BusConfig = Field(default_factory=BusConfig)
 
 
-def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
-    return BusConfig(
-        mode=args.mode,
-        connect=args.connect,
-        listen=args.listen,
-        config_file=args.config,
-        lease_ms=args.lease_ms,
-        multicast=args.multicast,
-        secure=getattr(args, "secure", None),
-    )
+def add_bus_arguments(parser: argparse.ArgumentParser, default_mode: Mode = "peer", files: bool = True) -> None:
+    """The ``bus`` section's flags (``--bus.connect``, or ``--connect``, ...), identical in every
+    command, and (``files``) ``--config FILE`` / ``--set PATH=VALUE``."""
+    flags = config_tree.TreeFlags(_WithBus, ["bus"], _WithBus(bus=BusConfig(mode=default_mode)))
+    flags.add_to(parser)
+    if files:
+        config_tree.add_file_arguments(parser)
+    parser.set_defaults(bus_flags=flags, bus_default_mode=default_mode)
+
+
+def bus_config_from_args(args: argparse.Namespace, tree: dict[str, Any] | None = None) -> BusConfig:
+    """The bus section: the default mode, ``--config``'s ``bus`` table (or ``tree``, a tree the
+    command has read already), the flags, then ``--set bus.*``."""
+    stray = [s for s in getattr(args, "settings", []) if not s.startswith("bus.")]
+    if stray:
+        raise ConfigurationError(f"--set {stray[0]}: this command's settings are the bus section only (bus.*)")
+    if tree is None:
+        tree = config_tree.load_file(args.config) if getattr(args, "config", None) is not None else {}
+    layers = [
+        {"bus": {"mode": args.bus_default_mode}},
+        {"bus": tree.get("bus", {})},
+        args.bus_flags.overrides(args),
+        config_tree.parse_sets([s for s in getattr(args, "settings", []) if s.startswith("bus.")]),
+    ]
+    return config_tree.build(_WithBus, config_tree.merge(*layers)).bus
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     """Build a zenoh.Config: the JSON5 file first, then our flags on top. Our defaults (link
     retry, multicast) fill only what the file leaves unset: a file's own choice is kept."""
     file_doc: dict[str, Any] = {}
-    if cfg.config_file is not None:
-        path = Path(cfg.config_file)
+    if cfg.zenoh_config is not None:
+        path = Path(cfg.zenoh_config)
         if not path.is_file():
             raise FileNotFoundError(f"Zenoh config file not found: {path}")
         file_doc = json5.loads(path.read_text())  # fail early with a clear JSON5 error
@@ -131,7 +123,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     if cfg.listen:
         zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
-    elif cfg.mode == "peer" and cfg.config_file is None:
+    elif cfg.mode == "peer" and cfg.zenoh_config is None:
         # a peer listens only when asked: by default on loopback (same-host peers find it by
         # scouting), never on every interface of a test-track network
         zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
@@ -140,7 +132,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     if cfg.multicast is not None:
         zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast))
     else:
-        default("scouting/multicast/enabled", not (cfg.connect or cfg.listen) and cfg.config_file is None)
+        default("scouting/multicast/enabled", not (cfg.connect or cfg.listen) and cfg.zenoh_config is None)
     zc.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
     # Keep retrying an endpoint that is down or restarting instead of giving up. The timeout
     # must not be 0: Zenoh then tries a router's or peer's connect endpoints once, at start-up,

@@ -35,7 +35,8 @@ class ArgumentParser(argparse.ArgumentParser):
 def parser(
     prog: str, description: str, *, bus_mode: Mode | None = "peer", scenario: bool = True
 ) -> argparse.ArgumentParser:
-    """An ArgumentParser with the flags every cp-* command shares."""
+    """An ArgumentParser with the flags every cp-* command shares: ``--scenario``, the bus
+    section (``--bus.*``, ``--connect``, ``--listen``, ``--mode``), ``--config FILE`` and ``--set``."""
     from .bus import add_bus_arguments
 
     p = ArgumentParser(prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -41,11 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-router")
-    if args.mode != "router":
+    bus_cfg = bus_config_from_args(args)
+    if bus_cfg.mode != "router":
         cli.fail(log, "cp-router only runs in --mode router")
-    if not args.listen and args.config is None:
-        args.listen = ["tls/127.0.0.1:7447" if args.secure else "tcp/127.0.0.1:7447"]
-    if args.acl_agents and not args.secure:
+    if not bus_cfg.listen and bus_cfg.zenoh_config is None:
+        bus_cfg.listen = ["tls/127.0.0.1:7447" if bus_cfg.secure else "tcp/127.0.0.1:7447"]
+    if args.acl_agents and not bus_cfg.secure:
         cli.fail(log, "--acl-agents needs --secure (rules match certificate names)")
     try:
         rules = (
@@ -64,13 +65,13 @@ def main(argv: list[str] | None = None) -> int:
         )
     stop = cli.stop_event()
     try:
-        bus = Bus(bus_config_from_args(args), access_control=rules)
+        bus = Bus(bus_cfg, access_control=rules)
     except Exception as err:
-        raise Unavailable(f"could not start router on {args.listen}: {err}") from err
+        raise Unavailable(f"could not start router on {bus_cfg.listen}: {err}") from err
     with bus:
         watch = bus.watch_alive(args.scenario)
         bus.declare_alive(args.scenario, "router", str(bus.session.zid())[:16])
-        log.info("router %s listening on %s (scenario %s)", bus.session.zid(), args.listen, args.scenario)
+        log.info("router %s listening on %s (scenario %s)", bus.session.zid(), bus_cfg.listen, args.scenario)
         last = time.monotonic()
         while not stop.is_set():
             ev = watch.get(timeout=0.5)

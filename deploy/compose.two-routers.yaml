@@ -6,7 +6,7 @@
 # scenario disconnects it from `core` to prove that fusion's data crosses the B link.)
 services:
   router:
-    command: cp-router --listen tcp/0.0.0.0:7447 --config /etc/cp-hybrid/routers/router-a.json5 --scenario ${CP_SCENARIO:-roundabout}
+    command: cp-router --listen tcp/0.0.0.0:7447 --bus.zenoh-config /etc/cp-hybrid/routers/router-a.json5 --scenario ${CP_SCENARIO:-roundabout}
 
   router-b:
     image: ${CP_IMAGE:-cp-hybrid:latest}
@@ -14,7 +14,7 @@ services:
     stop_signal: SIGINT
     labels:
       cp-hybrid.harness: "1"
-    command: cp-router --listen tcp/0.0.0.0:7447 --config /etc/cp-hybrid/routers/router-b.json5 --scenario ${CP_SCENARIO:-roundabout}
+    command: cp-router --listen tcp/0.0.0.0:7447 --bus.zenoh-config /etc/cp-hybrid/routers/router-b.json5 --scenario ${CP_SCENARIO:-roundabout}
     volumes:
       - ./routers:/etc/cp-hybrid/routers:ro
     networks: [edge, core]

@@ -37,7 +37,7 @@ services:
       dockerfile: deploy/Dockerfile
       args:
         BASE_IMAGE: ${CP_BASE_IMAGE:-python:3.11-slim}
-    command: cp-router --listen tcp/0.0.0.0:7447 --config /etc/cp-hybrid/routers/single.json5 --scenario ${CP_SCENARIO:-roundabout}
+    command: cp-router --listen tcp/0.0.0.0:7447 --bus.zenoh-config /etc/cp-hybrid/routers/single.json5 --scenario ${CP_SCENARIO:-roundabout}
     volumes:
       - ./routers:/etc/cp-hybrid/routers:ro
     networks:

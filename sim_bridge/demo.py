@@ -79,15 +79,27 @@ def build_parser() -> argparse.ArgumentParser:
         "--fusion-args",
         default="",
         metavar="'FLAGS'",
-        help="extra cp-fusion flags, e.g. '--latency-compensation --evidence binary' (default: none, "
-        "cp-fusion's defaults, the evaluated configuration)",
+        help="extra cp-fusion flags, e.g. '--no-fusion.latency-compensation --fusion.evidence.kind binary' "
+        "(default: none, cp-fusion's defaults, the evaluated configuration)",
+    )
+    p.add_argument("--preset", default=None, metavar="NAME|FILE", help="cp-fusion --preset (e.g. paper)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="cp-fusion's configuration tree (TOML or JSON); the demo's --grid-size, --resolution, --seed and "
+        "--grid-encoding apply on top",
+    )
+    p.add_argument(
+        "--set", dest="settings", action="append", default=[], metavar="PATH=VALUE", help="cp-fusion --set (repeatable)"
     )
     p.add_argument("--grid-size", type=int, default=400)
     p.add_argument(
         "--grid-encoding",
         choices=["float32", "float32+zstd", "u8", "u8+zstd"],
         default="u8+zstd",
-        help="the fused grid's wire encoding (cp-fusion --grid-encoding)",
+        help="the fused grid's wire encoding (cp-fusion --output.grid-encoding)",
     )
     p.add_argument("--resolution", type=float, default=0.5)
     p.add_argument(
@@ -298,17 +310,19 @@ class Demo:
             _bin("cp-fusion"),
             "--scenario",
             s,
-            "--static-map",
+            *(["--preset", a.preset] if a.preset else []),
+            *(["--config", str(a.config)] if a.config else []),
+            *[f"--set={item}" for item in a.settings],
+            "--region.static-map",
             "truth",
-            "--center",
-            f"{cx:g},{cy:g}",
-            "--grid-size",
+            f"--region.center={cx:g},{cy:g}",
+            "--region.grid-size",
             str(a.grid_size),
-            "--resolution",
+            "--region.resolution",
             str(a.resolution),
-            "--seed",
+            "--fusion.seed",
             str(a.seed),
-            "--grid-encoding",
+            "--output.grid-encoding",
             a.grid_encoding,
             *shlex.split(a.fusion_args),
         )

@@ -9,7 +9,6 @@ from cp_fusion_server.core import (
     VISIBLE_FREE,
     VISIBLE_OCCUPIED,
     AgentInput,
-    FusionConfig,
     FusionCore,
     GridSpec,
     Sensor,
@@ -18,6 +17,7 @@ from cp_fusion_server.core import (
     fuse_logodds,
     logodds_to_prob,
 )
+from cp_fusion_server.presets import paper_config
 
 SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 
@@ -39,7 +39,7 @@ def _agent(sid, x, y, objects=(), rng=20.0, t_ns=0, **kw):
 
 
 def _core(**kw):
-    return FusionCore(FusionConfig(grid=SPEC, seed=1, ego_footprint_occupied=False, **kw))
+    return FusionCore(paper_config(grid=SPEC, seed=1, ego_footprint_occupied=False, **kw))
 
 
 def test_empty_scene_stays_exactly_half_outside_every_fov():
@@ -133,7 +133,7 @@ def test_table_lookup_fast_path_is_bit_identical_to_the_arithmetic_path():
     from cp_fusion_server.core import uncertain_mask
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=300, height=300)
-    out = FusionCore(FusionConfig(grid=spec, seed=4)).step(0, synthetic_scene(spec, 5, seed=4))
+    out = FusionCore(paper_config(grid=spec, seed=4)).step(0, synthetic_scene(spec, 5, seed=4))
     lo = fuse_logodds(spec, out.views, [SensorModel()] * len(out.views))
     assert np.array_equal(out.logodds, lo)
     assert np.array_equal(out.probability, logodds_to_prob(lo))

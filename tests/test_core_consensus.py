@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from cp_fusion_server.config import ServerConfig
-from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore
+from cp_fusion_server.core import AgentInput, FusionCore
 from cp_fusion_server.core.consensus import ConsensusConfig, consensus_positions
+from cp_fusion_server.presets import paper_config
 from cp_fusion_server.server_args import build_parser, config_from_args
 from cp_schemas.geometry.grid import GridSpec
 
@@ -72,16 +73,16 @@ def test_the_core_fuses_one_box_where_agents_disagree_and_the_option_is_recorded
     spec = GridSpec(-20.0, -20.0, 0.5, 80, 120)
     occ = {}
     for name, cons in (("off", None), ("boxes", ConsensusConfig())):
-        core = FusionCore(FusionConfig(grid=spec, object_consensus=cons, seed=1))
+        core = FusionCore(paper_config(grid=spec, object_consensus=cons, seed=1))
         out = core.step(0, _agents())
         occ[name] = out.probability > 0.5
     # the two copies' union (off) is longer than the one consensus box
     assert occ["off"].sum() > occ["boxes"].sum() > 0
-    argv = ["--object-consensus", "agents", "--particles", "512"]
-    cfg = config_from_args(build_parser().parse_args(argv), argv)
+    argv = ["--no-fusion.object-consensus.move-agents", "--fusion.particles.count", "512"]
+    cfg = config_from_args(build_parser().parse_args(argv))
     fc = cfg.fusion_config()
-    assert fc.object_consensus == ConsensusConfig(move_agents=True) and fc.n_particles == 512
-    back = ServerConfig.model_validate_json(cfg.model_dump_json())
+    assert fc.object_consensus == ConsensusConfig(move_agents=False) and fc.particles.count == 512
+    back = ServerConfig.model_validate_json(cfg.recorded_json())
     assert back.fusion_config() == fc
 
 

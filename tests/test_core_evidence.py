@@ -12,7 +12,10 @@ from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, GridSpec
 from cp_fusion_server.core.calibration import BinCounter
 from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
+from cp_fusion_server.presets import paper_config, paper_fusion
 from cp_schemas import models
+
+PAPER_PF = PFParams(**paper_fusion()["particles"])  # the paper preset's filters
 
 SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 CAR = np.array([[10.0, 0.0, 0.0, 0.0, 0.0, 4.5, 1.8, 1.0]])
@@ -45,8 +48,8 @@ def _table(ratio_occ: float = 8.0) -> EvidenceTable:
 
 
 def test_soft_evidence_softens_a_poorly_localized_claim_but_not_far_cells():
-    binary = FusionCore(FusionConfig(grid=SPEC)).step(0, _agents())
-    soft = FusionCore(FusionConfig(grid=SPEC, evidence=SoftEvidence(sigma_scale=1.0))).step(0, _agents())
+    binary = FusionCore(paper_config(grid=SPEC)).step(0, _agents())
+    soft = FusionCore(paper_config(grid=SPEC, evidence=SoftEvidence(sigma_scale=1.0))).step(0, _agents())
     r, c = _cell(10.0, 0.0)
     assert 0.5 < soft.probability[r, c] < binary.probability[r, c]  # less sure of a claim made 1.5 m uncertain
     rf, cf = _cell(0.0, 20.0)
@@ -56,8 +59,8 @@ def test_soft_evidence_softens_a_poorly_localized_claim_but_not_far_cells():
 
 def test_calibrated_evidence_uses_the_table_and_its_prior_inside_the_joint_fov_only():
     tab = _table()
-    with_prior = FusionCore(FusionConfig(grid=SPEC, evidence=CalibratedEvidence(table=tab))).step(0, _agents())
-    no_prior = FusionCore(FusionConfig(grid=SPEC, evidence=CalibratedEvidence(table=tab, occupied_prior=False)))
+    with_prior = FusionCore(paper_config(grid=SPEC, evidence=CalibratedEvidence(table=tab))).step(0, _agents())
+    no_prior = FusionCore(paper_config(grid=SPEC, evidence=CalibratedEvidence(table=tab, occupied_prior=False)))
     out = no_prior.step(0, _agents())
     prior = math.log(sum(tab.n_occ[0]) / sum(tab.n_free[0]))
     d = with_prior.logodds - out.logodds
@@ -68,7 +71,7 @@ def test_calibrated_evidence_uses_the_table_and_its_prior_inside_the_joint_fov_o
 def test_calibrated_prior_is_not_carried_over_in_predict_mode():
     # a table with no information in any bin: the posterior is the prior (+ the tracked state)
     flat = EvidenceTable(sigmas_m=[1.5], n_occ=[[10] * 20], n_free=[[90] * 20])
-    cfg = FusionConfig(grid=SPEC, tracking_mode="predict", evidence=CalibratedEvidence(table=flat))
+    cfg = paper_config(grid=SPEC, tracking_mode="predict", evidence=CalibratedEvidence(table=flat))
     core = FusionCore(cfg)
     first = core.step(0, _agents())
     second = core.step(100_000_000, _agents(t_ns=100_000_000))
@@ -91,7 +94,7 @@ def test_evidence_table_hash_is_checked_and_rows_chosen_by_reported_noise():
 
 
 def test_bin_counter_counts_labelled_cells_by_truth():
-    out = FusionCore(FusionConfig(grid=SPEC)).step(0, _agents())
+    out = FusionCore(paper_config(grid=SPEC)).step(0, _agents())
     truth = np.zeros(SPEC.shape, bool)
     r, c = _cell(10.0, 0.0)
     truth[r - 2 : r + 3, c - 4 : c + 5] = True
@@ -105,7 +108,9 @@ def test_bin_counter_counts_labelled_cells_by_truth():
 
 @pytest.mark.parametrize("model, lateral", [("paper", True), ("centre", False)])
 def test_motion_models(model, lateral):
-    bank = ParticleFilterBank(PFParams(proc_std_xy=0.0, proc_std_yaw=0.0, motion_model=model), rng=1)
+    bank = ParticleFilterBank(
+        PAPER_PF.model_copy(update={"process_std_xy": 0.0, "process_std_yaw": 0.0, "motion_model": model}), rng=1
+    )
     bank.update(1, 0, 0.0, 0.0, 0.0, 10.0, 0.5, (0.02, 0.002))
     est = bank.update(1, 100_000_000, 1.0, 0.0, 0.05, 10.0, 0.5, (1e4, 1e4))  # flat weights: the prediction
     assert est.x == pytest.approx(1.0, abs=0.02) and est.yaw == pytest.approx(0.05, abs=0.005)
@@ -121,10 +126,10 @@ def test_registration_moves_a_misplaced_view_onto_the_others_and_reports_it():
     agents[1].objects[:, 0] += 2.0
     agents.append(AgentInput(station_id=3, t_ns=0, x=10.0, y=15.0, yaw=-math.pi / 2, pos_std=0.1, objects=CAR.copy()))
     agents[0].pos_std = 0.1
-    out = FusionCore(FusionConfig(grid=SPEC, registration=RegistrationConfig())).step(0, agents)
+    out = FusionCore(paper_config(grid=SPEC, registration=RegistrationConfig())).step(0, agents)
     assert out.shifts[1] == (0, 0) and out.shifts[3] == (0, 0)
     assert out.shifts[2][1] <= -2  # moved back west by about 4 cells
-    plain = FusionCore(FusionConfig(grid=SPEC)).step(0, agents)
+    plain = FusionCore(paper_config(grid=SPEC)).step(0, agents)
     r, c = _cell(13.5, 0.0)  # inside the misplaced copy of the car (9.75 … 14.25 m), outside the car
     assert out.probability[r, c] < plain.probability[r, c]  # the misplaced copy of the car is gone
 
@@ -146,7 +151,7 @@ def test_converter_floors_stds_and_falls_back_to_the_last_sensor_container():
     assert b.sensors == [(math.radians(90.0), 30.0, 0.0, 0.0, 0.0)]
     none = adapters.agent_input(_cpm(sensors=[]))
     assert none.sensors == []
-    out = FusionCore(FusionConfig(grid=SPEC)).step(5, [none])
+    out = FusionCore(paper_config(grid=SPEC)).step(5, [none])
     # no field of view invented for a sender that never said: only its own footprint is labelled
     assert 0 < np.count_nonzero(out.joint_fov) <= 11 * 5 and out.views[0].n_visible == out.joint_fov.sum()
     view = models.AgentView(station_id=7, time_ns=5, ego=_cpm().originating_vehicle, sensors=[])

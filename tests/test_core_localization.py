@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 
 from cp_fusion_server.core import ParticleFilterBank, PFParams, systematic_resample_rows
+from cp_fusion_server.presets import paper_fusion
+
+PAPER_PF = PFParams(**paper_fusion()["particles"])  # the paper preset's filters
 
 
 def _drive(bank, sid, steps, std, rng, dt=0.1, v=10.0, w=0.2, t0=0):
@@ -34,7 +37,7 @@ def _drive(bank, sid, steps, std, rng, dt=0.1, v=10.0, w=0.2, t0=0):
 
 def test_filter_converges_within_measurement_noise_on_a_turning_car():
     rng = np.random.default_rng(0)
-    bank = ParticleFilterBank(rng=1)
+    bank = ParticleFilterBank(PAPER_PF, rng=1)
     truth, ests = _drive(bank, 7, 80, 0.3, rng)
     err = np.array([math.hypot(e.x - t[0], e.y - t[1]) for e, t in zip(ests[20:], truth[20:])])
     assert err.mean() < 0.3  # better than a single report (mean error of a 2-D 0.3 m Gaussian ≈ 0.38)
@@ -45,8 +48,8 @@ def test_filter_converges_within_measurement_noise_on_a_turning_car():
 
 def test_covariance_grows_when_reports_get_noisy():
     rng = np.random.default_rng(2)
-    calm = ParticleFilterBank(rng=3)
-    noisy = ParticleFilterBank(rng=3)
+    calm = ParticleFilterBank(PAPER_PF, rng=3)
+    noisy = ParticleFilterBank(PAPER_PF, rng=3)
     _, e_calm = _drive(calm, 1, 40, 0.1, rng)
     _, e_noisy = _drive(noisy, 1, 40, 1.5, rng)
     assert e_noisy[-1].pos_sigma > 3 * e_calm[-1].pos_sigma
@@ -55,7 +58,7 @@ def test_covariance_grows_when_reports_get_noisy():
 
 
 def test_first_message_out_of_order_and_gap():
-    bank = ParticleFilterBank(PFParams(max_gap_s=1.0), rng=0)
+    bank = ParticleFilterBank(PAPER_PF.model_copy(update={"max_gap_s": 1.0}), rng=0)
     e = bank.update(3, 1_000_000_000, 10.0, 20.0, math.pi - 0.01, 0.0, 0.0, (0.2, 0.02))
     assert e.reinitialised and abs(e.x - 10.0) < 0.1 and abs(e.y - 20.0) < 0.1
     # yaw near ±π: the circular mean must not average to 0
@@ -75,21 +78,21 @@ def test_first_message_out_of_order_and_gap():
 
 
 def test_teleport_is_treated_as_lost_and_reinitialised():
-    bank = ParticleFilterBank(rng=0)
+    bank = ParticleFilterBank(PAPER_PF, rng=0)
     bank.update(1, 0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.1, 0.01))
     e = bank.update(1, 100_000_000, 200.0, 0.0, 0.0, 0.0, 0.0, (0.1, 0.01))
     assert e.reinitialised and abs(e.x - 200.0) < 0.1
 
 
 def test_speed_zero_with_yaw_rate_does_not_divide_by_zero():
-    bank = ParticleFilterBank(rng=0)
+    bank = ParticleFilterBank(PAPER_PF, rng=0)
     bank.update(1, 0, 0.0, 0.0, 0.0, 0.0, 0.5, (0.1, 0.01))
     e = bank.update(1, 100_000_000, 0.0, 0.0, 0.0, 0.0, 0.5, (0.1, 0.01))
     assert np.isfinite(e.pose).all()
 
 
 def test_many_agents_in_one_call_match_their_reports():
-    bank = ParticleFilterBank(PFParams(n_particles=64), rng=0)
+    bank = ParticleFilterBank(PAPER_PF.model_copy(update={"count": 64}), rng=0)
     ids = list(range(40))
     meas = np.column_stack([np.arange(40) * 10.0, np.zeros(40), np.zeros(40)])
     for step in range(5):
@@ -114,7 +117,7 @@ def _sharp_heading_errors(proposal: str, runs: int = 100, steps: int = 60) -> tu
     """Position rms error of ``runs`` cars reporting a 2 m position and a 0.001 rad heading at
     10 Hz (steps 20..), and the rms of the plain running mean of the reports (the ideal)."""
     rng = np.random.default_rng(0)
-    params = PFParams(n_particles=1024, proc_std_xy=0.2, motion_model="centre", yaw_proposal=proposal)
+    params = PFParams(count=1024, process_std_xy=0.2, motion_model="centre", yaw_proposal=proposal)
     bank = ParticleFilterBank(params, rng=1)
     ids = list(range(runs))
     err, ideal, acc = [], [], np.zeros((runs, 2))

@@ -9,12 +9,12 @@ from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.core import (
     VISIBLE_OCCUPIED,
     AgentInput,
-    FusionConfig,
     FusionCore,
     GridSpec,
     Tracker,
     velocity_cells,
 )
+from cp_fusion_server.presets import paper_config
 
 SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 
@@ -39,7 +39,7 @@ def _agent(sid, x, y, objects=(), t_ns=0, vx=0.0, **kw):
 def test_same_seed_same_output_and_labels_shape():
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=250, height=250)
     agents = synthetic_scene(spec, 4, seed=2)
-    outs = [FusionCore(FusionConfig(grid=spec, seed=9)).step(0, agents) for _ in range(2)]
+    outs = [FusionCore(paper_config(grid=spec, seed=9)).step(0, agents) for _ in range(2)]
     assert np.array_equal(outs[0].probability, outs[1].probability)
     assert np.array_equal(outs[0].poses, outs[1].poses)
     assert outs[0].probability.dtype == np.float32
@@ -78,14 +78,14 @@ def test_predict_mode_keeps_memory_reset_mode_forgets():
     agents = [_agent(1, 0.1, 0.1, [(10.1, 0.1, 0.0, 0.0, 0.0, 4.0, 2.0, 1.0)])]
     r, c = SPEC.world_to_cell(10.1, 0.1)
     for mode, expect_memory in (("reset", False), ("predict", True)):
-        core = FusionCore(FusionConfig(grid=SPEC, tracking_mode=mode, tracking_tau_s=0.5))
+        core = FusionCore(paper_config(grid=SPEC, tracking_mode=mode, tracking_tau_s=0.5))
         p1 = core.step(0, agents).probability[r, c]
         p_empty = core.step(200_000_000, []).probability[r, c]
         if expect_memory:
             assert 0.5 < p_empty < p1
         else:
             assert p_empty == np.float32(0.5)
-    core = FusionCore(FusionConfig(grid=SPEC, tracking_mode="predict"))
+    core = FusionCore(paper_config(grid=SPEC, tracking_mode="predict"))
     p1 = core.step(0, agents).probability[r, c]
     later = [_agent(1, 0.1, 0.1, [(10.1, 0.1, 0.0, 0.0, 0.0, 4.0, 2.0, 1.0)], t_ns=100_000_000)]
     p2 = core.step(100_000_000, later).probability[r, c]
@@ -97,7 +97,7 @@ def test_latency_compensation_places_a_200ms_old_object_where_it_is_now():
     msg = _agent(1, -10.1, 0.1, [obj], t_ns=0)
     t_fuse = 200_000_000
     for comp, centre_x in ((False, 0.1), (True, 2.1)):
-        out = FusionCore(FusionConfig(grid=SPEC, latency_compensation=comp, ego_footprint_occupied=False)).step(
+        out = FusionCore(paper_config(grid=SPEC, latency_compensation=comp, ego_footprint_occupied=False)).step(
             t_fuse, [msg]
         )
         lab = out.views[0].full_labels(SPEC)
@@ -105,7 +105,7 @@ def test_latency_compensation_places_a_200ms_old_object_where_it_is_now():
         assert SPEC.cell_centre(0, xs)[0].mean() == pytest.approx(centre_x, abs=0.15)
     # the ego moves too (10 m/s for 0.2 s)
     moving = _agent(1, -10.1, 0.1, [], t_ns=0, vx=10.0)
-    out = FusionCore(FusionConfig(grid=SPEC, latency_compensation=True)).step(t_fuse, [moving])
+    out = FusionCore(paper_config(grid=SPEC, latency_compensation=True)).step(t_fuse, [moving])
     assert out.poses[0, 0] == pytest.approx(-8.1, abs=0.05)
 
 
@@ -113,8 +113,8 @@ def test_trust_weighting_reduces_a_contradicting_agent_influence():
     ghost = (0.1, 8.1, 0.0, 0.0, 0.0, 4.0, 2.0, 1.0)
     agents = [_agent(1, -10.1, 0.1, [ghost]), _agent(2, 10.1, 0.1), _agent(3, 0.1, 20.1)]
     r, c = SPEC.world_to_cell(0.1, 8.1)
-    plain = FusionCore(FusionConfig(grid=SPEC, ego_footprint_occupied=False)).step(0, agents)
-    trusted = FusionCore(FusionConfig(grid=SPEC, ego_footprint_occupied=False, trust_weighting=True)).step(0, agents)
+    plain = FusionCore(paper_config(grid=SPEC, ego_footprint_occupied=False)).step(0, agents)
+    trusted = FusionCore(paper_config(grid=SPEC, ego_footprint_occupied=False, trust_weighting=True)).step(0, agents)
     assert trusted.probability[r, c] < plain.probability[r, c]
     w = {rep.station_id: rep.trust_weight for rep in trusted.reports}
     assert w[1] < 0.1 and w[2] > 0.5 and w[3] > 0.5
@@ -125,7 +125,7 @@ def test_trust_weighting_reduces_a_contradicting_agent_influence():
 def test_duplicate_station_keeps_the_freshest_report():
     old = _agent(1, 0.1, 0.1, t_ns=0)
     new = _agent(1, 5.1, 0.1, t_ns=50_000_000)
-    out = FusionCore(FusionConfig(grid=SPEC)).step(100_000_000, [new, old])
+    out = FusionCore(paper_config(grid=SPEC)).step(100_000_000, [new, old])
     assert out.station_ids == [1] and out.poses[0, 0] == pytest.approx(5.1, abs=0.05)
 
 
@@ -136,7 +136,7 @@ def test_reset_forgets_the_run_but_keeps_a_subclass_parameter():
             self.gain = gain
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=250, height=250)
-    cfg = FusionConfig(grid=spec, seed=9, tracking_mode="predict")
+    cfg = paper_config(grid=spec, seed=9, tracking_mode="predict")
     agents = synthetic_scene(spec, 3, seed=2)
     fresh = FusionCore(cfg).step(0, agents)
     core = Tuned(cfg, gain=0.25)

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cp_fusion_server.core import AgentInput, FusionConfig, FusionCore, GridSpec, rasterize_boxes
+from cp_fusion_server.core import AgentInput, FusionCore, GridSpec, rasterize_boxes
+from cp_fusion_server.presets import paper_config
 
 SPEC = GridSpec.from_region(-40, -40, 40, 40, 0.5)
 GHOST = (0.1, 8.1)  # 4 m x 2 m box, edges 0.15 m from cell centres
@@ -29,7 +30,7 @@ def _agent(sid, x, y, objects=(), rng=25.0, pos_std=0.05, **kw):
 
 def _core(static=None, **kw):
     kw.setdefault("ego_footprint_occupied", False)
-    return FusionCore(FusionConfig(grid=SPEC, seed=0, **kw), static_occluders=static)
+    return FusionCore(paper_config(grid=SPEC, seed=0, **kw), static_occluders=static)
 
 
 def _ghost_cells():
@@ -157,7 +158,7 @@ def test_dense_checks_equal_the_pairwise_reference(threads, ratio, monkeypatch):
     agents = synthetic_scene(spec, 12, n_objects=20, sensor_range=15.0, seed=3, noise=0.3)
     parallel.set_threads(threads)
     try:
-        out = FusionCore(FusionConfig(grid=spec, seed=0)).step(0, agents)
+        out = FusionCore(paper_config(grid=spec, seed=0)).step(0, agents)
     finally:
         parallel.set_threads(None)
     ref = _reference_2_2(spec, out.views)
@@ -182,7 +183,7 @@ def test_threads_do_not_change_the_output():
     for threads in (1, 2, 3):
         parallel.set_threads(threads)
         try:
-            core = FusionCore(FusionConfig(grid=spec, seed=1))
+            core = FusionCore(paper_config(grid=spec, seed=1))
             outs.append(
                 [core.step(t * 100_000_000, synthetic_scene(spec, 9, seed=2, t_ns=t * 100_000_000)) for t in range(2)]
             )

@@ -12,7 +12,8 @@ import pytest
 from helpers.etsi_asn1 import asn1_dir
 
 from cp_fusion_server.adapters import agent_input
-from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
+from cp_fusion_server.core.pipeline import FusionCore
+from cp_fusion_server.presets import paper_config
 from cp_schemas import codec, models
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi.codec import EtsiCodec
@@ -59,7 +60,7 @@ def test_uper_cpms_fuse_to_the_json_grid_within_the_resolution_bound(run_cpms, t
     encoder = EtsiCodec(asn1.load(asn1_dir()), CTX)
     decoder = second_decoder(tmp_path)
     spec = GridSpec.from_region(-120, -120, 120, 120, 0.5)
-    json_core, uper_core = FusionCore(FusionConfig(grid=spec)), FusionCore(FusionConfig(grid=spec))
+    json_core, uper_core = FusionCore(paper_config(grid=spec)), FusionCore(paper_config(grid=spec))
     by_time: dict[int, list[models.CPM]] = {}
     for m in run_cpms:
         by_time.setdefault(m.header.generation_time_ns, []).append(m)

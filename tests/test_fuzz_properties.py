@@ -19,7 +19,8 @@ from test_mcap_files import write_sample_log
 from cp_agent.real.intake import Intake
 from cp_agent.real.record import validate_record
 from cp_fusion_server import adapters
-from cp_fusion_server.core.pipeline import FusionConfig, FusionCore
+from cp_fusion_server.core.pipeline import FusionCore
+from cp_fusion_server.presets import paper_config
 from cp_schemas import codec, models
 from sim_bridge.mcap_io import reader
 
@@ -189,7 +190,7 @@ def extreme_cpm(draw, sid: int) -> models.CPM:
 
 
 CORE = FusionCore(
-    FusionConfig(
+    paper_config(
         grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0),
         trust_weighting=True,
         tracking_mode="predict",
@@ -221,7 +222,7 @@ def test_the_shipped_trace_files_still_parse():
 def test_a_years_old_stamp_with_latency_compensation_does_not_break_the_step():
     """Found by the property above: latency compensation moved a 13 m/s agent by 5 years of
     driving (2^31 cells) and the FoV window overflowed int32 inside the step."""
-    core = FusionCore(FusionConfig(grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0), latency_compensation=True))
+    core = FusionCore(paper_config(grid=adapters.grid_spec_for(0.0, 0.0, 48, 1.0), latency_compensation=True))
     c = models.CPM(
         header=models.Header(station_id=1, generation_time_ns=0, seq=0),
         originating_vehicle=models.OriginatingVehicle(x=0.0, y=0.0, vx=13.0),

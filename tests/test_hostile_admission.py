@@ -111,7 +111,7 @@ def test_a_failed_step_still_publishes_its_health(bus):
 
     scen = "health"
     reports = bus.subscribe(keys.reliability(scen, "main"), maxsize=100)
-    server = FusionServer(ServerConfig(scenario=scen, grid_size=32), bus, logging.getLogger("t"))
+    server = FusionServer(ServerConfig(scenario=scen, region={"grid_size": 32}), bus, logging.getLogger("t"))
 
     def broken(*_a, **_k):
         raise RuntimeError("injected")

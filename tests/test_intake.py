@@ -26,7 +26,9 @@ def _wait_queued(server: FusionServer, n: int, timeout: float = 10.0) -> None:
 def test_a_backlog_of_one_station_yields_its_newest_cpm_and_a_superseded_count(bus):
     scen = "backlog"
     grids = bus.subscribe(keys.grid(scen, "main"), maxsize=10)
-    server = FusionServer(ServerConfig(scenario=scen, grid_size=32, admit="any"), bus, logging.getLogger("t"))
+    server = FusionServer(
+        ServerConfig(scenario=scen, region={"grid_size": 32}, admission={"admit": "any"}), bus, logging.getLogger("t")
+    )
     now = time.time_ns()
     bus.publish(keys.cpm(scen, 8), cpm_at(8, 1, now), large=False)  # station 8 is held from here on
     _wait_queued(server, 1)
@@ -59,7 +61,9 @@ def test_a_future_stamped_cpm_in_a_backlog_is_refused_by_name_not_counted_as_sup
     """A CPM stamped an hour ahead, queued before an honest one of its station, is not fused
     (the honest one is newer by arrival) and is counted as a future stamp: users see the attack."""
     scen = "backlogfuture"
-    server = FusionServer(ServerConfig(scenario=scen, grid_size=32, admit="any"), bus, logging.getLogger("t"))
+    server = FusionServer(
+        ServerConfig(scenario=scen, region={"grid_size": 32}, admission={"admit": "any"}), bus, logging.getLogger("t")
+    )
     now = time.time_ns()
     key = keys.cpm(scen, 5)
     bus.publish(key, cpm_at(5, 1, now - 2 * 10**6), large=False)

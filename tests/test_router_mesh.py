@@ -88,7 +88,7 @@ def test_a_config_files_own_link_settings_are_kept_and_ours_fill_the_rest(tmp_pa
 
     own = tmp_path / "own.json5"
     own.write_text('{ mode: "router", connect: { timeout_ms: 5000, retry: { period_init_ms: 700 } } }')
-    zc = zenoh_config(BusConfig(mode="router", config_file=own))
+    zc = zenoh_config(BusConfig(mode="router", zenoh_config=own))
     assert zc.get_json("connect/timeout_ms") == "5000"
     assert json.loads(zc.get_json("connect/retry"))["period_init_ms"] == 700
     assert zc.get_json("connect/exit_on_failure") == "false"

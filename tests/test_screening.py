@@ -28,7 +28,7 @@ def _cpm(sid: int, k: int, x: float, y: float, objs, fov: float = 360.0, rng: fl
 
 
 def _core(**over) -> FusionCore:
-    return FusionCore(ServerConfig(grid_size=100, **over).fusion_config())
+    return FusionCore(ServerConfig(region={"grid_size": 100}, fusion=over).fusion_config())
 
 
 def _step(core: FusionCore, k: int, msgs: list[models.CPM]):
@@ -90,7 +90,11 @@ def test_screening_and_trust_weighting_are_exclusive():
     from conftest import console
 
     with pytest.raises(ValueError, match="choose one"):
-        FusionCore(ServerConfig(grid_size=32, trust_weighting=True, screening=ScreeningConfig()).fusion_config())
+        FusionCore(
+            ServerConfig(
+                region={"grid_size": 32}, fusion={"trust_weighting": True, "screening": ScreeningConfig()}
+            ).fusion_config()
+        )
     out = subprocess.run([console("cp-fusion"), "--screening", "--trust-weighting"], capture_output=True, text=True)
     assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and "choose one" in out.stderr, out.stderr
 

@@ -18,7 +18,9 @@ STEP = 10**8  # 10 Hz
 
 
 def _core(**over) -> FusionCore:
-    return FusionCore(ServerConfig(grid_size=120, screening=ScreeningConfig(**over)).fusion_config())
+    return FusionCore(
+        ServerConfig(region={"grid_size": 120}, fusion={"screening": ScreeningConfig(**over)}).fusion_config()
+    )
 
 
 def _agent(sid: int, k: int, x: float, y: float, objs=(), vx: float = 0.0, rng: float = 20.0) -> AgentInput:

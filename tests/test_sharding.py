@@ -11,7 +11,8 @@ from conftest import console
 
 from cp_fusion_server import adapters
 from cp_fusion_server.bench import synthetic_scene
-from cp_fusion_server.core import FusionConfig, FusionCore, GridSpec
+from cp_fusion_server.core import FusionCore, GridSpec
+from cp_fusion_server.presets import paper_config
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.geometry import tiles
@@ -37,7 +38,7 @@ def _scene(step: int) -> list:
 
 
 def _core(spec: GridSpec) -> FusionCore:
-    return FusionCore(FusionConfig(grid=spec, seed=11), static_occluders=adapters.static_map(spec, BUILDINGS))
+    return FusionCore(paper_config(grid=spec, seed=11), static_occluders=adapters.static_map(spec, BUILDINGS))
 
 
 def _routed(agents: list, tile: tiles.Tile) -> list:

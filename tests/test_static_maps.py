@@ -52,11 +52,11 @@ def test_bad_static_map_files_are_refused(tmp_path):
 def test_a_changed_static_map_file_is_detected(tmp_path):
     f = tmp_path / "occ.poly.xml"
     f.write_text(POLY.read_text())
-    cfg = ServerConfig(static_map=str(f), static_map_sha256=file_sha256(f))
-    assert file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid).any()
+    cfg = ServerConfig(region={"static_map": str(f), "static_map_sha256": file_sha256(f)})
+    assert file_static_map(cfg.region.static_map, cfg.region.static_map_sha256, cfg.fusion_config().grid).any()
     f.write_text(POLY.read_text().replace("90.00,90.00", "80.00,80.00"))
     with pytest.raises(ValueError, match="changed"):
-        file_static_map(cfg.static_map, cfg.static_map_sha256, cfg.fusion_config().grid)
+        file_static_map(cfg.region.static_map, cfg.region.static_map_sha256, cfg.fusion_config().grid)
 
 
 def test_overlapping_buildings_are_filled_whole(tmp_path):

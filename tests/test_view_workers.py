@@ -20,9 +20,10 @@ from helpers.reproduce import reproduced_bit_for_bit
 
 from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.config import ServerConfig
-from cp_fusion_server.core import FusionConfig, FusionCore, GridSpec
+from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.core.fov import Sensor, ViewRequest, compute_views
 from cp_fusion_server.core.registration import RegistrationConfig
+from cp_fusion_server.presets import paper_config
 from cp_fusion_server.view_workers import ARRAY_FIELDS, ViewWorkerError, ViewWorkers
 
 SPEC = GridSpec.from_region(0, 0, 60, 40, 0.2)
@@ -80,7 +81,7 @@ def test_views_from_workers_are_the_views_of_one_process_and_stay_valid(workers)
     "config",
     [
         ServerConfig().fusion_config().model_copy(update={"grid": SPEC, "seed": 4}),
-        FusionConfig(grid=SPEC, seed=4, registration=RegistrationConfig(), tracking_mode="predict"),
+        paper_config(grid=SPEC, seed=4, registration=RegistrationConfig(), tracking_mode="predict"),
     ],
     ids=["live-defaults", "registration-predict"],
 )

@@ -18,7 +18,7 @@ from .bayes import (
 )
 from .fov import INVISIBLE, VISIBLE_FREE, VISIBLE_OCCUPIED, AgentView, Sensor, compute_view
 from .localization import ParticleFilterBank, PFParams, PoseEstimate, systematic_resample_rows
-from .pipeline import OBJECT_COLUMNS, AgentInput, FusionConfig, FusionCore, FusionOutput
+from .pipeline import OBJECT_COLUMNS, AgentInput, FusionConfig, FusionCore, FusionOutput, FusionParams
 from .reliability import ReliabilityReport, assess
 from .tracking import Tracker, velocity_cells
 
@@ -47,6 +47,7 @@ __all__ = [
     "OBJECT_COLUMNS",
     "AgentInput",
     "FusionConfig",
+    "FusionParams",
     "FusionCore",
     "FusionOutput",
     "ReliabilityReport",

@@ -114,7 +114,9 @@ class SoftEvidence(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["soft"] = "soft"
-    sigma_scale: float = Field(0.5, ge=0.0, le=4.0, description="multiplies the filter's σ before blurring")
+    sigma_scale: float = Field(
+        0.5, ge=0.0, le=4.0, description="soft evidence: multiplies the filter's sigma before blurring"
+    )
 
 
 class CalibratedEvidence(BaseModel):
@@ -122,9 +124,16 @@ class CalibratedEvidence(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["calibrated"] = "calibrated"
-    table: EvidenceTable
-    free: Literal["pooled", "graded"] = "pooled"
-    occupied_prior: bool = True
+    table: EvidenceTable = Field(
+        description="calibrated evidence: the table FILE cp-eval --calibrate wrote (its hash goes into the config)",
+        json_schema_extra={"cli_file": True},
+    )
+    free: Literal["pooled", "graded"] = Field(
+        "pooled", description="calibrated evidence: free labels as one bin (pooled) or graded by distance to claims"
+    )
+    occupied_prior: bool = Field(
+        True, description="calibrated evidence: add the table's measured occupancy prior inside the joint FoV"
+    )
 
 
 EvidenceModel = Annotated[BinaryEvidence | SoftEvidence | CalibratedEvidence, Field(discriminator="kind")]

@@ -1,7 +1,7 @@
 """Step 1: one particle filter per agent, on the paper's kinematic model (§III-B step 1).
 
 State per particle: (x, y, θ) of the vehicle's reference point (centre of the axis) in the map
-frame. Motion model (``motion_model="paper"``, the default; ``"centre"`` takes the reference
+frame. Motion model (``motion_model="paper"``, the paper's; ``"centre"``, the default, takes the reference
 point at the vehicle centre: no lateral term, the reported yaw rate as is): ẋ = v cosθ − (v tanφ / 2) sinθ, ẏ = v sinθ + (v tanφ / 2) cosθ,
 θ̇ = (v / l) tanφ, with φ the steering angle and l the wheelbase. (The paper prints
 ``− … cosθ`` in ẏ; the lateral velocity of a point half a wheelbase ahead of the rear axle is
@@ -15,7 +15,7 @@ heading (exact for straight motion; second order in ω·dt otherwise).
 Additive Gaussian process noise (scaled by √dt) keeps the particle cloud from degenerating;
 the measurement is the agent's self-reported x, y, θ with Gaussian noise (angle difference
 wrapped). Only the agent's own reports enter, as in the paper. Headings: ``yaw_proposal=
-"prior"`` (the bootstrap filter, the default) adds the heading noise in the prediction;
+"prior"`` (the bootstrap filter, the paper's) adds the heading noise in the prediction;
 ``"optimal"`` draws each particle's heading from its Gaussian posterior given the reported
 heading and weighs the report against the predicted heading with both variances, which keeps
 the filter averaging positions when headings are reported far sharper than the process noise.
@@ -35,8 +35,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = ["PFParams", "PoseEstimate", "ParticleFilterBank", "systematic_resample_rows", "wrap_angle"]
 
@@ -83,21 +85,33 @@ def systematic_resample_rows(weights: np.ndarray, rng: np.random.Generator | np.
     return clipped
 
 
-@dataclass(frozen=True)
-class PFParams:
-    """Particle filter parameters (shared by all agents)."""
+class PFParams(BaseModel):
+    """Step 1's particle filters (one per agent, all with these settings); the defaults are the
+    shipped configuration (``fusion.particles`` of ``cp-fusion``)."""
 
-    n_particles: int = 256
-    wheelbase: float = 2.7  # l, metres
-    max_steer: float = math.radians(40.0)  # steering limit for tanφ
-    proc_std_xy: float = 0.3  # m per √s, additive process noise
-    proc_std_yaw: float = 0.05  # rad per √s
-    max_gap_s: float = 2.0  # a longer silence re-initialises the agent
-    lost_sigma: float = 8.0  # re-init when the report is this many σ from every particle
-    min_std_xy: float = 0.02  # floor on the measurement σ (avoids a zero-width likelihood)
-    min_std_yaw: float = 0.002
-    motion_model: str = "paper"  # "paper": reference point on the axis (lateral term); "centre"
-    yaw_proposal: str = "prior"  # "prior": headings from the motion alone (bootstrap); "optimal": given the report
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    count: int = Field(1024, ge=8, le=65536, description="particles per agent's filter")
+    motion_model: Literal["paper", "centre"] = Field(
+        "centre",
+        description="kinematics: paper (reference point on the axis, lateral term) or centre (vehicle "
+        "centre moving along its heading, as SUMO and GNSS/INS report)",
+    )
+    process_std_xy: float = Field(
+        0.15, ge=0.0, le=10.0, description="position process noise, m per sqrt(s) (what the motion model misses)"
+    )
+    process_std_yaw: float = Field(0.05, ge=0.0, description="heading process noise, rad per sqrt(s)")
+    yaw_proposal: Literal["prior", "optimal"] = Field(
+        "optimal",
+        description="headings: prior (the motion's noise alone, the bootstrap filter) or optimal (drawn "
+        "given the reported heading, so a sharply reported heading leaves enough particles with weight)",
+    )
+    max_gap_s: float = Field(2.0, gt=0.0, description="a longer silence re-initialises the agent's filter")
+    wheelbase: float = Field(2.7, gt=0.0, description="l, metres (paper kinematics)")
+    max_steer: float = Field(math.radians(40.0), gt=0.0, lt=math.pi / 2, description="steering limit, rad")
+    lost_sigma: float = Field(8.0, gt=0.0, description="re-init when the report is this many sigma from every particle")
+    min_std_xy: float = Field(0.02, gt=0.0, description="floor on the reported position sigma, m")
+    min_std_yaw: float = Field(0.002, gt=0.0, description="floor on the reported heading sigma, rad")
 
 
 @dataclass(frozen=True)
@@ -138,7 +152,7 @@ class ParticleFilterBank:
         # one base seed for the per-agent generators (drawn once from a generator, if given one)
         self._base_seed = int(rng.integers(2**63)) if isinstance(rng, np.random.Generator) else int(rng or 0)
         self._rngs: dict[int, np.random.Generator] = {}
-        n = self.params.n_particles
+        n = self.params.count
         self._cap = 8
         self._particles = np.zeros((self._cap, n, 3))
         self._logw = np.zeros((self._cap, n))
@@ -171,7 +185,7 @@ class ParticleFilterBank:
 
     def _normal(self, agent_ids: list[int], rows: np.ndarray) -> np.ndarray:
         """(len(rows), N, 3) standard normal noise, row r from agent agent_ids[r]'s generator."""
-        out = np.empty((len(rows), self.params.n_particles, 3))
+        out = np.empty((len(rows), self.params.count, 3))
         for k, r in enumerate(rows):  # drawn into place: the same draws as a stack of arrays, one copy fewer
             self._rng(agent_ids[int(r)]).standard_normal(out=out[k])
         return out
@@ -187,7 +201,7 @@ class ParticleFilterBank:
         if not self._free:
             old = self._cap
             self._cap *= 2
-            n = self.params.n_particles
+            n = self.params.count
             self._particles = np.concatenate([self._particles, np.zeros((old, n, 3))])
             self._logw = np.concatenate([self._logw, np.zeros((old, n))])
             self._free.extend(range(old, self._cap))
@@ -250,7 +264,7 @@ class ParticleFilterBank:
         yaw_noise = self._predict(parts, logw, move, dt, speed, yaw_rate, agent_ids) if move.any() else None
         # optimal: a moved row's headings are still the motion's prediction; the report is
         # weighed against it with the process and the report's variance together
-        q2 = np.where(move, p.proc_std_yaw**2 * dt, 0.0) if yaw_noise is not None else np.zeros(k)
+        q2 = np.where(move, p.process_std_yaw**2 * dt, 0.0) if yaw_noise is not None else np.zeros(k)
         # lost track: report far from every particle -> re-init
         z2 = _mahalanobis2(parts, meas, sxy, np.sqrt(syaw**2 + q2))
         lost = (~init) & (~ignore) & (z2.min(axis=1) > p.lost_sigma**2)
@@ -323,14 +337,14 @@ class ParticleFilterBank:
         noise[:, :, 2] *= syaw[ii, None]
         parts[ii] = meas[ii, None, :] + noise
         parts[ii, :, 2] = wrap_angle(parts[ii, :, 2])
-        logw[ii] = -math.log(self.params.n_particles)
+        logw[ii] = -math.log(self.params.count)
 
     def _weight_and_resample(
         self, parts: np.ndarray, logw: np.ndarray, z2: np.ndarray, upd: np.ndarray, agent_ids: list[int]
     ) -> np.ndarray:
         """Normalised weights after the measurement update of rows ``upd``; rows whose effective
         sample size fell below N/2 are resampled (systematic, in place) to uniform weights."""
-        n = self.params.n_particles
+        n = self.params.count
         logw = np.where(upd[:, None], logw - 0.5 * z2, logw)
         logw -= logw.max(axis=1, keepdims=True)
         w: np.ndarray = np.exp(logw)
@@ -382,14 +396,14 @@ class ParticleFilterBank:
         c, s = np.cos(thm), np.sin(thm)
         noise = self._normal(agent_ids, np.flatnonzero(move))
         sq = np.sqrt(h)[:, None]
-        parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.proc_std_xy * sq
-        parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.proc_std_xy * sq
+        parts[mi, :, 0] += (v * h)[:, None] * c - (lat * h)[:, None] * s + noise[:, :, 0] * p.process_std_xy * sq
+        parts[mi, :, 1] += (v * h)[:, None] * s + (lat * h)[:, None] * c + noise[:, :, 1] * p.process_std_xy * sq
         if p.yaw_proposal == "optimal":
             parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None])
             full = np.zeros(parts.shape[:2])
             full[mi] = noise[:, :, 2]
             return full
-        parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None] + noise[:, :, 2] * p.proc_std_yaw * sq)
+        parts[mi, :, 2] = wrap_angle(th + (omega * h)[:, None] + noise[:, :, 2] * p.process_std_yaw * sq)
         return None
 
 

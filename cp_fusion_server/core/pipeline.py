@@ -29,7 +29,7 @@ from functools import partial
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from cp_schemas.geometry.grid import GridSpec
 
@@ -65,51 +65,94 @@ from .reliability import ReliabilityReport, assess
 from .screening import Screener, ScreeningConfig
 from .tracking import Tracker, velocity_cells
 
-__all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
+__all__ = ["FusionConfig", "FusionParams", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
 
 
-class FusionConfig(BaseModel):
-    """Everything that decides the core's output (with the inputs)."""
+class FusionParams(BaseModel):
+    """Everything that decides the core's output (with the inputs) but the grid: the ``fusion``
+    section of ``cp-fusion``'s configuration tree, by the same names.
 
-    model_config = ConfigDict(frozen=True)
+    The defaults are the shipped, evaluated configuration (docs/evaluation.md, "The shipped
+    default": the sensor model measured on a calibration run, the centre motion model, 1024
+    particles with the optimal heading proposal and 0.15 m/sqrt(s) process noise, soft evidence,
+    box consensus moving the agents, latency compensation). The paper's method is the preset
+    ``paper`` (``cp_fusion_server/presets/paper.toml``). An optional stage (registration,
+    cooperative localization, object consensus, screening) is None when off; ``true`` / ``false``
+    switch it on with its defaults / off.
+    """
 
-    grid: GridSpec
-    tracking_mode: Literal["reset", "predict"] = "reset"
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tracking_mode: Literal["reset", "predict"] = Field(
+        "reset", description="reset: prior 0.5 every step (the paper); predict: BOF-style motion + decay"
+    )
     tracking_tau_s: float = Field(1.0, gt=0, description="predict mode: decay time constant toward 0.5")
     tracking_clamp: float = Field(8.0, gt=0, description="predict mode: |log-odds| bound of the carried state")
-    sensor_model: SensorModel = SensorModel()
+    sensor_model: SensorModel = Field(
+        SensorModel(p_m1_given_a1=0.904, p_m1_given_a0=0.0056),
+        description="forward sensor model of every agent (default: measured on a calibration run, roundabout, "
+        "seed 1042, 30 m sensors)",
+    )
     sensor_models: dict[int, SensorModel] = Field(default_factory=dict, description="per station_id overrides")
-    dilation_margin: float = Field(0.0, ge=0, description="metres added round perceived boxes")
-    uncertainty_band: float = Field(0.1, ge=0, le=0.5, description="|p − 0.5| < band is uncertain")
-    cov_threshold: float = Field(0.5, gt=0, description="max 1σ position semi-axis (m) to be reliable")
-    latency_compensation: bool = False
-    trust_weighting: bool = False
-    trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m²) that divides trust by e")
+    dilation_margin: float = Field(0.0, ge=0, le=5.0, description="metres added round perceived boxes")
+    uncertainty_band: float = Field(0.1, ge=0, le=0.5, description="|p - 0.5| < band is uncertain")
+    cov_threshold: float = Field(0.5, gt=0, description="max 1-sigma position semi-axis (m) to be reliable")
+    latency_compensation: bool = Field(
+        True,
+        description="move objects and poses forward to fusion time by their age (CPMs are always older than "
+        "it: link delay plus the period's phase)",
+    )
+    trust_weighting: bool = Field(False, description="soften contradicting agents' evidence (not with screening)")
+    trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m^2) that divides trust by e")
     ego_footprint_occupied: bool = Field(
         True, description="an agent's own footprint is occupied in its labels (check 2.1 needs it)"
     )
     objects_follow_pose_correction: bool = Field(
         True, description="move an agent's objects rigidly with its pose correction (reported -> estimated)"
     )
-    min_existence_conf: float = Field(0.0, ge=0, le=1)
-    wheelbase: float = Field(2.7, gt=0)
-    motion_model: Literal["paper", "centre"] = Field(
-        "paper", description="particle filter kinematics: paper (lateral term) or centre (vehicle centre)"
+    min_existence_conf: float = Field(
+        0.0, ge=0, le=1, description="objects below this existence confidence are left out"
     )
-    evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model")
-    registration: RegistrationConfig | None = Field(None, description="register views to each other (None: off)")
+    particles: PFParams = Field(default_factory=PFParams, description="step 1's particle filters")
+    evidence: EvidenceModel = Field(
+        default_factory=SoftEvidence,
+        description="step 3's evidence model: binary (the paper's l_occ/l_free), soft (occupied labels blurred by "
+        "the agent's localization sigma), calibrated (measured likelihoods: table FILE from cp-eval --calibrate)",
+    )
+    registration: RegistrationConfig | None = Field(
+        None, description="register each agent's view to the others' within its localization uncertainty"
+    )
     cooperative_localization: CoopLocConfig | None = Field(
-        None, description="fuse each report with the others' detections of it before localizing (None: off)"
+        None, description="fuse each agent's report with the other agents' detections of it before localizing"
     )
-    object_consensus: ConsensusConfig | None = Field(None, description="cross-agent box consensus (None: off)")
-    screening: ScreeningConfig | None = Field(None, description="misbehaviour screening (None: off)")
-    n_particles: int = Field(256, ge=8)
-    pf_proc_std_xy: float = Field(0.3, ge=0)
-    pf_proc_std_yaw: float = Field(0.05, ge=0)
-    pf_max_gap_s: float = Field(2.0, gt=0)
-    pf_yaw_proposal: Literal["prior", "optimal"] = Field("prior", description="headings: bootstrap or given the report")
+    object_consensus: ConsensusConfig | None = Field(
+        ConsensusConfig(move_agents=True),
+        description="cross-agent box consensus: several agents' boxes of one vehicle move to their "
+        "inverse-variance weighted centre",
+    )
+    screening: ScreeningConfig | None = Field(
+        None,
+        description="misbehaviour screening: a detected liar's evidence is removed from the grid (not with "
+        "trust_weighting)",
+    )
     bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
-    seed: int = 0
+    seed: int = Field(0, description="seed of the particle filters")
+
+    @field_validator("registration", "cooperative_localization", "object_consensus", "screening", mode="before")
+    @classmethod
+    def _switch(cls, value: object) -> object:
+        """``true``: the stage on with its defaults; ``false``: off (TOML has no null)."""
+        if value is True:
+            return {}
+        if value is False:
+            return None
+        return value
+
+
+class FusionConfig(FusionParams):
+    """``FusionParams`` on a grid: what ``FusionCore`` runs."""
+
+    grid: GridSpec
 
 
 @dataclass
@@ -225,15 +268,7 @@ class FusionCore:
         config = self.config
         rng = np.random.default_rng(config.seed)
         self.bank = ParticleFilterBank(
-            PFParams(
-                n_particles=config.n_particles,
-                wheelbase=config.wheelbase,
-                proc_std_xy=config.pf_proc_std_xy,
-                proc_std_yaw=config.pf_proc_std_yaw,
-                max_gap_s=config.pf_max_gap_s,
-                motion_model=config.motion_model,
-                yaw_proposal=config.pf_yaw_proposal,
-            ),
+            config.particles,
             rng,
         )
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
@@ -356,7 +391,9 @@ class FusionCore:
         if cfg.latency_compensation:
             # never extrapolated beyond the filter's own gap limit: a stale stamp must not fling
             # an agent kilometres (or 2^31 cells) away
-            age = np.clip((t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9, 0.0, cfg.pf_max_gap_s)
+            age = np.clip(
+                (t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9, 0.0, cfg.particles.max_gap_s
+            )
             if len(allobj):
                 allobj = compensate_objects(allobj, age[owner])
             for i, a in enumerate(agents):

@@ -9,6 +9,8 @@ import numpy as np
 from cp_fusion_server.core import FusionConfig, FusionCore
 from cp_fusion_server.core.calibration import BinCounter
 from cp_fusion_server.core.evidence import BinaryEvidence, EvidenceTable
+from cp_fusion_server.presets import paper_config
+from cp_schemas.config_tree import merge
 
 from .sensing import sense
 from .variants import base_overrides, calibration_key, variant_setup
@@ -119,7 +121,7 @@ def calibration_source(p: EvalParams, config: FusionConfig) -> dict:
         "resolution_m": p.resolution,
         "sensor_range_m": p.sensor.range_m,
         "connected": p.connected,
-        "motion_model": config.motion_model,
+        "motion_model": config.particles.motion_model,
         "registration": "on" if config.registration else "off",
         "cooperative_localization": "on" if config.cooperative_localization else "off",
     }
@@ -133,8 +135,8 @@ def calibrate_tables(p: EvalParams, keys_: list[str]) -> dict[str, EvidenceTable
     world = simulate(q)
     out = {}
     for key in keys_:
-        over = {**base_overrides(p), **variant_setup(_variant_of_key(p, key)).overrides}
-        cfg = FusionConfig(**{"grid": world.spec, "seed": q.seed, **over})
+        over = merge(base_overrides(p), variant_setup(_variant_of_key(p, key)).overrides)
+        cfg = paper_config(world.spec, **{"seed": q.seed, **over})
         out[key] = calibrate_evidence(world, q, cfg, tuple(p.noises), calibration_source(q, cfg))
     return out
 

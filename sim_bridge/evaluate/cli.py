@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .attack_eval import add_attack_arguments
 
     add_attack_arguments(p)
+    from cp_fusion_server.server_args import add_tree_arguments
+
+    add_tree_arguments(p, ("fusion",), print_config=False)  # cp-fusion's fusion section, same flags
     return p
 
 
@@ -152,12 +155,6 @@ def _add_mode_arguments(p: argparse.ArgumentParser) -> None:
         help="instead of scoring: measure the calibrated evidence model's table on this run (the "
         "--scenario/--sumocfg map, --seed, --duration, one row per --noise) and write it to "
         "OUT.json, for cp-fusion --evidence calibrated --evidence-table OUT.json",
-    )
-    p.add_argument(
-        "--motion-model",
-        choices=["paper", "centre"],
-        default="centre",
-        help="--calibrate: the particle filter kinematics the table is for (as cp-fusion's flag)",
     )
     p.add_argument(
         "--evidence-table",
@@ -305,14 +302,27 @@ def _sensor_model(args: argparse.Namespace, params: EvalParams, problems: list[s
     return calibration
 
 
+def _fusion_section(args: argparse.Namespace) -> dict | None:
+    """The ``fusion`` settings of ``--preset``/``--config``/``--fusion.*``/``--set``: under every
+    variant's own (checked as cp-fusion checks them)."""
+    from cp_fusion_server.config import ServerConfig
+    from cp_fusion_server.server_args import tree_from_args
+    from cp_schemas import config_tree
+
+    tree = tree_from_args(args)
+    config_tree.build(ServerConfig, tree)
+    return tree.get("fusion") or None
+
+
 def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     from . import checks
 
     t0 = time.monotonic()
     params = _params(args)
+    params.fusion_overrides = _fusion_section(args)
     out: Path = args.out
     if args.calibrate is not None:
-        return write_calibration(params, args.calibrate, args.motion_model)
+        return write_calibration(params, args.calibrate)
     if args.attacks:
         from .attack_eval import run_attacks
 
@@ -436,9 +446,12 @@ def _partial(out: Path, partial: dict, problems: list[str]) -> int:
     return checks.EXIT_DEGENERATE
 
 
-def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
-    """``--calibrate``: one SUMO run, one table row per noise level, written as JSON."""
-    from cp_fusion_server.core import FusionConfig
+def write_calibration(params: EvalParams, out: Path) -> int:
+    """``--calibrate``: one SUMO run, one table row per noise level, written as JSON; the
+    particle filters' kinematics are the shipped ones unless ``--fusion.particles.motion-model``."""
+    from cp_fusion_server.core import FusionParams
+    from cp_fusion_server.presets import paper_config
+    from cp_schemas.config_tree import merge
 
     from .calibration import calibrate_evidence, calibration_source
     from .variants import base_overrides
@@ -446,9 +459,8 @@ def write_calibration(params: EvalParams, out: Path, motion_model: str) -> int:
 
     t0 = time.monotonic()
     world = simulate(params)
-    cfg = FusionConfig(
-        **{"grid": world.spec, "seed": params.seed, **base_overrides(params), "motion_model": motion_model}
-    )
+    shipped = {"particles": {"motion_model": FusionParams().particles.motion_model}}
+    cfg = paper_config(world.spec, **merge(shipped, {"seed": params.seed}, base_overrides(params)))
     table = calibrate_evidence(world, params, cfg, params.noises, calibration_source(params, cfg))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(table.model_dump_json(indent=1))

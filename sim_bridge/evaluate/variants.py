@@ -1,17 +1,21 @@
 """Variant names -> ``FusionConfig``: every evaluated variant is a live ``cp-fusion`` option
-(plus, for the latency and misbehaviour studies, how the offline inputs are made)."""
+(plus, for the latency and misbehaviour studies, how the offline inputs are made). A variant's
+settings apply over the paper preset (``cp-fusion --preset paper``): ``baseline`` is the preset
+itself, ``live`` the shipped defaults (``FusionConfig``'s)."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 
-from cp_fusion_server.core import FusionConfig, SensorModel
+from cp_fusion_server.core import FusionConfig, FusionParams, SensorModel
 from cp_fusion_server.core.coloc import CoopLocConfig
 from cp_fusion_server.core.consensus import ConsensusConfig
 from cp_fusion_server.core.evidence import CalibratedEvidence, EvidenceTable, SoftEvidence
 from cp_fusion_server.core.registration import RegistrationConfig
 from cp_fusion_server.core.screening import ScreeningConfig
+from cp_fusion_server.presets import paper_config
+from cp_schemas.config_tree import merge
 
 from .world import EvalParams, World
 
@@ -28,12 +32,12 @@ VARIANTS = {
     "delay300+comp": "CPMs 300 ms old, latency compensation",
     "misbehave": "one agent of six reports a biased position, baseline fusion",
     "misbehave+trust": "same inputs, trust weighting",
-    "locaware": "localization-uncertainty-aware soft evidence (--evidence soft)",
+    "locaware": "localization-uncertainty-aware soft evidence (--fusion.evidence.kind soft)",
     "register": "uncertainty-bounded grid registration of each agent to the others, then binary evidence",
     "coloc": "cooperative localization: each agent's report fused with the others' detections of it",
     "coloc+locaware": "cooperative localization, then the soft-evidence sensor model",
     "predict+locaware": "predict tracking with the soft-evidence sensor model",
-    "pfmatch": "particle-filter kinematics matched to the simulator (--motion-model centre)",
+    "pfmatch": "particle-filter kinematics matched to the simulator (--fusion.particles.motion-model centre)",
     "pfmatch+locaware": "matched particle-filter kinematics + the soft-evidence sensor model",
     "pfmatch+coloc+locaware": "matched kinematics + cooperative localization + soft evidence",
     "pfmatch+register": "matched kinematics + grid registration",
@@ -43,20 +47,20 @@ VARIANTS = {
     "pfmatch+calsoft+prior": "matched kinematics + calibrated soft evidence + the measured occupancy prior",
     "pfmatch+calocc": "matched kinematics + calibrated graded occupied claims, binary free labels",
     "pfmatch+calocc+prior": "pfmatch+calocc + the measured occupancy prior",
-    "live": "the shipped cp-fusion default configuration (ServerConfig's defaults), sensor model included",
-    "live+consensus": "the shipped default + cross-agent box consensus (--object-consensus boxes)",
-    "live+consensus+move": "the shipped default + box consensus moving the agents too (--object-consensus agents)",
-    "live+pf1024": "the shipped default with 1024 particles per agent (--particles 1024)",
+    "live": "the shipped cp-fusion default configuration (FusionConfig's defaults), sensor model included",
+    "live+consensus": "the shipped default + cross-agent box consensus (--no-fusion.object-consensus.move-agents)",
+    "live+consensus+move": "the shipped default + box consensus moving the agents too (the default's own consensus)",
+    "live+pf1024": "the shipped default with 1024 particles per agent (--fusion.particles.count 1024)",
     "live+consensus+pf1024": "box consensus and 1024 particles per agent",
     "live+consensus+move+pf1024": "box consensus moving the agents too, and 1024 particles per agent",
     "live-consensus-pf256": "an earlier default: the shipped one without box consensus, 256 particles",
     "live+prioryaw+q0.3": "the previous default's filter: bootstrap headings, 0.3 m/√s process noise",
-    "live+q0.3": "the shipped default with 0.3 m/√s process noise (--pf-process-std 0.3)",
-    "live+q0.2": "the shipped default with 0.2 m/√s process noise (--pf-process-std 0.2)",
-    "live+q0.1": "the shipped default with 0.1 m/√s process noise (--pf-process-std 0.1)",
-    "live+prioryaw": "the shipped default with bootstrap headings (--pf-yaw-proposal prior)",
-    "live+screening": "the shipped default + misbehaviour screening (cp-fusion --screening)",
-    "live+trust": "the shipped default + trust weighting (cp-fusion --trust-weighting)",
+    "live+q0.3": "the shipped default with 0.3 m/√s process noise (--fusion.particles.process-std-xy 0.3)",
+    "live+q0.2": "the shipped default with 0.2 m/√s process noise (--fusion.particles.process-std-xy 0.2)",
+    "live+q0.1": "the shipped default with 0.1 m/√s process noise (--fusion.particles.process-std-xy 0.1)",
+    "live+prioryaw": "the shipped default with bootstrap headings (--fusion.particles.yaw-proposal prior)",
+    "live+screening": "the shipped default + misbehaviour screening (cp-fusion --fusion.screening)",
+    "live+trust": "the shipped default + trust weighting (cp-fusion --fusion.trust-weighting)",
 }
 
 
@@ -91,7 +95,7 @@ class Variant:
     calibrated: dict | None = None
 
 
-_CENTRE = {"motion_model": "centre"}
+_CENTRE = {"particles": {"motion_model": "centre"}}
 
 
 _SOFT = {"evidence": SoftEvidence()}
@@ -131,10 +135,13 @@ def variant_setup(variant: str) -> Variant:
     if variant == "live":
         return Variant(live_overrides())
     if variant == "live-consensus-pf256":
-        earlier = {"object_consensus": None, "n_particles": 256, "pf_yaw_proposal": "prior", "pf_proc_std_xy": 0.3}
-        return Variant({**live_overrides(), **earlier})
+        earlier = {
+            "object_consensus": None,
+            "particles": {"count": 256, "yaw_proposal": "prior", "process_std_xy": 0.3},
+        }
+        return Variant(merge(live_overrides(), earlier))
     if variant.startswith("live+") and variant in VARIANTS:
-        return Variant({**live_overrides(), **_live_options(variant.split("+")[1:])})
+        return Variant(merge(live_overrides(), _live_options(variant.split("+")[1:])))
     if variant.startswith("delay") and variant[5:].split("+")[0].isdigit():
         comp = {"latency_compensation": True} if variant.endswith("+comp") else {}
         return Variant(comp, delay_ms=int(variant[5:].split("+")[0]))
@@ -147,26 +154,24 @@ def _live_options(tokens: list[str]) -> dict:
     over: dict = {}
     if "consensus" in tokens:
         over["object_consensus"] = ConsensusConfig(move_agents="move" in tokens)
+    particles: dict = {}
     for t in tokens:
         if t.startswith("pf"):
-            over["n_particles"] = int(t[2:])
+            particles["count"] = int(t[2:])
         if t.startswith("q"):
-            over["pf_proc_std_xy"] = float(t[1:])
+            particles["process_std_xy"] = float(t[1:])
     if "screening" in tokens:
         over["screening"] = ScreeningConfig()
     if "trust" in tokens:
         over["trust_weighting"] = True
     if "prioryaw" in tokens:
-        over["pf_yaw_proposal"] = "prior"
-    return over
+        particles["yaw_proposal"] = "prior"
+    return {**over, "particles": particles} if particles else over
 
 
 def live_overrides() -> dict:
-    """The FusionConfig fields of a bare ``cp-fusion`` (all but its grid and seed)."""
-    from cp_fusion_server.config import ServerConfig
-
-    fc = ServerConfig().fusion_config()
-    return {k: getattr(fc, k) for k in type(fc).model_fields if k not in ("grid", "seed")}
+    """The settings of a bare ``cp-fusion`` (``FusionParams``' defaults, all but the seed) as a tree."""
+    return FusionParams().model_dump(exclude={"seed"})
 
 
 def base_overrides(p: EvalParams) -> dict:
@@ -191,8 +196,8 @@ def calibration_key(variant: str) -> str | None:
 def fusion_config(world: World, p: EvalParams, variant: str, tables: dict[str, EvidenceTable]) -> FusionConfig:
     """The one ``FusionConfig`` a variant name stands for."""
     v = variant_setup(variant)
-    over = {**base_overrides(p), **v.overrides}
+    over = merge(base_overrides(p), v.overrides)
     key = calibration_key(variant)
     if v.calibrated is not None and key is not None:
         over["evidence"] = CalibratedEvidence(table=tables[key], **v.calibrated)
-    return FusionConfig(**{"grid": world.spec, "seed": p.seed, **over})
+    return paper_config(world.spec, **{"seed": p.seed, **over})
