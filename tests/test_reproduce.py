@@ -61,11 +61,13 @@ def _record_live_run(
 
 
 def _reproduce_with(log, **changes):
-    """Reproduce the log with ``changes`` applied to the configuration its reports carry."""
+    """Reproduce the log with ``changes`` applied to the ``fusion`` section its reports record."""
     msgs = []
     for k, m, _lt, _pt in reader.iter_models(log):
         if isinstance(m, models.ReliabilityReport) and m.config_json:
-            m = m.model_copy(update={"config_json": json.dumps(json.loads(m.config_json) | changes)})
+            cfg = json.loads(m.config_json)
+            cfg["fusion"] |= changes
+            m = m.model_copy(update={"config_json": json.dumps(cfg)})
         msgs.append((k, m))
     return reproduce(msgs)
 
@@ -77,7 +79,7 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
         router,
         "repro",
         log,
-        ["--resolution", "0.5", "--tracking", "predict", "--screening"],
+        ["--region.resolution", "0.5", "--fusion.tracking-mode", "predict", "--fusion.screening"],
         ["--delay-ms", "60", "--jitter-ms", "30", "--loss", "0.1"],
         duration=10,
     )
@@ -111,7 +113,7 @@ def test_recorded_grids_are_recomputed_identically_from_the_log(router, procs, t
     for k, m in msgs:
         if isinstance(m, models.ReliabilityReport) and m.config_json:
             cfg = json.loads(m.config_json)
-            cfg["seed"] = 4
+            cfg["fusion"]["seed"] = 4
             m = m.model_copy(update={"config_json": json.dumps(cfg)})
         changed.append((k, m))
     res = reproduce(changed)
@@ -229,14 +231,22 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_isreproduced_bit
         router,
         "repcal",
         log,
-        ["--motion-model", "centre", "--evidence", "calibrated", "--evidence-table", str(table)],
+        [
+            "--fusion.particles.motion-model",
+            "centre",
+            "--fusion.evidence.kind",
+            "calibrated",
+            "--fusion.evidence.table",
+            str(table),
+        ],
         ["--delay-ms", "40", "--jitter-ms", "20"],
         duration=6,
     )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcal/reliability/main"])]
     cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
-    assert cfg["motion_model"] == "centre" and cfg["evidence"]["kind"] == "calibrated"
-    assert cfg["evidence"]["table"]["sha256"] == stated["sha256"]
+    fusion = cfg["fusion"]
+    assert fusion["particles"]["motion_model"] == "centre" and fusion["evidence"]["kind"] == "calibrated"
+    assert fusion["evidence"]["table"]["sha256"] == stated["sha256"]
     n = reproduced_bit_for_bit(log, more_than=25)
     # the models matter: the same inputs under the paper's binary evidence give other grids
     res = _reproduce_with(log, evidence={"kind": "binary"})
@@ -309,18 +319,20 @@ def test_live_server_with_box_consensus_and_more_particles_isreproduced_bit_for_
         router,
         "repcons",
         log,
-        ["--object-consensus", "agents", "--particles", "512", "--fusion-stamp", "sim-step"],
+        ["--fusion.object-consensus.move-agents", "--fusion.particles.count", "512", "--output.stamp", "sim-step"],
         ["--delay-ms", "40", "--jitter-ms", "20"],
         duration=8,
     )
     reports = [m for _k, m, _l, _p in reader.iter_models(log, ["cp/repcons/reliability/main"])]
     cfg = json.loads([r for r in reports if r.config_json][-1].config_json)
-    assert cfg["object_consensus"] == "agents" and cfg["particles"] == 512 and cfg["fusion_stamp"] == "sim-step"
+    fusion = cfg["fusion"]
+    assert fusion["object_consensus"]["move_agents"] and fusion["particles"]["count"] == 512
+    assert cfg["output"]["stamp"] == "sim-step" and "bus" not in cfg
     msgs = [m for _k, m, _l, _p in reader.iter_models(log)]
     steps = {m.time_ns for m in msgs if isinstance(m, models.Clock)}
     stamps = [m.header.generation_time_ns for m in msgs if isinstance(m, models.FusedGrid)]
     flowing = [t for t in stamps if t <= max(steps)]  # once the simulator stops, its clock goes stale
     assert len(flowing) > 35 and set(flowing) <= steps and len(set(flowing)) == len(flowing)
     n = reproduced_bit_for_bit(log, more_than=35)
-    res = _reproduce_with(log, object_consensus="off")
+    res = _reproduce_with(log, object_consensus=None)
     assert res.grids == n and res.identical < n
