@@ -92,11 +92,13 @@ def _converter(t: Any) -> tuple[Callable[[str], Any], list[str] | None, str | No
         n = len(items)
         elem = items[0]
 
-        def parse(text: str) -> tuple[Any, ...]:
+        def parse(text: str) -> tuple[Any, ...] | str:
+            """``X,Y,...`` as a tuple; anything else is left to the model, which names the setting."""
             parts = [v.strip() for v in text.split(",")]
-            if len(parts) != n:
-                raise argparse.ArgumentTypeError(f"{n} comma-separated values expected, got {text!r}")
-            return tuple(elem(v) for v in parts)
+            try:
+                return tuple(elem(v) for v in parts) if len(parts) == n else text
+            except ValueError:
+                return text
 
         return parse, None, ",".join(["V"] * n)
     if t in _METAVARS:

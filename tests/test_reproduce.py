@@ -282,7 +282,7 @@ def test_live_server_with_centre_motion_and_calibrated_evidence_isreproduced_bit
     assert got["published"]["scored_frames"] > 20 and 0.0 < pub[key]["fov"] <= 1.0
     assert 0.0 <= pub[key]["occ_recall"] <= 1.0 and 0.0 <= pub[key]["occ_precision"] <= 1.0
     assert {"occ_recall_xown", "occ_precision_xown"} <= set(pub[key])  # NaN (null) when nothing else is in view
-    assert got["params"]["mcap"]["server_config"]["evidence"]["kind"] == "calibrated"
+    assert got["params"]["mcap"]["server_config"]["fusion"]["evidence"]["kind"] == "calibrated"
     assert got["difference"]["cp6"][key]["fov"] == pub[key]["fov"] - ref[key]["fov"]
     assert "Published grids of the live chain" in (tmp_path / "ev" / "table.md").read_text()
     # a log missing its first truth grid (a recorder that joined a step late) scores the same:
