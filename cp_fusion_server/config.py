@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from cp_schemas import cli, models
 from cp_schemas.bus_config import BusConfig
@@ -57,6 +57,26 @@ class RegionConfig(BaseModel):
         "map metres (SUMO .poly.xml or GeoJSON; its hash goes into the config)",
     )
     static_map_sha256: str | None = Field(None, description="static_map FILE: the file's hash (checked on reproduce)")
+
+    @field_validator("tile", mode="before")
+    @classmethod
+    def _tile(cls, value: object) -> object:
+        """``XMIN,YMIN,XMAX,YMAX`` (text or numbers): a tile with area (tiles.parse_tile's checks)."""
+        if value is None:
+            return None
+        text = value if isinstance(value, str) else ",".join(map(str, value))  # type: ignore[call-overload]
+        return tiles.parse_tile(text)
+
+    @field_validator("center", mode="before")
+    @classmethod
+    def _center(cls, value: object) -> object:
+        if isinstance(value, str):
+            try:
+                x, y = (float(v) for v in value.split(","))
+            except ValueError:
+                raise ValueError(f"must be X,Y, got {value!r}") from None
+            return (x, y)
+        return value
 
     def grid_spec(self) -> GridSpec:
         if self.tile is None:

@@ -41,9 +41,18 @@ def test_a_real_shard_owns_a_tile_given_with_negative_coordinates(router, procs)
 @pytest.mark.parametrize(
     ("argv", "text"),
     [
-        (["cp-fusion", "--tile", "-100,-100,-200,100"], "cp-fusion: invalid settings: empty or infinite tile"),
-        (["cp-fusion", "--center", "-50"], "cp-fusion: --center must be X,Y, got '-50'"),
-        (["cp-fusion", "--tile", "-1e3,5", "--grid-size", "-3"], "cp-fusion: invalid settings: a tile is XMIN"),
+        (
+            ["cp-fusion", "--tile", "-100,-100,-200,100"],
+            "cp-fusion: region.tile (--region.tile): Value error, empty or infinite tile",
+        ),
+        (
+            ["cp-fusion", "--center", "-50"],
+            "cp-fusion: region.center (--region.center): Value error, must be X,Y, got '-50'",
+        ),
+        (
+            ["cp-fusion", "--tile", "-1e3,5", "--grid-size", "-3"],
+            "region.tile (--region.tile): Value error, a tile is XMIN",
+        ),
     ],
 )
 def test_a_negative_value_reaches_the_checks_of_its_flag(argv, text):

@@ -28,7 +28,7 @@ def _sharding_block() -> str:
 
 def test_the_documented_tiles_cover_the_shipped_map():
     block = _sharding_block()
-    tile_list = [tiles.parse_tile(t) for t in re.findall(r"--tile (\S+)", block)]
+    tile_list = [tiles.parse_tile(t) for t in re.findall(r"--region\.tile (\S+)", block)]
     assert len(tile_list) == 2
     assert (min(t[0] for t in tile_list), min(t[1] for t in tile_list)) == (-100.0, -100.0)
     assert (max(t[2] for t in tile_list), max(t[3] for t in tile_list)) == (100.0, 100.0)
