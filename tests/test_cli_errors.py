@@ -39,7 +39,11 @@ def test_every_project_error_shares_the_root() -> None:
             2,
             "cp-agent: trace file not found: /nonexistent.ndjson",
         ),
-        (["cp-fusion", "--center", "nowhere"], 2, "cp-fusion: region.center (--region.center): Value error, must be X,Y"),
+        (
+            ["cp-fusion", "--center", "nowhere"],
+            2,
+            "cp-fusion: region.center (--region.center): Value error, must be X,Y",
+        ),
         (["cp-replay", "/nonexistent.mcap"], 3, "cp-replay: cannot read /nonexistent.mcap"),
     ],
 )
