@@ -26,10 +26,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from cp_schemas.geometry.grid import GridSpec
 
@@ -45,12 +43,12 @@ from .bayes import (
     uncertain_mask,
     window_outputs,
 )
-from .coloc import CoopLocConfig, cooperative_fix
-from .consensus import ConsensusConfig, consensus_positions
+from .coloc import cooperative_fix
+from .config import FusionConfig, FusionParams
+from .consensus import consensus_positions
 from .evidence import (
     BinaryEvidence,
     CalibratedEvidence,
-    EvidenceModel,
     SoftEvidence,
     calibrated_rows,
     soft_bins,
@@ -59,57 +57,13 @@ from .evidence import (
 from .extensions import compensate_objects, compensate_pose, rigid_move, trust_weight
 from .fov import AgentView, ViewRequest, compute_views
 from .inputs import OBJECT_COLUMNS, AgentInput
-from .localization import ParticleFilterBank, PFParams
-from .registration import RegistrationConfig, register_views
+from .localization import ParticleFilterBank
+from .registration import register_views
 from .reliability import ReliabilityReport, assess
-from .screening import Screener, ScreeningConfig
+from .screening import Screener
 from .tracking import Tracker, velocity_cells
 
-__all__ = ["FusionConfig", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
-
-
-class FusionConfig(BaseModel):
-    """Everything that decides the core's output (with the inputs)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    grid: GridSpec
-    tracking_mode: Literal["reset", "predict"] = "reset"
-    tracking_tau_s: float = Field(1.0, gt=0, description="predict mode: decay time constant toward 0.5")
-    tracking_clamp: float = Field(8.0, gt=0, description="predict mode: |log-odds| bound of the carried state")
-    sensor_model: SensorModel = SensorModel()
-    sensor_models: dict[int, SensorModel] = Field(default_factory=dict, description="per station_id overrides")
-    dilation_margin: float = Field(0.0, ge=0, description="metres added round perceived boxes")
-    uncertainty_band: float = Field(0.1, ge=0, le=0.5, description="|p − 0.5| < band is uncertain")
-    cov_threshold: float = Field(0.5, gt=0, description="max 1σ position semi-axis (m) to be reliable")
-    latency_compensation: bool = False
-    trust_weighting: bool = False
-    trust_scale_m2: float = Field(2.0, gt=0, description="conflict area (m²) that divides trust by e")
-    ego_footprint_occupied: bool = Field(
-        True, description="an agent's own footprint is occupied in its labels (check 2.1 needs it)"
-    )
-    objects_follow_pose_correction: bool = Field(
-        True, description="move an agent's objects rigidly with its pose correction (reported -> estimated)"
-    )
-    min_existence_conf: float = Field(0.0, ge=0, le=1)
-    wheelbase: float = Field(2.7, gt=0)
-    motion_model: Literal["paper", "centre"] = Field(
-        "paper", description="particle filter kinematics: paper (lateral term) or centre (vehicle centre)"
-    )
-    evidence: EvidenceModel = Field(default_factory=BinaryEvidence, description="step 3's evidence model")
-    registration: RegistrationConfig | None = Field(None, description="register views to each other (None: off)")
-    cooperative_localization: CoopLocConfig | None = Field(
-        None, description="fuse each report with the others' detections of it before localizing (None: off)"
-    )
-    object_consensus: ConsensusConfig | None = Field(None, description="cross-agent box consensus (None: off)")
-    screening: ScreeningConfig | None = Field(None, description="misbehaviour screening (None: off)")
-    n_particles: int = Field(256, ge=8)
-    pf_proc_std_xy: float = Field(0.3, ge=0)
-    pf_proc_std_yaw: float = Field(0.05, ge=0)
-    pf_max_gap_s: float = Field(2.0, gt=0)
-    pf_yaw_proposal: Literal["prior", "optimal"] = Field("prior", description="headings: bootstrap or given the report")
-    bin_scale: float = Field(1.0, gt=0, description="angle bins per cell of arc at full range")
-    seed: int = 0
+__all__ = ["FusionConfig", "FusionParams", "AgentInput", "FusionOutput", "FusionCore", "OBJECT_COLUMNS"]
 
 
 @dataclass
@@ -225,15 +179,7 @@ class FusionCore:
         config = self.config
         rng = np.random.default_rng(config.seed)
         self.bank = ParticleFilterBank(
-            PFParams(
-                n_particles=config.n_particles,
-                wheelbase=config.wheelbase,
-                proc_std_xy=config.pf_proc_std_xy,
-                proc_std_yaw=config.pf_proc_std_yaw,
-                max_gap_s=config.pf_max_gap_s,
-                motion_model=config.motion_model,
-                yaw_proposal=config.pf_yaw_proposal,
-            ),
+            config.particles,
             rng,
         )
         self.tracker = Tracker(self.spec, config.tracking_mode, config.tracking_tau_s, config.tracking_clamp)
@@ -356,7 +302,9 @@ class FusionCore:
         if cfg.latency_compensation:
             # never extrapolated beyond the filter's own gap limit: a stale stamp must not fling
             # an agent kilometres (or 2^31 cells) away
-            age = np.clip((t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9, 0.0, cfg.pf_max_gap_s)
+            age = np.clip(
+                (t_ns - np.array([a.t_ns for a in agents], dtype=np.int64)) * 1e-9, 0.0, cfg.particles.max_gap_s
+            )
             if len(allobj):
                 allobj = compensate_objects(allobj, age[owner])
             for i, a in enumerate(agents):
