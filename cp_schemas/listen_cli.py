@@ -1,15 +1,28 @@
-"""cp-listen: print live bus traffic (key, sender, seq, age, size, rate) and rejections."""
+"""cp-listen: print live bus traffic (key, sender, seq, age, size, rate) and rejections.
+
+Every sample on the listened keys is shown, whatever it holds: a message of ours with its
+sender, sequence number and age; a payload that fails validation as REJECTED with the reason
+naming the field; a key that carries no message model of ours (or a model without a stamp) by
+its key and size. Nothing a sender puts on the bus stops the listener.
+"""
 
 from __future__ import annotations
 
+import argparse
+import logging
+import math
 import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import TextIO
 
 from . import cli, models
-from .bus import Bus, Inbox, RateMeter, bus_config_from_args
+from .bus import Bus, Inbox, RateMeter, Received, bus_config_from_args
 from .meta import meta_of
+
+MAX_KEYS = 4096
+NO_MODEL = "(no model)"
 
 
 @dataclass
@@ -23,14 +36,24 @@ class KeyStats:
     rate: RateMeter = field(default_factory=RateMeter)
 
 
-@cli.entry_point("cp-listen")
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = cli.parser(
         "cp-listen",
         "Print live traffic on the cp bus: one line per message, or a per-key table with --table.",
         scenario=False,
     )
-    p.add_argument("keyexpr", nargs="?", default="cp/**", help="Zenoh key expression to listen to")
+    p.add_argument(
+        "keyexpr",
+        nargs="?",
+        default=None,
+        help="Zenoh key expression to listen to (default: cp/<scenario>/** with --scenario, else cp/**); "
+        "a pattern given here wins over --scenario",
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="listen to this scenario's key space cp/<scenario>/** (when no key expression is given)",
+    )
     p.add_argument(
         "--table",
         type=float,
@@ -39,15 +62,26 @@ def main(argv: list[str] | None = None) -> int:
         help="instead of one line per message, print a per-key table every SECONDS",
     )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
-    args = p.parse_args(argv)
+    return p
+
+
+def keyexpr_of(args: argparse.Namespace) -> str:
+    """The key expression to listen to: the one given, else the scenario's key space, else cp/**."""
+    if args.keyexpr:
+        return str(args.keyexpr)
+    return f"cp/{args.scenario}/**" if args.scenario else "cp/**"
+
+
+@cli.entry_point("cp-listen")
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     log = cli.setup_logging(args.log_level, "cp-listen")
+    keyexpr = keyexpr_of(args)
     stop = cli.stop_event()
-    stats: dict[str, KeyStats] = defaultdict(KeyStats)
-    out = sys.stdout
     with Bus(bus_config_from_args(args)) as bus:
-        inbox = bus.subscribe(args.keyexpr, maxsize=100000)
-        if args.table <= 0:
-            print(f"{'key':<34} {'sender':>14} {'seq':>8} {'age_ms':>9} {'bytes':>8} {'rate_hz':>8}", file=out)
+        inbox = bus.subscribe(keyexpr, maxsize=100000)
+        log.info("listening on %s", keyexpr)
+        listener = Listener(sys.stdout, table=args.table > 0, log=log)
         t0 = last_table = time.monotonic()
         while not stop.is_set():
             if args.duration and time.monotonic() - t0 >= args.duration:
@@ -55,51 +89,74 @@ def main(argv: list[str] | None = None) -> int:
             r = inbox.get(timeout=0.2)
             now = time.monotonic()
             if r is not None:
-                s = stats[r.key]
-                if len(stats) > MAX_KEYS:  # invented keys must not grow the table without bound
-                    stats.pop(next(iter(stats)))
-                s.count += 1
-                s.bytes += r.size
-                s.rate.tick(now)
-                if r.msg is None:
-                    s.rejected += 1
-                    if args.table <= 0:
-                        print(f"{r.key:<34} REJECTED {r.rejected} ({r.size} B)", file=out, flush=True)
-                else:
-                    m = meta_of(r.msg)
-                    s.sender, s.last_seq = m.sender, m.seq
-                    s.last_age_ms = (r.recv_ns - m.generation_ns) / 1e6
-                    if args.table <= 0:
-                        seq = "-" if m.seq is None else str(m.seq)
-                        print(
-                            f"{r.key:<34} {m.sender:>14} {seq:>8} {s.last_age_ms:>9.1f} {r.size:>8} "
-                            f"{s.rate.rate(now):>8.1f}{_inputs(r.msg)}",
-                            file=out,
-                            flush=True,
-                        )
+                listener.take(r, now)
             if args.table > 0 and now - last_table >= args.table:
                 last_table = now
-                print(
-                    f"\n{'key':<34} {'sender':>14} {'count':>7} {'rej':>5} {'seq':>8} {'age_ms':>9} "
-                    f"{'kB':>9} {'rate_hz':>8}",
-                    file=out,
-                )
-                for key in sorted(stats):
-                    s = stats[key]
-                    print(
-                        f"{key:<34} {s.sender:>14} {s.count:>7} {s.rejected:>5} {str(s.last_seq):>8} "
-                        f"{s.last_age_ms:>9.1f} {s.bytes / 1e3:>9.1f} {s.rate.rate(now):>8.1f}",
-                        file=out,
-                    )
-                if inbox.overflow:
-                    print(f"dropped before decoding: {_drops(inbox)}", file=out)
-                out.flush()
+                listener.table(now, inbox)
         if inbox.overflow:
             log.warning("dropped %d samples (%s): the terminal could not keep up", inbox.overflow, _drops(inbox))
     return 0
 
 
-MAX_KEYS = 4096
+class Listener:
+    """What cp-listen shows: one line per sample, or the per-key statistics for a table."""
+
+    def __init__(self, out: TextIO, *, table: bool, log: logging.Logger) -> None:
+        self.out, self.lines, self.log = out, not table, log
+        self.stats: dict[str, KeyStats] = defaultdict(KeyStats)
+        if self.lines:
+            print(f"{'key':<34} {'sender':>14} {'seq':>8} {'age_ms':>9} {'bytes':>8} {'rate_hz':>8}", file=out)
+
+    def take(self, r: Received, now: float) -> None:
+        """Count and show one sample; never raises on what the sample holds."""
+        s = self.stats[r.key]
+        if len(self.stats) > MAX_KEYS:  # invented keys must not grow the table without bound
+            self.stats.pop(next(iter(self.stats)))
+        s.count += 1
+        s.bytes += r.size
+        s.rate.tick(now)
+        if r.msg is None and r.rejected is not None and r.rejected.reason != "unknown_key":
+            s.rejected += 1
+            self._print(f"{r.key:<34} REJECTED {r.rejected.label} ({r.size} B): {r.rejected.detail[:100]}")
+            return
+        s.sender, s.last_seq, s.last_age_ms, extra = _describe(r)
+        seq = "-" if s.last_seq is None else str(s.last_seq)
+        age = "-" if math.isnan(s.last_age_ms) else f"{s.last_age_ms:.1f}"
+        self._print(f"{r.key:<34} {s.sender:>14} {seq:>8} {age:>9} {r.size:>8} {s.rate.rate(now):>8.1f}{extra}")
+
+    def _print(self, line: str) -> None:
+        if self.lines:
+            print(line, file=self.out, flush=True)
+
+    def table(self, now: float, inbox: Inbox) -> None:
+        out = self.out
+        print(
+            f"\n{'key':<34} {'sender':>14} {'count':>7} {'rej':>5} {'seq':>8} {'age_ms':>9} {'kB':>9} {'rate_hz':>8}",
+            file=out,
+        )
+        for key in sorted(self.stats):
+            s = self.stats[key]
+            print(
+                f"{key:<34} {s.sender:>14} {s.count:>7} {s.rejected:>5} {str(s.last_seq):>8} "
+                f"{s.last_age_ms:>9.1f} {s.bytes / 1e3:>9.1f} {s.rate.rate(now):>8.1f}",
+                file=out,
+            )
+        if inbox.overflow:
+            print(f"dropped before decoding: {_drops(inbox)}", file=out)
+        out.flush()
+
+
+def _describe(r: Received) -> tuple[str, int | None, float, str]:
+    """(sender, seq, age in ms or NaN, extra text) of a sample; a key without a model of ours,
+    or a model without sender and stamp, by its key and size alone."""
+    if r.msg is None:
+        return NO_MODEL, None, float("nan"), "  (no message model for this key)"
+    try:
+        m = meta_of(r.msg)
+    except Exception:  # a model meta_of does not know: shown by key and size, never a crash
+        return type(r.msg).__name__[:14], None, float("nan"), ""
+    age = float("nan") if m.generation_ns is None else (r.recv_ns - m.generation_ns) / 1e6
+    return m.sender, m.seq, age, _inputs(r.msg)
 
 
 def _inputs(msg: object) -> str:
