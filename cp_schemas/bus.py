@@ -19,7 +19,9 @@ Design rules this module enforces for every process:
 from __future__ import annotations
 
 import json
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -28,7 +30,7 @@ from typing import Any
 
 import zenoh
 
-from . import codec, keys, models
+from . import codec, keys, models, signals
 from .bus_config import (  # re-exported: the bus flags are part of the bus's interface
     BusConfig,
     Mode,
@@ -38,6 +40,7 @@ from .bus_config import (  # re-exported: the bus flags are part of the bus's in
     route_zenoh_logs,
     zenoh_config,
 )
+from .errors import Interrupted
 from .queues import FairQueue
 
 __all__ = [
@@ -252,7 +255,7 @@ class Bus:
         if access_control is not None:  # a router's access-control rules (cp_schemas.secure.acl)
             zc.insert_json5("access_control", json.dumps(access_control))
         route_zenoh_logs()
-        self.session = zenoh.open(zc)
+        self.session = _open(zc, self.cfg, self.connect_endpoints)
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._closeables: list[Inbox | PresenceWatch | zenoh.LivelinessToken] = []
         self._lock = threading.Lock()
@@ -347,6 +350,55 @@ class Bus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+WAIT_NOTE_FIRST_S = 2.0
+WAIT_NOTE_EVERY_S = 5.0
+"""While a session cannot open (a client whose router is not up yet), say so on stderr after
+this long, then every WAIT_NOTE_EVERY_S."""
+
+
+def _open(zc: zenoh.Config, cfg: BusConfig, endpoints: list[str]) -> zenoh.Session:
+    """``zenoh.open`` in a worker thread, so a client blocked on a router that is not up (or
+    that refuses it: a locked bus without a certificate) says so every few seconds and still
+    stops on the first SIGINT/SIGTERM (``Interrupted``, exit 130); once the router is up the
+    session opens as usual. Zenoh's Python API has no cancellable open: the worker is a daemon
+    thread, left behind when the process exits."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def work() -> None:
+        try:
+            box["session"] = zenoh.open(zc)
+        except BaseException as err:  # handed to the caller's thread
+            box["error"] = err
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="zenoh-open", daemon=True).start()
+    t0 = time.monotonic()
+    note_at = WAIT_NOTE_FIRST_S
+    where = ", ".join(endpoints) or "by scouting"
+    prog = os.path.basename(sys.argv[0]) or "cp"
+    while not done.wait(0.1):
+        if signals.stop_requested():
+            raise Interrupted(f"stopped while waiting for router {where}")
+        waited = time.monotonic() - t0
+        if waited >= note_at:
+            hint = _wait_hint(cfg, endpoints) if note_at == WAIT_NOTE_FIRST_S else ""
+            print(f"{prog}: waiting for router {where} ({waited:.0f} s) ...{hint}", file=sys.stderr, flush=True)
+            note_at = (waited // WAIT_NOTE_EVERY_S + 1) * WAIT_NOTE_EVERY_S
+    if "error" in box:
+        raise box["error"]
+    session: zenoh.Session = box["session"]
+    return session
+
+
+def _wait_hint(cfg: BusConfig, endpoints: list[str]) -> str:
+    """Why a link may not come up, when the flags say so."""
+    if cfg.secure is None and any(e.startswith("tcp/") for e in endpoints):
+        return " (a locked router needs a tls/ endpoint and --secure DIR)"
+    return ""
 
 
 @dataclass

@@ -6,12 +6,12 @@ import argparse
 import functools
 import logging
 import os
-import signal
 import sys
 import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NoReturn
 
+from . import signals
 from .errors import ConfigurationError, CpError
 
 if TYPE_CHECKING:  # the bus (and zenoh) is imported only when a command asks for its flags
@@ -50,15 +50,15 @@ def setup_logging(level: str, name: str) -> logging.Logger:
 
 
 def stop_event() -> threading.Event:
-    """An Event set by SIGINT or SIGTERM, so loops end cleanly and files are closed."""
-    ev = threading.Event()
+    """An Event set by SIGINT or SIGTERM, so loops end cleanly and files are closed; a second
+    signal while stopping (a double Ctrl-C, or SIGINT then SIGTERM) ends the process at once
+    with exit status 130.
 
-    def _handler(signum: int, _frame: object) -> None:
-        ev.set()
-
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
-    return ev
+    Signal-safe: the handler takes no lock (``Event.set`` does, and a signal arriving while the
+    main thread is inside ``set`` or ``wait`` would deadlock on it). The interpreter's C-level
+    handler writes the signal number to a pipe (``signal.set_wakeup_fd``), even while the main
+    thread is blocked in Zenoh or another C call; a watcher thread reads it and sets the Event."""
+    return signals.STOPPER.arm()
 
 
 def fail(log: logging.Logger, message: str) -> NoReturn:

@@ -48,3 +48,10 @@ class StorageError(CpError):
     """A file cannot be read or written, or is damaged (exit 3)."""
 
     exit_code = 3
+
+
+class Interrupted(CpError):
+    """Stopped by SIGINT or SIGTERM before the command could do its work (exit 130), e.g.
+    while still waiting for its router."""
+
+    exit_code = 130
