@@ -56,7 +56,16 @@ def _free_port() -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = cli.parser(
-        "cp-demo", "Run the whole cp-hybrid stack locally on the roundabout and summarise it.", bus_mode=None
+        "cp-demo",
+        "Run the whole cp-hybrid stack locally on the roundabout and summarise it.",
+        bus_mode=None,
+        scenario=False,
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="the key space cp/<scenario>/... of every process the demo starts (default: roundabout, "
+        "or the --sumocfg file's name)",
     )
     p.add_argument("--duration", type=float, default=40.0, help="simulated seconds (real time)")
     p.add_argument("--agents", type=int, default=6, help="connected agents (one cp-agent process each)")
@@ -117,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
 class Scene:
     """What the demo runs: the scenario, its fused and scored region, cp-sim's extra flags."""
 
-    name: str
+    name: str  # the map, as the summary names it
+    scenario: str  # the key space cp/<scenario>/... of every process
     net: Path
     region: Region
     sim_flags: list[str]
@@ -126,11 +136,15 @@ class Scene:
 
 def scene_of(args: argparse.Namespace) -> Scene:
     from sim_bridge.evaluate.aoi import Region, net_file_of
-    from sim_bridge.world.sumo_world import SCENARIOS
+    from sim_bridge.world.sumo_world import SCENARIOS, scenario_sumocfg
 
     if args.sumocfg is None:
         flags = ["--connected", "type:connected" if args.agents == 6 else f"count:{args.agents}"]
-        return Scene("roundabout", SCENARIOS / "roundabout" / "roundabout.net.xml", Region(0.0, 0.0, 60.0), flags)
+        scenario = args.scenario or "roundabout"
+        if scenario != "roundabout":  # cp-sim finds a shipped scenario by its key space name otherwise
+            flags += ["--sumocfg", str(scenario_sumocfg("roundabout"))]
+        net = SCENARIOS / "roundabout" / "roundabout.net.xml"
+        return Scene("roundabout", scenario, net, Region(0.0, 0.0, 60.0), flags)
     from sim_bridge.evaluate.maps import resolve_sumocfg
     from sim_bridge.world.region import auto_region, parse_region
 
@@ -149,7 +163,7 @@ def scene_of(args: argparse.Namespace) -> Scene:
         "--region",
         f"{x0:g},{y0:g},{x1:g},{y1:g}" if region.radius is None else f"{region.cx:g},{region.cy:g},{region.radius:g}",
     ]
-    return Scene(cfg.stem, net_file_of(cfg), region, flags, settle_s=60.0)
+    return Scene(cfg.stem, args.scenario or cfg.stem, net_file_of(cfg), region, flags, settle_s=60.0)
 
 
 class Demo:
@@ -265,7 +279,7 @@ class Demo:
         self.log.info("output folder %s; embedded router on %s", self.out, self.endpoint)
         with Bus(BusConfig(mode="router", listen=[self.endpoint])) as bus:
             inboxes = self._subscribe(bus)
-            watch = bus.watch_alive(self.scene.name)
+            watch = bus.watch_alive(self.scene.scenario)
             self._start_processes()
             failed, sim_t = self._follow(inboxes)
             time.sleep(0.5)
@@ -276,7 +290,7 @@ class Demo:
         return self._report(alive_at_end, failed)
 
     def _subscribe(self, bus: Bus) -> dict:
-        s = self.scene.name
+        s = self.scene.scenario
         return {
             "cpm": bus.subscribe(keys.all_of(s, "cpm"), maxsize=100000),
             "truth": bus.subscribe(keys.truth(s), maxsize=1000),
@@ -289,10 +303,10 @@ class Demo:
     def _start_processes(self) -> None:
         """cp-record, cp-fusion, one cp-agent per station, then cp-sim, which waits for the agents."""
         a = self.args
-        s = self.scene.name
+        s = self.scene.scenario
         cx, cy = self.scene.region.cx, self.scene.region.cy
         if not a.no_record:
-            self.start("record", _bin("cp-record"), "--out", str(self.out / "run.mcap"))
+            self.start("record", _bin("cp-record"), "--scenario", s, "--out", str(self.out / "run.mcap"))
         self.start(
             "fusion",
             _bin("cp-fusion"),
@@ -388,7 +402,7 @@ class Demo:
         """summary.json, the printed summary and the picture; 1 when the run failed or is incomplete."""
         a = self.args
         log = self.log
-        summary = demo_report.summary(self.tally, self.out, a, alive_at_end, failed)
+        summary = {"scenario": self.scene.scenario} | demo_report.summary(self.tally, self.out, a, alive_at_end, failed)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         demo_report.print_summary(summary, self.scene.name)
         if self.tally.shown is not None:
