@@ -11,6 +11,7 @@ vehicle itself, and the most occupied cell within --radius.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
@@ -49,6 +50,15 @@ def render(win: np.ndarray, wx: float, wy: float, res: float, x: float, y: float
     return "\n".join(lines)
 
 
+def _parse_at(p: argparse.ArgumentParser, text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        p.error(f"--at {text!r}: give X,Y in map-frame metres (a negative X as --at=-40,-40)")
+    return x, y
+
+
+@cli.entry_point("real_vehicle_subscriber")
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("real_vehicle_subscriber", __doc__.split("\n\n")[0])
     p.add_argument("--station-id", type=int, default=None, help="follow this station's own CPMs")
@@ -58,10 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--count", type=int, default=0, help="stop after this many grids (0: run on)")
     p.add_argument("--no-map", action="store_true", help="only the one-line summary per grid")
     args = p.parse_args(argv)
-    log = cli.setup_logging(args.log_level, "real-subscriber")
     if args.station_id is None and args.at is None:  # note: negative X: write --at=-40,-40
-        cli.fail(log, "give --station-id (follow the vehicle's CPMs) or --at X,Y")
-    pos = tuple(float(v) for v in args.at.split(",")) if args.at else None
+        p.error("give --station-id N (follow the vehicle's CPMs) or --at X,Y (a fixed position)")
+    pos = _parse_at(p, args.at) if args.at else None
+    log = cli.setup_logging(args.log_level, "real-subscriber")
     stop = cli.stop_event()
     with Bus(bus_config_from_args(args)) as bus:
         grids = bus.subscribe(keys.grid(args.scenario, args.region), maxsize=10)
@@ -72,10 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         log.info("waiting for grids on %s", keys.grid(args.scenario, args.region))
         n = 0
+        told_unknown = False
         while not stop.is_set() and (args.count == 0 or n < args.count):
             if own is not None:
                 for r in own.drain():
                     if isinstance(r.msg, models.CPM):
+                        if pos is None:
+                            log.info("vehicle position known from station %d's CPMs", args.station_id)
                         pos = (r.msg.originating_vehicle.x, r.msg.originating_vehicle.y)
             r = grids.get(timeout=0.2)
             if r is None or not isinstance(r.msg, models.FusedGrid):
@@ -83,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
                     log.warning("bad grid: %s", r.rejected)
                 continue
             if pos is None:
-                log.info("grid received; vehicle position not known yet")
+                if not told_unknown:  # said once, not at the grid rate
+                    log.info("grid received; vehicle position not known yet (no CPM of station %d)", args.station_id)
+                    told_unknown = True
                 continue
             g = r.msg.grid
             win, wx, wy = occupancy_near(g, pos[0], pos[1], args.radius)
