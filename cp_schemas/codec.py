@@ -82,7 +82,9 @@ _ERROR_REASON = {
 }
 
 
-def _from_validation_error(err: ValidationError) -> Rejected:
+def from_validation_error(err: ValidationError) -> Rejected:
+    """The ``Rejected`` (reason and field, e.g. ``not_finite:originating_vehicle.x``) of a
+    pydantic validation error: the first error's location."""
     first = err.errors(include_url=False)[0]
     loc = ".".join(str(p) for p in first.get("loc", ()))
     typ = first.get("type", "invalid")
@@ -107,7 +109,7 @@ def decode(model: type[M], payload: bytes | bytearray | memoryview) -> M:
     try:
         msg = model.model_validate_json(data, strict=True)
     except ValidationError as err:
-        raise _from_validation_error(err) from None
+        raise from_validation_error(err) from None
     except (ValueError, UnicodeDecodeError, RecursionError) as err:
         raise Rejected("malformed_json", "", str(err)[:200]) from None
     reject_duplicate_keys(data)

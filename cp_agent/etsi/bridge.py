@@ -12,6 +12,7 @@ CPMs that came in from the OBU (``source = REAL``) are not sent back out.
 from __future__ import annotations
 
 import logging
+import re
 import socket
 import threading
 import time
@@ -60,6 +61,21 @@ class _Lru(OrderedDict):
         return default
 
 
+REFERENCE_TIME = "managementContainer.referenceTime"
+SEGMENTATION = "managementContainer.segmentationInfo"
+_PATH = re.compile(r"^[A-Za-z][\w.]{0,120}$")
+
+
+def _label(e: Exception) -> str:
+    """``reason:field`` of a CPM the downlink cannot encode: the field the error names
+    (``unrepresentable:sensors.range_m``), or the ASN.1 path an asn1tools error starts with."""
+    reason = {"Unrepresentable": "unrepresentable", "Dropped": getattr(e, "reason", "")}.get(
+        type(e).__name__, "not_encodable"
+    )
+    where = getattr(e, "field", "") or str(e).split(":", 1)[0].strip()
+    return f"{reason}:{where}" if _PATH.match(where) else reason
+
+
 class UplinkFromObu:
     """UDP (UPER CPMs) -> bus. Runs its own receive thread."""
 
@@ -106,16 +122,17 @@ class UplinkFromObu:
     def start(self) -> None:
         self._thread.start()
 
-    def _reject(self, reason: str, detail: str, where: str) -> None:
-        self.counts.rejected[reason] += 1
-        self._warned[reason] += 1
-        if self._warned[reason] <= 5:
+    def _reject(self, rej: EtsiRejected, where: str) -> None:
+        label = rej.label  # reason:field, as every rejection of the project
+        self.counts.rejected[label] += 1
+        self._warned[label] += 1
+        if self._warned[label] <= 5:
             self.log.warning(
                 "ETSI datagram rejected [%s] from %s: %s — %d so far, still running",
-                reason,
+                label,
                 where,
-                detail,
-                self.counts.rejected[reason],
+                rej.detail,
+                self.counts.rejected[label],
             )
 
     def _run(self) -> None:
@@ -135,7 +152,7 @@ class UplinkFromObu:
         try:
             d = self.etsi.decode(data)
         except EtsiRejected as e:
-            self._reject(e.reason, e.detail, where)
+            self._reject(e, where)
             return
         if d.segment is not None and d.segment[1] > 1:
             joined = self._join(d, where)
@@ -145,8 +162,11 @@ class UplinkFromObu:
         last = self._last_time.get(d.station_id)
         if last is not None and d.reference_time <= last:
             self._reject(
-                "out_of_order" if d.reference_time < last else "duplicate_time",
-                f"station {d.station_id} reference time {d.reference_time} after {last}",
+                EtsiRejected(
+                    "out_of_order" if d.reference_time < last else "duplicate_time",
+                    f"station {d.station_id} reference time {d.reference_time} after {last}",
+                    REFERENCE_TIME,
+                ),
                 where,
             )
             return
@@ -154,7 +174,7 @@ class UplinkFromObu:
         try:
             cpm, dropped = self.etsi.to_cpm(d, seq=seq, source=models.SourceKind.REAL)
         except EtsiRejected as e:
-            self._reject(e.reason, e.detail, where)
+            self._reject(e, where)
             return
         self._last_time.touch(d.station_id, d.reference_time)
         self._last_time[d.station_id] = d.reference_time
@@ -168,7 +188,7 @@ class UplinkFromObu:
         this, total = d.segment  # type: ignore[misc]
         key = (d.station_id, d.reference_time)
         if key not in self._parts and len(self._parts) >= MAX_STATIONS:
-            self._reject("segment_buffer_full", "too many CPMs waiting for segments", where)
+            self._reject(EtsiRejected("segment_buffer_full", "too many CPMs waiting for segments", SEGMENTATION), where)
             return None
         started, parts = self._parts.setdefault(key, (time.monotonic(), {}))
         parts[this] = d
@@ -192,8 +212,11 @@ class UplinkFromObu:
             if now - started > self.segment_timeout_s:
                 del self._parts[key]
                 self._reject(
-                    "incomplete_segments",
-                    f"station {key[0]}: {len(parts)} segment(s) of a CPM, the rest never came",
+                    EtsiRejected(
+                        "incomplete_segments",
+                        f"station {key[0]}: {len(parts)} segment(s) of a CPM, the rest never came",
+                        SEGMENTATION,
+                    ),
                     "-",
                 )
 
@@ -260,8 +283,8 @@ class DownlinkToObu:
             datagrams, deferred = self.etsi.encode_segments(
                 cpm.model_copy(update={"objects": objects}), self.max_segments
             )
-        except ValueError as e:
-            reason = type(e).__name__.lower()
+        except Exception as e:  # a CPM ETSI cannot carry (or asn1tools refuses): counted, never fatal
+            reason = _label(e)
             self.counts.rejected[reason] += 1
             if self.counts.rejected[reason] <= 5:  # then only counted, in the status line
                 self.log.warning(

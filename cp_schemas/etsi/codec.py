@@ -24,7 +24,10 @@ from dataclasses import dataclass, field
 from functools import lru_cache, partial
 from typing import Any
 
+from pydantic import ValidationError
+
 from .. import models
+from ..codec import from_validation_error
 from ..errors import RejectedInput
 from . import convert as cv
 from .asn1 import Spec
@@ -94,12 +97,20 @@ def _reason(e: Exception) -> str:
 
 
 class EtsiRejected(RejectedInput, ValueError):
-    """A datagram that is not a usable ETSI CPM; ``reason`` is the counter name."""
+    """A datagram that is not a usable ETSI CPM; ``reason`` and ``field`` (the ETSI field, or
+    the project CPM's field it was turned into) make the counter ``label``."""
 
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
+    def __init__(self, reason: str, detail: str, field: str = "") -> None:
+        super().__init__(f"{reason} at {field}: {detail}" if field else f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
+        self.field = field
+
+    @property
+    def label(self) -> str:
+        """Counter label, as everywhere in the project: ``reason:field`` (``reason`` when the
+        whole datagram is at fault: too large, or not UPER at all)."""
+        return f"{self.reason}:{self.field}" if self.field else self.reason
 
 
 class DecodedCpm:
@@ -296,6 +307,7 @@ class EtsiCodec:
                     "not_cpm_v2",
                     f"messageId {message_id}, protocolVersion {version} "
                     f"(a CPM V2 has {MESSAGE_ID_CPM}, {PROTOCOL_VERSION})",
+                    "header.messageId" if message_id != MESSAGE_ID_CPM else "header.protocolVersion",
                 )
         columns, lazy = None, None
         try:
@@ -305,7 +317,7 @@ class EtsiCodec:
             for w in msg["payload"]["cpmContainers"]:
                 cid = w["containerId"]
                 if cid in containers or (cid == cv.CONTAINER_OBJECTS and lazy is not None):
-                    raise EtsiRejected("duplicate_container", f"container {cid} twice")
+                    raise EtsiRejected("duplicate_container", f"container {cid} twice", f"payload.cpmContainers.{cid}")
                 if cid == cv.CONTAINER_OBJECTS and self._layout is not None:
                     columns = self._layout.decode(w["containerData"])
                     if columns is not None:
@@ -353,9 +365,13 @@ class EtsiCodec:
             ref = cv.reference_back(self.ctx, d.management)
             t_ns = units.utc_ns(d.reference_time) - self.ctx.utc_offset_ns
         except cv.Dropped as e:
-            raise EtsiRejected(e.reason, str(e)) from None
+            raise EtsiRejected(e.reason, str(e), e.field) from None
         if t_ns < 0:
-            raise EtsiRejected("before_run", f"reference time {d.reference_time} is before the run's clock starts")
+            raise EtsiRejected(
+                "before_run",
+                f"reference time {d.reference_time} is before the run's clock starts",
+                "managementContainer.referenceTime",
+            )
         ego = cv.ego_back(self.ctx, d.management, d.get(cv.CONTAINER_VEHICLE), ref)
         vx, vy, yaw_rate = self.motion.update(d.station_id, t_ns, ego["x"], ego["y"], ego["yaw"])
         if d.columns is not None and not extra_objects:
@@ -366,16 +382,22 @@ class EtsiCodec:
         station_type = (
             models.StationType.ROAD_SIDE_UNIT if d.has(cv.CONTAINER_RSU) else models.StationType.PASSENGER_CAR
         )
-        try:
-            cpm = models.CPM(
-                header=models.Header(
-                    station_id=d.station_id, station_type=station_type, generation_time_ns=t_ns, seq=seq % 2**32
-                ),
-                source=source,
-                originating_vehicle=models.OriginatingVehicle(vx=vx, vy=vy, yaw_rate=yaw_rate, **ego),
-                sensors=cv.sensors_back(d.get(cv.CONTAINER_SENSORS) or []),
-                objects=objects[: models.MAX_OBJECTS],
+        try:  # one validation of the whole message, so an error names its full path
+            cpm = models.CPM.model_validate(
+                {
+                    "header": {
+                        "station_id": d.station_id,
+                        "station_type": station_type,
+                        "generation_time_ns": t_ns,
+                        "seq": seq % 2**32,
+                    },
+                    "source": source,
+                    "originating_vehicle": {"vx": vx, "vy": vy, "yaw_rate": yaw_rate, **ego},
+                    "sensors": cv.sensors_back(d.get(cv.CONTAINER_SENSORS) or []),
+                    "objects": objects[: models.MAX_OBJECTS],
+                }
             )
-        except ValueError as e:
-            raise EtsiRejected("out_of_contract", str(e).splitlines()[0][:200]) from None
+        except ValidationError as e:  # what the project's contract refuses, named by its field
+            rej = from_validation_error(e)
+            raise EtsiRejected(rej.reason, rej.detail, rej.field) from None
         return cpm, dropped

@@ -18,9 +18,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import TypeAdapter
+from pydantic import TypeAdapter, ValidationError
 
 from .. import models
+from ..codec import from_validation_error
 from ..geodesy import Origin, enu_basis
 from ..mapframe import MapFrame
 from . import classes
@@ -161,10 +162,10 @@ def sensor_container(sensors: list[models.SensorInfo]) -> list[Value]:
     out = []
     for s in sensors:
         ref_point = {
-            "xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensor mount_x"),
-            "yCoordinate": u.q_int(s.mount_y, 0.01, -32767, 32766, "sensor mount_y"),
+            "xCoordinate": u.q_int(s.mount_x, 0.01, -32767, 32766, "sensors mount_x"),
+            "yCoordinate": u.q_int(s.mount_y, 0.01, -32767, 32766, "sensors mount_y"),
         }
-        rng = u.q_int(s.range_m, 0.1, 0, 4095, "sensor range_m")
+        rng = u.q_int(s.range_m, 0.1, 0, 4095, "sensors range_m")
         if s.fov_deg >= 360.0 - 0.05:
             shape = ("circular", {"shapeReferencePoint": ref_point, "radius": rng})
         else:
@@ -281,15 +282,18 @@ def object_container(objects: list[Value], total: int) -> Value:
 class Dropped(ValueError):
     """An object or message the standard's special values make unusable (counted by reason)."""
 
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: str, detail: str, field: str = "") -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
+        self.field = field
 
 
 def reference_back(ctx: GeoContext, mgmt: Value) -> Reference:
     rp = mgmt["referencePosition"]
     if rp["latitude"] == 900000001 or rp["longitude"] == 1800000001:
-        raise Dropped("reference_unavailable", "reference position latitude/longitude unavailable")
+        raise Dropped(
+            "reference_unavailable", "latitude/longitude unavailable", "managementContainer.referencePosition"
+        )
     return _place(ctx, rp["latitude"], rp["longitude"], rp["altitude"]["altitudeValue"])
 
 
@@ -415,7 +419,7 @@ def objects_back(
         try:
             kinds.append(_class_back(p, vehicle_set))
         except ValueError as e:
-            kinds.append("value_set" if "value set" in str(e) else "out_of_contract")
+            kinds.append("value_set" if "value set" in str(e) else "out_of_contract:classification")
     ids = [p.get("objectId", 0) for p in keep]
     return _build(np.array(rows, dtype=float), ids, [p["measurementDeltaTime"] for p in keep], kinds, ctx, ref, dropped)
 
@@ -488,6 +492,8 @@ def _build(
     for item in items:
         try:
             out.append(models.PerceivedObject(**item))
-        except ValueError:
-            dropped["out_of_contract"] = dropped.get("out_of_contract", 0) + 1
+        except ValidationError as e:  # counted by the project's reason and the object's field
+            rej = from_validation_error(e)
+            label = f"{rej.reason}:objects.{rej.field}"
+            dropped[label] = dropped.get(label, 0) + 1
     return out, dropped

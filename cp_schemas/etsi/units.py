@@ -22,7 +22,12 @@ TIMESTAMP_MAX = 4_398_046_511_103
 
 
 class Unrepresentable(ValueError):
-    """A value outside what an ETSI type can carry and without an ``outOfRange`` code."""
+    """A value outside what an ETSI type can carry and without an ``outOfRange`` code;
+    ``field``: the project CPM's field that holds it."""
+
+    def __init__(self, message: str, field: str) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 def _leaps_before(unix_s: float) -> int:
@@ -34,7 +39,10 @@ def its_timestamp(utc_ns: int) -> int:
     ms = (int(utc_ns) + 500_000) // 1_000_000
     its = ms - ITS_EPOCH_UNIX_MS + 1000 * _leaps_before(ms / 1000)
     if not 0 <= its <= TIMESTAMP_MAX:
-        raise Unrepresentable(f"time {utc_ns} ns is before 2004 or beyond TimestampIts: is the clock offset set?")
+        raise Unrepresentable(
+            f"time {utc_ns} ns is before 2004 or beyond TimestampIts: is the clock offset set?",
+            "header.generation_time_ns",
+        )
     return its
 
 
@@ -49,7 +57,9 @@ def q_int(value: float, unit: float, lo: int, hi: int, what: str) -> int:
     """Round to ``unit``; outside [lo, hi] is Unrepresentable (types without outOfRange)."""
     v = int(round(value / unit))
     if not lo <= v <= hi:
-        raise Unrepresentable(f"{what} {value:g} is outside what ETSI can carry ({lo * unit:g}..{hi * unit:g})")
+        raise Unrepresentable(
+            f"{what} {value:g} is outside what ETSI can carry ({lo * unit:g}..{hi * unit:g})", what.replace(" ", ".")
+        )
     return v
 
 
