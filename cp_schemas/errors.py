@@ -13,7 +13,7 @@ Exit codes, the same for every command, so scripts can tell a bad flag from a ba
 | 2 | a flag or configuration that cannot work |
 | 3 | a file cannot be read or written, or is damaged |
 | 4 | a part the command needs is missing or not running |
-| 130 | interrupted before the command could stop cleanly |
+| 130 | interrupted before the command could stop cleanly (a signal while it waited for its router, or a second signal while it stopped) |
 | 141 | its output pipe was closed (``cp-log info run.mcap | head``) |
 """
 
