@@ -15,14 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import time
 from pathlib import Path
 
 from cp_schemas import keys, map_service, mapframe
 from cp_schemas.bus import Bus, add_bus_arguments, bus_config_from_args
-from cp_schemas.cli import entry_point
+from cp_schemas.cli import entry_point, stop_event
 from cp_schemas.errors import ConfigurationError
 
 from .sim_args import (
@@ -60,11 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class _Stop:
-    def __init__(self) -> None:
-        self.flag = False
+    """SIGINT/SIGTERM seen: ``cli.stop_event`` (signal-safe; the bus stops waiting for its
+    router on it; a second signal while stopping ends the process)."""
 
-    def __call__(self, *_: object) -> None:
-        self.flag = True
+    def __init__(self) -> None:
+        self._event = stop_event()
+
+    @property
+    def flag(self) -> bool:
+        return self._event.is_set()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,8 +81,6 @@ def run(args: argparse.Namespace) -> int:
     parse_connected(args.connected)  # fail early on a bad spec
     count_region = _count_region(args.region, cfg_path, args.connected)
     stop = _Stop()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
 
     with Bus(bus_config_from_args(args)) as bus:
         bus.declare_alive(args.scenario, "sim", "0")

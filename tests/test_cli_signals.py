@@ -52,6 +52,16 @@ def test_a_client_without_its_router_says_it_waits_and_stops_on_the_first_signal
     assert "Traceback" not in out
 
 
+def test_cp_sim_waiting_for_its_router_stops_on_sigint_too(procs):
+    """cp-sim keeps its own stop flag; it is the same signal-safe stop the bus waits on."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sim = procs.start(console("cp-sim"), "--mode", "client", "--connect", endpoint, "--duration", "2", name="sim")
+    procs.wait_output(sim, f"cp-sim: waiting for router {endpoint} (", timeout=60)
+    sim.send_signal(signal.SIGINT)
+    assert _ended(sim, procs.output(sim)) == 130
+    assert "Traceback" not in procs.output(sim)
+
+
 def test_a_client_started_before_its_router_links_once_the_router_is_up(procs, bus_less_router):
     port, start_router = bus_less_router
     endpoint = f"tcp/127.0.0.1:{port}"
