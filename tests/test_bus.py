@@ -79,11 +79,7 @@ def test_listener_process_reports_rejections_and_keeps_receiving(router, procs):
 
 
 def test_agent_sigkill_is_noticed_within_two_seconds(bus, router, procs, tmp_path):
-    trace = tmp_path / "trace.ndjson"
-    with trace.open("w") as fh:
-        for i in range(600):
-            v = samples.view(0).model_copy(update={"time_ns": i * 100_000_000})
-            fh.write(v.model_dump_json() + "\n")
+    trace = samples.view_trace(tmp_path / "trace.ndjson")
     watch = bus.watch_alive("kill", role="agent")
     agent = procs.start(
         console("cp-agent"),

@@ -21,11 +21,7 @@ EXIT_BOUND_S = 30  # generous: the assertion is that the process exits at all
 
 def _trace(tmp_path: Path) -> Path:
     """A replay-file source for cp-agent: a minute of views."""
-    trace = tmp_path / "trace.ndjson"
-    with trace.open("w") as fh:
-        for i in range(600):
-            fh.write(samples.view(0).model_copy(update={"time_ns": i * 100_000_000}).model_dump_json() + "\n")
-    return trace
+    return samples.view_trace(tmp_path / "trace.ndjson")
 
 
 def _ended(p: subprocess.Popen, out: str) -> int:

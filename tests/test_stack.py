@@ -75,10 +75,7 @@ def run(tmp_path_factory):
         for sid in range(1, 7)
     }
     # a stale agent: its CPMs arrive 900 ms late, beyond the server's 500 ms age limit
-    trace = tmp / "stale.ndjson"
-    with trace.open("w") as fh:
-        for i in range(400):
-            fh.write(samples.view(50).model_copy(update={"time_ns": i * 100_000_000}).model_dump_json() + "\n")
+    trace = samples.view_trace(tmp / "stale.ndjson", n=400, station_id=50)
     stale = procs.start(
         console("cp-agent"),
         *common,

@@ -43,6 +43,14 @@ def view(station_id: int = 7) -> models.AgentView:
     )
 
 
+def view_trace(path, n: int = 600, station_id: int = 0):
+    """A replay-file source for cp-agent (``--source replay-file PATH``): ``n`` views 100 ms apart."""
+    with open(path, "w") as fh:
+        for i in range(n):
+            fh.write(view(station_id).model_copy(update={"time_ns": i * 100_000_000}).model_dump_json() + "\n")
+    return path
+
+
 def _grid(field: str, arr: np.ndarray) -> models.FoxgloveGrid:
     return grids.grid_from_array(
         arr, field=field, origin_x=-50.0, origin_y=-50.0, resolution=0.5, stamp_ns=1_700_000_000_000_000_000
