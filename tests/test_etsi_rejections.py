@@ -10,7 +10,7 @@ import time
 from conftest import console, free_port
 from helpers.etsi_asn1 import asn1_dir
 
-from cp_schemas import models
+from cp_schemas import keys, models
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi.codec import EtsiCodec
 from cp_schemas.etsi.convert import GeoContext
@@ -60,4 +60,31 @@ def test_every_rejection_label_names_the_field(router, procs):
     for label in want:
         assert re.search(rf"ETSI datagram rejected \[{re.escape(label)}\] from 127\.0\.0\.1:\d+: ", out), label
     assert "received=4 published=1 " in out
+    assert bridge.poll() is None
+
+
+def test_a_cpm_etsi_cannot_carry_is_counted_by_its_field_on_the_way_out(router, bus, procs):
+    obu = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    obu.bind(("127.0.0.1", 0))
+    obu.settimeout(0.2)
+    bridge = procs.start(
+        console("cp-etsi-bridge"),
+        *("--scenario", SCEN, "--connect", router, "--mode", "client", "--asn1-dir", str(asn1_dir())),
+        *("--origin", ORIGIN, "--obu-send", f"127.0.0.1:{obu.getsockname()[1]}", "--status-every", "0.5"),
+        "--no-etsi-rules",  # every CPM whole: its sensor container too
+        name="bridge",
+    )
+    procs.wait_output(bridge, "bridging obu-rej", timeout=60)
+    deadline, heard = time.monotonic() + 30, False
+    while not heard:  # good CPMs until the first datagram: the bridge's subscription is in place
+        assert time.monotonic() < deadline, procs.output(bridge)[-3000:]
+        bus.publish(keys.cpm(SCEN, 5), _cpm(time.time_ns(), 5))
+        try:
+            heard = bool(obu.recv(2048))
+        except TimeoutError:
+            pass
+    far_sensor = _cpm(time.time_ns(), 5).model_copy(update={"sensors": [models.SensorInfo(range_m=600.0)]})
+    bus.publish(keys.cpm(SCEN, 5), far_sensor)  # ETSI's sensor range ends at 409.5 m
+    out = procs.wait_output(bridge, lambda o: "rejected={'unrepresentable:sensors.range_m': 1}" in o, timeout=30)
+    assert "not sendable as ETSI [unrepresentable:sensors.range_m]" in out
     assert bridge.poll() is None
