@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cp_schemas import cli, codec, config_tree, keys, models
+from cp_schemas import cli, codec, config_tree, keys, models, signing
 from cp_schemas.bus import Bus, Received
 from cp_schemas.geometry import tiles
+from cp_schemas.sources import SourceTracker
 
 from . import adapters
 from .admission import FUTURE, TOO_OLD, Admission, merged_drops, policy_for
@@ -40,6 +41,7 @@ from .config import ServerConfig
 from .core.pipeline import FusionCore
 from .options import file_static_map
 from .server_args import build_parser, config_from_args, old_flags_to_paths
+from .status import status_line
 from .view_workers import ViewWorkers
 
 
@@ -70,6 +72,7 @@ class FusionServer:
         self.agents: dict[int, AgentState] = {}
         self.health = models.InputHealth()
         self.admission = Admission(policy_for(cfg))
+        self.sources = SourceTracker()
         self.gone: set[int] = set()
         self.held_keys: frozenset[str] = frozenset()  # the keys of the stations held (served first)
         self.seq = 0
@@ -248,6 +251,11 @@ class FusionServer:
             if verdict == TOO_OLD and sid in self.agents:
                 self.admission.heard(sid)
             return False
+        if self.sources.heard(sid, r.source):  # two sessions on one station key: fuse neither
+            self.health.duplicate_source += 1
+            if (both := self.agents.get(sid)) is not None:
+                both.latest = None
+            return False
         st = self.agents.setdefault(sid, AgentState())
         st.key = r.key
         self.gone.discard(sid)
@@ -292,6 +300,7 @@ class FusionServer:
         """Forget everything held about one station (it left, or fell silent)."""
         self.agents.pop(sid, None)
         self.admission.forget(sid)
+        self.sources.forget(sid)
         self.core.forget(sid)
 
     def _load_static(self, gt: models.GroundTruth) -> None:
@@ -400,6 +409,7 @@ class FusionServer:
         while len(self.gone) > cap:  # a token storm must not make the report unpublishable
             self.gone.discard(min(self.gone))
         self.health.agents_gone = sorted(self.gone)
+        self.health.duplicate_source_stations = self.sources.conflicted()[:cap]
 
     def _publish_health(self, now: int) -> None:
         """A report with no grid behind it: a failed step still says so on the bus."""
@@ -411,19 +421,6 @@ class FusionServer:
             config_json=self._config_due(),
         )
         self.bus.publish(self.k_rel, report, large=True)
-
-    def status(self) -> str:
-        ages = [a for st in self.agents.values() for a in st.ages_ms[-50:]]
-        rej = sum(self.health.rejected.values())
-        return (
-            f"steps={self.steps} agents={sorted(self.agents)} gone={sorted(self.gone)} "
-            f"received={self.health.received} rejected={rej} dropped={self.cpms.overflow} "
-            f"stale={self.health.stale} evicted={self.health.evicted} "
-            f"dup={self.health.duplicates} ooo={self.health.out_of_order} superseded={self.health.superseded} "
-            f"age_p50={np.median(ages) if ages else float('nan'):.0f}ms "
-            f"step_p50={np.median(self.step_ms) if self.step_ms else float('nan'):.1f}ms"
-            + (self.view_workers.describe() if self.view_workers is not None else "")
-        )
 
 
 @cli.entry_point("cp-fusion")
@@ -448,6 +445,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
     with Bus(cfg.bus) as bus:
+        bus.signer = signing.signer_for(args.signing_key, cfg.bus.secure, log)
         server = FusionServer(cfg, bus, log, static)
         spec = server.core.spec
         log.info(
@@ -476,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if time.monotonic() - last_status >= cfg.run.status_every_s:
                 last_status = time.monotonic()
-                log.info("%s", server.status())
+                log.info("%s", status_line(server))
         while not stop.is_set() and cfg.run.follow is None:
             k += 1
             deadline = t0 + k * period
@@ -491,8 +489,8 @@ def main(argv: list[str] | None = None) -> int:
             server.guarded(server.step)
             if time.monotonic() - last_status >= cfg.run.status_every_s:
                 last_status = time.monotonic()
-                log.info("%s", server.status())
-        log.info("stopped: %s", server.status())
+                log.info("%s", status_line(server))
+        log.info("stopped: %s", status_line(server))
         if server.view_workers is not None:
             server.view_workers.close()
     return 0

@@ -51,6 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
         bus_mode=None,
     )
     add_tree_arguments(p)
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="PEM",
+        help="Ed25519 private key (openssl genpkey -algorithm ed25519) to sign every grid, uncertainty "
+        "map and report with; default: the --secure DIR's signing-key.pem if there is one, else unsigned",
+    )
     p.set_defaults(scenario=None)  # unset: the --config file's, or the default
     return p
 

@@ -11,6 +11,11 @@ Design rules this module enforces for every process:
 * Every message carries its own generation stamp (Zenoh timestamps are optional), and
   receivers stamp arrival with ``time.time_ns()`` so age = recv - generation is measurable
   on hosts whose clocks are synchronised (one host: always).
+* Attribution (``signing``): with a ``Bus.signer`` every put carries an Ed25519 signature of
+  key and payload in its attachment, and every put names its session in Zenoh's source info
+  (claimed by the sender, not proven: a de-duplication key, while the signature is the proof).
+  Each ``Received`` carries both (``attachment``, ``source``); an inbox with a ``Verifier``
+  sets ``signature`` and, with ``require_signed``, refuses what does not verify (counted).
 * Presence is Zenoh liveliness: each process declares ``cp/<s>/alive/<role>/<id>``. The
   link lease is lowered (default 1 s) so a killed or cut-off process is noticed in about a
   second instead of Zenoh's default 10 s.
@@ -30,7 +35,7 @@ from typing import Any
 
 import zenoh
 
-from . import codec, keys, models, signals
+from . import codec, keys, models, signals, signing
 from .bus_config import (  # re-exported: the bus flags are part of the bus's interface
     BusConfig,
     Mode,
@@ -75,6 +80,9 @@ class Received:
     recv_ns: int
     msg: models.Strict | None = None
     rejected: codec.Rejected | None = None
+    attachment: bytes | None = None
+    source: str = ""  # the sending session's ZenohId as its source info claims ("" if none)
+    signature: str = ""  # with a verifier: verified, unsigned or bad_signature
 
     @property
     def size(self) -> int:
@@ -83,6 +91,14 @@ class Received:
     @property
     def ok(self) -> bool:
         return self.msg is not None
+
+
+_Item = tuple[str, bytes, int, bytes | None, str]  # key, payload, receive ns, attachment, source
+
+
+def _received(item: _Item) -> Received:
+    key, payload, recv_ns, attachment, source = item
+    return Received(key, payload, recv_ns, attachment=attachment, source=source)
 
 
 DEFAULT_MAX_BYTES = 256 * 2**20
@@ -102,9 +118,13 @@ class Inbox:
         decode: bool = True,
         max_bytes: int = DEFAULT_MAX_BYTES,
         max_item_bytes: int | None = None,
+        verifier: signing.Verifier | None = None,
+        require_signed: bool = False,
     ) -> None:
-        self._q: FairQueue[tuple[str, bytes, int]] = FairQueue(maxsize, max_bytes, max_item_bytes)
+        self._q: FairQueue[_Item] = FairQueue(maxsize, max_bytes, max_item_bytes)
         self._decode = decode
+        self.verifier = verifier or (signing.Verifier() if require_signed else None)
+        self.require_signed = require_signed
         self.received = 0
         self.rejects = codec.RejectCounter()
         self._sub: zenoh.Subscriber[Any] | None = None
@@ -118,7 +138,11 @@ class Inbox:
         if n > self._q.max_item_bytes:
             self._q.refuse(key)  # counted as too_large, nothing copied
             return
-        self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns()), n)
+        att = sample.attachment
+        si = sample.source_info
+        src = str(si.source_id.zid) if si is not None else ""
+        blob = att.to_bytes() if att is not None else None
+        self._q.put(key, (key, sample.payload.to_bytes(), time.time_ns(), blob, src), n)
 
     def prefer(self, keys: set[str] | frozenset[str]) -> None:
         """Serve samples on these keys first (``FairQueue.prefer``): e.g. the stations a server
@@ -148,15 +172,23 @@ class Inbox:
         item = self._q.get(timeout)
         if item is None:
             return None
-        key, payload, recv_ns = item
         self.received += 1
-        r = Received(key, payload, recv_ns)
+        r = _received(item)
         if self._decode:
             self.decode(r)
         return r
 
     def decode(self, r: Received) -> Received:
-        """Decode and validate ``r`` in place (``msg``, or ``rejected``, counted)."""
+        """Check the signature (with a verifier), decode and validate ``r`` in place (``msg``,
+        or ``rejected``, counted). With ``require_signed`` a message that does not verify is
+        rejected as ``unsigned`` or ``bad_signature:<why>`` before it is parsed."""
+        if self.verifier is not None:
+            v = self.verifier.check(r.key, r.payload, r.attachment)
+            r.signature = v.label
+            if self.require_signed and v.status != signing.Status.VERIFIED:
+                r.rejected = codec.Rejected(v.label, "attachment", f"signer {v.key_id or 'none'}")
+                self.rejects.add(r.rejected, r.key)
+                return r
         try:
             r.msg = codec.decode_for_key(r.key, r.payload)
         except codec.Rejected as rej:
@@ -170,7 +202,7 @@ class Inbox:
         first (the time the caller spends between batches counts)."""
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         while (got := self._q.get_sender(max_items=BATCH_PER_TURN)) is not None:
-            batch = [Received(k, payload, recv_ns) for k, payload, recv_ns in got[1]]
+            batch = [_received(item) for item in got[1]]
             self.received += len(batch)
             yield batch
             if deadline is not None and time.perf_counter() > deadline:
@@ -251,7 +283,11 @@ class PresenceWatch:
 
 
 class Bus:
-    """A Zenoh session speaking our models. Use as a context manager."""
+    """A Zenoh session speaking our models. Use as a context manager. ``signer``: set it to
+    sign every message this bus publishes (``signing.signer_for``)."""
+
+    signer: signing.Signer | None = None
+    _sn = 0  # source-info sequence number of this bus's puts
 
     def __init__(self, cfg: BusConfig | None = None, access_control: dict[str, Any] | None = None) -> None:
         self.cfg = cfg or BusConfig()
@@ -289,10 +325,15 @@ class Bus:
 
     def publish(self, key: str, msg: models.Strict | bytes, *, large: bool | None = None) -> int:
         """Encode (if a model) and put. Returns the payload size in bytes."""
-        payload = msg if isinstance(msg, (bytes, bytearray)) else codec.encode(msg)
+        payload = bytes(msg) if isinstance(msg, (bytes, bytearray)) else codec.encode(msg)
         if large is None:
             large = len(payload) > 64 * 1024
-        self.publisher(key, large=large).put(bytes(payload))
+        pub = self.publisher(key, large=large)
+        att = self.signer.attachment(key, payload) if self.signer is not None else None
+        with self._lock:
+            self._sn += 1
+            sn = self._sn
+        pub.put(payload, attachment=att, source_info=zenoh.SourceInfo(pub.id, sn))
         return len(payload)
 
     # -- subscribing ---------------------------------------------------------------
@@ -304,11 +345,14 @@ class Bus:
         decode: bool = True,
         max_bytes: int = DEFAULT_MAX_BYTES,
         max_item_bytes: int | None = None,
+        verifier: signing.Verifier | None = None,
+        require_signed: bool = False,
     ) -> Inbox:
         """One inbox for ``keyexpr`` (or for every key expression of a list, e.g. the zones
-        of a region)."""
+        of a region). ``verifier``: check each sample's signature (``Received.signature``);
+        ``require_signed``: refuse, counted, every sample that does not verify under it."""
         exprs = [keyexpr] if isinstance(keyexpr, str) else list(keyexpr)
-        inbox = Inbox(maxsize=maxsize, decode=decode, max_bytes=max_bytes, max_item_bytes=max_item_bytes)
+        inbox = Inbox(maxsize, decode, max_bytes, max_item_bytes, verifier, require_signed)
         inbox._sub = self.session.declare_subscriber(exprs[0], inbox._callback)
         inbox._more = [self.session.declare_subscriber(k, inbox._callback) for k in exprs[1:]]
         self._closeables.append(inbox)

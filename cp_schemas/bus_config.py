@@ -118,18 +118,23 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         if _lookup(file_doc, key) is None:
             zc.insert_json5(key, json.dumps(value))
 
-    zc.insert_json5("mode", json.dumps(cfg.mode))
+    mode = secure.locked_mode(cfg.mode, cfg.connect, cfg.listen) if cfg.secure is not None else cfg.mode
+    zc.insert_json5("mode", json.dumps(mode))
     if cfg.connect:
         zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     if cfg.listen:
         zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
-    elif cfg.mode == "peer" and cfg.zenoh_config is None:
+    elif mode == "client" and cfg.secure is not None:
+        zc.insert_json5("listen/endpoints", "[]")  # not even a config file's: only the router listens
+    elif mode == "peer" and cfg.zenoh_config is None:
         # a peer listens only when asked: by default on loopback (same-host peers find it by
         # scouting), never on every interface of a test-track network
         zc.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0" if cfg.secure else "tcp/127.0.0.1:0"]))
     if cfg.secure is not None:
         secure.apply(zc, cfg.secure, list(cfg.connect) + list(cfg.listen), cfg.verify_names)
-    if cfg.multicast is not None:
+    if cfg.secure is not None and mode == "client":
+        zc.insert_json5("scouting/multicast/enabled", "false")  # its router by name, never one that answers
+    elif cfg.multicast is not None:
         zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast))
     else:
         default("scouting/multicast/enabled", not (cfg.connect or cfg.listen) and cfg.zenoh_config is None)

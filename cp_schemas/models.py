@@ -283,6 +283,14 @@ class InputHealth(Strict):
         "them, was taken instead (a step fuses only each station's newest)",
     )
     evicted: Annotated[int, Field(ge=0)] = Field(0, description="stations whose state was dropped for silence")
+    duplicate_source: Annotated[int, Field(ge=0)] = Field(
+        0,
+        description="CPMs refused because their station's key was heard from two bus sessions within "
+        "1 s: neither is fused as that station while both publish",
+    )
+    duplicate_source_stations: list[U32] = Field(
+        default_factory=list, max_length=MAX_AGENTS, description="stations heard from more than one session now"
+    )
     dropped: dict[str, int] = Field(
         default_factory=dict,
         description="messages dropped before decoding, by "

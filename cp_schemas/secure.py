@@ -21,6 +21,11 @@ certificate common name:
   certificate for test benches) and its token;
 * ``recorder`` and ``listen``: read everything, publish nothing but their tokens.
 
+Each identity may declare only its own liveliness token (``alive/<role>/...`` of its role, an
+agent only ``alive/agent/<id>``): watching presence lets it hear others' tokens, never declare
+them. And no process but the router accepts a link on a locked bus (``locked_mode``): the
+router's rules are then the only door.
+
 ``cp-router --secure DIR --acl-agents 1,2,3`` installs it.
 """
 
@@ -90,6 +95,23 @@ def apply(zc: zenoh.Config, secure_dir: Path, endpoints: list[str], verify_name:
     zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
 
 
+def locked_mode(mode: str, connect: list[str], listen: list[str]) -> str:
+    """The session mode on a locked bus: every process but the router is a client of the
+    router it names. A peer would open a listener of its own and link to other peers by gossip,
+    links the router's access control never sees: a holder of any certificate of the CA could
+    publish through them under any key. So ``--mode peer`` becomes client, and a listener or a
+    missing ``--connect`` is refused."""
+    if mode == "router":
+        return mode
+    if listen:
+        raise SecureConfigError(
+            f"with --secure only cp-router listens (its access control governs every link): drop --listen {' '.join(listen)}"
+        )
+    if not connect:
+        raise SecureConfigError("with --secure name the router: --connect tls/HOST:PORT")
+    return "client"
+
+
 def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict[str, Any]:
     return {"id": rid, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": key_exprs}
 
@@ -117,10 +139,14 @@ def _identity(
         _rule(f"{ident}/interest", ["declare_subscriber"], ["egress"], ["cp/**"]),
         _rule(f"{ident}/subscribe", ["declare_subscriber"], ["ingress"], receive),
         _rule(f"{ident}/token", ["liveliness_token"], ["ingress"], tokens),
+        # watching presence: it may ask (subscribe, query) and hear tokens and replies, but never
+        # declare a token there: the ``token`` rule alone names the keys it may declare (a
+        # recorder declaring alive/agent/<id> would admit a forged station at fusion)
+        _rule(f"{ident}/watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], watch),
         _rule(
-            f"{ident}/watch",
+            f"{ident}/watch-see",
             ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token", "reply"],
-            ["ingress", "egress"],
+            ["egress"],
             watch,
         ),
     ]

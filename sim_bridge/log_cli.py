@@ -5,6 +5,8 @@ cp-log validate run.mcap      every message against the JSON Schema stored with 
                               an invalid message, 3 on a damaged, truncated or non-MCAP file
 cp-log reproduce run.mcap     recompute every recorded fused grid with a fresh fusion core
 cp-log layout -o layout.json  a Foxglove layout (grid, uncertainty, vehicles, agents) for a scenario
+cp-log verify run.mcap --trust-key PEM   the signature of every recorded grid, uncertainty map
+                              and report: exit 1 on an unsigned or bad_signature one
 cp-log stitch run.mcap -o stitched.mcap   the tiles of a sharded run as one grid per step (steps
                               missing a tile dropped, counted)
 """
@@ -15,7 +17,7 @@ import json
 import sys
 
 from cp_schemas.cli import ArgumentParser, entry_point
-from sim_bridge.mcap_io import reader
+from sim_bridge.mcap_io import reader, verify
 
 
 @entry_point("cp-log")
@@ -52,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     ps.add_argument("log", help="MCAP file")
     ps.add_argument("-o", "--out", required=True, help="output MCAP file")
+    verify.add_parser(sub)
     args = p.parse_args(argv)
+    if args.cmd == "verify":
+        return verify.run(args)
     if args.cmd == "stitch":
         from sim_bridge.mcap_io.stitch import stitch_log
 

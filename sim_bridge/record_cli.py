@@ -9,10 +9,12 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from pathlib import Path
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
+from cp_schemas.signing import Verifier
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
 from sim_bridge.mcap_io.recorder import record_loop
@@ -87,6 +89,15 @@ def build_parser() -> argparse.ArgumentParser:
         "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765",
     )
     p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
+    p.add_argument(
+        "--trust-key",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="PEM",
+        help="Ed25519 public key (or folder of them): store with each signed message whether it "
+        "verified live (verified/bad_signature; cp-log verify checks the stored signatures again)",
+    )
     return p
 
 
@@ -142,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.zstd_level <= 22:
         cli.fail(log, f"--zstd-level {args.zstd_level} is not in 1..22")
     keyexprs = args.keys or [f"cp/{args.scenario}/**" if args.scenario else "cp/**"]
+    verifier = Verifier.from_files(args.trust_key) if args.trust_key else None
     stop = cli.stop_event()
     writer = _open_writer(args, keyexprs)
     live = _start_live_view(args.foxglove_ws, writer, log) if args.foxglove_ws else None
@@ -159,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 queue_size=max(1, args.queue_items),
                 queue_bytes=max(1, int(args.queue_mb * 2**20)),
                 on_ready=lambda: log.info("recording %s into %s", " ".join(keyexprs), writer.current_path),
+                verifier=verifier,
             )
         writer.end_metadata["dropped_queue_full"] = str(res.overflow)
         for cause, n in sorted(res.drops.items()):

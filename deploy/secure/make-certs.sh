@@ -5,7 +5,8 @@
 #   deploy/secure/make-certs.sh certs router sim fusion-main recorder listen agent-1 agent-2
 #
 # writes OUT/ca.pem and OUT/ca.key (keep ca.key offline), and for each NAME a directory
-# OUT/NAME/ with ca.pem, cert.pem, key.pem: the DIR to pass as `--secure OUT/NAME`. The
+# OUT/NAME/ with ca.pem, cert.pem, key.pem (TLS) and signing-key.pem, signing-pub.pem (Ed25519,
+# for signed messages): the DIR to pass as `--secure OUT/NAME`. The
 # certificate's common name is NAME; the router's access-control rules (cp-router --acl-agents,
 # cp_schemas/secure.py) match on it, and know these identities:
 #   router                the router itself
@@ -43,5 +44,10 @@ for name in "$@"; do
     rm -f "$d/req.csr" "$ext"
     cp "$out/ca.pem" "$d/ca.pem"
     chmod 600 "$d/key.pem"
+    # the identity's Ed25519 signing key (cp-fusion signs its grids with it, cp_schemas/signing.py);
+    # hand signing-pub.pem to whoever verifies (cp-listen / cp-record / cp-log verify --trust-key)
+    [[ -f "$d/signing-key.pem" ]] || openssl genpkey -algorithm ed25519 -out "$d/signing-key.pem" 2>/dev/null
+    chmod 600 "$d/signing-key.pem"
+    openssl pkey -in "$d/signing-key.pem" -pubout -out "$d/signing-pub.pem" 2>/dev/null
     echo "$d"
 done

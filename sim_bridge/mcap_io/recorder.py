@@ -13,7 +13,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from cp_schemas.bus import Bus
+from cp_schemas.bus import Bus, Received
+from cp_schemas.signing import Verifier
 
 from .writer import LogWriter, RecordingError
 
@@ -39,10 +40,17 @@ def record_loop(
     queue_size: int = 50_000,
     queue_bytes: int = 256 * 2**20,
     on_ready=None,
+    verifier: Verifier | None = None,
 ) -> RecordResult:
     """Record until ``stop`` is set or ``duration_s`` has passed. Raises RecordingError.
     The receive queue holds at most ``queue_size`` messages and ``queue_bytes`` bytes (one
-    message larger than that is dropped as ``too_large``); every drop is counted by cause."""
+    message larger than that is dropped as ``too_large``); every drop is counted by cause.
+    Each message is stored with its source and signature; with ``verifier``, with the verdict."""
+
+    def write(r: Received) -> None:
+        status = verifier.check(r.key, r.payload, r.attachment).label if verifier is not None else ""
+        writer.record(r.key, r.payload, r.recv_ns, r.attachment, r.source, status)
+
     inboxes = [bus.subscribe(k, maxsize=queue_size, max_bytes=queue_bytes, decode=False) for k in keyexprs]
     res = RecordResult()
     t0 = time.monotonic()
@@ -60,7 +68,7 @@ def record_loop(
                 # Block briefly on the first inbox only when nothing else is pending.
                 r = inbox.get(timeout=0.05 if (got == 0 and len(inboxes) == 1) else 0)
                 while r is not None:
-                    writer.record(r.key, r.payload, r.recv_ns)
+                    write(r)
                     got += 1
                     res.received += 1
                     if got >= 5000:
@@ -86,7 +94,7 @@ def record_loop(
         # Drain what already arrived before closing.
         for inbox in inboxes:
             for r in inbox.drain():
-                writer.record(r.key, r.payload, r.recv_ns)
+                write(r)
                 res.received += 1
     finally:
         res.overflow = sum(i.overflow for i in inboxes)

@@ -40,7 +40,7 @@ from mcap.writer import CompressionType, Writer
 from cp_schemas import codec
 from cp_schemas.errors import StorageError
 
-from . import grid_store, registry, visuals
+from . import attribution, grid_store, registry, visuals
 
 PROFILE = ""
 LIBRARY = "cp-hybrid sim_bridge.mcap_io"
@@ -154,6 +154,7 @@ class LogWriter:
         self._file: BinaryIO | None = None
         self._writer: Writer | None = None
         self._schemas: dict[str, int] = {}
+        self._sources = attribution.SourceLog()
         self._channels: dict[str, int] = {}
         self._opened_mono = 0.0
         self._last_flush = 0.0
@@ -188,6 +189,7 @@ class LogWriter:
         )
         self._schemas.clear()
         self._channels.clear()
+        self._sources.reset()
         self._io("write", writer.start, PROFILE, LIBRARY)
         meta = {"file_index": str(self._index), "started_utc_ns": str(time.time_ns()), **self.metadata}
         self._io("write", writer.add_metadata, "cp_hybrid.recording", meta)
@@ -334,8 +336,33 @@ class LogWriter:
         self.stats.rejected_by_reason[rejection.label] += 1
         self.stats.bytes_in += len(payload)
 
-    def record(self, key: str, payload: bytes, receive_ns: int) -> Any:
-        """Decode and write one bus message. Returns the decoded model, or None if rejected."""
+    def write_attribution(
+        self, key: str, log_time_ns: int, source: str, attachment: bytes | None, status: str = ""
+    ) -> None:
+        """The sender and signature of the message just written, when the log does not know
+        them yet (``attribution``)."""
+        rec = self._sources.record_for(key, log_time_ns, source, attachment, status)
+        if rec is None:
+            return
+        cid = self._channel_id(
+            attribution.TOPIC,
+            attribution.SCHEMA_NAME,
+            lambda: registry.model_schema_bytes(attribution.Attribution),
+            {"cp.kind": attribution.KIND},
+        )
+        self._add(cid, log_time_ns, rec.model_dump_json().encode(), log_time_ns)
+
+    def record(
+        self,
+        key: str,
+        payload: bytes,
+        receive_ns: int,
+        attachment: bytes | None = None,
+        source: str = "",
+        status: str = "",
+    ) -> Any:
+        """Decode and write one bus message, and after it who sent it (``write_attribution``).
+        Returns the decoded model, or None if rejected."""
         self._check_open()
         model = registry.model_for_key(key)
         try:
@@ -351,6 +378,7 @@ class LogWriter:
             self.write_grid(key, payload, msg, receive_ns, d.stamp_ns)
         else:
             self.write_raw(key, payload, receive_ns, d.stamp_ns, d.model)
+        self.write_attribution(key, receive_ns, source, attachment, status)
         for topic, schema_name, obj in d.visuals:
             self.write_visual(topic, schema_name, obj, receive_ns, d.stamp_ns)
         self.tick()
