@@ -2,6 +2,7 @@
 
     cp-bench fusion [--quick]   fusion core: time per step, split by step; speed-up vs a reference
     cp-bench bus [--quick]      codec throughput; end-to-end latency through a router (1/10/100 agents)
+    cp-bench signing [...]      Ed25519 signing and verification per fusion step (3 outputs, 100 CPMs)
     cp-bench sim [...]          SUMO step rate with virtual sensors (6/25/100 connected vehicles)
     cp-bench mcap [...]         recorder throughput; replay timing accuracy
     cp-bench eval [...]         cp-eval's fusion runs on 1 vs N worker processes (--jobs speed-up)
@@ -27,6 +28,7 @@ BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
     # name: (module, function taking argv, argv prefix)
     "fusion": ("cp_fusion_server.bench", "main", ["fusion"]),
     "bus": ("cp_schemas.bench_bus", "main", []),
+    "signing": ("cp_schemas.bench_signing", "main", []),
     "sim": ("sim_bridge.world.bench", "main", []),
     "mcap": ("sim_bridge.mcap_io.bench", "main", []),
     "eval": ("sim_bridge.evaluate.bench", "main", []),
