@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .server import FusionServer
 
-
-def status_line(server: FusionServer) -> str:
+def status_line(server: Any) -> str:
+    """``server``: a ``server.FusionServer`` (not imported: it imports this module)."""
     h = server.health
     ages = [a for st in server.agents.values() for a in st.ages_ms[-50:]]
     return (
