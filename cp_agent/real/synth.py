@@ -1,8 +1,13 @@
 """Synthetic real-vehicle traces (record format v1) on a known local track.
 
     python -m cp_agent.real.synth --out tests/data            # the shipped test traces
-    python -m cp_agent.real.synth --realtime --seconds 30 | cp-agent --station-id 100 --source real \\
+    python -m cp_agent.real.synth --now --seconds 30 | cp-agent --station-id 100 --source real \\
         --input stdin --origin 48.2656,11.6707,480       # a live-looking feed, one record per 100 ms
+    python -m cp_agent.real.synth --now --udp 127.0.0.1:5600   # the same, one UDP datagram per record
+
+With ``--now`` (or its older name ``--realtime``) the stamps are this host's UTC clock and each
+record is written when its stamp is due, as a vehicle's stack does: never ahead of the clock
+(a receiver rejects stamps ahead of its clock as ``future_stamp``).
 
 The track: the ego drives counter-clockwise on a circle (default: the roundabout ring,
 radius 22 m, 8 m/s); object 1 is a car on the same circle 90° ahead, object 2 a pedestrian
@@ -15,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import socket
 import sys
 import time
 from pathlib import Path
@@ -130,17 +136,34 @@ def write(path: Path, records: list[dict]) -> None:
     path.write_text("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records))
 
 
+def _sink(udp: str | None):
+    """Where records go: stdout lines, or one UDP datagram each to HOST:PORT."""
+    if udp is None:
+        return lambda line: (sys.stdout.write(line + "\n"), sys.stdout.flush())
+    host, _, port = udp.rpartition(":")
+    if not host or not port.isdigit():
+        raise SystemExit(f"--udp {udp!r}: use HOST:PORT, e.g. 127.0.0.1:5600")
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+    return lambda line: sock.sendto(line.encode(), (host, int(port)))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m cp_agent.real.synth", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None, help="directory: write real_trace*.ndjson there")
-    p.add_argument("--now", action="store_true", help="stamps start now (UTC) instead of the fixed T0")
+    p.add_argument(
+        "--now",
+        action="store_true",
+        help="a live feed: stamps from this host's UTC clock, each record written when its stamp is due "
+        "(with --out: files stamped from now, written at once); default: the fixed T0, all at once",
+    )
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--hz", type=float, default=10.0)
     p.add_argument("--frame", choices=["local", "wgs84"], default="wgs84")
-    p.add_argument("--realtime", action="store_true", help="write each record at its stamp (implies --now)")
+    p.add_argument("--realtime", action="store_true", help="the same as --now")
+    p.add_argument("--udp", default=None, metavar="HOST:PORT", help="send each record as one UDP datagram")
     a = p.parse_args(argv)
-    a.now = a.now or a.realtime
-    t0 = time.time_ns() if a.now else T0_NS
+    live = a.now or a.realtime
+    t0 = time.time_ns() if live else T0_NS
     recs = local_track(int(a.seconds * a.hz), a.hz, t0)
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
@@ -148,13 +171,12 @@ def main(argv: list[str] | None = None) -> int:
         write(a.out / "real_trace.ndjson", to_wgs84(recs))
         return 0
     out = recs if a.frame == "local" else to_wgs84(recs, iso_stamps=False)
+    send = _sink(a.udp)
     try:
         for r in out:
-            if a.realtime:
+            if live:
                 time.sleep(max(0.0, (r["stamp"] - time.time_ns()) / 1e9))
-            sys.stdout.write(json.dumps(r, separators=(",", ":")) + "\n")
-            if a.realtime:
-                sys.stdout.flush()
+            send(json.dumps(r, separators=(",", ":")))
     except (BrokenPipeError, KeyboardInterrupt):
         return 0
     return 0

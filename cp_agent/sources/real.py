@@ -86,6 +86,7 @@ class RealSource:
         except OSError as e:
             raise Unavailable(f"cannot open --input {self.spec} on {self.bind}: {e}") from None
         self.reader = reader
+        self._log = ctx.log
         reader.start()
         ctx.log.info(
             "real vehicle input: %s, origin %s",
@@ -146,3 +147,4 @@ class RealSource:
         self._closing.set()
         if self.reader is not None:
             self.reader.close()
+            self._log.info("final: %s", self.status())  # a short feed ends before any periodic line
