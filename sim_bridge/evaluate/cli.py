@@ -6,7 +6,7 @@
     cp-eval --mcap run.mcap --scenario roundabout        # a recorded log (truth + CPMs)
     cp-eval --study --out /tmp/study                     # + every extension vs the baseline
     cp-eval --sumocfg gen:city --connected count:6 --quick   # a generated 3.4 km² map, region auto
-    cp-eval --sumocfg gen:grid --sumocfg gen:spider --quick  # several scenarios, one summary.md
+    cp-eval --sumocfg gen:grid --sumocfg gen:spider --connected count:6 --quick  # several maps, one summary.md
 
 Degenerate outcomes (no labelled calibration cells, fewer connected vehicles than count:N, an
 ego with zero FoV, an all-unknown grid, an empty table cell) exit with status 1 and one line
