@@ -56,7 +56,7 @@ def test_scenario_and_router_substitution():
     s = db.prepare(b, Path("/t"), "dt9", {"router_port": "5555"})
     assert "cp-router --scenario dt9 --listen tcp/127.0.0.1:5555 &" in s
     assert f"cp-sim --scenario dt9 --sumocfg {db.ROOT}/scenarios/roundabout/roundabout.sumocfg --pace" in s
-    assert "cp-listen 'cp/dt9/**' --connect tcp/127.0.0.1:5555" in s  # a key expression, no --scenario
+    assert "cp-listen --scenario dt9 'cp/dt9/**' --connect tcp/127.0.0.1:5555" in s  # the pattern wins
     assert "cp-eval --scenario roundabout --quick" in s  # the map, not a key space
 
 
