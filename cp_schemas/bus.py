@@ -431,7 +431,9 @@ def _open(zc: zenoh.Config, cfg: BusConfig, endpoints: list[str]) -> zenoh.Sessi
     prog = os.path.basename(sys.argv[0]) or "cp"
     while not done.wait(0.1):
         if signals.stop_requested():
-            raise Interrupted(f"stopped while waiting for router {where}")
+            stopped = Interrupted(f"stopped while waiting for router {where}")
+            stopped.abandoned_thread = True
+            raise stopped
         waited = time.monotonic() - t0
         if waited >= note_at:
             hint = _wait_hint(cfg, endpoints) if note_at == WAIT_NOTE_FIRST_S else ""

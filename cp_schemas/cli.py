@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from . import signals
-from .errors import ConfigurationError, CpError
+from .errors import ConfigurationError, CpError, Interrupted
 
 if TYPE_CHECKING:  # the bus (and zenoh) is imported only when a command asks for its flags
     from .bus import Mode
@@ -97,6 +97,8 @@ def entry_point(prog: str) -> Callable[[Callable[..., int]], Callable[..., int]]
                 return code
             except CpError as err:
                 print(f"{prog}: {err}", file=sys.stderr)
+                if isinstance(err, Interrupted) and err.abandoned_thread:
+                    _exit_now(err.exit_code)
                 return err.exit_code
             except BrokenPipeError:
                 _drop_stdout()
@@ -107,6 +109,18 @@ def entry_point(prog: str) -> Callable[[Callable[..., int]], Callable[..., int]]
         return run
 
     return wrap
+
+
+def _exit_now(code: int) -> NoReturn:
+    """End the process without interpreter finalization (see ``Interrupted.abandoned_thread``),
+    after flushing what the command has written and logged."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def _drop_stdout() -> None:

@@ -52,6 +52,12 @@ class StorageError(CpError):
 
 class Interrupted(CpError):
     """Stopped by SIGINT or SIGTERM before the command could do its work (exit 130), e.g.
-    while still waiting for its router."""
+    while still waiting for its router.
+
+    ``abandoned_thread``: a worker thread is still inside native code (``zenoh.open`` cannot be
+    cancelled). The interpreter's normal finalization would end that thread with a forced unwind
+    through Zenoh's Rust frames, which aborts the process ("FATAL: exception not rethrown", exit
+    134); :func:`cp_schemas.cli.entry_point` then ends the process with ``os._exit`` instead."""
 
     exit_code = 130
+    abandoned_thread = False

@@ -7,7 +7,7 @@ import time
 
 from . import cli, secure
 from .bus import Bus, bus_config_from_args
-from .errors import Unavailable
+from .errors import Interrupted, Unavailable
 
 
 @cli.entry_point("cp-router")
@@ -66,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = cli.stop_event()
     try:
         bus = Bus(bus_cfg, access_control=rules)
+    except Interrupted:
+        raise
     except Exception as err:
         raise Unavailable(f"could not start router on {bus_cfg.listen}: {err}") from err
     with bus:

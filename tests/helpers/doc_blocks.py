@@ -134,18 +134,23 @@ def free_port() -> int:
 
 @cache
 def takes_scenario(cmd: str) -> bool:
-    """Whether a console script (or an example file) has a --scenario flag (from its --help)."""
-    argv = [sys.executable, str(ROOT / cmd)] if cmd.endswith(".py") else [str(BIN / cmd)]
+    """Whether a console script (an example file, a module) has a --scenario flag (from its --help)."""
+    if cmd.endswith(".py"):
+        argv = [sys.executable, str(ROOT / cmd)]
+    elif cmd.startswith("-m"):  # python -m cp_agent.real.make_bag
+        argv = [sys.executable, *cmd.split()]
+    else:
+        argv = [str(BIN / cmd)]
     out = subprocess.run([*argv, "--help"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     return "--scenario" in out.stdout
 
 
 def _command_of(segment: str) -> tuple[str, int] | None:
-    """The cp-* command (or python examples/X.py) a shell segment starts, and where it ends."""
+    """The cp-* command (or python examples/X.py, python -m cp_...) a shell segment starts, and where it ends."""
     m = re.match(r"\s*(?:\w+=\S+\s+)*(cp-[a-z0-9-]+)\b", segment)
     if m:
         return m.group(1), m.end(1)
-    m = re.match(r"\s*python3?\s+(examples/\w+\.py)\b", segment)
+    m = re.match(r"\s*python3?\s+(examples/\w+\.py|-m\s+cp_[\w.]+)", segment)
     return (m.group(1), m.end(1)) if m else None
 
 
