@@ -36,7 +36,7 @@ from . import demo_report
 from .demo_report import Tally
 
 if TYPE_CHECKING:
-    from sim_bridge.evaluate.aoi import Region
+    from sim_bridge.world.aoi import Region
 
 
 def _bin(name: str) -> str:
@@ -210,7 +210,7 @@ class Demo:
 
     # -- metrics -----------------------------------------------------------------
     def _aoi(self, spec) -> np.ndarray:
-        from sim_bridge.evaluate.aoi import region_mask, road_surface
+        from sim_bridge.world.aoi import region_mask, road_surface
 
         k = (spec.origin_x, spec.origin_y, spec.resolution, spec.width, spec.height)
         if k not in self._aoi_cache:

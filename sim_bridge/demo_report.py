@@ -101,9 +101,8 @@ def picture(tally: Tally, out_dir: Path, t_s: float) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cp_fusion_server.adapters import static_map
     from cp_schemas.grids import spec_of_grid
-    from sim_bridge.world.truth import truth_grid, vehicles_from_truth
+    from sim_bridge.world.truth import occluder_grid, truth_grid, vehicles_from_truth
 
     assert tally.shown is not None  # the run draws only when a frame was scored
     g, gt, unc_msg, _ = tally.shown
@@ -113,7 +112,8 @@ def picture(tally: Tally, out_dir: Path, t_s: float) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.4))
     img = np.full(spec.shape + (3,), 1.0)
     if gt is not None:
-        img[static_map(spec, gt.occluders)] = (0.75, 0.75, 0.75)
+        buildings = occluder_grid([np.asarray(o.xy(), dtype=float) for o in gt.occluders], spec)
+        img[buildings.astype(bool)] = (0.75, 0.75, 0.75)
         img[truth_grid(vehicles_from_truth(gt), spec).astype(bool)] = (0.0, 0.0, 0.0)
     axes[0].imshow(img, origin="lower", extent=ext)
     axes[0].set_title("ground truth (vehicles black, buildings grey)")

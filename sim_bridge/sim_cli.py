@@ -381,7 +381,7 @@ def _count_region(text: str | None, sumocfg: Path, connected: str):
     """--region for the count:N rule (None: the whole network)."""
     if text is None:
         return None
-    from .evaluate.aoi import net_file_of
+    from .world.aoi import net_file_of
     from .world.region import auto_region, parse_region
 
     r = parse_region(text)

@@ -9,8 +9,8 @@ from cp_fusion_server.core import AgentInput, GridSpec
 from cp_fusion_server.core.coloc import CoopLocConfig, cooperative_fix
 from cp_fusion_server.core.fov import AgentView
 from cp_fusion_server.core.registration import shift_view
-from sim_bridge.evaluate.aoi import Region
 from sim_bridge.evaluate.runner import EvalParams, run_evaluation
+from sim_bridge.world.aoi import Region
 from sim_bridge.world.sensors import SensorConfig
 from sim_bridge.world.sumo_world import scenario_sumocfg
 

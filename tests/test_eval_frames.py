@@ -11,10 +11,10 @@ import math
 import numpy as np
 from helpers.maps import map_cfg
 
-from sim_bridge.evaluate.aoi import net_file_of
 from sim_bridge.evaluate.fusion_runs import confusion_row
 from sim_bridge.evaluate.metrics import COUNT_KEYS, confusion
 from sim_bridge.evaluate.runner import EvalParams, run_evaluation, simulate
+from sim_bridge.world.aoi import net_file_of
 from sim_bridge.world.region import auto_region
 from sim_bridge.world.sensors import SensorConfig
 

@@ -7,6 +7,11 @@ The layers (docs/architecture.md):
   geometry of the contract, and it imports no transport, simulator or file format;
 - ``sim_bridge`` (the simulator side) uses the fusion server only in the entry points that
   exist to run or score it (evaluation, reproduction, the demo), named in ``SIM_MAY_IMPORT_FUSION``;
+- the simulator (``sim_bridge.world``) and the recording tools (record, replay, MCAP) never
+  import the evaluation (``SIM_NOT_EVALUATION``): it builds on them, not they on it;
+- ``cp_bench`` (the benchmarks) may import every runtime package; no runtime package imports it;
+- a module prefix covers the module and its submodules only (``sim_bridge.demo`` is not
+  ``sim_bridge.demo_report``);
 - no import circles between project modules, at module level or inside functions.
 """
 
@@ -19,7 +24,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "deploy")
+PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "deploy", "cp_bench")
 
 ALLOWED = {
     "cp_schemas": set(),
@@ -27,6 +32,7 @@ ALLOWED = {
     "cp_fusion_server": {"cp_schemas"},
     "sim_bridge": {"cp_schemas", "cp_fusion_server"},
     "deploy": {"cp_schemas"},
+    "cp_bench": {"cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge"},
 }
 MUST_USE_CONTRACT = ("cp_agent", "cp_fusion_server", "sim_bridge")
 
@@ -37,9 +43,25 @@ SIM_MAY_IMPORT_FUSION = (
     "sim_bridge.log_cli",  # cp-log reproduce: recomputes recorded grids
 )
 
+# The simulator and the recording tools: the evaluation builds on them, never the other way.
+EVALUATION = "sim_bridge.evaluate"
+SIM_NOT_EVALUATION = (
+    "sim_bridge.world",
+    "sim_bridge.mcap_io",
+    "sim_bridge.record_cli",
+    "sim_bridge.replay_cli",
+    "sim_bridge.sim_cli",
+    "sim_bridge.sim_args",
+)
+
 CORE = "cp_fusion_server.core"
 CORE_MAY_IMPORT = ("cp_schemas.geometry",)
 CORE_FORBIDDEN_THIRD_PARTY = {"zenoh", "mcap", "libsumo", "traci", "sumolib", "socket", "subprocess", "json5"}
+
+
+def _within(mod: str, prefixes: str | tuple[str, ...]) -> bool:
+    """``mod`` is one of ``prefixes`` or a submodule of one (on a dot boundary)."""
+    return any(mod == p or mod.startswith(p + ".") for p in ((prefixes,) if isinstance(prefixes, str) else prefixes))
 
 
 def _module_name(path: Path) -> str:
@@ -117,18 +139,20 @@ def _layer_rule(mod: str, name: str) -> str | None:
     src, dst = mod.split(".")[0], name.split(".")[0]
     if dst in PACKAGES and dst != src and dst not in ALLOWED[src]:
         return f"{src} must not import {dst} ({name})"
-    if src == "sim_bridge" and dst == "cp_fusion_server" and not mod.startswith(SIM_MAY_IMPORT_FUSION):
+    if src == "sim_bridge" and dst == "cp_fusion_server" and not _within(mod, SIM_MAY_IMPORT_FUSION):
         return f"{mod} is not an evaluation/replay/demo entry point but imports {name}"
+    if _within(mod, SIM_NOT_EVALUATION) and _within(name, EVALUATION):
+        return f"{mod} is the simulator or a recording tool but imports the evaluation ({name})"
     return None
 
 
 def _core_rule(mod: str, name: str) -> str | None:
-    if not mod.startswith(CORE):
+    if not _within(mod, CORE):
         return None
     top = name.split(".")[0]
     if top in CORE_FORBIDDEN_THIRD_PARTY:
         return f"the pure core imports {name} (I/O belongs in the server around it)"
-    if top in PACKAGES and not name.startswith((CORE, *CORE_MAY_IMPORT)):
+    if top in PACKAGES and not _within(name, (CORE, *CORE_MAY_IMPORT)):
         return f"the pure core imports {name}; it may see only {', '.join(CORE_MAY_IMPORT)}"
     return None
 
@@ -166,7 +190,7 @@ def test_fusion_core_is_pure() -> None:
 
 @pytest.mark.parametrize("pkg", MUST_USE_CONTRACT)
 def test_every_layer_speaks_the_contract(pkg: str) -> None:
-    assert any(dst.startswith("cp_schemas") for mod, dsts in _graph().items() if mod.startswith(pkg) for dst in dsts)
+    assert any(_within(dst, "cp_schemas") for mod, dsts in _graph().items() if _within(mod, pkg) for dst in dsts)
 
 
 def test_no_import_circles() -> None:
@@ -186,6 +210,16 @@ def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
     assert _layer_rule("cp_agent.cli", "sim_bridge.world")
     assert _layer_rule("sim_bridge.world.truth", "cp_fusion_server.core.grid")
     assert _layer_rule("sim_bridge.evaluate.runner", "cp_fusion_server.core") is None
+    assert _layer_rule("sim_bridge.demo_report", "cp_fusion_server.core")  # not sim_bridge.demo
+    assert _layer_rule("sim_bridge.demo", "cp_fusion_server.core") is None
+    assert _layer_rule("sim_bridge.world.region", "sim_bridge.evaluate.world")
+    assert _layer_rule("sim_bridge.mcap_io.reader", "sim_bridge.evaluate")
+    assert _layer_rule("sim_bridge.record_cli", "sim_bridge.evaluate.metrics")
+    assert _layer_rule("sim_bridge.evaluate.world", "sim_bridge.world.aoi") is None
+    assert _layer_rule("cp_fusion_server.server", "cp_bench.fusion")
+    assert _layer_rule("sim_bridge.evaluate.cli", "cp_bench")
+    assert _layer_rule("cp_bench.e2e", "cp_agent.sender") is None
+    assert _core_rule("cp_fusion_server.core_extra", "zenoh") is None  # not the core
     assert _core_rule("cp_fusion_server.core.fov", "zenoh")
     assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.bus")
     assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.geometry.grid") is None

@@ -104,10 +104,10 @@ def test_screening_and_trust_weighting_are_exclusive():
 
 @pytest.fixture(scope="module")
 def seeded():
-    from sim_bridge.evaluate.aoi import Region
     from sim_bridge.evaluate.attack_runs import AttackSetup, AttackState, attackers_of
     from sim_bridge.evaluate.sensing import sense_views
     from sim_bridge.evaluate.world import EvalParams, simulate
+    from sim_bridge.world.aoi import Region
     from sim_bridge.world.sensors import SensorConfig
     from sim_bridge.world.sumo_world import scenario_sumocfg
 

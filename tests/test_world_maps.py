@@ -9,7 +9,7 @@ import sumolib
 from helpers.maps import map_cfg
 
 from cp_schemas.errors import ConfigurationError
-from sim_bridge.evaluate.aoi import net_file_of
+from sim_bridge.world.aoi import net_file_of
 from sim_bridge.world.mapgen import MAPS
 from sim_bridge.world.occluder_types import OccluderTypeMap, clip_polygon_to_box, load_type_map
 from sim_bridge.world.occluders import additional_files, occluders_from_sumocfg, polygons_from_files

@@ -29,9 +29,9 @@ import numpy as np
 
 from cp_schemas.cli import entry_point
 from cp_schemas.errors import ConfigurationError
+from sim_bridge.world.aoi import Region
 from sim_bridge.world.sensors import SensorConfig
 
-from .aoi import Region
 from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
 from .tables import HEAD, comparison_table, extension_table, format_table, own_footprint_table
 
@@ -268,7 +268,8 @@ def _world(args: argparse.Namespace, params: EvalParams) -> tuple:
         from .runner import simulate
 
         return simulate(params), None, None
-    from .aoi import net_file_of
+    from sim_bridge.world.aoi import net_file_of
+
     from .mcap_source import read_log
 
     tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)

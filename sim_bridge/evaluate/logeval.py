@@ -15,8 +15,9 @@ import json
 import sys
 from pathlib import Path
 
+from sim_bridge.world.aoi import net_file_of
+
 from .aggregate import SCORES, aggregate, tables_by_variant
-from .aoi import net_file_of
 from .mcap_source import read_log
 from .published import published_counts, read_published, recorded_config
 from .runner import run_evaluation

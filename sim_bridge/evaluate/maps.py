@@ -15,8 +15,7 @@ import sys
 from pathlib import Path
 
 from cp_schemas.errors import ConfigurationError
-
-from .aoi import Region
+from sim_bridge.world.aoi import Region
 
 __all__ = ["resolve_region", "resolve_sumocfg", "run_many", "summary_table"]
 
@@ -37,10 +36,9 @@ def resolve_sumocfg(text: Path | str) -> Path:
 
 def resolve_region(args, sumocfg: Path | None, default_region, range_m: float, resolution: float) -> Region | None:
     """The evaluated region, or None (the whole network / log extent, size-checked later)."""
+    from sim_bridge.world.aoi import net_file_of
     from sim_bridge.world.region import auto_region, check_region_cells, parse_region
     from sim_bridge.world.sumo_world import parse_connected
-
-    from .aoi import net_file_of
 
     region: Region | None
     if args.aoi_radius is not None:

@@ -11,10 +11,9 @@ import numpy as np
 
 from cp_fusion_server.core.evidence import EvidenceTable
 from cp_schemas.geometry.grid import GridSpec
+from sim_bridge.world.aoi import Region, net_file_of, region_mask, road_surface
 from sim_bridge.world.sensors import Occluders, SensorConfig
 from sim_bridge.world.truth import TruthFrames, occluder_grid
-
-from .aoi import Region, net_file_of, region_mask, road_surface
 
 __all__ = [
     "CONFIGS",

@@ -26,6 +26,8 @@ import numpy as np
 
 from cp_schemas.geometry.grid import GridSpec
 
+from .aoi import road_surface
+
 __all__ = ["write_shapes", "BUILDING_TYPES"]
 
 BUILDING_TYPES = ("building", "building.yes", "building.house", "building.apartments")
@@ -45,8 +47,6 @@ def _rect(cx: float, cy: float, w: float, h: float, a: float = 0.0) -> np.ndarra
 
 
 def _distance_to_road(net_file: Path, bounds) -> tuple[np.ndarray, GridSpec]:
-    from sim_bridge.evaluate.aoi import road_surface
-
     x0, y0, x1, y1 = bounds
     spec = GridSpec.from_region(x0 - 40, y0 - 40, x1 + 40, y1 + 40, _RES)
     road = road_surface(net_file, spec)

@@ -21,6 +21,8 @@ import numpy as np
 
 from cp_schemas.errors import ConfigurationError
 
+from .aoi import Region
+
 __all__ = [
     "keep_box",
     "crop_rows",
@@ -43,9 +45,7 @@ class RegionTooLarge(ConfigurationError):
 
 
 def parse_region(text: str | None):
-    """A ``Region`` (sim_bridge.evaluate.aoi) from the flag, ``("auto", side)``, ``"net"`` or None."""
-    from sim_bridge.evaluate.aoi import Region
-
+    """A ``Region`` (``aoi.Region``) from the flag, ``("auto", side)``, ``"net"`` or None."""
     if text is None:
         return None
     t = text.strip().lower()
@@ -125,8 +125,6 @@ def auto_region(
 ):
     """A ``side`` x ``side`` square centred where most routed vehicle-metres lie."""
     import sumolib
-
-    from sim_bridge.evaluate.aoi import Region
 
     weights = route_edge_weights(sumocfg, vtype, ids)
     if not weights and (vtype is not None or ids):
