@@ -12,7 +12,8 @@ The layers (docs/architecture.md):
 - ``cp_bench`` (the benchmarks) may import every runtime package; no runtime package imports it;
 - a module prefix covers the module and its submodules only (``sim_bridge.demo`` is not
   ``sim_bridge.demo_report``);
-- no import circles between project modules, at module level or inside functions.
+- no import circles between project modules, at module level or inside functions;
+- no module imported by a string (``importlib.import_module``): every arrow is an import statement.
 """
 
 from __future__ import annotations
@@ -198,6 +199,26 @@ def test_no_import_circles() -> None:
     assert real == [], "\n".join(" -> ".join(c) for c in real)
 
 
+def _string_imports(path: Path) -> list[int]:
+    """Lines that import a module named by a string (``import_module(...)``, ``__import__(...)``):
+    arrows neither this test nor a reader sees."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
+            if name in ("import_module", "__import__"):
+                out.append(node.lineno)
+    return out
+
+
+def test_no_imports_by_string() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}:{line}" for _, path in sorted(MODULES.items()) for line in _string_imports(path)
+    ]
+    assert found == [], "import these with an import statement (inside a function if it must be lazy)"
+
+
 def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
     """Each rule flags a known-bad import, so none of the tests above can pass vacuously."""
     probe = tmp_path / "probe.py"
@@ -223,5 +244,8 @@ def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
     assert _core_rule("cp_fusion_server.core.fov", "zenoh")
     assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.bus")
     assert _core_rule("cp_fusion_server.core.fov", "cp_schemas.geometry.grid") is None
+    hidden = tmp_path / "hidden.py"
+    hidden.write_text("import importlib\nm = importlib.import_module('cp_fusion_server.bench')\nn = __import__('x')\n")
+    assert _string_imports(hidden) == [2, 3]
     circle = {"a.bayes": {"a.reliability"}, "a.reliability": {"a.bayes"}, "a": {"a.bayes"}}
     assert _cycles(circle) == [["a.bayes", "a.reliability", "a.bayes"]]

@@ -4,17 +4,19 @@ A source yields ``AgentView``s (the agent's ego state, sensors and perceived obj
 one instant). cp-agent turns them into CPMs with its own rate, delay, jitter and loss, so
 a simulated vehicle, a replayed trace and a real vehicle all go through the same sender.
 
-To add a source: write a class with the ``Source`` interface and add one line to
-``REGISTRY`` (name -> "module:Class"). ``cp-agent --source NAME [ARGS...]`` then works,
-and the class's ``add_arguments`` contributes its own flags to ``cp-agent --help``.
+To add a source: write a class with the ``Source`` interface, a loader function that imports
+it, and one line in ``REGISTRY`` (name -> loader). ``cp-agent --source NAME [ARGS...]`` then
+works, and the class's ``add_arguments`` contributes its own flags to ``cp-agent --help``.
+Each loader imports its module only when that source is asked for (a plain import, so the
+layering test sees it), and a source whose parts are missing does not break the others.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -22,10 +24,29 @@ from cp_schemas import models
 from cp_schemas.bus import Bus
 from cp_schemas.errors import ConfigurationError, CpError, Unavailable
 
-REGISTRY: dict[str, str] = {
-    "replay-file": "cp_agent.sources.replay_file:ReplayFileSource",
-    "sim": "cp_agent.sources.sim:SimSource",
-    "real": "cp_agent.sources.real:RealSource",
+
+def _replay_file() -> type:
+    from .replay_file import ReplayFileSource
+
+    return ReplayFileSource
+
+
+def _sim() -> type:
+    from .sim import SimSource
+
+    return SimSource
+
+
+def _real() -> type:
+    from .real import RealSource
+
+    return RealSource
+
+
+REGISTRY: dict[str, Callable[[], type]] = {
+    "replay-file": _replay_file,
+    "sim": _sim,
+    "real": _real,
 }
 
 
@@ -62,9 +83,8 @@ class Source(Protocol):
 def load(name: str) -> type:
     if name not in REGISTRY:
         raise ConfigurationError(f"unknown source {name!r}; choose one of: {', '.join(sorted(REGISTRY))}")
-    mod, cls = REGISTRY[name].split(":")
     try:
-        return getattr(importlib.import_module(mod), cls)
+        return REGISTRY[name]()
     except ModuleNotFoundError as err:
         raise Unavailable(f"source {name!r} is not available in this build ({err})") from None
 
