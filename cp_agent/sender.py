@@ -49,6 +49,7 @@ class CpmSender:
         self.seq = 0
         self._next_gen_ns: int | None = None
         self.gated = 0
+        self.submitted_bytes = 0  # encoded CPMs handed to the link (before its loss model)
 
     def offer(self, view: models.AgentView) -> models.CPM | None:
         """Generate and submit a CPM for ``view`` if the rate gate lets it through."""
@@ -75,12 +76,14 @@ class CpmSender:
             self.log.warning("view not publishable, skipped: %s", err)
             return None
         self.seq += 1
+        payload = encode(cpm)
+        self.submitted_bytes += len(payload)
         if self.zone_m > 0:
             ov = cpm.originating_vehicle
             zone = keys.zone_of(ov.x, ov.y, self.zone_m)
-            self.link.submit((keys.cpm(self.scenario, self.station_id, zone), encode(cpm)))  # type: ignore[arg-type]
+            self.link.submit((keys.cpm(self.scenario, self.station_id, zone), payload))  # type: ignore[arg-type]
         else:
-            self.link.submit(encode(cpm))
+            self.link.submit(payload)
         return cpm
 
     @property

@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from . import codec, keys, models
-from .bus import Bus, BusConfig
+from cp_schemas import codec, keys, models
+from cp_schemas.bus import Bus, BusConfig
 
 
 def sample_cpm(station_id: int, seq: int, n_objects: int = 30) -> models.CPM:
@@ -114,7 +114,7 @@ def latency_case(
                 [
                     sys.executable,
                     "-m",
-                    "cp_schemas.bench_bus",
+                    "cp_bench.bus",
                     "--publisher",
                     endpoint,
                     str(n_agents),

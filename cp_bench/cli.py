@@ -14,30 +14,105 @@
     cp-bench release [...]      the release tables of docs/evaluation.md: live chain + in-process, seeds 11-13
 
 Each prints its figures; docs/benchmarks.md records them with the command that printed them.
-Benchmarks are imported lazily so one with a missing part cannot break the others.
 """
 
 from __future__ import annotations
 
-import importlib
 import sys
+from collections.abc import Callable
 
 from cp_schemas.cli import entry_point
 
-BENCHMARKS: dict[str, tuple[str, str, list[str]]] = {
-    # name: (module, function taking argv, argv prefix)
-    "fusion": ("cp_fusion_server.bench", "main", ["fusion"]),
-    "bus": ("cp_schemas.bench_bus", "main", []),
-    "signing": ("cp_schemas.bench_signing", "main", []),
-    "sim": ("sim_bridge.world.bench", "main", []),
-    "mcap": ("sim_bridge.mcap_io.bench", "main", []),
-    "eval": ("sim_bridge.evaluate.bench", "main", []),
-    "etsi": ("sim_bridge.etsi_bench", "main", []),
-    "grids": ("sim_bridge.mcap_io.bench_grids", "main", []),
-    "e2e": ("cp_fusion_server.bench_e2e", "main", []),
-    "eval-memory": ("sim_bridge.evaluate.bench_memory", "main", []),
-    "release": ("sim_bridge.evaluate.release", "main", []),
-    "localization": ("sim_bridge.evaluate.bench_localization", "main", []),
+# Each benchmark's module is imported only when it runs (a plain import inside its runner), so
+# one with a missing part cannot break the others, and cp-bench fusion pins its thread pools
+# before numpy loads.
+
+
+def _fusion(argv: list[str]) -> int:
+    from . import fusion
+
+    return fusion.main(["fusion", *argv])
+
+
+def _bus(argv: list[str]) -> int:
+    from . import bus
+
+    return bus.main(argv)
+
+
+def _signing(argv: list[str]) -> int:
+    from . import signing
+
+    return signing.main(argv)
+
+
+def _sim(argv: list[str]) -> int:
+    from . import sim
+
+    return sim.main(argv)
+
+
+def _mcap(argv: list[str]) -> int:
+    from . import mcap
+
+    return mcap.main(argv)
+
+
+def _eval(argv: list[str]) -> int:
+    from . import eval_jobs
+
+    return eval_jobs.main(argv)
+
+
+def _etsi(argv: list[str]) -> int:
+    from . import etsi
+
+    return etsi.main(argv)
+
+
+def _grids(argv: list[str]) -> int:
+    from . import grids
+
+    return grids.main(argv)
+
+
+def _e2e(argv: list[str]) -> int:
+    from . import e2e
+
+    return e2e.main(argv)
+
+
+def _eval_memory(argv: list[str]) -> int:
+    from . import eval_memory
+
+    return eval_memory.main(argv)
+
+
+def _release(argv: list[str]) -> int:
+    from sim_bridge.evaluate import release
+
+    return release.main(argv)
+
+
+def _localization(argv: list[str]) -> int:
+    from . import localization
+
+    return localization.main(argv)
+
+
+BENCHMARKS: dict[str, Callable[[list[str]], int]] = {
+    "fusion": _fusion,
+    "bus": _bus,
+    "signing": _signing,
+    "sim": _sim,
+    "mcap": _mcap,
+    "eval": _eval,
+    "etsi": _etsi,
+    "grids": _grids,
+    "e2e": _e2e,
+    "eval-memory": _eval_memory,
+    "release": _release,
+    "localization": _localization,
 }
 
 
@@ -50,10 +125,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\ncp-bench: unknown benchmark {argv[0]!r}", file=sys.stderr)
             return 2
         return 0
-    module, func, prefix = BENCHMARKS[argv[0]]
-    fn = getattr(importlib.import_module(module), func)
     sys.argv = [f"cp-bench {argv[0]}", *argv[1:]]
-    return int(fn(prefix + argv[1:]) or 0)
+    return int(BENCHMARKS[argv[0]](argv[1:]) or 0)
 
 
 if __name__ == "__main__":

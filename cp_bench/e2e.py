@@ -42,14 +42,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cp_fusion_server.view_workers import process_cpu_s
 from cp_schemas import codec, keys, models
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.errors import Unavailable
 from cp_schemas.geometry import tiles
 
-from .bench_e2e_agents import SCENARIO, ZONE_M, publisher_split
-from .bench_e2e_capacity import OVERLAP_M, shard_tiles, step_cost
-from .view_workers import process_cpu_s
+from .e2e_agents import SCENARIO, ZONE_M, publisher_split
+from .e2e_capacity import OVERLAP_M, shard_tiles, step_cost
 
 SATURATED = 90.0  # % of the machine's CPUs: a case above it is bounded by the CPU
 BINDIR = Path(sys.executable).parent
@@ -173,7 +173,7 @@ def _start_publishers(
                 f"agents{k}",
                 sys.executable,
                 "-m",
-                "cp_fusion_server.bench_e2e_agents",
+                "cp_bench.e2e_agents",
                 endpoint,
                 str(first),
                 str(n),
@@ -415,7 +415,7 @@ def print_row(s: dict, res: CaseResult) -> None:
 
 
 def _print_capacity(a: argparse.Namespace, out: list[dict]) -> None:
-    """Per agents × shards: shard 0's intake and step alone on a core (``bench_e2e_capacity``),
+    """Per agents × shards: shard 0's intake and step alone on a core (``cp_bench.e2e_capacity``),
     and the cores every shard at that cost would need at 10 Hz."""
     for n, shards in dict.fromkeys((s["agents"], s["shards"]) for s in out):
         c = step_cost(n, shards, a.map_m, a.resolution)

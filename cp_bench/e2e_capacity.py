@@ -2,7 +2,7 @@
 
 In a saturated case every process waits for the CPU, so the shards' measured CPU per agent is
 inflated and the ages measure the machine. This probe rebuilds each shard's work exactly as the
-case sends it (the same agents, parked cars and zone routing, ``bench_e2e_agents``), and runs one
+case sends it (the same agents, parked cars and zone routing, ``cp_bench.e2e_agents``), and runs one
 shard's intake and fusion step in this process, alone: CPU milliseconds per step for the agents
 the shard is sent, hence the cores the shards need to fuse every CPM at the agents' rate.
 """
@@ -12,15 +12,14 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pydantic_core
 
+from cp_fusion_server import adapters
+from cp_fusion_server.config import ServerConfig
+from cp_fusion_server.core import FusionCore
 from cp_schemas import codec, keys, models
 from cp_schemas.geometry import tiles
 
-from . import adapters
-from .bench_e2e_agents import SENSOR_RANGE_M, ZONE_M, _agent_templates, move_on_circle, publisher_split
-from .config import ServerConfig
-from .core import FusionCore
+from .e2e_agents import SENSOR_RANGE_M, ZONE_M, Agent, make_agents, pose_on_circle, publisher_split
 
 STAGES = ("localize", "fov", "fuse", "reliability")  # the core's timing keys that cost (track is ~0)
 OVERLAP_M = SENSOR_RANGE_M + 2.0  # the sensor range plus the localisation's slack
@@ -32,16 +31,16 @@ def shard_tiles(extent: tiles.Tile, shards: int) -> list[tiles.Tile]:
     return tiles.split(extent, nx, ny)
 
 
-def shard_agents(n_agents: int, tile: tiles.Tile, extent: tiles.Tile, seed: int) -> list[dict]:
-    """The CPM templates (first positions) of the agents whose zone the shard of ``tile`` hears,
-    as the case's two publisher processes make them."""
+def shard_agents(n_agents: int, tile: tiles.Tile, extent: tiles.Tile, seed: int) -> list[Agent]:
+    """The agents whose zone (at their first position) the shard of ``tile`` hears, as the
+    case's two publisher processes make them."""
     near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
     out = []
     for first, n in publisher_split(n_agents):
-        for d in _agent_templates(list(range(first, first + n)), extent, seed + first) if n else []:
-            ov = move_on_circle(d, d["_home"], 0.0)
-            if keys.zone_of(ov["x"], ov["y"], ZONE_M) in near:
-                out.append(d)
+        for a in make_agents(list(range(first, first + n)), extent, seed + first) if n else []:
+            pose = pose_on_circle(a.home, 0.0)
+            if keys.zone_of(pose["x"], pose["y"], ZONE_M) in near:
+                out.append(a)
     return out
 
 
@@ -56,15 +55,10 @@ def step_cost(
     cfg = ServerConfig.model_validate({"scenario": "e2e", "region": region})
     core = FusionCore(cfg.fusion_config())
     agents = shard_agents(n_agents, tile, extent, seed)
-    homes = [d.pop("_home") for d in agents]
     cpu, stages = [], []
     for k in range(steps + 2):
         now = time.time_ns()
-        payloads = []
-        for d, home in zip(agents, homes):
-            move_on_circle(d, home, k / hz)  # as the publishers move them
-            d["header"].update(seq=k, generation_time_ns=now)
-            payloads.append(pydantic_core.to_json(d))
+        payloads = [codec.encode(a.cpm(k / hz, now, k)) for a in agents]  # as their senders make them
         c0 = time.process_time()
         t_decode = time.perf_counter()
         cpms = [codec.decode(models.CPM, p) for p in payloads]

@@ -21,10 +21,9 @@ import time
 import numpy as np
 
 from cp_schemas import codec, models
-
-from .world import wire
-from .world.sensors import SensorScene, VirtualSensor
-from .world.sumo_world import SumoWorld, scenario_sumocfg
+from sim_bridge.world import wire
+from sim_bridge.world.sensors import SensorScene, VirtualSensor
+from sim_bridge.world.sumo_world import SumoWorld, scenario_sumocfg
 
 
 def simulated_cpms(

@@ -12,12 +12,11 @@ import json
 import time
 from dataclasses import replace
 
+from sim_bridge.evaluate.runner import run_evaluation
+from sim_bridge.evaluate.world import EvalParams, simulate
+from sim_bridge.world.aoi import Region
 from sim_bridge.world.sensors import SensorConfig
 from sim_bridge.world.sumo_world import scenario_sumocfg
-
-from .aoi import Region
-from .runner import run_evaluation
-from .world import EvalParams, simulate
 
 
 def main(argv: list[str] | None = None) -> int:

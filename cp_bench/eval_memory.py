@@ -28,7 +28,7 @@ from pathlib import Path
 
 __all__ = ["main", "GOAL_RSS_MB", "GOAL_TIME_RATIO"]
 
-from .checks import GOAL_RSS_MB
+from sim_bridge.evaluate.checks import GOAL_RSS_MB
 
 GOAL_TIME_RATIO = 2.0
 
@@ -36,7 +36,7 @@ GOAL_TIME_RATIO = 2.0
 def _net_area_km2(sumocfg: str) -> float:
     import sumolib
 
-    from .aoi import net_file_of
+    from sim_bridge.world.aoi import net_file_of
 
     x0, y0, x1, y1 = sumolib.net.readNet(str(net_file_of(sumocfg))).getBoundary()
     return (x1 - x0) * (y1 - y0) / 1e6

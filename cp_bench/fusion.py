@@ -9,7 +9,7 @@ scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors)
 and, with ``--threads``, each other count (each in a child process whose numpy/BLAS threads
 match; OpenCV's own threads stay off, the core splits its work itself), and the speed-up; with
 ``--baseline GITREF`` the same cases with the core of that revision, and the ratios; then the
-kernel table (``bench_kernels``: each rewritten kernel against its previous way, same bits) and
+kernel table (``cp_bench.kernels``: each rewritten kernel against its previous way, same bits) and
 two straightforward references on small cases: per-ray Bresenham in pure Python for the FoV,
 and the previous per-pair expansion for the reliability checks' agent-vs-agent tables (dense case).
 """
@@ -156,7 +156,7 @@ def bench_config(spec: GridSpec, seed: int, mode: str, config: str = "core") -> 
     soft evidence, centre motion, its particle count, box consensus, latency compensation) on ``spec``."""
     if config == "core":
         return paper_config(spec, seed=seed, tracking_mode=mode)
-    from .config import ServerConfig
+    from cp_fusion_server.config import ServerConfig
 
     return ServerConfig().fusion_config().model_copy(update={"grid": spec, "seed": seed, "tracking_mode": mode})
 
@@ -370,8 +370,8 @@ def _fusion_table(args: argparse.Namespace, steps: int, n_workers: int) -> dict[
 
 def _run_fusion(args: argparse.Namespace) -> int:
     if args.threads or args.baseline:
-        from .bench_children import run_threads
-        from .bench_kernels import kernel_rows, print_rows
+        from .fusion_children import run_threads
+        from .kernels import kernel_rows, print_rows
 
         run_threads(args)
         print_rows(kernel_rows(synthetic_scene, args.seed))
@@ -413,7 +413,7 @@ def _run_fusion(args: argparse.Namespace) -> int:
         f"{pairs['reference_s'] * 1e3:.1f} ms for {pairs['pairs']:,} disagreeing pairs; BLAS product "
         f"{pairs['core_s'] * 1e3:.1f} ms; speed-up x{pairs['speedup']:.1f}; identical: {pairs['identical']}"
     )
-    from .bench_kernels import kernel_rows, print_rows
+    from .kernels import kernel_rows, print_rows
 
     print_rows(kernel_rows(synthetic_scene, args.seed))
     ref = compare_reference(args.seed)
@@ -436,8 +436,8 @@ def _print_targets(results: dict[tuple[int, int], dict[str, float]], label: str)
 def compare_pair_tables(seed: int = 0) -> dict:
     """The agent-vs-agent disagreement table of one dense step (100 agents on 500²) both exact
     ways: the per-pair expansion (the previous release's only way) and the matrix product."""
-    from .core.bayes import count_labels
-    from .core.reliability import _cooccurrence, conflict_entries, pairwise_table
+    from cp_fusion_server.core.bayes import count_labels
+    from cp_fusion_server.core.reliability import _cooccurrence, conflict_entries, pairwise_table
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
     out = FusionCore(paper_config(spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))

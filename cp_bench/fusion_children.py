@@ -17,7 +17,7 @@ def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> 
     """The cases timed in a child process with ``threads`` threads (numpy/BLAS/OpenCV fixed at
     its start), with this code or the tree at ``code``."""
     with tempfile.NamedTemporaryFile(suffix=".json") as f:
-        argv = [sys.executable, "-m", "cp_fusion_server.bench", "fusion", "--json", f.name, "--mode", args.mode]
+        argv = [sys.executable, "-m", "cp_bench.fusion", "fusion", "--json", f.name, "--mode", args.mode]
         argv += ["--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
         argv += ["--quick"] if args.quick else []
         argv += ["--steps", str(args.steps)] if args.steps else []

@@ -39,9 +39,8 @@ from pathlib import Path
 
 from cp_schemas import codec, grids, models
 from cp_schemas.errors import ConfigurationError, Unavailable
-
-from . import reader, registry, visuals
-from .writer import CHUNK_BYTES, FIRST_RELEASE, ZSTD_LEVEL, LogWriter, chunk_zstd_level
+from sim_bridge.mcap_io import reader, registry, visuals
+from sim_bridge.mcap_io.writer import CHUNK_BYTES, FIRST_RELEASE, ZSTD_LEVEL, LogWriter, chunk_zstd_level
 
 GRID_MODELS = (models.FusedGrid, models.UncertaintyMap, models.TruthGrid)
 FLUSH_S = 0.25  # cp-record's default --flush-s: chunks close at least this often

@@ -1,5 +1,5 @@
 """``cp-bench fusion``'s kernel table: each of the core's rewritten hot kernels against the way
-it was computed before (kept here and in ``bench_kernels_prev``), on the data of a benchmark
+it was computed before (kept here and in ``cp_bench.kernels_prev``), on the data of a benchmark
 step, with the check that both give the same bits.
 
 Each row: the previous way (kept here as the reference), the current one, the ratio of their
@@ -16,21 +16,21 @@ from functools import partial
 
 import numpy as np
 
+from cp_fusion_server.core import FusionCore, GridSpec
+from cp_fusion_server.core.bayes import LabelCounts, count_labels
+from cp_fusion_server.core.bayes import accumulate as _accumulate
+from cp_fusion_server.core.consensus import _mutual_links
+from cp_fusion_server.core.evidence import _soft_increment, soft_evidence
+from cp_fusion_server.core.fov import INVISIBLE, _visible
+from cp_fusion_server.core.fov_geometry import ViewRequest, gather_boxes
+from cp_fusion_server.core.localization import wrap_angle
+from cp_fusion_server.core.rays import pair_first_hits, polar_table
+from cp_fusion_server.core.reliability import agents_by_cell, conflict_entries, sorted_unique
+from cp_fusion_server.presets import paper_config
 from cp_schemas import codec
 from cp_schemas.geometry.boxes import box_spans
 
-from .bench_kernels_prev import box_spans_gather, first_hit_inputs, mutual_links_lexsort, pair_first_hits_gather
-from .core import FusionCore, GridSpec
-from .core.bayes import LabelCounts, count_labels
-from .core.bayes import accumulate as _accumulate
-from .core.consensus import _mutual_links
-from .core.evidence import _soft_increment, soft_evidence
-from .core.fov import INVISIBLE, _visible
-from .core.fov_geometry import ViewRequest, gather_boxes
-from .core.localization import wrap_angle
-from .core.rays import pair_first_hits, polar_table
-from .core.reliability import agents_by_cell, conflict_entries, sorted_unique
-from .presets import paper_config
+from .kernels_prev import box_spans_gather, first_hit_inputs, mutual_links_lexsort, pair_first_hits_gather
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:
@@ -75,7 +75,7 @@ def _accumulate_all(views: list, shape: tuple[int, int], numpy_add: bool) -> np.
 
 def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     """The rows, on one step of 100 agents on 1000² (and its agents' particles and CPMs)."""
-    from .bench_e2e_agents import _agent_templates
+    from .e2e_agents import make_agents
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=1000, height=1000)
     core = FusionCore(paper_config(spec, seed=seed))
@@ -83,9 +83,7 @@ def kernel_rows(scene: Callable[..., list], seed: int = 0) -> list[dict]:
     views = out.views
     counts = count_labels(spec, views)
     angles = np.random.default_rng(seed).uniform(-4.0, 4.0, (300, 256))  # a filter bank's yaw residuals
-    cpm = _agent_templates([1], (0.0, 0.0, 400.0, 400.0), seed)[0]
-    cpm.pop("_home")
-    payload = json.dumps(cpm, separators=(",", ":")).encode()
+    payload = codec.encode(make_agents([1], (0.0, 0.0, 400.0, 400.0), seed)[0].cpm(0.0, 0, 0))
     labels = max((v.labels for v in views), key=lambda a: a.size)
     found = conflict_entries(views, counts)
     assert found is not None, "the 1000² step has conflict cells"

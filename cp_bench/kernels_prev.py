@@ -1,5 +1,5 @@
 """The previous ways of ``cp-bench fusion``'s rewritten geometry kernels, kept as the reference
-the kernel table (``bench_kernels``) times the current ones against and checks bit for bit.
+the kernel table (``cp_bench.kernels``) times the current ones against and checks bit for bit.
 
 * ``pair_first_hits_gather``: the first hit per (sensor, box, bin) triple with every per-pair
   value gathered by the triple's pair index and the bin wrapped by a two-sided ``np.where``
@@ -16,11 +16,10 @@ import math
 
 import numpy as np
 
+from cp_fusion_server.core.consensus import _pairs_within
+from cp_fusion_server.core.fov_geometry import ViewRequest, gather_boxes, gather_sensors
+from cp_fusion_server.core.rays import _pair_spans
 from cp_schemas.geometry.grid import GridSpec
-
-from .core.consensus import _pairs_within
-from .core.fov_geometry import ViewRequest, gather_boxes, gather_sensors
-from .core.rays import _pair_spans
 
 
 def first_hit_inputs(spec: GridSpec, requests: list[ViewRequest]) -> tuple[np.ndarray, tuple]:

@@ -24,10 +24,9 @@ import argparse
 import numpy as np
 
 from cp_fusion_server.core import FusionCore
-
-from .runner import prepare
-from .variants import VARIANTS, fusion_config
-from .world import EvalParams, World, fusion_steps, members
+from sim_bridge.evaluate.runner import prepare
+from sim_bridge.evaluate.variants import VARIANTS, fusion_config
+from sim_bridge.evaluate.world import EvalParams, World, fusion_steps, members
 
 AGE_BANDS = ((0, 10), (10, 30), (30, 60), (60, 100), (100, 10**9))
 
@@ -99,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         "--variants", default="live,live+prioryaw+q0.3", help=f"comma list of cp-eval variants ({', '.join(VARIANTS)})"
     )
     a = ap.parse_args(argv)
-    from .cli import _params, build_parser
+    from sim_bridge.evaluate.cli import _params, build_parser
 
     noises = [float(x) for x in a.noise.split(",")]
     variants = [v.strip() for v in a.variants.split(",") if v.strip()]

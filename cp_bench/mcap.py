@@ -1,6 +1,6 @@
 """Benchmark: recorder throughput and replay timing accuracy.
 
-    python -m sim_bridge.mcap_io.bench [--agents 100] [--hz 10] [--objects 30] [--grid-size 200]
+    cp-bench mcap [--agents 100] [--hz 10] [--objects 30] [--grid-size 200]
                                         [--seconds 10] [--live] [--json]
 
 1. Writer capacity: the recorder's per-message work (decode with the contract codec,
@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from cp_schemas import codec, keys, models
-
-from . import reader, synth
-from .replay import replay
-from .writer import LogWriter
+from sim_bridge.mcap_io import reader, synth
+from sim_bridge.mcap_io.replay import replay
+from sim_bridge.mcap_io.writer import LogWriter
 
 SCENARIO = "bench"
 
@@ -261,7 +260,7 @@ def register(subparsers) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m sim_bridge.mcap_io.bench",
+        prog="cp-bench mcap",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

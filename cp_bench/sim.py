@@ -1,7 +1,7 @@
 """Simulation step rate with virtual sensors, for 6, 25 and 100 connected vehicles.
 
-    python -m sim_bridge.world.bench            # the table (about a minute)
-    python -m sim_bridge.world.bench --quick    # fewer steps
+    cp-bench sim            # the table (about a minute)
+    cp-bench sim --quick    # fewer steps
 
 One core (thread pools pinned to 1; run it under ``taskset -c N`` to pin the process). Times
 are this process's CPU time (``time.process_time``, libsumo runs in-process), so other load on
@@ -32,8 +32,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from .sensors import SensorConfig, SensorScene, VirtualSensor  # noqa: E402
-from .sumo_world import SumoWorld, scenario_sumocfg  # noqa: E402
+from sim_bridge.world.sensors import SensorConfig, SensorScene, VirtualSensor  # noqa: E402
+from sim_bridge.world.sumo_world import SumoWorld, scenario_sumocfg  # noqa: E402
 
 __all__ = ["sim_benchmark", "configure", "run", "main"]
 
@@ -78,8 +78,7 @@ def sim_benchmark(
 ) -> list[dict]:
     """Measure steps/s for each number of connected vehicles; returns one dict per size."""
     from cp_schemas import codec
-
-    from . import wire
+    from sim_bridge.world import wire
 
     cfg = sumocfg or scenario_sumocfg("roundabout")
     sensor = sensor or SensorConfig(fp_rate=0.5, loc_std=1.0)
@@ -168,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_bridge.world.bench", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="cp-bench sim", description=__doc__.split("\n\n")[0])
     configure(p)
     return run(p.parse_args(argv))
 

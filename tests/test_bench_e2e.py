@@ -10,15 +10,15 @@ import subprocess
 import numpy as np
 from conftest import ROOT, console
 
-from cp_fusion_server.bench_e2e_agents import (
+from cp_bench.e2e_agents import (
     RADIUS_M,
     SPEED_MPS,
     ZONE_M,
-    _agent_templates,
-    move_on_circle,
+    make_agents,
+    pose_on_circle,
     publisher_split,
 )
-from cp_fusion_server.bench_e2e_capacity import OVERLAP_M, shard_agents, shard_tiles
+from cp_bench.e2e_capacity import OVERLAP_M, shard_agents, shard_tiles
 from cp_schemas import keys
 from cp_schemas.geometry import tiles
 
@@ -52,7 +52,7 @@ def test_small_case_runs_and_the_capacity_probe_is_sent_what_shard0_fuses(tmp_pa
     assert "capacity, 24 agents / 2 shard(s): shard 0 is sent" in run.stdout
     extent = (0.0, 0.0, 400.0, 400.0)
     tile = shard_tiles(extent, 2)[0]
-    probe = {d["header"]["station_id"] for d in shard_agents(24, tile, extent, 1)}
+    probe = {a.station_id for a in shard_agents(24, tile, extent, 1)}
     fused = set(case["stations"]["shard0"])
     assert case["probe_agents"] == len(probe) and 0 < len(probe) < 24 and case["probe_step_cpu_ms"] > 0
     # every agent the probe counts is fused by shard 0; one it does not count was fused only
@@ -60,13 +60,10 @@ def test_small_case_runs_and_the_capacity_probe_is_sent_what_shard0_fuses(tmp_pa
     assert probe <= fused
     near = set(tiles.zones_near(tile, OVERLAP_M, ZONE_M))
     agents = {
-        d["header"]["station_id"]: d
+        a.station_id: a
         for first, n in publisher_split(24)
-        for d in _agent_templates(list(range(first, first + n)), extent, 1 + first)
+        for a in make_agents(list(range(first, first + n)), extent, 1 + first)
     }
     for sid in fused - probe:
-        d = agents[sid]
-        ring = [
-            dict(move_on_circle(d, d["_home"], t)) for t in np.linspace(0.0, 2 * math.pi * RADIUS_M / SPEED_MPS, 64)
-        ]
-        assert any(keys.zone_of(ov["x"], ov["y"], ZONE_M) in near for ov in ring), sid
+        ring = [pose_on_circle(agents[sid].home, t) for t in np.linspace(0.0, 2 * math.pi * RADIUS_M / SPEED_MPS, 64)]
+        assert any(keys.zone_of(p["x"], p["y"], ZONE_M) in near for p in ring), sid

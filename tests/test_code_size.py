@@ -10,7 +10,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "deploy", "scenarios")
+PACKAGES = ("cp_schemas", "cp_agent", "cp_fusion_server", "sim_bridge", "cp_bench", "deploy", "scenarios")
 MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 500
 

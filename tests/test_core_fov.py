@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cp_fusion_server.bench import reference_fov, synthetic_scene
+from cp_bench.fusion import reference_fov, synthetic_scene
 from cp_fusion_server.core import (
     INVISIBLE,
     VISIBLE_FREE,

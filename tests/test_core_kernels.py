@@ -1,6 +1,6 @@
 """The core's rewritten hot kernels give the same bits as the ways they replaced.
 
-The previous ways are kept in ``cp_fusion_server.bench_kernels_prev`` (the kernel table of
+The previous ways are kept in ``cp_bench.kernels_prev`` (the kernel table of
 ``cp-bench fusion`` times them); here they are compared on random inputs chosen to reach the
 edge cases: spans that wrap past the last bin, boxes round the sensor, sub-windows cut by the
 grid's edge (non-contiguous slices), bands of a single row, repeated keys.
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from cp_fusion_server.bench_kernels_prev import box_spans_gather, pair_first_hits_gather
+from cp_bench.kernels_prev import box_spans_gather, pair_first_hits_gather
 from cp_fusion_server.core import GridSpec, fov
 from cp_fusion_server.core.rays import pair_first_hits, polar_table
 from cp_fusion_server.core.reliability import agents_by_cell, sorted_unique
@@ -107,7 +107,7 @@ def test_sorted_unique_and_agents_by_cell_match_numpy() -> None:
 def test_consensus_links_match_the_lexsort_way(seed: int, table: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     """The mutual-nearest links of the box consensus, with its dense table and with the binary
     search it falls back to on big scenes, are the previous way's, ties included."""
-    from cp_fusion_server.bench_kernels_prev import mutual_links_lexsort
+    from cp_bench.kernels_prev import mutual_links_lexsort
     from cp_fusion_server.core import consensus
 
     monkeypatch.setattr(consensus, "DENSE_TABLE_ENTRIES", 1 << 22 if table else 0)

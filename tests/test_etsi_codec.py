@@ -11,13 +11,13 @@ import asn1tools
 import pytest
 from helpers.etsi_asn1 import asn1_dir
 
+from cp_bench.etsi import synthetic_cpm
 from cp_schemas import codec, models
 from cp_schemas.etsi import asn1, classes
 from cp_schemas.etsi import units as u
 from cp_schemas.etsi.codec import EtsiCodec, EtsiRejected
 from cp_schemas.etsi.convert import GeoContext
 from cp_schemas.geodesy import Origin
-from sim_bridge.etsi_bench import synthetic_cpm
 
 UTC_2026 = 1_797_163_200 * 10**9
 

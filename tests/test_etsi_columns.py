@@ -10,13 +10,13 @@ import random
 import pytest
 from helpers.etsi_asn1 import asn1_dir
 
+from cp_bench.etsi import simulated_cpms, synthetic_cpm
 from cp_schemas import models
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi import convert as cv
 from cp_schemas.etsi.codec import EtsiCodec, EtsiRejected, column_layout
 from cp_schemas.etsi.columns import objects_from_columns
 from cp_schemas.geodesy import Origin
-from sim_bridge.etsi_bench import simulated_cpms, synthetic_cpm
 
 CTX = cv.GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9)
 

@@ -12,12 +12,12 @@ from helpers.etsi_asn1 import asn1_dir
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from cp_bench.etsi import simulated_cpms, synthetic_cpm
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi.codec import _TYPES, EtsiCodec, EtsiRejected, fast_uper
 from cp_schemas.etsi.convert import GeoContext
 from cp_schemas.etsi.fastuper import FastUper, Slow
 from cp_schemas.geodesy import Origin
-from sim_bridge.etsi_bench import simulated_cpms, synthetic_cpm
 
 CTX = GeoContext(Origin(48.2656, 11.6707, 480.0), utc_offset_ns=1_797_163_200 * 10**9)
 CONTAINERS = list(_TYPES.values())  # containerId 1..5

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from helpers.etsi_asn1 import asn1_dir
 
+from cp_bench.etsi import simulated_cpms
 from cp_fusion_server.adapters import agent_input
 from cp_fusion_server.core.pipeline import FusionCore
 from cp_fusion_server.presets import paper_config
@@ -20,7 +21,6 @@ from cp_schemas.etsi.codec import EtsiCodec
 from cp_schemas.etsi.convert import GeoContext
 from cp_schemas.geodesy import Origin
 from cp_schemas.geometry import GridSpec
-from sim_bridge.etsi_bench import simulated_cpms
 
 VALUE_SET = "TrafficParticipantType (unknown|passengerCar..tram|agricultural)"
 

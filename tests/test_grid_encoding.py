@@ -214,7 +214,7 @@ def test_chunks_are_compressed_at_the_writers_zstd_level(tmp_path: Path):
 def test_cp_bench_grids_compares_the_same_run_in_both_layouts(tmp_path: Path):
     """today: the first release's layout (float32 grids twice, the configuration in every
     report, its writer settings); compact: as now. Same messages, same grids, same reports."""
-    from sim_bridge.mcap_io import bench_grids
+    from cp_bench import grids as bench_grids
 
     src = tmp_path / "run.mcap"
     _run_log(src)

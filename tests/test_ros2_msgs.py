@@ -7,11 +7,11 @@ import pytest
 from helpers.etsi_asn1 import asn1_dir
 
 from cp_agent.ros2 import etsi_msgs, topics, types
+from cp_bench.etsi import synthetic_cpm
 from cp_schemas.etsi import asn1
 from cp_schemas.etsi.codec import EtsiCodec
 from cp_schemas.etsi.convert import GeoContext
 from cp_schemas.geodesy import Origin
-from sim_bridge.etsi_bench import synthetic_cpm
 
 
 def test_generated_cpm_types_follow_the_etsi_its_messages_rules() -> None:

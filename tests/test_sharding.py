@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import console
 
+from cp_bench.fusion import synthetic_scene
 from cp_fusion_server import adapters
-from cp_fusion_server.bench import synthetic_scene
 from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.presets import paper_config
 from cp_schemas import codec, keys, models

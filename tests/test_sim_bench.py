@@ -1,6 +1,6 @@
 """The simulation benchmark runs (tiny sizes) and reports sane figures."""
 
-from sim_bridge.world.bench import sim_benchmark
+from cp_bench.sim import sim_benchmark
 
 
 def test_sim_benchmark_small():

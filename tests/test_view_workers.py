@@ -18,7 +18,7 @@ import pytest
 from conftest import ROOT, console, free_port, wait_port
 from helpers.reproduce import reproduced_bit_for_bit
 
-from cp_fusion_server.bench import synthetic_scene
+from cp_bench.fusion import synthetic_scene
 from cp_fusion_server.config import ServerConfig
 from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.core.fov import Sensor, ViewRequest, compute_views
@@ -150,7 +150,7 @@ def test_live_server_with_workers_is_reproduced_bit_for_bit_by_one_process(procs
         [
             sys.executable,
             "-m",
-            "cp_fusion_server.bench_e2e_agents",
+            "cp_bench.e2e_agents",
             ep,
             "1",
             "14",

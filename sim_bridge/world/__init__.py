@@ -6,5 +6,4 @@
 * `truth` — ground truth per step and the rasterized occupancy grid.
 * `occluders` — the scenario's static occluders from its files, without running SUMO.
 * `wire` — arrays -> cp_schemas models (AgentView, GroundTruth, Clock).
-* `bench` — simulation step-rate benchmark (`python -m sim_bridge.world.bench`).
 """

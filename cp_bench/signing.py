@@ -21,8 +21,9 @@ from collections.abc import Callable
 import numpy as np
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from . import codec, grids, keys, models, signing
-from .bench_bus import sample_cpm
+from cp_schemas import codec, grids, keys, models, signing
+
+from .bus import sample_cpm
 
 
 def _cells(n: int, rng: np.random.Generator, incompressible: bool) -> np.ndarray:
