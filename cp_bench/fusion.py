@@ -437,7 +437,7 @@ def compare_pair_tables(seed: int = 0) -> dict:
     """The agent-vs-agent disagreement table of one dense step (100 agents on 500²) both exact
     ways: the per-pair expansion (the previous release's only way) and the matrix product."""
     from cp_fusion_server.core.bayes import count_labels
-    from cp_fusion_server.core.reliability import _cooccurrence, conflict_entries, pairwise_table
+    from cp_fusion_server.core.reliability import conflict_entries, cooccurrence, pairwise_table
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
     out = FusionCore(paper_config(spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
@@ -454,7 +454,7 @@ def compare_pair_tables(seed: int = 0) -> dict:
         ref = pairwise_table(agent[is_o], cell[is_o], agent[~is_o][order], f_start, n_f, k)
         t_ref = min(t_ref, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        (mine,) = _cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
+        (mine,) = cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
         t_core = min(t_core, time.perf_counter() - t0)
     pairs = int(n_f[cell[is_o]].sum())
     return {

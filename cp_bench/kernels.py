@@ -19,9 +19,9 @@ import numpy as np
 from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.core.bayes import LabelCounts, count_labels
 from cp_fusion_server.core.bayes import accumulate as _accumulate
-from cp_fusion_server.core.consensus import _mutual_links
-from cp_fusion_server.core.evidence import _soft_increment, soft_evidence
-from cp_fusion_server.core.fov import INVISIBLE, _visible
+from cp_fusion_server.core.consensus import mutual_links
+from cp_fusion_server.core.evidence import soft_evidence, soft_increment
+from cp_fusion_server.core.fov import INVISIBLE, visible_cells
 from cp_fusion_server.core.fov_geometry import ViewRequest, gather_boxes
 from cp_fusion_server.core.localization import wrap_angle
 from cp_fusion_server.core.rays import pair_first_hits, polar_table
@@ -57,7 +57,7 @@ def _row(name: str, before: Callable[[], object], after: Callable[[], object], r
 
 
 def _soft_before(labels: np.ndarray) -> np.ndarray:
-    ev = _soft_increment((labels == 2).astype(np.float32).astype(np.float64), 0.9, 0.1)
+    ev = soft_increment((labels == 2).astype(np.float32).astype(np.float64), 0.9, 0.1)
     ev[labels == INVISIBLE] = 0.0
     return ev
 
@@ -157,7 +157,7 @@ def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
         _row(
             f"visible cells of {len(h_q)} windows of {table.dist_q.shape[0]}²",
             lambda: [table.dist_q <= h.take(table.bin_q, mode="wrap") for h in h_q],
-            lambda: [_visible(table.dist_q, table.bin_q, h) for h in h_q],
+            lambda: [visible_cells(table.dist_q, table.bin_q, h) for h in h_q],
             3,
         )
     )
@@ -177,7 +177,7 @@ def _geometry_rows(scene: Callable[..., list], seed: int) -> list[dict]:
         _row(
             f"box consensus links, {len(px):,} boxes on 500²",
             lambda: mutual_links_lexsort(px, py, po, 2.0),
-            lambda: _mutual_links(px, py, po, 2.0),
+            lambda: mutual_links(px, py, po, 2.0),
         )
     )
     return rows
@@ -201,7 +201,7 @@ def _repeat(check: Callable[[bytes], None], payload: bytes, n: int = 100) -> boo
 
 
 def _exact_duplicates(payload: bytes) -> None:
-    json.loads(payload, object_pairs_hook=codec._no_duplicates)
+    json.loads(payload, object_pairs_hook=codec.no_duplicates)
 
 
 def print_rows(rows: list[dict]) -> None:

@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from cp_fusion_server.core.consensus import _pairs_within
+from cp_fusion_server.core.consensus import pairs_within
 from cp_fusion_server.core.fov_geometry import ViewRequest, gather_boxes, gather_sensors
-from cp_fusion_server.core.rays import _pair_spans
+from cp_fusion_server.core.rays import pair_spans
 from cp_schemas.geometry.grid import GridSpec
 
 
@@ -49,7 +49,7 @@ def pair_first_hits_gather(
     """``core.rays.pair_first_hits`` as it was (same arguments, same bits)."""
     if len(b) == 0:
         return
-    sp = _pair_spans(nb, sx, sy, b, margin)
+    sp = pair_spans(nb, sx, sy, b, margin)
     first, count, bw = sp.first, sp.count, sp.bw
     total = int(count.sum())
     if total == 0:
@@ -121,8 +121,8 @@ def box_spans_gather(spec: GridSpec, boxes: np.ndarray, margin: float = 0.0) -> 
 def mutual_links_lexsort(
     px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``consensus._mutual_links`` as it was: per (i, owner of j) the nearest j by a lexsort."""
-    i, j, d = _pairs_within(px, py, gate)
+    """``consensus.mutual_links`` as it was: per (i, owner of j) the nearest j by a lexsort."""
+    i, j, d = pairs_within(px, py, gate)
     diff = owner[i] != owner[j]
     i, j, d = i[diff], j[diff], d[diff]
     order = np.lexsort((j, d, owner[j], i))  # per (i, owner of j): nearest first, then lower j

@@ -98,12 +98,12 @@ def main(argv: list[str] | None = None) -> int:
         "--variants", default="live,live+prioryaw+q0.3", help=f"comma list of cp-eval variants ({', '.join(VARIANTS)})"
     )
     a = ap.parse_args(argv)
-    from sim_bridge.evaluate.cli import _params, build_parser
+    from sim_bridge.evaluate.cli import build_parser, eval_params
 
     noises = [float(x) for x in a.noise.split(",")]
     variants = [v.strip() for v in a.variants.split(",") if v.strip()]
     flags = ["--scenario", a.scenario, "--seed", str(a.seed), "--duration", str(a.duration)]
-    params = _params(build_parser().parse_args([*flags, "--noise", a.noise, "--configs", "cp6", "--no-progress"]))
+    params = eval_params(build_parser().parse_args([*flags, "--noise", a.noise, "--configs", "cp6", "--no-progress"]))
     params.variants = tuple(variants)
     state, _egos, _ = prepare(params, None, None)
     rms, q, n = motion_residual(state.world)

@@ -120,7 +120,7 @@ class _DuplicateKey(Exception):
     pass
 
 
-def _no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
+def no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
     out = dict(pairs)
     if len(out) != len(pairs):
         seen: set[str] = set()
@@ -157,7 +157,7 @@ def reject_duplicate_keys(data: bytes) -> None:
     if _no_duplicates_fast(data):
         return
     try:
-        json.loads(data, object_pairs_hook=_no_duplicates)
+        json.loads(data, object_pairs_hook=no_duplicates)
     except _DuplicateKey as dup:
         raise Rejected("duplicate_key", str(dup.args[0])[:64]) from None
     except (ValueError, RecursionError) as err:  # valid for pydantic, not for json: still refuse

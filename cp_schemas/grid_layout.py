@@ -10,7 +10,7 @@ from typing import Annotated
 
 from pydantic import Field
 
-from .strict import COORD, Strict, _finite
+from .strict import COORD, Strict, finite_field
 
 
 class Time(Strict):
@@ -28,21 +28,21 @@ class Time(Strict):
 
 
 class Vector2(Strict):
-    x: Annotated[float, _finite(-COORD, COORD)]
-    y: Annotated[float, _finite(-COORD, COORD)]
+    x: Annotated[float, finite_field(-COORD, COORD)]
+    y: Annotated[float, finite_field(-COORD, COORD)]
 
 
 class Vector3(Strict):
-    x: Annotated[float, _finite(-COORD, COORD)] = 0.0
-    y: Annotated[float, _finite(-COORD, COORD)] = 0.0
-    z: Annotated[float, _finite(-COORD, COORD)] = 0.0
+    x: Annotated[float, finite_field(-COORD, COORD)] = 0.0
+    y: Annotated[float, finite_field(-COORD, COORD)] = 0.0
+    z: Annotated[float, finite_field(-COORD, COORD)] = 0.0
 
 
 class Quaternion(Strict):
-    x: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    y: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    z: Annotated[float, _finite(-1.0, 1.0)] = 0.0
-    w: Annotated[float, _finite(-1.0, 1.0)] = 1.0
+    x: Annotated[float, finite_field(-1.0, 1.0)] = 0.0
+    y: Annotated[float, finite_field(-1.0, 1.0)] = 0.0
+    z: Annotated[float, finite_field(-1.0, 1.0)] = 0.0
+    w: Annotated[float, finite_field(-1.0, 1.0)] = 1.0
 
 
 class Pose(Strict):

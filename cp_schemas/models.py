@@ -25,40 +25,79 @@ from pydantic import (
     model_serializer,
 )
 
-from .grid_layout import NUMERIC_SIZE as NUMERIC_SIZE
-from .grid_layout import NumericType as NumericType
-from .grid_layout import PackedElementField as PackedElementField
-from .grid_layout import Pose as Pose
-from .grid_layout import Quaternion as Quaternion
-from .grid_layout import Time as Time
-from .grid_layout import Vector2 as Vector2
-from .grid_layout import Vector3 as Vector3
-from .grids import FoxgloveGrid as FoxgloveGrid
-from .grids import GridEncoding as GridEncoding
-from .numbering import ObjectClass as ObjectClass  # ETSI's numbers, part of this contract
-from .numbering import StationType as StationType
-from .strict import ANGLE as ANGLE
-from .strict import COORD as COORD
-from .strict import MAX_AGENTS as MAX_AGENTS
-from .strict import MAX_GRID_CELLS as MAX_GRID_CELLS
-from .strict import MAX_OBJECTS as MAX_OBJECTS
-from .strict import MAX_OCCLUDERS as MAX_OCCLUDERS
-from .strict import MAX_POLYGON_POINTS as MAX_POLYGON_POINTS
-from .strict import MAX_SENSORS as MAX_SENSORS
-from .strict import MAX_VEHICLES as MAX_VEHICLES
-from .strict import PROTOCOL_VERSION as PROTOCOL_VERSION
-from .strict import SPEED as SPEED
-from .strict import U32 as U32
-from .strict import YAW_RATE as YAW_RATE
-from .strict import Coord as Coord
-from .strict import Prob as Prob
-from .strict import Size as Size
-from .strict import Speed as Speed
-from .strict import StampNs as StampNs
-from .strict import Std as Std
-from .strict import Strict as Strict
-from .strict import Yaw as Yaw
-from .strict import _finite as _finite
+from .grid_layout import NUMERIC_SIZE, NumericType, PackedElementField, Pose, Time, Vector2, Vector3
+from .grids import FoxgloveGrid
+from .numbering import ObjectClass, StationType  # ETSI's numbers, part of this contract
+from .strict import (
+    ANGLE,
+    COORD,
+    MAX_AGENTS,
+    MAX_OBJECTS,
+    MAX_OCCLUDERS,
+    MAX_POLYGON_POINTS,
+    MAX_SENSORS,
+    MAX_VEHICLES,
+    PROTOCOL_VERSION,
+    SPEED,
+    U32,
+    YAW_RATE,
+    Coord,
+    Prob,
+    Size,
+    Speed,
+    StampNs,
+    Std,
+    Strict,
+    Yaw,
+    finite_field,
+)
+
+# The messages of the contract, and the names of its other modules that users reach through
+# ``models`` (enums, limits and grid layouts a message field is typed with).
+__all__ = [
+    "SourceKind",
+    "Header",
+    "OriginatingVehicle",
+    "SensorInfo",
+    "PerceivedObject",
+    "CPM",
+    "AgentView",
+    "InputRef",
+    "RegionHeader",
+    "FusedGrid",
+    "UncertaintyMap",
+    "Conflict",
+    "AgentReliability",
+    "InputHealth",
+    "ReliabilityReport",
+    "VehicleState",
+    "Point2",
+    "Occluder",
+    "GroundTruth",
+    "TruthGrid",
+    "Clock",
+    "NUMERIC_SIZE",
+    "NumericType",
+    "PackedElementField",
+    "Pose",
+    "Time",
+    "Vector2",
+    "Vector3",
+    "FoxgloveGrid",
+    "ObjectClass",
+    "StationType",
+    "ANGLE",
+    "COORD",
+    "MAX_AGENTS",
+    "MAX_OBJECTS",
+    "MAX_POLYGON_POINTS",
+    "MAX_SENSORS",
+    "MAX_VEHICLES",
+    "PROTOCOL_VERSION",
+    "SPEED",
+    "YAW_RATE",
+    "Strict",
+]
 
 
 class SourceKind(IntEnum):
@@ -101,10 +140,10 @@ class OriginatingVehicle(Strict):
     vx: Speed = 0.0
     vy: Speed = 0.0
     yaw: Yaw = 0.0
-    yaw_rate: Annotated[float, _finite(-YAW_RATE, YAW_RATE)] = 0.0
+    yaw_rate: Annotated[float, finite_field(-YAW_RATE, YAW_RATE)] = 0.0
     x_std: Std = 0.0
     y_std: Std = 0.0
-    yaw_std: Annotated[float, _finite(0.0, ANGLE)] = 0.0
+    yaw_std: Annotated[float, finite_field(0.0, ANGLE)] = 0.0
     speed_std: Std = 0.0
     length: Size = 4.5
     width: Size = 1.8
@@ -116,10 +155,10 @@ class SensorInfo(Strict):
 
     sensor_id: Annotated[int, Field(ge=0, le=255)] = 0
     sensor_type: Literal["lidar", "radar", "camera", "fusion", "other"] = "fusion"
-    fov_deg: Annotated[float, _finite(0.0, 360.0)] = Field(360.0, gt=0.0)
-    range_m: Annotated[float, _finite(0.0, 1000.0)] = Field(50.0, gt=0.0)
-    mount_x: Annotated[float, _finite(-50.0, 50.0)] = 0.0
-    mount_y: Annotated[float, _finite(-50.0, 50.0)] = 0.0
+    fov_deg: Annotated[float, finite_field(0.0, 360.0)] = Field(360.0, gt=0.0)
+    range_m: Annotated[float, finite_field(0.0, 1000.0)] = Field(50.0, gt=0.0)
+    mount_x: Annotated[float, finite_field(-50.0, 50.0)] = 0.0
+    mount_y: Annotated[float, finite_field(-50.0, 50.0)] = 0.0
     mount_yaw: Yaw = 0.0
 
 
@@ -229,7 +268,7 @@ class UncertaintyMap(Strict):
 
     header: RegionHeader
     grid: FoxgloveGrid
-    band: Annotated[float, _finite(0.0, 0.5)]
+    band: Annotated[float, finite_field(0.0, 0.5)]
     uncertain_fraction: Prob
 
 
@@ -244,8 +283,8 @@ class AgentReliability(Strict):
     """Reliability indicators for one agent (paper §III-C)."""
 
     station_id: U32
-    age_ms: Annotated[float, _finite(-1e7, 1e7)] = 0.0
-    position_std_m: Annotated[float, _finite(0.0, 1e6)]
+    age_ms: Annotated[float, finite_field(-1e7, 1e7)] = 0.0
+    position_std_m: Annotated[float, finite_field(0.0, 1e6)]
     localization_reliable: bool
     self_contradicting_objects: Annotated[int, Field(ge=0)] = 0
     self_contradicting_cells: Annotated[int, Field(ge=0)] = 0
@@ -326,7 +365,7 @@ class ReliabilityReport(Strict):
     uncertain_fraction: Prob = 0.0
     fov_coverage: Prob = 0.0
     inputs: InputHealth = Field(default_factory=InputHealth)
-    timings_ms: dict[str, Annotated[float, _finite(0.0, 1e7)]] = Field(default_factory=dict)
+    timings_ms: dict[str, Annotated[float, finite_field(0.0, 1e7)]] = Field(default_factory=dict)
     config_json: Annotated[str, Field(max_length=16384)] = Field(
         "",
         description="the server's ServerConfig as JSON, so a log says how it was fused: in the server's "
@@ -425,9 +464,9 @@ class Clock(Strict):
     time_ns: StampNs
     wall_time_ns: StampNs
     step: Annotated[int, Field(ge=0)]
-    step_length_s: Annotated[float, _finite(0.0, 10.0)]
+    step_length_s: Annotated[float, finite_field(0.0, 10.0)]
     pace: Literal["lockstep", "realtime"] = "lockstep"
-    rt_factor: Annotated[float, _finite(0.0, 1000.0)] = 1.0
+    rt_factor: Annotated[float, finite_field(0.0, 1000.0)] = 1.0
 
 
 WIRE_MODELS: tuple[type[Strict], ...] = (

@@ -35,16 +35,16 @@ YAW_RATE = 20.0  # rad/s
 ANGLE = 2.0 * math.pi + 1e-9
 
 
-def _finite(lo: float, hi: float, **kw: Any) -> object:
+def finite_field(lo: float, hi: float, **kw: Any) -> object:
     return Field(ge=lo, le=hi, allow_inf_nan=False, **kw)
 
 
-Coord = Annotated[float, _finite(-COORD, COORD, description="metres, local ENU map frame")]
-Speed = Annotated[float, _finite(-SPEED, SPEED, description="m/s, map frame")]
-Yaw = Annotated[float, _finite(-ANGLE, ANGLE, description="radians, CCW from +x (east)")]
-Std = Annotated[float, _finite(0.0, 1.0e3, description="standard deviation, same unit as the value")]
-Size = Annotated[float, _finite(0.0, 100.0, description="metres")]
-Prob = Annotated[float, _finite(0.0, 1.0)]
+Coord = Annotated[float, finite_field(-COORD, COORD, description="metres, local ENU map frame")]
+Speed = Annotated[float, finite_field(-SPEED, SPEED, description="m/s, map frame")]
+Yaw = Annotated[float, finite_field(-ANGLE, ANGLE, description="radians, CCW from +x (east)")]
+Std = Annotated[float, finite_field(0.0, 1.0e3, description="standard deviation, same unit as the value")]
+Size = Annotated[float, finite_field(0.0, 100.0, description="metres")]
+Prob = Annotated[float, finite_field(0.0, 1.0)]
 StampNs = Annotated[int, Field(ge=0, lt=2**63, description="nanoseconds on the run's clock")]
 U32 = Annotated[int, Field(ge=0, lt=2**32)]
 

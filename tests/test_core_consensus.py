@@ -101,7 +101,7 @@ def _dense_links(px, py, owner, gate):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_near_pair_links_equal_the_all_pairs_definition_ties_included(seed):
-    from cp_fusion_server.core.consensus import _groups, _mutual_links
+    from cp_fusion_server.core.consensus import _groups, mutual_links
 
     rng = np.random.default_rng(seed)
     n = 400
@@ -109,7 +109,7 @@ def test_near_pair_links_equal_the_all_pairs_definition_ties_included(seed):
     px = np.concatenate([rng.integers(0, 40, n // 2) * 0.5, rng.uniform(-5, 25, n // 2)])
     py = np.concatenate([rng.integers(0, 40, n // 2) * 0.5, rng.uniform(-5, 25, n // 2)])
     owner = rng.integers(0, 12, n)
-    a, b = _mutual_links(px, py, owner, 2.0)
+    a, b = mutual_links(px, py, owner, 2.0)
     assert {(int(x), int(y)) for x, y in zip(a, b)} == _dense_links(px, py, owner, 2.0)
     assert len(a) > 20
     lab = _groups((a, b), n)

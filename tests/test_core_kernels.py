@@ -64,7 +64,7 @@ def test_window_pass_in_bands_is_the_one_pass_compare(band: int, monkeypatch: py
     for rows, cols in ((slice(None), slice(None)), (slice(5, 90), slice(0, 121)), (slice(0, 1), slice(30, 31))):
         dq, bq = t.dist_q[rows, cols], t.bin_q[rows, cols]
         want = dq <= h.take(bq, mode="wrap")
-        got = fov._visible(dq, bq, h)
+        got = fov.visible_cells(dq, bq, h)
         assert got.dtype == want.dtype and got.shape == want.shape
         assert np.array_equal(got, want)
         assert 0 < int(got.sum()) < got.size or got.size == 1
@@ -119,6 +119,6 @@ def test_consensus_links_match_the_lexsort_way(seed: int, table: bool, monkeypat
         px, py = np.round(px / step) * step, np.round(py / step) * step
     owner = rng.integers(0, int(rng.integers(2, 30)), n)
     want = mutual_links_lexsort(px, py, owner, 2.0)
-    got = consensus._mutual_links(px, py, owner, 2.0)
+    got = consensus.mutual_links(px, py, owner, 2.0)
     assert len(want[0]) > 5
     assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))

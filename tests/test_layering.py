@@ -13,7 +13,8 @@ The layers (docs/architecture.md):
 - a module prefix covers the module and its submodules only (``sim_bridge.demo`` is not
   ``sim_bridge.demo_report``);
 - no import circles between project modules, at module level or inside functions;
-- no module imported by a string (``importlib.import_module``): every arrow is an import statement.
+- no module imported by a string (``importlib.import_module``): every arrow is an import statement;
+- no ``_private`` name imported from another module.
 """
 
 from __future__ import annotations
@@ -219,6 +220,23 @@ def test_no_imports_by_string() -> None:
     assert found == [], "import these with an import statement (inside a function if it must be lazy)"
 
 
+def _private_imports(path: Path) -> list[str]:
+    """``from X import _name``: a module reaching into another's private names (make the name
+    public where another module needs it, or move the user)."""
+    return [
+        f"{node.lineno}: {a.name}"
+        for node in ast.walk(ast.parse(path.read_text(), str(path)))
+        if isinstance(node, ast.ImportFrom)
+        for a in node.names
+        if a.name.startswith("_") and not a.name.startswith("__")
+    ]
+
+
+def test_no_private_names_imported_across_modules() -> None:
+    found = [f"{path.relative_to(ROOT)}:{hit}" for _, path in sorted(MODULES.items()) for hit in _private_imports(path)]
+    assert found == []
+
+
 def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
     """Each rule flags a known-bad import, so none of the tests above can pass vacuously."""
     probe = tmp_path / "probe.py"
@@ -247,5 +265,8 @@ def test_the_rules_refuse_what_they_must(tmp_path: Path) -> None:
     hidden = tmp_path / "hidden.py"
     hidden.write_text("import importlib\nm = importlib.import_module('cp_fusion_server.bench')\nn = __import__('x')\n")
     assert _string_imports(hidden) == [2, 3]
+    private = tmp_path / "private.py"
+    private.write_text("from .fov import _visible, visible_cells\nfrom .bayes import accumulate as _acc\n")
+    assert _private_imports(private) == ["1: _visible"]
     circle = {"a.bayes": {"a.reliability"}, "a.reliability": {"a.bayes"}, "a": {"a.bayes"}}
     assert _cycles(circle) == [["a.bayes", "a.reliability", "a.bayes"]]

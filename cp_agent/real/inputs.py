@@ -60,7 +60,7 @@ def parse_input(spec: str) -> tuple[str, int | None]:
     raise ValueError(f"--input {spec!r}: use stdin | udp:PORT | tcp:PORT | zenoh | ros2 | rosbag2:PATH")
 
 
-class _Reader:
+class InputReader:
     kind = ""
 
     def __init__(self, handler: Handler, log: logging.Logger) -> None:
@@ -110,7 +110,7 @@ class _Reader:
         self._stop.set()
 
 
-class StdinReader(_Reader):
+class StdinReader(InputReader):
     kind = "stdin"
 
     def __init__(self, handler: Handler, log: logging.Logger, stream: BinaryIO | None = None) -> None:
@@ -126,7 +126,7 @@ class StdinReader(_Reader):
         self.eof = True
 
 
-class UdpReader(_Reader):
+class UdpReader(InputReader):
     kind = "udp"
 
     def __init__(self, handler: Handler, log: logging.Logger, bind: str, port: int) -> None:
@@ -155,7 +155,7 @@ class UdpReader(_Reader):
         self.sock.close()
 
 
-class TcpReader(_Reader):
+class TcpReader(InputReader):
     kind = "tcp"
 
     def __init__(
@@ -228,7 +228,7 @@ class TcpReader(_Reader):
         self.sock.close()
 
 
-class ZenohReader(_Reader):
+class ZenohReader(InputReader):
     kind = "zenoh"
 
     def __init__(self, handler: Handler, log: logging.Logger, bus, key: str) -> None:
@@ -266,7 +266,7 @@ def make_reader(
     tcp_max_clients: int = 16,
     tcp_idle_s: float = 30.0,
     rosbag: BagSettings | None = None,
-) -> _Reader | Ros2Reader | BagReader:
+) -> InputReader | Ros2Reader | BagReader:
     kind, port = parse_input(spec)
     if kind == "rosbag2":
         from .rosbag import BagReader

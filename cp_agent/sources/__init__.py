@@ -24,6 +24,8 @@ from cp_schemas import models
 from cp_schemas.bus import Bus
 from cp_schemas.errors import ConfigurationError, CpError, Unavailable
 
+__all__ = ["REGISTRY", "Source", "SourceContext", "add_all_arguments", "load"]
+
 
 def _replay_file() -> type:
     from .replay_file import ReplayFileSource

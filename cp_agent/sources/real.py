@@ -17,7 +17,7 @@ from cp_schemas import models
 from cp_schemas.errors import ConfigurationError, Unavailable
 
 from ..real import settings as real_settings
-from ..real.inputs import _Reader, make_reader, parse_input
+from ..real.inputs import InputReader, make_reader, parse_input
 from ..real.intake import ClockWatch, Intake, StampWindow
 from ..real.rosbag import BagReader
 from ..ros2.reader import Ros2Reader
@@ -65,7 +65,7 @@ class RealSource:
         self._q: queue.Queue[models.AgentView] = queue.Queue(maxsize=1000)
         self.overflow = 0
         self._lock = threading.Lock()
-        self.reader: _Reader | Ros2Reader | BagReader | None = None
+        self.reader: InputReader | Ros2Reader | BagReader | None = None
         self._closing = threading.Event()
 
     def start(self, ctx: SourceContext) -> None:

@@ -40,7 +40,7 @@ class ConsensusConfig(BaseModel):
     )
 
 
-def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(i, j, distance) of every ordered pair i != j of points at most ``gate`` apart (any owner).
 
     Cells of side ``gate`` hash the points; only the 3×3 neighbouring cells are compared, so
@@ -69,7 +69,7 @@ def _pairs_within(px: np.ndarray, py: np.ndarray, gate: float) -> tuple[np.ndarr
     return i[keep], j[keep], d[keep]
 
 
-def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+def mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
     """Edges (i, j), i < j: different owners, within the gate, each the other's nearest of its owner.
 
     The nearest point of owner o to i, if it lies within the gate, is among i's near pairs, so
@@ -79,7 +79,7 @@ def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
     then index), and mutuality read from a table of every (point, owner)'s nearest: ~10x faster
     than a four-key lexsort and ``np.isin`` on the 300 000 pairs of a dense scene, same edges
     (``bench_kernels_prev.mutual_links_lexsort`` is that way, tests/test_core_kernels.py)."""
-    i, j, d = _pairs_within(px, py, gate)
+    i, j, d = pairs_within(px, py, gate)
     diff = owner[i] != owner[j]
     i, j, d = i[diff], j[diff], d[diff]
     n, k = len(px), int(owner.max()) + 1 if len(owner) else 1
@@ -107,7 +107,7 @@ def _mutual_links(px: np.ndarray, py: np.ndarray, owner: np.ndarray, gate: float
 
 
 DENSE_TABLE_ENTRIES = 1 << 22
-"""Points × agents up to which ``_mutual_links`` reads mutuality from a dense table (16 MB at
+"""Points × agents up to which ``mutual_links`` reads mutuality from a dense table (16 MB at
 the limit); above it, a binary search over the sorted keys (the same answer)."""
 
 
@@ -130,7 +130,7 @@ def _group_centres(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(label, ok, cx, cy, sw) of the mutual-nearest groups of the points."""
     n_pts = len(px)
-    lab = _groups(_mutual_links(px, py, po, gate), n_pts)
+    lab = _groups(mutual_links(px, py, po, gate), n_pts)
     size = np.bincount(lab, minlength=n_pts)
     pairs = np.unique(np.stack([lab, po]), axis=1)
     distinct = np.bincount(pairs[0], minlength=n_pts)  # distinct owners per group

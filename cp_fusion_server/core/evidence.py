@@ -150,7 +150,7 @@ def occupied_blur(labels: np.ndarray, sigma_cells: float) -> np.ndarray:
     return out
 
 
-def _soft_increment(q: np.ndarray, p11: float, p10: float) -> np.ndarray:
+def soft_increment(q: np.ndarray, p11: float, p10: float) -> np.ndarray:
     """The mixture log-likelihood ratio of occupancy weights ``q`` (float64)."""
     out: np.ndarray = np.log((q * p11 + (1.0 - q) * (1.0 - p11)) / (q * p10 + (1.0 - q) * (1.0 - p10)))
     return out
@@ -162,7 +162,7 @@ def _unblurred_table(p11: float, p10: float) -> np.ndarray:
     float64 expression, evaluated on q = 0 and 1 (in a vector as long as a SIMD pass, so the
     values are those an element of a whole window gets)."""
     q = np.repeat(np.array([0.0, 1.0]), 64)
-    ev = _soft_increment(q, p11, p10)
+    ev = soft_increment(q, p11, p10)
     table = np.zeros(256, dtype=np.float64)
     table[VISIBLE_FREE] = ev[0]
     table[VISIBLE_OCCUPIED] = ev[-1]
@@ -179,7 +179,7 @@ def soft_evidence(labels: np.ndarray, sigma_cells: float, p11: float, p10: float
         lut: np.ndarray = cv2.LUT(np.ascontiguousarray(labels), _unblurred_table(float(p11), float(p10)))
         return lut
     q = occupied_blur(labels, sigma_cells).astype(np.float64)
-    ev = _soft_increment(q, p11, p10)
+    ev = soft_increment(q, p11, p10)
     ev[labels == INVISIBLE] = 0.0
     return ev
 

@@ -48,10 +48,10 @@ from cp_schemas.geometry.grid import GridSpec
 
 from . import parallel
 from .fov_geometry import (
+    GatheredBoxes,
+    GatheredSensors,
     Sensor,
     ViewRequest,
-    _Boxes,
-    _Sensors,
     gather_boxes,
     gather_sensors,
     object_coverage,
@@ -222,7 +222,7 @@ def _views_of(
     return parallel.map_ordered(partial(_dense_view, dense), range(k_agents))
 
 
-def _quantized(hit: np.ndarray, sn: _Sensors) -> np.ndarray:
+def _quantized(hit: np.ndarray, sn: GatheredSensors) -> np.ndarray:
     """Every sensor's per-bin thresholds (``quantize_hits``); with one table for all sensors
     (one range: the usual case) its scalars instead of per-bin copies (the same values)."""
     if len({id(t) for t in sn.tables}) == 1:
@@ -274,7 +274,9 @@ class _Windows:
     e_at: list[int]
 
 
-def _windows(spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxes, ego_ok: np.ndarray) -> _Windows:
+def _windows(
+    spec: GridSpec, requests: list[ViewRequest], sn: GatheredSensors, b: GatheredBoxes, ego_ok: np.ndarray
+) -> _Windows:
     """Each agent's window: its sensors' windows, and its footprint when a sensor's range is
     shorter than the car (``ego_ok``: a sensor's window holds it); clipped into the grid both
     ways (a window wholly off the grid is empty, not huge)."""
@@ -308,11 +310,11 @@ def _windows(spec: GridSpec, requests: list[ViewRequest], sn: _Sensors, b: _Boxe
 
 
 BAND_CELLS = 65536
-"""Cells per band of ``_visible`` (its index and gather temporaries, ~0.6 MB, stay in the L2
+"""Cells per band of ``visible_cells`` (its index and gather temporaries, ~0.6 MB, stay in the L2
 cache: ~20 % faster than one pass over a 501² window, measured alternating)."""
 
 
-def _visible(dist_q: np.ndarray, bin_q: np.ndarray, h_q: np.ndarray) -> np.ndarray:
+def visible_cells(dist_q: np.ndarray, bin_q: np.ndarray, h_q: np.ndarray) -> np.ndarray:
     """``dist_q <= h_q[bin_q]`` (bool), one band of rows at a time into a reused buffer."""
     height, width = dist_q.shape
     out = np.empty((height, width), dtype=bool)
@@ -340,7 +342,7 @@ def _dense_view(d: _DenseInputs, k: int) -> AgentView:
         tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
         tsl = (slice(tr0, tr0 + wr1 - wr0), slice(tc0, tc0 + wc1 - wc0))
         h_q = d.hit_q[d.off_s[i] : d.off_s[i] + d.nb_s[i]]
-        v = _visible(t.dist_q[tsl], t.bin_q[tsl], h_q)
+        v = visible_cells(t.dist_q[tsl], t.bin_q[tsl], h_q)
         if d.static is not None:
             v &= ~d.static[wr0:wr1, wc0:wc1]
         if labels is None and (wr0, wr1, wc0, wc1) == (r0, r1, c0, c1):

@@ -55,7 +55,7 @@ def _sensor_world(pose: np.ndarray, sensor: Sensor) -> tuple[float, float, float
 
 
 @dataclass
-class _Boxes:
+class GatheredBoxes:
     """Every agent's boxes (its objects, dilated, then its ego box) and the cells they cover."""
 
     boxes: np.ndarray
@@ -72,7 +72,7 @@ class _Boxes:
     c_ego: np.ndarray  # per cell: of an ego box
 
 
-def gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> _Boxes:
+def gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> GatheredBoxes:
     k_agents = len(requests)
     # each agent's objects, then its own footprint (if it has one), agent after agent
     objs = [np.asarray(q.objects, dtype=np.float64).reshape(-1, 5) for q in requests]
@@ -97,7 +97,7 @@ def gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> 
     cpb = np.diff(np.searchsorted(c_box, np.arange(len(boxes) + 1)))  # c_box is ascending
     cell_start = np.concatenate([[0], np.cumsum(cpb)])
     agent_box0 = np.searchsorted(b_owner, np.arange(k_agents + 1))
-    return _Boxes(
+    return GatheredBoxes(
         boxes,
         b_owner,
         b_marg,
@@ -114,7 +114,7 @@ def gather_boxes(spec: GridSpec, requests: list[ViewRequest], margin: float) -> 
 
 
 @dataclass
-class _Sensors:
+class GatheredSensors:
     """Every agent's sensors: where each sits on the grid and its per-bin range cap."""
 
     agent: np.ndarray
@@ -133,7 +133,7 @@ class _Sensors:
 
 def gather_sensors(
     spec: GridSpec, requests: list[ViewRequest], static: np.ndarray | None, bin_scale: float
-) -> _Sensors:
+) -> GatheredSensors:
     res = spec.resolution
     s_agent, s_geo, tables = [], [], []
     for k, q in enumerate(requests):
@@ -167,10 +167,12 @@ def gather_sensors(
                 tr0, tc0 = wr0 - (sr - radius), wc0 - (sc - radius)
                 full[tr0 : tr0 + wr1 - wr0, tc0 : tc0 + wc1 - wc0] = static[wr0:wr1, wc0:wc1]
                 cap[sl] = np.minimum(cap[sl], static_first_hit(t, full))
-    return _Sensors(s_agent_a, s_geo, tables, nb_s, off_s, sr_a, sc_a, sx_a, sy_a, range_a, bin_angle, cap)
+    return GatheredSensors(s_agent_a, s_geo, tables, nb_s, off_s, sr_a, sc_a, sx_a, sy_a, range_a, bin_angle, cap)
 
 
-def object_first_hits(sn: _Sensors, b: _Boxes, res: float, no_static: bool) -> tuple[np.ndarray, np.ndarray]:
+def object_first_hits(
+    sn: GatheredSensors, b: GatheredBoxes, res: float, no_static: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """Per bin the first hit on one of the sensor's own agent's objects (the cap where none),
     and per box whether it lies wholly inside an all-round sensor's range (no static map)."""
     n_s = len(sn.geo)
@@ -195,7 +197,9 @@ def object_first_hits(sn: _Sensors, b: _Boxes, res: float, no_static: bool) -> t
     return hit, box_full
 
 
-def object_coverage(sn: _Sensors, b: _Boxes, box_full: np.ndarray, k_agents: int) -> tuple[np.ndarray, np.ndarray]:
+def object_coverage(
+    sn: GatheredSensors, b: GatheredBoxes, box_full: np.ndarray, k_agents: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Which claimed object cells the owner's sensors cover (range, sector, static map; other
     objects do not hide them), with the ego cells: the cells labelled occupied; and per box
     how many of its cells are covered."""

@@ -95,7 +95,7 @@ def pair_first_hits(
     """
     if len(b) == 0:
         return
-    sp = _pair_spans(nb, sx, sy, b, margin)
+    sp = pair_spans(nb, sx, sy, b, margin)
     count = sp.count
     cum = np.cumsum(count)
     if len(cum) == 0 or cum[-1] == 0:
@@ -181,7 +181,7 @@ class _Spans:
     count: np.ndarray
 
 
-def _pair_spans(nb: np.ndarray, sx: np.ndarray, sy: np.ndarray, b: np.ndarray, margin: np.ndarray) -> _Spans:
+def pair_spans(nb: np.ndarray, sx: np.ndarray, sy: np.ndarray, b: np.ndarray, margin: np.ndarray) -> _Spans:
     hl = b[:, 3] / 2 + margin
     hw = b[:, 4] / 2 + margin
     dx = b[:, 0] - sx

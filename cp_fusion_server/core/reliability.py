@@ -132,7 +132,7 @@ CO_BLOCK_BYTES = 32 * 1024 * 1024
 """Memory bound of one block of the co-occurrence product (two float32 agents x cells blocks)."""
 
 
-def _cooccurrence(
+def cooccurrence(
     b_agent: np.ndarray,
     b_cell: np.ndarray,
     k: int,
@@ -197,7 +197,7 @@ def disagreement_tables(
     if pairs is None:
         pairs = sum(int(n_f[c].sum()) for _a, c in a_lists)
     if k * k * n_cells <= DENSE_PRODUCT_RATIO * pairs:
-        return _cooccurrence(f_agent, f_cell, k, n_cells, *a_lists, a_keys=a_keys)
+        return cooccurrence(f_agent, f_cell, k, n_cells, *a_lists, a_keys=a_keys)
     f_start = np.concatenate([[0], np.cumsum(n_f)])
     f_sorted = agents_by_cell(f_agent, f_cell, k)
     return [pairwise_table(a, c, f_sorted, f_start, n_f, k) for a, c in a_lists]

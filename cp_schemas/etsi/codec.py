@@ -33,6 +33,7 @@ from . import convert as cv
 from .asn1 import Spec
 from .columns import Layout, NoLayout, objects_from_columns
 from .fastuper import FastUper, Slow
+from .motion import EgoMotion
 
 MAX_SDU = 1398
 """GeoNetworking's maximum SDU (Vanetza ``itsGnMaxSduSize``): a CPM larger cannot be sent."""
@@ -168,7 +169,7 @@ class EtsiCodec:
     spec: Spec
     ctx: cv.GeoContext
     max_bytes: int = MAX_SDU
-    motion: cv.EgoMotion = field(default_factory=cv.EgoMotion)
+    motion: EgoMotion = field(default_factory=EgoMotion)
     fast: bool = True
     stats: CodecStats = field(default_factory=CodecStats)
     columns: bool = True  # object containers as columns (``cp_schemas.etsi.columns``) where they fit

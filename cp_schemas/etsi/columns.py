@@ -27,7 +27,7 @@ import numpy as np
 from .. import models
 from ..models import ObjectClass
 from . import classes
-from .convert import GeoContext, Reference, _build
+from .convert import GeoContext, Reference, objects_from_rows
 
 TAIL = "<tail>"
 """Template leaf: an opaque run that follows the fixed part (the classification, the objects)."""
@@ -383,7 +383,7 @@ def objects_from_columns(
     ids, mdts = cols["object_id"], cols["mdt"]
     if n_out:
         a, ids, mdts, kinds = a[keep], ids[keep], mdts[keep], [kinds[i] for i in np.flatnonzero(keep).tolist()]
-    return _build(a, ids.tolist(), mdts.tolist(), [_CLASS[c] for c in kinds], ctx, ref, dropped)
+    return objects_from_rows(a, ids.tolist(), mdts.tolist(), [_CLASS[c] for c in kinds], ctx, ref, dropped)
 
 
 _CLASS: dict[int, models.ObjectClass | str] = {int(c): c for c in ObjectClass}

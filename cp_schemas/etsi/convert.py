@@ -26,7 +26,6 @@ from ..geodesy import Origin, enu_basis
 from ..mapframe import MapFrame
 from . import classes
 from . import units as u
-from .motion import EgoMotion as EgoMotion
 
 CONTAINER_VEHICLE, CONTAINER_RSU, CONTAINER_SENSORS, CONTAINER_REGIONS, CONTAINER_OBJECTS = 1, 2, 3, 4, 5
 SENSOR_TYPES = {"other": 0, "radar": 1, "lidar": 2, "camera": 3, "fusion": 12}
@@ -421,7 +420,9 @@ def objects_back(
         except ValueError as e:
             kinds.append("value_set" if "value set" in str(e) else "out_of_contract:classification")
     ids = [p.get("objectId", 0) for p in keep]
-    return _build(np.array(rows, dtype=float), ids, [p["measurementDeltaTime"] for p in keep], kinds, ctx, ref, dropped)
+    return objects_from_rows(
+        np.array(rows, dtype=float), ids, [p["measurementDeltaTime"] for p in keep], kinds, ctx, ref, dropped
+    )
 
 
 def _from_map_matrix(ctx: GeoContext, ref: Reference) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -436,7 +437,7 @@ def _to_map_matrix(ctx: GeoContext, ref: Reference) -> tuple[tuple[float, float]
     return (float(b[0, 0]), float(b[1, 0])), (float(b[0, 1]), float(b[1, 1]))
 
 
-def _build(
+def objects_from_rows(
     a: np.ndarray,
     ids: list[int],
     mdts: list[int],

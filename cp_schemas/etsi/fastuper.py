@@ -28,8 +28,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from .fastuper_enc import _Enc
-from .fastuper_gen import Bad, Slow, _Dec
+from .fastuper_enc import EncoderWriter
+from .fastuper_gen import Bad, DecoderWriter, Slow
 
 __all__ = ["Bad", "FastUper", "Slow"]
 
@@ -38,11 +38,11 @@ __all__ = ["Bad", "FastUper", "Slow"]
 
 
 def _source(name: str, root: Any, consts: dict[str, Any]) -> str:
-    dec = _Dec(consts)
+    dec = DecoderWriter(consts)
     v, off = dec.gen(root, 1, 0)
     dec.flush(1, off)
     dec_lines = dec.source()
-    enc = _Enc(consts)
+    enc = EncoderWriter(consts)
     k = enc.gen(root, "value", 1, "acc", "cnt", 0)
     enc.flush(1, "cnt", k)
     return "\n".join(

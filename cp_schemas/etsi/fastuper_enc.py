@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from .fastuper_gen import _SUPPORTED, _kind, _where, _Writer
+from .fastuper_gen import SUPPORTED_TYPES, SourceWriter, type_kind, type_where
 
 
-class _Enc(_Writer):
+class EncoderWriter(SourceWriter):
     """Emits encoding statements into accumulator ``acc`` (an int) with bit count ``cnt``.
 
     ``k`` (returned and passed along) is the number of bits appended since ``cnt`` was last
@@ -23,10 +23,10 @@ class _Enc(_Writer):
         self.emit(ind, f"{acc} = {acc} << {nb} | {value}" if value != "0" else f"{acc} <<= {nb}")
 
     def gen(self, t: Any, src: str, ind: int, acc: str, cnt: str, k: int) -> int:
-        kind = _kind(t)
+        kind = type_kind(t)
         method = getattr(self, f"e_{kind}", None)
-        if kind not in _SUPPORTED or method is None:
-            self.emit(ind, f"raise Slow('unsupported: {_where(t)}')")
+        if kind not in SUPPORTED_TYPES or method is None:
+            self.emit(ind, f"raise Slow('unsupported: {type_where(t)}')")
             return k
         out: int = method(t, src, ind, acc, cnt, k)
         return out
@@ -34,16 +34,16 @@ class _Enc(_Writer):
     def uint(self, t: Any, value: str, ind: int, acc: str, nb: int, ext: bool) -> int:
         """Append ``value`` (already offset) in ``nb`` bits, after a 0 extension bit if ``ext``."""
         if nb == 0:
-            self.emit(ind, f"if {value}: raise Slow('range: {_where(t)}')")
+            self.emit(ind, f"if {value}: raise Slow('range: {type_where(t)}')")
         else:
-            self.emit(ind, f"if {value} >> {nb}: raise Slow('range: {_where(t)}')")
+            self.emit(ind, f"if {value} >> {nb}: raise Slow('range: {type_where(t)}')")
         if nb + ext:
             self.put(ind, acc, value if nb else "0", nb + ext)
         return nb + ext
 
     def e_Integer(self, t: Any, src: str, ind: int, acc: str, cnt: str, k: int) -> int:
         if t.number_of_bits is None:
-            self.emit(ind, f"raise Slow('unconstrained: {_where(t)}')")
+            self.emit(ind, f"raise Slow('unconstrained: {type_where(t)}')")
             return k
         x = self.tmp("x")
         lo = t.minimum
@@ -61,7 +61,7 @@ class _Enc(_Writer):
         table = self.const(dict(t.root_data_to_index))
         i = self.tmp("x")
         self.emit(ind, f"{i} = {table}.get({src})")
-        self.emit(ind, f"if {i} is None: raise Slow('enumeration value: {_where(t)}')")
+        self.emit(ind, f"if {i} is None: raise Slow('enumeration value: {type_where(t)}')")
         ext = int(t.additions_index_to_data is not None)
         nb: int = t.root_number_of_bits
         if nb + ext:
@@ -73,12 +73,12 @@ class _Enc(_Writer):
         self.emit(ind, f"{d} = {src}")
         if t.additions:  # additions known to the ASN.1: only the root is fast
             roots = self.const(frozenset(m.name for m in t.root_members))
-            self.emit(ind, f"if not {roots}.issuperset({d}): raise Slow('extension: {_where(t)}')")
+            self.emit(ind, f"if not {roots}.issuperset({d}): raise Slow('extension: {type_where(t)}')")
         head = [] if t.additions is None else ["0"]
         flags = {}
         for m in t.optionals:
-            if m.has_default() and (m.optional or _kind(m) == "BitString"):
-                self.emit(ind, f"raise Slow('default member: {_where(m)}')")
+            if m.has_default() and (m.optional or type_kind(m) == "BitString"):
+                self.emit(ind, f"raise Slow('default member: {type_where(m)}')")
             if not m.optional:
                 flags[m.name] = f = self.tmp("f")
                 self.emit(ind, f"{f} = {m.name!r} in {d} and {d}[{m.name!r}] != {self.const(m.default)}")
@@ -101,7 +101,7 @@ class _Enc(_Writer):
 
     def e_Choice(self, t: Any, src: str, ind: int, acc: str, cnt: str, k: int) -> int:
         if t.number_of_indefinite_bits is not None:
-            self.emit(ind, f"raise Slow('huge choice: {_where(t)}')")
+            self.emit(ind, f"raise Slow('huge choice: {type_where(t)}')")
             return k
         c = self.tmp("c")
         self.emit(ind, f"{c} = {src}")
@@ -114,14 +114,14 @@ class _Enc(_Writer):
             if nb + ext:
                 self.put(ind + 1, acc, str(i) if nb and i else "0", nb + ext)
             self.flush(ind + 1, cnt, self.gen(m, f"{c}[1]", ind + 1, acc, cnt, nb + ext))
-        self.emit(ind, f"else: raise Slow('choice alternative: {_where(t)}')")
+        self.emit(ind, f"else: raise Slow('choice alternative: {type_where(t)}')")
         return k
 
     def size(self, t: Any, n: str, ind: int, acc: str) -> int:
         if t.number_of_bits is None:
-            self.emit(ind, f"raise Slow('unbounded size: {_where(t)}')")
+            self.emit(ind, f"raise Slow('unbounded size: {type_where(t)}')")
             return 0
-        self.emit(ind, f"if not {t.minimum} <= {n} <= {t.maximum}: raise Slow('size: {_where(t)}')")
+        self.emit(ind, f"if not {t.minimum} <= {n} <= {t.maximum}: raise Slow('size: {type_where(t)}')")
         nb = t.number_of_bits if t.minimum != t.maximum else 0
         ext = bool(t.has_extension_marker)
         if nb + ext:
@@ -168,7 +168,7 @@ class _Enc(_Writer):
         self.emit(ind, f"elif {n} < 16384:")
         self.emit(ind + 1, f"{acc} = {acc} << 16 | 0x8000 | {n}")
         self.emit(ind + 1, f"{cnt} += 16")
-        self.emit(ind, f"else: raise Slow('fragmented length: {_where(t)}')")
+        self.emit(ind, f"else: raise Slow('fragmented length: {type_where(t)}')")
         self.octets(b, n, ind, acc, cnt)
         return k
 
@@ -176,7 +176,7 @@ class _Enc(_Writer):
         b, n = self.tmp("b"), self.tmp("n")
         self.emit(ind, f"{b}, {n} = {src}")
         if t.has_named_bits:  # asn1tools' own trailing-zero rule (X.691 16.2 for named bits)
-            self.emit(ind, f"if not {t.minimum} <= {n} <= {t.maximum}: raise Slow('size: {_where(t)}')")
+            self.emit(ind, f"if not {t.minimum} <= {n} <= {t.maximum}: raise Slow('size: {type_where(t)}')")
             self.emit(ind, f"{b}, {n} = {self.const(t.rstrip_zeros)}({b}, {n})")
         k = self.flush(ind, cnt, k + self.size(t, n, ind, acc))
         self.emit(ind, f"if {n}:")

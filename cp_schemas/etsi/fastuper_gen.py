@@ -18,15 +18,15 @@ class Bad(ValueError):
     """The fast decoder found the bits invalid (asn1tools is asked for the canonical error)."""
 
 
-_SUPPORTED = {"Integer", "Sequence", "Choice", "SequenceOf", "SetOf", "Boolean", "Null", "Enumerated"}
-_SUPPORTED |= {"OpenType", "OctetString", "BitString"}
+SUPPORTED_TYPES = {"Integer", "Sequence", "Choice", "SequenceOf", "SetOf", "Boolean", "Null", "Enumerated"}
+SUPPORTED_TYPES |= {"OpenType", "OctetString", "BitString"}
 
 
-def _kind(t: Any) -> str:
+def type_kind(t: Any) -> str:
     return type(t).__name__
 
 
-class _Writer:
+class SourceWriter:
     """Lines of generated source, fresh temporaries and constants shared by encoder and decoder."""
 
     def __init__(self, consts: dict[str, Any]) -> None:
@@ -47,11 +47,11 @@ class _Writer:
         self.lines.append("    " * ind + line)
 
 
-def _where(t: Any) -> str:
-    return f"{_kind(t)} {t.name}" if t.name else _kind(t)
+def type_where(t: Any) -> str:
+    return f"{type_kind(t)} {t.name}" if t.name else type_kind(t)
 
 
-class _Dec(_Writer):
+class DecoderWriter(SourceWriter):
     """Emits decoding statements; ``off`` is the bit offset from ``p`` known at compile time.
 
     Fixed-offset reads between two moves of ``p`` (an *epoch*) share one window: the run of
@@ -116,7 +116,7 @@ class _Dec(_Writer):
         return 0
 
     def ext_bit(self, t: Any, ind: int, off: int) -> int:
-        self.emit(ind, f"if {self.read(ind, off, 1)}: raise Slow('extension: {_where(t)}')")
+        self.emit(ind, f"if {self.read(ind, off, 1)}: raise Slow('extension: {type_where(t)}')")
         return off + 1
 
     def uint(self, ind: int, off: int, nb: int, plus: int = 0) -> tuple[str, int]:
@@ -129,22 +129,22 @@ class _Dec(_Writer):
         return v, off + nb
 
     def gen(self, t: Any, ind: int, off: int) -> tuple[str, int]:
-        kind = _kind(t)
+        kind = type_kind(t)
         method: Callable[[Any, int, int], tuple[str, int]] | None = getattr(self, f"g_{kind}", None)
-        if kind not in _SUPPORTED or method is None:
-            self.emit(ind, f"raise Slow('unsupported: {_where(t)}')")
+        if kind not in SUPPORTED_TYPES or method is None:
+            self.emit(ind, f"raise Slow('unsupported: {type_where(t)}')")
             return "None", off
         return method(t, ind, off)
 
     def g_Integer(self, t: Any, ind: int, off: int) -> tuple[str, int]:
         if t.number_of_bits is None:
-            self.emit(ind, f"raise Slow('unconstrained: {_where(t)}')")
+            self.emit(ind, f"raise Slow('unconstrained: {type_where(t)}')")
             return "None", off
         if t.has_extension_marker:
             off = self.ext_bit(t, ind, off)
         v, off = self.uint(ind, off, t.number_of_bits, t.minimum)
         if not t.has_extension_marker and t.maximum < t.minimum + 2**t.number_of_bits - 1:
-            self.emit(ind, f"if {v} > {t.maximum}: raise Bad('{_where(t)} > {t.maximum}')")
+            self.emit(ind, f"if {v} > {t.maximum}: raise Bad('{type_where(t)} > {t.maximum}')")
         return v, off
 
     def g_Boolean(self, t: Any, ind: int, off: int) -> tuple[str, int]:
@@ -204,7 +204,7 @@ class _Dec(_Writer):
 
     def g_Choice(self, t: Any, ind: int, off: int) -> tuple[str, int]:
         if t.number_of_indefinite_bits is not None:
-            self.emit(ind, f"raise Slow('huge choice: {_where(t)}')")
+            self.emit(ind, f"raise Slow('huge choice: {type_where(t)}')")
             return "None", off
         if t.additions_index_to_member is not None:
             off = self.ext_bit(t, ind, off)
@@ -220,7 +220,7 @@ class _Dec(_Writer):
             v, o = self.gen(m, ind + 1, off)
             self.flush(ind + 1, o)
             self.emit(ind + 1, f"{r} = ({m.name!r}, {v})")
-        self.emit(ind, f"else: raise Bad('choice index of {_where(t)}')")
+        self.emit(ind, f"else: raise Bad('choice index of {type_where(t)}')")
         return r, 0
 
     def size(self, t: Any, ind: int, off: int) -> tuple[str, int]:
@@ -228,11 +228,11 @@ class _Dec(_Writer):
         if t.has_extension_marker:
             off = self.ext_bit(t, ind, off)
         if t.number_of_bits is None:
-            self.emit(ind, f"raise Slow('unbounded size: {_where(t)}')")
+            self.emit(ind, f"raise Slow('unbounded size: {type_where(t)}')")
             return "0", off
         n, off = self.uint(ind, off, t.number_of_bits if t.minimum != t.maximum else 0, t.minimum)
         if not t.has_extension_marker and t.maximum < t.minimum + 2**t.number_of_bits - 1:
-            self.emit(ind, f"if {n} > {t.maximum}: raise Bad('size of {_where(t)} > {t.maximum}')")
+            self.emit(ind, f"if {n} > {t.maximum}: raise Bad('size of {type_where(t)} > {t.maximum}')")
         return n, off
 
     def g_SequenceOf(self, t: Any, ind: int, off: int) -> tuple[str, int]:
@@ -263,7 +263,7 @@ class _Dec(_Writer):
         n, off = self.uint(ind, off, 8)
         self.flush(ind, off)
         self.emit(ind, f"if {n} >= 128:")
-        self.emit(ind + 1, f"if {n} >= 192: raise Slow('fragmented length: {_where(t)}')")
+        self.emit(ind + 1, f"if {n} >= 192: raise Slow('fragmented length: {type_where(t)}')")
         self.emit(ind + 1, f"{n} = ({n} & 0x7F) << 8 | int(s[p:p + 8], 2)")
         self.emit(ind + 1, "p += 8")
         return self.octets(ind, n), 0

@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     return _main(args, argv)
 
 
-def _params(args: argparse.Namespace) -> EvalParams:
+def eval_params(args: argparse.Namespace) -> EvalParams:
     """The evaluation's parameters from the flags (ConfigurationError on a bad one)."""
     configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
     bad = [c for c in configs if c not in CONFIGS]
@@ -319,7 +319,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     from . import checks
 
     t0 = time.monotonic()
-    params = _params(args)
+    params = eval_params(args)
     params.fusion_overrides = _fusion_section(args)
     out: Path = args.out
     if args.calibrate is not None:
