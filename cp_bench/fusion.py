@@ -27,7 +27,6 @@ os.environ.setdefault("CP_FUSION_THREADS", _THREADS)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import math  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -36,21 +35,17 @@ from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
-import numpy as np  # noqa: E402
 
 from cp_fusion_server.core import (  # noqa: E402
-    VISIBLE_FREE,
-    VISIBLE_OCCUPIED,
-    AgentInput,
     FusionConfig,
     FusionCore,
     GridSpec,
-    Sensor,
-    compute_view,
-    rasterize_boxes,
 )
 from cp_fusion_server.presets import paper_config  # noqa: E402
 from cp_fusion_server.view_workers import ViewWorkers  # noqa: E402
+
+from .references import compare_pair_tables, compare_reference  # noqa: E402
+from .scenes import advance, synthetic_scene  # noqa: E402
 
 STEPS = ("localize", "fov", "fuse", "track", "reliability")
 
@@ -60,94 +55,6 @@ class Subcommand:
     help: str
     configure: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
-
-
-# ---------------------------------------------------------------------------------------------
-# synthetic scenes
-# ---------------------------------------------------------------------------------------------
-def synthetic_scene(
-    spec: GridSpec,
-    n_agents: int,
-    n_objects: int = 30,
-    sensor_range: float = 50.0,
-    seed: int = 0,
-    t_ns: int = 0,
-    noise: float = 0.05,
-) -> list[AgentInput]:
-    """Agents spread over the area; each reports the world vehicles (other agents included)
-    within range, nearest first, at most ``n_objects``, with small position noise. The world
-    holds about ``n_objects`` vehicles per sensor disk (at least the agents themselves)."""
-    rng = np.random.default_rng(seed)
-    xmin, ymin, xmax, ymax = spec.extent
-    area = (xmax - xmin) * (ymax - ymin)
-    disk = min(math.pi * sensor_range**2, area)
-    n_world = max(n_agents + 1, int(math.ceil(n_objects * area / disk)) + 1)
-    xy = rng.uniform([xmin + 2, ymin + 2], [xmax - 2, ymax - 2], size=(n_world, 2))
-    yaw = rng.uniform(-math.pi, math.pi, n_world)
-    speed = rng.uniform(0, 12, n_world)
-    world = np.column_stack(
-        [
-            xy,
-            speed * np.cos(yaw),
-            speed * np.sin(yaw),
-            yaw,
-            np.full(n_world, 4.5),
-            np.full(n_world, 1.8),
-            np.ones(n_world),
-        ]
-    )
-    agents = []
-    for k in range(n_agents):
-        d = np.hypot(world[:, 0] - world[k, 0], world[:, 1] - world[k, 1])
-        d[k] = np.inf
-        near = np.argsort(d)[:n_objects]
-        near = near[d[near] <= sensor_range]
-        obj = world[near].copy()
-        obj[:, :2] += rng.normal(0, noise, (len(obj), 2))
-        agents.append(
-            AgentInput(
-                station_id=k + 1,
-                t_ns=t_ns,
-                x=float(world[k, 0] + rng.normal(0, noise)),
-                y=float(world[k, 1] + rng.normal(0, noise)),
-                yaw=float(world[k, 4]),
-                vx=float(world[k, 2]),
-                vy=float(world[k, 3]),
-                yaw_rate=0.0,
-                pos_std=0.1,
-                yaw_std=0.01,
-                sensors=[(2 * math.pi, sensor_range, 0.0, 0.0, 0.0)],
-                objects=obj,
-            )
-        )
-    return agents
-
-
-def _advance(agents: list[AgentInput], dt_s: float) -> list[AgentInput]:
-    out = []
-    for a in agents:
-        o = a.objects.copy()
-        o[:, 0] += o[:, 2] * dt_s
-        o[:, 1] += o[:, 3] * dt_s
-        out.append(
-            AgentInput(
-                a.station_id,
-                a.t_ns + int(dt_s * 1e9),
-                a.x + a.vx * dt_s,
-                a.y + a.vy * dt_s,
-                a.yaw,
-                a.vx,
-                a.vy,
-                a.yaw_rate,
-                a.pos_std,
-                a.yaw_std,
-                a.length,
-                a.width,
-                a.sensors,
-                o,
-            )
-        )
-    return out
 
 
 def bench_config(spec: GridSpec, seed: int, mode: str, config: str = "core") -> FusionConfig:
@@ -186,7 +93,7 @@ def time_fusion(
             for k in STEPS + ("total",):
                 samples[k].append(out.timing[k])
             samples["cpu"].append(cpu)
-        agents = _advance(agents, 0.1)
+        agents = advance(agents, 0.1)
         t += 100_000_000
     return {k: min(v) for k, v in samples.items()} | {"total_median": statistics.median(samples["total"])}
 
@@ -209,7 +116,7 @@ def paired_steps(
                 out = cores[c].step(agents[0].t_ns if agents else 0, agents)
                 if i >= 2:
                     times[c].append(out.timing["total"])
-            agents = _advance(agents, 0.1)
+            agents = advance(agents, 0.1)
     finally:
         for p in pools:
             if p is not None:
@@ -224,74 +131,6 @@ def paired_steps(
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
     }
-
-
-# ---------------------------------------------------------------------------------------------
-# reference: per-ray Bresenham in pure Python
-# ---------------------------------------------------------------------------------------------
-def reference_fov(spec: GridSpec, x: float, y: float, sensor_range: float, boxes: np.ndarray) -> np.ndarray:
-    """Straightforward FoV: cast one ray per angle bin with Bresenham, cell by cell, in Python."""
-    occ = rasterize_boxes(spec, boxes)
-    out = np.zeros(spec.shape, dtype=np.uint8)
-    r0, c0 = (int(v) for v in spec.world_to_cell(x, y))
-    radius = int(math.ceil(sensor_range / spec.resolution))
-    n_rays = int(math.ceil(2 * math.pi * radius))
-    h, w = spec.shape
-    occl = occ.tolist()
-    lab = out.tolist()
-    for i in range(n_rays):
-        a = -math.pi + (i + 0.5) * 2 * math.pi / n_rays
-        r1 = r0 + int(round(radius * math.sin(a)))
-        c1 = c0 + int(round(radius * math.cos(a)))
-        dr, dc = abs(r1 - r0), abs(c1 - c0)
-        sr, sc = (1 if r1 > r0 else -1), (1 if c1 > c0 else -1)
-        err = dc - dr
-        r, c = r0, c0
-        while True:
-            if not (0 <= r < h and 0 <= c < w) or (r - r0) ** 2 + (c - c0) ** 2 > radius * radius:
-                break
-            if occl[r][c]:
-                lab[r][c] = VISIBLE_OCCUPIED
-                break
-            if lab[r][c] == 0:
-                lab[r][c] = VISIBLE_FREE
-            if r == r1 and c == c1:
-                break
-            e2 = 2 * err
-            if e2 > -dr:
-                err -= dr
-                c += sc
-            if e2 < dc:
-                err += dc
-                r += sr
-    return np.array(lab, dtype=np.uint8)
-
-
-def compare_reference(seed: int = 0) -> dict[str, float]:
-    """Time the reference and the core's FoV on one agent (500² grid, 30 objects, 50 m)."""
-    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
-    agent = synthetic_scene(spec, 1, seed=seed)[0]
-    boxes = agent.objects[:, [0, 1, 4, 5, 6]]
-    t_ref = math.inf
-    for _ in range(2):  # minimum of runs: the least disturbed on a shared machine
-        t0 = time.perf_counter()
-        ref = reference_fov(spec, agent.x, agent.y, 50.0, boxes)
-        t_ref = min(t_ref, time.perf_counter() - t0)
-    sensors = [Sensor(2 * math.pi, 50.0)]
-    pose = np.array([agent.x, agent.y, agent.yaw])
-    compute_view(spec, 1, pose, sensors, boxes)  # warm the polar table cache
-    t_core = math.inf
-    for _ in range(20):
-        t0 = time.perf_counter()
-        view = compute_view(spec, 1, pose, sensors, boxes)
-        t_core = min(t_core, time.perf_counter() - t0)
-    lab = view.full_labels(spec)
-    # free space is comparable; the core also marks claimed (possibly hidden) footprints occupied
-    union = (ref == VISIBLE_FREE) | (lab == VISIBLE_FREE)
-    agree = float(
-        np.count_nonzero((ref == VISIBLE_FREE) & (lab == VISIBLE_FREE)) / max(int(np.count_nonzero(union)), 1)
-    )
-    return {"reference_s": t_ref, "core_s": t_core, "speedup": t_ref / t_core, "visible_agreement": agree}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -431,39 +270,6 @@ def _print_targets(results: dict[tuple[int, int], dict[str, float]], label: str)
             ms = results[(k, n)]["total"] * 1e3
             verdict = "MET" if ms <= limit else "MISSED"
             print(f"target {k} agents on {n}²{label}: {ms:.2f} ms (<= {limit:.0f} ms) {verdict}")
-
-
-def compare_pair_tables(seed: int = 0) -> dict:
-    """The agent-vs-agent disagreement table of one dense step (100 agents on 500²) both exact
-    ways: the per-pair expansion (the previous release's only way) and the matrix product."""
-    from cp_fusion_server.core.bayes import count_labels
-    from cp_fusion_server.core.reliability import conflict_entries, cooccurrence, pairwise_table
-
-    spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=500, height=500)
-    out = FusionCore(paper_config(spec, seed=seed)).step(0, synthetic_scene(spec, 100, seed=seed))
-    found = conflict_entries(out.views, count_labels(spec, out.views))
-    assert found is not None, "the dense scene has conflict cells"
-    cr, _cc, cell, agent, is_o = found
-    k, n_c = len(out.views), len(cr)
-    n_f = np.bincount(cell[~is_o], minlength=n_c)
-    t_ref = t_core = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        order = np.argsort(cell[~is_o], kind="stable")
-        f_start = np.concatenate([[0], np.cumsum(n_f)])
-        ref = pairwise_table(agent[is_o], cell[is_o], agent[~is_o][order], f_start, n_f, k)
-        t_ref = min(t_ref, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        (mine,) = cooccurrence(agent[~is_o], cell[~is_o], k, n_c, (agent[is_o], cell[is_o]))
-        t_core = min(t_core, time.perf_counter() - t0)
-    pairs = int(n_f[cell[is_o]].sum())
-    return {
-        "reference_s": t_ref,
-        "core_s": t_core,
-        "speedup": t_ref / t_core,
-        "pairs": pairs,
-        "identical": bool(np.array_equal(ref, mine)),
-    }
 
 
 SUBCOMMANDS: dict[str, Subcommand] = {

@@ -17,7 +17,7 @@ def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> 
     """The cases timed in a child process with ``threads`` threads (numpy/BLAS/OpenCV fixed at
     its start), with this code or the tree at ``code``."""
     with tempfile.NamedTemporaryFile(suffix=".json") as f:
-        argv = [sys.executable, "-m", "cp_bench.fusion", "fusion", "--json", f.name, "--mode", args.mode]
+        argv = [sys.executable, "-m", _bench_module(code), "fusion", "--json", f.name, "--mode", args.mode]
         argv += ["--seed", str(args.seed), "--agents", *map(str, args.agents), "--grids", *map(str, args.grids)]
         argv += ["--quick"] if args.quick else []
         argv += ["--steps", str(args.steps)] if args.steps else []
@@ -34,12 +34,22 @@ def _child(args: argparse.Namespace, threads: int, code: Path | None = None) -> 
         return out
 
 
+def _bench_module(code: Path | None) -> str:
+    """The fusion benchmark of this code, or of the tree at ``code``: revisions before the
+    benchmarks moved to ``cp_bench`` kept it in ``cp_fusion_server.bench``."""
+    if code is None or (code / "cp_bench" / "fusion.py").exists():
+        return "cp_bench.fusion"
+    return "cp_fusion_server.bench"
+
+
 def _baseline_tree(ref: str, into: Path) -> Path:
-    """``cp_fusion_server`` and ``cp_schemas`` of git revision ``ref`` of this checkout."""
+    """``cp_fusion_server``, ``cp_schemas`` and (where the revision has it) ``cp_bench`` of git
+    revision ``ref`` of this checkout: the baseline is timed by its own benchmark."""
     repo = Path(__file__).resolve().parents[1]
-    archive = subprocess.run(
-        ["git", "-C", str(repo), "archive", ref, "cp_fusion_server", "cp_schemas"], capture_output=True, check=False
-    )
+    parts = ["cp_fusion_server", "cp_schemas"]
+    archive = subprocess.run(["git", "-C", str(repo), "archive", ref, *parts, "cp_bench"], capture_output=True)
+    if archive.returncode:  # a revision before cp_bench
+        archive = subprocess.run(["git", "-C", str(repo), "archive", ref, *parts], capture_output=True, check=False)
     if archive.returncode:
         raise SystemExit(f"cp-bench fusion: --baseline {ref}: {archive.stderr.decode().strip()}")
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)

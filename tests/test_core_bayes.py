@@ -129,7 +129,7 @@ def test_per_station_sensor_model_override_is_used():
 
 
 def test_table_lookup_fast_path_is_bit_identical_to_the_arithmetic_path():
-    from cp_bench.fusion import synthetic_scene
+    from cp_bench.scenes import synthetic_scene
     from cp_fusion_server.core import uncertain_mask
 
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=300, height=300)

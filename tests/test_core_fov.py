@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cp_bench.fusion import reference_fov, synthetic_scene
+from cp_bench.references import reference_fov
+from cp_bench.scenes import synthetic_scene
 from cp_fusion_server.core import (
     INVISIBLE,
     VISIBLE_FREE,

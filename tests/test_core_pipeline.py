@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cp_bench.fusion import synthetic_scene
+from cp_bench.scenes import synthetic_scene
 from cp_fusion_server.core import (
     VISIBLE_OCCUPIED,
     AgentInput,

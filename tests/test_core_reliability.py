@@ -148,7 +148,7 @@ def test_dense_checks_equal_the_pairwise_reference(threads, ratio, monkeypatch):
     """Many agents seeing each other's noisy objects (the dense case): every count and every
     agent-vs-agent table entry equals a brute-force per-cell, per-pair count, on 1 or 2 threads,
     whichever of the two exact table methods runs."""
-    from cp_bench.fusion import synthetic_scene
+    from cp_bench.scenes import synthetic_scene
     from cp_fusion_server.core import parallel
     from cp_fusion_server.core import reliability as rel
 
@@ -175,7 +175,7 @@ def test_dense_checks_equal_the_pairwise_reference(threads, ratio, monkeypatch):
 
 
 def test_threads_do_not_change_the_output():
-    from cp_bench.fusion import synthetic_scene
+    from cp_bench.scenes import synthetic_scene
     from cp_fusion_server.core import parallel
 
     spec = GridSpec.from_region(0, 0, 60, 60, 0.2)

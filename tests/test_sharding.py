@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import console
 
-from cp_bench.fusion import synthetic_scene
+from cp_bench.scenes import synthetic_scene
 from cp_fusion_server import adapters
 from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.presets import paper_config

@@ -18,7 +18,7 @@ import pytest
 from conftest import ROOT, console, free_port, wait_port
 from helpers.reproduce import reproduced_bit_for_bit
 
-from cp_bench.fusion import synthetic_scene
+from cp_bench.scenes import synthetic_scene
 from cp_fusion_server.config import ServerConfig
 from cp_fusion_server.core import FusionCore, GridSpec
 from cp_fusion_server.core.fov import Sensor, ViewRequest, compute_views
