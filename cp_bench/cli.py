@@ -89,7 +89,7 @@ def _eval_memory(argv: list[str]) -> int:
 
 
 def _release(argv: list[str]) -> int:
-    from sim_bridge.evaluate import release
+    from . import release
 
     return release.main(argv)
 

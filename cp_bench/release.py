@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tables import PAPER_TABLE
+from sim_bridge.evaluate.tables import PAPER_TABLE
 
 __all__ = ["main"]
 
