@@ -147,7 +147,7 @@ class Scene:
 
 
 def scene_of(args: argparse.Namespace) -> Scene:
-    from sim_bridge.evaluate.aoi import Region, net_file_of
+    from sim_bridge.world.aoi import Region, net_file_of
     from sim_bridge.world.sumo_world import SCENARIOS, scenario_sumocfg
 
     if args.sumocfg is None:

@@ -213,6 +213,18 @@ def _string_imports(path: Path) -> list[int]:
     return out
 
 
+def test_every_project_import_names_a_module_that_exists() -> None:
+    """A moved module leaves no import of its old path behind (the rules above would read
+    ``sim_bridge.evaluate.aoi`` as ``sim_bridge.evaluate`` and let it pass)."""
+    missing = [
+        f"{path.relative_to(ROOT)}:{line}: {name}"
+        for mod, path in sorted(MODULES.items())
+        for name, line in _imports(mod, path)
+        if name.split(".")[0] in PACKAGES and _resolve(name) != name
+    ]
+    assert missing == []
+
+
 def test_no_imports_by_string() -> None:
     found = [
         f"{path.relative_to(ROOT)}:{line}" for _, path in sorted(MODULES.items()) for line in _string_imports(path)
