@@ -1,6 +1,6 @@
 """The core's rewritten hot kernels give the same bits as the ways they replaced.
 
-The previous ways are kept in ``cp_fusion_server.bench_kernels_prev`` (the kernel table of
+The previous ways are kept in ``cp_bench.kernels_prev`` (the kernel table of
 ``cp-bench fusion`` times them); here they are compared on random inputs chosen to reach the
 edge cases: spans that wrap past the last bin, boxes round the sensor, sub-windows cut by the
 grid's edge (non-contiguous slices), bands of a single row, repeated keys.
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from cp_fusion_server.bench_kernels_prev import box_spans_gather, pair_first_hits_gather
+from cp_bench.kernels_prev import box_spans_gather, pair_first_hits_gather
 from cp_fusion_server.core import GridSpec, fov
 from cp_fusion_server.core.rays import pair_first_hits, polar_table
 from cp_fusion_server.core.reliability import agents_by_cell, sorted_unique
@@ -64,7 +64,7 @@ def test_window_pass_in_bands_is_the_one_pass_compare(band: int, monkeypatch: py
     for rows, cols in ((slice(None), slice(None)), (slice(5, 90), slice(0, 121)), (slice(0, 1), slice(30, 31))):
         dq, bq = t.dist_q[rows, cols], t.bin_q[rows, cols]
         want = dq <= h.take(bq, mode="wrap")
-        got = fov._visible(dq, bq, h)
+        got = fov.visible_cells(dq, bq, h)
         assert got.dtype == want.dtype and got.shape == want.shape
         assert np.array_equal(got, want)
         assert 0 < int(got.sum()) < got.size or got.size == 1
@@ -107,7 +107,7 @@ def test_sorted_unique_and_agents_by_cell_match_numpy() -> None:
 def test_consensus_links_match_the_lexsort_way(seed: int, table: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     """The mutual-nearest links of the box consensus, with its dense table and with the binary
     search it falls back to on big scenes, are the previous way's, ties included."""
-    from cp_fusion_server.bench_kernels_prev import mutual_links_lexsort
+    from cp_bench.kernels_prev import mutual_links_lexsort
     from cp_fusion_server.core import consensus
 
     monkeypatch.setattr(consensus, "DENSE_TABLE_ENTRIES", 1 << 22 if table else 0)
@@ -119,6 +119,6 @@ def test_consensus_links_match_the_lexsort_way(seed: int, table: bool, monkeypat
         px, py = np.round(px / step) * step, np.round(py / step) * step
     owner = rng.integers(0, int(rng.integers(2, 30)), n)
     want = mutual_links_lexsort(px, py, owner, 2.0)
-    got = consensus._mutual_links(px, py, owner, 2.0)
+    got = consensus.mutual_links(px, py, owner, 2.0)
     assert len(want[0]) > 5
     assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))

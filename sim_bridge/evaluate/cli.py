@@ -29,9 +29,9 @@ import numpy as np
 
 from cp_schemas.cli import entry_point
 from cp_schemas.errors import ConfigurationError
+from sim_bridge.world.aoi import Region
 from sim_bridge.world.sensors import SensorConfig
 
-from .aoi import Region
 from .runner import CONFIGS, STUDY, VARIANTS, EvalParams, build_world, run_evaluation
 from .tables import HEAD, comparison_table, extension_table, format_table, own_footprint_table
 
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     return _main(args, argv)
 
 
-def _params(args: argparse.Namespace) -> EvalParams:
+def eval_params(args: argparse.Namespace) -> EvalParams:
     """The evaluation's parameters from the flags (ConfigurationError on a bad one)."""
     configs = tuple(c.strip() for c in args.configs.split(",") if c.strip())
     bad = [c for c in configs if c not in CONFIGS]
@@ -268,7 +268,8 @@ def _world(args: argparse.Namespace, params: EvalParams) -> tuple:
         from .runner import simulate
 
         return simulate(params), None, None
-    from .aoi import net_file_of
+    from sim_bridge.world.aoi import net_file_of
+
     from .mcap_source import read_log
 
     tables, views, occluders, step_s, noise, log_info = read_log(args.mcap)
@@ -318,7 +319,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     from . import checks
 
     t0 = time.monotonic()
-    params = _params(args)
+    params = eval_params(args)
     params.fusion_overrides = _fusion_section(args)
     out: Path = args.out
     if args.calibrate is not None:
