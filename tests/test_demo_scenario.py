@@ -8,6 +8,8 @@ import subprocess
 from conftest import console
 from mcap.reader import make_reader
 
+from sim_bridge.mcap_io import attribution
+
 
 def test_demo_runs_every_process_in_the_scenario_key_space(tmp_path):
     r = subprocess.run(
@@ -27,7 +29,8 @@ def test_demo_runs_every_process_in_the_scenario_key_space(tmp_path):
     with open(tmp_path / "run.mcap", "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None
-    raw = {c.topic for c in summary.channels.values() if c.topic.startswith("cp/")}
+    # every bus key the recorder wrote (its own attribution channel, cp/_attribution, is no bus key)
+    raw = {c.topic for c in summary.channels.values() if c.topic.startswith("cp/") and c.topic != attribution.TOPIC}
     assert {"cp/eco01/truth", "cp/eco01/clock", "cp/eco01/map", "cp/eco01/grid/main"} <= raw
     assert {"cp/eco01/cpm/1", "cp/eco01/cpm/2"} <= raw
     assert all(t.startswith("cp/eco01/") for t in raw), sorted(raw)

@@ -229,4 +229,4 @@ def test_a_years_old_stamp_with_latency_compensation_does_not_break_the_step():
         sensors=[models.SensorInfo(fov_deg=360.0, range_m=10.0)],
     )
     out = core.step(165_191_048_076_754_928, [adapters.agent_input(c)])
-    assert abs(out.poses[0][0]) <= 13.0 * core.config.pf_max_gap_s + 1.0  # compensated at most the gap limit
+    assert abs(out.poses[0][0]) <= 13.0 * core.config.particles.max_gap_s + 1.0  # compensated at most the gap limit

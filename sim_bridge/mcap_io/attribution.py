@@ -7,8 +7,10 @@ MCAP gives a message no room beyond its channel, stamps and bytes, so ``cp-recor
   signed message, holding the attachment and, when the recorder was given ``--trust-key``, the
   verdict it reached live; or
 * its session (``Received.source``) differs from the last one recorded for its key in this
-  file (the first message of a key included): a message's source is that of the latest record
-  of its key before it, so a steady stream costs one record per key per file.
+  file (the first message of a key with a known source included): a message's source is that of
+  the latest record of its key before it ('' before any), so a steady stream costs one record per
+  key per file, and a message written with no source and no attachment (a converted or synthetic
+  log) costs none.
 
 ``cp-log verify`` reads them back (``Attributed``) and checks each signature itself.
 """
@@ -49,7 +51,7 @@ class SourceLog:
     def record_for(
         self, key: str, log_time_ns: int, source: str, attachment: bytes | None, status: str = ""
     ) -> Attribution | None:
-        if not attachment and self._last.get(key) == source:
+        if not attachment and self._last.get(key, "") == source:  # nothing known: no record
             return None
         self._last[key] = source
         b64 = base64.b64encode(attachment).decode() if attachment else ""
