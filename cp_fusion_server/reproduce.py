@@ -35,6 +35,7 @@ class ReproduceResult:
 def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main") -> ReproduceResult:
     """Redo every recorded step of ``region``; compare the recomputed occupancy with the log's."""
     from .config import ServerConfig
+    from .recorded_config import from_recorded
 
     cpms: dict[tuple[int, int, int], models.CPM] = {}
     sensors: dict[tuple[int, int, int], list[models.SensorInfo]] = {}
@@ -52,7 +53,7 @@ def reproduce(messages: Iterable[tuple[str, models.Strict]], region: str = "main
         elif isinstance(m, models.FusedGrid) and m.header.region == region:
             recorded.append(m)
         elif isinstance(m, models.ReliabilityReport) and config is None and m.config_json:
-            config = ServerConfig.model_validate_json(m.config_json)
+            config = from_recorded(m.config_json)  # either layout
         elif isinstance(m, models.GroundTruth) and first_truth is None:
             first_truth = m
     res = ReproduceResult()

@@ -25,12 +25,14 @@ from .world import EvalParams, build_world, members, scored_frames
 __all__ = ["evaluate_log"]
 
 
-def recorded_overrides(config_json: str) -> dict:
-    """The recorded server's FusionConfig fields, all but its grid (the evaluation has its own)."""
-    from cp_fusion_server.config import ServerConfig
+def recorded_server(config_json: str) -> tuple[dict, dict]:
+    """The recorded server's settings as the configuration tree (a report recorded before the
+    tree is translated: cp_fusion_server.recorded_config) and its FusionConfig fields, all but
+    its grid (the evaluation has its own)."""
+    from cp_fusion_server.recorded_config import from_recorded
 
-    fc = ServerConfig.model_validate_json(config_json).fusion_config()
-    return json.loads(fc.model_dump_json(exclude={"grid"}))
+    cfg = from_recorded(config_json)
+    return json.loads(cfg.recorded_json()), json.loads(cfg.fusion_config().model_dump_json(exclude={"grid"}))
 
 
 def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float, mode: str) -> dict:
@@ -43,12 +45,13 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
     params.variants = ("baseline",)
     params.duration_s = len(tables) * step_s
     cfg_json = recorded_config(log, scenario)
+    server_config = None
     if cfg_json is not None:
-        params.fusion_overrides = recorded_overrides(cfg_json)
+        server_config, params.fusion_overrides = recorded_server(cfg_json)
     net = net_file_of(params.sumocfg) if params.sumocfg is not None else None
     world = build_world(params, tables, occluders, net)
     res = run_evaluation(params, world=world, views=views) if mode != "published" else _empty(params, world)
-    res["params"]["mcap"] = {**log_info, "server_config": json.loads(cfg_json) if cfg_json else None, "mode": mode}
+    res["params"]["mcap"] = {**log_info, "server_config": server_config, "mode": mode}
     if mode == "refused":
         return res
     try:
