@@ -29,6 +29,42 @@ def test_every_fenced_block_is_classified():
     assert {b.file for b in BLOCKS} >= {"README.md", "docs/real-vehicle.md", "deploy/README.md"}
 
 
+def test_no_command_is_shown_as_indented_code():
+    bad = [hit for rel in db.DOCS for hit in db.indented_commands(rel)]
+    why = "4-space-indented commands (never run): put each in a fenced block with a marker:\n"
+    assert not bad, why + "\n".join(bad)
+
+
+def test_an_indented_command_is_found_with_its_line(tmp_path, monkeypatch):
+    (tmp_path / "x.md").write_text(
+        "Run it:\n\n    cp-listen --connect tcp/127.0.0.1:7447\n    cp-eval --quick\n\n"
+        "- a list item\n    cp-demo in the item's text\n\n"
+        "```sh\n\n    cp-eval indented inside a fence\n```\n\n"
+        "    a quoted line of output\n\n    CP_ETSI_ASN1=/x ./cp-hybrid run cp-bench etsi\n"
+    )
+    monkeypatch.setattr(db, "ROOT", tmp_path)
+    assert db.indented_commands("x.md") == [
+        "x.md:3: cp-listen --connect tcp/127.0.0.1:7447",
+        "x.md:16: CP_ETSI_ASN1=/x ./cp-hybrid run cp-bench etsi",
+    ]
+
+
+def test_a_block_showing_a_documented_failure_passes_on_that_exit_only(tmp_path: Path):
+    fails = "python -c 'raise SystemExit(1)'\n"
+    b = db.Block("x.md", 1, "sh", fails, "run", {"exit": "1"})
+    r = db.run(b, tmp_path, fails)
+    assert r.ok, r.why
+    (tmp_path / "2").mkdir()
+    r = db.run(b, tmp_path / "2", "python -c 'pass'\n")
+    assert not r.ok and r.why == "exit 0, not the documented 1"
+    (tmp_path / "3").mkdir()
+    b.opts["exit"] = "2"
+    r = db.run(b, tmp_path / "3", fails)
+    assert not r.ok and r.why == "a process died: doc-test: python exited with 1"
+    b.opts["exit"] = "one"
+    assert db._check(b) == "exit='one' is not a whole number"
+
+
 def test_an_unmarked_or_lazily_skipped_block_is_refused(tmp_path, monkeypatch):
     doc = tmp_path / "x.md"
     doc.write_text(

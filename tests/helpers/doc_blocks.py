@@ -11,7 +11,11 @@ Every fenced block in the Markdown files carries a marker on the line before it:
 
 Options of ``run``: ``timeout`` (s, 120), ``until`` (daemon block), ``expect`` (a regex the output
 must hold), ``sub="OLD=>NEW"`` (repeatable; ``{port1}``, ``{port2}``, ``{tmp}``, ``{asn1}`` are
-filled in), ``setup`` (commands run first, e.g. making a recording the block reads).
+filled in), ``setup`` (commands run first, e.g. making a recording the block reads), ``exit``
+(the status a block that shows a documented failure ends with; that exit is then not a death).
+
+A command is shown in a fenced block, never as 4-space-indented Markdown code (which nothing would
+run): ``indented_commands`` finds those.
 
 A ``run`` block ends (success: exit 0, and ``expect`` text in its output when given) or is a
 daemon block (``until``: the text appears before ``timeout`` and no process died first; then
@@ -88,8 +92,9 @@ def _check(b: Block) -> str:
             named = re.findall(r"tests/test_\w+\.py", reason)
             if not named or not all((ROOT / t).is_file() for t in named):
                 return "slow: the reason must name the existing test that runs it (tests/test_x.py)"
-    if b.kind == "run" and "timeout" in b.opts and not b.opts["timeout"].isdigit():
-        return f"timeout={b.opts['timeout']!r} is not a whole number of seconds"
+    for key in ("timeout", "exit"):
+        if b.kind == "run" and key in b.opts and not b.opts[key].isdigit():
+            return f"{key}={b.opts[key]!r} is not a whole number"
     return ""
 
 
@@ -120,6 +125,29 @@ def parse(rel: str) -> list[Block]:
         blocks.append(b)
         i = j + 1
     return blocks
+
+
+# what an indented code block's first line starts with when it is a command a reader would type
+COMMAND = re.compile(
+    r"^(\$ |cp-|\./cp-hybrid|python3? |deploy/|docker |sudo |git |export |source |[A-Z][A-Z0-9_]*=\S*\s)"
+)
+
+
+def indented_commands(rel: str) -> list[str]:
+    """``file:line: text`` of each 4-space-indented code block (outside fences, after a blank
+    line) whose first line starts with a command: such a block is shown but never run."""
+    lines = (ROOT / rel).read_text().splitlines()
+    found: list[str] = []
+    fence = ""
+    for n, ln in enumerate(lines):
+        m = FENCE.match(ln)
+        if m and (not fence or ln.strip() == fence):
+            fence = "" if fence else m.group(2)
+            continue
+        starts = n == 0 or not lines[n - 1].strip()
+        if not fence and starts and ln.startswith("    ") and COMMAND.match(ln.strip()):
+            found.append(f"{rel}:{n + 1}: {ln.strip()}")
+    return found
 
 
 def all_blocks() -> list[Block]:
@@ -273,6 +301,7 @@ def run(b: Block, tmp: Path, script: str) -> Result:
     timeout = float(b.opts.get("timeout", "120"))
     until = b.opts.get("until")
     log = tmp / "output.log"
+    want = int(b.opts.get("exit", "0"))  # a documented failure's exit status
     with open(log, "wb") as fh:
         proc = subprocess.Popen(argv, cwd=tmp, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.monotonic() + timeout
@@ -281,14 +310,16 @@ def run(b: Block, tmp: Path, script: str) -> Result:
         while True:
             out = log.read_text(errors="replace")
             died = (tmp / ".exits").read_text() if (tmp / ".exits").exists() else ""
+            if want:  # the documented exit is not a death
+                died = "".join(ln + "\n" for ln in died.splitlines() if not ln.endswith(f" exited with {want}"))
             if "Traceback (most recent call last)" in out or died:
                 why = "a process died: " + (died.strip() or "Traceback")
                 break
             rc = proc.poll()
             if until and until in out:
                 break
-            if rc is not None and (rc or not until):  # a daemon block's shell may end at once (all jobs in &)
-                why = f"exit {rc}" if rc else ""
+            if rc is not None and (rc != want or not until):  # a daemon block's shell may end at once (all jobs in &)
+                why = f"exit {rc}" + (f", not the documented {want}" if want else "") if rc != want else ""
                 break
             if rc is not None and not _group_alive(proc.pid):
                 why = f"every process ended before {until!r} appeared"
