@@ -2,7 +2,7 @@
 
     cp-bench eval-memory            # cp-eval --quick on the roundabout and on gen:city (3.4 km²)
     cp-bench eval-memory --quick    # 12 s simulated, noise 0 only
-    cp-bench eval-memory --quick --duration 4 --settle 5   # a short check that the command works
+    cp-bench eval-memory --quick --duration 8   # a short check that the command works
 
 Each evaluation runs as its own ``cp-eval`` process (so each peak RSS is its own, read by the
 child from ``getrusage`` and written to its results.json), with the same flags. CPU time is
@@ -84,14 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="cp-bench eval-memory", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="12 s simulated, noise 0 only")
     p.add_argument("--duration", type=float, default=None, help="simulated s per run (default 30, --quick 12)")
-    p.add_argument("--settle", type=float, default=None, help="simulated s before the city's runs (cp-eval's 60)")
     p.add_argument("--out", type=Path, default=None, help="keep the cp-eval outputs here")
     args = p.parse_args(argv)
     common: list[str] = ["--quick"] + (["--duration", "12", "--noise", "0"] if args.quick else [])
     common += ["--duration", f"{args.duration:g}"] if args.duration is not None else []
-    city_only = ["--settle", f"{args.settle:g}"] if args.settle is not None else []
     out = args.out or Path(tempfile.mkdtemp(prefix="cp-bench-evalmem-"))
-    city_flags = common + city_only + ["--sumocfg", "gen:city", "--connected", "count:6"]
+    city_flags = common + ["--sumocfg", "gen:city", "--connected", "count:6"]
     load0 = os.getloadavg()
     rows = [
         _one("roundabout", common, out),
