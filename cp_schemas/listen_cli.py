@@ -18,7 +18,6 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TextIO
 
 from . import cli, models, signing
@@ -70,13 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="instead of one line per message, print a per-key table every SECONDS",
     )
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
-    p.add_argument(
-        "--trust-key",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="PEM",
-        help="Ed25519 public key (or a folder of them) whose signatures count as verified (repeatable); "
+    signing.add_trust_key_argument(
+        p,
+        "Ed25519 public key (or a folder of them) whose signatures count as verified (repeatable); "
         "each message shows sig=verified, unsigned or bad_signature (a signature by any other key)",
     )
     return p

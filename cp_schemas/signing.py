@@ -21,6 +21,7 @@ pair per identity (``signing-key.pem``, ``signing-pub.pem``) next to its TLS cer
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import logging
 from collections.abc import Iterable
@@ -121,6 +122,21 @@ class Signer:
 
     def attachment(self, key: str, payload: bytes) -> bytes:
         return MAGIC + self.key_id + self._key.sign(signed_bytes(key, payload))
+
+
+def add_trust_key_argument(parser: argparse.ArgumentParser, help: str, *, required: bool = False) -> None:
+    """``--trust-key PEM`` (repeatable; a public key file or a folder of them), the same flag on
+    every command that checks signatures (cp-listen, cp-record, cp-log verify); ``help`` says
+    what the command does with it."""
+    parser.add_argument(
+        "--trust-key",
+        type=Path,
+        action="append",
+        metavar="PEM",
+        help=help,
+        required=required,
+        default=None if required else [],
+    )
 
 
 def signer_for(signing_key: Path | None, secure_dir: Path | None, log: logging.Logger | None = None) -> Signer | None:

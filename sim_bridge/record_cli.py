@@ -9,12 +9,11 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
-from cp_schemas.signing import Verifier
+from cp_schemas.signing import Verifier, add_trust_key_argument
 from sim_bridge.mcap_io import reader
 from sim_bridge.mcap_io.live import LiveView, LiveViewUnavailable, parse_address
 from sim_bridge.mcap_io.recorder import record_loop
@@ -89,13 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(needs foxglove-sdk), e.g. 8765 or 0.0.0.0:8765",
     )
     p.add_argument("--recover", metavar="DAMAGED", help="salvage DAMAGED.mcap into --out/-o and exit")
-    p.add_argument(
-        "--trust-key",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="PEM",
-        help="Ed25519 public key (or folder of them): store with each signed message whether it "
+    add_trust_key_argument(
+        p,
+        "Ed25519 public key (or folder of them): store with each signed message whether it "
         "verified live (verified/bad_signature; cp-log verify checks the stored signatures again)",
     )
     return p

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter, defaultdict
-from pathlib import Path
 
 from cp_schemas import signing
 
@@ -29,13 +28,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "exit 1 on any unsigned or bad_signature message",
     )
     pv.add_argument("logs", nargs="+", help="MCAP file(s) written by cp-record")
-    pv.add_argument(
-        "--trust-key",
-        type=Path,
-        action="append",
+    signing.add_trust_key_argument(
+        pv,
+        "Ed25519 public key (or folder of them) of a signer to trust, e.g. certs/fusion-main/signing-pub.pem",
         required=True,
-        metavar="PEM",
-        help="Ed25519 public key (or folder of them) of a signer to trust, e.g. certs/fusion-main/signing-pub.pem",
     )
     pv.add_argument(
         "--keys",
