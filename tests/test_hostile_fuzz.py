@@ -12,7 +12,7 @@ import sys
 import time
 
 from conftest import ROOT, console
-from helpers.hostile import HonestAgent, Outputs, max_gap_s, start_fusion
+from helpers.hostile import HonestAgent, Outputs, grid_gaps, max_gap_s, start_fusion
 
 HERE = os.path.dirname(__file__)
 N_HOSTILE = 12_000
@@ -64,6 +64,7 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     assert final.duplicates == 0 and final.out_of_order == 0
     fused = {i.seq for _, g in out.grid_msgs for i in g.header.inputs if i.station_id == 1}
     assert agent.sent[-1] in fused, (agent.sent[-1], max(fused, default=None))
-    stamps = [t for t, _ in out.grid_msgs if t0 <= t <= t1]
-    assert len(stamps) >= 0.5 * (t1 - t0) / 0.1 and max_gap_s(stamps) < 1.0
+    during = [(t, g) for t, g in out.grid_msgs if t0 <= t <= t1]
+    stamps = [t for t, _ in during]
+    assert len(stamps) >= 0.5 * (t1 - t0) / 0.1 and max_gap_s(stamps) < 1.0, grid_gaps(during)
     assert len(final.rejected) >= 10, final.rejected  # the fuzzer reached many different checks

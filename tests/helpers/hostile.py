@@ -97,13 +97,16 @@ class Outputs:
     def __init__(self, bus: Bus, scenario: str) -> None:
         self.grids = bus.subscribe(keys.grid(scenario, "main"), maxsize=100000)
         self.reports = bus.subscribe(keys.reliability(scenario, "main"), maxsize=100000)
-        self.grid_msgs: list[tuple[float, models.FusedGrid]] = []  # (monotonic at receipt, grid)
+        # (monotonic at arrival, grid): arrival is the bus thread's stamp, not the time this
+        # thread drained it, so a test thread descheduled on a loaded machine shows no gap
+        self.grid_msgs: list[tuple[float, models.FusedGrid]] = []
         self.report_msgs: list[models.ReliabilityReport] = []
 
     def poll(self) -> None:
+        wall_to_mono = time.monotonic() - time.time_ns() / 1e9
         for r in self.grids.drain():
             if r.ok:
-                self.grid_msgs.append((time.monotonic(), r.msg))
+                self.grid_msgs.append((r.recv_ns / 1e9 + wall_to_mono, r.msg))
         self.report_msgs += [r.msg for r in self.reports.drain() if r.ok]
 
     def wait_grids(self, n: int, timeout: float = 20.0) -> None:
@@ -165,3 +168,10 @@ class Outputs:
 
 def max_gap_s(stamps: list[float]) -> float:
     return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))
+
+
+def grid_gaps(grids: list[tuple[float, models.FusedGrid]]) -> str:
+    """The longest pause between grids as fusion stamped them and as they arrived here: a
+    failure says whether fusion paused or the way to this process did."""
+    made = max_gap_s(sorted(g.header.generation_time_ns / 1e9 for _, g in grids))
+    return f"longest gap: {made:.3f} s between grids made, {max_gap_s([t for t, _ in grids]):.3f} s between arrivals"
