@@ -51,6 +51,16 @@ def record_loop(
         status = verifier.check(r.key, r.payload, r.attachment).label if verifier is not None else ""
         writer.record(r.key, r.payload, r.recv_ns, r.attachment, r.source, status)
 
+    def write_in_arrival_order(batch: list[Received]) -> None:
+        # The receive queue serves its senders (keys) in turns, which reorders keys whenever
+        # the recorder is behind; the log keeps the order messages arrived in (stamped on the
+        # bus's thread). Each turn takes everything queued, so batches never overlap in time
+        # unless the recorder is a whole queue behind.
+        batch.sort(key=lambda r: r.recv_ns)
+        for r in batch:
+            write(r)
+        res.received += len(batch)
+
     inboxes = [bus.subscribe(k, maxsize=queue_size, max_bytes=queue_bytes, decode=False) for k in keyexprs]
     res = RecordResult()
     t0 = time.monotonic()
@@ -63,17 +73,17 @@ def record_loop(
             now = time.monotonic()
             if duration_s and now - t0 >= duration_s:
                 break
-            got = 0
+            batch: list[Received] = []
             for inbox in inboxes:
                 # Block briefly on the first inbox only when nothing else is pending.
-                r = inbox.get(timeout=0.05 if (got == 0 and len(inboxes) == 1) else 0)
+                r = inbox.get(timeout=0.05 if (not batch and len(inboxes) == 1) else 0)
                 while r is not None:
-                    write(r)
-                    got += 1
-                    res.received += 1
-                    if got >= 5000:
+                    batch.append(r)
+                    if len(batch) >= queue_size:
                         break
                     r = inbox.get(timeout=0)
+            write_in_arrival_order(batch)
+            got = len(batch)
             if got == 0 and len(inboxes) > 1:
                 time.sleep(0.01)
             writer.tick()
@@ -92,10 +102,7 @@ def record_loop(
                     writer.current_path,
                 )
         # Drain what already arrived before closing.
-        for inbox in inboxes:
-            for r in inbox.drain():
-                write(r)
-                res.received += 1
+        write_in_arrival_order([r for inbox in inboxes for r in inbox.drain(max_items=queue_size)])
     finally:
         res.overflow = sum(i.overflow for i in inboxes)
         res.drops = dict(sum((Counter(i.drops()) for i in inboxes), Counter()))
