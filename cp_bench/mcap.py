@@ -154,7 +154,11 @@ def bench_replay(path: Path, endpoint: str, speed: float) -> dict:
 
     with Bus(BusConfig(mode="client", connect=[endpoint])) as bus:
         time.sleep(0.5)
-        st = replay(str(path), lambda k, p: bus.publish(k, p, large=True), speed=speed)
+
+        def publish(key: str, payload: bytes, attachment: bytes | None) -> None:
+            bus.publish(key, payload, large=True, attachment=attachment)
+
+        st = replay(str(path), publish, speed=speed)
     lat = st.lateness_ms()
     return {
         "speed": speed,

@@ -323,13 +323,19 @@ class Bus:
                 self._publishers[k] = pub
             return pub
 
-    def publish(self, key: str, msg: models.Strict | bytes, *, large: bool | None = None) -> int:
-        """Encode (if a model) and put. Returns the payload size in bytes."""
+    def publish(
+        self, key: str, msg: models.Strict | bytes, *, large: bool | None = None, attachment: bytes | None = None
+    ) -> int:
+        """Encode (if a model) and put, signed with this bus's key if it has one. A given
+        ``attachment`` (a recorded signature, as cp-replay sends) goes out as it is instead.
+        Returns the payload size in bytes."""
         payload = bytes(msg) if isinstance(msg, (bytes, bytearray)) else codec.encode(msg)
         if large is None:
             large = len(payload) > 64 * 1024
         pub = self.publisher(key, large=large)
-        att = self.signer.attachment(key, payload) if self.signer is not None else None
+        att = attachment
+        if att is None and self.signer is not None:
+            att = self.signer.attachment(key, payload)
         with self._lock:
             self._sn += 1
             sn = self._sn

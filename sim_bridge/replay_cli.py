@@ -9,12 +9,11 @@ import argparse
 import logging
 import threading
 import time
-from collections.abc import Callable
 
 from cp_schemas import cli
 from cp_schemas.bus import Bus, bus_config_from_args
 from cp_schemas.errors import StorageError
-from sim_bridge.mcap_io.replay import ReplayStats, replay
+from sim_bridge.mcap_io.replay import Publish, ReplayStats, replay
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,15 +56,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _publisher(bus: Bus, drop_when_congested: bool) -> Callable[[str, bytes], object]:
-    """Express with congestion control Drop (like live senders), or Block so nothing is lost."""
-    if drop_when_congested:
-        return bus.publish
+def _publisher(bus: Bus, drop_when_congested: bool) -> Publish:
+    """Express with congestion control Drop (like live senders), or Block so nothing is lost;
+    each message with the signature it was recorded with."""
+    large = None if drop_when_congested else True  # congestion control Block: a replay loses nothing
 
-    def publish_blocking(key: str, payload: bytes) -> None:
-        bus.publish(key, payload, large=True)  # congestion control Block: a replay loses nothing
+    def publish(key: str, payload: bytes, attachment: bytes | None) -> None:
+        bus.publish(key, payload, large=large, attachment=attachment)
 
-    return publish_blocking
+    return publish
 
 
 def _replay_onto_bus(args: argparse.Namespace, log: logging.Logger, stop: threading.Event) -> ReplayStats | None:

@@ -263,7 +263,7 @@ def test_replay_options(tmp_path: Path) -> None:
     path = _replay_log(tmp_path)
     got: list[tuple[str, float]] = []
 
-    def pub(k: str, p: bytes) -> None:
+    def pub(k: str, p: bytes, attachment: bytes | None) -> None:
         got.append((k, time.monotonic()))
 
     st = replay(str(path), pub, speed=2.0)

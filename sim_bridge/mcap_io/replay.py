@@ -8,11 +8,14 @@ drift. We sleep to within 1 ms of the deadline and spin the rest. Lateness
 Only raw channels (``cp.kind = raw``) are published; the visual ``viz/`` channels and
 ``cp/_rejected`` never are. Each payload is validated with the contract's codec before it
 is sent; a malformed one is skipped with a warning and the replay goes on. Payloads are
-published byte for byte as recorded.
+published byte for byte as recorded, each with the attachment (signature) its ``cp/_attribution``
+record holds, so a replayed grid verifies as the live one did and a consumer that requires
+signatures takes a replay too.
 """
 
 from __future__ import annotations
 
+import base64
 import logging
 import multiprocessing as mp
 import queue
@@ -28,9 +31,12 @@ import zenoh
 
 from cp_schemas import codec
 
-from . import reader, registry
+from . import attribution, reader, registry
 
 log = logging.getLogger("cp-replay")
+
+Publish = Callable[[str, bytes, "bytes | None"], object]
+"""``publish(key, payload, attachment)``: the attachment is the recorded signature, or None."""
 
 
 @dataclass
@@ -40,6 +46,18 @@ class ReplayItem:
     log_time: int
     publish_time: int
     model: type | None
+    attachment: bytes | None = None
+
+
+def _attach(item: ReplayItem | None, data: bytes) -> None:
+    """Give ``item`` the attachment of the attribution record ``data`` written right after it."""
+    try:
+        rec = attribution.Attribution.model_validate_json(data)
+    except ValueError as err:
+        log.warning("unreadable %s record skipped (%s)", attribution.TOPIC, str(err).splitlines()[0])
+        return
+    if item is not None and rec.key == item.key and rec.log_time_ns == item.log_time and rec.attachment_b64:
+        item.attachment = base64.b64decode(rec.attachment_b64)
 
 
 @dataclass
@@ -86,16 +104,24 @@ def iter_replay_items(
     stats: ReplayStats | None = None,
 ) -> Iterator[ReplayItem]:
     """Raw messages of a log in file order, filtered by key expressions and by time
-    (seconds from the log's first message)."""
+    (seconds from the log's first message), each with its recorded attachment. A message is
+    yielded once the next one is read: its attribution record, if any, comes right after it."""
     stats = stats if stats is not None else ReplayStats()
     patterns = [zenoh.KeyExpr(k) for k in (keys or ["**"])]
     cache: dict[str, bool] = {}
     t_first: int | None = None
     res = reader.StreamResult()
+    pending: ReplayItem | None = None
     for lm in reader.iter_messages(path, res):
         m = lm.message
         if t_first is None:
             t_first = m.log_time
+        if lm.kind == attribution.KIND:
+            _attach(pending, bytes(m.data))
+            continue
+        if pending is not None:
+            yield pending
+            pending = None
         if lm.kind != registry.KIND_RAW:
             continue
         rel = (m.log_time - t_first) / 1e9
@@ -108,7 +134,9 @@ def iter_replay_items(
         model = registry.model_for_schema_name(lm.schema.name) if lm.schema else None
         if model is None:
             model = registry.model_for_key(lm.topic)
-        yield ReplayItem(lm.topic, bytes(m.data), m.log_time, m.publish_time, model)
+        pending = ReplayItem(lm.topic, bytes(m.data), m.log_time, m.publish_time, model)
+    if pending is not None:
+        yield pending
     if not res.complete and res.error:
         stats.truncated = res.error
         log.warning("log %s ends early (%s): replayed what was readable", path, res.error)
@@ -182,7 +210,7 @@ def _reader_process(path, keys, start_s, end_s, validate, conn) -> None:
         warn = lambda text: conn.send(("warn", text))  # noqa: E731
         items = iter_replay_items(path, keys=keys, start_s=start_s, end_s=end_s, stats=stats)
         for it in _valid_items(items, validate, stats, warn):
-            batch.append((it.key, it.payload, it.log_time, it.publish_time))
+            batch.append((it.key, it.payload, it.log_time, it.attachment))
             size += len(it.payload)
             if len(batch) >= 32 or size >= 256 * 1024:
                 conn.send(("items", batch))
@@ -246,7 +274,7 @@ def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, st
                     break
                 receive()
                 continue
-            key, payload, log_time, _ = buf[0]
+            key, payload, log_time, attachment = buf[0]
             if base_log is None:
                 base_log = log_time
                 base_mono = time.monotonic()
@@ -256,7 +284,7 @@ def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, st
             if not _sleep_until(deadline, stop):
                 break
             late = time.monotonic() - deadline
-            publish(key, payload)
+            publish(key, payload, attachment)
             buf.popleft()
             if keep_lateness:
                 stats.lateness_ns.append(int(late * 1e9))
@@ -273,7 +301,7 @@ def _paced_from_process(path, publish, speed, keys, start_s, end_s, validate, st
 
 def replay(
     path: str,
-    publish: Callable[[str, bytes], object],
+    publish: Publish,
     *,
     speed: float = 1.0,
     as_fast_as_possible: bool = False,
@@ -287,7 +315,7 @@ def replay(
     keep_lateness: bool = True,
     reader: str = "process",
 ) -> ReplayStats:
-    """Publish the log through ``publish(key, payload)``; returns timing statistics."""
+    """Publish the log through ``publish(key, payload, attachment)``; returns timing statistics."""
     if speed <= 0:
         raise ValueError("speed must be > 0")
     stop = stop or threading.Event()
@@ -317,7 +345,7 @@ def replay(
 
 
 def _publish_unpaced(
-    it: Iterator[ReplayItem], publish: Callable[[str, bytes], object], stop: threading.Event, stats: ReplayStats
+    it: Iterator[ReplayItem], publish: Publish, stop: threading.Event, stats: ReplayStats
 ) -> tuple[int | None, int]:
     """Everything as fast as the bus takes it; returns the first and last log times."""
     first: int | None = None
@@ -325,7 +353,7 @@ def _publish_unpaced(
     for item in it:
         if stop.is_set():
             break
-        publish(item.key, item.payload)
+        publish(item.key, item.payload, item.attachment)
         stats.published += 1
         first = item.log_time if first is None else first
         last = item.log_time
@@ -334,7 +362,7 @@ def _publish_unpaced(
 
 def _paced_by_thread(
     it: Iterator[ReplayItem],
-    publish: Callable[[str, bytes], object],
+    publish: Publish,
     speed: float,
     stop: threading.Event,
     stats: ReplayStats,
@@ -369,7 +397,7 @@ def _paced_by_thread(
             if not _sleep_until(deadline, stop):
                 break
             late = time.monotonic() - deadline
-            publish(item.key, item.payload)
+            publish(item.key, item.payload, item.attachment)
             if keep_lateness:
                 stats.lateness_ns.append(int(late * 1e9))
             stats.published += 1
