@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from cp_schemas import attacks, cli, models
+from cp_schemas import attacks, cli, models, signing
 from cp_schemas.bus import Bus, bus_config_from_args
 
 from . import sources
@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="misbehave (for detection tests): " + ", ".join(attacks.DEFAULTS) + "; see cp_schemas.attacks",
     )
     p.add_argument("--attack-seed", type=int, default=None, help="seed of the attack's draws (default: station id)")
+    signing.add_signing_key_argument(p, "every CPM (a per-station key; cp-listen --trust-key shows the verdict)")
     sources.add_all_arguments(p)
     return p
 
@@ -130,7 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     source_cls = sources.load(args.source[0])
     source = source_cls(args.source[1:], args)
     stop = cli.stop_event()
-    with Bus(bus_config_from_args(args)) as bus:
+    bus_cfg = bus_config_from_args(args)
+    with Bus(bus_cfg) as bus:
+        bus.signer = signing.signer_for(args.signing_key, bus_cfg.secure, log, "CPMs")
         senders = Senders(bus, args, link_cfg, log)
         sender, link = senders.main, senders.main.link
         source.start(sources.SourceContext(bus, args.scenario, args.station_id, stop, log))

@@ -35,21 +35,26 @@ class CpmSender:
         self.link_cfg = link_cfg
         self.station_type = models.StationType(station_type)
         self.log = log or logging.getLogger("cp-agent")
-        self._publisher = bus.publisher(self.key)
+        self._bus = bus
+        # through Bus.publish: each CPM names this session in its source info (which tells a
+        # second publisher on the key apart) and carries the bus's signature if it signs
         if zone_m > 0:
 
             def send_routed(item: Any) -> None:  # (key, payload): the key of the zone at generation
-                bus.publisher(item[0]).put(item[1])
+                bus.publish(item[0], item[1], large=False)
 
             self.link = LinkShaper(link_cfg, send_routed)
         else:
-            self.link = LinkShaper(link_cfg, self._publisher.put)
+            self.link = LinkShaper(link_cfg, self._send)
         self.period_ns = int(1e9 / link_cfg.rate_hz)
         self.inclusion = EtsiInclusion() if etsi_rules else None
         self.seq = 0
         self._next_gen_ns: int | None = None
         self.gated = 0
         self.submitted_bytes = 0  # encoded CPMs handed to the link (before its loss model)
+
+    def _send(self, payload: bytes) -> None:
+        self._bus.publish(self.key, payload, large=False)
 
     def offer(self, view: models.AgentView) -> models.CPM | None:
         """Generate and submit a CPM for ``view`` if the rate gate lets it through."""

@@ -445,7 +445,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(1)  # the core splits its work over its own threads (core.parallel): no nested pools
     with Bus(cfg.bus) as bus:
-        bus.signer = signing.signer_for(args.signing_key, cfg.bus.secure, log)
+        bus.signer = signing.signer_for(args.signing_key, cfg.bus.secure, log, "grids, uncertainty maps and reports")
         server = FusionServer(cfg, bus, log, static)
         spec = server.core.spec
         log.info(

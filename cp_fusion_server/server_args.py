@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from cp_schemas import cli, config_tree
+from cp_schemas import cli, config_tree, signing
 from cp_schemas.errors import ConfigurationError
 
 from . import presets
@@ -51,14 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         bus_mode=None,
     )
     add_tree_arguments(p)
-    p.add_argument(
-        "--signing-key",
-        type=Path,
-        default=None,
-        metavar="PEM",
-        help="Ed25519 private key (openssl genpkey -algorithm ed25519) to sign every grid, uncertainty "
-        "map and report with; default: the --secure DIR's signing-key.pem if there is one, else unsigned",
-    )
+    signing.add_signing_key_argument(p, "every grid, uncertainty map and report")
     p.set_defaults(scenario=None)  # unset: the --config file's, or the default
     return p
 

@@ -139,16 +139,31 @@ def add_trust_key_argument(parser: argparse.ArgumentParser, help: str, *, requir
     )
 
 
-def signer_for(signing_key: Path | None, secure_dir: Path | None, log: logging.Logger | None = None) -> Signer | None:
+def add_signing_key_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--signing-key PEM``, the same flag on every command that signs what it publishes
+    (cp-fusion: its outputs, cp-agent: its CPMs); ``what`` names those messages."""
+    parser.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="PEM",
+        help=f"Ed25519 private key (openssl genpkey -algorithm ed25519) to sign {what} with; "
+        "default: the --secure DIR's signing-key.pem if there is one, else unsigned",
+    )
+
+
+def signer_for(
+    signing_key: Path | None, secure_dir: Path | None, log: logging.Logger | None = None, what: str = "messages"
+) -> Signer | None:
     """``--signing-key FILE``, else the ``--secure DIR`` identity's ``signing-key.pem`` if it
-    has one, else None (unsigned); logged on ``log``."""
+    has one, else None (unsigned); logged on ``log`` naming ``what`` is signed."""
     signer = None
     if signing_key is not None:
         signer = Signer.from_file(signing_key)
     elif secure_dir is not None and (Path(secure_dir) / SIGNING_KEY_FILE).is_file():
         signer = Signer.from_file(Path(secure_dir) / SIGNING_KEY_FILE)
     if log is not None and signer is not None:
-        log.info("signing grids, uncertainty maps and reports with key %s", signer.key_id.hex())
+        log.info("signing %s with key %s", what, signer.key_id.hex())
     return signer
 
 

@@ -12,11 +12,13 @@ import time
 from pathlib import Path
 
 from conftest import console
+from helpers import samples
 from helpers.hostile import Outputs, cpm_at, start_fusion
 
 from cp_schemas import keys, models, signing
 from cp_schemas.bus import Bus, BusConfig
 from cp_schemas.sources import SourceTracker
+from sim_bridge.mcap_io import reader
 
 FORGED = 5  # grids of each kind of forgery
 
@@ -75,7 +77,7 @@ def test_forged_grids_are_refused_shown_and_flagged(procs, router, bus, tmp_path
     )
     listen = procs.start(console("cp-listen"), *common, keys.grid(scen, "main"), "--trust-key", str(pub), name="listen")
     procs.wait_output(rec, "recording")
-    start_fusion(procs, console, router, scen, "--signing-key", str(key))
+    fusion = start_fusion(procs, console, router, scen, "--signing-key", str(key))
     outputs: list[tuple[bytes, bytes | None]] = []
     deadline = time.monotonic() + 30
     while len(outputs) < FORGED + 3 and time.monotonic() < deadline:  # the recorder and listener hear them too
@@ -116,6 +118,29 @@ def test_forged_grids_are_refused_shown_and_flagged(procs, router, bus, tmp_path
     assert f"{keys.reliability(scen, 'main')}: " in verify.stdout
     report_line = next(line for line in lines if keys.reliability(scen, "main") in line)
     assert "unsigned" not in report_line and "bad_signature" not in report_line
+    # replayed, the log's grids carry their recorded signatures: the same consumer takes every
+    # genuine one and refuses the same forgeries, as it did live
+    fusion.terminate()
+    fusion.wait(timeout=20)
+    strict.drain()
+    before = strict.rejects.snapshot()
+    recorded = sum(c.count for c in reader.info(log).channels.values() if c.topic == keys.grid(scen, "main"))
+    replay = procs.start(
+        console("cp-replay"),
+        str(log),
+        *common,
+        "--keys",
+        keys.grid(scen, "main"),
+        "--as-fast-as-possible",
+        name="replay",
+    )
+    assert replay.wait(timeout=60) == 0, procs.output(replay)
+    replayed = 0
+    while (r := strict.get(timeout=2.0)) is not None:
+        replayed += r.ok
+    again = {k: n - before.get(k, 0) for k, n in strict.rejects.snapshot().items()}
+    assert again == dict.fromkeys(before, FORGED), again
+    assert replayed == recorded - 3 * FORGED, (replayed, recorded)
 
 
 def _publish(bus: Bus, scen: str, cpms: list[models.CPM], stop: threading.Event, period_s: float = 0.05) -> None:
@@ -177,3 +202,24 @@ def test_a_replayer_on_an_honest_key_is_counted_and_fused_as_no_one(procs, route
     assert not any(a.excluded for r in reports for a in r.agents if a.station_id == 1), (
         "the honest station was excluded"
     )
+
+
+def test_an_agent_signs_its_cpms_and_names_its_session(procs, router, bus, tmp_path: Path) -> None:
+    key, pub = tmp_path / "agent-4.pem", tmp_path / "agent-4.pub.pem"
+    signing.generate(key, pub)
+    cpms = bus.subscribe(keys.cpm("signedcpm", 4), verifier=signing.Verifier.from_files([pub]), require_signed=True)
+    agent = procs.start(
+        console("cp-agent"),
+        *("--scenario", "signedcpm", "--station-id", "4", "--connect", router, "--mode", "client"),
+        *("--source", "replay-file", str(samples.view_trace(tmp_path / "trace.ndjson")), "--signing-key", str(key)),
+        name="agent",
+    )
+    got = []
+    while len(got) < 5:
+        r = cpms.get(timeout=20)
+        assert r is not None, procs.output(agent) + f"\nrefused: {cpms.rejects.snapshot()}"
+        got.append(r)
+    assert all(r.ok and r.signature == "verified" for r in got), cpms.rejects.snapshot()
+    assert {r.source for r in got} != {""}, "the agent's CPMs name no session"
+    assert len({r.source for r in got}) == 1
+    assert "signing CPMs with key" in procs.output(agent)
