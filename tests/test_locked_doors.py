@@ -1,13 +1,14 @@
 """No side door on the locked bus (a real cp-router with TLS and access control on loopback):
 a holder of agent 2's certificate tries every door to get something fused as station 1 (the
-router, a peer-mode session that gossip would link to cp-fusion, a listener of cp-fusion's own);
-the recorder's certificate declares an agent's liveliness token for a station the replay
+router, a peer-mode session that gossip would link to cp-fusion, a listener of cp-fusion's own:
+it must hold none); the recorder's certificate declares an agent's liveliness token for a station the replay
 certificate publishes; the replay certificate publishes forged grids, unsigned and signed with
 agent 2's key. Nothing gets through, while the honest stations 1 and 2 are fused throughout."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import threading
 import time
@@ -60,6 +61,27 @@ def _gossip_peer(certs: Path, endpoint: str) -> zenoh.Session:
     return zenoh.open(zc)
 
 
+def _listening(pid: int) -> list[str]:
+    """The sockets process ``pid`` listens on (TCP in LISTEN, any bound UDP), read from /proc:
+    the door a peer could open to it without passing the router."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    found = []
+    for table in ("tcp", "tcp6", "udp", "udp6"):
+        for row in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            cols = row.split()
+            listens = cols[3] == "0A" if table.startswith("tcp") else True
+            if cols[9] in inodes and listens:
+                found.append(f"{table} {cols[1]}")
+    return found
+
+
 def _honest(bus: Bus, sid: int, stop: threading.Event) -> None:
     seq = 0
     while not stop.wait(0.05):
@@ -101,7 +123,7 @@ def _attack(certs: Path, endpoint: str, grids: list[tuple[bytes, bytes | None]])
 def test_every_door_is_closed_to_another_identity(certs, procs) -> None:
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
-    procs.start(
+    router = procs.start(
         console("cp-router"),
         *("--scenario", SCEN, "--secure", str(certs / "router"), "--listen", endpoint, "--acl-agents", "1-2"),
         name="router",
@@ -114,6 +136,9 @@ def test_every_door_is_closed_to_another_identity(certs, procs) -> None:
         name="fusion",
     )
     procs.wait_output(fusion, "signing grids")
+    # the direct door: cp-fusion, in its default peer mode, holds no listener a peer could link to
+    assert _listening(fusion.pid) == [], f"cp-fusion listens on {_listening(fusion.pid)}"
+    assert _listening(router.pid), "the router's listener is not seen: the check above proves nothing"
     pub = certs / "fusion-main" / signing.PUBLIC_KEY_FILE
     watcher = _bus(certs, "recorder", endpoint)
     reports = watcher.subscribe(keys.reliability(SCEN, "main"), maxsize=100000)
