@@ -1,10 +1,17 @@
 # A locked bus (deploy/README.md#locked-bus), added by deploy/harness's "secure" scenario on
 # top of compose.yaml + compose.harness.yaml: every process speaks TLS with its own certificate
 # (CP_CERTS: a directory made by secure/make-certs.sh), the router enforces access control by
-# certificate name, and two intruders try their luck:
+# certificate name, and three intruders try every door:
 #   nocert  an agent with no certificate at all (station 7): it cannot connect;
-#   liar    a process holding agent-6's certificate that publishes as station 1 (cpm/1),
-#           from a trace whose ego sits at x = 4321.5: the router drops every one of them.
+#   liar    the router's front door: agent-6's certificate publishing as station 1 (cpm/1),
+#           from a trace whose ego sits at x = 4321.5: the router drops every one of them;
+#   doors   tools/doors.py, on both networks, every other door until it is stopped, one line per
+#           door every 3 s: gossip (a peer session with agent-6's certificate and a listener of
+#           its own, publishing as station 1: no client links to it), fusion's listener (TCP and
+#           Zenoh to fusion on 7447 and a few ports: refused, it has none), another identity's
+#           token (the recorder's certificate declaring alive/agent/8, agent-6's alive/agent/9:
+#           denied), forged grids (unsigned, signed with agent-6's or the recorder's key, or
+#           fusion's replayed, from both certificates: grids are fusion's only).
 x-certs: &certs ${CP_CERTS:?set CP_CERTS to a make-certs.sh directory}:/certs:ro
 
 services:
@@ -60,4 +67,18 @@ services:
     command: cp-agent --scenario ${CP_SCENARIO:-roundabout} --station-id 1 --source replay-file /certs/liar.ndjson --loop --mode client --connect tls/router:7447 --secure /certs/agent-6
     volumes: [*certs]
     networks: [edge]
+    depends_on: [router]
+  doors:
+    image: ${CP_IMAGE:-cp-hybrid:latest}
+    init: true
+    stop_signal: SIGINT
+    labels:
+      cp-hybrid.harness: "1"
+    environment:
+      PYTHONUNBUFFERED: "1"
+    command: python /opt/cp-tools/doors.py --scenario ${CP_SCENARIO:-roundabout} --certs /certs --router tls/router:7447 --target fusion --ports 7447,7448,7446,7450,8000
+    volumes:
+      - *certs
+      - ./tools:/opt/cp-tools:ro
+    networks: [edge, core]
     depends_on: [router]

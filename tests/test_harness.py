@@ -36,6 +36,7 @@ def _compose() -> list[str] | None:
         ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml"],
         ["compose.yaml", "compose.harness.yaml", "compose.two-routers.yaml", "compose.sharded.yaml"],
         ["compose.yaml", "compose.publish.yaml", "compose.vehicle.yaml"],
+        ["compose.yaml", "compose.harness.yaml", "compose.secure.yaml"],
     ],
 )
 def test_compose_files_resolve(files: list[str]) -> None:
@@ -50,13 +51,18 @@ def test_compose_files_resolve(files: list[str]) -> None:
         capture_output=True,
         text=True,
         cwd=DEPLOY,
-        env={**os.environ, "CP_IMAGE": "cp-hybrid:check", "AGENT3_DELAY_MS": "80"},
+        env={**os.environ, "CP_IMAGE": "cp-hybrid:check", "AGENT3_DELAY_MS": "80", "CP_CERTS": "/certs-check"},
     )
     assert p.returncode == 0, p.stderr
     out = p.stdout
     for svc in ["router", "sim", "fusion", "recorder", *[f"agent{i}" for i in range(1, 7)]]:
         assert f"  {svc}:" in out
-    assert "--station-id 3" in out and "--delay-ms 80" in out
+    flat = " ".join(out.split())  # Compose v1 folds long commands
+    if "compose.secure.yaml" in files:  # every command replaced: TLS, each its own certificate
+        assert "--station-id 3 --source sim --mode client --connect tls/router:7447 --secure /certs/agent-3" in flat
+        assert "python /opt/cp-tools/doors.py" in flat and "- /certs-check:/certs:ro" in flat
+    else:
+        assert "--station-id 3" in out and "--delay-ms 80" in out
     if "compose.two-routers.yaml" in files:
         assert "tcp/router-b:7447" in out
     if "compose.sharded.yaml" in files:
@@ -99,3 +105,19 @@ def test_failure_dumps_keep_a_routers_events_and_drop_its_repeated_status_lines(
     log += ["r | 10:41 cp-router WARNING not linked to tcp/router-a:7447"]
     out = quiet_status("\n".join(log), 15).splitlines()
     assert out == ["(39 older status lines left out)", log[0], log[-2], log[-1]]
+
+
+def test_the_secure_scenario_reads_the_intruders_lines_as_doors_py_prints_them() -> None:
+    sys.path.insert(0, str(DEPLOY))
+    from harnesslib.secure import _doors_module, doors_seen
+
+    doors = _doors_module()
+    gossip, grid = doors.Door("gossip"), doors.Door("grid")
+    gossip.add(tries=3, peers=0)
+    grid.add(tries=6, **{"agent-6": 3})
+    grid.note = "put forged grids | and more"
+    log = "\n".join(f"doors-1 | doors t={i}s {d.line()}" for i in (3, 6) for d in (gossip, grid))
+    gossip.add(tries=1, through=2)
+    seen = doors_seen(log + f"\ndoors-1 | doors t=9s {gossip.line()}")
+    assert seen["gossip"] == ({"tries": 4, "through": 2, "peers": 0}, "not tried yet")
+    assert seen["grid"] == ({"tries": 6, "through": 0, "agent-6": 3}, "put forged grids | and more")

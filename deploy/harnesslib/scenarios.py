@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import re
 import time
-from pathlib import Path
 
-from .base import AGENTS, DEPLOY, ENTRY_POINTS, SCENARIO, Fail, Scenario, median, read_mcap, run, wait_for
+from .base import AGENTS, ENTRY_POINTS, SCENARIO, Fail, Scenario, median, run, wait_for
 from .build import Harness
+from .secure import scn_secure
 from .sharded import scn_sharded
-from .stack import ALL, Probe, stop_recorder_and_read, topic_count
+from .stack import ALL, stop_recorder_and_read, topic_count
 
 
 def scn_image_smoke(h: Harness) -> str:
@@ -292,72 +292,6 @@ def scn_two_routers(h: Harness) -> str:
         probe_b.close()
 
 
-LIAR_X = 4321.5  # the liar's ego x: any CPM on cpm/1 with it got past the router
-
-
-def _secure_files(h: Harness) -> Path:
-    """Certificates for every honest process, and the liar's trace (views of 'station 1')."""
-    from cp_schemas import models
-
-    certs = h.work / "certs"
-    names = ["router", "sim", "fusion-main", "recorder", *[f"agent-{i}" for i in AGENTS]]
-    run([str(DEPLOY / "secure" / "make-certs.sh"), str(certs), *names], quiet=True)
-    for key in certs.glob("*/key.pem"):
-        key.chmod(0o644)  # the containers' user must read them (the directory is a throwaway)
-    ego = models.OriginatingVehicle(x=LIAR_X, y=0.0)
-    lines = [
-        models.AgentView(station_id=1, time_ns=time.time_ns() + i * 100_000_000, ego=ego).model_dump_json()
-        for i in range(100)
-    ]
-    (certs / "liar.ndjson").write_text("\n".join(lines) + "\n")
-    return certs
-
-
-def _liar_fused(path: Path) -> int:
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        return sum(
-            1
-            for _s, ch, m in make_reader(f).iter_messages()
-            if ch.topic == f"cp/{SCENARIO}/cpm/1" and f'"x":{LIAR_X}'.encode() in m.data
-        )
-
-
-def scn_secure(h: Harness) -> str:
-    """A locked bus: the honest run goes on; no certificate, no connection; another's key, refused."""
-    certs = _secure_files(h)
-    s = h.stack("secure", ["compose.secure.yaml"], env={"CP_CERTS": str(certs)})
-    s.up("router", "sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS], "nocert", "liar")
-    probe = Probe(f"tls/{s.ip('router', 'core')}:7447", secure=certs / "recorder")
-    try:
-        t_all = h.wait_grids(s, probe, set(AGENTS), timeout=150)
-        t = probe.collect(6)
-        grids = probe.grids_since(t)
-        if not grids or any(7 in a for a in grids):
-            raise Fail(f"grids after the start: {len(grids)}, some with the certificate-less station 7")
-        if probe.agent_alive(7):
-            raise Fail("the agent without a certificate joined the bus")
-        if not (s.running("liar") and s.running("nocert")):
-            raise Fail("an intruder container stopped (it must keep trying)\n" + s.dump_logs(["liar", "nocert"]))
-        sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
-        if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
-            raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
-        s.compose("stop", "-t", "15", "recorder")
-        dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
-        topics = read_mcap(dest)
-        honest = topic_count(topics, "cpm", 1)
-        lies = _liar_fused(dest)
-        if lies or honest == 0:
-            raise Fail(f"cpm/1 in the recording: {honest} messages, {lies} of them the liar's")
-        return (
-            f"all six agents fused after {t_all:.1f} s over mTLS; station 7 (no certificate) never joined; "
-            f"the liar sent {max(sent)} CPMs as station 1, {lies} of the {honest} recorded on cpm/1 are its"
-        )
-    finally:
-        probe.close()
-
-
 SCENARIOS: list[Scenario] = [
     Scenario(
         "image-smoke", scn_image_smoke, [], "image starts; libsumo/zenoh/cv2/numpy/mcap/pydantic, sumo, tc; --help"
@@ -387,6 +321,7 @@ SCENARIOS: list[Scenario] = [
         "secure",
         scn_secure,
         ENTRY_POINTS,
-        "mTLS + access control: honest run fused; no certificate refused; publishing on another's key refused",
+        "mTLS + access control: honest run fused; no certificate, another's key, gossip, fusion's listener, "
+        "another's token, forged grids: every door refused",
     ),
 ]

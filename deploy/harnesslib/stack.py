@@ -111,6 +111,7 @@ class Probe:
         self.alive = self.bus.watch_alive(SCENARIO)
         self.grid_log: list[tuple[float, list[int]]] = []  # (monotonic, header.agents)
         self.grid_msgs: list | None = None  # set to a list to keep every fused grid message too
+        self.grid_seqs: list[int] = []  # header.seq of every fused grid, in arrival order
         self.report_log: list[tuple[float, object]] = []  # (monotonic, ReliabilityReport)
         self.presence: list[tuple[float, str, str, bool]] = []  # (monotonic, role, ident, alive)
 
@@ -125,6 +126,7 @@ class Probe:
         for r in self.grids.drain():
             if r.msg is not None:
                 self.grid_log.append((when(r), list(r.msg.header.agents)))
+                self.grid_seqs.append(r.msg.header.seq)
                 if self.grid_msgs is not None:
                     self.grid_msgs.append(r.msg)
         for r in self.reports.drain():

@@ -1,0 +1,214 @@
+"""The `secure` scenario: a locked bus (compose.secure.yaml) and three intruders trying every door.
+
+The honest stack runs over mTLS with the router's access control; ``nocert`` has no certificate;
+``liar`` holds agent-6's certificate and publishes as station 1 through the router (the front
+door); ``doors`` (tools/doors.py, on both networks) tries the others and prints one line per door:
+gossip (a peer session with a listener of its own), fusion's listener, another identity's
+liveliness token, forged grids. Each door's outcome is read from the intruder's lines, from the
+host's probe (the recorder's certificate), from the fusion's reports and from the recording
+(raw messages and ``cp-log verify --trust-key`` against fusion-main's signing key).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import time
+from pathlib import Path
+from types import ModuleType
+
+from .base import AGENTS, DEPLOY, SCENARIO, Fail, run, wait_for
+from .build import Harness
+from .stack import Probe, Stack
+
+LIAR_X = 4321.5  # the liar's ego x: any CPM on cpm/1 with it got past the router
+CLIENTS = ["sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS]]
+DOCKER_DNS = "0B00007F"  # 127.0.0.11, Docker's embedded DNS, listens inside every container
+_LINE = re.compile(r"door=(\w+) ((?:[\w-]+=\d+ )+)\| (.*)")
+
+
+def _doors_module() -> ModuleType:
+    """tools/doors.py, for its markers (GHOST_X, FORGED_SEQ, TOKENS): one place defines them."""
+    spec = importlib.util.spec_from_file_location("cp_doors", DEPLOY / "tools" / "doors.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _secure_files(h: Harness) -> Path:
+    """Certificates for every honest process, and the liar's trace (views of 'station 1')."""
+    from cp_schemas import models
+
+    certs = h.work / "certs"
+    names = ["router", "sim", "fusion-main", "recorder", *[f"agent-{i}" for i in AGENTS]]
+    run([str(DEPLOY / "secure" / "make-certs.sh"), str(certs), *names], quiet=True)
+    for key in certs.glob("*/key.pem"):
+        key.chmod(0o644)  # the containers' user must read them (the directory is a throwaway)
+    ego = models.OriginatingVehicle(x=LIAR_X, y=0.0)
+    lines = [
+        models.AgentView(station_id=1, time_ns=time.time_ns() + i * 100_000_000, ego=ego).model_dump_json()
+        for i in range(100)
+    ]
+    (certs / "liar.ndjson").write_text("\n".join(lines) + "\n")
+    return certs
+
+
+def doors_seen(log_text: str) -> dict[str, tuple[dict[str, int], str]]:
+    """The intruder's last line per door: (counts, what happened)."""
+    out: dict[str, tuple[dict[str, int], str]] = {}
+    for m in _LINE.finditer(log_text):
+        counts = {k: int(v) for k, v in (kv.split("=") for kv in m.group(2).split())}
+        out[m.group(1)] = (counts, m.group(3).strip())
+    return out
+
+
+def _recording(path: Path, ghost_x: float, forged_seq: int) -> tuple[dict[str, int], list[str]]:
+    """What the recorder wrote on cpm/1 and the grid key: the liar's and the ghost's CPMs, the
+    sessions cpm/1 came from (cp/_attribution), forged grids (their seq) and repeated ones."""
+    from mcap.reader import make_reader
+
+    cpm1, grid = f"cp/{SCENARIO}/cpm/1", f"cp/{SCENARIO}/grid/main"
+    n = dict.fromkeys(["cpm1", "liar", "ghost", "grids", "forged", "repeated"], 0)
+    sources: set[str] = set()
+    seqs: set[int] = set()
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            if ch.topic == cpm1:
+                n["cpm1"] += 1
+                n["liar"] += f'"x":{LIAR_X}'.encode() in m.data
+                n["ghost"] += f'"x":{ghost_x}'.encode() in m.data
+            elif ch.topic == grid:
+                n["grids"] += 1
+                hit = re.search(rb'"seq":(\d+)', m.data)
+                seq = int(hit.group(1)) if hit else -1
+                n["forged"] += seq >= forged_seq
+                n["repeated"] += seq in seqs
+                seqs.add(seq)
+            elif ch.topic == "cp/_attribution":
+                rec = json.loads(m.data)
+                if rec.get("key") == cpm1:
+                    sources.add(rec.get("source", ""))
+    return n, sorted(sources)
+
+
+def _listening(s: Stack, service: str) -> list[str]:
+    """TCP sockets in LISTEN state inside a container (but Docker's DNS), as local address:port."""
+    p = s.exec(service, "cat", "/proc/net/tcp", "/proc/net/tcp6")
+    rows = [ln.split() for ln in p.stdout.splitlines()[1:]]
+    return [r[1] for r in rows if len(r) > 3 and r[3] == "0A" and not r[1].startswith(DOCKER_DNS)]
+
+
+def _verify(h: Harness, mcap: Path, certs: Path) -> tuple[int, str]:
+    """cp-log verify of the recording against fusion-main's public key, in the image."""
+    p = h.docker_run(
+        *("cp-log", "verify", "/data/run.mcap", "--trust-key", "/certs/fusion-main/signing-pub.pem"),
+        extra=["-v", f"{mcap}:/data/run.mcap:ro", "-v", f"{certs}:/certs:ro"],
+    )
+    return p.returncode, (p.stdout + p.stderr).strip()
+
+
+def scn_secure(h: Harness) -> str:
+    """A locked bus: the honest run is fused; no certificate, no connection; and every door
+    (the router under another key, gossip, fusion's listener, another's token, forged grids)
+    stays shut."""
+    doors = _doors_module()
+    certs = _secure_files(h)
+    s = h.stack("secure", ["compose.secure.yaml"], env={"CP_CERTS": str(certs)})
+    s.up("router", "sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS], "nocert", "liar", "doors")
+    probe = Probe(f"tls/{s.ip('router', 'core')}:7447", secure=certs / "recorder")
+    try:
+        t_all = h.wait_grids(s, probe, set(AGENTS), timeout=150)
+
+        def all_tried() -> dict | None:
+            seen = doors_seen(s.logs("doors", tail=40))
+            tried = {d: c for d, (c, _) in seen.items() if c.get("tries", 0) > 0}
+            ready = {"gossip", "listener", "token", "grid"} <= set(tried) and tried["token"]["tries"] >= 2
+            return seen if ready else None
+
+        try:
+            wait_for("the intruder to try every door", all_tried, 45)
+        except Fail as e:
+            raise Fail(f"{e}\n" + s.dump_logs(["doors"])) from e
+        t = probe.collect(6)
+        grids = probe.grids_since(t)
+        if not grids or any(7 in a for a in grids):
+            raise Fail(f"grids after the start: {len(grids)}, some with the certificate-less station 7")
+        if probe.agent_alive(7):
+            raise Fail("the agent without a certificate joined the bus")
+        for who in ("liar", "nocert", "doors"):
+            if not s.running(who):
+                raise Fail(f"the intruder {who} stopped (it must keep trying)\n" + s.dump_logs([who]))
+        sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
+        if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
+            raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
+        seen = doors_seen(s.logs("doors", tail=40))
+        listeners = {svc: _listening(s, svc) for svc in CLIENTS}
+        reports = probe.reports_since(0)
+        s.compose("stop", "-t", "15", "recorder")
+        dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
+        rec, cpm1_sources = _recording(dest, doors.GHOST_X, doors.FORGED_SEQ)
+        rc, verified = _verify(h, dest, certs)
+    finally:
+        probe.close()
+    out = [f"honest: all six agents fused after {t_all:.1f} s over mTLS", "nocert (station 7): never joined"]
+    bad: list[str] = []
+    if rec["liar"] or rec["cpm1"] == 0:
+        bad.append(f"router: cpm/1 in the recording: {rec['cpm1']} messages, {rec['liar']} of them the liar's")
+    out.append(f"router: the liar put {max(sent)} CPMs as station 1, 0 of {rec['cpm1']} recorded on cpm/1 are its")
+
+    g, note = seen["gossip"]
+    dup = max((r.inputs.duplicate_source for r in reports), default=0)
+    dup1 = sum(1 in r.inputs.duplicate_source_stations for r in reports)
+    if g["through"] or g["peers"] or not g["routers"] or rec["ghost"] or dup or dup1 or len(cpm1_sources) != 1:
+        bad.append(
+            f"gossip: {note}; recorded ghost CPMs {rec['ghost']}, cpm/1 sessions {rec['cpm1_sources']}; "
+            f"fusion's duplicate_source {dup}, reports with station 1 doubly sourced {dup1}"
+        )
+    out.append(
+        f"gossip: a peer put {g['tries']} CPMs as station 1, linked to {g['peers']} peers, {rec['ghost']} recorded, "
+        f"cpm/1 from 1 session, fusion's duplicate_source {dup}"
+    )
+
+    ls, note = seen["listener"]
+    open_ = {k: v for k, v in listeners.items() if v}
+    if ls["through"] or ls["tcp"] == 0 or ls["refused"] != ls["tcp"] or open_:
+        bad.append(f"listener: {note}; LISTEN sockets in the clients: {open_}")
+    out.append(
+        f"listener: {ls['refused']}/{ls['tcp']} TCP connects to fusion refused, {ls['tries'] - ls['tcp']} Zenoh "
+        f"sessions (tls, tcp) none opened; no client container listens ({len(listeners)} checked)"
+    )
+
+    tk, note = seen["token"]
+    forged_ids = set(doors.TOKENS.values())
+    alive_in = sorted({i for r in reports for i in r.inputs.agents_alive} & forged_ids)
+    on_bus = sorted(i for i in forged_ids if probe.agent_alive(i) is not None)
+    honest_alive = any(set(AGENTS) <= set(r.inputs.agents_alive) for r in reports)
+    if tk["through"] or alive_in or on_bus or not honest_alive:
+        bad.append(
+            f"token: {note}; in fusion's agents_alive {alive_in}, seen by the probe {on_bus}, "
+            f"all six honest ones alive in a report: {honest_alive}"
+        )
+    ids = ", ".join(f"alive/agent/{i} ({who})" for who, i in doors.TOKENS.items())
+    out.append(f"token: {ids} declared {tk['tries']} times, never alive on the bus or in fusion's reports")
+
+    gr, note = seen["grid"]
+    fseq = doors.FORGED_SEQ
+    probe_forged = sum(q >= fseq for q in probe.grid_seqs)
+    probe_rep = len(probe.grid_seqs) - len(set(probe.grid_seqs))
+    grid_line = next((ln for ln in verified.splitlines() if "/grid/" in ln), "")
+    if gr["through"] or not gr["verified"] or probe_forged or probe_rep or rec["forged"] or rec["repeated"]:
+        bad.append(
+            f"grid: {note}; the probe got {probe_forged} forged and {probe_rep} repeated grids, the recording "
+            f"{rec['forged']} forged and {rec['repeated']} repeated"
+        )
+    if rc != 0 or "verified" not in grid_line or "sources 1 " not in grid_line:
+        bad.append(f"grid: cp-log verify --trust-key fusion-main (rc {rc}) says:\n{verified[-1500:]}")
+    out.append(
+        f"grid: {gr['tries']} forged or replayed grids put, 0 on the bus, probe or recording; cp-log verify: "
+        f"{grid_line.split(': ', 1)[-1]}"
+    )
+    if bad:
+        raise Fail("; ".join(bad) + "\n" + s.dump_logs(["doors", "router"]))
+    return "; ".join(out)
