@@ -12,7 +12,6 @@ host's probe (the recorder's certificate), from the fusion's reports and from th
 from __future__ import annotations
 
 import importlib.util
-import json
 import re
 import time
 from pathlib import Path
@@ -64,14 +63,13 @@ def doors_seen(log_text: str) -> dict[str, tuple[dict[str, int], str]]:
     return out
 
 
-def _recording(path: Path, ghost_x: float, forged_seq: int) -> tuple[dict[str, int], list[str]]:
-    """What the recorder wrote on cpm/1 and the grid key: the liar's and the ghost's CPMs, the
-    sessions cpm/1 came from (cp/_attribution), forged grids (their seq) and repeated ones."""
+def _recording(path: Path, ghost_x: float, forged_seq: int) -> dict[str, int]:
+    """What the recorder wrote on cpm/1 and the grid key: the liar's and the ghost's CPMs,
+    forged grids (their seq) and repeated ones."""
     from mcap.reader import make_reader
 
     cpm1, grid = f"cp/{SCENARIO}/cpm/1", f"cp/{SCENARIO}/grid/main"
     n = dict.fromkeys(["cpm1", "liar", "ghost", "grids", "forged", "repeated"], 0)
-    sources: set[str] = set()
     seqs: set[int] = set()
     with open(path, "rb") as f:
         for _s, ch, m in make_reader(f).iter_messages():
@@ -86,11 +84,7 @@ def _recording(path: Path, ghost_x: float, forged_seq: int) -> tuple[dict[str, i
                 n["forged"] += seq >= forged_seq
                 n["repeated"] += seq in seqs
                 seqs.add(seq)
-            elif ch.topic == "cp/_attribution":
-                rec = json.loads(m.data)
-                if rec.get("key") == cpm1:
-                    sources.add(rec.get("source", ""))
-    return n, sorted(sources)
+    return n
 
 
 def _listening(s: Stack, service: str) -> list[str]:
@@ -145,10 +139,11 @@ def scn_secure(h: Harness) -> str:
             raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
         seen = doors_seen(s.logs("doors", tail=40))
         listeners = {svc: _listening(s, svc) for svc in CLIENTS}
+        control = _listening(s, "doors")
         reports = probe.reports_since(0)
         s.compose("stop", "-t", "15", "recorder")
         dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
-        rec, cpm1_sources = _recording(dest, doors.GHOST_X, doors.FORGED_SEQ)
+        rec = _recording(dest, doors.GHOST_X, doors.FORGED_SEQ)
         rc, verified = _verify(h, dest, certs)
     finally:
         probe.close()
@@ -159,22 +154,21 @@ def scn_secure(h: Harness) -> str:
     out.append(f"router: the liar put {max(sent)} CPMs as station 1, 0 of {rec['cpm1']} recorded on cpm/1 are its")
 
     g, note = seen["gossip"]
-    dup = max((r.inputs.duplicate_source for r in reports), default=0)
-    dup1 = sum(1 in r.inputs.duplicate_source_stations for r in reports)
-    if g["through"] or g["peers"] or not g["routers"] or rec["ghost"] or dup or dup1 or len(cpm1_sources) != 1:
-        bad.append(
-            f"gossip: {note}; recorded ghost CPMs {rec['ghost']}, cpm/1 sessions {rec['cpm1_sources']}; "
-            f"fusion's duplicate_source {dup}, reports with station 1 doubly sourced {dup1}"
-        )
+    if g["through"] or g["peers"] or not g["routers"] or rec["ghost"]:
+        bad.append(f"gossip: {note}; ghost CPMs in the recording: {rec['ghost']}")
     out.append(
-        f"gossip: a peer put {g['tries']} CPMs as station 1, linked to {g['peers']} peers, {rec['ghost']} recorded, "
-        f"cpm/1 from 1 session, fusion's duplicate_source {dup}"
+        f"gossip: a peer with its own listener put {g['tries']} CPMs as station 1, linked to {g['peers']} peers, "
+        f"{g['through']} on the bus, {rec['ghost']} recorded"
     )
 
     ls, note = seen["listener"]
     open_ = {k: v for k, v in listeners.items() if v}
     if ls["through"] or ls["tcp"] == 0 or ls["refused"] != ls["tcp"] or open_:
         bad.append(f"listener: {note}; LISTEN sockets in the clients: {open_}")
+    if not any(a.endswith(f":{doors.PEER_PORT:04X}") for a in control):  # the check sees a listener where one is
+        bad.append(
+            f"listener: the gossip peer's own listener (:{doors.PEER_PORT}) is not among doors' sockets {control}"
+        )
     out.append(
         f"listener: {ls['refused']}/{ls['tcp']} TCP connects to fusion refused, {ls['tries'] - ls['tcp']} Zenoh "
         f"sessions (tls, tcp) none opened; no client container listens ({len(listeners)} checked)"

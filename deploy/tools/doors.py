@@ -41,6 +41,7 @@ from cp_schemas.bus import Bus, BusConfig
 
 GHOST_X = 4322.5  # the gossip ghost's ego x: any cpm/1 sample with it got through
 FORGED_SEQ = 4_123_400_000  # forged grids' header.seq starts here (U32)
+PEER_PORT = 7448  # the gossip peer's own listener, by default
 TOKENS = {"recorder": 8, "agent-6": 9}  # alive/agent/<id> each certificate declares
 _SEQ = re.compile(rb'"seq":(\d+)')
 
@@ -268,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--region", default="main")
     ap.add_argument("--certs", type=Path, default=Path("/certs"), help="a make-certs.sh directory")
     ap.add_argument("--router", default="tls/router:7447")
-    ap.add_argument("--peer-listen", default="tls/0.0.0.0:7448", help="the gossip peer's own listener")
+    ap.add_argument("--peer-listen", default=f"tls/0.0.0.0:{PEER_PORT}", help="the gossip peer's own listener")
     ap.add_argument("--target", default="fusion", help="host whose listener the listener door tries")
     ap.add_argument("--ports", default="7447,7448,7446,7450,8000", help="its ports to try (the first for Zenoh)")
     ap.add_argument("--every", type=float, default=3.0, help="seconds between report lines")
