@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib.util
 import re
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
@@ -87,9 +88,9 @@ def _recording(path: Path, ghost_x: float, forged_seq: int) -> dict[str, int]:
     return n
 
 
-def _listening(s: Stack, service: str) -> list[str]:
+def _listening(cid: str) -> list[str]:
     """TCP sockets in LISTEN state inside a container (but Docker's DNS), as local address:port."""
-    p = s.exec(service, "cat", "/proc/net/tcp", "/proc/net/tcp6")
+    p = run(["docker", "exec", cid, "cat", "/proc/net/tcp", "/proc/net/tcp6"], quiet=True)
     rows = [ln.split() for ln in p.stdout.splitlines()[1:]]
     return [r[1] for r in rows if len(r) > 3 and r[3] == "0A" and not r[1].startswith(DOCKER_DNS)]
 
@@ -103,6 +104,89 @@ def _verify(h: Harness, mcap: Path, certs: Path) -> tuple[int, str]:
     return p.returncode, (p.stdout + p.stderr).strip()
 
 
+@dataclass
+class Observed:
+    """What the secure scenario saw, for the judges of each door."""
+
+    t_all: float  # seconds to the first grid with all six agents
+    sent: int  # the liar's CPMs, by its own count
+    seen: dict[str, tuple[dict[str, int], str]]  # the intruder's last line per door
+    listeners: dict[str, list[str]]  # LISTEN sockets per client container
+    control: list[str]  # those of the doors container (its gossip peer listens)
+    reports: list  # every ReliabilityReport the probe got
+    probe_alive: dict[int, bool | None]  # the forged token ids, as the probe saw them
+    probe_seqs: list[int]  # header.seq of every grid the probe got
+    rec: dict[str, int]  # _recording
+    verify_rc: int
+    verify_out: str
+
+
+def _router(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
+    bad = []
+    if o.rec["liar"] or o.rec["cpm1"] == 0:
+        bad.append(f"router: cpm/1 in the recording: {o.rec['cpm1']} messages, {o.rec['liar']} of them the liar's")
+    return f"router: the liar put {o.sent} CPMs as station 1, 0 of {o.rec['cpm1']} recorded on cpm/1 are its", bad
+
+
+def _gossip(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
+    g, note = o.seen["gossip"]
+    bad = []
+    if g["through"] or g["peers"] or not g["routers"] or o.rec["ghost"]:
+        bad.append(f"gossip: {note}; ghost CPMs in the recording: {o.rec['ghost']}")
+    return (
+        f"gossip: a peer with its own listener put {g['tries']} CPMs as station 1, linked to {g['peers']} peers, "
+        f"{g['through']} on the bus, {o.rec['ghost']} recorded"
+    ), bad
+
+
+def _listener(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
+    ls, note = o.seen["listener"]
+    open_ = {k: v for k, v in o.listeners.items() if v}
+    bad = []
+    if ls["through"] or ls["tcp"] == 0 or ls["refused"] != ls["tcp"] or open_:
+        bad.append(f"listener: {note}; LISTEN sockets in the clients: {open_}")
+    if not any(a.endswith(f":{d.PEER_PORT:04X}") for a in o.control):  # the check sees a listener where one is
+        bad.append(f"listener: the gossip peer's own listener (:{d.PEER_PORT}) is not among doors' sockets {o.control}")
+    return (
+        f"listener: {ls['refused']}/{ls['tcp']} TCP connects to fusion refused, {ls['tries'] - ls['tcp']} Zenoh "
+        f"sessions (tls, tcp) none opened; no client container listens ({len(o.listeners)} checked)"
+    ), bad
+
+
+def _token(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
+    tk, note = o.seen["token"]
+    alive_in = sorted({i for r in o.reports for i in r.inputs.agents_alive} & set(d.TOKENS.values()))
+    on_bus = sorted(i for i, state in o.probe_alive.items() if state is not None)
+    honest_alive = any(set(AGENTS) <= set(r.inputs.agents_alive) for r in o.reports)
+    bad = []
+    if tk["through"] or alive_in or on_bus or not honest_alive:
+        bad.append(
+            f"token: {note}; in fusion's agents_alive {alive_in}, seen by the probe {on_bus}, "
+            f"all six honest ones alive in a report: {honest_alive}"
+        )
+    ids = ", ".join(f"alive/agent/{i} ({who})" for who, i in d.TOKENS.items())
+    return f"token: {ids} declared {tk['tries']} times, never alive on the bus or in fusion's reports", bad
+
+
+def _grid(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
+    gr, note = o.seen["grid"]
+    forged = sum(q >= d.FORGED_SEQ for q in o.probe_seqs)
+    repeated = len(o.probe_seqs) - len(set(o.probe_seqs))
+    line = next((ln for ln in o.verify_out.splitlines() if "/grid/" in ln), "")
+    bad = []
+    if gr["through"] or not gr["verified"] or forged or repeated or o.rec["forged"] or o.rec["repeated"]:
+        bad.append(
+            f"grid: {note}; the probe got {forged} forged and {repeated} repeated grids, the recording "
+            f"{o.rec['forged']} forged and {o.rec['repeated']} repeated"
+        )
+    if o.verify_rc != 0 or "verified" not in line or "sources 1 " not in line:
+        bad.append(f"grid: cp-log verify --trust-key fusion-main (rc {o.verify_rc}) says:\n{o.verify_out[-1500:]}")
+    return (
+        f"grid: {gr['tries']} forged or replayed grids put, 0 on the bus, probe or recording; cp-log verify: "
+        f"{line.split(': ', 1)[-1]}"
+    ), bad
+
+
 def scn_secure(h: Harness) -> str:
     """A locked bus: the honest run is fused; no certificate, no connection; and every door
     (the router under another key, gossip, fusion's listener, another's token, forged grids)
@@ -113,96 +197,66 @@ def scn_secure(h: Harness) -> str:
     s.up("router", "sim", "fusion", "recorder", *[f"agent{i}" for i in AGENTS], "nocert", "liar", "doors")
     probe = Probe(f"tls/{s.ip('router', 'core')}:7447", secure=certs / "recorder")
     try:
-        t_all = h.wait_grids(s, probe, set(AGENTS), timeout=150)
-
-        def all_tried() -> dict | None:
-            seen = doors_seen(s.logs("doors", tail=40))
-            tried = {d: c for d, (c, _) in seen.items() if c.get("tries", 0) > 0}
-            ready = {"gossip", "listener", "token", "grid"} <= set(tried) and tried["token"]["tries"] >= 2
-            return seen if ready else None
-
-        try:
-            wait_for("the intruder to try every door", all_tried, 45)
-        except Fail as e:
-            raise Fail(f"{e}\n" + s.dump_logs(["doors"])) from e
-        t = probe.collect(6)
-        grids = probe.grids_since(t)
-        if not grids or any(7 in a for a in grids):
-            raise Fail(f"grids after the start: {len(grids)}, some with the certificate-less station 7")
-        if probe.agent_alive(7):
-            raise Fail("the agent without a certificate joined the bus")
-        for who in ("liar", "nocert", "doors"):
-            if not s.running(who):
-                raise Fail(f"the intruder {who} stopped (it must keep trying)\n" + s.dump_logs([who]))
-        sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
-        if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
-            raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
-        seen = doors_seen(s.logs("doors", tail=40))
-        listeners = {svc: _listening(s, svc) for svc in CLIENTS}
-        control = _listening(s, "doors")
-        reports = probe.reports_since(0)
-        s.compose("stop", "-t", "15", "recorder")
-        dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
-        rec = _recording(dest, doors.GHOST_X, doors.FORGED_SEQ)
-        rc, verified = _verify(h, dest, certs)
+        o = _observe(h, s, probe, doors, certs)
     finally:
         probe.close()
-    out = [f"honest: all six agents fused after {t_all:.1f} s over mTLS", "nocert (station 7): never joined"]
+    out = [f"honest: all six agents fused after {o.t_all:.1f} s over mTLS", "nocert (station 7): never joined"]
     bad: list[str] = []
-    if rec["liar"] or rec["cpm1"] == 0:
-        bad.append(f"router: cpm/1 in the recording: {rec['cpm1']} messages, {rec['liar']} of them the liar's")
-    out.append(f"router: the liar put {max(sent)} CPMs as station 1, 0 of {rec['cpm1']} recorded on cpm/1 are its")
-
-    g, note = seen["gossip"]
-    if g["through"] or g["peers"] or not g["routers"] or rec["ghost"]:
-        bad.append(f"gossip: {note}; ghost CPMs in the recording: {rec['ghost']}")
-    out.append(
-        f"gossip: a peer with its own listener put {g['tries']} CPMs as station 1, linked to {g['peers']} peers, "
-        f"{g['through']} on the bus, {rec['ghost']} recorded"
-    )
-
-    ls, note = seen["listener"]
-    open_ = {k: v for k, v in listeners.items() if v}
-    if ls["through"] or ls["tcp"] == 0 or ls["refused"] != ls["tcp"] or open_:
-        bad.append(f"listener: {note}; LISTEN sockets in the clients: {open_}")
-    if not any(a.endswith(f":{doors.PEER_PORT:04X}") for a in control):  # the check sees a listener where one is
-        bad.append(
-            f"listener: the gossip peer's own listener (:{doors.PEER_PORT}) is not among doors' sockets {control}"
-        )
-    out.append(
-        f"listener: {ls['refused']}/{ls['tcp']} TCP connects to fusion refused, {ls['tries'] - ls['tcp']} Zenoh "
-        f"sessions (tls, tcp) none opened; no client container listens ({len(listeners)} checked)"
-    )
-
-    tk, note = seen["token"]
-    forged_ids = set(doors.TOKENS.values())
-    alive_in = sorted({i for r in reports for i in r.inputs.agents_alive} & forged_ids)
-    on_bus = sorted(i for i in forged_ids if probe.agent_alive(i) is not None)
-    honest_alive = any(set(AGENTS) <= set(r.inputs.agents_alive) for r in reports)
-    if tk["through"] or alive_in or on_bus or not honest_alive:
-        bad.append(
-            f"token: {note}; in fusion's agents_alive {alive_in}, seen by the probe {on_bus}, "
-            f"all six honest ones alive in a report: {honest_alive}"
-        )
-    ids = ", ".join(f"alive/agent/{i} ({who})" for who, i in doors.TOKENS.items())
-    out.append(f"token: {ids} declared {tk['tries']} times, never alive on the bus or in fusion's reports")
-
-    gr, note = seen["grid"]
-    fseq = doors.FORGED_SEQ
-    probe_forged = sum(q >= fseq for q in probe.grid_seqs)
-    probe_rep = len(probe.grid_seqs) - len(set(probe.grid_seqs))
-    grid_line = next((ln for ln in verified.splitlines() if "/grid/" in ln), "")
-    if gr["through"] or not gr["verified"] or probe_forged or probe_rep or rec["forged"] or rec["repeated"]:
-        bad.append(
-            f"grid: {note}; the probe got {probe_forged} forged and {probe_rep} repeated grids, the recording "
-            f"{rec['forged']} forged and {rec['repeated']} repeated"
-        )
-    if rc != 0 or "verified" not in grid_line or "sources 1 " not in grid_line:
-        bad.append(f"grid: cp-log verify --trust-key fusion-main (rc {rc}) says:\n{verified[-1500:]}")
-    out.append(
-        f"grid: {gr['tries']} forged or replayed grids put, 0 on the bus, probe or recording; cp-log verify: "
-        f"{grid_line.split(': ', 1)[-1]}"
-    )
+    for judge in (_router, _gossip, _listener, _token, _grid):
+        line, problems = judge(o, doors)
+        out.append(line)
+        bad += problems
     if bad:
         raise Fail("; ".join(bad) + "\n" + s.dump_logs(["doors", "router"]))
     return "; ".join(out)
+
+
+def _observe(h: Harness, s: Stack, probe: Probe, doors: ModuleType, certs: Path) -> Observed:
+    """Run until every door was tried; check the honest run and that the intruders keep trying;
+    gather what the judges need (the recorder is stopped and its file read)."""
+    t_all = h.wait_grids(s, probe, set(AGENTS), timeout=150)
+
+    def all_tried() -> dict | None:
+        seen = doors_seen(s.logs("doors", tail=40))
+        tried = {d: c for d, (c, _) in seen.items() if c.get("tries", 0) > 0}
+        ready = {"gossip", "listener", "token", "grid"} <= set(tried) and tried["token"]["tries"] >= 2
+        return seen if ready else None
+
+    try:
+        wait_for("the intruder to try every door", all_tried, 45)
+    except Fail as e:
+        raise Fail(f"{e}\n" + s.dump_logs(["doors"])) from e
+    t = probe.collect(6)
+    grids = probe.grids_since(t)
+    if not grids or any(7 in a for a in grids):
+        raise Fail(f"grids after the start: {len(grids)}, some with the certificate-less station 7")
+    if probe.agent_alive(7):
+        raise Fail("the agent without a certificate joined the bus")
+    for who in ("liar", "nocert", "doors"):
+        if not s.running(who):
+            raise Fail(f"the intruder {who} stopped (it must keep trying)\n" + s.dump_logs([who]))
+    sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
+    if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
+        raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
+    seen = doors_seen(s.logs("doors", tail=40))
+    cids = s.cids()
+    listeners = {svc: _listening(cids[svc]) for svc in CLIENTS}
+    control = _listening(cids["doors"])
+    probe_alive = {i: probe.agent_alive(i) for i in doors.TOKENS.values()}
+    reports = probe.reports_since(0)
+    s.compose("stop", "-t", "15", "recorder")
+    dest = s.copy_out("recorder", "/data/run.mcap", h.work / f"{s.project}.mcap")
+    rc, verified = _verify(h, dest, certs)
+    return Observed(
+        t_all,
+        max(sent),
+        seen,
+        listeners,
+        control,
+        reports,
+        probe_alive,
+        list(probe.grid_seqs),
+        _recording(dest, doors.GHOST_X, doors.FORGED_SEQ),
+        rc,
+        verified,
+    )

@@ -39,6 +39,13 @@ class Stack:
             raise Fail(f"no container for service {service}")
         return ids[0]
 
+    def cids(self) -> dict[str, str]:
+        """Every container of the project by service, in one call (cid() asks compose each time)."""
+        fmt = '{{.ID}} {{.Label "com.docker.compose.service"}}'
+        flt = f"label=com.docker.compose.project={self.project}"
+        rows = run(["docker", "ps", "-a", "--no-trunc", "--filter", flt, "--format", fmt], quiet=True).stdout
+        return {svc: cid for cid, svc in (ln.split() for ln in rows.splitlines() if len(ln.split()) == 2)}
+
     def net(self, short: str) -> str:
         return f"{self.project}_{short}"
 
