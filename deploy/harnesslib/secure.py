@@ -232,14 +232,16 @@ def _observe(h: Harness, s: Stack, probe: Probe, doors: ModuleType, certs: Path)
         raise Fail(f"grids after the start: {len(grids)}, some with the certificate-less station 7")
     if probe.agent_alive(7):
         raise Fail("the agent without a certificate joined the bus")
-    for who in ("liar", "nocert", "doors"):
-        if not s.running(who):
+    cids = s.cids()
+    intruders = ["liar", "nocert", "doors"]
+    states = run(["docker", "inspect", "-f", "{{.State.Running}}", *(cids[w] for w in intruders)], quiet=True)
+    for who, state in zip(intruders, states.stdout.split()):
+        if state != "true":
             raise Fail(f"the intruder {who} stopped (it must keep trying)\n" + s.dump_logs([who]))
     sent = [int(n) for n in re.findall(r" sent=(\d+)", s.logs("liar", tail=200))]
     if not sent or max(sent) == 0:  # the liar really is putting CPMs on cpm/1 (the router drops them)
         raise Fail("the liar published nothing, so nothing was tested\n" + s.dump_logs(["liar"]))
     seen = doors_seen(s.logs("doors", tail=40))
-    cids = s.cids()
     listeners = {svc: _listening(cids[svc]) for svc in CLIENTS}
     control = _listening(cids["doors"])
     probe_alive = {i: probe.agent_alive(i) for i in doors.TOKENS.values()}

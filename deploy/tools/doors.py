@@ -30,6 +30,7 @@ import signal
 import socket
 import threading
 import time
+import traceback
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -290,7 +291,17 @@ def main(argv: list[str] | None = None) -> int:
         (door_token, doors["token"], w, rec, a.scenario, stop),
         (door_grid, doors["grid"], w, {"agent-6": (a6, key["agent-6"]), "recorder": (rec, key["recorder"])}, stop),
     ]
-    threads = [threading.Thread(target=j[0], args=j[1:], name=j[1].name, daemon=True) for j in jobs]
+    failed: list[str] = []
+
+    def guard(fn: Any, *args: Any) -> None:  # a door that breaks ends the intruder: never a silent stale line
+        try:
+            fn(*args)
+        except Exception:
+            traceback.print_exc()
+            failed.append(args[0].name)
+            stop.set()
+
+    threads = [threading.Thread(target=guard, args=j, name=j[1].name, daemon=True) for j in jobs]
     for t in threads:
         t.start()
     t0 = time.monotonic()
@@ -302,7 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     for b in (watch_bus, rec, a6):
         b.close()
     peer.close()
-    return 0
+    if failed:
+        print(f"doors: door(s) {', '.join(failed)} broke (above)", flush=True)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
