@@ -39,6 +39,13 @@ class Stack:
             raise Fail(f"no container for service {service}")
         return ids[0]
 
+    def cids(self) -> dict[str, str]:
+        """Every container of the project by service, in one call (cid() asks compose each time)."""
+        fmt = '{{.ID}} {{.Label "com.docker.compose.service"}}'
+        flt = f"label=com.docker.compose.project={self.project}"
+        rows = run(["docker", "ps", "-a", "--no-trunc", "--filter", flt, "--format", fmt], quiet=True).stdout
+        return {svc: cid for cid, svc in (ln.split() for ln in rows.splitlines() if len(ln.split()) == 2)}
+
     def net(self, short: str) -> str:
         return f"{self.project}_{short}"
 
@@ -111,6 +118,7 @@ class Probe:
         self.alive = self.bus.watch_alive(SCENARIO)
         self.grid_log: list[tuple[float, list[int]]] = []  # (monotonic, header.agents)
         self.grid_msgs: list | None = None  # set to a list to keep every fused grid message too
+        self.grid_seqs: list[int] = []  # header.seq of every fused grid, in arrival order
         self.report_log: list[tuple[float, object]] = []  # (monotonic, ReliabilityReport)
         self.presence: list[tuple[float, str, str, bool]] = []  # (monotonic, role, ident, alive)
 
@@ -125,6 +133,7 @@ class Probe:
         for r in self.grids.drain():
             if r.msg is not None:
                 self.grid_log.append((when(r), list(r.msg.header.agents)))
+                self.grid_seqs.append(r.msg.header.seq)
                 if self.grid_msgs is not None:
                     self.grid_msgs.append(r.msg)
         for r in self.reports.drain():
