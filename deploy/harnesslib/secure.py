@@ -95,13 +95,19 @@ def _listening(cid: str) -> list[str]:
     return [r[1] for r in rows if len(r) > 3 and r[3] == "0A" and not r[1].startswith(DOCKER_DNS)]
 
 
-def _verify(h: Harness, mcap: Path, certs: Path) -> tuple[int, str]:
-    """cp-log verify of the recording against fusion-main's public key, in the image."""
-    p = h.docker_run(
-        *("cp-log", "verify", "/data/run.mcap", "--trust-key", "/certs/fusion-main/signing-pub.pem"),
-        extra=["-v", f"{mcap}:/data/run.mcap:ro", "-v", f"{certs}:/certs:ro"],
-    )
-    return p.returncode, (p.stdout + p.stderr).strip()
+VERIFY = (
+    "cp-log verify /data/run.mcap --trust-key /certs/fusion-main/signing-pub.pem; echo GRID_RC=$?; "
+    "cp-log verify /data/run.mcap --keys 'cp/*/cpm/1' --trust-key /certs/agent-1/signing-pub.pem; echo CPM1_RC=$?"
+)
+"""In one container: the grids against fusion-main's key, station 1's CPMs against agent-1's."""
+
+
+def _verify(h: Harness, mcap: Path, certs: Path) -> tuple[dict[str, int], str]:
+    """cp-log verify of the recording in the image: each check's exit code, and the output."""
+    p = h.docker_run("sh", "-c", VERIFY, extra=["-v", f"{mcap}:/data/run.mcap:ro", "-v", f"{certs}:/certs:ro"])
+    out = (p.stdout + p.stderr).strip()
+    rcs = {k: int(v) for k, v in re.findall(r"^(GRID|CPM1)_RC=(\d+)$", out, re.M)}
+    return {"grid": rcs.get("GRID", -1), "cpm1": rcs.get("CPM1", -1)}, out
 
 
 @dataclass
@@ -117,7 +123,7 @@ class Observed:
     probe_alive: dict[int, bool | None]  # the forged token ids, as the probe saw them
     probe_seqs: list[int]  # header.seq of every grid the probe got
     rec: dict[str, int]  # _recording
-    verify_rc: int
+    verify_rc: dict[str, int]  # cp-log verify's exit code per check (grid, cpm1)
     verify_out: str
 
 
@@ -125,7 +131,14 @@ def _router(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
     bad = []
     if o.rec["liar"] or o.rec["cpm1"] == 0:
         bad.append(f"router: cpm/1 in the recording: {o.rec['cpm1']} messages, {o.rec['liar']} of them the liar's")
-    return f"router: the liar put {o.sent} CPMs as station 1, 0 of {o.rec['cpm1']} recorded on cpm/1 are its", bad
+    # every recorded CPM of station 1 is signed by agent-1's key and came from one session
+    line = next((ln for ln in o.verify_out.splitlines() if "/cpm/1:" in ln), "")
+    if o.verify_rc["cpm1"] != 0 or "verified" not in line or "sources 1 " not in line:
+        bad.append(f"router: cp-log verify of cpm/1 --trust-key agent-1 (rc {o.verify_rc['cpm1']}) says:\n{line}")
+    return (
+        f"router: the liar put {o.sent} CPMs as station 1, 0 of {o.rec['cpm1']} recorded on cpm/1 are its "
+        f"(cpm/1: {line.split(': ', 1)[-1]})"
+    ), bad
 
 
 def _gossip(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
@@ -179,8 +192,10 @@ def _grid(o: Observed, d: ModuleType) -> tuple[str, list[str]]:
             f"grid: {note}; the probe got {forged} forged and {repeated} repeated grids, the recording "
             f"{o.rec['forged']} forged and {o.rec['repeated']} repeated"
         )
-    if o.verify_rc != 0 or "verified" not in line or "sources 1 " not in line:
-        bad.append(f"grid: cp-log verify --trust-key fusion-main (rc {o.verify_rc}) says:\n{o.verify_out[-1500:]}")
+    if o.verify_rc["grid"] != 0 or "verified" not in line or "sources 1 " not in line:
+        bad.append(
+            f"grid: cp-log verify --trust-key fusion-main (rc {o.verify_rc['grid']}) says:\n{o.verify_out[-1500:]}"
+        )
     return (
         f"grid: {gr['tries']} forged or replayed grids put, 0 on the bus, probe or recording; cp-log verify: "
         f"{line.split(': ', 1)[-1]}"
