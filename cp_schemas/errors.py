@@ -50,6 +50,13 @@ class StorageError(CpError):
     exit_code = 3
 
 
+class NothingToScore(CpError):
+    """A run or log the evaluation cannot score: no truth, no CPMs, no connected vehicle in
+    the evaluated region, published grids that miss it (exit 1)."""
+
+    exit_code = 1
+
+
 class Interrupted(CpError):
     """Stopped by SIGINT or SIGTERM before the command could do its work (exit 130), e.g.
     while still waiting for its router.

@@ -99,3 +99,30 @@ def test_mcap_log_evaluation(tmp_path):
     assert res["table"]["cp6"]["0.5"]["fov"] > res["table"]["ego"]["0.5"]["fov"]
     # a log with no fusion server in it: the published-grid scoring says so, the re-fusion is scored
     assert "no fused grids" in res["published"]["missing"]
+
+
+def test_a_log_with_nothing_to_score_is_refused_by_name(tmp_path):
+    """A log without ground truth, scored in every mode: one line saying what is missing,
+    exit 1, no traceback."""
+    import subprocess
+
+    from conftest import console
+    from helpers import samples
+
+    from cp_schemas import codec, keys
+    from sim_bridge.mcap_io.writer import LogWriter
+
+    log = tmp_path / "cpms-only.mcap"
+    with LogWriter(log, visuals=False) as lw:
+        for i in range(5):
+            t = 1_000_000_000 * (i + 1)
+            lw.record(keys.cpm("roundabout", 1), codec.encode(samples.cpm(1, seq=i + 1, t_ns=t)), t)
+    for score in ("refused", "published", "both"):
+        p = subprocess.run(
+            [console("cp-eval"), "--mcap", str(log), "--score", score, "--out", str(tmp_path / score)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert p.returncode == 1, p.stdout + p.stderr
+        assert "no ground truth frames" in p.stderr and "Traceback" not in p.stderr, p.stderr

@@ -15,6 +15,7 @@ import json
 import sys
 from pathlib import Path
 
+from cp_schemas.errors import NothingToScore
 from sim_bridge.world.aoi import net_file_of
 
 from .aggregate import SCORES, aggregate, tables_by_variant
@@ -57,7 +58,7 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
         return res
     try:
         fused, truth = read_published(log, scenario)
-    except ValueError as err:
+    except NothingToScore as err:
         if mode == "published":
             raise
         # --score both on a log without a server's grids (e.g. cp-sim and agents only): say so

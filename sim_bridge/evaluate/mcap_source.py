@@ -21,6 +21,7 @@ import numpy as np
 from cp_fusion_server.adapters import agent_input
 from cp_fusion_server.core import AgentInput
 from cp_schemas import codec, keys, models
+from cp_schemas.errors import NothingToScore
 from sim_bridge.mcap_io.reader import StreamResult, iter_messages
 from sim_bridge.world.sensors import Occluders
 from sim_bridge.world.state import VEHICLE_DTYPE
@@ -87,11 +88,11 @@ def read_log(path: str | Path, max_age_s: float = 1.0):
             ai = agent_input(msg, last_sensors.get(sid))
             cpms.setdefault(ai.station_id, []).append((ai.t_ns, ai))
     if not truths:
-        raise ValueError(f"{path}: no ground truth frames (cp/<scenario>/truth) in the log")
+        raise NothingToScore(f"{path}: no ground truth frames (cp/<scenario>/truth) in the log")
     if not cpms and views_seen:
         cpms = views_seen
     if not cpms:
-        raise ValueError(f"{path}: no CPMs (cp/<scenario>/cpm/<id>) in the log")
+        raise NothingToScore(f"{path}: no CPMs (cp/<scenario>/cpm/<id>) in the log")
     truths.sort(key=lambda g: g.time_ns)
     for lst in cpms.values():
         lst.sort(key=lambda x: x[0])

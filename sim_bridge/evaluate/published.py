@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from cp_schemas import grids, models
+from cp_schemas.errors import NothingToScore
 from cp_schemas.geometry.grid import GridSpec
 from sim_bridge.mcap_io.reader import iter_models
 
@@ -46,9 +47,9 @@ def read_published(
         elif isinstance(m, models.TruthGrid):
             truth[m.step] = (m.time_ns, grids.array_from_grid(m.grid).astype(bool), grids.spec_of_grid(m.grid))
     if not fused:
-        raise ValueError(f"{path}: no fused grids on cp/{scenario}/grid/{region}: nothing published to score")
+        raise NothingToScore(f"{path}: no fused grids on cp/{scenario}/grid/{region}: nothing published to score")
     if not truth:
-        raise ValueError(f"{path}: no truth grids on cp/{scenario}/truthgrid (cp-sim --truth-grid-every)")
+        raise NothingToScore(f"{path}: no truth grids on cp/{scenario}/truthgrid (cp-sim --truth-grid-every)")
     fused.sort(key=lambda g: g.header.generation_time_ns)
     return fused, truth
 
@@ -65,20 +66,20 @@ def _crop_in(spec: GridSpec, world: World) -> tuple[slice, slice]:
     """The world's AOI crop as slices of a grid of ``spec`` (same resolution, aligned cells)."""
     w = world.spec
     if abs(spec.resolution - w.resolution) > 1e-9:
-        raise ValueError(
+        raise NothingToScore(
             f"published grid resolution {spec.resolution} m differs from the evaluation's {w.resolution} m"
         )
     dc = (w.origin_x - spec.origin_x) / w.resolution
     dr = (w.origin_y - spec.origin_y) / w.resolution
     if abs(dc - round(dc)) > 1e-6 or abs(dr - round(dr)) > 1e-6:
-        raise ValueError(
+        raise NothingToScore(
             "published grid cells are not aligned with the evaluation grid (origin off by a fraction of a cell)"
         )
     r, c = world.crop
     rows = slice(r.start + round(dr), r.stop + round(dr))
     cols = slice(c.start + round(dc), c.stop + round(dc))
     if rows.start < 0 or cols.start < 0 or rows.stop > spec.height or cols.stop > spec.width:
-        raise ValueError("the published grid does not cover the evaluated region: widen cp-fusion's --grid-size")
+        raise NothingToScore("the published grid does not cover the evaluated region: widen cp-fusion's --grid-size")
     return rows, cols
 
 

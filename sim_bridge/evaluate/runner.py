@@ -30,6 +30,8 @@ import time
 
 import numpy as np
 
+from cp_schemas.errors import NothingToScore
+
 from .aggregate import aggregate, tables_by_variant
 from .calibration import calibrate_sensor_model, calibrate_tables
 from .fusion_runs import COUNT_KEYS, RunState, fuse_run, imap_runs
@@ -166,10 +168,10 @@ def prepare(p: EvalParams, world: World | None, views: list[dict] | None) -> tup
         world = simulate(p)
     timing = {"simulate": time.monotonic() - t0}
     if not world.stations:
-        raise RuntimeError("no connected vehicles in the run: check --connected / the scenario")
+        raise NothingToScore("no connected vehicles in the run: check --connected / the scenario")
     egos = [s for s in world.stations if world.in_region[s].any()]
     if not egos:
-        raise RuntimeError("no connected vehicle ever enters the evaluated region: nothing to score")
+        raise NothingToScore("no connected vehicle ever enters the evaluated region: nothing to score")
     t1 = time.monotonic()
     need = sorted({(float(n), variant_setup(v).misbehave) for v in p.variants for n in p.noises})
     if views is not None:  # given (a recorded log): one noise level, as recorded
