@@ -126,3 +126,14 @@ def test_a_log_with_nothing_to_score_is_refused_by_name(tmp_path):
         )
         assert p.returncode == 1, p.stdout + p.stderr
         assert "no ground truth frames" in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_quick_keeps_the_noise_and_duration_given():
+    """--quick sets noise 0 and 2 m and 30 s only where the user gave none."""
+    parse = cli.build_parser().parse_args
+    quick = cli.eval_params(parse(["--quick"]))
+    assert (quick.noises, quick.duration_s) == ((0.0, 2.0), 30.0)
+    given = cli.eval_params(parse(["--quick", "--noise", "0", "--duration", "60"]))
+    assert (given.noises, given.duration_s) == ((0.0,), 60.0)
+    full = cli.eval_params(parse([]))
+    assert (full.noises, full.duration_s) == ((0.0, 0.5, 1.0, 1.5, 2.0), 120.0)

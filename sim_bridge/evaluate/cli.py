@@ -76,13 +76,19 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     src.add_argument("--mcap", type=Path, default=None, help="evaluate a recorded log (truth + CPMs)")
     p.add_argument("--scenario", default="roundabout", help="shipped scenario (default roundabout)")
-    p.add_argument("--noise", type=_floats, default=(0.0, 0.5, 1.0, 1.5, 2.0), help="localization σ list, m")
+    p.add_argument(
+        "--noise", type=_floats, default=None, help="localization σ list, m (default 0,0.5,1,1.5,2; --quick: 0,2)"
+    )
     p.add_argument("--configs", default="ego,cp3,cp6", help="subset of ego,cp3,cp6")
-    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 120; --quick: 30)")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--jobs", type=int, default=2, help="parallel fusion runs (processes)")
     p.add_argument("--out", type=Path, default=Path("eval-out"))
-    p.add_argument("--quick", action="store_true", help="CI: noise 0 and 2 m, 30 s, all configurations")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="CI: noise 0 and 2 m, 30 s, all configurations (--noise and --duration, if given, still apply)",
+    )
     p.add_argument(
         "--extensions",
         default="",
@@ -213,9 +219,8 @@ def eval_params(args: argparse.Namespace) -> EvalParams:
     bad = [c for c in configs if c not in CONFIGS]
     if bad:
         raise ConfigurationError(f"unknown configuration(s) {bad}; use {','.join(CONFIGS)}")
-    noises, duration = args.noise, args.duration
-    if args.quick:
-        noises, duration = (0.0, 2.0), min(duration, 30.0)
+    noises = args.noise or ((0.0, 2.0) if args.quick else (0.0, 0.5, 1.0, 1.5, 2.0))
+    duration = args.duration if args.duration is not None else (30.0 if args.quick else 120.0)
     variants = ["baseline"]
     ext = [e.strip() for e in args.extensions.split(",") if e.strip()]
     if args.study or ext == ["all"]:
