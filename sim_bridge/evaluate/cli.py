@@ -76,9 +76,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     src.add_argument("--mcap", type=Path, default=None, help="evaluate a recorded log (truth + CPMs)")
     p.add_argument("--scenario", default="roundabout", help="shipped scenario (default roundabout)")
-    p.add_argument(
-        "--noise", type=_floats, default=None, help="localization σ list, m (default 0,0.5,1,1.5,2; --quick: 0,2)"
-    )
+    p.add_argument("--noise", type=_floats, default=None, help="localization σ list, m (default 0,0.5,1,1.5,2)")
     p.add_argument("--configs", default="ego,cp3,cp6", help="subset of ego,cp3,cp6")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 120; --quick: 30)")
     p.add_argument("--seed", type=int, default=42)

@@ -52,12 +52,10 @@ def record_loop(
         writer.record(r.key, r.payload, r.recv_ns, r.attachment, r.source, status)
 
     def write_in_arrival_order(batch: list[Received]) -> None:
-        # The receive queue serves its senders (keys) in turns, which reorders keys whenever
-        # the recorder is behind; the log keeps the order messages arrived in (stamped on the
-        # bus's thread). Each turn takes everything queued, so batches never overlap in time
-        # unless the recorder is a whole queue behind.
-        batch.sort(key=lambda r: r.recv_ns)
-        for r in batch:
+        # The receive queue serves keys in turns, which reorders keys when the recorder is behind;
+        # the log keeps the order of arrival (stamped on the bus's thread). Each turn takes all
+        # that is queued, so batches overlap in time only when the recorder is a queue behind.
+        for r in sorted(batch, key=lambda r: r.recv_ns):
             write(r)
         res.received += len(batch)
 
