@@ -8,7 +8,8 @@ run)``; ``configure(parser)`` adds its arguments, ``run(args)`` returns the exit
 scenes (agents spread over the area, 30 objects each, 50 m range, 360° sensors), with 1 thread
 and, with ``--threads``, each other count (each in a child process whose numpy/BLAS threads
 match; OpenCV's own threads stay off, the core splits its work itself), and the speed-up; with
-``--baseline GITREF`` the same cases with the core of that revision, and the ratios; then the
+``--baseline GITREF`` the same cases with the core of that revision, and the ratios; with
+``--screening`` misbehaviour screening's cost, off and on stepping in turn; then the
 kernel table (``cp_bench.kernels``: each rewritten kernel against its previous way, same bits) and
 two straightforward references on small cases: per-ray Bresenham in pure Python for the FoV,
 and the previous per-pair expansion for the reliability checks' agent-vs-agent tables (dense case).
@@ -41,6 +42,7 @@ from cp_fusion_server.core import (  # noqa: E402
     FusionCore,
     GridSpec,
 )
+from cp_fusion_server.core.screening import ScreeningConfig  # noqa: E402
 from cp_fusion_server.presets import paper_config  # noqa: E402
 from cp_fusion_server.view_workers import ViewWorkers  # noqa: E402
 
@@ -98,24 +100,47 @@ def time_fusion(
     return {k: min(v) for k, v in samples.items()} | {"total_median": statistics.median(samples["total"])}
 
 
+def with_screening(cfg: FusionConfig, on: bool | None) -> FusionConfig:
+    """``cfg`` with misbehaviour screening on (its defaults) or off; ``None``: as it is."""
+    if on is None:
+        return cfg
+    return cfg.model_copy(update={"screening": ScreeningConfig() if on else None})
+
+
 def paired_steps(
-    n_agents: int, n_cells: int, steps: int, seed: int, mode: str, config: str, workers: tuple[int, int]
+    n_agents: int,
+    n_cells: int,
+    steps: int,
+    seed: int,
+    mode: str,
+    config: str,
+    workers: tuple[int, int] = (0, 0),
+    screening: tuple[bool | None, bool | None] = (None, None),
 ) -> dict[str, float]:
-    """Two cores, with ``workers[0]`` and ``workers[1]`` view workers, stepping in turn (which
-    goes first alternates) on the same inputs: both see the machine's drift alike, so the median
-    of the per-pair ratios holds on a shared machine where separate runs differ by 30 %. The
-    first two pairs (warm-up, the workers' start) are left out."""
+    """Two cores, with ``workers[0]`` and ``workers[1]`` view workers and screening as
+    ``screening[0]`` / ``screening[1]`` (None: the config's own), stepping in turn (which goes
+    first alternates) on the same inputs: both see the machine's drift alike, so the median of
+    the per-pair ratios holds on a shared machine where separate runs differ by 30 %. The first
+    two pairs (warm-up, the workers' start) are left out. ``b_excluded``: the share of the second
+    core's agent-steps whose evidence screening removed."""
     spec = GridSpec(origin_x=0.0, origin_y=0.0, resolution=0.2, width=n_cells, height=n_cells)
     pools = [ViewWorkers(w) if w else None for w in workers]
-    cores = [FusionCore(bench_config(spec, seed, mode, config), views_fn=p) for p in pools]
+    cores = [
+        FusionCore(with_screening(bench_config(spec, seed, mode, config), s), views_fn=p)
+        for p, s in zip(pools, screening)
+    ]
     agents = synthetic_scene(spec, n_agents, seed=seed)
     times: list[list[float]] = [[], []]
+    excluded = [0, 0]
     try:
         for i in range(steps + 2):
             for c in (0, 1) if i % 2 else (1, 0):
                 out = cores[c].step(agents[0].t_ns if agents else 0, agents)
                 if i >= 2:
                     times[c].append(out.timing["total"])
+                    if c == 1:
+                        excluded[0] += sum(r.excluded for r in out.reports)
+                        excluded[1] += len(out.reports)
             agents = advance(agents, 0.1)
     finally:
         for p in pools:
@@ -130,6 +155,10 @@ def paired_steps(
         "ratio_median": statistics.median(ratios),
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
+        "cost_median": statistics.median(1.0 / r for r in ratios),
+        "cost_min": 1.0 / max(ratios),
+        "cost_max": 1.0 / min(ratios),
+        "b_excluded": excluded[0] / excluded[1] if excluded[1] else 0.0,
     }
 
 
@@ -173,6 +202,12 @@ def _configure_fusion(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="time every case with N view-worker processes (cp-fusion --workers N; 0: none) for "
         "each N given, then the speed-up of each over the first with the two stepping in turn",
+    )
+    p.add_argument(
+        "--screening",
+        action="store_true",
+        help="also time every case with misbehaviour screening off and on (the --config's other settings), "
+        "the two cores stepping in turn on the same inputs, and print the cost as a ratio (on / off)",
     )
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)  # a child's results, for its parent
 
@@ -242,6 +277,8 @@ def _run_fusion(args: argparse.Namespace) -> int:
                 f"(pairs x{p['ratio_min']:.2f}..x{p['ratio_max']:.2f})",
                 flush=True,
             )
+    if args.screening:
+        _print_screening_cost(args, best[order[0]], max(steps, 6) * 2, order[0])
     results = best[order[-1]]
     if args.json:
         Path(args.json).write_text(json.dumps({f"{k},{n}": r for (k, n), r in results.items()}))
@@ -262,6 +299,23 @@ def _run_fusion(args: argparse.Namespace) -> int:
         f"free-space agreement (IoU) {ref['visible_agreement'] * 100:.1f} %"
     )
     return 0
+
+
+def _print_screening_cost(args: argparse.Namespace, cases: dict, steps: int, n_workers: int) -> None:
+    """Screening's cost per case: off and on stepping in turn (``paired_steps``), and the ratio."""
+    print(
+        f"screening cost ({args.config} config, {n_workers} view worker(s)), paired: screening off and on step "
+        f"in turn on the same inputs, {steps} steps each (wall ms, median and minimum; the ratio on / off: "
+        f"median over the pairs; excluded: the share of agent-steps screening removed)"
+    )
+    for k, g in cases:
+        p = paired_steps(k, g, steps, args.seed, args.mode, args.config, (n_workers, n_workers), (False, True))
+        print(
+            f"  {k:>4} agents on {g}²: {p['a_median'] * 1e3:7.2f} ({p['a_min'] * 1e3:.2f}) -> "
+            f"{p['b_median'] * 1e3:7.2f} ({p['b_min'] * 1e3:.2f}) ms, x{p['cost_median']:.2f} "
+            f"(pairs x{p['cost_min']:.2f}..x{p['cost_max']:.2f}), excluded {p['b_excluded'] * 100:.1f} %",
+            flush=True,
+        )
 
 
 def _print_targets(results: dict[tuple[int, int], dict[str, float]], label: str) -> None:
