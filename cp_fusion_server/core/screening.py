@@ -24,6 +24,12 @@ Each agent i is *flagged*, against the agents currently kept, for:
 * ``denial``: the same for its free claims where others see occupied and none free (an erased
   object, free space cast from a false origin).
 
+``phantom`` and ``denial`` count a contradicted cell only if the agent's previous step had a
+contradiction of the same kind, itself a blob, within ``persist_m`` of it: an honest sensor misses an object now and
+then, independently from step to step (p_detect 0.95 in the simulated sensors), and a view with
+many objects seen by others has such a miss in most steps, while a ghost or an erased car is
+claimed step after step.
+
 Liars contradict honest agents too (an erasing agent sees an honest car's footprint free), so
 the decision is greedy: the flagged kept agents with the highest score (contradicted cells x
 witnesses, times 1 + the agent's earlier suspicion; ``stamp``, ``self_contradiction`` and the
@@ -87,6 +93,13 @@ class ScreeningConfig(BaseModel):
         0.5, gt=0.0, le=1.0, description="denial cells count this much in the ordering (honest sensors miss objects)"
     )
     min_witnesses: int = Field(1, ge=1, description="other agents that must contradict a cell for it to count")
+    persist_m: float = Field(
+        2.0,
+        ge=0.0,
+        description="phantom / denial: a contradicted cell counts only if the agent's previous step contradicted "
+        "one within this distance too (an honest sensor's misses are independent from step to step, a lie "
+        "lasts; 0: off)",
+    )
     self_contradiction: bool = Field(True, description="check (a) flags (objects its own sensors cannot cover)")
     decay: float = Field(0.7, ge=0.0, lt=1.0, description="suspicion carried to the next step")
     exclude_at: float = Field(2.0, gt=0.0, description="suspicion at which the agent's evidence is removed")
@@ -163,10 +176,19 @@ class _Verdict:
     score: float = 0.0
     single: bool = False  # every contradicted cell has exactly one witness (a one-to-one dispute)
     mask: np.ndarray | None = None  # the contradicted cells (its window), when single
+    raw: dict[str, np.ndarray] = field(default_factory=dict)  # phantom / denial blobs before persistence
 
 
-def _judge(cfg: ScreeningConfig, loc: _Local, occ_k: np.ndarray, free_k: np.ndarray, kept: bool) -> _Verdict:
-    """Flags of one agent against the kept agents' counts (itself left out)."""
+def _judge(
+    cfg: ScreeningConfig,
+    loc: _Local,
+    occ_k: np.ndarray,
+    free_k: np.ndarray,
+    kept: bool,
+    before: dict[str, np.ndarray] | None = None,
+) -> _Verdict:
+    """Flags of one agent against the kept agents' counts (itself left out); ``before``: per
+    phantom / denial, the cells near those its previous step contradicted (None: persistence off)."""
     o = occ_k[loc.sl]
     f = free_k[loc.sl]
     if kept:
@@ -186,7 +208,13 @@ def _judge(cfg: ScreeningConfig, loc: _Local, occ_k: np.ndarray, free_k: np.ndar
         ("phantom", (loc.occ > 0) & ~loc.ego & free_only, f, 1.0),
         ("denial", (loc.free > 0) & occ_only, o, cfg.denial_weight),
     ):
-        if _blob(mask) >= cfg.blob_cells:
+        blob = _blob(mask) >= cfg.blob_cells
+        if before is not None:
+            if blob:  # a contradiction in its own right, not the slivers noise leaves
+                out.raw[name] = mask
+            mask = mask & before[name] if name in before else np.zeros_like(mask)
+            blob = blob and _blob(mask) >= cfg.blob_cells
+        if blob:
             out.causes.append(name)
             hits.append((mask, witnesses, weight))
     if hits:
@@ -254,8 +282,11 @@ class Screener:
 
     def __init__(self, cfg: ScreeningConfig, spec: GridSpec) -> None:
         self.cfg = cfg
+        self._res = spec.resolution
         self.suspicion: dict[int, float] = {}
         self.excluded: set[int] = set()
+        # per station: (row, col) of its window on the grid and its last phantom / denial cells
+        self.contradicted: dict[int, tuple[int, int, dict[str, np.ndarray]]] = {}
         self.continuity = Continuity(
             ContinuityParams(
                 cfg.jump_m,
@@ -273,6 +304,7 @@ class Screener:
     def forget(self, station_id: int) -> None:
         self.suspicion.pop(station_id, None)
         self.excluded.discard(station_id)
+        self.contradicted.pop(station_id, None)
         self.continuity.forget(station_id)
 
     def screen(
@@ -305,10 +337,11 @@ class Screener:
             for j in np.flatnonzero(~kept).tolist():
                 occ_k[locs[j].sl] -= locs[j].occ
                 free_k[locs[j].sl] -= locs[j].free
+            before = [self._before(v, loc, counts) for v, loc in zip(views, locs)]
             todo = list(range(k))
             for _ in range(cfg.max_passes):
                 for i in todo:
-                    verdicts[i] = _judge(cfg, locs[i], occ_k, free_k, bool(kept[i]))
+                    verdicts[i] = _judge(cfg, locs[i], occ_k, free_k, bool(kept[i]), before[i])
                 # an agent found lying before is the likelier culprit: scores grow with suspicion
                 scores = [
                     _SELF_EVIDENT if evident[i] else verdicts[i].score * (1.0 + prev[i]) if verdicts[i].causes else -1.0
@@ -324,7 +357,39 @@ class Screener:
                     occ_k[locs[j].sl] -= locs[j].occ
                     free_k[locs[j].sl] -= locs[j].free
                 todo = [i for i in range(k) if any(_meets(locs[i].sl, locs[j].sl) for j in out)]
+            if cfg.persist_m > 0:
+                for v, loc, vd in zip(views, locs, verdicts):
+                    self.contradicted[v.station_id] = _cropped(
+                        counts.r0 + loc.sl[0].start, counts.c0 + loc.sl[1].start, vd.raw
+                    )
         return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)], held)
+
+    def _before(self, v: AgentView, loc: _Local, counts: LabelCounts) -> dict[str, np.ndarray] | None:
+        """The cells within ``persist_m`` of those the station's previous step contradicted, in
+        its window now (None: persistence off)."""
+        if self.cfg.persist_m <= 0:
+            return None
+        last = self.contradicted.get(v.station_id)
+        h, w = loc.occ.shape
+        if last is None or h == 0 or w == 0:
+            return {}
+        r0, c0 = counts.r0 + loc.sl[0].start, counts.c0 + loc.sl[1].start
+        n = int(np.ceil(self.cfg.persist_m / self._res))
+        kernel = np.ones((2 * n + 1, 2 * n + 1), dtype=np.uint8)
+        out = {}
+        for name, m in last[2].items():
+            if not m.any():
+                continue
+            here = np.zeros((h, w), dtype=np.uint8)
+            ov = _overlap(
+                (slice(r0, r0 + h), slice(c0, c0 + w)),
+                (slice(last[0], last[0] + m.shape[0]), slice(last[1], last[1] + m.shape[1])),
+            )
+            if ov is None:
+                continue
+            here[ov[0]] = m[ov[1]]
+            out[name] = cv2.dilate(here, kernel).astype(bool)
+        return out
 
     def apply(
         self,
@@ -358,6 +423,16 @@ class Screener:
             t = 1.0 - 0.5 * float(np.clip((s - 1.0) / max(cfg.exclude_at - 1.0, 1e-9), 0.0, 1.0))
             trust.append(0.0 if out else t)
         return Screening(flags, excl, trust, sus)
+
+
+def _cropped(r0: int, c0: int, masks: dict[str, np.ndarray]) -> tuple[int, int, dict[str, np.ndarray]]:
+    """``masks`` (one window at grid cell ``r0``, ``c0``) cut to the bounding box of their cells."""
+    on = [m for m in masks.values() if m.any()]
+    if not on:
+        return r0, c0, {}
+    rows, cols = np.nonzero(np.logical_or.reduce(on))
+    a, b, c, d = int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1
+    return r0 + a, c0 + c, {n: m[a:b, c:d] for n, m in masks.items() if m.any()}
 
 
 def _meets(a: tuple[slice, slice], b: tuple[slice, slice]) -> bool:
