@@ -15,6 +15,10 @@ A report is in the flat layout when none of the tree's sections is an object in 
 report has no such key but ``region``, and that one is a string). Its fields are translated
 field by field (``flat_to_tree``); a field the old server did not have is an error naming it,
 since the run it describes cannot be rebuilt.
+
+A setting added later with a default that changes the output is pinned for a report that does
+not have it to what the run it describes ran with (``PINNED``): screening's ``persist_m``
+(phantom / denial persistence) is 0, off, in a screening section recorded without it.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from cp_schemas.errors import ConfigurationError
 
 from .config import SECTIONS, ServerConfig
 
-__all__ = ["FLAT_DEFAULTS", "flat_to_tree", "from_recorded", "is_flat"]
+__all__ = ["FLAT_DEFAULTS", "PINNED", "flat_to_tree", "from_recorded", "is_flat"]
 
 # Every field of the flat ServerConfig (commit ce8d42b) and its default there: a bare old
 # cp-fusion ran with these, so a field a flat report leaves out takes this value (not the
@@ -103,6 +107,22 @@ _OLD_FILTER: dict[str, Any] = {
 _CONSENSUS = {"off": None, "boxes": {"move_agents": False}, "agents": {"move_agents": True}}
 
 
+# settings added after recordings were made, and what a recording without them ran with
+PINNED: dict[str, dict[str, Any]] = {"screening": {"persist_m": 0.0}}
+
+
+def _pinned(fusion: dict[str, Any]) -> dict[str, Any]:
+    """``fusion`` with each later setting its recorded stage leaves out set to what that run had."""
+    out = dict(fusion)
+    for stage, fields in PINNED.items():
+        v = out.get(stage)
+        if v is True:
+            v = {}
+        if isinstance(v, dict):
+            out[stage] = {**fields, **v}
+    return out
+
+
 def is_flat(doc: dict[str, Any]) -> bool:
     """The flat layout: no section of the tree is an object (see the module's note)."""
     return not any(isinstance(doc.get(name), dict) for name in SECTIONS)
@@ -167,8 +187,11 @@ def from_recorded(config_json: str) -> ServerConfig:
     if not isinstance(doc, dict):
         raise ConfigurationError("recorded settings: not an object of settings")
     if not is_flat(doc):
+        if isinstance(doc.get("fusion"), dict):
+            doc = {**doc, "fusion": _pinned(doc["fusion"])}
         return config_tree.build(ServerConfig, doc)
     try:
-        return config_tree.build(ServerConfig, flat_to_tree(doc))
+        tree = flat_to_tree(doc)
+        return config_tree.build(ServerConfig, {**tree, "fusion": _pinned(tree["fusion"])})
     except ConfigurationError as err:
         raise ConfigurationError(f"recorded settings (flat layout, translated): {err}") from None

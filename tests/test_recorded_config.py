@@ -15,7 +15,7 @@ import subprocess
 import pytest
 from conftest import ROOT, console
 
-from cp_fusion_server.recorded_config import FLAT_DEFAULTS, from_recorded, is_flat
+from cp_fusion_server.recorded_config import FLAT_DEFAULTS, PINNED, from_recorded, is_flat
 from cp_fusion_server.reproduce import reproduce
 from cp_schemas import codec, models
 from cp_schemas.errors import ConfigurationError
@@ -66,7 +66,9 @@ def test_flat_settings_become_the_configuration_the_old_core_ran(case):
     cfg = from_recorded(old["recorded"])
     fusion = json.loads(cfg.fusion_config().model_dump_json())
     for name, value in old["fusion_config"].items():
-        assert _at(fusion, CORE_NAMES.get(name, name)) == value, (case, name)
+        # a stage today's core has more settings in is pinned to what the old one ran (PINNED)
+        want = {**PINNED[name], **value} if name in PINNED and isinstance(value, dict) else value
+        assert _at(fusion, CORE_NAMES.get(name, name)) == want, (case, name)
     for name, value in old["pf_params"].items():
         assert fusion["particles"][FILTER_NAMES.get(name, name)] == value, (case, name)
     # nothing in today's core is left to a default the old core did not have
@@ -167,3 +169,18 @@ def test_cp_eval_reads_an_old_layout_log_with_the_translated_settings():
     assert overrides["particles"]["count"] == old["n_particles"] == 256
     assert overrides["object_consensus"] == old["object_consensus"] and not overrides["object_consensus"]["move_agents"]
     assert overrides["evidence"] == old["evidence"] == {"kind": "binary"}
+
+
+def test_a_screening_section_recorded_before_persistence_reproduces_without_it():
+    """Screening's phantom / denial persistence (persist_m) came after recordings with screening on
+    were made: a recorded screening section without it reads as persistence off, in either layout;
+    one that records it keeps it."""
+    from cp_fusion_server.config import ServerConfig
+
+    old = from_recorded(OLD["screening_hold"]["recorded"]).fusion.screening
+    assert old is not None and old.persist_m == 0.0 and old.hold_max_s == 2.5
+    tree = json.loads(ServerConfig.model_validate({"fusion": {"screening": True}}).recorded_json())
+    assert tree["fusion"]["screening"]["persist_m"] == 2.0
+    assert from_recorded(json.dumps(tree)).fusion.screening.persist_m == 2.0
+    del tree["fusion"]["screening"]["persist_m"]
+    assert from_recorded(json.dumps(tree)).fusion.screening.persist_m == 0.0
