@@ -87,9 +87,17 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         except OSError as err:
             raise ConfigurationError(f"region.static_map {static}: {err.strerror}") from None
     cfg = config_tree.build(ServerConfig, tree)
-    if cfg.fusion.screening is not None and cfg.fusion.trust_weighting:
-        raise ConfigurationError("fusion.screening and fusion.trust_weighting are two trust designs: choose one")
+    check_trust_design(cfg)
     return cfg
+
+
+def check_trust_design(cfg: ServerConfig) -> None:
+    """Screening and trust weighting exclude each other."""
+    if cfg.fusion.screening is not None and cfg.fusion.trust_weighting:
+        raise ConfigurationError(
+            "fusion.trust_weighting (--fusion.trust-weighting) and fusion.screening (--fusion.screening) are two "
+            "trust designs: choose one (trust weighting needs --no-fusion.screening, or fusion.screening = false)"
+        )
 
 
 # The flags of the flat command line before the tree, kept so existing scripts run: each is

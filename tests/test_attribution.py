@@ -122,11 +122,7 @@ def _publish(bus: Bus, scen: str, cpms: list[models.CPM], stop: threading.Event,
     seq = 0
     while not stop.wait(period_s):
         seq += 1
-        c = cpm_at(1, seq, time.time_ns(), objects=[(5.0, 5.0)])
-        # parked: the sample's 8 m/s with a fixed position breaks physics, which screening rightly
-        # flags ('jump') whenever two fused CPMs are far enough apart in time
-        still = c.originating_vehicle.model_copy(update={"vx": 0.0, "vy": 0.0, "yaw_rate": 0.0})
-        c = c.model_copy(update={"originating_vehicle": still})
+        c = cpm_at(1, seq, time.time_ns(), objects=[(5.0, 5.0)])  # parked: its position is fixed
         cpms.append(c)
         bus.publish(keys.cpm(scen, 1), c)
 

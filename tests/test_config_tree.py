@@ -9,6 +9,7 @@ from conftest import console
 from cp_fusion_server import presets, server
 from cp_fusion_server.config import ServerConfig
 from cp_fusion_server.core import FusionConfig, FusionParams
+from cp_fusion_server.core.screening import ScreeningConfig
 from cp_fusion_server.server_args import build_parser, config_from_args, old_flags_to_paths
 from cp_schemas import cli
 from cp_schemas.bus_config import BusConfig, bus_config_from_args
@@ -35,12 +36,26 @@ def test_a_bare_server_and_a_library_user_of_the_core_get_the_same_fusion():
     assert library.object_consensus is not None and library.object_consensus.move_agents
 
 
+def test_screening_is_switched_by_flag_and_trust_weighting_needs_it_off():
+    """--fusion.screening / --no-fusion.screening (or screening = false); the paper's method does not
+    screen whatever the default; trust weighting with screening on is refused, naming the way out."""
+    assert _cfg("--fusion.screening").fusion.screening == ScreeningConfig()
+    assert _cfg("--fusion.screening", "--no-fusion.screening").fusion.screening is None
+    assert _cfg("--fusion.screening", "--set", "fusion.screening=false").fusion.screening is None
+    assert presets.paper_fusion()["screening"] is False
+    assert _cfg("--preset", "paper", "--fusion.screening").fusion.screening == ScreeningConfig()
+    with pytest.raises(ConfigurationError, match="two trust designs.*--no-fusion.screening"):
+        _cfg("--fusion.screening", "--fusion.trust-weighting")
+    both = _cfg("--fusion.trust-weighting", "--no-fusion.screening").fusion
+    assert both.trust_weighting and both.screening is None
+
+
 def test_the_paper_preset_is_the_papers_method_and_cp_fusion_runs_it_by_name():
     spec = ServerConfig().grid_spec()
     paper = presets.paper_config(spec)
     assert (paper.particles.count, paper.particles.process_std_xy, paper.particles.motion_model) == (256, 0.3, "paper")
     assert paper.particles.yaw_proposal == "prior" and paper.evidence.kind == "binary"
-    assert paper.object_consensus is None and not paper.latency_compensation
+    assert paper.object_consensus is None and paper.screening is None and not paper.latency_compensation
     assert (paper.sensor_model.p_m1_given_a1, paper.sensor_model.p_m1_given_a0) == (0.9, 0.1)
     assert _cfg("--preset", "paper").fusion_config() == paper
     # a flag applies over the preset; the preset only over the defaults

@@ -44,7 +44,7 @@ def _sybil_round(k: int) -> list[models.CPM]:
 
 
 def test_sybils_round_a_reporting_car_are_excluded_and_the_car_stays():
-    scr, plain = _core(screening=ScreeningConfig()), _core()
+    scr, plain = _core(screening=ScreeningConfig()), _core(screening=None)
     rc = tuple(int(v) for v in scr.spec.world_to_cell(*CAR))
     for k in range(10):
         out, ref = _step(scr, k, _sybil_round(k)), _step(plain, k, _sybil_round(k))
@@ -68,7 +68,7 @@ def _ghost_round(k: int) -> list[models.CPM]:
 
 
 def test_a_detected_liars_evidence_is_removed_not_softened():
-    scr, soft = _core(screening=ScreeningConfig()), _core(trust_weighting=True)
+    scr, soft = _core(screening=ScreeningConfig()), _core(trust_weighting=True, screening=None)
     for k in range(6):
         out, weighted = _step(scr, k, _ghost_round(k)), _step(soft, k, _ghost_round(k))
     liar = out.report_for(3)
@@ -97,6 +97,7 @@ def test_screening_and_trust_weighting_are_exclusive():
         )
     out = subprocess.run([console("cp-fusion"), "--screening", "--trust-weighting"], capture_output=True, text=True)
     assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and "choose one" in out.stderr, out.stderr
+    assert "--no-fusion.screening" in out.stderr, out.stderr  # the way out is named
 
 
 # -- a short seeded SUMO run: the library's attacks, each mounted by one connected agent ---------
@@ -143,7 +144,7 @@ def test_honest_agents_keep_trust_with_no_attack(seeded):
     summ = seeded[2]
     mean, share, _low = summ["trust"]["live+screening"]
     assert mean >= 0.95 and share >= 0.95, summ["trust"]  # share: agent-steps with trust >= 0.9
-    assert summ["trust"]["live"][0] == 1.0  # no trust design: 1 by definition
+    assert summ["trust"]["live-screening"][0] == 1.0  # no trust design: 1 by definition
     assert _rates(summ)[1] == 0.0  # no honest window detected
 
 
@@ -166,3 +167,31 @@ def test_an_agent_off_the_grid_does_not_break_screening():
     for k in range(3):
         out = _step(core, k, [*_sybil_round(k), _cpm(7, k, 5000.0, 5000.0, [], rng=30.0)])
     assert not out.report_for(7).excluded and out.report_for(2).trust_weight == 1.0
+
+
+def _crowd(k: int, missed) -> list[models.CPM]:
+    """Three agents that see each other and the car at CAR (station 2, reporting itself); station
+    3 leaves the car out of its report in the steps ``missed(k)`` says."""
+    return [
+        _cpm(1, k, 0.0, 0.0, [CAR, (12.0, 0.0)]),
+        _cpm(2, k, *CAR, [(0.0, 0.0), (12.0, 0.0)]),
+        _cpm(3, k, 12.0, 0.0, [(0.0, 0.0)] + ([] if missed(k) else [CAR])),
+    ]
+
+
+def test_a_missed_detection_now_and_then_is_no_denial_but_a_lasting_one_is():
+    """An honest sensor misses a car in single steps (independent misses): its free claims over the
+    car contradict the two agents that see it, but not in two steps running, so screening flags
+    nothing and its trust stays 1; the same misses judged step by step (persist_m 0) are denials
+    that lower its trust. A car left out step after step (an erase) is flagged and excluded."""
+    every_other = lambda k: k % 2 == 1  # noqa: E731
+    for persist_m, flagged in ((2.0, False), (0.0, True)):
+        core = _core(screening=ScreeningConfig(persist_m=persist_m))
+        seen = [_step(core, k, _crowd(k, every_other)).report_for(3) for k in range(10)]
+        assert any("denial" in r.screen_flags for r in seen) == flagged, (persist_m, [r.screen_flags for r in seen])
+        assert (min(r.trust_weight for r in seen) < 1.0) == flagged, persist_m
+        assert not any(r.excluded for r in seen)
+    core = _core(screening=ScreeningConfig())
+    outs = [_step(core, k, _crowd(k, lambda k: k >= 2)) for k in range(10)]
+    assert "denial" in outs[-1].report_for(3).screen_flags and outs[-1].report_for(3).excluded
+    assert not outs[-1].report_for(1).excluded and not outs[-1].report_for(2).excluded

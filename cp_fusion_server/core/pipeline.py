@@ -163,7 +163,10 @@ class FusionCore:
     ) -> None:
         """``views_fn``: a drop-in for ``compute_views`` (same views), e.g. ``ViewWorkers``."""
         if config.trust_weighting and config.screening is not None:
-            raise ValueError("trust weighting and misbehaviour screening are two trust designs: choose one")
+            raise ValueError(
+                "trust weighting and misbehaviour screening are two trust designs: choose one "
+                "(trust weighting needs screening=None)"
+            )
         self.config = config
         self.spec = config.grid
         if static_occluders is not None:

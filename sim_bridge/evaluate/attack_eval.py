@@ -21,7 +21,7 @@ import numpy as np
 from cp_schemas import attacks
 from cp_schemas.errors import ConfigurationError
 
-from .attack_runs import NONE, AttackSetup, AttackState, attack_run, attackers_of, liars_of
+from .attack_runs import NONE, SCREENED, UNSCREENED, AttackSetup, AttackState, attack_run, attackers_of, liars_of
 from .fusion_runs import imap_runs
 from .sensing import sense_views
 from .world import EvalParams, simulate
@@ -39,7 +39,8 @@ def add_attack_arguments(p: argparse.ArgumentParser) -> None:
         "--attacks",
         action="store_true",
         help="instead of Table I: detection and damage per attack type (cp_schemas.attacks), fused by the "
-        "live configuration without and with --screening; writes OUT/results.json and OUT/table.md",
+        "live configuration without (--no-fusion.screening) and with screening (--fusion.screening); writes "
+        "OUT/results.json and OUT/table.md",
     )
     g.add_argument("--attack-types", default=",".join(attacks.DEFAULTS), help="comma list of attack types")
     g.add_argument("--attack-seeds", default="11,12,13", help="scored seeds (tune on 1, never on these)")
@@ -192,7 +193,7 @@ def summarise(per_seed: dict, types: tuple[str, ...]) -> dict:
             key: _spread([s[kind][key] for s in seeds])
             for key in ("detected", "detected_effective", "fpr", "time_to_detect_s")
         }
-        for cfg in ("honest", "live", "live+screening"):
+        for cfg in ("honest", UNSCREENED, SCREENED):
             for m in ("occ_recall", "occ_precision"):
                 out[kind][f"{cfg}:{m}"] = _spread([s[kind]["damage"].get(cfg, {}).get(m) for s in seeds])
     head = []

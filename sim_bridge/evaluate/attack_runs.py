@@ -1,6 +1,6 @@
 """cp-eval --attacks, the runs: each seeded attack of ``cp_schemas.attacks`` mounted by one
 connected agent, fused by the live cp-fusion configuration without and with misbehaviour
-screening, beside the same run with no attack.
+screening (each said explicitly, whatever the default), beside the same run with no attack.
 
 Scoring choices (declared here, in results.json and in docs/evaluation.md):
 
@@ -8,9 +8,9 @@ Scoring choices (declared here, in results.json and in docs/evaluation.md):
   live cp-agent sends), localization σ ``noise``; the attacker's views go through
   ``Attack.apply`` exactly as ``cp-agent --attack`` does (seed: 1000·seed + station), honest
   before ``start_s``, attacking from then on (replay's memory fills from the start).
-* **configurations**: ``live`` (cp-fusion's shipped default: no mitigation) and
-  ``live+screening`` (cp-fusion --screening); the no-attack run adds ``live+trust``
-  (--trust-weighting) for the trust levels of honest agents.
+* **configurations**: ``live-screening`` (cp-fusion --no-fusion.screening: no mitigation) and
+  ``live+screening`` (cp-fusion --fusion.screening); the no-attack run adds ``live+trust``
+  (--fusion.trust-weighting --no-fusion.screening) for the trust levels of honest agents.
 * **liars**: the attacker; for ``sybil`` its invented stations (the attacker's own identity,
   which sends its honest view, is neither liar nor honest). **Honest**: every other agent.
 * **detected**, per agent and window (``window_steps`` fusion steps = 1 s, from ``start_s``):
@@ -40,10 +40,22 @@ from .metrics import confusion
 from .variants import fusion_config
 from .world import EvalParams, World, fusion_steps
 
-__all__ = ["AttackSetup", "AttackState", "attack_run", "attackers_of", "liars_of", "WINDOW_STEPS", "NONE"]
+__all__ = [
+    "AttackSetup",
+    "AttackState",
+    "attack_run",
+    "attackers_of",
+    "liars_of",
+    "WINDOW_STEPS",
+    "NONE",
+    "SCREENED",
+    "UNSCREENED",
+]
 
 WINDOW_STEPS = 10
 NONE = "none"  # the task kind of the run with no attack
+SCREENED = "live+screening"  # the shipped default with screening on
+UNSCREENED = "live-screening"  # the same without screening: no mitigation
 
 
 @dataclass
@@ -125,12 +137,12 @@ def attack_run(state: AttackState, task: tuple[str, int | None]) -> tuple[tuple[
     kind, attacker = task
     cpu0 = time.process_time()
     world, p, setup = state.world, state.params, state.setup
-    names: tuple[str, ...] = (
-        ("live", "live+screening", "live+trust") if kind == NONE else ("honest", "live", "live+screening")
-    )
+    names: tuple[str, ...] = (UNSCREENED, SCREENED, "live+trust") if kind == NONE else ("honest", UNSCREENED, SCREENED)
     if kind != NONE and state.honest_dec is not None:
         names = names[1:]  # the no-attack decisions come with the state
-    cores = {n: FusionCore(fusion_config(world, p, "live" if n == "honest" else n, {}), world.static) for n in names}
+    cores = {
+        n: FusionCore(fusion_config(world, p, UNSCREENED if n == "honest" else n, {}), world.static) for n in names
+    }
     attack = attacks.parse(kind, 1000 * p.seed + attacker) if attacker is not None else None
     liars, neither = liars_of(kind, attacker)
     step_ns = int(round(world.step_s * 1e9))
@@ -150,7 +162,7 @@ def attack_run(state: AttackState, task: tuple[str, int | None]) -> tuple[tuple[
         w = (k - start) // setup.window_steps
         dec = {n: np.sign(out.probability[world.crop] - 0.5).astype(np.int8) for n, out in outs.items()}
         if kind == NONE:
-            tally.dec[k] = dec["live"]
+            tally.dec[k] = dec[UNSCREENED]
         elif "honest" not in dec:
             assert state.honest_dec is not None
             dec["honest"] = state.honest_dec[k]
@@ -165,7 +177,7 @@ def _score_step(
     liars, neither = who
     truth = world.truth[k]
     aoi = world.aoi
-    scr = outs["live+screening"]
+    scr = outs[SCREENED]
     for r in scr.reports:
         if r.station_id in neither:
             continue
@@ -184,7 +196,7 @@ def _score_step(
                 a + b for a, b in zip(tally.grid.get(n, [0, 0, 0, 0]), (c["tp"], c["fp"], c["fn"], c["tn"]))
             ]
         return
-    mask = aoi & (dec["live"] != dec["honest"])
+    mask = aoi & (dec[UNSCREENED] != dec["honest"])
     n_m = int(np.count_nonzero(mask))
     if n_m == 0:
         return

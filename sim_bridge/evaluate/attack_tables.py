@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .attack_runs import SCREENED, UNSCREENED
+
 __all__ = ["attack_markdown"]
 
 
@@ -22,7 +24,7 @@ def _sec(s: dict | None) -> str:
 
 
 def _three(row: dict, metric: str) -> str:
-    vals = [row.get(f"{c}:{metric}") for c in ("honest", "live", "live+screening")]
+    vals = [row.get(f"{c}:{metric}") for c in ("honest", UNSCREENED, SCREENED)]
     return " / ".join("—" if v is None else f"{v['mean']:.2f}" for v in vals)
 
 
@@ -39,7 +41,7 @@ def attack_markdown(res: dict) -> str:
         f"Wall {res['timing_s']['wall']:.0f} s, CPU {res['timing_s']['cpu']:.0f} s.\n",
         "Detected: `AgentReliability.excluded` true in at least half of a window's steps. Rates in %, "
         "mean over seeds (min–max). Damage: occupied recall / precision on the attacked cells for "
-        "no attack / attacked (live) / attacked + screening.\n",
+        f"no attack / attacked ({UNSCREENED}: no screening) / attacked + screening ({SCREENED}).\n",
         "| attack | detected | detected (effective windows) | FPR honest | time to detect s | "
         "occ recall | occ precision |",
         "|---|---|---|---|---|---|---|",
@@ -66,7 +68,7 @@ def attack_markdown(res: dict) -> str:
     ]
     for seed, p in per.items():
         na = p["no_attack"]
-        for cfg in ("live", "live+trust", "live+screening"):
+        for cfg in (UNSCREENED, "live+trust", SCREENED):
             t = na["trust"].get(cfg)
             g = na["grid"].get(cfg, {})
             tr = f"{t[0]:.3f} | {100 * t[1]:.1f} % | {t[2]:.3f}" if t else "— | — | —"

@@ -307,11 +307,11 @@ def _fusion_section(args: argparse.Namespace) -> dict | None:
     """The ``fusion`` settings of ``--preset``/``--config``/``--fusion.*``/``--set``: under every
     variant's own (checked as cp-fusion checks them)."""
     from cp_fusion_server.config import ServerConfig
-    from cp_fusion_server.server_args import tree_from_args
+    from cp_fusion_server.server_args import check_trust_design, tree_from_args
     from cp_schemas import config_tree
 
     tree = tree_from_args(args)
-    config_tree.build(ServerConfig, tree)
+    check_trust_design(config_tree.build(ServerConfig, tree))
     return tree.get("fusion") or None
 
 

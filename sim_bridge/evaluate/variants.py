@@ -59,8 +59,10 @@ VARIANTS = {
     "live+q0.2": "the shipped default with 0.2 m/√s process noise (--fusion.particles.process-std-xy 0.2)",
     "live+q0.1": "the shipped default with 0.1 m/√s process noise (--fusion.particles.process-std-xy 0.1)",
     "live+prioryaw": "the shipped default with bootstrap headings (--fusion.particles.yaw-proposal prior)",
-    "live+screening": "the shipped default + misbehaviour screening (cp-fusion --fusion.screening)",
-    "live+trust": "the shipped default + trust weighting (cp-fusion --fusion.trust-weighting)",
+    "live+screening": "the shipped default with misbehaviour screening (cp-fusion --fusion.screening)",
+    "live-screening": "the shipped default without misbehaviour screening (cp-fusion --no-fusion.screening)",
+    "live+trust": "the shipped default with trust weighting instead of screening (cp-fusion --fusion.trust-weighting "
+    "--no-fusion.screening)",
 }
 
 
@@ -134,6 +136,8 @@ def variant_setup(variant: str) -> Variant:
         return fixed[variant]
     if variant == "live":
         return Variant(live_overrides())
+    if variant == "live-screening":
+        return Variant(merge(live_overrides(), {"screening": None}))
     if variant == "live-consensus-pf256":
         earlier = {
             "object_consensus": None,
@@ -150,7 +154,7 @@ def variant_setup(variant: str) -> Variant:
 
 def _live_options(tokens: list[str]) -> dict:
     """FusionConfig fields of the ``live+…`` variants' options (consensus, move, pfN, screening,
-    trust, prioryaw, qSTD)."""
+    trust (screening off: the two designs exclude each other), prioryaw, qSTD)."""
     over: dict = {}
     if "consensus" in tokens:
         over["object_consensus"] = ConsensusConfig(move_agents="move" in tokens)
@@ -164,6 +168,7 @@ def _live_options(tokens: list[str]) -> dict:
         over["screening"] = ScreeningConfig()
     if "trust" in tokens:
         over["trust_weighting"] = True
+        over["screening"] = None
     if "prioryaw" in tokens:
         particles["yaw_proposal"] = "prior"
     return {**over, "particles": particles} if particles else over

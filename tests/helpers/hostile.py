@@ -44,8 +44,11 @@ def start_fusion(procs, console, router: str, scenario: str, *extra: str):
 def cpm_at(
     sid: int, seq: int, t_ns: int, objects: list[tuple[float, float]] | None = None, n_objects: int = 3
 ) -> models.CPM:
-    """A valid CPM of station ``sid``; ``objects`` replaces the sample's objects (x, y)."""
+    """A valid CPM of station ``sid``, parked at the sample's position; ``objects`` replaces the
+    sample's objects (x, y). Parked: a station sent at one position again and again with the
+    sample's 8 m/s breaks physics, which screening (on by default) rightly flags ('jump')."""
     c = samples.cpm(station_id=sid, seq=seq, t_ns=t_ns, n_objects=n_objects)
+    c.originating_vehicle = c.originating_vehicle.model_copy(update={"vx": 0.0, "vy": 0.0, "yaw_rate": 0.0})
     if objects is not None:
         c.objects = [models.PerceivedObject(object_id=i, x=x, y=y) for i, (x, y) in enumerate(objects)]
     return c
