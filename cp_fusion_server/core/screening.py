@@ -377,18 +377,20 @@ class Screener:
         n = int(np.ceil(self.cfg.persist_m / self._res))
         kernel = np.ones((2 * n + 1, 2 * n + 1), dtype=np.uint8)
         out = {}
+        window = (slice(r0, r0 + h), slice(c0, c0 + w))
         for name, m in last[2].items():
-            if not m.any():
-                continue
-            here = np.zeros((h, w), dtype=np.uint8)
-            ov = _overlap(
-                (slice(r0, r0 + h), slice(c0, c0 + w)),
-                (slice(last[0], last[0] + m.shape[0]), slice(last[1], last[1] + m.shape[1])),
-            )
+            ov = _overlap(window, (slice(last[0], last[0] + m.shape[0]), slice(last[1], last[1] + m.shape[1])))
             if ov is None:
                 continue
-            here[ov[0]] = m[ov[1]]
-            out[name] = cv2.dilate(here, kernel).astype(bool)
+            # the stored cells inside the window, grown by n cells in a small array, cut to the window
+            (wr, wc), part = ov[0], m[ov[1]]
+            grown = cv2.dilate(np.pad(part.view(np.uint8), n), kernel) > 0
+            gr0, gc0 = wr.start - n, wc.start - n
+            here = np.zeros((h, w), dtype=bool)
+            a, b = max(gr0, 0), min(gr0 + grown.shape[0], h)
+            c, d = max(gc0, 0), min(gc0 + grown.shape[1], w)
+            here[a:b, c:d] = grown[a - gr0 : b - gr0, c - gc0 : d - gc0]
+            out[name] = here
         return out
 
     def apply(
