@@ -195,3 +195,19 @@ def test_a_missed_detection_now_and_then_is_no_denial_but_a_lasting_one_is():
     outs = [_step(core, k, _crowd(k, lambda k: k >= 2)) for k in range(10)]
     assert "denial" in outs[-1].report_for(3).screen_flags and outs[-1].report_for(3).excluded
     assert not outs[-1].report_for(1).excluded and not outs[-1].report_for(2).excluded
+
+
+def test_a_cpm_fused_in_two_steps_is_one_miss_not_two():
+    """Live, a CPM is fused in every step until a newer one comes (station 3 sends at 5 Hz,
+    fusion steps at 10 Hz) and missing the car in every other CPM is still an independent miss
+    each time: the second fusion of a CPM is compared with the CPM before it, not with itself,
+    so no denial is flagged and its trust stays 1."""
+    core = _core(screening=ScreeningConfig())
+    seen = []
+    for k in range(16):
+        k3 = k - k % 2  # station 3's latest CPM: made at even steps, fused at that step and the next
+        slow = _cpm(3, k3, 12.0, 0.0, [(0.0, 0.0)] + ([] if (k3 // 2) % 2 else [CAR]))
+        msgs = [_cpm(1, k, 0.0, 0.0, [CAR, (12.0, 0.0)]), _cpm(2, k, *CAR, [(0.0, 0.0), (12.0, 0.0)]), slow]
+        seen.append(_step(core, k, msgs).report_for(3))
+    assert not any("denial" in r.screen_flags for r in seen), [r.screen_flags for r in seen]
+    assert min(r.trust_weight for r in seen) == 1.0 and not any(r.excluded for r in seen)

@@ -24,11 +24,12 @@ Each agent i is *flagged*, against the agents currently kept, for:
 * ``denial``: the same for its free claims where others see occupied and none free (an erased
   object, free space cast from a false origin).
 
-``phantom`` and ``denial`` count a contradicted cell only if the agent's previous step had a
-contradiction of the same kind, itself a blob, within ``persist_m`` of it: an honest sensor misses an object now and
-then, independently from step to step (p_detect 0.95 in the simulated sensors), and a view with
-many objects seen by others has such a miss in most steps, while a ghost or an erased car is
-claimed step after step.
+``phantom`` and ``denial`` count a contradicted cell only if the agent's previous CPM had a
+contradiction of the same kind, itself a blob, within ``persist_m`` of it (per axis): an honest
+sensor misses an object now and then, independently from CPM to CPM (p_detect 0.95 in the
+simulated sensors), and a view with many objects seen by others has such a miss in most CPMs,
+while a ghost or an erased car is claimed in every one. A CPM fused again (no newer one yet) is
+compared with the CPM before it, never with itself.
 
 Liars contradict honest agents too (an erasing agent sees an honest car's footprint free), so
 the decision is greedy: the flagged kept agents with the highest score (contradicted cells x
@@ -96,8 +97,8 @@ class ScreeningConfig(BaseModel):
     persist_m: float = Field(
         2.0,
         ge=0.0,
-        description="phantom / denial: a contradicted cell counts only if the agent's previous step contradicted "
-        "one within this distance too (an honest sensor's misses are independent from step to step, a lie "
+        description="phantom / denial: a contradicted cell counts only if the agent's previous CPM contradicted "
+        "one within this distance (per axis) too (an honest sensor's misses are independent from step to step, a lie "
         "lasts; 0: off)",
     )
     self_contradiction: bool = Field(True, description="check (a) flags (objects its own sensors cannot cover)")
@@ -286,7 +287,7 @@ class Screener:
         self.suspicion: dict[int, float] = {}
         self.excluded: set[int] = set()
         # per station: (row, col) of its window on the grid and its last phantom / denial cells
-        self.contradicted: dict[int, tuple[int, int, dict[str, np.ndarray]]] = {}
+        self.contradicted: dict[int, _Contradicted] = {}
         self.continuity = Continuity(
             ContinuityParams(
                 cfg.jump_m,
@@ -337,7 +338,7 @@ class Screener:
             for j in np.flatnonzero(~kept).tolist():
                 occ_k[locs[j].sl] -= locs[j].occ
                 free_k[locs[j].sl] -= locs[j].free
-            before = [self._before(v, loc, counts) for v, loc in zip(views, locs)]
+            before = [self._before(v, a.t_ns, loc, counts) for v, a, loc in zip(views, agents, locs)]
             todo = list(range(k))
             for _ in range(cfg.max_passes):
                 for i in todo:
@@ -358,18 +359,23 @@ class Screener:
                     free_k[locs[j].sl] -= locs[j].free
                 todo = [i for i in range(k) if any(_meets(locs[i].sl, locs[j].sl) for j in out)]
             if cfg.persist_m > 0:
-                for v, loc, vd in zip(views, locs, verdicts):
-                    self.contradicted[v.station_id] = _cropped(
-                        counts.r0 + loc.sl[0].start, counts.c0 + loc.sl[1].start, vd.raw
-                    )
+                for v, a, loc, vd in zip(views, agents, locs, verdicts):
+                    rec = self.contradicted.get(v.station_id)
+                    if rec is not None and rec.t_ns == a.t_ns:
+                        continue  # the same CPM fused again (no newer one yet): one step, not two
+                    cells = _cropped(counts.r0 + loc.sl[0].start, counts.c0 + loc.sl[1].start, vd.raw)
+                    self.contradicted[v.station_id] = _Contradicted(a.t_ns, cells, rec.cells if rec else None)
         return self._update(views, [e + v.causes for e, v in zip(evident, verdicts)], held)
 
-    def _before(self, v: AgentView, loc: _Local, counts: LabelCounts) -> dict[str, np.ndarray] | None:
-        """The cells within ``persist_m`` of those the station's previous step contradicted, in
-        its window now (None: persistence off)."""
+    def _before(self, v: AgentView, t_ns: int, loc: _Local, counts: LabelCounts) -> dict[str, np.ndarray] | None:
+        """The cells within ``persist_m`` (per axis) of those the station's previous CPM
+        contradicted, in its window now (None: persistence off). ``t_ns``: the stamp of the CPM
+        fused now; fused again in a later step, a CPM is compared with the one before it, never
+        with itself (live, a CPM is fused until a newer one comes)."""
         if self.cfg.persist_m <= 0:
             return None
-        last = self.contradicted.get(v.station_id)
+        rec = self.contradicted.get(v.station_id)
+        last = None if rec is None else rec.before if rec.t_ns == t_ns else rec.cells
         h, w = loc.occ.shape
         if last is None or h == 0 or w == 0:
             return {}
@@ -427,7 +433,19 @@ class Screener:
         return Screening(flags, excl, trust, sus)
 
 
-def _cropped(r0: int, c0: int, masks: dict[str, np.ndarray]) -> tuple[int, int, dict[str, np.ndarray]]:
+_Cells = tuple[int, int, dict[str, np.ndarray]]  # a window's grid cell (r0, c0), its masks by kind
+
+
+@dataclass
+class _Contradicted:
+    """What a station's latest CPM (stamped ``t_ns``) contradicted, and the CPM's before it."""
+
+    t_ns: int
+    cells: _Cells
+    before: _Cells | None
+
+
+def _cropped(r0: int, c0: int, masks: dict[str, np.ndarray]) -> _Cells:
     """``masks`` (one window at grid cell ``r0``, ``c0``) cut to the bounding box of their cells."""
     on = [m for m in masks.values() if m.any()]
     if not on:
