@@ -49,17 +49,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--drop-when-congested",
         action="store_true",
-        help="publish small messages express with congestion control Drop, like live senders "
-        "(default: Block, so the replay delivers every message)",
+        help="publish small messages express (sent at once), like live senders (default: every message "
+        "batched); congestion control is Block either way, so the replay delivers every message",
     )
     p.add_argument("--no-validate", action="store_true", help="do not validate payloads before sending")
     return p
 
 
 def _publisher(bus: Bus, drop_when_congested: bool) -> Publish:
-    """Express with congestion control Drop (like live senders), or Block so nothing is lost;
-    each message with the signature it was recorded with."""
-    large = None if drop_when_congested else True  # congestion control Block: a replay loses nothing
+    """Small messages express, like live senders, or every message batched (``large``); each
+    with the signature it was recorded with. Congestion control is Block either way
+    (``Bus.publisher``): a replay loses nothing."""
+    large = None if drop_when_congested else True
 
     def publish(key: str, payload: bytes, attachment: bytes | None) -> None:
         bus.publish(key, payload, large=large, attachment=attachment)

@@ -305,3 +305,44 @@ def test_cp_log_validate(tmp_path: Path) -> None:
         w.write_raw(keys.cpm("s", 1), b'{"header": 5}', T0 + 1, T0 + 1, models.CPM)
     out = subprocess.run([str(BIN / "cp-log"), "validate", str(bad)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and "INVALID cp/s/cpm/1" in out.stdout and "1 invalid" in out.stdout, out.stdout
+
+
+def test_an_unreadable_signature_record_is_skipped_by_replay_and_verify(tmp_path: Path) -> None:
+    """A damaged cp/_attribution record (not base64) costs its message the signature, with a
+    warning: cp-replay sends the message unsigned and goes on, cp-log verify calls it unsigned."""
+    from cp_schemas import signing
+    from sim_bridge.mcap_io import attribution
+    from sim_bridge.mcap_io.replay import iter_replay_items
+
+    signing.generate(tmp_path / "k.pem", tmp_path / "k.pub.pem")
+    signer = signing.Signer.from_file(tmp_path / "k.pem")
+    path, key = tmp_path / "damaged.mcap", keys.cpm("s", 1)
+    payloads = [codec.encode(synth.cpm(1, i, 10**9 * (i + 1), n_objects=2)) for i in range(3)]
+    with LogWriter(path, visuals=False) as lw:
+        for i, p in enumerate(payloads):
+            t = 10**9 * (i + 1)
+            if i == 1:  # the writer's own channel, a record whose attachment is not base64
+                lw.record(key, p, t)
+                bad = attribution.Attribution(key=key, log_time_ns=t, attachment_b64="not base64!")
+                cid = lw._channel_id(
+                    attribution.TOPIC,
+                    attribution.SCHEMA_NAME,
+                    lambda: registry.model_schema_bytes(attribution.Attribution),
+                    {"cp.kind": attribution.KIND},
+                )
+                lw._add(cid, t, bad.model_dump_json().encode(), t)
+            else:
+                lw.record(key, p, t, attachment=signer.attachment(key, p))
+    items = list(iter_replay_items(str(path)))
+    assert [it.payload for it in items] == payloads
+    assert [it.attachment is not None for it in items] == [True, False, True]
+    verify = subprocess.run(
+        [sys.executable, "-m", "sim_bridge.log_cli", "verify", str(path), "--keys", "cp/s/cpm/*"]
+        + ["--trust-key", str(tmp_path / "k.pub.pem"), "--each"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert verify.returncode == 1, verify.stdout + verify.stderr
+    assert "unreadable cp/_attribution record" in verify.stderr and "Traceback" not in verify.stderr
+    assert "2 verified" in verify.stdout and "1 unsigned" in verify.stdout, verify.stdout

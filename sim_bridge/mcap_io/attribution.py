@@ -18,10 +18,14 @@ MCAP gives a message no room beyond its channel, stamps and bytes, so ``cp-recor
 from __future__ import annotations
 
 import base64
+import binascii
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 from pydantic import BaseModel, Field
+
+log = logging.getLogger("cp-log")
 
 TOPIC = "cp/_attribution"
 KIND = "attribution"
@@ -77,11 +81,16 @@ def attributed(messages: Iterator[tuple[str, str, int, bytes]]) -> Iterator[Attr
     pending: Attributed | None = None
     for kind, topic, log_time, data in messages:
         if kind == KIND:
-            rec = Attribution.model_validate_json(data)
+            try:
+                rec = Attribution.model_validate_json(data)
+                att = base64.b64decode(rec.attachment_b64, validate=True) if rec.attachment_b64 else None
+            except (ValueError, binascii.Error) as err:  # the message keeps no signature: unsigned
+                log.warning("unreadable %s record at %d skipped (%s)", TOPIC, log_time, str(err).splitlines()[0])
+                continue
             sources[rec.key] = rec.source
             if pending is not None and pending.key == rec.key and pending.log_time_ns == rec.log_time_ns:
                 pending.source = rec.source
-                pending.attachment = base64.b64decode(rec.attachment_b64) if rec.attachment_b64 else None
+                pending.attachment = att
             continue
         if pending is not None:
             yield pending

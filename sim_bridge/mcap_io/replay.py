@@ -16,6 +16,7 @@ signatures takes a replay too.
 from __future__ import annotations
 
 import base64
+import binascii
 import logging
 import multiprocessing as mp
 import queue
@@ -49,15 +50,15 @@ class ReplayItem:
     attachment: bytes | None = None
 
 
-def _attach(item: ReplayItem | None, data: bytes) -> None:
-    """Give ``item`` the attachment of the attribution record ``data`` written right after it."""
+def _attach(item: ReplayItem, data: bytes) -> None:
+    """Give ``item`` the attachment of the attribution record ``data`` written right after it; an
+    unreadable record is skipped with a warning (the message goes out unsigned, as a verifier shows)."""
     try:
         rec = attribution.Attribution.model_validate_json(data)
-    except ValueError as err:
+        if rec.key == item.key and rec.log_time_ns == item.log_time and rec.attachment_b64:
+            item.attachment = base64.b64decode(rec.attachment_b64, validate=True)
+    except (ValueError, binascii.Error) as err:
         log.warning("unreadable %s record skipped (%s)", attribution.TOPIC, str(err).splitlines()[0])
-        return
-    if item is not None and rec.key == item.key and rec.log_time_ns == item.log_time and rec.attachment_b64:
-        item.attachment = base64.b64decode(rec.attachment_b64)
 
 
 @dataclass
@@ -117,7 +118,8 @@ def iter_replay_items(
         if t_first is None:
             t_first = m.log_time
         if lm.kind == attribution.KIND:
-            _attach(pending, bytes(m.data))
+            if pending is not None:
+                _attach(pending, bytes(m.data))
             continue
         if pending is not None:
             yield pending
