@@ -21,6 +21,10 @@ from .writer import LogWriter, RecordingError
 log = logging.getLogger("cp-record")
 
 
+TURN_ITEMS = 5000
+"""Messages written per turn at most: stop and --duration are checked between turns."""
+
+
 @dataclass
 class RecordResult:
     received: int = 0
@@ -53,8 +57,8 @@ def record_loop(
 
     def write_in_arrival_order(batch: list[Received]) -> None:
         # The receive queue serves keys in turns, which reorders keys when the recorder is behind;
-        # the log keeps the order of arrival (stamped on the bus's thread). Each turn takes all
-        # that is queued, so batches overlap in time only when the recorder is a queue behind.
+        # the log keeps the order of arrival (stamped on the bus's thread). A turn takes what is
+        # queued up to TURN_ITEMS, so turns overlap in time only when it is that far behind.
         for r in sorted(batch, key=lambda r: r.recv_ns):
             write(r)
         res.received += len(batch)
@@ -77,7 +81,7 @@ def record_loop(
                 r = inbox.get(timeout=0.05 if (not batch and len(inboxes) == 1) else 0)
                 while r is not None:
                     batch.append(r)
-                    if len(batch) >= queue_size:
+                    if len(batch) >= TURN_ITEMS:
                         break
                     r = inbox.get(timeout=0)
             write_in_arrival_order(batch)
@@ -100,7 +104,7 @@ def record_loop(
                     writer.current_path,
                 )
         # Drain what already arrived before closing.
-        write_in_arrival_order([r for inbox in inboxes for r in inbox.drain(max_items=queue_size)])
+        write_in_arrival_order([r for inbox in inboxes for r in inbox.drain()])
     finally:
         res.overflow = sum(i.overflow for i in inboxes)
         res.drops = dict(sum((Counter(i.drops()) for i in inboxes), Counter()))
