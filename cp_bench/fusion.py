@@ -45,6 +45,7 @@ from cp_fusion_server.core import (  # noqa: E402
 from cp_fusion_server.core.screening import ScreeningConfig  # noqa: E402
 from cp_fusion_server.presets import paper_config  # noqa: E402
 from cp_fusion_server.view_workers import ViewWorkers  # noqa: E402
+from cp_schemas.errors import ConfigurationError  # noqa: E402
 
 from .references import compare_pair_tables, compare_reference  # noqa: E402
 from .scenes import advance, synthetic_scene  # noqa: E402
@@ -243,6 +244,8 @@ def _fusion_table(args: argparse.Namespace, steps: int, n_workers: int) -> dict[
 
 
 def _run_fusion(args: argparse.Namespace) -> int:
+    if args.screening and (args.threads or args.baseline):
+        raise ConfigurationError("--screening times the cores of one process: not with --threads or --baseline")
     if args.threads or args.baseline:
         from .fusion_children import run_threads
         from .kernels import kernel_rows, print_rows

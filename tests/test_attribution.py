@@ -135,8 +135,14 @@ def test_forged_grids_are_refused_shown_and_flagged(procs, router, bus, tmp_path
         name="replay",
     )
     assert replay.wait(timeout=60) == 0, procs.output(replay)
-    replayed = 0
-    while (r := strict.get(timeout=2.0)) is not None:
+    replayed, deadline = 0, time.monotonic() + 30
+    while (
+        time.monotonic() < deadline
+        and replayed + sum(strict.rejects.snapshot().values()) - sum(before.values()) < recorded
+    ):  # every recorded grid, taken or refused (a loaded machine delivers late)
+        r = strict.get(timeout=0.5)
+        replayed += r is not None and r.ok
+    while (r := strict.get(timeout=0.5)) is not None:  # and nothing more
         replayed += r.ok
     again = {k: n - before.get(k, 0) for k, n in strict.rejects.snapshot().items()}
     assert again == dict.fromkeys(before, FORGED), again

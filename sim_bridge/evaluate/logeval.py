@@ -58,14 +58,14 @@ def evaluate_log(params: EvalParams, log: Path, scenario: str, fusion_hz: float,
         return res
     try:
         fused, truth = read_published(log, scenario)
+        counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)), table_steps)
     except NothingToScore as err:
         if mode == "published":
             raise
-        # --score both on a log without a server's grids (e.g. cp-sim and agents only): say so
+        # --score both on a log whose server grids are missing or miss the region: say so
         print(f"cp-eval: {err}; scoring the re-fusion only", file=sys.stderr)
         res["published"] = {"missing": str(err)}
         return res
-    counts = published_counts(world, params, fused, truth, int(round(step_s * 1e9)), table_steps)
     n = params.noises[0]
     egos = [s for s in world.stations if world.in_region[s].any()]
     _, times, scored = scored_frames(world, params, egos)

@@ -46,7 +46,7 @@ def cpm_at(
 ) -> models.CPM:
     """A valid CPM of station ``sid``, parked at the sample's position; ``objects`` replaces the
     sample's objects (x, y). Parked: a station sent at one position again and again with the
-    sample's 8 m/s breaks physics, which screening (on by default) rightly flags ('jump')."""
+    sample's 8 m/s breaks physics, which screening (when on) rightly flags ('jump')."""
     c = samples.cpm(station_id=sid, seq=seq, t_ns=t_ns, n_objects=n_objects)
     c.originating_vehicle = c.originating_vehicle.model_copy(update={"vx": 0.0, "vy": 0.0, "yaw_rate": 0.0})
     if objects is not None:
