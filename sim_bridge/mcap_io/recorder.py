@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 
 from cp_schemas.bus import Bus, Received
@@ -63,7 +62,8 @@ def record_loop(
             write(r)
         res.received += len(batch)
 
-    inboxes = [bus.subscribe(k, maxsize=queue_size, max_bytes=queue_bytes, decode=False) for k in keyexprs]
+    # one inbox for every key expression: one queue to bound, turns ordered across expressions
+    inbox = bus.subscribe(keyexprs, maxsize=queue_size, max_bytes=queue_bytes, decode=False)
     res = RecordResult()
     t0 = time.monotonic()
     last_status = t0
@@ -76,41 +76,32 @@ def record_loop(
             if duration_s and now - t0 >= duration_s:
                 break
             batch: list[Received] = []
-            for inbox in inboxes:
-                # Block briefly on the first inbox only when nothing else is pending.
-                r = inbox.get(timeout=0.05 if (not batch and len(inboxes) == 1) else 0)
-                while r is not None:
-                    batch.append(r)
-                    if len(batch) >= TURN_ITEMS:
-                        break
-                    r = inbox.get(timeout=0)
+            r = inbox.get(timeout=0.05)  # block briefly only when nothing is pending
+            while r is not None:
+                batch.append(r)
+                if len(batch) >= TURN_ITEMS:
+                    break
+                r = inbox.get(timeout=0)
             write_in_arrival_order(batch)
-            got = len(batch)
-            if got == 0 and len(inboxes) > 1:
-                time.sleep(0.01)
             writer.tick()
-            ov = sum(i.overflow for i in inboxes)
-            if ov > warned_overflow and now - warned_at >= 1.0:
-                log.warning("recorder falling behind: %d messages dropped so far (receive queue full)", ov)
-                warned_overflow, warned_at = ov, now
+            if inbox.overflow > warned_overflow and now - warned_at >= 1.0:
+                log.warning("recorder falling behind: %d messages dropped so far (receive queue full)", inbox.overflow)
+                warned_overflow, warned_at = inbox.overflow, now
             if status_every_s and now - last_status >= status_every_s:
                 last_status = now
-                ov = sum(i.overflow for i in inboxes)
                 log.info(
                     "recorded %d messages (%d rejected, %d dropped by full queue) into %s",
                     writer.stats.raw + writer.stats.rejected,
                     writer.stats.rejected,
-                    ov,
+                    inbox.overflow,
                     writer.current_path,
                 )
-        # Drain what already arrived before closing.
-        write_in_arrival_order([r for inbox in inboxes for r in inbox.drain()])
+        write_in_arrival_order(inbox.drain())  # what already arrived, before closing
     finally:
-        res.overflow = sum(i.overflow for i in inboxes)
-        res.drops = dict(sum((Counter(i.drops()) for i in inboxes), Counter()))
+        res.overflow = inbox.overflow
+        res.drops = dict(inbox.drops())
         res.elapsed_s = time.monotonic() - t0
-        for inbox in inboxes:
-            inbox.close()
+        inbox.close()
     return res
 
 
