@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 from conftest import console
-from helpers.hostile import HonestAgent, Outputs, cpm_at, grid_gaps, max_gap_s, start_fusion
+from helpers.hostile import HonestAgent, Outputs, assert_grids_flow, cpm_at, start_fusion
 
 from cp_schemas import codec, grids, keys, models
 from cp_schemas.grids import spec_of_grid
@@ -39,7 +39,7 @@ def test_1100_invented_stations_neither_stop_nor_slow_fusion(router, bus, procs)
     assert fusion.poll() is None, procs.output(fusion)
     assert len(after) >= 15, f"{len(after)} grids in 2.5 s at a 100 ms period"
     during = [(t, g) for t, g in out.grid_msgs if t0 <= t <= t1]
-    assert max_gap_s([t for t, _ in during]) < 1.0, grid_gaps(during)
+    assert_grids_flow(during)
     assert all(g.header.agents == [1] for g in after)
     health = out.last_health()
     assert health.rejected.get("no_liveliness:header.station_id") == 1100, health.rejected

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from conftest import ROOT, console
-from helpers.hostile import HonestAgent, Outputs, grid_gaps, max_gap_s, start_fusion
+from helpers.hostile import HonestAgent, Outputs, assert_grids_flow, start_fusion
 
 from cp_schemas import keys, models
 
@@ -92,7 +92,7 @@ def test_flood_neither_stops_grids_nor_starves_an_honest_station(router, bus, pr
     assert fusion.poll() is None, procs.output(fusion)
     during = [(t, g) for t, g in out.grid_msgs if t0 <= t <= t1]
     assert len(during) >= 0.5 * (t1 - t0) / 0.1, f"{len(during)} grids in {t1 - t0:.1f} s"
-    assert max_gap_s([t for t, _ in during]) < 1.0, grid_gaps(during)
+    assert_grids_flow(during)
     assert 1 not in health.agents_gone and "gone (liveliness lost)" not in procs.output(fusion)
     # every flood message is accounted for, exactly: rejected with its reason, or dropped by
     # cause, on the flood's own keys; and the honest station lost nothing to the drops

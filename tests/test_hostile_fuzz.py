@@ -12,7 +12,7 @@ import sys
 import time
 
 from conftest import ROOT, console
-from helpers.hostile import HonestAgent, Outputs, grid_gaps, max_gap_s, start_fusion
+from helpers.hostile import HonestAgent, Outputs, assert_grids_flow, start_fusion
 
 HERE = os.path.dirname(__file__)
 N_HOSTILE = 12_000
@@ -66,5 +66,6 @@ def test_twelve_thousand_hostile_messages_against_a_live_fusion_server(router, b
     assert agent.sent[-1] in fused, (agent.sent[-1], max(fused, default=None))
     during = [(t, g) for t, g in out.grid_msgs if t0 <= t <= t1]
     stamps = [t for t, _ in during]
-    assert len(stamps) >= 0.5 * (t1 - t0) / 0.1 and max_gap_s(stamps) < 1.0, grid_gaps(during)
+    assert len(stamps) >= 0.5 * (t1 - t0) / 0.1, len(stamps)
+    assert_grids_flow(during)
     assert len(final.rejected) >= 10, final.rejected  # the fuzzer reached many different checks

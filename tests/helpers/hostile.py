@@ -173,8 +173,25 @@ def max_gap_s(stamps: list[float]) -> float:
     return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))
 
 
+ARRIVAL_GAP_S = 2.5
+"""Longest pause allowed between grids *arriving* at the test under a flood: the way from fusion
+runs through the router that is forwarding the flood, on the same 2 cores (a loaded CI host
+showed 1.02 s there while fusion's own gaps stayed at 0.16 s)."""
+
+
+def made_gap_s(grids: list[tuple[float, models.FusedGrid]]) -> float:
+    """The longest pause between grids as fusion made them (their stamps): fusion's own cadence."""
+    return max_gap_s(sorted(g.header.generation_time_ns / 1e9 for _, g in grids))
+
+
 def grid_gaps(grids: list[tuple[float, models.FusedGrid]]) -> str:
     """The longest pause between grids as fusion stamped them and as they arrived here: a
     failure says whether fusion paused or the way to this process did."""
-    made = max_gap_s(sorted(g.header.generation_time_ns / 1e9 for _, g in grids))
-    return f"longest gap: {made:.3f} s between grids made, {max_gap_s([t for t, _ in grids]):.3f} s between arrivals"
+    arrived = max_gap_s([t for t, _ in grids])
+    return f"longest gap: {made_gap_s(grids):.3f} s between grids made, {arrived:.3f} s between arrivals"
+
+
+def assert_grids_flow(grids: list[tuple[float, models.FusedGrid]]) -> None:
+    """Fusion never paused a second (its stamps), and the grids kept reaching this process."""
+    assert made_gap_s(grids) < 1.0, grid_gaps(grids)
+    assert max_gap_s([t for t, _ in grids]) < ARRIVAL_GAP_S, grid_gaps(grids)
