@@ -75,14 +75,9 @@ def record_loop(
             now = time.monotonic()
             if duration_s and now - t0 >= duration_s:
                 break
-            batch: list[Received] = []
-            r = inbox.get(timeout=0.05)  # block briefly only when nothing is pending
-            while r is not None:
-                batch.append(r)
-                if len(batch) >= TURN_ITEMS:
-                    break
-                r = inbox.get(timeout=0)
-            write_in_arrival_order(batch)
+            first = inbox.get(timeout=0.05)  # block briefly only when nothing is pending
+            if first is not None:
+                write_in_arrival_order([first, *inbox.drain(max_items=TURN_ITEMS - 1)])
             writer.tick()
             if inbox.overflow > warned_overflow and now - warned_at >= 1.0:
                 log.warning("recorder falling behind: %d messages dropped so far (receive queue full)", inbox.overflow)
