@@ -321,16 +321,10 @@ def test_an_unreadable_signature_record_is_skipped_by_replay_and_verify(tmp_path
     with LogWriter(path, visuals=False) as lw:
         for i, p in enumerate(payloads):
             t = 10**9 * (i + 1)
-            if i == 1:  # the writer's own channel, a record whose attachment is not base64
+            if i == 1:  # a record whose attachment is not base64
                 lw.record(key, p, t)
                 bad = attribution.Attribution(key=key, log_time_ns=t, attachment_b64="not base64!")
-                cid = lw._channel_id(
-                    attribution.TOPIC,
-                    attribution.SCHEMA_NAME,
-                    lambda: registry.model_schema_bytes(attribution.Attribution),
-                    {"cp.kind": attribution.KIND},
-                )
-                lw._add(cid, t, bad.model_dump_json().encode(), t)
+                lw.write_attribution_bytes(bad.model_dump_json().encode(), t)
             else:
                 lw.record(key, p, t, attachment=signer.attachment(key, p))
     items = list(iter_replay_items(str(path)))

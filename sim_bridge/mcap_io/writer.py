@@ -342,15 +342,18 @@ class LogWriter:
         """The sender and signature of the message just written, when the log does not know
         them yet (``attribution``)."""
         rec = self._sources.record_for(key, log_time_ns, source, attachment, status)
-        if rec is None:
-            return
+        if rec is not None:
+            self.write_attribution_bytes(rec.model_dump_json().encode(), log_time_ns)
+
+    def write_attribution_bytes(self, data: bytes, log_time_ns: int) -> None:
+        """One record on ``cp/_attribution`` as given (tests write damaged ones with it)."""
         cid = self._channel_id(
             attribution.TOPIC,
             attribution.SCHEMA_NAME,
             lambda: registry.model_schema_bytes(attribution.Attribution),
             {"cp.kind": attribution.KIND},
         )
-        self._add(cid, log_time_ns, rec.model_dump_json().encode(), log_time_ns)
+        self._add(cid, log_time_ns, data, log_time_ns)
 
     def record(
         self,
